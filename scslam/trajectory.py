@@ -1,0 +1,123 @@
+"""Trajectory files: KITTI (3x4 row-major per line) and TUM (``t tx ty tz qx qy qz qw``).
+
+Poses are ``T_world_cam``: numpy float64 arrays of shape (N, 4, 4).
+Reading errors name the file and the 1-based line number.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from scslam.errors import DatasetError
+from scslam.io import write_text
+
+
+def _parse_rows(path: Path, ncols: int, what: str) -> np.ndarray:
+    if not path.is_file():
+        raise DatasetError(f"{path}: {what} file not found")
+    rows = []
+    with open(path) as fh:
+        for lineno, line in enumerate(fh, 1):
+            line = line.strip()
+            if not line or line.startswith("#"):
+                continue
+            parts = line.split()
+            if len(parts) != ncols:
+                raise DatasetError(
+                    f"{path}:{lineno}: expected {ncols} numbers per {what} line, got {len(parts)}"
+                )
+            try:
+                vals = [float(p) for p in parts]
+            except ValueError:
+                raise DatasetError(f"{path}:{lineno}: {what} line holds a value that is not a number") from None
+            if not np.all(np.isfinite(vals)):
+                raise DatasetError(f"{path}:{lineno}: {what} line holds NaN or Inf")
+            rows.append(vals)
+    if not rows:
+        raise DatasetError(f"{path}: {what} file is empty")
+    return np.asarray(rows, dtype=np.float64)
+
+
+def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
+    """Read a KITTI pose file: one ``T_world_cam`` per line, 12 numbers (3x4 row-major).
+
+    Returns ``(N, 4, 4)`` float64.
+    """
+    rows = _parse_rows(Path(path), 12, "KITTI pose")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
+    return poses
+
+
+def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> Path:
+    """Atomically write ``(N, 4, 4)`` poses as a KITTI pose file."""
+    poses = np.asarray(poses, dtype=np.float64)
+    lines = [" ".join(f"{v:.9e}" for v in p[:3, :4].reshape(-1)) for p in poses]
+    return write_text(path, "\n".join(lines) + "\n")
+
+
+def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory. Returns ``(timestamps (N,), poses (N, 4, 4))``."""
+    rows = _parse_rows(Path(path), 8, "TUM pose")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, 3] = rows[:, 1:4]
+    poses[:, :3, :3] = quat_xyzw_to_rot(rows[:, 4:8])
+    return rows[:, 0].copy(), poses
+
+
+def write_tum(path: str | os.PathLike, timestamps: np.ndarray, poses: np.ndarray) -> Path:
+    """Atomically write a TUM trajectory (``t tx ty tz qx qy qz qw`` per line)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    q = rot_to_quat_xyzw(poses[:, :3, :3])
+    lines = [
+        f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*p[:3, 3], *qq))
+        for t, p, qq in zip(np.asarray(timestamps, dtype=np.float64), poses, q)
+    ]
+    return write_text(path, "\n".join(lines) + "\n")
+
+
+def quat_xyzw_to_rot(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(N, 4)`` as x, y, z, w to rotation matrices ``(N, 3, 3)``."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def rot_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(N, 3, 3)`` to unit quaternions ``(N, 4)`` (x, y, z, w), w >= 0."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    out = np.empty((len(R), 4))
+    for i, m in enumerate(R):
+        # Shepperd's method: pivot on the largest of trace and diagonal for stability.
+        tr = np.trace(m)
+        diag = np.diag(m)
+        k = int(np.argmax([tr, *diag]))
+        if k == 0:
+            s = 2.0 * np.sqrt(1.0 + tr)
+            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+        elif k == 1:
+            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+        elif k == 2:
+            s = 2.0 * np.sqrt(1.0 - m[0, 0] + m[1, 1] - m[2, 2])
+            q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+        q = np.asarray(q)
+        out[i] = q if q[3] >= 0 else -q
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
