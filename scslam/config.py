@@ -1,0 +1,253 @@
+"""Layered configuration: dataclass defaults < YAML files (in order) < ``--set section.key=value``.
+
+Every key has a default in the dataclasses below and a one-line comment in ``configs/default.yaml``
+(a test keeps the two in step). Unknown keys, wrong types and values outside a key's choices are
+:class:`~scslam.errors.ConfigError` naming the key and where it came from.
+
+>>> cfg = load_config(["configs/train_synth.yaml"], ["data.width=832"])  # doctest: +SKIP
+>>> cfg.data.width
+832
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Union
+
+import yaml
+
+from scslam.errors import ConfigError
+from scslam.io import write_text
+
+
+def _choice(default: Any, choices: Iterable[Any]) -> Any:
+    return field(default=default, metadata={"choices": tuple(choices)})
+
+
+@dataclass
+class DataConfig:
+    kind: str = _choice("kitti_odometry", ("kitti_odometry", "kitti_raw", "folder", "video", "7scenes"))
+    root: str = ""
+    sequence: str = "09"
+    camera: int = _choice(2, (0, 1, 2, 3))
+    width: int = 416
+    height: int = 128
+    intrinsics: str = ""
+    start: int = 0
+    stride: int = 1
+    max_frames: int = 0
+
+
+@dataclass
+class EvalConfig:
+    align: str = _choice("7dof", ("none", "scale", "6dof", "7dof"))
+    segment_lengths: list[float] = field(
+        default_factory=lambda: [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0]
+    )
+    segment_step: int = 10
+    rpe_delta: int = 1
+    depth_min: float = 1e-3
+    depth_max: float = 80.0
+    garg_crop: bool = True
+    median_scaling: bool = True
+
+
+@dataclass
+class SynthConfig:
+    trajectory: str = "loop"
+    frames: int = 0
+    width: int = 416
+    height: int = 128
+    moving_objects: int = 2
+    seed: int = 0
+
+
+@dataclass
+class OutputConfig:
+    dir: str = "runs"
+    overwrite: bool = False
+
+
+@dataclass
+class RuntimeConfig:
+    device: str = "auto"
+    threads: int = 0
+    seed: int = 0
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    synth: SynthConfig = field(default_factory=SynthConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+
+# --------------------------------------------------------------------------------------------
+# Type checking and coercion
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin in (list, tuple):
+        (arg, *_) = typing.get_args(tp) or (Any,)
+        return f"list of {_type_name(arg)}"
+    if origin in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if tp is type(None):
+        return "null"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Return ``value`` checked against the annotation ``tp``; raise ConfigError naming ``where``."""
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            try:
+                return _coerce(value, arg, where)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+    if origin is list:
+        (arg,) = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+        return [_coerce(v, arg, f"{where}[{i}]") for i, v in enumerate(value)]
+    if tp is type(None):
+        if value is None:
+            return None
+    elif tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            # YAML reads `sequence: 09` as a string but `sequence: 9` as an int; accept the number.
+            return str(value)
+    else:  # pragma: no cover - only the types above are used in the dataclasses
+        raise TypeError(f"unsupported config type {tp!r}")
+    raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+
+
+def _section_fields(section: Any) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(section)}
+
+
+def _set_value(section: Any, key: str, value: Any, where: str) -> None:
+    fields = _section_fields(section)
+    if key not in fields:
+        raise ConfigError(f"{where}: unknown key (valid keys: {', '.join(fields)})")
+    hints = typing.get_type_hints(type(section))
+    value = _coerce(value, hints[key], where)
+    choices = fields[key].metadata.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{where}: expected one of {', '.join(map(str, choices))}, got {value!r}")
+    setattr(section, key, value)
+
+
+def apply_mapping(cfg: Config, mapping: Any, source: str) -> Config:
+    """Apply a nested ``{section: {key: value}}`` mapping from ``source`` onto ``cfg`` in place."""
+    if mapping is None:
+        return cfg
+    if not isinstance(mapping, dict):
+        raise ConfigError(f"{source}: expected a mapping of sections at the top level")
+    sections = _section_fields(cfg)
+    for name, values in mapping.items():
+        if name not in sections:
+            raise ConfigError(f"{source}: unknown section '{name}' (valid: {', '.join(sections)})")
+        if values is None:
+            continue
+        if not isinstance(values, dict):
+            raise ConfigError(f"{source}: section '{name}' must be a mapping of keys")
+        section = getattr(cfg, name)
+        for key, value in values.items():
+            _set_value(section, str(key), value, f"{source}: {name}.{key}")
+    return cfg
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML's safe loader, except that numbers with a leading zero (``sequence: 06``) stay strings.
+
+    YAML 1.1 reads ``06`` as the octal number 6, which would turn KITTI sequence 06 into "6".
+    """
+
+
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:int"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:int", re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|0x[0-9a-fA-F_]+)$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml_file(path: str | os.PathLike) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        with open(path) as fh:
+            return yaml.load(fh, Loader=_Loader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f":{mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}{at}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Parse ``section.key=value`` (value in YAML syntax) into ``(section, key, value)``."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text}: expected section.key=value")
+    dotted, raw = text.split("=", 1)
+    parts = dotted.strip().split(".")
+    if len(parts) != 2 or not all(parts):
+        raise ConfigError(f"--set {text}: expected section.key=value")
+    try:
+        value = yaml.load(raw, Loader=_Loader) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {text}: value is not valid YAML") from None
+    return parts[0], parts[1], value
+
+
+def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str] = ()) -> Config:
+    """Build a :class:`Config`: defaults, then each YAML file in order, then ``--set`` overrides."""
+    cfg = Config()
+    for path in files:
+        apply_mapping(cfg, load_yaml_file(path), str(path))
+    sections = _section_fields(cfg)
+    for text in overrides:
+        name, key, value = parse_override(text)
+        if name not in sections:
+            raise ConfigError(f"--set {name}.{key}: unknown section '{name}' (valid: {', '.join(sections)})")
+        _set_value(getattr(cfg, name), key, value, f"--set {name}.{key}")
+    return cfg
+
+
+def config_to_dict(cfg: Config) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:
+    """Atomically write the resolved config as YAML (loadable again by :func:`load_config`)."""
+    text = "# resolved scslam configuration of this run\n" + yaml.safe_dump(
+        config_to_dict(cfg), sort_keys=False, default_flow_style=None
+    )
+    return write_text(path, text)
