@@ -1,0 +1,340 @@
+"""Depth metrics of Eigen et al.: abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3.
+
+Per image, on the pixels whose ground truth lies inside ``(min_depth, max_depth)`` (and, with
+``garg_crop``, inside the crop of Garg et al. used on KITTI): the prediction is optionally scaled by
+``median(gt) / median(pred)`` over those pixels (monocular predictions have no metric scale), clamped
+to ``[min_depth, max_depth]``, and compared. Figures are means over images; with median scaling the
+median of the per-image ratios is reported too. This follows the Eigen-split evaluation of
+SC-SfMLearner (``eval_depth.py``): a prediction of another size is resized to the ground truth
+bilinearly in inverse depth first.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from scslam.errors import EvaluationError
+from scslam.io import write_json
+
+DEPTH_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+#: Depth caps in metres: KITTI (Eigen split) and indoor scenes (NYU, 7-Scenes).
+KITTI_DEPTH_RANGE = (1e-3, 80.0)
+INDOOR_DEPTH_RANGE = (0.1, 10.0)
+#: Garg et al.'s crop as fractions of height (top, bottom) and width (left, right).
+GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
+
+
+@dataclass(frozen=True)
+class DepthErrors:
+    """Eigen metrics; errors in metres where they have units, a1..a3 as fractions."""
+
+    abs_rel: float
+    sq_rel: float
+    rmse: float
+    rmse_log: float
+    a1: float
+    a2: float
+    a3: float
+
+    def to_dict(self) -> dict:
+        return {k: float(getattr(self, k)) for k in DEPTH_METRICS}
+
+
+@dataclass(frozen=True)
+class ImageDepthErrors:
+    """Errors of one image, the median-scaling ratio used (1 without) and the pixels scored."""
+
+    errors: DepthErrors
+    ratio: float
+    num_pixels: int
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class DepthReport:
+    """Depth errors averaged over images, with the settings that produced them."""
+
+    metrics: DepthErrors
+    num_images: int
+    median_scaling: bool
+    ratio_median: float  #: median of per-image ratios (1 without median scaling)
+    ratio_std: float  #: std of ratios / their median, a measure of scale consistency
+    min_depth: float
+    max_depth: float
+    garg_crop: bool
+    per_image: tuple[ImageDepthErrors, ...] = field(default=(), repr=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "metrics": self.metrics.to_dict(),
+            "num_images": self.num_images,
+            "median_scaling": self.median_scaling,
+            "ratio_median": self.ratio_median,
+            "ratio_std": self.ratio_std,
+            "min_depth_m": self.min_depth,
+            "max_depth_m": self.max_depth,
+            "garg_crop": self.garg_crop,
+            "per_image": [
+                {"name": p.name, "ratio": p.ratio, "num_pixels": p.num_pixels, **p.errors.to_dict()}
+                for p in self.per_image
+            ],
+        }
+
+
+def garg_crop_mask(height: int, width: int) -> np.ndarray:
+    """Garg et al.'s KITTI evaluation crop: ``(H, W)`` bool, True inside."""
+    top, bottom, left, right = (
+        int(GARG_CROP[0] * height),
+        int(GARG_CROP[1] * height),
+        int(GARG_CROP[2] * width),
+        int(GARG_CROP[3] * width),
+    )
+    mask = np.zeros((height, width), dtype=bool)
+    mask[top:bottom, left:right] = True
+    return mask
+
+
+def depth_errors_from_pixels(gt: np.ndarray, pred: np.ndarray) -> DepthErrors:
+    """Eigen metrics of matching positive depths ``gt (M,)`` and ``pred (M,)``, no masking."""
+    gt = np.asarray(gt, dtype=np.float64)
+    pred = np.asarray(pred, dtype=np.float64)
+    thresh = np.maximum(gt / pred, pred / gt)
+    diff = gt - pred
+    return DepthErrors(
+        abs_rel=float(np.mean(np.abs(diff) / gt)),
+        sq_rel=float(np.mean(diff**2 / gt)),
+        rmse=float(np.sqrt(np.mean(diff**2))),
+        rmse_log=float(np.sqrt(np.mean((np.log(gt) - np.log(pred)) ** 2))),
+        a1=float(np.mean(thresh < 1.25)),
+        a2=float(np.mean(thresh < 1.25**2)),
+        a3=float(np.mean(thresh < 1.25**3)),
+    )
+
+
+def _resize_inverse_depth(pred: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    inv = 1.0 / (pred.astype(np.float32) + 1e-6)
+    inv = cv2.resize(inv, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+    return 1.0 / (inv.astype(np.float64) + 1e-6)
+
+
+def compute_depth_errors(
+    gt: np.ndarray,
+    pred: np.ndarray,
+    *,
+    min_depth: float = KITTI_DEPTH_RANGE[0],
+    max_depth: float = KITTI_DEPTH_RANGE[1],
+    garg_crop: bool = False,
+    median_scaling: bool = True,
+    name: str = "",
+) -> ImageDepthErrors:
+    """Errors of one predicted depth map against its ground truth.
+
+    Args:
+        gt: ``(H, W)`` ground-truth depth in metres; values outside ``(min_depth, max_depth)``
+            (0 for no measurement) are ignored.
+        pred: ``(h, w)`` predicted depth (any unit with median scaling); resized in inverse depth
+            to ``(H, W)`` when its size differs.
+        garg_crop: score only Garg et al.'s crop (KITTI).
+        median_scaling: scale ``pred`` by ``median(gt) / median(pred)`` over the scored pixels.
+        name: label used in error messages and in the per-image results.
+    """
+    label = f"{name}: " if name else ""
+    gt = np.asarray(gt, dtype=np.float64)
+    pred = np.asarray(pred, dtype=np.float64)
+    if gt.ndim != 2 or pred.ndim != 2:
+        raise EvaluationError(f"{label}depth maps must be 2-D, got gt {gt.shape} and prediction {pred.shape}")
+    if not 0 <= min_depth < max_depth:
+        raise EvaluationError(f"depth range ({min_depth}, {max_depth}): expected 0 <= min < max")
+    if not np.all(np.isfinite(pred)):
+        raise EvaluationError(f"{label}predicted depth holds NaN or Inf")
+    if pred.shape != gt.shape:
+        pred = _resize_inverse_depth(pred, gt.shape)
+    mask = np.isfinite(gt) & (gt > min_depth) & (gt < max_depth)
+    if garg_crop:
+        mask &= garg_crop_mask(*gt.shape)
+    num = int(mask.sum())
+    if num == 0:
+        raise EvaluationError(f"{label}no ground-truth pixel inside ({min_depth}, {max_depth}) m")
+    g, p = gt[mask], pred[mask]
+    ratio = 1.0
+    if median_scaling:
+        med = float(np.median(p))
+        if not med > 0:
+            raise EvaluationError(f"{label}median predicted depth is {med}, expected a positive value")
+        ratio = float(np.median(g)) / med
+        p = p * ratio
+    p = np.clip(p, min_depth, max_depth)
+    return ImageDepthErrors(depth_errors_from_pixels(g, p), ratio, num, name)
+
+
+def evaluate_depth(
+    gts: Sequence[np.ndarray],
+    preds: Sequence[np.ndarray],
+    *,
+    names: Sequence[str] | None = None,
+    min_depth: float = KITTI_DEPTH_RANGE[0],
+    max_depth: float = KITTI_DEPTH_RANGE[1],
+    garg_crop: bool = False,
+    median_scaling: bool = True,
+) -> DepthReport:
+    """Mean Eigen metrics over images (see :func:`compute_depth_errors` for the arguments).
+
+    Args:
+        gts: ``(H, W)`` ground-truth depth maps in metres.
+        preds: predicted depth maps, one per ground truth.
+    """
+    if len(gts) != len(preds):
+        raise EvaluationError(f"{len(gts)} ground-truth depth maps but {len(preds)} predictions")
+    if len(gts) == 0:
+        raise EvaluationError("no depth maps to evaluate")
+    names = list(names) if names is not None else [str(i) for i in range(len(gts))]
+    per_image = tuple(
+        compute_depth_errors(
+            g, p, min_depth=min_depth, max_depth=max_depth, garg_crop=garg_crop,
+            median_scaling=median_scaling, name=n,
+        )
+        for g, p, n in zip(gts, preds, names)
+    )
+    table = np.array([[getattr(r.errors, k) for k in DEPTH_METRICS] for r in per_image])
+    ratios = np.array([r.ratio for r in per_image])
+    med = float(np.median(ratios))
+    return DepthReport(
+        metrics=DepthErrors(*(float(v) for v in table.mean(axis=0))),
+        num_images=len(per_image),
+        median_scaling=median_scaling,
+        ratio_median=med,
+        ratio_std=float(np.std(ratios / med)),
+        min_depth=float(min_depth),
+        max_depth=float(max_depth),
+        garg_crop=garg_crop,
+        per_image=per_image,
+    )
+
+
+def _load_pred(path: Path) -> np.ndarray:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise EvaluationError(f"{path}: cannot read predicted depth ({exc})") from None
+    arr = np.squeeze(np.asarray(arr))
+    if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.floating):
+        raise EvaluationError(f"{path}: expected a float (H, W) depth array, got {arr.dtype} {arr.shape}")
+    return arr
+
+
+def _load_gt(path: Path, png_scale: float) -> np.ndarray:
+    if path.suffix == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise EvaluationError(f"{path}: cannot read ground-truth depth ({exc})") from None
+        arr = np.squeeze(np.asarray(arr))
+        if arr.ndim != 2:
+            raise EvaluationError(f"{path}: expected an (H, W) depth array, got shape {arr.shape}")
+        return arr.astype(np.float64)
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise EvaluationError(f"{path}: cannot read ground-truth depth PNG")
+    if img.dtype != np.uint16 or img.ndim != 2:
+        raise EvaluationError(f"{path}: expected a 16-bit single-channel depth PNG, got {img.dtype} {img.shape}")
+    return img.astype(np.float64) / png_scale
+
+
+def evaluate_depth_folders(
+    pred_dir: str | os.PathLike,
+    gt_dir: str | os.PathLike,
+    *,
+    min_depth: float = KITTI_DEPTH_RANGE[0],
+    max_depth: float = KITTI_DEPTH_RANGE[1],
+    garg_crop: bool = False,
+    median_scaling: bool = True,
+    gt_png_scale: float = 256.0,
+) -> DepthReport:
+    """Evaluate every predicted ``<stem>.npy`` in ``pred_dir`` against ``<stem>.npy`` or
+    ``<stem>.png`` in ``gt_dir``.
+
+    Predictions are float depth arrays (``(H, W)``, singleton axes allowed); ground truth is
+    metres in ``.npy`` or a 16-bit PNG holding metres * ``gt_png_scale`` (KITTI: 256; 0 = none).
+    Every stem must be on both sides: a file without its partner raises an
+    :class:`EvaluationError` naming it.
+    """
+    pred_dir, gt_dir = Path(pred_dir), Path(gt_dir)
+    for what, d in (("prediction", pred_dir), ("ground-truth", gt_dir)):
+        if not d.is_dir():
+            raise EvaluationError(f"{d}: {what} folder not found")
+    if not gt_png_scale > 0:
+        raise EvaluationError(f"ground-truth PNG scale {gt_png_scale}: expected a positive number")
+    preds = {p.stem: p for p in sorted(pred_dir.glob("*.npy"))}
+    gts: dict[str, Path] = {}
+    for p in sorted(gt_dir.iterdir()):
+        if p.suffix not in (".npy", ".png") or not p.is_file():
+            continue
+        if p.stem in gts:
+            raise EvaluationError(f"{p}: ground truth for {p.stem!r} exists both as .npy and .png")
+        gts[p.stem] = p
+    if not preds:
+        raise EvaluationError(f"{pred_dir}: no predicted depth (.npy) files")
+    for stem, p in preds.items():
+        if stem not in gts:
+            raise EvaluationError(f"{p}: no ground truth {stem}.npy or {stem}.png in {gt_dir}")
+    for stem, p in gts.items():
+        if stem not in preds:
+            raise EvaluationError(f"{p}: no prediction {stem}.npy in {pred_dir}")
+    stems = sorted(preds)
+    return evaluate_depth(
+        [_load_gt(gts[s], gt_png_scale) for s in stems],
+        [_load_pred(preds[s]) for s in stems],
+        names=stems,
+        min_depth=min_depth,
+        max_depth=max_depth,
+        garg_crop=garg_crop,
+        median_scaling=median_scaling,
+    )
+
+
+def format_depth_table(report: DepthReport) -> str:
+    """The mean metrics as a two-line table, with the settings and the scaling ratio."""
+    head = " | ".join(f"{k:>8}" for k in DEPTH_METRICS)
+    row = " | ".join(f"{getattr(report.metrics, k):8.4f}" for k in DEPTH_METRICS)
+    scaling = (
+        f"median scaling, ratio median {report.ratio_median:.4f} (std of ratio/median {report.ratio_std:.4f})"
+        if report.median_scaling
+        else "no scaling"
+    )
+    crop = ", Garg crop" if report.garg_crop else ""
+    return (
+        f"{head}\n{row}\n"
+        f"{report.num_images} images, depth {report.min_depth:g}..{report.max_depth:g} m{crop}, {scaling}"
+    )
+
+
+def write_depth_report(out_dir: str | os.PathLike, report: DepthReport, name: str = "depth_metrics.json") -> Path:
+    """Atomically write ``report`` as JSON to ``out_dir / name`` (the folder must exist)."""
+    return write_json(Path(out_dir) / name, report.to_dict())
+
+
+__all__ = [
+    "DEPTH_METRICS",
+    "GARG_CROP",
+    "INDOOR_DEPTH_RANGE",
+    "KITTI_DEPTH_RANGE",
+    "DepthErrors",
+    "DepthReport",
+    "ImageDepthErrors",
+    "compute_depth_errors",
+    "depth_errors_from_pixels",
+    "evaluate_depth",
+    "evaluate_depth_folders",
+    "format_depth_table",
+    "garg_crop_mask",
+    "write_depth_report",
+]
