@@ -1,0 +1,227 @@
+"""Image folder and video readers, the intrinsics YAML, undistortion, and laziness."""
+
+from __future__ import annotations
+
+import inspect
+import weakref
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import scslam.datasets.folder as folder_mod
+from scslam.datasets import CameraIntrinsics, ImageFolder, VideoFile, open_sequence, read_intrinsics_yaml
+from scslam.errors import DatasetError
+
+W, H = 64, 48
+
+
+def write_yaml(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def make_folder(root: Path, names=("img1", "img2", "img10", "img3"), grey: bool = False) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        level = int(name[3:]) * 20
+        img = np.full((H, W) if grey else (H, W, 3), level, np.uint8)
+        if not grey:
+            img[..., 0] = 7  # blue in OpenCV's BGR
+        assert cv2.imwrite(str(root / f"{name}.png"), img)
+    return root
+
+
+@pytest.fixture
+def yaml_path(tmp_path) -> Path:
+    return write_yaml(tmp_path / "cam.yaml", "fx: 50.0\nfy: 52\ncx: 31.5\ncy: 23.5\nfps: 4\n")
+
+
+# ----------------------------------------------------------------------------------------------
+# Intrinsics YAML
+# ----------------------------------------------------------------------------------------------
+
+
+def test_read_intrinsics_yaml(tmp_path):
+    path = write_yaml(
+        tmp_path / "c.yaml",
+        "fx: 500\nfy: 501.5\ncx: 320\ncy: 240\nwidth: 640\nheight: 480\nfps: 30\n"
+        "distortion: [-0.1, 0.01, 0.001, -0.002, 0.0]\n",
+    )
+    cam = read_intrinsics_yaml(path)
+    assert cam == CameraIntrinsics(500.0, 501.5, 320.0, 240.0, 640, 480, 30.0, (-0.1, 0.01, 0.001, -0.002, 0.0))
+    np.testing.assert_allclose(cam.K, [[500, 0, 320], [0, 501.5, 240], [0, 0, 1]])
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("fx: 0\nfy: 1\ncx: 1\ncy: 1\n", r"c\.yaml: 'fx' must be > 0"),
+        ("fx: 1\nfy: -2\ncx: 1\ncy: 1\n", r"c\.yaml: 'fy' must be > 0"),
+        ("fx: 1\nfy: 1\ncx: 1\n", r"c\.yaml: missing key 'cy'"),
+        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nfocal: 3\n", r"c\.yaml: unknown key 'focal'"),
+        ("fx: one\nfy: 1\ncx: 1\ncy: 1\n", r"c\.yaml: 'fx' must be a finite number"),
+        ("fx: 1\nfy: 1\ncx: .nan\ncy: 1\n", r"c\.yaml: 'cx' must be a finite number"),
+        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nwidth: 640\n", r"c\.yaml: give both 'width' and 'height'"),
+        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nwidth: 64.5\nheight: 2\n", r"c\.yaml: 'width' must be a positive integer"),
+        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nfps: 0\n", r"c\.yaml: 'fps' must be > 0"),
+        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\ndistortion: [0.1, 0.2, 0.3]\n", r"c\.yaml: 'distortion' must be a list of 4, 5"),
+        ("- 1\n- 2\n", r"c\.yaml: expected a mapping"),
+        ("fx: [1\n", r"c\.yaml(:\d+)?: not valid YAML"),
+    ],
+)
+def test_bad_intrinsics_yaml_names_file_and_key(tmp_path, text, message):
+    with pytest.raises(DatasetError, match=message):
+        read_intrinsics_yaml(write_yaml(tmp_path / "c.yaml", text))
+
+
+def test_missing_intrinsics(tmp_path):
+    with pytest.raises(DatasetError, match=r"nope\.yaml: intrinsics file not found"):
+        read_intrinsics_yaml(tmp_path / "nope.yaml")
+    with pytest.raises(DatasetError, match="intrinsics YAML .* is required"):
+        ImageFolder(make_folder(tmp_path / "f"), None)
+
+
+# ----------------------------------------------------------------------------------------------
+# Image folder
+# ----------------------------------------------------------------------------------------------
+
+
+def test_folder_order_timestamps_and_colour(tmp_path, yaml_path):
+    seq = ImageFolder(make_folder(tmp_path / "f"), yaml_path)
+    assert [f.name for f in seq] == ["img1", "img2", "img3", "img10"]
+    np.testing.assert_allclose(seq.timestamps, [0.0, 0.25, 0.5, 0.75])  # fps 4 from the YAML
+    frame = seq[3]
+    assert frame.timestamp == 0.75 and frame.pose is None and frame.depth is None
+    assert frame.image.shape == (H, W, 3) and frame.image.dtype == np.uint8
+    assert (frame.image[..., 2] == 7).all() and (frame.image[..., 0] == 200).all()  # RGB order
+    np.testing.assert_allclose(seq.K, [[50, 0, 31.5], [0, 52, 23.5], [0, 0, 1]])
+
+
+def test_folder_default_fps_grey_and_resize(tmp_path):
+    cam = write_yaml(tmp_path / "c.yaml", "fx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\n")
+    seq = ImageFolder(make_folder(tmp_path / "f", grey=True), cam, size=(32, 24))
+    np.testing.assert_allclose(seq.timestamps, np.arange(4) / 10.0)
+    img = seq[1].image
+    assert img.shape == (24, 32, 3) and (img == 40).all()
+    np.testing.assert_allclose(seq.K, [[25, 0, 15.5], [0, 25, 11.5], [0, 0, 1]])
+
+
+def test_folder_size_must_match_yaml(tmp_path):
+    cam = write_yaml(tmp_path / "c.yaml", "fx: 50\nfy: 50\ncx: 31.5\ncy: 23.5\nwidth: 640\nheight: 480\n")
+    with pytest.raises(DatasetError, match=r"img1\.png: frames are 64x48 but the intrinsics are for 640x480"):
+        ImageFolder(make_folder(tmp_path / "f"), cam)
+
+
+def test_folder_errors(tmp_path, yaml_path):
+    with pytest.raises(DatasetError, match=r"missing: folder not found"):
+        ImageFolder(tmp_path / "missing", yaml_path)
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "notes.txt").write_text("no images")
+    with pytest.raises(DatasetError, match=r"empty: no images found"):
+        ImageFolder(tmp_path / "empty", yaml_path)
+    root = make_folder(tmp_path / "f")
+    cv2.imwrite(str(root / "img2.png"), np.zeros((H + 1, W, 3), np.uint8))
+    (root / "img3.png").write_bytes(b"not a png at all")
+    seq = ImageFolder(root, yaml_path)
+    with pytest.raises(DatasetError, match=r"img2\.png: image is 64x49"):
+        seq[1]
+    with pytest.raises(DatasetError, match=r"img3\.png: cannot decode image"):
+        seq[2]
+
+
+def _blob_image(center, sigma=1.2) -> np.ndarray:
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    g = np.exp(-((xx - center[0]) ** 2 + (yy - center[1]) ** 2) / (2 * sigma**2))
+    return np.repeat((g * 250).astype(np.uint8)[..., None], 3, axis=2)
+
+
+def _centroid(img: np.ndarray) -> np.ndarray:
+    g = img[..., 0].astype(np.float64)
+    g[g < 30] = 0
+    yy, xx = np.mgrid[0 : g.shape[0], 0 : g.shape[1]]
+    return np.array([(g * xx).sum() / g.sum(), (g * yy).sum() / g.sum()])
+
+
+def test_folder_removes_distortion(tmp_path):
+    K = np.array([[40.0, 0, 31.5], [0, 40.0, 23.5], [0, 0, 1]])
+    dist = np.array([-0.3, 0.08, 0.002, -0.001, 0.0])
+    ideal = np.array([52.0, 38.0])  # where an undistorted camera sees the point
+    ray = np.linalg.solve(K, [*ideal, 1.0])
+    distorted, _ = cv2.projectPoints(ray[None], np.zeros(3), np.zeros(3), K, dist)
+    distorted = distorted.reshape(2)
+    assert np.linalg.norm(distorted - ideal) > 2.0  # the test only means something if this moves
+    root = tmp_path / "f"
+    root.mkdir()
+    cv2.imwrite(str(root / "000.png"), _blob_image(distorted))
+    text = "fx: 40\nfy: 40\ncx: 31.5\ncy: 23.5\ndistortion: [-0.3, 0.08, 0.002, -0.001, 0.0]\n"
+    seq = ImageFolder(root, write_yaml(tmp_path / "d.yaml", text))
+    np.testing.assert_allclose(seq.K, K)  # K unchanged by undistortion
+    np.testing.assert_allclose(_centroid(seq[0].image), ideal, atol=0.4)
+    plain = ImageFolder(root, write_yaml(tmp_path / "p.yaml", "fx: 40\nfy: 40\ncx: 31.5\ncy: 23.5\n"))
+    np.testing.assert_allclose(_centroid(plain[0].image), distorted, atol=0.4)
+
+
+def test_iteration_is_lazy(tmp_path, yaml_path, monkeypatch):
+    seq = ImageFolder(make_folder(tmp_path / "f"), yaml_path)
+    reads = []
+    real = folder_mod.read_rgb
+    monkeypatch.setattr(folder_mod, "read_rgb", lambda p: reads.append(p) or real(p))
+    it = iter(seq)
+    assert inspect.isgenerator(it) and reads == []
+    first = next(it)
+    assert len(reads) == 1
+    ref = weakref.ref(first.image)
+    del first
+    second = next(it)
+    assert ref() is None  # the sequence keeps no reference to frames it has handed out
+    assert len(reads) == 2 and second.name == "img2"
+
+
+# ----------------------------------------------------------------------------------------------
+# Video
+# ----------------------------------------------------------------------------------------------
+
+
+def make_video(path: Path, n: int = 12, fps: float = 15.0) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (W, H))
+    assert writer.isOpened()
+    for i in range(n):
+        img = np.full((H, W, 3), 10 + 20 * i, np.uint8)
+        img[:, :8] = (0, 0, 255)  # a red band on the left, in BGR
+        writer.write(img)
+    writer.release()
+    return path
+
+
+def test_video_frames_timestamps_and_seek(tmp_path, yaml_path):
+    seq = VideoFile(make_video(tmp_path / "clip.avi"), yaml_path)
+    assert len(seq) == 12 and seq.image_size == (W, H)
+    np.testing.assert_allclose(seq.timestamps, np.arange(12) / 15.0)  # the container's rate
+    frames = list(seq)
+    for i, f in enumerate(frames):
+        assert abs(float(f.image[:, 16:].mean()) - (10 + 20 * i)) < 3, i
+        assert f.timestamp == pytest.approx(i / 15.0) and f.name == f"{i:06d}"
+    assert frames[0].image[:, :4, 0].mean() > 200 and frames[0].image[:, :4, 2].mean() < 50  # RGB
+    np.testing.assert_array_equal(seq[7].image, frames[7].image)  # random access
+    np.testing.assert_array_equal(seq[2].image, frames[2].image)  # backwards
+    np.testing.assert_array_equal(seq[-1].image, frames[11].image)
+    seq.close()
+    np.testing.assert_array_equal(seq[5].image, frames[5].image)  # reopens after close
+
+
+def test_video_resize_and_open_sequence(tmp_path, yaml_path):
+    path = make_video(tmp_path / "clip.avi", n=4)
+    seq = open_sequence("video", root=path, intrinsics=yaml_path, size=(32, 24), max_frames=3)
+    assert len(seq) == 3 and seq[0].image.shape == (24, 32, 3)
+    np.testing.assert_allclose(seq.K, [[25, 0, 15.5], [0, 26, 11.5], [0, 0, 1]])
+
+
+def test_video_errors(tmp_path, yaml_path):
+    with pytest.raises(DatasetError, match=r"none\.avi: video file not found"):
+        VideoFile(tmp_path / "none.avi", yaml_path)
+    bad = tmp_path / "bad.avi"
+    bad.write_bytes(b"RIFF" + b"\x00" * 200)
+    with pytest.raises(DatasetError, match=r"bad\.avi: cannot (open video|decode the first video frame)"):
+        VideoFile(bad, yaml_path)
