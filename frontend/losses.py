@@ -1,0 +1,383 @@
+"""SC-Depth's self-supervised losses (section 3 of the paper).
+
+For a target view ``a`` and a reference view ``b``, with predicted depths ``D_a``, ``D_b`` and the
+relative pose ``T_b_a``:
+
+- the reference image is warped into the target view (:func:`frontend.geometry.inverse_warp`),
+  giving ``I'_a``, the target depth seen from ``b`` (``D_b^a``, "computed depth") and the
+  reference depth sampled at the projections (``D'_b``, "projected depth");
+- photometric loss per pixel: ``0.15 * clamp(|I_a - I'_a|, 0, 1) + 0.85 * (1 - SSIM) / 2``
+  (SSIM over 3x3 average pools with reflection padding, clamped to ``[0, 1]``), averaged over
+  the channels and the valid pixels;
+- depth inconsistency ``D_diff = |D_b^a - D'_b| / (D_b^a + D'_b)`` (clamped to ``[0, 1]``); the
+  geometry-consistency loss ``L_GC`` is its mean over the valid pixels;
+- the self-discovered mask ``M = 1 - D_diff`` weights the photometric loss;
+- the auto-mask (Monodepth2) keeps only pixels whose warped error is below the error of the
+  unwarped reference, which discards pixels that move with the camera and static frames;
+- edge-aware smoothness of the mean-normalised depth, ``mean(|dD| * exp(-|dI|))`` along x and y.
+
+The total is ``L = alpha * L_p^M + beta * L_s + gamma * L_GC``, summed over both reference frames
+of a 3-frame snippet and both directions (target to reference and back), and over the scales
+used (low-resolution depths are upsampled to the image size, nearest neighbour).
+
+The defaults reproduce SC-SfMLearner's published training recipe: its averaging (a mean over
+mask elements that returns zero when fewer than ``min_valid`` elements are valid), its clamps,
+and the warp's sampling convention. Images are whatever the caller feeds the networks
+(normalised ``(x / 255 - 0.45) / 0.225`` in training), as in the release.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence, Union
+
+import torch
+import torch.nn.functional as F
+
+from frontend.errors import FrontendError
+from frontend.geometry import inverse_warp
+
+#: SSIM stabilising constants (for images of dynamic range about 1).
+SSIM_C1 = 0.01**2
+SSIM_C2 = 0.03**2
+
+DepthScales = Union[torch.Tensor, Sequence[torch.Tensor]]
+
+
+@dataclass
+class LossConfig:
+    """Weights and switches of the SC-Depth loss (defaults: the paper's and release's recipe).
+
+    Attributes:
+        photo_weight: ``alpha``, weight of the (masked) photometric loss.
+        smooth_weight: ``beta``, weight of the edge-aware smoothness loss.
+        geometry_weight: ``gamma``, weight of the geometry-consistency loss.
+        ssim_weight: weight of ``(1 - SSIM) / 2``; the L1 term gets ``1 - ssim_weight``.
+        with_ssim: False = plain L1 photometric loss (paper's ablation "without SSIM").
+        with_mask: False = no self-discovered mask ``M`` (ablation "without M").
+        with_auto_mask: Monodepth2's auto-mask of pixels the warp does not explain better than
+            the identity (on in the release's training scripts).
+        with_gc: False = ``L_GC`` is computed and reported but not added to the total
+            (ablation "without L_GC").
+        num_scales: number of depth scales used (1 = the paper's single-scale supervision).
+        padding_mode: ``grid_sample`` padding of the warp: ``"zeros"`` or ``"border"``.
+        min_valid: a masked mean over fewer valid elements than this is 0 (release: 10000;
+            counted over the expanded mask, i.e. channels times pixels for images).
+        grid_convention: sampling convention of :func:`frontend.geometry.inverse_warp`.
+    """
+
+    photo_weight: float = 1.0
+    smooth_weight: float = 0.1
+    geometry_weight: float = 0.5
+    ssim_weight: float = 0.85
+    with_ssim: bool = True
+    with_mask: bool = True
+    with_auto_mask: bool = True
+    with_gc: bool = True
+    num_scales: int = 1
+    padding_mode: str = "zeros"
+    min_valid: int = 10000
+    grid_convention: str = "release"
+
+    def __post_init__(self) -> None:
+        if self.num_scales < 1:
+            raise FrontendError(f"LossConfig.num_scales: expected >= 1, got {self.num_scales}")
+        if self.padding_mode not in ("zeros", "border", "reflection"):
+            raise FrontendError(
+                f"LossConfig.padding_mode: expected zeros, border or reflection, got {self.padding_mode!r}"
+            )
+        if not 0.0 <= self.ssim_weight <= 1.0:
+            raise FrontendError(f"LossConfig.ssim_weight: expected a value in [0, 1], got {self.ssim_weight}")
+        if self.min_valid < 0:
+            raise FrontendError(f"LossConfig.min_valid: expected >= 0, got {self.min_valid}")
+
+
+class PairwiseLoss(NamedTuple):
+    """Losses and maps of one direction (target ``a`` warped from reference ``b``).
+
+    Attributes:
+        photo: scalar masked photometric loss.
+        geometry: scalar geometry-consistency loss.
+        photo_map: ``(B, C, H, W)`` per-pixel photometric error (after weighting by ``M``).
+        depth_diff: ``(B, 1, H, W)`` inconsistency ``D_diff`` in ``[0, 1]``.
+        weight_mask: ``(B, 1, H, W)`` self-discovered mask ``M = 1 - D_diff``.
+        valid_mask: ``(B, 1, H, W)`` float mask the means were taken over (in-image pixels,
+            times the auto-mask when on).
+    """
+
+    photo: torch.Tensor
+    geometry: torch.Tensor
+    photo_map: torch.Tensor
+    depth_diff: torch.Tensor
+    weight_mask: torch.Tensor
+    valid_mask: torch.Tensor
+
+
+class LossTerms(NamedTuple):
+    """The weighted total and its three terms (scalars)."""
+
+    total: torch.Tensor
+    photo: torch.Tensor
+    smooth: torch.Tensor
+    geometry: torch.Tensor
+
+
+# --------------------------------------------------------------------------------------------
+# Building blocks
+# --------------------------------------------------------------------------------------------
+
+
+def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Per-pixel ``clamp((1 - SSIM(x, y)) / 2, 0, 1)`` over 3x3 windows.
+
+    Local means, variances and covariance are 3x3 average pools of the reflection-padded images
+    (so the output keeps the input size), with ``C1 = 0.01^2`` and ``C2 = 0.03^2``.
+
+    Args:
+        x, y: ``(B, C, H, W)`` images (H, W >= 2).
+
+    Returns:
+        ``(B, C, H, W)`` dissimilarity in ``[0, 1]`` (0 = identical).
+    """
+    if x.shape != y.shape or x.dim() != 4:
+        raise FrontendError(
+            f"ssim_dissimilarity: x and y must both be (B, C, H, W), got {tuple(x.shape)} and {tuple(y.shape)}"
+        )
+    x = F.pad(x, (1, 1, 1, 1), mode="reflect")
+    y = F.pad(y, (1, 1, 1, 1), mode="reflect")
+    mu_x = F.avg_pool2d(x, 3, 1)
+    mu_y = F.avg_pool2d(y, 3, 1)
+    var_x = F.avg_pool2d(x * x, 3, 1) - mu_x * mu_x
+    var_y = F.avg_pool2d(y * y, 3, 1) - mu_y * mu_y
+    cov_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    num = (2.0 * mu_x * mu_y + SSIM_C1) * (2.0 * cov_xy + SSIM_C2)
+    den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (var_x + var_y + SSIM_C2)
+    return ((1.0 - num / den) * 0.5).clamp(0.0, 1.0)
+
+
+def mean_on_mask(values: torch.Tensor, mask: torch.Tensor, min_valid: int = 10000) -> torch.Tensor:
+    """Mean of ``values`` where ``mask`` is 1; 0 when fewer than ``min_valid`` elements are valid.
+
+    The mask is broadcast to ``values`` first, so for a 3-channel image every valid pixel
+    counts three times (as in the release). The zero keeps the graph (it is ``0 * values``), so
+    ``backward`` still runs and gives zero gradients.
+
+    Args:
+        values: ``(B, C, H, W)``.
+        mask: ``(B, 1, H, W)`` float in ``{0, 1}``.
+        min_valid: smallest number of valid (expanded) elements for a non-zero mean.
+
+    Returns:
+        Scalar tensor.
+    """
+    mask = mask.expand_as(values)
+    count = mask.sum()
+    if count > min_valid and count > 0:
+        return (values * mask).sum() / count
+    return (values * 0.0).sum()
+
+
+def _as_scales(depth: DepthScales, name: str) -> list[torch.Tensor]:
+    if isinstance(depth, torch.Tensor):
+        return [depth]
+    scales = list(depth)
+    if not scales or not all(isinstance(d, torch.Tensor) for d in scales):
+        raise FrontendError(f"{name}: expected a (B, 1, H, W) tensor or a list of them, one per scale")
+    return scales
+
+
+def pairwise_loss(
+    tgt_img: torch.Tensor,
+    ref_img: torch.Tensor,
+    tgt_depth: torch.Tensor,
+    ref_depth: torch.Tensor,
+    T_ref_tgt: torch.Tensor,
+    K: torch.Tensor,
+    cfg: LossConfig | None = None,
+) -> PairwiseLoss:
+    """Photometric and geometry-consistency losses of the target view reconstructed from one
+    reference view.
+
+    Args:
+        tgt_img: ``(B, 3, H, W)`` target image ``I_a``.
+        ref_img: ``(B, 3, H, W)`` reference image ``I_b``.
+        tgt_depth: ``(B, 1, H, W)`` target depth ``D_a``.
+        ref_depth: ``(B, 1, H, W)`` reference depth ``D_b``.
+        T_ref_tgt: ``(B, 4, 4)`` or ``(B, 3, 4)`` pose mapping target-frame points into the
+            reference frame (``pose_vec2mat(pose_net(I_a, I_b))``).
+        K: ``(B, 3, 3)`` intrinsics at this resolution.
+        cfg: switches (defaults: :class:`LossConfig`).
+
+    Returns:
+        :class:`PairwiseLoss`.
+    """
+    cfg = cfg or LossConfig()
+    warp = inverse_warp(
+        ref_img, tgt_depth, ref_depth, T_ref_tgt, K,
+        padding_mode=cfg.padding_mode, grid_convention=cfg.grid_convention,
+    )
+    diff_img = (tgt_img - warp.image).abs().clamp(0.0, 1.0)
+    computed, projected = warp.computed_depth, warp.projected_depth
+    depth_diff = ((computed - projected).abs() / (computed + projected)).clamp(0.0, 1.0)
+
+    valid = warp.valid_mask
+    if cfg.with_auto_mask:
+        identity_err = (tgt_img - ref_img).abs().mean(dim=1, keepdim=True)
+        better = (diff_img.mean(dim=1, keepdim=True) < identity_err).to(valid.dtype)
+        valid = better * valid
+
+    if cfg.with_ssim:
+        diff_img = (1.0 - cfg.ssim_weight) * diff_img + cfg.ssim_weight * ssim_dissimilarity(
+            tgt_img, warp.image
+        )
+
+    weight_mask = 1.0 - depth_diff
+    if cfg.with_mask:
+        diff_img = diff_img * weight_mask
+
+    return PairwiseLoss(
+        photo=mean_on_mask(diff_img, valid, cfg.min_valid),
+        geometry=mean_on_mask(depth_diff, valid, cfg.min_valid),
+        photo_map=diff_img,
+        depth_diff=depth_diff,
+        weight_mask=weight_mask,
+        valid_mask=valid,
+    )
+
+
+def photo_and_geometry_loss(
+    tgt_img: torch.Tensor,
+    ref_imgs: Sequence[torch.Tensor],
+    K: torch.Tensor,
+    tgt_depth: DepthScales,
+    ref_depths: Sequence[DepthScales],
+    poses: Sequence[torch.Tensor],
+    poses_inv: Sequence[torch.Tensor],
+    cfg: LossConfig | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Photometric and geometry losses summed over references, both directions and scales.
+
+    For each reference ``r`` and scale ``s`` (at most ``cfg.num_scales`` of those given), the
+    target is reconstructed from ``r`` with ``poses[r]`` and ``r`` from the target with
+    ``poses_inv[r]``; scales after the first are upsampled to the image size (nearest).
+
+    Args:
+        tgt_img: ``(B, 3, H, W)``.
+        ref_imgs: R tensors ``(B, 3, H, W)``.
+        K: ``(B, 3, 3)`` intrinsics at the image size.
+        tgt_depth: ``(B, 1, H, W)`` or a list of depths per scale, finest first.
+        ref_depths: R entries, each like ``tgt_depth``.
+        poses: R transforms ``T_ref_tgt``, ``(B, 4, 4)``.
+        poses_inv: R transforms ``T_tgt_ref``, ``(B, 4, 4)`` (the release predicts them with a
+            second PoseNet pass, ``pose_net(I_ref, I_tgt)``, rather than inverting).
+        cfg: switches.
+
+    Returns:
+        ``(photo, geometry)`` scalar sums.
+    """
+    cfg = cfg or LossConfig()
+    if not (len(ref_imgs) == len(ref_depths) == len(poses) == len(poses_inv)) or not ref_imgs:
+        raise FrontendError(
+            "photo_and_geometry_loss: ref_imgs, ref_depths, poses and poses_inv need one entry per "
+            f"reference, got {len(ref_imgs)}, {len(ref_depths)}, {len(poses)}, {len(poses_inv)}"
+        )
+    tgt_scales = _as_scales(tgt_depth, "photo_and_geometry_loss: tgt_depth")
+    num_scales = min(len(tgt_scales), cfg.num_scales)
+    H, W = tgt_img.shape[-2:]
+    photo = tgt_img.new_zeros(())
+    geometry = tgt_img.new_zeros(())
+    for ref_img, ref_depth, pose, pose_inv in zip(ref_imgs, ref_depths, poses, poses_inv):
+        ref_scales = _as_scales(ref_depth, "photo_and_geometry_loss: ref_depths")
+        if len(ref_scales) < num_scales:
+            raise FrontendError(
+                f"photo_and_geometry_loss: a reference depth has {len(ref_scales)} scales, need {num_scales}"
+            )
+        for s in range(num_scales):
+            d_t, d_r = tgt_scales[s], ref_scales[s]
+            if s > 0:
+                d_t = F.interpolate(d_t, (H, W), mode="nearest")
+                d_r = F.interpolate(d_r, (H, W), mode="nearest")
+            fwd = pairwise_loss(tgt_img, ref_img, d_t, d_r, pose, K, cfg)
+            bwd = pairwise_loss(ref_img, tgt_img, d_r, d_t, pose_inv, K, cfg)
+            photo = photo + fwd.photo + bwd.photo
+            geometry = geometry + fwd.geometry + bwd.geometry
+    return photo, geometry
+
+
+def edge_aware_smoothness(depth: torch.Tensor, img: torch.Tensor) -> torch.Tensor:
+    """Edge-aware smoothness of one mean-normalised depth map.
+
+    ``d = D / (mean(D) + 1e-7)`` per image; the loss is
+    ``mean(|d_x| * exp(-mean_c |I_x|)) + mean(|d_y| * exp(-mean_c |I_y|))`` with forward
+    differences along x and y.
+
+    Args:
+        depth: ``(B, 1, H, W)`` depth (or disparity) map.
+        img: ``(B, C, H, W)`` image at the same size.
+
+    Returns:
+        Scalar tensor.
+    """
+    if depth.dim() != 4 or img.dim() != 4 or depth.shape[-2:] != img.shape[-2:]:
+        raise FrontendError(
+            f"edge_aware_smoothness: depth (B, 1, H, W) and img (B, C, H, W) must share H, W, got "
+            f"{tuple(depth.shape)} and {tuple(img.shape)}"
+        )
+    d = depth / (depth.mean(dim=(2, 3), keepdim=True) + 1e-7)
+    dx = (d[..., :, :-1] - d[..., :, 1:]).abs()
+    dy = (d[..., :-1, :] - d[..., 1:, :]).abs()
+    ix = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(dim=1, keepdim=True)
+    iy = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(dim=1, keepdim=True)
+    return (dx * torch.exp(-ix)).mean() + (dy * torch.exp(-iy)).mean()
+
+
+def smooth_loss(
+    tgt_depth: DepthScales,
+    tgt_img: torch.Tensor,
+    ref_depths: Sequence[DepthScales],
+    ref_imgs: Sequence[torch.Tensor],
+) -> torch.Tensor:
+    """Smoothness of the finest depth of the target and of every reference, summed.
+
+    Args:
+        tgt_depth: ``(B, 1, H, W)`` or a list per scale (only the first is used).
+        tgt_img: ``(B, 3, H, W)``.
+        ref_depths: R entries like ``tgt_depth``.
+        ref_imgs: R tensors ``(B, 3, H, W)``.
+
+    Returns:
+        Scalar tensor.
+    """
+    loss = edge_aware_smoothness(_as_scales(tgt_depth, "smooth_loss: tgt_depth")[0], tgt_img)
+    for ref_depth, ref_img in zip(ref_depths, ref_imgs):
+        loss = loss + edge_aware_smoothness(_as_scales(ref_depth, "smooth_loss: ref_depths")[0], ref_img)
+    return loss
+
+
+def sc_depth_loss(
+    tgt_img: torch.Tensor,
+    ref_imgs: Sequence[torch.Tensor],
+    K: torch.Tensor,
+    tgt_depth: DepthScales,
+    ref_depths: Sequence[DepthScales],
+    poses: Sequence[torch.Tensor],
+    poses_inv: Sequence[torch.Tensor],
+    cfg: LossConfig | None = None,
+) -> LossTerms:
+    """The full objective ``alpha L_p^M + beta L_s + gamma L_GC`` of one batch of snippets.
+
+    Arguments as in :func:`photo_and_geometry_loss`. ``L_GC`` is left out of the total when
+    ``cfg.with_gc`` is False (still reported).
+
+    Returns:
+        :class:`LossTerms` ``(total, photo, smooth, geometry)``.
+    """
+    cfg = cfg or LossConfig()
+    photo, geometry = photo_and_geometry_loss(
+        tgt_img, ref_imgs, K, tgt_depth, ref_depths, poses, poses_inv, cfg
+    )
+    smooth = smooth_loss(tgt_depth, tgt_img, ref_depths, ref_imgs)
+    total = cfg.photo_weight * photo + cfg.smooth_weight * smooth
+    if cfg.with_gc:
+        total = total + cfg.geometry_weight * geometry
+    return LossTerms(total=total, photo=photo, smooth=smooth, geometry=geometry)
