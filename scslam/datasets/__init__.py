@@ -113,7 +113,9 @@ def open_from_config(data: Any) -> Sequence:
     """
     width, height = int(data.width), int(data.height)
     if (width == 0) != (height == 0):
-        raise DatasetError(f"data.width/data.height: give both or set both to 0 (native), got {width}x{height}")
+        raise DatasetError(
+            f"data.width/data.height: give both or set both to 0 (native), got {width}x{height}"
+        )
     size: Optional[tuple[int, int]] = None if width == 0 else (width, height)
     return open_sequence(
         data.kind,

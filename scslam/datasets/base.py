@@ -221,9 +221,7 @@ def natural_key(name: str) -> list:
 def list_images(folder: Path, what: str, pattern: str = "*") -> list[Path]:
     """Image files (by extension) in ``folder`` in natural order; errors if none."""
     require_dir(folder, what)
-    files = [
-        p for p in folder.glob(pattern) if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
-    ]
+    files = [p for p in folder.glob(pattern) if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS]
     if not files:
         raise DatasetError(f"{folder}: no images found ({what})")
     return sorted(files, key=lambda p: natural_key(p.name))

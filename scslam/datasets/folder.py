@@ -108,7 +108,9 @@ def read_intrinsics_yaml(path: PathLike) -> CameraIntrinsics:
                 f"{path}: 'distortion' must be a list of 4, 5, 8, 12 or 14 numbers "
                 f"([k1, k2, p1, p2, k3, ...]), got {dist!r}"
             )
-        if not all(not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in dist):
+        if not all(
+            not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in dist
+        ):
             raise DatasetError(f"{path}: 'distortion' must hold finite numbers, got {dist!r}")
         dist = tuple(float(v) for v in dist)
         if not any(dist):
@@ -120,14 +122,18 @@ def _as_intrinsics(intrinsics: Union[PathLike, CameraIntrinsics, None]) -> Camer
     if isinstance(intrinsics, CameraIntrinsics):
         return intrinsics
     if intrinsics is None or str(intrinsics) == "":
-        raise DatasetError("data.intrinsics: an intrinsics YAML (fx, fy, cx, cy) is required for folder and video input")
+        raise DatasetError(
+            "data.intrinsics: an intrinsics YAML (fx, fy, cx, cy) is required for folder and video input"
+        )
     return read_intrinsics_yaml(intrinsics)
 
 
 class _Undistorting(ImageSequence):
     """Shared set-up of the folder and video readers: intrinsics, size check, undistortion."""
 
-    def _setup_camera(self, name: str, cam: CameraIntrinsics, native: tuple[int, int], where: object, size: Size):
+    def _setup_camera(
+        self, name: str, cam: CameraIntrinsics, native: tuple[int, int], where: object, size: Size
+    ):
         if cam.width is not None and (cam.width, cam.height) != native:
             raise DatasetError(
                 f"{where}: frames are {native[0]}x{native[1]} but the intrinsics are for "

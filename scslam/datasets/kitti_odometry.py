@@ -107,7 +107,9 @@ class KittiOdometry(ImageSequence):
         if times_path.is_file():
             times = read_scalars(times_path, "timestamp")
             if len(times) != n:
-                raise DatasetError(f"{times_path}: {len(times)} timestamps for {n} images in {self._files[0].parent}")
+                raise DatasetError(
+                    f"{times_path}: {len(times)} timestamps for {n} images in {self._files[0].parent}"
+                )
             self._times = times
         else:
             self._times = np.arange(n, dtype=np.float64) / KITTI_FPS
@@ -117,7 +119,9 @@ class KittiOdometry(ImageSequence):
         if pose_path.is_file():
             poses0 = read_kitti_poses(pose_path)
             if len(poses0) != n:
-                raise DatasetError(f"{pose_path}: {len(poses0)} poses for {n} images in {self._files[0].parent}")
+                raise DatasetError(
+                    f"{pose_path}: {len(poses0)} poses for {n} images in {self._files[0].parent}"
+                )
             for i, T in enumerate(poses0):
                 problem = rigid_problem(T)
                 if problem:

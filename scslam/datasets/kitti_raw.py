@@ -215,7 +215,9 @@ class KittiRaw(ImageSequence):
         if times_path.is_file():
             times = parse_kitti_raw_timestamps(times_path)
             if len(times) != n:
-                raise DatasetError(f"{times_path}: {len(times)} timestamps for {n} images in {cam_dir / 'data'}")
+                raise DatasetError(
+                    f"{times_path}: {len(times)} timestamps for {n} images in {cam_dir / 'data'}"
+                )
             self._times = times
         else:
             self._times = np.arange(n, dtype=np.float64) / KITTI_FPS

@@ -22,7 +22,16 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from scslam.datasets.base import Frame, ImageSequence, PathLike, Size, image_wh, read_rgb, require_dir, resize_depth
+from scslam.datasets.base import (
+    Frame,
+    ImageSequence,
+    PathLike,
+    Size,
+    image_wh,
+    read_rgb,
+    require_dir,
+    resize_depth,
+)
 from scslam.datasets.textfiles import read_matrix, rigid_problem
 from scslam.errors import DatasetError
 

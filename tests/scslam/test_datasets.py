@@ -116,7 +116,9 @@ def test_check_size():
 
 
 def test_open_sequence_unknown_kind_lists_valid_ones():
-    with pytest.raises(DatasetError, match="unknown dataset kind 'tum'.*kitti_odometry, kitti_raw, folder, video, 7scenes"):
+    with pytest.raises(
+        DatasetError, match="unknown dataset kind 'tum'.*kitti_odometry, kitti_raw, folder, video, 7scenes"
+    ):
         open_sequence("tum", root="x")
     assert KINDS == ("kitti_odometry", "kitti_raw", "folder", "video", "7scenes")
 
@@ -132,8 +134,18 @@ def test_open_from_config(tmp_path):
     for i in range(6):
         cv2.imwrite(str(folder / f"{i:04d}.png"), np.full((20, 40, 3), i, np.uint8))
     (tmp_path / "cam.yaml").write_text("fx: 30\nfy: 30\ncx: 19.5\ncy: 9.5\n")
-    data = SimpleNamespace(kind="folder", root=str(folder), sequence="09", camera=2, width=20, height=10,
-                           intrinsics=str(tmp_path / "cam.yaml"), start=1, stride=2, max_frames=2)
+    data = SimpleNamespace(
+        kind="folder",
+        root=str(folder),
+        sequence="09",
+        camera=2,
+        width=20,
+        height=10,
+        intrinsics=str(tmp_path / "cam.yaml"),
+        start=1,
+        stride=2,
+        max_frames=2,
+    )
     seq = open_from_config(data)
     assert [f.name for f in seq] == ["0001", "0003"]
     assert seq[0].image.shape == (10, 20, 3)

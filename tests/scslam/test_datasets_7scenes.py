@@ -118,7 +118,10 @@ def test_no_depth_no_pose(tmp_path):
     "text, message",
     [
         ("1 0 0 0\n0 1 0 0\n0 0 1 nan\n0 0 0 1\n", r"frame-000001\.pose\.txt:3: pose line holds NaN"),
-        ("1 0 0 0\n0 1 0\n0 0 1 0\n0 0 0 1\n", r"frame-000001\.pose\.txt:2: pose line needs 4 numbers, got 3"),
+        (
+            "1 0 0 0\n0 1 0\n0 0 1 0\n0 0 0 1\n",
+            r"frame-000001\.pose\.txt:2: pose line needs 4 numbers, got 3",
+        ),
         ("1 0 0 0\n0 1 0 0\n0 0 1 0\n", r"frame-000001\.pose\.txt: pose needs 4 lines of 4 numbers, got 3"),
         ("2 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", r"frame-000001\.pose\.txt: pose rotation part is not"),
     ],
@@ -131,7 +134,7 @@ def test_bad_pose_file(tmp_path, text, message):
     with pytest.raises(DatasetError, match=message):
         seq[1]
     with pytest.raises(DatasetError, match=message):
-        seq.gt_poses
+        _ = seq.gt_poses
 
 
 def test_bad_files(tmp_path):

@@ -50,7 +50,9 @@ def test_read_intrinsics_yaml(tmp_path):
         "distortion: [-0.1, 0.01, 0.001, -0.002, 0.0]\n",
     )
     cam = read_intrinsics_yaml(path)
-    assert cam == CameraIntrinsics(500.0, 501.5, 320.0, 240.0, 640, 480, 30.0, (-0.1, 0.01, 0.001, -0.002, 0.0))
+    assert cam == CameraIntrinsics(
+        500.0, 501.5, 320.0, 240.0, 640, 480, 30.0, (-0.1, 0.01, 0.001, -0.002, 0.0)
+    )
     np.testing.assert_allclose(cam.K, [[500, 0, 320], [0, 501.5, 240], [0, 0, 1]])
 
 
@@ -64,9 +66,15 @@ def test_read_intrinsics_yaml(tmp_path):
         ("fx: one\nfy: 1\ncx: 1\ncy: 1\n", r"c\.yaml: 'fx' must be a finite number"),
         ("fx: 1\nfy: 1\ncx: .nan\ncy: 1\n", r"c\.yaml: 'cx' must be a finite number"),
         ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nwidth: 640\n", r"c\.yaml: give both 'width' and 'height'"),
-        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nwidth: 64.5\nheight: 2\n", r"c\.yaml: 'width' must be a positive integer"),
+        (
+            "fx: 1\nfy: 1\ncx: 1\ncy: 1\nwidth: 64.5\nheight: 2\n",
+            r"c\.yaml: 'width' must be a positive integer",
+        ),
         ("fx: 1\nfy: 1\ncx: 1\ncy: 1\nfps: 0\n", r"c\.yaml: 'fps' must be > 0"),
-        ("fx: 1\nfy: 1\ncx: 1\ncy: 1\ndistortion: [0.1, 0.2, 0.3]\n", r"c\.yaml: 'distortion' must be a list of 4, 5"),
+        (
+            "fx: 1\nfy: 1\ncx: 1\ncy: 1\ndistortion: [0.1, 0.2, 0.3]\n",
+            r"c\.yaml: 'distortion' must be a list of 4, 5",
+        ),
         ("- 1\n- 2\n", r"c\.yaml: expected a mapping"),
         ("fx: [1\n", r"c\.yaml(:\d+)?: not valid YAML"),
     ],

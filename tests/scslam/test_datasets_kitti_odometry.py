@@ -126,8 +126,9 @@ def test_real_sample_has_no_colour_camera():
 
 def test_open_sequence_kitti_odometry_with_subsequence():
     root = shared_data("kitti_odometry")
-    seq = open_sequence("kitti_odometry", root=root, sequence="06", camera=0, size=(208, 64),
-                        start=5, stride=10, max_frames=3)
+    seq = open_sequence(
+        "kitti_odometry", root=root, sequence="06", camera=0, size=(208, 64), start=5, stride=10, max_frames=3
+    )
     assert len(seq) == 3
     assert [f.index for f in seq] == [5, 15, 25]
     assert seq.gt_poses.shape == (3, 4, 4)

@@ -48,8 +48,10 @@ def make_raw(root: Path, n: int = 3, velodyne: bool = True) -> Path:
     ns = [25_964_389_445 + 103_700_000 * i for i in range(n)]
     stamps = [f"2011-09-26 13:02:{t // 10**9:02d}.{t % 10**9:09d}" for t in ns]
     (drive / "image_02" / "timestamps.txt").write_text("\n".join(stamps) + "\n")
-    P = {k: np.hstack([K2, (K2 @ t)[:, None]]) for k, t in
-         (("00", np.zeros(3)), ("01", [-0.54, 0, 0]), ("02", T2), ("03", [-0.47, 0.002, 0.003]))}
+    P = {
+        k: np.hstack([K2, (K2 @ t)[:, None]])
+        for k, t in (("00", np.zeros(3)), ("01", [-0.54, 0, 0]), ("02", T2), ("03", [-0.47, 0.002, 0.003]))
+    }
     lines = ["calib_time: 09-Jan-2012 13:57:47", "corner_dist: 9.950000e-02"]
     for cam in ("00", "01", "02", "03"):
         lines += [
@@ -163,16 +165,20 @@ def test_read_eigen_split(tmp_path):
     )
     samples = read_eigen_split(path)
     assert [tuple(s) for s in samples] == [
-        ("2011_09_26", "0002", 69, 2), ("2011_09_26", "0002", 54, 3), ("2011_10_03", "0047", 0, 2)
+        ("2011_09_26", "0002", 69, 2),
+        ("2011_09_26", "0002", 54, 3),
+        ("2011_10_03", "0047", 0, 2),
     ]
 
 
 @pytest.mark.parametrize(
     "line",
-    ["2011_09_26/2011_09_26_drive_0002_sync 0000000069 x",
-     "2011_09_26/2011_09_26_drive_0002_sync 69a l",
-     "2011_09_26 0000000069 l",
-     "2011_09_26/2011_09_28_drive_0002_sync 0000000069 l"],
+    [
+        "2011_09_26/2011_09_26_drive_0002_sync 0000000069 x",
+        "2011_09_26/2011_09_26_drive_0002_sync 69a l",
+        "2011_09_26 0000000069 l",
+        "2011_09_26/2011_09_28_drive_0002_sync 0000000069 l",
+    ],
 )
 def test_eigen_split_bad_line(tmp_path, line):
     path = tmp_path / "split.txt"
@@ -213,7 +219,7 @@ def test_malformed_projection_row(tmp_path):
     root = make_raw(tmp_path)
     calib = root / DATE / "calib_cam_to_cam.txt"
     lines = calib.read_text().splitlines()
-    idx = next(i for i, l in enumerate(lines) if l.startswith("P_rect_02:"))
+    idx = next(i for i, line in enumerate(lines) if line.startswith("P_rect_02:"))
     lines[idx] = " ".join(lines[idx].split()[:-1])
     calib.write_text("\n".join(lines) + "\n")
     with pytest.raises(DatasetError, match=rf"calib_cam_to_cam\.txt:{idx + 1}: 'P_rect_02:' row needs 12"):
@@ -223,7 +229,7 @@ def test_malformed_projection_row(tmp_path):
 def test_missing_rect_row(tmp_path):
     root = make_raw(tmp_path)
     calib = root / DATE / "calib_cam_to_cam.txt"
-    calib.write_text("\n".join(l for l in calib.read_text().splitlines() if not l.startswith("R_rect_00")))
+    calib.write_text("\n".join(x for x in calib.read_text().splitlines() if not x.startswith("R_rect_00")))
     with pytest.raises(DatasetError, match=r"calib_cam_to_cam\.txt: no 'R_rect_00:' row"):
         KittiRaw(root, DATE, 1)
 
