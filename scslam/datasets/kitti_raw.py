@@ -181,6 +181,7 @@ class KittiRaw(ImageSequence):
         timestamps: ``(N,)`` POSIX seconds from ``image_0k/timestamps.txt`` (read as UTC), or
             ``i / 10`` when that file is absent.
         gt_poses: None (OXTS poses are not read).
+        T_cam0_velo: ``(4, 4)`` Velodyne -> unrectified cam0 from ``calib_velo_to_cam.txt``, or None.
         has_depth: True when ``calib_velo_to_cam.txt`` and ``velodyne_points/data`` exist; then
             ``Frame.depth`` is filled and :meth:`gt_depth` works.
     """
@@ -236,6 +237,7 @@ class KittiRaw(ImageSequence):
         self._velo_dir = self.drive_dir / "velodyne_points" / "data"
         velo_calib = date_dir / "calib_velo_to_cam.txt"
         self.P_img_velo: Optional[np.ndarray] = None
+        self.T_cam0_velo: Optional[np.ndarray] = None
         if velo_calib.is_file():
             vrows = read_calib_file(velo_calib)
             T = np.eye(4)
