@@ -1,0 +1,237 @@
+"""The streaming tracker: frame-to-frame poses from PoseNet, depth per keyframe from DispResNet.
+
+The tracker is fed one frame at a time (``track(image)``) and returns the results that are ready;
+``finish()`` returns the rest. Frames are processed in windows of ``window`` frames so that the
+networks run batched; results therefore come out up to ``window - 1`` frames late, in order.
+
+Poses follow SC-Depth: ``pose_fn(I_tgt, I_ref)`` returns ``T_ref_tgt``. With ``tgt = t`` and
+``ref = t + 1`` that is ``T_{t+1}_t``, and the frame-to-frame chain is
+``T_world_{t+1} = T_world_t @ inv(T_{t+1}_t)`` (world = first frame).
+
+The tracker knows nothing of networks: it takes two callables, so tests can drive it with
+ground-truth poses and depths.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Protocol
+
+import numpy as np
+
+from frontend.errors import FrontendError
+
+
+class PoseFn(Protocol):
+    def __call__(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """``tgt, ref: (B, H, W, 3) uint8`` -> ``T_ref_tgt: (B, 4, 4) float64``."""
+
+
+class DepthFn(Protocol):
+    def __call__(self, images: np.ndarray) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """``images: (B, H, W, 3) uint8`` -> ``(depth (B, H, W) float32, descriptors (B, D) or None)``."""
+
+
+KEYFRAME_MODES = ("motion", "every")
+
+
+@dataclass
+class TrackerConfig:
+    """How the tracker picks keyframes and estimates poses."""
+
+    keyframe_mode: str = "motion"  # "motion": thresholds below; "every": every `keyframe_every` frames
+    keyframe_every: int = 5
+    keyframe_translation: float = 0.1  # translation since the last keyframe / its median depth
+    keyframe_rotation_deg: float = 5.0  # rotation since the last keyframe
+    keyframe_max_gap: int = 10  # a keyframe at least every this many frames ("motion" mode)
+    fb_average: bool = False  # average the forward estimate with the inverted backward one
+    window: int = 8  # frames per batched network call
+
+    def __post_init__(self) -> None:
+        if self.keyframe_mode not in KEYFRAME_MODES:
+            raise FrontendError(f"tracker.keyframe_mode: expected one of {KEYFRAME_MODES}, got {self.keyframe_mode!r}")
+        for name in ("keyframe_every", "keyframe_max_gap", "window"):
+            if getattr(self, name) < 1:
+                raise FrontendError(f"tracker.{name}: expected a positive number, got {getattr(self, name)}")
+
+
+@dataclass
+class TrackResult:
+    """What the tracker knows of one frame.
+
+    ``T_world_cam`` is the frame-to-frame chained pose (world = first frame); ``T_prev_cur`` the
+    relative pose from the previous frame (identity for the first). Keyframes carry ``depth``
+    ``(H, W) float32`` in network units and the descriptor the depth function returned.
+    ``fallback`` names what was replaced because the network gave NaN/Inf ("pose", "depth").
+    """
+
+    index: int
+    T_world_cam: np.ndarray
+    T_prev_cur: np.ndarray
+    is_keyframe: bool = False
+    keyframe_id: int = -1
+    depth: Optional[np.ndarray] = None
+    descriptor: Optional[np.ndarray] = None
+    fallback: tuple[str, ...] = ()
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip((np.trace(R[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def average_poses(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The midpoint of two nearby rigid transforms (translation mean, rotation geodesic midpoint)."""
+    R_ab = A[:3, :3].T @ B[:3, :3]
+    angle = math.acos(float(np.clip((np.trace(R_ab) - 1.0) / 2.0, -1.0, 1.0)))
+    out = np.eye(4)
+    if angle < 1e-12:
+        out[:3, :3] = A[:3, :3]
+    else:
+        w = np.array([R_ab[2, 1] - R_ab[1, 2], R_ab[0, 2] - R_ab[2, 0], R_ab[1, 0] - R_ab[0, 1]])
+        axis = w / (2.0 * math.sin(angle))
+        half = 0.5 * angle
+        Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R_half = np.eye(3) + math.sin(half) * Kx + (1 - math.cos(half)) * (Kx @ Kx)
+        out[:3, :3] = A[:3, :3] @ R_half
+    out[:3, 3] = 0.5 * (A[:3, 3] + B[:3, 3])
+    return out
+
+
+@dataclass
+class _Pending:
+    index: int
+    image: np.ndarray
+
+
+@dataclass
+class Tracker:
+    """Streaming tracker. ``track(image) -> list[TrackResult]`` (ready results, in order); ``finish()``.
+
+    ``image``: ``(H, W, 3) uint8`` RGB, all frames the same size.
+    """
+
+    config: TrackerConfig
+    pose_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    depth_fn: Callable[[np.ndarray], tuple[np.ndarray, Optional[np.ndarray]]]
+    _pending: list[_Pending] = field(default_factory=list, init=False)
+    _prev_image: Optional[np.ndarray] = field(default=None, init=False)
+    _T_world_prev: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
+    _T_prev_rel: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
+    _T_world_kf: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
+    _kf_index: int = field(default=-1, init=False)
+    _kf_count: int = field(default=0, init=False)
+    _depth_scale: float = field(default=float("nan"), init=False)
+    _last_depth: Optional[np.ndarray] = field(default=None, init=False)
+    _count: int = field(default=0, init=False)
+    _shape: Optional[tuple[int, ...]] = field(default=None, init=False)
+    fallback_frames: list[tuple[int, str]] = field(default_factory=list, init=False)
+
+    def track(self, image: np.ndarray) -> list[TrackResult]:
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise FrontendError(f"tracker: frame {self._count}: expected (H, W, 3) uint8, got {image.dtype} {image.shape}")
+        if self._shape is None:
+            self._shape = image.shape
+        elif image.shape != self._shape:
+            raise FrontendError(f"tracker: frame {self._count}: size {image.shape[1]}x{image.shape[0]} differs from "
+                                f"the first frame's {self._shape[1]}x{self._shape[0]}")
+        self._pending.append(_Pending(self._count, image))
+        self._count += 1
+        if len(self._pending) >= self.config.window:
+            return self._process()
+        return []
+
+    def finish(self) -> list[TrackResult]:
+        return self._process() if self._pending else []
+
+    # ------------------------------------------------------------------------------------------
+
+    def _relative_poses(self, frames: list[_Pending]) -> list[tuple[np.ndarray, bool]]:
+        """``T_prev_cur`` for each pending frame that has a predecessor, with a finite flag."""
+        prevs = [self._prev_image] + [f.image for f in frames[:-1]]
+        pairs = [(p, f.image) for p, f in zip(prevs, frames) if p is not None]
+        if not pairs:
+            return []
+        tgt = np.stack([p for p, _ in pairs])
+        ref = np.stack([c for _, c in pairs])
+        T_cur_prev = np.asarray(self.pose_fn(tgt, ref), dtype=np.float64)  # T_ref_tgt
+        ok = np.isfinite(T_cur_prev).all(axis=(1, 2))
+        if self.config.fb_average:
+            T_prev_cur_bwd = np.asarray(self.pose_fn(ref, tgt), dtype=np.float64)  # T_tgt_ref = T_prev_cur
+            ok &= np.isfinite(T_prev_cur_bwd).all(axis=(1, 2))
+        out = []
+        for k in range(len(pairs)):
+            if not ok[k]:
+                out.append((np.eye(4), False))
+                continue
+            T = np.linalg.inv(T_cur_prev[k])
+            if self.config.fb_average:
+                T = average_poses(T, T_prev_cur_bwd[k])
+            out.append((T, True))
+        return out
+
+    def _is_keyframe(self, index: int, T_world_cur: np.ndarray) -> bool:
+        cfg = self.config
+        if self._kf_index < 0:
+            return True
+        if cfg.keyframe_mode == "every":
+            return index % cfg.keyframe_every == 0
+        if index - self._kf_index >= cfg.keyframe_max_gap:
+            return True
+        T_kf_cur = np.linalg.inv(self._T_world_kf) @ T_world_cur
+        if rotation_angle_deg(T_kf_cur) > cfg.keyframe_rotation_deg:
+            return True
+        scale = self._depth_scale if np.isfinite(self._depth_scale) else 1.0
+        return float(np.linalg.norm(T_kf_cur[:3, 3])) / scale > cfg.keyframe_translation
+
+    def _process(self) -> list[TrackResult]:
+        frames, self._pending = self._pending, []
+        rel = self._relative_poses(frames)
+        results: list[TrackResult] = []
+        k = 0
+        for f in frames:
+            fallback: tuple[str, ...] = ()
+            if f.index == 0:
+                T_prev_cur = np.eye(4)
+            else:
+                T_prev_cur, ok = rel[k]
+                k += 1
+                if not ok:  # constant-velocity fallback
+                    T_prev_cur = self._T_prev_rel.copy()
+                    fallback = ("pose",)
+                    self.fallback_frames.append((f.index, "pose"))
+            T_world_cur = self._T_world_prev @ T_prev_cur
+            res = TrackResult(f.index, T_world_cur, T_prev_cur, fallback=fallback)
+            # Keyframe decisions use the median depth of the newest keyframe whose depth is known;
+            # within one window that may be an earlier keyframe (depth is scale-consistent).
+            if self._is_keyframe(f.index, T_world_cur):
+                res.is_keyframe = True
+                res.keyframe_id = self._kf_count
+                self._kf_count += 1
+                self._kf_index = f.index
+                self._T_world_kf = T_world_cur
+            self._T_world_prev, self._T_prev_rel = T_world_cur, T_prev_cur
+            results.append(res)
+        self._prev_image = frames[-1].image
+        self._fill_depths([r for r in results if r.is_keyframe], {f.index: f.image for f in frames})
+        return results
+
+    def _fill_depths(self, keyframes: list[TrackResult], images: dict[int, np.ndarray]) -> None:
+        if not keyframes:
+            return
+        depth, desc = self.depth_fn(np.stack([images[r.index] for r in keyframes]))
+        depth = np.asarray(depth, dtype=np.float32)
+        for i, r in enumerate(keyframes):
+            d = depth[i]
+            if not np.all(np.isfinite(d)) or not np.any(d > 0):
+                if self._last_depth is None:
+                    raise FrontendError(f"tracker: frame {r.index}: depth network gave no finite depth")
+                d = self._last_depth
+                r.fallback = r.fallback + ("depth",)
+                self.fallback_frames.append((r.index, "depth"))
+            r.depth = d
+            r.descriptor = None if desc is None else np.asarray(desc[i], dtype=np.float32)
+            self._last_depth = d
+        self._depth_scale = float(np.median(self._last_depth[self._last_depth > 0]))
+

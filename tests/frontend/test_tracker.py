@@ -1,0 +1,143 @@
+import math
+
+import numpy as np
+import pytest
+
+from frontend.errors import FrontendError
+from frontend.tracker import Tracker, TrackerConfig, average_poses, rotation_angle_deg
+
+
+def rot_y(deg):
+    a = math.radians(deg)
+    R = np.eye(4)
+    R[:3, :3] = [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]
+    return R
+
+
+def gt_path(n, step=1.0, turn_deg=2.0):
+    poses = [np.eye(4)]
+    for _ in range(n - 1):
+        T = rot_y(turn_deg)
+        T[:3, 3] = [0.0, 0.0, step]
+        poses.append(poses[-1] @ T)
+    return np.array(poses)
+
+
+def frame(i, h=8, w=12):
+    img = np.zeros((h, w, 3), np.uint8)
+    img[0, 0, 0], img[0, 0, 1] = i % 256, i // 256
+    return img
+
+
+def index_of(img):
+    return int(img[0, 0, 0]) + 256 * int(img[0, 0, 1])
+
+
+class GroundTruthFrontEnd:
+    """Poses and depths read from ground truth by the frame index encoded in the image."""
+
+    def __init__(self, poses, depth=10.0, nan_pose_at=(), nan_depth_at=()):
+        self.poses, self.depth = poses, depth
+        self.nan_pose_at, self.nan_depth_at = set(nan_pose_at), set(nan_depth_at)
+        self.pose_calls, self.depth_calls = [], []
+
+    def pose_fn(self, tgt, ref):
+        self.pose_calls.append(len(tgt))
+        out = []
+        for a, b in zip(tgt, ref):
+            i, j = index_of(a), index_of(b)
+            T = np.linalg.inv(self.poses[j]) @ self.poses[i]  # T_ref_tgt
+            if j in self.nan_pose_at:
+                T = np.full((4, 4), np.nan)
+            out.append(T)
+        return np.array(out)
+
+    def depth_fn(self, images):
+        self.depth_calls.append(len(images))
+        d = np.full((len(images),) + images.shape[1:3], self.depth, np.float32)
+        for k, img in enumerate(images):
+            if index_of(img) in self.nan_depth_at:
+                d[k] = np.nan
+        return d, np.ones((len(images), 4), np.float32)
+
+
+def run(tracker, n):
+    out = []
+    for i in range(n):
+        out += tracker.track(frame(i))
+    return out + tracker.finish()
+
+
+@pytest.mark.parametrize("window", [1, 3, 8])
+def test_chain_reproduces_ground_truth(window):
+    poses = gt_path(30)
+    fe = GroundTruthFrontEnd(poses)
+    res = run(Tracker(TrackerConfig(window=window, keyframe_mode="every", keyframe_every=4), fe.pose_fn, fe.depth_fn), 30)
+    assert [r.index for r in res] == list(range(30))
+    np.testing.assert_allclose(np.array([r.T_world_cam for r in res]), poses, atol=1e-9)
+    assert [r.index for r in res if r.is_keyframe] == list(range(0, 30, 4))
+    assert [r.keyframe_id for r in res if r.is_keyframe] == list(range(8))
+    assert all((r.depth is not None) == r.is_keyframe for r in res)
+    assert max(fe.pose_calls) <= window  # batched by window
+
+
+def test_motion_keyframes_follow_thresholds():
+    # 1 m per frame, depth 10: translation threshold 0.25 -> a keyframe every 3 frames
+    poses = gt_path(20, step=1.0, turn_deg=0.0)
+    fe = GroundTruthFrontEnd(poses, depth=10.0)
+    cfg = TrackerConfig(keyframe_translation=0.25, keyframe_rotation_deg=100, keyframe_max_gap=100, window=1)
+    kfs = [r.index for r in run(Tracker(cfg, fe.pose_fn, fe.depth_fn), 20) if r.is_keyframe]
+    assert kfs == [0, 3, 6, 9, 12, 15, 18]
+    # rotation threshold: 2 deg per frame, 5 deg -> every 3 frames
+    poses = gt_path(12, step=0.0, turn_deg=2.0)
+    fe = GroundTruthFrontEnd(poses)
+    cfg = TrackerConfig(keyframe_translation=10, keyframe_rotation_deg=5, keyframe_max_gap=100)
+    kfs = [r.index for r in run(Tracker(cfg, fe.pose_fn, fe.depth_fn), 12) if r.is_keyframe]
+    assert kfs == [0, 3, 6, 9]
+
+
+def test_max_gap_forces_keyframes():
+    poses = np.tile(np.eye(4), (12, 1, 1))  # standing still
+    fe = GroundTruthFrontEnd(poses)
+    kfs = [r.index for r in run(Tracker(TrackerConfig(keyframe_max_gap=5), fe.pose_fn, fe.depth_fn), 12) if r.is_keyframe]
+    assert kfs == [0, 5, 10]
+
+
+def test_non_finite_outputs_fall_back_and_are_recorded():
+    poses = gt_path(10, turn_deg=0.0)
+    fe = GroundTruthFrontEnd(poses, nan_pose_at=[4], nan_depth_at=[6])
+    tr = Tracker(TrackerConfig(keyframe_mode="every", keyframe_every=2, window=4), fe.pose_fn, fe.depth_fn)
+    res = run(tr, 10)
+    # constant velocity: frame 4 moves like frame 3 did, so the chain still matches here
+    np.testing.assert_allclose(res[4].T_prev_cur, res[3].T_prev_cur)
+    assert res[4].fallback == ("pose",)
+    assert res[6].fallback == ("depth",) and np.all(np.isfinite(res[6].depth))
+    assert tr.fallback_frames == [(4, "pose"), (6, "depth")]
+
+
+def test_forward_backward_average_of_consistent_estimates_is_unchanged():
+    poses = gt_path(6)
+    fe = GroundTruthFrontEnd(poses)
+    res = run(Tracker(TrackerConfig(fb_average=True), fe.pose_fn, fe.depth_fn), 6)
+    np.testing.assert_allclose(np.array([r.T_world_cam for r in res]), poses, atol=1e-9)
+
+
+def test_average_poses_is_the_midpoint():
+    A, B = rot_y(10), rot_y(30)
+    A[:3, 3], B[:3, 3] = [0, 0, 1], [0, 0, 3]
+    M = average_poses(A, B)
+    assert rotation_angle_deg(np.linalg.inv(A) @ M) == pytest.approx(10.0)
+    assert rotation_angle_deg(np.linalg.inv(M) @ B) == pytest.approx(10.0)
+    np.testing.assert_allclose(M[:3, 3], [0, 0, 2])
+
+
+def test_bad_frames_and_config():
+    fe = GroundTruthFrontEnd(gt_path(3))
+    tr = Tracker(TrackerConfig(), fe.pose_fn, fe.depth_fn)
+    tr.track(frame(0))
+    with pytest.raises(FrontendError, match="differs from the first frame"):
+        tr.track(frame(1, h=9))
+    with pytest.raises(FrontendError, match="uint8"):
+        tr.track(np.zeros((8, 12, 3), np.float32))
+    with pytest.raises(FrontendError, match="keyframe_mode"):
+        TrackerConfig(keyframe_mode="sometimes")
