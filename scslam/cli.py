@@ -87,9 +87,8 @@ def cmd_eval_odom(args: argparse.Namespace) -> int:
         from scslam.io import prepare_run_dir
 
         out = prepare_run_dir(args.out, overwrite=args.overwrite)
-        paths = write_odometry_report(out, report)
-        for p in paths:
-            print(f"wrote {p}")
+        for path in write_odometry_report(out, report).values():
+            print(f"wrote {path}")
     return 0
 
 
@@ -105,8 +104,7 @@ def cmd_eval_depth(args: argparse.Namespace) -> int:
         from scslam.io import prepare_run_dir
 
         out = prepare_run_dir(args.out, overwrite=args.overwrite)
-        for p in write_depth_report(out, result):
-            print(f"wrote {p}")
+        print(f"wrote {write_depth_report(out, result)}")
     return 0
 
 

@@ -28,3 +28,33 @@ def test_console_script_entry_point():
     out = subprocess.run([sys.executable, "-m", "scslam.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0
     assert "eval-odom" in out.stdout
+
+
+def test_eval_odom_writes_metrics_and_plots(shared_data, tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    from scslam.trajectory import read_kitti_poses, write_kitti_poses
+
+    gt = read_kitti_poses(shared_data / "kitti_gt_poses" / "10.txt")
+    est = gt.copy()
+    est[:, :3, 3] *= 0.5  # a monocular estimate with the wrong global scale
+    est_path = tmp_path / "est.txt"
+    write_kitti_poses(est_path, est)
+    out = tmp_path / "out"
+    args = ["eval-odom", "--gt", str(shared_data / "kitti_gt_poses" / "10.txt"), "--est", str(est_path)]
+    assert main(args + ["--align", "7dof", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "t_err" in printed
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["kitti"]["t_err_percent"] < 1e-6  # the scale is removed exactly by 7-DoF alignment
+    assert (out / "trajectory_top_view.png").stat().st_size > 0
+    assert (out / "segment_errors.png").stat().st_size > 0
+    # without alignment the halved scale is a 50% translation error
+    assert main(args + ["--align", "none", "--out", str(out), "--overwrite"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert abs(metrics["kitti"]["t_err_percent"] - 50.0) < 0.5
+    # an existing output folder is refused without --overwrite
+    assert main(args + ["--out", str(out)]) == 2
+    assert "exists and is not empty" in capsys.readouterr().err

@@ -113,3 +113,12 @@ def test_real_kitti_ground_truth(shared_data):
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.tile(np.eye(3), (len(R), 1, 1)), atol=1e-4)
     length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum()
     assert 1690 < length < 1720  # 09 is a 1,705 m drive
+
+
+def test_atomic_outputs_get_normal_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
