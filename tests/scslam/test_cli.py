@@ -51,10 +51,10 @@ def test_eval_odom_writes_metrics_and_plots(shared_data, tmp_path, capsys):
     assert metrics["kitti"]["t_err_percent"] < 1e-6  # the scale is removed exactly by 7-DoF alignment
     assert (out / "trajectory_top_view.png").stat().st_size > 0
     assert (out / "segment_errors.png").stat().st_size > 0
-    # without alignment the halved scale is a 50% translation error
+    # without alignment the halved scale costs half of each segment's chord (chord <= path length)
     assert main(args + ["--align", "none", "--out", str(out), "--overwrite"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert abs(metrics["kitti"]["t_err_percent"] - 50.0) < 0.5
+    assert 35.0 < metrics["kitti"]["t_err_percent"] <= 50.0
     # an existing output folder is refused without --overwrite
     assert main(args + ["--out", str(out)]) == 2
     assert "exists and is not empty" in capsys.readouterr().err
