@@ -1,0 +1,327 @@
+"""Tests of frontend.train: a short run lowers the loss, exact resume, non-finite losses, the
+checkpoint format, bf16 + channels_last, and DDP with two gloo processes on the CPU.
+
+Most tests use two tiny stand-in networks with the depth/pose network interface (fast on a
+shared CPU); one test trains the real ResNet-18 networks for a step and reloads the weights.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+import torch.nn.functional as F
+from torch import nn
+
+from frontend.augment import AugmentConfig
+from frontend.data import CallableSource, SnippetDataset
+from frontend.errors import FrontendError
+from frontend.losses import LossConfig
+from frontend.train import TrainOptions, depth_errors, load_resume_state, train
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Small tensors: one thread avoids the cost of thread hand-offs on a shared CPU."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+W, H = 64, 32
+K = np.array([[0.9 * W, 0.0, W / 2 - 0.5], [0.0, 0.9 * W, H / 2 - 0.5], [0.0, 0.0, 1.0]])
+
+
+# ------------------------------------------------------------------------------------------
+# A corridor scene (floor, ceiling, two textured walls) seen by a camera moving forward.
+# ------------------------------------------------------------------------------------------
+
+
+def render_corridor(z_cam: float, yaw: float = 0.0):
+    """(image uint8 (H, W, 3), depth (H, W)) of a 2 m wide, 1.6 m high corridor closed by a
+    wall at z = 8 m."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    x = (u - K[0, 2]) / K[0, 0]
+    y = (v - K[1, 2]) / K[1, 1]
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dz = c * x + s, -s * x + c  # ray direction in the world (camera looks along +z)
+    best = np.full(x.shape, np.inf)
+    tex = np.zeros(x.shape + (3,))
+    for axis, offset in ((0, 1.0), (0, -1.0), (1, 0.8), (1, -0.8), (2, 8.0)):
+        d = (dx, y, dz)[axis]
+        start = z_cam if axis == 2 else 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(d * (offset - start) > 0, (offset - start) / d, np.inf)
+        hit = t < best
+        best = np.where(hit, t, best)
+        tf = np.where(np.isfinite(t), t, 0.0)
+        zw = z_cam + tf * dz if axis < 2 else dx * tf
+        other = y * tf if axis != 1 else dx * tf
+        pattern = np.stack([0.5 + 0.35 * np.sin(3.0 * zw + 2 * other + k + offset) for k in range(3)], -1)
+        tex = np.where(hit[..., None], pattern, tex)
+    depth = best  # rays have unit z in the camera, so t is the depth
+    return (np.clip(tex, 0, 1) * 255).round().astype(np.uint8), depth.astype(np.float32)
+
+
+def corridor_source(n: int = 10, step: float = 0.15) -> CallableSource:
+    def frame(i: int):
+        img, depth = render_corridor(i * step, 0.01 * math.sin(i))
+        return img, K, depth
+
+    return CallableSource(frame, n, "corridor")
+
+
+# ------------------------------------------------------------------------------------------
+# Tiny networks with the interface of frontend.networks (disparities / depth / arch_config).
+# ------------------------------------------------------------------------------------------
+
+
+class TinyDepth(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.c1 = nn.Conv2d(3, 8, 3, 2, 1)
+        self.c2 = nn.Conv2d(8, 16, 3, 2, 1)
+        self.bn = nn.BatchNorm2d(16)
+        self.heads = nn.ModuleList([nn.Conv2d(16 + 8 + 3, 1, 3, 1, 1)] + [nn.Conv2d(16, 1, 3, 1, 1) for _ in range(3)])
+
+    def arch_config(self):
+        return {"arch": "tiny"}
+
+    def disparities(self, x):
+        f1 = F.relu(self.c1(x))
+        f2 = F.relu(self.bn(self.c2(f1)))
+        up = lambda t: F.interpolate(t, x.shape[-2:], mode="bilinear", align_corners=False)
+        out = [10 * torch.sigmoid(self.heads[0](torch.cat([x, up(f1), up(f2)], 1)).float()) + 0.01]
+        for s in range(1, 4):
+            g = F.interpolate(f2, (x.shape[-2] >> s, x.shape[-1] >> s), mode="bilinear", align_corners=False)
+            out.append(10 * torch.sigmoid(self.heads[s](g).float()) + 0.01)
+        return out
+
+    def depth(self, x):
+        return 1.0 / self.disparities(x)[0]
+
+
+class TinyPose(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.c1 = nn.Conv2d(6, 16, 3, 2, 1)
+        self.c2 = nn.Conv2d(16, 16, 3, 2, 1)
+        self.out = nn.Conv2d(16, 6, 1)
+
+    def arch_config(self):
+        return {"arch": "tinypose"}
+
+    def forward(self, tgt, ref):
+        f = F.relu(self.c2(F.relu(self.c1(torch.cat([tgt, ref], 1)))))
+        return 0.01 * self.out(f).float().mean(dim=(2, 3))
+
+
+def tiny_nets(seed: int = 0):
+    torch.manual_seed(seed)
+    return TinyDepth(), TinyPose()
+
+
+def datasets(n: int = 10):
+    src = corridor_source(n)
+    return SnippetDataset([src], augment=AugmentConfig(), seed=0), SnippetDataset([src], with_depth=True)
+
+
+def options(**kw) -> TrainOptions:
+    base = dict(epochs=1, epoch_size=3, batch_size=2, lr=1e-3, tensorboard=False,
+                loss=LossConfig(min_valid=0), seed=5)
+    base.update(kw)
+    return TrainOptions(**base)
+
+
+# ------------------------------------------------------------------------------------------
+
+
+def test_corridor_renderer_is_consistent_with_its_depth():
+    """Sanity of the test scene: the losses' warp with the true pose reproduces the target."""
+    from frontend.losses import LossConfig as LC, pairwise_loss
+
+    (i0, d0), (i1, d1) = render_corridor(0.0), render_corridor(0.3)
+    to_t = lambda im: ((torch.from_numpy(im).permute(2, 0, 1)[None].double() / 255 - 0.45) / 0.225)
+    T = torch.eye(4, dtype=torch.float64)[None].clone()
+    T[0, 2, 3] = -0.3  # points move towards the camera that advanced by 0.3 m
+    Kt = torch.from_numpy(K)[None]
+    dd = lambda d: torch.from_numpy(d).double()[None, None]
+    cfg = LC(min_valid=0, with_auto_mask=False, grid_convention="exact")
+    good = pairwise_loss(to_t(i0), to_t(i1), dd(d0), dd(d1), T, Kt, cfg)
+    T_bad = T.clone()
+    T_bad[0, 2, 3] = 0.3
+    bad = pairwise_loss(to_t(i0), to_t(i1), dd(d0), dd(d1), T_bad, Kt, cfg)
+    assert float(good.geometry) < 0.002
+    assert float(good.photo) < 0.25 * float(bad.photo)
+
+
+def test_short_run_lowers_the_loss(tmp_path):
+    tr, va = datasets()
+    d, p = tiny_nets()
+    res = train(d, p, tr, va, tmp_path, options(epochs=2, epoch_size=12, lr=3e-3))
+    first, last = np.mean(res.losses[:4]), np.mean(res.losses[-4:])
+    assert all(math.isfinite(x) for x in res.losses) and len(res.losses) == 24
+    assert last < 0.9 * first, (first, last)
+    assert res.epochs_done == 2 and res.steps == 24
+    assert (tmp_path / "last.pth").is_file() and (tmp_path / "best.pth").is_file()
+    assert res.best_metric[0] == "abs_rel" and res.val_history[-1]["abs_rel"] > 0
+    rows = (tmp_path / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("epoch,step,total,photo,smooth,geometry") and len(rows) == 25
+    assert len((tmp_path / "val.csv").read_text().splitlines()) == 3
+
+
+def test_resume_at_epoch_end_reproduces_the_next_losses(tmp_path):
+    tr, va = datasets()
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    full = train(*tiny_nets(), tr, va, tmp_path / "a", options(epochs=2, epoch_size=3))
+    part = train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=1, epoch_size=3))
+    assert part.losses == full.losses[:3]
+    # Different starting weights: resuming must overwrite them from the checkpoint.
+    rest = train(*tiny_nets(seed=9), tr, va, tmp_path / "b", options(epochs=2, epoch_size=3), resume=True)
+    assert rest.losses == full.losses[3:]
+    assert rest.steps == 6 and rest.epochs_done == 2
+    assert len((tmp_path / "b" / "log.csv").read_text().splitlines()) == 7
+
+
+class Interrupt(Exception):
+    pass
+
+
+def test_resume_mid_epoch_after_an_interruption(tmp_path):
+    tr, va = datasets()
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    full = train(*tiny_nets(), tr, va, tmp_path / "a", options(epoch_size=5))
+
+    def stop_after_three(pr):
+        if pr.phase == "train" and pr.step == 3:
+            raise Interrupt()
+
+    with pytest.raises(Interrupt):
+        train(*tiny_nets(), tr, va, tmp_path / "b", options(epoch_size=5, checkpoint_every=2),
+              progress=stop_after_three)
+    state = load_resume_state(tmp_path / "b" / "resume.pt")
+    assert (state["epoch"], state["batch"], state["step"]) == (0, 2, 2)
+    rest = train(*tiny_nets(seed=3), tr, va, tmp_path / "b", options(epoch_size=5, checkpoint_every=2), resume=True)
+    assert rest.losses == full.losses[2:]
+    # The CSV keeps rows up to the checkpoint and then the resumed ones, each step once.
+    steps = [int(r.split(",")[1]) for r in (tmp_path / "b" / "log.csv").read_text().splitlines()[1:]]
+    assert steps == [1, 2, 3, 4, 5]
+
+
+def test_resume_refuses_other_fixed_options(tmp_path):
+    tr, va = datasets()
+    train(*tiny_nets(), tr, va, tmp_path, options())
+    from frontend.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="same batch size"):
+        train(*tiny_nets(), tr, va, tmp_path, options(epochs=2, batch_size=1), resume=True)
+    with pytest.raises(CheckpointError, match="not found"):
+        train(*tiny_nets(), tr, va, tmp_path, options(), resume=tmp_path / "nope.pt")
+
+
+class NaNAfter(TinyDepth):
+    """Produces NaN depth once ``armed`` is set."""
+
+    armed = False
+
+    def disparities(self, x):
+        out = super().disparities(x)
+        return [o * float("nan") for o in out] if self.armed else out
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
+    tr, va = datasets()
+    torch.manual_seed(0)
+    d, p = NaNAfter(), TinyPose()
+
+    def arm(pr):
+        if pr.phase == "val":
+            d.armed = True  # the second epoch's first step will be NaN
+
+    with pytest.raises(FrontendError, match=r"epoch 2, step 4: the loss is not finite.*resume\.pt"):
+        train(d, p, tr, va, tmp_path, options(epochs=2), progress=arm)
+    state = load_resume_state(tmp_path / "resume.pt")
+    assert (state["epoch"], state["step"]) == (1, 3)
+    assert all(torch.isfinite(v).all() for v in state["depth"].values() if v.is_floating_point())
+    weights = torch.load(tmp_path / "last.pth", weights_only=True)
+    assert weights["meta"]["step"] == 3
+
+
+def test_bf16_channels_last_run_and_photometric_validation(tmp_path):
+    src = corridor_source(8)
+    tr = SnippetDataset([src], augment=AugmentConfig())
+    va = SnippetDataset([src])  # no depth: photometric validation
+    res = train(*tiny_nets(), tr, va, tmp_path, options(epoch_size=2, bf16=True, channels_last=True))
+    assert all(math.isfinite(x) for x in res.losses)
+    assert res.best_metric[0] == "photo" and res.val_history[0]["photo"] > 0
+
+
+def test_depth_errors_median_scaling():
+    gt = torch.rand(20, 30) * 10 + 1
+    gt[0, :5] = 0  # invalid pixels are ignored
+    perfect = depth_errors(gt, 3.0 * gt)
+    assert perfect["abs_rel"] < 1e-6 and perfect["a1"] == 1.0
+    noisy = depth_errors(gt, gt * torch.exp(0.2 * torch.randn_like(gt)))
+    assert 0.05 < noisy["abs_rel"] < 0.4 and noisy["a1"] < 1.0
+    assert depth_errors(torch.zeros(4, 4), torch.ones(4, 4)) == {}
+
+
+def test_real_networks_train_and_weights_reload(tmp_path):
+    from frontend.networks import build_depth_net, build_pose_net
+    from frontend.networks.checkpoints import load_depth_net, load_pose_net
+
+    w, h = 64, 64
+    Kr = np.array([[50.0, 0, 31.5], [0, 50.0, 31.5], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    frames = [(rng.integers(0, 255, (h, w, 3), dtype=np.uint8), Kr) for _ in range(3)]
+    ds = SnippetDataset([frames])
+    torch.manual_seed(0)
+    d, p = build_depth_net(), build_pose_net()
+    opts = options(epoch_size=1, batch_size=1, meta={"width": w, "height": h})
+    train(d, p, ds, None, tmp_path, opts)
+    depth, meta = load_depth_net(tmp_path / "last.pth")
+    pose, _ = load_pose_net(tmp_path / "best.pth")
+    assert (meta["width"], meta["height"], meta["step"]) == (64, 64, 1)
+    d.eval()
+    x = ds[0]["tgt"][None]
+    torch.testing.assert_close(depth.depth(x), d.depth(x))
+
+
+# ------------------------------------------------------------------------------------------
+# DDP: two processes, gloo, CPU
+# ------------------------------------------------------------------------------------------
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
+    import torch.distributed as dist
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    try:
+        tr, va = datasets(8)
+        d, p = tiny_nets(seed=rank)  # different initial weights: DDP must broadcast rank 0's
+        res = train(d, p, tr, va, out_dir, options(epoch_size=2, batch_size=1))
+        flat = torch.cat([t.detach().flatten() for t in list(d.parameters()) + list(p.parameters())])
+        torch.save({"params": flat, "losses": res.losses}, os.path.join(out_dir, f"rank{rank}.pt"))
+    finally:
+        dist.destroy_process_group()
+
+
+def test_ddp_two_processes_gloo(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    mp.start_processes(_ddp_worker, args=(2, str(tmp_path / "init"), str(out)), nprocs=2,
+                       join=True, start_method="fork")
+    r0, r1 = (torch.load(out / f"rank{r}.pt") for r in (0, 1))
+    torch.testing.assert_close(r0["params"], r1["params"], rtol=0, atol=0)  # synchronised updates
+    assert len(r0["losses"]) == len(r1["losses"]) == 2
+    assert r0["losses"] != r1["losses"]  # each rank trained on its own share of the draws
+    assert (out / "last.pth").is_file() and (out / "resume.pt").is_file()
+    assert not list(out.glob("*.tmp"))
