@@ -1,0 +1,544 @@
+"""Keyframe pose graph on gtsam: odometry and loop edges, batch LM / GNC or iSAM2.
+
+Variables are the keyframe poses ``T_world_kf`` (``Pose3``), or, with
+``PoseGraphConfig.similarity``, similarities ``S_world_kf = [s R, t; 0 1]`` (``Similarity3``) whose
+scale ``s`` absorbs the slow scale drift of monocular odometry (scale-drift-aware pose graphs,
+Strasdat et al. 2010). Edges are ``BetweenFactor`` s of a measured ``T_i_j`` (frame ``j`` into frame
+``i``); the first keyframe carries a prior. Loop edges take a robust loss (Huber or Cauchy), or the
+whole batch problem is solved by graduated non-convexity (``GncLMOptimizer``), which then treats the
+prior and odometry as known inliers.
+
+Noise sigmas follow gtsam's tangent order: ``(rx, ry, rz, tx, ty, tz)`` for Pose3, then the log of
+the scale as a seventh entry for Similarity3. Rotation sigmas are in radians, translation sigmas in
+the units of the odometry (network units for the learned front end).
+
+This is the only back-end module that imports gtsam.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gtsam
+import numpy as np
+
+from backend._util import as_pose, sigmas_vector
+from backend.errors import BackendError
+
+ROBUST_LOSSES = ("none", "huber", "cauchy")
+OPTIMIZERS = ("lm", "gnc")
+GNC_LOSSES = ("gm", "tls")
+
+
+@dataclass(frozen=True)
+class PoseGraphConfig:
+    """Settings of the pose graph.
+
+    Attributes:
+        odometry_sigmas: (6,) default standard deviations of an odometry edge, (rx, ry, rz, tx, ty, tz).
+        loop_sigmas: (6,) default standard deviations of a loop edge.
+        prior_sigmas: (6,) standard deviations of the prior that anchors the first keyframe.
+        robust_loss: loss on loop edges for ``optimizer="lm"`` and for :meth:`PoseGraph.update`:
+            ``"none"``, ``"huber"`` or ``"cauchy"``.
+        robust_threshold: the loss's parameter ``k`` on the whitened residual (in sigmas).
+        optimizer: batch solver of :meth:`PoseGraph.optimize`: ``"lm"`` (Levenberg-Marquardt) or
+            ``"gnc"`` (graduated non-convexity around LM; loop edges then stay Gaussian inside it).
+        gnc_loss: GNC's surrogate loss, ``"gm"`` (Geman-McClure) or ``"tls"`` (truncated least squares).
+        gnc_inlier_probability: chi-square probability that sets GNC's inlier threshold per factor.
+        gnc_step: factor by which GNC moves its control parameter towards the true loss each step.
+        gnc_inner_iterations: LM iterations per GNC step (the steps warm-start each other, so a
+            few suffice; full convergence per step is much slower and no more accurate).
+        similarity: optimise Sim(3) keyframe poses (``Similarity3``) instead of SE(3).
+        odometry_scale_sigma: Sim(3) only: standard deviation of the log scale change along one
+            odometry edge.
+        loop_scale_sigma: Sim(3) only: standard deviation of the log scale of a loop edge.
+        prior_scale_sigma: Sim(3) only: standard deviation of the first keyframe's log scale.
+        max_iterations: LM iteration limit (and GNC's outer iteration limit).
+        relative_error_tol: LM relative error decrease at which it stops.
+        absolute_error_tol: LM absolute error decrease at which it stops.
+        isam2_relinearize_threshold: iSAM2 relinearises a variable whose update exceeds this.
+        isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
+    """
+
+    odometry_sigmas: tuple[float, ...] = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
+    loop_sigmas: tuple[float, ...] = (0.02, 0.02, 0.02, 0.1, 0.1, 0.1)
+    prior_sigmas: tuple[float, ...] = (1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6)
+    robust_loss: str = "cauchy"
+    robust_threshold: float = 1.0
+    optimizer: str = "lm"
+    gnc_loss: str = "gm"
+    gnc_inlier_probability: float = 0.99
+    gnc_step: float = 2.0
+    gnc_inner_iterations: int = 10
+    similarity: bool = False
+    odometry_scale_sigma: float = 0.01
+    loop_scale_sigma: float = 0.05
+    prior_scale_sigma: float = 1e-6
+    max_iterations: int = 100
+    relative_error_tol: float = 1e-5
+    absolute_error_tol: float = 1e-5
+    isam2_relinearize_threshold: float = 0.01
+    isam2_relinearize_skip: int = 1
+
+    def __post_init__(self) -> None:
+        for key in ("odometry_sigmas", "loop_sigmas", "prior_sigmas"):
+            sigmas_vector(getattr(self, key), 6, f"PoseGraphConfig.{key}")
+        choices = {"robust_loss": ROBUST_LOSSES, "optimizer": OPTIMIZERS, "gnc_loss": GNC_LOSSES}
+        for key, allowed in choices.items():
+            if getattr(self, key) not in allowed:
+                raise BackendError(
+                    f"PoseGraphConfig.{key}: expected one of {allowed}, got {getattr(self, key)!r}"
+                )
+        positive = (
+            "robust_threshold",
+            "odometry_scale_sigma",
+            "loop_scale_sigma",
+            "prior_scale_sigma",
+            "relative_error_tol",
+            "absolute_error_tol",
+            "isam2_relinearize_threshold",
+        )
+        for key in positive:
+            if not float(getattr(self, key)) > 0:
+                raise BackendError(f"PoseGraphConfig.{key}: expected a positive number")
+        if not float(self.gnc_step) > 1.0:
+            raise BackendError("PoseGraphConfig.gnc_step: expected a number > 1")
+        if not 0.0 < self.gnc_inlier_probability < 1.0:
+            raise BackendError("PoseGraphConfig.gnc_inlier_probability: expected a value in (0, 1)")
+        for key in ("max_iterations", "isam2_relinearize_skip", "gnc_inner_iterations"):
+            if int(getattr(self, key)) < 1:
+                raise BackendError(f"PoseGraphConfig.{key}: expected an integer >= 1")
+
+
+@dataclass
+class OptimizationSummary:
+    """What the last :meth:`PoseGraph.optimize` or :meth:`PoseGraph.update` did.
+
+    Attributes:
+        method: ``"lm"``, ``"gnc"`` or ``"isam2"``.
+        iterations: solver iterations (one per iSAM2 update).
+        initial_error: total graph error before (for iSAM2: of the new linearisation point).
+        final_error: total graph error after.
+        seconds: wall time of the solve.
+        loop_weights: GNC only: final weight of each loop edge, keyed by ``(i, j)`` of the edge in
+            insertion order as a list of ``((i, j), weight)``; 0 means rejected as an outlier.
+    """
+
+    method: str
+    iterations: int
+    initial_error: float
+    final_error: float
+    seconds: float
+    loop_weights: list[tuple[tuple[int, int], float]] = field(default_factory=list)
+
+
+@dataclass
+class _Edge:
+    i: int
+    j: int
+    kind: str  # "odometry" or "loop"
+    T_i_j: np.ndarray  # (4, 4) rigid
+    scale: float  # Sim(3) scale of the measurement (1 for rigid odometry)
+    noise: gtsam.noiseModel.Base  # Gaussian noise of the edge, dimension 6 or 7
+
+
+def _key(i: int) -> int:
+    return gtsam.symbol("x", i)
+
+
+def _to_sim3(T: np.ndarray, scale: float = 1.0) -> gtsam.Similarity3:
+    """(4, 4) rigid ``T`` with scale ``s`` -> the similarity ``p -> s R p + t``."""
+    # gtsam's Similarity3(R, t, s) maps p -> s (R p + t), hence t / s.
+    return gtsam.Similarity3(gtsam.Rot3(T[:3, :3]), T[:3, 3] / scale, float(scale))
+
+
+def _from_sim3(S: gtsam.Similarity3) -> tuple[np.ndarray, float]:
+    """Similarity ``p -> s R p + t`` -> (rigid (4, 4) ``[R, t; 0 1]``, ``s``)."""
+    s = float(S.scale())
+    T = np.eye(4)
+    T[:3, :3] = S.rotation().matrix()
+    T[:3, 3] = s * np.asarray(S.translation())
+    return T, s
+
+
+class PoseGraph:
+    """Keyframe pose graph.
+
+    Typical use::
+
+        graph = PoseGraph(PoseGraphConfig())
+        graph.add_keyframe(0, T_world_kf0)
+        graph.add_keyframe(1, T_world_kf1)
+        graph.add_odometry(0, 1, T_0_1)
+        graph.add_loop(0, 57, T_0_57)
+        poses = graph.optimize()          # {keyframe id: (4, 4) T_world_kf}
+
+    or, online, :meth:`update` after each keyframe (iSAM2). Keyframe ids are non-negative ints;
+    the first keyframe added is anchored by the prior.
+    """
+
+    def __init__(self, config: PoseGraphConfig | None = None) -> None:
+        self.config = config if config is not None else PoseGraphConfig()
+        c = self.config
+        self._dim = 7 if c.similarity else 6
+        self._odometry_noise = self._diagonal(c.odometry_sigmas, c.odometry_scale_sigma)
+        self._loop_noise = self._diagonal(c.loop_sigmas, c.loop_scale_sigma)
+        self._prior_noise = self._diagonal(c.prior_sigmas, c.prior_scale_sigma)
+        self._first: int | None = None
+        self._initial: dict[int, np.ndarray | None] = {}  # id -> (4, 4) initial T_world_kf or None
+        self._edges: list[_Edge] = []
+        self._estimate: dict[int, np.ndarray] = {}
+        self._scales: dict[int, float] = {}
+        self.summary: OptimizationSummary | None = None
+        # iSAM2 state: what has already been handed to it.
+        self._isam: gtsam.ISAM2 | None = None
+        self._isam_keys: set[int] = set()
+        self._isam_edges = 0
+
+    # ----------------------------------------------------------------------------------- building
+    def _diagonal(self, sigmas, scale_sigma: float) -> gtsam.noiseModel.Base:
+        s = sigmas_vector(sigmas, 6, "sigmas")
+        if self._dim == 7:
+            s = np.append(s, scale_sigma)
+        return gtsam.noiseModel.Diagonal.Sigmas(s)
+
+    def _check_id(self, i, name: str) -> int:
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0:
+            raise BackendError(f"{name}: expected a non-negative integer keyframe id, got {i!r}")
+        return int(i)
+
+    def add_keyframe(self, i: int, T_world_kf: np.ndarray | None = None) -> None:
+        """Add keyframe ``i`` with its initial pose.
+
+        Args:
+            i: keyframe id (non-negative int, new).
+            T_world_kf: (4, 4) initial camera pose. When None, it is chained at solve time from a
+                neighbour through an odometry edge (the neighbour's latest estimate composed with
+                the edge), which suits online use after a loop closure has moved the estimate.
+                The first keyframe defaults to the identity.
+        """
+        i = self._check_id(i, "add_keyframe")
+        if i in self._initial:
+            raise BackendError(f"add_keyframe: keyframe {i} already exists")
+        T = None if T_world_kf is None else as_pose(T_world_kf, f"add_keyframe({i})")
+        if self._first is None:
+            self._first = i
+            T = np.eye(4) if T is None else T
+        self._initial[i] = T
+
+    def _add_edge(self, kind: str, i: int, j: int, T_i_j, scale: float, noise) -> None:
+        name = f"add_{kind}({i}, {j})"
+        i = self._check_id(i, name)
+        j = self._check_id(j, name)
+        if i == j:
+            raise BackendError(f"{name}: an edge needs two different keyframes")
+        for k in (i, j):
+            if k not in self._initial:
+                raise BackendError(f"{name}: keyframe {k} has not been added (add_keyframe first)")
+        if not (np.isfinite(scale) and scale > 0):
+            raise BackendError(f"{name}: scale must be positive, got {scale}")
+        self._edges.append(_Edge(i, j, kind, as_pose(T_i_j, name), float(scale), noise))
+
+    def add_odometry(self, i: int, j: int, T_i_j: np.ndarray, sigmas=None) -> None:
+        """Add an odometry edge.
+
+        Args:
+            i, j: existing keyframe ids.
+            T_i_j: (4, 4) measured transform from frame ``j`` into frame ``i``.
+            sigmas: (6,) standard deviations (rx, ry, rz, tx, ty, tz); default
+                ``config.odometry_sigmas``.
+        """
+        noise = self._odometry_noise if sigmas is None else self._diagonal(
+            sigmas, self.config.odometry_scale_sigma
+        )
+        self._add_edge("odometry", i, j, T_i_j, 1.0, noise)
+
+    def add_loop(self, i: int, j: int, T_i_j: np.ndarray, sigmas=None, scale: float = 1.0) -> None:
+        """Add a loop edge (robust loss, or screened by GNC).
+
+        Args:
+            i, j: existing keyframe ids.
+            T_i_j: (4, 4) measured rigid transform from frame ``j`` into frame ``i``, translation in
+                frame ``i``'s units.
+            sigmas: (6,) standard deviations (rx, ry, rz, tx, ty, tz); default ``config.loop_sigmas``.
+            scale: Sim(3) graphs only (ignored otherwise): the measured similarity is
+                ``[scale * R, t; 0 1]``, i.e. one unit of frame ``j``'s depth is ``scale`` units of
+                frame ``i``'s.
+        """
+        noise = self._loop_noise if sigmas is None else self._diagonal(
+            sigmas, self.config.loop_scale_sigma
+        )
+        self._add_edge("loop", i, j, T_i_j, scale if self.config.similarity else 1.0, noise)
+
+    @property
+    def keyframes(self) -> list[int]:
+        """Sorted keyframe ids."""
+        return sorted(self._initial)
+
+    @property
+    def num_odometry(self) -> int:
+        return sum(e.kind == "odometry" for e in self._edges)
+
+    @property
+    def num_loops(self) -> int:
+        return sum(e.kind == "loop" for e in self._edges)
+
+    # ------------------------------------------------------------------------------ gtsam pieces
+    def _value(self, T: np.ndarray, scale: float = 1.0):
+        return _to_sim3(T, scale) if self._dim == 7 else gtsam.Pose3(T)
+
+    def _factor(self, e: _Edge, robust: bool):
+        noise = e.noise
+        if robust and e.kind == "loop" and self.config.robust_loss != "none":
+            k = self.config.robust_threshold
+            m = gtsam.noiseModel.mEstimator
+            kernel = m.Huber.Create(k) if self.config.robust_loss == "huber" else m.Cauchy.Create(k)
+            noise = gtsam.noiseModel.Robust.Create(kernel, noise)
+        if self._dim == 7:
+            return gtsam.BetweenFactorSimilarity3(
+                _key(e.i), _key(e.j), _to_sim3(e.T_i_j, e.scale), noise
+            )
+        return gtsam.BetweenFactorPose3(_key(e.i), _key(e.j), gtsam.Pose3(e.T_i_j), noise)
+
+    def _prior_factor(self):
+        i = self._first
+        T = self._initial[i]
+        if self._dim == 7:
+            return gtsam.PriorFactorSimilarity3(_key(i), _to_sim3(T), self._prior_noise)
+        return gtsam.PriorFactorPose3(_key(i), gtsam.Pose3(T), self._prior_noise)
+
+    def _starting_poses(self) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+        """Latest estimate where there is one, else the given initial pose, else chained."""
+        poses: dict[int, np.ndarray] = {}
+        scales: dict[int, float] = {}
+        for i, T in self._initial.items():
+            if i in self._estimate:
+                poses[i], scales[i] = self._estimate[i], self._scales.get(i, 1.0)
+            elif T is not None:
+                poses[i], scales[i] = T, 1.0
+        missing = set(self._initial) - set(poses)
+        if missing:
+            self._chain(poses, scales, missing)
+        return poses, scales
+
+    def _chain(self, poses, scales, missing: set[int]) -> None:
+        neighbours: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for e in self._edges:
+            if e.kind != "odometry":
+                continue
+            neighbours.setdefault(e.i, []).append((e.j, e.T_i_j))
+            neighbours.setdefault(e.j, []).append((e.i, np.linalg.inv(e.T_i_j)))
+        queue = deque(sorted(poses))
+        while queue and missing:
+            a = queue.popleft()
+            for b, T_a_b in neighbours.get(a, []):
+                if b in missing:
+                    poses[b] = poses[a] @ _scaled(T_a_b, scales[a])
+                    scales[b] = scales[a]
+                    missing.discard(b)
+                    queue.append(b)
+        if missing:
+            raise BackendError(
+                f"pose graph: keyframes {sorted(missing)[:5]} have no initial pose and no odometry "
+                "path to one"
+            )
+
+    def _values(self, poses, scales, keys) -> gtsam.Values:
+        values = gtsam.Values()
+        for i in keys:
+            values.insert(_key(i), self._value(poses[i], scales[i]))
+        return values
+
+    def _read(self, values: gtsam.Values, keys) -> None:
+        for i in keys:
+            if self._dim == 7:
+                self._estimate[i], self._scales[i] = _from_sim3(values.atSimilarity3(_key(i)))
+            else:
+                self._estimate[i] = values.atPose3(_key(i)).matrix()
+                self._scales[i] = 1.0
+
+    def _lm_params(self) -> gtsam.LevenbergMarquardtParams:
+        p = gtsam.LevenbergMarquardtParams()
+        p.setMaxIterations(int(self.config.max_iterations))
+        p.setRelativeErrorTol(float(self.config.relative_error_tol))
+        p.setAbsoluteErrorTol(float(self.config.absolute_error_tol))
+        return p
+
+    # ------------------------------------------------------------------------------------ solving
+    def optimize(self) -> dict[int, np.ndarray]:
+        """Batch-optimise the whole graph (LM or GNC, per ``config.optimizer``).
+
+        Starts from the latest estimate where one exists, else from the initial poses.
+
+        Returns:
+            {keyframe id: (4, 4) float64 optimised ``T_world_kf``} (rotation and position; the
+            Sim(3) scales are in :meth:`scales`).
+        """
+        if self._first is None:
+            raise BackendError("optimize: the pose graph has no keyframes")
+        gnc = self.config.optimizer == "gnc"
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(self._prior_factor())
+        loop_factor_index = []
+        for e in self._edges:
+            if e.kind == "loop":
+                loop_factor_index.append((graph.size(), (e.i, e.j)))
+            graph.add(self._factor(e, robust=not gnc))
+        keys = sorted(self._initial)
+        poses, scales = self._starting_poses()
+        initial = self._values(poses, scales, keys)
+        start = time.perf_counter()
+        initial_error = graph.error(initial)
+        weights: list[tuple[tuple[int, int], float]] = []
+        if gnc and loop_factor_index:
+            inner = self._lm_params()
+            inner.setMaxIterations(int(self.config.gnc_inner_iterations))
+            params = gtsam.GncLMParams(inner)
+            params.setLambdaStep(float(self.config.gnc_step))
+            loss = gtsam.GncLossType.GM if self.config.gnc_loss == "gm" else gtsam.GncLossType.TLS
+            params.setLossType(loss)
+            loops = {idx for idx, _ in loop_factor_index}
+            params.setKnownInliers([k for k in range(graph.size()) if k not in loops])
+            optimizer = gtsam.GncLMOptimizer(graph, initial, params)
+            optimizer.setInlierCostThresholdsAtProbability(float(self.config.gnc_inlier_probability))
+            result = optimizer.optimize()
+            w = np.asarray(optimizer.getWeights())
+            weights = [(pair, float(w[idx])) for idx, pair in loop_factor_index]
+            iterations = -1  # GNC does not report its iteration count
+            method = "gnc"
+        else:
+            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params())
+            result = optimizer.optimize()
+            iterations = int(optimizer.iterations())
+            method = "lm"
+        seconds = time.perf_counter() - start
+        self._read(result, keys)
+        self.summary = OptimizationSummary(
+            method, iterations, float(initial_error), float(graph.error(result)), seconds, weights
+        )
+        # A later update() must start from this estimate, so iSAM2 is rebuilt on demand.
+        self._isam = None
+        self._isam_keys = set()
+        self._isam_edges = 0
+        return self.estimate
+
+    def update(self, iterations: int = 1) -> dict[int, np.ndarray]:
+        """Incremental solve (iSAM2): hand over the keyframes and edges added since the last call.
+
+        Loop edges take ``config.robust_loss`` (GNC is batch-only). After :meth:`optimize`, the
+        next update rebuilds iSAM2 from the batch estimate.
+
+        Args:
+            iterations: iSAM2 update steps to run (extra steps relinearise further).
+
+        Returns:
+            {keyframe id: (4, 4) float64 ``T_world_kf``}, as :meth:`optimize`.
+        """
+        if self._first is None:
+            raise BackendError("update: the pose graph has no keyframes")
+        if int(iterations) < 1:
+            raise BackendError(f"update: iterations must be >= 1, got {iterations}")
+        start = time.perf_counter()
+        new_factors = gtsam.NonlinearFactorGraph()
+        if self._isam is None:
+            params = gtsam.ISAM2Params()
+            params.setRelinearizeThreshold(float(self.config.isam2_relinearize_threshold))
+            params.relinearizeSkip = int(self.config.isam2_relinearize_skip)
+            self._isam = gtsam.ISAM2(params)
+            new_factors.add(self._prior_factor())
+        for e in self._edges[self._isam_edges :]:
+            new_factors.add(self._factor(e, robust=True))
+        self._isam_edges = len(self._edges)
+        new_keys = sorted(set(self._initial) - self._isam_keys)
+        poses, scales = self._starting_poses()
+        new_values = self._values(poses, scales, new_keys)
+        self._isam.update(new_factors, new_values)
+        for _ in range(int(iterations) - 1):
+            self._isam.update()
+        self._isam_keys.update(new_keys)
+        result = self._isam.calculateEstimate()
+        keys = sorted(self._isam_keys)
+        self._read(result, keys)
+        error = float(self._isam.getFactorsUnsafe().error(result))
+        self.summary = OptimizationSummary(
+            "isam2", int(iterations), float("nan"), error, time.perf_counter() - start
+        )
+        return self.estimate
+
+    @property
+    def estimate(self) -> dict[int, np.ndarray]:
+        """{keyframe id: (4, 4) float64 ``T_world_kf``} of the last solve (copies)."""
+        return {i: T.copy() for i, T in sorted(self._estimate.items())}
+
+    def scales(self) -> dict[int, float]:
+        """{keyframe id: Sim(3) scale ``s``} of the last solve (all 1 for SE(3) graphs).
+
+        Keyframe ``i``'s depth map in world units is ``s_i`` times its own; a point ``X`` of its
+        camera frame lies at ``T_world_kf[:3, :3] @ (s_i X) + T_world_kf[:3, 3]``.
+        """
+        return dict(sorted(self._scales.items()))
+
+    # ---------------------------------------------------------------------------------------- g2o
+    @classmethod
+    def from_g2o(
+        cls, path: str | os.PathLike, config: PoseGraphConfig | None = None, robust_loops: bool = False
+    ) -> "PoseGraph":
+        """Load a 3-D g2o / TORO pose graph (``VERTEX_SE3:QUAT``, ``EDGE_SE3:QUAT``, ``EDGE3``).
+
+        Edges keep the noise of the file. Vertices without a pose in the file are chained from
+        the lowest id along consecutive-id edges. With ``robust_loops``, edges between
+        non-consecutive ids become loop edges (robust loss / GNC); otherwise all edges are odometry.
+        ``config.similarity`` must be False (g2o files hold SE(3) graphs).
+        """
+        graph_config = config if config is not None else PoseGraphConfig()
+        if graph_config.similarity:
+            raise BackendError(f"{path}: g2o graphs are SE(3); set PoseGraphConfig.similarity=False")
+        poses, edges = read_g2o(path)
+        ids = sorted(set(poses) | {i for i, _, _, _ in edges} | {j for _, j, _, _ in edges})
+        if not ids:
+            raise BackendError(f"{path}: no vertices or edges")
+        self = cls(graph_config)
+        for i in ids:
+            self.add_keyframe(i, poses.get(i))
+        for i, j, T, noise in edges:
+            kind = "loop" if robust_loops and abs(j - i) != 1 else "odometry"
+            self._add_edge(kind, i, j, T, 1.0, noise)
+        return self
+
+
+def _scaled(T_a_b: np.ndarray, s: float) -> np.ndarray:
+    """Relative transform whose translation is expressed in units ``s`` times larger."""
+    out = T_a_b.copy()
+    out[:3, 3] *= s
+    return out
+
+
+def read_g2o(path: str | os.PathLike):
+    """Read a 3-D g2o / TORO file with gtsam.
+
+    Returns:
+        (poses, edges): ``poses`` {id: (4, 4) ``T_world_i``} of the file's vertices (possibly
+        empty), ``edges`` a list of ``(i, j, T_i_j (4, 4), gtsam noise model)``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BackendError(f"{path}: g2o file not found")
+    try:
+        graph, values = gtsam.readG2o(str(path), True)
+    except RuntimeError as exc:
+        raise BackendError(f"{path}: cannot parse as a 3-D g2o file ({exc})") from None
+    poses = {int(key): values.atPose3(key).matrix() for key in values.keys()}
+    edges = []
+    for k in range(graph.size()):
+        f = graph.at(k)
+        if not isinstance(f, gtsam.BetweenFactorPose3):
+            continue
+        i, j = (int(x) for x in f.keys())
+        edges.append((i, j, f.measured().matrix(), f.noiseModel()))
+    if not edges and not poses:
+        raise BackendError(f"{path}: no 3-D vertices or edges found (expected g2o EDGE_SE3:QUAT)")
+    return poses, edges
