@@ -325,3 +325,11 @@ def test_ddp_two_processes_gloo(tmp_path):
     assert r0["losses"] != r1["losses"]  # each rank trained on its own share of the draws
     assert (out / "last.pth").is_file() and (out / "resume.pt").is_file()
     assert not list(out.glob("*.tmp"))
+
+
+def test_tensorboard_events_written(tmp_path):
+    pytest.importorskip("tensorboard")
+    tr, va = datasets(6)
+    train(*tiny_nets(), tr, va, tmp_path, options(epoch_size=2, tensorboard=True, log_every=1))
+    events = list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
