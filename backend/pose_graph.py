@@ -43,10 +43,13 @@ class PoseGraphConfig:
         loop_sigmas: (6,) default standard deviations of a loop edge.
         prior_sigmas: (6,) standard deviations of the prior that anchors the first keyframe.
         robust_loss: loss on loop edges for ``optimizer="lm"`` and for :meth:`PoseGraph.update`:
-            ``"none"``, ``"huber"`` or ``"cauchy"``.
+            ``"none"``, ``"huber"`` or ``"cauchy"``. Huber (convex) is the default because a
+            redescending loss (Cauchy) starting from a drifted trajectory sees the true loops as
+            outliers too and may leave them open; false loops are GNC's job.
         robust_threshold: the loss's parameter ``k`` on the whitened residual (in sigmas).
-        optimizer: batch solver of :meth:`PoseGraph.optimize`: ``"lm"`` (Levenberg-Marquardt) or
-            ``"gnc"`` (graduated non-convexity around LM; loop edges then stay Gaussian inside it).
+        optimizer: batch solver of :meth:`PoseGraph.optimize`: ``"gnc"`` (graduated non-convexity
+            around LM, the default: it rejects false loops even from a badly drifted start; loop
+            edges stay Gaussian inside it) or ``"lm"`` (Levenberg-Marquardt with ``robust_loss``).
         gnc_loss: GNC's surrogate loss, ``"gm"`` (Geman-McClure) or ``"tls"`` (truncated least squares).
         gnc_inlier_probability: chi-square probability that sets GNC's inlier threshold per factor.
         gnc_step: factor by which GNC moves its control parameter towards the true loss each step.
@@ -62,14 +65,15 @@ class PoseGraphConfig:
         absolute_error_tol: LM absolute error decrease at which it stops.
         isam2_relinearize_threshold: iSAM2 relinearises a variable whose update exceeds this.
         isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
+        isam2_loop_iterations: iSAM2 steps run by :meth:`PoseGraph.update` when loop edges arrive.
     """
 
     odometry_sigmas: tuple[float, ...] = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
     loop_sigmas: tuple[float, ...] = (0.02, 0.02, 0.02, 0.1, 0.1, 0.1)
     prior_sigmas: tuple[float, ...] = (1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6)
-    robust_loss: str = "cauchy"
-    robust_threshold: float = 1.0
-    optimizer: str = "lm"
+    robust_loss: str = "huber"
+    robust_threshold: float = 3.0
+    optimizer: str = "gnc"
     gnc_loss: str = "gm"
     gnc_inlier_probability: float = 0.99
     gnc_step: float = 2.0
@@ -83,6 +87,7 @@ class PoseGraphConfig:
     absolute_error_tol: float = 1e-5
     isam2_relinearize_threshold: float = 0.01
     isam2_relinearize_skip: int = 1
+    isam2_loop_iterations: int = 3
 
     def __post_init__(self) -> None:
         for key in ("odometry_sigmas", "loop_sigmas", "prior_sigmas"):
@@ -109,7 +114,8 @@ class PoseGraphConfig:
             raise BackendError("PoseGraphConfig.gnc_step: expected a number > 1")
         if not 0.0 < self.gnc_inlier_probability < 1.0:
             raise BackendError("PoseGraphConfig.gnc_inlier_probability: expected a value in (0, 1)")
-        for key in ("max_iterations", "isam2_relinearize_skip", "gnc_inner_iterations"):
+        ints = ("max_iterations", "isam2_relinearize_skip", "isam2_loop_iterations", "gnc_inner_iterations")
+        for key in ints:
             if int(getattr(self, key)) < 1:
                 raise BackendError(f"PoseGraphConfig.{key}: expected an integer >= 1")
 
@@ -191,6 +197,7 @@ class PoseGraph:
         self._first: int | None = None
         self._initial: dict[int, np.ndarray | None] = {}  # id -> (4, 4) initial T_world_kf or None
         self._edges: list[_Edge] = []
+        self._odometry_neighbours: dict[int, list[tuple[int, np.ndarray]]] = {}
         self._estimate: dict[int, np.ndarray] = {}
         self._scales: dict[int, float] = {}
         self.summary: OptimizationSummary | None = None
@@ -241,7 +248,12 @@ class PoseGraph:
                 raise BackendError(f"{name}: keyframe {k} has not been added (add_keyframe first)")
         if not (np.isfinite(scale) and scale > 0):
             raise BackendError(f"{name}: scale must be positive, got {scale}")
-        self._edges.append(_Edge(i, j, kind, as_pose(T_i_j, name), float(scale), noise))
+        edge = _Edge(i, j, kind, as_pose(T_i_j, name), float(scale), noise)
+        self._edges.append(edge)
+        if kind == "odometry":
+            # neighbour y of x with T_y_x: how x's start is chained from y's
+            self._odometry_neighbours.setdefault(j, []).append((i, edge.T_i_j))
+            self._odometry_neighbours.setdefault(i, []).append((j, np.linalg.inv(edge.T_i_j)))
 
     def add_odometry(self, i: int, j: int, T_i_j: np.ndarray, sigmas=None) -> None:
         """Add an odometry edge.
@@ -311,41 +323,58 @@ class PoseGraph:
             return gtsam.PriorFactorSimilarity3(_key(i), _to_sim3(T), self._prior_noise)
         return gtsam.PriorFactorPose3(_key(i), gtsam.Pose3(T), self._prior_noise)
 
-    def _starting_poses(self) -> tuple[dict[int, np.ndarray], dict[int, float]]:
-        """Latest estimate where there is one, else the given initial pose, else chained."""
+    def _starting_poses(self, keys) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+        """Start of each of ``keys``: latest estimate, else the given initial pose, else chained
+        through odometry from a keyframe that has one."""
         poses: dict[int, np.ndarray] = {}
         scales: dict[int, float] = {}
-        for i, T in self._initial.items():
-            if i in self._estimate:
-                poses[i], scales[i] = self._estimate[i], self._scales.get(i, 1.0)
-            elif T is not None:
-                poses[i], scales[i] = T, 1.0
-        missing = set(self._initial) - set(poses)
+        missing = []
+        for i in keys:
+            known = self._known_start(i)
+            if known is None:
+                missing.append(i)
+            else:
+                poses[i], scales[i] = known
         if missing:
             self._chain(poses, scales, missing)
         return poses, scales
 
-    def _chain(self, poses, scales, missing: set[int]) -> None:
-        neighbours: dict[int, list[tuple[int, np.ndarray]]] = {}
-        for e in self._edges:
-            if e.kind != "odometry":
+    def _known_start(self, i: int):
+        if i in self._estimate:
+            return self._estimate[i], self._scales.get(i, 1.0)
+        if self._initial[i] is not None:
+            return self._initial[i], 1.0
+        return None
+
+    def _chain(self, poses, scales, missing: list[int]) -> None:
+        """Breadth-first search from each missing keyframe to the nearest one with a start."""
+        for b in missing:
+            if b in poses:
                 continue
-            neighbours.setdefault(e.i, []).append((e.j, e.T_i_j))
-            neighbours.setdefault(e.j, []).append((e.i, np.linalg.inv(e.T_i_j)))
-        queue = deque(sorted(poses))
-        while queue and missing:
-            a = queue.popleft()
-            for b, T_a_b in neighbours.get(a, []):
-                if b in missing:
-                    poses[b] = poses[a] @ _scaled(T_a_b, scales[a])
-                    scales[b] = scales[a]
-                    missing.discard(b)
-                    queue.append(b)
-        if missing:
-            raise BackendError(
-                f"pose graph: keyframes {sorted(missing)[:5]} have no initial pose and no odometry "
-                "path to one"
-            )
+            parent: dict[int, tuple[int, np.ndarray] | None] = {b: None}
+            queue = deque([b])
+            root = None
+            while queue:
+                x = queue.popleft()
+                start = (poses[x], scales[x]) if x in poses else self._known_start(x)
+                if start is not None:
+                    root = x
+                    break
+                for y, T_y_x in self._odometry_neighbours.get(x, []):
+                    if y not in parent:
+                        parent[y] = (x, T_y_x)
+                        queue.append(y)
+            if root is None:
+                raise BackendError(
+                    f"pose graph: keyframe {b} has no initial pose and no odometry path to one"
+                )
+            T, s = (poses[root], scales[root]) if root in poses else self._known_start(root)
+            x = root
+            while parent[x] is not None:  # walk back from the root to b
+                child, T_x_child = parent[x]
+                T = T @ _scaled(T_x_child, s)
+                poses[child], scales[child] = T, s
+                x = child
 
     def _values(self, poses, scales, keys) -> gtsam.Values:
         values = gtsam.Values()
@@ -389,7 +418,7 @@ class PoseGraph:
                 loop_factor_index.append((graph.size(), (e.i, e.j)))
             graph.add(self._factor(e, robust=not gnc))
         keys = sorted(self._initial)
-        poses, scales = self._starting_poses()
+        poses, scales = self._starting_poses(keys)
         initial = self._values(poses, scales, keys)
         start = time.perf_counter()
         initial_error = graph.error(initial)
@@ -426,20 +455,27 @@ class PoseGraph:
         self._isam_edges = 0
         return self.estimate
 
-    def update(self, iterations: int = 1) -> dict[int, np.ndarray]:
+    def update(self, iterations: int | None = None) -> dict[int, np.ndarray]:
         """Incremental solve (iSAM2): hand over the keyframes and edges added since the last call.
 
         Loop edges take ``config.robust_loss`` (GNC is batch-only). After :meth:`optimize`, the
-        next update rebuilds iSAM2 from the batch estimate.
+        next update rebuilds iSAM2 from the batch estimate. Call it after each keyframe: one
+        iSAM2 step is one relinearisation, enough for odometry but not for a large correction
+        handed over at once.
 
         Args:
-            iterations: iSAM2 update steps to run (extra steps relinearise further).
+            iterations: iSAM2 steps to run; default 1, or ``config.isam2_loop_iterations`` when
+                loop edges are among the new edges.
 
         Returns:
             {keyframe id: (4, 4) float64 ``T_world_kf``}, as :meth:`optimize`.
         """
         if self._first is None:
             raise BackendError("update: the pose graph has no keyframes")
+        pending = self._edges[self._isam_edges :]
+        if iterations is None:
+            has_loop = any(e.kind == "loop" for e in pending)
+            iterations = int(self.config.isam2_loop_iterations) if has_loop else 1
         if int(iterations) < 1:
             raise BackendError(f"update: iterations must be >= 1, got {iterations}")
         start = time.perf_counter()
@@ -450,11 +486,11 @@ class PoseGraph:
             params.relinearizeSkip = int(self.config.isam2_relinearize_skip)
             self._isam = gtsam.ISAM2(params)
             new_factors.add(self._prior_factor())
-        for e in self._edges[self._isam_edges :]:
+        for e in pending:
             new_factors.add(self._factor(e, robust=True))
         self._isam_edges = len(self._edges)
         new_keys = sorted(set(self._initial) - self._isam_keys)
-        poses, scales = self._starting_poses()
+        poses, scales = self._starting_poses(new_keys)
         new_values = self._values(poses, scales, new_keys)
         self._isam.update(new_factors, new_values)
         for _ in range(int(iterations) - 1):

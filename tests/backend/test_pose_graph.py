@@ -144,12 +144,13 @@ def test_sim3_conversion_matches_gtsam_action():
     assert s2 == pytest.approx(s)
 
 
+@pytest.mark.parametrize("optimizer", ["lm", "gnc"])
 @pytest.mark.parametrize("similarity", [False, True])
-def test_perturbed_loop_recovers_ground_truth(similarity):
+def test_perturbed_loop_recovers_ground_truth(similarity, optimizer):
     """gtsam's Pose3 SLAM test: exact measurements around a loop, perturbed start, optimise."""
     rng = np.random.default_rng(0)
     gt = circle(8, 5.0)
-    g = PoseGraph(PoseGraphConfig(similarity=similarity, robust_loss="none"))
+    g = PoseGraph(PoseGraphConfig(similarity=similarity, optimizer=optimizer))
     for k in range(8):
         start = gt[k] if k == 0 else gt[k] @ expmap(rng.normal(0, 0.1, 6))
         g.add_keyframe(k, start)
@@ -210,7 +211,7 @@ def test_cauchy_loop_edge_resists_one_gross_false_loop():
     gt = circle(12, 5.0)
     results = {}
     for loss in ("none", "cauchy"):
-        g = PoseGraph(PoseGraphConfig(robust_loss=loss, robust_threshold=3.0))
+        g = PoseGraph(PoseGraphConfig(optimizer="lm", robust_loss=loss, robust_threshold=3.0))
         for k in range(12):
             g.add_keyframe(k, gt[k] @ expmap(rng.normal(0, 0.01, 6)))
         for k in range(11):
@@ -229,7 +230,7 @@ def test_kitti_loops_halve_the_drift(kitti05):
     assert len(p.loops) >= 20
     drifted = ate(p.drifted, p.gt)
     assert drifted > 20.0  # the seeded drift is large (metres over the 2.2 km sequence)
-    est = p.graph(p.loops, robust_loss="none").optimize()
+    est = p.graph(p.loops, optimizer="lm", robust_loss="none").optimize()
     assert ate(est, p.gt) <= 0.5 * drifted
     assert ate(est, p.gt) < 5.0
 
@@ -245,13 +246,13 @@ def test_kitti_false_loops_are_rejected_by_gnc(kitti05):
     true_weights = [w for m, w in enumerate(weights) if m not in p.false_index]
     assert np.mean(np.array(true_weights) > 0.5) >= 0.9
     # Without a robust treatment the same false loops wreck the trajectory.
-    naive = ate(p.graph(p.with_false, robust_loss="none").optimize(), p.gt)
+    naive = ate(p.graph(p.with_false, optimizer="lm", robust_loss="none").optimize(), p.gt)
     assert naive > 3.0 * clean
 
 
 def test_isam2_incremental_matches_batch():
     p = KittiProblem(load_kitti(data_dir(), "05", step=10), step=10, seed=1)
-    config = dict(robust_loss="huber", robust_threshold=3.0)
+    config = dict(optimizer="lm", robust_loss="huber", robust_threshold=3.0)
     batch = p.graph(p.loops, **config).optimize()
     cfg = PoseGraphConfig(odometry_sigmas=p.ODO_SIGMAS, loop_sigmas=p.LOOP_SIGMAS, **config)
     g = PoseGraph(cfg)
@@ -285,7 +286,7 @@ def test_sphere2500_optimises_to_ground_truth():
     loose = PoseGraphConfig(relative_error_tol=1e-4, absolute_error_tol=1e-4)  # half the time
     g = PoseGraph.from_g2o(folder / "sphere2500.txt", loose)
     assert len(g.keyframes) == 2500 and g.num_odometry == 4949
-    start = ate(g._starting_poses()[0], gt_poses)  # odometry chain: the file has no vertices
+    start = ate(g._starting_poses(g.keyframes)[0], gt_poses)  # odometry chain: the file has no vertices
     est = g.optimize()
     final = ate(est, gt_poses)
     assert g.summary.final_error < 1e-3 * g.summary.initial_error
@@ -342,3 +343,20 @@ def test_sim3_graph_absorbs_scale_drift():
     # the last keyframe's local unit is recovered: world metres per unit = 1 / units[-1]
     assert scales[n - 1] == pytest.approx(1.0 / units[n - 1], rel=0.05)
     assert scales[0] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_update_after_optimize_continues_from_the_batch_estimate():
+    gt = circle(10, 4.0)
+    g = PoseGraph(PoseGraphConfig(similarity=True))
+    g.add_keyframe(0, gt[0])
+    for k in range(1, 9):
+        g.add_keyframe(k)
+        g.add_odometry(k - 1, k, np.linalg.inv(gt[k - 1]) @ gt[k])
+    g.optimize()
+    g.add_keyframe(9)
+    g.add_odometry(8, 9, np.linalg.inv(gt[8]) @ gt[9])
+    g.add_loop(9, 0, np.linalg.inv(gt[9]) @ gt[0])
+    est = g.update()
+    assert g.summary.method == "isam2" and g.summary.iterations == g.config.isam2_loop_iterations
+    for k in range(10):
+        np.testing.assert_allclose(est[k], gt[k], atol=1e-6)
