@@ -1,0 +1,432 @@
+"""Loop closure: retrieval by a global descriptor, verification by ORB matches and PnP RANSAC.
+
+For each new keyframe ``j`` the detector ranks the stored keyframes, except the most recent ones,
+by the cosine similarity of a global descriptor: a vector handed in by the caller (for instance
+pooled encoder features), or by default a small blurred, zero-mean, unit-norm grey thumbnail
+computed here. The best few candidates ``i`` are verified geometrically: ORB features of ``j``
+are matched to those of ``i`` (Lowe's ratio test), the matched features of ``i`` are lifted to 3-D
+with ``i``'s depth map, and ``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
+the 3-D points carry ``i``'s depth units (network units for learned depth), the loop transform
+comes out in the same units as the odometry. A candidate is accepted when both the inlier count
+and the inlier ratio (inliers / ratio-test matches) pass the configured thresholds.
+
+The detector keeps, per keyframe, only its descriptor and its ORB features with their 3-D points,
+never the images or depth maps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from backend._util import as_intrinsics
+from backend.errors import BackendError
+
+
+@dataclass(frozen=True)
+class LoopClosureConfig:
+    """Settings of loop detection and verification.
+
+    Attributes:
+        exclude_recent: the most recent keyframes never proposed as candidates (they overlap by
+            odometry, not by a loop).
+        num_candidates: how many of the best-ranked keyframes are verified per query.
+        min_score: minimum descriptor cosine similarity for a keyframe to be verified.
+        thumbnail_size: (width, height) of the default thumbnail descriptor.
+        orb_features: ORB features per image.
+        ratio: Lowe's ratio test threshold (best / second-best Hamming distance).
+        min_depth: depth at or below which a pixel is invalid (depth units of the caller).
+        max_depth: depth above which a pixel is invalid (``inf`` keeps all).
+        reprojection_error: PnP RANSAC inlier threshold, pixels.
+        ransac_iterations: PnP RANSAC iterations.
+        ransac_confidence: PnP RANSAC confidence.
+        min_inliers: accept only with at least this many PnP inliers.
+        min_inlier_ratio: accept only with inliers / matches at least this.
+        min_depth_consistency: when the query's depth is known, accept only if at least this
+            fraction of the candidate's depth (a coarse grid), moved into the query by the PnP pose
+            and the measured scale, agrees with the query's depth. It rejects poses that fit a
+            repeated texture (tiles, shelves) but not the scene's geometry.
+        depth_tolerance: relative depth difference counted as agreement.
+        grid_size: (width, height) of the depth grid kept per keyframe for that check.
+        seed: seed of OpenCV's random generator before each RANSAC, for repeatable results.
+    """
+
+    exclude_recent: int = 20
+    num_candidates: int = 5
+    min_score: float = 0.0
+    thumbnail_size: tuple[int, int] = (16, 12)
+    orb_features: int = 1000
+    ratio: float = 0.8
+    min_depth: float = 1e-6
+    max_depth: float = math.inf
+    reprojection_error: float = 4.0
+    ransac_iterations: int = 500
+    ransac_confidence: float = 0.999
+    min_inliers: int = 30
+    min_inlier_ratio: float = 0.3
+    min_depth_consistency: float = 0.7
+    depth_tolerance: float = 0.1
+    grid_size: tuple[int, int] = (40, 30)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        ints = ("exclude_recent", "num_candidates", "orb_features", "ransac_iterations", "min_inliers")
+        for key in ints:
+            if int(getattr(self, key)) < (0 if key == "exclude_recent" else 1):
+                raise BackendError(f"LoopClosureConfig.{key}: expected a positive integer")
+        if len(self.thumbnail_size) != 2 or min(self.thumbnail_size) < 4:
+            raise BackendError("LoopClosureConfig.thumbnail_size: expected (width, height) >= 4")
+        if not 0.0 < self.ratio <= 1.0:
+            raise BackendError("LoopClosureConfig.ratio: expected a value in (0, 1]")
+        for key in ("min_inlier_ratio", "min_depth_consistency"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise BackendError(f"LoopClosureConfig.{key}: expected a value in [0, 1]")
+        if not self.depth_tolerance > 0:
+            raise BackendError("LoopClosureConfig.depth_tolerance: expected a positive number")
+        if len(self.grid_size) != 2 or min(self.grid_size) < 2:
+            raise BackendError("LoopClosureConfig.grid_size: expected (width, height) >= 2")
+        if not 0.0 < self.ransac_confidence < 1.0:
+            raise BackendError("LoopClosureConfig.ransac_confidence: expected a value in (0, 1)")
+        if not self.reprojection_error > 0:
+            raise BackendError("LoopClosureConfig.reprojection_error: expected a positive number")
+        if not 0.0 <= self.min_depth < self.max_depth:
+            raise BackendError("LoopClosureConfig.min_depth/max_depth: expected 0 <= min < max")
+
+
+@dataclass
+class LoopCandidate:
+    """The verification record of one candidate pair.
+
+    Attributes:
+        i: the older (matched) keyframe id.
+        j: the query keyframe id.
+        score: global descriptor cosine similarity.
+        matches: ratio-test ORB matches whose feature in ``i`` has valid depth.
+        inliers: PnP RANSAC inliers.
+        inlier_ratio: ``inliers / matches`` (0 without matches).
+        accepted: whether both thresholds passed.
+        T_i_j: (4, 4) float64 pose of ``j`` in ``i`` (maps frame ``j`` into frame ``i``),
+            translation in ``i``'s depth units; None when PnP failed. Feed it to
+            ``PoseGraph.add_loop(i, j, T_i_j)``.
+        depth_consistency: fraction of ``i``'s depth grid that agrees with ``j``'s depth under
+            the estimated pose and scale; nan when the query's depth was not given.
+        scale_i_j: one depth unit of ``j`` in units of ``i`` (median over inliers), when the
+            query's depth was given and is valid at the inliers; else None. For Sim(3) graphs:
+            ``PoseGraph.add_loop(i, j, T_i_j, scale=scale_i_j)``.
+        reason: ``"accepted"`` or why not (``"no matches"``, ``"pnp failed"``, ``"few inliers"``,
+            ``"low inlier ratio"``, ``"inconsistent depth"``).
+    """
+
+    i: int
+    j: int
+    score: float
+    matches: int
+    inliers: int
+    inlier_ratio: float
+    accepted: bool
+    T_i_j: np.ndarray | None
+    depth_consistency: float
+    scale_i_j: float | None
+    reason: str
+
+
+@dataclass
+class _Features:
+    keypoints: np.ndarray  # (N, 2) float32 pixel coordinates
+    descriptors: np.ndarray  # (N, 32) uint8 ORB
+    depth: np.ndarray | None  # (N,) float64 depth at the keypoints (nan where invalid)
+    image_shape: tuple[int, int]  # (H, W) of the image the keypoints live in
+    points: np.ndarray | None = None  # (N, 3) camera-frame points, after lift()
+    grid: np.ndarray | None = None  # (M, 3) coarse camera-frame points of the depth map
+
+
+def _grey(image: np.ndarray, name: str) -> np.ndarray:
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise BackendError(
+            f"{name}: expected a uint8 HxWx3 RGB (or HxW grey) image, got {image.dtype} {image.shape}"
+        )
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+
+
+def _depth_map(depth, name: str = "depth") -> np.ndarray:
+    depth = np.asarray(depth)
+    if depth.ndim == 3 and depth.shape[-1] == 1:
+        depth = depth[..., 0]
+    if depth.ndim != 2 or min(depth.shape) < 2:
+        raise BackendError(f"{name}: expected an (H, W) depth map, got shape {depth.shape}")
+    return depth
+
+
+def thumbnail_descriptor(image: np.ndarray, size: tuple[int, int] = (16, 12)) -> np.ndarray:
+    """Default global descriptor: blurred grey thumbnail, zero mean, unit norm.
+
+    Args:
+        image: (H, W, 3) uint8 RGB or (H, W) uint8 grey.
+        size: (width, height) of the thumbnail.
+
+    Returns:
+        (width * height,) float32 unit vector.
+    """
+    grey = _grey(image, "thumbnail_descriptor")
+    small = cv2.resize(grey, tuple(int(s) for s in size), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small.astype(np.float32), (3, 3), 0).reshape(-1)
+    small -= small.mean()
+    norm = float(np.linalg.norm(small))
+    return small / norm if norm > 0 else small
+
+
+def _unit(descriptor: np.ndarray) -> np.ndarray:
+    d = np.asarray(descriptor, dtype=np.float32).reshape(-1)
+    if d.size == 0 or not np.all(np.isfinite(d)):
+        raise BackendError("descriptor: expected a non-empty finite vector")
+    n = float(np.linalg.norm(d))
+    return d / n if n > 0 else d
+
+
+class _Verifier:
+    """ORB extraction, matching, PnP and the depth check, shared by verify_pair and LoopDetector."""
+
+    def __init__(self, K: np.ndarray, config: LoopClosureConfig) -> None:
+        self.K = as_intrinsics(K)
+        self.config = config
+        self.orb = cv2.ORB_create(nfeatures=int(config.orb_features))
+        self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+    def _valid(self, z: np.ndarray) -> np.ndarray:
+        z = z.astype(np.float64)
+        bad = ~np.isfinite(z) | (z <= self.config.min_depth) | (z > self.config.max_depth)
+        z[bad] = np.nan
+        return z
+
+    def _sample(self, depth: np.ndarray, uv: np.ndarray, image_shape) -> np.ndarray:
+        """Depth at image pixels ``uv`` (N, 2), the depth map being of any resolution."""
+        H, W = image_shape
+        h, w = depth.shape
+        cols = np.clip((uv[:, 0] * (w / W)).astype(np.int64), 0, w - 1)
+        rows = np.clip((uv[:, 1] * (h / H)).astype(np.int64), 0, h - 1)
+        return self._valid(depth[rows, cols])
+
+    def _backproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        K = self.K
+        y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        return np.stack([x * z, y * z, z], axis=1)
+
+    def features(self, image, depth) -> _Features:
+        """ORB features of ``image``, with the depth at each (nan where invalid) when given."""
+        grey = _grey(image, "image")
+        shape = grey.shape[:2]
+        depth = None if depth is None else _depth_map(depth)
+        keypoints, descriptors = self.orb.detectAndCompute(grey, None)
+        if descriptors is None or not keypoints:
+            uv = np.zeros((0, 2), np.float32)
+            descriptors = np.zeros((0, 32), np.uint8)
+        else:
+            uv = np.array([k.pt for k in keypoints], dtype=np.float32)
+        z = None if depth is None else self._sample(depth, uv, shape)
+        return _Features(uv, descriptors, z, shape)
+
+    def lift(self, f: _Features, depth) -> _Features:
+        """Keep the features with valid depth, back-project them, and add the coarse depth grid."""
+        if f.depth is None:
+            raise BackendError("depth: a keyframe needs a depth map to be matched against")
+        depth = _depth_map(depth)
+        valid = np.isfinite(f.depth)
+        points = self._backproject(f.keypoints[valid].astype(np.float64), f.depth[valid])
+        H, W = f.image_shape
+        gw, gh = (int(n) for n in self.config.grid_size)
+        u, v = np.meshgrid((np.arange(gw) + 0.5) * W / gw, (np.arange(gh) + 0.5) * H / gh)
+        uv = np.stack([u.ravel(), v.ravel()], axis=1)
+        z = self._sample(depth, uv, f.image_shape)
+        ok = np.isfinite(z)
+        grid = self._backproject(uv[ok], z[ok])
+        return _Features(f.keypoints[valid], f.descriptors[valid], f.depth[valid], f.image_shape,
+                         points, grid)
+
+    def _project(self, P: np.ndarray):
+        in_front = P[:, 2] > 0
+        pix = (P / np.where(in_front, P[:, 2], 1.0)[:, None]) @ self.K.T
+        return pix[:, :2], in_front
+
+    def _consistency(self, grid_i, T_j_i, scale, depth_j, image_shape) -> float:
+        """Fraction of ``i``'s grid points seen by ``j`` whose depth agrees with ``j``'s."""
+        P = grid_i @ T_j_i[:3, :3].T + T_j_i[:3, 3]
+        uv, ok = self._project(P)
+        H, W = image_shape
+        ok &= (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        if not ok.any():
+            return 0.0
+        zj = self._sample(depth_j, uv[ok], image_shape) * scale  # in i's units
+        zi = P[ok, 2]
+        seen = np.isfinite(zj)
+        if not seen.any():
+            return 0.0
+        agree = np.abs(zi[seen] - zj[seen]) <= self.config.depth_tolerance * zj[seen]
+        return float(agree.mean())
+
+    def verify(self, i, j, score, fi: _Features, fj: _Features, depth_j=None) -> LoopCandidate:
+        c = self.config
+        record = LoopCandidate(i, j, float(score), 0, 0, 0.0, False, None, math.nan, None, "no matches")
+        if fi.points is None or len(fi.descriptors) < 2 or len(fj.descriptors) < 2:
+            return record
+        pairs = self.matcher.knnMatch(fj.descriptors, fi.descriptors, k=2)
+        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < c.ratio * m[1].distance]
+        record.matches = len(good)
+        if len(good) < 6:
+            return record
+        qidx = np.array([m.queryIdx for m in good])
+        obj = fi.points[np.array([m.trainIdx for m in good])]
+        img = fj.keypoints[qidx].astype(np.float64)
+        cv2.setRNGSeed(int(c.seed))
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj,
+            img,
+            self.K,
+            None,
+            iterationsCount=int(c.ransac_iterations),
+            reprojectionError=float(c.reprojection_error),
+            confidence=float(c.ransac_confidence),
+            flags=cv2.SOLVEPNP_EPNP,
+        )
+        if not ok or inliers is None or len(inliers) < 4:
+            record.reason = "pnp failed"
+            return record
+        inl = inliers.reshape(-1)
+        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], self.K, None, rvec, tvec)
+        T_j_i = np.eye(4)
+        T_j_i[:3, :3] = cv2.Rodrigues(rvec)[0]
+        T_j_i[:3, 3] = tvec.reshape(3)
+        # Inliers are counted again at the refined pose, with the same threshold.
+        P = obj @ T_j_i[:3, :3].T + T_j_i[:3, 3]
+        uv, in_front = self._project(P)
+        inl = np.flatnonzero(in_front & (np.linalg.norm(uv - img, axis=1) <= c.reprojection_error))
+        record.inliers = int(len(inl))
+        record.inlier_ratio = record.inliers / record.matches
+        record.T_i_j = np.linalg.inv(T_j_i)
+        if fj.depth is not None and len(inl):
+            zq = fj.depth[qidx[inl]]
+            known = np.isfinite(zq)
+            if known.sum() >= 3:
+                record.scale_i_j = float(np.median(P[inl][known, 2] / zq[known]))
+        if depth_j is not None and fi.grid is not None:
+            scale = record.scale_i_j if record.scale_i_j is not None else 1.0
+            record.depth_consistency = self._consistency(
+                fi.grid, T_j_i, scale, _depth_map(depth_j), fj.image_shape
+            )
+        if record.inliers < c.min_inliers:
+            record.reason = "few inliers"
+        elif record.inlier_ratio < c.min_inlier_ratio:
+            record.reason = "low inlier ratio"
+        elif record.depth_consistency < c.min_depth_consistency:  # False for nan
+            record.reason = "inconsistent depth"
+        else:
+            record.accepted = True
+            record.reason = "accepted"
+        return record
+
+
+def verify_pair(
+    image_i: np.ndarray,
+    depth_i: np.ndarray,
+    image_j: np.ndarray,
+    K: np.ndarray,
+    config: LoopClosureConfig | None = None,
+    depth_j: np.ndarray | None = None,
+    i: int = 0,
+    j: int = 1,
+) -> LoopCandidate:
+    """Verify one pair geometrically: ORB + ratio test, then PnP RANSAC on ``i``'s depth.
+
+    Args:
+        image_i: (H, W, 3) uint8 RGB of the older keyframe.
+        depth_i: (h, w) float depth of ``image_i`` (any resolution; sampled at the features).
+        image_j: (H, W, 3) uint8 RGB of the query keyframe.
+        K: (3, 3) intrinsics of the (H, W) images.
+        config: thresholds; default :class:`LoopClosureConfig`.
+        depth_j: optional (h, w) depth of the query: measures ``scale_i_j`` and enables the
+            depth-consistency check (without it the check is skipped).
+        i, j: ids written into the record.
+
+    Returns:
+        The :class:`LoopCandidate` record (``score`` is nan: no retrieval took place).
+    """
+    verifier = _Verifier(K, config if config is not None else LoopClosureConfig())
+    fi = verifier.lift(verifier.features(image_i, depth_i), depth_i)
+    fj = verifier.features(image_j, depth_j)
+    return verifier.verify(i, j, math.nan, fi, fj, depth_j)
+
+
+class LoopDetector:
+    """Streaming loop detector: feed keyframes in order, get the verified candidates of each.
+
+    Example::
+
+        detector = LoopDetector(K, LoopClosureConfig())
+        for kf in keyframes:
+            for c in detector.add_keyframe(kf.id, kf.image, kf.depth):
+                if c.accepted:
+                    graph.add_loop(c.i, c.j, c.T_i_j)
+    """
+
+    def __init__(self, K: np.ndarray, config: LoopClosureConfig | None = None) -> None:
+        self.config = config if config is not None else LoopClosureConfig()
+        self._verifier = _Verifier(K, self.config)
+        self._ids: list[int] = []
+        self._descriptors: list[np.ndarray] = []
+        self._features: list[_Features] = []
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def add_keyframe(
+        self,
+        index: int,
+        image: np.ndarray,
+        depth: np.ndarray,
+        descriptor: np.ndarray | None = None,
+    ) -> list[LoopCandidate]:
+        """Query the database with keyframe ``index``, then store it.
+
+        Args:
+            index: keyframe id (unique; ids need not be consecutive).
+            image: (H, W, 3) uint8 RGB.
+            depth: (h, w) float depth of this keyframe (its own units; any resolution).
+            descriptor: optional (D,) global descriptor; default :func:`thumbnail_descriptor`.
+                Use the same kind for every keyframe.
+
+        Returns:
+            One :class:`LoopCandidate` per verified candidate, best descriptor score first
+            (empty while the database holds no eligible keyframe).
+        """
+        index = int(index)
+        if index in self._ids:
+            raise BackendError(f"add_keyframe: keyframe {index} was already added")
+        c = self.config
+        d = thumbnail_descriptor(image, c.thumbnail_size) if descriptor is None else _unit(descriptor)
+        if self._descriptors and d.shape != self._descriptors[0].shape:
+            raise BackendError(
+                f"add_keyframe({index}): descriptor has {d.shape[0]} entries, the database "
+                f"{self._descriptors[0].shape[0]}"
+            )
+        feats = self._verifier.features(image, depth)
+        records: list[LoopCandidate] = []
+        eligible = len(self._ids) - int(c.exclude_recent)
+        if eligible > 0:
+            scores = np.stack(self._descriptors[:eligible]) @ d
+            order = np.argsort(-scores, kind="stable")[: int(c.num_candidates)]
+            for k in order:
+                if scores[k] < c.min_score:
+                    break
+                records.append(
+                    self._verifier.verify(
+                        self._ids[k], index, float(scores[k]), self._features[k], feats, depth
+                    )
+                )
+        self._ids.append(index)
+        self._descriptors.append(d)
+        self._features.append(self._verifier.lift(feats, depth))
+        return records

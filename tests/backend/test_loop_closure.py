@@ -1,0 +1,185 @@
+"""Loop closure on real 7-Scenes RGB-D frames: PnP pose of a known pair, units of the candidate's
+depth, rejection of non-overlapping pairs and of a repeated-texture pair, and precision of the
+streaming detector against ground-truth poses."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from backend.errors import BackendError
+from backend.loop_closure import LoopClosureConfig, LoopDetector, thumbnail_descriptor, verify_pair
+
+K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def data_dir() -> Path:
+    """The shared real-data folder: skipped when absent, a failure under CI (CI=true)."""
+    default = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+    path = Path(os.environ.get("SCSLAM_SHARED_DATA", default))
+    if not path.is_dir():
+        msg = f"real data folder {path} is absent (set SCSLAM_SHARED_DATA)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+@lru_cache(maxsize=None)
+def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """7-Scenes redkitchen frame ``i``: (RGB uint8 (480, 640, 3), depth metres float32, T_world_cam)."""
+    folder = data_dir() / "7scenes_redkitchen"
+    bgr = cv2.imread(str(folder / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
+    raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+    depth = raw.astype(np.float32) / 1000.0
+    depth[(raw == 0) | (raw == 65535)] = 0.0
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, np.loadtxt(folder / f"frame-{i:06d}.pose.txt")
+
+
+def relative_gt(i: int, j: int) -> np.ndarray:
+    """Ground-truth T_i_j."""
+    return np.linalg.inv(frame(i)[2]) @ frame(j)[2]
+
+
+def pose_error(T: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in the poses' units)."""
+    E = np.linalg.inv(T_ref) @ T
+    angle = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))
+    return float(angle), float(np.linalg.norm(E[:3, 3]))
+
+
+def overlap(i: int, j: int) -> float:
+    """Fraction of a grid of frame i's depth that lands in frame j with a matching depth (gt poses)."""
+    _, di, _ = frame(i)
+    _, dj, _ = frame(j)
+    v, u = np.mgrid[4:480:16, 4:640:16]
+    z = di[v, u]
+    keep = z > 0
+    u, v, z = u[keep], v[keep], z[keep]
+    P = np.stack([(u - 320) / 585 * z, (v - 240) / 585 * z, z, np.ones_like(z)])
+    Q = (np.linalg.inv(relative_gt(i, j)) @ P)[:3]
+    zq = Q[2]
+    front = zq > 0.1
+    uq = 585 * Q[0] / np.where(front, zq, 1) + 320
+    vq = 585 * Q[1] / np.where(front, zq, 1) + 240
+    ok = front & (uq >= 0) & (uq < 640) & (vq >= 0) & (vq < 480)
+    dq = np.zeros_like(zq)
+    dq[ok] = dj[vq[ok].astype(int), uq[ok].astype(int)]
+    ok &= (dq > 0) & (np.abs(dq - zq) < 0.05 + 0.05 * zq)
+    return float(ok.mean())
+
+
+# ------------------------------------------------------------------------------ pair verification
+def test_pair_pose_matches_ground_truth():
+    img_i, depth_i, _ = frame(0)
+    img_j, depth_j, _ = frame(30)
+    r = verify_pair(img_i, depth_i, img_j, K, depth_j=depth_j, i=0, j=30)
+    assert (r.i, r.j) == (0, 30)
+    assert r.accepted and r.reason == "accepted"
+    assert r.inliers >= 100 and r.inlier_ratio > 0.5
+    rot, trans = pose_error(r.T_i_j, relative_gt(0, 30))
+    assert rot < 1.0 and trans < 0.02  # degrees, metres (the pair is 5 cm apart)
+    assert r.scale_i_j == pytest.approx(1.0, rel=0.02)
+    assert r.depth_consistency > 0.9
+
+
+def test_loop_pose_comes_in_the_candidates_depth_units():
+    """Network depth has an arbitrary unit per keyframe: the pose follows the candidate's."""
+    img_i, depth_i, _ = frame(0)
+    img_j, depth_j, _ = frame(30)
+    metric = verify_pair(img_i, depth_i, img_j, K, depth_j=depth_j)
+    scaled = verify_pair(img_i, 0.25 * depth_i, img_j, K, depth_j=0.5 * depth_j)
+    assert scaled.accepted
+    np.testing.assert_allclose(scaled.T_i_j[:3, 3], 0.25 * metric.T_i_j[:3, 3], atol=1e-3)
+    np.testing.assert_allclose(scaled.T_i_j[:3, :3], metric.T_i_j[:3, :3], atol=1e-3)
+    # one unit of j's depth (0.5 units per metre) is 0.5 units of i's (0.25 units per metre)
+    assert scaled.scale_i_j == pytest.approx(0.5, rel=0.02)
+
+
+@pytest.mark.parametrize("pair", [(150, 400), (100, 450), (50, 420), (125, 425)])
+def test_non_overlapping_pairs_are_rejected(pair):
+    i, j = pair
+    assert overlap(i, j) < 0.05  # the ground truth says they do not see the same surfaces
+    img_i, depth_i, _ = frame(i)
+    img_j, depth_j, _ = frame(j)
+    r = verify_pair(img_i, depth_i, img_j, K, depth_j=depth_j, i=i, j=j)
+    assert not r.accepted
+    assert r.reason in ("no matches", "pnp failed", "few inliers", "low inlier ratio")
+
+
+def test_depth_check_rejects_a_pose_fitted_to_repeated_texture():
+    """Frames 280 and 455 both see the tiled wall; ORB + PnP lock onto a pose ~19 degrees off."""
+    config = LoopClosureConfig(min_inliers=20)
+    img_i, depth_i, _ = frame(280)
+    img_j, depth_j, _ = frame(455)
+    blind = verify_pair(img_i, depth_i, img_j, K, config)
+    assert blind.accepted  # ORB + PnP alone are fooled ...
+    assert pose_error(blind.T_i_j, relative_gt(280, 455))[0] > 10.0
+    checked = verify_pair(img_i, depth_i, img_j, K, config, depth_j=depth_j)
+    assert not checked.accepted and checked.reason == "inconsistent depth"  # ... the depth is not
+    assert checked.depth_consistency < config.min_depth_consistency
+
+
+# ---------------------------------------------------------------------------- streaming detector
+def test_detector_precision_against_ground_truth_revisits():
+    """Keyframes every 10th of 500 frames; the camera returns to frames ~270-310 at ~470-499.
+
+    A loop counts as true when its pose is within 10 degrees and 0.3 m of the ground truth:
+    7-Scenes colour and depth are not registered, which biases colour-based PnP by a few
+    degrees on wide-baseline pairs, while the false loops it must avoid are off by 12-20 degrees.
+    """
+    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=10))
+    accepted = []
+    for j in range(0, 500, 10):
+        img, depth, _ = frame(j)
+        for r in detector.add_keyframe(j, img, depth):
+            assert j - r.i > 10 * 10  # never one of the 10 most recent keyframes
+            if r.accepted:
+                rot, trans = pose_error(r.T_i_j, relative_gt(r.i, r.j))
+                accepted.append(rot < 10.0 and trans < 0.3)
+    assert len(detector) == 50
+    assert len(accepted) >= 3
+    assert np.mean(accepted) >= 0.95
+
+
+def test_exclude_recent_and_handed_in_descriptors():
+    img, depth, _ = frame(0)
+    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=3, num_candidates=2))
+    counts = [len(detector.add_keyframe(k, img, depth, descriptor=np.ones(8))) for k in range(6)]
+    assert counts == [0, 0, 0, 0, 1, 2]
+    last = detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
+    assert all(r.accepted and r.score == pytest.approx(1.0) for r in last)
+    np.testing.assert_allclose(last[0].T_i_j, np.eye(4), atol=1e-3)  # the same image
+    with pytest.raises(BackendError, match="descriptor has 4 entries"):
+        detector.add_keyframe(7, img, depth, descriptor=np.ones(4))
+    with pytest.raises(BackendError, match="already added"):
+        detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
+
+
+def test_thumbnail_descriptor_is_unit_and_brightness_invariant():
+    img = frame(0)[0]
+    d = thumbnail_descriptor(img)
+    assert d.shape == (16 * 12,) and d.dtype == np.float32
+    assert np.linalg.norm(d) == pytest.approx(1.0, abs=1e-5)
+    brighter = np.clip(img.astype(np.int16) + 20, 0, 255).astype(np.uint8)
+    assert float(thumbnail_descriptor(brighter) @ d) > 0.99
+    assert float(thumbnail_descriptor(frame(450)[0]) @ d) < 0.9
+
+
+def test_bad_config_and_inputs_raise_backend_error():
+    with pytest.raises(BackendError, match="LoopClosureConfig.ratio"):
+        LoopClosureConfig(ratio=1.5)
+    with pytest.raises(BackendError, match="LoopClosureConfig.min_depth_consistency"):
+        LoopClosureConfig(min_depth_consistency=2.0)
+    with pytest.raises(BackendError, match="K"):
+        LoopDetector(np.eye(2))
+    detector = LoopDetector(K)
+    with pytest.raises(BackendError, match="uint8"):
+        detector.add_keyframe(0, np.zeros((48, 64, 3), np.float32), np.ones((48, 64)))
+    with pytest.raises(BackendError, match="depth map"):
+        detector.add_keyframe(0, np.zeros((48, 64, 3), np.uint8), np.ones(5))
