@@ -39,3 +39,51 @@ runtime:
   device: auto             # auto | cpu | cuda | cuda:N | mps (auto = cuda when available, else cpu)
   threads: 0               # torch CPU threads (0 = torch's default)
   seed: 0                  # seed of torch, numpy and random for this run
+
+train:
+  dataset: synth           # training data: synth | prepared | kitti_odometry | kitti_raw | folder | video | 7scenes
+  root: ""                 # dataset root (synth: folder the sequences are rendered into when missing)
+  train_sequences: []      # training sequences: KITTI ids, raw DATE/DRIVE, synthetic names, folders or videos
+  val_sequences: []        # validation sequences, same form (none: no validation, best.pth = last.pth)
+  synth_poses: ""          # synth: folder of KITTI pose files NAME.txt the sequences follow ("" = synth.trajectory)
+  max_frames: 0            # use at most this many frames of each sequence (0 = all)
+  name: train              # run folder under output.dir (checkpoints, logs, resolved config)
+  width: 416               # training image width (multiple of 32)
+  height: 128              # training image height (multiple of 32)
+  sequence_length: 3       # frames per snippet (odd; the middle one is the target)
+  skip: 1                  # frame step between the frames of a snippet
+  scale_crop: true         # augmentation: random zoom in [1, max_scale] and crop, intrinsics adjusted
+  max_scale: 1.15          # augmentation: largest zoom factor
+  flip: true               # augmentation: random horizontal flip, intrinsics adjusted
+  depth_arch: dispresnet   # depth network: dispresnet | dispnet | dispresnet_cc
+  pose_arch: poseresnet    # pose network: poseresnet | posenet
+  num_layers: 18           # ResNet depth of the dispresnet encoder: 18 | 50
+  decoder: sc_v1           # parameter names of the ResNet decoders: sc_v1 | sc_depth_pl
+  encoder_weights: ""      # optional local torchvision ResNet weights (ImageNet) for the encoders
+  init_weights: ""         # optional weights file to start from (scslam, SC-Depth or sc_depth_pl format)
+  epochs: 200              # epochs in total (a resumed run continues up to this)
+  epoch_size: 1000         # batches per epoch (0 = one pass over the training snippets)
+  batch_size: 4            # snippets per batch (and per process under torchrun)
+  lr: 0.0001               # Adam learning rate
+  beta1: 0.9               # Adam beta1
+  beta2: 0.999             # Adam beta2
+  weight_decay: 0.0        # Adam weight decay
+  lr_milestones: []        # epochs after which the learning rate is multiplied by lr_gamma
+  lr_gamma: 0.1            # learning-rate factor at each milestone
+  photo_weight: 1.0        # alpha: weight of the masked photometric loss
+  smooth_weight: 0.1       # beta: weight of the edge-aware smoothness loss
+  geometry_weight: 0.5     # gamma: weight of the geometry-consistency loss
+  with_ssim: true          # photometric loss 0.15 L1 + 0.85 SSIM (false: L1 only)
+  with_mask: true          # weight the photometric loss by the self-discovered mask M = 1 - D_diff
+  with_auto_mask: true     # Monodepth2 auto-mask of pixels the warp does not explain better than no motion
+  with_gc: true            # add the geometry-consistency loss to the total (false: ablation without L_GC)
+  num_scales: 1            # depth scales in the loss (1 = SC-Depth's single scale; more are upsampled)
+  padding_mode: zeros      # warp padding outside the source image: zeros | border
+  min_valid: 10000         # a masked mean over fewer valid elements than this counts as 0 (the release's rule)
+  workers: 0               # data-loading worker processes (0 = in the training process)
+  bf16: false              # bfloat16 autocast for the networks (faster on recent CPUs); losses stay float32
+  channels_last: false     # channels-last memory format (pairs well with bf16 on CPUs)
+  val_samples: 200         # validation snippets per epoch, evenly spread (0 = all)
+  checkpoint_every: 0      # also write resume.pt every this many batches (0 = at the end of each epoch)
+  log_every: 10            # TensorBoard scalars every this many steps (log.csv gets every step)
+  tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)

@@ -82,12 +82,65 @@ class RuntimeConfig:
 
 
 @dataclass
+class TrainConfig:
+    dataset: str = _choice(
+        "synth", ("synth", "prepared", "kitti_odometry", "kitti_raw", "folder", "video", "7scenes")
+    )
+    root: str = ""
+    train_sequences: list[str] = field(default_factory=list)
+    val_sequences: list[str] = field(default_factory=list)
+    synth_poses: str = ""
+    max_frames: int = 0
+    name: str = "train"
+    width: int = 416
+    height: int = 128
+    sequence_length: int = 3
+    skip: int = 1
+    scale_crop: bool = True
+    max_scale: float = 1.15
+    flip: bool = True
+    depth_arch: str = _choice("dispresnet", ("dispresnet", "dispnet", "dispresnet_cc"))
+    pose_arch: str = _choice("poseresnet", ("poseresnet", "posenet"))
+    num_layers: int = _choice(18, (18, 50))
+    decoder: str = _choice("sc_v1", ("sc_v1", "sc_depth_pl"))
+    encoder_weights: str = ""
+    init_weights: str = ""
+    epochs: int = 200
+    epoch_size: int = 1000
+    batch_size: int = 4
+    lr: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    weight_decay: float = 0.0
+    lr_milestones: list[int] = field(default_factory=list)
+    lr_gamma: float = 0.1
+    photo_weight: float = 1.0
+    smooth_weight: float = 0.1
+    geometry_weight: float = 0.5
+    with_ssim: bool = True
+    with_mask: bool = True
+    with_auto_mask: bool = True
+    with_gc: bool = True
+    num_scales: int = _choice(1, (1, 2, 3, 4))
+    padding_mode: str = _choice("zeros", ("zeros", "border"))
+    min_valid: int = 10000
+    workers: int = 0
+    bf16: bool = False
+    channels_last: bool = False
+    val_samples: int = 200
+    checkpoint_every: int = 0
+    log_every: int = 10
+    tensorboard: bool = True
+
+
+@dataclass
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 # --------------------------------------------------------------------------------------------

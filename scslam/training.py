@@ -1,0 +1,500 @@
+"""Application side of training: config -> frame sources, snippet datasets, networks, options,
+and the two library entry points the CLI wires:
+
+- :func:`run_training` (``scslam train --config FILE [--resume]``): SC-Depth's self-supervised
+  training on any reader scslam has (``train.dataset``), with checkpoints and logs in
+  ``output.dir/train.name``;
+- :func:`prepare_dataset` (``scslam prepare``): write SC-Depth's prepared format (scene folders
+  of jpg + ``cam.txt``, ``train.txt`` / ``val.txt``) from KITTI raw or odometry at a chosen size,
+  dropping static frames.
+
+Frame sources per ``train.dataset`` (each entry of ``train.train_sequences`` /
+``train.val_sequences`` is one sequence):
+
+==============  ===========================================================================
+synth           synthetic streets rendered by :mod:`scslam.synth` into ``train.root`` (made
+                when missing) along ``train.synth_poses/NAME.txt`` or ``synth.trajectory``;
+                ground-truth depth (``depth_2``) gives depth metrics in validation
+prepared        SC-Depth's prepared format at ``train.root`` (its own train.txt / val.txt)
+kitti_odometry  KITTI odometry ids under ``train.root``, camera ``data.camera``
+kitti_raw       DATE/DRIVE under ``train.root``; validation drives with LiDAR give depth metrics
+folder / video  folders / video files (relative to ``train.root``), intrinsics ``data.intrinsics``
+7scenes         7-Scenes sequence folders (relative to ``train.root``), colour images only
+==============  ===========================================================================
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence as Seq
+
+import cv2
+import numpy as np
+
+from scslam.errors import ConfigError, DatasetError, OutputError
+
+SYNTH_DEPTH_SCALE = 256.0
+
+
+# --------------------------------------------------------------------------------------------
+# Frame sources
+# --------------------------------------------------------------------------------------------
+
+
+class DepthPngSource:
+    """A sequence with ground-truth depth from a folder of 16-bit PNGs (metres * 256, 0 = none),
+    one per frame and named as the frames (scslam.synth's ``depth_2``), resized (nearest) to the
+    sequence's output size. ``source[i]`` is the sequence's frame with ``depth`` filled in."""
+
+    def __init__(self, seq: Any, depth_dir: Path):
+        self.seq, self.depth_dir = seq, Path(depth_dir)
+        self.name = getattr(seq, "name", str(depth_dir))
+        if not self.depth_dir.is_dir():
+            raise DatasetError(f"{self.depth_dir}: depth folder not found (16-bit PNG metres*256)")
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __getitem__(self, i: int):
+        frame = self.seq[i]
+        path = self.depth_dir / f"{frame.name}.png"
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+            raise DatasetError(f"{path}: expected a 16-bit single-channel depth PNG")
+        depth = raw.astype(np.float32) / SYNTH_DEPTH_SCALE
+        h, w = frame.image.shape[:2]
+        if depth.shape != (h, w):
+            depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        frame.depth = depth
+        return frame
+
+
+def colour_only(seq: Any) -> Any:
+    """Switch a reader (KittiRaw, SevenScenes) to colour only and return it: its frames are then
+    read without ground-truth depth or poses (no LiDAR projection, no depth PNGs), which is all
+    training needs."""
+    for flag in ("has_depth", "has_poses"):
+        if hasattr(seq, flag):
+            setattr(seq, flag, False)
+    return seq
+
+
+class InMemory:
+    """All frames of a sequence decoded once, in order (for videos, where random access seeks).
+
+    Memory: ``N * H * W * 3`` bytes at the output size.
+    """
+
+    def __init__(self, seq: Any):
+        self.name = getattr(seq, "name", "")
+        self.frames = [(f.image, f.K) for f in seq]
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int):
+        return self.frames[i]
+
+
+def _limit(seq: Any, max_frames: int) -> Any:
+    from scslam.datasets import subsequence
+
+    return subsequence(seq, 0, 1, max_frames) if max_frames and len(seq) > max_frames else seq
+
+
+def _resolve(root: str, entry: str) -> Path:
+    p = Path(entry)
+    return p if p.is_absolute() or not root else Path(root) / p
+
+
+def synth_trajectory(cfg: Any, name: str) -> str:
+    """The trajectory a synthetic sequence ``name`` follows: ``train.synth_poses/NAME.txt`` when
+    ``train.synth_poses`` is set, else ``synth.trajectory``."""
+    if cfg.train.synth_poses:
+        path = Path(cfg.train.synth_poses) / f"{name}.txt"
+        if not path.is_file():
+            raise ConfigError(f"train.synth_poses: {path} not found (a KITTI pose file per synthetic sequence)")
+        return str(path)
+    return cfg.synth.trajectory
+
+
+def render_synthetic(cfg: Any, names: Seq[str], progress: Optional[Callable[[str, int, int], None]] = None) -> list[Path]:
+    """Render the synthetic sequences ``names`` into ``train.root`` unless already there.
+
+    Sequence ``k`` of ``train_sequences + val_sequences`` gets town seed ``synth.seed + k``;
+    size, frames and moving objects come from the ``synth`` section.
+
+    Returns:
+        The sequence folders.
+    """
+    from scslam.synth import synthesize_sequence
+
+    if not cfg.train.root:
+        raise ConfigError("train.root: a folder for the synthetic sequences is required (train.dataset: synth)")
+    root = Path(cfg.train.root)
+    order = list(cfg.train.train_sequences) + list(cfg.train.val_sequences)
+    out = []
+    for name in names:
+        seq_dir = root / "sequences" / name
+        if not (seq_dir / "image_2").is_dir() or not (root / "poses" / f"{name}.txt").is_file():
+            root.mkdir(parents=True, exist_ok=True)
+            cb = (lambda done, total, n=name: progress(n, done, total)) if progress else None
+            synthesize_sequence(root, name, synth_trajectory(cfg, name), cfg.synth.frames or None,
+                                (cfg.synth.width, cfg.synth.height), cfg.synth.moving_objects,
+                                cfg.synth.seed + order.index(name), progress=cb, overwrite=True)
+        out.append(seq_dir)
+    return out
+
+
+def frame_sources(cfg: Any, split: str) -> list:
+    """Frame sources of ``split`` (``"train"`` or ``"val"``) as :mod:`frontend.data` expects.
+
+    Training sources read colour only; validation sources keep ground-truth depth where the
+    dataset has it (synthetic, KITTI raw with LiDAR, prepared folders with ``.npy``).
+    """
+    from scslam.datasets import ImageFolder, KittiOdometry, KittiRaw, SevenScenes, VideoFile, parse_raw_sequence
+
+    t = cfg.train
+    names = list(t.train_sequences if split == "train" else t.val_sequences)
+    size = (t.width, t.height)
+    training = split == "train"
+    kind = t.dataset
+    if kind == "prepared":
+        from frontend.data import prepared_sources
+
+        if not t.root:
+            raise ConfigError("train.root: the prepared dataset folder is required (train.dataset: prepared)")
+        try:
+            scenes = prepared_sources(t.root, split)
+        except Exception as exc:  # FrontendError -> the user's dataset
+            raise DatasetError(str(exc)) from None
+        for s in scenes:
+            if len(s):
+                h, w = cv2.imread(str(s.files[0])).shape[:2]
+                if (w, h) != size:
+                    raise DatasetError(
+                        f"{s.folder}: images are {w}x{h} but train.width x train.height is {size[0]}x{size[1]} "
+                        "(prepare the data at the training size)"
+                    )
+        return scenes
+    if not names:
+        if training:
+            raise ConfigError(f"train.train_sequences: list at least one sequence for train.dataset {kind}")
+        return []
+    if kind in ("kitti_odometry", "kitti_raw", "synth") and not t.root:
+        raise ConfigError(f"train.root: the dataset root is required for train.dataset {kind}")
+    if kind == "synth":
+        render_synthetic(cfg, names)
+    sources = []
+    for name in names:
+        if kind == "synth":
+            seq = _limit(KittiOdometry(t.root, name, camera=2, size=size), t.max_frames)
+            src = seq if training else DepthPngSource(seq, Path(t.root) / "sequences" / name / "depth_2")
+        elif kind == "kitti_odometry":
+            src = _limit(KittiOdometry(t.root, name, camera=cfg.data.camera, size=size), t.max_frames)
+        elif kind == "kitti_raw":
+            date, drive = parse_raw_sequence(name)
+            seq = KittiRaw(t.root, date, drive, camera=cfg.data.camera, size=size)
+            src = _limit(colour_only(seq) if training else seq, t.max_frames)
+        elif kind == "folder":
+            src = _limit(ImageFolder(_resolve(t.root, name), cfg.data.intrinsics or None, size=size), t.max_frames)
+        elif kind == "video":
+            src = InMemory(_limit(VideoFile(_resolve(t.root, name), cfg.data.intrinsics or None, size=size),
+                                  t.max_frames))
+        elif kind == "7scenes":
+            src = _limit(colour_only(SevenScenes(_resolve(t.root, name), size=size)), t.max_frames)
+        else:  # pragma: no cover - the config's choices prevent it
+            raise ConfigError(f"train.dataset: unknown kind {kind!r}")
+        sources.append(src)
+    return sources
+
+
+def _has_depth(sources: list) -> bool:
+    if not sources:
+        return False
+    from frontend.data import frame_parts
+
+    try:
+        return frame_parts(sources[0][0])[2] is not None
+    except (IndexError, DatasetError):
+        return False
+
+
+def build_datasets(cfg: Any):
+    """``(train_set, val_set or None)`` :class:`frontend.data.SnippetDataset` of the config."""
+    from frontend.augment import AugmentConfig
+    from frontend.data import SnippetDataset
+
+    t = cfg.train
+    aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=t.flip)
+    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, t.skip, aug, cfg.runtime.seed)
+    if len(train_set) == 0:
+        raise DatasetError(
+            f"train.train_sequences: no {t.sequence_length}-frame snippets (skip {t.skip}) in {t.train_sequences}"
+        )
+    val_sources = frame_sources(cfg, "val")
+    val_set = None
+    if val_sources:
+        val_set = SnippetDataset(val_sources, t.sequence_length, t.skip, None, cfg.runtime.seed,
+                                 with_depth=_has_depth(val_sources))
+    return train_set, val_set
+
+
+# --------------------------------------------------------------------------------------------
+# Networks and options
+# --------------------------------------------------------------------------------------------
+
+
+def build_networks(cfg: Any):
+    """``(depth_net, pose_net)`` of ``train.depth_arch`` / ``train.pose_arch``, initialised from
+    ``train.init_weights`` (any weights file the networks can read) when set."""
+    from frontend.networks import build_depth_net, build_pose_net
+
+    t = cfg.train
+    enc = t.encoder_weights or None
+    if t.width % 32 or t.height % 32:
+        raise ConfigError(f"train.width/train.height: must be multiples of 32, got {t.width}x{t.height}")
+    depth = build_depth_net(t.depth_arch, t.num_layers, t.decoder, enc if t.depth_arch == "dispresnet" else None)
+    pose = build_pose_net(t.pose_arch, 18, t.decoder, enc if t.pose_arch == "poseresnet" else None)
+    if t.init_weights:
+        from frontend.networks.checkpoints import load_depth_net, load_pose_net
+
+        d0, _ = load_depth_net(t.init_weights)
+        p0, _ = load_pose_net(t.init_weights)
+        depth, pose = d0.train(), p0.train()
+    return depth, pose
+
+
+def train_options(cfg: Any):
+    """:class:`frontend.train.TrainOptions` from the ``train``, ``eval`` and ``runtime`` sections."""
+    from frontend.losses import LossConfig
+    from frontend.train import TrainOptions
+
+    t = cfg.train
+    loss = LossConfig(
+        photo_weight=t.photo_weight, smooth_weight=t.smooth_weight, geometry_weight=t.geometry_weight,
+        with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
+        num_scales=t.num_scales, padding_mode=t.padding_mode, min_valid=t.min_valid,
+    )
+    return TrainOptions(
+        epochs=t.epochs, epoch_size=t.epoch_size, batch_size=t.batch_size, lr=t.lr,
+        betas=(t.beta1, t.beta2), weight_decay=t.weight_decay, lr_milestones=list(t.lr_milestones),
+        lr_gamma=t.lr_gamma, workers=t.workers, bf16=t.bf16, channels_last=t.channels_last,
+        seed=cfg.runtime.seed, val_samples=t.val_samples, checkpoint_every=t.checkpoint_every,
+        log_every=t.log_every, tensorboard=t.tensorboard, min_depth=cfg.eval.depth_min,
+        max_depth=cfg.eval.depth_max, loss=loss,
+        meta={"width": t.width, "height": t.height, "dataset": t.dataset},
+    )
+
+
+def run_dir(cfg: Any) -> Path:
+    """``output.dir / train.name``: where a training run writes."""
+    return Path(cfg.output.dir) / cfg.train.name
+
+
+def run_training(cfg: Any, resume: bool = False, progress: Optional[Callable] = None,
+                 device: Optional[str] = None):
+    """Train SC-Depth as the config says; what ``scslam train`` runs.
+
+    Writes into :func:`run_dir`: ``config.yaml`` (resolved config), ``last.pth`` / ``best.pth``
+    (both networks, loadable as ``--weights``), ``resume.pt``, ``log.csv``, ``val.csv``, ``tb/``.
+    Under ``torchrun`` (``WORLD_SIZE > 1``) every process runs this; rank 0 writes.
+
+    Args:
+        cfg: a :class:`scslam.config.Config`.
+        resume: continue the run in :func:`run_dir` from its ``resume.pt``.
+        progress: called with a :class:`frontend.train.TrainProgress` after every step and
+            validation (rank 0 only).
+        device: torch device; None resolves ``runtime.device`` (``auto``: cuda, mps or cpu).
+
+    Returns:
+        :class:`frontend.train.TrainResult`.
+
+    Raises:
+        ConfigError, DatasetError, OutputError: bad config, data or run folder;
+        FrontendError / CheckpointError: non-finite loss, unreadable resume state.
+    """
+    from frontend.train import init_distributed, local_device, train
+    from scslam.config import write_resolved_config
+    from scslam.io import prepare_run_dir
+    from scslam.runtime import resolve_device, seed_everything, set_threads
+
+    dev = local_device(device or resolve_device(cfg.runtime.device))
+    rank, world = init_distributed(dev)
+    set_threads(cfg.runtime.threads)
+    seed_everything(cfg.runtime.seed)
+    out = run_dir(cfg)
+    if resume:
+        if not (out / "resume.pt").is_file():
+            raise OutputError(f"{out}: no resume.pt to resume from (run without --resume first)")
+    elif rank == 0:
+        prepare_run_dir(out, overwrite=cfg.output.overwrite)
+    if cfg.train.dataset == "synth" and rank == 0:
+        render_synthetic(cfg, list(cfg.train.train_sequences) + list(cfg.train.val_sequences))
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+    if rank == 0:
+        write_resolved_config(cfg, out / "config.yaml")
+    train_set, val_set = build_datasets(cfg)
+    depth, pose = build_networks(cfg)
+    return train(depth, pose, train_set, val_set, out, train_options(cfg), dev, resume=resume, progress=progress)
+
+
+# --------------------------------------------------------------------------------------------
+# scslam prepare
+# --------------------------------------------------------------------------------------------
+
+
+def frame_motion(a: np.ndarray, b: np.ndarray, method: str = "flow") -> float:
+    """How much two uint8 RGB frames differ: mean optical-flow magnitude in pixels (Farneback,
+    ``method="flow"``) or mean absolute grey difference in [0, 1] (``"photometric"``)."""
+    ga = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY)
+    gb = cv2.cvtColor(b, cv2.COLOR_RGB2GRAY)
+    if method == "photometric":
+        return float(np.abs(ga.astype(np.float32) - gb.astype(np.float32)).mean() / 255.0)
+    if method != "flow":
+        raise ConfigError(f"static_method: expected flow or photometric, got {method!r}")
+    flow = cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 3, 15, 3, 5, 1.2, 0)
+    return float(np.linalg.norm(flow, axis=2).mean())
+
+
+@dataclass
+class PreparedSceneInfo:
+    """One scene written by :func:`prepare_dataset`."""
+
+    name: str
+    split: str
+    frames_in: int
+    frames_kept: int
+    written: bool
+
+
+@dataclass
+class PrepareSummary:
+    """What :func:`prepare_dataset` wrote: the folder and its scenes (``written`` False for
+    scenes left out with fewer than 3 kept frames)."""
+
+    out_dir: Path
+    scenes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"out_dir": str(self.out_dir), "scenes": [vars(s) for s in self.scenes]}
+
+
+def prepare_dataset(
+    kind: str,
+    root: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    sequences: Seq[str],
+    size: tuple[int, int] = (416, 128),
+    val_sequences: Seq[str] = (),
+    cameras: Seq[int] = (2, 3),
+    static_threshold: float = 0.5,
+    static_method: str = "flow",
+    with_depth: bool = False,
+    max_frames: int = 0,
+    overwrite: bool = False,
+    progress: Optional[Callable[[int, int], None]] = None,
+) -> PrepareSummary:
+    """Write SC-Depth's prepared training format from KITTI raw or odometry; ``scslam prepare``.
+
+    Every (sequence, camera) becomes a scene folder ``NAME_CC`` (KITTI raw: the drive's folder
+    name, odometry: the sequence id) holding ``NNNNNN.jpg`` frames at ``size``, ``cam.txt`` (the
+    scaled 3x3 K), ``poses.txt`` when ground-truth poses exist (12 numbers per kept frame) and,
+    with ``with_depth``, ``NNNNNN.npy`` ground-truth depth for frames that have it. Static
+    frames are dropped: a frame is kept only when its motion (:func:`frame_motion`) relative to
+    the last kept frame is at least ``static_threshold`` (0 keeps every frame). Scenes of fewer
+    than 3 kept frames are left out. ``train.txt`` lists the scenes of ``sequences``,
+    ``val.txt`` those of ``val_sequences``.
+
+    Args:
+        kind: ``"kitti_raw"`` or ``"kitti_odometry"``.
+        root: the dataset root (as ``data.root``).
+        out_dir: the prepared folder (created; must be empty unless ``overwrite``).
+        sequences: training sequences (odometry ids or raw ``DATE/DRIVE``).
+        size: ``(W, H)`` of the written frames.
+        val_sequences: validation sequences.
+        cameras: KITTI cameras to use (0/1 grey are written as RGB).
+        static_threshold: minimum motion to keep a frame (pixels of flow, or grey difference).
+        static_method: ``"flow"`` or ``"photometric"``.
+        with_depth: also write ground-truth depth (KITTI raw LiDAR) as ``.npy``.
+        max_frames: read at most this many frames per sequence (0 = all).
+        overwrite: write into an existing, non-empty ``out_dir``.
+        progress: ``progress(done, total)`` over all frames read.
+
+    Returns:
+        :class:`PrepareSummary`.
+
+    Raises:
+        ConfigError: unknown kind or method; DatasetError: reader errors; OutputError: the
+            folder exists and is not empty.
+    """
+    from scslam.datasets import KittiOdometry, KittiRaw, parse_raw_sequence
+    from scslam.io import prepare_run_dir, write_text, write_with
+
+    if kind not in ("kitti_raw", "kitti_odometry"):
+        raise ConfigError(f"prepare: kind must be kitti_raw or kitti_odometry, got {kind!r}")
+    if static_method not in ("flow", "photometric"):
+        raise ConfigError(f"prepare: static_method must be flow or photometric, got {static_method!r}")
+    if static_threshold < 0:
+        raise ConfigError(f"prepare: static_threshold must be >= 0, got {static_threshold}")
+    jobs = [(s, "train") for s in sequences] + [(s, "val") for s in val_sequences]
+    if not jobs:
+        raise ConfigError("prepare: give at least one sequence")
+
+    def open_seq(name: str, cam: int):
+        if kind == "kitti_odometry":
+            seq = KittiOdometry(root, name, camera=cam, size=size)
+            return seq, f"{seq.name.split('/')[1]}_{cam:02d}"
+        date, drive = parse_raw_sequence(name)
+        seq = KittiRaw(root, date, drive, camera=cam, size=size)
+        if not with_depth:
+            seq.has_depth = False
+        return seq, f"{seq.drive_dir.name}_{cam:02d}"
+
+    opened = [(open_seq(name, cam), split) for name, split in jobs for cam in cameras]
+    out = prepare_run_dir(out_dir, overwrite=overwrite)
+    total = sum(min(len(s), max_frames) if max_frames else len(s) for (s, _), _ in opened)
+    done = 0
+    summary = PrepareSummary(out)
+    lists: dict[str, list[str]] = {"train": [], "val": []}
+    for (seq, scene), split in opened:
+        n = min(len(seq), max_frames) if max_frames else len(seq)
+        folder = out / scene
+        folder.mkdir(exist_ok=True)
+        poses_all = seq.gt_poses
+        kept_poses, last, kept = [], None, 0
+        for i in range(n):
+            frame = seq[i]
+            done += 1
+            if progress is not None:
+                progress(done, total)
+            if last is not None and static_threshold > 0 and frame_motion(last, frame.image, static_method) < static_threshold:
+                continue
+            last = frame.image
+            stem = f"{kept:06d}"
+            bgr = np.ascontiguousarray(frame.image[:, :, ::-1])
+            write_with(folder / f"{stem}.jpg", lambda p, im=bgr: cv2.imwrite(str(p), im, [cv2.IMWRITE_JPEG_QUALITY, 95]))
+            if with_depth and frame.depth is not None:
+                write_with(folder / f"{stem}.npy", lambda p, d=frame.depth: np.save(p, d.astype(np.float32)))
+            if poses_all is not None:
+                kept_poses.append(poses_all[i][:3].reshape(-1))
+            kept += 1
+        written = kept >= 3
+        if written:
+            write_text(folder / "cam.txt", "".join(" ".join(f"{v:.9e}" for v in row) + "\n" for row in seq.K))
+            if kept_poses:
+                write_text(folder / "poses.txt", "".join(" ".join(f"{v:.9e}" for v in p) + "\n" for p in kept_poses))
+            lists[split].append(scene)
+        else:
+            for p in folder.iterdir():
+                p.unlink()
+            folder.rmdir()
+        summary.scenes.append(PreparedSceneInfo(scene, split, n, kept, written))
+    write_text(out / "train.txt", "".join(f"{s}\n" for s in lists["train"]))
+    write_text(out / "val.txt", "".join(f"{s}\n" for s in lists["val"]))
+    return summary

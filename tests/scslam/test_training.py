@@ -1,0 +1,206 @@
+"""Tests of scslam.training: frame sources from the readers, `scslam prepare` on real KITTI data
+and on a made-up static sequence, and an end-to-end training run on synthetic streets."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from frontend.data import SnippetDataset, frame_parts, prepared_sources
+from scslam.config import load_config
+from scslam.errors import ConfigError, OutputError
+from scslam.training import (
+    build_datasets,
+    frame_motion,
+    frame_sources,
+    prepare_dataset,
+    run_dir,
+    run_training,
+    train_options,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def shared_data_dir() -> Path:
+    env = os.environ.get("SCSLAM_SHARED_DATA")
+    path = Path(env) if env else REPO.parent / "shared" / "data"
+    if not path.is_dir():
+        reason = f"shared real data not found at {path} (set SCSLAM_SHARED_DATA)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    return path
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def cfg_with(tmp_path: Path, *overrides: str):
+    return load_config([], [f"output.dir={tmp_path / 'runs'}", "runtime.threads=1", *overrides])
+
+
+# ------------------------------------------------------------------------------------------
+# Frame sources
+# ------------------------------------------------------------------------------------------
+
+
+def test_kitti_odometry_and_7scenes_sources_from_shared_data(tmp_path):
+    data = shared_data_dir()
+    cfg = cfg_with(tmp_path, "train.dataset=kitti_odometry", f"train.root={data / 'kitti_odometry'}",
+                   "train.train_sequences=['06']", "data.camera=0", "train.width=208", "train.height=64")
+    (src,) = frame_sources(cfg, "train")
+    image, K, depth = frame_parts(src[5])
+    assert len(src) == 51 and image.shape == (64, 208, 3) and depth is None
+    assert K[0, 0] == pytest.approx(707.0912 * 208 / 1226, rel=1e-3)  # P0 of sequence 06 (04-12 calibration), scaled
+    assert frame_sources(cfg, "val") == []
+
+    cfg = cfg_with(tmp_path, "train.dataset=7scenes", f"train.root={data}",
+                   "train.train_sequences=['7scenes_redkitchen']", "train.width=256", "train.height=192",
+                   "train.max_frames=20")
+    (src,) = frame_sources(cfg, "train")
+    frame = src[3]
+    assert len(src) == 20 and frame.image.shape == (192, 256, 3)
+    assert frame.depth is None and frame.pose is None  # colour only for training
+    np.testing.assert_allclose(frame.K[0, 0], 585 * 256 / 640)
+
+
+def test_folder_source_and_config_errors(tmp_path):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), rng.integers(0, 255, (96, 128, 3), dtype=np.uint8))
+    (tmp_path / "cam.yaml").write_text("fx: 100\nfy: 100\ncx: 63.5\ncy: 47.5\n")
+    cfg = cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}", "train.train_sequences=['imgs']",
+                   f"data.intrinsics={tmp_path / 'cam.yaml'}", "train.width=64", "train.height=64")
+    train_set, val_set = build_datasets(cfg)
+    assert len(train_set) == 2 and val_set is None
+    item = train_set[0]
+    assert item["tgt"].shape == (3, 64, 64) and item["K"][0, 0] == pytest.approx(50.0, rel=0.2)
+    with pytest.raises(ConfigError, match="train.train_sequences"):
+        frame_sources(cfg_with(tmp_path, "train.dataset=folder"), "train")
+    with pytest.raises(ConfigError, match="train.root"):
+        frame_sources(cfg_with(tmp_path, "train.dataset=synth", "train.train_sequences=['a']"), "train")
+
+
+def test_train_options_follow_the_config(tmp_path):
+    opts = train_options(cfg_with(tmp_path, "train.lr=0.0003", "train.with_mask=false", "train.num_scales=4",
+                                  "eval.depth_max=10", "runtime.seed=7"))
+    assert opts.lr == 3e-4 and opts.loss.with_mask is False and opts.loss.num_scales == 4
+    assert opts.max_depth == 10.0 and opts.seed == 7 and opts.betas == (0.9, 0.999)
+    assert (opts.batch_size, opts.epoch_size, opts.epochs) == (4, 1000, 200)
+    assert opts.loss.photo_weight == 1.0 and opts.loss.smooth_weight == 0.1 and opts.loss.geometry_weight == 0.5
+
+
+# ------------------------------------------------------------------------------------------
+# scslam prepare
+# ------------------------------------------------------------------------------------------
+
+
+def test_prepare_kitti_odometry_from_shared_data(tmp_path):
+    data = shared_data_dir() / "kitti_odometry"
+    out = tmp_path / "prep"
+    summary = prepare_dataset("kitti_odometry", data, out, ["06"], size=(208, 64), cameras=(0,),
+                              static_threshold=0.0, max_frames=12)
+    (scene,) = summary.scenes
+    assert (scene.name, scene.frames_in, scene.frames_kept, scene.written) == ("06_00", 12, 12, True)
+    assert (out / "train.txt").read_text() == "06_00\n" and (out / "val.txt").read_text() == ""
+    K = np.loadtxt(out / "06_00" / "cam.txt")
+    assert K[0, 0] == pytest.approx(707.0912 * 208 / 1226, rel=1e-3)
+    poses = np.loadtxt(out / "06_00" / "poses.txt")
+    assert poses.shape == (12, 12)
+    np.testing.assert_allclose(poses[0], np.eye(4)[:3].ravel(), atol=1e-6)
+    (src,) = prepared_sources(out, "train")
+    img, K2, _ = frame_parts(src[0])
+    assert img.shape == (64, 208, 3)
+    np.testing.assert_allclose(K2, K)
+    assert len(SnippetDataset([src])) == 10
+    with pytest.raises(OutputError, match="not empty"):
+        prepare_dataset("kitti_odometry", data, out, ["06"], size=(208, 64), cameras=(0,), max_frames=3)
+
+
+def write_fake_odometry(root: Path, motions: list[int]) -> None:
+    """A KITTI odometry layout whose frame k is a texture shifted by sum(motions[:k]) pixels."""
+    seq = root / "sequences" / "00"
+    (seq / "image_2").mkdir(parents=True)
+    rng = np.random.default_rng(1)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (80, 400, 3), dtype=np.uint8), (5, 5), 1.5)
+    shift = 0
+    for k, m in enumerate(motions):
+        shift += m
+        cv2.imwrite(str(seq / "image_2" / f"{k:06d}.png"), tex[:, shift : shift + 200])
+    P = "7.0e+01 0 1.0e+02 0 0 7.0e+01 4.0e+01 0 0 0 1 0"
+    (seq / "calib.txt").write_text("".join(f"P{i}: {P}\n" for i in range(4)))
+
+
+@pytest.mark.parametrize("method, threshold", [("flow", 1.0), ("photometric", 0.01)])
+def test_prepare_drops_static_frames(tmp_path, method, threshold):
+    motions = [0, 4, 0, 0, 4, 4, 0, 4]  # frames 2, 3 and 6 repeat their predecessor
+    write_fake_odometry(tmp_path / "kitti", motions)
+    summary = prepare_dataset("kitti_odometry", tmp_path / "kitti", tmp_path / "out", [], size=(192, 64),
+                              val_sequences=["00"], cameras=(2,), static_threshold=threshold,
+                              static_method=method)
+    (scene,) = summary.scenes
+    assert scene.split == "val" and scene.frames_in == 8 and scene.frames_kept == 5
+    assert (tmp_path / "out" / "val.txt").read_text() == "00_02\n"
+    assert len(list((tmp_path / "out" / "00_02").glob("*.jpg"))) == 5
+
+
+def test_frame_motion_measures():
+    rng = np.random.default_rng(2)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (64, 160, 3), dtype=np.uint8), (5, 5), 1.5)
+    a, b = tex[:, :128], tex[:, 3:131]
+    assert frame_motion(a, a) < 0.05 < 2.0 < frame_motion(a, b) < 4.0  # a 3-pixel shift
+    assert frame_motion(a, a, "photometric") == 0.0 < frame_motion(a, b, "photometric")
+    with pytest.raises(ConfigError, match="static_method"):
+        frame_motion(a, b, "sift")
+
+
+# ------------------------------------------------------------------------------------------
+# End to end: synthetic streets, train, resume
+# ------------------------------------------------------------------------------------------
+
+
+def test_run_training_on_synthetic_streets_and_resume(tmp_path):
+    pytest.importorskip("open3d")
+    root = tmp_path / "synth"
+    cfg = cfg_with(
+        tmp_path, "train.dataset=synth", f"train.root={root}", "train.train_sequences=['a']",
+        "train.val_sequences=['b']", "synth.trajectory=straight", "synth.frames=6", "synth.width=64",
+        "synth.height=64", "synth.moving_objects=1", "train.width=64", "train.height=64", "train.epochs=1",
+        "train.epoch_size=2", "train.batch_size=1", "train.min_valid=0", "train.tensorboard=false",
+        "train.name=run1",
+    )
+    seen = []
+    result = run_training(cfg, progress=seen.append, device="cpu")
+    out = run_dir(cfg)
+    assert (root / "sequences" / "a" / "depth_2").is_dir() and (root / "sequences" / "b" / "image_2").is_dir()
+    assert result.steps == 2 and [p.phase for p in seen] == ["train", "train", "val"]
+    assert result.best_metric[0] == "abs_rel" and 0 < result.val_history[0]["abs_rel"] < 1
+    for name in ("config.yaml", "last.pth", "best.pth", "resume.pt", "log.csv", "val.csv"):
+        assert (out / name).is_file(), name
+    assert load_config([out / "config.yaml"]) == cfg
+    from frontend.networks.checkpoints import load_depth_net
+
+    _, meta = load_depth_net(out / "last.pth")
+    assert (meta["width"], meta["height"], meta["dataset"]) == (64, 64, "synth")
+    # A second run into the same folder is refused; --resume continues it.
+    with pytest.raises(OutputError, match="not empty"):
+        run_training(cfg, device="cpu")
+    cfg.train.epochs = 2
+    more = run_training(cfg, resume=True, device="cpu")
+    assert more.steps == 4 and more.epochs_done == 2 and len(more.losses) == 2
+    cfg.train.name = "fresh"
+    with pytest.raises(OutputError, match="no resume.pt"):
+        run_training(cfg, resume=True, device="cpu")
