@@ -1,0 +1,273 @@
+"""Dense map: TSDF fusion of keyframe colour and depth with the (optimised) keyframe poses.
+
+Keyframes are fused one at a time into an Open3D ``t.geometry.VoxelBlockGrid`` (voxel blocks in
+a hash map that grows as needed, on the CPU), so memory grows with the mapped volume, not with
+the number of keyframes; nothing of a keyframe is kept after :meth:`TSDFMap.integrate` returns.
+(The legacy ``ScalableTSDFVolume`` of open3d 0.20's wheel extracts empty meshes here.) The voxel size and truncation may be absolute, or
+relative to the scene's depth scale (the median valid depth of the first fused keyframe), which
+suits learned depth in network units. Meshes and point clouds come back as numpy arrays or are
+written as PLY (atomically: a temporary file beside the target, then a rename).
+
+This is the only back-end module that imports open3d.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from backend._util import as_intrinsics, as_pose, write_atomically
+from backend.errors import BackendError
+
+
+@dataclass(frozen=True)
+class TSDFConfig:
+    """Settings of TSDF fusion (lengths in the depth maps' units).
+
+    Attributes:
+        voxel_size: absolute voxel edge; None sets it to ``reference_depth / voxels_per_depth``,
+            the reference depth being the median valid depth of the first fused keyframe.
+        voxels_per_depth: voxels per reference depth when ``voxel_size`` is None.
+        truncation_voxels: TSDF truncation distance, in voxels.
+        max_depth: depth beyond which pixels are ignored; None sets it to
+            ``max_depth_factor * reference_depth``.
+        max_depth_factor: see ``max_depth``.
+        min_depth: depth at or below which pixels are ignored.
+        min_observations: surfaces are extracted from voxels seen by at least this many
+            keyframes (each integration adds one to a voxel's weight).
+        block_resolution: voxels per edge of a hashed voxel block.
+        initial_blocks: initial hash-map capacity in blocks (it grows on demand).
+    """
+
+    voxel_size: float | None = None
+    voxels_per_depth: float = 128.0
+    truncation_voxels: float = 4.0
+    max_depth: float | None = None
+    max_depth_factor: float = 3.0
+    min_depth: float = 0.0
+    min_observations: int = 1
+    block_resolution: int = 8
+    initial_blocks: int = 20000
+
+    def __post_init__(self) -> None:
+        for key in ("voxel_size", "max_depth"):
+            value = getattr(self, key)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise BackendError(f"TSDFConfig.{key}: expected a positive number or None")
+        for key in ("voxels_per_depth", "truncation_voxels", "max_depth_factor"):
+            if not (np.isfinite(getattr(self, key)) and getattr(self, key) > 0):
+                raise BackendError(f"TSDFConfig.{key}: expected a positive number")
+        for key in ("min_observations", "block_resolution", "initial_blocks"):
+            if int(getattr(self, key)) < 1:
+                raise BackendError(f"TSDFConfig.{key}: expected a positive integer")
+        if not (np.isfinite(self.min_depth) and self.min_depth >= 0):
+            raise BackendError("TSDFConfig.min_depth: expected a number >= 0")
+        if self.max_depth is not None and self.max_depth <= self.min_depth:
+            raise BackendError("TSDFConfig.max_depth: expected a value above min_depth")
+
+
+@dataclass
+class MeshArrays:
+    """A triangle mesh as arrays.
+
+    Attributes:
+        vertices: (V, 3) float64 world coordinates.
+        faces: (F, 3) int32 vertex indices.
+        colors: (V, 3) uint8 RGB.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+
+
+class TSDFMap:
+    """Incremental TSDF volume.
+
+    Example::
+
+        tsdf = TSDFMap(TSDFConfig())
+        for kf in keyframes:
+            tsdf.integrate(kf.image, kf.depth, K, poses[kf.id], scale=scales[kf.id])
+        mesh = tsdf.extract_mesh()
+        tsdf.write_mesh(run_dir / "mesh.ply")
+    """
+
+    def __init__(self, config: TSDFConfig | None = None) -> None:
+        self.config = config if config is not None else TSDFConfig()
+        self._volume: o3d.t.geometry.VoxelBlockGrid | None = None
+        self._device = o3c.Device("CPU:0")
+        self.voxel_size: float | None = None
+        self.sdf_trunc: float | None = None
+        self.depth_max: float | None = None
+        self.num_integrated = 0
+
+    def _create(self, depth: np.ndarray) -> None:
+        c = self.config
+        valid = depth[np.isfinite(depth) & (depth > c.min_depth)]
+        if c.max_depth is not None:
+            valid = valid[valid <= c.max_depth]
+        if c.voxel_size is None or c.max_depth is None:
+            if valid.size == 0:
+                raise BackendError("integrate: the first keyframe has no valid depth to set the scale")
+            reference = float(np.median(valid))
+        self.voxel_size = float(c.voxel_size) if c.voxel_size is not None else reference / c.voxels_per_depth
+        self.depth_max = float(c.max_depth) if c.max_depth is not None else c.max_depth_factor * reference
+        self.sdf_trunc = float(c.truncation_voxels) * self.voxel_size
+        self._volume = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight", "color"),
+            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1), (1), (3)),
+            voxel_size=self.voxel_size,
+            block_resolution=int(c.block_resolution),
+            block_count=int(c.initial_blocks),
+            device=self._device,
+        )
+
+    def integrate(
+        self,
+        image: np.ndarray,
+        depth: np.ndarray,
+        K: np.ndarray,
+        T_world_cam: np.ndarray,
+        scale: float = 1.0,
+    ) -> None:
+        """Fuse one keyframe.
+
+        Args:
+            image: (H, W, 3) uint8 RGB; resized to the depth map's size if it differs.
+            depth: (h, w) float depth (0, negative or non-finite = invalid).
+            K: (3, 3) intrinsics of the depth map's resolution (h, w).
+            T_world_cam: (4, 4) camera pose.
+            scale: multiplies the depth (the keyframe's Sim(3) scale from the pose graph).
+        """
+        depth = np.asarray(depth)
+        if depth.ndim == 3 and depth.shape[-1] == 1:
+            depth = depth[..., 0]
+        if depth.ndim != 2:
+            raise BackendError(f"integrate: expected an (H, W) depth map, got shape {depth.shape}")
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise BackendError(f"integrate: expected a uint8 HxWx3 RGB image, got {image.dtype} {image.shape}")
+        if not (np.isfinite(scale) and scale > 0):
+            raise BackendError(f"integrate: scale must be positive, got {scale}")
+        K = as_intrinsics(K, "integrate: K")
+        T = as_pose(T_world_cam, "integrate: T_world_cam")
+        h, w = depth.shape
+        if image.shape[:2] != (h, w):
+            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+        d = depth.astype(np.float32) * np.float32(scale)
+        d[~np.isfinite(d) | (d <= self.config.min_depth)] = 0.0
+        if self._volume is None:
+            self._create(d)
+        depth_t = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d), device=self._device))
+        color = np.ascontiguousarray(image, dtype=np.float32) / np.float32(255.0)
+        color_t = o3d.t.geometry.Image(o3c.Tensor(color, device=self._device))
+        K_t = o3c.Tensor(K, dtype=o3c.float64)
+        T_cam_world = o3c.Tensor(np.linalg.inv(T), dtype=o3c.float64)
+        trunc = float(self.config.truncation_voxels)
+        blocks = self._volume.compute_unique_block_coordinates(
+            depth_t, K_t, T_cam_world, 1.0, self.depth_max, trunc
+        )
+        self._volume.integrate(blocks, depth_t, color_t, K_t, K_t, T_cam_world, 1.0, self.depth_max, trunc)
+        self.num_integrated += 1
+
+    def extract_mesh(self) -> MeshArrays:
+        """Marching-cubes mesh of the fused surface (empty arrays before any keyframe)."""
+        if self._volume is None:
+            return MeshArrays(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+        mesh = self._volume.extract_triangle_mesh(weight_threshold=self._weight_threshold())
+        if "positions" not in mesh.vertex or len(mesh.vertex.positions) == 0:
+            return MeshArrays(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+        vertices = mesh.vertex.positions.numpy().astype(np.float64)
+        faces = mesh.triangle.indices.numpy().astype(np.int64)
+        colors = _to_uint8(mesh.vertex.colors.numpy())
+        # Marching cubes runs multi-threaded: sort for an output that is the same run to run.
+        order = np.lexsort(vertices.T[::-1])
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        faces = rank[faces]
+        faces = faces[np.lexsort(faces.T[::-1])]
+        return MeshArrays(vertices[order], faces.astype(np.int32), colors[order])
+
+    def _weight_threshold(self) -> float:
+        # open3d keeps voxels whose weight is strictly above the threshold; weights count
+        # integrations, so half a unit below the wanted count keeps exactly those seen enough.
+        return float(self.config.min_observations) - 0.5
+
+    def extract_point_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """Surface points of the fused volume: ((N, 3) float64 points, (N, 3) uint8 RGB)."""
+        if self._volume is None:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+        cloud = self._volume.extract_point_cloud(weight_threshold=self._weight_threshold())
+        if "positions" not in cloud.point or len(cloud.point.positions) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+        points = cloud.point.positions.numpy().astype(np.float64)
+        order = np.lexsort(points.T[::-1])
+        return points[order], _to_uint8(cloud.point.colors.numpy())[order]
+
+    def write_mesh(self, path: str | os.PathLike) -> Path:
+        """Write the mesh as binary PLY at ``path`` (atomically); returns the path."""
+        m = self.extract_mesh()
+        return write_ply(path, m.vertices, m.colors, m.faces)
+
+    def write_point_cloud(self, path: str | os.PathLike) -> Path:
+        """Write the point cloud as binary PLY at ``path`` (atomically); returns the path."""
+        points, colors = self.extract_point_cloud()
+        return write_ply(path, points, colors)
+
+
+def _to_uint8(colors: np.ndarray) -> np.ndarray:
+    if colors.size == 0:
+        return np.zeros((0, 3), np.uint8)
+    return np.clip(np.rint(colors * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_ply(
+    path: str | os.PathLike,
+    vertices: np.ndarray,
+    colors: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
+) -> Path:
+    """Write a point cloud or, with ``faces``, a triangle mesh as binary PLY (atomically).
+
+    Args:
+        path: target ``.ply`` file; its folder must exist.
+        vertices: (N, 3) float coordinates.
+        colors: optional (N, 3) uint8 RGB.
+        faces: optional (F, 3) int vertex indices.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".ply":
+        raise BackendError(f"{path}: expected a .ply file name")
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise BackendError(f"{path}: vertices must be (N, 3), got {vertices.shape}")
+    if colors is not None:
+        colors = np.asarray(colors)
+        if colors.shape != vertices.shape or colors.dtype != np.uint8:
+            raise BackendError(f"{path}: colors must be uint8 (N, 3) like the vertices")
+    if faces is not None:
+        faces = np.asarray(faces)
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise BackendError(f"{path}: faces must be (F, 3), got {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise BackendError(f"{path}: face indices out of range")
+        geometry = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces.astype(np.int32))
+        )
+        if colors is not None:
+            geometry.vertex_colors = o3d.utility.Vector3dVector(colors / 255.0)
+        return write_atomically(
+            path, lambda tmp: o3d.io.write_triangle_mesh(str(tmp), geometry, write_ascii=False)
+        )
+    geometry = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vertices))
+    if colors is not None:
+        geometry.colors = o3d.utility.Vector3dVector(colors / 255.0)
+    return write_atomically(path, lambda tmp: o3d.io.write_point_cloud(str(tmp), geometry, write_ascii=False))

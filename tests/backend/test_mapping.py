@@ -1,0 +1,213 @@
+"""TSDF fusion: real 7-Scenes sensor depth with ground-truth poses gives a mesh on the fused
+points; wrong poses do not; relative voxel sizes follow the depth unit; PLY output is atomic."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+from scipy.spatial import cKDTree
+
+from backend.errors import BackendError
+from backend.mapping import TSDFConfig, TSDFMap, write_ply
+
+K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
+FRAMES = tuple(range(0, 100, 10))  # every 10th of the first 100 frames
+
+
+def data_dir() -> Path:
+    """The shared real-data folder: skipped when absent, a failure under CI (CI=true)."""
+    default = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+    path = Path(os.environ.get("SCSLAM_SHARED_DATA", default))
+    if not path.is_dir():
+        msg = f"real data folder {path} is absent (set SCSLAM_SHARED_DATA)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+@lru_cache(maxsize=None)
+def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """7-Scenes redkitchen frame ``i``: (RGB uint8, depth metres float32 (0 invalid), T_world_cam)."""
+    folder = data_dir() / "7scenes_redkitchen"
+    bgr = cv2.imread(str(folder / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
+    raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+    depth = raw.astype(np.float32) / 1000.0
+    depth[(raw == 0) | (raw == 65535)] = 0.0
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, np.loadtxt(folder / f"frame-{i:06d}.pose.txt")
+
+
+def sensor_points(frames, depth_max: float) -> np.ndarray:
+    """(N, 3) world points of the fused depth maps, every 4th pixel."""
+    out = []
+    for i in frames:
+        _, depth, T = frame(i)
+        v, u = np.nonzero((depth > 0) & (depth <= depth_max))
+        v, u = v[::4], u[::4]
+        z = depth[v, u].astype(np.float64)
+        P = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+        out.append(P @ T[:3, :3].T + T[:3, 3])
+    return np.concatenate(out)
+
+
+def fuse(poses: dict[int, np.ndarray], config: TSDFConfig | None = None, depth_factor: float = 1.0):
+    tsdf = TSDFMap(config)
+    for i in FRAMES:
+        img, depth, _ = frame(i)
+        tsdf.integrate(img, depth * depth_factor, K, poses[i])
+    return tsdf
+
+
+@pytest.fixture(scope="module")
+def gt_poses() -> dict[int, np.ndarray]:
+    return {i: frame(i)[2] for i in FRAMES}
+
+
+@pytest.fixture(scope="module")
+def gt_map(gt_poses) -> TSDFMap:
+    return fuse(gt_poses)
+
+
+def fraction_near(vertices: np.ndarray, points: np.ndarray, radius: float, sample: int = 20_000) -> float:
+    """Fraction of ``vertices`` (a seeded sample of them) within ``radius`` of ``points``."""
+    if len(vertices) > sample:
+        vertices = vertices[np.random.default_rng(0).choice(len(vertices), sample, replace=False)]
+    distance, _ = cKDTree(points).query(vertices, distance_upper_bound=2 * radius)
+    return float(np.mean(distance <= radius))
+
+
+def test_mesh_lies_on_the_fused_sensor_points(gt_map):
+    mesh = gt_map.extract_mesh()
+    assert gt_map.num_integrated == len(FRAMES)
+    # voxel = median depth of the first keyframe / 128: about 1.5 cm for this ~1.9 m scene
+    assert 0.005 < gt_map.voxel_size < 0.03
+    assert gt_map.sdf_trunc == pytest.approx(4 * gt_map.voxel_size)
+    assert len(mesh.vertices) > 10_000 and len(mesh.faces) > 10_000
+    assert mesh.vertices.dtype == np.float64 and mesh.faces.dtype == np.int32
+    assert mesh.colors.dtype == np.uint8 and mesh.colors.shape == mesh.vertices.shape
+    assert mesh.faces.max() < len(mesh.vertices)
+    points = sensor_points(FRAMES, gt_map.depth_max)
+    assert fraction_near(mesh.vertices, points, 2 * gt_map.voxel_size) >= 0.9
+    # the colours are the scene's, not a constant
+    assert mesh.colors.std(axis=0).min() > 10
+
+
+def test_wrong_poses_spoil_the_mesh(gt_poses, gt_map):
+    """The same test on poses with a 10 cm / 3 degree error per frame fails."""
+    rng = np.random.default_rng(0)
+    wrong = {}
+    for i, T in gt_poses.items():
+        R, _ = cv2.Rodrigues(rng.normal(0, np.radians(3.0), 3))
+        E = np.eye(4)
+        E[:3, :3] = R
+        E[:3, 3] = rng.normal(0, 0.1, 3)
+        wrong[i] = T @ E
+    tsdf = fuse(wrong)
+    mesh = tsdf.extract_mesh()
+    points = sensor_points(FRAMES, gt_map.depth_max)
+    assert fraction_near(mesh.vertices, points, 2 * tsdf.voxel_size) < 0.8
+
+
+def test_point_cloud_lies_on_the_mesh_surface(gt_map):
+    points, colors = gt_map.extract_point_cloud()
+    assert len(points) > 10_000 and colors.dtype == np.uint8 and colors.shape == points.shape
+    mesh = gt_map.extract_mesh()
+    assert fraction_near(points, mesh.vertices, gt_map.voxel_size) >= 0.95
+
+
+def test_relative_voxel_follows_the_depth_unit(gt_poses, gt_map):
+    """Depth in a unit ten times smaller (and poses likewise) gives the same map, scaled."""
+    scaled_poses = {i: T.copy() for i, T in gt_poses.items()}
+    for T in scaled_poses.values():
+        T[:3, 3] *= 0.1
+    small = fuse(scaled_poses, depth_factor=0.1)
+    assert small.voxel_size == pytest.approx(0.1 * gt_map.voxel_size, rel=1e-4)
+    assert small.depth_max == pytest.approx(0.1 * gt_map.depth_max, rel=1e-4)
+    a = gt_map.extract_mesh().vertices
+    b = small.extract_mesh().vertices * 10.0
+    assert len(b) == pytest.approx(len(a), rel=0.02)
+    assert fraction_near(b, a, gt_map.voxel_size) > 0.95
+
+
+def test_scale_argument_multiplies_depth():
+    img, depth, T = frame(0)
+    config = TSDFConfig(voxel_size=0.03)
+    a, b = TSDFMap(config), TSDFMap(config)
+    a.integrate(img, depth, K, T)
+    b.integrate(img, 0.5 * depth, K, T, scale=2.0)
+    va, vb = a.extract_mesh().vertices, b.extract_mesh().vertices
+    assert len(va) > 1000
+    np.testing.assert_allclose(va, vb, atol=1e-5)
+
+
+def test_absolute_settings_and_max_depth():
+    img, depth, T = frame(0)
+    tsdf = TSDFMap(TSDFConfig(voxel_size=0.04, truncation_voxels=3.0, max_depth=1.5))
+    tsdf.integrate(img, depth, K, T)
+    assert (tsdf.voxel_size, tsdf.sdf_trunc, tsdf.depth_max) == (0.04, pytest.approx(0.12), 1.5)
+    vertices = tsdf.extract_mesh().vertices
+    camera = (vertices - T[:3, 3]) @ T[:3, :3]  # world -> camera
+    assert len(vertices) > 0
+    assert camera[:, 2].max() < 1.5 + 2 * tsdf.sdf_trunc
+
+
+def test_colour_is_resized_to_the_depth_resolution():
+    img, depth, T = frame(0)
+    half = cv2.resize(depth, (320, 240), interpolation=cv2.INTER_NEAREST)
+    tsdf = TSDFMap(TSDFConfig(voxel_size=0.03))
+    tsdf.integrate(img, half, K * np.array([[0.5], [0.5], [1.0]]), T)
+    assert len(tsdf.extract_mesh().vertices) > 1000
+
+
+def test_extraction_is_repeatable(gt_map):
+    """Marching cubes is multi-threaded; the arrays still come out in one order."""
+    a, b = gt_map.extract_mesh(), gt_map.extract_mesh()
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    np.testing.assert_array_equal(a.colors, b.colors)
+
+
+def test_min_observations_keeps_surfaces_seen_often_enough(gt_map, gt_poses):
+    strict = fuse(gt_poses, TSDFConfig(min_observations=5))
+    n_all, n_strict = len(gt_map.extract_mesh().vertices), len(strict.extract_mesh().vertices)
+    assert 0 < n_strict < n_all
+
+
+def test_ply_files_are_written_atomically(gt_map, tmp_path):
+    mesh_path = gt_map.write_mesh(tmp_path / "mesh.ply")
+    cloud_path = gt_map.write_point_cloud(tmp_path / "cloud.ply")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.ply", "mesh.ply"]  # no leftovers
+    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+    arrays = gt_map.extract_mesh()
+    assert len(mesh.vertices) == len(arrays.vertices) and len(mesh.triangles) == len(arrays.faces)
+    np.testing.assert_allclose(np.asarray(mesh.vertices), arrays.vertices, atol=1e-6)
+    cloud = o3d.io.read_point_cloud(str(cloud_path))
+    assert len(cloud.points) == len(gt_map.extract_point_cloud()[0])
+    with pytest.raises(BackendError, match="output folder does not exist"):
+        gt_map.write_mesh(tmp_path / "missing" / "mesh.ply")
+    with pytest.raises(BackendError, match=".ply"):
+        write_ply(tmp_path / "mesh.obj", arrays.vertices)
+
+
+def test_empty_map_and_bad_inputs():
+    tsdf = TSDFMap()
+    mesh = tsdf.extract_mesh()
+    assert mesh.vertices.shape == (0, 3) and mesh.faces.shape == (0, 3)
+    assert tsdf.extract_point_cloud()[0].shape == (0, 3)
+    img = np.zeros((4, 4, 3), np.uint8)
+    with pytest.raises(BackendError, match="no valid depth"):
+        tsdf.integrate(img, np.zeros((4, 4), np.float32), K, np.eye(4))
+    with pytest.raises(BackendError, match="uint8"):
+        tsdf.integrate(img.astype(np.float32), np.ones((4, 4), np.float32), K, np.eye(4))
+    with pytest.raises(BackendError, match="T_world_cam"):
+        tsdf.integrate(img, np.ones((4, 4), np.float32), K, np.ones((4, 4)))
+    with pytest.raises(BackendError, match="TSDFConfig.voxel_size"):
+        TSDFConfig(voxel_size=-1.0)
+    with pytest.raises(BackendError, match="TSDFConfig.max_depth"):
+        TSDFConfig(min_depth=2.0, max_depth=1.0)
