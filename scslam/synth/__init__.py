@@ -12,6 +12,7 @@ from scslam.synth.sequence import (
     depth_to_png,
     kitti_intrinsics,
     synthesize_sequence,
+    write_sequence,
 )
 
 __all__ = [
@@ -22,4 +23,5 @@ __all__ = [
     "depth_to_png",
     "kitti_intrinsics",
     "synthesize_sequence",
+    "write_sequence",
 ]

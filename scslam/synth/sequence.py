@@ -254,20 +254,39 @@ def synthesize_sequence(
         OutputError: the sequence folder exists and is not empty (without ``overwrite``), or
             cannot be written.
     """
+    _check_outputs(Path(out_dir), name, overwrite)  # refuse before spending time on the town
+    t0 = time.perf_counter()
+    seq = SyntheticSequence(trajectory, frames, size, moving_objects, seed)
+    setup_s = time.perf_counter() - t0
+    summary = write_sequence(seq, out_dir, name, progress=progress, overwrite=overwrite)
+    summary.setup_s = setup_s
+    return summary
+
+
+def _check_outputs(root: Path, name: str, overwrite: bool) -> tuple[Path, Path]:
     name = str(name)
     if not name or name in (".", "..") or "/" in name or "\\" in name:
         raise ConfigError(f"name: expected a plain folder name for the sequence, got {name!r}")
-    root = Path(out_dir)
     seq_dir = root / "sequences" / name
     poses_path = root / "poses" / f"{name}.txt"
-    if not overwrite:  # refuse before spending time on the town
+    if not overwrite:
         if seq_dir.is_dir() and any(seq_dir.iterdir()):
             raise OutputError(f"{seq_dir}: sequence folder exists and is not empty (use --overwrite)")
         if poses_path.exists():
             raise OutputError(f"{poses_path}: pose file exists (use --overwrite)")
-    t0 = time.perf_counter()
-    seq = SyntheticSequence(trajectory, frames, size, moving_objects, seed)
-    setup_s = time.perf_counter() - t0
+    return seq_dir, poses_path
+
+
+def write_sequence(
+    seq: SyntheticSequence,
+    out_dir: Union[str, os.PathLike],
+    name: str,
+    progress: Optional[Callable[[int, int], None]] = None,
+    overwrite: bool = False,
+) -> SynthSummary:
+    """Write an already built :class:`SyntheticSequence` in the KITTI layout (see the module
+    docstring); arguments and errors as :func:`synthesize_sequence`."""
+    seq_dir, poses_path = _check_outputs(Path(out_dir), name, overwrite)
     seq_dir = prepare_run_dir(seq_dir, overwrite=overwrite)
     try:
         poses_path.parent.mkdir(parents=True, exist_ok=True)
@@ -315,5 +334,5 @@ def synthesize_sequence(
             if progress is not None:
                 progress(total, total)
     wall_s = time.perf_counter() - t_frames
-    return SynthSummary(seq_dir, poses_path, total, seq.size, seq.K, info["path_length_m"], setup_s, render_s,
+    return SynthSummary(seq_dir, poses_path, total, seq.size, seq.K, info["path_length_m"], 0.0, render_s,
                         write_s[0], wall_s, info)
