@@ -34,6 +34,8 @@ class LoopClosureConfig:
         exclude_recent: the most recent keyframes never proposed as candidates (they overlap by
             odometry, not by a loop).
         num_candidates: how many of the best-ranked keyframes are verified per query.
+        candidate_separation: verified candidates are at least this many keyframes apart
+            (1 verifies the plain top ranks).
         min_score: minimum descriptor cosine similarity for a keyframe to be verified.
         thumbnail_size: (width, height) of the default thumbnail descriptor.
         orb_features: ORB features per image.
@@ -56,6 +58,7 @@ class LoopClosureConfig:
 
     exclude_recent: int = 20
     num_candidates: int = 5
+    candidate_separation: int = 3
     min_score: float = 0.0
     thumbnail_size: tuple[int, int] = (16, 12)
     orb_features: int = 1000
@@ -73,7 +76,14 @@ class LoopClosureConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        ints = ("exclude_recent", "num_candidates", "orb_features", "ransac_iterations", "min_inliers")
+        ints = (
+            "exclude_recent",
+            "num_candidates",
+            "candidate_separation",
+            "orb_features",
+            "ransac_iterations",
+            "min_inliers",
+        )
         for key in ints:
             if int(getattr(self, key)) < (0 if key == "exclude_recent" else 1):
                 raise BackendError(f"LoopClosureConfig.{key}: expected a positive integer")
@@ -382,6 +392,18 @@ class LoopDetector:
     def __len__(self) -> int:
         return len(self._ids)
 
+    def _pick(self, scores: np.ndarray) -> list[int]:
+        """Best-scoring database positions, at most ``num_candidates``, at least
+        ``candidate_separation`` keyframes apart (neighbours of a wrong place look alike)."""
+        c = self.config
+        picked: list[int] = []
+        for k in np.argsort(-scores, kind="stable"):
+            if scores[k] < c.min_score or len(picked) == c.num_candidates:
+                break
+            if all(abs(int(k) - p) >= c.candidate_separation for p in picked):
+                picked.append(int(k))
+        return picked
+
     def add_keyframe(
         self,
         index: int,
@@ -417,10 +439,7 @@ class LoopDetector:
         eligible = len(self._ids) - int(c.exclude_recent)
         if eligible > 0:
             scores = np.stack(self._descriptors[:eligible]) @ d
-            order = np.argsort(-scores, kind="stable")[: int(c.num_candidates)]
-            for k in order:
-                if scores[k] < c.min_score:
-                    break
+            for k in self._pick(scores):
                 records.append(
                     self._verifier.verify(
                         self._ids[k], index, float(scores[k]), self._features[k], feats, depth

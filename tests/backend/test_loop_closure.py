@@ -149,7 +149,7 @@ def test_detector_precision_against_ground_truth_revisits():
 
 def test_exclude_recent_and_handed_in_descriptors():
     img, depth, _ = frame(0)
-    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=3, num_candidates=2))
+    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1))
     counts = [len(detector.add_keyframe(k, img, depth, descriptor=np.ones(8))) for k in range(6)]
     assert counts == [0, 0, 0, 0, 1, 2]
     last = detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
@@ -159,6 +159,17 @@ def test_exclude_recent_and_handed_in_descriptors():
         detector.add_keyframe(7, img, depth, descriptor=np.ones(4))
     with pytest.raises(BackendError, match="already added"):
         detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
+
+
+def test_candidates_are_spread_over_the_database():
+    img, depth, _ = frame(0)
+    small = cv2.resize(img, (160, 120)), cv2.resize(depth, (160, 120), interpolation=cv2.INTER_NEAREST)
+    config = LoopClosureConfig(exclude_recent=0, num_candidates=3, candidate_separation=3)
+    detector = LoopDetector(K / np.array([[4.0], [4.0], [1.0]]), config)
+    for k in range(8):
+        detector.add_keyframe(10 * k, *small, descriptor=np.ones(3))
+    picked = [r.i for r in detector.add_keyframe(80, *small, descriptor=np.ones(3))]
+    assert picked == [0, 30, 60]  # equal scores: the first of each group, three apart
 
 
 def test_thumbnail_descriptor_is_unit_and_brightness_invariant():
