@@ -5,8 +5,8 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -41,7 +41,9 @@ def as_intrinsics(K: np.ndarray, name: str = "K") -> np.ndarray:
     """Check a pinhole intrinsics matrix and return it as float64 (3, 3)."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        raise BackendError(f"{name}: expected a finite (3, 3) intrinsics matrix, got shape {K.shape}")
+        raise BackendError(
+            f"{name}: expected a finite (3, 3) intrinsics matrix, got shape {K.shape}"
+        )
     if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], (0.0, 0.0, 1.0)):
         raise BackendError(f"{name}: expected fx, fy > 0 and last row [0, 0, 1]")
     return K

@@ -155,7 +155,11 @@ class _Features:
 
 def _grey(image: np.ndarray, name: str) -> np.ndarray:
     image = np.asarray(image)
-    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+    if (
+        image.dtype != np.uint8
+        or image.ndim not in (2, 3)
+        or (image.ndim == 3 and image.shape[2] != 3)
+    ):
         raise BackendError(
             f"{name}: expected a uint8 HxWx3 RGB (or HxW grey) image, got {image.dtype} {image.shape}"
         )
@@ -254,8 +258,9 @@ class _Verifier:
         z = self._sample(depth, uv, f.image_shape)
         ok = np.isfinite(z)
         grid = self._backproject(uv[ok], z[ok])
-        return _Features(f.keypoints[valid], f.descriptors[valid], f.depth[valid], f.image_shape,
-                         points, grid)
+        return _Features(
+            f.keypoints[valid], f.descriptors[valid], f.depth[valid], f.image_shape, points, grid
+        )
 
     def _project(self, P: np.ndarray):
         in_front = P[:, 2] > 0
@@ -280,7 +285,9 @@ class _Verifier:
 
     def verify(self, i, j, score, fi: _Features, fj: _Features, depth_j=None) -> LoopCandidate:
         c = self.config
-        record = LoopCandidate(i, j, float(score), 0, 0, 0.0, False, None, math.nan, None, "no matches")
+        record = LoopCandidate(
+            i, j, float(score), 0, 0, 0.0, False, None, math.nan, None, "no matches"
+        )
         if fi.points is None or len(fi.descriptors) < 2 or len(fj.descriptors) < 2:
             return record
         pairs = self.matcher.knnMatch(fj.descriptors, fi.descriptors, k=2)
@@ -428,7 +435,11 @@ class LoopDetector:
         if index in self._ids:
             raise BackendError(f"add_keyframe: keyframe {index} was already added")
         c = self.config
-        d = thumbnail_descriptor(image, c.thumbnail_size) if descriptor is None else _unit(descriptor)
+        d = (
+            thumbnail_descriptor(image, c.thumbnail_size)
+            if descriptor is None
+            else _unit(descriptor)
+        )
         if self._descriptors and d.shape != self._descriptors[0].shape:
             raise BackendError(
                 f"add_keyframe({index}): descriptor has {d.shape[0]} entries, the database "

@@ -115,10 +115,16 @@ class TSDFMap:
             valid = valid[valid <= c.max_depth]
         if c.voxel_size is None or c.max_depth is None:
             if valid.size == 0:
-                raise BackendError("integrate: the first keyframe has no valid depth to set the scale")
+                raise BackendError(
+                    "integrate: the first keyframe has no valid depth to set the scale"
+                )
             reference = float(np.median(valid))
-        self.voxel_size = float(c.voxel_size) if c.voxel_size is not None else reference / c.voxels_per_depth
-        self.depth_max = float(c.max_depth) if c.max_depth is not None else c.max_depth_factor * reference
+        self.voxel_size = (
+            float(c.voxel_size) if c.voxel_size is not None else reference / c.voxels_per_depth
+        )
+        self.depth_max = (
+            float(c.max_depth) if c.max_depth is not None else c.max_depth_factor * reference
+        )
         self.sdf_trunc = float(c.truncation_voxels) * self.voxel_size
         self._volume = o3d.t.geometry.VoxelBlockGrid(
             attr_names=("tsdf", "weight", "color"),
@@ -154,7 +160,9 @@ class TSDFMap:
             raise BackendError(f"integrate: expected an (H, W) depth map, got shape {depth.shape}")
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-            raise BackendError(f"integrate: expected a uint8 HxWx3 RGB image, got {image.dtype} {image.shape}")
+            raise BackendError(
+                f"integrate: expected a uint8 HxWx3 RGB image, got {image.dtype} {image.shape}"
+            )
         if not (np.isfinite(scale) and scale > 0):
             raise BackendError(f"integrate: scale must be positive, got {scale}")
         K = as_intrinsics(K, "integrate: K")
@@ -175,16 +183,22 @@ class TSDFMap:
         blocks = self._volume.compute_unique_block_coordinates(
             depth_t, K_t, T_cam_world, 1.0, self.depth_max, trunc
         )
-        self._volume.integrate(blocks, depth_t, color_t, K_t, K_t, T_cam_world, 1.0, self.depth_max, trunc)
+        self._volume.integrate(
+            blocks, depth_t, color_t, K_t, K_t, T_cam_world, 1.0, self.depth_max, trunc
+        )
         self.num_integrated += 1
 
     def extract_mesh(self) -> MeshArrays:
         """Marching-cubes mesh of the fused surface (empty arrays before any keyframe)."""
         if self._volume is None:
-            return MeshArrays(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+            return MeshArrays(
+                np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8)
+            )
         mesh = self._volume.extract_triangle_mesh(weight_threshold=self._weight_threshold())
         if "positions" not in mesh.vertex or len(mesh.vertex.positions) == 0:
-            return MeshArrays(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+            return MeshArrays(
+                np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8)
+            )
         vertices = mesh.vertex.positions.numpy().astype(np.float64)
         faces = mesh.triangle.indices.numpy().astype(np.int64)
         colors = _to_uint8(mesh.vertex.colors.numpy())
@@ -270,4 +284,6 @@ def write_ply(
     geometry = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vertices))
     if colors is not None:
         geometry.colors = o3d.utility.Vector3dVector(colors / 255.0)
-    return write_atomically(path, lambda tmp: o3d.io.write_point_cloud(str(tmp), geometry, write_ascii=False))
+    return write_atomically(
+        path, lambda tmp: o3d.io.write_point_cloud(str(tmp), geometry, write_ascii=False)
+    )

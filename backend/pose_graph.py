@@ -114,7 +114,12 @@ class PoseGraphConfig:
             raise BackendError("PoseGraphConfig.gnc_step: expected a number > 1")
         if not 0.0 < self.gnc_inlier_probability < 1.0:
             raise BackendError("PoseGraphConfig.gnc_inlier_probability: expected a value in (0, 1)")
-        ints = ("max_iterations", "isam2_relinearize_skip", "isam2_loop_iterations", "gnc_inner_iterations")
+        ints = (
+            "max_iterations",
+            "isam2_relinearize_skip",
+            "isam2_loop_iterations",
+            "gnc_inner_iterations",
+        )
         for key in ints:
             if int(getattr(self, key)) < 1:
                 raise BackendError(f"PoseGraphConfig.{key}: expected an integer >= 1")
@@ -126,8 +131,8 @@ class OptimizationSummary:
 
     Attributes:
         method: ``"lm"``, ``"gnc"`` or ``"isam2"``.
-        iterations: solver iterations (one per iSAM2 update).
-        initial_error: total graph error before (for iSAM2: of the new linearisation point).
+        iterations: LM iterations; -1 for GNC (gtsam does not report them); iSAM2 steps run.
+        initial_error: total graph error at the start (nan for iSAM2).
         final_error: total graph error after.
         seconds: wall time of the solve.
         loop_weights: GNC only: final weight of each loop edge, keyed by ``(i, j)`` of the edge in
@@ -264,8 +269,10 @@ class PoseGraph:
             sigmas: (6,) standard deviations (rx, ry, rz, tx, ty, tz); default
                 ``config.odometry_sigmas``.
         """
-        noise = self._odometry_noise if sigmas is None else self._diagonal(
-            sigmas, self.config.odometry_scale_sigma
+        noise = (
+            self._odometry_noise
+            if sigmas is None
+            else self._diagonal(sigmas, self.config.odometry_scale_sigma)
         )
         self._add_edge("odometry", i, j, T_i_j, 1.0, noise)
 
@@ -281,8 +288,10 @@ class PoseGraph:
                 ``[scale * R, t; 0 1]``, i.e. one unit of frame ``j``'s depth is ``scale`` units of
                 frame ``i``'s.
         """
-        noise = self._loop_noise if sigmas is None else self._diagonal(
-            sigmas, self.config.loop_scale_sigma
+        noise = (
+            self._loop_noise
+            if sigmas is None
+            else self._diagonal(sigmas, self.config.loop_scale_sigma)
         )
         self._add_edge("loop", i, j, T_i_j, scale if self.config.similarity else 1.0, noise)
 
@@ -433,7 +442,9 @@ class PoseGraph:
             loops = {idx for idx, _ in loop_factor_index}
             params.setKnownInliers([k for k in range(graph.size()) if k not in loops])
             optimizer = gtsam.GncLMOptimizer(graph, initial, params)
-            optimizer.setInlierCostThresholdsAtProbability(float(self.config.gnc_inlier_probability))
+            optimizer.setInlierCostThresholdsAtProbability(
+                float(self.config.gnc_inlier_probability)
+            )
             result = optimizer.optimize()
             w = np.asarray(optimizer.getWeights())
             weights = [(pair, float(w[idx])) for idx, pair in loop_factor_index]
@@ -521,8 +532,11 @@ class PoseGraph:
     # ---------------------------------------------------------------------------------------- g2o
     @classmethod
     def from_g2o(
-        cls, path: str | os.PathLike, config: PoseGraphConfig | None = None, robust_loops: bool = False
-    ) -> "PoseGraph":
+        cls,
+        path: str | os.PathLike,
+        config: PoseGraphConfig | None = None,
+        robust_loops: bool = False,
+    ) -> PoseGraph:
         """Load a 3-D g2o / TORO pose graph (``VERTEX_SE3:QUAT``, ``EDGE_SE3:QUAT``, ``EDGE3``).
 
         Edges keep the noise of the file. Vertices without a pose in the file are chained from
@@ -532,7 +546,9 @@ class PoseGraph:
         """
         graph_config = config if config is not None else PoseGraphConfig()
         if graph_config.similarity:
-            raise BackendError(f"{path}: g2o graphs are SE(3); set PoseGraphConfig.similarity=False")
+            raise BackendError(
+                f"{path}: g2o graphs are SE(3); set PoseGraphConfig.similarity=False"
+            )
         poses, edges = read_g2o(path)
         ids = sorted(set(poses) | {i for i, _, _, _ in edges} | {j for _, j, _, _ in edges})
         if not ids:

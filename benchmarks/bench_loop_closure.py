@@ -42,7 +42,11 @@ def load(folder: Path, i: int):
     raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
     depth = raw.astype(np.float32) / 1000.0
     depth[(raw == 0) | (raw == 65535)] = 0.0
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, np.loadtxt(folder / f"frame-{i:06d}.pose.txt")
+    return (
+        cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+        depth,
+        np.loadtxt(folder / f"frame-{i:06d}.pose.txt"),
+    )
 
 
 def overlap(di: np.ndarray, dj: np.ndarray, T_j_i: np.ndarray) -> float:
@@ -117,11 +121,15 @@ def main() -> None:
     recall = len(true_queries) / with_revisit if with_revisit else float("nan")
     print(f"{len(ids)} keyframes (every {args.step}th frame), exclude_recent {args.exclude}")
     print(f"verified {verified} candidates, accepted {accepted}, true {true_loops}")
-    print(f"precision {precision:.3f}  recall {recall:.3f} ({len(true_queries)} of {with_revisit} "
-          f"queries with a revisit)")
-    print(f"add_keyframe median {statistics.median(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms "
-          f"(640x480, {config.orb_features} ORB features, {config.num_candidates} candidates); "
-          f"load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"precision {precision:.3f}  recall {recall:.3f} ({len(true_queries)} of {with_revisit} "
+        f"queries with a revisit)"
+    )
+    print(
+        f"add_keyframe median {statistics.median(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms "
+        f"(640x480, {config.orb_features} ORB features, {config.num_candidates} candidates); "
+        f"load average {os.getloadavg()[0]:.2f}"
+    )
 
 
 if __name__ == "__main__":

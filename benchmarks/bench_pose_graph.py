@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import argparse
 import os
-from importlib import metadata
 import platform
 import statistics
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 import gtsam
@@ -79,7 +79,9 @@ def problem(n: int, seed: int = 0):
         if d.size and d.min() < 3.0:
             i = int(np.argmin(d))
             noise = np.r_[rng.normal(0, 0.005, 3), rng.normal(0, 0.05, 3)]
-            loops.append((i, int(j), np.linalg.inv(gt[i]) @ gt[j] @ gtsam.Pose3.Expmap(noise).matrix()))
+            loops.append(
+                (i, int(j), np.linalg.inv(gt[i]) @ gt[j] @ gtsam.Pose3.Expmap(noise).matrix())
+            )
         if len(loops) == wanted:
             break
     return gt, odometry, drifted, loops

@@ -5,7 +5,7 @@ streaming detector against ground-truth poses."""
 from __future__ import annotations
 
 import os
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import cv2
@@ -30,7 +30,7 @@ def data_dir() -> Path:
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """7-Scenes redkitchen frame ``i``: (RGB uint8 (480, 640, 3), depth metres float32, T_world_cam)."""
     folder = data_dir() / "7scenes_redkitchen"
@@ -38,7 +38,11 @@ def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
     depth = raw.astype(np.float32) / 1000.0
     depth[(raw == 0) | (raw == 65535)] = 0.0
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, np.loadtxt(folder / f"frame-{i:06d}.pose.txt")
+    return (
+        cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+        depth,
+        np.loadtxt(folder / f"frame-{i:06d}.pose.txt"),
+    )
 
 
 def relative_gt(i: int, j: int) -> np.ndarray:
@@ -149,7 +153,9 @@ def test_detector_precision_against_ground_truth_revisits():
 
 def test_exclude_recent_and_handed_in_descriptors():
     img, depth, _ = frame(0)
-    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1))
+    detector = LoopDetector(
+        K, LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1)
+    )
     counts = [len(detector.add_keyframe(k, img, depth, descriptor=np.ones(8))) for k in range(6)]
     assert counts == [0, 0, 0, 0, 1, 2]
     last = detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
@@ -163,7 +169,10 @@ def test_exclude_recent_and_handed_in_descriptors():
 
 def test_candidates_are_spread_over_the_database():
     img, depth, _ = frame(0)
-    small = cv2.resize(img, (160, 120)), cv2.resize(depth, (160, 120), interpolation=cv2.INTER_NEAREST)
+    small = (
+        cv2.resize(img, (160, 120)),
+        cv2.resize(depth, (160, 120), interpolation=cv2.INTER_NEAREST),
+    )
     config = LoopClosureConfig(exclude_recent=0, num_candidates=3, candidate_separation=3)
     detector = LoopDetector(K / np.array([[4.0], [4.0], [1.0]]), config)
     for k in range(8):

@@ -4,7 +4,7 @@ points; wrong poses do not; relative voxel sizes follow the depth unit; PLY outp
 from __future__ import annotations
 
 import os
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import cv2
@@ -32,7 +32,7 @@ def data_dir() -> Path:
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """7-Scenes redkitchen frame ``i``: (RGB uint8, depth metres float32 (0 invalid), T_world_cam)."""
     folder = data_dir() / "7scenes_redkitchen"
@@ -40,7 +40,11 @@ def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
     depth = raw.astype(np.float32) / 1000.0
     depth[(raw == 0) | (raw == 65535)] = 0.0
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, np.loadtxt(folder / f"frame-{i:06d}.pose.txt")
+    return (
+        cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+        depth,
+        np.loadtxt(folder / f"frame-{i:06d}.pose.txt"),
+    )
 
 
 def sensor_points(frames, depth_max: float) -> np.ndarray:
@@ -74,7 +78,9 @@ def gt_map(gt_poses) -> TSDFMap:
     return fuse(gt_poses)
 
 
-def fraction_near(vertices: np.ndarray, points: np.ndarray, radius: float, sample: int = 20_000) -> float:
+def fraction_near(
+    vertices: np.ndarray, points: np.ndarray, radius: float, sample: int = 20_000
+) -> float:
     """Fraction of ``vertices`` (a seeded sample of them) within ``radius`` of ``points``."""
     if len(vertices) > sample:
         vertices = vertices[np.random.default_rng(0).choice(len(vertices), sample, replace=False)]

@@ -105,7 +105,9 @@ class KittiProblem:
                 self.loops.append((int(i), int(j), np.linalg.inv(gt[i]) @ gt[j] @ expmap(noise)))
                 last = j
         # 20% of the loop edges replaced by false ones: far-apart pairs with a plausible transform
-        self.false_index = set(rng.choice(len(self.loops), len(self.loops) // 5, replace=False).tolist())
+        self.false_index = set(
+            rng.choice(len(self.loops), len(self.loops) // 5, replace=False).tolist()
+        )
         self.with_false = list(self.loops)
         for m in sorted(self.false_index):
             while True:
@@ -115,7 +117,9 @@ class KittiProblem:
             self.with_false[m] = (i, j, self.loops[int(rng.integers(len(self.loops)))][2])
 
     def graph(self, loops, **config) -> PoseGraph:
-        cfg = PoseGraphConfig(odometry_sigmas=self.ODO_SIGMAS, loop_sigmas=self.LOOP_SIGMAS, **config)
+        cfg = PoseGraphConfig(
+            odometry_sigmas=self.ODO_SIGMAS, loop_sigmas=self.LOOP_SIGMAS, **config
+        )
         g = PoseGraph(cfg)
         for k, T in enumerate(self.drifted):
             g.add_keyframe(k, T)
@@ -219,7 +223,10 @@ def test_cauchy_loop_edge_resists_one_gross_false_loop():
         g.add_loop(11, 0, np.linalg.inv(gt[11]) @ gt[0])
         g.add_loop(2, 8, np.eye(4))  # false: keyframes 2 and 8 are 10 m apart
         results[loss] = g.optimize()
-    err = {k: max(np.linalg.norm(v[i][:3, 3] - gt[i][:3, 3]) for i in range(12)) for k, v in results.items()}
+    err = {
+        k: max(np.linalg.norm(v[i][:3, 3] - gt[i][:3, 3]) for i in range(12))
+        for k, v in results.items()
+    }
     assert err["none"] > 1.0
     assert err["cauchy"] < 0.1 * err["none"]
 
@@ -286,7 +293,8 @@ def test_sphere2500_optimises_to_ground_truth():
     loose = PoseGraphConfig(relative_error_tol=1e-4, absolute_error_tol=1e-4)  # half the time
     g = PoseGraph.from_g2o(folder / "sphere2500.txt", loose)
     assert len(g.keyframes) == 2500 and g.num_odometry == 4949
-    start = ate(g._starting_poses(g.keyframes)[0], gt_poses)  # odometry chain: the file has no vertices
+    # the file has no vertices: the start is the odometry chain
+    start = ate(g._starting_poses(g.keyframes)[0], gt_poses)
     est = g.optimize()
     final = ate(est, gt_poses)
     assert g.summary.final_error < 1e-3 * g.summary.initial_error
@@ -324,7 +332,10 @@ def test_sim3_graph_absorbs_scale_drift():
     for similarity in (False, True):
         # odometry scale loosely held (drift), loop scale tightly measured
         config = PoseGraphConfig(
-            similarity=similarity, robust_loss="none", odometry_scale_sigma=0.05, loop_scale_sigma=0.01
+            similarity=similarity,
+            robust_loss="none",
+            odometry_scale_sigma=0.05,
+            loop_scale_sigma=0.01,
         )
         g = PoseGraph(config)
         g.add_keyframe(0, gt[0])
