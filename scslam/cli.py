@@ -50,7 +50,9 @@ class _Progress:
         from tqdm import tqdm
 
         if self.bar is None:
-            self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, file=sys.stderr, dynamic_ncols=True)
+            tty = sys.stderr.isatty()
+            self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, file=sys.stderr, dynamic_ncols=tty,
+                            mininterval=0.2 if tty else 10.0)
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:
@@ -108,6 +110,37 @@ def cmd_eval_depth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_synth(args: argparse.Namespace) -> int:
+    from scslam.synth import synthesize_sequence
+
+    cfg = _load_cfg(args).synth
+    size = args.size or (cfg.width, cfg.height)
+    frames = args.frames if args.frames is not None else (cfg.frames or None)
+    with _Progress(f"synth {args.name}") as bar:
+        summary = synthesize_sequence(
+            args.out, args.name,
+            trajectory=args.trajectory or cfg.trajectory, frames=frames, size=size,
+            moving_objects=cfg.moving_objects if args.moving_objects is None else args.moving_objects,
+            seed=cfg.seed if args.seed is None else args.seed,
+            progress=bar, overwrite=args.overwrite,
+        )
+    print(f"wrote {summary.frames} frames of {size[0]}x{size[1]} ({summary.path_length_m:.0f} m) to "
+          f"{summary.sequence_dir} at {summary.fps:.1f} frames/s; poses in {summary.poses_path}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from scslam.demo import run_demo
+
+    with _Progress("demo: rendering") as bar:
+        result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar)
+    print(result.table)
+    print(f"\nrun folder: {result.out_dir}")
+    for label, path in result.outputs.items():
+        print(f"  {label}: {path}")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------------
 # Parser
 
@@ -148,6 +181,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not scale predictions by median(gt)/median(pred)")
     p.add_argument("--out", type=Path, help="folder for metrics.json")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
+
+    p = add("synth", cmd_synth, "render a synthetic KITTI-like sequence with exact depth, poses and moving-object masks")
+    p.add_argument("--out", required=True, type=Path, help="dataset root (sequences/NAME and poses/NAME.txt are written)")
+    p.add_argument("--name", required=True, help="sequence name, e.g. synth00")
+    p.add_argument("--trajectory", help="loop | straight | a KITTI pose file to build the town around (default: synth.trajectory)")
+    p.add_argument("--frames", type=int, help="number of frames (default: synth.frames, 0 = the whole trajectory)")
+    p.add_argument("--size", type=_size, help="WIDTHxHEIGHT (default: synth.width x synth.height, 416x128)")
+    p.add_argument("--moving-objects", type=int, help="number of moving cars (default: synth.moving_objects)")
+    p.add_argument("--seed", type=int, help="town seed (default: synth.seed)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing sequence of that name")
+    _add_config_args(p)
+
+    p = add("demo", cmd_demo, "render a short synthetic loop, run the evaluation on it and print the table")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
+    p.add_argument("--frames", type=int, default=300, help="frames to render (default 300)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the town and of the noise (default 7)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
 
     return parser
 
