@@ -1,0 +1,273 @@
+"""Weights files: official layouts load strictly and reproduce a reference forward; scslam's own
+format round-trips exactly; broken files raise CheckpointError naming the file and the keys."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import types
+
+import pytest
+import torch
+
+from frontend.errors import CheckpointError
+from frontend.networks import DispResNet, build_depth_net, build_pose_net
+from frontend.networks.checkpoints import inspect_weights, load_depth_net, load_pose_net, save_checkpoint
+from test_networks import (
+    dispnet_layout,
+    dispresnet_cc_layout,
+    dispresnet_layout,
+    double_state,
+    posenet_layout,
+    poseresnet_layout,
+    random_state,
+    ref_depth_decoder,
+    ref_dispnet,
+    ref_pose_head,
+    ref_posenet,
+    ref_resnet,
+)
+
+GEN = torch.Generator().manual_seed(11)
+X = torch.randn(2, 3, 64, 96, generator=GEN, dtype=torch.float64)
+Y = torch.randn(2, 3, 64, 96, generator=GEN, dtype=torch.float64)
+
+
+def _save_release(path, state, legacy=True):
+    """As SC-SfMLearner-Release's save_checkpoint: {'epoch', 'state_dict'}; PyTorch 1.0 wrote the
+    legacy (non-zip) format."""
+    torch.save({"epoch": 7, "state_dict": state}, path, _use_new_zipfile_serialization=not legacy)
+    return path
+
+
+def _params(state, skip=()):
+    return sum(v.numel() for k, v in state.items() if k not in skip and not k.endswith(("running_mean", "running_var", "num_batches_tracked")))
+
+
+def _check_loaded(model, state, ignored=()):
+    loaded = model.state_dict()
+    for k, v in state.items():
+        if k in ignored:
+            assert k not in loaded
+        else:
+            assert torch.equal(loaded[k], v), k
+
+
+@pytest.mark.parametrize("layers", [18, 50])
+def test_sc_sfmlearner_depth_file_loads_strictly_and_matches_reference(tmp_path, layers):
+    state = random_state(dispresnet_layout(layers, "sc_v1"), seed=layers)
+    path = _save_release(tmp_path / "dispnet_model_best.pth.tar", state)
+    model, meta = load_depth_net(path)
+    assert (meta["format"], meta["arch"], meta["num_layers"], meta["decoder"]) == ("sc_sfmlearner", "dispresnet", layers, "sc_v1")
+    assert meta["kind"] == "depth" and not model.training and meta["epoch"] == 7
+    fc = ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"]
+    assert meta["ignored_keys"] == fc
+    assert meta["num_params"] == _params(state, fc)
+    _check_loaded(model, state, fc)
+    sd64 = double_state(state)
+    ref = ref_depth_decoder(ref_resnet(X, sd64, layers), sd64, "sc_v1")[0]
+    torch.testing.assert_close(model.double()(X), ref, rtol=1e-10, atol=1e-10)
+
+
+def test_dataparallel_prefix_and_new_zip_format(tmp_path):
+    state = random_state(dispresnet_layout(18, "sc_v1"), seed=1)
+    path = _save_release(tmp_path / "dp.pth.tar", {"module." + k: v for k, v in state.items()}, legacy=False)
+    model, meta = load_depth_net(path)
+    _check_loaded(model, state, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
+
+
+@pytest.mark.parametrize("variant", ["sc_v1", "sc_depth_pl"])
+def test_pose_file_loads_strictly_and_matches_reference(tmp_path, variant):
+    state = random_state(poseresnet_layout(18, variant), seed=2)
+    path = _save_release(tmp_path / "exp_pose_model_best.pth.tar", state)
+    model, meta = load_pose_net(path)
+    assert (meta["arch"], meta["num_layers"], meta["decoder"]) == ("poseresnet", 18, variant)
+    _check_loaded(model, state, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
+    sd64 = double_state(state)
+    ref = ref_pose_head(ref_resnet(torch.cat([X, Y], 1), sd64, 18)[-1], sd64, variant)
+    torch.testing.assert_close(model.double()(X, Y), ref, rtol=1e-10, atol=1e-12)
+
+
+@pytest.fixture
+def lightning_ckpt(tmp_path):
+    """A sc_depth_pl checkpoint: prefixed nets (+ a V2 rectify_net), hyper-parameters pickled in
+    a class of a package that is absent when the file is read (Lightning's AttributeDict)."""
+    names = ["pytorch_lightning", "pytorch_lightning.utilities", "pytorch_lightning.utilities.parsing"]
+    for n in names:
+        sys.modules[n] = types.ModuleType(n)
+    attribute_dict = type("AttributeDict", (dict,), {"__module__": names[-1]})
+    sys.modules[names[-1]].AttributeDict = attribute_dict
+    depth = random_state(dispresnet_layout(50, "sc_depth_pl"), seed=3)
+    pose = random_state(poseresnet_layout(18, "sc_depth_pl"), seed=4)
+    state = {**{"depth_net." + k: v for k, v in depth.items()}, **{"pose_net." + k: v for k, v in pose.items()}}
+    state["rectify_net.decoder.conv_squeeze.weight"] = torch.zeros(256, 512, 1, 1)
+    hparams = argparse.Namespace(resnet_layers=50, dataset_name="ddad", model_version="v3", lr=1e-4)
+    ckpt = {
+        "epoch": 93,
+        "global_step": 1000,
+        "pytorch-lightning_version": "1.9.5",
+        "state_dict": state,
+        "hyper_parameters": attribute_dict(hparams=hparams),
+        "optimizer_states": [{"state": {}, "param_groups": [{"lr": 1e-4}]}],
+    }
+    path = tmp_path / "epoch=93-val_loss=0.1384.ckpt"
+    try:
+        torch.save(ckpt, path)
+    finally:
+        for n in names:
+            del sys.modules[n]
+    return path, depth, pose
+
+
+def test_sc_depth_pl_ckpt_loads_both_nets(lightning_ckpt):
+    path, depth, pose = lightning_ckpt
+    dnet, dmeta = load_depth_net(path)
+    pnet, pmeta = load_pose_net(path)
+    assert (dmeta["format"], dmeta["arch"], dmeta["num_layers"], dmeta["decoder"]) == ("sc_depth_pl", "dispresnet", 50, "sc_depth_pl")
+    assert (dmeta["width"], dmeta["height"]) == (640, 384)  # DDAD training size
+    assert dmeta["dataset_name"] == "ddad" and dmeta["model_version"] == "v3" and dmeta["epoch"] == 93
+    _check_loaded(dnet, depth, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
+    _check_loaded(pnet, pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
+    sd64 = double_state(depth)
+    ref_disp = ref_depth_decoder(ref_resnet(X, sd64, 50), sd64, "sc_depth_pl")[0]
+    torch.testing.assert_close(dnet.double()(X), 1.0 / ref_disp, rtol=1e-10, atol=1e-10)  # depth output
+    info = inspect_weights(path)
+    assert info["format"] == "sc_depth_pl" and set(info["nets"]) == {"depth", "pose"}
+    assert info["other_nets"] == ["rectify_net"]
+    assert info["nets"]["depth"]["description"] == "dispresnet-50 (sc_depth_pl decoder)"
+    assert info["nets"]["pose"]["num_params"] == _params(pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
+
+
+def test_sfmlearner_architectures_load(tmp_path):
+    disp = random_state(dispnet_layout(), seed=5)
+    model, meta = load_depth_net(_save_release(tmp_path / "dispnet.pth.tar", disp))
+    assert meta["arch"] == "dispnet"
+    x = X[:1, :, :64, :64]
+    torch.testing.assert_close(model.double()(x), ref_dispnet(x, double_state(disp))[0], rtol=1e-10, atol=1e-10)
+
+    cc = random_state(dispresnet_cc_layout(), seed=6)
+    model, meta = load_depth_net(_save_release(tmp_path / "neurips_dispresnet.pth.tar", cc))
+    assert meta["arch"] == "dispresnet_cc"
+    _check_loaded(model, cc)
+
+    pose = random_state(posenet_layout(2, mask=True), seed=7)
+    model, meta = load_pose_net(_save_release(tmp_path / "exp_pose.pth.tar", pose))
+    assert meta["arch"] == "posenet" and meta["nb_ref_imgs"] == 2
+    assert len(meta["ignored_keys"]) == 18 and all(k.startswith(("upconv", "predict_mask")) for k in meta["ignored_keys"])
+    out = model.double()(X, Y, X)
+    ref = ref_posenet([X, Y, X], double_state(pose)).view(2, 2, 6)
+    torch.testing.assert_close(out, ref, rtol=1e-10, atol=1e-12)
+
+
+def test_own_format_round_trip_is_exact(tmp_path):
+    torch.manual_seed(0)
+    depth = build_depth_net("dispresnet", 18, "sc_depth_pl").eval()
+    pose = build_pose_net("posenet").eval()
+    with torch.no_grad():  # make the batch-norm buffers non-trivial
+        for m in depth.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.1, 0.1)
+                m.running_var.uniform_(0.5, 1.5)
+    path = tmp_path / "weights.pt"
+    meta = {"width": 416, "height": 128, "step": 1200, "dataset": "kitti_odometry", "losses": {"photo": 0.12}}
+    assert save_checkpoint(path, {"depth": depth, "pose": pose}, meta) == path
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["weights.pt"]  # no temporary left over
+    d2, dmeta = load_depth_net(path)
+    p2, pmeta = load_pose_net(path)
+    x = X.float()
+    with torch.no_grad():
+        assert torch.equal(d2(x), depth(x))
+        assert torch.equal(p2(x, Y.float()), pose(x, Y.float()))
+    assert (dmeta["format"], dmeta["width"], dmeta["height"], dmeta["step"]) == ("scslam", 416, 128, 1200)
+    assert dmeta["losses"] == {"photo": 0.12} and dmeta["mean"] == [0.45] * 3 and dmeta["std"] == [0.225] * 3
+    assert dmeta["config"] == {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_depth_pl"}
+    assert pmeta["arch"] == "posenet"
+    info = inspect_weights(path)
+    assert set(info["nets"]) == {"depth", "pose"} and info["meta"]["step"] == 1200
+
+
+def test_save_single_net_and_overwrite(tmp_path):
+    path = tmp_path / "depth.pt"
+    net = build_depth_net("dispnet").eval()
+    save_checkpoint(path, net, {"width": 416, "height": 128})
+    save_checkpoint(path, net, {"width": 832, "height": 256})
+    _, meta = load_depth_net(path)
+    assert (meta["width"], meta["height"]) == (832, 256)
+    with pytest.raises(CheckpointError, match=r"depth.pt: holds a depth network, not a pose network"):
+        load_pose_net(path)
+
+
+def test_save_rejects_bad_targets_and_meta(tmp_path):
+    net = build_pose_net()
+    with pytest.raises(CheckpointError, match="does not exist"):
+        save_checkpoint(tmp_path / "missing" / "w.pt", net)
+    with pytest.raises(CheckpointError, match=r"meta meta.when: expected a number"):
+        save_checkpoint(tmp_path / "w.pt", net, {"when": object()})
+    assert not (tmp_path / "w.pt").exists()
+
+
+def test_missing_and_unexpected_keys_are_listed(tmp_path):
+    state = random_state(dispresnet_layout(18, "sc_v1"), seed=8)
+    dropped = [k for k in state if k.startswith("decoder.decoder.1")][:7]  # in the network's order
+    broken = {k: v for k, v in state.items() if k not in dropped}
+    broken["decoder.extra_head.weight"] = torch.zeros(1)
+    path = _save_release(tmp_path / "mismatch.pth.tar", broken)
+    with pytest.raises(CheckpointError) as err:
+        load_depth_net(path)
+    msg = str(err.value)
+    assert "mismatch.pth.tar" in msg and "\n" not in msg
+    assert "missing 7 key(s): " + ", ".join(dropped[:5]) + ", ... (+2 more)" in msg
+    assert "unexpected 1 key(s): decoder.extra_head.weight" in msg
+    with pytest.raises(CheckpointError, match="missing 7 key"):
+        inspect_weights(path)
+
+
+def test_shape_mismatch_is_reported(tmp_path):
+    state = random_state(poseresnet_layout(18, "sc_v1"), seed=9)
+    state["decoder.net.3.weight"] = torch.zeros(12, 256, 1, 1)  # two-pose head
+    state["decoder.net.3.bias"] = torch.zeros(12)
+    path = _save_release(tmp_path / "pose.pth.tar", state)
+    with pytest.raises(CheckpointError, match=r"pose.pth.tar.*2 shape mismatch\(es\): decoder.net.3.weight \(12, 256, 1, 1\) vs \(6, 256, 1, 1\)"):
+        load_pose_net(path)
+
+
+def test_corrupt_truncated_and_foreign_files(tmp_path):
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, build_pose_net("posenet"))
+    data = good.read_bytes()
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(data[: len(data) // 2])
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(bytes(range(256)) * 10)
+    for path in (truncated, garbage):
+        with pytest.raises(CheckpointError, match=rf"{path.name}: corrupt"):
+            load_pose_net(path)
+    legacy_truncated = tmp_path / "legacy.pth.tar"
+    _save_release(legacy_truncated, random_state(posenet_layout(1), seed=1))
+    legacy_truncated.write_bytes(legacy_truncated.read_bytes()[:5000])
+    with pytest.raises(CheckpointError, match="legacy.pth.tar: corrupt"):
+        inspect_weights(legacy_truncated)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_depth_net(tmp_path / "nope.pt")
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {"backbone.weight": torch.zeros(3)}}, foreign)
+    with pytest.raises(CheckpointError, match=r"foreign.pt: not a known depth or pose network \(first keys: backbone.weight\)"):
+        load_depth_net(foreign)
+    torch.save([1, 2, 3], tmp_path / "list.pt")
+    with pytest.raises(CheckpointError, match="no state_dict"):
+        inspect_weights(tmp_path / "list.pt")
+
+
+def test_non_finite_weights_are_rejected(tmp_path):
+    state = random_state(posenet_layout(1), seed=10)
+    state["conv3.0.bias"][0] = float("nan")
+    with pytest.raises(CheckpointError, match="NaN or Inf in conv3.0.bias"):
+        load_pose_net(_save_release(tmp_path / "nan.pth.tar", state))
+
+
+def test_old_files_without_batch_norm_counters_load(tmp_path):
+    state = random_state(dispresnet_layout(18, "sc_v1"), seed=12)
+    old = {k: v for k, v in state.items() if not k.endswith("num_batches_tracked")}
+    model, _ = load_depth_net(_save_release(tmp_path / "old.pth.tar", old))
+    assert torch.equal(model.state_dict()["decoder.decoder.13.conv.weight"], state["decoder.decoder.13.conv.weight"])
+    assert isinstance(model, DispResNet)
