@@ -1,37 +1,41 @@
 # SC-Depth on synthetic streets rendered along the KITTI odometry ground-truth paths:
 # 00-08 for training, 09 and 10 for validation (depth metrics against the rendered depth).
-# 208x64 with bf16 autocast + channels_last: about 0.5 s per step on two CPU cores.
-# The sequences are rendered into train.root on first use (~6 min for all eleven at 208x64).
+# 224x64 (the ResNet encoder needs multiples of 32; 224/64 is close to KITTI's aspect) with
+# bf16 autocast + channels_last, one torch thread (the CPU is shared; see benchmarks/bench_train.py).
+# The sequences are rendered into train.root on first use (~23k frames, several minutes).
 #
 #   scslam train --config configs/train_synth.yaml            # then --resume to continue
 #
 # Paths are relative to the working directory (the repository root).
 synth:
-  width: 208
+  width: 224
   height: 64
   moving_objects: 3
   seed: 0
 
 train:
   dataset: synth
-  root: runs/synth_kitti_208x64
+  root: runs/synth_kitti_224x64
   synth_poses: ../shared/data/kitti_gt_poses
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
-  name: train_synth_208x64
-  width: 208
+  name: train_synth_224x64
+  width: 224
   height: 64
   epochs: 12
-  epoch_size: 1000
+  epoch_size: 500
   batch_size: 4
   lr: 0.0002
   lr_milestones: [8, 10]
   lr_gamma: 0.5
   bf16: true
   channels_last: true
-  workers: 1
+  workers: 0
   val_samples: 300
-  checkpoint_every: 250
+  checkpoint_every: 100
 
 eval:
   depth_max: 80.0
+
+runtime:
+  threads: 1
