@@ -17,6 +17,7 @@ This is the only back-end module that imports gtsam.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections import deque
@@ -133,7 +134,7 @@ class OptimizationSummary:
         method: ``"lm"``, ``"gnc"`` or ``"isam2"``.
         iterations: LM iterations; -1 for GNC (gtsam does not report them); iSAM2 steps run.
         initial_error: total graph error at the start (nan for iSAM2).
-        final_error: total graph error after.
+        final_error: total graph error at the end (nan for iSAM2, to keep updates cheap).
         seconds: wall time of the solve.
         loop_weights: GNC only: final weight of each loop edge, keyed by ``(i, j)`` of the edge in
             insertion order as a list of ``((i, j), weight)``; 0 means rejected as an outlier.
@@ -204,6 +205,8 @@ class PoseGraph:
         self._edges: list[_Edge] = []
         self._odometry_neighbours: dict[int, list[tuple[int, np.ndarray]]] = {}
         self._estimate: dict[int, np.ndarray] = {}
+        self._estimate_keys: list[int] = []
+        self._estimate_array = np.zeros((0, 4, 4))
         self._scales: dict[int, float] = {}
         self.summary: OptimizationSummary | None = None
         # iSAM2 state: what has already been handed to it.
@@ -391,13 +394,29 @@ class PoseGraph:
             values.insert(_key(i), self._value(poses[i], scales[i]))
         return values
 
-    def _read(self, values: gtsam.Values, keys) -> None:
-        for i in keys:
-            if self._dim == 7:
-                self._estimate[i], self._scales[i] = _from_sim3(values.atSimilarity3(_key(i)))
-            else:
-                self._estimate[i] = values.atPose3(_key(i)).matrix()
-                self._scales[i] = 1.0
+    def _read(self, values: gtsam.Values, keys: list[int]) -> None:
+        """Replace the estimate by ``values``, which hold exactly the (sorted) ``keys``."""
+        n = len(keys)
+        poses = np.zeros((n, 4, 4))
+        poses[:, 3, 3] = 1.0
+        if self._dim == 7:
+            scales = np.empty(n)
+            for k, i in enumerate(keys):
+                poses[k], scales[k] = _from_sim3(values.atSimilarity3(_key(i)))
+        else:
+            # one call for all poses (rows in key order: 9 rotation entries row-major, then t)
+            flat = gtsam.utilities.extractPose3(values)
+            if flat.shape != (n, 12):
+                raise BackendError(
+                    f"pose graph: expected {n} poses in the solution, got {len(flat)}"
+                )
+            poses[:, :3, :3] = flat[:, :9].reshape(n, 3, 3)
+            poses[:, :3, 3] = flat[:, 9:]
+            scales = np.ones(n)
+        self._estimate_keys = list(keys)
+        self._estimate_array = poses
+        self._estimate = dict(zip(self._estimate_keys, poses, strict=True))  # views into the array
+        self._scales = dict(zip(self._estimate_keys, scales.tolist(), strict=True))
 
     def _lm_params(self) -> gtsam.LevenbergMarquardtParams:
         p = gtsam.LevenbergMarquardtParams()
@@ -508,18 +527,17 @@ class PoseGraph:
             self._isam.update()
         self._isam_keys.update(new_keys)
         result = self._isam.calculateEstimate()
-        keys = sorted(self._isam_keys)
-        self._read(result, keys)
-        error = float(self._isam.getFactorsUnsafe().error(result))
+        self._read(result, sorted(self._isam_keys))
+        # The graph error is not computed here: it is a pass over every factor per keyframe.
         self.summary = OptimizationSummary(
-            "isam2", int(iterations), float("nan"), error, time.perf_counter() - start
+            "isam2", int(iterations), math.nan, math.nan, time.perf_counter() - start
         )
         return self.estimate
 
     @property
     def estimate(self) -> dict[int, np.ndarray]:
         """{keyframe id: (4, 4) float64 ``T_world_kf``} of the last solve (copies)."""
-        return {i: T.copy() for i, T in sorted(self._estimate.items())}
+        return dict(zip(self._estimate_keys, self._estimate_array.copy(), strict=True))
 
     def scales(self) -> dict[int, float]:
         """{keyframe id: Sim(3) scale ``s``} of the last solve (all 1 for SE(3) graphs).

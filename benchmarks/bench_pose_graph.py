@@ -4,15 +4,20 @@
     python benchmarks/bench_pose_graph.py --sizes 1000 --runs 3
 
 The trajectory is synthetic and seeded: a path that winds around a 100 m square several times
-(so revisits exist), odometry with white noise plus a yaw bias (drift), and loop edges between
-revisited places (1% of the keyframes, i.e. 10 and 50 loops). Per size the script prints:
+(so revisits exist), 1 m per keyframe, odometry with white noise plus a yaw bias (drift; the
+default ~3 deg/100 m is the rotation error the SC-Depth paper reports for its odometry), and loop
+edges between revisited places (1% of the keyframes, i.e. 10 and 50 loops). Per size it prints:
 
 - batch LM (Huber loops) and batch GNC (the default optimiser): median wall time of
   ``PoseGraph.optimize()`` over ``--runs`` fresh graphs, with the iterations and the ATE of the
   result (metres, after a rigid alignment) next to the drifted ATE;
 - iSAM2: the median time of one incremental ``update()`` after an odometry-only keyframe, and
   after a keyframe that brings a loop edge, measured while the graph grows from empty to the
-  full size (the whole stream's total is printed too).
+  full size (the whole stream's total is printed too), then the final batch ``optimize()`` that
+  starts from the iSAM2 estimate, as a pipeline would run it.
+
+A batch solve from the raw odometry chain can stall in a local minimum when the accumulated
+rotation drift is large (try ``--yaw-bias 0.002``); solving incrementally first avoids that.
 
 Times include building the gtsam factors and reading the estimate back to numpy, as a caller
 sees them. The load average is printed because other processes on the cores change the figures.
@@ -60,12 +65,12 @@ def trajectory(n: int) -> np.ndarray:
     return poses
 
 
-def problem(n: int, seed: int = 0):
+def problem(n: int, yaw_bias: float, seed: int = 0):
     rng = np.random.default_rng(seed)
     gt = trajectory(n)
     odometry = []
     for k in range(n - 1):
-        noise = np.r_[rng.normal(0, 0.002, 3) + (0, 0, 0.002), rng.normal(0, 0.02, 3)]
+        noise = np.r_[rng.normal(0, 0.002, 3) + (0, 0, yaw_bias), rng.normal(0, 0.02, 3)]
         odometry.append(np.linalg.inv(gt[k]) @ gt[k + 1] @ gtsam.Pose3.Expmap(noise).matrix())
     drifted = [np.eye(4) @ gt[0]]
     for T in odometry:
@@ -143,11 +148,18 @@ def bench_isam2(config: PoseGraphConfig, data) -> None:
         (closing if k in by_query else plain).append(time.perf_counter() - t)
     total = time.perf_counter() - start
     tail = plain[-100:]
+    t = time.perf_counter()
+    final = g.optimize()
+    polish = time.perf_counter() - t
     print(
         f"  iSAM2 update: median {statistics.median(plain) * 1e3:.2f} ms per odometry keyframe "
         f"(last 100: {statistics.median(tail) * 1e3:.2f} ms), "
         f"{statistics.median(closing) * 1e3:.1f} ms per loop keyframe (max {max(closing) * 1e3:.1f}); "
-        f"whole stream {total:.1f} s; final ATE {ate(est, gt):.2f} m"
+        f"whole stream {total:.1f} s; ATE {ate(est, gt):.2f} m"
+    )
+    print(
+        f"  then batch {g.config.optimizer.upper()} from the iSAM2 estimate: {polish * 1e3:.1f} ms; "
+        f"ATE {ate(final, gt):.2f} m"
     )
 
 
@@ -155,13 +167,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000])
     parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument(
+        "--yaw-bias",
+        type=float,
+        default=0.0005,
+        help="odometry yaw bias per keyframe (rad; 1 m per keyframe, so 0.0005 is ~3 deg/100 m)",
+    )
     args = parser.parse_args()
     print(f"{platform.machine()}, {os.cpu_count()} cores, gtsam {metadata.version('gtsam')}")
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     for n in args.sizes:
-        data = problem(n)
+        data = problem(n, args.yaw_bias)
         gt, _, drifted, loops = data
-        print(f"{n} keyframes, {len(loops)} loop edges; drifted ATE {ate(drifted, gt):.2f} m")
+        print(
+            f"{n} keyframes, {len(loops)} loop edges; yaw bias {args.yaw_bias} rad per keyframe; "
+            f"drifted ATE {ate(drifted, gt):.2f} m"
+        )
         common = dict(odometry_sigmas=ODO_SIGMAS, loop_sigmas=LOOP_SIGMAS)
         bench_batch("LM", PoseGraphConfig(optimizer="lm", **common), data, args.runs)
         bench_batch("GNC", PoseGraphConfig(optimizer="gnc", **common), data, args.runs)
