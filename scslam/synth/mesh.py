@@ -35,8 +35,13 @@ class Mesh:
     def transformed(self, T: np.ndarray) -> "Mesh":
         """The mesh moved by the rigid 4x4 ``T`` (normals rotated)."""
         R, t = T[:3, :3], T[:3, 3]
-        return Mesh(self.vertices @ R.T + t, self.triangles, self.uv, self.material, self.tint,
-                    (self.normals @ R.T.astype(np.float32)).astype(np.float32))
+        return Mesh(_rotate(self.vertices, R) + t, self.triangles, self.uv, self.material, self.tint,
+                    _rotate(self.normals, R).astype(np.float32))
+
+
+def _rotate(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``v @ R.T`` for ``(N, 3)`` v, elementwise (small products in BLAS contend for threads)."""
+    return np.stack([v[:, 0] * R[k, 0] + v[:, 1] * R[k, 1] + v[:, 2] * R[k, 2] for k in range(3)], axis=1)
 
 
 def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:

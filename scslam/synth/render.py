@@ -67,6 +67,7 @@ class Renderer:
         self.scene = o3d.t.geometry.RaycastingScene()
         if len(static):
             self.scene.add_triangles(_tensor(static.vertices, np.float32), _tensor(static.triangles, np.uint32))
+        self._static_table = self._table(static)
         self.car_models = car_models
         self.car_boxes = np.asarray(car_boxes, np.float64).reshape(-1, 2, 3)
         u, v = np.meshgrid(np.arange(self.W, dtype=np.float64), np.arange(self.H, dtype=np.float64))
@@ -90,7 +91,11 @@ class Renderer:
         n = self.H * self.W
         rays = np.empty((n, 6), np.float32)
         rays[:, :3] = t.astype(np.float32)
-        rays[:, 3:] = self.dirs_cam @ R.T.astype(np.float32)
+        # elementwise rather than a BLAS product: no thread pool to contend with on a busy machine
+        Rf = R.astype(np.float32)
+        dc = self.dirs_cam
+        for k in range(3):
+            rays[:, 3 + k] = dc[:, 0] * Rf[k, 0] + dc[:, 1] * Rf[k, 1] + dc[:, 2] * Rf[k, 2]
         dirs = rays[:, 3:]
         hit = self.scene.cast_rays(_tensor(rays, np.float32))
         t_hit = hit["t_hit"].numpy()
@@ -116,19 +121,20 @@ class Renderer:
         for px, mesh, p in parts:
             if len(px) == 0:
                 continue
+            table = self._static_table if mesh is self.static else self._table(mesh)
+            a = np.take(table, p, axis=0)  # (N, 15): uv of 3 corners, normal, lit tint front/back
             b = bary[px]
-            uvt = mesh.uv[p]  # (N, 3, 2)
-            uv = uvt[:, 0] + (uvt[:, 1] - uvt[:, 0]) * b[:, :1] + (uvt[:, 2] - uvt[:, 0]) * b[:, 1:]
-            normal = mesh.normals[p]
+            b0, b1 = b[:, 0], b[:, 1]
+            uv = np.empty((len(px), 2), np.float32)
+            for k in range(2):
+                uv[:, k] = a[:, k] + (a[:, 2 + k] - a[:, k]) * b0 + (a[:, 4 + k] - a[:, k]) * b1
             d = dirs[px]
-            nd = np.einsum("ij,ij->i", normal, d)
+            nd = a[:, 6] * d[:, 0] + a[:, 7] * d[:, 1] + a[:, 8] * d[:, 2]
             dl = self.dir_len[px]
             cos = np.abs(nd) / dl
-            footprint = t_hit[px] * dl / self.focal / np.sqrt(np.maximum(cos, 0.02))
-            albedo = self.atlas.sample(mesh.material[p], uv, footprint)
-            albedo *= mesh.tint[p]
-            lambert = np.maximum(np.where(nd > 0, -1.0, 1.0).astype(np.float32) * (normal @ self.sun), 0.0)
-            albedo *= (AMBIENT + DIFFUSE * lambert)[:, None]
+            footprint = t_hit[px] * dl / np.sqrt(np.maximum(cos, 0.02)) * np.float32(1.0 / self.focal)
+            albedo = self.atlas.sample(np.take(mesh.material, p), uv, footprint)
+            albedo *= np.where((nd > 0)[:, None], a[:, 12:15], a[:, 9:12])  # the lit side faces the camera
             colour[px] = albedo
         sky = np.flatnonzero(~hit_mask)
         if len(sky):
@@ -139,6 +145,16 @@ class Renderer:
         image = np.clip(colour * 255.0 + 0.5, 0, 255).astype(np.uint8)
         depth = np.where(hit_mask, t_hit, 0.0).astype(np.float32).reshape(self.H, self.W)
         return RenderedFrame(image, depth, moving.reshape(self.H, self.W))
+
+    def _table(self, mesh: Mesh) -> np.ndarray:
+        """Per-triangle attributes ``(T, 15)`` float32: corner uvs (6), normal (3), tint times
+        the Lambertian light seen from the front (3) and from the back (3)."""
+        n = mesh.normals.astype(np.float32)
+        nl = n[:, 0] * self.sun[0] + n[:, 1] * self.sun[1] + n[:, 2] * self.sun[2]
+        front = mesh.tint * (AMBIENT + DIFFUSE * np.maximum(nl, 0.0))[:, None]
+        back = mesh.tint * (AMBIENT + DIFFUSE * np.maximum(-nl, 0.0))[:, None]
+        return np.ascontiguousarray(np.concatenate([mesh.uv.reshape(-1, 6), n, front, back], axis=1),
+                                    dtype=np.float32)
 
     def _cast_cars(self, rays, T_world_cam, cars):
         """Cast the rays that may see a car against this frame's car scene."""

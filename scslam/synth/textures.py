@@ -518,49 +518,54 @@ class TextureAtlas:
         """
         mat = mat.astype(np.int32)
         S = self.size
-        inv_scale = self._inv_scale[mat]
+        inv_scale = np.take(self._inv_scale, mat, axis=0)
         tx = uv[:, 0] * inv_scale[:, 0]  # level-0 texel coordinates
         ty = uv[:, 1] * inv_scale[:, 1]
-        lam = np.log2(np.maximum(footprint * self._inv_texel_m[mat], 1.0, dtype=np.float32))
+        lam = footprint * np.take(self._inv_texel_m, mat)
+        np.maximum(lam, 1.0, out=lam)
+        np.log2(lam, out=lam)
         np.minimum(lam, self.levels - 1, out=lam)
         l0 = lam.astype(np.int32)  # floor, lam >= 0
-        frac = lam - l0
+        frac = lam - l0.astype(np.float32)
         l1 = np.minimum(l0 + 1, self.levels - 1)
         idx = np.empty((8, len(mat)), np.int32)
         wts = []
         for k, level in enumerate((l0, l1)):
-            n = S >> level
-            inv = self._inv_pow2[level]
+            m = (S >> level) - 1
+            shift = np.log2(S).astype(np.int32) - level  # log2 of the level's size
+            inv = np.take(self._inv_pow2, level)
             x = tx * inv - 0.5
             y = ty * inv - 0.5
             x0f = np.floor(x)
             y0f = np.floor(y)
             wts.append((x - x0f, y - y0f))
-            m = n - 1
             x0 = x0f.astype(np.int32) & m
             y0 = y0f.astype(np.int32) & m
             x1 = (x0 + 1) & m
-            r0 = self._level_offset32[level] + mat * n * n + y0 * n
-            r1 = self._level_offset32[level] + mat * n * n + ((y0 + 1) & m) * n
-            idx[4 * k + 0] = r0 + x0
-            idx[4 * k + 1] = r0 + x1
-            idx[4 * k + 2] = r1 + x0
-            idx[4 * k + 3] = r1 + x1
-        taps = np.take(self._packed, idx).view(np.uint8).reshape(8, -1, 4)[:, :, :3].astype(np.float32)
+            base = np.take(self._level_offset32, level) + (mat << (2 * shift))
+            r0 = base + (y0 << shift)
+            r1 = base + (((y0 + 1) & m) << shift)
+            np.add(r0, x0, out=idx[4 * k + 0])
+            np.add(r0, x1, out=idx[4 * k + 1])
+            np.add(r1, x0, out=idx[4 * k + 2])
+            np.add(r1, x1, out=idx[4 * k + 3])
+        taps = np.take(self._packed, idx).view(np.uint8).reshape(8, -1, 4).astype(np.float32)
         out = None
         for k, level_w in enumerate((1.0 - frac, frac)):
-            fx, fy = (w[:, None] for w in wts[k])
+            fx, fy = wts[k]
+            fx = fx[:, None]
+            fy = (fy * level_w)[:, None]
             c00, c01, c10, c11 = taps[4 * k:4 * k + 4]
             top = c00 + (c01 - c00) * fx
             bot = c10 + (c11 - c10) * fx
-            val = (top + (bot - top) * fy) * level_w[:, None]
+            val = top * level_w[:, None] + (bot - top) * fy  # (top + (bot - top) fy) * level weight
             out = val if out is None else out + val
         # macro modulation breaks up the tiling
-        inv_period = self._inv_macro_period[mat]
+        inv_period = np.take(self._inv_macro_period, mat)
         m = _bilinear_wrap(self.macro, uv[:, 0] * inv_period, uv[:, 1] * inv_period)
-        gain = (1.0 + self.macro_amp[mat] * m) * np.float32(1.0 / 255.0)
+        gain = (1.0 + np.take(self.macro_amp, mat) * m) * np.float32(1.0 / 255.0)
         out *= gain[:, None]
-        return out
+        return out[:, :3]
 
     def __post_init__(self) -> None:
         S = self.size
@@ -584,15 +589,20 @@ def _bilinear_wrap(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     y0f = np.floor(y)
     fx = (x - x0f).astype(np.float32)
     fy = (y - y0f).astype(np.float32)
-    x0 = x0f.astype(np.int64) % w
-    y0 = y0f.astype(np.int64) % h
-    x1 = (x0 + 1) % w
-    y1 = ((y0 + 1) % h) * w
+    if w & (w - 1) == 0 and h & (h - 1) == 0:
+        x0 = x0f.astype(np.int32) & (w - 1)
+        y0 = y0f.astype(np.int32) & (h - 1)
+        x1 = (x0 + 1) & (w - 1)
+        y1 = ((y0 + 1) & (h - 1)) * w
+    else:
+        x0 = x0f.astype(np.int64) % w
+        y0 = y0f.astype(np.int64) % h
+        x1 = (x0 + 1) % w
+        y1 = ((y0 + 1) % h) * w
     y0 = y0 * w
     c00, c01, c10, c11 = np.take(flat, np.stack([y0 + x0, y0 + x1, y1 + x0, y1 + x1]))
     top = c00 + (c01 - c00) * fx
-    bot = c10 + (c11 - c10) * fx
-    return top + (bot - top) * fy
+    return top + (c10 + (c11 - c10) * fx - top) * fy
 
 
 def build_atlas(seed: int, size: int = TEXTURE_SIZE) -> TextureAtlas:

@@ -36,6 +36,15 @@ def shared_data() -> Path:
     return root
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """The warps here are small; on a busy 2-core machine extra threads only contend."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def written(tmp_path_factory):
     """A short straight sequence with one oncoming and one leading car, built and written once."""
