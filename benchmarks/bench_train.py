@@ -18,12 +18,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
 
-from frontend.losses import LossConfig  # noqa: E402
-from frontend.networks import build_depth_net, build_pose_net  # noqa: E402
-from frontend.train import SCDepthModel, compute_loss  # noqa: E402
+from frontend.losses import LossConfig
+from frontend.networks import build_depth_net, build_pose_net
+from frontend.train import SCDepthModel, compute_loss
 
 
 def step_times(size, batch, steps, bf16, channels_last, device):

@@ -11,8 +11,8 @@ as the networks expect: ``(x / 255 - 0.45) / 0.225``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch

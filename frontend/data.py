@@ -24,8 +24,9 @@ resumed run skips the draws it has already used.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterator, Optional, Sequence, Union
+from typing import Any, Union
 
 import numpy as np
 import torch
@@ -54,7 +55,7 @@ class CallableSource:
         return self.fn(i)
 
 
-def frame_parts(frame: Any, where: str = "frame") -> tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
+def frame_parts(frame: Any, where: str = "frame") -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``(image, K, depth or None)`` of a frame given as an object, tuple or dict (see module doc)."""
     if isinstance(frame, dict):
         image, K, depth = frame.get("image"), frame.get("K"), frame.get("depth")
@@ -129,7 +130,7 @@ class SnippetDataset(Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def _rng(self, index: int, key: Key) -> Optional[np.random.Generator]:
+    def _rng(self, index: int, key: Key) -> np.random.Generator | None:
         if self.augment is None:
             return None
         if isinstance(key, tuple):
@@ -230,7 +231,7 @@ def _read_cam(path: Path) -> np.ndarray:
 class PreparedScene:
     """One scene folder of the prepared format: a frame source of ``(image, K[, depth])``."""
 
-    def __init__(self, folder: Union[str, os.PathLike]):
+    def __init__(self, folder: str | os.PathLike):
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise FrontendError(f"{self.folder}: scene folder not found")
@@ -255,7 +256,7 @@ class PreparedScene:
         return image, self.K
 
 
-def read_scene_list(root: Union[str, os.PathLike], split: str = "train") -> list[str]:
+def read_scene_list(root: str | os.PathLike, split: str = "train") -> list[str]:
     """Scene names listed in ``ROOT/{split}.txt`` (blank lines skipped)."""
     path = Path(root) / f"{split}.txt"
     if not path.is_file():
@@ -263,7 +264,7 @@ def read_scene_list(root: Union[str, os.PathLike], split: str = "train") -> list
     return [line.strip() for line in path.read_text().splitlines() if line.strip()]
 
 
-def prepared_sources(root: Union[str, os.PathLike], split: str = "train") -> list[PreparedScene]:
+def prepared_sources(root: str | os.PathLike, split: str = "train") -> list[PreparedScene]:
     """The scenes of a prepared folder's ``split`` (``"train"`` or ``"val"``) as frame sources."""
     root = Path(root)
     return [PreparedScene(root / name) for name in read_scene_list(root, split)]

@@ -28,8 +28,9 @@ and the warp's sampling convention. Images are whatever the caller feeds the net
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence, Union
+from typing import NamedTuple, Union
 
 import torch
 import torch.nn.functional as F

@@ -33,9 +33,10 @@ import os
 import random
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Optional, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -130,7 +131,7 @@ class TrainProgress(NamedTuple):
     loss: float
     it_per_s: float
     lr: float
-    metrics: Optional[dict] = None
+    metrics: dict | None = None
 
 
 @dataclass
@@ -151,8 +152,8 @@ class TrainResult:
     out_dir: Path
     epochs_done: int
     steps: int
-    last: Optional[Path]
-    best: Optional[Path]
+    last: Path | None
+    best: Path | None
     best_metric: tuple[str, float]
     losses: list = field(default_factory=list)
     val_history: list = field(default_factory=list)
@@ -372,7 +373,7 @@ def load_resume_state(path: str | os.PathLike) -> dict:
         raise CheckpointError(f"{path}: training state not found (nothing to resume)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - torch reports bad files with many exception types
         raise CheckpointError(f"{path}: corrupt or truncated training state ({type(exc).__name__})") from None
     if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
         raise CheckpointError(f"{path}: not a training state written by scslam")
@@ -382,7 +383,7 @@ def load_resume_state(path: str | os.PathLike) -> dict:
 class _Logs:
     """CSV logs and TensorBoard of rank 0 (a no-op object on other ranks)."""
 
-    def __init__(self, out_dir: Path, enabled: bool, tensorboard: bool, resume_step: Optional[int]):
+    def __init__(self, out_dir: Path, enabled: bool, tensorboard: bool, resume_step: int | None):
         self.enabled = enabled
         self.tb = None
         if not enabled:
@@ -472,12 +473,12 @@ def train(
     depth_net: nn.Module,
     pose_net: nn.Module,
     train_set: Dataset,
-    val_set: Optional[Dataset],
+    val_set: Dataset | None,
     out_dir: str | os.PathLike,
     opts: TrainOptions | None = None,
     device: str | torch.device = "cpu",
     resume: bool | str | os.PathLike = False,
-    progress: Optional[Callable[[TrainProgress], None]] = None,
+    progress: Callable[[TrainProgress], None] | None = None,
 ) -> TrainResult:
     """Train SC-Depth's depth and pose networks (in place) and write checkpoints and logs.
 

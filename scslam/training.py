@@ -26,13 +26,16 @@ folder / video  folders / video files (relative to ``train.root``), intrinsics `
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence as Seq
+from typing import Any
 
 import cv2
 import numpy as np
 
+from frontend.errors import FrontendError
 from scslam.errors import ConfigError, DatasetError, OutputError
 
 SYNTH_DEPTH_SCALE = 256.0
@@ -120,7 +123,7 @@ def synth_trajectory(cfg: Any, name: str) -> str:
     return cfg.synth.trajectory
 
 
-def render_synthetic(cfg: Any, names: Seq[str], progress: Optional[Callable[[str, int, int], None]] = None) -> list[Path]:
+def render_synthetic(cfg: Any, names: Seq[str], progress: Callable[[str, int, int], None] | None = None) -> list[Path]:
     """Render the synthetic sequences ``names`` into ``train.root`` unless already there.
 
     Sequence ``k`` of ``train_sequences + val_sequences`` gets town seed ``synth.seed + k``;
@@ -168,7 +171,7 @@ def frame_sources(cfg: Any, split: str) -> list:
             raise ConfigError("train.root: the prepared dataset folder is required (train.dataset: prepared)")
         try:
             scenes = prepared_sources(t.root, split)
-        except Exception as exc:  # FrontendError -> the user's dataset
+        except FrontendError as exc:  # the user's dataset folder
             raise DatasetError(str(exc)) from None
         for s in scenes:
             if len(s):
@@ -294,8 +297,8 @@ def run_dir(cfg: Any) -> Path:
     return Path(cfg.output.dir) / cfg.train.name
 
 
-def run_training(cfg: Any, resume: bool = False, progress: Optional[Callable] = None,
-                 device: Optional[str] = None):
+def run_training(cfg: Any, resume: bool = False, progress: Callable | None = None,
+                 device: str | None = None):
     """Train SC-Depth as the config says; what ``scslam train`` runs.
 
     Writes into :func:`run_dir`: ``config.yaml`` (resolved config), ``last.pth`` / ``best.pth``
@@ -398,7 +401,7 @@ def prepare_dataset(
     with_depth: bool = False,
     max_frames: int = 0,
     overwrite: bool = False,
-    progress: Optional[Callable[[int, int], None]] = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> PrepareSummary:
     """Write SC-Depth's prepared training format from KITTI raw or odometry; ``scslam prepare``.
 

@@ -3,7 +3,6 @@ order, and SC-Depth's prepared folder format."""
 
 from __future__ import annotations
 
-import math
 from types import SimpleNamespace
 
 import cv2
@@ -82,7 +81,7 @@ def test_with_depth_and_frame_formats():
     assert ds[1]["depth"].shape == (1, H, W) and float(ds[1]["depth"].max()) == 3.0
     img = np.zeros((H, W, 3), np.uint8)
     for frame in [(img, K0), (img, K0, np.ones((H, W))), {"image": img, "K": K0}]:
-        image, K, depth = frame_parts(frame)
+        image, K, _ = frame_parts(frame)
         assert image is img and K.shape == (3, 3)
     with pytest.raises(FrontendError, match="uint8"):
         frame_parts((img.astype(np.float32), K0))
@@ -141,7 +140,7 @@ def test_augmentation_is_the_same_for_all_frames_and_reproducible():
     # Frames differ by a constant offset before augmentation; a shared warp keeps it (interior).
     diff = (a[1] - a[0])[:, 2:-2, 2:-2] * 0.225 * 255
     assert float((diff - 10).abs().mean()) < 0.5
-    plain, Kp = augment_snippet(imgs, K0, None)
+    _, Kp = augment_snippet(imgs, K0, None)
     np.testing.assert_allclose(Kp.numpy(), K0.astype(np.float32))
     ds = SnippetDataset([CallableSource(lambda i: (imgs[i % 3], K0), 5)], augment=AugmentConfig(), seed=1)
     torch.testing.assert_close(ds[(0, 2, 5)]["tgt"], ds[(0, 2, 5)]["tgt"])

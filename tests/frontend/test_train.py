@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,7 +142,8 @@ def options(**kw) -> TrainOptions:
 
 def test_corridor_renderer_is_consistent_with_its_depth():
     """Sanity of the test scene: the losses' warp with the true pose reproduces the target."""
-    from frontend.losses import LossConfig as LC, pairwise_loss
+    from frontend.losses import LossConfig as LC
+    from frontend.losses import pairwise_loss
 
     (i0, d0), (i1, d1) = render_corridor(0.0), render_corridor(0.3)
     to_t = lambda im: ((torch.from_numpy(im).permute(2, 0, 1)[None].double() / 255 - 0.45) / 0.225)
@@ -290,8 +290,11 @@ def test_real_networks_train_and_weights_reload(tmp_path):
     pose, _ = load_pose_net(tmp_path / "best.pth")
     assert (meta["width"], meta["height"], meta["step"]) == (64, 64, 1)
     d.eval()
-    x = ds[0]["tgt"][None]
+    p.eval()
+    item = ds[0]
+    x, r = item["tgt"][None], item["refs"][:1]
     torch.testing.assert_close(depth.depth(x), d.depth(x))
+    torch.testing.assert_close(pose(x, r), p(x, r))
 
 
 # ------------------------------------------------------------------------------------------

@@ -161,7 +161,8 @@ def test_frame_motion_measures():
     rng = np.random.default_rng(2)
     tex = cv2.GaussianBlur(rng.integers(0, 255, (64, 160, 3), dtype=np.uint8), (5, 5), 1.5)
     a, b = tex[:, :128], tex[:, 3:131]
-    assert frame_motion(a, a) < 0.05 < 2.0 < frame_motion(a, b) < 4.0  # a 3-pixel shift
+    assert frame_motion(a, a) < 0.05
+    assert 2.0 < frame_motion(a, b) < 4.0  # a 3-pixel shift
     assert frame_motion(a, a, "photometric") == 0.0 < frame_motion(a, b, "photometric")
     with pytest.raises(ConfigError, match="static_method"):
         frame_motion(a, b, "sift")
