@@ -205,3 +205,52 @@ def test_run_training_on_synthetic_streets_and_resume(tmp_path):
     cfg.train.name = "fresh"
     with pytest.raises(OutputError, match="no resume.pt"):
         run_training(cfg, resume=True, device="cpu")
+
+
+def write_fake_raw(root: Path, n: int = 6) -> None:
+    """A KITTI raw drive (camera 02 only, no LiDAR) of textured frames shifting 4 px each."""
+    date = root / "2011_09_26"
+    img_dir = date / "2011_09_26_drive_0001_sync" / "image_02" / "data"
+    img_dir.mkdir(parents=True)
+    rng = np.random.default_rng(3)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (64, 160, 3), dtype=np.uint8), (5, 5), 1.5)
+    for i in range(n):
+        cv2.imwrite(str(img_dir / f"{i:010d}.png"), tex[:, 4 * i : 4 * i + 96])
+    P = "6.0e+01 0 4.75e+01 0 0 6.0e+01 3.15e+01 0 0 0 1 0"
+    (date / "calib_cam_to_cam.txt").write_text(f"R_rect_00: 1 0 0 0 1 0 0 0 1\nP_rect_02: {P}\n")
+
+
+def test_kitti_raw_sources_and_prepare(tmp_path):
+    write_fake_raw(tmp_path / "raw")
+    cfg = cfg_with(tmp_path, "train.dataset=kitti_raw", f"train.root={tmp_path / 'raw'}",
+                   "train.train_sequences=['2011_09_26/0001']", "train.val_sequences=['2011_09_26/0001']",
+                   "train.width=64", "train.height=64")
+    train_set, val_set = build_datasets(cfg)
+    assert len(train_set) == 4 and len(val_set) == 4
+    assert "depth" not in val_set[0]  # no LiDAR in this drive: photometric validation
+    assert train_set[0]["K"][0, 0] >= 40.0  # 60 * 64/96, times the random zoom
+    summary = prepare_dataset("kitti_raw", tmp_path / "raw", tmp_path / "prep", ["2011_09_26/0001"],
+                              size=(64, 64), cameras=(2,), static_threshold=0.5)
+    (scene,) = summary.scenes
+    assert scene.name == "2011_09_26_drive_0001_sync_02" and scene.frames_kept == 6
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "prep" / scene.name / "cam.txt")[0, 0], 40.0)
+
+
+def test_video_source_decoded_once(tmp_path):
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (128, 96))
+    if not writer.isOpened():
+        pytest.skip("OpenCV cannot write MJPG video here")
+    rng = np.random.default_rng(4)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (96, 200, 3), dtype=np.uint8), (5, 5), 1.5)
+    for i in range(7):
+        writer.write(np.ascontiguousarray(tex[:, 5 * i : 5 * i + 128]))
+    writer.release()
+    (tmp_path / "cam.yaml").write_text("fx: 100\nfy: 100\ncx: 63.5\ncy: 47.5\n")
+    cfg = cfg_with(tmp_path, "train.dataset=video", f"train.root={tmp_path}", "train.train_sequences=['clip.avi']",
+                   f"data.intrinsics={tmp_path / 'cam.yaml'}", "train.width=64", "train.height=64",
+                   "train.max_frames=5")
+    (src,) = frame_sources(cfg, "train")
+    image, K, _ = frame_parts(src[4])
+    assert len(src) == 5 and image.shape == (64, 64, 3)
+    np.testing.assert_allclose(K[0, 0], 50.0)
