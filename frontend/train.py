@@ -26,6 +26,7 @@ epoch's draws, and only rank 0 validates and writes files.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import csv
 import math
@@ -365,6 +366,9 @@ def _fixed_options(opts: TrainOptions) -> dict:
 def load_resume_state(path: str | os.PathLike) -> dict:
     """Read a ``resume.pt`` written by :func:`train` (CPU tensors).
 
+    The file holds numpy and python random states, so it is unpickled in full: resume only
+    from files your own runs wrote.
+
     Raises:
         CheckpointError: missing, unreadable or not a training state.
     """
@@ -522,16 +526,27 @@ def train(
     if resume:
         src = resume_path if resume is True else Path(resume)
         state = load_resume_state(src)
-        if state["options"] != _fixed_options(opts):
+        fixed = _fixed_options(opts)
+        if state["options"] != fixed:
+            changed = []
+            for k in RESUME_FIXED:
+                old, new = state["options"].get(k), fixed[k]
+                if isinstance(new, dict) and isinstance(old, dict):
+                    changed += [f"loss.{j}: {old.get(j)!r} -> {v!r}" for j, v in new.items() if old.get(j) != v]
+                elif old != new:
+                    changed.append(f"{k}: {old!r} -> {new!r}")
             raise CheckpointError(
-                f"{src}: was written with {state['options']}, which differ from this run's "
-                f"{_fixed_options(opts)}; resume with the same batch size, epoch size, seed and loss"
+                f"{src}: this run changes {', '.join(changed)}; resume with the same batch size, "
+                "epoch size, seed and loss"
             )
         try:
             core.depth_net.load_state_dict(state["depth"])
             core.pose_net.load_state_dict(state["pose"])
             optimizer.load_state_dict(state["optimizer"])
             scheduler.load_state_dict(state["scheduler"])
+            # The schedule of this run applies from here on (the saved one may differ).
+            scheduler.milestones = collections.Counter(opts.lr_milestones)
+            scheduler.gamma = opts.lr_gamma
         except (RuntimeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{src}: does not match these networks ({str(exc).splitlines()[0]})") from None
         start_epoch, start_batch, step, best = state["epoch"], state["batch"], state["step"], state["best"]

@@ -220,7 +220,7 @@ def test_resume_refuses_other_fixed_options(tmp_path):
     train(*tiny_nets(), tr, va, tmp_path, options())
     from frontend.errors import CheckpointError
 
-    with pytest.raises(CheckpointError, match="same batch size"):
+    with pytest.raises(CheckpointError, match=r"changes batch_size: 2 -> 1; resume with the same batch size"):
         train(*tiny_nets(), tr, va, tmp_path, options(epochs=2, batch_size=1), resume=True)
     with pytest.raises(CheckpointError, match="not found"):
         train(*tiny_nets(), tr, va, tmp_path, options(), resume=tmp_path / "nope.pt")
