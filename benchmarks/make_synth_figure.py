@@ -15,11 +15,11 @@ import cv2
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from scslam.io import write_with  # noqa: E402
-from scslam.synth import SyntheticSequence  # noqa: E402
+from scslam.io import write_with
+from scslam.synth import SyntheticSequence
 
 
 def main() -> None:

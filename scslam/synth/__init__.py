@@ -7,8 +7,8 @@ moving-object masks and the scene mesh); ``SyntheticSequence`` renders the same 
 from scslam.synth.sequence import (
     DEPTH_SCALE,
     KITTI_K,
-    SynthSummary,
     SyntheticSequence,
+    SynthSummary,
     depth_to_png,
     kitti_intrinsics,
     synthesize_sequence,

@@ -32,7 +32,7 @@ class Mesh:
     def __len__(self) -> int:
         return len(self.triangles)
 
-    def transformed(self, T: np.ndarray) -> "Mesh":
+    def transformed(self, T: np.ndarray) -> Mesh:
         """The mesh moved by the rigid 4x4 ``T`` (normals rotated)."""
         R, t = T[:3, :3], T[:3, 3]
         return Mesh(_rotate(self.vertices, R) + t, self.triangles, self.uv, self.material, self.tint,
@@ -191,7 +191,7 @@ def icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
         verts = list(V)
         cache: dict[tuple[int, int], int] = {}
 
-        def mid(i, j):
+        def mid(i, j, verts=verts, cache=cache):
             key = (min(i, j), max(i, j))
             if key not in cache:
                 m = (verts[i] + verts[j]) / 2

@@ -164,7 +164,7 @@ class Renderer:
         box = np.zeros((self.H, self.W), bool)
         meshes = []
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+        edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if (i ^ j).bit_count() == 1]
         near = 0.05
         for model, T in cars:
             centre, half = self.car_boxes[model]

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Union
 
 import cv2
 import numpy as np
@@ -79,7 +79,7 @@ class SyntheticSequence:
         path: the :class:`~scslam.synth.trajectories.CameraPath`.
     """
 
-    def __init__(self, trajectory: Union[str, os.PathLike] = "loop", frames: Optional[int] = None,
+    def __init__(self, trajectory: str | os.PathLike = "loop", frames: int | None = None,
                  size: tuple[int, int] = (416, 128), moving_objects: int = 0, seed: int = 0):
         self.size = _check_size(size)
         if int(moving_objects) != moving_objects or moving_objects < 0:
@@ -223,14 +223,14 @@ def calib_text(K: np.ndarray) -> str:
 
 
 def synthesize_sequence(
-    out_dir: Union[str, os.PathLike],
+    out_dir: str | os.PathLike,
     name: str,
-    trajectory: Union[str, os.PathLike] = "loop",
-    frames: Optional[int] = None,
+    trajectory: str | os.PathLike = "loop",
+    frames: int | None = None,
     size: tuple[int, int] = (416, 128),
     moving_objects: int = 0,
     seed: int = 0,
-    progress: Optional[Callable[[int, int], None]] = None,
+    progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
 ) -> SynthSummary:
     """Render a synthetic KITTI-like sequence with exact ground truth into ``out_dir``.
@@ -279,9 +279,9 @@ def _check_outputs(root: Path, name: str, overwrite: bool) -> tuple[Path, Path]:
 
 def write_sequence(
     seq: SyntheticSequence,
-    out_dir: Union[str, os.PathLike],
+    out_dir: str | os.PathLike,
     name: str,
-    progress: Optional[Callable[[int, int], None]] = None,
+    progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
 ) -> SynthSummary:
     """Write an already built :class:`SyntheticSequence` in the KITTI layout (see the module
@@ -318,7 +318,7 @@ def write_sequence(
         write_s[0] += time.perf_counter() - tw
 
     t_frames = time.perf_counter()
-    pending: Optional[Future] = None
+    pending: Future | None = None
     with ThreadPoolExecutor(max_workers=1) as pool:
         for i in range(total):
             tr = time.perf_counter()

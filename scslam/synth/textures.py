@@ -208,7 +208,7 @@ def _paint(rng, S):
 
 def _kerb(rng, S):
     g = 0.62 + _grain(rng, S, 0.10, 0.04, 0.03)
-    yy, xx = np.mgrid[0:S, 0:S]
+    xx = np.mgrid[0:S, 0:S][1]
     joints = (xx % (S // 4)) < 2  # a joint every metre (4 m tile)
     g = np.where(joints, g * 0.55, g)
     return _rgb(g, (1.0, 0.99, 0.97))
@@ -346,7 +346,6 @@ def _bark(rng, S):
 
 
 def _leaves(rng, S, colour, density):
-    yy, xx = np.mgrid[0:S, 0:S].astype(np.float32)
     leaves = np.zeros((S, S), np.float32)
     for scale in (S / 6, S / 12, S / 24):
         leaves += spectral_noise(rng, S, 0.5, S / scale / 2, S / scale * 2) / 3

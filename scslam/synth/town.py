@@ -656,7 +656,7 @@ def build_parked_cars(L: _Layout, run: Run, side: int) -> None:
         if rng.random() < 0.3:  # an empty stretch
             s += rng.uniform(10, 40)
             continue
-        mesh, centre, half = car_model(rng)
+        mesh, _, half = car_model(rng)
         length = 2 * half[2]
         c, t2, r2 = _frame_at(L, run, s + length / 2)
         xz = c[[0, 2]] + lateral * r2

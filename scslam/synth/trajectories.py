@@ -234,7 +234,7 @@ def kitti_path(path: str | Path, frames: int | None) -> CameraPath:
     poses = np.linalg.inv(poses[0])[None] @ poses
     pos = poses[:, :3, 3]
     step = 0.5
-    s, dense = resample_polyline(pos, step)
+    _, dense = resample_polyline(pos, step)
     head = dense[min(len(dense) - 1, 8)] - dense[0]
     tail = dense[-1] - dense[max(0, len(dense) - 9)]
     head /= max(np.linalg.norm(head), 1e-9)

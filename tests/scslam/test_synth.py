@@ -15,8 +15,8 @@ from frontend.geometry import inverse_warp
 from scslam.datasets.kitti_odometry import KittiOdometry
 from scslam.errors import ConfigError, DatasetError, OutputError
 from scslam.synth import SyntheticSequence, depth_to_png, synthesize_sequence, write_sequence
-from scslam.synth.town import FRONTAGE, KERB_W, ROAD_HALF
 from scslam.synth.textures import MATERIAL_IDS
+from scslam.synth.town import FRONTAGE, ROAD_HALF
 from scslam.synth.trajectories import CAMERA_HEIGHT, camera_path
 from scslam.trajectory import read_kitti_poses
 
@@ -111,7 +111,7 @@ def test_kitti_reader_loads_the_sequence_unchanged(written):
 
 
 def test_files_written(written):
-    seq, root, summary, calls = written
+    seq, root, _, calls = written
     d = root / "sequences" / "s0"
     for sub in ("image_2", "depth_2", "moving_2"):
         assert sorted(p.name for p in (d / sub).iterdir()) == [f"{i:06d}.png" for i in range(FRAMES)]
@@ -275,7 +275,7 @@ def test_same_seed_gives_identical_files(written, tmp_path):
 
 
 def test_different_seed_gives_a_different_town(written, tmp_path):
-    seq, root, _, _ = written
+    seq, _, _, _ = written
     other = SyntheticSequence("straight", 2, SIZE, moving_objects=2, seed=SEED + 1)
     assert other.town.counts != seq.town.counts or len(other.town.static) != len(seq.town.static)
     diff = np.abs(other.render(1).image.astype(int) - seq.render(1).image.astype(int)).mean()
@@ -337,7 +337,6 @@ def _check_clear_of_road(seq):
     cars = _static_vertices_by_material(seq.town, ["car_paint", "car_glass", "tyre"])
     d, _ = cKDTree(route.points[:, [0, 2]]).query(cars[:, [0, 2]])
     assert d.min() > 1.0
-    assert KERB_W > 0
 
 
 def test_loop_town_keeps_buildings_and_poles_off_the_road():
