@@ -479,7 +479,8 @@ class TextureAtlas:
     """All material textures and their mipmaps, flattened for vectorised gathers.
 
     Attributes:
-        texels: ``(T, 3)`` uint8, every mip level of every material, level by level.
+        texels: ``(T,)`` uint32, RGB packed little-endian (R in the lowest byte), every mip
+            level of every material, level by level.
         level_offset: ``(L,)`` int64 first row of each level in ``texels``.
         size: texels per side at level 0 (a power of two).
         scale: ``(M, 2)`` float32 metres per tile along u and v.
@@ -573,9 +574,7 @@ class TextureAtlas:
         self._inv_pow2 = (1.0 / 2.0 ** np.arange(self.levels)).astype(np.float32)
         self._level_offset32 = self.level_offset.astype(np.int32)
         self._inv_macro_period = (MACRO_SIZE / self.macro_period).astype(np.float32)
-        packed = np.zeros((len(self.texels), 4), np.uint8)
-        packed[:, :3] = self.texels
-        self._packed = packed.view(np.uint32).ravel()
+        self._packed = self.texels
 
 
 def _bilinear_wrap(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -602,6 +601,13 @@ def _bilinear_wrap(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     c00, c01, c10, c11 = np.take(flat, np.stack([y0 + x0, y0 + x1, y1 + x0, y1 + x1]))
     top = c00 + (c01 - c00) * fx
     return top + (c10 + (c11 - c10) * fx - top) * fy
+
+
+def _pack_rgb(rgb: np.ndarray) -> np.ndarray:
+    """``(T, 3)`` uint8 -> ``(T,)`` uint32 so that one gather fetches a whole texel."""
+    packed = np.zeros((len(rgb), 4), np.uint8)
+    packed[:, :3] = rgb
+    return packed.view("<u4").ravel()
 
 
 def build_atlas(seed: int, size: int = TEXTURE_SIZE) -> TextureAtlas:
@@ -636,7 +642,7 @@ def build_atlas(seed: int, size: int = TEXTURE_SIZE) -> TextureAtlas:
     clouds = np.clip(spectral_noise(rng, 512, 1.2, 2, 64)[:128] * 0.6 + 0.1, 0, 1)
     params = np.array(list(MATERIALS.values()), np.float32)
     return TextureAtlas(
-        texels=np.concatenate(levels),
+        texels=_pack_rgb(np.concatenate(levels)),
         level_offset=offsets,
         size=size,
         scale=params[:, :2].copy(),
