@@ -178,7 +178,7 @@ def test_run_training_on_synthetic_streets_and_resume(tmp_path):
     root = tmp_path / "synth"
     cfg = cfg_with(
         tmp_path, "train.dataset=synth", f"train.root={root}", "train.train_sequences=['a']",
-        "train.val_sequences=['b']", "synth.trajectory=straight", "synth.frames=6", "synth.width=64",
+        "train.val_sequences=['a']", "synth.trajectory=straight", "synth.frames=6", "synth.width=64",
         "synth.height=64", "synth.moving_objects=1", "train.width=64", "train.height=64", "train.epochs=1",
         "train.epoch_size=2", "train.batch_size=1", "train.min_valid=0", "train.tensorboard=false",
         "train.name=run1",
@@ -186,7 +186,7 @@ def test_run_training_on_synthetic_streets_and_resume(tmp_path):
     seen = []
     result = run_training(cfg, progress=seen.append, device="cpu")
     out = run_dir(cfg)
-    assert (root / "sequences" / "a" / "depth_2").is_dir() and (root / "sequences" / "b" / "image_2").is_dir()
+    assert (root / "sequences" / "a" / "depth_2").is_dir() and (root / "poses" / "a.txt").is_file()
     assert result.steps == 2 and [p.phase for p in seen] == ["train", "train", "val"]
     assert result.best_metric[0] == "abs_rel" and 0 < result.val_history[0]["abs_rel"] < 1
     for name in ("config.yaml", "last.pth", "best.pth", "resume.pt", "log.csv", "val.csv"):
