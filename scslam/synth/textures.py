@@ -549,17 +549,17 @@ class TextureAtlas:
             np.add(r0, x1, out=idx[4 * k + 1])
             np.add(r1, x0, out=idx[4 * k + 2])
             np.add(r1, x1, out=idx[4 * k + 3])
-        taps = np.take(self._packed, idx).view(np.uint8).reshape(8, -1, 4).astype(np.float32)
-        out = None
+        taps = np.take(self._packed, idx).view(np.uint8).reshape(8, -1, 4)
+        weights = np.empty((8, len(mat)), np.float32)
         for k, level_w in enumerate((1.0 - frac, frac)):
             fx, fy = wts[k]
-            fx = fx[:, None]
-            fy = (fy * level_w)[:, None]
-            c00, c01, c10, c11 = taps[4 * k:4 * k + 4]
-            top = c00 + (c01 - c00) * fx
-            bot = c10 + (c11 - c10) * fx
-            val = top * level_w[:, None] + (bot - top) * fy  # (top + (bot - top) fy) * level weight
-            out = val if out is None else out + val
+            gx, gy = 1.0 - fx, 1.0 - fy
+            top, bot = gy * level_w, fy * level_w
+            np.multiply(gx, top, out=weights[4 * k + 0])
+            np.multiply(fx, top, out=weights[4 * k + 1])
+            np.multiply(gx, bot, out=weights[4 * k + 2])
+            np.multiply(fx, bot, out=weights[4 * k + 3])
+        out = np.einsum("kn,knc->nc", weights, taps)  # trilinear: 2 levels x 4 taps
         # macro modulation breaks up the tiling
         inv_period = np.take(self._inv_macro_period, mat)
         m = _bilinear_wrap(self.macro, uv[:, 0] * inv_period, uv[:, 1] * inv_period)
