@@ -302,11 +302,16 @@ def test_real_networks_train_and_weights_reload(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 
-def _ddp_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
+def _ddp_worker(rank: int, world: int, port: int, out_dir: str) -> None:
+    """One process as torchrun starts it: the environment describes the group."""
     import torch.distributed as dist
 
+    from frontend.train import init_distributed
+
     torch.set_num_threads(1)
-    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    os.environ.update({"RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": str(world),
+                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
+    assert init_distributed("cpu") == (rank, world)
     try:
         tr, va = datasets(8)
         d, p = tiny_nets(seed=rank)  # different initial weights: DDP must broadcast rank 0's
@@ -317,11 +322,19 @@ def _ddp_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
         dist.destroy_process_group()
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_ddp_two_processes_gloo(tmp_path):
     out = tmp_path / "run"
     out.mkdir()
-    mp.start_processes(_ddp_worker, args=(2, str(tmp_path / "init"), str(out)), nprocs=2,
-                       join=True, start_method="fork")
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), str(out)), nprocs=2, join=True,
+                       start_method="fork")
     r0, r1 = (torch.load(out / f"rank{r}.pt") for r in (0, 1))
     torch.testing.assert_close(r0["params"], r1["params"], rtol=0, atol=0)  # synchronised updates
     assert len(r0["losses"]) == len(r1["losses"]) == 2
