@@ -123,14 +123,26 @@ def _small_rotations(rng: np.random.Generator, t: np.ndarray, amp_deg: float) ->
     return Rx @ Rz
 
 
-def _drive(route: Route, rng: np.random.Generator, frames: int, vmin: float, vmax: float) -> np.ndarray:
-    """Arc length of the camera at each frame for a smoothly varying speed in [vmin, vmax]."""
+def _drive(route: Route, rng: np.random.Generator, frames: int, vmin: float, vmax: float,
+           lateral_accel: float = 3.5) -> np.ndarray:
+    """Arc length of the camera at each frame: a smoothly varying speed in [vmin, vmax],
+    slowed in turns so that the lateral acceleration stays below ``lateral_accel`` (m/s^2)."""
     t = np.arange(frames) / FPS
     w = rng.uniform(0.02, 0.06)
     ph = rng.uniform(0, 2 * np.pi)
     mid, half = (vmin + vmax) / 2, (vmax - vmin) / 2
     v = mid + half * np.sin(2 * np.pi * w * t + ph)
-    return np.concatenate([[0.0], np.cumsum(v[:-1] / FPS)])
+    # curvature along the route, from tangents 10 m apart
+    ss = route.s
+    heading = np.unwrap(np.arctan2(route.tangent(ss)[:, 0], route.tangent(ss)[:, 2]))
+    kappa = np.abs(np.gradient(heading, ss))
+    kappa = np.convolve(kappa, np.ones(21) / 21, mode="same")
+    v_turn = np.clip(np.sqrt(lateral_accel / np.maximum(kappa, 1e-6)), vmin, vmax)
+    out = np.zeros(frames)
+    for i in range(1, frames):
+        limit = np.interp(route.wrap(out[i - 1]), ss, v_turn)
+        out[i] = out[i - 1] + min(v[i - 1], limit) / FPS
+    return out
 
 
 @dataclass
@@ -184,8 +196,10 @@ def loop_path(rng: np.random.Generator, frames: int | None) -> CameraPath:
     closed_s = np.append(s_pts, length)
     dense = np.stack([np.interp(s, closed_s, closed_pts[:, k]) for k in range(3)], axis=-1)
     route = Route(s=s, points=dense, closed=True, length=length)
-    n = frames if frames is not None else int(np.ceil(1.1 * length / 10.0 * FPS))
+    n = frames if frames is not None else int(np.ceil(1.1 * length / 8.0 * FPS))
     cam_s = _drive(route, rng, n, 8.0, 12.0)
+    if frames is None:  # 1.1 laps
+        cam_s = cam_s[: int(np.argmax(cam_s >= 1.1 * length)) + 1]
     return _finish(route, cam_s, rng, "loop")
 
 
