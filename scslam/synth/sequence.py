@@ -23,6 +23,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import open3d as o3d
 
 from frontend.geometry import scale_intrinsics
 from scslam.errors import ConfigError, OutputError
@@ -122,8 +123,6 @@ class SyntheticSequence:
 
     def scene_mesh(self):
         """The static scene as an ``open3d.geometry.TriangleMesh`` with vertex colours."""
-        import open3d as o3d
-
         m = self.town.static
         mesh = o3d.geometry.TriangleMesh()
         mesh.vertices = o3d.utility.Vector3dVector(m.vertices)
@@ -304,8 +303,6 @@ def write_sequence(
     info = seq.describe()
     write_json(seq_dir / "synth.json", info)
     mesh = seq.scene_mesh()
-    import open3d as o3d
-
     write_with(seq_dir / "scene.ply", lambda p: o3d.io.write_triangle_mesh(str(p), mesh, write_ascii=False))
 
     total = len(seq)
