@@ -129,6 +129,54 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from scslam.training import run_dir, run_training
+
+    cfg = _load_cfg(args)
+    bar = None
+
+    def progress(p) -> None:
+        nonlocal bar
+        from tqdm import tqdm
+
+        if p.phase == "val":
+            shown = ", ".join(f"{k} {v:.4g}" for k, v in (p.metrics or {}).items() if isinstance(v, (int, float)))
+            (bar.write if bar else print)(f"epoch {p.epoch + 1}/{p.epochs} validation: {shown}")
+            return
+        if bar is None:
+            tty = sys.stderr.isatty()
+            bar = tqdm(total=p.total_steps, initial=p.step - 1, desc="train", unit="it", file=sys.stderr,
+                       dynamic_ncols=tty, mininterval=0.2 if tty else 30.0)
+        bar.update(p.step - bar.n)
+        bar.set_postfix(epoch=f"{p.epoch + 1}/{p.epochs}", loss=f"{p.loss:.4f}", lr=f"{p.lr:.2g}", refresh=False)
+
+    try:
+        result = run_training(cfg, resume=args.resume, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    print(f"trained {result.epochs_done} epochs ({result.steps} steps) in {run_dir(cfg)}")
+    if result.best is not None:
+        print(f"best weights ({result.best_metric}): {result.best}")
+    if result.last is not None:
+        print(f"last weights: {result.last}")
+    return 0
+
+
+def cmd_prepare(args: argparse.Namespace) -> int:
+    from scslam.training import prepare_dataset
+
+    with _Progress(f"prepare {args.kind}") as bar:
+        summary = prepare_dataset(
+            args.kind, args.root, args.out, args.sequences, size=args.size, val_sequences=args.val,
+            cameras=args.cameras, static_threshold=args.static_threshold, max_frames=args.max_frames,
+            overwrite=args.overwrite, progress=bar,
+        )
+    kept = [s for s in summary.scenes if getattr(s, "written", True)]
+    print(f"wrote {len(kept)} scene(s) to {summary.out_dir}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from scslam.demo import run_demo
 
@@ -192,6 +240,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="town seed (default: synth.seed)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing sequence of that name")
     _add_config_args(p)
+
+    p = add("train", cmd_train, "train depth and pose networks self-supervised on monocular video (SC-Depth)")
+    _add_config_args(p)
+    p.add_argument("--resume", action="store_true", help="continue the run in output.dir/train.name from resume.pt")
+
+    p = add("prepare", cmd_prepare, "write SC-Depth's prepared training format from KITTI raw or odometry")
+    p.add_argument("kind", choices=["kitti_raw", "kitti_odometry"], help="source data set")
+    p.add_argument("--root", required=True, type=Path, help="data set root")
+    p.add_argument("--out", required=True, type=Path, help="output folder of scene folders")
+    p.add_argument("--sequences", nargs="+", required=True,
+                   help="odometry sequence ids (e.g. 00 01) or raw drives (DATE/DRIVE)")
+    p.add_argument("--val", nargs="*", default=[], help="sequences written to val.txt instead of train.txt")
+    p.add_argument("--size", type=_size, default=(416, 128), help="WIDTHxHEIGHT of the frames (default 416x128)")
+    p.add_argument("--cameras", type=int, nargs="+", default=[2, 3], help="KITTI cameras (default 2 3)")
+    p.add_argument("--static-threshold", type=float, default=0.5,
+                   help="drop frames whose mean optical flow to the last kept frame is below this (pixels)")
+    p.add_argument("--max-frames", type=int, default=0, help="at most this many frames per scene (0 = all)")
+    p.add_argument("--overwrite", action="store_true", help="write into an existing output folder")
 
     p = add("demo", cmd_demo, "render a short synthetic loop, run the evaluation on it and print the table")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
