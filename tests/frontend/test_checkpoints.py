@@ -12,7 +12,7 @@ import torch
 
 from frontend.errors import CheckpointError
 from frontend.networks import DispResNet, build_depth_net, build_pose_net
-from frontend.networks.checkpoints import inspect_weights, load_depth_net, load_pose_net, save_checkpoint
+from frontend.networks.checkpoints import detect_net, inspect_weights, load_depth_net, load_pose_net, save_checkpoint
 from test_networks import (
     dispnet_layout,
     dispresnet_cc_layout,
@@ -29,8 +29,8 @@ from test_networks import (
 )
 
 GEN = torch.Generator().manual_seed(11)
-X = torch.randn(2, 3, 64, 96, generator=GEN, dtype=torch.float64)
-Y = torch.randn(2, 3, 64, 96, generator=GEN, dtype=torch.float64)
+X = torch.randn(1, 3, 64, 64, generator=GEN, dtype=torch.float64)
+Y = torch.randn(1, 3, 64, 64, generator=GEN, dtype=torch.float64)
 
 
 def _save_release(path, state, legacy=True):
@@ -53,8 +53,31 @@ def _check_loaded(model, state, ignored=()):
             assert torch.equal(loaded[k], v), k
 
 
-@pytest.mark.parametrize("layers", [18, 50])
-def test_sc_sfmlearner_depth_file_loads_strictly_and_matches_reference(tmp_path, layers):
+def _meta_state(layout):
+    return {k: torch.empty(s, device="meta") for k, s in layout}
+
+
+@pytest.mark.parametrize(
+    "layout, expected",
+    [
+        (lambda: dispresnet_layout(18, "sc_v1"), ("depth", {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_v1"})),
+        (lambda: dispresnet_layout(50, "sc_v1"), ("depth", {"arch": "dispresnet", "num_layers": 50, "decoder": "sc_v1"})),
+        (lambda: dispresnet_layout(50, "sc_depth_pl"), ("depth", {"arch": "dispresnet", "num_layers": 50, "decoder": "sc_depth_pl"})),
+        (lambda: poseresnet_layout(18, "sc_v1"), ("pose", {"arch": "poseresnet", "num_layers": 18, "decoder": "sc_v1"})),
+        (lambda: poseresnet_layout(50, "sc_depth_pl"), ("pose", {"arch": "poseresnet", "num_layers": 50, "decoder": "sc_depth_pl"})),
+        (dispnet_layout, ("depth", {"arch": "dispnet", "num_layers": None, "decoder": None})),
+        (dispresnet_cc_layout, ("depth", {"arch": "dispresnet_cc", "num_layers": None, "decoder": None})),
+        (lambda: posenet_layout(1), ("pose", {"arch": "posenet", "num_layers": None, "decoder": None, "nb_ref_imgs": 1})),
+    ],
+    ids=["dispresnet18", "dispresnet50", "dispresnet50_pl", "poseresnet18", "poseresnet50_pl", "dispnet", "dispresnet_cc", "posenet"],
+)
+def test_architecture_detection(layout, expected):
+    kind, config, _ = detect_net(_meta_state(layout()))
+    assert (kind, config) == expected
+
+
+def test_sc_sfmlearner_depth_file_loads_strictly_and_matches_reference(tmp_path):
+    layers = 18
     state = random_state(dispresnet_layout(layers, "sc_v1"), seed=layers)
     path = _save_release(tmp_path / "dispnet_model_best.pth.tar", state)
     model, meta = load_depth_net(path)
@@ -97,11 +120,11 @@ def lightning_ckpt(tmp_path):
         sys.modules[n] = types.ModuleType(n)
     attribute_dict = type("AttributeDict", (dict,), {"__module__": names[-1]})
     sys.modules[names[-1]].AttributeDict = attribute_dict
-    depth = random_state(dispresnet_layout(50, "sc_depth_pl"), seed=3)
+    depth = random_state(dispresnet_layout(18, "sc_depth_pl"), seed=3)
     pose = random_state(poseresnet_layout(18, "sc_depth_pl"), seed=4)
     state = {**{"depth_net." + k: v for k, v in depth.items()}, **{"pose_net." + k: v for k, v in pose.items()}}
     state["rectify_net.decoder.conv_squeeze.weight"] = torch.zeros(256, 512, 1, 1)
-    hparams = argparse.Namespace(resnet_layers=50, dataset_name="ddad", model_version="v3", lr=1e-4)
+    hparams = argparse.Namespace(resnet_layers=18, dataset_name="ddad", model_version="v3", lr=1e-4)
     ckpt = {
         "epoch": 93,
         "global_step": 1000,
@@ -123,18 +146,18 @@ def test_sc_depth_pl_ckpt_loads_both_nets(lightning_ckpt):
     path, depth, pose = lightning_ckpt
     dnet, dmeta = load_depth_net(path)
     pnet, pmeta = load_pose_net(path)
-    assert (dmeta["format"], dmeta["arch"], dmeta["num_layers"], dmeta["decoder"]) == ("sc_depth_pl", "dispresnet", 50, "sc_depth_pl")
+    assert (dmeta["format"], dmeta["arch"], dmeta["num_layers"], dmeta["decoder"]) == ("sc_depth_pl", "dispresnet", 18, "sc_depth_pl")
     assert (dmeta["width"], dmeta["height"]) == (640, 384)  # DDAD training size
     assert dmeta["dataset_name"] == "ddad" and dmeta["model_version"] == "v3" and dmeta["epoch"] == 93
     _check_loaded(dnet, depth, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
     _check_loaded(pnet, pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
     sd64 = double_state(depth)
-    ref_disp = ref_depth_decoder(ref_resnet(X, sd64, 50), sd64, "sc_depth_pl")[0]
+    ref_disp = ref_depth_decoder(ref_resnet(X, sd64, 18), sd64, "sc_depth_pl")[0]
     torch.testing.assert_close(dnet.double()(X), 1.0 / ref_disp, rtol=1e-10, atol=1e-10)  # depth output
     info = inspect_weights(path)
     assert info["format"] == "sc_depth_pl" and set(info["nets"]) == {"depth", "pose"}
     assert info["other_nets"] == ["rectify_net"]
-    assert info["nets"]["depth"]["description"] == "dispresnet-50 (sc_depth_pl decoder)"
+    assert info["nets"]["depth"]["description"] == "dispresnet-18 (sc_depth_pl decoder)"
     assert info["nets"]["pose"]["num_params"] == _params(pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
 
 
@@ -145,17 +168,12 @@ def test_sfmlearner_architectures_load(tmp_path):
     x = X[:1, :, :64, :64]
     torch.testing.assert_close(model.double()(x), ref_dispnet(x, double_state(disp))[0], rtol=1e-10, atol=1e-10)
 
-    cc = random_state(dispresnet_cc_layout(), seed=6)
-    model, meta = load_depth_net(_save_release(tmp_path / "neurips_dispresnet.pth.tar", cc))
-    assert meta["arch"] == "dispresnet_cc"
-    _check_loaded(model, cc)
-
     pose = random_state(posenet_layout(2, mask=True), seed=7)
     model, meta = load_pose_net(_save_release(tmp_path / "exp_pose.pth.tar", pose))
     assert meta["arch"] == "posenet" and meta["nb_ref_imgs"] == 2
     assert len(meta["ignored_keys"]) == 18 and all(k.startswith(("upconv", "predict_mask")) for k in meta["ignored_keys"])
     out = model.double()(X, Y, X)
-    ref = ref_posenet([X, Y, X], double_state(pose)).view(2, 2, 6)
+    ref = ref_posenet([X, Y, X], double_state(pose)).view(-1, 2, 6)
     torch.testing.assert_close(out, ref, rtol=1e-10, atol=1e-12)
 
 

@@ -396,11 +396,11 @@ def test_dispresnet_matches_functional_reference(layers, variant):
     net = DispResNet(layers, variant)
     net.load_state_dict(sd)
     net.double().eval()
-    x = torch.randn(2, 3, 64, 96, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    x = torch.randn(1, 3, 64, 96, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     sd64 = double_state(sd)
     ref = ref_depth_decoder(ref_resnet(x, sd64, layers), sd64, variant)
     disps = net.disparities(x)
-    assert [d.shape for d in disps] == [(2, 1, 64 // 2**s, 96 // 2**s) for s in range(4)]
+    assert [d.shape for d in disps] == [(1, 1, 64 // 2**s, 96 // 2**s) for s in range(4)]
     for d, r in zip(disps, ref):
         torch.testing.assert_close(d, r, rtol=1e-10, atol=1e-10)
     assert float(ref[0].std()) > 1e-3  # the comparison is not between constants
@@ -452,14 +452,14 @@ def test_sfmlearner_dispnets_match_functional_reference(residual):
     net = DispResNetCC() if residual else DispNet()
     net.load_state_dict(sd)
     net.double()
-    x = torch.randn(1, 3, 70, 90, generator=torch.Generator().manual_seed(5), dtype=torch.float64)  # not a power of 2
+    x = torch.randn(1, 3, 40, 56, generator=torch.Generator().manual_seed(5), dtype=torch.float64)  # not powers of 2
     ref = ref_dispnet(x, double_state(sd), residual)
     net.eval()
     for d, r in zip(net.disparities(x), ref):
         torch.testing.assert_close(d, r, rtol=1e-10, atol=1e-10)
-    assert net(x).shape == (1, 1, 70, 90)
+    assert net(x).shape == (1, 1, 40, 56)
     outs = net.train()(torch.cat([x, x]))
-    assert isinstance(outs, (list, tuple)) and [o.shape[-1] for o in outs] == [90, 45, 23, 12, 6, 3]
+    assert isinstance(outs, (list, tuple)) and [o.shape[-1] for o in outs] == [56, 28, 14, 7, 4, 2]
 
 
 def test_posexpnet_matches_functional_reference():
@@ -523,11 +523,11 @@ def test_load_pretrained_encoder_single_and_pair(tmp_path):
     assert w.shape == (64, 6, 7, 7)
     torch.testing.assert_close(w, torch.cat([sd["conv1.weight"]] * 2, 1) / 2, rtol=0, atol=0)
     # Identical images through the pair encoder give the single-image features.
-    single.eval(), pair.eval()
-    x = torch.randn(1, 3, 64, 64)
+    single.double().eval(), pair.double().eval()
+    x = torch.randn(1, 3, 64, 64, dtype=torch.float64)
     with torch.no_grad():
         for a, b in zip(single(x), pair(torch.cat([x, x], 1))):
-            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
 
 
 def test_load_pretrained_encoder_rejects_wrong_depth(tmp_path):

@@ -1,0 +1,323 @@
+"""Fast inference: depth and pose predictors taking uint8 RGB numpy images.
+
+A predictor resizes images to the network size (bilinear with antialiasing, in torch),
+normalises them ``(x / 255 - mean) / std``, runs the network in batches under
+``torch.inference_mode`` with channels-last tensors and, where it pays, bf16 autocast, and
+returns numpy arrays. It runs on the device of the model's parameters (moving the model is the
+caller's business; ``device="auto"`` is resolved by the caller).
+
+bf16 defaults (``bf16=None``) follow a measurement of how much bf16 autocast changes the outputs
+relative to fp32 on 8 KITTI odometry frames (sequence 06) at 416x128, printed by
+``python benchmarks/bench_networks.py --accuracy`` (``--weights FILE`` repeats it for trained
+weights). Weights: random (initialisation), perturbed (+30 % of each tensor's spread as noise,
+batch-norm statistics re-estimated on the frames) and briefly trained (30 Adam steps towards a
+flat-ground depth prior / the ground-truth motion):
+
+- depth, abs_rel between bf16 and fp32 depth maps: DispResNet-18 0.008 % / 0.021 % / 0.49 %
+  (max per pixel 2.5 %), DispResNet-50 0.006 % / 0.026 % (random / perturbed). Below 1 %, so
+  bf16 is the default for depth wherever the device has fast bf16 (CPUs with AVX512-BF16 or
+  AMX, CUDA GPUs that report bf16 support). The change grows with training (0.02 -> 0.5 %);
+  re-measure with ``--weights`` on fully trained weights.
+- pose (PoseResNet-18), relative translation / rotation-angle difference: random 0.56 % /
+  0.07 %, perturbed 1.25 % / 0.30 %, trained 0.05 % / 2.6 % (frame rotations of ~0.1 deg).
+  Above the 1 % bar, so pose stays fp32 by default; its network costs less than depth anyway.
+
+See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from frontend.errors import FrontendError
+from frontend.geometry import pose_vec2mat
+from frontend.networks.checkpoints import DEFAULT_MEAN, DEFAULT_STD, load_depth_net, load_pose_net
+
+#: Network input size ``(width, height)`` when neither the caller nor the weights file gives one
+#: (the KITTI resolution of the released SC-Depth models).
+DEFAULT_SIZE = (832, 256)
+#: bf16 changes depth by < 1 % (abs_rel 0.006-0.49 %, see the module docstring): on by default.
+DEPTH_BF16_DEFAULT = True
+#: bf16 changes poses by more than 1 % (translation up to 1.25 %, rotation up to 2.6 %, see the
+#: module docstring): off by default.
+POSE_BF16_DEFAULT = False
+
+
+def fast_bf16_available(device: torch.device) -> bool:
+    """Whether ``device`` runs bf16 convolutions natively (AVX512-BF16/AMX CPU, bf16 CUDA GPU)."""
+    device = torch.device(device)
+    if device.type == "cpu":
+        with contextlib.suppress(Exception):
+            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        return False
+    if device.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    return False
+
+
+def resolve_bf16(bf16: bool | None, kind: str, device: torch.device) -> bool:
+    """``bf16`` if given, else the default of ``kind`` (``"depth"``/``"pose"``) on ``device``."""
+    if bf16 is not None:
+        return bool(bf16) and torch.device(device).type in ("cpu", "cuda")
+    default = DEPTH_BF16_DEFAULT if kind == "depth" else POSE_BF16_DEFAULT
+    return default and fast_bf16_available(device)
+
+
+def _check_size(size: Any, what: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise FrontendError(f"{what}: expected (width, height), got {size!r}") from None
+    if w <= 0 or h <= 0:
+        raise FrontendError(f"{what}: expected positive (width, height), got {size!r}")
+    return w, h
+
+
+def _as_image_list(images: Any) -> list[np.ndarray]:
+    if isinstance(images, np.ndarray):
+        if images.ndim != 4:
+            raise FrontendError(f"images: expected a (B, H, W, 3) array or a list of (H, W, 3) images, got shape {images.shape}")
+        images = list(images)
+    elif not isinstance(images, (list, tuple)):
+        raise FrontendError(f"images: expected a (B, H, W, 3) array or a list of images, got {type(images).__name__}")
+    out = []
+    for i, img in enumerate(images):
+        img = np.asarray(img)
+        if img.dtype != np.uint8:
+            raise FrontendError(f"images[{i}]: expected uint8 RGB, got {img.dtype}")
+        if img.ndim == 2:
+            img = img[:, :, None]
+        if img.ndim != 3 or img.shape[2] not in (1, 3):
+            raise FrontendError(f"images[{i}]: expected (H, W, 3) RGB or (H, W) grey, got shape {img.shape}")
+        out.append(img)
+    if not out:
+        raise FrontendError("images: empty")
+    return out
+
+
+def preprocess(
+    images: Any,
+    size: tuple[int, int],
+    mean: Sequence[float] = DEFAULT_MEAN,
+    std: Sequence[float] = DEFAULT_STD,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """uint8 RGB images -> normalised network input.
+
+    Grey images are replicated to three channels. Resizing is bilinear with antialiasing
+    (``F.interpolate(..., antialias=True)``), skipped for images already at ``size``.
+
+    Args:
+        images: a list of ``(H_i, W_i, 3)`` (or ``(H_i, W_i)`` grey) uint8 arrays, or a
+            ``(B, H, W, 3)`` uint8 array.
+        size: network ``(W, H)``.
+        mean, std: per-channel normalisation of ``x / 255``.
+        device: where the tensor is built.
+
+    Returns:
+        ``(B, 3, H, W)`` float32 tensor on ``device``.
+    """
+    w, h = _check_size(size, "size")
+    imgs = _as_image_list(images)
+    device = torch.device(device)
+    mean_t = torch.tensor(list(mean), dtype=torch.float32, device=device).view(1, 3, 1, 1)
+    std_t = torch.tensor(list(std), dtype=torch.float32, device=device).view(1, 3, 1, 1)
+    out = []
+    for img in imgs:
+        t = torch.from_numpy(np.ascontiguousarray(img)).to(device).permute(2, 0, 1)[None].float()
+        if t.shape[1] == 1:
+            t = t.expand(-1, 3, -1, -1)
+        if t.shape[-2:] != (h, w):
+            t = F.interpolate(t, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
+        out.append(t)
+    x = torch.cat(out, dim=0)
+    return (x / 255.0 - mean_t) / std_t
+
+
+class _Predictor:
+    kind = ""
+
+    def __init__(
+        self,
+        model: nn.Module,
+        size: tuple[int, int] | None = None,
+        mean: Sequence[float] = DEFAULT_MEAN,
+        std: Sequence[float] = DEFAULT_STD,
+        batch_size: int = 8,
+        bf16: bool | None = None,
+        channels_last: bool = True,
+    ):
+        self.model = model
+        #: What the weights file said (set by ``from_weights``; empty otherwise).
+        self.meta: dict = {}
+        self.size = _check_size(size if size is not None else DEFAULT_SIZE, "size")
+        w, h = self.size
+        if getattr(model, "arch", "") == "dispresnet" and (w % 32 or h % 32 or min(w, h) < 64):
+            raise FrontendError(f"size: a DispResNet needs width and height that are multiples of 32 and >= 64, got {w}x{h}")
+        if len(list(mean)) != 3 or len(list(std)) != 3 or min(std) <= 0:
+            raise FrontendError(f"normalisation: expected 3 means and 3 positive stds, got {mean!r}, {std!r}")
+        self.mean, self.std = tuple(float(m) for m in mean), tuple(float(s) for s in std)
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise FrontendError(f"batch_size: expected a positive integer, got {batch_size!r}")
+        self.batch_size = batch_size
+        self.device = next(model.parameters()).device
+        self.bf16 = resolve_bf16(bf16, self.kind, self.device)
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            model.to(memory_format=torch.channels_last)
+
+    @contextlib.contextmanager
+    def _running(self) -> Iterator[None]:
+        was_training = self.model.training
+        self.model.eval()
+        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
+        try:
+            with torch.inference_mode(), autocast:
+                yield
+        finally:
+            self.model.train(was_training)
+
+    def _prepare(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.to(self.device, torch.float32)
+        return x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
+
+    def preprocess(self, images: Any) -> torch.Tensor:
+        """:func:`preprocess` with this predictor's size, normalisation and device."""
+        return preprocess(images, self.size, self.mean, self.std, self.device)
+
+
+class DepthPredictor(_Predictor):
+    """Depth maps from images with a depth network of :mod:`frontend.networks`.
+
+    Args:
+        model: a depth network (``model.depth(x)`` gives ``(B, 1, H, W)`` depth); its device
+            is the predictor's. Switched to channels-last memory if ``channels_last``.
+        size: network input ``(W, H)`` (default :data:`DEFAULT_SIZE`); multiples of 32 (and
+            >= 64) for DispResNet.
+        mean, std: input normalisation (the weights file's meta; default SC-Depth's).
+        batch_size: images per forward pass.
+        bf16: bf16 autocast; None -> :data:`DEPTH_BF16_DEFAULT` where the device has fast bf16.
+        channels_last: run in channels-last memory format (faster on CPU).
+    """
+
+    kind = "depth"
+
+    @classmethod
+    def from_weights(cls, path: str | os.PathLike, device: Any = None, size: tuple[int, int] | None = None, **kwargs: Any) -> "DepthPredictor":
+        """Load the depth network of a weights file; size, mean and std default to its meta."""
+        model, meta = load_depth_net(path, device=device)
+        if size is None and meta.get("width") and meta.get("height"):
+            size = (int(meta["width"]), int(meta["height"]))
+        pred = cls(model, size=size, mean=meta["mean"], std=meta["std"], **kwargs)
+        pred.meta = meta
+        return pred
+
+    def predict_tensor(self, x: torch.Tensor) -> torch.Tensor:
+        """Depth of normalised images: ``(B, 3, H, W)`` -> ``(B, 1, H, W)`` float32 (one pass)."""
+        with self._running():
+            return self.model.depth(self._prepare(x)).float()
+
+    def predict(self, images: Any, at_input_size: bool = False) -> np.ndarray | list[np.ndarray]:
+        """Depth maps (network units) of uint8 RGB images.
+
+        Args:
+            images: a list of ``(H_i, W_i, 3)`` uint8 arrays (or ``(H_i, W_i)`` grey), or a
+                ``(B, H, W, 3)`` uint8 array.
+            at_input_size: resize each depth map back to its image's size (bilinear).
+
+        Returns:
+            ``(B, H, W)`` float32 at the network size; with ``at_input_size``, ``(B, H_i, W_i)``
+            when all images share a size, else a list of ``(H_i, W_i)`` float32 arrays.
+        """
+        imgs = _as_image_list(images)
+        chunks = []
+        for start in range(0, len(imgs), self.batch_size):
+            part = imgs[start : start + self.batch_size]
+            depth = self.predict_tensor(self.preprocess(part))
+            if at_input_size:
+                for img, d in zip(part, depth):
+                    if d.shape[-2:] != img.shape[:2]:
+                        d = F.interpolate(d[None], size=img.shape[:2], mode="bilinear", align_corners=False)[0]
+                    chunks.append(d[0].cpu().numpy())
+            else:
+                chunks.extend(depth[:, 0].cpu().numpy())
+        if len({c.shape for c in chunks}) == 1:
+            return np.stack(chunks).astype(np.float32, copy=False)
+        return [c.astype(np.float32, copy=False) for c in chunks]
+
+
+class PosePredictor(_Predictor):
+    """Relative poses from image pairs with a pose network of :mod:`frontend.networks`.
+
+    Arguments as :class:`DepthPredictor`; ``bf16=None`` -> :data:`POSE_BF16_DEFAULT`.
+    """
+
+    kind = "pose"
+
+    @classmethod
+    def from_weights(cls, path: str | os.PathLike, device: Any = None, size: tuple[int, int] | None = None, **kwargs: Any) -> "PosePredictor":
+        """Load the pose network of a weights file; size, mean and std default to its meta."""
+        model, meta = load_pose_net(path, device=device)
+        if size is None and meta.get("width") and meta.get("height"):
+            size = (int(meta["width"]), int(meta["height"]))
+        pred = cls(model, size=size, mean=meta["mean"], std=meta["std"], **kwargs)
+        pred.meta = meta
+        return pred
+
+    def predict_tensor(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> torch.Tensor:
+        """Pose vectors of ``T_ref_tgt`` for normalised ``(B, 3, H, W)`` pairs -> ``(B, 6)`` float32."""
+        with self._running():
+            return self.model(self._prepare(x_tgt), self._prepare(x_ref)).float()
+
+    def _vectors(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> np.ndarray:
+        out = [
+            self.predict_tensor(x_tgt[s : s + self.batch_size], x_ref[s : s + self.batch_size]).double().cpu()
+            for s in range(0, x_tgt.shape[0], self.batch_size)
+        ]
+        return torch.cat(out).numpy()
+
+    def predict(self, images_tgt: Any, images_ref: Any) -> np.ndarray:
+        """``[tx, ty, tz, rx, ry, rz]`` of ``T_ref_tgt`` for each (target, reference) pair.
+
+        Args:
+            images_tgt, images_ref: equally many uint8 RGB images (list or ``(B, H, W, 3)``).
+
+        Returns:
+            ``(B, 6)`` float64.
+        """
+        tgt, ref = _as_image_list(images_tgt), _as_image_list(images_ref)
+        if len(tgt) != len(ref):
+            raise FrontendError(f"pose pairs: {len(tgt)} target images but {len(ref)} reference images")
+        return self._vectors(self.preprocess(tgt), self.preprocess(ref))
+
+    def predict_matrix(self, images_tgt: Any, images_ref: Any) -> np.ndarray:
+        """``T_ref_tgt`` as ``(B, 4, 4)`` float64 for each (target, reference) pair."""
+        return vectors_to_matrices(self.predict(images_tgt, images_ref))
+
+    def predict_sequence(self, images: Any) -> np.ndarray:
+        """Frame-to-frame motion of a sequence, each image preprocessed once.
+
+        Args:
+            images: ``N >= 2`` uint8 RGB images in time order.
+
+        Returns:
+            ``(N - 1, 4, 4)`` float64 ``T_{t+1}_t`` (the network's ``pose_net(I_t, I_{t+1})``),
+            so that ``T_world_{t+1} = T_world_t @ inv(T_{t+1}_t)``.
+        """
+        imgs = _as_image_list(images)
+        if len(imgs) < 2:
+            raise FrontendError(f"predict_sequence: expected at least 2 images, got {len(imgs)}")
+        x = torch.cat([self.preprocess(imgs[s : s + self.batch_size]) for s in range(0, len(imgs), self.batch_size)])
+        return vectors_to_matrices(self._vectors(x[:-1], x[1:]))
+
+
+def vectors_to_matrices(vectors: np.ndarray) -> np.ndarray:
+    """SC-Depth pose vectors ``(B, 6)`` -> ``(B, 4, 4)`` float64 transforms (``pose_vec2mat``)."""
+    return pose_vec2mat(torch.as_tensor(np.asarray(vectors, dtype=np.float64))).numpy()

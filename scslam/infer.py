@@ -1,0 +1,210 @@
+"""Depth maps for a folder of images or a video, written next to each other as files.
+
+For every input image ``<stem>`` the output folder receives:
+
+- ``<stem>.npy``: float32 ``(H, W)`` depth in network units (scale-consistent across frames, with
+  an unknown global scale), at the network size (or the image's size with ``full_size``);
+- ``<stem>.png``: the same depth as a 16-bit PNG holding ``round(depth * 256)`` clipped to
+  ``[0, 65535]`` (KITTI's depth-PNG convention, :data:`DEPTH_PNG_SCALE`; SC-Depth's depth lies in
+  about ``[0.1, 100]``, so nothing is clipped in practice): ``depth = png / 256``;
+- ``<stem>_color.png``: inverse depth colourised with the magma colour map, per image from its
+  minimum to its 95th percentile (near is bright);
+
+and ``inference.json`` the run's summary (the dict :func:`run_inference` returns). Every file is
+written atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator, Optional
+
+import cv2
+import numpy as np
+
+from frontend.inference import DepthPredictor
+from scslam.datasets.base import IMAGE_EXTENSIONS, list_images, read_rgb
+from scslam.errors import ConfigError, DatasetError
+from scslam.io import prepare_run_dir, write_json, write_with
+
+#: 16-bit depth PNG value per depth unit (KITTI convention).
+DEPTH_PNG_SCALE = 256.0
+#: Percentile of inverse depth mapped to the top of the colour map.
+COLOR_PERCENTILE = 95.0
+
+Progress = Optional[Callable[[int, Optional[int]], Any]]
+
+
+def depth_to_png16(depth: np.ndarray) -> np.ndarray:
+    """``(H, W)`` depth -> uint16 ``round(depth * 256)`` clipped to ``[0, 65535]`` (NaN -> 0)."""
+    scaled = np.nan_to_num(np.asarray(depth, dtype=np.float64) * DEPTH_PNG_SCALE, nan=0.0, posinf=65535.0)
+    return np.clip(np.round(scaled), 0, 65535).astype(np.uint16)
+
+
+def colorize_inverse_depth(depth: np.ndarray) -> np.ndarray:
+    """``(H, W)`` depth -> ``(H, W, 3)`` uint8 **BGR** (for ``cv2.imwrite``) magma image of
+    ``1 / depth`` scaled from its minimum to its :data:`COLOR_PERCENTILE` percentile."""
+    disp = 1.0 / np.maximum(np.asarray(depth, dtype=np.float64), 1e-6)
+    lo, hi = float(disp.min()), float(np.percentile(disp, COLOR_PERCENTILE))
+    scaled = np.zeros_like(disp) if hi <= lo else np.clip((disp - lo) / (hi - lo), 0.0, 1.0)
+    return cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)
+
+
+def _open_video(path: Path) -> tuple[Iterator[tuple[str, np.ndarray]], Optional[int]]:
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise DatasetError(f"{path}: cannot open as a video (corrupt or unsupported format)")
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, first = cap.read()
+    if not ok or first is None:
+        cap.release()
+        raise DatasetError(f"{path}: cannot decode the first video frame")
+
+    def frames() -> Iterator[tuple[str, np.ndarray]]:
+        try:
+            bgr, i = first, 0
+            while bgr is not None:
+                yield f"{i:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                ok, bgr = cap.read()
+                bgr = bgr if ok else None
+                i += 1
+        finally:
+            cap.release()
+
+    return frames(), (count if count > 0 else None)
+
+
+def open_images(path: str | os.PathLike) -> tuple[Iterator[tuple[str, np.ndarray]], Optional[int], str]:
+    """The frames of an input: ``(iterator of (stem, (H, W, 3) uint8 RGB), count, kind)``.
+
+    ``path`` is a folder of images (natural name order), one image file, or a video file (frames
+    decoded lazily, stems ``000000``, ``000001``, ...; ``count`` from the container, None when it
+    does not say). ``kind`` is ``"folder"``, ``"image"`` or ``"video"``.
+
+    Raises:
+        DatasetError: missing path, no images, two images with the same stem, undecodable file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = list_images(path, "input images")
+        seen: dict[str, Path] = {}
+        for f in files:
+            if f.stem in seen:
+                raise DatasetError(f"{path}: {seen[f.stem].name} and {f.name} would write the same outputs")
+            seen[f.stem] = f
+        return ((f.stem, read_rgb(f)) for f in files), len(files), "folder"
+    if not path.is_file():
+        raise DatasetError(f"{path}: input not found (expected an image folder, an image or a video file)")
+    if path.suffix.lower() in IMAGE_EXTENSIONS:
+        return iter([(path.stem, read_rgb(path))]), 1, "image"
+    frames, count = _open_video(path)
+    return frames, count, "video"
+
+
+def _write_outputs(out_dir: Path, stem: str, depth: np.ndarray) -> None:
+    depth = np.ascontiguousarray(depth, dtype=np.float32)
+    write_with(out_dir / f"{stem}.npy", lambda p: np.save(p, depth))
+    write_with(out_dir / f"{stem}.png", lambda p: cv2.imwrite(str(p), depth_to_png16(depth)))
+    write_with(out_dir / f"{stem}_color.png", lambda p: cv2.imwrite(str(p), colorize_inverse_depth(depth)))
+
+
+def run_inference(
+    input_path: str | os.PathLike,
+    weights: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    size: tuple[int, int] | None = None,
+    batch_size: int = 8,
+    bf16: bool | None = None,
+    progress: Progress = None,
+    overwrite: bool = False,
+    device: Any = None,
+    full_size: bool = False,
+) -> dict:
+    """Predict and write depth for every image of a folder, an image file or a video.
+
+    Args:
+        input_path: image folder, image file or video file (see :func:`open_images`).
+        weights: any weights file :func:`frontend.networks.checkpoints.load_depth_net` reads.
+        out_dir: output folder, prepared with :func:`scslam.io.prepare_run_dir`.
+        size: network input ``(W, H)``; None -> the training resolution the file records, else
+            ``frontend.inference.DEFAULT_SIZE`` (832x256).
+        batch_size: images per forward pass.
+        bf16: bf16 autocast; None -> the measured default for depth on this device
+            (``frontend.inference.DEPTH_BF16_DEFAULT`` where bf16 is fast).
+        progress: called as ``progress(done, total)`` after each batch (``total`` is None for
+            a video whose container does not give its frame count).
+        overwrite: allow a non-empty ``out_dir``.
+        device: torch device for the network (None: CPU); ``auto`` is resolved by the caller.
+        full_size: write depth at each image's own size (bilinear) instead of the network size.
+
+    Returns:
+        Summary: ``input``, ``input_kind``, ``weights``, ``out_dir``, ``frames``, ``stems`` (first
+        and last), ``network_size`` ``[W, H]``, ``output_size`` (``"network"``/``"input"``),
+        ``bf16``, ``device``, ``depth_png_scale``, ``model`` (arch, num_layers, decoder, format),
+        ``seconds``, ``frames_per_second``.
+
+    Raises:
+        DatasetError: bad input (see :func:`open_images`); ConfigError: bad ``size`` or
+        ``batch_size``; OutputError: ``out_dir`` not usable; CheckpointError: bad weights.
+    """
+    from frontend.errors import FrontendError
+
+    if size is not None:
+        try:
+            size = tuple(int(v) for v in size)
+            if len(size) != 2 or min(size) <= 0:
+                raise ValueError
+        except (TypeError, ValueError):
+            raise ConfigError(f"size: expected (width, height) positive integers, got {size!r}") from None
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ConfigError(f"batch_size: expected a positive integer, got {batch_size!r}")
+    frames, total, kind = open_images(input_path)
+    try:
+        predictor = DepthPredictor.from_weights(weights, device=device, size=size, batch_size=batch_size, bf16=bf16)
+    except FrontendError as exc:
+        if type(exc) is FrontendError:  # size problems; CheckpointError passes through
+            raise ConfigError(str(exc)) from None
+        raise
+    out = prepare_run_dir(out_dir, overwrite)
+    meta = predictor.meta
+    start = time.perf_counter()
+    done, stems, batch = 0, [], []
+
+    def flush() -> None:
+        nonlocal done
+        depths = predictor.predict([img for _, img in batch], at_input_size=full_size)
+        for (stem, _), depth in zip(batch, depths):
+            _write_outputs(out, stem, depth)
+            stems.append(stem)
+        done += len(batch)
+        batch.clear()
+        if progress is not None:
+            progress(done, total)
+
+    for stem, img in frames:
+        batch.append((stem, img))
+        if len(batch) == batch_size:
+            flush()
+    if batch:
+        flush()
+    seconds = time.perf_counter() - start
+    summary = {
+        "input": str(input_path),
+        "input_kind": kind,
+        "weights": str(weights),
+        "out_dir": str(out),
+        "frames": done,
+        "stems": [stems[0], stems[-1]] if stems else [],
+        "network_size": list(predictor.size),
+        "output_size": "input" if full_size else "network",
+        "bf16": predictor.bf16,
+        "device": str(predictor.device),
+        "depth_png_scale": DEPTH_PNG_SCALE,
+        "model": {k: meta.get(k) for k in ("arch", "num_layers", "decoder", "format")},
+        "seconds": round(seconds, 3),
+        "frames_per_second": round(done / seconds, 3) if seconds > 0 else None,
+    }
+    write_json(out / "inference.json", summary)
+    return summary

@@ -1,0 +1,141 @@
+"""run_inference: folder / image / video inputs, the three files per frame, errors."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from frontend.errors import CheckpointError
+from frontend.networks import build_depth_net, build_pose_net
+from frontend.networks.checkpoints import load_depth_net, save_checkpoint
+from scslam.errors import ConfigError, DatasetError, OutputError
+from scslam.infer import colorize_inverse_depth, depth_to_png16, run_inference
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("w") / "depth.pt"
+    save_checkpoint(path, build_depth_net("dispresnet", 18).eval(), {"width": 96, "height": 64})
+    return path
+
+
+def _write_images(folder, names, h=50, w=70):
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    imgs = {}
+    for name in names:
+        img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        assert cv2.imwrite(str(folder / name), img)
+        imgs[name] = img
+    return imgs
+
+
+def test_folder_outputs_and_summary(tmp_path, weights):
+    _write_images(tmp_path / "in", ["img10.png", "img2.png", "img1.jpg"])
+    calls = []
+    summary = run_inference(tmp_path / "in", weights, tmp_path / "out", batch_size=2, bf16=False,
+                            progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(2, 3), (3, 3)]
+    assert summary["frames"] == 3 and summary["stems"] == ["img1", "img10"]  # natural name order
+    assert summary["network_size"] == [96, 64] and summary["output_size"] == "network"
+    assert summary["model"] == {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_v1", "format": "scslam"}
+    out = tmp_path / "out"
+    assert json.loads((out / "inference.json").read_text())["frames"] == 3
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(["inference.json"] + [f"{s}{e}" for s in ("img1", "img2", "img10") for e in (".npy", ".png", "_color.png")])
+    # The outputs agree with a direct prediction of the same model.
+    model, _ = load_depth_net(weights)
+    from frontend.inference import DepthPredictor
+
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "in" / "img2.png")), cv2.COLOR_BGR2RGB)
+    expected = DepthPredictor(model, (96, 64), bf16=False).predict([img])[0]
+    depth = np.load(out / "img2.npy")
+    assert depth.dtype == np.float32 and depth.shape == (64, 96)
+    np.testing.assert_allclose(depth, expected, rtol=1e-5)
+    png = cv2.imread(str(out / "img2.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and png.shape == (64, 96)
+    np.testing.assert_allclose(png / 256.0, depth, atol=0.5 / 256 + 1e-6)
+    color = cv2.imread(str(out / "img2_color.png"), cv2.IMREAD_UNCHANGED)
+    assert color.dtype == np.uint8 and color.shape == (64, 96, 3)
+
+
+def test_full_size_and_size_override(tmp_path, weights):
+    _write_images(tmp_path / "in", ["a.png"], h=50, w=70)
+    s = run_inference(tmp_path / "in", weights, tmp_path / "o1", size=(64, 64), full_size=True, bf16=False)
+    assert s["network_size"] == [64, 64] and np.load(tmp_path / "o1" / "a.npy").shape == (50, 70)
+    s = run_inference(tmp_path / "in" / "a.png", weights, tmp_path / "o2", bf16=False)  # a single image file
+    assert s["input_kind"] == "image" and s["frames"] == 1
+
+
+def test_video_input(tmp_path, weights):
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (80, 48))
+    if not writer.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        writer.write(rng.integers(0, 256, (48, 80, 3), dtype=np.uint8))
+    writer.release()
+    s = run_inference(path, weights, tmp_path / "out", batch_size=3, bf16=False)
+    assert s["input_kind"] == "video" and s["frames"] == 4 and s["stems"] == ["000000", "000003"]
+    assert (tmp_path / "out" / "000003_color.png").is_file()
+
+
+def test_errors(tmp_path, weights):
+    with pytest.raises(DatasetError, match="input not found"):
+        run_inference(tmp_path / "missing", weights, tmp_path / "o")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match="no images"):
+        run_inference(tmp_path / "empty", weights, tmp_path / "o")
+    _write_images(tmp_path / "dup", ["x.png", "x.jpg"])
+    with pytest.raises(DatasetError, match="same outputs"):
+        run_inference(tmp_path / "dup", weights, tmp_path / "o")
+    _write_images(tmp_path / "in", ["a.png"])
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "keep.txt").write_text("x")
+    with pytest.raises(OutputError, match="not empty"):
+        run_inference(tmp_path / "in", weights, busy)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="bad.pt: corrupt"):
+        run_inference(tmp_path / "in", bad, tmp_path / "o")
+    pose_only = tmp_path / "pose.pt"
+    save_checkpoint(pose_only, build_pose_net("posenet"))
+    with pytest.raises(CheckpointError, match="not a depth network"):
+        run_inference(tmp_path / "in", pose_only, tmp_path / "o")
+    with pytest.raises(ConfigError, match="multiples of 32"):
+        run_inference(tmp_path / "in", weights, tmp_path / "o", size=(100, 64))
+    with pytest.raises(ConfigError, match="batch_size"):
+        run_inference(tmp_path / "in", weights, tmp_path / "o", batch_size=0)
+    assert not (tmp_path / "o").exists()  # nothing created by failed runs
+    not_video = tmp_path / "notes.txt"
+    not_video.write_text("hello")
+    with pytest.raises(DatasetError, match="cannot open as a video"):
+        run_inference(not_video, weights, tmp_path / "o")
+
+
+def test_png_and_colour_helpers():
+    depth = np.array([[0.1, 1.0], [100.0, 300.0]], np.float32)
+    np.testing.assert_array_equal(depth_to_png16(depth), [[26, 256], [25600, 65535]])
+    color = colorize_inverse_depth(np.linspace(1, 10, 100, dtype=np.float32).reshape(10, 10))
+    assert color.shape == (10, 10, 3) and color.dtype == np.uint8
+    assert color[0, 0].sum() > color[-1, -1].sum()  # near (small depth) is brighter
+    assert colorize_inverse_depth(np.ones((4, 4), np.float32)).shape == (4, 4, 3)
+
+
+def test_real_kitti_folder(tmp_path, shared_data, weights):
+    folder = shared_data / "kitti_odometry" / "sequences" / "06" / "image_0"
+    src = tmp_path / "kitti"
+    src.mkdir()
+    for i in range(2):  # two frames, linked rather than copied
+        (src / f"{i:06d}.png").symlink_to(folder / f"{i:06d}.png")
+    s = run_inference(src, weights, tmp_path / "out", size=(416, 128))
+    assert s["frames"] == 2 and s["network_size"] == [416, 128]
+    depth = np.load(tmp_path / "out" / "000001.npy")
+    assert depth.shape == (128, 416) and np.isfinite(depth).all()
