@@ -38,8 +38,8 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from frontend.inference import DepthPredictor, PosePredictor, fast_bf16_available, preprocess  # noqa: E402
-from frontend.networks import build_depth_net, build_pose_net  # noqa: E402
+from frontend.inference import DepthPredictor, PosePredictor, fast_bf16_available, preprocess
+from frontend.networks import build_depth_net, build_pose_net
 
 NETS = {
     "DispResNet-18": lambda: build_depth_net("dispresnet", 18),
@@ -50,12 +50,21 @@ NETS = {
 
 def _load() -> str:
     try:
-        return "load average %.2f %.2f %.2f" % os.getloadavg()
+        one, five, fifteen = os.getloadavg()
+        return f"load average {one:.2f} {five:.2f} {fifteen:.2f}"
     except OSError:
         return "load average unknown"
 
 
-def _time_one(net: torch.nn.Module, is_pose: bool, batch: int, size: tuple[int, int], mode: str, runs: int, warmup: int) -> float:
+def _time_one(
+    net: torch.nn.Module,
+    is_pose: bool,
+    batch: int,
+    size: tuple[int, int],
+    mode: str,
+    runs: int,
+    warmup: int,
+) -> float:
     w, h = size
     cl = mode != "fp32"
     bf16 = mode == "bf16+cl"
@@ -77,17 +86,28 @@ def bench_speed(args: argparse.Namespace) -> None:
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     batches = [int(b) for b in args.batches.split(",")]
     modes = ["fp32", "fp32+cl", "bf16+cl"]
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}, "
-          f"fast bf16: {fast_bf16_available(torch.device('cpu'))}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}, "
+        f"fast bf16: {fast_bf16_available(torch.device('cpu'))}"
+    )
     print(f"before: {_load()}")
-    print(f"{'network':<15} {'size':>8} {'batch':>5} " + " ".join(f"{m + ' ms':>12}" for m in modes))
+    print(
+        f"{'network':<15} {'size':>8} {'batch':>5} " + " ".join(f"{m + ' ms':>12}" for m in modes)
+    )
     for name in args.nets.split(","):
         torch.manual_seed(0)
         net = NETS[name]().eval()
         for size in sizes:
             for batch in batches:
-                cells = [_time_one(net, name.startswith("Pose"), batch, size, m, args.runs, args.warmup) for m in modes]
-                print(f"{name:<15} {size[0]:>4}x{size[1]:<3} {batch:>5} " + " ".join(f"{c:>12.1f}" for c in cells), flush=True)
+                cells = [
+                    _time_one(net, name.startswith("Pose"), batch, size, m, args.runs, args.warmup)
+                    for m in modes
+                ]
+                print(
+                    f"{name:<15} {size[0]:>4}x{size[1]:<3} {batch:>5} "
+                    + " ".join(f"{c:>12.1f}" for c in cells),
+                    flush=True,
+                )
     print(f"after: {_load()}")
 
 
@@ -98,7 +118,9 @@ def _kitti_frames(data: Path, count: int) -> list[np.ndarray]:
     files = sorted(folder.glob("*.png"))[:count]
     if len(files) < 2:
         raise SystemExit(f"{folder}: KITTI frames not found (set --data or SCSLAM_SHARED_DATA)")
-    return [cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2RGB) for f in files]
+    return [
+        cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2RGB) for f in files
+    ]
 
 
 def _perturb(net: torch.nn.Module, scale: float, calib: list[torch.Tensor]) -> None:
@@ -124,7 +146,9 @@ def _ground_prior(n: int, size: tuple[int, int]) -> torch.Tensor:
     f = 707.0912 * w / 1226.0
     v0 = 183.1104 * h / 370.0
     v = torch.arange(h, dtype=torch.float32) + 0.5
-    depth = torch.where(v > v0 + 1e-3, f * 1.65 / (v - v0).clamp(min=1e-3), torch.full_like(v, 80.0))
+    depth = torch.where(
+        v > v0 + 1e-3, f * 1.65 / (v - v0).clamp(min=1e-3), torch.full_like(v, 80.0)
+    )
     return (depth.clamp(1.0, 80.0) / 10.0).view(1, 1, h, 1).expand(n, 1, h, w).contiguous()
 
 
@@ -173,16 +197,23 @@ def bench_accuracy(args: argparse.Namespace) -> None:
     size = (416, 128)
     frames = _kitti_frames(Path(args.data), args.frames)
     x = preprocess(frames, size)
-    print(f"{len(frames)} KITTI 06 frames at {size[0]}x{size[1]}; perturbation {args.perturb} x std; {_load()}")
+    print(
+        f"{len(frames)} KITTI 06 frames at {size[0]}x{size[1]}; perturbation {args.perturb} x std; {_load()}"
+    )
     gt = _gt_motion(Path(args.data), len(frames))
     pairs = [(x[:-1], x[1:])]
     train_size = (224, 64)  # about half size (multiples of 32), to keep this quick
     xs = preprocess(frames, train_size)
     if not args.weights:
-        print(f"training: {args.train_steps} Adam steps at {train_size[0]}x{train_size[1]}", flush=True)
+        print(
+            f"training: {args.train_steps} Adam steps at {train_size[0]}x{train_size[1]}",
+            flush=True,
+        )
     kinds = ("random", "perturbed", "trained") if not args.weights else ("file",)
     for weights in kinds:
-        depth_names = {"trained": ("DispResNet-18",), "file": ("file",)}.get(weights, ("DispResNet-18", "DispResNet-50"))
+        depth_names = {"trained": ("DispResNet-18",), "file": ("file",)}.get(
+            weights, ("DispResNet-18", "DispResNet-50")
+        )
         for name in depth_names:
             torch.manual_seed(0)
             if weights == "file":
@@ -199,8 +230,11 @@ def bench_accuracy(args: argparse.Namespace) -> None:
             d32 = DepthPredictor(net, size, bf16=False).predict(frames)
             d16 = DepthPredictor(net, size, bf16=True).predict(frames)
             rel = np.abs(d16 - d32) / d32
-            print(f"{weights:>9} {name}: depth abs_rel {100 * rel.mean():.3f} %, max rel {100 * rel.max():.2f} %, "
-                  f"fp32 depth range {d32.min():.2f}..{d32.max():.2f}", flush=True)
+            print(
+                f"{weights:>9} {name}: depth abs_rel {100 * rel.mean():.3f} %, max rel {100 * rel.max():.2f} %, "
+                f"fp32 depth range {d32.min():.2f}..{d32.max():.2f}",
+                flush=True,
+            )
         torch.manual_seed(0)
         pose_name = "PoseResNet-18"
         if weights == "file":
@@ -216,29 +250,41 @@ def bench_accuracy(args: argparse.Namespace) -> None:
             _train(net, args.train_steps, [(xs[:-1], xs[1:])], [gt])
         T32 = PosePredictor(net, size, bf16=False).predict_sequence(frames)
         T16 = PosePredictor(net, size, bf16=True).predict_sequence(frames)
-        dt = np.linalg.norm(T16[:, :3, 3] - T32[:, :3, 3], axis=1) / np.linalg.norm(T32[:, :3, 3], axis=1)
-        dr = _angle(np.transpose(T16[:, :3, :3], (0, 2, 1)) @ T32[:, :3, :3]) / _angle(T32[:, :3, :3])
-        print(f"{weights:>9} {pose_name}: translation rel diff mean {100 * dt.mean():.2f} % (max {100 * dt.max():.2f} %), "
-              f"rotation rel diff mean {100 * dr.mean():.2f} % (max {100 * dr.max():.2f} %), "
-              f"|t| {np.linalg.norm(T32[:, :3, 3], axis=1).mean():.2e}, angle {np.degrees(_angle(T32[:, :3, :3])).mean():.3f} deg",
-              flush=True)
+        dt = np.linalg.norm(T16[:, :3, 3] - T32[:, :3, 3], axis=1) / np.linalg.norm(
+            T32[:, :3, 3], axis=1
+        )
+        dr = _angle(np.transpose(T16[:, :3, :3], (0, 2, 1)) @ T32[:, :3, :3]) / _angle(
+            T32[:, :3, :3]
+        )
+        print(
+            f"{weights:>9} {pose_name}: translation rel diff mean {100 * dt.mean():.2f} % (max {100 * dt.max():.2f} %), "
+            f"rotation rel diff mean {100 * dr.mean():.2f} % (max {100 * dr.max():.2f} %), "
+            f"|t| {np.linalg.norm(T32[:, :3, 3], axis=1).mean():.2e}, angle {np.degrees(_angle(T32[:, :3, :3])).mean():.3f} deg",
+            flush=True,
+        )
 
 
 def main() -> None:
     data = os.environ.get("SCSLAM_SHARED_DATA", str(REPO.parent / "shared" / "data"))
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--nets", default=",".join(NETS))
     ap.add_argument("--sizes", default="416x128,832x256")
     ap.add_argument("--batches", default="1,8")
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="416x128 only, 3 runs")
-    ap.add_argument("--accuracy", action="store_true", help="bf16 vs fp32 on KITTI frames instead of timings")
+    ap.add_argument(
+        "--accuracy", action="store_true", help="bf16 vs fp32 on KITTI frames instead of timings"
+    )
     ap.add_argument("--data", default=data, help="shared data folder (kitti_odometry/ inside)")
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--perturb", type=float, default=0.3)
     ap.add_argument("--train-steps", type=int, default=30)
-    ap.add_argument("--weights", default="", help="--accuracy with the networks of this weights file instead")
+    ap.add_argument(
+        "--weights", default="", help="--accuracy with the networks of this weights file instead"
+    )
     args = ap.parse_args()
     if args.quick:
         args.sizes, args.runs = "416x128", 3

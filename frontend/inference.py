@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import contextlib
 import os
-from typing import Any, Iterator, Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -83,10 +84,14 @@ def _check_size(size: Any, what: str) -> tuple[int, int]:
 def _as_image_list(images: Any) -> list[np.ndarray]:
     if isinstance(images, np.ndarray):
         if images.ndim != 4:
-            raise FrontendError(f"images: expected a (B, H, W, 3) array or a list of (H, W, 3) images, got shape {images.shape}")
+            raise FrontendError(
+                f"images: expected a (B, H, W, 3) array or a list of (H, W, 3) images, got shape {images.shape}"
+            )
         images = list(images)
     elif not isinstance(images, (list, tuple)):
-        raise FrontendError(f"images: expected a (B, H, W, 3) array or a list of images, got {type(images).__name__}")
+        raise FrontendError(
+            f"images: expected a (B, H, W, 3) array or a list of images, got {type(images).__name__}"
+        )
     out = []
     for i, img in enumerate(images):
         img = np.asarray(img)
@@ -95,7 +100,9 @@ def _as_image_list(images: Any) -> list[np.ndarray]:
         if img.ndim == 2:
             img = img[:, :, None]
         if img.ndim != 3 or img.shape[2] not in (1, 3):
-            raise FrontendError(f"images[{i}]: expected (H, W, 3) RGB or (H, W) grey, got shape {img.shape}")
+            raise FrontendError(
+                f"images[{i}]: expected (H, W, 3) RGB or (H, W) grey, got shape {img.shape}"
+            )
         out.append(img)
     if not out:
         raise FrontendError("images: empty")
@@ -160,9 +167,13 @@ class _Predictor:
         self.size = _check_size(size if size is not None else DEFAULT_SIZE, "size")
         w, h = self.size
         if getattr(model, "arch", "") == "dispresnet" and (w % 32 or h % 32 or min(w, h) < 64):
-            raise FrontendError(f"size: a DispResNet needs width and height that are multiples of 32 and >= 64, got {w}x{h}")
+            raise FrontendError(
+                f"size: a DispResNet needs width and height that are multiples of 32 and >= 64, got {w}x{h}"
+            )
         if len(list(mean)) != 3 or len(list(std)) != 3 or min(std) <= 0:
-            raise FrontendError(f"normalisation: expected 3 means and 3 positive stds, got {mean!r}, {std!r}")
+            raise FrontendError(
+                f"normalisation: expected 3 means and 3 positive stds, got {mean!r}, {std!r}"
+            )
         self.mean, self.std = tuple(float(m) for m in mean), tuple(float(s) for s in std)
         if not isinstance(batch_size, int) or batch_size < 1:
             raise FrontendError(f"batch_size: expected a positive integer, got {batch_size!r}")
@@ -210,7 +221,13 @@ class DepthPredictor(_Predictor):
     kind = "depth"
 
     @classmethod
-    def from_weights(cls, path: str | os.PathLike, device: Any = None, size: tuple[int, int] | None = None, **kwargs: Any) -> "DepthPredictor":
+    def from_weights(
+        cls,
+        path: str | os.PathLike,
+        device: Any = None,
+        size: tuple[int, int] | None = None,
+        **kwargs: Any,
+    ) -> DepthPredictor:
         """Load the depth network of a weights file; size, mean and std default to its meta."""
         model, meta = load_depth_net(path, device=device)
         if size is None and meta.get("width") and meta.get("height"):
@@ -244,7 +261,9 @@ class DepthPredictor(_Predictor):
             if at_input_size:
                 for img, d in zip(part, depth):
                     if d.shape[-2:] != img.shape[:2]:
-                        d = F.interpolate(d[None], size=img.shape[:2], mode="bilinear", align_corners=False)[0]
+                        d = F.interpolate(
+                            d[None], size=img.shape[:2], mode="bilinear", align_corners=False
+                        )[0]
                     chunks.append(d[0].cpu().numpy())
             else:
                 chunks.extend(depth[:, 0].cpu().numpy())
@@ -262,7 +281,13 @@ class PosePredictor(_Predictor):
     kind = "pose"
 
     @classmethod
-    def from_weights(cls, path: str | os.PathLike, device: Any = None, size: tuple[int, int] | None = None, **kwargs: Any) -> "PosePredictor":
+    def from_weights(
+        cls,
+        path: str | os.PathLike,
+        device: Any = None,
+        size: tuple[int, int] | None = None,
+        **kwargs: Any,
+    ) -> PosePredictor:
         """Load the pose network of a weights file; size, mean and std default to its meta."""
         model, meta = load_pose_net(path, device=device)
         if size is None and meta.get("width") and meta.get("height"):
@@ -278,7 +303,9 @@ class PosePredictor(_Predictor):
 
     def _vectors(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> np.ndarray:
         out = [
-            self.predict_tensor(x_tgt[s : s + self.batch_size], x_ref[s : s + self.batch_size]).double().cpu()
+            self.predict_tensor(x_tgt[s : s + self.batch_size], x_ref[s : s + self.batch_size])
+            .double()
+            .cpu()
             for s in range(0, x_tgt.shape[0], self.batch_size)
         ]
         return torch.cat(out).numpy()
@@ -294,7 +321,9 @@ class PosePredictor(_Predictor):
         """
         tgt, ref = _as_image_list(images_tgt), _as_image_list(images_ref)
         if len(tgt) != len(ref):
-            raise FrontendError(f"pose pairs: {len(tgt)} target images but {len(ref)} reference images")
+            raise FrontendError(
+                f"pose pairs: {len(tgt)} target images but {len(ref)} reference images"
+            )
         return self._vectors(self.preprocess(tgt), self.preprocess(ref))
 
     def predict_matrix(self, images_tgt: Any, images_ref: Any) -> np.ndarray:
@@ -314,7 +343,12 @@ class PosePredictor(_Predictor):
         imgs = _as_image_list(images)
         if len(imgs) < 2:
             raise FrontendError(f"predict_sequence: expected at least 2 images, got {len(imgs)}")
-        x = torch.cat([self.preprocess(imgs[s : s + self.batch_size]) for s in range(0, len(imgs), self.batch_size)])
+        x = torch.cat(
+            [
+                self.preprocess(imgs[s : s + self.batch_size])
+                for s in range(0, len(imgs), self.batch_size)
+            ]
+        )
         return vectors_to_matrices(self._vectors(x[:-1], x[1:]))
 
 

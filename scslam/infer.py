@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator, Optional
+from typing import Any
 
 import cv2
 import numpy as np
@@ -34,12 +35,14 @@ DEPTH_PNG_SCALE = 256.0
 #: Percentile of inverse depth mapped to the top of the colour map.
 COLOR_PERCENTILE = 95.0
 
-Progress = Optional[Callable[[int, Optional[int]], Any]]
+Progress = Callable[[int, int | None], Any] | None
 
 
 def depth_to_png16(depth: np.ndarray) -> np.ndarray:
     """``(H, W)`` depth -> uint16 ``round(depth * 256)`` clipped to ``[0, 65535]`` (NaN -> 0)."""
-    scaled = np.nan_to_num(np.asarray(depth, dtype=np.float64) * DEPTH_PNG_SCALE, nan=0.0, posinf=65535.0)
+    scaled = np.nan_to_num(
+        np.asarray(depth, dtype=np.float64) * DEPTH_PNG_SCALE, nan=0.0, posinf=65535.0
+    )
     return np.clip(np.round(scaled), 0, 65535).astype(np.uint16)
 
 
@@ -52,7 +55,7 @@ def colorize_inverse_depth(depth: np.ndarray) -> np.ndarray:
     return cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)
 
 
-def _open_video(path: Path) -> tuple[Iterator[tuple[str, np.ndarray]], Optional[int]]:
+def _open_video(path: Path) -> tuple[Iterator[tuple[str, np.ndarray]], int | None]:
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise DatasetError(f"{path}: cannot open as a video (corrupt or unsupported format)")
@@ -76,7 +79,9 @@ def _open_video(path: Path) -> tuple[Iterator[tuple[str, np.ndarray]], Optional[
     return frames(), (count if count > 0 else None)
 
 
-def open_images(path: str | os.PathLike) -> tuple[Iterator[tuple[str, np.ndarray]], Optional[int], str]:
+def open_images(
+    path: str | os.PathLike,
+) -> tuple[Iterator[tuple[str, np.ndarray]], int | None, str]:
     """The frames of an input: ``(iterator of (stem, (H, W, 3) uint8 RGB), count, kind)``.
 
     ``path`` is a folder of images (natural name order), one image file, or a video file (frames
@@ -92,11 +97,15 @@ def open_images(path: str | os.PathLike) -> tuple[Iterator[tuple[str, np.ndarray
         seen: dict[str, Path] = {}
         for f in files:
             if f.stem in seen:
-                raise DatasetError(f"{path}: {seen[f.stem].name} and {f.name} would write the same outputs")
+                raise DatasetError(
+                    f"{path}: {seen[f.stem].name} and {f.name} would write the same outputs"
+                )
             seen[f.stem] = f
         return ((f.stem, read_rgb(f)) for f in files), len(files), "folder"
     if not path.is_file():
-        raise DatasetError(f"{path}: input not found (expected an image folder, an image or a video file)")
+        raise DatasetError(
+            f"{path}: input not found (expected an image folder, an image or a video file)"
+        )
     if path.suffix.lower() in IMAGE_EXTENSIONS:
         return iter([(path.stem, read_rgb(path))]), 1, "image"
     frames, count = _open_video(path)
@@ -107,7 +116,9 @@ def _write_outputs(out_dir: Path, stem: str, depth: np.ndarray) -> None:
     depth = np.ascontiguousarray(depth, dtype=np.float32)
     write_with(out_dir / f"{stem}.npy", lambda p: np.save(p, depth))
     write_with(out_dir / f"{stem}.png", lambda p: cv2.imwrite(str(p), depth_to_png16(depth)))
-    write_with(out_dir / f"{stem}_color.png", lambda p: cv2.imwrite(str(p), colorize_inverse_depth(depth)))
+    write_with(
+        out_dir / f"{stem}_color.png", lambda p: cv2.imwrite(str(p), colorize_inverse_depth(depth))
+    )
 
 
 def run_inference(
@@ -157,12 +168,16 @@ def run_inference(
             if len(size) != 2 or min(size) <= 0:
                 raise ValueError
         except (TypeError, ValueError):
-            raise ConfigError(f"size: expected (width, height) positive integers, got {size!r}") from None
+            raise ConfigError(
+                f"size: expected (width, height) positive integers, got {size!r}"
+            ) from None
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ConfigError(f"batch_size: expected a positive integer, got {batch_size!r}")
     frames, total, kind = open_images(input_path)
     try:
-        predictor = DepthPredictor.from_weights(weights, device=device, size=size, batch_size=batch_size, bf16=bf16)
+        predictor = DepthPredictor.from_weights(
+            weights, device=device, size=size, batch_size=batch_size, bf16=bf16
+        )
     except FrontendError as exc:
         if type(exc) is FrontendError:  # size problems; CheckpointError passes through
             raise ConfigError(str(exc)) from None

@@ -44,7 +44,9 @@ __all__ = [
 
 def _check_layers(num_layers: int, what: str) -> None:
     if num_layers not in RESNET_SPECS:
-        raise FrontendError(f"{what}.num_layers: expected one of {sorted(RESNET_SPECS)}, got {num_layers!r}")
+        raise FrontendError(
+            f"{what}.num_layers: expected one of {sorted(RESNET_SPECS)}, got {num_layers!r}"
+        )
 
 
 def build_depth_net(
@@ -69,13 +71,17 @@ def build_depth_net(
     if arch == "dispresnet":
         _check_layers(num_layers, "depth")
         if decoder not in DECODER_VARIANTS:
-            raise FrontendError(f"depth.decoder: expected one of {DECODER_VARIANTS}, got {decoder!r}")
+            raise FrontendError(
+                f"depth.decoder: expected one of {DECODER_VARIANTS}, got {decoder!r}"
+            )
         net = DispResNet(num_layers, decoder=decoder)
         if encoder_weights is not None:
             load_pretrained_encoder(net.encoder, encoder_weights)
         return net
     if encoder_weights is not None:
-        raise FrontendError(f"depth.encoder_weights: only a dispresnet has a ResNet encoder, not {arch!r}")
+        raise FrontendError(
+            f"depth.encoder_weights: only a dispresnet has a ResNet encoder, not {arch!r}"
+        )
     if arch == "dispnet":
         return DispNet()
     if arch == "dispresnet_cc":
@@ -107,16 +113,22 @@ def build_pose_net(
     if arch == "poseresnet":
         _check_layers(num_layers, "pose")
         if decoder not in DECODER_VARIANTS:
-            raise FrontendError(f"pose.decoder: expected one of {DECODER_VARIANTS}, got {decoder!r}")
+            raise FrontendError(
+                f"pose.decoder: expected one of {DECODER_VARIANTS}, got {decoder!r}"
+            )
         net = PoseResNet(num_layers, decoder=decoder)
         if encoder_weights is not None:
             load_pretrained_encoder(net.encoder, encoder_weights)
         return net
     if encoder_weights is not None:
-        raise FrontendError(f"pose.encoder_weights: only a poseresnet has a ResNet encoder, not {arch!r}")
+        raise FrontendError(
+            f"pose.encoder_weights: only a poseresnet has a ResNet encoder, not {arch!r}"
+        )
     if arch == "posenet":
         if not isinstance(nb_ref_imgs, int) or nb_ref_imgs < 1:
-            raise FrontendError(f"pose.nb_ref_imgs: expected a positive integer, got {nb_ref_imgs!r}")
+            raise FrontendError(
+                f"pose.nb_ref_imgs: expected a positive integer, got {nb_ref_imgs!r}"
+            )
         return PoseExpNet(nb_ref_imgs)
     raise FrontendError(f"pose.arch: expected one of {POSE_ARCHS}, got {arch!r}")
 

@@ -43,8 +43,9 @@ import pickle
 import re
 import tempfile
 import types
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 from torch import nn
@@ -104,7 +105,9 @@ _STUBS: dict[str, type] = {}
 
 def _stub(qualified_name: str) -> type:
     if qualified_name not in _STUBS:
-        _STUBS[qualified_name] = type("Unresolved", (_Unresolved,), {"qualified_name": qualified_name})
+        _STUBS[qualified_name] = type(
+            "Unresolved", (_Unresolved,), {"qualified_name": qualified_name}
+        )
     return _STUBS[qualified_name]
 
 
@@ -165,13 +168,21 @@ def read_weights_file(path: str | os.PathLike) -> Any:
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         if "global" not in str(exc).lower():
-            raise CheckpointError(f"{path}: corrupt or not a torch weights file ({_short(exc)})") from None
-    except Exception as exc:  # torch reports truncation and garbage with many exception types
-        raise CheckpointError(f"{path}: corrupt, truncated or not a torch weights file ({_short(exc)})") from None
+            raise CheckpointError(
+                f"{path}: corrupt or not a torch weights file ({_short(exc)})"
+            ) from None
+    except Exception as exc:  # noqa: BLE001 - torch reports bad files with many exception types
+        raise CheckpointError(
+            f"{path}: corrupt, truncated or not a torch weights file ({_short(exc)})"
+        ) from None
     try:  # the file pickles classes of other packages (e.g. Lightning's AttributeDict)
-        return torch.load(path, map_location="cpu", pickle_module=_placeholder_pickle, weights_only=False)
-    except Exception as exc:
-        raise CheckpointError(f"{path}: corrupt, truncated or not a torch weights file ({_short(exc)})") from None
+        return torch.load(
+            path, map_location="cpu", pickle_module=_placeholder_pickle, weights_only=False
+        )
+    except Exception as exc:  # noqa: BLE001 - as above
+        raise CheckpointError(
+            f"{path}: corrupt, truncated or not a torch weights file ({_short(exc)})"
+        ) from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -235,7 +246,9 @@ def detect_net(state: Mapping[str, Any], where: str = "state dict") -> tuple[str
         in_ch = int(w.shape[1]) if getattr(w, "ndim", 0) == 4 else -1
         layers = _resnet_depth(state, enc)
         if layers is None:
-            raise CheckpointError(f"{where}: ResNet encoder of unknown depth (layer1..4 block counts do not match)")
+            raise CheckpointError(
+                f"{where}: ResNet encoder of unknown depth (layer1..4 block counts do not match)"
+            )
         ignored = sorted(k for k in state if k.startswith(f"{enc}fc."))
         if in_ch == 3:
             if "decoder.decoder.0.conv.conv.weight" in state:
@@ -243,28 +256,47 @@ def detect_net(state: Mapping[str, Any], where: str = "state dict") -> tuple[str
             elif "decoder.upconvs0.0.conv.conv.weight" in state:
                 decoder = "sc_depth_pl"
             else:
-                raise CheckpointError(f"{where}: ResNet depth encoder without a known decoder (decoder.decoder.* or decoder.upconvs0.*)")
-            return "depth", {"arch": "dispresnet", "num_layers": layers, "decoder": decoder}, ignored
+                raise CheckpointError(
+                    f"{where}: ResNet depth encoder without a known decoder (decoder.decoder.* or decoder.upconvs0.*)"
+                )
+            return (
+                "depth",
+                {"arch": "dispresnet", "num_layers": layers, "decoder": decoder},
+                ignored,
+            )
         if in_ch == 6:
             if "decoder.net.0.weight" in state:
                 decoder = "sc_v1"
             elif "decoder.conv_squeeze.weight" in state:
                 decoder = "sc_depth_pl"
             else:
-                raise CheckpointError(f"{where}: ResNet pose encoder without a known decoder (decoder.net.* or decoder.conv_squeeze)")
+                raise CheckpointError(
+                    f"{where}: ResNet pose encoder without a known decoder (decoder.net.* or decoder.conv_squeeze)"
+                )
             return "pose", {"arch": "poseresnet", "num_layers": layers, "decoder": decoder}, ignored
-        raise CheckpointError(f"{where}: ResNet encoder with {in_ch} input channels (expected 3 for depth, 6 for pose)")
+        raise CheckpointError(
+            f"{where}: ResNet encoder with {in_ch} input channels (expected 3 for depth, 6 for pose)"
+        )
     if "conv1.0.weight" in state and "predict_disp1.0.weight" in state:
         arch = "dispresnet_cc" if "conv2.0.conv1.weight" in state else "dispnet"
         return "depth", {"arch": arch, "num_layers": None, "decoder": None}, []
     if "conv1.0.weight" in state and "pose_pred.weight" in state:
         in_ch = int(state["conv1.0.weight"].shape[1])
         if in_ch % 3 or in_ch < 6:
-            raise CheckpointError(f"{where}: PoseNet with {in_ch} input channels (expected 6, 9, ...)")
+            raise CheckpointError(
+                f"{where}: PoseNet with {in_ch} input channels (expected 6, 9, ...)"
+            )
         ignored = sorted(k for k in state if _MASK_BRANCH.match(k))
-        config = {"arch": "posenet", "num_layers": None, "decoder": None, "nb_ref_imgs": in_ch // 3 - 1}
+        config = {
+            "arch": "posenet",
+            "num_layers": None,
+            "decoder": None,
+            "nb_ref_imgs": in_ch // 3 - 1,
+        }
         return "pose", config, ignored
-    raise CheckpointError(f"{where}: not a known depth or pose network (first keys: {_listing(sorted(state))})")
+    raise CheckpointError(
+        f"{where}: not a known depth or pose network (first keys: {_listing(sorted(state))})"
+    )
 
 
 def _attr(obj: Any, name: str) -> Any:
@@ -296,15 +328,25 @@ def _split_file(obj: Any, path: Path) -> tuple[str, dict[str, dict], dict, list[
     """``(format, nets, file_meta, other_nets)``; ``nets[kind] = {"state_dict", "config", "ignored"}``."""
     if isinstance(obj, Mapping) and obj.get("format") == FORMAT_NAME:
         if obj.get("version") != FORMAT_VERSION:
-            raise CheckpointError(f"{path}: {FORMAT_NAME} version {obj.get('version')!r} is not supported (expected {FORMAT_VERSION})")
+            raise CheckpointError(
+                f"{path}: {FORMAT_NAME} version {obj.get('version')!r} is not supported (expected {FORMAT_VERSION})"
+            )
         nets_in = obj.get("nets")
         if not isinstance(nets_in, Mapping) or not nets_in:
             raise CheckpointError(f"{path}: {FORMAT_NAME} file without networks")
         nets = {}
         for kind, entry in nets_in.items():
-            if kind not in KINDS or not isinstance(entry, Mapping) or not isinstance(entry.get("state_dict"), Mapping):
+            if (
+                kind not in KINDS
+                or not isinstance(entry, Mapping)
+                or not isinstance(entry.get("state_dict"), Mapping)
+            ):
                 raise CheckpointError(f"{path}: malformed entry {kind!r} in {FORMAT_NAME} file")
-            nets[kind] = {"state_dict": dict(entry["state_dict"]), "config": dict(entry.get("config", {})), "ignored": []}
+            nets[kind] = {
+                "state_dict": dict(entry["state_dict"]),
+                "config": dict(entry.get("config", {})),
+                "ignored": [],
+            }
         return "scslam", nets, dict(obj.get("meta") or {}), []
 
     meta: dict[str, Any] = {}
@@ -314,11 +356,17 @@ def _split_file(obj: Any, path: Path) -> tuple[str, dict[str, dict], dict, list[
             if isinstance(obj.get(key), (int, float)):
                 meta[key] = obj[key]
         fmt = "sc_sfmlearner"
-    elif isinstance(obj, Mapping) and obj and all(isinstance(v, torch.Tensor) for v in obj.values()):
+    elif (
+        isinstance(obj, Mapping) and obj and all(isinstance(v, torch.Tensor) for v in obj.values())
+    ):
         state = _strip_module(obj)
         fmt = "state_dict"
     else:
-        what = type(obj).__name__ if not isinstance(obj, Mapping) else f"dict with keys {_listing(sorted(map(str, obj)))}"
+        what = (
+            type(obj).__name__
+            if not isinstance(obj, Mapping)
+            else f"dict with keys {_listing(sorted(map(str, obj)))}"
+        )
         raise CheckpointError(f"{path}: no state_dict of a network found ({what})")
 
     bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
@@ -372,10 +420,14 @@ def _build(kind: str, config: Mapping[str, Any], path: Path) -> nn.Module:
     try:
         return build_net(kind, dict(config))
     except (FrontendError, ValueError) as exc:
-        raise CheckpointError(f"{path}: cannot build the {kind} network it describes ({exc})") from None
+        raise CheckpointError(
+            f"{path}: cannot build the {kind} network it describes ({exc})"
+        ) from None
 
 
-def _check_keys(expected: Mapping[str, torch.Tensor], entry: Mapping, kind: str, path: Path) -> dict:
+def _check_keys(
+    expected: Mapping[str, torch.Tensor], entry: Mapping, kind: str, path: Path
+) -> dict:
     """The file's used entries after checking them against the network's state dict."""
     state = {k: v for k, v in entry["state_dict"].items() if k not in set(entry["ignored"])}
     missing = [k for k in expected if k not in state and not k.endswith("num_batches_tracked")]
@@ -396,7 +448,9 @@ def _check_keys(expected: Mapping[str, torch.Tensor], entry: Mapping, kind: str,
 def _load_strict(model: nn.Module, entry: Mapping[str, Any], kind: str, path: Path) -> None:
     expected = model.state_dict()
     state = _check_keys(expected, entry, kind, path)
-    nonfinite = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    nonfinite = [
+        k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())
+    ]
     if nonfinite:
         raise CheckpointError(f"{path}: {kind} weights hold NaN or Inf in {_listing(nonfinite)}")
     for k, v in expected.items():
@@ -407,11 +461,18 @@ def _load_strict(model: nn.Module, entry: Mapping[str, Any], kind: str, path: Pa
 
 def _num_params(state: Mapping[str, torch.Tensor], ignored: list[str]) -> int:
     skip = set(ignored)
-    return int(sum(v.numel() for k, v in state.items() if k not in skip and not k.endswith(_BN_BUFFERS)))
+    return int(
+        sum(v.numel() for k, v in state.items() if k not in skip and not k.endswith(_BN_BUFFERS))
+    )
 
 
 def _net_meta(fmt: str, kind: str, entry: Mapping, file_meta: Mapping, path: Path) -> dict:
-    meta: dict[str, Any] = {"mean": list(DEFAULT_MEAN), "std": list(DEFAULT_STD), "height": None, "width": None}
+    meta: dict[str, Any] = {
+        "mean": list(DEFAULT_MEAN),
+        "std": list(DEFAULT_STD),
+        "height": None,
+        "width": None,
+    }
     meta.update(file_meta)
     meta.update({"kind": kind, "format": fmt, "path": str(path)})
     config = dict(entry["config"])
@@ -518,7 +579,9 @@ def _check_plain(value: Any, where: str) -> None:
                 raise CheckpointError(f"checkpoint meta {where}: keys must be strings, got {k!r}")
             _check_plain(v, f"{where}.{k}")
         return
-    raise CheckpointError(f"checkpoint meta {where}: expected a number, string, list or dict, got {type(value).__name__}")
+    raise CheckpointError(
+        f"checkpoint meta {where}: expected a number, string, list or dict, got {type(value).__name__}"
+    )
 
 
 def save_checkpoint(
@@ -546,15 +609,26 @@ def save_checkpoint(
     path = Path(path)
     nets_in = dict(model) if isinstance(model, Mapping) else {_kind_of(model): model}
     if not nets_in or any(k not in KINDS for k in nets_in):
-        raise CheckpointError(f"{path}: save_checkpoint expects a network or a dict with keys {KINDS}")
-    file_meta = {"mean": list(DEFAULT_MEAN), "std": list(DEFAULT_STD), "height": None, "width": None}
+        raise CheckpointError(
+            f"{path}: save_checkpoint expects a network or a dict with keys {KINDS}"
+        )
+    file_meta = {
+        "mean": list(DEFAULT_MEAN),
+        "std": list(DEFAULT_STD),
+        "height": None,
+        "width": None,
+    }
     file_meta.update(dict(meta or {}))
     _check_plain(file_meta, "meta")
     nets = {}
     for kind, net in nets_in.items():
         if not hasattr(net, "arch_config"):
-            raise CheckpointError(f"{path}: the {kind} network {type(net).__name__} has no arch_config()")
-        state = {k: v.detach().to("cpu", copy=True).contiguous() for k, v in net.state_dict().items()}
+            raise CheckpointError(
+                f"{path}: the {kind} network {type(net).__name__} has no arch_config()"
+            )
+        state = {
+            k: v.detach().to("cpu", copy=True).contiguous() for k, v in net.state_dict().items()
+        }
         nets[kind] = {"config": dict(net.arch_config()), "state_dict": state}
     payload = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "meta": file_meta, "nets": nets}
     parent = path.parent if str(path.parent) else Path(".")

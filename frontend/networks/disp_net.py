@@ -48,7 +48,8 @@ def _conv_relu(cin: int, cout: int) -> nn.Sequential:
 
 def _upconv(cin: int, cout: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1), nn.ReLU(inplace=True)
+        nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1),
+        nn.ReLU(inplace=True),
     )
 
 
@@ -77,7 +78,9 @@ class PlainResBlock(nn.Module):
 
 
 def _res_stage(cin: int, cout: int, blocks: int, stride: int) -> nn.Sequential:
-    return nn.Sequential(PlainResBlock(cin, cout, stride), *[PlainResBlock(cout, cout) for _ in range(blocks - 1)])
+    return nn.Sequential(
+        PlainResBlock(cin, cout, stride), *[PlainResBlock(cout, cout) for _ in range(blocks - 1)]
+    )
 
 
 def _crop(x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
@@ -139,7 +142,9 @@ class _SfMLearnerDispNet(nn.Module):
             if n > 1:
                 parts.append(ref)
             if n <= 3:
-                up = F.interpolate(disps[n + 1], scale_factor=2, mode="bilinear", align_corners=False)
+                up = F.interpolate(
+                    disps[n + 1], scale_factor=2, mode="bilinear", align_corners=False
+                )
                 parts.append(_crop(up, ref).to(parts[0].dtype))
             y = getattr(self, f"iconv{n}")(torch.cat(parts, dim=1))
             if n <= 6:

@@ -164,7 +164,9 @@ class DispResNet(nn.Module):
         """
         h, w = x.shape[-2:]
         if h % 32 or w % 32 or h < 64 or w < 64:
-            raise FrontendError(f"DispResNet: input height and width must be multiples of 32 and >= 64, got {w}x{h}")
+            raise FrontendError(
+                f"DispResNet: input height and width must be multiples of 32 and >= 64, got {w}x{h}"
+            )
         return self.decoder(self.encoder(x))
 
     def depth(self, x: torch.Tensor) -> torch.Tensor:

@@ -38,14 +38,21 @@ class PoseExpNet(nn.Module):
         cin = 3 * (1 + nb_ref_imgs)
         for n, cout in enumerate(CONV_PLANES, start=1):
             k = 7 if n == 1 else 5 if n == 2 else 3
-            stage = nn.Sequential(nn.Conv2d(cin, cout, k, stride=2, padding=(k - 1) // 2), nn.ReLU(inplace=True))
+            stage = nn.Sequential(
+                nn.Conv2d(cin, cout, k, stride=2, padding=(k - 1) // 2), nn.ReLU(inplace=True)
+            )
             setattr(self, f"conv{n}", stage)
             cin = cout
         self.pose_pred = nn.Conv2d(CONV_PLANES[-1], 6 * nb_ref_imgs, 1)
 
     def arch_config(self) -> dict:
         """What :func:`frontend.networks.build_pose_net` needs to rebuild this network."""
-        return {"arch": self.arch, "num_layers": None, "decoder": None, "nb_ref_imgs": self.nb_ref_imgs}
+        return {
+            "arch": self.arch,
+            "num_layers": None,
+            "decoder": None,
+            "nb_ref_imgs": self.nb_ref_imgs,
+        }
 
     def forward(self, img_tgt: torch.Tensor, *img_refs: torch.Tensor) -> torch.Tensor:
         """Pose of ``T_ref_tgt`` for each reference.
@@ -60,7 +67,9 @@ class PoseExpNet(nn.Module):
         if len(img_refs) == 1 and isinstance(img_refs[0], (list, tuple)):
             img_refs = tuple(img_refs[0])
         if len(img_refs) != self.nb_ref_imgs:
-            raise ValueError(f"PoseExpNet: expected {self.nb_ref_imgs} reference image(s), got {len(img_refs)}")
+            raise ValueError(
+                f"PoseExpNet: expected {self.nb_ref_imgs} reference image(s), got {len(img_refs)}"
+            )
         y = torch.cat([img_tgt, *img_refs], dim=1)
         for n in range(1, 8):
             y = getattr(self, f"conv{n}")(y)

@@ -16,6 +16,7 @@ Nothing is ever downloaded; pretrained weights come from a local file through
 from __future__ import annotations
 
 import os
+
 import torch
 from torch import nn
 
@@ -36,7 +37,9 @@ class BasicBlock(nn.Module):
 
     expansion = 1
 
-    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None):
+    def __init__(
+        self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None
+    ):
         super().__init__()
         self.conv1 = nn.Conv2d(inplanes, planes, 3, stride=stride, padding=1, bias=False)
         self.bn1 = nn.BatchNorm2d(planes)
@@ -57,7 +60,9 @@ class Bottleneck(nn.Module):
 
     expansion = 4
 
-    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None):
+    def __init__(
+        self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None
+    ):
         super().__init__()
         self.conv1 = nn.Conv2d(inplanes, planes, 1, bias=False)
         self.bn1 = nn.BatchNorm2d(planes)
@@ -87,7 +92,9 @@ class ResNet(nn.Module):
     def __init__(self, num_layers: int = 18, in_channels: int = 3):
         super().__init__()
         if num_layers not in RESNET_SPECS:
-            raise ValueError(f"num_layers: expected one of {sorted(RESNET_SPECS)}, got {num_layers}")
+            raise ValueError(
+                f"num_layers: expected one of {sorted(RESNET_SPECS)}, got {num_layers}"
+            )
         kind, blocks = RESNET_SPECS[num_layers]
         block = BasicBlock if kind == "basic" else Bottleneck
         self.num_layers = num_layers
@@ -187,7 +194,7 @@ def load_pretrained_encoder(encoder: ResnetEncoder | ResNet, path: str | os.Path
         obj = obj["state_dict"]
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
         raise CheckpointError(f"{path}: expected a torchvision ResNet state dict of tensors")
-    state = {k[len("module.") :] if k.startswith("module.") else k: v for k, v in obj.items()}
+    state = {k.removeprefix("module."): v for k, v in obj.items()}
     unused = sorted(k for k in state if k.startswith("fc."))
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
     n_images = resnet.in_channels // 3
@@ -209,4 +216,3 @@ def load_pretrained_encoder(encoder: ResnetEncoder | ResNet, path: str | os.Path
         )
     resnet.load_state_dict(state, strict=False)
     return unused
-

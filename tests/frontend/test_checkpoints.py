@@ -9,10 +9,6 @@ import types
 
 import pytest
 import torch
-
-from frontend.errors import CheckpointError
-from frontend.networks import DispResNet, build_depth_net, build_pose_net
-from frontend.networks.checkpoints import detect_net, inspect_weights, load_depth_net, load_pose_net, save_checkpoint
 from test_networks import (
     dispnet_layout,
     dispresnet_cc_layout,
@@ -28,6 +24,16 @@ from test_networks import (
     ref_resnet,
 )
 
+from frontend.errors import CheckpointError
+from frontend.networks import DispResNet, build_depth_net, build_pose_net
+from frontend.networks.checkpoints import (
+    detect_net,
+    inspect_weights,
+    load_depth_net,
+    load_pose_net,
+    save_checkpoint,
+)
+
 GEN = torch.Generator().manual_seed(11)
 X = torch.randn(1, 3, 64, 64, generator=GEN, dtype=torch.float64)
 Y = torch.randn(1, 3, 64, 64, generator=GEN, dtype=torch.float64)
@@ -41,7 +47,11 @@ def _save_release(path, state, legacy=True):
 
 
 def _params(state, skip=()):
-    return sum(v.numel() for k, v in state.items() if k not in skip and not k.endswith(("running_mean", "running_var", "num_batches_tracked")))
+    return sum(
+        v.numel()
+        for k, v in state.items()
+        if k not in skip and not k.endswith(("running_mean", "running_var", "num_batches_tracked"))
+    )
 
 
 def _check_loaded(model, state, ignored=()):
@@ -60,16 +70,46 @@ def _meta_state(layout):
 @pytest.mark.parametrize(
     "layout, expected",
     [
-        (lambda: dispresnet_layout(18, "sc_v1"), ("depth", {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_v1"})),
-        (lambda: dispresnet_layout(50, "sc_v1"), ("depth", {"arch": "dispresnet", "num_layers": 50, "decoder": "sc_v1"})),
-        (lambda: dispresnet_layout(50, "sc_depth_pl"), ("depth", {"arch": "dispresnet", "num_layers": 50, "decoder": "sc_depth_pl"})),
-        (lambda: poseresnet_layout(18, "sc_v1"), ("pose", {"arch": "poseresnet", "num_layers": 18, "decoder": "sc_v1"})),
-        (lambda: poseresnet_layout(50, "sc_depth_pl"), ("pose", {"arch": "poseresnet", "num_layers": 50, "decoder": "sc_depth_pl"})),
+        (
+            lambda: dispresnet_layout(18, "sc_v1"),
+            ("depth", {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_v1"}),
+        ),
+        (
+            lambda: dispresnet_layout(50, "sc_v1"),
+            ("depth", {"arch": "dispresnet", "num_layers": 50, "decoder": "sc_v1"}),
+        ),
+        (
+            lambda: dispresnet_layout(50, "sc_depth_pl"),
+            ("depth", {"arch": "dispresnet", "num_layers": 50, "decoder": "sc_depth_pl"}),
+        ),
+        (
+            lambda: poseresnet_layout(18, "sc_v1"),
+            ("pose", {"arch": "poseresnet", "num_layers": 18, "decoder": "sc_v1"}),
+        ),
+        (
+            lambda: poseresnet_layout(50, "sc_depth_pl"),
+            ("pose", {"arch": "poseresnet", "num_layers": 50, "decoder": "sc_depth_pl"}),
+        ),
         (dispnet_layout, ("depth", {"arch": "dispnet", "num_layers": None, "decoder": None})),
-        (dispresnet_cc_layout, ("depth", {"arch": "dispresnet_cc", "num_layers": None, "decoder": None})),
-        (lambda: posenet_layout(1), ("pose", {"arch": "posenet", "num_layers": None, "decoder": None, "nb_ref_imgs": 1})),
+        (
+            dispresnet_cc_layout,
+            ("depth", {"arch": "dispresnet_cc", "num_layers": None, "decoder": None}),
+        ),
+        (
+            lambda: posenet_layout(1),
+            ("pose", {"arch": "posenet", "num_layers": None, "decoder": None, "nb_ref_imgs": 1}),
+        ),
     ],
-    ids=["dispresnet18", "dispresnet50", "dispresnet50_pl", "poseresnet18", "poseresnet50_pl", "dispnet", "dispresnet_cc", "posenet"],
+    ids=[
+        "dispresnet18",
+        "dispresnet50",
+        "dispresnet50_pl",
+        "poseresnet18",
+        "poseresnet50_pl",
+        "dispnet",
+        "dispresnet_cc",
+        "posenet",
+    ],
 )
 def test_architecture_detection(layout, expected):
     kind, config, _ = detect_net(_meta_state(layout()))
@@ -81,7 +121,12 @@ def test_sc_sfmlearner_depth_file_loads_strictly_and_matches_reference(tmp_path)
     state = random_state(dispresnet_layout(layers, "sc_v1"), seed=layers)
     path = _save_release(tmp_path / "dispnet_model_best.pth.tar", state)
     model, meta = load_depth_net(path)
-    assert (meta["format"], meta["arch"], meta["num_layers"], meta["decoder"]) == ("sc_sfmlearner", "dispresnet", layers, "sc_v1")
+    assert (meta["format"], meta["arch"], meta["num_layers"], meta["decoder"]) == (
+        "sc_sfmlearner",
+        "dispresnet",
+        layers,
+        "sc_v1",
+    )
     assert meta["kind"] == "depth" and not model.training and meta["epoch"] == 7
     fc = ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"]
     assert meta["ignored_keys"] == fc
@@ -94,8 +139,10 @@ def test_sc_sfmlearner_depth_file_loads_strictly_and_matches_reference(tmp_path)
 
 def test_dataparallel_prefix_and_new_zip_format(tmp_path):
     state = random_state(dispresnet_layout(18, "sc_v1"), seed=1)
-    path = _save_release(tmp_path / "dp.pth.tar", {"module." + k: v for k, v in state.items()}, legacy=False)
-    model, meta = load_depth_net(path)
+    path = _save_release(
+        tmp_path / "dp.pth.tar", {"module." + k: v for k, v in state.items()}, legacy=False
+    )
+    model, _ = load_depth_net(path)
     _check_loaded(model, state, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
 
 
@@ -115,14 +162,21 @@ def test_pose_file_loads_strictly_and_matches_reference(tmp_path, variant):
 def lightning_ckpt(tmp_path):
     """A sc_depth_pl checkpoint: prefixed nets (+ a V2 rectify_net), hyper-parameters pickled in
     a class of a package that is absent when the file is read (Lightning's AttributeDict)."""
-    names = ["pytorch_lightning", "pytorch_lightning.utilities", "pytorch_lightning.utilities.parsing"]
+    names = [
+        "pytorch_lightning",
+        "pytorch_lightning.utilities",
+        "pytorch_lightning.utilities.parsing",
+    ]
     for n in names:
         sys.modules[n] = types.ModuleType(n)
     attribute_dict = type("AttributeDict", (dict,), {"__module__": names[-1]})
     sys.modules[names[-1]].AttributeDict = attribute_dict
     depth = random_state(dispresnet_layout(18, "sc_depth_pl"), seed=3)
     pose = random_state(poseresnet_layout(18, "sc_depth_pl"), seed=4)
-    state = {**{"depth_net." + k: v for k, v in depth.items()}, **{"pose_net." + k: v for k, v in pose.items()}}
+    state = {
+        **{"depth_net." + k: v for k, v in depth.items()},
+        **{"pose_net." + k: v for k, v in pose.items()},
+    }
     state["rectify_net.decoder.conv_squeeze.weight"] = torch.zeros(256, 512, 1, 1)
     hparams = argparse.Namespace(resnet_layers=18, dataset_name="ddad", model_version="v3", lr=1e-4)
     ckpt = {
@@ -145,20 +199,31 @@ def lightning_ckpt(tmp_path):
 def test_sc_depth_pl_ckpt_loads_both_nets(lightning_ckpt):
     path, depth, pose = lightning_ckpt
     dnet, dmeta = load_depth_net(path)
-    pnet, pmeta = load_pose_net(path)
-    assert (dmeta["format"], dmeta["arch"], dmeta["num_layers"], dmeta["decoder"]) == ("sc_depth_pl", "dispresnet", 18, "sc_depth_pl")
+    pnet, _ = load_pose_net(path)
+    assert (dmeta["format"], dmeta["arch"], dmeta["num_layers"], dmeta["decoder"]) == (
+        "sc_depth_pl",
+        "dispresnet",
+        18,
+        "sc_depth_pl",
+    )
     assert (dmeta["width"], dmeta["height"]) == (640, 384)  # DDAD training size
-    assert dmeta["dataset_name"] == "ddad" and dmeta["model_version"] == "v3" and dmeta["epoch"] == 93
+    assert (
+        dmeta["dataset_name"] == "ddad" and dmeta["model_version"] == "v3" and dmeta["epoch"] == 93
+    )
     _check_loaded(dnet, depth, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
     _check_loaded(pnet, pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
     sd64 = double_state(depth)
     ref_disp = ref_depth_decoder(ref_resnet(X, sd64, 18), sd64, "sc_depth_pl")[0]
-    torch.testing.assert_close(dnet.double()(X), 1.0 / ref_disp, rtol=1e-10, atol=1e-10)  # depth output
+    torch.testing.assert_close(
+        dnet.double()(X), 1.0 / ref_disp, rtol=1e-10, atol=1e-10
+    )  # depth output
     info = inspect_weights(path)
     assert info["format"] == "sc_depth_pl" and set(info["nets"]) == {"depth", "pose"}
     assert info["other_nets"] == ["rectify_net"]
     assert info["nets"]["depth"]["description"] == "dispresnet-18 (sc_depth_pl decoder)"
-    assert info["nets"]["pose"]["num_params"] == _params(pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
+    assert info["nets"]["pose"]["num_params"] == _params(
+        pose, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"]
+    )
 
 
 def test_sfmlearner_architectures_load(tmp_path):
@@ -166,12 +231,16 @@ def test_sfmlearner_architectures_load(tmp_path):
     model, meta = load_depth_net(_save_release(tmp_path / "dispnet.pth.tar", disp))
     assert meta["arch"] == "dispnet"
     x = X[:1, :, :64, :64]
-    torch.testing.assert_close(model.double()(x), ref_dispnet(x, double_state(disp))[0], rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(
+        model.double()(x), ref_dispnet(x, double_state(disp))[0], rtol=1e-10, atol=1e-10
+    )
 
     pose = random_state(posenet_layout(2, mask=True), seed=7)
     model, meta = load_pose_net(_save_release(tmp_path / "exp_pose.pth.tar", pose))
     assert meta["arch"] == "posenet" and meta["nb_ref_imgs"] == 2
-    assert len(meta["ignored_keys"]) == 18 and all(k.startswith(("upconv", "predict_mask")) for k in meta["ignored_keys"])
+    assert len(meta["ignored_keys"]) == 18 and all(
+        k.startswith(("upconv", "predict_mask")) for k in meta["ignored_keys"]
+    )
     out = model.double()(X, Y, X)
     ref = ref_posenet([X, Y, X], double_state(pose)).view(-1, 2, 6)
     torch.testing.assert_close(out, ref, rtol=1e-10, atol=1e-12)
@@ -187,7 +256,13 @@ def test_own_format_round_trip_is_exact(tmp_path):
                 m.running_mean.uniform_(-0.1, 0.1)
                 m.running_var.uniform_(0.5, 1.5)
     path = tmp_path / "weights.pt"
-    meta = {"width": 416, "height": 128, "step": 1200, "dataset": "kitti_odometry", "losses": {"photo": 0.12}}
+    meta = {
+        "width": 416,
+        "height": 128,
+        "step": 1200,
+        "dataset": "kitti_odometry",
+        "losses": {"photo": 0.12},
+    }
     assert save_checkpoint(path, {"depth": depth, "pose": pose}, meta) == path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["weights.pt"]  # no temporary left over
     d2, dmeta = load_depth_net(path)
@@ -196,8 +271,17 @@ def test_own_format_round_trip_is_exact(tmp_path):
     with torch.no_grad():
         assert torch.equal(d2(x), depth(x))
         assert torch.equal(p2(x, Y.float()), pose(x, Y.float()))
-    assert (dmeta["format"], dmeta["width"], dmeta["height"], dmeta["step"]) == ("scslam", 416, 128, 1200)
-    assert dmeta["losses"] == {"photo": 0.12} and dmeta["mean"] == [0.45] * 3 and dmeta["std"] == [0.225] * 3
+    assert (dmeta["format"], dmeta["width"], dmeta["height"], dmeta["step"]) == (
+        "scslam",
+        416,
+        128,
+        1200,
+    )
+    assert (
+        dmeta["losses"] == {"photo": 0.12}
+        and dmeta["mean"] == [0.45] * 3
+        and dmeta["std"] == [0.225] * 3
+    )
     assert dmeta["config"] == {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_depth_pl"}
     assert pmeta["arch"] == "posenet"
     info = inspect_weights(path)
@@ -211,7 +295,9 @@ def test_save_single_net_and_overwrite(tmp_path):
     save_checkpoint(path, net, {"width": 832, "height": 256})
     _, meta = load_depth_net(path)
     assert (meta["width"], meta["height"]) == (832, 256)
-    with pytest.raises(CheckpointError, match=r"depth.pt: holds a depth network, not a pose network"):
+    with pytest.raises(
+        CheckpointError, match=r"depth.pt: holds a depth network, not a pose network"
+    ):
         load_pose_net(path)
 
 
@@ -245,7 +331,10 @@ def test_shape_mismatch_is_reported(tmp_path):
     state["decoder.net.3.weight"] = torch.zeros(12, 256, 1, 1)  # two-pose head
     state["decoder.net.3.bias"] = torch.zeros(12)
     path = _save_release(tmp_path / "pose.pth.tar", state)
-    with pytest.raises(CheckpointError, match=r"pose.pth.tar.*2 shape mismatch\(es\): decoder.net.3.weight \(12, 256, 1, 1\) vs \(6, 256, 1, 1\)"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"pose.pth.tar.*2 shape mismatch\(es\): decoder.net.3.weight \(12, 256, 1, 1\) vs \(6, 256, 1, 1\)",
+    ):
         load_pose_net(path)
 
 
@@ -269,7 +358,10 @@ def test_corrupt_truncated_and_foreign_files(tmp_path):
         load_depth_net(tmp_path / "nope.pt")
     foreign = tmp_path / "foreign.pt"
     torch.save({"state_dict": {"backbone.weight": torch.zeros(3)}}, foreign)
-    with pytest.raises(CheckpointError, match=r"foreign.pt: not a known depth or pose network \(first keys: backbone.weight\)"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"foreign.pt: not a known depth or pose network \(first keys: backbone.weight\)",
+    ):
         load_depth_net(foreign)
     torch.save([1, 2, 3], tmp_path / "list.pt")
     with pytest.raises(CheckpointError, match="no state_dict"):
@@ -287,5 +379,8 @@ def test_old_files_without_batch_norm_counters_load(tmp_path):
     state = random_state(dispresnet_layout(18, "sc_v1"), seed=12)
     old = {k: v for k, v in state.items() if not k.endswith("num_batches_tracked")}
     model, _ = load_depth_net(_save_release(tmp_path / "old.pth.tar", old))
-    assert torch.equal(model.state_dict()["decoder.decoder.13.conv.weight"], state["decoder.decoder.13.conv.weight"])
+    assert torch.equal(
+        model.state_dict()["decoder.decoder.13.conv.weight"],
+        state["decoder.decoder.13.conv.weight"],
+    )
     assert isinstance(model, DispResNet)

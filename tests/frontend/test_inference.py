@@ -120,7 +120,9 @@ def test_size_validation(depth_net):
 def test_pose_vectors_to_matrices_known_value():
     T = vectors_to_matrices(np.array([[1.0, 2.0, 3.0, 0.0, 0.0, math.pi / 2]]))
     assert T.shape == (1, 4, 4) and T.dtype == np.float64
-    expected = np.array([[0.0, -1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 2.0], [0.0, 0.0, 1.0, 3.0], [0.0, 0.0, 0.0, 1.0]])
+    expected = np.array(
+        [[0.0, -1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 2.0], [0.0, 0.0, 1.0, 3.0], [0.0, 0.0, 0.0, 1.0]]
+    )
     np.testing.assert_allclose(T[0], expected, atol=1e-12)
 
 
@@ -134,17 +136,29 @@ def test_pose_predictor_pairs_matrices_and_sequences(pose_net):
         x = preprocess(imgs, SIZE)
         ref = pose_net(x[:3], x[1:]).double().numpy()
     np.testing.assert_allclose(vec, ref, rtol=1e-4, atol=1e-9)
-    np.testing.assert_allclose(pred.predict_matrix(imgs[:3], imgs[1:]), vectors_to_matrices(vec), atol=1e-12)
-    np.testing.assert_allclose(pred.predict_sequence(imgs), vectors_to_matrices(vec), rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(
+        pred.predict_matrix(imgs[:3], imgs[1:]), vectors_to_matrices(vec), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        pred.predict_sequence(imgs), vectors_to_matrices(vec), rtol=1e-4, atol=1e-9
+    )
     with pytest.raises(FrontendError, match="3 target images but 2"):
         pred.predict(imgs[:3], imgs[:2])
 
 
 def test_from_weights_uses_the_files_meta(tmp_path, depth_net):
     path = tmp_path / "w.pt"
-    save_checkpoint(path, depth_net, {"width": 128, "height": 64, "mean": [0.5, 0.5, 0.5], "std": [0.25, 0.25, 0.25]})
+    save_checkpoint(
+        path,
+        depth_net,
+        {"width": 128, "height": 64, "mean": [0.5, 0.5, 0.5], "std": [0.25, 0.25, 0.25]},
+    )
     pred = DepthPredictor.from_weights(path, bf16=False)
-    assert pred.size == (128, 64) and pred.mean == (0.5, 0.5, 0.5) and pred.meta["arch"] == "dispresnet"
+    assert (
+        pred.size == (128, 64)
+        and pred.mean == (0.5, 0.5, 0.5)
+        and pred.meta["arch"] == "dispresnet"
+    )
     assert DepthPredictor.from_weights(path, size=(64, 64)).size == (64, 64)
 
 
@@ -157,4 +171,6 @@ def test_real_kitti_frames(shared_data, depth_net):
     pred = DepthPredictor(depth_net, (416, 128))
     depth = pred.predict(grey, at_input_size=True)
     assert depth.shape == (2, 370, 1226)
-    assert np.isfinite(depth).all() and depth.min() >= 1 / 10.01 - 1e-4 and depth.max() <= 100.0 + 1e-3
+    assert (
+        np.isfinite(depth).all() and depth.min() >= 1 / 10.01 - 1e-4 and depth.max() <= 100.0 + 1e-3
+    )

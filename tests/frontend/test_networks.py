@@ -64,7 +64,9 @@ def torchvision_resnet_layout(layers: int, in_ch: int = 3, fc: bool = True) -> l
                 out += [(q + "conv2.weight", (planes, planes, 3, 3))] + _bn(q + "bn2.", planes)
                 out += [(q + "conv3.weight", (outp, planes, 1, 1))] + _bn(q + "bn3.", outp)
             if b == 0 and (stride != 1 or inplanes != outp):
-                out += [(q + "downsample.0.weight", (outp, inplanes, 1, 1))] + _bn(q + "downsample.1.", outp)
+                out += [(q + "downsample.0.weight", (outp, inplanes, 1, 1))] + _bn(
+                    q + "downsample.1.", outp
+                )
             inplanes = outp
     if fc:
         out += [("fc.weight", (1000, inplanes)), ("fc.bias", (1000,))]
@@ -111,7 +113,12 @@ def dispresnet_layout(layers: int, variant: str = "sc_v1", fc: bool = True) -> l
 def pose_decoder_names(variant: str) -> list:
     if variant == "sc_v1":
         return ["decoder.net.0.", "decoder.net.1.", "decoder.net.2.", "decoder.net.3."]
-    return ["decoder.conv_squeeze.", "decoder.convs_pose.0.", "decoder.convs_pose.1.", "decoder.convs_pose.2."]
+    return [
+        "decoder.conv_squeeze.",
+        "decoder.convs_pose.0.",
+        "decoder.convs_pose.1.",
+        "decoder.convs_pose.2.",
+    ]
 
 
 def poseresnet_layout(layers: int = 18, variant: str = "sc_v1", fc: bool = True) -> list:
@@ -119,10 +126,14 @@ def poseresnet_layout(layers: int = 18, variant: str = "sc_v1", fc: bool = True)
     sq, p0, p1, p2 = pose_decoder_names(variant)
     c = enc_channels(layers)[-1]
     dec = [
-        (sq + "weight", (256, c, 1, 1)), (sq + "bias", (256,)),
-        (p0 + "weight", (256, 256, 3, 3)), (p0 + "bias", (256,)),
-        (p1 + "weight", (256, 256, 3, 3)), (p1 + "bias", (256,)),
-        (p2 + "weight", (6, 256, 1, 1)), (p2 + "bias", (6,)),
+        (sq + "weight", (256, c, 1, 1)),
+        (sq + "bias", (256,)),
+        (p0 + "weight", (256, 256, 3, 3)),
+        (p0 + "bias", (256,)),
+        (p1 + "weight", (256, 256, 3, 3)),
+        (p1 + "bias", (256,)),
+        (p2 + "weight", (6, 256, 1, 1)),
+        (p2 + "bias", (6,)),
     ]
     return enc + dec
 
@@ -149,7 +160,10 @@ def _sfm_decoder(plain: bool) -> list:
     out = []
     prev = SFM_ENC[-1]
     for k, n in enumerate(range(7, 0, -1)):  # ConvTranspose2d weight: (in, out, kh, kw)
-        out += [(f"upconv{n}.0.weight", (prev, SFM_DEC[k], 3, 3)), (f"upconv{n}.0.bias", (SFM_DEC[k],))]
+        out += [
+            (f"upconv{n}.0.weight", (prev, SFM_DEC[k], 3, 3)),
+            (f"upconv{n}.0.bias", (SFM_DEC[k],)),
+        ]
         prev = SFM_DEC[k]
     blocks = [2, 2, 2, 2, 1, 1, 1]
     for k, n in enumerate(range(7, 0, -1)):
@@ -178,7 +192,12 @@ def _cc_stage(prefix: str, cin: int, c: int, blocks: int, stride: int) -> list:
 
 
 def dispresnet_cc_layout() -> list:
-    out = [("conv1.0.weight", (32, 3, 7, 7)), ("conv1.0.bias", (32,)), ("conv1.2.weight", (32, 32, 7, 7)), ("conv1.2.bias", (32,))]
+    out = [
+        ("conv1.0.weight", (32, 3, 7, 7)),
+        ("conv1.0.bias", (32,)),
+        ("conv1.2.weight", (32, 32, 7, 7)),
+        ("conv1.2.bias", (32,)),
+    ]
     for n, blocks in zip(range(2, 8), [2, 2, 3, 3, 3, 3]):
         out += _cc_stage(f"conv{n}.", SFM_ENC[n - 2], SFM_ENC[n - 1], blocks, stride=2)
     return out + _sfm_decoder(plain=False)
@@ -190,7 +209,10 @@ def posenet_layout(nb_ref: int = 1, mask: bool = False) -> list:
     ks = [7, 5, 3, 3, 3, 3, 3]
     out, cin = [], 3 * (1 + nb_ref)
     for n in range(1, 8):
-        out += [(f"conv{n}.0.weight", (planes[n - 1], cin, ks[n - 1], ks[n - 1])), (f"conv{n}.0.bias", (planes[n - 1],))]
+        out += [
+            (f"conv{n}.0.weight", (planes[n - 1], cin, ks[n - 1], ks[n - 1])),
+            (f"conv{n}.0.bias", (planes[n - 1],)),
+        ]
         cin = planes[n - 1]
     out += [("pose_pred.weight", (6 * nb_ref, 256, 1, 1)), ("pose_pred.bias", (6 * nb_ref,))]
     if mask:
@@ -200,7 +222,10 @@ def posenet_layout(nb_ref: int = 1, mask: bool = False) -> list:
             out += [(f"upconv{n}.0.weight", (prev, up[k], 4, 4)), (f"upconv{n}.0.bias", (up[k],))]
             prev = up[k]
         for n, c in zip(range(4, 0, -1), up[1:]):
-            out += [(f"predict_mask{n}.weight", (nb_ref, c, 3, 3)), (f"predict_mask{n}.bias", (nb_ref,))]
+            out += [
+                (f"predict_mask{n}.weight", (nb_ref, c, 3, 3)),
+                (f"predict_mask{n}.bias", (nb_ref,)),
+            ]
     return out
 
 
@@ -216,10 +241,21 @@ def random_state(layout: list, seed: int = 0) -> dict:
         elif key.endswith("running_mean"):
             sd[key] = 0.1 * torch.randn(shape, generator=g)
         elif len(shape) == 1:  # biases and BN weights
-            base = 1.0 if (".bn" in key or "downsample.1" in key or key.startswith(("bn1", "encoder.encoder.bn1"))) and key.endswith("weight") else 0.0
+            base = (
+                1.0
+                if (
+                    ".bn" in key
+                    or "downsample.1" in key
+                    or key.startswith(("bn1", "encoder.encoder.bn1"))
+                )
+                and key.endswith("weight")
+                else 0.0
+            )
             sd[key] = base + 0.1 * torch.randn(shape, generator=g)
         else:
-            fan_in = math.prod(shape[1:]) if "upconv" not in key else shape[0] * shape[2] * shape[3] / 4
+            fan_in = (
+                math.prod(shape[1:]) if "upconv" not in key else shape[0] * shape[2] * shape[3] / 4
+            )
             sd[key] = torch.randn(shape, generator=g) * math.sqrt(1.5 / fan_in)
     return sd
 
@@ -234,7 +270,16 @@ def layout_of(model: torch.nn.Module) -> list:
 
 
 def ref_bn(x, sd, p):
-    return F.batch_norm(x, sd[p + "running_mean"], sd[p + "running_var"], sd[p + "weight"], sd[p + "bias"], False, 0.0, 1e-5)
+    return F.batch_norm(
+        x,
+        sd[p + "running_mean"],
+        sd[p + "running_var"],
+        sd[p + "weight"],
+        sd[p + "bias"],
+        False,
+        0.0,
+        1e-5,
+    )
 
 
 def ref_resnet(x, sd, layers, p="encoder.encoder."):
@@ -247,14 +292,30 @@ def ref_resnet(x, sd, layers, p="encoder.encoder."):
             q = f"{p}layer{stage}.{b}."
             stride = 2 if stage > 1 and b == 0 else 1
             if kind == "basic":
-                y = F.relu(ref_bn(F.conv2d(x, sd[q + "conv1.weight"], stride=stride, padding=1), sd, q + "bn1."))
+                y = F.relu(
+                    ref_bn(
+                        F.conv2d(x, sd[q + "conv1.weight"], stride=stride, padding=1),
+                        sd,
+                        q + "bn1.",
+                    )
+                )
                 y = ref_bn(F.conv2d(y, sd[q + "conv2.weight"], padding=1), sd, q + "bn2.")
             else:
                 y = F.relu(ref_bn(F.conv2d(x, sd[q + "conv1.weight"]), sd, q + "bn1."))
-                y = F.relu(ref_bn(F.conv2d(y, sd[q + "conv2.weight"], stride=stride, padding=1), sd, q + "bn2."))
+                y = F.relu(
+                    ref_bn(
+                        F.conv2d(y, sd[q + "conv2.weight"], stride=stride, padding=1),
+                        sd,
+                        q + "bn2.",
+                    )
+                )
                 y = ref_bn(F.conv2d(y, sd[q + "conv3.weight"]), sd, q + "bn3.")
             if q + "downsample.0.weight" in sd:
-                x = ref_bn(F.conv2d(x, sd[q + "downsample.0.weight"], stride=stride), sd, q + "downsample.1.")
+                x = ref_bn(
+                    F.conv2d(x, sd[q + "downsample.0.weight"], stride=stride),
+                    sd,
+                    q + "downsample.1.",
+                )
             x = F.relu(y + x)
         feats.append(x)
     return feats
@@ -294,7 +355,15 @@ def ref_posenet(imgs, sd):
     y = torch.cat(imgs, 1)
     ks = [7, 5, 3, 3, 3, 3, 3]
     for n in range(1, 8):
-        y = F.relu(F.conv2d(y, sd[f"conv{n}.0.weight"], sd[f"conv{n}.0.bias"], stride=2, padding=(ks[n - 1] - 1) // 2))
+        y = F.relu(
+            F.conv2d(
+                y,
+                sd[f"conv{n}.0.weight"],
+                sd[f"conv{n}.0.bias"],
+                stride=2,
+                padding=(ks[n - 1] - 1) // 2,
+            )
+        )
     y = F.conv2d(y, sd["pose_pred.weight"], sd["pose_pred.bias"])
     return 0.01 * y.mean(3).mean(2)
 
@@ -307,9 +376,15 @@ def ref_dispnet(x, sd, residual=False):
         while f"{prefix}{b}.conv1.weight" in sd:
             q = f"{prefix}{b}."
             s = stride if b == 0 else 1
-            z = F.conv2d(F.relu(F.conv2d(y, sd[q + "conv1.weight"], stride=s, padding=1)), sd[q + "conv2.weight"], padding=1)
+            z = F.conv2d(
+                F.relu(F.conv2d(y, sd[q + "conv1.weight"], stride=s, padding=1)),
+                sd[q + "conv2.weight"],
+                padding=1,
+            )
             if q + "downsample.0.weight" in sd:
-                y = ref_bn(F.conv2d(y, sd[q + "downsample.0.weight"], stride=s), sd, q + "downsample.1.")
+                y = ref_bn(
+                    F.conv2d(y, sd[q + "downsample.0.weight"], stride=s), sd, q + "downsample.1."
+                )
             y = F.relu(z + y)
             b += 1
         return y
@@ -322,13 +397,32 @@ def ref_dispnet(x, sd, residual=False):
             y = block_stack(y, f"conv{n}.", 2)
         else:
             k = ks[n - 1]
-            y = F.relu(F.conv2d(y, sd[f"conv{n}.0.weight"], sd[f"conv{n}.0.bias"], stride=2, padding=(k - 1) // 2))
-            y = F.relu(F.conv2d(y, sd[f"conv{n}.2.weight"], sd[f"conv{n}.2.bias"], padding=(k - 1) // 2))
+            y = F.relu(
+                F.conv2d(
+                    y,
+                    sd[f"conv{n}.0.weight"],
+                    sd[f"conv{n}.0.bias"],
+                    stride=2,
+                    padding=(k - 1) // 2,
+                )
+            )
+            y = F.relu(
+                F.conv2d(y, sd[f"conv{n}.2.weight"], sd[f"conv{n}.2.bias"], padding=(k - 1) // 2)
+            )
         skips.append(y)
     y, disps = skips[7], {}
     for n in range(7, 0, -1):
         ref = skips[n - 1]
-        up = F.relu(F.conv_transpose2d(y, sd[f"upconv{n}.0.weight"], sd[f"upconv{n}.0.bias"], stride=2, padding=1, output_padding=1))
+        up = F.relu(
+            F.conv_transpose2d(
+                y,
+                sd[f"upconv{n}.0.weight"],
+                sd[f"upconv{n}.0.bias"],
+                stride=2,
+                padding=1,
+                output_padding=1,
+            )
+        )
         parts = [up[:, :, : ref.shape[2], : ref.shape[3]]]
         if n > 1:
             parts.append(ref)
@@ -341,7 +435,15 @@ def ref_dispnet(x, sd, residual=False):
         else:
             y = F.relu(F.conv2d(y, sd[f"iconv{n}.0.weight"], sd[f"iconv{n}.0.bias"], padding=1))
         if n <= 6:
-            disps[n] = 10 * torch.sigmoid(F.conv2d(y, sd[f"predict_disp{n}.0.weight"], sd[f"predict_disp{n}.0.bias"], padding=1)) + 0.01
+            disps[n] = (
+                10
+                * torch.sigmoid(
+                    F.conv2d(
+                        y, sd[f"predict_disp{n}.0.weight"], sd[f"predict_disp{n}.0.bias"], padding=1
+                    )
+                )
+                + 0.01
+            )
     return [disps[n] for n in range(1, 7)]
 
 
@@ -366,15 +468,31 @@ def test_torchvision_layout_counts():
     [
         (lambda: DispResNet(18, "sc_v1"), lambda: dispresnet_layout(18, "sc_v1", fc=False)),
         (lambda: DispResNet(50, "sc_v1"), lambda: dispresnet_layout(50, "sc_v1", fc=False)),
-        (lambda: DispResNet(18, "sc_depth_pl"), lambda: dispresnet_layout(18, "sc_depth_pl", fc=False)),
+        (
+            lambda: DispResNet(18, "sc_depth_pl"),
+            lambda: dispresnet_layout(18, "sc_depth_pl", fc=False),
+        ),
         (lambda: PoseResNet(18, "sc_v1"), lambda: poseresnet_layout(18, "sc_v1", fc=False)),
-        (lambda: PoseResNet(18, "sc_depth_pl"), lambda: poseresnet_layout(18, "sc_depth_pl", fc=False)),
+        (
+            lambda: PoseResNet(18, "sc_depth_pl"),
+            lambda: poseresnet_layout(18, "sc_depth_pl", fc=False),
+        ),
         (DispNet, dispnet_layout),
         (DispResNetCC, dispresnet_cc_layout),
         (lambda: PoseExpNet(1), lambda: posenet_layout(1)),
         (lambda: PoseExpNet(2), lambda: posenet_layout(2)),
     ],
-    ids=["dispresnet18", "dispresnet50", "dispresnet18_pl", "poseresnet", "poseresnet_pl", "dispnet", "dispresnet_cc", "posenet", "posexpnet2"],
+    ids=[
+        "dispresnet18",
+        "dispresnet50",
+        "dispresnet18_pl",
+        "poseresnet",
+        "poseresnet_pl",
+        "dispnet",
+        "dispresnet_cc",
+        "posenet",
+        "posexpnet2",
+    ],
 )
 def test_parameter_layout_matches_official(model, layout):
     with torch.device("meta"):
@@ -418,7 +536,12 @@ def test_dispresnet_return_types_per_mode():
     pl = DispResNet(18, "sc_depth_pl").eval()
     depth = pl(x)
     torch.testing.assert_close(depth, 1.0 / pl.disparities(x)[0])
-    assert pl.train()(x).shape == (1, 1, 64, 64)  # sc_depth_pl returns the finest depth in training too
+    assert pl.train()(x).shape == (
+        1,
+        1,
+        64,
+        64,
+    )  # sc_depth_pl returns the finest depth in training too
 
 
 def test_dispresnet_rejects_sizes_not_multiple_of_32():
@@ -452,7 +575,9 @@ def test_sfmlearner_dispnets_match_functional_reference(residual):
     net = DispResNetCC() if residual else DispNet()
     net.load_state_dict(sd)
     net.double()
-    x = torch.randn(1, 3, 40, 56, generator=torch.Generator().manual_seed(5), dtype=torch.float64)  # not powers of 2
+    x = torch.randn(
+        1, 3, 40, 56, generator=torch.Generator().manual_seed(5), dtype=torch.float64
+    )  # not powers of 2
     ref = ref_dispnet(x, double_state(sd), residual)
     net.eval()
     for d, r in zip(net.disparities(x), ref):
@@ -490,7 +615,11 @@ def test_factory_builds_and_validates():
     assert build_depth_net("dispresnet", 50).encoder.num_ch_enc == (64, 256, 512, 1024, 2048)
     assert isinstance(build_depth_net("dispnet"), DispNet)
     assert isinstance(build_pose_net("posenet"), PoseExpNet)
-    assert build_pose_net("poseresnet", 18, "sc_depth_pl").arch_config() == {"arch": "poseresnet", "num_layers": 18, "decoder": "sc_depth_pl"}
+    assert build_pose_net("poseresnet", 18, "sc_depth_pl").arch_config() == {
+        "arch": "poseresnet",
+        "num_layers": 18,
+        "decoder": "sc_depth_pl",
+    }
     with pytest.raises(FrontendError, match="depth.arch"):
         build_depth_net("unet")
     with pytest.raises(FrontendError, match="num_layers"):
@@ -516,7 +645,9 @@ def test_load_pretrained_encoder_single_and_pair(tmp_path):
     sd = _save_torchvision_file(path, 18)
     single = ResnetEncoder(18, 1)
     assert load_pretrained_encoder(single, path) == ["fc.bias", "fc.weight"]
-    torch.testing.assert_close(single.encoder.layer3[1].conv2.weight, sd["layer3.1.conv2.weight"], rtol=0, atol=0)
+    torch.testing.assert_close(
+        single.encoder.layer3[1].conv2.weight, sd["layer3.1.conv2.weight"], rtol=0, atol=0
+    )
     pair = ResnetEncoder(18, 2)
     load_pretrained_encoder(pair, path)
     w = pair.encoder.conv1.weight
@@ -533,7 +664,10 @@ def test_load_pretrained_encoder_single_and_pair(tmp_path):
 def test_load_pretrained_encoder_rejects_wrong_depth(tmp_path):
     path = tmp_path / "resnet50.pth"
     _save_torchvision_file(path, 50)
-    with pytest.raises(CheckpointError, match=r"resnet50.pth.*ResNet-18.*missing \d+ key\(s\)|resnet50.pth.*ResNet-18.*unexpected"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"resnet50.pth.*ResNet-18.*missing \d+ key\(s\)|resnet50.pth.*ResNet-18.*unexpected",
+    ):
         load_pretrained_encoder(ResnetEncoder(18, 1), path)
 
 
@@ -541,6 +675,8 @@ def test_factory_loads_encoder_weights(tmp_path):
     path = tmp_path / "resnet18.pth"
     sd = _save_torchvision_file(path, 18, seed=9)
     net = build_pose_net("poseresnet", 18, encoder_weights=path)
-    torch.testing.assert_close(net.encoder.encoder.bn1.running_var, sd["bn1.running_var"], rtol=0, atol=0)
+    torch.testing.assert_close(
+        net.encoder.encoder.bn1.running_var, sd["bn1.running_var"], rtol=0, atol=0
+    )
     with pytest.raises(FrontendError, match="encoder_weights"):
         build_depth_net("dispnet", encoder_weights=path)

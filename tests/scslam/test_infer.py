@@ -38,16 +38,30 @@ def _write_images(folder, names, h=50, w=70):
 def test_folder_outputs_and_summary(tmp_path, weights):
     _write_images(tmp_path / "in", ["img10.png", "img2.png", "img1.jpg"])
     calls = []
-    summary = run_inference(tmp_path / "in", weights, tmp_path / "out", batch_size=2, bf16=False,
-                            progress=lambda done, total: calls.append((done, total)))
+    summary = run_inference(
+        tmp_path / "in",
+        weights,
+        tmp_path / "out",
+        batch_size=2,
+        bf16=False,
+        progress=lambda done, total: calls.append((done, total)),
+    )
     assert calls == [(2, 3), (3, 3)]
     assert summary["frames"] == 3 and summary["stems"] == ["img1", "img10"]  # natural name order
     assert summary["network_size"] == [96, 64] and summary["output_size"] == "network"
-    assert summary["model"] == {"arch": "dispresnet", "num_layers": 18, "decoder": "sc_v1", "format": "scslam"}
+    assert summary["model"] == {
+        "arch": "dispresnet",
+        "num_layers": 18,
+        "decoder": "sc_v1",
+        "format": "scslam",
+    }
     out = tmp_path / "out"
     assert json.loads((out / "inference.json").read_text())["frames"] == 3
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(["inference.json"] + [f"{s}{e}" for s in ("img1", "img2", "img10") for e in (".npy", ".png", "_color.png")])
+    assert names == sorted(
+        ["inference.json"]
+        + [f"{s}{e}" for s in ("img1", "img2", "img10") for e in (".npy", ".png", "_color.png")]
+    )
     # The outputs agree with a direct prediction of the same model.
     model, _ = load_depth_net(weights)
     from frontend.inference import DepthPredictor
@@ -66,9 +80,13 @@ def test_folder_outputs_and_summary(tmp_path, weights):
 
 def test_full_size_and_size_override(tmp_path, weights):
     _write_images(tmp_path / "in", ["a.png"], h=50, w=70)
-    s = run_inference(tmp_path / "in", weights, tmp_path / "o1", size=(64, 64), full_size=True, bf16=False)
+    s = run_inference(
+        tmp_path / "in", weights, tmp_path / "o1", size=(64, 64), full_size=True, bf16=False
+    )
     assert s["network_size"] == [64, 64] and np.load(tmp_path / "o1" / "a.npy").shape == (50, 70)
-    s = run_inference(tmp_path / "in" / "a.png", weights, tmp_path / "o2", bf16=False)  # a single image file
+    s = run_inference(
+        tmp_path / "in" / "a.png", weights, tmp_path / "o2", bf16=False
+    )  # a single image file
     assert s["input_kind"] == "image" and s["frames"] == 1
 
 
