@@ -177,6 +177,46 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_infer(args: argparse.Namespace) -> int:
+    from scslam.infer import run_inference
+    from scslam.runtime import resolve_device
+
+    cfg = _load_cfg(args)
+    with _Progress("infer") as bar:
+        summary = run_inference(
+            args.input, args.weights, args.out, size=args.size, batch_size=args.batch_size, bf16=args.bf16,
+            progress=bar, overwrite=args.overwrite or cfg.output.overwrite,
+            device=resolve_device(cfg.runtime.device), full_size=args.full_size,
+        )
+    print(f"wrote depth for {summary['frames']} frame(s) to {summary['out_dir']} "
+          f"({summary['frames_per_second']:.1f} frames/s, {summary['device']}, bf16 {summary['bf16']}); "
+          f"16-bit PNG depth = value / {summary['depth_png_scale']:g} (network units)")
+    return 0
+
+
+def format_weights_info(info: dict) -> str:
+    lines = [f"{info['path']}: {info['format']} weights file"]
+    for kind, net in info.get("nets", {}).items():
+        state = "loads" if net.get("loads", True) else "does NOT load"
+        lines.append(f"  {kind}: {net['description']}, {net['num_params'] / 1e6:.2f} M parameters, {state}")
+        if net.get("ignored_keys"):
+            lines.append(f"    ignored keys: {', '.join(net['ignored_keys'][:5])}"
+                         + (f" (+{len(net['ignored_keys']) - 5} more)" if len(net["ignored_keys"]) > 5 else ""))
+    for other in info.get("other_nets", []):
+        lines.append(f"  also holds: {other}")
+    meta = info.get("meta") or {}
+    if meta:
+        lines.append("  meta: " + ", ".join(f"{k}={v}" for k, v in meta.items()))
+    return "\n".join(lines)
+
+
+def cmd_weights_inspect(args: argparse.Namespace) -> int:
+    from frontend.networks.checkpoints import inspect_weights
+
+    print(format_weights_info(inspect_weights(args.file)))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from scslam.demo import run_demo
 
@@ -258,6 +298,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop frames whose mean optical flow to the last kept frame is below this (pixels)")
     p.add_argument("--max-frames", type=int, default=0, help="at most this many frames per scene (0 = all)")
     p.add_argument("--overwrite", action="store_true", help="write into an existing output folder")
+
+    p = add("infer", cmd_infer, "predict depth for an image folder, an image or a video")
+    p.add_argument("--input", required=True, type=Path, help="image folder, single image or video file")
+    p.add_argument("--weights", required=True, type=Path,
+                   help="weights file (scslam, SC-SfMLearner-Release .pth.tar or sc_depth_pl .ckpt)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--size", type=_size, help="network input WIDTHxHEIGHT (default: the weights' training size)")
+    p.add_argument("--batch-size", type=int, default=8, help="frames per network call (default 8)")
+    bf = p.add_mutually_exclusive_group()
+    bf.add_argument("--bf16", dest="bf16", action="store_true", default=None, help="force bf16 autocast")
+    bf.add_argument("--no-bf16", dest="bf16", action="store_false", help="force fp32")
+    p.add_argument("--full-size", action="store_true", help="write depth at the input image size")
+    p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
+    _add_config_args(p)
+
+    p = add("weights", cmd_weights_inspect, "say what a weights file is and which architecture it builds")
+    p.add_argument("action", choices=["inspect"], help="what to do with the file")
+    p.add_argument("file", type=Path, help="weights file")
 
     p = add("demo", cmd_demo, "render a short synthetic loop, run the evaluation on it and print the table")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
