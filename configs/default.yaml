@@ -87,3 +87,63 @@ train:
   checkpoint_every: 0      # also write resume.pt every this many batches (0 = at the end of each epoch)
   log_every: 10            # TensorBoard scalars every this many steps (log.csv gets every step)
   tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)
+
+tracker:
+  keyframe_mode: motion    # keyframes by motion thresholds (motion) or every keyframe_every frames (every)
+  keyframe_every: 5        # "every" mode: a keyframe every this many frames
+  keyframe_translation: 0.2  # "motion" mode: translation since the last keyframe / its median depth
+  keyframe_rotation_deg: 5.0  # "motion" mode: rotation since the last keyframe, degrees
+  keyframe_max_gap: 10     # "motion" mode: a keyframe at least every this many frames
+  fb_average: false        # average the forward pose with the inverted backward one (twice the PoseNet calls)
+  window: 8                # frames per batched network call (results come out up to window - 1 frames late)
+
+pose_graph:
+  online: true             # iSAM2 update after every keyframe; the batch solve at the end starts from it
+  odometry_sigmas: [0.01, 0.01, 0.01, 0.05, 0.05, 0.05]  # keyframe odometry edge sigmas (rx, ry, rz in rad, tx, ty, tz in depth units)
+  loop_sigmas: [0.02, 0.02, 0.02, 0.1, 0.1, 0.1]  # loop edge sigmas, same order and units
+  prior_sigmas: [1.0e-6, 1.0e-6, 1.0e-6, 1.0e-6, 1.0e-6, 1.0e-6]  # prior on the first keyframe, same order
+  optimizer: gnc           # final batch solve: gnc (graduated non-convexity, rejects false loops) | lm
+  robust_loss: huber       # loss on loop edges for lm and iSAM2: none | huber | cauchy
+  robust_threshold: 3.0    # robust loss parameter on the whitened residual (sigmas)
+  gnc_loss: gm             # GNC surrogate loss: gm (Geman-McClure) | tls (truncated least squares)
+  gnc_inlier_probability: 0.99  # chi-square probability setting GNC's inlier threshold
+  similarity: false        # Sim(3) keyframe poses that absorb scale drift (false: SE(3))
+  odometry_scale_sigma: 0.01  # Sim(3): sigma of the log scale change along an odometry edge
+  loop_scale_sigma: 0.05   # Sim(3): sigma of the log scale of a loop edge
+  max_iterations: 100      # Levenberg-Marquardt (and GNC outer) iteration limit
+
+loops:
+  enabled: true            # detect and verify loop closures
+  descriptor: thumbnail    # retrieval descriptor: thumbnail (grey thumbnail) | encoder (pooled depth-encoder features)
+  exclude_recent: 20       # the most recent keyframes never proposed as loop candidates
+  num_candidates: 5        # best-ranked keyframes verified per new keyframe
+  min_score: 0.0           # minimum descriptor cosine similarity for a candidate to be verified
+  orb_features: 1000       # ORB features per keyframe image
+  ratio: 0.8               # Lowe's ratio test threshold for ORB matches
+  reprojection_error: 3.0  # PnP RANSAC inlier threshold in pixels (at data.width x data.height)
+  ransac_iterations: 200   # PnP RANSAC iterations
+  min_inliers: 30          # accept a loop only with at least this many PnP inliers
+  min_inlier_ratio: 0.3    # accept a loop only with inliers / matches at least this
+  min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
+  depth_tolerance: 0.1     # relative depth difference counted as agreement
+
+tsdf:
+  enabled: true            # fuse the keyframes into a TSDF map and write mesh.ply and cloud.ply
+  every: 1                 # fuse every this many keyframes
+  voxel_size: 0.0          # voxel edge in depth units (0 = median depth of the first keyframe / voxels_per_depth)
+  voxels_per_depth: 64.0   # voxels per median depth of the first keyframe when voxel_size is 0
+  truncation_voxels: 4.0   # TSDF truncation distance in voxels
+  max_depth: 0.0           # ignore depth beyond this, depth units (0 = max_depth_factor * median depth of the first keyframe)
+  max_depth_factor: 3.0    # see max_depth
+  min_observations: 1      # surface only from voxels seen by at least this many keyframes
+
+run:
+  weights: ""              # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
+  front_end: network       # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
+  gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
+  gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
+  gt_scale_drift: 0.0002   # ground_truth front end: random-walk step of the scale per frame
+  keep_keyframes: false    # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
+  loop_truth_translation: 1.0  # with ground truth: a loop is true when its translation is this close to the truth (metres, after the trajectory's scale)
+  loop_truth_rotation_deg: 5.0  # with ground truth: ... and its rotation this close (degrees)
+  revisit_distance: 10.0   # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall

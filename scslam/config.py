@@ -134,6 +134,76 @@ class TrainConfig:
 
 
 @dataclass
+class TrackerSection:
+    keyframe_mode: str = _choice("motion", ("motion", "every"))
+    keyframe_every: int = 5
+    keyframe_translation: float = 0.2
+    keyframe_rotation_deg: float = 5.0
+    keyframe_max_gap: int = 10
+    fb_average: bool = False
+    window: int = 8
+
+
+@dataclass
+class PoseGraphSection:
+    online: bool = True
+    odometry_sigmas: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.01, 0.05, 0.05, 0.05])
+    loop_sigmas: list[float] = field(default_factory=lambda: [0.02, 0.02, 0.02, 0.1, 0.1, 0.1])
+    prior_sigmas: list[float] = field(default_factory=lambda: [1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6])
+    optimizer: str = _choice("gnc", ("gnc", "lm"))
+    robust_loss: str = _choice("huber", ("none", "huber", "cauchy"))
+    robust_threshold: float = 3.0
+    gnc_loss: str = _choice("gm", ("gm", "tls"))
+    gnc_inlier_probability: float = 0.99
+    similarity: bool = False
+    odometry_scale_sigma: float = 0.01
+    loop_scale_sigma: float = 0.05
+    max_iterations: int = 100
+
+
+@dataclass
+class LoopsSection:
+    enabled: bool = True
+    descriptor: str = _choice("thumbnail", ("thumbnail", "encoder"))
+    exclude_recent: int = 20
+    num_candidates: int = 5
+    min_score: float = 0.0
+    orb_features: int = 1000
+    ratio: float = 0.8
+    reprojection_error: float = 3.0
+    ransac_iterations: int = 200
+    min_inliers: int = 30
+    min_inlier_ratio: float = 0.3
+    min_depth_consistency: float = 0.7
+    depth_tolerance: float = 0.1
+
+
+@dataclass
+class TSDFSection:
+    enabled: bool = True
+    every: int = 1
+    voxel_size: float = 0.0
+    voxels_per_depth: float = 64.0
+    truncation_voxels: float = 4.0
+    max_depth: float = 0.0
+    max_depth_factor: float = 3.0
+    min_observations: int = 1
+
+
+@dataclass
+class RunSection:
+    weights: str = ""
+    front_end: str = _choice("network", ("network", "ground_truth"))
+    gt_rotation_noise_deg: float = 0.08
+    gt_translation_noise: float = 0.01
+    gt_scale_drift: float = 2e-4
+    keep_keyframes: bool = False
+    loop_truth_translation: float = 1.0
+    loop_truth_rotation_deg: float = 5.0
+    revisit_distance: float = 10.0
+
+
+@dataclass
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -141,6 +211,11 @@ class Config:
     output: OutputConfig = field(default_factory=OutputConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    tracker: TrackerSection = field(default_factory=TrackerSection)
+    pose_graph: PoseGraphSection = field(default_factory=PoseGraphSection)
+    loops: LoopsSection = field(default_factory=LoopsSection)
+    tsdf: TSDFSection = field(default_factory=TSDFSection)
+    run: RunSection = field(default_factory=RunSection)
 
 
 # --------------------------------------------------------------------------------------------
