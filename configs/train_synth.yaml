@@ -1,7 +1,7 @@
 # SC-Depth on synthetic streets rendered along the KITTI odometry ground-truth paths:
 # 00-08 for training, 09 and 10 for validation (depth metrics against the rendered depth).
 # 224x64 (the ResNet encoder needs multiples of 32; 224/64 is close to KITTI's aspect) with
-# bf16 autocast + channels_last, one torch thread (the CPU is shared; see benchmarks/bench_train.py).
+# bf16 autocast + channels_last (see benchmarks/bench_train.py for the step time).
 # The sequences are rendered into train.root on first use (~23k frames, several minutes).
 #
 #   scslam train --config configs/train_synth.yaml            # then --resume to continue
@@ -22,11 +22,11 @@ train:
   name: train_synth_224x64
   width: 224
   height: 64
-  epochs: 12
+  epochs: 16
   epoch_size: 500
   batch_size: 4
   lr: 0.0002
-  lr_milestones: [8, 10]
+  lr_milestones: [10, 14]
   lr_gamma: 0.5
   bf16: true
   channels_last: true
@@ -38,4 +38,4 @@ eval:
   depth_max: 80.0
 
 runtime:
-  threads: 1
+  threads: 0               # torch default (all cores); set 1 on a shared machine

@@ -141,14 +141,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         if p.phase == "val":
             shown = ", ".join(f"{k} {v:.4g}" for k, v in (p.metrics or {}).items() if isinstance(v, (int, float)))
-            (bar.write if bar else print)(f"epoch {p.epoch + 1}/{p.epochs} validation: {shown}")
+            (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} validation: {shown}")
             return
         if bar is None:
             tty = sys.stderr.isatty()
             bar = tqdm(total=p.total_steps, initial=p.step - 1, desc="train", unit="it", file=sys.stderr,
                        dynamic_ncols=tty, mininterval=0.2 if tty else 30.0)
         bar.update(p.step - bar.n)
-        bar.set_postfix(epoch=f"{p.epoch + 1}/{p.epochs}", loss=f"{p.loss:.4f}", lr=f"{p.lr:.2g}", refresh=False)
+        bar.set_postfix(epoch=f"{p.epoch}/{p.epochs}", loss=f"{p.loss:.4f}", lr=f"{p.lr:.2g}", refresh=False)
 
     try:
         result = run_training(cfg, resume=args.resume, progress=progress)
