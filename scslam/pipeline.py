@@ -1,0 +1,945 @@
+"""The SLAM system end to end: frames in, trajectories, keyframes, loops, a map and a report out.
+
+This is the one module that wires :mod:`frontend` and :mod:`backend` together::
+
+    frames ──► Tracker (PoseNet per pair, DispResNet per keyframe)   frame-to-frame chain (f2f)
+               │ keyframe: image + depth spilled to RUN/keyframes/*.npz
+               ├─► LoopDetector.add_keyframe ──► verified loop edges
+               └─► PoseGraph: odometry edge from the previous keyframe (composed f2f motion),
+                   loop edges, iSAM2 update per keyframe; batch GNC/LM at the end
+    after the solve: every frame placed by its odometry relative to its (optimised) keyframe,
+    then the keyframes read back one at a time and fused into the TSDF map (so loop closures
+    correct the mesh too) ──► mesh.ply, cloud.ply; trajectories, JSON and the report.
+
+Memory stays flat on long sequences: the frame-level state is two 4x4 poses and two integers per
+frame; keyframe images and depths live on disk until the map is built; the loop detector keeps
+only ORB features and a descriptor per keyframe.
+
+Front ends are small objects with ``pose_fn`` / ``depth_fn`` (see :class:`frontend.tracker.Tracker`)
+and ``register(index, frame)``: :class:`NetworkFrontEnd` (a weights file) and
+:class:`GroundTruthFrontEnd` (a dataset's ground-truth poses and depth, corrupted by seeded
+odometry noise, for tests, demos and debugging the back end).
+
+Typical use (what ``scslam run`` does)::
+
+    cfg = resolve_run_config(load_config(files, overrides), sequence="09", kitti_root=root)
+    result = run_slam(cfg, "runs/09", weights="model.pth", progress=callback)
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+import os
+import re
+import shutil
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
+from backend.mapping import TSDFConfig, TSDFMap
+from backend.pose_graph import PoseGraph, PoseGraphConfig
+from frontend.geometry import scale_intrinsics
+from frontend.tracker import Tracker, TrackerConfig, TrackResult
+from scslam.config import Config, write_resolved_config
+from scslam.datasets import Frame, Sequence, open_from_config
+from scslam.datasets.base import resize_depth
+from scslam.errors import ConfigError, DatasetError
+from scslam.io import prepare_run_dir, write_json, write_with
+from scslam.trajectory import write_kitti_poses, write_tum
+
+#: Environment variable naming the KITTI odometry root when neither ``--kitti-root`` nor
+#: ``data.root`` gives one.
+KITTI_ROOT_ENV = "KITTI_ODOMETRY_ROOT"
+#: Folder of the run that holds the spilled keyframes while the run lasts.
+KEYFRAME_DIR = "keyframes"
+#: Stage names of :attr:`RunResult.timings`, in pipeline order.
+STAGES = ("setup", "read", "networks", "tracker", "loops", "graph", "map", "write", "report")
+
+Progress = Callable[[int, int | None], Any] | None
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration: CLI options onto the config, config sections onto the back-end dataclasses
+
+
+def resolve_run_config(
+    cfg: Config,
+    *,
+    sequence: str | None = None,
+    kitti_root: str | os.PathLike | None = None,
+    input_path: str | os.PathLike | None = None,
+    intrinsics: str | os.PathLike | None = None,
+    weights: str | os.PathLike | None = None,
+    environ: Mapping[str, str] | None = None,
+) -> Config:
+    """Apply the options of ``scslam run`` to a copy of ``cfg``.
+
+    ``--input VIDEO|DIR --intrinsics FILE`` selects ``data.kind`` ``video`` or ``folder``;
+    otherwise ``--sequence`` selects a KITTI odometry sequence whose root comes from
+    ``kitti_root``, else ``data.root``, else the ``KITTI_ODOMETRY_ROOT`` variable.
+
+    Args:
+        cfg: the loaded config (not modified).
+        sequence: KITTI odometry sequence id (``"09"``).
+        kitti_root: folder holding ``sequences/`` (and ``poses/``).
+        input_path: a video file or a folder of images (the user's own footage).
+        intrinsics: intrinsics YAML for ``input_path`` (else ``data.intrinsics``).
+        weights: weights file (else ``run.weights``).
+        environ: environment to read ``KITTI_ODOMETRY_ROOT`` from (default ``os.environ``).
+
+    Returns:
+        The resolved copy.
+
+    Raises:
+        ConfigError: both ``input_path`` and ``sequence``/``kitti_root``, ``input_path``
+            without intrinsics, or a KITTI sequence without any root.
+    """
+    cfg = copy.deepcopy(cfg)
+    env = os.environ if environ is None else environ
+    if weights is not None and str(weights):
+        cfg.run.weights = str(weights)
+    if input_path is not None and str(input_path):
+        if sequence or kitti_root:
+            raise ConfigError("--input: give either --input (own footage) or --sequence/--kitti-root, not both")
+        path = Path(input_path)
+        if not path.exists():
+            raise ConfigError(f"--input {path}: no such video file or image folder")
+        cfg.data.kind = "folder" if path.is_dir() else "video"
+        cfg.data.root = str(path)
+        if intrinsics is not None and str(intrinsics):
+            cfg.data.intrinsics = str(intrinsics)
+        if not cfg.data.intrinsics:
+            raise ConfigError(f"--input {path}: needs the camera intrinsics (--intrinsics FILE or data.intrinsics)")
+        return cfg
+    if intrinsics is not None and str(intrinsics):
+        raise ConfigError("--intrinsics: only used with --input VIDEO|DIR")
+    if sequence is not None and str(sequence):
+        cfg.data.kind = "kitti_odometry"
+        cfg.data.sequence = str(sequence)
+    if kitti_root is not None and str(kitti_root):
+        cfg.data.kind = "kitti_odometry"
+        cfg.data.root = str(kitti_root)
+    if cfg.data.kind == "kitti_odometry" and not cfg.data.root:
+        root = env.get(KITTI_ROOT_ENV, "")
+        if not root:
+            raise ConfigError(
+                "KITTI odometry root unknown: give --kitti-root DIR, set data.root in a config file, "
+                f"or set {KITTI_ROOT_ENV}"
+            )
+        cfg.data.root = root
+    return cfg
+
+
+def tracker_config(cfg: Config) -> TrackerConfig:
+    t = cfg.tracker
+    return TrackerConfig(
+        keyframe_mode=t.keyframe_mode, keyframe_every=t.keyframe_every,
+        keyframe_translation=t.keyframe_translation, keyframe_rotation_deg=t.keyframe_rotation_deg,
+        keyframe_max_gap=t.keyframe_max_gap, fb_average=t.fb_average, window=t.window,
+    )
+
+
+def pose_graph_config(cfg: Config) -> PoseGraphConfig:
+    g = cfg.pose_graph
+    return PoseGraphConfig(
+        odometry_sigmas=tuple(g.odometry_sigmas), loop_sigmas=tuple(g.loop_sigmas),
+        prior_sigmas=tuple(g.prior_sigmas), robust_loss=g.robust_loss,
+        robust_threshold=g.robust_threshold, optimizer=g.optimizer, gnc_loss=g.gnc_loss,
+        gnc_inlier_probability=g.gnc_inlier_probability, similarity=g.similarity,
+        odometry_scale_sigma=g.odometry_scale_sigma, loop_scale_sigma=g.loop_scale_sigma,
+        max_iterations=g.max_iterations,
+    )
+
+
+def loop_closure_config(cfg: Config) -> LoopClosureConfig:
+    c = cfg.loops
+    return LoopClosureConfig(
+        exclude_recent=c.exclude_recent, num_candidates=c.num_candidates, min_score=c.min_score,
+        orb_features=c.orb_features, ratio=c.ratio, reprojection_error=c.reprojection_error,
+        ransac_iterations=c.ransac_iterations, min_inliers=c.min_inliers,
+        min_inlier_ratio=c.min_inlier_ratio, min_depth_consistency=c.min_depth_consistency,
+        depth_tolerance=c.depth_tolerance, seed=cfg.runtime.seed,
+    )
+
+
+def tsdf_config(cfg: Config) -> TSDFConfig:
+    c = cfg.tsdf
+    if c.every < 1:
+        raise ConfigError(f"tsdf.every: expected an integer >= 1, got {c.every}")
+    for key in ("voxel_size", "max_depth"):
+        if getattr(c, key) < 0:
+            raise ConfigError(f"tsdf.{key}: expected a number >= 0 (0 = relative), got {getattr(c, key)}")
+    return TSDFConfig(
+        voxel_size=c.voxel_size or None, voxels_per_depth=c.voxels_per_depth,
+        truncation_voxels=c.truncation_voxels, max_depth=c.max_depth or None,
+        max_depth_factor=c.max_depth_factor, min_observations=c.min_observations,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Front ends
+
+
+class FrontEnd(Protocol):
+    """What the pipeline needs of a front end (see :class:`frontend.tracker.Tracker`)."""
+
+    name: str
+
+    def register(self, index: int, frame: Frame) -> None:
+        """Called with every frame (``index`` = position in the run) before it is tracked."""
+
+    def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """``tgt, ref: (B, H, W, 3) uint8`` -> ``T_ref_tgt: (B, 4, 4) float64``."""
+
+    def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(B, H, W, 3) uint8`` -> ``(depth (B, h, w) float32, descriptors (B, D) or None)``."""
+
+
+class NetworkFrontEnd:
+    """PoseNet and DispResNet of a weights file as the tracker's ``pose_fn`` / ``depth_fn``.
+
+    Args:
+        depth: a :class:`frontend.inference.DepthPredictor`.
+        pose: a :class:`frontend.inference.PosePredictor`.
+        descriptors: also return, per keyframe, the depth encoder's deepest feature map
+            averaged over the image (``(B, C)``, C = 512 for ResNet-18) as the loop-retrieval
+            descriptor; None when the depth network has no ResNet encoder.
+    """
+
+    name = "network"
+
+    def __init__(self, depth, pose, descriptors: bool = False):
+        self.depth, self.pose = depth, pose
+        self._encoder = getattr(depth.model, "encoder", None) if descriptors else None
+        self._features: list[Any] = []
+
+    @classmethod
+    def from_weights(
+        cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
+        descriptors: bool = False, batch_size: int = 8,
+    ) -> NetworkFrontEnd:
+        """Load both networks of ``path``; their input size is the file's training size, else ``size``."""
+        from frontend.inference import DepthPredictor, PosePredictor
+        from frontend.networks.checkpoints import inspect_weights
+
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"run.weights: {path}: weights file not found")
+        meta = inspect_weights(path)
+        net_size = size
+        if meta.get("width") and meta.get("height"):
+            net_size = (int(meta["width"]), int(meta["height"]))
+        depth = DepthPredictor.from_weights(path, device=device, size=net_size, batch_size=batch_size)
+        pose = PosePredictor.from_weights(path, device=device, size=net_size, batch_size=batch_size)
+        return cls(depth, pose, descriptors=descriptors)
+
+    def register(self, index: int, frame: Frame) -> None:
+        pass
+
+    def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        return self.pose.predict_matrix(tgt, ref)
+
+    def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        if self._encoder is None:
+            return np.asarray(self.depth.predict(images), dtype=np.float32), None
+        self._features = []
+        handle = self._encoder.register_forward_hook(self._keep_features)
+        try:
+            depth = np.asarray(self.depth.predict(images), dtype=np.float32)
+        finally:
+            handle.remove()
+        desc = np.concatenate(self._features, axis=0)
+        self._features = []
+        return depth, desc
+
+    def _keep_features(self, module, inputs, outputs) -> None:
+        deepest = outputs[-1] if isinstance(outputs, (list, tuple)) else outputs
+        self._features.append(deepest.float().mean(dim=(2, 3)).cpu().numpy().astype(np.float32))
+
+
+def _rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-15:
+        return np.eye(3)
+    k = w / angle
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * Kx + (1 - math.cos(angle)) * Kx @ Kx
+
+
+def drifting_odometry(
+    gt: np.ndarray, seed: int, rotation_noise_deg: float = 0.08, translation_noise: float = 0.01,
+    scale_drift: float = 2e-4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Chain ground-truth motion corrupted by seeded noise, as monocular odometry drifts.
+
+    Each step's rotation gets ``N(0, rotation_noise_deg)`` per axis, its translation a relative
+    error ``N(0, translation_noise)`` per axis and the current scale, a random walk with steps
+    ``N(0, scale_drift)`` (relative).
+
+    Args:
+        gt: ``(N, 4, 4)`` ground-truth ``T_world_cam``.
+
+    Returns:
+        ``(poses (N, 4, 4), scales (N,))``: the drifting chain (starting at ``gt[0]``) and the
+        scale of each frame (1 at frame 0; frame ``t``'s depth in chain units is ``scales[t]``
+        times its metric depth).
+    """
+    gt = np.asarray(gt, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    out = np.empty_like(gt)
+    out[0] = gt[0]
+    scales = np.ones(len(gt))
+    scale = 1.0
+    for t in range(1, len(gt)):
+        rel = np.linalg.inv(gt[t - 1]) @ gt[t]
+        noisy = rel.copy()
+        noisy[:3, :3] = rel[:3, :3] @ _rotvec_to_matrix(np.radians(rng.normal(0.0, rotation_noise_deg, 3)))
+        scale *= 1.0 + rng.normal(0.0, scale_drift)
+        noisy[:3, 3] = scale * rel[:3, 3] * (1.0 + rng.normal(0.0, translation_noise, 3))
+        out[t] = out[t - 1] @ noisy
+        scales[t] = scale
+    return out, scales
+
+
+def read_depth_png(path: Path, size: tuple[int, int] | None = None, png_scale: float = 256.0) -> np.ndarray:
+    """A uint16 depth PNG (``metres * png_scale``, 0 = invalid) -> ``(H, W)`` float32 metres,
+    resized to ``size = (W, H)`` by nearest neighbour when given."""
+    import cv2
+
+    raw = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
+    if raw is None:
+        if not path.is_file():
+            raise DatasetError(f"{path}: ground-truth depth file not found")
+        raise DatasetError(f"{path}: cannot decode the depth PNG")
+    depth = raw.astype(np.float32) / np.float32(png_scale)
+    return depth if size is None else resize_depth(depth, size)
+
+
+def _digest(image: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(image).tobytes(), digest_size=16).digest()
+
+
+class GroundTruthFrontEnd:
+    """Ground-truth poses and depths as a front end, with seeded drift (:func:`drifting_odometry`).
+
+    The tracker hands images, not indices, to ``pose_fn`` / ``depth_fn``; frames are recognised
+    by a digest of their pixels, registered by :meth:`register` (byte-identical frames are taken
+    to be the first of them). Depth comes from the frame (``Frame.depth``) or from
+    ``depth_dir/<frame name>.png`` (uint16, metres * 256, as synthetic sequences write), scaled
+    by the frame's drift scale so that depth and odometry share units.
+
+    Args:
+        gt_poses: ``(N, 4, 4)`` ``T_world_cam`` of the frames in run order.
+        image_size: ``(W, H)`` of the frames (depth is resized to it).
+        depth_dir: folder of depth PNGs, used for frames without ``Frame.depth``.
+        seed, rotation_noise_deg, translation_noise, scale_drift: see :func:`drifting_odometry`.
+    """
+
+    name = "ground_truth"
+
+    def __init__(
+        self, gt_poses: np.ndarray, image_size: tuple[int, int], depth_dir: Path | None = None,
+        seed: int = 0, rotation_noise_deg: float = 0.08, translation_noise: float = 0.01,
+        scale_drift: float = 2e-4, cache: int = 256,
+    ):
+        self.poses, self.scales = drifting_odometry(
+            gt_poses, seed, rotation_noise_deg, translation_noise, scale_drift
+        )
+        self.image_size = tuple(image_size)
+        self.depth_dir = None if depth_dir is None else Path(depth_dir)
+        self._index: OrderedDict[bytes, int] = OrderedDict()
+        self._frames: OrderedDict[int, tuple[str, np.ndarray | None]] = OrderedDict()
+        self._cache = int(cache)
+
+    def register(self, index: int, frame: Frame) -> None:
+        if not 0 <= index < len(self.poses):
+            raise DatasetError(f"ground_truth front end: frame {index} has no ground-truth pose")
+        self._index.setdefault(_digest(frame.image), index)
+        self._frames[index] = (frame.name, frame.depth)
+        while len(self._frames) > self._cache:
+            self._frames.popitem(last=False)
+        while len(self._index) > self._cache:
+            self._index.popitem(last=False)
+
+    def _lookup(self, image: np.ndarray) -> int:
+        index = self._index.get(_digest(image))
+        if index is None:
+            raise DatasetError("ground_truth front end: an image was not registered (register every frame first)")
+        return index
+
+    def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        out = np.empty((len(tgt), 4, 4))
+        for k, (a, b) in enumerate(zip(tgt, ref)):
+            i, j = self._lookup(a), self._lookup(b)
+            out[k] = np.linalg.inv(self.poses[j]) @ self.poses[i]  # T_ref_tgt
+        return out
+
+    def _depth(self, index: int) -> np.ndarray:
+        name, depth = self._frames[index]
+        if depth is None:
+            if self.depth_dir is None:
+                raise DatasetError(
+                    f"ground_truth front end: frame {name} has no ground-truth depth (no depth folder)"
+                )
+            depth = read_depth_png(self.depth_dir / f"{name}.png", self.image_size)
+        return np.asarray(depth, dtype=np.float32) * np.float32(self.scales[index])
+
+    def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        return np.stack([self._depth(self._lookup(img)) for img in images]), None
+
+
+def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd:
+    """The front end ``cfg.run.front_end`` names, for ``seq``.
+
+    ``network`` loads ``cfg.run.weights``; ``ground_truth`` needs the sequence's ground-truth
+    poses and depth (``Frame.depth``, or a ``depth_<camera>`` folder beside the KITTI-layout images,
+    as :func:`scslam.synth.synthesize_sequence` writes).
+
+    Raises:
+        ConfigError: no weights file for ``network``.
+        DatasetError: ``ground_truth`` on a sequence without ground truth.
+    """
+    if cfg.run.front_end == "network":
+        if not cfg.run.weights:
+            raise ConfigError(
+                "run.weights: the network front end needs a weights file (--weights FILE or run.weights)"
+            )
+        size = seq.image_size
+        return NetworkFrontEnd.from_weights(
+            cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
+            batch_size=max(1, cfg.tracker.window),
+        )
+    gt = seq.gt_poses
+    if gt is None:
+        raise DatasetError(f"run.front_end=ground_truth: {seq.name} has no ground-truth poses")
+    depth_dir = None
+    if cfg.data.kind == "kitti_odometry":
+        from scslam.datasets.kitti_odometry import sequence_name
+
+        depth_dir = Path(cfg.data.root) / "sequences" / sequence_name(cfg.data.sequence) / f"depth_{cfg.data.camera}"
+        if not depth_dir.is_dir():
+            raise DatasetError(
+                f"{depth_dir}: folder not found (run.front_end=ground_truth needs ground-truth depth)"
+            )
+    r = cfg.run
+    return GroundTruthFrontEnd(
+        gt, seq.image_size, depth_dir, seed=cfg.runtime.seed, rotation_noise_deg=r.gt_rotation_noise_deg,
+        translation_noise=r.gt_translation_noise, scale_drift=r.gt_scale_drift,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# The streaming system
+
+
+@dataclass
+class KeyframeRecord:
+    """One keyframe: its id, its frame (position in the run), f2f pose and spill file."""
+
+    id: int
+    frame: int
+    T_world_f2f: np.ndarray
+    depth_median: float
+    fallback: tuple[str, ...] = ()
+    path: Path | None = None
+
+
+@dataclass
+class LoopRecord:
+    """A verified loop candidate between keyframes ``i`` (older) and ``j``."""
+
+    candidate: LoopCandidate
+    frame_i: int
+    frame_j: int
+    gnc_weight: float | None = None
+
+    @property
+    def used(self) -> bool:
+        """Accepted by verification and not rejected by GNC."""
+        return self.candidate.accepted and (self.gnc_weight is None or self.gnc_weight >= 0.5)
+
+    def to_dict(self) -> dict:
+        c = self.candidate
+
+        def num(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {
+            "i": c.i, "j": c.j, "frame_i": self.frame_i, "frame_j": self.frame_j,
+            "score": num(c.score), "matches": c.matches, "inliers": c.inliers,
+            "inlier_ratio": num(c.inlier_ratio), "depth_consistency": num(c.depth_consistency),
+            "scale_i_j": num(c.scale_i_j), "accepted": c.accepted, "reason": c.reason,
+            "gnc_weight": self.gnc_weight, "used": self.used,
+            "T_i_j": None if c.T_i_j is None else np.asarray(c.T_i_j).round(9).tolist(),
+        }
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(STAGES, 0.0)
+
+    def wrap(self, stage: str, fn: Callable) -> Callable:
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds[stage] += time.perf_counter() - t0
+
+        return timed
+
+
+class SlamSystem:
+    """Streaming SLAM: :meth:`add_frame` per frame, :meth:`flush`, then :meth:`solve`.
+
+    Args:
+        K: ``(3, 3)`` intrinsics of the frames.
+        front_end: a :class:`FrontEnd`.
+        tracker: tracker settings.
+        graph: pose-graph settings.
+        loops: loop-closure settings, or None to detect no loops.
+        online: run iSAM2 after every keyframe (else only the final batch solve).
+        descriptors: hand the front end's descriptors to the loop detector (else thumbnails).
+        spill_dir: existing folder where keyframe images and depths are written (npz).
+        timer: stage timer shared with the caller.
+    """
+
+    def __init__(
+        self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
+        loops: LoopClosureConfig | None, spill_dir: Path, online: bool = True,
+        descriptors: bool = False, timer: _Timer | None = None,
+    ):
+        self.K = np.asarray(K, dtype=np.float64)
+        self.front_end = front_end
+        self.timer = timer if timer is not None else _Timer()
+        self.tracker = Tracker(
+            tracker, self.timer.wrap("networks", front_end.pose_fn), self.timer.wrap("networks", front_end.depth_fn)
+        )
+        self.graph_config = graph
+        self.graph = PoseGraph(graph)
+        self.detector = LoopDetector(self.K, loops) if loops is not None else None
+        self.online = online
+        self.online_error: str | None = None
+        self.descriptors = descriptors
+        self.spill_dir = Path(spill_dir)
+        self.f2f: list[np.ndarray] = []
+        self.frame_keyframe: list[int] = []
+        self.T_kf_frame: list[np.ndarray] = []
+        self.keyframes: list[KeyframeRecord] = []
+        self.loops: list[LoopRecord] = []
+        self.fallbacks: list[tuple[int, str]] = []
+        self._images: dict[int, np.ndarray] = {}
+        self._kf_frame: dict[int, int] = {}
+        self._count = 0
+
+    # -------------------------------------------------------------------------------- tracking
+    def add_frame(self, frame: Frame) -> None:
+        """Track one frame (``frame.image``: ``(H, W, 3)`` uint8 RGB)."""
+        index = self._count
+        self.front_end.register(index, frame)
+        self._images[index] = frame.image
+        self._count += 1
+        t0 = time.perf_counter()
+        net0 = self.timer.seconds["networks"]
+        results = self.tracker.track(frame.image)
+        self.timer.seconds["tracker"] += time.perf_counter() - t0 - (self.timer.seconds["networks"] - net0)
+        for r in results:
+            self._consume(r)
+
+    def flush(self) -> None:
+        """Track the frames still waiting in the tracker's window."""
+        t0 = time.perf_counter()
+        net0 = self.timer.seconds["networks"]
+        results = self.tracker.finish()
+        self.timer.seconds["tracker"] += time.perf_counter() - t0 - (self.timer.seconds["networks"] - net0)
+        for r in results:
+            self._consume(r)
+
+    @property
+    def num_tracked(self) -> int:
+        return len(self.f2f)
+
+    def _consume(self, r: TrackResult) -> None:
+        image = self._images.pop(r.index)
+        if r.is_keyframe:
+            self._add_keyframe(r, image)
+        kf = self.keyframes[-1]
+        self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
+        self.frame_keyframe.append(kf.id)
+        self.f2f.append(r.T_world_cam)
+        self.fallbacks.extend((r.index, what) for what in r.fallback)
+
+    def _add_keyframe(self, r: TrackResult, image: np.ndarray) -> None:
+        depth = np.asarray(r.depth, dtype=np.float32)
+        valid = depth[np.isfinite(depth) & (depth > 0)]
+        path = self.spill_dir / f"kf_{r.keyframe_id:06d}.npz"
+        t0 = time.perf_counter()
+        write_with(path, lambda tmp: np.savez(tmp, image=image, depth=depth))
+        self.timer.seconds["write"] += time.perf_counter() - t0
+        kf = KeyframeRecord(r.keyframe_id, r.index, r.T_world_cam.copy(),
+                            float(np.median(valid)) if valid.size else math.nan, tuple(r.fallback), path)
+        t0 = time.perf_counter()
+        self.graph.add_keyframe(kf.id, kf.T_world_f2f)
+        if self.keyframes:
+            prev = self.keyframes[-1]
+            T = np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f
+            self.graph.add_odometry(prev.id, kf.id, T)
+        self.keyframes.append(kf)
+        self._kf_frame[kf.id] = kf.frame
+        self.timer.seconds["graph"] += time.perf_counter() - t0
+        if self.detector is not None:
+            t0 = time.perf_counter()
+            desc = r.descriptor if self.descriptors else None
+            candidates = self.detector.add_keyframe(kf.id, image, depth, desc)
+            self.timer.seconds["loops"] += time.perf_counter() - t0
+            for c in candidates:
+                if c.accepted:
+                    self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
+                self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
+        if self.online and self.online_error is None:
+            t0 = time.perf_counter()
+            try:
+                self.graph.update()
+            except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
+                self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
+            self.timer.seconds["graph"] += time.perf_counter() - t0
+
+    # --------------------------------------------------------------------------------- solving
+    def _graph_for(self, keyframes: list[KeyframeRecord], loops: list[LoopRecord]) -> PoseGraph:
+        """The live graph when it holds exactly these keyframes and loops, else a new one built
+        from them (Ctrl-C may have struck between two updates of the live graph)."""
+        g = self.graph
+        accepted = [r.candidate for r in loops if r.candidate.accepted]
+        if (g.keyframes == [k.id for k in keyframes] and g.num_odometry == len(keyframes) - 1
+                and g.num_loops == len(accepted)):
+            return g
+        graph = PoseGraph(self.graph_config)
+        for prev, k in zip([None] + keyframes[:-1], keyframes):
+            graph.add_keyframe(k.id, k.T_world_f2f)
+            if prev is not None:
+                graph.add_odometry(prev.id, k.id, np.linalg.inv(prev.T_world_f2f) @ k.T_world_f2f)
+        for c in accepted:
+            graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
+        return graph
+
+    def solve(self) -> Solution:
+        """Batch-optimise the keyframe graph and place every tracked frame.
+
+        Each frame keeps its odometry relative to the keyframe before it:
+        ``T_world_f = T_world_kf @ [R_kf_f, s_kf t_kf_f]`` (``s_kf`` the keyframe's Sim(3)
+        scale, 1 for SE(3) graphs).
+
+        Returns:
+            A :class:`Solution` for the frames tracked so far.
+        """
+        t0 = time.perf_counter()
+        n = len(self.f2f)
+        keyframes = [k for k in self.keyframes if k.frame < n]
+        loops = [r for r in self.loops if r.frame_j < n]
+        if not keyframes:
+            return Solution(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), [], [], {}, {}, None)
+        self.graph = self._graph_for(keyframes, loops)
+        poses = self.graph.optimize()
+        scales = self.graph.scales()
+        summary = self.graph.summary
+        weights = dict(summary.loop_weights) if summary is not None else {}
+        for r in loops:
+            if r.candidate.accepted:
+                r.gnc_weight = weights.get((r.candidate.i, r.candidate.j))
+        opt = np.empty((n, 4, 4))
+        for f in range(n):
+            kf = self.frame_keyframe[f]
+            T = self.T_kf_frame[f].copy()
+            T[:3, 3] *= scales.get(kf, 1.0)
+            opt[f] = poses[kf] @ T
+        self.timer.seconds["graph"] += time.perf_counter() - t0
+        return Solution(
+            np.stack(self.f2f), opt, keyframes, loops, {k.id: poses[k.id] for k in keyframes},
+            {k.id: float(scales.get(k.id, 1.0)) for k in keyframes}, summary,
+        )
+
+
+@dataclass
+class Solution:
+    """The frames tracked, solved.
+
+    Attributes:
+        f2f, opt: ``(N, 4, 4)`` frame-to-frame and optimised ``T_world_cam``.
+        keyframes, loops: the keyframe and loop records of those frames.
+        keyframe_poses, keyframe_scales: optimised ``T_world_kf`` and Sim(3) scale by id.
+        summary: the solver's :class:`backend.pose_graph.OptimizationSummary`.
+    """
+
+    f2f: np.ndarray
+    opt: np.ndarray
+    keyframes: list[KeyframeRecord]
+    loops: list[LoopRecord]
+    keyframe_poses: dict[int, np.ndarray]
+    keyframe_scales: dict[int, float]
+    summary: Any
+
+
+def build_map(
+    keyframes: list[KeyframeRecord], poses: Mapping[int, np.ndarray], scales: Mapping[int, float],
+    K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig, every: int = 1,
+) -> TSDFMap:
+    """Fuse the spilled keyframes into a TSDF map with the optimised poses, one at a time.
+
+    Args:
+        keyframes: records whose ``path`` holds ``image`` ``(H, W, 3)`` uint8 and ``depth``
+            ``(h, w)`` float32 (any resolution; ``K`` is scaled to it).
+        poses, scales: optimised ``T_world_kf`` (4, 4) and Sim(3) scale per keyframe id.
+        K: ``(3, 3)`` intrinsics of the ``image_size = (W, H)`` images.
+        every: fuse every ``every``-th keyframe.
+    """
+    tsdf = TSDFMap(config)
+    W, H = image_size
+    for kf in keyframes[:: max(1, int(every))]:
+        with np.load(kf.path) as data:
+            image, depth = data["image"], data["depth"]
+        h, w = depth.shape
+        K_depth = K if (w, h) == (W, H) else scale_intrinsics(K, w / W, h / H)
+        tsdf.integrate(image, depth, K_depth, poses[kf.id], scale=scales.get(kf.id, 1.0))
+    return tsdf
+
+
+# ----------------------------------------------------------------------------------------------
+# The run
+
+
+@dataclass
+class RunResult:
+    """What :func:`run_slam` did and wrote.
+
+    Attributes:
+        out_dir: the run folder.
+        frames: frames tracked (all of the sequence unless ``interrupted``).
+        total_frames: frames in the sequence.
+        keyframes: keyframes.
+        loops_verified / loops_accepted / loops_used: candidates verified, accepted by
+            verification, and kept by the solver (GNC weight >= 0.5).
+        interrupted: the run was stopped by Ctrl-C (KeyboardInterrupt); the trajectories of
+            the frames tracked so far were written, the map and the report were not.
+        outputs: label -> path of every file written.
+        metrics: the contents of ``metrics.json``.
+        table: frame-to-frame against optimised (:func:`scslam.evaluation.format_odometry_table`),
+            or None without ground truth.
+        timings: seconds per stage (:data:`STAGES`) and ``"total"``.
+        fps: frames per second of the whole run.
+    """
+
+    out_dir: Path
+    frames: int
+    total_frames: int
+    keyframes: int
+    loops_verified: int
+    loops_accepted: int
+    loops_used: int
+    interrupted: bool
+    outputs: dict[str, Path] = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    table: str | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    fps: float = 0.0
+
+    def stage_shares(self) -> dict[str, float]:
+        """Fraction of the total time per stage."""
+        total = self.timings.get("total", 0.0)
+        return {s: (self.timings.get(s, 0.0) / total if total > 0 else 0.0) for s in STAGES}
+
+
+def default_run_dir(cfg: Config) -> Path:
+    """``output.dir / run_<sequence or input name>``."""
+    if cfg.data.kind in ("kitti_odometry", "kitti_raw"):
+        name = str(cfg.data.sequence)
+    else:
+        name = Path(cfg.data.root).stem or "input"
+    return Path(cfg.output.dir) / ("run_" + re.sub(r"[^A-Za-z0-9_.-]+", "_", name))
+
+
+def run_slam(
+    cfg: Config,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    weights: str | os.PathLike | None = None,
+    front_end: FrontEnd | None = None,
+    overwrite: bool | None = None,
+    progress: Progress = None,
+) -> RunResult:
+    """Run the whole system on the sequence ``cfg.data`` describes and write the run folder.
+
+    Args:
+        cfg: resolved config (see :func:`resolve_run_config`); ``data`` picks the frames,
+            ``tracker``, ``pose_graph``, ``loops``, ``tsdf`` and ``run`` the rest.
+        out_dir: run folder (default :func:`default_run_dir`).
+        weights: weights file (overrides ``run.weights``; implies ``run.front_end=network``).
+        front_end: a ready :class:`FrontEnd` (overrides ``run.front_end``).
+        overwrite: write into an existing non-empty folder (default ``output.overwrite``).
+        progress: called as ``progress(frames_done, total_frames)`` after every frame.
+
+    Returns:
+        A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
+        tracked and writes the trajectories so far (``interrupted=True``).
+
+    Raises:
+        ConfigError, DatasetError, OutputError, FrontendError, CheckpointError, BackendError.
+    """
+    from scslam.report import REPORT_FILES, evaluate_run, write_run_report
+    from scslam.runtime import resolve_device, seed_everything, set_threads
+
+    start = time.perf_counter()
+    cfg = copy.deepcopy(cfg)
+    if weights is not None and str(weights):
+        cfg.run.weights, cfg.run.front_end = str(weights), "network"
+    overwrite = cfg.output.overwrite if overwrite is None else bool(overwrite)
+    # Everything that can fail on the user's input fails before the run folder is created.
+    track_cfg, graph_cfg = tracker_config(cfg), pose_graph_config(cfg)
+    loop_cfg = loop_closure_config(cfg) if cfg.loops.enabled else None
+    map_cfg = tsdf_config(cfg) if cfg.tsdf.enabled else None
+    seq = open_from_config(cfg.data)
+    if len(seq) < 2:
+        raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
+    set_threads(cfg.runtime.threads)
+    seed_everything(cfg.runtime.seed)
+    device = resolve_device(cfg.runtime.device)
+    if front_end is None:
+        front_end = build_front_end(cfg, seq, device)
+    out = prepare_run_dir(out_dir if out_dir is not None else default_run_dir(cfg), overwrite=overwrite)
+    for name in RUN_FILES + REPORT_FILES:  # a rerun must not leave outputs of the last one behind
+        (out / name).unlink(missing_ok=True)
+    spill = out / KEYFRAME_DIR
+    shutil.rmtree(spill, ignore_errors=True)
+    spill.mkdir()
+    outputs: dict[str, Path] = {"config": write_resolved_config(cfg, out / "config.yaml")}
+
+    timer = _Timer()
+    timer.seconds["setup"] = time.perf_counter() - start
+    system = SlamSystem(
+        seq.K, front_end, track_cfg, graph_cfg, loop_cfg, spill, online=cfg.pose_graph.online,
+        descriptors=cfg.loops.descriptor == "encoder", timer=timer,
+    )
+    total = len(seq)
+    interrupted = False
+    try:
+        frames = iter(seq)
+        for done in range(1, total + 1):
+            t0 = time.perf_counter()
+            frame = next(frames)
+            timer.seconds["read"] += time.perf_counter() - t0
+            system.add_frame(frame)
+            if progress is not None:
+                progress(done, total)
+        system.flush()
+    except KeyboardInterrupt:
+        interrupted = True
+    sol = system.solve()
+    n = len(sol.f2f)
+    gt = seq.gt_poses
+    gt = None if gt is None else gt[:n]
+    stamps = seq.timestamps[:n]
+
+    t0 = time.perf_counter()
+    if n:
+        outputs.update(write_trajectories(out, sol, stamps, gt))
+    outputs["keyframes"] = write_json(out / "keyframes.json", keyframes_json(sol, stamps))
+    outputs["loops"] = write_json(out / "loops.json", loops_json(sol.loops))
+    timer.seconds["write"] += time.perf_counter() - t0
+
+    if map_cfg is not None and not interrupted and sol.keyframes:
+        t0 = time.perf_counter()
+        tsdf = build_map(sol.keyframes, sol.keyframe_poses, sol.keyframe_scales, seq.K, seq.image_size,
+                         map_cfg, cfg.tsdf.every)
+        outputs["mesh"] = tsdf.write_mesh(out / "mesh.ply")
+        outputs["cloud"] = tsdf.write_point_cloud(out / "cloud.ply")
+        timer.seconds["map"] += time.perf_counter() - t0
+    if cfg.run.keep_keyframes:
+        outputs["keyframe_data"] = spill
+    else:
+        shutil.rmtree(spill, ignore_errors=True)
+
+    t0 = time.perf_counter()
+    reports = evaluate_run(gt, sol.f2f, sol.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
+    run_info = {
+        "sequence": seq.name, "frames": n, "total_frames": total, "interrupted": interrupted,
+        "front_end": getattr(front_end, "name", type(front_end).__name__),
+        "weights": cfg.run.weights or None if cfg.run.front_end == "network" else None, "device": device,
+        "image_size": list(seq.image_size), "keyframes": len(sol.keyframes),
+        "fallbacks": [[i, what] for i, what in system.fallbacks if i < n],
+        "online_solver_error": system.online_error,
+        "solver": None if sol.summary is None else {
+            "method": sol.summary.method, "iterations": sol.summary.iterations,
+            "initial_error": sol.summary.initial_error, "final_error": sol.summary.final_error,
+            "seconds": sol.summary.seconds,
+        },
+    }
+    written, metrics, table = write_run_report(
+        out, run_info, reports, sol, gt, cfg, dict(timer.seconds), time.perf_counter() - start,
+        plots=not interrupted,
+    )
+    outputs.update(written)
+    timer.seconds["report"] += time.perf_counter() - t0
+    timings = dict(timer.seconds)
+    timings["total"] = time.perf_counter() - start
+    used = sum(r.used for r in sol.loops)
+    return RunResult(
+        out_dir=out, frames=n, total_frames=total, keyframes=len(sol.keyframes), loops_verified=len(sol.loops),
+        loops_accepted=sum(r.candidate.accepted for r in sol.loops), loops_used=used, interrupted=interrupted,
+        outputs=outputs, metrics=metrics, table=table, timings=timings,
+        fps=n / timings["total"] if timings["total"] > 0 else 0.0,
+    )
+
+
+#: Files :func:`run_slam` writes besides the report's (:data:`scslam.report.REPORT_FILES`).
+RUN_FILES = (
+    "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
+    "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply",
+)
+
+
+def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndarray | None) -> dict[str, Path]:
+    """KITTI and TUM files of both trajectories (and ``ground_truth.txt`` when given)."""
+    written = {
+        "trajectory_f2f": write_kitti_poses(out / "trajectory_f2f.txt", sol.f2f),
+        "trajectory_opt": write_kitti_poses(out / "trajectory_opt.txt", sol.opt),
+        "trajectory_f2f_tum": write_tum(out / "trajectory_f2f.tum", stamps, sol.f2f),
+        "trajectory_opt_tum": write_tum(out / "trajectory_opt.tum", stamps, sol.opt),
+    }
+    if gt is not None:
+        written["ground_truth"] = write_kitti_poses(out / "ground_truth.txt", gt)
+    return written
+
+
+def keyframes_json(sol: Solution, stamps: np.ndarray) -> dict:
+    """``keyframes.json``: per keyframe its id, frame, time, median depth, Sim(3) scale, network
+    fallbacks and both poses."""
+    return {
+        "count": len(sol.keyframes),
+        "keyframes": [
+            {
+                "id": k.id, "frame": k.frame, "timestamp": float(stamps[k.frame]),
+                "median_depth": k.depth_median if math.isfinite(k.depth_median) else None,
+                "scale": sol.keyframe_scales[k.id], "fallback": list(k.fallback),
+                "T_world_cam_f2f": k.T_world_f2f.round(9).tolist(),
+                "T_world_cam_opt": np.asarray(sol.keyframe_poses[k.id]).round(9).tolist(),
+            }
+            for k in sol.keyframes
+        ],
+    }
+
+
+def loops_json(loops: list[LoopRecord]) -> dict:
+    """``loops.json``: every verified candidate pair with its figures, accepted or not."""
+    return {
+        "verified": len(loops),
+        "accepted": sum(r.candidate.accepted for r in loops),
+        "used": sum(r.used for r in loops),
+        "loops": [r.to_dict() for r in loops],
+    }

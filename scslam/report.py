@@ -1,0 +1,389 @@
+"""What a SLAM run reports: metrics, loop precision, plots, ``report.md``, and run comparisons.
+
+:func:`evaluate_run` scores the frame-to-frame and the optimised trajectory against ground truth
+(one alignment each, ``eval.align``); :func:`loop_truth` checks verified loops against the
+ground-truth revisits; :func:`write_run_report` writes ``metrics.json``, the plots and
+``report.md`` into a run folder; :func:`compare_runs` scores the trajectories of finished run
+folders side by side.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scslam.errors import EvaluationError
+from scslam.evaluation import (
+    OdometryReport,
+    evaluate_odometry,
+    format_odometry_table,
+    plot_segment_errors,
+)
+from scslam.io import write_json, write_text, write_with
+from scslam.trajectory import read_kitti_poses
+
+#: Column names of the two trajectories of a run.
+F2F, OPT = "frame_to_frame", "optimised"
+TOP_VIEW_FILE = "trajectory_top_view.png"
+SEGMENT_FILE = "segment_errors.png"
+
+
+def evaluate_run(gt: np.ndarray, f2f: np.ndarray, opt: np.ndarray, eval_cfg: Any,
+                 timestamps: np.ndarray | None = None) -> dict[str, OdometryReport]:
+    """Score both trajectories of a run against ``gt`` (all ``(N, 4, 4)``).
+
+    ``eval_cfg`` is the ``eval`` config section (``align``, ``segment_lengths``,
+    ``segment_step``, ``rpe_delta``).
+
+    Returns:
+        ``{"frame_to_frame": report, "optimised": report}``.
+    """
+    kwargs = {"align": eval_cfg.align, "lengths": tuple(eval_cfg.segment_lengths), "step": eval_cfg.segment_step,
+                  "rpe_delta": eval_cfg.rpe_delta, "timestamps": timestamps}
+    return {F2F: evaluate_odometry(gt, f2f, name=F2F, **kwargs), OPT: evaluate_odometry(gt, opt, name=OPT, **kwargs)}
+
+
+def _angle_deg(R: np.ndarray) -> np.ndarray:
+    """Rotation angles of ``(..., 3, 3)`` matrices, degrees."""
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+#: Keyframes count as a revisit of each other only when their orientations differ by less than this.
+REVISIT_ANGLE_DEG = 30.0
+
+
+def _is_revisit(gt: np.ndarray, a: np.ndarray, b: np.ndarray, max_distance: float) -> np.ndarray:
+    d = np.linalg.norm(gt[a, :3, 3] - gt[b, :3, 3], axis=-1)
+    R = np.swapaxes(gt[a, :3, :3], -1, -2) @ gt[b, :3, :3]
+    return (d < max_distance) & (_angle_deg(R) < REVISIT_ANGLE_DEG)
+
+
+@dataclass
+class LoopTruth:
+    """Verified loops against the ground truth.
+
+    A loop is *true* when its measured ``T_i_j`` agrees with the ground-truth relative pose of its
+    two frames: rotation within ``max_rotation_deg`` and translation, times the trajectory's
+    scale (estimate units to metres), within ``max_translation``.
+
+    Attributes:
+        true: per loop record, whether it is true.
+        accepted / true_accepted: loops accepted by verification, and how many are true.
+        used / true_used: loops the solver kept (GNC), and how many are true.
+        precision: ``true_accepted / accepted`` (None without accepted loops).
+        revisit_queries: keyframes with a ground-truth revisit (closer than ``revisit_distance``,
+            orientations within :data:`REVISIT_ANGLE_DEG`) among the keyframes older than the
+            detector's ``exclude_recent`` window.
+        recall: fraction of those keyframes with at least one true accepted loop (None when none).
+    """
+
+    true: list[bool]
+    accepted: int
+    true_accepted: int
+    used: int
+    true_used: int
+    precision: float | None
+    revisit_queries: int
+    recall: float | None
+    scale: float
+    max_translation: float
+    max_rotation_deg: float
+    revisit_distance: float
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "true"}
+
+
+def loop_truth(loops: Sequence[Any], keyframe_frames: Sequence[int], gt: np.ndarray, exclude_recent: int,
+               scale: float = 1.0, max_translation: float = 1.0, max_rotation_deg: float = 5.0,
+               revisit_distance: float = 10.0) -> LoopTruth:
+    """Check loop records (with ``candidate``, ``frame_i``, ``frame_j``, ``used``) against ``gt``.
+
+    Args:
+        loops: :class:`scslam.pipeline.LoopRecord` s.
+        keyframe_frames: frame of each keyframe, in keyframe order.
+        gt: ``(N, 4, 4)`` ground truth of the frames.
+        exclude_recent: the detector's window of recent keyframes that are never candidates.
+        scale: metres per estimate unit (the 7-DoF alignment's scale of the trajectory).
+        max_translation, max_rotation_deg: tolerances of a true loop (metres, degrees).
+        revisit_distance: keyframes closer than this (metres) are revisits (for the recall).
+    """
+    gt = np.asarray(gt, dtype=np.float64)
+    true = []
+    for r in loops:
+        T = r.candidate.T_i_j
+        if T is None:
+            true.append(False)
+            continue
+        T_gt = np.linalg.inv(gt[r.frame_i]) @ gt[r.frame_j]
+        rot = float(_angle_deg(np.asarray(T)[:3, :3].T @ T_gt[:3, :3]))
+        trans = float(np.linalg.norm(scale * np.asarray(T)[:3, 3] - T_gt[:3, 3]))
+        true.append(rot < max_rotation_deg and trans < max_translation)
+    true_a = np.array(true, bool)
+    accepted = np.array([r.candidate.accepted for r in loops], bool)
+    used = np.array([r.used for r in loops], bool)
+    kf = np.asarray(keyframe_frames, dtype=np.int64)
+    hit = {int(r.frame_j) for r, t, a in zip(loops, true, accepted) if t and a}
+    queries = found = 0
+    for q in range(len(kf)):
+        older = kf[: max(0, q - int(exclude_recent))]
+        if len(older) and _is_revisit(gt, older, np.full(len(older), kf[q]), revisit_distance).any():
+            queries += 1
+            found += int(kf[q]) in hit
+    n_acc = int(accepted.sum())
+    return LoopTruth(
+        true=true, accepted=n_acc, true_accepted=int((true_a & accepted).sum()),
+        used=int(used.sum()), true_used=int((true_a & used).sum()),
+        precision=float((true_a & accepted).sum()) / n_acc if n_acc else None,
+        revisit_queries=queries, recall=found / queries if queries else None, scale=float(scale),
+        max_translation=float(max_translation), max_rotation_deg=float(max_rotation_deg),
+        revisit_distance=float(revisit_distance),
+    )
+
+
+def _figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_run_top_view(
+    path: str | os.PathLike, gt: np.ndarray | None, estimates: Mapping[str, np.ndarray],
+    loops: Sequence[tuple[int, int, bool]] = (), loop_on: str | None = None, title: str | None = None,
+) -> Path:
+    """Top view (x-z) of ground truth and estimates, with loop pairs drawn as segments.
+
+    Args:
+        path: output ``.png``.
+        gt: ``(N, 4, 4)`` or None.
+        estimates: name -> ``(N, 4, 4)`` (aligned to ``gt`` when there is one).
+        loops: ``(frame_i, frame_j, used)`` triples, drawn between the positions of those frames
+            on the estimate ``loop_on`` (default: the last estimate); used loops solid green,
+            the others dashed red.
+    """
+    fig = _figure(7.0, 7.0)
+    ax = fig.add_subplot(1, 1, 1)
+    if gt is not None:
+        p = np.asarray(gt)[:, :3, 3]
+        ax.plot(p[:, 0], p[:, 2], color="black", linewidth=1.5, label="ground truth")
+    for name, poses in estimates.items():
+        p = np.asarray(poses)[:, :3, 3]
+        ax.plot(p[:, 0], p[:, 2], linewidth=1.0, label=name)
+    if estimates:
+        base = np.asarray(estimates[loop_on] if loop_on else list(estimates.values())[-1])[:, :3, 3]
+        drawn = {True: False, False: False}
+        for i, j, used in loops:
+            if max(i, j) >= len(base):
+                continue
+            style = {"color": "tab:green", "linewidth": 0.8} if used else {"color": "tab:red", "linewidth": 0.8, "linestyle": "--"}
+            label = None
+            if not drawn[used]:
+                label, drawn[used] = ("loop (used)" if used else "loop (rejected by the solver)"), True
+            ax.plot([base[i, 0], base[j, 0]], [base[i, 2], base[j, 2]], label=label, **style)
+        ax.plot([base[0, 0]], [base[0, 2]], "ks", markerfacecolor="none", markersize=8, label="start")
+    ax.set_xlabel("x")
+    ax.set_ylabel("z")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, linewidth=0.3)
+    ax.legend(loc="best", fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return write_with(path, lambda tmp: fig.savefig(tmp, format="png"))
+
+
+def _num(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+#: Files :func:`write_run_report` may write.
+REPORT_FILES = ("metrics.json", "report.md", TOP_VIEW_FILE, SEGMENT_FILE)
+
+
+def write_run_report(
+    out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Any,
+    gt: np.ndarray | None, cfg: Any, timings: Mapping[str, float], elapsed: float, plots: bool = True,
+) -> tuple[dict[str, Path], dict, str | None]:
+    """Write ``metrics.json``, ``report.md`` and (with ``plots``) the top view and, with ground
+    truth, the segment-error plot into the run folder ``out``.
+
+    Args:
+        run_info: the ``run`` entry of ``metrics.json`` (sequence, frames, front end...).
+        reports: :func:`evaluate_run`'s reports, or None without ground truth.
+        solution: the :class:`scslam.pipeline.Solution`.
+        gt: ``(N, 4, 4)`` ground truth of the frames, or None.
+        cfg: the run's :class:`scslam.config.Config`.
+        timings: seconds per stage so far; elapsed: seconds since the run started.
+
+    Returns:
+        ``(written {label: path}, metrics dict, table or None)``.
+    """
+    written: dict[str, Path] = {}
+    loops, keyframes = solution.loops, solution.keyframes
+    truth = None
+    if gt is not None and len(keyframes):
+        scale = reports[OPT].alignment.scale if reports is not None else 1.0
+        truth = loop_truth(loops, [k.frame for k in keyframes], gt, cfg.loops.exclude_recent, scale,
+                           cfg.run.loop_truth_translation, cfg.run.loop_truth_rotation_deg, cfg.run.revisit_distance)
+    frames = max(1, int(run_info["frames"]))
+    metrics: dict[str, Any] = {
+        "run": run_info,
+        "trajectories": None if reports is None else {k: r.to_dict() for k, r in reports.items()},
+        "loops": {
+            "verified": len(loops), "accepted": sum(r.candidate.accepted for r in loops),
+            "used": sum(r.used for r in loops), "truth": None if truth is None else truth.to_dict(),
+        },
+        "timing": {
+            "seconds": {k: round(float(v), 4) for k, v in timings.items()},
+            "elapsed_s": round(float(elapsed), 4),
+            "frames_per_s": round(frames / elapsed, 3) if elapsed > 0 else None,
+        },
+    }
+    written["metrics"] = write_json(out / "metrics.json", metrics)
+    table = None if reports is None else format_odometry_table(reports)
+    loop_pairs = [(int(r.frame_i), int(r.frame_j), bool(r.used)) for r in loops if r.candidate.accepted]
+    if plots and len(solution.f2f):
+        if reports is not None:
+            align = ", ".join(sorted({r.alignment.mode for r in reports.values()}))
+            estimates = {k: r.est_poses for k, r in reports.items()}
+            written["top_view"] = plot_run_top_view(
+                out / TOP_VIEW_FILE, reports[F2F].gt_poses, estimates, loop_pairs, loop_on=OPT,
+                title=f"top view (x-z), alignment: {align}",
+            )
+            written["segment_errors"] = plot_segment_errors(
+                out / SEGMENT_FILE, {k: r.kitti for k, r in reports.items()},
+                title=f"KITTI segment errors, alignment: {align}",
+            )
+        else:
+            written["top_view"] = plot_run_top_view(
+                out / TOP_VIEW_FILE, None, {F2F: solution.f2f, OPT: solution.opt}, loop_pairs, loop_on=OPT,
+                title="top view (x-z), network units, no ground truth",
+            )
+    written["report"] = write_text(out / "report.md", _markdown(run_info, table, metrics, truth, written, timings, elapsed))
+    return written, metrics, table
+
+
+def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth | None,
+              written: Mapping[str, Path], timings: Mapping[str, float], elapsed: float) -> str:
+    lines = [f"# SLAM run: {run_info['sequence']}", ""]
+    if run_info["interrupted"]:
+        lines += [(f"**Interrupted** after {run_info['frames']} of {run_info['total_frames']} frames: "
+                  "the trajectories hold the frames tracked so far; no map was built."), ""]
+    lines += [
+        (f"- frames: {run_info['frames']} of {run_info['total_frames']}, {run_info['image_size'][0]}x"
+        f"{run_info['image_size'][1]} pixels"),
+        f"- front end: {run_info['front_end']}" + (f" ({run_info['weights']})" if run_info.get("weights") else ""),
+        f"- keyframes: {run_info['keyframes']}",
+        f"- device: {run_info['device']}",
+    ]
+    if run_info["fallbacks"]:
+        lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")
+    if run_info.get("online_solver_error"):
+        lines.append(f"- online solver: {run_info['online_solver_error']} (batch solve only)")
+    lines.append("")
+    lines += ["## Trajectories", ""]
+    if table is None:
+        lines += ["No ground truth: trajectories are in network units and not scored.", ""]
+    else:
+        lines += [("Frame-to-frame odometry (as SC-Depth chains it) against the pose-graph optimised "
+                  "trajectory, each aligned to the ground truth as named."), "", "```", table, "```", ""]
+    if "top_view" in written:
+        lines += [f"![top view]({Path(written['top_view']).name})", ""]
+    if "segment_errors" in written:
+        lines += [f"![segment errors]({Path(written['segment_errors']).name})", ""]
+    lp = metrics["loops"]
+    lines += ["## Loops", "", f"- verified candidates: {lp['verified']}", f"- accepted by verification: {lp['accepted']}",
+              f"- kept by the solver: {lp['used']}"]
+    if truth is not None:
+        prec = "n/a" if truth.precision is None else f"{truth.precision:.3f}"
+        rec = "n/a" if truth.recall is None else f"{truth.recall:.3f}"
+        lines += [(f"- against ground truth (true: pose within {truth.max_translation:g} m and "
+                  f"{truth.max_rotation_deg:g} deg): precision {prec} ({truth.true_accepted}/{truth.accepted}); "
+                  f"recall {rec} over {truth.revisit_queries} keyframes with a revisit "
+                  f"(< {truth.revisit_distance:g} m, < {REVISIT_ANGLE_DEG:g} deg)")]
+    lines += ["", "## Timing", "", "Seconds per stage until this report was written.", "",
+              "| stage | seconds | share |", "|---|---:|---:|"]
+    for stage, seconds in timings.items():
+        share = seconds / elapsed if elapsed > 0 else 0.0
+        lines.append(f"| {stage} | {seconds:.3f} | {100 * share:.1f} % |")
+    fps = metrics["timing"]["frames_per_s"]
+    lines += ["", f"{elapsed:.2f} s in all" + (f", {fps:.2f} frames/s" if fps else ""), ""]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Comparing runs
+
+
+@dataclass
+class Comparison:
+    """Scores of the trajectories of one or more run folders against their ground truth.
+
+    ``table`` is printable; ``reports`` maps column name -> :class:`OdometryReport`.
+    """
+
+    table: str
+    reports: dict[str, OdometryReport] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        return self.table
+
+
+def _run_align(run_dir: Path) -> str:
+    from scslam.config import load_config
+
+    cfg_path = run_dir / "config.yaml"
+    return load_config([cfg_path]).eval.align if cfg_path.is_file() else "7dof"
+
+
+def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None) -> Comparison:
+    """Score ``trajectory_f2f.txt`` and ``trajectory_opt.txt`` of each run folder against its
+    ``ground_truth.txt``: KITTI t_err / r_err, ATE, RPE, with the alignment named in the table.
+
+    Args:
+        run_dirs: run folders written by :func:`scslam.pipeline.run_slam`.
+        align: ``none | scale | 6dof | 7dof``; default each run's ``eval.align``.
+
+    Returns:
+        A :class:`Comparison`; columns ``frame_to_frame`` and ``optimised`` for one run,
+        ``<folder>/f2f`` and ``<folder>/opt`` for several.
+
+    Raises:
+        EvaluationError: no run folder, or a folder without trajectories or ground truth.
+    """
+    dirs = [Path(d) for d in run_dirs]
+    if not dirs:
+        raise EvaluationError("compare: no run folder given")
+    reports: dict[str, OdometryReport] = {}
+    names = [d.resolve().name or str(d) for d in dirs]
+    if len(set(names)) < len(names):
+        names = [str(d) for d in dirs]
+    for d, name in zip(dirs, names):
+        if not d.is_dir():
+            raise EvaluationError(f"{d}: run folder not found")
+        for f in ("trajectory_f2f.txt", "trajectory_opt.txt"):
+            if not (d / f).is_file():
+                raise EvaluationError(f"{d / f}: not found (is {d} a folder written by scslam run?)")
+        if not (d / "ground_truth.txt").is_file():
+            raise EvaluationError(f"{d / 'ground_truth.txt'}: not found (the run had no ground truth to compare with)")
+        gt = read_kitti_poses(d / "ground_truth.txt")
+        mode = align or _run_align(d)
+        for label, f in (("f2f", "trajectory_f2f.txt"), ("opt", "trajectory_opt.txt")):
+            est = read_kitti_poses(d / f)
+            if len(est) != len(gt):
+                raise EvaluationError(f"{d / f}: holds {len(est)} poses but ground_truth.txt holds {len(gt)}")
+            key = (F2F if label == "f2f" else OPT) if len(dirs) == 1 else f"{name}/{label}"
+            reports[key] = evaluate_odometry(gt, est, align=mode, name=key)
+    return Comparison(format_odometry_table(reports), reports)

@@ -1,0 +1,294 @@
+"""End to end: ``run_slam`` on a synthetic loop and on the real KITTI frames, compare and export.
+
+The synthetic loop is a circle of 20 m radius driven at 2.5 m per frame: 60 frames, about 1.2
+laps, so the last ~10 frames revisit the first ones. The ground-truth-driven front end reads the
+exact poses and depth of the sequence and corrupts the odometry with seeded drift.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from frontend.networks import build_depth_net, build_pose_net
+from frontend.networks.checkpoints import save_checkpoint
+from scslam.config import Config, load_config
+from scslam.errors import DatasetError, EvaluationError, OutputError
+from scslam.export import export
+from scslam.pipeline import GroundTruthFrontEnd, build_front_end, run_slam
+from scslam.report import F2F, OPT, compare_runs
+from scslam.synth import synthesize_sequence
+from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses
+
+SEQ = "loop"
+SIZE = (416, 128)  # ORB needs rows beyond its 31-pixel border: loops are verified at this size
+EVERY_OUTPUT = [
+    "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
+    "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply", "metrics.json", "report.md",
+    "trajectory_top_view.png", "segment_errors.png",
+]
+
+
+def circle_poses(radius=20.0, step=2.5, frames=60) -> np.ndarray:
+    """``T_world_cam`` round a circle in the x-z plane (KITTI axes, y down), camera forward = tangent."""
+    poses = np.tile(np.eye(4), (frames, 1, 1))
+    for i, a in enumerate(np.arange(frames) * step / radius):
+        fwd = np.array([-np.sin(a), 0.0, np.cos(a)])
+        poses[i, :3, 0] = [fwd[2], 0.0, -fwd[0]]
+        poses[i, :3, 1] = [0.0, 1.0, 0.0]
+        poses[i, :3, 2] = fwd
+        poses[i, :3, 3] = [radius * np.cos(a) - radius, 0.0, radius * np.sin(a)]
+    return poses
+
+
+@pytest.fixture(scope="module")
+def loop_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    write_kitti_poses(root / "circle.txt", circle_poses())
+    synthesize_sequence(root, SEQ, trajectory=str(root / "circle.txt"), size=SIZE, seed=1)
+    return root
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    """Randomly initialised DispResNet-18 and PoseResNet-18 in scslam's own weights format."""
+    import torch
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("weights") / "random.pth"
+    return save_checkpoint(path, {"depth": build_depth_net(), "pose": build_pose_net()})
+
+
+def loop_config(root, **sections) -> Config:
+    cfg = Config()
+    cfg.data.root, cfg.data.sequence, cfg.data.camera = str(root), SEQ, 2
+    cfg.data.width, cfg.data.height = SIZE
+    cfg.run.front_end = "ground_truth"
+    cfg.run.gt_rotation_noise_deg = 0.5
+    cfg.eval.segment_lengths = [20.0, 40.0]
+    cfg.tsdf.voxels_per_depth = 32.0
+    for dotted, value in sections.items():
+        section, key = dotted.split("__")
+        assert hasattr(getattr(cfg, section), key), dotted
+        setattr(getattr(cfg, section), key, value)
+    return cfg
+
+
+def ate(metrics: dict, name: str) -> float:
+    return metrics["trajectories"][name]["ate"]["rmse"]
+
+
+@pytest.fixture(scope="module")
+def gt_run(loop_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "loop"
+    return run_slam(loop_config(loop_root), out)
+
+
+def test_loop_closure_cuts_the_drift_of_a_ground_truth_front_end(gt_run):
+    m = gt_run.metrics
+    assert gt_run.frames == gt_run.total_frames == 60 and not gt_run.interrupted
+    assert ate(m, F2F) > 0.3  # the injected drift is visible ...
+    assert ate(m, OPT) <= 0.5 * ate(m, F2F)  # ... and the closed loop removes most of it
+    truth = m["loops"]["truth"]
+    assert gt_run.loops_used >= 5
+    assert truth["precision"] >= 0.95
+    assert truth["true_used"] == truth["used"]  # whatever the solver kept is a true loop
+    assert truth["recall"] > 0.5
+    loops = json.loads((gt_run.out_dir / "loops.json").read_text())
+    assert loops["accepted"] == gt_run.loops_accepted and len(loops["loops"]) == gt_run.loops_verified
+    first = max(loops["loops"], key=lambda r: r["inliers"])
+    assert first["accepted"] and first["frame_j"] - first["frame_i"] >= 40  # a revisit, not a neighbour
+    assert not (gt_run.out_dir / "keyframes").exists()  # spilled keyframes are removed
+
+
+def test_every_output_of_a_run_is_written_and_consistent(gt_run, loop_root):
+    out = gt_run.out_dir
+    for name in EVERY_OUTPUT:
+        assert (out / name).stat().st_size > 0, name
+    f2f, opt, gt = (read_kitti_poses(out / f) for f in ("trajectory_f2f.txt", "trajectory_opt.txt", "ground_truth.txt"))
+    assert f2f.shape == opt.shape == gt.shape == (60, 4, 4)
+    stamps, tum = read_tum(out / "trajectory_opt.tum")
+    np.testing.assert_allclose(tum[:, :3, 3], opt[:, :3, 3], atol=1e-6)
+    np.testing.assert_allclose(np.diff(stamps), 0.1, atol=1e-6)
+    kfs = json.loads((out / "keyframes.json").read_text())
+    assert kfs["count"] == gt_run.keyframes == len(kfs["keyframes"])
+    for k in kfs["keyframes"]:  # keyframes sit where the trajectories put their frames
+        np.testing.assert_allclose(k["T_world_cam_opt"], opt[k["frame"]], atol=1e-6)
+        np.testing.assert_allclose(k["T_world_cam_f2f"], f2f[k["frame"]], atol=1e-6)
+    assert load_config([out / "config.yaml"]).run.front_end == "ground_truth"
+    report = (out / "report.md").read_text()
+    for part in ("## Trajectories", "## Loops", "## Timing", "trajectory_top_view.png", "precision"):
+        assert part in report
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
+    assert len(mesh.triangles) > 1000
+    # the map is fused with the optimised poses (world = first camera, as the scene's mesh)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.io.read_triangle_mesh(str(loop_root / "sequences" / SEQ / "scene.ply")))
+    vertices = o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32))
+    distance = scene.compute_distance(vertices).numpy()
+    voxel = np.median([k["median_depth"] for k in kfs["keyframes"]]) / 32.0
+    assert np.median(distance) < voxel
+
+
+def test_without_loops_the_optimised_trajectory_is_the_odometry(loop_root, tmp_path):
+    cfg = loop_config(loop_root, loops__enabled=False, tracker__keyframe_mode="every", tracker__keyframe_every=4,
+                      tsdf__enabled=False)
+    res = run_slam(cfg, tmp_path / "run")
+    assert res.keyframes == 15 and res.loops_verified == 0
+    f2f, opt = (read_kitti_poses(res.out_dir / f) for f in ("trajectory_f2f.txt", "trajectory_opt.txt"))
+    # an odometry-only graph reproduces the chain, and frames between keyframes follow it
+    np.testing.assert_allclose(opt, f2f, atol=1e-5)
+    assert not (res.out_dir / "mesh.ply").exists()
+    front = build_front_end(cfg, _sequence(cfg))
+    np.testing.assert_allclose(f2f, front.poses, atol=1e-6)  # the chain is the seeded drift
+
+
+def _sequence(cfg):
+    from scslam.datasets import open_from_config
+
+    return open_from_config(cfg.data)
+
+
+def test_similarity_graph_absorbs_scale_drift(loop_root, tmp_path):
+    cfg = loop_config(loop_root, pose_graph__similarity=True, run__gt_scale_drift=3e-3, tsdf__enabled=False)
+    res = run_slam(cfg, tmp_path / "run")
+    assert ate(res.metrics, OPT) <= 0.5 * ate(res.metrics, F2F)
+    scales = [k["scale"] for k in json.loads((res.out_dir / "keyframes.json").read_text())["keyframes"]]
+    assert scales[0] == pytest.approx(1.0) and abs(scales[-1] - 1.0) > 1e-3
+
+
+class _InterruptingFrontEnd(GroundTruthFrontEnd):
+    """Raises KeyboardInterrupt (as Ctrl-C does) in its ``calls``-th pose call."""
+
+    def __init__(self, *args, calls: int, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.calls_left = calls
+
+    def pose_fn(self, tgt, ref):
+        self.calls_left -= 1
+        if self.calls_left == 0:
+            raise KeyboardInterrupt
+        return super().pose_fn(tgt, ref)
+
+
+def test_ctrl_c_writes_the_trajectory_so_far(loop_root, tmp_path):
+    cfg = loop_config(loop_root)
+    seq = _sequence(cfg)
+    front = _InterruptingFrontEnd(seq.gt_poses, seq.image_size, loop_root / "sequences" / SEQ / "depth_2", calls=3)
+    res = run_slam(cfg, tmp_path / "run", front_end=front)
+    window = cfg.tracker.window
+    assert res.interrupted and res.frames == 2 * window and res.total_frames == 60
+    out = res.out_dir
+    assert read_kitti_poses(out / "trajectory_opt.txt").shape == (2 * window, 4, 4)
+    assert read_kitti_poses(out / "ground_truth.txt").shape == (2 * window, 4, 4)
+    assert not (out / "mesh.ply").exists() and not (out / "keyframes").exists()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["run"]["interrupted"] is True and metrics["run"]["frames"] == 2 * window
+    assert "Interrupted" in (out / "report.md").read_text()
+
+
+def test_progress_overwrite_and_stale_outputs(loop_root, tmp_path):
+    calls = []
+    cfg = loop_config(loop_root, data__max_frames=10, loops__enabled=False)
+    run_slam(cfg, tmp_path / "run", progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(i, 10) for i in range(1, 11)]
+    with pytest.raises(OutputError, match="not empty"):
+        run_slam(cfg, tmp_path / "run")
+    cfg.tsdf.enabled = False
+    run_slam(cfg, tmp_path / "run", overwrite=True)
+    assert not (tmp_path / "run" / "mesh.ply").exists()  # the first run's mesh does not survive
+
+
+def test_network_front_end_run_writes_every_output(loop_root, weights, tmp_path):
+    cfg = loop_config(loop_root, data__width=160, data__height=64, data__max_frames=20, run__front_end="network")
+    res = run_slam(cfg, tmp_path / "run", weights=weights)
+    for name in EVERY_OUTPUT:
+        assert (res.out_dir / name).stat().st_size > 0, name
+    assert read_kitti_poses(res.out_dir / "trajectory_opt.txt").shape == (20, 4, 4)
+    metrics = json.loads((res.out_dir / "metrics.json").read_text())
+    assert metrics["run"]["front_end"] == "network" and metrics["run"]["weights"] == str(weights)
+    assert set(metrics["timing"]["seconds"]) >= {"read", "networks", "loops", "graph", "map"}
+    assert metrics["timing"]["seconds"]["networks"] > 0
+
+
+def test_real_kitti_frames_run_through(shared_data, weights, tmp_path):
+    root = shared_data / "kitti_odometry"
+    cfg = Config()
+    cfg.data.root, cfg.data.sequence, cfg.data.camera = str(root), "06", 0
+    cfg.data.width, cfg.data.height = 224, 64  # the networks at a quarter of 416x128 keep the test short
+    res = run_slam(cfg, tmp_path / "run06", weights=weights)
+    assert res.frames == 51 and res.keyframes >= 5
+    for name in EVERY_OUTPUT:
+        assert (res.out_dir / name).stat().st_size > 0, name
+    assert read_kitti_poses(res.out_dir / "trajectory_opt.txt").shape == (51, 4, 4)
+    gt = read_kitti_poses(res.out_dir / "ground_truth.txt")
+    np.testing.assert_allclose(gt, read_kitti_poses(root / "poses" / "06.txt"), atol=1e-6)
+
+
+def test_ground_truth_front_end_needs_depth(shared_data):
+    cfg = Config()
+    cfg.data.root, cfg.data.sequence, cfg.data.camera = str(shared_data / "kitti_odometry"), "06", 0
+    cfg.run.front_end = "ground_truth"
+    with pytest.raises(DatasetError, match="depth_0"):
+        build_front_end(cfg, _sequence(cfg))
+
+
+def test_compare_runs_scores_both_trajectories(gt_run, loop_root, tmp_path):
+    cmp = compare_runs([gt_run.out_dir])
+    assert list(cmp.reports) == [F2F, OPT]
+    assert cmp.reports[OPT].ate.rmse == pytest.approx(ate(gt_run.metrics, OPT), rel=1e-6)
+    assert cmp.reports[F2F].ate.rmse == pytest.approx(ate(gt_run.metrics, F2F), rel=1e-6)
+    assert "7dof" in cmp.table and "ATE rmse" in cmp.table and "KITTI t_err" in cmp.table
+    other = run_slam(loop_config(loop_root, loops__enabled=False, tsdf__enabled=False), tmp_path / "noloops")
+    two = compare_runs([gt_run.out_dir, other.out_dir], align="scale")
+    assert list(two.reports) == ["loop/f2f", "loop/opt", "noloops/f2f", "noloops/opt"]
+    assert {r.alignment.mode for r in two.reports.values()} == {"scale"}
+    assert two.reports["loop/opt"].ate.rmse < two.reports["noloops/opt"].ate.rmse
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(EvaluationError, match="trajectory_f2f.txt"):
+        compare_runs([tmp_path / "empty"])
+
+
+def test_export_mesh_cloud_and_trajectories(gt_run, tmp_path):
+    import open3d as o3d
+
+    out = gt_run.out_dir
+    obj = export(out / "mesh.ply", tmp_path / "mesh.obj")
+    src = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
+    got = o3d.io.read_triangle_mesh(str(obj))
+    assert len(got.triangles) == len(src.triangles) > 0
+    xyz = export(out / "cloud.ply", tmp_path / "cloud.xyz")
+    assert len(xyz.read_text().splitlines()) == len(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
+    tum = export(out / "trajectory_opt.txt", tmp_path / "opt.tum")  # timestamps from trajectory_opt.tum
+    (t_new, p_new), (t_run, p_run) = read_tum(tum), read_tum(out / "trajectory_opt.tum")
+    np.testing.assert_array_equal(t_new, t_run)
+    np.testing.assert_allclose(p_new, p_run, atol=1e-6)
+    kitti = export(tum, tmp_path / "opt.txt")
+    np.testing.assert_allclose(read_kitti_poses(kitti), read_kitti_poses(out / "trajectory_opt.txt"), atol=1e-6)
+    with pytest.raises(OutputError, match="exists"):
+        export(out / "mesh.ply", obj)
+    with pytest.raises(OutputError, match="mesh is written as"):
+        export(out / "mesh.ply", tmp_path / "mesh.stl")
+    (tmp_path / "lone.txt").write_text((out / "trajectory_opt.txt").read_text())
+    with pytest.raises(DatasetError, match="timestamps"):
+        export(tmp_path / "lone.txt", tmp_path / "lone.tum")
+
+
+def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
+    from scslam.cli import build_parser, main
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    if "run" not in sub.choices:
+        pytest.skip("scslam/cli.py has no `run` subcommand yet")
+    out = tmp_path / "cli"
+    args = ["run", "--sequence", SEQ, "--kitti-root", str(loop_root), "--weights", str(weights), "--out", str(out),
+            "--set", "data.camera=2", "--set", "data.width=160", "--set", "data.height=64",
+            "--set", "data.max_frames=12"]
+    assert main(args) == 0
+    for name in EVERY_OUTPUT:
+        assert (out / name).stat().st_size > 0, name
+    assert main(args) == 2  # an existing run folder is refused without --overwrite
