@@ -8,6 +8,7 @@ exact poses and depth of the sequence and corrupts the odometry with seeded drif
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,11 +18,17 @@ from frontend.networks.checkpoints import save_checkpoint
 from scslam.config import Config, load_config
 from scslam.errors import DatasetError, EvaluationError, OutputError
 from scslam.export import export
-from scslam.pipeline import GroundTruthFrontEnd, build_front_end, run_slam
+from scslam.pipeline import (
+    GroundTruthFrontEnd,
+    build_front_end,
+    resolve_run_config,
+    run_slam,
+)
 from scslam.report import F2F, OPT, compare_runs
 from scslam.synth import synthesize_sequence
 from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses
 
+REPO = Path(__file__).resolve().parents[2]
 SEQ = "loop"
 SIZE = (416, 128)  # ORB needs rows beyond its 31-pixel border: loops are verified at this size
 EVERY_OUTPUT = [
@@ -62,10 +69,9 @@ def weights(tmp_path_factory):
 
 
 def loop_config(root, **sections) -> Config:
-    cfg = Config()
-    cfg.data.root, cfg.data.sequence, cfg.data.camera = str(root), SEQ, 2
-    cfg.data.width, cfg.data.height = SIZE
-    cfg.run.front_end = "ground_truth"
+    """configs/run_synth.yaml on the loop, with stronger rotation drift and short KITTI segments."""
+    cfg = resolve_run_config(load_config([REPO / "configs" / "run_synth.yaml"]), sequence=SEQ, kitti_root=root)
+    assert (cfg.data.camera, (cfg.data.width, cfg.data.height), cfg.run.front_end) == (2, SIZE, "ground_truth")
     cfg.run.gt_rotation_noise_deg = 0.5
     cfg.eval.segment_lengths = [20.0, 40.0]
     cfg.tsdf.voxels_per_depth = 32.0
