@@ -226,19 +226,23 @@ class NetworkFrontEnd:
         cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
         descriptors: bool = False, batch_size: int = 8,
     ) -> NetworkFrontEnd:
-        """Load both networks of ``path``; their input size is the file's training size, else ``size``."""
+        """Load both networks of ``path`` onto ``device``.
+
+        The networks run at the file's training size (``meta`` width and height) when it gives
+        one, else at ``size`` ``(W, H)``; bf16 follows :mod:`frontend.inference`'s defaults.
+        """
         from frontend.inference import DepthPredictor, PosePredictor
-        from frontend.networks.checkpoints import inspect_weights
+        from frontend.networks.checkpoints import load_depth_net, load_pose_net
 
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"run.weights: {path}: weights file not found")
-        meta = inspect_weights(path)
-        net_size = size
-        if meta.get("width") and meta.get("height"):
-            net_size = (int(meta["width"]), int(meta["height"]))
-        depth = DepthPredictor.from_weights(path, device=device, size=net_size, batch_size=batch_size)
-        pose = PosePredictor.from_weights(path, device=device, size=net_size, batch_size=batch_size)
+        depth_net, meta = load_depth_net(path, device=device)
+        pose_net, pose_meta = load_pose_net(path, device=device)
+        net_size = (int(meta["width"]), int(meta["height"])) if meta.get("width") and meta.get("height") else size
+        depth = DepthPredictor(depth_net, size=net_size, mean=meta["mean"], std=meta["std"], batch_size=batch_size)
+        pose = PosePredictor(pose_net, size=net_size, mean=pose_meta["mean"], std=pose_meta["std"],
+                             batch_size=batch_size)
         return cls(depth, pose, descriptors=descriptors)
 
     def register(self, index: int, frame: Frame) -> None:

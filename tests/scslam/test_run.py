@@ -221,6 +221,34 @@ def test_network_front_end_run_writes_every_output(loop_root, weights, tmp_path)
     assert metrics["timing"]["seconds"]["networks"] > 0
 
 
+def test_own_footage_without_ground_truth(loop_root, weights, tmp_path):
+    import shutil
+
+    import yaml
+
+    from scslam.synth import kitti_intrinsics
+
+    images = tmp_path / "images"
+    images.mkdir()
+    for src in sorted((loop_root / "sequences" / SEQ / "image_2").glob("*.png"))[:12]:
+        shutil.copy(src, images / src.name)
+    K = kitti_intrinsics(SIZE)
+    (tmp_path / "cam.yaml").write_text(yaml.safe_dump({"fx": float(K[0, 0]), "fy": float(K[1, 1]),
+                                                       "cx": float(K[0, 2]), "cy": float(K[1, 2])}))
+    cfg = resolve_run_config(Config(), input_path=images, intrinsics=tmp_path / "cam.yaml", weights=weights)
+    cfg.data.width, cfg.data.height = 160, 64
+    res = run_slam(cfg, tmp_path / "run")
+    out = res.out_dir
+    for name in set(EVERY_OUTPUT) - {"ground_truth.txt", "segment_errors.png"}:
+        assert (out / name).stat().st_size > 0, name
+    assert not (out / "ground_truth.txt").exists() and not (out / "segment_errors.png").exists()
+    assert res.table is None and res.metrics["trajectories"] is None
+    assert "No ground truth" in (out / "report.md").read_text()
+    assert read_kitti_poses(out / "trajectory_opt.txt").shape == (12, 4, 4)
+    with pytest.raises(EvaluationError, match="ground_truth.txt"):
+        compare_runs([out])
+
+
 def test_real_kitti_frames_run_through(shared_data, weights, tmp_path):
     root = shared_data / "kitti_odometry"
     cfg = Config()
