@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from scslam import __version__
-from scslam.errors import USER_ERRORS
+from scslam.errors import USER_ERRORS, ConfigError
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -133,6 +133,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     from scslam.training import run_dir, run_training
 
     cfg = _load_cfg(args)
+    if args.pretrained_encoder:
+        if not args.pretrained_encoder.is_file():
+            raise ConfigError(f"--pretrained-encoder {args.pretrained_encoder}: file not found")
+        cfg.train.encoder_weights = str(args.pretrained_encoder)
     bar = None
 
     def progress(p) -> None:
@@ -284,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("train", cmd_train, "train depth and pose networks self-supervised on monocular video (SC-Depth)")
     _add_config_args(p)
     p.add_argument("--resume", action="store_true", help="continue the run in output.dir/train.name from resume.pt")
+    p.add_argument("--pretrained-encoder", type=Path, metavar="PATH",
+                   help="ImageNet initialisation from a local torchvision ResNet state-dict file (train.encoder_weights)")
 
     p = add("prepare", cmd_prepare, "write SC-Depth's prepared training format from KITTI raw or odometry")
     p.add_argument("kind", choices=["kitti_raw", "kitti_odometry"], help="source data set")

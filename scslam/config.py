@@ -309,9 +309,11 @@ def apply_mapping(cfg: Config, mapping: Any, source: str) -> Config:
 
 
 class _Loader(yaml.SafeLoader):
-    """YAML's safe loader, except that numbers with a leading zero (``sequence: 06``) stay strings.
+    """YAML's safe loader with two YAML 1.1 surprises removed.
 
-    YAML 1.1 reads ``06`` as the octal number 6, which would turn KITTI sequence 06 into "6".
+    Numbers with a leading zero (``sequence: 06``) stay strings (YAML 1.1 reads ``06`` as the
+    octal number 6), and exponents without a dot (``lr: 1e-4``) are floats (YAML 1.1 reads them
+    as strings).
     """
 
 
@@ -322,6 +324,11 @@ _Loader.yaml_implicit_resolvers = {
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:int", re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|0x[0-9a-fA-F_]+)$"),
     list("-+0123456789"),
+)
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+.0123456789"),
 )
 
 

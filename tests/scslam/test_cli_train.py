@@ -43,3 +43,31 @@ def test_prepare_command(shared_data, tmp_path, capsys):
     assert "wrote 1 scene(s)" in capsys.readouterr().out
     assert (out / "train.txt").is_file()
     assert len(list(out.glob("*/*.jpg"))) >= 3
+
+
+def test_pretrained_encoder_is_loaded_from_a_local_torchvision_file(tmp_path, capsys):
+    from frontend.networks.resnet import ResNet
+
+    # a torchvision-style ResNet-18 state dict (encoder names + the classifier) with known values
+    enc = ResNet(18)
+    state = {k: torch.full_like(v, 0.125) if v.is_floating_point() else v for k, v in enc.state_dict().items()}
+    state["fc.weight"], state["fc.bias"] = torch.zeros(1000, 512), torch.zeros(1000)
+    path = tmp_path / "resnet18.pth"
+    torch.save(state, path)
+    root = tmp_path / "synth"
+    sets = [
+        f"output.dir={tmp_path / 'runs'}", "runtime.threads=1", "train.dataset=synth", f"train.root={root}",
+        "train.train_sequences=['a']", "synth.trajectory=straight", "synth.frames=5", "synth.width=64",
+        "synth.height=64", "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=1",
+        "train.batch_size=1", "train.min_valid=0", "train.tensorboard=false", "train.name=pre", "train.lr=1e-12",
+    ]
+    args = ["train", "--pretrained-encoder", str(path)] + [a for s in sets for a in ("--set", s)]
+    assert main(args) == 0
+    from frontend.networks.checkpoints import load_depth_net
+
+    net, _ = load_depth_net(tmp_path / "runs" / "pre" / "last.pth")
+    w = dict(net.named_parameters())
+    conv1 = next(v for k, v in w.items() if k.endswith("conv1.weight") and v.shape[1] == 3)
+    assert torch.allclose(conv1, torch.full_like(conv1, 0.125))  # lr ~0: the initialisation survives
+    assert main(["train", "--pretrained-encoder", str(tmp_path / "none.pth")]) == 2
+    assert "none.pth: file not found" in capsys.readouterr().err

@@ -97,3 +97,10 @@ def test_resolved_config_round_trips(tmp_path):
     cfg = load_config([], ["data.width=208", "output.overwrite=true"])
     path = write_resolved_config(cfg, tmp_path / "config.yaml")
     assert load_config([path]) == cfg
+
+
+def test_exponent_without_dot_is_a_float(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("eval:\n  depth_min: 1e-3\n  depth_max: 0.8E2\n")
+    cfg = load_config([f], ["eval.depth_min=2e-3"])
+    assert (cfg.eval.depth_min, cfg.eval.depth_max) == (2e-3, 80.0)
