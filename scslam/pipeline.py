@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import itertools
 import math
 import os
 import re
@@ -637,9 +638,11 @@ class SlamSystem:
     def solve(self) -> Solution:
         """Batch-optimise the keyframe graph and place every tracked frame.
 
-        Each frame keeps its odometry relative to the keyframe before it:
-        ``T_world_f = T_world_kf @ [R_kf_f, s_kf t_kf_f]`` (``s_kf`` the keyframe's Sim(3)
-        scale, 1 for SE(3) graphs).
+        A frame is placed by its odometry relative to the keyframes around it: from the one
+        before, ``T_world_a @ [R_a_f, s_a t_a_f]`` (``s_a`` the keyframe's Sim(3) scale, 1 for
+        SE(3) graphs), and likewise from the next one; the two placements are blended by the
+        frame's position between the keyframes (translation linearly, rotation along the
+        geodesic), so the trajectory has no jumps where the keyframes were corrected.
 
         Returns:
             A :class:`Solution` for the frames tracked so far.
@@ -658,17 +661,42 @@ class SlamSystem:
         for r in loops:
             if r.candidate.accepted:
                 r.gnc_weight = weights.get((r.candidate.i, r.candidate.j))
+        f2f = np.stack(self.f2f)
         opt = np.empty((n, 4, 4))
+        frame_of = {k.id: k.frame for k in keyframes}
+        next_kf = {a.id: b for a, b in itertools.pairwise(keyframes)}
         for f in range(n):
             kf = self.frame_keyframe[f]
-            T = self.T_kf_frame[f].copy()
-            T[:3, 3] *= scales.get(kf, 1.0)
-            opt[f] = poses[kf] @ T
+            opt[f] = _place(poses[kf], self.T_kf_frame[f], scales.get(kf, 1.0))
+            b = next_kf.get(kf)
+            if b is not None and f != frame_of[kf]:
+                from_b = _place(poses[b.id], np.linalg.inv(b.T_world_f2f) @ f2f[f], scales.get(b.id, 1.0))
+                w = (f - frame_of[kf]) / (b.frame - frame_of[kf])
+                opt[f] = _interpolate(opt[f], from_b, w)
         self.timer.seconds["graph"] += time.perf_counter() - t0
         return Solution(
-            np.stack(self.f2f), opt, keyframes, loops, {k.id: poses[k.id] for k in keyframes},
+            f2f, opt, keyframes, loops, {k.id: poses[k.id] for k in keyframes},
             {k.id: float(scales.get(k.id, 1.0)) for k in keyframes}, summary,
         )
+
+
+def _place(T_world_kf: np.ndarray, T_kf_f: np.ndarray, scale: float) -> np.ndarray:
+    """``T_world_kf @ [R_kf_f, scale * t_kf_f]``."""
+    T = T_kf_f.copy()
+    T[:3, 3] *= scale
+    return T_world_kf @ T
+
+
+def _interpolate(A: np.ndarray, B: np.ndarray, w: float) -> np.ndarray:
+    """The rigid transform a fraction ``w`` of the way from ``A`` to ``B`` (translation linearly,
+    rotation along the geodesic)."""
+    import cv2
+
+    rvec = cv2.Rodrigues(np.ascontiguousarray(A[:3, :3].T @ B[:3, :3]))[0]
+    out = np.eye(4)
+    out[:3, :3] = A[:3, :3] @ cv2.Rodrigues(w * rvec)[0]
+    out[:3, 3] = (1.0 - w) * A[:3, 3] + w * B[:3, 3]
+    return out
 
 
 @dataclass

@@ -212,11 +212,10 @@ def test_network_front_end_gives_depth_and_pooled_encoder_descriptors():
 # the streaming system
 
 
-def make_system(tmp_path, gt, fs, every=3, **noise):
-    from scslam.config import Config
-
+def make_system(tmp_path, gt, fs, every=3, optimizer="gnc", **noise):
     cfg = Config()
     cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every, cfg.tracker.window = "every", every, 4
+    cfg.pose_graph.optimizer = optimizer
     noise = {"rotation_noise_deg": 0.3, "translation_noise": 0.02, "scale_drift": 0.0, **noise}
     front = GroundTruthFrontEnd(gt, (W, H), seed=1, **noise)
     system = SlamSystem(K, front, tracker_config(cfg), pose_graph_config(cfg), None, tmp_path)
@@ -251,6 +250,29 @@ def test_solve_rebuilds_a_graph_that_missed_an_update(tmp_path):
     assert system.graph is not live and system.graph.num_loops == 1
     np.testing.assert_allclose(sol.opt, gt, atol=1e-5)  # exact odometry and loop: exact result
     assert sol.loops[0].gnc_weight == pytest.approx(1.0, abs=1e-3) and sol.loops[0].used
+
+
+def test_frames_between_corrected_keyframes_have_no_jumps(tmp_path):
+    gt, fs = path(21), frames(21)
+    system, _ = make_system(tmp_path, gt, fs, every=4, optimizer="lm", rotation_noise_deg=2.0)
+    T_0_5 = np.linalg.inv(gt[0]) @ gt[20]  # keyframe 5 (frame 20) seen again from keyframe 0
+    system.loops.append(LoopRecord(LoopCandidate(0, 5, 1.0, 100, 90, 0.9, True, T_0_5, 1.0, 1.0, "accepted"), 0, 20))
+    sol = system.solve()
+    assert np.linalg.norm(sol.opt[20, :3, 3] - gt[20, :3, 3]) < 0.8 * np.linalg.norm(sol.f2f[20, :3, 3] - gt[20, :3, 3])
+    for k in sol.keyframes:
+        np.testing.assert_allclose(sol.opt[k.frame], sol.keyframe_poses[k.id], atol=1e-9)
+
+    def motion_error(P):  # how far each frame-to-frame motion departs from the odometry's
+        rel = np.linalg.inv(P[:-1]) @ P[1:]
+        odo = np.linalg.inv(sol.f2f[:-1]) @ sol.f2f[1:]
+        return np.linalg.norm(rel[:, :3, 3] - odo[:, :3, 3], axis=1)
+
+    # placed from the keyframe before only, frames would jump where the next keyframe begins;
+    # blended, the correction is spread over the frames between keyframes
+    before = np.array([sol.keyframe_poses[k] @ T for k, T in zip(system.frame_keyframe, system.T_kf_frame)])
+    jumps = motion_error(before)
+    assert jumps.max() > 0.01 and np.count_nonzero(jumps > 1e-6) == 5
+    assert motion_error(sol.opt).max() < 0.5 * jumps.max()
 
 
 def test_solve_leaves_out_keyframes_whose_frame_was_not_tracked(tmp_path):
