@@ -10,7 +10,8 @@ randomly initialised unless ``--weights`` is given) on
 
 at ``--size`` (416x128 by default), and prints frames/s of the whole run (setup and report
 included) and of the frame loop alone (reading, networks, tracker, loops, graph), with the
-seconds and share of every stage. Random weights barely move, so the tracker's motion
+seconds and share of every stage, and the resident memory at every tenth of the synthetic run
+(it should stay flat: keyframes are spilled to disk). Random weights barely move, so the tracker's motion
 thresholds would pick a keyframe only every ``keyframe_max_gap`` frames; by default a keyframe is
 taken every ``--keyframe-every`` frames instead, the density trained weights give on KITTI.
 The machine's load average is printed before and after: other processes on the cores slow
@@ -53,7 +54,27 @@ def random_weights(path: Path) -> Path:
     return save_checkpoint(path, {"depth": build_depth_net(), "pose": build_pose_net()})
 
 
-def report(label: str, res) -> None:
+def rss_mib() -> float:
+    """Resident memory of this process, MiB (Linux)."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+class MemoryTrace:
+    """Progress callback that samples the resident memory at every tenth of the frames."""
+
+    def __init__(self) -> None:
+        self.samples: list[tuple[int, float]] = []
+
+    def __call__(self, done: int, total: int | None) -> None:
+        if total and (done == 1 or done * 10 // total != (done - 1) * 10 // total):
+            self.samples.append((done, rss_mib()))
+
+    def line(self) -> str:
+        return "  memory (RSS, MiB) at frame " + ", ".join(f"{d}: {m:.0f}" for d, m in self.samples)
+
+
+def report(label: str, res, memory: MemoryTrace | None = None) -> None:
     t = res.timings
     loop_s = sum(t[s] for s in ("read", "networks", "tracker", "loops", "graph"))
     print(f"\n{label}: {res.frames} frames, {res.keyframes} keyframes, {res.loops_accepted} loops accepted "
@@ -62,6 +83,8 @@ def report(label: str, res) -> None:
     print(f"  frame loop  {loop_s:7.2f} s  {res.frames / loop_s:6.2f} frames/s (read, networks, tracker, loops, graph)")
     for stage, share in res.stage_shares().items():
         print(f"    {stage:9s} {t[stage]:7.3f} s  {100 * share:5.1f} %  {1000 * t[stage] / res.frames:7.2f} ms/frame")
+    if memory is not None:
+        print(memory.line())
 
 
 def main() -> None:
@@ -104,8 +127,9 @@ def main() -> None:
             cfg = config()
             cfg.data.root, cfg.data.sequence = str(tmp / "data"), "loop"
             cfg.eval.segment_lengths = [50.0, 100.0, 200.0]
-            res = run_slam(cfg, tmp / "run_synth", weights=weights)
-            report(f"synthetic loop at {width}x{height}", res)
+            memory = MemoryTrace()
+            res = run_slam(cfg, tmp / "run_synth", weights=weights, progress=memory)
+            report(f"synthetic loop at {width}x{height}", res, memory)
         if (args.kitti / "sequences" / "06").is_dir():
             cfg = config()
             cfg.data.root, cfg.data.sequence, cfg.data.camera = str(args.kitti), "06", 0
