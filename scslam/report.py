@@ -2,7 +2,7 @@
 
 :func:`evaluate_run` scores the frame-to-frame and the optimised trajectory against ground truth
 (one alignment each, ``eval.align``); :func:`loop_truth` checks verified loops against the
-ground-truth revisits; :func:`write_run_report` writes ``metrics.json``, the plots and
+ground-truth poses (precision) and revisits (recall); :func:`write_run_report` writes ``metrics.json``, the plots and
 ``report.md`` into a run folder; :func:`compare_runs` scores the trajectories of finished run
 folders side by side.
 """
@@ -45,7 +45,7 @@ def evaluate_run(gt: np.ndarray, f2f: np.ndarray, opt: np.ndarray, eval_cfg: Any
         ``{"frame_to_frame": report, "optimised": report}``.
     """
     kwargs = {"align": eval_cfg.align, "lengths": tuple(eval_cfg.segment_lengths), "step": eval_cfg.segment_step,
-                  "rpe_delta": eval_cfg.rpe_delta, "timestamps": timestamps}
+              "rpe_delta": eval_cfg.rpe_delta, "timestamps": timestamps}
     return {F2F: evaluate_odometry(gt, f2f, name=F2F, **kwargs), OPT: evaluate_odometry(gt, opt, name=OPT, **kwargs)}
 
 
@@ -341,20 +341,24 @@ class Comparison:
         return self.table
 
 
-def _run_align(run_dir: Path) -> str:
-    from scslam.config import load_config
+def _run_eval_config(run_dir: Path):
+    """The ``eval`` section the run was scored with (defaults when its config is missing)."""
+    from scslam.config import Config, load_config
 
     cfg_path = run_dir / "config.yaml"
-    return load_config([cfg_path]).eval.align if cfg_path.is_file() else "7dof"
+    return (load_config([cfg_path]) if cfg_path.is_file() else Config()).eval
 
 
 def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None) -> Comparison:
     """Score ``trajectory_f2f.txt`` and ``trajectory_opt.txt`` of each run folder against its
     ``ground_truth.txt``: KITTI t_err / r_err, ATE, RPE, with the alignment named in the table.
 
+    Each run is scored with the ``eval`` settings of its ``config.yaml`` (segment lengths, step,
+    RPE delta, alignment), so the figures are those of its ``metrics.json``.
+
     Args:
         run_dirs: run folders written by :func:`scslam.pipeline.run_slam`.
-        align: ``none | scale | 6dof | 7dof``; default each run's ``eval.align``.
+        align: ``none | scale | 6dof | 7dof`` for every run; default each run's ``eval.align``.
 
     Returns:
         A :class:`Comparison`; columns ``frame_to_frame`` and ``optimised`` for one run,
@@ -379,11 +383,14 @@ def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None
         if not (d / "ground_truth.txt").is_file():
             raise EvaluationError(f"{d / 'ground_truth.txt'}: not found (the run had no ground truth to compare with)")
         gt = read_kitti_poses(d / "ground_truth.txt")
-        mode = align or _run_align(d)
+        ev = _run_eval_config(d)
+        if align is not None:
+            ev.align = align
         for label, f in (("f2f", "trajectory_f2f.txt"), ("opt", "trajectory_opt.txt")):
             est = read_kitti_poses(d / f)
             if len(est) != len(gt):
                 raise EvaluationError(f"{d / f}: holds {len(est)} poses but ground_truth.txt holds {len(gt)}")
             key = (F2F if label == "f2f" else OPT) if len(dirs) == 1 else f"{name}/{label}"
-            reports[key] = evaluate_odometry(gt, est, align=mode, name=key)
+            reports[key] = evaluate_odometry(gt, est, name=key, align=ev.align, lengths=tuple(ev.segment_lengths),
+                                             step=ev.segment_step, rpe_delta=ev.rpe_delta)
     return Comparison(format_odometry_table(reports), reports)

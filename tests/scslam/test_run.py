@@ -276,6 +276,8 @@ def test_compare_runs_scores_both_trajectories(gt_run, loop_root, tmp_path):
     assert list(cmp.reports) == [F2F, OPT]
     assert cmp.reports[OPT].ate.rmse == pytest.approx(ate(gt_run.metrics, OPT), rel=1e-6)
     assert cmp.reports[F2F].ate.rmse == pytest.approx(ate(gt_run.metrics, F2F), rel=1e-6)
+    kitti = gt_run.metrics["trajectories"][OPT]["kitti"]
+    assert cmp.reports[OPT].kitti.t_err == pytest.approx(kitti["t_err_percent"], rel=1e-6)  # the run's segments
     assert "7dof" in cmp.table and "ATE rmse" in cmp.table and "KITTI t_err" in cmp.table
     other = run_slam(loop_config(loop_root, loops__enabled=False, tsdf__enabled=False), tmp_path / "noloops")
     two = compare_runs([gt_run.out_dir, other.out_dir], align="scale")
