@@ -210,8 +210,11 @@ def test_progress_overwrite_and_stale_outputs(loop_root, tmp_path):
 
 
 def test_network_front_end_run_writes_every_output(loop_root, weights, tmp_path):
-    cfg = loop_config(loop_root, data__width=160, data__height=64, data__max_frames=20, run__front_end="network")
+    cfg = loop_config(loop_root, data__width=160, data__height=64, data__max_frames=20, run__front_end="network",
+                      loops__descriptor="encoder", loops__exclude_recent=2, tracker__keyframe_mode="every",
+                      tracker__keyframe_every=2)
     res = run_slam(cfg, tmp_path / "run", weights=weights)
+    assert res.loops_verified > 0  # retrieval by pooled encoder features runs end to end
     for name in EVERY_OUTPUT:
         assert (res.out_dir / name).stat().st_size > 0, name
     assert read_kitti_poses(res.out_dir / "trajectory_opt.txt").shape == (20, 4, 4)
