@@ -58,3 +58,32 @@ def test_eval_odom_writes_metrics_and_plots(shared_data, tmp_path, capsys):
     # an existing output folder is refused without --overwrite
     assert main(args + ["--out", str(out)]) == 2
     assert "exists and is not empty" in capsys.readouterr().err
+
+
+def test_eval_depth_folders(tmp_path, capsys):
+    import json
+
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    pred, gt = tmp_path / "pred", tmp_path / "gt"
+    pred.mkdir()
+    gt.mkdir()
+    for i in range(3):
+        depth = rng.uniform(2.0, 60.0, size=(40, 60)).astype(np.float32)
+        cv2.imwrite(str(gt / f"{i:06d}.png"), np.round(depth * 256).astype(np.uint16))
+        np.save(pred / f"{i:06d}.npy", depth * 0.37)  # right shape, wrong global scale
+    out = tmp_path / "out"
+    args = ["eval-depth", "--pred", str(pred), "--gt", str(gt), "--no-garg-crop", "--out", str(out)]
+    assert main(args) == 0
+    assert "abs_rel" in capsys.readouterr().out
+    metrics = json.loads((out / "depth_metrics.json").read_text())
+    flat = json.dumps(metrics)
+    assert metrics["metrics"]["abs_rel"] < 1e-3, flat  # median scaling removes the 0.37
+    assert main(args + ["--no-median-scaling", "--overwrite"]) == 0
+    metrics = json.loads((out / "depth_metrics.json").read_text())
+    assert abs(metrics["metrics"]["abs_rel"] - 0.63) < 1e-3
+    (pred / "000001.npy").unlink()
+    assert main(args + ["--overwrite"]) == 2
+    assert "000001" in capsys.readouterr().err
