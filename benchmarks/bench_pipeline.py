@@ -95,6 +95,8 @@ def main() -> None:
     parser.add_argument("--keyframe-every", type=int, default=3, help="a keyframe every N frames (0: motion thresholds)")
     parser.add_argument("--weights", type=Path, help="weights file (default: random initialisation)")
     parser.add_argument("--kitti", type=Path, default=REPO.parent / "shared" / "data" / "kitti_odometry")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch CPU threads (runtime.threads; 0 = torch's default, one per core)")
     parser.add_argument("--skip-synth", action="store_true", help="only the KITTI frames")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.lower().split("x"))
@@ -115,6 +117,7 @@ def main() -> None:
         def config() -> Config:
             cfg = Config()
             cfg.data.width, cfg.data.height = width, height
+            cfg.runtime.threads = args.threads
             if args.keyframe_every:
                 cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every = "every", args.keyframe_every
             return cfg
