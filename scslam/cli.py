@@ -221,6 +221,44 @@ def cmd_weights_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from scslam.pipeline import resolve_run_config, run_slam
+
+    cfg = resolve_run_config(
+        _load_cfg(args), sequence=args.sequence, kitti_root=args.kitti_root, input_path=args.input,
+        intrinsics=args.intrinsics, weights=args.weights,
+    )
+    with _Progress("run") as bar:
+        result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
+    if result.interrupted:
+        print(f"interrupted after {result.frames} of {result.total_frames} frames; trajectory so far written")
+    print(f"{result.frames} frames, {result.keyframes} keyframes, loops: {result.loops_verified} verified, "
+          f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s")
+    shares = ", ".join(f"{k} {v:.0%}" for k, v in result.stage_shares().items() if v >= 0.005)
+    print(f"time per stage: {shares}")
+    if result.table:
+        print(result.table)
+    print(f"\nrun folder: {result.out_dir}")
+    for label, path in result.outputs.items():
+        print(f"  {label}: {path}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from scslam.report import compare_runs
+
+    print(compare_runs(args.runs, align=args.align).table)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from scslam.export import export
+
+    path = export(args.src, args.dst, fmt=args.format, timestamps=args.timestamps, overwrite=args.overwrite)
+    print(f"wrote {path}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from scslam.demo import run_demo
 
@@ -322,6 +360,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("weights", cmd_weights_inspect, "say what a weights file is and which architecture it builds")
     p.add_argument("action", choices=["inspect"], help="what to do with the file")
     p.add_argument("file", type=Path, help="weights file")
+
+    p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--sequence", help="KITTI odometry sequence, e.g. 09 (default: data.sequence)")
+    src.add_argument("--input", type=Path, help="your own video file or image folder (needs --intrinsics)")
+    p.add_argument("--kitti-root", type=Path,
+                   help="KITTI odometry root holding sequences/ and poses/ (else data.root, else $KITTI_ODOMETRY_ROOT)")
+    p.add_argument("--intrinsics", type=Path, help="intrinsics YAML (fx, fy, cx, cy[, distortion]) for --input")
+    p.add_argument("--weights", type=Path, help="weights file with depth and pose networks (else run.weights)")
+    p.add_argument("--out", type=Path, help="run folder (default: output.dir/<sequence>)")
+    p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
+    _add_config_args(p)
+
+    p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs")
+    p.add_argument("runs", nargs="+", type=Path, help="run folders written by scslam run")
+    p.add_argument("--align", choices=["none", "scale", "6dof", "7dof"], help="alignment (default: each run's eval.align)")
+
+    p = add("export", cmd_export, "write a mesh, point cloud or trajectory in another format")
+    p.add_argument("src", type=Path, help="mesh.ply / cloud.ply / trajectory file of a run")
+    p.add_argument("dst", type=Path, help="output file; its extension picks the format (.ply .obj .pcd .xyz .txt .tum)")
+    p.add_argument("--format", choices=["kitti", "tum"], help="trajectory format of dst (default: from the extension)")
+    p.add_argument("--timestamps", type=Path, help="times file for KITTI -> TUM (default: the .tum beside src)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dst")
 
     p = add("demo", cmd_demo, "render a short synthetic loop, run the evaluation on it and print the table")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")

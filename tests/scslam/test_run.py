@@ -317,12 +317,18 @@ def test_export_mesh_cloud_and_trajectories(gt_run, tmp_path):
         export(tmp_path / "lone.txt", tmp_path / "lone.tum")
 
 
-def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
-    from scslam.cli import build_parser, main
+def test_cli_run_without_any_kitti_root_names_all_three(tmp_path, capsys, monkeypatch):
+    from scslam.cli import main
 
-    sub = next(a for a in build_parser()._actions if a.dest == "command")
-    if "run" not in sub.choices:
-        pytest.skip("scslam/cli.py has no `run` subcommand yet")
+    monkeypatch.delenv("KITTI_ODOMETRY_ROOT", raising=False)
+    assert main(["run", "--sequence", "09", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "--kitti-root" in err and "data.root" in err and "KITTI_ODOMETRY_ROOT" in err
+
+
+def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
+    from scslam.cli import main
+
     out = tmp_path / "cli"
     args = ["run", "--sequence", SEQ, "--kitti-root", str(loop_root), "--weights", str(weights), "--out", str(out),
             "--set", "data.camera=2", "--set", "data.width=160", "--set", "data.height=64",
@@ -331,3 +337,8 @@ def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
     for name in EVERY_OUTPUT:
         assert (out / name).stat().st_size > 0, name
     assert main(args) == 2  # an existing run folder is refused without --overwrite
+    assert main(["compare", str(out)]) == 0
+    assert main(["export", str(out / "mesh.ply"), str(tmp_path / "mesh.obj")]) == 0
+    assert (tmp_path / "mesh.obj").stat().st_size > 0
+    assert main(["export", str(out / "trajectory_opt.txt"), str(tmp_path / "opt.tum")]) == 0
+    assert len((tmp_path / "opt.tum").read_text().splitlines()) == 12
