@@ -262,8 +262,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from scslam.demo import run_demo
 
-    with _Progress("demo: rendering") as bar:
-        result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar)
+    with _Progress("demo: rendering") as bar, _Progress("demo: SLAM") as run_bar:
+        result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar,
+                          run_progress=run_bar)
     print(result.table)
     print(f"\nrun folder: {result.out_dir}")
     for label, path in result.outputs.items():
@@ -384,9 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timestamps", type=Path, help="times file for KITTI -> TUM (default: the .tum beside src)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dst")
 
-    p = add("demo", cmd_demo, "render a short synthetic loop, run the evaluation on it and print the table")
+    p = add("demo", cmd_demo, "render a synthetic loop with moving cars and run the whole system on it")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
-    p.add_argument("--frames", type=int, default=300, help="frames to render (default 300)")
+    p.add_argument("--frames", type=int, default=560, help="frames to render (default 560: a little over one lap)")
     p.add_argument("--seed", type=int, default=7, help="seed of the town and of the noise (default 7)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
 
