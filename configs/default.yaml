@@ -139,6 +139,7 @@ tsdf:
 
 run:
   weights: ""              # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
+  pose_weights: ""         # separate pose-network file (SC-SfMLearner-Release's exp_pose_model_best.pth.tar); --pose-weights overrides
   front_end: network       # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
   gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame

@@ -228,6 +228,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         _load_cfg(args), sequence=args.sequence, kitti_root=args.kitti_root, input_path=args.input,
         intrinsics=args.intrinsics, weights=args.weights,
     )
+    if args.pose_weights:
+        cfg.run.pose_weights = str(args.pose_weights)
     with _Progress("run") as bar:
         result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
     if result.interrupted:
@@ -370,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="KITTI odometry root holding sequences/ and poses/ (else data.root, else $KITTI_ODOMETRY_ROOT)")
     p.add_argument("--intrinsics", type=Path, help="intrinsics YAML (fx, fy, cx, cy[, distortion]) for --input")
     p.add_argument("--weights", type=Path, help="weights file with depth and pose networks (else run.weights)")
+    p.add_argument("--pose-weights", type=Path,
+                   help="separate pose-network file, e.g. SC-SfMLearner-Release's exp_pose_model_best.pth.tar")
     p.add_argument("--out", type=Path, help="run folder (default: output.dir/<sequence>)")
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
     _add_config_args(p)

@@ -193,6 +193,7 @@ class TSDFSection:
 @dataclass
 class RunSection:
     weights: str = ""
+    pose_weights: str = ""
     front_end: str = _choice("network", ("network", "ground_truth"))
     gt_rotation_noise_deg: float = 0.08
     gt_translation_noise: float = 0.01

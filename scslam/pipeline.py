@@ -225,9 +225,10 @@ class NetworkFrontEnd:
     @classmethod
     def from_weights(
         cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
-        descriptors: bool = False, batch_size: int = 8,
+        descriptors: bool = False, batch_size: int = 8, pose_path: str | os.PathLike | None = None,
     ) -> NetworkFrontEnd:
-        """Load both networks of ``path`` onto ``device``.
+        """Load both networks of ``path`` (the pose network from ``pose_path`` when given, as
+        SC-SfMLearner-Release ships two files) onto ``device``.
 
         The networks run at the file's training size (``meta`` width and height) when it gives
         one, else at ``size`` ``(W, H)``; bf16 follows :mod:`frontend.inference`'s defaults.
@@ -238,8 +239,11 @@ class NetworkFrontEnd:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"run.weights: {path}: weights file not found")
+        pose_path = Path(pose_path) if pose_path else path
+        if not pose_path.is_file():
+            raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
         depth_net, meta = load_depth_net(path, device=device)
-        pose_net, pose_meta = load_pose_net(path, device=device)
+        pose_net, pose_meta = load_pose_net(pose_path, device=device)
         net_size = (int(meta["width"]), int(meta["height"])) if meta.get("width") and meta.get("height") else size
         depth = DepthPredictor(depth_net, size=net_size, mean=meta["mean"], std=meta["std"], batch_size=batch_size)
         pose = PosePredictor(pose_net, size=net_size, mean=pose_meta["mean"], std=pose_meta["std"],
@@ -420,7 +424,7 @@ def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd
         size = seq.image_size
         return NetworkFrontEnd.from_weights(
             cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
-            batch_size=max(1, cfg.tracker.window),
+            batch_size=max(1, cfg.tracker.window), pose_path=cfg.run.pose_weights or None,
         )
     gt = seq.gt_poses
     if gt is None:

@@ -44,3 +44,22 @@ def test_infer_folder(shared_data, weights, tmp_path, capsys):
         assert (out / f"000001{suffix}").stat().st_size > 0
     # the folder exists now: refused without --overwrite
     assert main(["infer", "--input", str(src), "--weights", str(weights), "--out", str(out)]) == 2
+
+
+def test_run_with_two_official_style_files(shared_data, tmp_path, capsys):
+    """SC-SfMLearner-Release ships depth and pose in two files: --weights and --pose-weights."""
+    torch.manual_seed(1)
+    disp, pose = tmp_path / "dispnet_model_best.pth.tar", tmp_path / "exp_pose_model_best.pth.tar"
+    torch.save({"epoch": 1, "state_dict": build_depth_net().state_dict()}, disp)
+    torch.save({"epoch": 1, "state_dict": build_pose_net().state_dict()}, pose)
+    out = tmp_path / "run"
+    args = ["run", "--sequence", "06", "--kitti-root", str(shared_data / "kitti_odometry"), "--out", str(out),
+            "--set", "data.camera=0", "--set", "data.width=224", "--set", "data.height=64",
+            "--set", "data.max_frames=8", "--set", "tsdf.enabled=false", "--weights", str(disp)]
+    assert main(args + ["--pose-weights", str(pose)]) == 0
+    assert "8 frames" in capsys.readouterr().out
+    assert len((out / "trajectory_opt.txt").read_text().splitlines()) == 8
+    # the depth file alone holds no pose network: refused with one line naming the file
+    assert main(args + ["--overwrite"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dispnet_model_best.pth.tar" in err[0]
