@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -14,9 +15,13 @@ def shared_data_dir() -> Path:
     return Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """The shared real-data folder; skipped when absent, a failure under CI (CI=true)."""
+    """The shared real-data folder; skipped when absent, a failure under CI (CI=true).
+
+    Session-scoped, so module-scoped fixtures can use it too; every test that needs it
+    (directly or through another fixture) is skipped, or fails, on its own.
+    """
     path = shared_data_dir()
     if not path.is_dir():
         msg = f"real data folder {path} is absent (set SCSLAM_SHARED_DATA)"
@@ -24,3 +29,38 @@ def shared_data() -> Path:
             pytest.fail(msg)
         pytest.skip(msg)
     return path
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Small tensors: one thread avoids the cost of thread hand-offs on a shared CPU."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def redkitchen_frame(shared_data):
+    """Loader of the shared 7-Scenes redkitchen frames: ``redkitchen_frame(i)`` is frame ``i`` as
+    (RGB uint8 (480, 640, 3), depth metres float32 (0 invalid), T_world_cam)."""
+    import cv2
+    import numpy as np
+
+    folder = shared_data / "7scenes_redkitchen"
+
+    @cache
+    def load(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        bgr = cv2.imread(str(folder / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
+        raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        depth = raw.astype(np.float32) / 1000.0
+        depth[(raw == 0) | (raw == 65535)] = 0.0
+        return (
+            cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+            depth,
+            np.loadtxt(folder / f"frame-{i:06d}.pose.txt"),
+        )
+
+    return load

@@ -4,10 +4,6 @@ streaming detector against ground-truth poses."""
 
 from __future__ import annotations
 
-import os
-from functools import cache
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
@@ -18,34 +14,13 @@ from backend.loop_closure import LoopClosureConfig, LoopDetector, thumbnail_desc
 K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 
 
-def data_dir() -> Path:
-    """The shared real-data folder: skipped when absent, a failure under CI (CI=true)."""
-    default = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    path = Path(os.environ.get("SCSLAM_SHARED_DATA", default))
-    if not path.is_dir():
-        msg = f"real data folder {path} is absent (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return path
+@pytest.fixture(scope="module")
+def frame(redkitchen_frame):
+    """``frame(i)``: 7-Scenes redkitchen frame ``i`` (tests/conftest.py)."""
+    return redkitchen_frame
 
 
-@cache
-def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """7-Scenes redkitchen frame ``i``: (RGB uint8 (480, 640, 3), depth metres float32, T_world_cam)."""
-    folder = data_dir() / "7scenes_redkitchen"
-    bgr = cv2.imread(str(folder / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
-    raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
-    depth = raw.astype(np.float32) / 1000.0
-    depth[(raw == 0) | (raw == 65535)] = 0.0
-    return (
-        cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-        depth,
-        np.loadtxt(folder / f"frame-{i:06d}.pose.txt"),
-    )
-
-
-def relative_gt(i: int, j: int) -> np.ndarray:
+def relative_gt(frame, i: int, j: int) -> np.ndarray:
     """Ground-truth T_i_j."""
     return np.linalg.inv(frame(i)[2]) @ frame(j)[2]
 
@@ -57,7 +32,7 @@ def pose_error(T: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
     return float(angle), float(np.linalg.norm(E[:3, 3]))
 
 
-def overlap(i: int, j: int) -> float:
+def overlap(frame, i: int, j: int) -> float:
     """Fraction of a grid of frame i's depth that lands in frame j with a matching depth (gt poses)."""
     _, di, _ = frame(i)
     _, dj, _ = frame(j)
@@ -66,7 +41,7 @@ def overlap(i: int, j: int) -> float:
     keep = z > 0
     u, v, z = u[keep], v[keep], z[keep]
     P = np.stack([(u - 320) / 585 * z, (v - 240) / 585 * z, z, np.ones_like(z)])
-    Q = (np.linalg.inv(relative_gt(i, j)) @ P)[:3]
+    Q = (np.linalg.inv(relative_gt(frame, i, j)) @ P)[:3]
     zq = Q[2]
     front = zq > 0.1
     uq = 585 * Q[0] / np.where(front, zq, 1) + 320
@@ -79,20 +54,20 @@ def overlap(i: int, j: int) -> float:
 
 
 # ------------------------------------------------------------------------------ pair verification
-def test_pair_pose_matches_ground_truth():
+def test_pair_pose_matches_ground_truth(frame):
     img_i, depth_i, _ = frame(0)
     img_j, depth_j, _ = frame(30)
     r = verify_pair(img_i, depth_i, img_j, K, depth_j=depth_j, i=0, j=30)
     assert (r.i, r.j) == (0, 30)
     assert r.accepted and r.reason == "accepted"
     assert r.inliers >= 100 and r.inlier_ratio > 0.5
-    rot, trans = pose_error(r.T_i_j, relative_gt(0, 30))
+    rot, trans = pose_error(r.T_i_j, relative_gt(frame, 0, 30))
     assert rot < 1.0 and trans < 0.02  # degrees, metres (the pair is 5 cm apart)
     assert r.scale_i_j == pytest.approx(1.0, rel=0.02)
     assert r.depth_consistency > 0.9
 
 
-def test_loop_pose_comes_in_the_candidates_depth_units():
+def test_loop_pose_comes_in_the_candidates_depth_units(frame):
     """Network depth has an arbitrary unit per keyframe: the pose follows the candidate's."""
     img_i, depth_i, _ = frame(0)
     img_j, depth_j, _ = frame(30)
@@ -106,9 +81,9 @@ def test_loop_pose_comes_in_the_candidates_depth_units():
 
 
 @pytest.mark.parametrize("pair", [(150, 400), (100, 450), (50, 420), (125, 425)])
-def test_non_overlapping_pairs_are_rejected(pair):
+def test_non_overlapping_pairs_are_rejected(frame, pair):
     i, j = pair
-    assert overlap(i, j) < 0.05  # the ground truth says they do not see the same surfaces
+    assert overlap(frame, i, j) < 0.05  # the ground truth says they do not see the same surfaces
     img_i, depth_i, _ = frame(i)
     img_j, depth_j, _ = frame(j)
     r = verify_pair(img_i, depth_i, img_j, K, depth_j=depth_j, i=i, j=j)
@@ -116,21 +91,21 @@ def test_non_overlapping_pairs_are_rejected(pair):
     assert r.reason in ("no matches", "pnp failed", "few inliers", "low inlier ratio")
 
 
-def test_depth_check_rejects_a_pose_fitted_to_repeated_texture():
+def test_depth_check_rejects_a_pose_fitted_to_repeated_texture(frame):
     """Frames 280 and 455 both see the tiled wall; ORB + PnP lock onto a pose ~19 degrees off."""
     config = LoopClosureConfig(min_inliers=20)
     img_i, depth_i, _ = frame(280)
     img_j, depth_j, _ = frame(455)
     blind = verify_pair(img_i, depth_i, img_j, K, config)
     assert blind.accepted  # ORB + PnP alone are fooled ...
-    assert pose_error(blind.T_i_j, relative_gt(280, 455))[0] > 10.0
+    assert pose_error(blind.T_i_j, relative_gt(frame, 280, 455))[0] > 10.0
     checked = verify_pair(img_i, depth_i, img_j, K, config, depth_j=depth_j)
     assert not checked.accepted and checked.reason == "inconsistent depth"  # ... the depth is not
     assert checked.depth_consistency < config.min_depth_consistency
 
 
 # ---------------------------------------------------------------------------- streaming detector
-def test_detector_precision_against_ground_truth_revisits():
+def test_detector_precision_against_ground_truth_revisits(frame):
     """Keyframes every 10th of 500 frames; the camera returns to frames ~270-310 at ~470-499.
 
     A loop counts as true when its pose is within 10 degrees and 0.3 m of the ground truth:
@@ -144,14 +119,14 @@ def test_detector_precision_against_ground_truth_revisits():
         for r in detector.add_keyframe(j, img, depth):
             assert j - r.i > 10 * 10  # never one of the 10 most recent keyframes
             if r.accepted:
-                rot, trans = pose_error(r.T_i_j, relative_gt(r.i, r.j))
+                rot, trans = pose_error(r.T_i_j, relative_gt(frame, r.i, r.j))
                 accepted.append(rot < 10.0 and trans < 0.3)
     assert len(detector) == 50
     assert len(accepted) >= 3
     assert np.mean(accepted) >= 0.95
 
 
-def test_exclude_recent_and_handed_in_descriptors():
+def test_exclude_recent_and_handed_in_descriptors(frame):
     img, depth, _ = frame(0)
     detector = LoopDetector(
         K, LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1)
@@ -167,7 +142,7 @@ def test_exclude_recent_and_handed_in_descriptors():
         detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
 
 
-def test_candidates_are_spread_over_the_database():
+def test_candidates_are_spread_over_the_database(frame):
     img, depth, _ = frame(0)
     small = (
         cv2.resize(img, (160, 120)),
@@ -181,7 +156,7 @@ def test_candidates_are_spread_over_the_database():
     assert picked == [0, 30, 60]  # equal scores: the first of each group, three apart
 
 
-def test_thumbnail_descriptor_is_unit_and_brightness_invariant():
+def test_thumbnail_descriptor_is_unit_and_brightness_invariant(frame):
     img = frame(0)[0]
     d = thumbnail_descriptor(img)
     assert d.shape == (16 * 12,) and d.dtype == np.float32

@@ -3,10 +3,6 @@ points; wrong poses do not; relative voxel sizes follow the depth unit; PLY outp
 
 from __future__ import annotations
 
-import os
-from functools import cache
-from pathlib import Path
-
 import cv2
 import numpy as np
 import open3d as o3d
@@ -20,34 +16,13 @@ K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 FRAMES = tuple(range(0, 100, 10))  # every 10th of the first 100 frames
 
 
-def data_dir() -> Path:
-    """The shared real-data folder: skipped when absent, a failure under CI (CI=true)."""
-    default = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    path = Path(os.environ.get("SCSLAM_SHARED_DATA", default))
-    if not path.is_dir():
-        msg = f"real data folder {path} is absent (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return path
+@pytest.fixture(scope="module")
+def frame(redkitchen_frame):
+    """``frame(i)``: 7-Scenes redkitchen frame ``i`` (tests/conftest.py)."""
+    return redkitchen_frame
 
 
-@cache
-def frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """7-Scenes redkitchen frame ``i``: (RGB uint8, depth metres float32 (0 invalid), T_world_cam)."""
-    folder = data_dir() / "7scenes_redkitchen"
-    bgr = cv2.imread(str(folder / f"frame-{i:06d}.color.jpg"), cv2.IMREAD_COLOR)
-    raw = cv2.imread(str(folder / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
-    depth = raw.astype(np.float32) / 1000.0
-    depth[(raw == 0) | (raw == 65535)] = 0.0
-    return (
-        cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-        depth,
-        np.loadtxt(folder / f"frame-{i:06d}.pose.txt"),
-    )
-
-
-def sensor_points(frames, depth_max: float) -> np.ndarray:
+def sensor_points(frame, frames, depth_max: float) -> np.ndarray:
     """(N, 3) world points of the fused depth maps, every 4th pixel."""
     out = []
     for i in frames:
@@ -60,7 +35,7 @@ def sensor_points(frames, depth_max: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def fuse(poses: dict[int, np.ndarray], config: TSDFConfig | None = None, depth_factor: float = 1.0):
+def fuse(frame, poses: dict[int, np.ndarray], config: TSDFConfig | None = None, depth_factor: float = 1.0):
     tsdf = TSDFMap(config)
     for i in FRAMES:
         img, depth, _ = frame(i)
@@ -69,13 +44,13 @@ def fuse(poses: dict[int, np.ndarray], config: TSDFConfig | None = None, depth_f
 
 
 @pytest.fixture(scope="module")
-def gt_poses() -> dict[int, np.ndarray]:
+def gt_poses(frame) -> dict[int, np.ndarray]:
     return {i: frame(i)[2] for i in FRAMES}
 
 
 @pytest.fixture(scope="module")
-def gt_map(gt_poses) -> TSDFMap:
-    return fuse(gt_poses)
+def gt_map(frame, gt_poses) -> TSDFMap:
+    return fuse(frame, gt_poses)
 
 
 def fraction_near(
@@ -88,7 +63,7 @@ def fraction_near(
     return float(np.mean(distance <= radius))
 
 
-def test_mesh_lies_on_the_fused_sensor_points(gt_map):
+def test_mesh_lies_on_the_fused_sensor_points(frame, gt_map):
     mesh = gt_map.extract_mesh()
     assert gt_map.num_integrated == len(FRAMES)
     # voxel = median depth of the first keyframe / 128: about 1.5 cm for this ~1.9 m scene
@@ -98,13 +73,13 @@ def test_mesh_lies_on_the_fused_sensor_points(gt_map):
     assert mesh.vertices.dtype == np.float64 and mesh.faces.dtype == np.int32
     assert mesh.colors.dtype == np.uint8 and mesh.colors.shape == mesh.vertices.shape
     assert mesh.faces.max() < len(mesh.vertices)
-    points = sensor_points(FRAMES, gt_map.depth_max)
+    points = sensor_points(frame, FRAMES, gt_map.depth_max)
     assert fraction_near(mesh.vertices, points, 2 * gt_map.voxel_size) >= 0.9
     # the colours are the scene's, not a constant
     assert mesh.colors.std(axis=0).min() > 10
 
 
-def test_wrong_poses_spoil_the_mesh(gt_poses, gt_map):
+def test_wrong_poses_spoil_the_mesh(frame, gt_poses, gt_map):
     """The same test on poses with a 10 cm / 3 degree error per frame fails."""
     rng = np.random.default_rng(0)
     wrong = {}
@@ -114,9 +89,9 @@ def test_wrong_poses_spoil_the_mesh(gt_poses, gt_map):
         E[:3, :3] = R
         E[:3, 3] = rng.normal(0, 0.1, 3)
         wrong[i] = T @ E
-    tsdf = fuse(wrong)
+    tsdf = fuse(frame, wrong)
     mesh = tsdf.extract_mesh()
-    points = sensor_points(FRAMES, gt_map.depth_max)
+    points = sensor_points(frame, FRAMES, gt_map.depth_max)
     assert fraction_near(mesh.vertices, points, 2 * tsdf.voxel_size) < 0.8
 
 
@@ -127,12 +102,12 @@ def test_point_cloud_lies_on_the_mesh_surface(gt_map):
     assert fraction_near(points, mesh.vertices, gt_map.voxel_size) >= 0.95
 
 
-def test_relative_voxel_follows_the_depth_unit(gt_poses, gt_map):
+def test_relative_voxel_follows_the_depth_unit(frame, gt_poses, gt_map):
     """Depth in a unit ten times smaller (and poses likewise) gives the same map, scaled."""
     scaled_poses = {i: T.copy() for i, T in gt_poses.items()}
     for T in scaled_poses.values():
         T[:3, 3] *= 0.1
-    small = fuse(scaled_poses, depth_factor=0.1)
+    small = fuse(frame, scaled_poses, depth_factor=0.1)
     assert small.voxel_size == pytest.approx(0.1 * gt_map.voxel_size, rel=1e-4)
     assert small.depth_max == pytest.approx(0.1 * gt_map.depth_max, rel=1e-4)
     a = gt_map.extract_mesh().vertices
@@ -141,7 +116,7 @@ def test_relative_voxel_follows_the_depth_unit(gt_poses, gt_map):
     assert fraction_near(b, a, gt_map.voxel_size) > 0.95
 
 
-def test_scale_argument_multiplies_depth():
+def test_scale_argument_multiplies_depth(frame):
     img, depth, T = frame(0)
     config = TSDFConfig(voxel_size=0.03)
     a, b = TSDFMap(config), TSDFMap(config)
@@ -152,7 +127,7 @@ def test_scale_argument_multiplies_depth():
     np.testing.assert_allclose(va, vb, atol=1e-5)
 
 
-def test_absolute_settings_and_max_depth():
+def test_absolute_settings_and_max_depth(frame):
     img, depth, T = frame(0)
     tsdf = TSDFMap(TSDFConfig(voxel_size=0.04, truncation_voxels=3.0, max_depth=1.5))
     tsdf.integrate(img, depth, K, T)
@@ -163,7 +138,7 @@ def test_absolute_settings_and_max_depth():
     assert camera[:, 2].max() < 1.5 + 2 * tsdf.sdf_trunc
 
 
-def test_colour_is_resized_to_the_depth_resolution():
+def test_colour_is_resized_to_the_depth_resolution(frame):
     img, depth, T = frame(0)
     half = cv2.resize(depth, (320, 240), interpolation=cv2.INTER_NEAREST)
     tsdf = TSDFMap(TSDFConfig(voxel_size=0.03))
@@ -179,8 +154,8 @@ def test_extraction_is_repeatable(gt_map):
     np.testing.assert_array_equal(a.colors, b.colors)
 
 
-def test_min_observations_keeps_surfaces_seen_often_enough(gt_map, gt_poses):
-    strict = fuse(gt_poses, TSDFConfig(min_observations=5))
+def test_min_observations_keeps_surfaces_seen_often_enough(frame, gt_map, gt_poses):
+    strict = fuse(frame, gt_poses, TSDFConfig(min_observations=5))
     n_all, n_strict = len(gt_map.extract_mesh().vertices), len(strict.extract_mesh().vertices)
     assert 0 < n_strict < n_all
 

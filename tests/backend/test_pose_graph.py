@@ -3,7 +3,6 @@ sphere2500 against its ground truth, iSAM2 against batch, and the Sim(3) graph o
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import gtsam
@@ -15,18 +14,6 @@ from backend.pose_graph import PoseGraph, PoseGraphConfig, _from_sim3, _to_sim3,
 
 
 # ------------------------------------------------------------------------------------- helpers
-def data_dir() -> Path:
-    """The shared real-data folder: skipped when absent, a failure under CI (CI=true)."""
-    default = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    path = Path(os.environ.get("SCSLAM_SHARED_DATA", default))
-    if not path.is_dir():
-        msg = f"real data folder {path} is absent (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return path
-
-
 def umeyama(P: np.ndarray, Q: np.ndarray, with_scale: bool = False):
     """(s, R, t) minimising ||s R P + t - Q|| over (N, 3) point sets."""
     mp, mq = P.mean(0), Q.mean(0)
@@ -131,8 +118,8 @@ class KittiProblem:
 
 
 @pytest.fixture(scope="module")
-def kitti05() -> KittiProblem:
-    return KittiProblem(load_kitti(data_dir(), "05", step=5), step=5)
+def kitti05(shared_data) -> KittiProblem:
+    return KittiProblem(load_kitti(shared_data, "05", step=5), step=5)
 
 
 # --------------------------------------------------------------------------------- unit checks
@@ -257,8 +244,8 @@ def test_kitti_false_loops_are_rejected_by_gnc(kitti05):
     assert naive > 3.0 * clean
 
 
-def test_isam2_incremental_matches_batch():
-    p = KittiProblem(load_kitti(data_dir(), "05", step=10), step=10, seed=1)
+def test_isam2_incremental_matches_batch(shared_data):
+    p = KittiProblem(load_kitti(shared_data, "05", step=10), step=10, seed=1)
     config = dict(optimizer="lm", robust_loss="huber", robust_threshold=3.0)
     batch = p.graph(p.loops, **config).optimize()
     cfg = PoseGraphConfig(odometry_sigmas=p.ODO_SIGMAS, loop_sigmas=p.LOOP_SIGMAS, **config)
@@ -282,8 +269,8 @@ def test_isam2_incremental_matches_batch():
     assert ate(incremental, p.gt) <= 0.5 * ate(p.drifted, p.gt)
 
 
-def test_sphere2500_optimises_to_ground_truth():
-    folder = data_dir() / "pose_graphs"
+def test_sphere2500_optimises_to_ground_truth(shared_data):
+    folder = shared_data / "pose_graphs"
     _, edges = read_g2o(folder / "sphere2500_groundtruth.txt")
     gt = {0: np.eye(4)}
     for i, j, T, _ in edges:
@@ -302,8 +289,8 @@ def test_sphere2500_optimises_to_ground_truth():
     assert final < 1.0  # metres, on a sphere of radius 50 m
 
 
-def test_pose3example_loads_vertices_and_edges():
-    path = data_dir() / "pose_graphs" / "pose3example.txt"
+def test_pose3example_loads_vertices_and_edges(shared_data):
+    path = shared_data / "pose_graphs" / "pose3example.txt"
     poses, edges = read_g2o(path)
     assert sorted(poses) == [0, 1, 2, 3, 4] and len(edges) == 6
     g = PoseGraph.from_g2o(path, robust_loops=True)

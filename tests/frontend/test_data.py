@@ -22,13 +22,7 @@ from frontend.data import (
 from frontend.errors import FrontendError
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Small tensors: one thread avoids the cost of thread hand-offs on a shared CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 W, H = 40, 24
 K0 = np.array([[30.0, 0.0, 19.2], [0.0, 28.0, 11.7], [0.0, 0.0, 1.0]])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -15,18 +14,6 @@ from frontend import geometry as g
 from frontend.errors import FrontendError
 
 K_NP = np.array([[120.0, 0.0, 63.3], [0.0, 110.0, 37.8], [0.0, 0.0, 1.0]])
-
-
-def shared_data_dir() -> Path:
-    """The shared real-data folder; skip (or fail under CI=true) when it is absent."""
-    env = os.environ.get("SCSLAM_SHARED_DATA")
-    path = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    if not path.is_dir():
-        reason = f"shared real data not found at {path} (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(reason)
-        pytest.skip(reason)
-    return path
 
 
 def batch_K(B: int = 1, dtype=torch.float64, K: np.ndarray = K_NP) -> torch.Tensor:
@@ -560,11 +547,11 @@ def test_inverse_warp_float32_and_errors():
         g.inverse_warp(img_src, depth_tgt, depth_src, T_src_tgt, K, padding_mode="nearest")
 
 
-def test_inverse_warp_real_rgbd_depth_consistency():
+def test_inverse_warp_real_rgbd_depth_consistency(shared_data):
     """7-Scenes depth and ground-truth poses: warping frame 40's depth into frame 0 with
     T_src_tgt = inv(T_world_src) @ T_world_tgt makes the computed and projected depths agree,
     and the wrong direction or no motion does not."""
-    root = shared_data_dir() / "7scenes_redkitchen"
+    root = shared_data / "7scenes_redkitchen"
     if not root.is_dir():
         reason = f"7-Scenes sample not found at {root}"
         if os.environ.get("CI") == "true":

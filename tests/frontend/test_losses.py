@@ -16,13 +16,7 @@ from frontend.errors import FrontendError
 from frontend.geometry import invert_transform, mat2pose_vec, pose_vec2mat
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Small tensors: one thread avoids the cost of thread hand-offs on a shared CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 # ------------------------------------------------------------------------------------------
 # An analytic textured scene: a slanted plane with a smooth colour texture, ray-cast exactly.

@@ -20,12 +20,7 @@ pytest.importorskip("open3d")
 PAIR = (18, 21)  # an oncoming car passes on the left, 0.3 s apart
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
@@ -11,17 +10,6 @@ import pytest
 
 from scslam.datasets import SevenScenes, open_sequence
 from scslam.errors import DatasetError
-
-
-def shared_data(sub: str) -> Path:
-    base = os.environ.get("SCSLAM_SHARED_DATA")
-    root = Path(base) if base else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    path = root / sub
-    if not path.is_dir():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"shared test data missing under CI: {path}")
-        pytest.skip(f"shared test data not found: {path}")
-    return path
 
 
 def _is_rigid(T: np.ndarray) -> bool:
@@ -34,8 +22,8 @@ def _is_rigid(T: np.ndarray) -> bool:
     )
 
 
-def test_real_redkitchen():
-    path = shared_data("7scenes_redkitchen")
+def test_real_redkitchen(shared_data):
+    path = shared_data / "7scenes_redkitchen"
     seq = SevenScenes(path)
     assert len(seq) == 500 and seq.image_size == (640, 480)
     np.testing.assert_allclose(seq.K, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
@@ -60,8 +48,8 @@ def test_real_redkitchen():
     np.testing.assert_allclose(seq.timestamps[:3], [0, 1 / 30, 2 / 30])
 
 
-def test_real_redkitchen_resized_depth_is_nearest():
-    path = shared_data("7scenes_redkitchen")
+def test_real_redkitchen_resized_depth_is_nearest(shared_data):
+    path = shared_data / "7scenes_redkitchen"
     native = SevenScenes(path)[7]
     seq = open_sequence("7scenes", root=path, size=(320, 240), start=7, max_frames=2)
     frame = seq[0]

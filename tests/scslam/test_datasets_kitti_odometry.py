@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
@@ -18,17 +17,6 @@ P0 = [707.0912, 0, 601.8873, 0, 0, 707.0912, 183.1104, 0, 0, 0, 1, 0]
 P1 = [707.0912, 0, 601.8873, -379.8145, 0, 707.0912, 183.1104, 0, 0, 0, 1, 0]
 P2 = [707.0912, 0, 601.8873, 46.88783, 0, 707.0912, 183.1104, 0.1178601, 0, 0, 1, 0.006203223]
 P3 = [707.0912, 0, 601.8873, -334.1081, 0, 707.0912, 183.1104, 2.33066, 0, 0, 1, 0.003201153]
-
-
-def shared_data(sub: str) -> Path:
-    base = os.environ.get("SCSLAM_SHARED_DATA")
-    root = Path(base) if base else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    path = root / sub
-    if not path.is_dir():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"shared test data missing under CI: {path}")
-        pytest.skip(f"shared test data not found: {path}")
-    return path
 
 
 def _rot_y(a: float) -> np.ndarray:
@@ -74,8 +62,8 @@ def make_kitti(root: Path, n: int = 4, wh=(40, 12), cameras=(0, 2), poses: bool 
 # ----------------------------------------------------------------------------------------------
 
 
-def test_real_sequence_06_native():
-    root = shared_data("kitti_odometry")
+def test_real_sequence_06_native(shared_data):
+    root = shared_data / "kitti_odometry"
     seq = KittiOdometry(root, 6, camera=0)
     assert len(seq) == 51
     assert seq.image_size == (1226, 370)
@@ -97,8 +85,8 @@ def test_real_sequence_06_native():
     np.testing.assert_allclose(frame.pose, poses[10])
 
 
-def test_real_sequence_06_resized_intrinsics():
-    root = shared_data("kitti_odometry")
+def test_real_sequence_06_resized_intrinsics(shared_data):
+    root = shared_data / "kitti_odometry"
     seq = KittiOdometry(root, "06", camera=0, size=(416, 128))
     sx, sy = 416 / 1226, 128 / 370
     expected = np.array(
@@ -118,14 +106,14 @@ def test_real_sequence_06_resized_intrinsics():
     assert seq.gt_poses.shape == (51, 4, 4)
 
 
-def test_real_sample_has_no_colour_camera():
-    root = shared_data("kitti_odometry")
+def test_real_sample_has_no_colour_camera(shared_data):
+    root = shared_data / "kitti_odometry"
     with pytest.raises(DatasetError, match="image_2"):
         KittiOdometry(root, "06", camera=2)
 
 
-def test_open_sequence_kitti_odometry_with_subsequence():
-    root = shared_data("kitti_odometry")
+def test_open_sequence_kitti_odometry_with_subsequence(shared_data):
+    root = shared_data / "kitti_odometry"
     seq = open_sequence(
         "kitti_odometry", root=root, sequence="06", camera=0, size=(208, 64), start=5, stride=10, max_frames=3
     )

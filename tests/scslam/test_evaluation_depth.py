@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -21,17 +20,6 @@ from scslam.evaluation import (
     garg_crop_mask,
     write_depth_report,
 )
-
-
-def shared_data() -> Path:
-    env = os.environ.get("SCSLAM_SHARED_DATA")
-    root = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    if not root.is_dir():
-        msg = f"shared test data not found at {root} (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return root
 
 
 def as_dict(res) -> dict:
@@ -189,10 +177,10 @@ def test_folder_mismatches_name_the_file(tmp_path):
         evaluate_depth_folders(tmp_path / "nope", gt_dir)
 
 
-def test_real_7scenes_depth_with_scaled_prediction():
+def test_real_7scenes_depth_with_scaled_prediction(shared_data):
     import cv2
 
-    root = shared_data() / "7scenes_redkitchen"
+    root = shared_data / "7scenes_redkitchen"
     raw = cv2.imread(str(root / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16
     gt = raw.astype(np.float64) / 1000.0  # millimetres; 65535 (invalid) -> 65.5 m, beyond the cap

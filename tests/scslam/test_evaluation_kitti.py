@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,19 +19,14 @@ from scslam.evaluation import (
 from scslam.trajectory import read_kitti_poses
 
 
-def shared_data() -> Path:
-    env = os.environ.get("SCSLAM_SHARED_DATA")
-    root = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    if not root.is_dir():
-        msg = f"shared test data not found at {root} (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return root
+@pytest.fixture(scope="module")
+def kitti_gt(shared_data):
+    """``kitti_gt(seq)``: the KITTI ground-truth poses of sequence ``seq`` from the shared data."""
 
+    def read(seq: str) -> np.ndarray:
+        return read_kitti_poses(shared_data / "kitti_gt_poses" / f"{seq}.txt")
 
-def kitti_gt(seq: str) -> np.ndarray:
-    return read_kitti_poses(shared_data() / "kitti_gt_poses" / f"{seq}.txt")
+    return read
 
 
 def rodrigues(w: np.ndarray) -> np.ndarray:
@@ -129,7 +122,7 @@ def reference_kitti(gt, est, lengths=KITTI_LENGTHS, step=10):
 
 
 @pytest.mark.parametrize("seq,seed", [("00", 0), ("09", 1)])
-def test_kitti_metric_matches_independent_loops(seq, seed):
+def test_kitti_metric_matches_independent_loops(kitti_gt, seq, seed):
     gt = kitti_gt(seq)
     est = drifted(gt, seed)
     res = kitti_odometry_error(gt, est)
@@ -154,7 +147,7 @@ def test_kitti_metric_matches_independent_loops(seq, seed):
         assert pl.r_err == pytest.approx(r, rel=1e-6)
 
 
-def test_segments_follow_devkit_order_and_rule():
+def test_segments_follow_devkit_order_and_rule(kitti_gt):
     gt = kitti_gt("09")
     res = kitti_odometry_error(gt, gt)
     s = res.segments
@@ -172,14 +165,14 @@ def test_segments_follow_devkit_order_and_rule():
     assert [p.num_segments for p in res.per_length] == [147, 140, 134, 127, 119, 108, 97, 86]
 
 
-def test_path_length_accumulates_in_float32():
+def test_path_length_accumulates_in_float32(kitti_gt):
     gt = kitti_gt("09")
     dist = trajectory_distances(gt)
     assert dist.dtype == np.float32 and dist[0] == 0.0
     assert dist[-1] == pytest.approx(1705.05, abs=0.05)
 
 
-def test_identical_trajectories_give_zero():
+def test_identical_trajectories_give_zero(kitti_gt):
     gt = kitti_gt("09")
     res = kitti_odometry_error(gt, gt.copy())
     assert res.num_segments == 958
@@ -215,7 +208,7 @@ def test_known_rotation_and_scale_error():
         assert p.t_err > 0  # the heading error swings the end point sideways
 
 
-def test_short_trajectory_has_no_segment():
+def test_short_trajectory_has_no_segment(kitti_gt):
     gt = kitti_gt("09")[:50]
     res = kitti_odometry_error(gt, gt)
     assert res.num_segments == 0 and math.isnan(res.t_err) and math.isnan(res.r_err)
@@ -225,7 +218,7 @@ def test_short_trajectory_has_no_segment():
     assert res.num_segments > 0 and res.t_err > 0
 
 
-def test_metric_input_errors():
+def test_metric_input_errors(kitti_gt):
     gt = kitti_gt("09")[:100]
     with pytest.raises(EvaluationError, match="100 poses but the estimate has 99"):
         kitti_odometry_error(gt, gt[:99])
@@ -240,7 +233,7 @@ def test_metric_input_errors():
 # --- alignment ---------------------------------------------------------------------------------
 
 
-def test_7dof_removes_a_similarity_exactly():
+def test_7dof_removes_a_similarity_exactly(kitti_gt):
     gt = kitti_gt("09")
     est = apply_sim3(sim3(0.37, seed=4), gt)
     aligned, al = align_trajectory(gt, est, "7dof")
@@ -251,7 +244,7 @@ def test_7dof_removes_a_similarity_exactly():
     assert res.t_err < 1e-6 and res.r_err < 1e-3
 
 
-def test_6dof_removes_a_rigid_transform_but_not_scale():
+def test_6dof_removes_a_rigid_transform_but_not_scale(kitti_gt):
     gt = kitti_gt("09")
     est = apply_sim3(sim3(1.0, seed=5), gt)
     aligned, al = align_trajectory(gt, est, "6dof")
@@ -261,7 +254,7 @@ def test_6dof_removes_a_rigid_transform_but_not_scale():
     assert np.max(np.abs(aligned[:, :3, 3] - gt[:, :3, 3])) > 10.0
 
 
-def test_scale_mode_is_least_squares_about_the_origin():
+def test_scale_mode_is_least_squares_about_the_origin(kitti_gt):
     gt = kitti_gt("09")
     est = gt.copy()
     est[:, :3, 3] *= 0.37
@@ -279,7 +272,7 @@ def test_scale_mode_is_least_squares_about_the_origin():
     assert cost(al.scale) < min(cost(al.scale * 1.001), cost(al.scale * 0.999))
 
 
-def test_none_mode_is_identity():
+def test_none_mode_is_identity(kitti_gt):
     gt = kitti_gt("09")[:200]
     est = drifted(gt, 7)
     aligned, al = align_trajectory(gt, est, "none")
@@ -288,7 +281,7 @@ def test_none_mode_is_identity():
     assert al.to_dict()["mode"] == "none"
 
 
-def test_umeyama_agrees_with_evo():
+def test_umeyama_agrees_with_evo(kitti_gt):
     from evo.core.geometry import umeyama_alignment
 
     gt = kitti_gt("09")
@@ -313,7 +306,7 @@ def test_alignment_keeps_rotations_proper_and_handles_collinear_paths():
     assert np.linalg.det(al.rotation) == pytest.approx(1.0)
 
 
-def test_alignment_errors():
+def test_alignment_errors(kitti_gt):
     gt = kitti_gt("09")[:20]
     with pytest.raises(EvaluationError, match="alignment mode 'sim3'"):
         align_trajectory(gt, gt, "sim3")

@@ -31,19 +31,14 @@ from scslam.trajectory import read_kitti_poses, write_kitti_poses
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def shared_data() -> Path:
-    env = os.environ.get("SCSLAM_SHARED_DATA")
-    root = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    if not root.is_dir():
-        msg = f"shared test data not found at {root} (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return root
+@pytest.fixture(scope="module")
+def kitti_gt(shared_data):
+    """``kitti_gt(seq)``: the KITTI ground-truth poses of sequence ``seq`` from the shared data."""
 
+    def read(seq: str) -> np.ndarray:
+        return read_kitti_poses(shared_data / "kitti_gt_poses" / f"{seq}.txt")
 
-def kitti_gt(seq: str) -> np.ndarray:
-    return read_kitti_poses(shared_data() / "kitti_gt_poses" / f"{seq}.txt")
+    return read
 
 
 def rot(axis: int, angle: float) -> np.ndarray:
@@ -107,7 +102,7 @@ def evo_ape_stats(tmp_path: Path, fmt: str, gt: Path, est: Path, flags: list[str
 
 
 @pytest.fixture(scope="module")
-def kitti_files(tmp_path_factory):
+def kitti_files(kitti_gt, tmp_path_factory):
     d = tmp_path_factory.mktemp("kitti09")
     gt = kitti_gt("09")
     est = similarity(drifted(gt, 11), 0.6, rot(1, 0.3), np.array([5.0, -2.0, 30.0]))
@@ -126,8 +121,8 @@ def test_ate_equals_evo_ape_kitti(tmp_path, kitti_files, align, flags):
         assert getattr(ate, key) == pytest.approx(ref[key], rel=1e-9), key
 
 
-def test_ate_equals_evo_ape_tum(tmp_path):
-    root = shared_data() / "trajectories"
+def test_ate_equals_evo_ape_tum(shared_data, tmp_path):
+    root = shared_data / "trajectories"
     gt_path, est_path = root / "freiburg1_xyz-groundtruth.txt", root / "freiburg1_xyz-rgbdslam.txt"
     ref = evo_ape_stats(tmp_path, "tum", gt_path, est_path, ["-as"])
     report = evaluate_odometry_files(gt_path, est_path, fmt="tum", align="7dof")
@@ -138,7 +133,7 @@ def test_ate_equals_evo_ape_tum(tmp_path):
     assert report.sources["format"] == "tum"
 
 
-def test_ate_removes_the_matching_transform():
+def test_ate_removes_the_matching_transform(kitti_gt):
     gt = kitti_gt("09")[:400]
     est = similarity(gt, 3.0, rot(2, 1.0), np.array([1.0, 2.0, 3.0]))
     assert absolute_trajectory_error(gt, est, "7dof").rmse < 1e-8
@@ -164,14 +159,14 @@ def test_ate_of_a_straight_drive_falls_back_to_own_alignment():
 # --- RPE --------------------------------------------------------------------------------------
 
 
-def test_rpe_of_identical_trajectories_is_zero():
+def test_rpe_of_identical_trajectories_is_zero(kitti_gt):
     gt = kitti_gt("09")[:300]
     rpe = relative_pose_error(gt, gt.copy(), align="none")
     assert rpe.translation.rmse < 1e-9 and rpe.rotation.rmse < 1e-5
     assert rpe.translation.count == 299
 
 
-def test_rpe_recovers_a_constant_per_frame_error():
+def test_rpe_recovers_a_constant_per_frame_error(kitti_gt):
     gt = kitti_gt("09")[:300]
     local = np.eye(4)
     local[:3, :3] = rot(1, math.radians(0.2))
@@ -191,7 +186,7 @@ def test_rpe_recovers_a_constant_per_frame_error():
     assert relative_pose_error(gt, est, delta=20.0, delta_unit="m", align="none").translation.count > 0
 
 
-def test_rpe_input_errors():
+def test_rpe_input_errors(kitti_gt):
     gt = kitti_gt("09")[:20]
     with pytest.raises(EvaluationError, match="delta unit"):
         relative_pose_error(gt, gt, delta_unit="s")
@@ -228,7 +223,7 @@ def reference_snippet_errors(gt: np.ndarray, est: np.ndarray, k: int = 5):
     return np.array(ates), np.array(res)
 
 
-def test_snippet_ate_matches_the_sfmlearner_loop():
+def test_snippet_ate_matches_the_sfmlearner_loop(kitti_gt):
     gt = kitti_gt("09")[:300]
     est = drifted(gt, 12, rot_sigma=5e-3, trans_sigma=0.05)
     res = snippet_ate(gt, est)
@@ -241,7 +236,7 @@ def test_snippet_ate_matches_the_sfmlearner_loop():
     assert res.ate_mean > 1e-3
 
 
-def test_snippet_ate_is_zero_for_a_scaled_ground_truth():
+def test_snippet_ate_is_zero_for_a_scaled_ground_truth(kitti_gt):
     gt = kitti_gt("09")[:300]
     est = similarity(gt, 0.03, rot(0, 0.4), np.array([3.0, 1.0, -2.0]))
     res = snippet_ate(gt, est)
@@ -273,7 +268,7 @@ def test_evaluate_odometry_files_kitti(kitti_files):
     assert scaled.alignment.mode == "scale" and scaled.kitti.t_err != pytest.approx(report.kitti.t_err)
 
 
-def test_file_errors_name_the_files(tmp_path, kitti_files):
+def test_file_errors_name_the_files(shared_data, tmp_path, kitti_files):
     gt_path, _ = kitti_files
     short = tmp_path / "short.txt"
     write_kitti_poses(short, read_kitti_poses(gt_path)[:100])
@@ -281,7 +276,7 @@ def test_file_errors_name_the_files(tmp_path, kitti_files):
         evaluate_odometry_files(gt_path, short)
     with pytest.raises(EvaluationError, match="trajectory format 'euroc'"):
         read_trajectory_pair(gt_path, short, fmt="euroc")
-    tum = shared_data() / "trajectories" / "freiburg1_xyz-groundtruth.txt"
+    tum = shared_data / "trajectories" / "freiburg1_xyz-groundtruth.txt"
     shifted = tmp_path / "shifted.txt"
     shifted.write_text("".join(
         f"{float(l.split()[0]) + 1e4:.6f} {' '.join(l.split()[1:])}\n"
@@ -318,7 +313,7 @@ def test_write_odometry_report(tmp_path, kitti_files):
         write_odometry_report(tmp_path / "missing", report)
 
 
-def test_short_sequences_report_without_kitti_segments(tmp_path):
+def test_short_sequences_report_without_kitti_segments(kitti_gt, tmp_path):
     gt = kitti_gt("09")[:40]
     report = evaluate_odometry(gt, drifted(gt, 13), align="7dof", name="short")
     assert report.kitti.num_segments == 0
@@ -346,7 +341,7 @@ def test_format_odometry_table(kitti_files):
     assert two.splitlines()[0].split() == ["a", "b"]
 
 
-def test_top_view_plot_of_several_estimates(tmp_path):
+def test_top_view_plot_of_several_estimates(kitti_gt, tmp_path):
     gt = kitti_gt("09")[:200]
     path = plot_trajectories_top_view(tmp_path / "top.png", gt, {"a": gt, "b": drifted(gt, 14)})
     assert path.read_bytes()[:8] == PNG_MAGIC

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -23,17 +22,6 @@ from scslam.trajectory import read_kitti_poses
 SIZE = (416, 128)
 FRAMES = 12
 SEED = 3
-
-
-def shared_data() -> Path:
-    env = os.environ.get("SCSLAM_SHARED_DATA")
-    root = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared" / "data"
-    if not root.is_dir():
-        msg = f"shared test data not found at {root} (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return root
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -350,9 +338,9 @@ def test_loop_town_keeps_buildings_and_poles_off_the_road():
     _check_clear_of_road(_Seq)
 
 
-def test_kitti_path_town(tmp_path):
+def test_kitti_path_town(shared_data, tmp_path):
     """A real KITTI path: poses kept, town built around the whole path, loops revisit it."""
-    gt = shared_data() / "kitti_gt_poses" / "09.txt"
+    gt = shared_data / "kitti_gt_poses" / "09.txt"
     if not gt.is_file():
         pytest.skip(f"{gt} not found")
     from scslam.synth.town import build_town

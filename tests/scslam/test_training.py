@@ -3,13 +3,11 @@ and on a made-up static sequence, and an end-to-end training run on synthetic st
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from frontend.data import SnippetDataset, frame_parts, prepared_sources
 from scslam.config import load_config
@@ -24,26 +22,8 @@ from scslam.training import (
     train_options,
 )
 
-REPO = Path(__file__).resolve().parents[2]
 
-
-def shared_data_dir() -> Path:
-    env = os.environ.get("SCSLAM_SHARED_DATA")
-    path = Path(env) if env else REPO.parent / "shared" / "data"
-    if not path.is_dir():
-        reason = f"shared real data not found at {path} (set SCSLAM_SHARED_DATA)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(reason)
-        pytest.skip(reason)
-    return path
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
 def cfg_with(tmp_path: Path, *overrides: str):
@@ -55,8 +35,8 @@ def cfg_with(tmp_path: Path, *overrides: str):
 # ------------------------------------------------------------------------------------------
 
 
-def test_kitti_odometry_and_7scenes_sources_from_shared_data(tmp_path):
-    data = shared_data_dir()
+def test_kitti_odometry_and_7scenes_sources_from_shared_data(shared_data, tmp_path):
+    data = shared_data
     cfg = cfg_with(tmp_path, "train.dataset=kitti_odometry", f"train.root={data / 'kitti_odometry'}",
                    "train.train_sequences=['06']", "data.camera=0", "train.width=208", "train.height=64")
     (src,) = frame_sources(cfg, "train")
@@ -108,8 +88,8 @@ def test_train_options_follow_the_config(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 
-def test_prepare_kitti_odometry_from_shared_data(tmp_path):
-    data = shared_data_dir() / "kitti_odometry"
+def test_prepare_kitti_odometry_from_shared_data(shared_data, tmp_path):
+    data = shared_data / "kitti_odometry"
     out = tmp_path / "prep"
     summary = prepare_dataset("kitti_odometry", data, out, ["06"], size=(208, 64), cameras=(0,),
                               static_threshold=0.0, max_frames=12)
