@@ -18,6 +18,7 @@ import numpy as np
 
 from scslam.errors import DatasetError, OutputError
 from scslam.io import write_with
+from scslam.textlines import data_lines
 from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses, write_tum
 
 MESH_SUFFIXES = (".ply", ".obj")
@@ -100,18 +101,12 @@ def trajectory_format(path: str | os.PathLike) -> str:
 
 
 def _read_times(path: Path, count: int) -> np.ndarray:
-    if not path.is_file():
-        raise DatasetError(f"{path}: timestamps file not found")
     rows = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            try:
-                rows.append(float(line.split()[0]))
-            except ValueError:
-                raise DatasetError(f"{path}:{lineno}: expected a timestamp in seconds") from None
+    for lineno, line in data_lines(path, "timestamps"):
+        try:
+            rows.append(float(line.split()[0]))
+        except ValueError:
+            raise DatasetError(f"{path}:{lineno}: expected a timestamp in seconds") from None
     if len(rows) != count:
         raise DatasetError(f"{path}: holds {len(rows)} timestamps for {count} poses")
     return np.asarray(rows)

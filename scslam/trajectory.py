@@ -13,29 +13,22 @@ import numpy as np
 
 from scslam.errors import DatasetError
 from scslam.io import write_text
+from scslam.textlines import data_lines
 
 
 def _parse_rows(path: Path, ncols: int, what: str) -> np.ndarray:
-    if not path.is_file():
-        raise DatasetError(f"{path}: {what} file not found")
     rows = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            parts = line.split()
-            if len(parts) != ncols:
-                raise DatasetError(
-                    f"{path}:{lineno}: expected {ncols} numbers per {what} line, got {len(parts)}"
-                )
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise DatasetError(f"{path}:{lineno}: {what} line holds a value that is not a number") from None
-            if not np.all(np.isfinite(vals)):
-                raise DatasetError(f"{path}:{lineno}: {what} line holds NaN or Inf")
-            rows.append(vals)
+    for lineno, line in data_lines(path, what):
+        parts = line.split()
+        if len(parts) != ncols:
+            raise DatasetError(f"{path}:{lineno}: expected {ncols} numbers per {what} line, got {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise DatasetError(f"{path}:{lineno}: {what} line holds a value that is not a number") from None
+        if not np.all(np.isfinite(vals)):
+            raise DatasetError(f"{path}:{lineno}: {what} line holds NaN or Inf")
+        rows.append(vals)
     if not rows:
         raise DatasetError(f"{path}: {what} file is empty")
     return np.asarray(rows, dtype=np.float64)

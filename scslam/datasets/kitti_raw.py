@@ -45,6 +45,7 @@ from scslam.datasets.base import (
 from scslam.datasets.kitti_odometry import KITTI_FPS
 from scslam.datasets.textfiles import calib_array, read_calib_file
 from scslam.errors import DatasetError
+from scslam.textlines import data_lines
 
 _DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 _DRIVE = re.compile(r"(?:(\d{4}_\d{2}_\d{2})_drive_)?(\d{1,4})(?:_sync)?")
@@ -60,25 +61,19 @@ def drive_name(drive: Union[int, str]) -> str:
 
 def parse_kitti_raw_timestamps(path: Path) -> np.ndarray:
     """``timestamps.txt`` lines ``YYYY-MM-DD HH:MM:SS.fffffffff`` -> ``(N,)`` POSIX seconds (UTC)."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: timestamps file not found")
     out = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line:
-                continue
-            whole, _, frac = line.partition(".")
-            try:
-                t = datetime.strptime(whole, "%Y-%m-%d %H:%M:%S")
-                f = float("0." + frac) if frac else 0.0
-                if frac and not frac.isdigit():
-                    raise ValueError(frac)
-            except ValueError:
-                raise DatasetError(
-                    f"{path}:{lineno}: expected 'YYYY-MM-DD HH:MM:SS.fraction', got {line[:40]!r}"
-                ) from None
-            out.append(calendar.timegm(t.timetuple()) + f)
+    for lineno, line in data_lines(path, "timestamps"):
+        whole, _, frac = line.partition(".")
+        try:
+            t = datetime.strptime(whole, "%Y-%m-%d %H:%M:%S")
+            f = float("0." + frac) if frac else 0.0
+            if frac and not frac.isdigit():
+                raise ValueError(frac)
+        except ValueError:
+            raise DatasetError(
+                f"{path}:{lineno}: expected 'YYYY-MM-DD HH:MM:SS.fraction', got {line[:40]!r}"
+            ) from None
+        out.append(calendar.timegm(t.timetuple()) + f)
     return np.asarray(out, dtype=np.float64)
 
 

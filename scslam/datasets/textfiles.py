@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from scslam.errors import DatasetError
+from scslam.textlines import data_lines
 
 
 def _numbers(text: str, path: Path, lineno: int, what: str) -> np.ndarray:
@@ -56,37 +57,25 @@ def calib_array(
 
 def read_scalars(path: Path, what: str) -> np.ndarray:
     """One finite number per non-blank line, ``(N,)`` float64."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: {what} file not found")
     vals = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line:
-                continue
-            v = _numbers(line, path, lineno, f"{what} line")
-            if len(v) != 1:
-                raise DatasetError(f"{path}:{lineno}: {what} line needs 1 number, got {len(v)}")
-            vals.append(v[0])
+    for lineno, line in data_lines(path, what):
+        v = _numbers(line, path, lineno, f"{what} line")
+        if len(v) != 1:
+            raise DatasetError(f"{path}:{lineno}: {what} line needs 1 number, got {len(v)}")
+        vals.append(v[0])
     return np.asarray(vals, dtype=np.float64)
 
 
 def read_matrix(path: Path, rows: int, cols: int, what: str) -> np.ndarray:
     """A ``rows x cols`` matrix written as ``rows`` lines of ``cols`` numbers (blank lines skipped)."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: {what} file not found")
     out = []
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line:
-                continue
-            v = _numbers(line, path, lineno, f"{what} line")
-            if len(v) != cols:
-                raise DatasetError(f"{path}:{lineno}: {what} line needs {cols} numbers, got {len(v)}")
-            if len(out) == rows:
-                raise DatasetError(f"{path}:{lineno}: {what} has more than {rows} lines")
-            out.append(v)
+    for lineno, line in data_lines(path, what):
+        v = _numbers(line, path, lineno, f"{what} line")
+        if len(v) != cols:
+            raise DatasetError(f"{path}:{lineno}: {what} line needs {cols} numbers, got {len(v)}")
+        if len(out) == rows:
+            raise DatasetError(f"{path}:{lineno}: {what} has more than {rows} lines")
+        out.append(v)
     if len(out) != rows:
         raise DatasetError(f"{path}: {what} needs {rows} lines of {cols} numbers, got {len(out)}")
     return np.stack(out)

@@ -122,3 +122,9 @@ def test_atomic_outputs_get_normal_permissions(tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+
+
+def test_binary_pose_file_is_refused_with_one_line(tmp_path):
+    (tmp_path / "p.txt").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x01")
+    with pytest.raises(DatasetError, match=r"p\.txt: KITTI pose file is not text"):
+        read_kitti_poses(tmp_path / "p.txt")
