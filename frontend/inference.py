@@ -150,6 +150,23 @@ def preprocess(
 
 class _Predictor:
     kind = ""
+    _load: Any = None  # load_depth_net / load_pose_net
+
+    @classmethod
+    def from_weights(
+        cls,
+        path: str | os.PathLike,
+        device: Any = None,
+        size: tuple[int, int] | None = None,
+        **kwargs: Any,
+    ) -> "_Predictor":
+        """Load this predictor's network from a weights file; size, mean and std default to its meta."""
+        model, meta = cls._load(path, device=device)
+        if size is None and meta.get("width") and meta.get("height"):
+            size = (int(meta["width"]), int(meta["height"]))
+        pred = cls(model, size=size, mean=meta["mean"], std=meta["std"], **kwargs)
+        pred.meta = meta
+        return pred
 
     def __init__(
         self,
@@ -219,22 +236,7 @@ class DepthPredictor(_Predictor):
     """
 
     kind = "depth"
-
-    @classmethod
-    def from_weights(
-        cls,
-        path: str | os.PathLike,
-        device: Any = None,
-        size: tuple[int, int] | None = None,
-        **kwargs: Any,
-    ) -> DepthPredictor:
-        """Load the depth network of a weights file; size, mean and std default to its meta."""
-        model, meta = load_depth_net(path, device=device)
-        if size is None and meta.get("width") and meta.get("height"):
-            size = (int(meta["width"]), int(meta["height"]))
-        pred = cls(model, size=size, mean=meta["mean"], std=meta["std"], **kwargs)
-        pred.meta = meta
-        return pred
+    _load = staticmethod(load_depth_net)
 
     def predict_tensor(self, x: torch.Tensor) -> torch.Tensor:
         """Depth of normalised images: ``(B, 3, H, W)`` -> ``(B, 1, H, W)`` float32 (one pass)."""
@@ -279,22 +281,7 @@ class PosePredictor(_Predictor):
     """
 
     kind = "pose"
-
-    @classmethod
-    def from_weights(
-        cls,
-        path: str | os.PathLike,
-        device: Any = None,
-        size: tuple[int, int] | None = None,
-        **kwargs: Any,
-    ) -> PosePredictor:
-        """Load the pose network of a weights file; size, mean and std default to its meta."""
-        model, meta = load_pose_net(path, device=device)
-        if size is None and meta.get("width") and meta.get("height"):
-            size = (int(meta["width"]), int(meta["height"]))
-        pred = cls(model, size=size, mean=meta["mean"], std=meta["std"], **kwargs)
-        pred.meta = meta
-        return pred
+    _load = staticmethod(load_pose_net)
 
     def predict_tensor(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> torch.Tensor:
         """Pose vectors of ``T_ref_tgt`` for normalised ``(B, 3, H, W)`` pairs -> ``(B, 6)`` float32."""

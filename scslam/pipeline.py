@@ -234,7 +234,6 @@ class NetworkFrontEnd:
         one, else at ``size`` ``(W, H)``; bf16 follows :mod:`frontend.inference`'s defaults.
         """
         from frontend.inference import DepthPredictor, PosePredictor
-        from frontend.networks.checkpoints import load_depth_net, load_pose_net
 
         path = Path(path)
         if not path.is_file():
@@ -242,12 +241,12 @@ class NetworkFrontEnd:
         pose_path = Path(pose_path) if pose_path else path
         if not pose_path.is_file():
             raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
-        depth_net, meta = load_depth_net(path, device=device)
-        pose_net, pose_meta = load_pose_net(pose_path, device=device)
-        net_size = (int(meta["width"]), int(meta["height"])) if meta.get("width") and meta.get("height") else size
-        depth = DepthPredictor(depth_net, size=net_size, mean=meta["mean"], std=meta["std"], batch_size=batch_size)
-        pose = PosePredictor(pose_net, size=net_size, mean=pose_meta["mean"], std=pose_meta["std"],
-                             batch_size=batch_size)
+        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size)
+        if depth.meta.get("width") and depth.meta.get("height"):
+            size = depth.size  # the depth network's training size drives both networks
+        elif size is not None:
+            depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size)
+        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size)
         return cls(depth, pose, descriptors=descriptors)
 
     def register(self, index: int, frame: Frame) -> None:
