@@ -32,7 +32,6 @@ import csv
 import math
 import os
 import random
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -45,6 +44,7 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from frontend._atomic import atomic_path
 from frontend.data import EpochSampler
 from frontend.errors import CheckpointError, FrontendError
 from frontend.geometry import pose_vec2mat
@@ -347,15 +347,8 @@ def _set_rng_state(state: dict) -> None:
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def _fixed_options(opts: TrainOptions) -> dict:
@@ -419,13 +412,11 @@ class _Logs:
             rows = list(csv.DictReader(fh))
             fields = rows[0].keys() if rows else None
         kept = [r for r in rows if int(r["step"]) <= step]
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "w", newline="") as fh:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
             if fields:
                 w = csv.DictWriter(fh, fieldnames=list(fields))
                 w.writeheader()
                 w.writerows(kept)
-        os.replace(tmp, path)
 
     @staticmethod
     def _append(path: Path, row: dict) -> None:

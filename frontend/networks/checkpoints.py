@@ -41,7 +41,6 @@ import contextlib
 import os
 import pickle
 import re
-import tempfile
 import types
 from collections.abc import Mapping
 from pathlib import Path
@@ -50,6 +49,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from frontend._atomic import atomic_path
 from frontend.errors import CheckpointError
 
 FORMAT_NAME = "scslam-weights"
@@ -635,17 +635,8 @@ def save_checkpoint(
     if not parent.is_dir():
         raise CheckpointError(f"{path}: output folder {parent} does not exist")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
     except OSError as exc:
-        raise CheckpointError(f"{path}: cannot write there ({exc.strerror})") from None
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError):
-            raise CheckpointError(f"{path}: cannot write weights ({exc.strerror or exc})") from None
-        raise
+        raise CheckpointError(f"{path}: cannot write weights ({exc.strerror or exc})") from None
     return path

@@ -384,3 +384,18 @@ def test_old_files_without_batch_norm_counters_load(tmp_path):
         state["decoder.decoder.13.conv.weight"],
     )
     assert isinstance(model, DispResNet)
+
+
+def test_saved_weights_get_normal_permissions(tmp_path):
+    import os
+
+    from frontend.networks import build_pose_net
+    from frontend.networks.checkpoints import save_checkpoint
+
+    old = os.umask(0o022)
+    try:
+        path = save_checkpoint(tmp_path / "w.pth", {"pose": build_pose_net()})
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.pth"]  # no temporary left behind
