@@ -39,11 +39,13 @@ from scslam.evaluation.plots import plot_segment_errors, plot_trajectories_top_v
 from scslam.evaluation.trajectory_metrics import (
     ErrorStats,
     RpeResult,
+    ScaleConsistency,
     SnippetResult,
     absolute_trajectory_error,
     path_length,
     relative_pose_error,
     snippet_ate,
+    window_scale_factors,
 )
 
 __all__ = [
@@ -62,6 +64,7 @@ __all__ = [
     "LengthError",
     "OdometryReport",
     "RpeResult",
+    "ScaleConsistency",
     "SnippetResult",
     "absolute_trajectory_error",
     "align_trajectory",
@@ -81,6 +84,7 @@ __all__ = [
     "read_trajectory_pair",
     "relative_pose_error",
     "snippet_ate",
+    "window_scale_factors",
     "trajectory_distances",
     "umeyama",
     "write_depth_report",

@@ -249,6 +249,69 @@ def path_length(poses: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
 
 
+@dataclass(frozen=True)
+class ScaleConsistency:
+    """Per-window scale factors of an estimate against ground truth (the paper's scale claim)."""
+
+    scales: np.ndarray  #: ``(W,)`` least-squares scale est -> gt of each window
+    starts: np.ndarray  #: ``(W,)`` first frame of each window
+    window: int
+
+    @property
+    def spread(self) -> float:
+        """Coefficient of variation ``std / mean`` of the window scales (0 = perfectly consistent)."""
+        return float(np.std(self.scales) / np.mean(self.scales)) if len(self.scales) else float("nan")
+
+    @property
+    def ratio(self) -> float:
+        """``max / min`` of the window scales."""
+        return float(np.max(self.scales) / np.min(self.scales)) if len(self.scales) else float("nan")
+
+    def to_dict(self) -> dict:
+        return {
+            "window": self.window,
+            "num_windows": int(len(self.scales)),
+            "spread_cv": self.spread,
+            "max_over_min": self.ratio,
+            "mean": float(np.mean(self.scales)) if len(self.scales) else None,
+            "scales": [float(x) for x in self.scales],
+            "starts": [int(x) for x in self.starts],
+        }
+
+
+def window_scale_factors(gt: np.ndarray, est: np.ndarray, window: int = 100, min_motion: float = 1.0) -> ScaleConsistency:
+    """Scale of ``est`` relative to ``gt`` in consecutive, non-overlapping windows of frames.
+
+    In each window both trajectories are expressed relative to the window's first frame and one
+    scale ``s = sum(t_gt . t_est) / sum(t_est . t_est)`` is fitted to the stacked positions (as the
+    snippet ATE does for 5 frames). A scale-consistent estimate has the same ``s`` in every window;
+    scale drift shows as a spread. Windows where the ground truth moves less than ``min_motion``
+    metres (standing still) or the estimate does not move are left out.
+
+    Args:
+        gt: ``(N, 4, 4)`` ground-truth ``T_world_cam``.
+        est: ``(N, 4, 4)`` estimated ``T_world_cam`` (its global scale and frame do not matter).
+        window: frames per window (>= 2); a last partial window shorter than this is dropped.
+    """
+    gt, est = check_pose_pair(gt, est)
+    k = int(window)
+    if k != window or k < 2:
+        raise EvaluationError(f"scale window {window}: expected a whole number >= 2")
+    if len(gt) < k:
+        raise EvaluationError(f"scale windows of {k} frames need at least {k} poses, got {len(gt)}")
+    scales, starts = [], []
+    for s0 in range(0, len(gt) - k + 1, k):
+        rel_gt = np.linalg.inv(gt[s0]) @ gt[s0 : s0 + k]
+        rel_est = np.linalg.inv(est[s0]) @ est[s0 : s0 + k]
+        t_gt, t_est = rel_gt[:, :3, 3], rel_est[:, :3, 3]
+        den = float(np.sum(t_est * t_est))
+        if path_length(gt[s0 : s0 + k]) < min_motion or den <= 0:
+            continue
+        scales.append(float(np.sum(t_gt * t_est)) / den)
+        starts.append(s0)
+    return ScaleConsistency(np.asarray(scales), np.asarray(starts, dtype=np.int64), k)
+
+
 __all__ = [
     "ErrorStats",
     "RpeResult",
@@ -257,4 +320,6 @@ __all__ = [
     "relative_pose_error",
     "snippet_ate",
     "path_length",
+    "ScaleConsistency",
+    "window_scale_factors",
 ]

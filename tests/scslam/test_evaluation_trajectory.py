@@ -24,6 +24,7 @@ from scslam.evaluation import (
     read_trajectory_pair,
     relative_pose_error,
     snippet_ate,
+    window_scale_factors,
     write_odometry_report,
 )
 from scslam.trajectory import read_kitti_poses, write_kitti_poses
@@ -243,6 +244,49 @@ def test_snippet_ate_is_zero_for_a_scaled_ground_truth(kitti_gt):
     assert res.ate_mean < 1e-12 and res.re_mean < 1e-7
     with pytest.raises(EvaluationError, match="at least 5 poses"):
         snippet_ate(gt[:4], est[:4])
+
+
+def scale_drifted(gt: np.ndarray, rate: float) -> np.ndarray:
+    """gt's relative motions with translations scaled by ``exp(rate * frame)`` (growing scale drift)."""
+    rel = np.linalg.inv(gt[:-1]) @ gt[1:]
+    out = [gt[0].copy()]
+    for i, r in enumerate(rel):
+        r = r.copy()
+        r[:3, 3] *= math.exp(rate * i)
+        out.append(out[-1] @ r)
+    return np.stack(out)
+
+
+def test_window_scales_of_a_similarity_are_constant(kitti_gt):
+    gt = kitti_gt("09")[:1000]
+    est = similarity(gt, 0.03, rot(1, 0.7), np.array([2.0, -1.0, 4.0]))
+    res = window_scale_factors(gt, est, window=100)
+    assert len(res.scales) == 10 and list(res.starts[:3]) == [0, 100, 200]
+    np.testing.assert_allclose(res.scales, 1 / 0.03, rtol=1e-9)
+    assert res.spread < 1e-9 and res.ratio == pytest.approx(1.0)
+    assert res.to_dict()["num_windows"] == 10
+
+
+def test_window_scales_follow_scale_drift(kitti_gt):
+    gt = kitti_gt("09")[:1000]
+    rate = math.log(2.0) / 1000  # the estimate's scale doubles along the drive
+    res = window_scale_factors(gt, scale_drifted(gt, rate), window=100)
+    # est -> gt scale of the window starting at frame s is ~ exp(-rate * (s + 50))
+    expected = np.exp(-rate * (res.starts + 49.5))
+    np.testing.assert_allclose(res.scales, expected, rtol=0.02)
+    assert res.ratio == pytest.approx(math.exp(rate * 900), rel=0.03)
+    assert res.spread > 0.15
+
+
+def test_window_scales_skip_standing_still_and_check_input(kitti_gt):
+    gt = kitti_gt("09")[:300].copy()
+    gt[100:200] = gt[100]  # stands still for a window
+    res = window_scale_factors(gt, gt.copy(), window=100)
+    assert list(res.starts) == [0, 200]
+    with pytest.raises(EvaluationError, match="at least 100 poses"):
+        window_scale_factors(gt[:50], gt[:50], window=100)
+    with pytest.raises(EvaluationError, match="scale window"):
+        window_scale_factors(gt, gt, window=1)
 
 
 # --- files, reports, plots, table -------------------------------------------------------------
