@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from scslam import __version__
-from scslam.errors import USER_ERRORS, ConfigError
+from scslam.errors import USER_ERRORS, ConfigError, OutputError
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -214,10 +214,22 @@ def format_weights_info(info: dict) -> str:
     return "\n".join(lines)
 
 
-def cmd_weights_inspect(args: argparse.Namespace) -> int:
-    from frontend.networks.checkpoints import inspect_weights
+def cmd_weights(args: argparse.Namespace) -> int:
+    from frontend.networks.checkpoints import export_weights, inspect_weights
 
-    print(format_weights_info(inspect_weights(args.file)))
+    if args.action == "inspect":
+        if args.out is not None or args.half:
+            raise ConfigError("weights inspect: --out and --half belong to 'weights export'")
+        print("\n".join(format_weights_info(inspect_weights(f)) for f in args.file))
+        return 0
+    if args.out is None:
+        raise ConfigError("weights export: --out FILE is required")
+    if args.out.exists() and not args.overwrite:
+        raise OutputError(f"{args.out}: already exists (pass --overwrite to replace it)")
+    info = export_weights(list(args.file), args.out, half=args.half)
+    print(format_weights_info(info))
+    size = args.out.stat().st_size / 1e6
+    print(f"wrote {args.out} ({size:.1f} MB{', float16' if args.half else ''})")
     return 0
 
 
@@ -360,9 +372,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
     _add_config_args(p)
 
-    p = add("weights", cmd_weights_inspect, "say what a weights file is and which architecture it builds")
-    p.add_argument("action", choices=["inspect"], help="what to do with the file")
-    p.add_argument("file", type=Path, help="weights file")
+    p = add("weights", cmd_weights, "say what a weights file is (inspect) or rewrite it in scslam's format (export)")
+    p.add_argument("action", choices=["inspect", "export"],
+                   help="inspect: which networks and architecture each file builds; export: write the "
+                        "networks of the file(s) (e.g. the official depth + pose pair) into one scslam file")
+    p.add_argument("file", type=Path, nargs="+", help="weights file(s)")
+    p.add_argument("--out", type=Path, help="export: the scslam weights file to write")
+    p.add_argument("--half", action="store_true", help="export: store float16 parameters (half the size)")
+    p.add_argument("--overwrite", action="store_true", help="export: replace an existing --out")
 
     p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video")
     src = p.add_mutually_exclusive_group()

@@ -588,6 +588,7 @@ def save_checkpoint(
     path: str | os.PathLike,
     model: nn.Module | Mapping[str, nn.Module],
     meta: Mapping[str, Any] | None = None,
+    half: bool = False,
 ) -> Path:
     """Write networks and what rebuilds them into one file, atomically (temp file + rename).
 
@@ -598,6 +599,8 @@ def save_checkpoint(
         meta: plain values stored beside the weights: ``height`` and ``width`` (training
             resolution), ``mean`` and ``std`` (normalisation, default SC-Depth's 0.45 / 0.225)
             and anything else (step, dataset, losses...). Numbers, strings, lists, dicts only.
+        half: store the floating-point parameters as float16 (half the size; batch-norm
+            statistics stay float32). Loading converts them back to float32.
 
     Returns:
         ``path``.
@@ -629,7 +632,14 @@ def save_checkpoint(
         state = {
             k: v.detach().to("cpu", copy=True).contiguous() for k, v in net.state_dict().items()
         }
+        if half:
+            state = {
+                k: v.half() if v.is_floating_point() and not k.endswith(_BN_BUFFERS) else v
+                for k, v in state.items()
+            }
         nets[kind] = {"config": dict(net.arch_config()), "state_dict": state}
+    if half:
+        file_meta["stored_dtype"] = "float16"
     payload = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "meta": file_meta, "nets": nets}
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
@@ -640,3 +650,57 @@ def save_checkpoint(
     except OSError as exc:
         raise CheckpointError(f"{path}: cannot write weights ({exc.strerror or exc})") from None
     return path
+
+
+def export_weights(
+    sources: str | os.PathLike | list[str | os.PathLike],
+    path: str | os.PathLike,
+    half: bool = False,
+    meta: Mapping[str, Any] | None = None,
+) -> dict:
+    """Rewrite the networks of one or more weights files (any readable format) as one scslam file.
+
+    For example the official SC-SfMLearner-Release pair (``dispnet_model_best.pth.tar`` and
+    ``exp_pose_model_best.pth.tar``) becomes one file with both networks, or a training checkpoint
+    becomes a float16 file to ship (``half=True``).
+
+    Args:
+        sources: weights file(s); each network kind may come from one file only.
+        path: the scslam file to write (atomically).
+        half: store float16 parameters (see :func:`save_checkpoint`).
+        meta: extra meta entries (override those read from the sources).
+
+    Returns:
+        :func:`inspect_weights` of the written file.
+
+    Raises:
+        CheckpointError: unreadable sources, a kind found in two sources, or none found.
+    """
+    srcs = [Path(p) for p in (sources if isinstance(sources, (list, tuple)) else [sources])]
+    nets: dict[str, nn.Module] = {}
+    file_meta: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+    for src in srcs:
+        _, held, src_meta, _ = _split_file(read_weights_file(src), src)
+        for kind in held:
+            if kind in nets:
+                raise CheckpointError(f"{src}: also holds a {kind} network (already read from {origin[kind]})")
+            model, net_meta = _load_kind(src, kind, "cpu")
+            nets[kind], origin[kind] = model, str(src)
+            for key in ("mean", "std", "height", "width"):
+                if net_meta.get(key) is not None:
+                    file_meta.setdefault(key, net_meta[key])
+        for k, v in src_meta.items():
+            if k not in ("mean", "std", "height", "width"):
+                try:
+                    _check_plain(v, k)
+                except CheckpointError:
+                    continue
+                file_meta.setdefault(k, v)
+    if not nets:
+        raise CheckpointError(f"{', '.join(map(str, srcs))}: no depth or pose network found")
+    file_meta["exported_from"] = {k: os.path.basename(v) for k, v in origin.items()}
+    file_meta.update(dict(meta or {}))
+    save_checkpoint(path, nets, file_meta, half=half)
+    return inspect_weights(path)
+

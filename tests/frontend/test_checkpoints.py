@@ -28,6 +28,7 @@ from frontend.errors import CheckpointError
 from frontend.networks import DispResNet, build_depth_net, build_pose_net
 from frontend.networks.checkpoints import (
     detect_net,
+    export_weights,
     inspect_weights,
     load_depth_net,
     load_pose_net,
@@ -286,6 +287,53 @@ def test_own_format_round_trip_is_exact(tmp_path):
     assert pmeta["arch"] == "posenet"
     info = inspect_weights(path)
     assert set(info["nets"]) == {"depth", "pose"} and info["meta"]["step"] == 1200
+
+
+def test_half_precision_file_is_half_the_size_and_close(tmp_path):
+    torch.manual_seed(3)
+    depth = build_depth_net("dispresnet", 18, "sc_v1").eval()
+    pose = build_pose_net("poseresnet", 18).eval()
+    full, half = tmp_path / "full.pt", tmp_path / "half.pt"
+    save_checkpoint(full, {"depth": depth, "pose": pose}, {"width": 224, "height": 64})
+    save_checkpoint(half, {"depth": depth, "pose": pose}, {"width": 224, "height": 64}, half=True)
+    ratio = half.stat().st_size / full.stat().st_size
+    assert 0.45 < ratio < 0.55
+    stored = torch.load(half, weights_only=True)["nets"]["depth"]["state_dict"]
+    assert stored["encoder.encoder.conv1.weight"].dtype == torch.float16
+    assert stored["encoder.encoder.bn1.running_var"].dtype == torch.float32
+    d2, meta = load_depth_net(half)
+    p2, _ = load_pose_net(half)
+    assert meta["stored_dtype"] == "float16" and next(d2.parameters()).dtype == torch.float32
+    x, y = torch.rand(2, 3, 64, 224, generator=GEN), torch.rand(2, 3, 64, 224, generator=GEN)
+    with torch.no_grad():
+        ref_d, got_d = depth.depth(x), d2.depth(x)
+        ref_p, got_p = pose(x, y), p2(x, y)
+    assert float(((got_d - ref_d).abs() / ref_d).mean()) < 2e-3
+    assert not torch.equal(got_d, ref_d)  # really stored at lower precision
+    torch.testing.assert_close(got_p, ref_p, rtol=2e-2, atol=2e-5)
+
+
+def test_export_joins_the_official_pair_into_one_file(tmp_path):
+    dstate = random_state(dispresnet_layout(18, "sc_v1"), seed=4)
+    pstate = random_state(poseresnet_layout(18, "sc_v1"), seed=5)
+    dpath = _save_release(tmp_path / "dispnet_model_best.pth.tar", dstate)
+    ppath = _save_release(tmp_path / "exp_pose_model_best.pth.tar", pstate)
+    out = tmp_path / "joined.pt"
+    info = export_weights([dpath, ppath], out, meta={"width": 832, "height": 256})
+    assert info["format"] == "scslam" and set(info["nets"]) == {"depth", "pose"}
+    assert info["meta"]["width"] == 832 and info["meta"]["exported_from"] == {
+        "depth": "dispnet_model_best.pth.tar", "pose": "exp_pose_model_best.pth.tar"}
+    d_ref, _ = load_depth_net(dpath)
+    d_new, _ = load_depth_net(out)
+    p_ref, _ = load_pose_net(ppath)
+    p_new, _ = load_pose_net(out)
+    x = X.float()
+    with torch.no_grad():
+        assert torch.equal(d_new(x), d_ref(x))
+        assert torch.equal(p_new(x, Y.float()), p_ref(x, Y.float()))
+    with pytest.raises(CheckpointError, match="also holds a depth network"):
+        export_weights([dpath, dpath], tmp_path / "twice.pt")
+    assert not (tmp_path / "twice.pt").exists()
 
 
 def test_save_single_net_and_overwrite(tmp_path):

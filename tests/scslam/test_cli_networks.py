@@ -1,4 +1,4 @@
-"""`scslam infer` and `scslam weights inspect` through the command line."""
+"""`scslam infer`, `scslam weights inspect` and `scslam weights export` through the command line."""
 
 import numpy as np
 import pytest
@@ -26,6 +26,22 @@ def test_weights_inspect(weights, tmp_path, capsys):
     assert main(["weights", "inspect", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bad.pth" in err[0]
+
+
+def test_weights_export_half(weights, tmp_path, capsys):
+    out = tmp_path / "ship.pth"
+    assert main(["weights", "export", str(weights), "--out", str(out), "--half"]) == 0
+    text = capsys.readouterr().out
+    assert "float16" in text and "depth: dispresnet-18" in text and "width=128" in text
+    assert 0.45 < out.stat().st_size / weights.stat().st_size < 0.55
+    # refused without --overwrite, nothing changed
+    before = out.read_bytes()
+    assert main(["weights", "export", str(weights), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ship.pth" in err[0] and "--overwrite" in err[0]
+    assert out.read_bytes() == before
+    assert main(["weights", "export", str(weights)]) == 2
+    assert "--out" in capsys.readouterr().err
 
 
 def test_infer_folder(shared_data, weights, tmp_path, capsys):
