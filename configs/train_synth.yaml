@@ -22,11 +22,11 @@ train:
   name: train_synth_224x64
   width: 224
   height: 64
-  epochs: 10
+  epochs: 8
   epoch_size: 500
   batch_size: 4
   lr: 0.0002
-  lr_milestones: [7, 9]
+  lr_milestones: [6, 7]
   lr_gamma: 0.5
   bf16: true
   channels_last: true
