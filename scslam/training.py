@@ -9,7 +9,8 @@ and the two library entry points the CLI wires:
   dropping static frames.
 
 Frame sources per ``train.dataset`` (each entry of ``train.train_sequences`` /
-``train.val_sequences`` is one sequence):
+``train.val_sequences`` is one sequence, optionally with a frame range ``NAME[start:stop]``,
+Python-style, e.g. ``7scenes_redkitchen[0:400]`` for training and ``[400:500]`` for validation):
 
 ==============  ===========================================================================
 synth           synthetic streets rendered by :mod:`scslam.synth` into ``train.root`` (made
@@ -26,6 +27,7 @@ folder / video  folders / video files (relative to ``train.root``), intrinsics `
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
@@ -107,6 +109,42 @@ def _limit(seq: Any, max_frames: int) -> Any:
     return subsequence(seq, 0, 1, max_frames) if max_frames and len(seq) > max_frames else seq
 
 
+_FRAME_RANGE = re.compile(r"^(?P<name>.*\S)\s*\[(?P<start>\s*\d*\s*):(?P<stop>\s*\d*\s*)\]$")
+
+
+def split_frame_range(entry: str, key: str = "train.train_sequences") -> tuple[str, int, int | None]:
+    """``"NAME[start:stop]"`` -> ``(NAME, start, stop)``; a plain ``"NAME"`` -> ``(NAME, 0, None)``.
+
+    Either bound may be left out (``[400:]``, ``[:400]``); ``stop`` is exclusive.
+
+    Raises:
+        ConfigError: a malformed or empty range (the message names ``key`` and the entry).
+    """
+    entry = str(entry)
+    if "[" not in entry and "]" not in entry:
+        return entry, 0, None
+    m = _FRAME_RANGE.match(entry)
+    if m is None:
+        raise ConfigError(f"{key}: {entry!r}: expected NAME or NAME[start:stop] with whole numbers")
+    start = int(m["start"]) if m["start"].strip() else 0
+    stop = int(m["stop"]) if m["stop"].strip() else None
+    if stop is not None and stop <= start:
+        raise ConfigError(f"{key}: {entry!r}: the frame range is empty (stop <= start)")
+    return m["name"], start, stop
+
+
+def _select(seq: Any, start: int, stop: int | None, max_frames: int, key: str, entry: str) -> Any:
+    """Frames ``start:stop`` of ``seq`` (then at most ``max_frames``)."""
+    from scslam.datasets import subsequence
+
+    if start or stop is not None:
+        if start >= len(seq):
+            raise ConfigError(f"{key}: {entry!r}: starts at frame {start} but the sequence has {len(seq)} frames")
+        n = (min(stop, len(seq)) if stop is not None else len(seq)) - start
+        seq = subsequence(seq, start, 1, n)
+    return _limit(seq, max_frames)
+
+
 def _resolve(root: str, entry: str) -> Path:
     p = Path(entry)
     return p if p.is_absolute() or not root else Path(root) / p
@@ -137,9 +175,10 @@ def render_synthetic(cfg: Any, names: Seq[str], progress: Callable[[str, int, in
     if not cfg.train.root:
         raise ConfigError("train.root: a folder for the synthetic sequences is required (train.dataset: synth)")
     root = Path(cfg.train.root)
-    order = list(cfg.train.train_sequences) + list(cfg.train.val_sequences)
+    order = [split_frame_range(e, "train.train_sequences")[0] for e in cfg.train.train_sequences]
+    order += [split_frame_range(e, "train.val_sequences")[0] for e in cfg.train.val_sequences]
     out = []
-    for name in names:
+    for name in dict.fromkeys(split_frame_range(n)[0] for n in names):
         seq_dir = root / "sequences" / name
         if not (seq_dir / "image_2").is_dir() or not (root / "poses" / f"{name}.txt").is_file():
             root.mkdir(parents=True, exist_ok=True)
@@ -160,7 +199,10 @@ def frame_sources(cfg: Any, split: str) -> list:
     from scslam.datasets import ImageFolder, KittiOdometry, KittiRaw, SevenScenes, VideoFile, parse_raw_sequence
 
     t = cfg.train
-    names = list(t.train_sequences if split == "train" else t.val_sequences)
+    key = "train.train_sequences" if split == "train" else "train.val_sequences"
+    entries = list(t.train_sequences if split == "train" else t.val_sequences)
+    ranges = [split_frame_range(e, key) for e in entries]
+    names = [r[0] for r in ranges]
     size = (t.width, t.height)
     training = split == "train"
     kind = t.dataset
@@ -191,23 +233,28 @@ def frame_sources(cfg: Any, split: str) -> list:
     if kind == "synth":
         render_synthetic(cfg, names)
     sources = []
-    for name in names:
+    for entry, (name, start, stop) in zip(entries, ranges):
+
+        def limit(seq: Any) -> Any:
+            return _select(seq, start, stop, t.max_frames, key, entry)
+
         if kind == "synth":
-            seq = _limit(KittiOdometry(t.root, name, camera=2, size=size), t.max_frames)
+            seq = limit(KittiOdometry(t.root, name, camera=2, size=size))
             src = seq if training else DepthPngSource(seq, Path(t.root) / "sequences" / name / "depth_2")
         elif kind == "kitti_odometry":
-            src = _limit(KittiOdometry(t.root, name, camera=cfg.data.camera, size=size), t.max_frames)
+            src = limit(KittiOdometry(t.root, name, camera=cfg.data.camera, size=size))
         elif kind == "kitti_raw":
             date, drive = parse_raw_sequence(name)
             seq = KittiRaw(t.root, date, drive, camera=cfg.data.camera, size=size)
-            src = _limit(colour_only(seq) if training else seq, t.max_frames)
+            src = limit(colour_only(seq) if training else seq)
         elif kind == "folder":
-            src = _limit(ImageFolder(_resolve(t.root, name), cfg.data.intrinsics or None, size=size), t.max_frames)
+            src = limit(ImageFolder(_resolve(t.root, name), cfg.data.intrinsics or None, size=size))
         elif kind == "video":
-            src = InMemory(_limit(VideoFile(_resolve(t.root, name), cfg.data.intrinsics or None, size=size),
-                                  t.max_frames))
+            src = InMemory(limit(VideoFile(_resolve(t.root, name), cfg.data.intrinsics or None, size=size)))
         elif kind == "7scenes":
-            src = _limit(colour_only(SevenScenes(_resolve(t.root, name), size=size)), t.max_frames)
+            # Validation keeps the sensor depth (depth metrics); training reads colour only.
+            seq = SevenScenes(_resolve(t.root, name), size=size)
+            src = limit(colour_only(seq) if training else seq)
         else:  # pragma: no cover - the config's choices prevent it
             raise ConfigError(f"train.dataset: unknown kind {kind!r}")
         sources.append(src)

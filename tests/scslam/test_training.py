@@ -19,6 +19,7 @@ from scslam.training import (
     prepare_dataset,
     run_dir,
     run_training,
+    split_frame_range,
     train_options,
 )
 
@@ -53,6 +54,26 @@ def test_kitti_odometry_and_7scenes_sources_from_shared_data(shared_data, tmp_pa
     assert len(src) == 20 and frame.image.shape == (192, 256, 3)
     assert frame.depth is None and frame.pose is None  # colour only for training
     np.testing.assert_allclose(frame.K[0, 0], 585 * 256 / 640)
+
+
+def test_frame_ranges_split_one_sequence_into_train_and_val(shared_data, tmp_path):
+    cfg = cfg_with(tmp_path, "train.dataset=7scenes", f"train.root={shared_data}",
+                   "train.train_sequences=['7scenes_redkitchen[0:400]']",
+                   "train.val_sequences=['7scenes_redkitchen[490:]']", "train.width=128", "train.height=96")
+    (train,) = frame_sources(cfg, "train")
+    (val,) = frame_sources(cfg, "val")
+    assert len(train) == 400 and train[399].name == "frame-000399" and train[0].depth is None
+    assert len(val) == 10 and val[0].name == "frame-000490"
+    assert val[0].depth is not None and val[0].depth.shape == (96, 128)  # validation keeps the sensor depth
+    assert split_frame_range("09") == ("09", 0, None)
+    assert split_frame_range("a b[:7]") == ("a b", 0, 7)
+    for bad, msg in [("x[5:2]", "empty"), ("x[a:3]", "NAME\\[start:stop\\]"), ("x[3]", "NAME"), ("x]", "NAME")]:
+        with pytest.raises(ConfigError, match=msg):
+            split_frame_range(bad)
+    cfg = cfg_with(tmp_path, "train.dataset=7scenes", f"train.root={shared_data}",
+                   "train.train_sequences=['7scenes_redkitchen[600:]']", "train.width=128", "train.height=96")
+    with pytest.raises(ConfigError, match="train.train_sequences.*starts at frame 600.*500 frames"):
+        frame_sources(cfg, "train")
 
 
 def test_folder_source_and_config_errors(tmp_path):
