@@ -278,7 +278,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     with _Progress("demo: rendering") as bar, _Progress("demo: SLAM") as run_bar:
         result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar,
-                          run_progress=run_bar)
+                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end)
     print(result.table)
     print(f"\nrun folder: {result.out_dir}")
     for label, path in result.outputs.items():
@@ -406,11 +406,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timestamps", type=Path, help="times file for KITTI -> TUM (default: the .tum beside src)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dst")
 
-    p = add("demo", cmd_demo, "render a synthetic loop with moving cars and run the whole system on it")
+    p = add("demo", cmd_demo, "render a synthetic loop with moving cars and run the whole system on it with the shipped weights")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
     p.add_argument("--frames", type=int, default=560, help="frames to render (default 560: a little over one lap)")
     p.add_argument("--seed", type=int, default=7, help="seed of the town and of the noise (default 7)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    fe = p.add_mutually_exclusive_group()
+    fe.add_argument("--weights", type=Path, help="weights of the network front end (default: the shipped weights/)")
+    fe.add_argument("--ground-truth-front-end", action="store_true",
+                    help="ground-truth motion and depth with seeded drift instead of the networks")
 
     return parser
 

@@ -19,13 +19,36 @@ def test_synth_command_writes_a_kitti_sequence(tmp_path, capsys):
 
 def test_demo_writes_run_folder(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--frames", "40"]) == 0
+    assert main(["demo", "--out", str(out), "--frames", "40", "--ground-truth-front-end"]) == 0
     printed = capsys.readouterr().out
     assert "ATE rmse" in printed and "ground-truth motion and depth with seeded drift" in printed
+    assert "ATE rmse: frame-to-frame" in printed and "loop closures:" in printed  # 38 m: no KITTI segments
     run = out / "run"
     for name in ["config.yaml", "metrics.json", "trajectory_f2f.txt", "trajectory_opt.txt", "mesh.ply",
                  "report.md", "loops.json", "keyframes.json"]:
         assert (run / name).stat().st_size > 0, name
     assert read_kitti_poses(run / "trajectory_opt.txt").shape == (40, 4, 4)
     assert json.loads((run / "metrics.json").read_text())
-    assert main(["demo", "--out", str(out), "--frames", "40"]) == 2  # refused without --overwrite
+    assert main(["demo", "--out", str(out), "--frames", "40", "--ground-truth-front-end"]) == 2  # no --overwrite
+
+
+def test_demo_with_a_weights_file_and_a_missing_one(tmp_path, capsys):
+    import torch
+
+    from frontend.networks import build_depth_net, build_pose_net
+    from frontend.networks.checkpoints import save_checkpoint
+
+    torch.manual_seed(0)
+    w = save_checkpoint(tmp_path / "w.pth", {"depth": build_depth_net(), "pose": build_pose_net()},
+                        {"width": 224, "height": 64})
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "12", "--weights", str(w)]) == 0
+    printed = capsys.readouterr().out
+    assert "front end: networks of w.pth" in printed and "ATE rmse" in printed
+    cfg = (out / "run" / "config.yaml").read_text()
+    assert "front_end: network" in cfg and "w.pth" in cfg
+    missing = tmp_path / "none.pth"
+    assert main(["demo", "--out", str(tmp_path / "d2"), "--weights", str(missing)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.pth" in err[0]
+    assert not (tmp_path / "d2").exists()  # nothing written
