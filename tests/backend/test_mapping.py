@@ -192,3 +192,31 @@ def test_empty_map_and_bad_inputs():
         TSDFConfig(voxel_size=-1.0)
     with pytest.raises(BackendError, match="TSDFConfig.max_depth"):
         TSDFConfig(min_depth=2.0, max_depth=1.0)
+
+
+def test_render_mesh_image_shows_the_mesh_and_its_colours(tmp_path):
+    from backend.mapping import render_mesh_image, write_mesh_image, write_ply
+
+    # A red ground square (y = 0, KITTI's ground plane with y down) with a green wall on its far side.
+    V = np.array([[-5, 0, -5], [5, 0, -5], [5, 0, 5], [-5, 0, 5],
+                  [-5, 0, 5], [5, 0, 5], [5, -4, 5], [-5, -4, 5]], np.float64)
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], np.int32)
+    C = np.array([[220, 30, 30]] * 4 + [[30, 200, 30]] * 4, np.uint8)
+    img = render_mesh_image(V, F, C, size=(160, 120), elevation_deg=60, azimuth_deg=-90)
+    assert img.shape == (120, 160, 3) and img.dtype == np.uint8
+    assert (img[0, 0] == 255).all() and (img[-1, -1] == 255).all()  # background
+    covered = (img != 255).any(axis=2)
+    assert 0.15 < covered.mean() < 0.9
+    red = (img[..., 0] > 1.5 * img[..., 1]) & covered
+    green = (img[..., 1] > 1.5 * img[..., 0]) & covered
+    assert red.sum() > 500 and green.sum() > 100
+    # seen from the near side, the far wall is above the ground in the image
+    assert np.nonzero(green)[0].mean() < np.nonzero(red)[0].mean()
+    with pytest.raises(BackendError, match="empty"):
+        render_mesh_image(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+    ply = write_ply(tmp_path / "m.ply", V, C, F)
+    png = write_mesh_image(ply, tmp_path / "m.png", size=(80, 60))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(BackendError, match="no triangle mesh"):
+        write_mesh_image(write_ply(tmp_path / "pts.ply", V, C), tmp_path / "p.png")
+    assert not (tmp_path / "p.png").exists()
