@@ -2,8 +2,8 @@
 
 The evaluation of the ``configs/train_synth.yaml`` experiment: for each weights file and each
 validation sequence rendered by ``scslam train`` (``train.root``, KITTI odometry layout), the
-pose network is chained frame to frame as in the paper (``T_w,t+1 = T_w,t inv(T_t+1,t)``, fp32,
-batch 8) and scored against the rendered ground truth after 7-DoF alignment: KITTI t_err / r_err,
+pose network is chained frame to frame as in the paper (``T_w,t+1 = T_w,t inv(T_t+1,t)``, fp32
+or with ``--bf16`` bf16 autocast, batch 8) and scored against the rendered ground truth after 7-DoF alignment: KITTI t_err / r_err,
 ATE, and the spread of the per-window scale factor (windows of 100 frames, the paper's
 scale-consistency claim). Depth: Eigen metrics with median scaling on every ``--depth-every``-th
 frame against the rendered depth (capped at 80 m).
@@ -48,7 +48,7 @@ def chain(rel: np.ndarray) -> np.ndarray:
 
 
 def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict:
-    pose = PosePredictor.from_weights(weights, bf16=False, batch_size=8)
+    pose = PosePredictor.from_weights(weights, bf16=args.bf16, batch_size=8)
     size = pose.size
     seq = open_sequence("kitti_odometry", root, seq_name, camera=2, size=size)
     gt = seq.gt_poses
@@ -62,7 +62,7 @@ def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict
     rep = evaluate_odometry(gt, est, align="7dof", name=f"{label} {seq_name}")
     scales = window_scale_factors(gt, est, window=args.window)
 
-    depth = DepthPredictor.from_weights(weights, bf16=False, batch_size=8)
+    depth = DepthPredictor.from_weights(weights, bf16=args.bf16, batch_size=8)
     depth_dir = root / "sequences" / seq_name / "depth_2"
     idx = list(range(0, len(seq), args.depth_every))
     preds = depth.predict([images[i] for i in idx])
@@ -82,7 +82,7 @@ def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict
         "label": label, "weights": str(weights), "sequence": seq_name, "frames": len(seq),
         "size": list(size), "t_err_pct": rep.kitti.t_err, "r_err_deg_per_100m": rep.kitti.r_err,
         "ate_m": rep.ate.rmse, "scale": scales.to_dict(), "depth_abs_rel": abs_rel, "depth_a1": a1,
-        "depth_frames": len(idx), "pose_seconds": t_pose,
+        "depth_frames": len(idx), "pose_seconds": t_pose, "bf16": bool(args.bf16),
     }
 
 
@@ -119,6 +119,7 @@ def main() -> int:
     ap.add_argument("--window", type=int, default=100, help="frames per scale window")
     ap.add_argument("--depth-every", type=int, default=10, help="score the depth of every n-th frame")
     ap.add_argument("--out", default="runs/eval_synth")
+    ap.add_argument("--bf16", action="store_true", help="bf16 autocast for both networks (default fp32)")
     ap.add_argument("--figure", default="", help="also write the window-scale plot of the first sequence here")
     args = ap.parse_args()
     root = Path(args.root)
