@@ -86,6 +86,7 @@ train:
   val_samples: 200         # validation snippets per epoch, evenly spread (0 = all)
   checkpoint_every: 0      # also write resume.pt every this many batches (0 = at the end of each epoch)
   log_every: 10            # TensorBoard scalars every this many steps (log.csv gets every step)
+  validate_first: false    # validate the initial networks first (epoch 0 in val.csv: the "before" of fine-tuning)
   tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)
 
 tracker:

@@ -80,6 +80,8 @@ class TrainOptions:
         checkpoint_every: also write ``resume.pt`` every this many batches (0 = at epoch ends).
         log_every: TensorBoard scalars every this many steps (the CSV gets every step).
         tensorboard: write TensorBoard events.
+        validate_first: validate the initial networks before the first step (logged as epoch 0
+            in ``val.csv``; the "before" figure of a fine-tuning run). Not repeated on resume.
         min_depth, max_depth: validation depth range (ground truth outside is ignored,
             predictions are clamped into it after median scaling).
         loss: loss weights and switches.
@@ -102,6 +104,7 @@ class TrainOptions:
     checkpoint_every: int = 0
     log_every: int = 10
     tensorboard: bool = True
+    validate_first: bool = False
     min_depth: float = 1e-3
     max_depth: float = 80.0
     loss: LossConfig = field(default_factory=LossConfig)
@@ -147,7 +150,8 @@ class TrainResult:
         best: path of ``best.pth`` (None when no epoch finished).
         best_metric: name and value of the best validation metric.
         losses: total loss of every step run by this call, in order.
-        val_history: validation metrics of every epoch run by this call.
+        val_history: validation metrics of every epoch run by this call (preceded by the initial
+            networks' with ``validate_first``).
     """
 
     out_dir: Path
@@ -581,6 +585,15 @@ def train(
 
     def last_good() -> str:
         return str(resume_path) if resume_path.is_file() else "none written yet"
+
+    if opts.validate_first and not resume and val_loader is not None and step == 0:
+        metrics = validate(core, val_loader, opts, device)
+        if main:
+            logs.val(0, 0, metrics)
+        result.val_history.append(metrics)
+        if progress is not None and main:
+            progress(TrainProgress("val", 0, opts.epochs, 0, total_steps, float(metrics.get("score", math.nan)),
+                                   0.0, optimizer.param_groups[0]["lr"], metrics))
 
     model.train()
     try:

@@ -130,6 +130,7 @@ class TrainConfig:
     val_samples: int = 200
     checkpoint_every: int = 0
     log_every: int = 10
+    validate_first: bool = False
     tensorboard: bool = True
 
 

@@ -343,3 +343,22 @@ def test_tensorboard_events_written(tmp_path):
     train(*tiny_nets(), tr, va, tmp_path, options(epoch_size=2, tensorboard=True, log_every=1))
     events = list((tmp_path / "tb").glob("events.out.tfevents.*"))
     assert events and events[0].stat().st_size > 0
+
+
+def test_validate_first_logs_the_initial_networks_as_epoch_0(tmp_path):
+    tr, va = datasets()
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    plain = train(*tiny_nets(), tr, va, tmp_path / "a", options(epochs=1, epoch_size=3))
+    res = train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=1, epoch_size=3, validate_first=True))
+    assert res.losses == plain.losses  # validating first changes nothing of the training
+    assert len(res.val_history) == 2 and res.val_history[1] == plain.val_history[0]
+    rows = (tmp_path / "b" / "val.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[1].startswith("0,0,") and rows[2].startswith("1,3,")
+    before, after = res.val_history[0]["abs_rel"], res.val_history[1]["abs_rel"]
+    assert math.isfinite(before) and before != after
+    # not repeated when resuming
+    more = train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=2, epoch_size=3, validate_first=True),
+                 resume=True)
+    assert len(more.val_history) == 1
+    assert len((tmp_path / "b" / "val.csv").read_text().splitlines()) == 4
