@@ -22,6 +22,8 @@ eval:
   depth_max: 80.0          # depth metrics: cap ground truth and prediction at this (metres)
   garg_crop: true          # depth metrics: evaluate inside KITTI's Garg crop only
   median_scaling: true     # depth metrics: scale each prediction by median(gt) / median(pred)
+  mesh_threshold: 0.5      # mesh F-score (synthetic runs): distance in metres within which mesh and scene points match
+  mesh_samples: 100000     # mesh F-score: points sampled on the scene mesh near the keyframes (also the most mesh vertices scored)
 
 synth:
   trajectory: loop         # loop | straight | path to a KITTI pose file to build the town around

@@ -56,6 +56,8 @@ class EvalConfig:
     depth_max: float = 80.0
     garg_crop: bool = True
     median_scaling: bool = True
+    mesh_threshold: float = 0.5
+    mesh_samples: int = 100000
 
 
 @dataclass
