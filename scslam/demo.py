@@ -57,4 +57,8 @@ def run_demo(out_dir: str | os.PathLike = "runs/demo", frames: int = 560, seed: 
             f"{cfg.synth.moving_objects} moving cars; front end: ground-truth motion and depth with seeded "
             f"drift (no learned weights yet); {result.keyframes} keyframes, {result.loops_accepted} loops "
             f"accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s\n")
+    score = result.metrics.get("map")
+    if score is not None and "error" not in score:
+        head += (f"mesh F-score against the synthetic scene: {score['fscore']:.3f} at {score['threshold']:g} m "
+                 f"(precision {score['precision']:.3f}, recall {score['recall']:.3f})\n")
     return DemoResult(result.out_dir, head + (result.table or ""), result.metrics, dict(result.outputs))

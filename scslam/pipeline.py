@@ -839,6 +839,7 @@ def run_slam(
     track_cfg, graph_cfg = tracker_config(cfg), pose_graph_config(cfg)
     loop_cfg = loop_closure_config(cfg) if cfg.loops.enabled else None
     map_cfg = tsdf_config(cfg) if cfg.tsdf.enabled else None
+    mesh_eval_settings(cfg)
     seq = open_from_config(cfg.data)
     if len(seq) < 2:
         raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
@@ -902,6 +903,8 @@ def run_slam(
 
     t0 = time.perf_counter()
     reports = evaluate_run(gt, sol.f2f, sol.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
+    map_score = (score_synthetic_map(cfg, seq, sol, gt, outputs["mesh"], tsdf.depth_max)
+                 if reports is not None and "mesh" in outputs else None)
     run_info = {
         "sequence": seq.name, "frames": n, "total_frames": total, "interrupted": interrupted,
         "front_end": getattr(front_end, "name", type(front_end).__name__),
@@ -917,7 +920,7 @@ def run_slam(
     }
     written, metrics, table = write_run_report(
         out, run_info, reports, sol, gt, cfg, dict(timer.seconds), time.perf_counter() - start,
-        plots=not interrupted,
+        plots=not interrupted, map_score=map_score,
     )
     outputs.update(written)
     timer.seconds["report"] += time.perf_counter() - t0
@@ -937,6 +940,68 @@ RUN_FILES = (
     "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
     "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply",
 )
+
+
+def mesh_eval_settings(cfg: Config) -> tuple[float, int]:
+    """``(eval.mesh_threshold, eval.mesh_samples)``, checked (ConfigError otherwise)."""
+    threshold, samples = cfg.eval.mesh_threshold, cfg.eval.mesh_samples
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise ConfigError(f"eval.mesh_threshold: expected a positive distance in metres, got {threshold}")
+    if samples < 1:
+        raise ConfigError(f"eval.mesh_samples: expected an integer >= 1, got {samples}")
+    return float(threshold), int(samples)
+
+
+def score_synthetic_map(
+    cfg: Config, seq: Sequence, sol: Solution, gt: np.ndarray, mesh_path: Path, depth_max: float,
+) -> dict | None:
+    """The mesh F-score against the scene of a synthetic sequence (``scene.ply`` beside its
+    images, see :func:`scslam.synth.synthesize_sequence`), for ``metrics.json``'s ``map``.
+
+    The mesh is moved into the ground-truth world by the ``eval.align`` similarity of the
+    optimised trajectory onto ``gt`` (``(N, 4, 4)``), fitted to positions and orientations
+    (:func:`scslam.evaluation.mesh.fit_map_alignment`); the reference is what the fused keyframes
+    saw of the scene (their ground-truth poses and depth maps, up to the map's fusion depth
+    ``depth_max``, in run units).
+
+    Returns:
+        :meth:`scslam.evaluation.mesh.MeshEvaluation.to_dict` plus ``scene``, ``{"scene", "error"}``
+        when it cannot be scored (nothing of the scene visible, say), or None for a sequence
+        without a scene mesh.
+    """
+    from scslam.datasets import SubSequence
+    from scslam.datasets.kitti_odometry import sequence_name
+    from scslam.errors import EvaluationError
+    from scslam.evaluation.mesh import (
+        fit_map_alignment,
+        read_mesh,
+        score_synthetic_mesh,
+    )
+
+    if cfg.data.kind != "kitti_odometry":
+        return None
+    seq_dir = Path(cfg.data.root) / "sequences" / sequence_name(cfg.data.sequence)
+    scene, depth_dir = seq_dir / "scene.ply", seq_dir / f"depth_{cfg.data.camera}"
+    base, index = (seq.parent, seq.indices) if isinstance(seq, SubSequence) else (seq, range(len(seq)))
+    files = getattr(base, "files", None)
+    if not scene.is_file() or not depth_dir.is_dir() or files is None:
+        return None
+    threshold, samples = mesh_eval_settings(cfg)
+    fused = sol.keyframes[:: max(1, int(cfg.tsdf.every))]
+    poses = gt[[k.frame for k in fused]]
+    depths = (read_depth_png(depth_dir / f"{files[index[k.frame]].stem}.png", seq.image_size) for k in fused)
+    medians = [k.depth_median for k in fused if math.isfinite(k.depth_median) and k.depth_median > 0]
+    try:
+        alignment = fit_map_alignment(gt, sol.opt, cfg.eval.align, float(np.median(medians)) if medians else 1.0)
+        vertices, triangles = read_mesh(mesh_path)
+        scene_v, scene_f = read_mesh(scene)
+        result = score_synthetic_mesh(
+            vertices, triangles, scene_v, scene_f, poses, depths, seq.K, alignment,
+            float(depth_max) * alignment.scale, threshold=threshold, samples=samples, seed=cfg.runtime.seed,
+        ).to_dict()
+    except EvaluationError as exc:
+        return {"scene": str(scene), "error": str(exc)}
+    return {"scene": str(scene), **result}
 
 
 def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndarray | None) -> dict[str, Path]:

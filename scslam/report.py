@@ -215,6 +215,7 @@ REPORT_FILES = ("metrics.json", "report.md", TOP_VIEW_FILE, SEGMENT_FILE)
 def write_run_report(
     out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Any,
     gt: np.ndarray | None, cfg: Any, timings: Mapping[str, float], elapsed: float, plots: bool = True,
+    map_score: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Path], dict, str | None]:
     """Write ``metrics.json``, ``report.md`` and (with ``plots``) the top view and, with ground
     truth, the segment-error plot into the run folder ``out``.
@@ -226,6 +227,8 @@ def write_run_report(
         gt: ``(N, 4, 4)`` ground truth of the frames, or None.
         cfg: the run's :class:`scslam.config.Config`.
         timings: seconds per stage so far; elapsed: seconds since the run started.
+        map_score: the mesh F-score against a synthetic scene
+            (:func:`scslam.pipeline.score_synthetic_map`), the ``map`` entry; None: not scored.
 
     Returns:
         ``(written {label: path}, metrics dict, table or None)``.
@@ -245,6 +248,7 @@ def write_run_report(
             "verified": len(loops), "accepted": sum(r.candidate.accepted for r in loops),
             "used": sum(r.used for r in loops), "truth": None if truth is None else truth.to_dict(),
         },
+        "map": None if map_score is None else dict(map_score),
         "timing": {
             "seconds": {k: round(float(v), 4) for k, v in timings.items()},
             "elapsed_s": round(float(elapsed), 4),
@@ -313,6 +317,7 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
                   f"{truth.max_rotation_deg:g} deg): precision {prec} ({truth.true_accepted}/{truth.accepted}); "
                   f"recall {rec} over {truth.revisit_queries} keyframes with a revisit "
                   f"(< {truth.revisit_distance:g} m, < {REVISIT_ANGLE_DEG:g} deg)")]
+    lines += _map_lines(metrics.get("map"))
     lines += ["", "## Timing", "", "Seconds per stage until this report was written.", "",
               "| stage | seconds | share |", "|---|---:|---:|"]
     for stage, seconds in timings.items():
@@ -321,6 +326,29 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     fps = metrics["timing"]["frames_per_s"]
     lines += ["", f"{elapsed:.2f} s in all" + (f", {fps:.2f} frames/s" if fps else ""), ""]
     return "\n".join(lines)
+
+
+def _map_lines(score: Mapping[str, Any] | None) -> list[str]:
+    if score is None:
+        return []
+    lines = ["", "## Map", ""]
+    if "error" in score:
+        return lines + [f"- mesh F-score against the synthetic scene: not scored ({score['error']})"]
+    ref, al = score["reference"], score["alignment"]
+
+    def metres(x: Any) -> str:
+        return "n/a" if x is None else f"{x:.3f} m"
+
+    return lines + [
+        (f"- mesh F-score against the synthetic scene: {score['fscore']:.3f} at {score['threshold']:g} m "
+         f"(precision {score['precision']:.3f}, recall {score['recall']:.3f})"),
+        (f"- accuracy (mesh to scene) {metres(score['accuracy'])} mean, {metres(score['accuracy_median'])} median; "
+         f"completeness (scene to mesh) {metres(score['completeness'])} mean, "
+         f"{metres(score['completeness_median'])} median"),
+        (f"- reference: {ref['visible']} of {ref['samples']} points sampled on the scene mesh, seen by "
+         f"{ref['views']} keyframes within {ref['max_depth_m']:g} m; mesh moved by the optimised trajectory's "
+         f"{al['mode']} alignment (scale {al['scale']:.4f})"),
+    ]
 
 
 # ----------------------------------------------------------------------------------------------
