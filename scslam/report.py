@@ -345,9 +345,10 @@ def _map_lines(score: Mapping[str, Any] | None) -> list[str]:
         (f"- accuracy (mesh to scene) {metres(score['accuracy'])} mean, {metres(score['accuracy_median'])} median; "
          f"completeness (scene to mesh) {metres(score['completeness'])} mean, "
          f"{metres(score['completeness_median'])} median"),
-        (f"- reference: {ref['visible']} of {ref['samples']} points sampled on the scene mesh, seen by "
-         f"{ref['views']} keyframes within {ref['max_depth_m']:g} m; mesh moved by the optimised trajectory's "
-         f"{al['mode']} alignment (scale {al['scale']:.4f})"),
+        (f"- reference: {ref['visible']} scene points seen by the {ref['views']} fused keyframes within "
+         f"{ref['max_depth_m']:.1f} m (of {ref['samples']} sampled on the scene mesh near them); the mesh moved "
+         f"by the {al['mode']} alignment (scale {al['scale']:.4f}) of the optimised trajectory, fitted to the "
+         "camera positions and orientations"),
     ]
 
 

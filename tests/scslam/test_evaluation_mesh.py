@@ -224,6 +224,14 @@ def test_a_second_view_sees_behind_the_occluder(wall_scene):
     assert right.sum() > 50 and seen[right].all()
 
 
+def test_scoring_what_no_keyframe_saw_is_an_error(wall_scene):
+    v, f, _ = wall_scene
+    away = np.diag([-1.0, 1.0, -1.0, 1.0])  # turned round: the camera looks along -z, at nothing
+    with pytest.raises(EvaluationError, match="visible"):
+        score_synthetic_mesh(v, f, v, f, away[None], [render_depth(v, f, away)], K, Alignment("none"), 50.0,
+                             samples=1000)
+
+
 # ------------------------------------------------------------------------------------------
 # A synthetic run
 
@@ -283,7 +291,7 @@ def test_a_misaligned_mesh_scores_far_lower(road):
     # 1 m sideways and 1 m up (a shift along one axis would slide the road or the facades
     # along themselves)
     shifted = Alignment("7dof", s, m[:3, :3] / s, m[:3, 3] + [1.0, -1.0, 0.0])
-    assert _score_with(root, result, shifted) < 0.2
+    assert _score_with(root, result, shifted) < 0.2  # measured: 0.11 (1 m sideways alone: 0.55)
 
 
 def test_the_map_alignment_pins_the_roll_about_a_straight_road(road):
