@@ -966,8 +966,8 @@ def score_synthetic_map(
 
     Returns:
         :meth:`scslam.evaluation.mesh.MeshEvaluation.to_dict` plus ``scene``, ``{"scene", "error"}``
-        when it cannot be scored (nothing of the scene visible, say), or None for a sequence
-        without a scene mesh.
+        when it cannot be scored (nothing of the scene visible, a depth map missing), or None for
+        a sequence without a scene mesh.
     """
     from scslam.datasets import SubSequence
     from scslam.datasets.kitti_odometry import sequence_name
@@ -999,7 +999,7 @@ def score_synthetic_map(
             vertices, triangles, scene_v, scene_f, poses, depths, seq.K, alignment,
             float(depth_max) * alignment.scale, threshold=threshold, samples=samples, seed=cfg.runtime.seed,
         ).to_dict()
-    except EvaluationError as exc:
+    except (EvaluationError, DatasetError) as exc:  # a run's outputs stand without the score; say why
         return {"scene": str(scene), "error": str(exc)}
     return {"scene": str(scene), **result}
 

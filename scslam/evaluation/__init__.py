@@ -1,4 +1,5 @@
-"""Evaluation: trajectory metrics (KITTI odometry, ATE, RPE, snippet ATE), depth metrics, plots.
+"""Evaluation: trajectory metrics (KITTI odometry, ATE, RPE, snippet ATE), depth metrics, mesh
+F-score, plots.
 
 Library functions return values; the CLI prints them (``format_odometry_table``,
 ``format_depth_table``) and writes them (``write_odometry_report``, ``write_depth_report``).
@@ -26,6 +27,15 @@ from scslam.evaluation.kitti_odometry import (
     LengthError,
     kitti_odometry_error,
     trajectory_distances,
+)
+from scslam.evaluation.mesh import (
+    MeshEvaluation,
+    MeshScore,
+    fit_map_alignment,
+    fscore_from_distances,
+    mesh_fscore,
+    score_synthetic_mesh,
+    visible_points,
 )
 from scslam.evaluation.odometry import (
     OdometryReport,
@@ -62,6 +72,8 @@ __all__ = [
     "ImageDepthErrors",
     "KittiOdometryResult",
     "LengthError",
+    "MeshEvaluation",
+    "MeshScore",
     "OdometryReport",
     "RpeResult",
     "ScaleConsistency",
@@ -74,19 +86,24 @@ __all__ = [
     "evaluate_odometry",
     "evaluate_odometry_files",
     "fit_alignment",
+    "fit_map_alignment",
+    "fscore_from_distances",
     "format_depth_table",
     "format_odometry_table",
     "garg_crop_mask",
     "kitti_odometry_error",
+    "mesh_fscore",
     "path_length",
     "plot_segment_errors",
     "plot_trajectories_top_view",
     "read_trajectory_pair",
     "relative_pose_error",
+    "score_synthetic_mesh",
     "snippet_ate",
     "window_scale_factors",
     "trajectory_distances",
     "umeyama",
+    "visible_points",
     "write_depth_report",
     "write_odometry_report",
 ]
