@@ -75,8 +75,10 @@ def quality_lines(metrics: dict) -> list[str]:
             text += (f"; against ground-truth revisits: precision {truth['precision']:.2f}, "
                      f"recall {truth.get('recall', float('nan')):.2f}")
         lines.append(text)
-    mesh = (metrics.get("map") or {}).get("mesh_score") or {}
-    if mesh.get("fscore") is not None:
+    mesh = metrics.get("map") or {}
+    if mesh.get("error"):
+        lines.append(f"mesh against the synthetic scene: not scored ({mesh['error']})")
+    elif mesh.get("fscore") is not None:
         lines.append(f"mesh against the synthetic scene: F-score {mesh['fscore']:.3f} at {mesh.get('threshold', float('nan')):g} m "
                      f"(precision {mesh.get('precision', float('nan')):.3f}, recall {mesh.get('recall', float('nan')):.3f})")
     return lines

@@ -23,6 +23,7 @@ def test_demo_writes_run_folder(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "ATE rmse" in printed and "ground-truth motion and depth with seeded drift" in printed
     assert "ATE rmse: frame-to-frame" in printed and "loop closures:" in printed  # 38 m: no KITTI segments
+    assert "mesh against the synthetic scene: F-score" in printed
     run = out / "run"
     for name in ["config.yaml", "metrics.json", "trajectory_f2f.txt", "trajectory_opt.txt", "mesh.ply",
                  "report.md", "loops.json", "keyframes.json"]:
