@@ -12,6 +12,7 @@ data:
   start: 0                 # first frame to use
   stride: 1                # use every stride-th frame
   max_frames: 0            # stop after this many frames (0 = all)
+  on_bad_frame: stop       # scslam run, a frame that cannot be read (corrupt, truncated, other size): stop (naming it, after writing the frames before it) | skip (listed as skipped_frames in metrics.json and keyframes.json)
 
 eval:
   align: 7dof              # trajectory alignment before metrics: none | scale | 6dof | 7dof (Umeyama)

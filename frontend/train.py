@@ -347,8 +347,11 @@ def _set_rng_state(state: dict) -> None:
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(obj, tmp)
+    except OSError as exc:  # the previous file, if any, is still whole
+        raise CheckpointError(f"{path}: cannot write the training state ({exc.strerror or exc})") from None
 
 
 def _fixed_options(opts: TrainOptions) -> dict:
@@ -409,14 +412,18 @@ class _Logs:
         if not path.is_file():
             return
         with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-            fields = rows[0].keys() if rows else None
-        kept = [r for r in rows if int(r["step"]) <= step]
+            reader = csv.DictReader(fh)
+            rows, fields = list(reader), reader.fieldnames
+        if not fields or "step" not in fields:  # not even a whole header: start the log afresh
+            path.unlink()
+            return
+        # A killed process may have left a last row cut short: keep only whole rows up to the step.
+        kept = [r for r in rows if None not in r and None not in r.values() and r["step"].isdigit()
+                and int(r["step"]) <= step]
         with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-            if fields:
-                w = csv.DictWriter(fh, fieldnames=list(fields))
-                w.writeheader()
-                w.writerows(kept)
+            w = csv.DictWriter(fh, fieldnames=list(fields))
+            w.writeheader()
+            w.writerows(kept)
 
     @staticmethod
     def _append(path: Path, row: dict) -> None:

@@ -1,13 +1,16 @@
 """The ``scslam`` command line: the only module that parses arguments, prints or exits.
 
 Each subcommand turns its arguments into calls of library functions and prints what they return.
-Errors of the user's input (:data:`scslam.errors.USER_ERRORS`) become one line on stderr and exit
-code 2; anything else is a bug and keeps its traceback.
+Before it runs, the packages it needs (and only those: ``config show`` needs none of torch, gtsam
+and open3d) are imported and their versions checked, so a missing or broken install is one line
+that says what to install. Errors of the user's input (:data:`scslam.errors.USER_ERRORS`) become
+one line on stderr and exit code 2; anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -130,9 +133,12 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from scslam.runtime import check_dependencies
     from scslam.training import run_dir, run_training
 
     cfg = _load_cfg(args)
+    if cfg.train.dataset == "synth":  # synthetic sequences are rendered with open3d when missing
+        check_dependencies(["open3d"], "scslam train (train.dataset synth)")
     if args.pretrained_encoder:
         if not args.pretrained_encoder.is_file():
             raise ConfigError(f"--pretrained-encoder {args.pretrained_encoder}: file not found")
@@ -277,6 +283,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------------
 # Parser
 
+#: Packages of the whole system (networks, pose graph, map, evaluation).
+SLAM_NEEDS = ("torch", "gtsam", "open3d", "cv2", "evo")
+#: File extensions of meshes and point clouds (open3d reads and writes them).
+_GEOMETRY_SUFFIXES = (".ply", ".obj", ".pcd", ".xyz", ".stl", ".off")
+
+
+def _export_needs(args: argparse.Namespace) -> tuple[str, ...]:
+    """Meshes and point clouds need open3d; trajectories need nothing beyond numpy."""
+    suffixes = {Path(args.src).suffix.lower(), Path(args.dst).suffix.lower()}
+    return ("open3d",) if suffixes & set(_GEOMETRY_SUFFIXES) else ()
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -286,16 +303,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"scslam {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    def add(name: str, func: Callable[[argparse.Namespace], int], help: str) -> argparse.ArgumentParser:
+    def add(name: str, func: Callable[[argparse.Namespace], int], help: str,
+            needs: Sequence[str] | Callable[[argparse.Namespace], Sequence[str]] = ()) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, description=help)
-        p.set_defaults(func=func)
+        p.set_defaults(func=func, needs=needs)
         return p
 
     p = add("config", cmd_config_show, "print the resolved configuration (defaults < files < --set)")
     p.add_argument("action", choices=["show"], help="what to do with the configuration")
     _add_config_args(p)
 
-    p = add("eval-odom", cmd_eval_odom, "evaluate a trajectory against ground truth (KITTI metric, ATE, RPE)")
+    p = add("eval-odom", cmd_eval_odom, "evaluate a trajectory against ground truth (KITTI metric, ATE, RPE)",
+            needs=("evo",))
     p.add_argument("--gt", required=True, type=Path, help="ground-truth trajectory file")
     p.add_argument("--est", required=True, type=Path, help="estimated trajectory file")
     p.add_argument("--align", default="7dof", choices=["none", "scale", "6dof", "7dof"],
@@ -304,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="folder for metrics.json and plots")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
 
-    p = add("eval-depth", cmd_eval_depth, "evaluate predicted depth maps against ground truth (Eigen metrics)")
+    p = add("eval-depth", cmd_eval_depth, "evaluate predicted depth maps against ground truth (Eigen metrics)",
+            needs=("cv2",))
     p.add_argument("--pred", required=True, type=Path, help="folder of predicted depth maps (.npy)")
     p.add_argument("--gt", required=True, type=Path, help="folder of ground-truth depth (.npy metres or 16-bit PNG metres*256)")
     p.add_argument("--min-depth", type=float, default=1e-3, help="ignore ground truth below this (default 1e-3 m)")
@@ -315,7 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="folder for metrics.json")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
 
-    p = add("synth", cmd_synth, "render a synthetic KITTI-like sequence with exact depth, poses and moving-object masks")
+    p = add("synth", cmd_synth, "render a synthetic KITTI-like sequence with exact depth, poses and moving-object masks",
+            needs=("torch", "open3d", "cv2"))
     p.add_argument("--out", required=True, type=Path, help="dataset root (sequences/NAME and poses/NAME.txt are written)")
     p.add_argument("--name", required=True, help="sequence name, e.g. synth00")
     p.add_argument("--trajectory", help="loop | straight | a KITTI pose file to build the town around (default: synth.trajectory)")
@@ -326,13 +347,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing sequence of that name")
     _add_config_args(p)
 
-    p = add("train", cmd_train, "train depth and pose networks self-supervised on monocular video (SC-Depth)")
+    p = add("train", cmd_train, "train depth and pose networks self-supervised on monocular video (SC-Depth)",
+            needs=("torch", "cv2"))
     _add_config_args(p)
     p.add_argument("--resume", action="store_true", help="continue the run in output.dir/train.name from resume.pt")
     p.add_argument("--pretrained-encoder", type=Path, metavar="PATH",
                    help="ImageNet initialisation from a local torchvision ResNet state-dict file (train.encoder_weights)")
 
-    p = add("prepare", cmd_prepare, "write SC-Depth's prepared training format from KITTI raw or odometry")
+    p = add("prepare", cmd_prepare, "write SC-Depth's prepared training format from KITTI raw or odometry",
+            needs=("torch", "cv2"))
     p.add_argument("kind", choices=["kitti_raw", "kitti_odometry"], help="source data set")
     p.add_argument("--root", required=True, type=Path, help="data set root")
     p.add_argument("--out", required=True, type=Path, help="output folder of scene folders")
@@ -346,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=0, help="at most this many frames per scene (0 = all)")
     p.add_argument("--overwrite", action="store_true", help="write into an existing output folder")
 
-    p = add("infer", cmd_infer, "predict depth for an image folder, an image or a video")
+    p = add("infer", cmd_infer, "predict depth for an image folder, an image or a video", needs=("torch", "cv2"))
     p.add_argument("--input", required=True, type=Path, help="image folder, single image or video file")
     p.add_argument("--weights", required=True, type=Path,
                    help="weights file (scslam, SC-SfMLearner-Release .pth.tar or sc_depth_pl .ckpt)")
@@ -360,11 +383,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
     _add_config_args(p)
 
-    p = add("weights", cmd_weights_inspect, "say what a weights file is and which architecture it builds")
+    p = add("weights", cmd_weights_inspect, "say what a weights file is and which architecture it builds",
+            needs=("torch",))
     p.add_argument("action", choices=["inspect"], help="what to do with the file")
     p.add_argument("file", type=Path, help="weights file")
 
-    p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video")
+    p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video", needs=SLAM_NEEDS)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--sequence", help="KITTI odometry sequence, e.g. 09 (default: data.sequence)")
     src.add_argument("--input", type=Path, help="your own video file or image folder (needs --intrinsics)")
@@ -378,18 +402,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
     _add_config_args(p)
 
-    p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs")
+    p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs",
+            needs=("evo",))
     p.add_argument("runs", nargs="+", type=Path, help="run folders written by scslam run")
     p.add_argument("--align", choices=["none", "scale", "6dof", "7dof"], help="alignment (default: each run's eval.align)")
 
-    p = add("export", cmd_export, "write a mesh, point cloud or trajectory in another format")
+    p = add("export", cmd_export, "write a mesh, point cloud or trajectory in another format", needs=_export_needs)
     p.add_argument("src", type=Path, help="mesh.ply / cloud.ply / trajectory file of a run")
     p.add_argument("dst", type=Path, help="output file; its extension picks the format (.ply .obj .pcd .xyz .txt .tum)")
     p.add_argument("--format", choices=["kitti", "tum"], help="trajectory format of dst (default: from the extension)")
     p.add_argument("--timestamps", type=Path, help="times file for KITTI -> TUM (default: the .tum beside src)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dst")
 
-    p = add("demo", cmd_demo, "render a synthetic loop with moving cars and run the whole system on it")
+    p = add("demo", cmd_demo, "render a synthetic loop with moving cars and run the whole system on it",
+            needs=SLAM_NEEDS)
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
     p.add_argument("--frames", type=int, default=560, help="frames to render (default 560: a little over one lap)")
     p.add_argument("--seed", type=int, default=7, help="seed of the town and of the noise (default 7)")
@@ -398,13 +424,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line (paths or library messages may hold newlines)."""
+    return re.sub(r"\s*[\r\n]+\s*", " ", str(exc)).strip() or type(exc).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from scslam.runtime import check_dependencies
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        needs = args.needs(args) if callable(args.needs) else args.needs
+        check_dependencies(needs, f"scslam {args.command}")
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:
-        print(f"scslam {args.command}: error: {exc}", file=sys.stderr)
+        print(f"scslam {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"scslam {args.command}: interrupted", file=sys.stderr)

@@ -42,6 +42,7 @@ class DataConfig:
     start: int = 0
     stride: int = 1
     max_frames: int = 0
+    on_bad_frame: str = _choice("stop", ("stop", "skip"))
 
 
 @dataclass

@@ -29,5 +29,9 @@ class EvaluationError(ScslamError):
     """Trajectories or depth maps cannot be compared (length mismatch, too short...)."""
 
 
+class DependencyError(ScslamError):
+    """A package a command needs is missing, too old, or cannot be imported (a system library missing)."""
+
+
 #: Everything the CLI reports as a one-line user error.
 USER_ERRORS = (ScslamError, FrontendError, BackendError)

@@ -21,6 +21,8 @@ from scslam.errors import OutputError
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it onto ``path``.
 
+    On any exception the temporary file is removed and ``path`` keeps its old contents; an
+    ``OSError`` (disk full, read-only folder...) becomes an :class:`OutputError` naming ``path``.
     The temporary name keeps the suffix of ``path`` so that writers choosing the format from the
     extension (OpenCV, open3d, matplotlib) still work.
     """
@@ -41,9 +43,11 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp_path
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if isinstance(exc, OSError):  # disk full, folder made read-only or removed meanwhile...
+            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
         raise
 
 

@@ -195,7 +195,7 @@ class FrontEnd(Protocol):
     name: str
 
     def register(self, index: int, frame: Frame) -> None:
-        """Called with every frame (``index`` = position in the run) before it is tracked."""
+        """Called with every frame (``index`` = its position in the sequence) before it is tracked."""
 
     def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """``tgt, ref: (B, H, W, 3) uint8`` -> ``T_ref_tgt: (B, 4, 4) float64``."""
@@ -549,10 +549,14 @@ class SlamSystem:
         self._count = 0
 
     # -------------------------------------------------------------------------------- tracking
-    def add_frame(self, frame: Frame) -> None:
-        """Track one frame (``frame.image``: ``(H, W, 3)`` uint8 RGB)."""
+    def add_frame(self, frame: Frame, position: int | None = None) -> None:
+        """Track one frame (``frame.image``: ``(H, W, 3)`` uint8 RGB).
+
+        ``position``: the frame's position in the sequence, handed to the front end's
+        ``register`` (default: the count of frames added, the same when no frame was skipped).
+        """
         index = self._count
-        self.front_end.register(index, frame)
+        self.front_end.register(index if position is None else position, frame)
         self._images[index] = frame.image
         self._count += 1
         t0 = time.perf_counter()
@@ -763,6 +767,8 @@ class RunResult:
             verification, and kept by the solver (GNC weight >= 0.5).
         interrupted: the run was stopped by Ctrl-C (KeyboardInterrupt); the trajectories of
             the frames tracked so far were written, the map and the report were not.
+        skipped_frames: frames left out under ``data.on_bad_frame: skip``, as
+            ``{"index": position in the sequence, "reason": message}``.
         outputs: label -> path of every file written.
         metrics: the contents of ``metrics.json``.
         table: frame-to-frame against optimised (:func:`scslam.evaluation.format_odometry_table`),
@@ -779,6 +785,7 @@ class RunResult:
     loops_accepted: int
     loops_used: int
     interrupted: bool
+    skipped_frames: list[dict] = field(default_factory=list)
     outputs: dict[str, Path] = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     table: str | None = None
@@ -789,6 +796,28 @@ class RunResult:
         """Fraction of the total time per stage."""
         total = self.timings.get("total", 0.0)
         return {s: (self.timings.get(s, 0.0) / total if total > 0 else 0.0) for s in STAGES}
+
+
+def read_frames(seq: Sequence, on_bad_frame: str = "stop", skipped: list[dict] | None = None):
+    """Yield ``(position, frame)`` for the frames of ``seq`` in order, one read at a time.
+
+    A frame that cannot be read (corrupt or truncated image, another size than the first...:
+    a :class:`DatasetError` of the reader) stops the iteration with that error when
+    ``on_bad_frame`` is ``"stop"``; under ``"skip"`` it is left out and appended to ``skipped``
+    as ``{"index": position, "reason": message}``.
+    """
+    if on_bad_frame not in ("stop", "skip"):
+        raise ConfigError(f"data.on_bad_frame: expected stop or skip, got {on_bad_frame!r}")
+    for i in range(len(seq)):
+        try:
+            frame = seq[i]
+        except DatasetError as exc:
+            if on_bad_frame == "stop":
+                raise DatasetError(f"{exc} (frame {i} of {len(seq)})") from None
+            if skipped is not None:
+                skipped.append({"index": i, "reason": str(exc)})
+            continue
+        yield i, frame
 
 
 def default_run_dir(cfg: Config) -> Path:
@@ -823,6 +852,13 @@ def run_slam(
     Returns:
         A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
         tracked and writes the trajectories so far (``interrupted=True``).
+
+    A frame that cannot be read is handled as ``data.on_bad_frame`` says (see
+    :func:`read_frames`). ``skip``: the trajectory files hold one row per frame read (the TUM
+    files' timestamps show the gap), ``metrics.json`` (``run.skipped_frames``) and
+    ``keyframes.json`` (``skipped_frames``) list the frames left out; keyframe, loop and
+    fallback frame numbers count the frames read. ``stop``: the frames before the bad one are
+    tracked, solved and written as for a finished run, then the DatasetError is raised.
 
     Raises:
         ConfigError, DatasetError, OutputError, FrontendError, CheckpointError, BackendError.
@@ -863,28 +899,40 @@ def run_slam(
     )
     total = len(seq)
     interrupted = False
+    skipped: list[dict] = []
+    stopped: DatasetError | None = None
+    positions: list[int] = []  # position in the sequence of every frame handed to the system
     try:
-        frames = iter(seq)
-        for done in range(1, total + 1):
+        frames = read_frames(seq, cfg.data.on_bad_frame, skipped)
+        while True:
             t0 = time.perf_counter()
-            frame = next(frames)
+            try:
+                item = next(frames, None)
+            except DatasetError as exc:  # data.on_bad_frame: stop
+                stopped = exc
+                item = None
             timer.seconds["read"] += time.perf_counter() - t0
-            system.add_frame(frame)
+            if item is None:
+                break
+            position, frame = item
+            system.add_frame(frame, position)
+            positions.append(position)
             if progress is not None:
-                progress(done, total)
+                progress(position + 1, total)
         system.flush()
     except KeyboardInterrupt:
         interrupted = True
     sol = system.solve()
     n = len(sol.f2f)
+    rows = np.asarray(positions[:n], dtype=np.int64)
     gt = seq.gt_poses
-    gt = None if gt is None else gt[:n]
-    stamps = seq.timestamps[:n]
+    gt = None if gt is None else gt[rows]
+    stamps = seq.timestamps[rows]
 
     t0 = time.perf_counter()
     if n:
         outputs.update(write_trajectories(out, sol, stamps, gt))
-    outputs["keyframes"] = write_json(out / "keyframes.json", keyframes_json(sol, stamps))
+    outputs["keyframes"] = write_json(out / "keyframes.json", keyframes_json(sol, stamps, skipped))
     outputs["loops"] = write_json(out / "loops.json", loops_json(sol.loops))
     timer.seconds["write"] += time.perf_counter() - t0
 
@@ -904,6 +952,7 @@ def run_slam(
     reports = evaluate_run(gt, sol.f2f, sol.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
     run_info = {
         "sequence": seq.name, "frames": n, "total_frames": total, "interrupted": interrupted,
+        "skipped_frames": skipped, "stopped_at": None if stopped is None else str(stopped),
         "front_end": getattr(front_end, "name", type(front_end).__name__),
         "weights": cfg.run.weights or None if cfg.run.front_end == "network" else None, "device": device,
         "image_size": list(seq.image_size), "keyframes": len(sol.keyframes),
@@ -923,11 +972,16 @@ def run_slam(
     timer.seconds["report"] += time.perf_counter() - t0
     timings = dict(timer.seconds)
     timings["total"] = time.perf_counter() - start
+    if stopped is not None:
+        raise DatasetError(
+            f"{stopped}; the run stopped there, the {n} frames before it are written to {out} "
+            "(data.on_bad_frame: skip leaves such frames out)"
+        )
     used = sum(r.used for r in sol.loops)
     return RunResult(
         out_dir=out, frames=n, total_frames=total, keyframes=len(sol.keyframes), loops_verified=len(sol.loops),
         loops_accepted=sum(r.candidate.accepted for r in sol.loops), loops_used=used, interrupted=interrupted,
-        outputs=outputs, metrics=metrics, table=table, timings=timings,
+        skipped_frames=skipped, outputs=outputs, metrics=metrics, table=table, timings=timings,
         fps=n / timings["total"] if timings["total"] > 0 else 0.0,
     )
 
@@ -952,11 +1006,13 @@ def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndar
     return written
 
 
-def keyframes_json(sol: Solution, stamps: np.ndarray) -> dict:
-    """``keyframes.json``: per keyframe its id, frame, time, median depth, Sim(3) scale, network
-    fallbacks and both poses."""
+def keyframes_json(sol: Solution, stamps: np.ndarray, skipped: list[dict] | None = None) -> dict:
+    """``keyframes.json``: per keyframe its id, frame (row of the trajectory files), time, median
+    depth, Sim(3) scale, network fallbacks and both poses; and the frames skipped as unreadable
+    (``{"index": position in the sequence, "reason": ...}``)."""
     return {
         "count": len(sol.keyframes),
+        "skipped_frames": list(skipped or []),
         "keyframes": [
             {
                 "id": k.id, "frame": k.frame, "timestamp": float(stamps[k.frame]),

@@ -290,6 +290,13 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     ]
     if run_info["fallbacks"]:
         lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")
+    if run_info.get("skipped_frames"):
+        shown = ", ".join(str(f["index"]) for f in run_info["skipped_frames"][:10])
+        more = len(run_info["skipped_frames"]) - 10
+        lines.append(f"- frames skipped as unreadable (positions in the sequence): {shown}"
+                     + (f" (+{more} more)" if more > 0 else "") + "; see metrics.json")
+    if run_info.get("stopped_at"):
+        lines.append(f"- stopped at a frame that cannot be read: {run_info['stopped_at']}")
     if run_info.get("online_solver_error"):
         lines.append(f"- online solver: {run_info['online_solver_error']} (batch solve only)")
     lines.append("")

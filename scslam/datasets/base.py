@@ -227,15 +227,44 @@ def list_images(folder: Path, what: str, pattern: str = "*") -> list[Path]:
     return sorted(files, key=lambda p: natural_key(p.name))
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"  # the IEND chunk type and its fixed CRC
+
+
+def truncation_problem(data: bytes) -> str | None:
+    """Why the PNG or JPEG file ``data`` is cut short (None when complete or another format).
+
+    A PNG must hold its closing IEND chunk; a JPEG its end-of-image marker after the last
+    start-of-scan (entropy-coded data never holds ``FF D9``). Checked before decoding so that a
+    file cut by a crash or a full disk is named as such, and never half decoded.
+    """
+    if data.startswith(_PNG_SIGNATURE):
+        return None if _PNG_END in data else "truncated PNG (no IEND chunk)"
+    if data.startswith(b"\xff\xd8"):
+        return None if data.rfind(b"\xff\xd9") > data.rfind(b"\xff\xda") else "truncated JPEG (no end-of-image marker)"
+    return None
+
+
 def read_rgb(path: Path) -> np.ndarray:
     """Read an image file as ``(H, W, 3)`` uint8 RGB (grey replicated, alpha dropped).
 
     EXIF orientation is ignored: pixels stay as the sensor wrote them, matching the intrinsics.
+
+    Raises:
+        DatasetError: the file is missing, truncated (PNG/JPEG) or cannot be decoded; the
+            message names it.
     """
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: image file not found") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read image ({exc.strerror or exc})") from None
+    problem = "empty file" if not data else truncation_problem(data)
+    if problem is not None:
+        raise DatasetError(f"{path}: {problem}")
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
-        if not Path(path).is_file():
-            raise DatasetError(f"{path}: image file not found")
         raise DatasetError(f"{path}: cannot decode image (corrupt or unsupported format)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 

@@ -59,7 +59,10 @@ def camera_offset(P: np.ndarray, path: Path, key: str) -> tuple[np.ndarray, np.n
     K = P[:3, :3].copy()
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise DatasetError(f"{path}: '{key}:' row has fx or fy <= 0")
-    return K, np.linalg.solve(K, P[:, 3])
+    try:
+        return K, np.linalg.solve(K, P[:, 3])
+    except np.linalg.LinAlgError:
+        raise DatasetError(f"{path}: '{key}:' row's left 3x3 block (K) is singular") from None
 
 
 class KittiOdometry(ImageSequence):

@@ -208,7 +208,7 @@ def test_corrupt_png_names_the_file(tmp_path):
     bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 20)
     seq = KittiOdometry(root, "06", camera=0)
     seq[1]  # the others still read
-    with pytest.raises(DatasetError, match=r"000002\.png: cannot decode image"):
+    with pytest.raises(DatasetError, match=r"000002\.png: truncated PNG \(no IEND chunk\)"):
         seq[2]
 
 
