@@ -344,23 +344,25 @@ def load_yaml_file(path: str | os.PathLike) -> Any:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f":{mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{at}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+        detail = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ConfigError(f"{path}{at}: not valid YAML ({detail})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file") from None
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
     """Parse ``section.key=value`` (value in YAML syntax) into ``(section, key, value)``."""
+    shown = text if text.isprintable() else repr(text)  # messages stay on one line
     if "=" not in text:
-        raise ConfigError(f"--set {text}: expected section.key=value")
+        raise ConfigError(f"--set {shown}: expected section.key=value")
     dotted, raw = text.split("=", 1)
     parts = dotted.strip().split(".")
-    if len(parts) != 2 or not all(parts):
-        raise ConfigError(f"--set {text}: expected section.key=value")
+    if len(parts) != 2 or not all(p.isprintable() and p.strip() == p and p for p in parts):
+        raise ConfigError(f"--set {shown}: expected section.key=value")
     try:
         value = yaml.load(raw, Loader=_Loader) if raw.strip() else ""
     except yaml.YAMLError:
-        raise ConfigError(f"--set {text}: value is not valid YAML") from None
+        raise ConfigError(f"--set {shown}: value is not valid YAML") from None
     return parts[0], parts[1], value
 
 

@@ -16,9 +16,11 @@ from scslam.io import write_text
 from scslam.textlines import data_lines
 
 
-def _parse_rows(path: Path, ncols: int, what: str) -> np.ndarray:
+def _parse_rows(path: Path, ncols: int, what: str, linenos: list[int] | None = None) -> np.ndarray:
     rows = []
     for lineno, line in data_lines(path, what):
+        if linenos is not None:
+            linenos.append(lineno)
         parts = line.split()
         if len(parts) != ncols:
             raise DatasetError(f"{path}:{lineno}: expected {ncols} numbers per {what} line, got {len(parts)}")
@@ -54,7 +56,12 @@ def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> Path:
 
 def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory. Returns ``(timestamps (N,), poses (N, 4, 4))``."""
-    rows = _parse_rows(Path(path), 8, "TUM pose")
+    linenos: list[int] = []
+    rows = _parse_rows(Path(path), 8, "TUM pose", linenos)
+    norms = np.linalg.norm(rows[:, 4:8], axis=1)
+    if not np.all(norms > 1e-9):
+        bad = int(np.argmin(norms > 1e-9))
+        raise DatasetError(f"{path}:{linenos[bad]}: TUM pose line has a zero quaternion (qx qy qz qw)")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, 3] = rows[:, 1:4]
     poses[:, :3, :3] = quat_xyzw_to_rot(rows[:, 4:8])

@@ -82,6 +82,8 @@ def read_intrinsics_yaml(path: PathLike) -> CameraIntrinsics:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark is not None else ""
         raise DatasetError(f"{path}{where}: not valid YAML") from None
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path}: intrinsics file is not text") from None
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: expected a mapping with fx, fy, cx, cy")
     unknown = sorted(str(k) for k in data if k not in _KEYS)

@@ -23,20 +23,15 @@ def _numbers(text: str, path: Path, lineno: int, what: str) -> np.ndarray:
 def read_calib_file(path: Path) -> dict[str, tuple[int, str]]:
     """Read a KITTI-style ``KEY: values`` file as ``{key: (line number, value text)}``.
 
-    Blank lines are skipped; a line without ``:`` is an error naming file and line.
+    Blank and ``#`` lines are skipped; a line without ``:`` is an error naming file and line,
+    and so is a file that is not text.
     """
-    if not path.is_file():
-        raise DatasetError(f"{path}: calibration file not found")
     rows: dict[str, tuple[int, str]] = {}
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line:
-                continue
-            key, sep, value = line.partition(":")
-            if not sep or not key.strip():
-                raise DatasetError(f"{path}:{lineno}: expected 'KEY: values', got {line[:40]!r}")
-            rows[key.strip()] = (lineno, value.strip())
+    for lineno, line in data_lines(path, "calibration"):
+        key, sep, value = line.partition(":")
+        if not sep or not key.strip():
+            raise DatasetError(f"{path}:{lineno}: expected 'KEY: values', got {line[:40]!r}")
+        rows[key.strip()] = (lineno, value.strip())
     return rows
 
 
