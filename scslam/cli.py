@@ -238,8 +238,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg.run.pose_weights = str(args.pose_weights)
     with _Progress("run") as bar:
         result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
-    if result.interrupted:
+    if result.interrupted and result.frames:
         print(f"interrupted after {result.frames} of {result.total_frames} frames; trajectory so far written")
+    elif result.interrupted:
+        print(f"interrupted before the first frame was tracked: no trajectory written ({result.total_frames} frames)")
     print(f"{result.frames} frames, {result.keyframes} keyframes, loops: {result.loops_verified} verified, "
           f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s")
     shares = ", ".join(f"{k} {v:.0%}" for k, v in result.stage_shares().items() if v >= 0.005)

@@ -1,0 +1,158 @@
+"""Interruptions of real processes: a training run killed with SIGKILL mid-epoch resumes from its
+last checkpoint to the same losses as an uninterrupted run, and ``scslam run`` stopped with
+Ctrl-C (SIGINT) writes the trajectory so far and says so.
+
+The child processes run the command line with one change: each training step (or each frame)
+sleeps a little, so that the signal surely lands in the middle of the work.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from scslam.cli import main
+from scslam.trajectory import read_kitti_poses
+from test_reliability import make_sequence, run_args  # tests/scslam/test_reliability.py
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
+
+REPO = Path(__file__).resolve().parents[2]
+
+#: Runs ``scslam.cli.main(argv)`` after slowing down ``TARGET`` (module, attribute) by ``DELAY`` s.
+CHILD = """
+import json, sys, time, importlib
+module, attr, delay, argv = json.loads(sys.argv[1])
+mod = importlib.import_module(module)
+owner = mod
+*path, name = attr.split(".")
+for p in path:
+    owner = getattr(owner, p)
+slow = getattr(owner, name)
+def wrapped(*args, **kwargs):
+    time.sleep(delay)
+    return slow(*args, **kwargs)
+setattr(owner, name, wrapped)
+from scslam.cli import main
+sys.exit(main(argv))
+"""
+
+
+def start_child(target: tuple[str, str], delay: float, argv: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.Popen(
+        [sys.executable, "-c", CHILD, json.dumps([*target, delay, argv])], cwd=REPO, env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def wait_for(condition, child: subprocess.Popen, timeout: float = 120.0) -> None:
+    t0 = time.monotonic()
+    while not condition():
+        if child.poll() is not None:
+            out, err = child.communicate()
+            pytest.fail(f"the child ended (code {child.returncode}) before the signal:\n{out}\n{err}")
+        if time.monotonic() - t0 > timeout:
+            child.kill()
+            pytest.fail("the child did not get far enough in time")
+        time.sleep(0.01)
+
+
+# ----------------------------------------------------------------------------------------------
+# SIGKILL during training, resume
+
+
+def write_frames(folder: Path, n: int = 10) -> None:
+    """Frames of a blurred texture sliding 3 pixels per frame (a camera panning), 96x64."""
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(3)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (64, 96 + 3 * n, 3), dtype=np.uint8), (5, 5), 1.5)
+    for i in range(n):
+        assert cv2.imwrite(str(folder / f"{i:03d}.png"), tex[:, 3 * i : 3 * i + 96])
+
+
+def train_args(root: Path, name: str) -> list[str]:
+    sets = [
+        f"output.dir={root / 'runs'}", "runtime.threads=1", "runtime.seed=3", "train.dataset=folder",
+        f"train.root={root}", "train.train_sequences=['frames']", f"data.intrinsics={root / 'cam.yaml'}",
+        "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=8", "train.batch_size=1",
+        "train.checkpoint_every=2", "train.min_valid=0", "train.tensorboard=false", f"train.name={name}",
+    ]
+    return ["train"] + [a for s in sets for a in ("--set", s)]
+
+
+def losses(run: Path) -> list[tuple[int, list[float]]]:
+    with open(run / "log.csv", newline="") as fh:
+        return [(int(r["step"]), [float(r[k]) for k in ("total", "photo", "smooth", "geometry", "lr")])
+                for r in csv.DictReader(fh)]
+
+
+def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
+    import torch
+
+    from frontend.train import load_resume_state
+
+    write_frames(tmp_path / "frames")
+    (tmp_path / "cam.yaml").write_text("fx: 80\nfy: 80\ncx: 47.5\ncy: 31.5\n")
+    runs = tmp_path / "runs"
+    resume_pt = runs / "killed" / "resume.pt"
+    child = start_child(("frontend.train", "compute_loss"), 0.3, train_args(tmp_path, "killed"))
+    wait_for(resume_pt.is_file, child)  # the first mid-epoch checkpoint (after step 2) is in place
+    child.send_signal(signal.SIGKILL)
+    child.communicate()
+    assert child.returncode == -signal.SIGKILL
+    state = load_resume_state(resume_pt)  # whole: written atomically
+    assert state["epoch"] == 0 and state["batch"] in (2, 4, 6) and state["step"] == state["batch"]
+    assert not (runs / "killed" / "last.pth").exists()  # the epoch never ended
+
+    assert main(train_args(tmp_path, "killed") + ["--resume"]) == 0
+    assert "trained 1 epochs (8 steps)" in capsys.readouterr().out
+    assert main(train_args(tmp_path, "reference")) == 0
+    capsys.readouterr()
+
+    resumed, reference = losses(runs / "killed"), losses(runs / "reference")
+    assert [s for s, _ in resumed] == list(range(1, 9)) == [s for s, _ in reference]
+    np.testing.assert_allclose([v for _, v in resumed], [v for _, v in reference], rtol=0, atol=1e-6)
+    a = torch.load(runs / "killed" / "last.pth", weights_only=True)["nets"]["depth"]["state_dict"]
+    b = torch.load(runs / "reference" / "last.pth", weights_only=True)["nets"]["depth"]["state_dict"]
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
+# ----------------------------------------------------------------------------------------------
+# SIGINT during scslam run
+
+
+def test_run_stopped_with_ctrl_c_writes_the_trajectory_so_far(tmp_path):
+    n = 40
+    root = make_sequence(tmp_path / "kitti", n=n)
+    out = tmp_path / "run"
+    child = start_child(("scslam.pipeline", "GroundTruthFrontEnd.register"), 0.1,
+                        run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2"))
+    # keyframe 4 is frame 8, the first of the tracker's second window: the first window is done
+    wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
+    child.send_signal(signal.SIGINT)
+    stdout, stderr = child.communicate(timeout=120)
+    assert child.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    line = next(s for s in stdout.splitlines() if s.startswith("interrupted"))
+    done = int(line.split()[2])
+    assert line == f"interrupted after {done} of {n} frames; trajectory so far written"
+    assert 8 <= done < n  # the first window of the tracker at least, not all of them
+    assert read_kitti_poses(out / "trajectory_opt.txt").shape == (done, 4, 4)
+    assert read_kitti_poses(out / "trajectory_f2f.txt").shape == (done, 4, 4)
+    assert read_kitti_poses(out / "ground_truth.txt").shape == (done, 4, 4)
+    run = json.loads((out / "metrics.json").read_text())["run"]
+    assert run["interrupted"] is True and run["frames"] == done
+    assert not (out / "keyframes").exists()  # the spilled keyframes are cleaned up
