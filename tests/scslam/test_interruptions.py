@@ -85,8 +85,9 @@ def train_args(root: Path, name: str) -> list[str]:
     sets = [
         f"output.dir={root / 'runs'}", "runtime.threads=1", "runtime.seed=3", "train.dataset=folder",
         f"train.root={root}", "train.train_sequences=['frames']", f"data.intrinsics={root / 'cam.yaml'}",
-        "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=8", "train.batch_size=1",
-        "train.checkpoint_every=2", "train.min_valid=0", "train.tensorboard=false", f"train.name={name}",
+        "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=6", "train.batch_size=1",
+        "train.checkpoint_every=3", "train.min_valid=0", "train.tensorboard=false", f"train.name={name}",
+        "train.pose_arch=posenet",  # the small pose network: checkpoints of a sixth of the size
     ]
     return ["train"] + [a for s in sets for a in ("--set", s)]
 
@@ -107,21 +108,21 @@ def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
     runs = tmp_path / "runs"
     resume_pt = runs / "killed" / "resume.pt"
     child = start_child(("frontend.train", "compute_loss"), 0.3, train_args(tmp_path, "killed"))
-    wait_for(resume_pt.is_file, child)  # the first mid-epoch checkpoint (after step 2) is in place
+    wait_for(resume_pt.is_file, child)  # the mid-epoch checkpoint (after step 3) is in place
     child.send_signal(signal.SIGKILL)
     child.communicate()
     assert child.returncode == -signal.SIGKILL
     state = load_resume_state(resume_pt)  # whole: written atomically
-    assert state["epoch"] == 0 and state["batch"] in (2, 4, 6) and state["step"] == state["batch"]
+    assert (state["epoch"], state["batch"], state["step"]) == (0, 3, 3)
     assert not (runs / "killed" / "last.pth").exists()  # the epoch never ended
 
     assert main(train_args(tmp_path, "killed") + ["--resume"]) == 0
-    assert "trained 1 epochs (8 steps)" in capsys.readouterr().out
+    assert "trained 1 epochs (6 steps)" in capsys.readouterr().out
     assert main(train_args(tmp_path, "reference")) == 0
     capsys.readouterr()
 
     resumed, reference = losses(runs / "killed"), losses(runs / "reference")
-    assert [s for s, _ in resumed] == list(range(1, 9)) == [s for s, _ in reference]
+    assert [s for s, _ in resumed] == list(range(1, 7)) == [s for s, _ in reference]
     np.testing.assert_allclose([v for _, v in resumed], [v for _, v in reference], rtol=0, atol=1e-6)
     a = torch.load(runs / "killed" / "last.pth", weights_only=True)["nets"]["depth"]["state_dict"]
     b = torch.load(runs / "reference" / "last.pth", weights_only=True)["nets"]["depth"]["state_dict"]
@@ -156,3 +157,78 @@ def test_run_stopped_with_ctrl_c_writes_the_trajectory_so_far(tmp_path):
     run = json.loads((out / "metrics.json").read_text())["run"]
     assert run["interrupted"] is True and run["frames"] == done
     assert not (out / "keyframes").exists()  # the spilled keyframes are cleaned up
+
+
+# ----------------------------------------------------------------------------------------------
+# Non-finite network outputs during training
+
+
+def test_training_stops_at_a_non_finite_loss_and_keeps_the_last_good_checkpoint(tmp_path, capsys, monkeypatch):
+    import torch
+
+    import frontend.train
+    import scslam.training
+    from frontend.train import load_resume_state
+
+    write_frames(tmp_path / "frames")
+    (tmp_path / "cam.yaml").write_text("fx: 80\nfy: 80\ncx: 47.5\ncy: 31.5\n")
+    nan_from_step = 5
+    build, compute = scslam.training.build_networks, frontend.train.compute_loss
+    calls = {"steps": 0}
+
+    def networks_that_break(cfg):
+        depth, pose = build(cfg)
+        disparities = depth.disparities
+
+        def broken(x):
+            out = disparities(x)
+            return [d * float("nan") for d in out] if calls["steps"] >= nan_from_step else out
+
+        depth.disparities = broken
+        return depth, pose
+
+    def counting(*args, **kwargs):
+        calls["steps"] += 1
+        return compute(*args, **kwargs)
+
+    monkeypatch.setattr(scslam.training, "build_networks", networks_that_break)
+    monkeypatch.setattr(frontend.train, "compute_loss", counting)
+    run = tmp_path / "runs" / "nan"
+    assert main(train_args(tmp_path, "nan")) == 2
+    err = [s for s in capsys.readouterr().err.splitlines() if "error" in s]
+    assert len(err) == 1, err
+    assert "training stopped at epoch 1, step 5: the loss is not finite (total=nan" in err[0]
+    assert err[0].endswith(f"weights not updated; last good checkpoint: {run / 'resume.pt'}")
+    state = load_resume_state(run / "resume.pt")
+    assert (state["epoch"], state["batch"], state["step"]) == (0, 3, 3)  # the checkpoint after step 3
+    for net in ("depth", "pose"):
+        assert all(torch.isfinite(v).all() for v in state[net].values() if v.is_floating_point())
+    assert [s for s, _ in losses(run)] == [1, 2, 3, 4] and not (run / "last.pth").exists()
+    # the networks mended, the run resumes from that checkpoint and finishes
+    monkeypatch.undo()
+    assert main(train_args(tmp_path, "nan") + ["--resume"]) == 0
+    assert "trained 1 epochs (6 steps)" in capsys.readouterr().out
+    assert [s for s, _ in losses(run)] == list(range(1, 7))  # step 4 again, once
+
+
+def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch):
+    import errno
+
+    import torch
+
+    import frontend.train
+    from frontend.errors import CheckpointError
+
+    path = tmp_path / "resume.pt"
+    frontend.train._atomic_torch_save({"step": 1}, path)
+
+    def disk_full(obj, f, *args, **kwargs):
+        Path(f).write_bytes(b"half a file")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(torch, "save", disk_full)
+    with pytest.raises(CheckpointError, match=r"resume\.pt: cannot write the training state \(No space left"):
+        frontend.train._atomic_torch_save({"step": 2}, path)
+    monkeypatch.undo()
+    assert torch.load(path, weights_only=True) == {"step": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["resume.pt"]
