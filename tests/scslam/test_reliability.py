@@ -155,7 +155,8 @@ def test_skipped_frames_are_recorded_and_the_trajectory_has_one_row_per_good_fra
     _break_png(image(root, 5), "truncated")
     _break_png(image(root, 8), "corrupt")
     out = tmp_path / "run"
-    assert main(run_args(root, out, "data.on_bad_frame=skip")) == 0, capsys.readouterr().err
+    exact = ["run.gt_rotation_noise_deg=0", "run.gt_translation_noise=0", "run.gt_scale_drift=0"]
+    assert main(run_args(root, out, "data.on_bad_frame=skip", *exact)) == 0, capsys.readouterr().err
     good = [i for i in range(N) if i not in (5, 8)]
     stamps, poses = read_tum(out / "trajectory_opt.tum")
     np.testing.assert_allclose(stamps, 0.1 * np.array(good), atol=1e-6)  # the gap shows in the times
@@ -169,8 +170,10 @@ def test_skipped_frames_are_recorded_and_the_trajectory_has_one_row_per_good_fra
     assert metrics["run"]["frames"] == len(good) and metrics["run"]["total_frames"] == N
     keyframes = json.loads((out / "keyframes.json").read_text())
     assert [s["index"] for s in keyframes["skipped_frames"]] == [5, 8]
-    # the ground-truth front end saw the right poses across the gaps: no drift noise, exact chain
-    assert metrics["trajectories"]["optimised"]["ate"]["rmse"] < 0.05
+    # without noise the ground-truth front end chains exactly across the gaps: it was handed each
+    # frame's position in the sequence, not its count
+    assert metrics["trajectories"]["optimised"]["ate"]["rmse"] < 1e-6
+    np.testing.assert_allclose(poses[:, 2, 3], STEP * np.array(good), atol=1e-6)
 
 
 def test_truncated_jpeg_is_caught_and_skippable(tmp_path):
