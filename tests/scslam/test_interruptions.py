@@ -232,3 +232,18 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
     monkeypatch.undo()
     assert torch.load(path, weights_only=True) == {"step": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["resume.pt"]
+
+
+def test_resume_drops_a_log_row_cut_short_by_a_kill(tmp_path):
+    from frontend.train import _Logs
+
+    log = tmp_path / "log.csv"
+    header = "epoch,step,total,photo,smooth,geometry,lr,sec_per_step\n"
+    rows = "".join(f"1,{s},0.5,0.4,0.1,0.2,0.0001,0.25\n" for s in (1, 2, 3, 4))
+    for cut in ("1,5,0.5,0.4", "1,", "1,1"):  # the row of step 5 as a kill left it
+        log.write_text(header + rows + cut)
+        _Logs._truncate(log, 3)
+        assert log.read_text() == header + "".join(f"1,{s},0.5,0.4,0.1,0.2,0.0001,0.25\n" for s in (1, 2, 3)), cut
+    log.write_text("epoch,st")  # killed while writing the header
+    _Logs._truncate(log, 3)
+    assert not log.exists()

@@ -483,3 +483,9 @@ def test_non_finite_network_outputs_are_replaced_and_listed_in_the_outputs(root,
     opt = read_kitti_poses(tmp_path / "run" / "trajectory_f2f.txt")
     assert np.all(np.isfinite(opt))
     np.testing.assert_allclose(opt[:, 2, 3], STEP * np.arange(N), atol=1e-6)
+
+
+def test_messages_with_line_breaks_are_printed_on_one_line(tmp_path, capsys):
+    odd = tmp_path / "two\nlines.yaml"  # a file name may hold a line break
+    line = one_line_error(capsys, ["config", "show", "--config", str(odd)])
+    assert line == f"scslam config: error: {tmp_path}/two lines.yaml: config file not found"
