@@ -3,7 +3,8 @@ last checkpoint to the same losses as an uninterrupted run, and ``scslam run`` s
 Ctrl-C (SIGINT) writes the trajectory so far and says so.
 
 The child processes run the command line with one change: each training step (or each frame)
-sleeps a little, so that the signal surely lands in the middle of the work.
+sleeps a little (the training child, after its checkpoint, a long time), so that the signal
+surely lands in the middle of the work.
 """
 
 from __future__ import annotations
@@ -29,18 +30,21 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 REPO = Path(__file__).resolve().parents[2]
 
-#: Runs ``scslam.cli.main(argv)`` after slowing down ``TARGET`` (module, attribute) by ``DELAY`` s.
+#: Runs ``scslam.cli.main(argv)`` after slowing down ``attr`` of ``module``: its k-th call sleeps
+#: ``delays[k]`` seconds (the last one for all later calls) first.
 CHILD = """
 import json, sys, time, importlib
-module, attr, delay, argv = json.loads(sys.argv[1])
+module, attr, delays, argv = json.loads(sys.argv[1])
 mod = importlib.import_module(module)
 owner = mod
 *path, name = attr.split(".")
 for p in path:
     owner = getattr(owner, p)
 slow = getattr(owner, name)
+calls = []
 def wrapped(*args, **kwargs):
-    time.sleep(delay)
+    time.sleep(delays[min(len(calls), len(delays) - 1)])
+    calls.append(1)
     return slow(*args, **kwargs)
 setattr(owner, name, wrapped)
 from scslam.cli import main
@@ -48,10 +52,10 @@ sys.exit(main(argv))
 """
 
 
-def start_child(target: tuple[str, str], delay: float, argv: list[str]) -> subprocess.Popen:
+def start_child(target: tuple[str, str], delays: list[float], argv: list[str]) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen(
-        [sys.executable, "-c", CHILD, json.dumps([*target, delay, argv])], cwd=REPO, env=env,
+        [sys.executable, "-c", CHILD, json.dumps([*target, delays, argv])], cwd=REPO, env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
@@ -107,10 +111,15 @@ def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
     (tmp_path / "cam.yaml").write_text("fx: 80\nfy: 80\ncx: 47.5\ncy: 31.5\n")
     runs = tmp_path / "runs"
     resume_pt = runs / "killed" / "resume.pt"
-    child = start_child(("frontend.train", "compute_loss"), 0.3, train_args(tmp_path, "killed"))
-    wait_for(resume_pt.is_file, child)  # the mid-epoch checkpoint (after step 3) is in place
-    child.send_signal(signal.SIGKILL)
-    child.communicate()
+    # steps 1-3 as usual; step 4, after the mid-epoch checkpoint, waits until the process is killed
+    child = start_child(("frontend.train", "compute_loss"), [0.0, 0.0, 0.0, 600.0], train_args(tmp_path, "killed"))
+    try:
+        assert main(train_args(tmp_path, "reference")) == 0  # meanwhile: the uninterrupted run
+        capsys.readouterr()
+        wait_for(resume_pt.is_file, child)  # the mid-epoch checkpoint (after step 3) is in place
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.communicate()
     assert child.returncode == -signal.SIGKILL
     state = load_resume_state(resume_pt)  # whole: written atomically
     assert (state["epoch"], state["batch"], state["step"]) == (0, 3, 3)
@@ -118,8 +127,6 @@ def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
 
     assert main(train_args(tmp_path, "killed") + ["--resume"]) == 0
     assert "trained 1 epochs (6 steps)" in capsys.readouterr().out
-    assert main(train_args(tmp_path, "reference")) == 0
-    capsys.readouterr()
 
     resumed, reference = losses(runs / "killed"), losses(runs / "reference")
     assert [s for s, _ in resumed] == list(range(1, 7)) == [s for s, _ in reference]
@@ -139,7 +146,7 @@ def test_run_stopped_with_ctrl_c_writes_the_trajectory_so_far(tmp_path):
     n = 40
     root = make_sequence(tmp_path / "kitti", n=n)
     out = tmp_path / "run"
-    child = start_child(("scslam.pipeline", "GroundTruthFrontEnd.register"), 0.1,
+    child = start_child(("scslam.pipeline", "GroundTruthFrontEnd.register"), [0.1],
                         run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2"))
     # keyframe 4 is frame 8, the first of the tracker's second window: the first window is done
     wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
