@@ -1,22 +1,30 @@
-# SC-Depth on an indoor handheld sequence (7-Scenes colour frames only; 30 Hz, so snippet
-# frames are 3 apart). 256x192 keeps the 4:3 aspect of the 640x480 frames.
+# SC-Depth fine-tuned on real indoor frames: 7-Scenes redkitchen, colour only (30 Hz, so snippet
+# frames are 3 apart). Frames 0-399 train, frames 400-499 validate against the Kinect depth.
+# It starts from the weights scslam ships (synthetic streets, weights/); train.validate_first
+# scores them before the first step, so val.csv holds "before" (epoch 0) and "after" rows.
+# 160x128 (multiples of 32, close to the frames' 4:3) keeps a CPU run to minutes.
 #
 #   scslam train --config configs/train_7scenes.yaml
 train:
   dataset: 7scenes
   root: ../shared/data
-  train_sequences: ["7scenes_redkitchen"]
-  name: train_7scenes_256x192
-  width: 256
-  height: 192
+  train_sequences: ["7scenes_redkitchen[0:400]"]
+  val_sequences: ["7scenes_redkitchen[400:500]"]
+  name: train_7scenes_160x128
+  width: 160
+  height: 128
   skip: 3
-  epochs: 50
-  epoch_size: 1000
+  init_weights: weights/scslam-synth-r18-224x64.pth
+  validate_first: true
+  epochs: 2
+  epoch_size: 150
   batch_size: 4
   lr: 0.0001
-  workers: 1
+  workers: 0
   bf16: true
   channels_last: true
+  val_samples: 0
 
 eval:
+  depth_min: 0.1
   depth_max: 10.0
