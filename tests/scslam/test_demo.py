@@ -53,3 +53,20 @@ def test_demo_with_a_weights_file_and_a_missing_one(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "none.pth" in err[0]
     assert not (tmp_path / "d2").exists()  # nothing written
+
+
+def test_shipped_weights_are_small_and_drive_the_default_demo(tmp_path, capsys):
+    from frontend.networks.checkpoints import inspect_weights
+    from scslam.demo import SHIPPED_WEIGHTS
+
+    assert SHIPPED_WEIGHTS.is_file(), f"{SHIPPED_WEIGHTS} missing from the checkout"
+    assert SHIPPED_WEIGHTS.stat().st_size <= 60e6
+    info = inspect_weights(SHIPPED_WEIGHTS)
+    nets = info["nets"]
+    assert (nets["depth"]["arch"], nets["depth"]["num_layers"]) == ("dispresnet", 18)
+    assert (nets["pose"]["arch"], nets["pose"]["num_layers"]) == ("poseresnet", 18)
+    assert (info["meta"]["width"], info["meta"]["height"], info["meta"]["stored_dtype"]) == (224, 64, "float16")
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "12"]) == 0
+    printed = capsys.readouterr().out
+    assert "front end: networks of scslam-synth-r18-224x64.pth (shipped with scslam)" in printed
