@@ -7,11 +7,30 @@ computed here. The best few candidates ``i`` are verified geometrically: ORB fea
 are matched to those of ``i`` (Lowe's ratio test), the matched features of ``i`` are lifted to 3-D
 with ``i``'s depth map, and ``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
 the 3-D points carry ``i``'s depth units (network units for learned depth), the loop transform
-comes out in the same units as the odometry. A candidate is accepted when both the inlier count
-and the inlier ratio (inliers / ratio-test matches) pass the configured thresholds.
+comes out in the same units as the odometry. A candidate is accepted when
 
-The detector keeps, per keyframe, only its descriptor and its ORB features with their 3-D points,
-never the images or depth maps.
+- the inlier count and the inlier ratio (inliers / ratio-test matches) pass their thresholds
+  (PnP is not even tried when there are fewer matches than ``min_inliers``);
+- the pose is well constrained: the standard deviation of ``j``'s position, propagated from the
+  inliers' reprojection residuals through the PnP Jacobian, is small against the scene's depth.
+  Inliers that all lie far away or in one corner of the image (a street's vanishing point) leave
+  the distance along the viewing direction ill-determined: such a pose can be off by a tenth of
+  the baseline while every other figure looks good;
+- the candidate's depth, moved into the query by the pose, agrees with the query's depth;
+- when the caller hands in the keyframes' odometry poses: the loop agrees with the odometry up to
+  the drift the odometry may have gathered on the way from ``i`` to ``j`` (a fraction of the path
+  travelled). Repeated, look-alike places (a street of identical houses, tiled walls) pass every
+  check on the two images, since they *are* alike: only where the camera has been tells them
+  apart. A false loop between copies a block apart claims a jump of a block against odometry
+  that travelled that block.
+
+Features on depth discontinuities (silhouettes of facades, poles and trees, where ORB likes to
+fire) get no 3-D point: their depth could belong to either side of the edge, and a point on the
+wrong side still reprojects within the RANSAC threshold on a short baseline, biasing the pose.
+
+The detector keeps, per keyframe, only its descriptor, its ORB features with their 3-D points
+(extracted once, when the keyframe is added) and a coarse grid of its depth, never the images or
+depth maps.
 """
 
 from __future__ import annotations
@@ -22,7 +41,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from backend._util import as_intrinsics
+from backend._util import as_intrinsics, as_pose
 from backend.errors import BackendError
 
 
@@ -47,6 +66,15 @@ class LoopClosureConfig:
         ransac_confidence: PnP RANSAC confidence.
         min_inliers: accept only with at least this many PnP inliers.
         min_inlier_ratio: accept only with inliers / matches at least this.
+        max_position_sigma: accept only if the standard deviation of the query's position in the
+            candidate (from the PnP covariance at the inliers) is at most this fraction of the
+            candidate's median depth; ``inf`` disables the check.
+        max_depth_step: features whose depth varies by more than this fraction over the 3x3
+            pixels around them lie on a depth edge and get no 3-D point; 0 disables the check.
+        max_drift: with odometry poses (``LoopDetector.add_keyframe(..., pose=...)``), accept
+            only if the loop's translation differs from the odometry's ``T_i_j`` by at most this
+            fraction of the path travelled from ``i`` to ``j`` plus ``i``'s median depth (all in
+            depth units): the relative drift the odometry is allowed; ``inf`` disables the check.
         min_depth_consistency: when the query's depth is known, accept only if at least this
             fraction of the candidate's depth (a coarse grid), moved into the query by the PnP pose
             and the measured scale, agrees with the query's depth. It rejects poses that fit a
@@ -70,6 +98,9 @@ class LoopClosureConfig:
     ransac_confidence: float = 0.999
     min_inliers: int = 30
     min_inlier_ratio: float = 0.3
+    max_position_sigma: float = 0.02
+    max_depth_step: float = 0.05
+    max_drift: float = 0.5
     min_depth_consistency: float = 0.7
     depth_tolerance: float = 0.1
     grid_size: tuple[int, int] = (40, 30)
@@ -94,6 +125,12 @@ class LoopClosureConfig:
         for key in ("min_inlier_ratio", "min_depth_consistency"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise BackendError(f"LoopClosureConfig.{key}: expected a value in [0, 1]")
+        if not self.max_position_sigma > 0:
+            raise BackendError("LoopClosureConfig.max_position_sigma: expected a positive number")
+        if not self.max_drift > 0:
+            raise BackendError("LoopClosureConfig.max_drift: expected a positive number")
+        if not (self.max_depth_step >= 0 and math.isfinite(self.max_depth_step)):
+            raise BackendError("LoopClosureConfig.max_depth_step: expected a number >= 0")
         if not self.depth_tolerance > 0:
             raise BackendError("LoopClosureConfig.depth_tolerance: expected a positive number")
         if len(self.grid_size) != 2 or min(self.grid_size) < 2:
@@ -114,7 +151,7 @@ class LoopCandidate:
         i: the older (matched) keyframe id.
         j: the query keyframe id.
         score: global descriptor cosine similarity.
-        matches: ratio-test ORB matches whose feature in ``i`` has valid depth.
+        matches: ratio-test ORB matches whose feature in ``i`` has a 3-D point.
         inliers: PnP RANSAC inliers.
         inlier_ratio: ``inliers / matches`` (0 without matches).
         accepted: whether both thresholds passed.
@@ -126,8 +163,15 @@ class LoopCandidate:
         scale_i_j: one depth unit of ``j`` in units of ``i`` (median over inliers), when the
             query's depth was given and is valid at the inliers; else None. For Sim(3) graphs:
             ``PoseGraph.add_loop(i, j, T_i_j, scale=scale_i_j)``.
-        reason: ``"accepted"`` or why not (``"no matches"``, ``"pnp failed"``, ``"few inliers"``,
-            ``"low inlier ratio"``, ``"inconsistent depth"``).
+        reason: ``"accepted"`` or why not (``"no matches"``, ``"few matches"`` (fewer than
+            ``min_inliers``: PnP not tried), ``"pnp failed"``, ``"few inliers"``,
+            ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent depth"``,
+            ``"inconsistent odometry"``).
+        position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
+            median depth (see ``LoopClosureConfig.max_position_sigma``); nan without a pose.
+        drift: distance between the loop's and the odometry's translation of ``T_i_j`` as a
+            fraction of the path from ``i`` to ``j`` plus ``i``'s median depth (see
+            ``LoopClosureConfig.max_drift``); nan without odometry poses.
     """
 
     i: int
@@ -141,6 +185,8 @@ class LoopCandidate:
     depth_consistency: float
     scale_i_j: float | None
     reason: str
+    position_sigma: float = math.nan
+    drift: float = math.nan
 
 
 @dataclass
@@ -151,6 +197,7 @@ class _Features:
     image_shape: tuple[int, int]  # (H, W) of the image the keypoints live in
     points: np.ndarray | None = None  # (N, 3) camera-frame points, after lift()
     grid: np.ndarray | None = None  # (M, 3) coarse camera-frame points of the depth map
+    median_depth: float = math.nan  # median valid depth of the depth map, after lift()
 
 
 def _grey(image: np.ndarray, name: str) -> np.ndarray:
@@ -193,6 +240,48 @@ def thumbnail_descriptor(image: np.ndarray, size: tuple[int, int] = (16, 12)) ->
     return small / norm if norm > 0 else small
 
 
+def position_sigma(points: np.ndarray, residuals: np.ndarray, K: np.ndarray) -> float:
+    """Standard deviation of a camera's position estimated by PnP from its inliers.
+
+    The pose is perturbed on the left, ``P' = (I + [w]x) P + v``; then ``v`` is the displacement
+    of the camera centre (in camera axes), and the covariance of ``(w, v)`` is
+    ``s^2 (J^T J)^-1``, ``J`` the Jacobian of the pinhole projections and ``s`` the residuals'
+    RMS (at least 0.5 px, so that a perfect fit does not read as a perfect pose).
+
+    Args:
+        points: (N, 3) inliers in the camera frame (any depth units).
+        residuals: (N, 2) their reprojection errors, pixels.
+        K: (3, 3) intrinsics.
+
+    Returns:
+        ``sqrt(trace(cov(v)))`` in the points' units; ``inf`` when the pose is unconstrained
+        (fewer than 4 points, or a singular system).
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(residuals, dtype=np.float64).reshape(-1, 2)
+    n = len(P)
+    if n < 4 or len(r) != n:
+        return math.inf
+    K = np.asarray(K, dtype=np.float64)
+    X, Y, Z = P[:, 0], P[:, 1], np.maximum(P[:, 2], 1e-12)
+    du = np.stack([K[0, 0] / Z, K[0, 1] / Z, -(K[0, 0] * X + K[0, 1] * Y) / Z**2], axis=1)
+    dv = np.stack([np.zeros(n), K[1, 1] / Z, -K[1, 1] * Y / Z**2], axis=1)
+    skew = np.zeros((n, 3, 3))  # [P]x; dP'/dw = -[P]x, dP'/dv = I
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -P[:, 2], P[:, 1], -P[:, 0]
+    skew -= np.swapaxes(skew, 1, 2)
+    J = np.empty((2 * n, 6))
+    J[0::2, :3] = -np.einsum("nk,nkl->nl", du, skew)
+    J[1::2, :3] = -np.einsum("nk,nkl->nl", dv, skew)
+    J[0::2, 3:], J[1::2, 3:] = du, dv
+    s2 = max(float(np.sum(r**2)) / max(2 * n - 6, 1), 0.25)
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return math.inf
+    var = float(np.trace(cov[3:, 3:]))
+    return math.sqrt(var) if math.isfinite(var) and var >= 0 else math.inf
+
+
 def _unit(descriptor: np.ndarray) -> np.ndarray:
     d = np.asarray(descriptor, dtype=np.float32).reshape(-1)
     if d.size == 0 or not np.all(np.isfinite(d)):
@@ -216,13 +305,37 @@ class _Verifier:
         z[bad] = np.nan
         return z
 
-    def _sample(self, depth: np.ndarray, uv: np.ndarray, image_shape) -> np.ndarray:
-        """Depth at image pixels ``uv`` (N, 2), the depth map being of any resolution."""
+    @staticmethod
+    def _pixels(depth_shape, uv: np.ndarray, image_shape) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) of the depth-map pixels that hold image points ``uv`` (N, 2); pixel
+        centres at integer coordinates, as OpenCV's keypoints, at either resolution."""
         H, W = image_shape
-        h, w = depth.shape
-        cols = np.clip((uv[:, 0] * (w / W)).astype(np.int64), 0, w - 1)
-        rows = np.clip((uv[:, 1] * (h / H)).astype(np.int64), 0, h - 1)
+        h, w = depth_shape
+        cols = np.clip(np.floor((uv[:, 0] + 0.5) * (w / W)).astype(np.int64), 0, w - 1)
+        rows = np.clip(np.floor((uv[:, 1] + 0.5) * (h / H)).astype(np.int64), 0, h - 1)
+        return rows, cols
+
+    def _sample(self, depth: np.ndarray, uv: np.ndarray, image_shape) -> np.ndarray:
+        """Depth at image points ``uv`` (N, 2), the depth map being of any resolution."""
+        rows, cols = self._pixels(depth.shape, uv, image_shape)
         return self._valid(depth[rows, cols])
+
+    def _sample_smooth(self, depth: np.ndarray, uv: np.ndarray, image_shape) -> np.ndarray:
+        """As :meth:`_sample`, nan also where the depth jumps by more than ``max_depth_step``
+        (relative) within the 3x3 pixels around the point, or where one of them is invalid."""
+        z = self._sample(depth, uv, image_shape)
+        step = float(self.config.max_depth_step)
+        if step <= 0 or not len(z):
+            return z
+        d = self._valid(depth)
+        d = np.where(np.isfinite(d), d, 0.0).astype(np.float32)
+        box = np.ones((3, 3), np.uint8)
+        hi = cv2.dilate(d, box, borderType=cv2.BORDER_REPLICATE)
+        lo = cv2.erode(d, box, borderType=cv2.BORDER_REPLICATE)
+        rows, cols = self._pixels(depth.shape, uv, image_shape)
+        lo, hi = lo[rows, cols].astype(np.float64), hi[rows, cols].astype(np.float64)
+        z[(lo <= 0) | (hi - lo > step * z)] = np.nan  # comparisons with nan are False
+        return z
 
     def _backproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         K = self.K
@@ -241,7 +354,7 @@ class _Verifier:
             descriptors = np.zeros((0, 32), np.uint8)
         else:
             uv = np.array([k.pt for k in keypoints], dtype=np.float32)
-        z = None if depth is None else self._sample(depth, uv, shape)
+        z = None if depth is None else self._sample_smooth(depth, uv, shape)
         return _Features(uv, descriptors, z, shape)
 
     def lift(self, f: _Features, depth) -> _Features:
@@ -258,8 +371,12 @@ class _Verifier:
         z = self._sample(depth, uv, f.image_shape)
         ok = np.isfinite(z)
         grid = self._backproject(uv[ok], z[ok])
+        all_z = self._valid(depth)
+        all_z = all_z[np.isfinite(all_z)]
+        median = float(np.median(all_z)) if all_z.size else math.nan
         return _Features(
-            f.keypoints[valid], f.descriptors[valid], f.depth[valid], f.image_shape, points, grid
+            f.keypoints[valid], f.descriptors[valid], f.depth[valid], f.image_shape, points, grid,
+            median,
         )
 
     def _project(self, P: np.ndarray):
@@ -283,17 +400,22 @@ class _Verifier:
         agree = np.abs(zi[seen] - zj[seen]) <= self.config.depth_tolerance * zj[seen]
         return float(agree.mean())
 
-    def verify(self, i, j, score, fi: _Features, fj: _Features, depth_j=None) -> LoopCandidate:
+    def verify(
+        self, i, j, score, fi: _Features, fj: _Features, depth_j=None, odometry=None
+    ) -> LoopCandidate:
+        """Verify candidate ``i`` for query ``j``; ``odometry``: None or ``(T_i_j, path)``, the
+        odometry's relative pose and the path length between the two (depth units)."""
         c = self.config
         record = LoopCandidate(
-            i, j, float(score), 0, 0, 0.0, False, None, math.nan, None, "no matches"
+            i, j, float(score), 0, 0, 0.0, False, None, math.nan, None, "no matches", math.nan
         )
         if fi.points is None or len(fi.descriptors) < 2 or len(fj.descriptors) < 2:
             return record
         pairs = self.matcher.knnMatch(fj.descriptors, fi.descriptors, k=2)
         good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < c.ratio * m[1].distance]
         record.matches = len(good)
-        if len(good) < 6:
+        if len(good) < max(int(c.min_inliers), 6):  # PnP could not find enough inliers
+            record.reason = "few matches" if good else "no matches"
             return record
         qidx = np.array([m.queryIdx for m in good])
         obj = fi.points[np.array([m.trainIdx for m in good])]
@@ -322,8 +444,15 @@ class _Verifier:
         uv, in_front = self._project(P)
         inl = np.flatnonzero(in_front & (np.linalg.norm(uv - img, axis=1) <= c.reprojection_error))
         record.inliers = int(len(inl))
+        if math.isfinite(fi.median_depth) and fi.median_depth > 0:
+            sigma = position_sigma(P[inl], uv[inl] - img[inl], self.K)
+            record.position_sigma = sigma / fi.median_depth
         record.inlier_ratio = record.inliers / record.matches
         record.T_i_j = np.linalg.inv(T_j_i)
+        if odometry is not None and math.isfinite(fi.median_depth):
+            T_odo, path = odometry
+            gap = float(np.linalg.norm(record.T_i_j[:3, 3] - T_odo[:3, 3]))
+            record.drift = gap / (float(path) + fi.median_depth)
         if fj.depth is not None and len(inl):
             zq = fj.depth[qidx[inl]]
             known = np.isfinite(zq)
@@ -338,8 +467,12 @@ class _Verifier:
             record.reason = "few inliers"
         elif record.inlier_ratio < c.min_inlier_ratio:
             record.reason = "low inlier ratio"
+        elif not record.position_sigma <= c.max_position_sigma:  # nan fails too
+            record.reason = "uncertain pose"
         elif record.depth_consistency < c.min_depth_consistency:  # False for nan
             record.reason = "inconsistent depth"
+        elif record.drift > c.max_drift:  # False for nan (no odometry)
+            record.reason = "inconsistent odometry"
         else:
             record.accepted = True
             record.reason = "accepted"
@@ -384,9 +517,12 @@ class LoopDetector:
 
         detector = LoopDetector(K, LoopClosureConfig())
         for kf in keyframes:
-            for c in detector.add_keyframe(kf.id, kf.image, kf.depth):
+            for c in detector.add_keyframe(kf.id, kf.image, kf.depth, pose=kf.T_world_odometry):
                 if c.accepted:
                     graph.add_loop(c.i, c.j, c.T_i_j)
+
+    The odometry poses are optional (all keyframes or none): with them, loops that contradict
+    the odometry by more than its allowed drift are rejected (``LoopClosureConfig.max_drift``).
     """
 
     def __init__(self, K: np.ndarray, config: LoopClosureConfig | None = None) -> None:
@@ -395,6 +531,8 @@ class LoopDetector:
         self._ids: list[int] = []
         self._descriptors: list[np.ndarray] = []
         self._features: list[_Features] = []
+        self._poses: list[np.ndarray] = []  # odometry T_world_kf, when handed in
+        self._path: list[float] = []  # path length from the first keyframe (depth units)
 
     def __len__(self) -> int:
         return len(self._ids)
@@ -417,6 +555,7 @@ class LoopDetector:
         image: np.ndarray,
         depth: np.ndarray,
         descriptor: np.ndarray | None = None,
+        pose: np.ndarray | None = None,
     ) -> list[LoopCandidate]:
         """Query the database with keyframe ``index``, then store it.
 
@@ -426,6 +565,9 @@ class LoopDetector:
             depth: (h, w) float depth of this keyframe (its own units; any resolution).
             descriptor: optional (D,) global descriptor; default :func:`thumbnail_descriptor`.
                 Use the same kind for every keyframe.
+            pose: optional (4, 4) ``T_world_kf`` of this keyframe by odometry (frame-to-frame
+                chaining, in depth units): enables the drift check. Give it for every keyframe
+                or for none.
 
         Returns:
             One :class:`LoopCandidate` per verified candidate, best descriptor score first
@@ -445,17 +587,34 @@ class LoopDetector:
                 f"add_keyframe({index}): descriptor has {d.shape[0]} entries, the database "
                 f"{self._descriptors[0].shape[0]}"
             )
+        if pose is not None:
+            pose = as_pose(pose, f"add_keyframe({index}): pose")
+        if self._ids and (pose is None) != (not self._poses):
+            raise BackendError(
+                f"add_keyframe({index}): give an odometry pose for every keyframe or for none"
+            )
         feats = self._verifier.features(image, depth)
+        path = None  # path length from the first keyframe to this one, by odometry
+        if pose is not None:
+            last = self._poses[-1][:3, 3] if self._poses else pose[:3, 3]
+            path = (self._path[-1] if self._path else 0.0) + float(np.linalg.norm(pose[:3, 3] - last))
         records: list[LoopCandidate] = []
         eligible = len(self._ids) - int(c.exclude_recent)
         if eligible > 0:
             scores = np.stack(self._descriptors[:eligible]) @ d
             for k in self._pick(scores):
+                odometry = None
+                if pose is not None:
+                    odometry = (np.linalg.inv(self._poses[k]) @ pose, path - self._path[k])
                 records.append(
                     self._verifier.verify(
-                        self._ids[k], index, float(scores[k]), self._features[k], feats, depth
+                        self._ids[k], index, float(scores[k]), self._features[k], feats, depth,
+                        odometry,
                     )
                 )
+        if pose is not None:
+            self._path.append(path)
+            self._poses.append(pose)
         self._ids.append(index)
         self._descriptors.append(d)
         self._features.append(self._verifier.lift(feats, depth))

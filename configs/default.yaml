@@ -126,6 +126,9 @@ loops:
   min_inlier_ratio: 0.3    # accept a loop only with inliers / matches at least this
   min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
   depth_tolerance: 0.1     # relative depth difference counted as agreement
+  max_position_sigma: 0.02  # accept a loop only if the std of its position (PnP covariance) is at most this fraction of the candidate's median depth
+  max_depth_step: 0.05     # ORB features whose depth jumps by more than this fraction within 3x3 pixels (depth edges) get no 3-D point; 0 = keep all
+  max_drift: 0.5           # accept a loop only if it differs from the odometry by at most this fraction of the path between the keyframes (+ median depth)
 
 tsdf:
   enabled: true            # fuse the keyframes into a TSDF map and write mesh.ply and cloud.ply

@@ -176,6 +176,9 @@ class LoopsSection:
     min_inlier_ratio: float = 0.3
     min_depth_consistency: float = 0.7
     depth_tolerance: float = 0.1
+    max_position_sigma: float = 0.02
+    max_depth_step: float = 0.05
+    max_drift: float = 0.5
 
 
 @dataclass

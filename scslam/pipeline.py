@@ -167,7 +167,8 @@ def loop_closure_config(cfg: Config) -> LoopClosureConfig:
         orb_features=c.orb_features, ratio=c.ratio, reprojection_error=c.reprojection_error,
         ransac_iterations=c.ransac_iterations, min_inliers=c.min_inliers,
         min_inlier_ratio=c.min_inlier_ratio, min_depth_consistency=c.min_depth_consistency,
-        depth_tolerance=c.depth_tolerance, seed=cfg.runtime.seed,
+        depth_tolerance=c.depth_tolerance, max_position_sigma=c.max_position_sigma,
+        max_depth_step=c.max_depth_step, max_drift=c.max_drift, seed=cfg.runtime.seed,
     )
 
 
@@ -484,6 +485,7 @@ class LoopRecord:
             "i": c.i, "j": c.j, "frame_i": self.frame_i, "frame_j": self.frame_j,
             "score": num(c.score), "matches": c.matches, "inliers": c.inliers,
             "inlier_ratio": num(c.inlier_ratio), "depth_consistency": num(c.depth_consistency),
+            "position_sigma": num(c.position_sigma), "drift": num(c.drift),
             "scale_i_j": num(c.scale_i_j), "accepted": c.accepted, "reason": c.reason,
             "gnc_weight": self.gnc_weight, "used": self.used,
             "T_i_j": None if c.T_i_j is None else np.asarray(c.T_i_j).round(9).tolist(),
@@ -606,7 +608,7 @@ class SlamSystem:
         if self.detector is not None:
             t0 = time.perf_counter()
             desc = r.descriptor if self.descriptors else None
-            candidates = self.detector.add_keyframe(kf.id, image, depth, desc)
+            candidates = self.detector.add_keyframe(kf.id, image, depth, desc, pose=kf.T_world_f2f)
             self.timer.seconds["loops"] += time.perf_counter() - t0
             for c in candidates:
                 if c.accepted:

@@ -1,6 +1,7 @@
 """Loop closure on real 7-Scenes RGB-D frames: PnP pose of a known pair, units of the candidate's
 depth, rejection of non-overlapping pairs and of a repeated-texture pair, and precision of the
-streaming detector against ground-truth poses."""
+streaming detector against ground-truth poses; the pose-uncertainty, depth-edge and odometry
+checks on constructed cases."""
 
 from __future__ import annotations
 
@@ -9,7 +10,13 @@ import numpy as np
 import pytest
 
 from backend.errors import BackendError
-from backend.loop_closure import LoopClosureConfig, LoopDetector, thumbnail_descriptor, verify_pair
+from backend.loop_closure import (
+    LoopClosureConfig,
+    LoopDetector,
+    position_sigma,
+    thumbnail_descriptor,
+    verify_pair,
+)
 
 K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -65,6 +72,8 @@ def test_pair_pose_matches_ground_truth(frame):
     assert rot < 1.0 and trans < 0.02  # degrees, metres (the pair is 5 cm apart)
     assert r.scale_i_j == pytest.approx(1.0, rel=0.02)
     assert r.depth_consistency > 0.9
+    assert 0 < r.position_sigma < 0.005  # well constrained: < 1 cm at ~2.5 m median depth
+    assert np.isnan(r.drift)  # no odometry handed in
 
 
 def test_loop_pose_comes_in_the_candidates_depth_units(frame):
@@ -88,7 +97,8 @@ def test_non_overlapping_pairs_are_rejected(frame, pair):
     img_j, depth_j, _ = frame(j)
     r = verify_pair(img_i, depth_i, img_j, K, depth_j=depth_j, i=i, j=j)
     assert not r.accepted
-    assert r.reason in ("no matches", "pnp failed", "few inliers", "low inlier ratio")
+    assert r.reason in ("no matches", "few matches", "pnp failed", "few inliers", "low inlier ratio",
+                        "uncertain pose")
 
 
 def test_depth_check_rejects_a_pose_fitted_to_repeated_texture(frame):
@@ -102,6 +112,67 @@ def test_depth_check_rejects_a_pose_fitted_to_repeated_texture(frame):
     checked = verify_pair(img_i, depth_i, img_j, K, config, depth_j=depth_j)
     assert not checked.accepted and checked.reason == "inconsistent depth"  # ... the depth is not
     assert checked.depth_consistency < config.min_depth_consistency
+
+
+def test_pnp_is_not_tried_below_min_inliers_matches(frame):
+    img_i, depth_i, _ = frame(0)
+    img_j, depth_j, _ = frame(30)
+    r = verify_pair(img_i, depth_i, img_j, K, LoopClosureConfig(min_inliers=5000), depth_j=depth_j)
+    assert 100 < r.matches < 5000
+    assert (r.accepted, r.reason, r.inliers, r.T_i_j) == (False, "few matches", 0, None)
+
+
+def test_uncertain_pose_is_rejected(frame):
+    img_i, depth_i, _ = frame(0)
+    img_j, depth_j, _ = frame(30)
+    r = verify_pair(img_i, depth_i, img_j, K, LoopClosureConfig(max_position_sigma=1e-4), depth_j=depth_j)
+    assert r.inliers >= 100 and r.position_sigma > 1e-4
+    assert not r.accepted and r.reason == "uncertain pose"
+
+
+def _projected(P: np.ndarray, K: np.ndarray, w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Pixels of camera-frame points after the left perturbation P' = exp([w]x) P + v."""
+    Q = P @ cv2.Rodrigues(w)[0].T + v
+    return (Q[:, :2] / Q[:, 2:]) * np.diag(K)[:2] + K[:2, 2]
+
+
+def test_position_sigma_matches_a_numerical_covariance():
+    rng = np.random.default_rng(0)
+    Kq = np.array([[300.0, 0.0, 208.0], [0.0, 300.0, 64.0], [0.0, 0.0, 1.0]])
+    P = np.stack([rng.uniform(-8, 8, 60), rng.uniform(-3, 1.5, 60), rng.uniform(6, 40, 60)], axis=1)
+    residuals = rng.normal(0.0, 1.5, (60, 2))
+    # independent reference: finite-difference Jacobian of the projections
+    J = np.empty((120, 6))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = 1e-6
+        J[:, k] = ((_projected(P, Kq, d[:3], d[3:]) - _projected(P, Kq, -d[:3], -d[3:])) / 2e-6).ravel()
+    s2 = np.sum(residuals**2) / (120 - 6)
+    expected = np.sqrt(np.trace(s2 * np.linalg.inv(J.T @ J)[3:, 3:]))
+    assert position_sigma(P, residuals, Kq) == pytest.approx(expected, rel=1e-4)
+    # units follow the points; exact residuals read as 0.5 px
+    assert position_sigma(3.0 * P, residuals, Kq) == pytest.approx(3.0 * expected, rel=1e-4)
+    floor = position_sigma(P, np.zeros_like(residuals), Kq)
+    assert floor == pytest.approx(expected * 0.5 / np.sqrt(s2), rel=1e-4)
+    # points far away in one corner constrain the distance along the view poorly
+    far = np.stack([rng.uniform(-2, 2, 60), rng.uniform(-1, 1, 60), rng.uniform(60, 90, 60)], axis=1)
+    assert position_sigma(far, residuals, Kq) > 20 * expected
+    assert position_sigma(P[:3], residuals[:3], Kq) == np.inf
+
+
+def test_features_on_depth_edges_get_no_3d_point(frame):
+    """The same image twice: a depth step through the middle removes the features on it."""
+    img = frame(0)[0]
+    flat = np.full((480, 640), 2.0, np.float32)
+    step = flat.copy()
+    step[:, 320:] = 3.0
+    ref = verify_pair(img, flat, img, K, depth_j=flat)
+    edged = verify_pair(img, step, img, K, depth_j=step)
+    kept = verify_pair(img, step, img, K, LoopClosureConfig(max_depth_step=0.0), depth_j=step)
+    assert ref.accepted and edged.accepted and kept.accepted
+    assert kept.matches == ref.matches
+    assert 0 < ref.matches - edged.matches < 0.2 * ref.matches  # the features within a pixel of the step
+    np.testing.assert_allclose(edged.T_i_j, np.eye(4), atol=1e-3)
 
 
 # ---------------------------------------------------------------------------- streaming detector
@@ -142,6 +213,38 @@ def test_exclude_recent_and_handed_in_descriptors(frame):
         detector.add_keyframe(6, img, depth, descriptor=np.ones(8))
 
 
+def test_loops_that_contradict_the_odometry_are_rejected(frame):
+    """The same image at every keyframe: a loop says 'same place'. Odometry that has the camera
+    drive 4 m between keyframes (16 m from keyframe 0 to 4) contradicts it; odometry that stays
+    put, or drifts less than ``max_drift`` of the path, does not."""
+    img, depth, _ = frame(0)
+    config = LoopClosureConfig(exclude_recent=3, num_candidates=1)
+
+    def last_loop(step: np.ndarray):
+        detector = LoopDetector(K, config)
+        for k in range(5):
+            pose = np.eye(4)
+            pose[:3, 3] = k * step
+            records = detector.add_keyframe(k, img, depth, descriptor=np.ones(8), pose=pose)
+        (r,) = records
+        return r
+
+    still = last_loop(np.zeros(3))
+    assert still.accepted and still.drift < 1e-3
+    moving = last_loop(np.array([0.0, 0.0, 4.0]))
+    assert not moving.accepted and moving.reason == "inconsistent odometry"
+    median = float(np.median(depth[depth > 0]))
+    assert moving.drift == pytest.approx(16.0 / (16.0 + median), rel=0.01)
+    drifting = last_loop(np.array([0.0, 0.0, 0.05]))  # 0.2 m over 0.2 m of path: within budget
+    assert drifting.accepted and 0 < drifting.drift < config.max_drift
+    detector = LoopDetector(K, config)
+    detector.add_keyframe(0, img, depth, descriptor=np.ones(8), pose=np.eye(4))
+    with pytest.raises(BackendError, match="odometry pose for every keyframe"):
+        detector.add_keyframe(1, img, depth, descriptor=np.ones(8))
+    with pytest.raises(BackendError, match="pose"):
+        detector.add_keyframe(2, img, depth, descriptor=np.ones(8), pose=np.ones((4, 4)))
+
+
 def test_candidates_are_spread_over_the_database(frame):
     img, depth, _ = frame(0)
     small = (
@@ -171,6 +274,12 @@ def test_bad_config_and_inputs_raise_backend_error():
         LoopClosureConfig(ratio=1.5)
     with pytest.raises(BackendError, match="LoopClosureConfig.min_depth_consistency"):
         LoopClosureConfig(min_depth_consistency=2.0)
+    with pytest.raises(BackendError, match="LoopClosureConfig.max_position_sigma"):
+        LoopClosureConfig(max_position_sigma=0.0)
+    with pytest.raises(BackendError, match="LoopClosureConfig.max_depth_step"):
+        LoopClosureConfig(max_depth_step=-1.0)
+    with pytest.raises(BackendError, match="LoopClosureConfig.max_drift"):
+        LoopClosureConfig(max_drift=float("nan"))
     with pytest.raises(BackendError, match="K"):
         LoopDetector(np.eye(2))
     detector = LoopDetector(K)
