@@ -30,6 +30,7 @@ synth:
   height: 128              # rendered image height
   moving_objects: 2        # cars driving through the scene (their masks are written out)
   seed: 0                  # seed of the town's layout and textures
+  aliasing: 0.0            # 0, or the length in metres of identical blocks the roadside repeats (perceptual aliasing)
 
 output:
   dir: runs                # folder under which runs are written

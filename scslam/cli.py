@@ -123,6 +123,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
             moving_objects=cfg.moving_objects if args.moving_objects is None else args.moving_objects,
             seed=cfg.seed if args.seed is None else args.seed,
             progress=bar, overwrite=args.overwrite,
+            aliasing=cfg.aliasing if args.aliasing is None else args.aliasing,
         )
     print(f"wrote {summary.frames} frames of {size[0]}x{size[1]} ({summary.path_length_m:.0f} m) to "
           f"{summary.sequence_dir} at {summary.fps:.1f} frames/s; poses in {summary.poses_path}")
@@ -323,6 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_size, help="WIDTHxHEIGHT (default: synth.width x synth.height, 416x128)")
     p.add_argument("--moving-objects", type=int, help="number of moving cars (default: synth.moving_objects)")
     p.add_argument("--seed", type=int, help="town seed (default: synth.seed)")
+    p.add_argument("--aliasing", type=float, metavar="METRES",
+                   help="build the roadside from identical blocks of this length (default: synth.aliasing, 0 = off)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing sequence of that name")
     _add_config_args(p)
 

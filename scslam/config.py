@@ -66,6 +66,7 @@ class SynthConfig:
     height: int = 128
     moving_objects: int = 2
     seed: int = 0
+    aliasing: float = 0.0
 
 
 @dataclass

@@ -146,7 +146,8 @@ def render_synthetic(cfg: Any, names: Seq[str], progress: Callable[[str, int, in
             cb = (lambda done, total, n=name: progress(n, done, total)) if progress else None
             synthesize_sequence(root, name, synth_trajectory(cfg, name), cfg.synth.frames or None,
                                 (cfg.synth.width, cfg.synth.height), cfg.synth.moving_objects,
-                                cfg.synth.seed + order.index(name), progress=cb, overwrite=True)
+                                cfg.synth.seed + order.index(name), progress=cb, overwrite=True,
+                                aliasing=cfg.synth.aliasing)
         out.append(seq_dir)
     return out
 

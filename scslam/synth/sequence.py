@@ -14,6 +14,7 @@ On disk the layout is KITTI odometry's, so the KITTI reader loads it unchanged::
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable
@@ -61,6 +62,22 @@ def _check_size(size) -> tuple[int, int]:
     return w, h
 
 
+#: Shortest block of an aliased town: room for a building and a gap.
+MIN_BLOCK_M = 20.0
+
+
+def _check_aliasing(aliasing) -> float:
+    try:
+        value = float(aliasing)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (value == 0.0 or MIN_BLOCK_M <= value < math.inf):
+        raise ConfigError(
+            f"aliasing: expected 0 (off) or a block length of at least {MIN_BLOCK_M:g} m, got {aliasing!r}"
+        )
+    return value
+
+
 class SyntheticSequence:
     """A synthetic sequence rendered on demand.
 
@@ -71,6 +88,8 @@ class SyntheticSequence:
         size: ``(W, H)`` of the images.
         moving_objects: number of moving cars.
         seed: town seed; the same seed gives the same sequence, bit for bit.
+        aliasing: 0, or the length in metres of identical blocks that the roadside repeats
+            (perceptual aliasing: far-apart places look alike; see :mod:`scslam.synth.town`).
 
     Attributes:
         K: ``(3, 3)`` intrinsics at ``size``.
@@ -81,8 +100,10 @@ class SyntheticSequence:
     """
 
     def __init__(self, trajectory: str | os.PathLike = "loop", frames: int | None = None,
-                 size: tuple[int, int] = (416, 128), moving_objects: int = 0, seed: int = 0):
+                 size: tuple[int, int] = (416, 128), moving_objects: int = 0, seed: int = 0,
+                 aliasing: float = 0.0):
         self.size = _check_size(size)
+        self.aliasing = _check_aliasing(aliasing)
         if int(moving_objects) != moving_objects or moving_objects < 0:
             raise ConfigError(f"moving_objects: expected an integer >= 0, got {moving_objects!r}")
         if int(seed) != seed:
@@ -91,7 +112,7 @@ class SyntheticSequence:
         self.seed = int(seed)
         self.moving_objects = int(moving_objects)
         self.path: CameraPath = camera_path(trajectory, frames, self.seed)
-        self.town: Town = build_town(self.path, self.seed, self.moving_objects)
+        self.town: Town = build_town(self.path, self.seed, self.moving_objects, self.aliasing)
         self.atlas = build_atlas(self.seed)
         self.K = kitti_intrinsics(self.size)
         boxes = np.stack([self.town.car_centres, self.town.car_half_extents], axis=1) if self.town.car_models \
@@ -143,6 +164,7 @@ class SyntheticSequence:
             "size": [W, H],
             "moving_objects": self.moving_objects,
             "seed": self.seed,
+            "aliasing_block_m": self.aliasing,
             "fps": FPS,
             "K": self.K.round(9).tolist(),
             "camera_height_m": CAMERA_HEIGHT,
@@ -231,6 +253,7 @@ def synthesize_sequence(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
+    aliasing: float = 0.0,
 ) -> SynthSummary:
     """Render a synthetic KITTI-like sequence with exact ground truth into ``out_dir``.
 
@@ -244,18 +267,19 @@ def synthesize_sequence(
         seed: town seed; identical arguments give byte-identical files.
         progress: called as ``progress(done, total)`` after every frame.
         overwrite: replace an existing, non-empty ``sequences/NAME``.
+        aliasing: 0, or the length in metres of the identical blocks the roadside repeats.
 
     Returns:
         A :class:`SynthSummary`.
 
     Raises:
-        ConfigError: bad trajectory, frames, size, moving_objects or seed.
+        ConfigError: bad trajectory, frames, size, moving_objects, seed or aliasing.
         OutputError: the sequence folder exists and is not empty (without ``overwrite``), or
             cannot be written.
     """
     _check_outputs(Path(out_dir), name, overwrite)  # refuse before spending time on the town
     t0 = time.perf_counter()
-    seq = SyntheticSequence(trajectory, frames, size, moving_objects, seed)
+    seq = SyntheticSequence(trajectory, frames, size, moving_objects, seed, aliasing)
     setup_s = time.perf_counter() - t0
     summary = write_sequence(seq, out_dir, name, progress=progress, overwrite=overwrite)
     summary.setup_s = setup_s

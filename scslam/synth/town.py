@@ -13,6 +13,14 @@ Revisits. On open routes (KITTI paths) the road of a stretch that comes within 4
 earlier stretch is not built twice; buildings, poles, trees and parked cars are only placed
 where they keep clear of *every* part of the route (a distance test against the whole
 centreline), so loops revisit the same, collision-free geometry.
+
+Perceptual aliasing. With a block length (``build_town(..., block_length=B)``) every stretch of
+road is cut into blocks of ``B`` metres, and every block gets the same buildings (facade, tint,
+storeys, roof, setback), front yards, trees, street furniture and parked cars at the same
+offsets: a street of identical blocks, as rows of terraced houses or a repeated housing estate,
+where places that are far apart look alike. Each block's objects stay inside it, so the next
+block starts after a gap, like a cross street. Objects that do not fit a curve are dropped,
+so copies on bends can differ slightly from those on straights.
 """
 
 from __future__ import annotations
@@ -187,8 +195,9 @@ class Run:
 class _Layout:
     """Shared state while laying out the town."""
 
-    def __init__(self, path: CameraPath, seed: int):
+    def __init__(self, path: CameraPath, seed: int, block_length: float = 0.0):
         self.seed = seed
+        self.block_length = float(block_length)
         route = path.route
         self.route = route
         self.s = route.s
@@ -378,6 +387,20 @@ def _run_span(L: _Layout, run: Run) -> tuple[float, float]:
     return float(ss[0]), float(ss[-1] + (STEP if run.closed else 0.0))
 
 
+def _spans(L: _Layout, run: Run, kind: int, side: int) -> list[tuple[float, float, np.random.Generator]]:
+    """Stretches of ``run`` laid out independently, each with its own random generator.
+
+    Without a block length: the whole run, with a generator of its own. With one: consecutive
+    blocks of ``L.block_length`` m from the run's start, all with the *same* generator seed (per
+    object kind and side of the road), so that every block repeats the first.
+    """
+    s0, s1 = _run_span(L, run)
+    if L.block_length <= 0:
+        return [(s0, s1, L.rng(kind, run.number, side + 1))]
+    starts = np.arange(s0, s1, L.block_length)
+    return [(float(a), float(min(a + L.block_length, s1)), L.rng(kind, 1000, side + 1)) for a in starts]
+
+
 def _clear_of_roads(L: _Layout, outline: np.ndarray, clearance: float) -> bool:
     return bool(np.all(L.road_distance(outline) >= clearance))
 
@@ -435,10 +458,17 @@ def _add_building(L: _Layout, rng, centre2, t2, o2, width, depth, y_base, storey
 
 
 def build_frontage(L: _Layout, run: Run, side: int, pavement: str) -> None:
-    rng = L.rng(21, run.number, side + 1)
-    s0, s1 = _run_span(L, run)
-    s = s0 + rng.uniform(0, 8)
     min_clear = FRONTAGE + 0.2
+    blocks = L.block_length > 0
+    for s0, s1, rng in _spans(L, run, 21, side):
+        _build_frontage_span(L, run, side, rng, s0, s1, min_clear, blocks)
+
+
+def _build_frontage_span(L: _Layout, run: Run, side: int, rng, s0: float, s1: float, min_clear: float,
+                         blocks: bool) -> None:
+    """Buildings and tree gaps from ``s0`` to ``s1``; in a block (``blocks``) nothing reaches
+    past ``s1``."""
+    s = s0 + rng.uniform(0, 8)
     while s < s1 - 4:
         r = rng.random()
         if r < 0.78:  # a building
@@ -454,7 +484,7 @@ def build_frontage(L: _Layout, run: Run, side: int, pavement: str) -> None:
             placed = False
             for shrink in (0, 1, 2):
                 w = width - 3.0 * shrink
-                if w < 5:
+                if w < 5 or (blocks and s + w > s1):
                     break
                 c, t2, r2 = _frame_at(L, run, s + w / 2)
                 o2 = side * r2
@@ -473,6 +503,8 @@ def build_frontage(L: _Layout, run: Run, side: int, pavement: str) -> None:
             s += rng.choice([rng.uniform(0.0, 1.5), rng.uniform(2.0, 7.0)])
         else:  # a gap with trees
             gap = rng.uniform(8, 20)
+            if blocks and s + gap > s1:
+                break
             c, t2, r2 = _frame_at(L, run, s + gap / 2)
             for _ in range(int(rng.integers(1, 4))):
                 _tree(L, rng, c[[0, 2]] + t2 * rng.uniform(-gap / 2, gap / 2)
@@ -521,8 +553,11 @@ def _tree(L: _Layout, rng, xz, y_road, max_crown=3.2):
 
 
 def build_street_furniture(L: _Layout, run: Run, side: int) -> None:
-    rng = L.rng(31, run.number, side + 1)
-    s0, s1 = _run_span(L, run)
+    for s0, s1, rng in _spans(L, run, 31, side):
+        _build_furniture_span(L, run, side, rng, s0, s1)
+
+
+def _build_furniture_span(L: _Layout, run: Run, side: int, rng, s0: float, s1: float) -> None:
     s = s0 + rng.uniform(5, 30)
     while s < s1 - 2:
         c, t2, r2 = _frame_at(L, run, s)
@@ -648,8 +683,11 @@ def car_model(rng: np.random.Generator) -> tuple[Mesh, np.ndarray, np.ndarray]:
 
 
 def build_parked_cars(L: _Layout, run: Run, side: int) -> None:
-    rng = L.rng(41, run.number, side + 1)
-    s0, s1 = _run_span(L, run)
+    for s0, s1, rng in _spans(L, run, 41, side):
+        _build_parked_span(L, run, side, rng, s0, s1)
+
+
+def _build_parked_span(L: _Layout, run: Run, side: int, rng, s0: float, s1: float) -> None:
     s = s0 + rng.uniform(0, 10)
     lateral = side * (LANE_LINE + 1.05)
     while s < s1 - 5:
@@ -680,18 +718,20 @@ def build_parked_cars(L: _Layout, run: Run, side: int) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def build_town(path: CameraPath, seed: int, moving_objects: int = 0) -> Town:
+def build_town(path: CameraPath, seed: int, moving_objects: int = 0, block_length: float = 0.0) -> Town:
     """Lay out the town around ``path.route`` and draw the moving cars' tracks.
 
     Args:
         path: camera path (its route decides where the roads go).
         seed: town seed (layout, textures and cars).
         moving_objects: number of moving cars.
+        block_length: 0, or the length in metres of the identical blocks the roadside is built
+            from (perceptual aliasing; see the module docstring).
 
     Returns:
         A :class:`Town`.
     """
-    L = _Layout(path, seed)
+    L = _Layout(path, seed, block_length)
     rng = L.rng(1)
     pavement = str(rng.choice(["pavement_slabs", "pavement_pavers"]))
     runs = L.runs()
@@ -727,5 +767,7 @@ def build_town(path: CameraPath, seed: int, moving_objects: int = 0) -> Town:
     el = np.deg2rad(L.rng(3).uniform(35, 60))
     sun = np.array([np.cos(el) * np.sin(az), -np.sin(el), np.cos(el) * np.cos(az)])
     counts = dict(L.counts, road_runs=len(runs), triangles=len(static))
+    if L.block_length > 0:
+        counts["blocks"] = sum(len(_spans(L, run, 0, 0)) for run in runs)
     return Town(static, models, np.array(halves).reshape(-1, 3), np.array(centres).reshape(-1, 3), tracks,
                 path.route, counts, sun)
