@@ -335,30 +335,32 @@ class PoseGraph:
             return gtsam.PriorFactorSimilarity3(_key(i), _to_sim3(T), self._prior_noise)
         return gtsam.PriorFactorPose3(_key(i), gtsam.Pose3(T), self._prior_noise)
 
-    def _starting_poses(self, keys) -> tuple[dict[int, np.ndarray], dict[int, float]]:
-        """Start of each of ``keys``: latest estimate, else the given initial pose, else chained
-        through odometry from a keyframe that has one."""
+    def _starting_poses(
+        self, keys, use_estimate: bool = True
+    ) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+        """Start of each of ``keys``: latest estimate (unless ``use_estimate`` is False), else
+        the given initial pose, else chained through odometry from a keyframe that has one."""
         poses: dict[int, np.ndarray] = {}
         scales: dict[int, float] = {}
         missing = []
         for i in keys:
-            known = self._known_start(i)
+            known = self._known_start(i, use_estimate)
             if known is None:
                 missing.append(i)
             else:
                 poses[i], scales[i] = known
         if missing:
-            self._chain(poses, scales, missing)
+            self._chain(poses, scales, missing, use_estimate)
         return poses, scales
 
-    def _known_start(self, i: int):
-        if i in self._estimate:
+    def _known_start(self, i: int, use_estimate: bool = True):
+        if use_estimate and i in self._estimate:
             return self._estimate[i], self._scales.get(i, 1.0)
         if self._initial[i] is not None:
             return self._initial[i], 1.0
         return None
 
-    def _chain(self, poses, scales, missing: list[int]) -> None:
+    def _chain(self, poses, scales, missing: list[int], use_estimate: bool = True) -> None:
         """Breadth-first search from each missing keyframe to the nearest one with a start."""
         for b in missing:
             if b in poses:
@@ -368,7 +370,10 @@ class PoseGraph:
             root = None
             while queue:
                 x = queue.popleft()
-                start = (poses[x], scales[x]) if x in poses else self._known_start(x)
+                if x in poses:
+                    start = (poses[x], scales[x])
+                else:
+                    start = self._known_start(x, use_estimate)
                 if start is not None:
                     root = x
                     break
@@ -380,7 +385,10 @@ class PoseGraph:
                 raise BackendError(
                     f"pose graph: keyframe {b} has no initial pose and no odometry path to one"
                 )
-            T, s = (poses[root], scales[root]) if root in poses else self._known_start(root)
+            if root in poses:
+                T, s = poses[root], scales[root]
+            else:
+                T, s = self._known_start(root, use_estimate)
             x = root
             while parent[x] is not None:  # walk back from the root to b
                 child, T_x_child = parent[x]
@@ -429,7 +437,10 @@ class PoseGraph:
     def optimize(self) -> dict[int, np.ndarray]:
         """Batch-optimise the whole graph (LM or GNC, per ``config.optimizer``).
 
-        Starts from the latest estimate where one exists, else from the initial poses.
+        LM starts from the latest estimate where one exists, else from the initial poses. GNC
+        starts from the initial poses (odometry, the known inliers): its first step weighs every
+        loop fully, and from an estimate that earlier robust updates (iSAM2 with Huber or
+        Cauchy loops) bent towards false loops it can settle on a collapsed trajectory.
 
         Returns:
             {keyframe id: (4, 4) float64 optimised ``T_world_kf``} (rotation and position; the
@@ -446,7 +457,7 @@ class PoseGraph:
                 loop_factor_index.append((graph.size(), (e.i, e.j)))
             graph.add(self._factor(e, robust=not gnc))
         keys = sorted(self._initial)
-        poses, scales = self._starting_poses(keys)
+        poses, scales = self._starting_poses(keys, use_estimate=not (gnc and loop_factor_index))
         initial = self._values(poses, scales, keys)
         start = time.perf_counter()
         initial_error = graph.error(initial)

@@ -358,3 +358,49 @@ def test_update_after_optimize_continues_from_the_batch_estimate():
     assert g.summary.method == "isam2" and g.summary.iterations == g.config.isam2_loop_iterations
     for k in range(10):
         np.testing.assert_allclose(est[k], gt[k], atol=1e-6)
+
+
+def test_gnc_after_online_updates_starts_from_odometry():
+    """Look-alike places: ten false loops (a place half a lap away claims the query) stream in
+    before the ten true ones of the second lap. iSAM2 with Huber loops is bent by them as they
+    arrive; the final GNC solve starts from odometry, so it rejects them all and ends where a
+    batch GNC solve of the same graph ends."""
+    rng = np.random.default_rng(0)
+    gt = np.concatenate([circle(100, 40.0), circle(100, 40.0)[:20]])
+    odometry = [
+        np.linalg.inv(gt[k]) @ gt[k + 1] @ expmap(np.r_[rng.normal(0, 0.002, 3) + (0, 0, 0.002),
+                                                        rng.normal(0, 0.02, 3)])
+        for k in range(len(gt) - 1)
+    ]
+    drifted = [gt[0]]
+    for T in odometry:
+        drifted.append(drifted[-1] @ T)
+    true = [(k, 100 + k, np.linalg.inv(gt[k]) @ gt[100 + k]) for k in range(0, 20, 2)]
+    false = [(j - 60, j, np.eye(4)) for j in range(62, 72)]
+    config = PoseGraphConfig(
+        odometry_sigmas=(0.01,) * 3 + (0.05,) * 3, loop_sigmas=(0.02,) * 3 + (0.1,) * 3,
+        optimizer="gnc", robust_loss="huber",
+    )
+
+    def build(online: bool) -> PoseGraph:
+        g = PoseGraph(config)
+        by_query: dict[int, list] = {}
+        for i, j, T in true + false:
+            by_query.setdefault(j, []).append((i, T))
+        for k in range(len(gt)):
+            g.add_keyframe(k, drifted[k])
+            if k:
+                g.add_odometry(k - 1, k, odometry[k - 1])
+            for i, T in by_query.get(k, []):
+                g.add_loop(i, k, T)
+            if online:
+                g.update()
+        return g
+
+    streamed = build(online=True)
+    final = streamed.optimize()
+    batch = build(online=False).optimize()
+    assert ate(final, gt) < 0.5 < ate(drifted, gt)
+    assert max(np.linalg.norm(final[k][:3, 3] - batch[k][:3, 3]) for k in batch) < 1e-3
+    weights = dict(streamed.summary.loop_weights)
+    assert all(weights[(i, j)] < 0.5 for i, j, _ in false)
