@@ -22,7 +22,12 @@ comes out in the same units as the odometry. A candidate is accepted when
   travelled). Repeated, look-alike places (a street of identical houses, tiled walls) pass every
   check on the two images, since they *are* alike: only where the camera has been tells them
   apart. A false loop between copies a block apart claims a jump of a block against odometry
-  that travelled that block.
+  that travelled that block;
+- with odometry poses, the query's accepted candidates agree on where it is: two loops that put
+  it at places the odometry keeps apart (by more than ``max_drift`` of the path between the two
+  candidates, plus a median depth) mean that it looks like two places, and all of its loops are
+  rejected. Copies of a block next to the true revisit pass the drift check (the drift allowed
+  after a lap is larger than a block), but not this one when both are verified.
 
 Features on depth discontinuities (silhouettes of facades, poles and trees, where ORB likes to
 fire) get no 3-D point: their depth could belong to either side of the edge, and a point on the
@@ -166,7 +171,7 @@ class LoopCandidate:
         reason: ``"accepted"`` or why not (``"no matches"``, ``"few matches"`` (fewer than
             ``min_inliers``: PnP not tried), ``"pnp failed"``, ``"few inliers"``,
             ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent depth"``,
-            ``"inconsistent odometry"``).
+            ``"inconsistent odometry"``, ``"ambiguous place"``).
         position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
             median depth (see ``LoopClosureConfig.max_position_sigma``); nan without a pose.
         drift: distance between the loop's and the odometry's translation of ``T_i_j`` as a
@@ -537,6 +542,28 @@ class LoopDetector:
     def __len__(self) -> int:
         return len(self._ids)
 
+    def _flag_ambiguous(self, records: list[LoopCandidate]) -> None:
+        """Reject every accepted candidate of this query when two of them put the query at
+        places that the odometry keeps apart: the query looks like two different places (a
+        repeated block seen at its true revisit and at a copy), and which one it is cannot be
+        told from the images."""
+        where = {self._ids[k]: k for k in range(len(self._ids))}
+        accepted = [r for r in records if r.accepted]
+        ambiguous = set()
+        for n, a in enumerate(accepted):
+            ka = where[a.i]
+            pa = (self._poses[ka] @ a.T_i_j)[:3, 3]
+            for b in accepted[n + 1:]:
+                kb = where[b.i]
+                pb = (self._poses[kb] @ b.T_i_j)[:3, 3]
+                median = self._features[ka].median_depth
+                budget = self.config.max_drift * (abs(self._path[ka] - self._path[kb]) + median)
+                if float(np.linalg.norm(pa - pb)) > budget:
+                    ambiguous.update((id(a), id(b)))
+        for r in accepted:
+            if id(r) in ambiguous:
+                r.accepted, r.reason = False, "ambiguous place"
+
     def _pick(self, scores: np.ndarray) -> list[int]:
         """Best-scoring database positions, at most ``num_candidates``, at least
         ``candidate_separation`` keyframes apart (neighbours of a wrong place look alike)."""
@@ -597,7 +624,8 @@ class LoopDetector:
         path = None  # path length from the first keyframe to this one, by odometry
         if pose is not None:
             last = self._poses[-1][:3, 3] if self._poses else pose[:3, 3]
-            path = (self._path[-1] if self._path else 0.0) + float(np.linalg.norm(pose[:3, 3] - last))
+            step = float(np.linalg.norm(pose[:3, 3] - last))
+            path = (self._path[-1] if self._path else 0.0) + step
         records: list[LoopCandidate] = []
         eligible = len(self._ids) - int(c.exclude_recent)
         if eligible > 0:
@@ -613,6 +641,7 @@ class LoopDetector:
                     )
                 )
         if pose is not None:
+            self._flag_ambiguous(records)
             self._path.append(path)
             self._poses.append(pose)
         self._ids.append(index)

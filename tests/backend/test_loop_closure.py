@@ -245,6 +245,30 @@ def test_loops_that_contradict_the_odometry_are_rejected(frame):
         detector.add_keyframe(2, img, depth, descriptor=np.ones(8), pose=np.ones((4, 4)))
 
 
+def test_a_query_that_looks_like_two_places_is_ambiguous(frame):
+    """Keyframes 0 and 1 are 4 m apart by odometry but look the same; the camera drives out and
+    back to 2 m from both. Each loop alone is within the drift budget, but the two put the query
+    4 m apart: the place is ambiguous and both are rejected. Two candidates at one place are
+    not."""
+    img, depth, _ = frame(0)
+    config = LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1)
+
+    def last_query(z: list[float]):
+        detector = LoopDetector(K, config)
+        for k, zk in enumerate(z):
+            pose = np.eye(4)
+            pose[2, 3] = zk
+            records = detector.add_keyframe(k, img, depth, descriptor=np.ones(8), pose=pose)
+        return records
+
+    records = last_query([0.0, 4.0, 8.0, 8.0, 4.0, 2.0])
+    assert [r.i for r in records] == [0, 1]
+    assert all(r.drift < config.max_drift for r in records)
+    assert [(r.accepted, r.reason) for r in records] == [(False, "ambiguous place")] * 2
+    records = last_query([0.0, 0.0, 4.0, 4.0, 2.0, 0.0])
+    assert [(r.i, r.accepted) for r in records] == [(0, True), (1, True)]
+
+
 def test_candidates_are_spread_over_the_database(frame):
     img, depth, _ = frame(0)
     small = (
