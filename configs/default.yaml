@@ -39,6 +39,7 @@ runtime:
   device: auto             # auto | cpu | cuda | cuda:N | mps (auto = cuda when available, else cpu)
   threads: 0               # torch CPU threads (0 = torch's default)
   seed: 0                  # seed of torch, numpy and random for this run
+  prefetch: 16             # scslam run: frames read and decoded ahead on a background thread (0 = read in the frame loop)
 
 train:
   dataset: synth           # training data: synth | prepared | kitti_odometry | kitti_raw | folder | video | 7scenes
@@ -126,6 +127,7 @@ loops:
   min_inlier_ratio: 0.3    # accept a loop only with inliers / matches at least this
   min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
   depth_tolerance: 0.1     # relative depth difference counted as agreement
+  background: true         # detect and verify loops on a background thread, overlapped with the networks (applied in keyframe order: same results)
 
 tsdf:
   enabled: true            # fuse the keyframes into a TSDF map and write mesh.ply and cloud.ply
@@ -141,6 +143,8 @@ run:
   weights: ""              # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
   pose_weights: ""         # separate pose-network file (SC-SfMLearner-Release's exp_pose_model_best.pth.tar); --pose-weights overrides
   front_end: network       # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
+  pose_precision: auto     # PoseNet arithmetic: auto (fp32: bf16 moves poses by > 1 %) | fp32 | bf16 (autocast, ~3x faster on AMX CPUs)
+  depth_precision: auto    # DispResNet arithmetic: auto (bf16 where the device runs it fast, else fp32) | fp32 | bf16
   gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
   gt_scale_drift: 0.0002   # ground_truth front end: random-walk step of the scale per frame

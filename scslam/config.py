@@ -79,6 +79,7 @@ class RuntimeConfig:
     device: str = "auto"
     threads: int = 0
     seed: int = 0
+    prefetch: int = 16
 
 
 @dataclass
@@ -176,6 +177,7 @@ class LoopsSection:
     min_inlier_ratio: float = 0.3
     min_depth_consistency: float = 0.7
     depth_tolerance: float = 0.1
+    background: bool = True
 
 
 @dataclass
@@ -195,6 +197,8 @@ class RunSection:
     weights: str = ""
     pose_weights: str = ""
     front_end: str = _choice("network", ("network", "ground_truth"))
+    pose_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
+    depth_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
     gt_rotation_noise_deg: float = 0.08
     gt_translation_noise: float = 0.01
     gt_scale_drift: float = 2e-4

@@ -28,16 +28,20 @@ Typical use (what ``scslam run`` does)::
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import itertools
 import math
 import os
+import queue
 import re
 import shutil
+import threading
 import time
-from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -61,8 +65,17 @@ from scslam.trajectory import write_kitti_poses, write_tum
 KITTI_ROOT_ENV = "KITTI_ODOMETRY_ROOT"
 #: Folder of the run that holds the spilled keyframes while the run lasts.
 KEYFRAME_DIR = "keyframes"
-#: Stage names of :attr:`RunResult.timings`, in pipeline order.
+#: Stage names of :attr:`RunResult.timings`, in pipeline order: wall-clock seconds of the main
+#: thread, so they add up to the run's time. ``read`` and ``loops`` count only the waits for the
+#: background reader and loop detector (``runtime.prefetch``, ``loops.background``).
 STAGES = ("setup", "read", "networks", "tracker", "loops", "graph", "map", "write", "report")
+#: Further keys of :attr:`RunResult.timings`, not part of the sum: ``networks`` split into PoseNet
+#: (``pose_net``) and DispResNet (``depth_net``), and the seconds the loop detector worked
+#: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``).
+SUBSTAGES = ("pose_net", "depth_net", "loops_work")
+#: Keyframes whose loop detection may still be running on the background thread; the frame loop
+#: waits when more are outstanding (each holds its image and depth until it is done).
+LOOP_BACKLOG = 4
 
 Progress = Callable[[int, int | None], Any] | None
 
@@ -226,12 +239,14 @@ class NetworkFrontEnd:
     def from_weights(
         cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
         descriptors: bool = False, batch_size: int = 8, pose_path: str | os.PathLike | None = None,
+        pose_bf16: bool | None = None, depth_bf16: bool | None = None,
     ) -> NetworkFrontEnd:
         """Load both networks of ``path`` (the pose network from ``pose_path`` when given, as
         SC-SfMLearner-Release ships two files) onto ``device``.
 
         The networks run at the file's training size (``meta`` width and height) when it gives
-        one, else at ``size`` ``(W, H)``; bf16 follows :mod:`frontend.inference`'s defaults.
+        one, else at ``size`` ``(W, H)``; ``pose_bf16`` / ``depth_bf16`` None follow
+        :mod:`frontend.inference`'s defaults (see :func:`network_precision`).
         """
         from frontend.inference import DepthPredictor, PosePredictor
 
@@ -241,12 +256,13 @@ class NetworkFrontEnd:
         pose_path = Path(pose_path) if pose_path else path
         if not pose_path.is_file():
             raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
-        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size)
+        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16)
         if depth.meta.get("width") and depth.meta.get("height"):
             size = depth.size  # the depth network's training size drives both networks
         elif size is not None:
-            depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size)
-        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size)
+            depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size,
+                                   bf16=depth_bf16)
+        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size, bf16=pose_bf16)
         return cls(depth, pose, descriptors=descriptors)
 
     def register(self, index: int, frame: Frame) -> None:
@@ -404,6 +420,13 @@ class GroundTruthFrontEnd:
         return np.stack([self._depth(self._lookup(img)) for img in images]), None
 
 
+def network_precision(cfg: Config) -> tuple[bool | None, bool | None]:
+    """``(pose_bf16, depth_bf16)`` of ``run.pose_precision`` / ``run.depth_precision``: True for
+    ``bf16``, False for ``fp32``, None for ``auto`` (:mod:`frontend.inference`'s measured defaults)."""
+    as_flag = {"auto": None, "fp32": False, "bf16": True}
+    return as_flag[cfg.run.pose_precision], as_flag[cfg.run.depth_precision]
+
+
 def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd:
     """The front end ``cfg.run.front_end`` names, for ``seq``.
 
@@ -421,9 +444,11 @@ def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd
                 "run.weights: the network front end needs a weights file (--weights FILE or run.weights)"
             )
         size = seq.image_size
+        pose_bf16, depth_bf16 = network_precision(cfg)
         return NetworkFrontEnd.from_weights(
             cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
             batch_size=max(1, cfg.tracker.window), pose_path=cfg.run.pose_weights or None,
+            pose_bf16=pose_bf16, depth_bf16=depth_bf16,
         )
     gt = seq.gt_poses
     if gt is None:
@@ -492,17 +517,94 @@ class LoopRecord:
 
 class _Timer:
     def __init__(self) -> None:
-        self.seconds = dict.fromkeys(STAGES, 0.0)
+        self.seconds = dict.fromkeys(STAGES + SUBSTAGES, 0.0)
 
-    def wrap(self, stage: str, fn: Callable) -> Callable:
+    def wrap(self, stages: tuple[str, ...], fn: Callable) -> Callable:
         def timed(*args, **kwargs):
             t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.seconds[stage] += time.perf_counter() - t0
+                dt = time.perf_counter() - t0
+                for stage in stages:
+                    self.seconds[stage] += dt
 
         return timed
+
+
+class Prefetcher:
+    """Iterate ``source`` on a background thread, up to ``depth`` items ahead of the consumer.
+
+    Frames are read and decoded (OpenCV and file reads release the GIL) while the networks run.
+    Items come out in order; an exception raised by ``source`` is raised by ``next`` in the
+    consumer's thread, after the items before it. :meth:`close` (also on leaving a ``with``
+    block) stops the thread.
+
+    Example::
+
+        with Prefetcher(sequence, 16) as frames:
+            for frame in frames:
+                ...
+    """
+
+    _END = object()
+
+    def __init__(self, source: Iterable, depth: int):
+        if depth < 1:
+            raise ConfigError(f"runtime.prefetch: expected 0 (off) or a positive number of frames, got {depth}")
+        self._queue: queue.Queue = queue.Queue(maxsize=int(depth))
+        self._stop = threading.Event()
+        self._finished = False
+        self._thread = threading.Thread(target=self._run, args=(source,), name="scslam-prefetch", daemon=True)
+        self._thread.start()
+
+    def _run(self, source: Iterable) -> None:
+        try:
+            for item in source:
+                if not self._put((item, None)):
+                    return
+            self._put((self._END, None))
+        except BaseException as exc:  # handed to the consumer, which raises it
+            self._put((self._END, exc))
+
+    def _put(self, entry: tuple) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(entry, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self) -> Iterator:
+        return self
+
+    def __next__(self):
+        if self._finished:
+            raise StopIteration
+        item, exc = self._queue.get()
+        if item is self._END:
+            self._finished = True
+            self._thread.join()
+            if exc is not None:
+                raise exc
+            raise StopIteration
+        return item
+
+    def close(self) -> None:
+        """Stop reading ahead and wait for the thread (it finishes the item it is reading)."""
+        self._stop.set()
+        self._finished = True
+        while self._thread.is_alive():
+            with contextlib.suppress(queue.Empty):
+                self._queue.get(timeout=0.05)
+        self._thread.join()
+
+    def __enter__(self) -> Prefetcher:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 class SlamSystem:
@@ -518,22 +620,35 @@ class SlamSystem:
         descriptors: hand the front end's descriptors to the loop detector (else thumbnails).
         spill_dir: existing folder where keyframe images and depths are written (npz).
         timer: stage timer shared with the caller.
+        background_loops: detect loops on a background thread while the next frames are tracked.
+            Each keyframe enters the pose graph (odometry, its loops, the iSAM2 update) once its
+            detection is done, in keyframe order, so the results equal those of a run without it.
+            Call :meth:`close` when done.
     """
 
     def __init__(
         self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
         loops: LoopClosureConfig | None, spill_dir: Path, online: bool = True,
-        descriptors: bool = False, timer: _Timer | None = None,
+        descriptors: bool = False, timer: _Timer | None = None, background_loops: bool = False,
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
         self.timer = timer if timer is not None else _Timer()
         self.tracker = Tracker(
-            tracker, self.timer.wrap("networks", front_end.pose_fn), self.timer.wrap("networks", front_end.depth_fn)
+            tracker, self.timer.wrap(("networks", "pose_net"), front_end.pose_fn),
+            self.timer.wrap(("networks", "depth_net"), front_end.depth_fn),
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
         self.detector = LoopDetector(self.K, loops) if loops is not None else None
+        self._loop_worker = (
+            ThreadPoolExecutor(1, thread_name_prefix="scslam-loops")
+            if self.detector is not None and background_loops else None
+        )
+        # Keyframes not yet in the pose graph, oldest first, with their loop candidates (or the
+        # Future of them while the background detector works on them).
+        self._waiting: deque[tuple[KeyframeRecord, Future | list[LoopCandidate]]] = deque()
+        self._graph_tail: KeyframeRecord | None = None  # newest keyframe in the live graph
         self.online = online
         self.online_error: str | None = None
         self.descriptors = descriptors
@@ -563,13 +678,20 @@ class SlamSystem:
             self._consume(r)
 
     def flush(self) -> None:
-        """Track the frames still waiting in the tracker's window."""
+        """Track the frames still waiting in the tracker's window and put every keyframe into
+        the pose graph (waiting for the background loop detector)."""
         t0 = time.perf_counter()
         net0 = self.timer.seconds["networks"]
         results = self.tracker.finish()
         self.timer.seconds["tracker"] += time.perf_counter() - t0 - (self.timer.seconds["networks"] - net0)
         for r in results:
             self._consume(r)
+        self._enter_graph(keep=0)
+
+    def close(self) -> None:
+        """Stop the background loop detector (waits for the keyframe it works on)."""
+        if self._loop_worker is not None:
+            self._loop_worker.shutdown(wait=True, cancel_futures=True)
 
     @property
     def num_tracked(self) -> int:
@@ -594,30 +716,55 @@ class SlamSystem:
         self.timer.seconds["write"] += time.perf_counter() - t0
         kf = KeyframeRecord(r.keyframe_id, r.index, r.T_world_cam.copy(),
                             float(np.median(valid)) if valid.size else math.nan, tuple(r.fallback), path)
-        t0 = time.perf_counter()
-        self.graph.add_keyframe(kf.id, kf.T_world_f2f)
-        if self.keyframes:
-            prev = self.keyframes[-1]
-            T = np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f
-            self.graph.add_odometry(prev.id, kf.id, T)
         self.keyframes.append(kf)
         self._kf_frame[kf.id] = kf.frame
-        self.timer.seconds["graph"] += time.perf_counter() - t0
+        candidates: Future | list[LoopCandidate] = []
         if self.detector is not None:
-            t0 = time.perf_counter()
             desc = r.descriptor if self.descriptors else None
-            candidates = self.detector.add_keyframe(kf.id, image, depth, desc)
-            self.timer.seconds["loops"] += time.perf_counter() - t0
+            if self._loop_worker is not None:
+                candidates = self._loop_worker.submit(self._detect, kf.id, image, depth, desc)
+            else:
+                t0 = time.perf_counter()
+                candidates = self._detect(kf.id, image, depth, desc)
+                self.timer.seconds["loops"] += time.perf_counter() - t0
+        self._waiting.append((kf, candidates))
+        self._enter_graph(keep=LOOP_BACKLOG)
+
+    def _detect(self, kf_id: int, image: np.ndarray, depth: np.ndarray, desc: np.ndarray | None) -> list:
+        t0 = time.perf_counter()
+        try:
+            return self.detector.add_keyframe(kf_id, image, depth, desc)
+        finally:
+            self.timer.seconds["loops_work"] += time.perf_counter() - t0
+
+    def _enter_graph(self, keep: int) -> None:
+        """Put the waiting keyframes whose loops are known into the pose graph, in order: odometry
+        edge from the previous keyframe, accepted loop edges, iSAM2 update. Waits for the
+        background detector while more than ``keep`` keyframes wait."""
+        while self._waiting:
+            kf, candidates = self._waiting[0]
+            if isinstance(candidates, Future):
+                if len(self._waiting) <= keep and not candidates.done():
+                    return
+                t0 = time.perf_counter()
+                candidates = candidates.result()
+                self.timer.seconds["loops"] += time.perf_counter() - t0
+            self._waiting.popleft()
+            for c in candidates:
+                self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
+            t0 = time.perf_counter()
+            self.graph.add_keyframe(kf.id, kf.T_world_f2f)
+            prev, self._graph_tail = self._graph_tail, kf
+            if prev is not None:
+                self.graph.add_odometry(prev.id, kf.id, np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f)
             for c in candidates:
                 if c.accepted:
                     self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
-                self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
-        if self.online and self.online_error is None:
-            t0 = time.perf_counter()
-            try:
-                self.graph.update()
-            except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
-                self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
+            if self.online and self.online_error is None:
+                try:
+                    self.graph.update()
+                except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
+                    self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
             self.timer.seconds["graph"] += time.perf_counter() - t0
 
     # --------------------------------------------------------------------------------- solving
@@ -650,6 +797,15 @@ class SlamSystem:
         Returns:
             A :class:`Solution` for the frames tracked so far.
         """
+        # After an interruption some keyframes may still wait for their loops: record them; the
+        # live graph then lacks those keyframes and is rebuilt by _graph_for.
+        t0 = time.perf_counter()
+        while self._waiting:
+            kf, candidates = self._waiting.popleft()
+            if isinstance(candidates, Future):
+                candidates = candidates.result()
+            self.loops.extend(LoopRecord(c, self._kf_frame[c.i], kf.frame) for c in candidates)
+        self.timer.seconds["loops"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         n = len(self.f2f)
         keyframes = [k for k in self.keyframes if k.frame < n]
@@ -842,6 +998,8 @@ def run_slam(
     seq = open_from_config(cfg.data)
     if len(seq) < 2:
         raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
+    if cfg.runtime.prefetch < 0:
+        raise ConfigError(f"runtime.prefetch: expected 0 (off) or a positive number of frames, got {cfg.runtime.prefetch}")
     set_threads(cfg.runtime.threads)
     seed_everything(cfg.runtime.seed)
     device = resolve_device(cfg.runtime.device)
@@ -859,12 +1017,12 @@ def run_slam(
     timer.seconds["setup"] = time.perf_counter() - start
     system = SlamSystem(
         seq.K, front_end, track_cfg, graph_cfg, loop_cfg, spill, online=cfg.pose_graph.online,
-        descriptors=cfg.loops.descriptor == "encoder", timer=timer,
+        descriptors=cfg.loops.descriptor == "encoder", timer=timer, background_loops=cfg.loops.background,
     )
     total = len(seq)
     interrupted = False
+    frames = Prefetcher(seq, cfg.runtime.prefetch) if cfg.runtime.prefetch else iter(seq)
     try:
-        frames = iter(seq)
         for done in range(1, total + 1):
             t0 = time.perf_counter()
             frame = next(frames)
@@ -875,7 +1033,13 @@ def run_slam(
         system.flush()
     except KeyboardInterrupt:
         interrupted = True
-    sol = system.solve()
+    finally:
+        if isinstance(frames, Prefetcher):
+            frames.close()
+    try:
+        sol = system.solve()
+    finally:
+        system.close()
     n = len(sol.f2f)
     gt = seq.gt_poses
     gt = None if gt is None else gt[:n]
