@@ -14,6 +14,8 @@ This is the only back-end module that imports open3d.
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -188,6 +190,11 @@ class TSDFMap:
         )
         self.num_integrated += 1
 
+    @property
+    def num_blocks(self) -> int:
+        """Voxel blocks allocated so far (each ``block_resolution**3`` voxels of 20 bytes)."""
+        return 0 if self._volume is None else int(self._volume.hashmap().size())
+
     def extract_mesh(self) -> MeshArrays:
         """Marching-cubes mesh of the fused surface (empty arrays before any keyframe)."""
         if self._volume is None:
@@ -235,6 +242,111 @@ class TSDFMap:
         """Write the point cloud as binary PLY at ``path`` (atomically); returns the path."""
         points, colors = self.extract_point_cloud()
         return write_ply(path, points, colors)
+
+
+class PlyWriter:
+    """A binary PLY written part by part, holding only the part being added.
+
+    The layout is Open3D's: vertices ``double x, y, z, uchar red, green, blue``; with
+    ``faces``, triangles as ``list uchar uint vertex_indices``. Each :meth:`add` appends to
+    temporary files beside ``path``; :meth:`close` writes the header with the totals and the
+    data (atomically: a temporary file, then a rename) and removes them; :meth:`discard` only
+    removes them. As a context manager it closes, or discards on an exception.
+
+    Example::
+
+        with PlyWriter(run_dir / "mesh.ply", faces=True) as ply:
+            for part in parts:
+                ply.add(part.vertices, part.colors, part.faces)
+    """
+
+    VERTEX = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    FACE = np.dtype([("n", "u1"), ("v", "<u4", (3,))])
+
+    def __init__(self, path: str | os.PathLike, faces: bool = False) -> None:
+        self.path = Path(path)
+        if self.path.suffix.lower() != ".ply":
+            raise BackendError(f"{self.path}: expected a .ply file name")
+        if not self.path.parent.is_dir():
+            raise BackendError(f"{self.path.parent}: output folder does not exist")
+        self.num_vertices = 0
+        self.num_faces = 0
+        self._parts = {"vertex": self._temporary("vertex")}
+        if faces:
+            self._parts["face"] = self._temporary("face")
+
+    def _temporary(self, what: str):
+        return tempfile.NamedTemporaryFile(
+            dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=f".{what}", delete=False
+        )
+
+    def add(self, vertices: np.ndarray, colors: np.ndarray, faces: np.ndarray | None = None) -> None:
+        """Append a part: ``vertices`` (N, 3) float, ``colors`` (N, 3) uint8, ``faces`` (F, 3)
+        indices into this part's vertices (meshes only)."""
+        vertices = np.asarray(vertices, dtype=np.float64)
+        colors = np.asarray(colors)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise BackendError(f"{self.path}: vertices must be (N, 3), got {vertices.shape}")
+        if colors.shape != vertices.shape or colors.dtype != np.uint8:
+            raise BackendError(f"{self.path}: colors must be uint8 (N, 3) like the vertices")
+        if ("face" in self._parts) != (faces is not None):
+            raise BackendError(f"{self.path}: faces given to a point-cloud writer, or missing for a mesh")
+        records = np.empty(len(vertices), self.VERTEX)
+        for k, axis in enumerate("xyz"):
+            records[axis] = vertices[:, k]
+        for k, channel in enumerate(("red", "green", "blue")):
+            records[channel] = colors[:, k]
+        if faces is not None:
+            faces = np.asarray(faces)
+            if faces.ndim != 2 or faces.shape[1] != 3:
+                raise BackendError(f"{self.path}: faces must be (F, 3), got {faces.shape}")
+            if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+                raise BackendError(f"{self.path}: face indices out of range")
+            tri = np.empty(len(faces), self.FACE)
+            tri["n"] = 3
+            tri["v"] = faces.astype(np.int64) + self.num_vertices
+            self._parts["face"].write(tri.tobytes())
+            self.num_faces += len(faces)
+        self._parts["vertex"].write(records.tobytes())
+        self.num_vertices += len(vertices)
+
+    def _header(self) -> bytes:
+        lines = ["ply", "format binary_little_endian 1.0", f"element vertex {self.num_vertices}"]
+        lines += [f"property double {a}" for a in "xyz"] + [f"property uchar {c}" for c in ("red", "green", "blue")]
+        if "face" in self._parts:
+            lines += [f"element face {self.num_faces}", "property list uchar uint vertex_indices"]
+        return ("\n".join(lines + ["end_header"]) + "\n").encode("ascii")
+
+    def close(self) -> Path:
+        """Write the file; returns its path."""
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as out:
+                out.write(self._header())
+                for part in self._parts.values():
+                    part.flush()
+                    with open(part.name, "rb") as src:
+                        shutil.copyfileobj(src, out, 1 << 20)
+
+        try:
+            return write_atomically(self.path, write)
+        finally:
+            self.discard()
+
+    def discard(self) -> None:
+        """Remove the temporary files (nothing is written)."""
+        for part in self._parts.values():
+            part.close()
+            Path(part.name).unlink(missing_ok=True)
+
+    def __enter__(self) -> PlyWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.discard()
 
 
 def _to_uint8(colors: np.ndarray) -> np.ndarray:

@@ -129,13 +129,19 @@ def preprocess(
         device: where the tensor is built.
 
     Returns:
-        ``(B, 3, H, W)`` float32 tensor on ``device``.
+        ``(B, 3, H, W)`` float32 tensor on ``device`` (channels-last strides when no image
+        needed resizing).
     """
     w, h = _check_size(size, "size")
     imgs = _as_image_list(images)
     device = torch.device(device)
-    mean_t = torch.tensor(list(mean), dtype=torch.float32, device=device).view(1, 3, 1, 1)
-    std_t = torch.tensor(list(std), dtype=torch.float32, device=device).view(1, 3, 1, 1)
+    std_t = torch.tensor(list(std), dtype=torch.float64).view(1, 3, 1, 1)
+    scale = (1.0 / (255.0 * std_t)).to(device, torch.float32)
+    offset = (torch.tensor(list(mean), dtype=torch.float64).view(1, 3, 1, 1) / std_t).to(device, torch.float32)
+    if all(img.shape == (h, w, 3) for img in imgs):  # at the network size: one copy, one pass
+        batch = imgs[0][None] if len(imgs) == 1 else np.stack(imgs)
+        x = torch.from_numpy(np.ascontiguousarray(batch)).to(device).permute(0, 3, 1, 2).float()
+        return x.mul_(scale).sub_(offset)  # channels-last strides, as the networks prefer
     out = []
     for img in imgs:
         t = torch.from_numpy(np.ascontiguousarray(img)).to(device).permute(2, 0, 1)[None].float()
@@ -145,7 +151,7 @@ def preprocess(
             t = F.interpolate(t, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
         out.append(t)
     x = torch.cat(out, dim=0)
-    return (x / 255.0 - mean_t) / std_t
+    return x.mul_(scale).sub_(offset)
 
 
 class _Predictor:
@@ -214,7 +220,7 @@ class _Predictor:
 
     def _prepare(self, x: torch.Tensor) -> torch.Tensor:
         x = x.to(self.device, torch.float32)
-        return x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
+        return x.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
 
     def preprocess(self, images: Any) -> torch.Tensor:
         """:func:`preprocess` with this predictor's size, normalisation and device."""

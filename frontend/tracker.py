@@ -114,6 +114,9 @@ class Tracker:
     config: TrackerConfig
     pose_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
     depth_fn: Callable[[np.ndarray], tuple[np.ndarray, Optional[np.ndarray]]]
+    #: Optional ``images (N, H, W, 3) uint8 -> T_{t+1}_t (N - 1, 4, 4)``, the same as
+    #: ``pose_fn(images[:-1], images[1:])`` but free to prepare each image once.
+    pose_sequence_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None
     _pending: list[_Pending] = field(default_factory=list, init=False)
     _prev_image: Optional[np.ndarray] = field(default=None, init=False)
     _T_world_prev: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
@@ -149,19 +152,21 @@ class Tracker:
 
     def _relative_poses(self, frames: list[_Pending]) -> list[tuple[np.ndarray, bool]]:
         """``T_prev_cur`` for each pending frame that has a predecessor, with a finite flag."""
-        prevs = [self._prev_image] + [f.image for f in frames[:-1]]
-        pairs = [(p, f.image) for p, f in zip(prevs, frames) if p is not None]
-        if not pairs:
+        chain = ([] if self._prev_image is None else [self._prev_image]) + [f.image for f in frames]
+        if len(chain) < 2:
             return []
-        tgt = np.stack([p for p, _ in pairs])
-        ref = np.stack([c for _, c in pairs])
-        T_cur_prev = np.asarray(self.pose_fn(tgt, ref), dtype=np.float64)  # T_ref_tgt
+        images = np.stack(chain)
+        tgt, ref = images[:-1], images[1:]  # pairs (previous, current)
+        if self.pose_sequence_fn is not None:
+            T_cur_prev = np.asarray(self.pose_sequence_fn(images), dtype=np.float64)
+        else:
+            T_cur_prev = np.asarray(self.pose_fn(tgt, ref), dtype=np.float64)  # T_ref_tgt
         ok = np.isfinite(T_cur_prev).all(axis=(1, 2))
         if self.config.fb_average:
             T_prev_cur_bwd = np.asarray(self.pose_fn(ref, tgt), dtype=np.float64)  # T_tgt_ref = T_prev_cur
             ok &= np.isfinite(T_prev_cur_bwd).all(axis=(1, 2))
         out = []
-        for k in range(len(pairs)):
+        for k in range(len(tgt)):
             if not ok[k]:
                 out.append((np.eye(4), False))
                 continue

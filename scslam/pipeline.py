@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import hashlib
 import itertools
 import math
@@ -49,7 +50,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
-from backend.mapping import TSDFConfig, TSDFMap
+from backend.mapping import PlyWriter, TSDFConfig, TSDFMap
 from backend.pose_graph import PoseGraph, PoseGraphConfig
 from frontend.geometry import scale_intrinsics
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
@@ -188,6 +189,8 @@ def tsdf_config(cfg: Config) -> TSDFConfig:
     c = cfg.tsdf
     if c.every < 1:
         raise ConfigError(f"tsdf.every: expected an integer >= 1, got {c.every}")
+    if c.max_blocks < 0:
+        raise ConfigError(f"tsdf.max_blocks: expected 0 (one volume) or a positive number of blocks, got {c.max_blocks}")
     for key in ("voxel_size", "max_depth"):
         if getattr(c, key) < 0:
             raise ConfigError(f"tsdf.{key}: expected a number >= 0 (0 = relative), got {getattr(c, key)}")
@@ -270,6 +273,10 @@ class NetworkFrontEnd:
 
     def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
         return self.pose.predict_matrix(tgt, ref)
+
+    def pose_sequence_fn(self, images: np.ndarray) -> np.ndarray:
+        """``(N, H, W, 3)`` consecutive frames -> ``T_{t+1}_t (N - 1, 4, 4)``, each frame prepared once."""
+        return self.pose.predict_sequence(images)
 
     def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         if self._encoder is None:
@@ -634,9 +641,11 @@ class SlamSystem:
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
         self.timer = timer if timer is not None else _Timer()
+        sequence_fn = getattr(front_end, "pose_sequence_fn", None)
         self.tracker = Tracker(
             tracker, self.timer.wrap(("networks", "pose_net"), front_end.pose_fn),
             self.timer.wrap(("networks", "depth_net"), front_end.depth_fn),
+            None if sequence_fn is None else self.timer.wrap(("networks", "pose_net"), sequence_fn),
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
@@ -878,28 +887,71 @@ class Solution:
     summary: Any
 
 
+@dataclass
+class MapSummary:
+    """What :func:`build_map` fused and wrote: TSDF submaps, the voxel blocks of the largest,
+    and the vertices, faces and points written."""
+
+    submaps: int
+    max_blocks: int
+    vertices: int
+    faces: int
+    points: int
+
+
 def build_map(
     keyframes: list[KeyframeRecord], poses: Mapping[int, np.ndarray], scales: Mapping[int, float],
-    K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig, every: int = 1,
-) -> TSDFMap:
-    """Fuse the spilled keyframes into a TSDF map with the optimised poses, one at a time.
+    K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig, mesh_path: Path, cloud_path: Path,
+    every: int = 1, max_blocks: int = 0,
+) -> MapSummary:
+    """Fuse the spilled keyframes into TSDF maps with the optimised poses and write the mesh
+    and the point cloud (binary PLY).
+
+    Keyframes are read back and fused one at a time, in order. With ``max_blocks``, a volume
+    that holds that many voxel blocks is closed: its mesh and surface points are appended to
+    the PLY files and fusion goes on in an empty volume of the same voxel size, so memory stays
+    bounded however long the run. Places seen from two such submaps (where one ends and the
+    next begins, or a revisit) then get a surface from each.
 
     Args:
         keyframes: records whose ``path`` holds ``image`` ``(H, W, 3)`` uint8 and ``depth``
             ``(h, w)`` float32 (any resolution; ``K`` is scaled to it).
         poses, scales: optimised ``T_world_kf`` (4, 4) and Sim(3) scale per keyframe id.
         K: ``(3, 3)`` intrinsics of the ``image_size = (W, H)`` images.
+        mesh_path, cloud_path: the ``.ply`` files to write.
         every: fuse every ``every``-th keyframe.
+        max_blocks: voxel blocks per submap (0: one volume for all keyframes).
     """
-    tsdf = TSDFMap(config)
     W, H = image_size
-    for kf in keyframes[:: max(1, int(every))]:
-        with np.load(kf.path) as data:
-            image, depth = data["image"], data["depth"]
-        h, w = depth.shape
-        K_depth = K if (w, h) == (W, H) else scale_intrinsics(K, w / W, h / H)
-        tsdf.integrate(image, depth, K_depth, poses[kf.id], scale=scales.get(kf.id, 1.0))
-    return tsdf
+    if max_blocks:
+        config = dataclasses.replace(config, initial_blocks=int(max_blocks) + int(max_blocks) // 8)
+    tsdf = TSDFMap(config)
+    summary = MapSummary(0, 0, 0, 0, 0)
+    with PlyWriter(mesh_path, faces=True) as mesh, PlyWriter(cloud_path) as cloud:
+
+        def close_submap(tsdf: TSDFMap) -> None:
+            m = tsdf.extract_mesh()
+            mesh.add(m.vertices, m.colors, m.faces)
+            points, colors = tsdf.extract_point_cloud()
+            cloud.add(points, colors)
+            summary.submaps += 1
+            summary.max_blocks = max(summary.max_blocks, tsdf.num_blocks)
+
+        for kf in keyframes[:: max(1, int(every))]:
+            with np.load(kf.path) as data:
+                image, depth = data["image"], data["depth"]
+            h, w = depth.shape
+            K_depth = K if (w, h) == (W, H) else scale_intrinsics(K, w / W, h / H)
+            tsdf.integrate(image, depth, K_depth, poses[kf.id], scale=scales.get(kf.id, 1.0))
+            if max_blocks and tsdf.num_blocks >= max_blocks:
+                close_submap(tsdf)
+                # the next submaps keep the first one's voxel size and depth range
+                config = dataclasses.replace(config, voxel_size=tsdf.voxel_size, max_depth=tsdf.depth_max)
+                tsdf = TSDFMap(config)
+        if tsdf.num_integrated or not summary.submaps:
+            close_submap(tsdf)
+        summary.vertices, summary.faces, summary.points = mesh.num_vertices, mesh.num_faces, cloud.num_vertices
+    return summary
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1054,10 +1106,9 @@ def run_slam(
 
     if map_cfg is not None and not interrupted and sol.keyframes:
         t0 = time.perf_counter()
-        tsdf = build_map(sol.keyframes, sol.keyframe_poses, sol.keyframe_scales, seq.K, seq.image_size,
-                         map_cfg, cfg.tsdf.every)
-        outputs["mesh"] = tsdf.write_mesh(out / "mesh.ply")
-        outputs["cloud"] = tsdf.write_point_cloud(out / "cloud.ply")
+        build_map(sol.keyframes, sol.keyframe_poses, sol.keyframe_scales, seq.K, seq.image_size, map_cfg,
+                  out / "mesh.ply", out / "cloud.ply", cfg.tsdf.every, cfg.tsdf.max_blocks)
+        outputs["mesh"], outputs["cloud"] = out / "mesh.ply", out / "cloud.ply"
         timer.seconds["map"] += time.perf_counter() - t0
     if cfg.run.keep_keyframes:
         outputs["keyframe_data"] = spill

@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from backend.errors import BackendError
-from backend.mapping import TSDFConfig, TSDFMap, write_ply
+from backend.mapping import PlyWriter, TSDFConfig, TSDFMap, write_ply
 
 K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 FRAMES = tuple(range(0, 100, 10))  # every 10th of the first 100 frames
@@ -174,6 +174,37 @@ def test_ply_files_are_written_atomically(gt_map, tmp_path):
         gt_map.write_mesh(tmp_path / "missing" / "mesh.ply")
     with pytest.raises(BackendError, match=".ply"):
         write_ply(tmp_path / "mesh.obj", arrays.vertices)
+
+
+def test_ply_written_in_parts_reads_back_as_their_union(gt_map, tmp_path):
+    m = gt_map.extract_mesh()
+    half = len(m.faces) // 2
+    used = np.unique(m.faces[half:])  # the second part: its own vertices, faces re-indexed
+    remap = np.full(len(m.vertices), -1)
+    remap[used] = np.arange(len(used))
+    with PlyWriter(tmp_path / "mesh.ply", faces=True) as ply:
+        ply.add(m.vertices, m.colors, m.faces[:half])
+        ply.add(m.vertices[used], m.colors[used], remap[m.faces[half:]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mesh.ply"]  # no leftovers
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "mesh.ply"))
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    assert len(V) == len(m.vertices) + len(used) and len(F) == len(m.faces)
+    np.testing.assert_array_equal(V[F[:half]], m.vertices[m.faces[:half]])
+    np.testing.assert_array_equal(V[F[half:]], m.vertices[m.faces[half:]])
+    np.testing.assert_array_equal(np.rint(np.asarray(mesh.vertex_colors)[: len(m.colors)] * 255), m.colors)
+    points, colors = gt_map.extract_point_cloud()
+    with PlyWriter(tmp_path / "cloud.ply") as ply:
+        ply.add(points[:10], colors[:10])
+        ply.add(points[10:], colors[10:])
+        ply.add(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
+    np.testing.assert_array_equal(np.asarray(o3d.io.read_point_cloud(str(tmp_path / "cloud.ply")).points), points)
+    with pytest.raises(BackendError, match="face indices"), PlyWriter(tmp_path / "bad.ply", faces=True) as ply:
+        ply.add(m.vertices[:3], m.colors[:3], np.array([[0, 1, 3]]))
+    assert not any(p.name.startswith(".bad") or p.name == "bad.ply" for p in tmp_path.iterdir())
+    with pytest.raises(BackendError, match="faces"), PlyWriter(tmp_path / "c.ply") as ply:
+        ply.add(m.vertices[:3], m.colors[:3], np.array([[0, 1, 2]]))
+    with pytest.raises(BackendError, match="output folder"):
+        PlyWriter(tmp_path / "missing" / "m.ply")
 
 
 def test_empty_map_and_bad_inputs():

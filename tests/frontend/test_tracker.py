@@ -81,6 +81,28 @@ def test_chain_reproduces_ground_truth(window):
     assert max(fe.pose_calls) <= window  # batched by window
 
 
+@pytest.mark.parametrize("window", [1, 5])
+def test_sequence_pose_function_replaces_the_pairs(window):
+    poses = gt_path(23)
+    fe = GroundTruthFrontEnd(poses, nan_pose_at=(9,))
+    chains = []
+
+    def sequence_fn(images):  # consecutive frames: what pose_fn gives for their pairs
+        chains.append([index_of(img) for img in images])
+        return fe.pose_fn(images[:-1], images[1:])
+
+    cfg = TrackerConfig(window=window, keyframe_mode="every", keyframe_every=4)
+    pairs = run(Tracker(cfg, fe.pose_fn, fe.depth_fn), 23)
+    calls = len(fe.pose_calls)
+    chained = run(Tracker(cfg, fe.pose_fn, fe.depth_fn, sequence_fn), 23)
+    assert len(fe.pose_calls) == 2 * calls  # every pose call now comes through the sequence function
+    flat = [i for c in chains for i in c]
+    assert chains[0][0] == 0 and all(c == list(range(c[0], c[0] + len(c))) for c in chains)
+    assert len(flat) == 22 + len(chains)  # each chain starts at the last frame of the one before
+    np.testing.assert_array_equal([r.T_world_cam for r in chained], [r.T_world_cam for r in pairs])
+    assert [r.fallback for r in chained] == [r.fallback for r in pairs] and chained[9].fallback == ("pose",)
+
+
 def test_motion_keyframes_follow_thresholds():
     # 1 m per frame, depth 10: translation threshold 0.25 -> a keyframe every 3 frames
     poses = gt_path(20, step=1.0, turn_deg=0.0)

@@ -68,7 +68,7 @@ def test_config_sections_reach_the_backend_dataclasses():
     cfg.tsdf.voxel_size, cfg.tsdf.max_depth, cfg.tsdf.min_observations = 0.25, 0.0, 2
     mapped = [(cfg.tracker, tracker_config(cfg)), (cfg.pose_graph, pose_graph_config(cfg)),
               (cfg.loops, loop_closure_config(cfg)), (cfg.tsdf, tsdf_config(cfg))]
-    own = {"online", "enabled", "descriptor", "every", "background"}  # used by the pipeline itself
+    own = {"online", "enabled", "descriptor", "every", "background", "max_blocks"}  # used by the pipeline itself
     for section, target in mapped:
         for f in dataclasses.fields(section):
             if f.name in own:

@@ -219,3 +219,58 @@ def test_network_precision_reaches_the_predictors(tmp_path):
     assert front.pose.bf16 and not front.depth.bf16
     front = NetworkFrontEnd.from_weights(path, size=(64, 64), pose_bf16=False, depth_bf16=True)
     assert not front.pose.bf16 and front.depth.bf16
+    images = np.random.default_rng(1).integers(0, 256, (6, 64, 64, 3), dtype=np.uint8)
+    chained = front.pose_sequence_fn(images)  # each frame prepared once
+    assert chained.shape == (5, 4, 4)
+    np.testing.assert_allclose(chained, front.pose_fn(images[:-1], images[1:]), rtol=1e-6, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------------
+# the map in bounded memory
+
+
+def wall_keyframes(tmp_path, n: int = 40):
+    """Keyframes 1 m apart sliding along a textured wall about 5 m ahead, slightly tilted
+    (spilled as the pipeline does)."""
+    from scslam.pipeline import KeyframeRecord
+
+    Kw = np.array([[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    texture = rng.integers(0, 256, (48, 64 + 8 * n, 3), dtype=np.uint8)
+    records, poses = [], {}
+    for k in range(n):
+        T = np.eye(4)
+        T[0, 3] = float(k)
+        path = tmp_path / f"kf_{k:06d}.npz"
+        depth = np.repeat(5.0 + 0.02 * (np.arange(48, dtype=np.float32)[:, None] - 24), 64, axis=1)
+        np.savez(path, image=np.ascontiguousarray(texture[:, 8 * k: 8 * k + 64]), depth=depth)
+        records.append(KeyframeRecord(k, 3 * k, T, 5.0, (), path))
+        poses[k] = T
+    return records, poses, Kw
+
+
+def test_map_in_submaps_bounds_the_volume_and_writes_their_union(tmp_path):
+    import open3d as o3d
+
+    from backend.mapping import TSDFConfig
+    from scslam.pipeline import build_map
+
+    records, poses, Kw = wall_keyframes(tmp_path)
+    scales = dict.fromkeys(poses, 1.0)
+    config = TSDFConfig(voxels_per_depth=64.0)
+    one = build_map(records, poses, scales, Kw, (64, 48), config, tmp_path / "one.ply", tmp_path / "one_cloud.ply")
+    parts = build_map(records, poses, scales, Kw, (64, 48), config, tmp_path / "parts.ply",
+                      tmp_path / "parts_cloud.ply", max_blocks=one.max_blocks // 3)
+    assert one.submaps == 1 and parts.submaps >= 3
+    assert parts.max_blocks < one.max_blocks / 2  # the budget plus what one keyframe added
+    single = o3d.io.read_triangle_mesh(str(tmp_path / "one.ply"))
+    union = o3d.io.read_triangle_mesh(str(tmp_path / "parts.ply"))
+    V, F = np.asarray(union.vertices), np.asarray(union.triangles)
+    assert (len(V), len(F)) == (parts.vertices, parts.faces) and len(F) >= len(single.triangles)
+    np.testing.assert_allclose(V[:, 2], 5.0, atol=0.7)  # every submap's surface is the wall
+    # together the submaps cover the wall as far as the single volume does
+    ext_single = np.asarray(single.vertices)[:, 0].min(), np.asarray(single.vertices)[:, 0].max()
+    assert V[:, 0].min() == pytest.approx(ext_single[0], abs=0.1)
+    assert V[:, 0].max() == pytest.approx(ext_single[1], abs=0.1)
+    cloud = o3d.io.read_point_cloud(str(tmp_path / "parts_cloud.ply"))
+    assert len(cloud.points) == parts.points > 0
