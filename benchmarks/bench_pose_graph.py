@@ -1,12 +1,12 @@
-"""Optimisation time of the pose graph for 1,000 and 5,000 keyframes with 1% loop edges.
+"""Optimisation time of the pose graph for 1,000, 5,000 and 20,000 keyframes with 1% loop edges.
 
-    python benchmarks/bench_pose_graph.py                 # sizes 1000 and 5000, 5 runs each
+    python benchmarks/bench_pose_graph.py                 # sizes 1000, 5000 and 20000, 5 runs each
     python benchmarks/bench_pose_graph.py --sizes 1000 --runs 3
 
 The trajectory is synthetic and seeded: a path that winds around a 100 m square several times
 (so revisits exist), 1 m per keyframe, odometry with white noise plus a yaw bias (drift; the
 default ~3 deg/100 m is the rotation error the SC-Depth paper reports for its odometry), and loop
-edges between revisited places (1% of the keyframes, i.e. 10 and 50 loops). Per size it prints:
+edges between revisited places (1% of the keyframes, i.e. 10, 50 and 200 loops). Per size it prints:
 
 - batch LM (Huber loops) and batch GNC (the default optimiser): median wall time of
   ``PoseGraph.optimize()`` over ``--runs`` fresh graphs, with the iterations and the ATE of the
@@ -165,7 +165,7 @@ def bench_isam2(config: PoseGraphConfig, data) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 20000])
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument(
         "--yaw-bias",

@@ -5,6 +5,7 @@ autocast + channels_last, on random snippets already in memory, and the time to 
 augment one batch from a rendered synthetic sequence.
 
     .venv/bin/python benchmarks/bench_train.py --size 208x64 --batch 4 --steps 10
+    .venv/bin/python benchmarks/bench_train.py --size 416x128 --batch 4 --steps 10   # the KITTI training size
 """
 
 from __future__ import annotations
@@ -84,7 +85,8 @@ def main() -> None:
           f"size {size[0]}x{size[1]}, batch {args.batch}")
     for name, bf16, cl in (("fp32", False, False), ("bf16+channels_last", True, True)):
         t = step_times(size, args.batch, args.steps, bf16, cl, device)
-        print(f"  {name:20s} {statistics.median(t):.3f} s/step (median of {len(t)}, min {min(t):.3f})")
+        print(f"  {name:20s} {statistics.median(t):.3f} s/step, {1 / statistics.median(t):.2f} iterations/s "
+              f"(median of {len(t)}, min {min(t):.3f} s)")
     print(f"  data: {loading_time(size, args.batch):.3f} s to load and augment one batch of snippets")
 
 

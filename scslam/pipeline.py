@@ -1075,23 +1075,23 @@ def run_slam(
     interrupted = False
     frames = Prefetcher(seq, cfg.runtime.prefetch) if cfg.runtime.prefetch else iter(seq)
     try:
-        for done in range(1, total + 1):
-            t0 = time.perf_counter()
-            frame = next(frames)
-            timer.seconds["read"] += time.perf_counter() - t0
-            system.add_frame(frame)
-            if progress is not None:
-                progress(done, total)
-        system.flush()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        if isinstance(frames, Prefetcher):
-            frames.close()
-    try:
+        try:
+            for done in range(1, total + 1):
+                t0 = time.perf_counter()
+                frame = next(frames)
+                timer.seconds["read"] += time.perf_counter() - t0
+                system.add_frame(frame)
+                if progress is not None:
+                    progress(done, total)
+            system.flush()
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            if isinstance(frames, Prefetcher):
+                frames.close()
         sol = system.solve()
     finally:
-        system.close()
+        system.close()  # the background loop detector, also when reading or tracking failed
     n = len(sol.f2f)
     gt = seq.gt_poses
     gt = None if gt is None else gt[:n]
