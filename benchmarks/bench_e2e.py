@@ -11,7 +11,9 @@ frames; a circle of 100 m radius without it), with two moving cars, at the size 
 rendered once into ``--data`` (not timed) and reused by later runs.
 
 Every measurement runs in a fresh Python process (so its peak RSS is its own), in this order per
-run: the baseline, then each variant; figures are medians over ``--runs`` runs.
+run: the baseline, then each variant; figures are medians over ``--runs`` runs. The processes
+get the OpenMP wait policy ``scslam`` sets (``OMP_WAIT_POLICY=PASSIVE`` unless the environment
+gives one; run with ``OMP_WAIT_POLICY=ACTIVE`` to compare).
 
 - ``baseline``: the paper's plain VO loop (SC-SfMLearner-Release's ``test_vo.py``): read a frame,
   normalise it, ``pose_net(I_t, I_{t+1})`` in fp32, batch 1, contiguous memory, chain
@@ -63,7 +65,7 @@ VARIANTS = {
 }
 #: Printed stages: label -> keys of RunResult.timings summed.
 STAGE_ROWS = {
-    "decode": ("read",), "pose net": ("pose_net",), "depth net": ("depth_net",), "tracker": ("tracker",),
+    "decode": ("read",), "pose net": ("pose_net",), "depth net": ("depth_net",), "tracker": ("tracker", "memory"),
     "loops (wait)": ("loops",), "loops work": ("loops_work",), "graph": ("graph",), "TSDF": ("map",),
     "output": ("write", "report"), "setup": ("setup", "load"),
 }
@@ -244,10 +246,17 @@ def child_vo(spec: dict) -> dict:
             "read_seconds": read_s, "peak_rss_mib": peak_rss_mib()}
 
 
+def child_environment() -> dict:
+    """This environment with the OpenMP wait policy ``scslam`` sets (unless given)."""
+    from scslam.cli import OMP_WAIT_POLICY
+
+    return {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", OMP_WAIT_POLICY)}
+
+
 def in_child(mode: str, spec: dict) -> dict:
     """Run ``mode`` (``slam`` or ``vo``) in a fresh interpreter; its result dict."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode, json.dumps(spec)]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=child_environment())
     if proc.returncode != 0:
         raise SystemExit(f"{mode} run failed:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -329,7 +338,7 @@ def main() -> None:
 
     variants = {v[0]: v[1:] for v in args.variant} if args.variant else dict(VARIANTS)
     print(f"load average before: {load()}; {os.cpu_count()} CPUs; torch {torch.__version__}, "
-          f"{args.threads or torch.get_num_threads()} threads")
+          f"{args.threads or torch.get_num_threads()} threads, OMP_WAIT_POLICY={child_environment()['OMP_WAIT_POLICY']}")
     args.data.mkdir(parents=True, exist_ok=True)
     weights = str(args.weights.resolve()) if args.weights else str(random_weights(args.data / "random_resnet18.pth"))
     print(f"weights: {weights if args.weights else 'random initialisation'}; keyframes "

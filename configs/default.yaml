@@ -40,6 +40,7 @@ runtime:
   threads: 0               # torch CPU threads (0 = torch's default)
   seed: 0                  # seed of torch, numpy and random for this run
   prefetch: 16             # scslam run: frames read and decoded ahead on a background thread (0 = read in the frame loop)
+  trim_memory: true        # scslam run: return freed heap memory to the system after every window of frames (glibc), so the RSS stays flat on long runs (~1 ms per frame)
 
 train:
   dataset: synth           # training data: synth | prepared | kitti_odometry | kitti_raw | folder | video | 7scenes

@@ -8,6 +8,7 @@ code 2; anything else is a bug and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -398,7 +399,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: OpenMP wait policy set for torch unless the environment gives one (read when torch loads).
+#: Spinning threads stall whenever another thread wants the core (the run's reader and loop
+#: detector, any other process): on 2 busy cores the plain VO loop fell from 12 to 1 frames/s.
+OMP_WAIT_POLICY = "PASSIVE"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

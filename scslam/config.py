@@ -80,6 +80,7 @@ class RuntimeConfig:
     threads: int = 0
     seed: int = 0
     prefetch: int = 16
+    trim_memory: bool = True
 
 
 @dataclass

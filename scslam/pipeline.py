@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import ctypes
 import dataclasses
 import hashlib
 import itertools
@@ -38,6 +39,7 @@ import os
 import queue
 import re
 import shutil
+import sys
 import threading
 import time
 from collections import OrderedDict, deque
@@ -69,7 +71,7 @@ KEYFRAME_DIR = "keyframes"
 #: Stage names of :attr:`RunResult.timings`, in pipeline order: wall-clock seconds of the main
 #: thread, so they add up to the run's time. ``read`` and ``loops`` count only the waits for the
 #: background reader and loop detector (``runtime.prefetch``, ``loops.background``).
-STAGES = ("setup", "read", "networks", "tracker", "loops", "graph", "map", "write", "report")
+STAGES = ("setup", "read", "networks", "tracker", "memory", "loops", "graph", "map", "write", "report")
 #: Further keys of :attr:`RunResult.timings`, not part of the sum: ``networks`` split into PoseNet
 #: (``pose_net``) and DispResNet (``depth_net``), and the seconds the loop detector worked
 #: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``).
@@ -539,6 +541,25 @@ class _Timer:
         return timed
 
 
+def heap_trimmer() -> Callable[[], Any] | None:
+    """glibc's ``malloc_trim(0)``: hand the free pages of the C heap back to the system; None
+    where the C library has none (not Linux, musl).
+
+    Long runs interleave the networks' short-lived buffers with long-lived small allocations
+    (loop-closure features, pose-graph factors), so freed heap pages stay resident and the RSS
+    creeps up by ~80 kB per frame at 416x128; trimming after every window of frames keeps it flat
+    for about 1 ms per frame.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return lambda: trim(0)
+
+
 class Prefetcher:
     """Iterate ``source`` on a background thread, up to ``depth`` items ahead of the consumer.
 
@@ -631,12 +652,15 @@ class SlamSystem:
             Each keyframe enters the pose graph (odometry, its loops, the iSAM2 update) once its
             detection is done, in keyframe order, so the results equal those of a run without it.
             Call :meth:`close` when done.
+        trim_memory: return freed heap memory to the system after every window of frames
+            (:func:`heap_trimmer`), so the RSS does not creep up on long runs.
     """
 
     def __init__(
         self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
         loops: LoopClosureConfig | None, spill_dir: Path, online: bool = True,
         descriptors: bool = False, timer: _Timer | None = None, background_loops: bool = False,
+        trim_memory: bool = False,
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
@@ -658,6 +682,7 @@ class SlamSystem:
         # Future of them while the background detector works on them).
         self._waiting: deque[tuple[KeyframeRecord, Future | list[LoopCandidate]]] = deque()
         self._graph_tail: KeyframeRecord | None = None  # newest keyframe in the live graph
+        self._trim = heap_trimmer() if trim_memory else None
         self.online = online
         self.online_error: str | None = None
         self.descriptors = descriptors
@@ -685,6 +710,10 @@ class SlamSystem:
         self.timer.seconds["tracker"] += time.perf_counter() - t0 - (self.timer.seconds["networks"] - net0)
         for r in results:
             self._consume(r)
+        if results and self._trim is not None:  # a window was processed: its buffers are free
+            t0 = time.perf_counter()
+            self._trim()
+            self.timer.seconds["memory"] += time.perf_counter() - t0
 
     def flush(self) -> None:
         """Track the frames still waiting in the tracker's window and put every keyframe into
@@ -1070,6 +1099,7 @@ def run_slam(
     system = SlamSystem(
         seq.K, front_end, track_cfg, graph_cfg, loop_cfg, spill, online=cfg.pose_graph.online,
         descriptors=cfg.loops.descriptor == "encoder", timer=timer, background_loops=cfg.loops.background,
+        trim_memory=cfg.runtime.trim_memory,
     )
     total = len(seq)
     interrupted = False

@@ -19,6 +19,7 @@ from scslam.pipeline import (
     NetworkFrontEnd,
     Prefetcher,
     SlamSystem,
+    heap_trimmer,
     network_precision,
     pose_graph_config,
     tracker_config,
@@ -135,7 +136,7 @@ class SlowFrontEnd(GroundTruthFrontEnd):
         return super().depth_fn(images)
 
 
-def run_system(tmp_path, background: bool, interrupt_at: int | None = None, n: int = 40):
+def run_system(tmp_path, background: bool, interrupt_at: int | None = None, n: int = 40, trim: bool = False):
     gt, fs = circle(n), frames(n)
     cfg = Config()
     cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every, cfg.tracker.window = "every", 2, 4
@@ -145,7 +146,7 @@ def run_system(tmp_path, background: bool, interrupt_at: int | None = None, n: i
     spill = tmp_path / ("bg" if background else "fg")
     spill.mkdir()
     system = SlamSystem(K, front, tracker_config(cfg), pose_graph_config(cfg), LoopClosureConfig(), spill,
-                        background_loops=background)
+                        background_loops=background, trim_memory=trim)
     kf_poses = {i // 2: gt[i] for i in range(0, n, 2)}  # loops measure the true motion
     system.detector = ScriptedDetector(kf_poses, loops={17, 18, 19})
     backlog = []
@@ -197,6 +198,19 @@ def test_network_time_is_split_into_pose_and_depth(tmp_path):
     t = system.timer.seconds
     assert t["pose_net"] >= 0.002 * 4 and t["depth_net"] >= 0.005 * 4  # 4 windows of 4 frames
     assert t["networks"] == pytest.approx(t["pose_net"] + t["depth_net"])
+    assert t["memory"] == 0.0
+
+
+@pytest.mark.skipif(heap_trimmer() is None, reason="no malloc_trim in this C library (glibc only)")
+def test_heap_is_trimmed_after_every_window(tmp_path, monkeypatch):
+    import scslam.pipeline as pipeline
+
+    calls = []
+    trim = heap_trimmer()
+    monkeypatch.setattr(pipeline, "heap_trimmer", lambda: lambda: calls.append(trim()))
+    system, sol, _ = run_system(tmp_path, background=False, n=16, trim=True)
+    assert len(calls) == 4 and set(calls) <= {0, 1}  # one per window of 4 frames; malloc_trim returns 0 or 1
+    assert system.timer.seconds["memory"] > 0 and len(sol.opt) == 16
 
 
 # ----------------------------------------------------------------------------------------------
@@ -274,3 +288,18 @@ def test_map_in_submaps_bounds_the_volume_and_writes_their_union(tmp_path):
     assert V[:, 0].max() == pytest.approx(ext_single[1], abs=0.1)
     cloud = o3d.io.read_point_cloud(str(tmp_path / "parts_cloud.ply"))
     assert len(cloud.points) == parts.points > 0
+
+
+def test_command_line_lets_openmp_threads_sleep_unless_told_otherwise(monkeypatch):
+    import os
+
+    from scslam.cli import main
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
