@@ -2,18 +2,21 @@
 
 This is the one module that wires :mod:`frontend` and :mod:`backend` together::
 
-    frames ──► Tracker (PoseNet per pair, DispResNet per keyframe)   frame-to-frame chain (f2f)
+    frames (read ahead on a thread) ──► Tracker (PoseNet per window of frames, DispResNet per
+               │                        keyframe)   frame-to-frame chain (f2f)
                │ keyframe: image + depth spilled to RUN/keyframes/*.npz
-               ├─► LoopDetector.add_keyframe ──► verified loop edges
-               └─► PoseGraph: odometry edge from the previous keyframe (composed f2f motion),
-                   loop edges, iSAM2 update per keyframe; batch GNC/LM at the end
+               ├─► LoopDetector.add_keyframe (on a thread) ──► verified loop edges
+               └─► PoseGraph, in keyframe order: odometry edge from the previous keyframe
+                   (composed f2f motion), loop edges, iSAM2 update; batch GNC/LM at the end
     after the solve: every frame placed by its odometry relative to its (optimised) keyframe,
-    then the keyframes read back one at a time and fused into the TSDF map (so loop closures
+    then the keyframes read back one at a time and fused into TSDF submaps (so loop closures
     correct the mesh too) ──► mesh.ply, cloud.ply; trajectories, JSON and the report.
 
 Memory stays flat on long sequences: the frame-level state is two 4x4 poses and two integers per
 frame; keyframe images and depths live on disk until the map is built; the loop detector keeps
-only ORB features and a descriptor per keyframe.
+only ORB features and a descriptor per keyframe; the map is fused in submaps of at most
+``tsdf.max_blocks`` voxel blocks, each meshed into the PLY files when full; freed heap memory is
+handed back after every window (``runtime.trim_memory``).
 
 Front ends are small objects with ``pose_fn`` / ``depth_fn`` (see :class:`frontend.tracker.Tracker`)
 and ``register(index, frame)``: :class:`NetworkFrontEnd` (a weights file) and
