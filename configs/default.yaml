@@ -43,6 +43,8 @@ runtime:
   device: auto             # auto | cpu | cuda | cuda:N | mps (auto = cuda when available, else cpu)
   threads: 0               # torch CPU threads (0 = torch's default)
   seed: 0                  # seed of torch, numpy and random for this run
+  prefetch: 16             # scslam run: frames read and decoded ahead on a background thread (0 = read in the frame loop)
+  trim_memory: true        # scslam run: return freed heap memory to the system after every window of frames (glibc), so the RSS stays flat on long runs (~1 ms per frame)
 
 train:
   dataset: synth           # training data: synth | prepared | kitti_odometry | kitti_raw | folder | video | 7scenes
@@ -134,6 +136,7 @@ loops:
   max_position_sigma: 0.02  # accept a loop only if the std of its position (PnP covariance) is at most this fraction of the candidate's median depth
   max_depth_step: 0.05     # ORB features whose depth jumps by more than this fraction within 3x3 pixels (depth edges) get no 3-D point; 0 = keep all
   max_drift: 0.5           # accept a loop only if it differs from the odometry by at most this fraction of the path between the keyframes (+ median depth)
+  background: true         # detect and verify loops on a background thread, overlapped with the networks (applied in keyframe order: same results)
 
 tsdf:
   enabled: true            # fuse the keyframes into a TSDF map and write mesh.ply and cloud.ply
@@ -144,11 +147,14 @@ tsdf:
   max_depth: 0.0           # ignore depth beyond this, depth units (0 = max_depth_factor * median depth of the first keyframe)
   max_depth_factor: 3.0    # see max_depth
   min_observations: 1      # surface only from voxels seen by at least this many keyframes
+  max_blocks: 20000        # voxel blocks (8^3 voxels, 10 kB each) one TSDF volume holds: a full one is meshed into mesh.ply/cloud.ply and emptied, so memory stays bounded (0 = one volume)
 
 run:
   weights: ""              # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
   pose_weights: ""         # separate pose-network file (SC-SfMLearner-Release's exp_pose_model_best.pth.tar); --pose-weights overrides
   front_end: network       # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
+  pose_precision: auto     # PoseNet arithmetic: auto (fp32: bf16 moves poses by > 1 %) | fp32 | bf16 (autocast, ~3x faster on AMX CPUs)
+  depth_precision: auto    # DispResNet arithmetic: auto (bf16 where the device runs it fast, else fp32) | fp32 | bf16
   gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
   gt_scale_drift: 0.0002   # ground_truth front end: random-walk step of the scale per frame

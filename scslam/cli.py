@@ -10,6 +10,7 @@ one line on stderr and exit code 2; anything else is a bug and keeps its traceba
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 from pathlib import Path
@@ -455,7 +456,14 @@ def _one_line(exc: BaseException) -> str:
     return re.sub(r"\s*[\r\n]+\s*", " ", str(exc)).strip() or type(exc).__name__
 
 
+#: OpenMP wait policy set for torch unless the environment gives one (read when torch loads).
+#: Spinning threads stall whenever another thread wants the core (the run's reader and loop
+#: detector, any other process): on 2 busy cores the plain VO loop fell from 12 to 1 frames/s.
+OMP_WAIT_POLICY = "PASSIVE"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     from scslam.runtime import check_dependencies
 
     parser = build_parser()

@@ -83,6 +83,8 @@ class RuntimeConfig:
     device: str = "auto"
     threads: int = 0
     seed: int = 0
+    prefetch: int = 16
+    trim_memory: bool = True
 
 
 @dataclass
@@ -184,6 +186,7 @@ class LoopsSection:
     max_position_sigma: float = 0.02
     max_depth_step: float = 0.05
     max_drift: float = 0.5
+    background: bool = True
 
 
 @dataclass
@@ -196,6 +199,7 @@ class TSDFSection:
     max_depth: float = 0.0
     max_depth_factor: float = 3.0
     min_observations: int = 1
+    max_blocks: int = 20000
 
 
 @dataclass
@@ -203,6 +207,8 @@ class RunSection:
     weights: str = ""
     pose_weights: str = ""
     front_end: str = _choice("network", ("network", "ground_truth"))
+    pose_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
+    depth_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
     gt_rotation_noise_deg: float = 0.08
     gt_translation_noise: float = 0.01
     gt_scale_drift: float = 2e-4

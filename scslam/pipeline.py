@@ -2,18 +2,21 @@
 
 This is the one module that wires :mod:`frontend` and :mod:`backend` together::
 
-    frames ──► Tracker (PoseNet per pair, DispResNet per keyframe)   frame-to-frame chain (f2f)
+    frames (read ahead on a thread) ──► Tracker (PoseNet per window of frames, DispResNet per
+               │                        keyframe)   frame-to-frame chain (f2f)
                │ keyframe: image + depth spilled to RUN/keyframes/*.npz
-               ├─► LoopDetector.add_keyframe ──► verified loop edges
-               └─► PoseGraph: odometry edge from the previous keyframe (composed f2f motion),
-                   loop edges, iSAM2 update per keyframe; batch GNC/LM at the end
+               ├─► LoopDetector.add_keyframe (on a thread) ──► verified loop edges
+               └─► PoseGraph, in keyframe order: odometry edge from the previous keyframe
+                   (composed f2f motion), loop edges, iSAM2 update; batch GNC/LM at the end
     after the solve: every frame placed by its odometry relative to its (optimised) keyframe,
-    then the keyframes read back one at a time and fused into the TSDF map (so loop closures
+    then the keyframes read back one at a time and fused into TSDF submaps (so loop closures
     correct the mesh too) ──► mesh.ply, cloud.ply; trajectories, JSON and the report.
 
 Memory stays flat on long sequences: the frame-level state is two 4x4 poses and two integers per
 frame; keyframe images and depths live on disk until the map is built; the loop detector keeps
-only ORB features and a descriptor per keyframe.
+only ORB features and a descriptor per keyframe; the map is fused in submaps of at most
+``tsdf.max_blocks`` voxel blocks, each meshed into the PLY files when full; freed heap memory is
+handed back after every window (``runtime.trim_memory``).
 
 Front ends are small objects with ``pose_fn`` / ``depth_fn`` (see :class:`frontend.tracker.Tracker`)
 and ``register(index, frame)``: :class:`NetworkFrontEnd` (a weights file) and
@@ -28,16 +31,23 @@ Typical use (what ``scslam run`` does)::
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import ctypes
+import dataclasses
 import hashlib
 import itertools
 import math
 import os
+import queue
 import re
 import shutil
+import sys
+import threading
 import time
-from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections import OrderedDict, deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -45,7 +55,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
-from backend.mapping import TSDFConfig, TSDFMap
+from backend.mapping import PlyWriter, TSDFConfig, TSDFMap
 from backend.pose_graph import PoseGraph, PoseGraphConfig
 from frontend.geometry import scale_intrinsics
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
@@ -61,8 +71,17 @@ from scslam.trajectory import write_kitti_poses, write_tum
 KITTI_ROOT_ENV = "KITTI_ODOMETRY_ROOT"
 #: Folder of the run that holds the spilled keyframes while the run lasts.
 KEYFRAME_DIR = "keyframes"
-#: Stage names of :attr:`RunResult.timings`, in pipeline order.
-STAGES = ("setup", "read", "networks", "tracker", "loops", "graph", "map", "write", "report")
+#: Stage names of :attr:`RunResult.timings`, in pipeline order: wall-clock seconds of the main
+#: thread, so they add up to the run's time. ``read`` and ``loops`` count only the waits for the
+#: background reader and loop detector (``runtime.prefetch``, ``loops.background``).
+STAGES = ("setup", "read", "networks", "tracker", "memory", "loops", "graph", "map", "write", "report")
+#: Further keys of :attr:`RunResult.timings`, not part of the sum: ``networks`` split into PoseNet
+#: (``pose_net``) and DispResNet (``depth_net``), and the seconds the loop detector worked
+#: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``).
+SUBSTAGES = ("pose_net", "depth_net", "loops_work")
+#: Keyframes whose loop detection may still be running on the background thread; the frame loop
+#: waits when more are outstanding (each holds its image and depth until it is done).
+LOOP_BACKLOG = 4
 
 Progress = Callable[[int, int | None], Any] | None
 
@@ -176,6 +195,8 @@ def tsdf_config(cfg: Config) -> TSDFConfig:
     c = cfg.tsdf
     if c.every < 1:
         raise ConfigError(f"tsdf.every: expected an integer >= 1, got {c.every}")
+    if c.max_blocks < 0:
+        raise ConfigError(f"tsdf.max_blocks: expected 0 (one volume) or a positive number of blocks, got {c.max_blocks}")
     for key in ("voxel_size", "max_depth"):
         if getattr(c, key) < 0:
             raise ConfigError(f"tsdf.{key}: expected a number >= 0 (0 = relative), got {getattr(c, key)}")
@@ -227,12 +248,14 @@ class NetworkFrontEnd:
     def from_weights(
         cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
         descriptors: bool = False, batch_size: int = 8, pose_path: str | os.PathLike | None = None,
+        pose_bf16: bool | None = None, depth_bf16: bool | None = None,
     ) -> NetworkFrontEnd:
         """Load both networks of ``path`` (the pose network from ``pose_path`` when given, as
         SC-SfMLearner-Release ships two files) onto ``device``.
 
         The networks run at the file's training size (``meta`` width and height) when it gives
-        one, else at ``size`` ``(W, H)``; bf16 follows :mod:`frontend.inference`'s defaults.
+        one, else at ``size`` ``(W, H)``; ``pose_bf16`` / ``depth_bf16`` None follow
+        :mod:`frontend.inference`'s defaults (see :func:`network_precision`).
         """
         from frontend.inference import DepthPredictor, PosePredictor
 
@@ -242,12 +265,13 @@ class NetworkFrontEnd:
         pose_path = Path(pose_path) if pose_path else path
         if not pose_path.is_file():
             raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
-        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size)
+        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16)
         if depth.meta.get("width") and depth.meta.get("height"):
             size = depth.size  # the depth network's training size drives both networks
         elif size is not None:
-            depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size)
-        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size)
+            depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size,
+                                   bf16=depth_bf16)
+        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size, bf16=pose_bf16)
         return cls(depth, pose, descriptors=descriptors)
 
     def register(self, index: int, frame: Frame) -> None:
@@ -255,6 +279,10 @@ class NetworkFrontEnd:
 
     def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
         return self.pose.predict_matrix(tgt, ref)
+
+    def pose_sequence_fn(self, images: np.ndarray) -> np.ndarray:
+        """``(N, H, W, 3)`` consecutive frames -> ``T_{t+1}_t (N - 1, 4, 4)``, each frame prepared once."""
+        return self.pose.predict_sequence(images)
 
     def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         if self._encoder is None:
@@ -405,6 +433,13 @@ class GroundTruthFrontEnd:
         return np.stack([self._depth(self._lookup(img)) for img in images]), None
 
 
+def network_precision(cfg: Config) -> tuple[bool | None, bool | None]:
+    """``(pose_bf16, depth_bf16)`` of ``run.pose_precision`` / ``run.depth_precision``: True for
+    ``bf16``, False for ``fp32``, None for ``auto`` (:mod:`frontend.inference`'s measured defaults)."""
+    as_flag = {"auto": None, "fp32": False, "bf16": True}
+    return as_flag[cfg.run.pose_precision], as_flag[cfg.run.depth_precision]
+
+
 def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd:
     """The front end ``cfg.run.front_end`` names, for ``seq``.
 
@@ -422,9 +457,11 @@ def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd
                 "run.weights: the network front end needs a weights file (--weights FILE or run.weights)"
             )
         size = seq.image_size
+        pose_bf16, depth_bf16 = network_precision(cfg)
         return NetworkFrontEnd.from_weights(
             cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
             batch_size=max(1, cfg.tracker.window), pose_path=cfg.run.pose_weights or None,
+            pose_bf16=pose_bf16, depth_bf16=depth_bf16,
         )
     gt = seq.gt_poses
     if gt is None:
@@ -494,17 +531,113 @@ class LoopRecord:
 
 class _Timer:
     def __init__(self) -> None:
-        self.seconds = dict.fromkeys(STAGES, 0.0)
+        self.seconds = dict.fromkeys(STAGES + SUBSTAGES, 0.0)
 
-    def wrap(self, stage: str, fn: Callable) -> Callable:
+    def wrap(self, stages: tuple[str, ...], fn: Callable) -> Callable:
         def timed(*args, **kwargs):
             t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.seconds[stage] += time.perf_counter() - t0
+                dt = time.perf_counter() - t0
+                for stage in stages:
+                    self.seconds[stage] += dt
 
         return timed
+
+
+def heap_trimmer() -> Callable[[], Any] | None:
+    """glibc's ``malloc_trim(0)``: hand the free pages of the C heap back to the system; None
+    where the C library has none (not Linux, musl).
+
+    Long runs interleave the networks' short-lived buffers with long-lived small allocations
+    (loop-closure features, pose-graph factors), so freed heap pages stay resident and the RSS
+    creeps up by ~80 kB per frame at 416x128; trimming after every window of frames keeps it flat
+    for about 1 ms per frame.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return lambda: trim(0)
+
+
+class Prefetcher:
+    """Iterate ``source`` on a background thread, up to ``depth`` items ahead of the consumer.
+
+    Frames are read and decoded (OpenCV and file reads release the GIL) while the networks run.
+    Items come out in order; an exception raised by ``source`` is raised by ``next`` in the
+    consumer's thread, after the items before it. :meth:`close` (also on leaving a ``with``
+    block) stops the thread.
+
+    Example::
+
+        with Prefetcher(sequence, 16) as frames:
+            for frame in frames:
+                ...
+    """
+
+    _END = object()
+
+    def __init__(self, source: Iterable, depth: int):
+        if depth < 1:
+            raise ConfigError(f"runtime.prefetch: expected 0 (off) or a positive number of frames, got {depth}")
+        self._queue: queue.Queue = queue.Queue(maxsize=int(depth))
+        self._stop = threading.Event()
+        self._finished = False
+        self._thread = threading.Thread(target=self._run, args=(source,), name="scslam-prefetch", daemon=True)
+        self._thread.start()
+
+    def _run(self, source: Iterable) -> None:
+        try:
+            for item in source:
+                if not self._put((item, None)):
+                    return
+            self._put((self._END, None))
+        except BaseException as exc:  # handed to the consumer, which raises it
+            self._put((self._END, exc))
+
+    def _put(self, entry: tuple) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(entry, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self) -> Iterator:
+        return self
+
+    def __next__(self):
+        if self._finished:
+            raise StopIteration
+        item, exc = self._queue.get()
+        if item is self._END:
+            self._finished = True
+            self._thread.join()
+            if exc is not None:
+                raise exc
+            raise StopIteration
+        return item
+
+    def close(self) -> None:
+        """Stop reading ahead and wait for the thread (it finishes the item it is reading)."""
+        self._stop.set()
+        self._finished = True
+        while self._thread.is_alive():
+            with contextlib.suppress(queue.Empty):
+                self._queue.get(timeout=0.05)
+        self._thread.join()
+
+    def __enter__(self) -> Prefetcher:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 class SlamSystem:
@@ -520,22 +653,41 @@ class SlamSystem:
         descriptors: hand the front end's descriptors to the loop detector (else thumbnails).
         spill_dir: existing folder where keyframe images and depths are written (npz).
         timer: stage timer shared with the caller.
+        background_loops: detect loops on a background thread while the next frames are tracked.
+            Each keyframe enters the pose graph (odometry, its loops, the iSAM2 update) once its
+            detection is done, in keyframe order, so the results equal those of a run without it.
+            Call :meth:`close` when done.
+        trim_memory: return freed heap memory to the system after every window of frames
+            (:func:`heap_trimmer`), so the RSS does not creep up on long runs.
     """
 
     def __init__(
         self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
         loops: LoopClosureConfig | None, spill_dir: Path, online: bool = True,
-        descriptors: bool = False, timer: _Timer | None = None,
+        descriptors: bool = False, timer: _Timer | None = None, background_loops: bool = False,
+        trim_memory: bool = False,
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
         self.timer = timer if timer is not None else _Timer()
+        sequence_fn = getattr(front_end, "pose_sequence_fn", None)
         self.tracker = Tracker(
-            tracker, self.timer.wrap("networks", front_end.pose_fn), self.timer.wrap("networks", front_end.depth_fn)
+            tracker, self.timer.wrap(("networks", "pose_net"), front_end.pose_fn),
+            self.timer.wrap(("networks", "depth_net"), front_end.depth_fn),
+            None if sequence_fn is None else self.timer.wrap(("networks", "pose_net"), sequence_fn),
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
         self.detector = LoopDetector(self.K, loops) if loops is not None else None
+        self._loop_worker = (
+            ThreadPoolExecutor(1, thread_name_prefix="scslam-loops")
+            if self.detector is not None and background_loops else None
+        )
+        # Keyframes not yet in the pose graph, oldest first, with their loop candidates (or the
+        # Future of them while the background detector works on them).
+        self._waiting: deque[tuple[KeyframeRecord, Future | list[LoopCandidate]]] = deque()
+        self._graph_tail: KeyframeRecord | None = None  # newest keyframe in the live graph
+        self._trim = heap_trimmer() if trim_memory else None
         self.online = online
         self.online_error: str | None = None
         self.descriptors = descriptors
@@ -567,15 +719,26 @@ class SlamSystem:
         self.timer.seconds["tracker"] += time.perf_counter() - t0 - (self.timer.seconds["networks"] - net0)
         for r in results:
             self._consume(r)
+        if results and self._trim is not None:  # a window was processed: its buffers are free
+            t0 = time.perf_counter()
+            self._trim()
+            self.timer.seconds["memory"] += time.perf_counter() - t0
 
     def flush(self) -> None:
-        """Track the frames still waiting in the tracker's window."""
+        """Track the frames still waiting in the tracker's window and put every keyframe into
+        the pose graph (waiting for the background loop detector)."""
         t0 = time.perf_counter()
         net0 = self.timer.seconds["networks"]
         results = self.tracker.finish()
         self.timer.seconds["tracker"] += time.perf_counter() - t0 - (self.timer.seconds["networks"] - net0)
         for r in results:
             self._consume(r)
+        self._enter_graph(keep=0)
+
+    def close(self) -> None:
+        """Stop the background loop detector (waits for the keyframe it works on)."""
+        if self._loop_worker is not None:
+            self._loop_worker.shutdown(wait=True, cancel_futures=True)
 
     @property
     def num_tracked(self) -> int:
@@ -600,30 +763,56 @@ class SlamSystem:
         self.timer.seconds["write"] += time.perf_counter() - t0
         kf = KeyframeRecord(r.keyframe_id, r.index, r.T_world_cam.copy(),
                             float(np.median(valid)) if valid.size else math.nan, tuple(r.fallback), path)
-        t0 = time.perf_counter()
-        self.graph.add_keyframe(kf.id, kf.T_world_f2f)
-        if self.keyframes:
-            prev = self.keyframes[-1]
-            T = np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f
-            self.graph.add_odometry(prev.id, kf.id, T)
         self.keyframes.append(kf)
         self._kf_frame[kf.id] = kf.frame
-        self.timer.seconds["graph"] += time.perf_counter() - t0
+        candidates: Future | list[LoopCandidate] = []
         if self.detector is not None:
-            t0 = time.perf_counter()
             desc = r.descriptor if self.descriptors else None
-            candidates = self.detector.add_keyframe(kf.id, image, depth, desc, pose=kf.T_world_f2f)
-            self.timer.seconds["loops"] += time.perf_counter() - t0
+            if self._loop_worker is not None:
+                candidates = self._loop_worker.submit(self._detect, kf.id, image, depth, desc, kf.T_world_f2f)
+            else:
+                t0 = time.perf_counter()
+                candidates = self._detect(kf.id, image, depth, desc, kf.T_world_f2f)
+                self.timer.seconds["loops"] += time.perf_counter() - t0
+        self._waiting.append((kf, candidates))
+        self._enter_graph(keep=LOOP_BACKLOG)
+
+    def _detect(self, kf_id: int, image: np.ndarray, depth: np.ndarray, desc: np.ndarray | None,
+                pose: np.ndarray) -> list:
+        t0 = time.perf_counter()
+        try:
+            return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose)
+        finally:
+            self.timer.seconds["loops_work"] += time.perf_counter() - t0
+
+    def _enter_graph(self, keep: int) -> None:
+        """Put the waiting keyframes whose loops are known into the pose graph, in order: odometry
+        edge from the previous keyframe, accepted loop edges, iSAM2 update. Waits for the
+        background detector while more than ``keep`` keyframes wait."""
+        while self._waiting:
+            kf, candidates = self._waiting[0]
+            if isinstance(candidates, Future):
+                if len(self._waiting) <= keep and not candidates.done():
+                    return
+                t0 = time.perf_counter()
+                candidates = candidates.result()
+                self.timer.seconds["loops"] += time.perf_counter() - t0
+            self._waiting.popleft()
+            for c in candidates:
+                self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
+            t0 = time.perf_counter()
+            self.graph.add_keyframe(kf.id, kf.T_world_f2f)
+            prev, self._graph_tail = self._graph_tail, kf
+            if prev is not None:
+                self.graph.add_odometry(prev.id, kf.id, np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f)
             for c in candidates:
                 if c.accepted:
                     self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
-                self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
-        if self.online and self.online_error is None:
-            t0 = time.perf_counter()
-            try:
-                self.graph.update()
-            except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
-                self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
+            if self.online and self.online_error is None:
+                try:
+                    self.graph.update()
+                except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
+                    self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
             self.timer.seconds["graph"] += time.perf_counter() - t0
 
     # --------------------------------------------------------------------------------- solving
@@ -656,6 +845,15 @@ class SlamSystem:
         Returns:
             A :class:`Solution` for the frames tracked so far.
         """
+        # After an interruption some keyframes may still wait for their loops: record them; the
+        # live graph then lacks those keyframes and is rebuilt by _graph_for.
+        t0 = time.perf_counter()
+        while self._waiting:
+            kf, candidates = self._waiting.popleft()
+            if isinstance(candidates, Future):
+                candidates = candidates.result()
+            self.loops.extend(LoopRecord(c, self._kf_frame[c.i], kf.frame) for c in candidates)
+        self.timer.seconds["loops"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         n = len(self.f2f)
         keyframes = [k for k in self.keyframes if k.frame < n]
@@ -728,28 +926,74 @@ class Solution:
     summary: Any
 
 
+@dataclass
+class MapSummary:
+    """What :func:`build_map` fused and wrote: TSDF submaps, the voxel blocks of the largest,
+    and the vertices, faces and points written."""
+
+    submaps: int
+    max_blocks: int
+    vertices: int
+    faces: int
+    points: int
+    depth_max: float | None = None  #: the fusion's depth cut-off (depth units), set by the first keyframe
+
+
 def build_map(
     keyframes: list[KeyframeRecord], poses: Mapping[int, np.ndarray], scales: Mapping[int, float],
-    K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig, every: int = 1,
-) -> TSDFMap:
-    """Fuse the spilled keyframes into a TSDF map with the optimised poses, one at a time.
+    K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig, mesh_path: Path, cloud_path: Path,
+    every: int = 1, max_blocks: int = 0,
+) -> MapSummary:
+    """Fuse the spilled keyframes into TSDF maps with the optimised poses and write the mesh
+    and the point cloud (binary PLY).
+
+    Keyframes are read back and fused one at a time, in order. With ``max_blocks``, a volume
+    that holds that many voxel blocks is closed: its mesh and surface points are appended to
+    the PLY files and fusion goes on in an empty volume of the same voxel size, so memory stays
+    bounded however long the run. Places seen from two such submaps (where one ends and the
+    next begins, or a revisit) then get a surface from each.
 
     Args:
         keyframes: records whose ``path`` holds ``image`` ``(H, W, 3)`` uint8 and ``depth``
             ``(h, w)`` float32 (any resolution; ``K`` is scaled to it).
         poses, scales: optimised ``T_world_kf`` (4, 4) and Sim(3) scale per keyframe id.
         K: ``(3, 3)`` intrinsics of the ``image_size = (W, H)`` images.
+        mesh_path, cloud_path: the ``.ply`` files to write.
         every: fuse every ``every``-th keyframe.
+        max_blocks: voxel blocks per submap (0: one volume for all keyframes).
     """
-    tsdf = TSDFMap(config)
     W, H = image_size
-    for kf in keyframes[:: max(1, int(every))]:
-        with np.load(kf.path) as data:
-            image, depth = data["image"], data["depth"]
-        h, w = depth.shape
-        K_depth = K if (w, h) == (W, H) else scale_intrinsics(K, w / W, h / H)
-        tsdf.integrate(image, depth, K_depth, poses[kf.id], scale=scales.get(kf.id, 1.0))
-    return tsdf
+    if max_blocks:
+        config = dataclasses.replace(config, initial_blocks=int(max_blocks) + int(max_blocks) // 8)
+    tsdf = TSDFMap(config)
+    summary = MapSummary(0, 0, 0, 0, 0)
+    with PlyWriter(mesh_path, faces=True) as mesh, PlyWriter(cloud_path) as cloud:
+
+        def close_submap(tsdf: TSDFMap) -> None:
+            m = tsdf.extract_mesh()
+            mesh.add(m.vertices, m.colors, m.faces)
+            points, colors = tsdf.extract_point_cloud()
+            cloud.add(points, colors)
+            summary.submaps += 1
+            summary.max_blocks = max(summary.max_blocks, tsdf.num_blocks)
+            if summary.depth_max is None:
+                summary.depth_max = tsdf.depth_max
+
+        for kf in keyframes[:: max(1, int(every))]:
+            with np.load(kf.path) as data:
+                image, depth = data["image"], data["depth"]
+            h, w = depth.shape
+            K_depth = K if (w, h) == (W, H) else scale_intrinsics(K, w / W, h / H)
+            tsdf.integrate(image, depth, K_depth, poses[kf.id], scale=scales.get(kf.id, 1.0))
+            if max_blocks and tsdf.num_blocks >= max_blocks:
+                close_submap(tsdf)
+                # the next submaps keep the first one's voxel size and depth range
+                config = dataclasses.replace(config, voxel_size=tsdf.voxel_size, max_depth=tsdf.depth_max)
+                tsdf = TSDFMap(config)
+        if tsdf.num_integrated or not summary.submaps:
+            close_submap(tsdf)
+        summary.vertices, summary.faces, summary.points = mesh.num_vertices, mesh.num_faces, cloud.num_vertices
+    return summary
 
 
 # ----------------------------------------------------------------------------------------------
@@ -881,6 +1125,8 @@ def run_slam(
     seq = open_from_config(cfg.data)
     if len(seq) < 2:
         raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
+    if cfg.runtime.prefetch < 0:
+        raise ConfigError(f"runtime.prefetch: expected 0 (off) or a positive number of frames, got {cfg.runtime.prefetch}")
     set_threads(cfg.runtime.threads)
     seed_everything(cfg.runtime.seed)
     device = resolve_device(cfg.runtime.device)
@@ -898,34 +1144,42 @@ def run_slam(
     timer.seconds["setup"] = time.perf_counter() - start
     system = SlamSystem(
         seq.K, front_end, track_cfg, graph_cfg, loop_cfg, spill, online=cfg.pose_graph.online,
-        descriptors=cfg.loops.descriptor == "encoder", timer=timer,
+        descriptors=cfg.loops.descriptor == "encoder", timer=timer, background_loops=cfg.loops.background,
+        trim_memory=cfg.runtime.trim_memory,
     )
     total = len(seq)
     interrupted = False
     skipped: list[dict] = []
     stopped: DatasetError | None = None
     positions: list[int] = []  # position in the sequence of every frame handed to the system
+    source = read_frames(seq, cfg.data.on_bad_frame, skipped)
+    frames = Prefetcher(source, cfg.runtime.prefetch) if cfg.runtime.prefetch else source
     try:
-        frames = read_frames(seq, cfg.data.on_bad_frame, skipped)
-        while True:
-            t0 = time.perf_counter()
-            try:
-                item = next(frames, None)
-            except DatasetError as exc:  # data.on_bad_frame: stop
-                stopped = exc
-                item = None
-            timer.seconds["read"] += time.perf_counter() - t0
-            if item is None:
-                break
-            position, frame = item
-            system.add_frame(frame, position)
-            positions.append(position)
-            if progress is not None:
-                progress(position + 1, total)
-        system.flush()
-    except KeyboardInterrupt:
-        interrupted = True
-    sol = system.solve()
+        try:
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    item = next(frames, None)
+                except DatasetError as exc:  # data.on_bad_frame: stop
+                    stopped = exc
+                    item = None
+                timer.seconds["read"] += time.perf_counter() - t0
+                if item is None:
+                    break
+                position, frame = item
+                system.add_frame(frame, position)
+                positions.append(position)
+                if progress is not None:
+                    progress(position + 1, total)
+            system.flush()
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            if isinstance(frames, Prefetcher):
+                frames.close()
+        sol = system.solve()
+    finally:
+        system.close()  # the background loop detector, also when reading or tracking failed
     n = len(sol.f2f)
     rows = np.asarray(positions[:n], dtype=np.int64)
     gt = seq.gt_poses
@@ -941,10 +1195,9 @@ def run_slam(
 
     if map_cfg is not None and not interrupted and sol.keyframes:
         t0 = time.perf_counter()
-        tsdf = build_map(sol.keyframes, sol.keyframe_poses, sol.keyframe_scales, seq.K, seq.image_size,
-                         map_cfg, cfg.tsdf.every)
-        outputs["mesh"] = tsdf.write_mesh(out / "mesh.ply")
-        outputs["cloud"] = tsdf.write_point_cloud(out / "cloud.ply")
+        map_summary = build_map(sol.keyframes, sol.keyframe_poses, sol.keyframe_scales, seq.K, seq.image_size,
+                                map_cfg, out / "mesh.ply", out / "cloud.ply", cfg.tsdf.every, cfg.tsdf.max_blocks)
+        outputs["mesh"], outputs["cloud"] = out / "mesh.ply", out / "cloud.ply"
         timer.seconds["map"] += time.perf_counter() - t0
     if cfg.run.keep_keyframes:
         outputs["keyframe_data"] = spill
@@ -953,7 +1206,7 @@ def run_slam(
 
     t0 = time.perf_counter()
     reports = evaluate_run(gt, sol.f2f, sol.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
-    map_score = (score_synthetic_map(cfg, seq, sol, gt, outputs["mesh"], tsdf.depth_max)
+    map_score = (score_synthetic_map(cfg, seq, sol, gt, outputs["mesh"], map_summary.depth_max)
                  if reports is not None and "mesh" in outputs else None)
     run_info = {
         "sequence": seq.name, "frames": n, "total_frames": total, "interrupted": interrupted,
