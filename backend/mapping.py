@@ -18,6 +18,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 import cv2
 import numpy as np
@@ -339,7 +340,7 @@ class PlyWriter:
             part.close()
             Path(part.name).unlink(missing_ok=True)
 
-    def __enter__(self) -> PlyWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

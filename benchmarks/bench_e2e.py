@@ -54,7 +54,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 KITTI_PATH = REPO.parent / "shared" / "data" / "kitti_gt_poses" / "00.txt"
 SEQUENCE = "e2e"
@@ -256,7 +256,8 @@ def child_environment() -> dict:
 def in_child(mode: str, spec: dict) -> dict:
     """Run ``mode`` (``slam`` or ``vo``) in a fresh interpreter; its result dict."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode, json.dumps(spec)]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=child_environment())
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=child_environment(),
+                          check=False)
     if proc.returncode != 0:
         raise SystemExit(f"{mode} run failed:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])

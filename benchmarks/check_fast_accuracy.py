@@ -38,7 +38,7 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as scslam's command line sets it (before torch loads)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 VARIANTS = {
     "default": [],
@@ -104,12 +104,12 @@ def main() -> None:
 
         torch.set_num_threads(args.threads)
 
+    from bench_e2e import network_front_end
+
     from frontend.networks.checkpoints import load_depth_net
     from scslam.evaluation import evaluate_odometry
     from scslam.pipeline import run_slam
     from scslam.synth import synthesize_sequence
-
-    from bench_e2e import network_front_end
 
     _, meta = load_depth_net(args.weights)
     if args.size:

@@ -50,7 +50,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, Self
 
 import numpy as np
 
@@ -595,7 +595,7 @@ class Prefetcher:
                 if not self._put((item, None)):
                     return
             self._put((self._END, None))
-        except BaseException as exc:  # handed to the consumer, which raises it
+        except Exception as exc:  # noqa: BLE001 - any reading error is handed to the consumer, which raises it
             self._put((self._END, exc))
 
     def _put(self, entry: tuple) -> bool:
@@ -631,7 +631,7 @@ class Prefetcher:
                 self._queue.get(timeout=0.05)
         self._thread.join()
 
-    def __enter__(self) -> Prefetcher:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

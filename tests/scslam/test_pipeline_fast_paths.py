@@ -59,11 +59,12 @@ def test_prefetcher_keeps_order_and_raises_the_source_error_in_turn():
         yield from range(5)
         raise ValueError("frame 5: unreadable")
 
-    got = []
+    frames = Prefetcher(failing(), 2)
+    assert [next(frames) for _ in range(5)] == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match="frame 5"):
-        for item in Prefetcher(failing(), 2):
-            got.append(item)
-    assert got == [0, 1, 2, 3, 4]
+        next(frames)
+    with pytest.raises(StopIteration):  # and it stays finished
+        next(frames)
 
 
 def test_prefetcher_reads_ahead_at_most_its_depth_and_close_stops_it():
@@ -203,7 +204,7 @@ def test_network_time_is_split_into_pose_and_depth(tmp_path):
 
 @pytest.mark.skipif(heap_trimmer() is None, reason="no malloc_trim in this C library (glibc only)")
 def test_heap_is_trimmed_after_every_window(tmp_path, monkeypatch):
-    import scslam.pipeline as pipeline
+    from scslam import pipeline
 
     calls = []
     trim = heap_trimmer()
