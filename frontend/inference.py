@@ -22,6 +22,13 @@ flat-ground depth prior / the ground-truth motion):
   0.07 %, perturbed 1.25 % / 0.30 %, trained 0.05 % / 2.6 % (frame rotations of ~0.1 deg).
   Above the 1 % bar, so pose stays fp32 by default; its network costs less than depth anyway.
 
+With the fully trained weights scslam ships (``--weights weights/scslam-synth-r18-224x64.pth
+--frames 50``): depth abs_rel 0.16 %; pose translation 0.18 %, rotation 1.63 % (mean over frames
+of ~0.27 deg, max 8 %). Chained over whole sequences the rotation differences mostly cancel (KITTI
+t_err of synthetic 09 / 10 changes by 0.7 / 0.6 %, ``benchmarks/eval_synth_odometry.py --bf16``),
+but the per-frame change stays above 1 %, so pose keeps fp32 by default; ``run.pose_precision:
+bf16`` is the fast configuration.
+
 See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
 """
 
