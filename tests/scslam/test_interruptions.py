@@ -33,7 +33,10 @@ REPO = Path(__file__).resolve().parents[2]
 #: Runs ``scslam.cli.main(argv)`` after slowing down ``attr`` of ``module``: its k-th call sleeps
 #: ``delays[k]`` seconds (the last one for all later calls) first.
 CHILD = """
-import json, sys, time, importlib
+import json, sys, time, importlib, signal
+# A shell starts background jobs with SIGINT ignored (and Python then keeps it ignored): act as
+# a command started from a terminal, whatever launched the tests.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 module, attr, delays, argv = json.loads(sys.argv[1])
 mod = importlib.import_module(module)
 owner = mod
