@@ -259,8 +259,8 @@ class ScaleConsistency:
 
     @property
     def spread(self) -> float:
-        """Coefficient of variation ``std / mean`` of the window scales (0 = perfectly consistent)."""
-        return float(np.std(self.scales) / np.mean(self.scales)) if len(self.scales) else float("nan")
+        """Coefficient of variation ``std / |mean|`` of the window scales (0 = perfectly consistent)."""
+        return float(np.std(self.scales) / abs(np.mean(self.scales))) if len(self.scales) else float("nan")
 
     @property
     def ratio(self) -> float:
