@@ -284,25 +284,17 @@ class PlyWriter:
     def add(self, vertices: np.ndarray, colors: np.ndarray, faces: np.ndarray | None = None) -> None:
         """Append a part: ``vertices`` (N, 3) float, ``colors`` (N, 3) uint8, ``faces`` (F, 3)
         indices into this part's vertices (meshes only)."""
-        vertices = np.asarray(vertices, dtype=np.float64)
-        colors = np.asarray(colors)
-        if vertices.ndim != 2 or vertices.shape[1] != 3:
-            raise BackendError(f"{self.path}: vertices must be (N, 3), got {vertices.shape}")
-        if colors.shape != vertices.shape or colors.dtype != np.uint8:
+        if colors is None:
             raise BackendError(f"{self.path}: colors must be uint8 (N, 3) like the vertices")
         if ("face" in self._parts) != (faces is not None):
             raise BackendError(f"{self.path}: faces given to a point-cloud writer, or missing for a mesh")
+        vertices, colors, faces = _checked_arrays(self.path, vertices, colors, faces)
         records = np.empty(len(vertices), self.VERTEX)
         for k, axis in enumerate("xyz"):
             records[axis] = vertices[:, k]
         for k, channel in enumerate(("red", "green", "blue")):
             records[channel] = colors[:, k]
         if faces is not None:
-            faces = np.asarray(faces)
-            if faces.ndim != 2 or faces.shape[1] != 3:
-                raise BackendError(f"{self.path}: faces must be (F, 3), got {faces.shape}")
-            if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-                raise BackendError(f"{self.path}: face indices out of range")
             tri = np.empty(len(faces), self.FACE)
             tri["n"] = 3
             tri["v"] = faces.astype(np.int64) + self.num_vertices
@@ -356,6 +348,25 @@ def _to_uint8(colors: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(colors * 255.0), 0, 255).astype(np.uint8)
 
 
+
+def _checked_arrays(path: Path, vertices, colors, faces):
+    """``(vertices (N, 3) float64, colors (N, 3) uint8 or None, faces (F, 3) or None)``, checked;
+    a :class:`BackendError` naming ``path`` otherwise."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise BackendError(f"{path}: vertices must be (N, 3), got {vertices.shape}")
+    if colors is not None:
+        colors = np.asarray(colors)
+        if colors.shape != vertices.shape or colors.dtype != np.uint8:
+            raise BackendError(f"{path}: colors must be uint8 (N, 3) like the vertices")
+    if faces is not None:
+        faces = np.asarray(faces)
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise BackendError(f"{path}: faces must be (F, 3), got {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise BackendError(f"{path}: face indices out of range")
+    return vertices, colors, faces
+
 def write_ply(
     path: str | os.PathLike,
     vertices: np.ndarray,
@@ -373,19 +384,8 @@ def write_ply(
     path = Path(path)
     if path.suffix.lower() != ".ply":
         raise BackendError(f"{path}: expected a .ply file name")
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise BackendError(f"{path}: vertices must be (N, 3), got {vertices.shape}")
-    if colors is not None:
-        colors = np.asarray(colors)
-        if colors.shape != vertices.shape or colors.dtype != np.uint8:
-            raise BackendError(f"{path}: colors must be uint8 (N, 3) like the vertices")
+    vertices, colors, faces = _checked_arrays(path, vertices, colors, faces)
     if faces is not None:
-        faces = np.asarray(faces)
-        if faces.ndim != 2 or faces.shape[1] != 3:
-            raise BackendError(f"{path}: faces must be (F, 3), got {faces.shape}")
-        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-            raise BackendError(f"{path}: face indices out of range")
         geometry = o3d.geometry.TriangleMesh(
             o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces.astype(np.int32))
         )
