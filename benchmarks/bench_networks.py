@@ -7,7 +7,9 @@
 
 Timings: median over ``--runs`` timed forward passes after ``--warmup`` untimed ones, under
 ``torch.inference_mode``, random weights (speed does not depend on them), divided by the batch
-size. Columns: fp32 (contiguous), fp32 + channels_last, bf16 autocast + channels_last. PoseResNet
+size. Columns: fp32 (contiguous), fp32 + channels_last, bf16 autocast + channels_last, and the
+bf16 inference copy the predictors run (batch norm folded, weights cast to bf16 once, channels
+last, pose decoder in float32; ``frontend.networks.fuse``). PoseResNet
 times one pair per frame. The machine's load average is printed before and after, since other
 processes on the cores change the figures.
 
@@ -40,6 +42,7 @@ sys.path.insert(0, str(REPO))
 
 from frontend.inference import DepthPredictor, PosePredictor, fast_bf16_available, preprocess
 from frontend.networks import build_depth_net, build_pose_net
+from frontend.networks.fuse import inference_copy
 
 NETS = {
     "DispResNet-18": lambda: build_depth_net("dispresnet", 18),
@@ -67,13 +70,16 @@ def _time_one(
 ) -> float:
     w, h = size
     cl = mode != "fp32"
-    bf16 = mode == "bf16+cl"
+    autocast = mode == "autocast+cl"
     fmt = torch.channels_last if cl else torch.contiguous_format
     net = net.to(memory_format=fmt)
     x = torch.randn(batch, 3, h, w).contiguous(memory_format=fmt)
     y = torch.randn(batch, 3, h, w).contiguous(memory_format=fmt)
+    if mode == "bf16 copy":  # what the predictors run: BN folded, weights cast once
+        net = inference_copy(net, torch.bfloat16).to(memory_format=fmt)
+        x, y = x.to(torch.bfloat16), y.to(torch.bfloat16)
     times = []
-    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
         for i in range(warmup + runs):
             t0 = time.perf_counter()
             net(x, y) if is_pose else net.depth(x)
@@ -85,14 +91,14 @@ def _time_one(
 def bench_speed(args: argparse.Namespace) -> None:
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     batches = [int(b) for b in args.batches.split(",")]
-    modes = ["fp32", "fp32+cl", "bf16+cl"]
+    modes = ["fp32", "fp32+cl", "autocast+cl", "bf16 copy"]
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}, "
         f"fast bf16: {fast_bf16_available(torch.device('cpu'))}"
     )
     print(f"before: {_load()}")
     print(
-        f"{'network':<15} {'size':>8} {'batch':>5} " + " ".join(f"{m + ' ms':>12}" for m in modes)
+        f"{'network':<15} {'size':>8} {'batch':>5} " + " ".join(f"{m + ' ms':>14}" for m in modes)
     )
     for name in args.nets.split(","):
         torch.manual_seed(0)
@@ -105,7 +111,7 @@ def bench_speed(args: argparse.Namespace) -> None:
                 ]
                 print(
                     f"{name:<15} {size[0]:>4}x{size[1]:<3} {batch:>5} "
-                    + " ".join(f"{c:>12.1f}" for c in cells),
+                    + " ".join(f"{c:>14.1f}" for c in cells),
                     flush=True,
                 )
     print(f"after: {_load()}")
@@ -194,7 +200,7 @@ def _from_file(path: str, kind: str):
 
 
 def bench_accuracy(args: argparse.Namespace) -> None:
-    size = (416, 128)
+    size = tuple(int(v) for v in args.accuracy_size.split("x"))
     frames = _kitti_frames(Path(args.data), args.frames)
     x = preprocess(frames, size)
     print(
@@ -280,6 +286,7 @@ def main() -> None:
     )
     ap.add_argument("--data", default=data, help="shared data folder (kitti_odometry/ inside)")
     ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--accuracy-size", default="416x128", help="WxH of the --accuracy comparison")
     ap.add_argument("--perturb", type=float, default=0.3)
     ap.add_argument("--train-steps", type=int, default=30)
     ap.add_argument(

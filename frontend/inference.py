@@ -2,32 +2,37 @@
 
 A predictor resizes images to the network size (bilinear with antialiasing, in torch),
 normalises them ``(x / 255 - mean) / std``, runs the network in batches under
-``torch.inference_mode`` with channels-last tensors and, where it pays, bf16 autocast, and
-returns numpy arrays. It runs on the device of the model's parameters (moving the model is the
-caller's business; ``device="auto"`` is resolved by the caller).
+``torch.inference_mode`` with channels-last tensors and returns numpy arrays. In bf16 it runs an
+inference copy of the network (``frontend.networks.fuse.inference_copy``: batch norm folded into
+the convolutions, weights cast to bf16 once, the pose decoder kept in float32), which on this
+2-core CPU is about 1.4x faster than bf16 autocast at batch 1 (DispResNet-18 at 416x128: fp32
+75-86 ms, autocast 40 ms, copy 28 ms; PoseResNet-18: 37-51 / 30 / 20 ms;
+``benchmarks/bench_networks.py``). The copy is rebuilt when the model's weights change. It runs
+on the device of the model's parameters (moving the model is the caller's business;
+``device="auto"`` is resolved by the caller).
 
-bf16 defaults (``bf16=None``) follow a measurement of how much bf16 autocast changes the outputs
-relative to fp32 on 8 KITTI odometry frames (sequence 06) at 416x128, printed by
-``python benchmarks/bench_networks.py --accuracy`` (``--weights FILE`` repeats it for trained
-weights). Weights: random (initialisation), perturbed (+30 % of each tensor's spread as noise,
-batch-norm statistics re-estimated on the frames) and briefly trained (30 Adam steps towards a
-flat-ground depth prior / the ground-truth motion):
+bf16 defaults (``bf16=None``) follow a measurement of how much bf16 changes the outputs relative
+to fp32 on KITTI odometry frames (sequence 06), printed by ``python benchmarks/bench_networks.py
+--accuracy`` (``--weights FILE`` repeats it for trained weights, ``--accuracy-size`` sets the
+size, 416x128 by default). Weights: random (initialisation), perturbed (+30 % of each tensor's
+spread as noise, batch-norm statistics re-estimated on the frames) and briefly trained (30 Adam
+steps towards a flat-ground depth prior / the ground-truth motion); 8 frames:
 
-- depth, abs_rel between bf16 and fp32 depth maps: DispResNet-18 0.008 % / 0.021 % / 0.49 %
-  (max per pixel 2.5 %), DispResNet-50 0.006 % / 0.026 % (random / perturbed). Below 1 %, so
+- depth, abs_rel between bf16 and fp32 depth maps: DispResNet-18 0.008 % / 0.018 % / 0.50 %
+  (max per pixel 2.5 %), DispResNet-50 0.006 % / 0.023 % (random / perturbed). Below 1 %, so
   bf16 is the default for depth wherever the device has fast bf16 (CPUs with AVX512-BF16 or
-  AMX, CUDA GPUs that report bf16 support). The change grows with training (0.02 -> 0.5 %);
-  re-measure with ``--weights`` on fully trained weights.
-- pose (PoseResNet-18), relative translation / rotation-angle difference: random 0.56 % /
-  0.07 %, perturbed 1.25 % / 0.30 %, trained 0.05 % / 2.6 % (frame rotations of ~0.1 deg).
-  Above the 1 % bar, so pose stays fp32 by default; its network costs less than depth anyway.
+  AMX, CUDA GPUs that report bf16 support).
+- pose (PoseResNet-18), relative translation / rotation-angle difference: random 0.59 % /
+  0.07 %, perturbed 1.18 % / 0.27 %, trained 0.07 % / 1.12 % (frame rotations of ~0.17 deg).
 
-With the fully trained weights scslam ships (``--weights weights/scslam-synth-r18-224x64.pth
---frames 50``): depth abs_rel 0.16 %; pose translation 0.18 %, rotation 1.63 % (mean over frames
-of ~0.27 deg, max 8 %). Chained over whole sequences the rotation differences mostly cancel (KITTI
-t_err of synthetic 09 / 10 changes by 0.7 / 0.6 %, ``benchmarks/eval_synth_odometry.py --bf16``),
-but the per-frame change stays above 1 %, so pose keeps fp32 by default; ``run.pose_precision:
-bf16`` is the fast configuration.
+With the trained weights scslam ships (``--weights weights/scslam-synth-r18-224x64.pth --frames
+50``), at their training size 224x64 / at 416x128: depth abs_rel 0.13 % / 0.15 %; pose
+translation 0.06 % / 0.19 %, rotation 1.38 % / 0.57 % (mean over frames of rotations of ~0.12 /
+0.27 deg, max 7.4 % / 1.7 %). bf16 autocast gave 1.63 % rotation at 224x64. Chained over whole
+sequences the rotation differences mostly cancel (KITTI t_err of synthetic 09 / 10 changed by
+0.7 / 0.6 % with autocast, ``benchmarks/eval_synth_odometry.py --bf16``), but the per-frame
+change at the size the pipeline runs these weights stays above 1 %, so pose keeps fp32 by
+default; ``run.pose_precision: bf16`` is the fast configuration.
 
 See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
 """
@@ -47,13 +52,14 @@ from torch import nn
 from frontend.errors import FrontendError
 from frontend.geometry import pose_vec2mat
 from frontend.networks.checkpoints import DEFAULT_MEAN, DEFAULT_STD, load_depth_net, load_pose_net
+from frontend.networks.fuse import inference_copy, weights_version
 
 #: Network input size ``(width, height)`` when neither the caller nor the weights file gives one
 #: (the KITTI resolution of the released SC-Depth models).
 DEFAULT_SIZE = (832, 256)
-#: bf16 changes depth by < 1 % (abs_rel 0.006-0.49 %, see the module docstring): on by default.
+#: bf16 changes depth by < 1 % (abs_rel 0.006-0.50 %, see the module docstring): on by default.
 DEPTH_BF16_DEFAULT = True
-#: bf16 changes poses by more than 1 % (translation up to 1.25 %, rotation up to 2.6 %, see the
+#: bf16 changes poses by more than 1 % (translation up to 1.18 %, rotation up to 1.38 %, see the
 #: module docstring): off by default.
 POSE_BF16_DEFAULT = False
 
@@ -213,20 +219,44 @@ class _Predictor:
         self.channels_last = bool(channels_last)
         if self.channels_last:
             model.to(memory_format=torch.channels_last)
+        self._fast: nn.Module | None = None
+        self._fast_version: tuple | None = None
+
+    def runner(self) -> nn.Module:
+        """The module that runs: ``model`` itself in float32, else its bf16 inference copy
+        (batch norm folded, weights cast once; rebuilt when ``model``'s weights change)."""
+        if not self.bf16:
+            return self.model
+        version = weights_version(self.model)
+        if self._fast is None or version != self._fast_version:
+            was_training = self.model.training
+            self.model.eval()
+            try:
+                self._fast = inference_copy(self.model, torch.bfloat16)
+            finally:
+                self.model.train(was_training)
+            if self.channels_last:
+                self._fast.to(memory_format=torch.channels_last)
+            self._fast_version = version
+        return self._fast
 
     @contextlib.contextmanager
-    def _running(self) -> Iterator[None]:
+    def _running(self) -> Iterator[nn.Module]:
+        if self.bf16:
+            net = self.runner()  # built outside inference mode: its tensors stay ordinary
+            with torch.inference_mode():
+                yield net
+            return
         was_training = self.model.training
         self.model.eval()
-        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
         try:
-            with torch.inference_mode(), autocast:
-                yield
+            with torch.inference_mode():
+                yield self.model
         finally:
             self.model.train(was_training)
 
     def _prepare(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.to(self.device, torch.float32)
+        x = x.to(self.device, torch.bfloat16 if self.bf16 else torch.float32)
         return x.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
 
     def preprocess(self, images: Any) -> torch.Tensor:
@@ -253,8 +283,8 @@ class DepthPredictor(_Predictor):
 
     def predict_tensor(self, x: torch.Tensor) -> torch.Tensor:
         """Depth of normalised images: ``(B, 3, H, W)`` -> ``(B, 1, H, W)`` float32 (one pass)."""
-        with self._running():
-            return self.model.depth(self._prepare(x)).float()
+        with self._running() as net:
+            return net.depth(self._prepare(x)).float()
 
     def predict(self, images: Any, at_input_size: bool = False) -> np.ndarray | list[np.ndarray]:
         """Depth maps (network units) of uint8 RGB images.
@@ -298,8 +328,8 @@ class PosePredictor(_Predictor):
 
     def predict_tensor(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> torch.Tensor:
         """Pose vectors of ``T_ref_tgt`` for normalised ``(B, 3, H, W)`` pairs -> ``(B, 6)`` float32."""
-        with self._running():
-            return self.model(self._prepare(x_tgt), self._prepare(x_ref)).float()
+        with self._running() as net:
+            return net(self._prepare(x_tgt), self._prepare(x_ref)).float()
 
     def _vectors(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> np.ndarray:
         out = [

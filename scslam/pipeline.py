@@ -241,7 +241,7 @@ class NetworkFrontEnd:
 
     def __init__(self, depth, pose, descriptors: bool = False):
         self.depth, self.pose = depth, pose
-        self._encoder = getattr(depth.model, "encoder", None) if descriptors else None
+        self._descriptors = bool(descriptors) and getattr(depth.model, "encoder", None) is not None
         self._features: list[Any] = []
 
     @classmethod
@@ -285,10 +285,11 @@ class NetworkFrontEnd:
         return self.pose.predict_sequence(images)
 
     def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        if self._encoder is None:
+        if not self._descriptors:
             return np.asarray(self.depth.predict(images), dtype=np.float32), None
         self._features = []
-        handle = self._encoder.register_forward_hook(self._keep_features)
+        # the module that runs may be a bf16 copy of depth.model (frontend.inference)
+        handle = self.depth.runner().encoder.register_forward_hook(self._keep_features)
         try:
             depth = np.asarray(self.depth.predict(images), dtype=np.float32)
         finally:

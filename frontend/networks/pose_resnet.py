@@ -51,7 +51,8 @@ class PoseDecoder(nn.Module):
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         squeeze, c0, c1, c2 = self._layers()
-        y = self.relu(squeeze(feature))
+        # a bf16 encoder may feed a float32 decoder (frontend.networks.fuse.inference_copy)
+        y = self.relu(squeeze(feature.to(squeeze.weight.dtype)))
         y = self.relu(c0(y))
         y = self.relu(c1(y))
         y = c2(y)
@@ -67,6 +68,9 @@ class PoseResNet(nn.Module):
     """
 
     arch = "poseresnet"
+    #: Kept float32 in low-precision inference copies (:func:`frontend.networks.fuse.inference_copy`):
+    #: it runs at 1/32 resolution, so it costs almost nothing, and it produces the pose vector.
+    precise_modules = ("decoder",)
 
     def __init__(self, num_layers: int = 18, decoder: str = "sc_v1"):
         super().__init__()
