@@ -93,6 +93,7 @@ train:
   checkpoint_every: 0      # also write resume.pt every this many batches (0 = at the end of each epoch)
   log_every: 10            # TensorBoard scalars every this many steps (log.csv gets every step)
   validate_first: false    # validate the initial networks first (epoch 0 in val.csv: the "before" of fine-tuning)
+  keep_epochs: false       # also keep every epoch's networks as epoch_NNN.pth (best.pth only follows validation abs_rel)
   tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)
 
 tracker:

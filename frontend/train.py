@@ -11,7 +11,7 @@ Files written in ``out_dir`` (each atomically, temporary file then rename):
 - ``last.pth`` / ``best.pth``: both networks in :func:`frontend.networks.checkpoints.save_checkpoint`'s
   format (loadable with ``load_depth_net`` / ``load_pose_net``, i.e. ``--weights FILE``), meta with
   epoch, step, resolution and validation metrics; ``best`` is the lowest validation ``abs_rel``
-  (or photometric loss);
+  (or photometric loss); with ``keep_epochs`` also ``epoch_NNN.pth`` after every epoch;
 - ``resume.pt``: everything :func:`train` needs to continue exactly: networks, optimiser,
   learning-rate schedule, epoch, batch, step, best metric and the python / numpy / torch random
   states. The data order needs no state: :class:`frontend.data.EpochSampler` derives it from the
@@ -82,6 +82,8 @@ class TrainOptions:
         tensorboard: write TensorBoard events.
         validate_first: validate the initial networks before the first step (logged as epoch 0
             in ``val.csv``; the "before" figure of a fine-tuning run). Not repeated on resume.
+        keep_epochs: also keep each epoch's networks as ``epoch_NNN.pth`` (to pick a checkpoint
+            afterwards by something validation does not measure, such as odometry error).
         min_depth, max_depth: validation depth range (ground truth outside is ignored,
             predictions are clamped into it after median scaling).
         loss: loss weights and switches.
@@ -105,6 +107,7 @@ class TrainOptions:
     log_every: int = 10
     tensorboard: bool = True
     validate_first: bool = False
+    keep_epochs: bool = False
     min_depth: float = 1e-3
     max_depth: float = 80.0
     loss: LossConfig = field(default_factory=LossConfig)
@@ -662,6 +665,9 @@ def train(
                 if improved:
                     save_checkpoint(best_path, {"depth": core.depth_net, "pose": core.pose_net}, meta)
                     result.best = best_path
+                if opts.keep_epochs:
+                    save_checkpoint(out_dir / f"epoch_{epoch + 1:03d}.pth",
+                                    {"depth": core.depth_net, "pose": core.pose_net}, meta)
                 logs.val(epoch + 1, step, metrics)
             save_state(epoch + 1, 0)
             result.epochs_done, result.steps = epoch + 1, step

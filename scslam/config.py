@@ -137,6 +137,7 @@ class TrainConfig:
     checkpoint_every: int = 0
     log_every: int = 10
     validate_first: bool = False
+    keep_epochs: bool = False
     tensorboard: bool = True
 
 

@@ -334,7 +334,7 @@ def train_options(cfg: Any):
         betas=(t.beta1, t.beta2), weight_decay=t.weight_decay, lr_milestones=list(t.lr_milestones),
         lr_gamma=t.lr_gamma, workers=t.workers, bf16=t.bf16, channels_last=t.channels_last,
         seed=cfg.runtime.seed, val_samples=t.val_samples, checkpoint_every=t.checkpoint_every,
-        log_every=t.log_every, tensorboard=t.tensorboard, validate_first=t.validate_first,
+        log_every=t.log_every, tensorboard=t.tensorboard, validate_first=t.validate_first, keep_epochs=t.keep_epochs,
         min_depth=cfg.eval.depth_min,
         max_depth=cfg.eval.depth_max, loss=loss,
         meta={"width": t.width, "height": t.height, "dataset": t.dataset},

@@ -362,3 +362,23 @@ def test_validate_first_logs_the_initial_networks_as_epoch_0(tmp_path):
                  resume=True)
     assert len(more.val_history) == 1
     assert len((tmp_path / "b" / "val.csv").read_text().splitlines()) == 4
+
+
+def test_keep_epochs_writes_one_file_per_epoch(tmp_path):
+    tr, va = datasets()
+    res = train(*tiny_nets(), tr, va, tmp_path, options(epochs=2, epoch_size=2, keep_epochs=True))
+    files = sorted(p.name for p in tmp_path.glob("epoch_*.pth"))
+    assert files == ["epoch_001.pth", "epoch_002.pth"]
+
+    def load(path):
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        return payload["meta"], payload["nets"]["pose"]["state_dict"]
+
+    (meta1, first), (meta2, final), (_, last) = load(tmp_path / "epoch_001.pth"), load(tmp_path / "epoch_002.pth"), load(res.last)
+    assert (meta1["epoch"], meta1["step"], meta2["epoch"], meta2["step"]) == (1, 2, 2, 4)
+    assert all(torch.equal(final[k], last[k]) for k in last)
+    assert any(not torch.equal(final[k], first[k]) for k in first)
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    train(*tiny_nets(), tr, va, plain, options(epochs=1, epoch_size=2))
+    assert not list(plain.glob("epoch_*.pth"))
