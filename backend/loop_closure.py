@@ -35,13 +35,18 @@ wrong side still reprojects within the RANSAC threshold on a short baseline, bia
 
 The detector keeps, per keyframe, only its descriptor, its ORB features with their 3-D points
 (extracted once, when the keyframe is added) and a coarse grid of its depth, never the images or
-depth maps.
+depth maps. With ``spill_dir`` the features (about 100 kB a keyframe) go to one ``.npz`` file per
+keyframe and are read back only when the keyframe is a candidate, so the detector's memory stays
+at its descriptors (2 kB a keyframe for 512 float32 values) on long sequences; the results are
+the same either way.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -515,6 +520,53 @@ def verify_pair(
     return verifier.verify(i, j, math.nan, fi, fj, depth_j)
 
 
+_SPILLED = ("keypoints", "descriptors", "depth", "points", "grid")
+
+
+class _FeatureStore:
+    """The keyframes' lifted :class:`_Features`, in memory or one ``.npz`` file each in a folder
+    (read back exactly: same arrays, same dtypes). The median depths stay in memory."""
+
+    def __init__(self, spill_dir: str | os.PathLike | None = None) -> None:
+        self._dir = None if spill_dir is None else Path(spill_dir)
+        if self._dir is not None:
+            try:
+                self._dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise BackendError(f"loop closure spill folder {self._dir}: cannot create it ({exc})") from exc
+        self._items: list[_Features | Path] = []
+        self._shapes: list[tuple[int, int]] = []
+        self.median_depth: list[float] = []
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def append(self, f: _Features) -> None:
+        self.median_depth.append(f.median_depth)
+        self._shapes.append(f.image_shape)
+        if self._dir is None:
+            self._items.append(f)
+            return
+        path = self._dir / f"features_{len(self._items):06d}.npz"
+        try:
+            np.savez(path, **{k: getattr(f, k) for k in _SPILLED})
+        except OSError as exc:
+            raise BackendError(f"{path}: cannot write loop-closure features ({exc})") from exc
+        self._items.append(path)
+
+    def __getitem__(self, k: int) -> _Features:
+        item = self._items[k]
+        if isinstance(item, _Features):
+            return item
+        try:
+            with np.load(item) as z:
+                arrays = {name: z[name] for name in _SPILLED}
+        except (OSError, ValueError, KeyError) as exc:
+            raise BackendError(f"{item}: cannot read loop-closure features back ({exc})") from exc
+        return _Features(arrays["keypoints"], arrays["descriptors"], arrays["depth"], self._shapes[k],
+                         arrays["points"], arrays["grid"], self.median_depth[k])
+
+
 class LoopDetector:
     """Streaming loop detector: feed keyframes in order, get the verified candidates of each.
 
@@ -530,12 +582,17 @@ class LoopDetector:
     the odometry by more than its allowed drift are rejected (``LoopClosureConfig.max_drift``).
     """
 
-    def __init__(self, K: np.ndarray, config: LoopClosureConfig | None = None) -> None:
+    def __init__(
+        self, K: np.ndarray, config: LoopClosureConfig | None = None,
+        spill_dir: str | os.PathLike | None = None,
+    ) -> None:
+        """``spill_dir``: keep the keyframes' features in ``.npz`` files there instead of in
+        memory (created if missing; the caller removes it)."""
         self.config = config if config is not None else LoopClosureConfig()
         self._verifier = _Verifier(K, self.config)
         self._ids: list[int] = []
         self._descriptors: list[np.ndarray] = []
-        self._features: list[_Features] = []
+        self._features = _FeatureStore(spill_dir)
         self._poses: list[np.ndarray] = []  # odometry T_world_kf, when handed in
         self._path: list[float] = []  # path length from the first keyframe (depth units)
 
@@ -556,7 +613,7 @@ class LoopDetector:
             for b in accepted[n + 1:]:
                 kb = where[b.i]
                 pb = (self._poses[kb] @ b.T_i_j)[:3, 3]
-                median = self._features[ka].median_depth
+                median = self._features.median_depth[ka]
                 budget = self.config.max_drift * (abs(self._path[ka] - self._path[kb]) + median)
                 if float(np.linalg.norm(pa - pb)) > budget:
                     ambiguous.update((id(a), id(b)))

@@ -69,6 +69,8 @@ from scslam.trajectory import write_kitti_poses, write_tum
 #: Environment variable naming the KITTI odometry root when neither ``--kitti-root`` nor
 #: ``data.root`` gives one.
 KITTI_ROOT_ENV = "KITTI_ODOMETRY_ROOT"
+#: Subfolder of the keyframe spill where the loop detector keeps its per-keyframe features.
+LOOP_FEATURE_DIR = "loop_features"
 #: Folder of the run that holds the spilled keyframes while the run lasts.
 KEYFRAME_DIR = "keyframes"
 #: Stage names of :attr:`RunResult.timings`, in pipeline order: wall-clock seconds of the main
@@ -679,7 +681,9 @@ class SlamSystem:
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
-        self.detector = LoopDetector(self.K, loops) if loops is not None else None
+        # the detector's per-keyframe features live on disk beside the spilled keyframes
+        self.detector = (LoopDetector(self.K, loops, spill_dir=Path(spill_dir) / LOOP_FEATURE_DIR)
+                         if loops is not None else None)
         self._loop_worker = (
             ThreadPoolExecutor(1, thread_name_prefix="scslam-loops")
             if self.detector is not None and background_loops else None
@@ -1201,6 +1205,7 @@ def run_slam(
         outputs["mesh"], outputs["cloud"] = out / "mesh.ply", out / "cloud.ply"
         timer.seconds["map"] += time.perf_counter() - t0
     if cfg.run.keep_keyframes:
+        shutil.rmtree(spill / LOOP_FEATURE_DIR, ignore_errors=True)
         outputs["keyframe_data"] = spill
     else:
         shutil.rmtree(spill, ignore_errors=True)

@@ -197,6 +197,28 @@ def test_detector_precision_against_ground_truth_revisits(frame):
     assert np.mean(accepted) >= 0.95
 
 
+def test_spilled_features_give_the_same_loops(frame, tmp_path):
+    """Keeping the keyframes' features in files changes nothing of the results."""
+    config = LoopClosureConfig(exclude_recent=10)
+    memory, spilled = LoopDetector(K, config), LoopDetector(K, config, spill_dir=tmp_path / "f")
+    found = 0
+    for j in range(0, 500, 10):
+        img, depth, _ = frame(j)
+        a, b = memory.add_keyframe(j, img, depth), spilled.add_keyframe(j, img, depth)
+        assert [(r.i, r.j, r.accepted, r.reason, r.inliers, r.matches) for r in a] == \
+            [(r.i, r.j, r.accepted, r.reason, r.inliers, r.matches) for r in b]
+        for ra, rb in zip(a, b):
+            if ra.T_i_j is not None:
+                np.testing.assert_array_equal(ra.T_i_j, rb.T_i_j)
+        found += sum(r.accepted for r in a)
+    assert found >= 3
+    assert len(list((tmp_path / "f").glob("features_*.npz"))) == 50
+    assert all(not hasattr(item, "points") for item in spilled._features._items)  # only paths held
+    (tmp_path / "f" / "features_000000.npz").write_bytes(b"broken")
+    with pytest.raises(BackendError, match="features_000000.npz: cannot read"):
+        spilled._features[0]
+
+
 def test_exclude_recent_and_handed_in_descriptors(frame):
     img, depth, _ = frame(0)
     detector = LoopDetector(
