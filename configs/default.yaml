@@ -154,7 +154,7 @@ run:
   weights: ""              # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
   pose_weights: ""         # separate pose-network file (SC-SfMLearner-Release's exp_pose_model_best.pth.tar); --pose-weights overrides
   front_end: network       # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
-  pose_precision: auto     # PoseNet arithmetic: auto (fp32: bf16 moves poses by > 1 %) | fp32 | bf16 (autocast, ~3x faster on AMX CPUs)
+  pose_precision: auto     # PoseNet arithmetic: auto (fp32: bf16 moves poses by > 1 %) | fp32 | bf16 (a bf16 copy of the network, ~3x faster on AMX CPUs)
   depth_precision: auto    # DispResNet arithmetic: auto (bf16 where the device runs it fast, else fp32) | fp32 | bf16
   gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
