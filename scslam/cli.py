@@ -10,6 +10,7 @@ one line on stderr and exit code 2; anything else is a bug and keeps its traceba
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import sys
@@ -58,10 +59,12 @@ class _Progress:
             self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, file=sys.stderr, dynamic_ncols=tty,
                             mininterval=0.2 if tty else 10.0)
         self.bar.update(done - self.bar.n)
+        if total and done >= total:
+            self.bar.close()  # finished: its rate stops here, not when the command moves on
 
     def close(self) -> None:
         if self.bar is not None:
-            self.bar.close()
+            self.bar.close()  # a second close does nothing
 
     def __enter__(self) -> "_Progress":
         return self
@@ -153,7 +156,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         if p.phase == "val":
             shown = ", ".join(f"{k} {v:.4g}" for k, v in (p.metrics or {}).items() if isinstance(v, (int, float)))
-            (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} validation: {shown}")
+            if shown:  # nothing to show without validation sequences
+                (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} validation: {shown}")
             return
         if bar is None:
             tty = sys.stderr.isatty()
@@ -168,8 +172,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     print(f"trained {result.epochs_done} epochs ({result.steps} steps) in {run_dir(cfg)}")
-    if result.best is not None:
-        print(f"best weights ({result.best_metric}): {result.best}")
+    name, score = result.best_metric
+    if result.best is not None and math.isfinite(score):
+        print(f"best weights (validation {name} {score:.4g}): {result.best}")
+    elif result.best is not None:
+        print(f"no validation sequences, so best.pth is the last epoch's: {result.best}")
     if result.last is not None:
         print(f"last weights: {result.last}")
     return 0

@@ -22,12 +22,19 @@ def test_train_command_runs_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "trained 1 epochs (2 steps)" in out and "best.pth" in out
+    assert "best weights (validation abs_rel " in out and "epoch 1/1 validation: abs_rel" in out
     assert (tmp_path / "runs" / "cli" / "best.pth").is_file()
     # the same run folder again: refused with one line; --resume with more epochs continues
     assert main(args) == 2
     assert "not empty" in capsys.readouterr().err
     assert main(args + ["--set", "train.epochs=2", "--resume"]) == 0
     assert "trained 2 epochs (4 steps)" in capsys.readouterr().out
+    # without validation sequences: no empty validation lines, and best.pth is said to be the last
+    novalid = [a.replace("train.val_sequences=['a']", "train.val_sequences=[]").replace("name=cli", "name=nv")
+               for a in args]
+    assert main(novalid) == 0
+    out = capsys.readouterr().out
+    assert "validation:" not in out and "no validation sequences, so best.pth is the last epoch's" in out
 
 
 def test_prepare_command(shared_data, tmp_path, capsys):
