@@ -67,6 +67,11 @@ class PoseGraphConfig:
         isam2_relinearize_threshold: iSAM2 relinearises a variable whose update exceeds this.
         isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
         isam2_loop_iterations: iSAM2 steps run by :meth:`PoseGraph.update` when loop edges arrive.
+            One by default: on 5,000 keyframes with 1 % loops (``benchmarks/bench_pose_graph.py``)
+            a loop keyframe's update takes 9 ms with one step against 73 ms with three; the first
+            loop's correction lands a little later (ATE right after it 3.73 against 3.26 m) and
+            is complete five keyframes on (3.25 m either way), as later updates go on
+            relinearising.
     """
 
     odometry_sigmas: tuple[float, ...] = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
@@ -88,7 +93,7 @@ class PoseGraphConfig:
     absolute_error_tol: float = 1e-5
     isam2_relinearize_threshold: float = 0.01
     isam2_relinearize_skip: int = 1
-    isam2_loop_iterations: int = 3
+    isam2_loop_iterations: int = 1
 
     def __post_init__(self) -> None:
         for key in ("odometry_sigmas", "loop_sigmas", "prior_sigmas"):
