@@ -229,12 +229,7 @@ class _Predictor:
             return self.model
         version = weights_version(self.model)
         if self._fast is None or version != self._fast_version:
-            was_training = self.model.training
-            self.model.eval()
-            try:
-                self._fast = inference_copy(self.model, torch.bfloat16)
-            finally:
-                self.model.train(was_training)
+            self._fast = inference_copy(self.model, torch.bfloat16)  # an eval-mode copy
             if self.channels_last:
                 self._fast.to(memory_format=torch.channels_last)
             self._fast_version = version
@@ -274,7 +269,8 @@ class DepthPredictor(_Predictor):
             >= 64) for DispResNet.
         mean, std: input normalisation (the weights file's meta; default SC-Depth's).
         batch_size: images per forward pass.
-        bf16: bf16 autocast; None -> :data:`DEPTH_BF16_DEFAULT` where the device has fast bf16.
+        bf16: run a bf16 inference copy of the model (:meth:`runner`); None ->
+            :data:`DEPTH_BF16_DEFAULT` where the device has fast bf16.
         channels_last: run in channels-last memory format (faster on CPU).
     """
 

@@ -402,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_size, help="network input WIDTHxHEIGHT (default: the weights' training size)")
     p.add_argument("--batch-size", type=int, default=8, help="frames per network call (default 8)")
     bf = p.add_mutually_exclusive_group()
-    bf.add_argument("--bf16", dest="bf16", action="store_true", default=None, help="force bf16 autocast")
+    bf.add_argument("--bf16", dest="bf16", action="store_true", default=None, help="force bf16 (a bf16 copy of the network)")
     bf.add_argument("--no-bf16", dest="bf16", action="store_false", help="force fp32")
     p.add_argument("--full-size", action="store_true", help="write depth at the input image size")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")

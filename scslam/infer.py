@@ -142,7 +142,7 @@ def run_inference(
         size: network input ``(W, H)``; None -> the training resolution the file records, else
             ``frontend.inference.DEFAULT_SIZE`` (832x256).
         batch_size: images per forward pass.
-        bf16: bf16 autocast; None -> the measured default for depth on this device
+        bf16: bf16 inference copy of the network; None -> the measured default for depth on this device
             (``frontend.inference.DEPTH_BF16_DEFAULT`` where bf16 is fast).
         progress: called as ``progress(done, total)`` after each batch (``total`` is None for
             a video whose container does not give its frame count).
