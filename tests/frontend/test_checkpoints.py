@@ -40,6 +40,14 @@ X = torch.randn(1, 3, 64, 64, generator=GEN, dtype=torch.float64)
 Y = torch.randn(1, 3, 64, 64, generator=GEN, dtype=torch.float64)
 
 
+def _assert_same_outputs(depth_a, depth_b, pose_a, pose_b):
+    """Both depth networks and both pose networks give bit-identical outputs on X (and Y)."""
+    x, y = X.float(), Y.float()
+    with torch.no_grad():
+        assert torch.equal(depth_a(x), depth_b(x))
+        assert torch.equal(pose_a(x, y), pose_b(x, y))
+
+
 def _save_release(path, state, legacy=True):
     """As SC-SfMLearner-Release's save_checkpoint: {'epoch', 'state_dict'}; PyTorch 1.0 wrote the
     legacy (non-zip) format."""
@@ -268,10 +276,7 @@ def test_own_format_round_trip_is_exact(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["weights.pt"]  # no temporary left over
     d2, dmeta = load_depth_net(path)
     p2, pmeta = load_pose_net(path)
-    x = X.float()
-    with torch.no_grad():
-        assert torch.equal(d2(x), depth(x))
-        assert torch.equal(p2(x, Y.float()), pose(x, Y.float()))
+    _assert_same_outputs(d2, depth, p2, pose)
     assert (dmeta["format"], dmeta["width"], dmeta["height"], dmeta["step"]) == (
         "scslam",
         416,
@@ -327,10 +332,7 @@ def test_export_joins_the_official_pair_into_one_file(tmp_path):
     d_new, _ = load_depth_net(out)
     p_ref, _ = load_pose_net(ppath)
     p_new, _ = load_pose_net(out)
-    x = X.float()
-    with torch.no_grad():
-        assert torch.equal(d_new(x), d_ref(x))
-        assert torch.equal(p_new(x, Y.float()), p_ref(x, Y.float()))
+    _assert_same_outputs(d_new, d_ref, p_new, p_ref)
     with pytest.raises(CheckpointError, match="also holds a depth network"):
         export_weights([dpath, dpath], tmp_path / "twice.pt")
     assert not (tmp_path / "twice.pt").exists()
