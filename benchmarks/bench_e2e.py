@@ -66,6 +66,7 @@ VARIANTS = {
 #: Printed stages: label -> keys of RunResult.timings summed.
 STAGE_ROWS = {
     "decode": ("read",), "pose net": ("pose_net",), "depth net": ("depth_net",), "tracker": ("tracker", "memory"),
+    "refine": ("refine",),
     "loops (wait)": ("loops",), "loops work": ("loops_work",), "graph": ("graph",), "TSDF": ("map",),
     "output": ("write", "report"), "setup": ("setup", "load"),
 }

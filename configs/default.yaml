@@ -104,6 +104,10 @@ tracker:
   keyframe_max_gap: 10     # "motion" mode: a keyframe at least every this many frames
   fb_average: false        # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                # frames per batched network call (results come out up to window - 1 frames late)
+  refine: none             # none | direct: refine each PoseNet pose by photometric alignment to the keyframe's predicted depth
+  refine_points: 3000      # direct: keyframe pixels used per pyramid level (highest gradient)
+  refine_levels: 3         # direct: pyramid levels (coarse to fine)
+  refine_iterations: [6, 4, 3]  # direct: Gauss-Newton iterations per level, coarsest first
 
 pose_graph:
   online: true             # iSAM2 update after every keyframe; the batch solve at the end starts from it

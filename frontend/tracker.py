@@ -10,13 +10,19 @@ Poses follow SC-Depth: ``pose_fn(I_tgt, I_ref)`` returns ``T_ref_tgt``. With ``t
 
 The tracker knows nothing of networks: it takes two callables, so tests can drive it with
 ground-truth poses and depths.
+
+With a ``refine_fn`` (e.g. :meth:`frontend.align.DirectAligner.refine`) each frame's PoseNet
+estimate is refined against the newest keyframe before it whose depth is known (keyframes against
+the previous keyframe), so poses become frame-to-keyframe rather than chained frame to frame.
+Keyframes are still chosen from PoseNet's motion within a window; the refined poses carry over
+to the next window.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Protocol
+from typing import Any, Callable, Optional, Protocol
 
 import numpy as np
 
@@ -26,6 +32,12 @@ from frontend.errors import FrontendError
 class PoseFn(Protocol):
     def __call__(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """``tgt, ref: (B, H, W, 3) uint8`` -> ``T_ref_tgt: (B, 4, 4) float64``."""
+
+
+class RefineFn(Protocol):
+    def __call__(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
+                 T_cur_kf: np.ndarray) -> Any:
+        """Refine ``T_cur_kf``; returns an object with ``T_cur_kf``, ``accepted`` and ``reason``."""
 
 
 class DepthFn(Protocol):
@@ -74,6 +86,7 @@ class TrackResult:
     depth: Optional[np.ndarray] = None
     descriptor: Optional[np.ndarray] = None
     fallback: tuple[str, ...] = ()
+    refined: bool = False
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:
@@ -117,6 +130,8 @@ class Tracker:
     #: Optional ``images (N, H, W, 3) uint8 -> T_{t+1}_t (N - 1, 4, 4)``, the same as
     #: ``pose_fn(images[:-1], images[1:])`` but free to prepare each image once.
     pose_sequence_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None
+    #: Optional pose refinement against a keyframe (see the module docstring).
+    refine_fn: Optional[RefineFn] = None
     _pending: list[_Pending] = field(default_factory=list, init=False)
     _prev_image: Optional[np.ndarray] = field(default=None, init=False)
     _T_world_prev: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
@@ -129,6 +144,9 @@ class Tracker:
     _count: int = field(default=0, init=False)
     _shape: Optional[tuple[int, ...]] = field(default=None, init=False)
     fallback_frames: list[tuple[int, str]] = field(default_factory=list, init=False)
+    #: Refinement outcomes: "accepted" and each reason a refinement was not accepted, counted.
+    refine_counts: dict[str, int] = field(default_factory=dict, init=False)
+    _ref: Optional[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default=None, init=False)
 
     def track(self, image: np.ndarray) -> list[TrackResult]:
         image = np.asarray(image)
@@ -192,6 +210,7 @@ class Tracker:
 
     def _process(self) -> list[TrackResult]:
         frames, self._pending = self._pending, []
+        T_world_start = self._T_world_prev
         rel = self._relative_poses(frames)
         results: list[TrackResult] = []
         k = 0
@@ -219,8 +238,35 @@ class Tracker:
             self._T_world_prev, self._T_prev_rel = T_world_cur, T_prev_cur
             results.append(res)
         self._prev_image = frames[-1].image
-        self._fill_depths([r for r in results if r.is_keyframe], {f.index: f.image for f in frames})
+        images = {f.index: f.image for f in frames}
+        self._fill_depths([r for r in results if r.is_keyframe], images)
+        if self.refine_fn is not None:
+            self._refine(results, images, T_world_start)
         return results
+
+    def _refine(self, results: list[TrackResult], images: dict[int, np.ndarray], T_world_start: np.ndarray) -> None:
+        """Replace the window's PoseNet chain by poses refined against the newest keyframe."""
+        T_world_prev = T_world_start
+        for r in results:
+            T_world_cur = T_world_prev @ r.T_prev_cur  # PoseNet's motion from the refined previous pose
+            if self._ref is not None:
+                key, kf_image, kf_depth, T_world_kf = self._ref
+                T_cur_kf = np.linalg.inv(T_world_cur) @ T_world_kf
+                out = self.refine_fn(key, kf_image, kf_depth, images[r.index], T_cur_kf)
+                reason = "accepted" if out.accepted else (out.reason or "rejected")
+                self.refine_counts[reason] = self.refine_counts.get(reason, 0) + 1
+                if out.accepted:
+                    T_world_cur = T_world_kf @ np.linalg.inv(out.T_cur_kf)
+                    r.refined = True
+            r.T_prev_cur = np.linalg.inv(T_world_prev) @ T_world_cur
+            r.T_world_cam = T_world_cur
+            if r.is_keyframe and r.depth is not None:
+                self._ref = (r.index, images[r.index], r.depth, T_world_cur)
+                self._T_world_kf = T_world_cur
+            T_world_prev = T_world_cur
+        self._T_world_prev = T_world_prev
+        if results:
+            self._T_prev_rel = results[-1].T_prev_cur
 
     def _fill_depths(self, keyframes: list[TrackResult], images: dict[int, np.ndarray]) -> None:
         if not keyframes:

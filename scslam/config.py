@@ -150,6 +150,10 @@ class TrackerSection:
     keyframe_max_gap: int = 10
     fb_average: bool = False
     window: int = 8
+    refine: str = _choice("none", ("none", "direct"))
+    refine_points: int = 3000
+    refine_levels: int = 3
+    refine_iterations: list[int] = field(default_factory=lambda: [6, 4, 3])
 
 
 @dataclass

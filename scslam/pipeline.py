@@ -57,6 +57,7 @@ import numpy as np
 from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.mapping import PlyWriter, TSDFConfig, TSDFMap
 from backend.pose_graph import PoseGraph, PoseGraphConfig
+from frontend.align import AlignConfig, DirectAligner
 from frontend.geometry import scale_intrinsics
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
 from scslam.config import Config, write_resolved_config
@@ -79,8 +80,9 @@ KEYFRAME_DIR = "keyframes"
 STAGES = ("setup", "read", "networks", "tracker", "memory", "loops", "graph", "map", "write", "report")
 #: Further keys of :attr:`RunResult.timings`, not part of the sum: ``networks`` split into PoseNet
 #: (``pose_net``) and DispResNet (``depth_net``), and the seconds the loop detector worked
-#: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``).
-SUBSTAGES = ("pose_net", "depth_net", "loops_work")
+#: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``),
+#: and the part of ``tracker`` spent on direct pose refinement (``refine``, ``tracker.refine``).
+SUBSTAGES = ("pose_net", "depth_net", "loops_work", "refine")
 #: Keyframes whose loop detection may still be running on the background thread; the frame loop
 #: waits when more are outstanding (each holds its image and depth until it is done).
 LOOP_BACKLOG = 4
@@ -167,6 +169,14 @@ def tracker_config(cfg: Config) -> TrackerConfig:
         keyframe_translation=t.keyframe_translation, keyframe_rotation_deg=t.keyframe_rotation_deg,
         keyframe_max_gap=t.keyframe_max_gap, fb_average=t.fb_average, window=t.window,
     )
+
+
+def refine_config(cfg: Config) -> AlignConfig | None:
+    """The tracker's direct pose refinement settings, None when ``tracker.refine`` is "none"."""
+    t = cfg.tracker
+    if t.refine == "none":
+        return None
+    return AlignConfig(levels=t.refine_levels, iterations=tuple(t.refine_iterations), points=t.refine_points)
 
 
 def pose_graph_config(cfg: Config) -> PoseGraphConfig:
@@ -668,16 +678,18 @@ class SlamSystem:
         self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
         loops: LoopClosureConfig | None, spill_dir: Path, online: bool = True,
         descriptors: bool = False, timer: _Timer | None = None, background_loops: bool = False,
-        trim_memory: bool = False,
+        trim_memory: bool = False, refine: AlignConfig | None = None,
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
         self.timer = timer if timer is not None else _Timer()
         sequence_fn = getattr(front_end, "pose_sequence_fn", None)
+        self.aligner = DirectAligner(self.K, refine) if refine is not None else None
         self.tracker = Tracker(
             tracker, self.timer.wrap(("networks", "pose_net"), front_end.pose_fn),
             self.timer.wrap(("networks", "depth_net"), front_end.depth_fn),
             None if sequence_fn is None else self.timer.wrap(("networks", "pose_net"), sequence_fn),
+            None if self.aligner is None else self.timer.wrap(("refine",), self.aligner.refine),
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
@@ -1124,6 +1136,7 @@ def run_slam(
     overwrite = cfg.output.overwrite if overwrite is None else bool(overwrite)
     # Everything that can fail on the user's input fails before the run folder is created.
     track_cfg, graph_cfg = tracker_config(cfg), pose_graph_config(cfg)
+    align_cfg = refine_config(cfg)
     loop_cfg = loop_closure_config(cfg) if cfg.loops.enabled else None
     map_cfg = tsdf_config(cfg) if cfg.tsdf.enabled else None
     mesh_eval_settings(cfg)
@@ -1150,7 +1163,7 @@ def run_slam(
     system = SlamSystem(
         seq.K, front_end, track_cfg, graph_cfg, loop_cfg, spill, online=cfg.pose_graph.online,
         descriptors=cfg.loops.descriptor == "encoder", timer=timer, background_loops=cfg.loops.background,
-        trim_memory=cfg.runtime.trim_memory,
+        trim_memory=cfg.runtime.trim_memory, refine=align_cfg,
     )
     total = len(seq)
     interrupted = False
@@ -1221,6 +1234,8 @@ def run_slam(
         "weights": cfg.run.weights or None if cfg.run.front_end == "network" else None, "device": device,
         "image_size": list(seq.image_size), "keyframes": len(sol.keyframes),
         "fallbacks": [[i, what] for i, what in system.fallbacks if i < n],
+        # tracker.refine: how many refinements were accepted, and why the others were not
+        "refinement": dict(system.tracker.refine_counts) if system.aligner is not None else None,
         "online_solver_error": system.online_error,
         "solver": None if sol.summary is None else {
             "method": sol.summary.method, "iterations": sol.summary.iterations,

@@ -292,6 +292,12 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
         f"- keyframes: {run_info['keyframes']}",
         f"- device: {run_info['device']}",
     ]
+    refinement = run_info.get("refinement")
+    if refinement:
+        asked = sum(refinement.values())
+        others = ", ".join(f"{k}: {v}" for k, v in sorted(refinement.items()) if k != "accepted")
+        lines.append(f"- direct pose refinement: {refinement.get('accepted', 0)} of {asked} accepted"
+                     + (f" ({others}; PoseNet's pose kept)" if others else ""))
     if run_info["fallbacks"]:
         lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")
     if run_info.get("skipped_frames"):

@@ -21,6 +21,7 @@ from scslam.pipeline import (
     drifting_odometry,
     loop_closure_config,
     pose_graph_config,
+    refine_config,
     resolve_run_config,
     tracker_config,
     tsdf_config,
@@ -66,15 +67,18 @@ def test_config_sections_reach_the_backend_dataclasses():
     cfg.pose_graph.similarity, cfg.pose_graph.loop_sigmas = True, [0.5] * 6
     cfg.loops.min_inliers, cfg.loops.ratio = 77, 0.7
     cfg.tsdf.voxel_size, cfg.tsdf.max_depth, cfg.tsdf.min_observations = 0.25, 0.0, 2
+    cfg.tracker.refine, cfg.tracker.refine_points, cfg.tracker.refine_iterations = "direct", 1234, [3, 2]
+    align = refine_config(cfg)
     mapped = [(cfg.tracker, tracker_config(cfg)), (cfg.pose_graph, pose_graph_config(cfg)),
               (cfg.loops, loop_closure_config(cfg)), (cfg.tsdf, tsdf_config(cfg))]
-    own = {"online", "enabled", "descriptor", "every", "background", "max_blocks"}  # used by the pipeline itself
+    own = {"online", "enabled", "descriptor", "every", "background", "max_blocks", "refine"}  # used by the pipeline itself
     for section, target in mapped:
         for f in dataclasses.fields(section):
             if f.name in own:
                 continue
             value = getattr(section, f.name)
-            got = getattr(target, f.name)
+            # tracker.refine_* go to the aligner's settings (frontend.align.AlignConfig)
+            got = getattr(align, f.name[len("refine_"):]) if f.name.startswith("refine_") else getattr(target, f.name)
             if f.name in ("voxel_size", "max_depth") and value == 0:
                 assert got is None, f.name  # 0 = relative to the first keyframe's depth
             else:

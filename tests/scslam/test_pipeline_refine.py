@@ -1,0 +1,57 @@
+"""``tracker.refine: direct`` in a whole run: with ground-truth depth, refining the drifting
+odometry against each keyframe removes most of its drift; bad settings fail before anything is
+written."""
+
+from __future__ import annotations
+
+import pytest
+
+from scslam.config import Config, load_config
+from frontend.errors import FrontendError
+from scslam.demo import SEQUENCE, demo_config
+from scslam.errors import ConfigError
+from scslam.pipeline import refine_config, run_slam
+from scslam.synth import synthesize_sequence
+
+FRAMES = 60
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("refine_data")
+    synthesize_sequence(root, SEQUENCE, trajectory="loop", frames=FRAMES, size=(320, 96), moving_objects=1, seed=3)
+    return root
+
+
+def _run(root, out, refine: str):
+    cfg = demo_config(root, FRAMES, 3, None)  # ground-truth depth and motion with seeded drift
+    cfg.data.width, cfg.data.height = 320, 96
+    cfg.loops.enabled = False
+    cfg.tsdf.enabled = False
+    cfg.run.gt_rotation_noise_deg, cfg.run.gt_translation_noise = 0.4, 0.05  # about PoseNet's errors
+    cfg.tracker.refine = refine
+    return run_slam(cfg, out)
+
+
+def test_refinement_against_keyframe_depth_removes_most_of_the_drift(data_root, tmp_path):
+    plain = _run(data_root, tmp_path / "plain", "none")
+    refined = _run(data_root, tmp_path / "refined", "direct")
+    ate = [r.metrics["trajectories"]["frame_to_frame"]["ate"]["rmse"] for r in (plain, refined)]
+    assert ate[1] < 0.3 * ate[0], ate  # measured: 0.31 m -> 0.05 m
+    assert refined.timings["refine"] > 0 and plain.timings["refine"] == 0
+    counts = refined.metrics["run"]["refinement"]
+    assert counts["accepted"] > 0.8 * (FRAMES - 1) and sum(counts.values()) == FRAMES - 1
+    assert plain.metrics["run"]["refinement"] is None
+    assert "direct pose refinement: " in (refined.out_dir / "report.md").read_text()
+
+
+def test_refine_settings_are_checked():
+    cfg = Config()
+    assert refine_config(cfg) is None  # off by default
+    cfg.tracker.refine = "direct"
+    assert refine_config(cfg).points == cfg.tracker.refine_points
+    cfg.tracker.refine_iterations = []
+    with pytest.raises(FrontendError, match="refine_iterations"):
+        refine_config(cfg)
+    with pytest.raises(ConfigError, match="tracker.refine"):
+        load_config(overrides=["tracker.refine=dense"])
