@@ -1323,7 +1323,7 @@ def score_synthetic_map(
     medians = [k.depth_median for k in fused if math.isfinite(k.depth_median) and k.depth_median > 0]
     try:
         alignment = fit_map_alignment(gt, sol.opt, cfg.eval.align, float(np.median(medians)) if medians else 1.0)
-        vertices, triangles = read_mesh(mesh_path)
+        vertices, triangles = read_mesh(mesh_path, triangles=False)  # the score uses its vertices only
         scene_v, scene_f = read_mesh(scene)
         result = score_synthetic_mesh(
             vertices, triangles, scene_v, scene_f, poses, depths, seq.K, alignment,

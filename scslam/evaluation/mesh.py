@@ -179,7 +179,7 @@ def _check_mesh(vertices: np.ndarray, triangles: np.ndarray, what: str) -> tuple
         raise EvaluationError(f"{what}: expected (F, 3) integer triangles, got {f.dtype} {f.shape}")
     if f.size and (f.min() < 0 or f.max() >= len(v)):
         raise EvaluationError(f"{what}: triangle indices outside its {len(v)} vertices")
-    return v, f.astype(np.int64)
+    return v, f.astype(np.int64, copy=False)
 
 
 def point_to_surface_distance(points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -302,13 +302,20 @@ def visible_points(
     return seen
 
 
-def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """``(vertices (V, 3) float64, triangles (F, 3) int64)`` of a PLY (or other open3d) mesh."""
+def read_mesh(path: str | os.PathLike, triangles: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (V, 3) float64, triangles (F, 3) int64)`` of a PLY (or other open3d) mesh.
+
+    ``triangles=False`` reads the vertices only (triangles ``(0, 3)``): what scoring a predicted
+    mesh needs, without holding a long run's faces in memory.
+    """
     import open3d as o3d
 
     path = Path(path)
     if not path.is_file():
         raise EvaluationError(f"{path}: mesh file not found")
+    if not triangles:
+        cloud = o3d.io.read_point_cloud(str(path))
+        return np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3), np.empty((0, 3), dtype=np.int64)
     mesh = o3d.io.read_triangle_mesh(str(path))
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, dtype=np.int64).reshape(-1, 3)
 
@@ -427,7 +434,8 @@ def score_synthetic_mesh(
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
         raise EvaluationError(f"mesh score: expected (K, 4, 4) keyframe poses, K >= 1, got shape {poses.shape}")
     R, s, t = np.asarray(alignment.rotation, np.float64), float(alignment.scale), np.asarray(alignment.translation)
-    v = s * v @ R.T + t
+    v = v @ (s * R).T  # one new array, moved in place (a long run's mesh is large)
+    v += t
     near = sf[near_triangles(sv, sf, poses[:, :3, 3], max_depth)]
     if len(near) == 0:
         raise EvaluationError(f"mesh score: no scene triangle within {max_depth:g} m of a keyframe")

@@ -345,3 +345,11 @@ def test_no_scene_mesh_no_score_and_bad_settings_fail_first(road, tmp_path):
     with pytest.raises(ConfigError, match="eval.mesh_threshold"):
         run_slam(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_reading_a_mesh_without_its_triangles_gives_the_same_vertices(road):
+    _, result = road
+    v, f = read_mesh(result.out_dir / "mesh.ply")
+    v_only, none = read_mesh(result.out_dir / "mesh.ply", triangles=False)
+    assert len(f) > 0 and none.shape == (0, 3)
+    assert np.array_equal(v, v_only)
