@@ -2,7 +2,8 @@
 
 PoseNet's rotations carry a small systematic bias at low resolution (on the synthetic KITTI
 paths with the shipped 224x64 weights, a pitch offset of about 0.1 degrees per frame), and over
-a few hundred metres that bias, not the translation, dominates the trajectory error. The
+a few hundred metres that bias, not the translation, dominates the trajectory error (with the
+true rotations, the f2f t_err on synthetic 09 falls from 27 % to 6 %). The
 keyframe depth that DispResNet already predicts pins the geometry, so the tracker can refine
 PoseNet's estimate by aligning the current image to the keyframe image, as direct visual
 odometry does:
@@ -19,6 +20,10 @@ consistency carries over.
 The refinement is accepted only if it lowers the robust photometric cost at full resolution
 and moves the pose by less than ``max_rotation_deg`` / ``max_translation`` (of the keyframe's
 median depth); otherwise PoseNet's estimate stands.
+
+How far this goes is set by the depth: on the rendered depth of the synthetic sequences it
+takes t_err to 3-5 %, on the network's (compressed: far too near, near too far) the gain is
+mostly in rotation (``benchmarks/eval_refine.py``).
 
 Everything here is numpy and OpenCV; images are ``(H, W, 3) uint8`` RGB, depths ``(H, W)``.
 """
