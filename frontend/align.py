@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from frontend.errors import FrontendError
+from frontend.tracker import rotation_angle_deg
 
 
 @dataclass
@@ -120,10 +121,6 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, V @ v
     return T
-
-
-def _rotation_deg(R: np.ndarray) -> float:
-    return math.degrees(math.acos(float(np.clip((np.trace(R[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -372,7 +369,7 @@ class DirectAligner:
         if not np.all(np.isfinite(T)):
             return AlignResult(T0, False, before, math.nan, "diverged")
         dT = T @ np.linalg.inv(T0)
-        if _rotation_deg(dT) > cfg.max_rotation_deg:
+        if rotation_angle_deg(dT) > cfg.max_rotation_deg:
             return AlignResult(T0, False, before, after, "rotation change too large")
         scale = self._kf_median if np.isfinite(self._kf_median) else 1.0
         if np.linalg.norm(dT[:3, 3]) > cfg.max_translation * scale:
