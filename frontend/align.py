@@ -193,8 +193,8 @@ def _points(level: _Level) -> tuple[np.ndarray, np.ndarray]:
 class DirectAligner:
     """Refines ``T_cur_kf`` by photometric alignment (see the module docstring).
 
-    ``K``: ``3x3`` intrinsics of the images it is given. ``calls`` / ``accepted`` count the
-    refinements asked for and accepted.
+    ``K``: ``3x3`` intrinsics of the images it is given. ``calls`` counts the
+    refinements asked for.
     """
 
     def __init__(self, K: np.ndarray, config: AlignConfig | None = None):
@@ -208,7 +208,6 @@ class DirectAligner:
         self._kf_median = float("nan")
         self._points: list[tuple[np.ndarray, np.ndarray]] = []
         self.calls = 0
-        self.accepted = 0
 
     # ------------------------------------------------------------------ keyframe preparation
     def _select(self, gray: np.ndarray, depth: np.ndarray, K: np.ndarray, count: int) -> _Level | None:
@@ -286,11 +285,11 @@ class DirectAligner:
         samples[ok] = _bilinear(img, u[ok], v[ok])
         return ok, samples
 
-    def _cost(self, X: np.ndarray, gray: np.ndarray, T: np.ndarray, k: float) -> float:
-        """Robust RMS residual at full resolution with Huber threshold ``k``; points that leave
-        the image count as outliers, so a pose cannot win by losing points."""
+    def _cost(self, ok: np.ndarray, s: np.ndarray, k: float) -> float:
+        """Robust RMS residual of full-resolution warped samples ``(ok, s)`` (see :meth:`_warp`)
+        with Huber threshold ``k``; points that leave the image count as outliers, so a pose
+        cannot win by losing points."""
         level = self._kf_levels[-1]
-        ok, s = self._warp(level, X, gray, T)
         if ok.sum() < self.config.min_points:
             return math.inf
         r = s[ok] - level.I[ok]
@@ -364,8 +363,8 @@ class DirectAligner:
         d = s[ok] - self._kf_levels[-1].I[ok]
         k = cfg.huber * (1.4826 * float(np.median(np.abs(d - np.median(d)))) + 1e-6)
         T = self._solve(pyr, gray, T0)
-        before = self._cost(X, gray, T0, k)
-        after = self._cost(X, gray, T, k)
+        before = self._cost(ok, s, k)
+        after = self._cost(*self._warp(self._kf_levels[-1], X, gray, T), k)
         if not np.all(np.isfinite(T)):
             return AlignResult(T0, False, before, math.nan, "diverged")
         dT = T @ np.linalg.inv(T0)
@@ -376,5 +375,4 @@ class DirectAligner:
             return AlignResult(T0, False, before, after, "translation change too large")
         if not after < before:
             return AlignResult(T0, False, before, after, "cost not lowered")
-        self.accepted += 1
         return AlignResult(T, True, before, after, "")
