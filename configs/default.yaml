@@ -85,6 +85,8 @@ train:
   with_gc: true            # add the geometry-consistency loss to the total (false: ablation without L_GC)
   num_scales: 1            # depth scales in the loss (1 = SC-Depth's single scale; more are upsampled)
   padding_mode: zeros      # warp padding outside the source image: zeros | border
+  grid_convention: release # warp sampling: release (SC-SfMLearner's align_corners=False reading, a half-pixel
+                           # stretch at the borders) | exact (reads the projected pixel; identity pose = identity warp)
   min_valid: 10000         # a masked mean over fewer valid elements than this counts as 0 (the release's rule)
   workers: 0               # data-loading worker processes (0 = in the training process)
   bf16: false              # bfloat16 autocast for the networks (faster on recent CPUs); losses stay float32

@@ -129,6 +129,7 @@ class TrainConfig:
     with_gc: bool = True
     num_scales: int = _choice(1, (1, 2, 3, 4))
     padding_mode: str = _choice("zeros", ("zeros", "border"))
+    grid_convention: str = _choice("release", ("release", "exact"))
     min_valid: int = 10000
     workers: int = 0
     bf16: bool = False

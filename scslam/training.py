@@ -328,6 +328,7 @@ def train_options(cfg: Any):
         photo_weight=t.photo_weight, smooth_weight=t.smooth_weight, geometry_weight=t.geometry_weight,
         with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
         num_scales=t.num_scales, padding_mode=t.padding_mode, min_valid=t.min_valid,
+        grid_convention=t.grid_convention,
     )
     return TrainOptions(
         epochs=t.epochs, epoch_size=t.epoch_size, batch_size=t.batch_size, lr=t.lr,

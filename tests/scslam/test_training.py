@@ -102,6 +102,8 @@ def test_train_options_follow_the_config(tmp_path):
     assert opts.max_depth == 10.0 and opts.seed == 7 and opts.betas == (0.9, 0.999)
     assert (opts.batch_size, opts.epoch_size, opts.epochs) == (4, 1000, 200)
     assert opts.loss.photo_weight == 1.0 and opts.loss.smooth_weight == 0.1 and opts.loss.geometry_weight == 0.5
+    assert opts.loss.grid_convention == "release"
+    assert train_options(cfg_with(tmp_path, "train.grid_convention=exact")).loss.grid_convention == "exact"
 
 
 # ------------------------------------------------------------------------------------------
