@@ -154,7 +154,7 @@ tsdf:
   max_depth: 0.0           # ignore depth beyond this, depth units (0 = max_depth_factor * median depth of the first keyframe)
   max_depth_factor: 3.0    # see max_depth
   min_observations: 1      # surface only from voxels seen by at least this many keyframes
-  max_blocks: 20000        # voxel blocks (8^3 voxels, 10 kB each) one TSDF volume holds: a full one is meshed into mesh.ply/cloud.ply and emptied, so memory stays bounded (0 = one volume)
+  max_blocks: 8000         # voxel blocks (8^3 voxels, 10 kB each; 8000 = 80 MB) one TSDF volume holds: a full one is meshed into mesh.ply/cloud.ply and emptied, so memory stays bounded (0 = one volume)
 
 run:
   weights: ""              # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides

@@ -205,7 +205,7 @@ class TSDFSection:
     max_depth: float = 0.0
     max_depth_factor: float = 3.0
     min_observations: int = 1
-    max_blocks: int = 20000
+    max_blocks: int = 8000
 
 
 @dataclass

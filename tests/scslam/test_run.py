@@ -342,3 +342,23 @@ def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
     assert (tmp_path / "mesh.obj").stat().st_size > 0
     assert main(["export", str(out / "trajectory_opt.txt"), str(tmp_path / "opt.tum")]) == 0
     assert len((tmp_path / "opt.tum").read_text().splitlines()) == 12
+
+
+def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, tmp_path, monkeypatch):
+    from scslam import pipeline
+
+    if pipeline.heap_trimmer() is None:
+        pytest.skip("no malloc_trim in this C library (glibc only)")
+    out = tmp_path / "run"
+    seen = []  # which outputs existed at each trim
+    monkeypatch.setattr(pipeline, "heap_trimmer", lambda: lambda: seen.append(
+        ((out / "trajectory_opt.txt").exists(), (out / "mesh.ply").exists(), (out / "metrics.json").exists())))
+    cfg = loop_config(loop_root, loops__enabled=False, runtime__trim_memory=True)
+    run_slam(cfg, out)
+    after_loop = [s for s in seen if s[0]]
+    # after the trajectories, after the map, after the mesh score; all before the report
+    assert after_loop == [(True, False, False), (True, True, False), (True, True, False)]
+
+    seen.clear()
+    run_slam(loop_config(loop_root, loops__enabled=False, runtime__trim_memory=False), tmp_path / "off")
+    assert seen == []
