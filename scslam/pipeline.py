@@ -1207,15 +1207,14 @@ def run_slam(
     # The steps after the frame loop each build and drop large arrays (the map's volume and mesh,
     # the mesh score's trees); trimming between them keeps one step's freed pages from adding to
     # the next step's peak.
-    trim = heap_trimmer() if cfg.runtime.trim_memory else None
+    trim = (heap_trimmer() if cfg.runtime.trim_memory else None) or (lambda: None)
     t0 = time.perf_counter()
     if n:
         outputs.update(write_trajectories(out, sol, stamps, gt))
     outputs["keyframes"] = write_json(out / "keyframes.json", keyframes_json(sol, stamps, skipped))
     outputs["loops"] = write_json(out / "loops.json", loops_json(sol.loops))
     timer.seconds["write"] += time.perf_counter() - t0
-    if trim is not None:
-        trim()
+    trim()
 
     if map_cfg is not None and not interrupted and sol.keyframes:
         t0 = time.perf_counter()
@@ -1223,8 +1222,7 @@ def run_slam(
                                 map_cfg, out / "mesh.ply", out / "cloud.ply", cfg.tsdf.every, cfg.tsdf.max_blocks)
         outputs["mesh"], outputs["cloud"] = out / "mesh.ply", out / "cloud.ply"
         timer.seconds["map"] += time.perf_counter() - t0
-        if trim is not None:
-            trim()
+        trim()
     if cfg.run.keep_keyframes:
         shutil.rmtree(spill / LOOP_FEATURE_DIR, ignore_errors=True)
         outputs["keyframe_data"] = spill
@@ -1235,8 +1233,7 @@ def run_slam(
     reports = evaluate_run(gt, sol.f2f, sol.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
     map_score = (score_synthetic_map(cfg, seq, sol, gt, outputs["mesh"], map_summary.depth_max)
                  if reports is not None and "mesh" in outputs else None)
-    if trim is not None:
-        trim()
+    trim()
     run_info = {
         "sequence": seq.name, "frames": n, "total_frames": total, "interrupted": interrupted,
         "skipped_frames": skipped, "stopped_at": None if stopped is None else str(stopped),
