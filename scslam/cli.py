@@ -122,7 +122,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     cfg = _load_cfg(args).synth
     size = args.size or (cfg.width, cfg.height)
-    frames = args.frames if args.frames is not None else (cfg.frames or None)
+    frames = args.frames if args.frames is not None else cfg.frames
+    frames = frames or None  # 0 = the whole trajectory, as the help says
     with _Progress(f"synth {args.name}") as bar:
         summary = synthesize_sequence(
             args.out, args.name,

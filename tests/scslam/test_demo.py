@@ -17,6 +17,16 @@ def test_synth_command_writes_a_kitti_sequence(tmp_path, capsys):
     assert main(args + ["--overwrite"]) == 0
 
 
+def test_synth_frames_zero_renders_the_whole_trajectory(tmp_path, capsys):
+    poses = tmp_path / "path.txt"
+    rows = [[1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0.8 * i] for i in range(7)]
+    poses.write_text("".join(" ".join(str(v) for v in r) + "\n" for r in rows))
+    args = ["synth", "--out", str(tmp_path / "out"), "--name", "s", "--trajectory", str(poses), "--frames", "0",
+            "--size", "160x64"]
+    assert main(args) == 0
+    assert "wrote 7 frames of 160x64" in capsys.readouterr().out
+
+
 def test_demo_writes_run_folder(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--frames", "40", "--ground-truth-front-end"]) == 0
