@@ -95,7 +95,11 @@ train:
   checkpoint_every: 0      # also write resume.pt every this many batches (0 = at the end of each epoch)
   log_every: 10            # TensorBoard scalars every this many steps (log.csv gets every step)
   validate_first: false    # validate the initial networks first (epoch 0 in val.csv: the "before" of fine-tuning)
-  keep_epochs: false       # also keep every epoch's networks as epoch_NNN.pth (best.pth only follows validation abs_rel)
+  keep_epochs: false       # also keep every epoch's networks as epoch_NNN.pth (best.pth follows select_by)
+  val_odometry: []         # validation sequences (of val_sequences, with ground-truth poses) whose whole
+                           # PoseNet f2f chain is scored at every validation: t_err, r_err, ATE (7-DoF)
+  select_by: score         # what best.pth follows: score (abs_rel, or the photometric loss without depth) |
+                           # odometry (the mean f2f t_err over val_odometry)
   tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)
 
 tracker:

@@ -11,7 +11,8 @@ Files written in ``out_dir`` (each atomically, temporary file then rename):
 - ``last.pth`` / ``best.pth``: both networks in :func:`frontend.networks.checkpoints.save_checkpoint`'s
   format (loadable with ``load_depth_net`` / ``load_pose_net``, i.e. ``--weights FILE``), meta with
   epoch, step, resolution and validation metrics; ``best`` is the lowest validation ``abs_rel``
-  (or photometric loss); with ``keep_epochs`` also ``epoch_NNN.pth`` after every epoch;
+  (or photometric loss, or with ``select_by="odometry"`` the f2f t_err of the ``odometry``
+  callable); with ``keep_epochs`` also ``epoch_NNN.pth`` after every epoch;
 - ``resume.pt``: everything :func:`train` needs to continue exactly: networks, optimiser,
   learning-rate schedule, epoch, batch, step, best metric and the python / numpy / torch random
   states. The data order needs no state: :class:`frontend.data.EpochSampler` derives it from the
@@ -108,6 +109,10 @@ class TrainOptions:
     tensorboard: bool = True
     validate_first: bool = False
     keep_epochs: bool = False
+    #: what ``best.pth`` follows: ``"score"`` (validation abs_rel, or the photometric loss without
+    #: ground-truth depth) or ``"odometry"`` (the mean f2f t_err that ``train``'s ``odometry``
+    #: callable returns as ``odometry_t_err``)
+    select_by: str = "score"
     min_depth: float = 1e-3
     max_depth: float = 80.0
     loss: LossConfig = field(default_factory=LossConfig)
@@ -124,6 +129,12 @@ class TrainOptions:
             raise FrontendError(f"TrainOptions.lr: expected > 0, got {self.lr}")
         if self.log_every < 1:
             raise FrontendError(f"TrainOptions.log_every: expected >= 1, got {self.log_every}")
+        if self.select_by not in SELECT_BY:
+            raise FrontendError(f"TrainOptions.select_by: expected one of {SELECT_BY}, got {self.select_by!r}")
+
+
+#: What ``best.pth`` can follow (:attr:`TrainOptions.select_by`).
+SELECT_BY = ("score", "odometry")
 
 
 class TrainProgress(NamedTuple):
@@ -488,6 +499,7 @@ def train(
     device: str | torch.device = "cpu",
     resume: bool | str | os.PathLike = False,
     progress: Callable[[TrainProgress], None] | None = None,
+    odometry: Callable[[nn.Module], dict] | None = None,
 ) -> TrainResult:
     """Train SC-Depth's depth and pose networks (in place) and write checkpoints and logs.
 
@@ -501,6 +513,11 @@ def train(
         device: where to train (the caller resolves ``auto``).
         resume: False, True (``out_dir/resume.pt``) or a path of a ``resume.pt``.
         progress: called with a :class:`TrainProgress` after every step and validation.
+        odometry: called with the pose network at every validation; the metrics it returns
+            (``odometry_t_err``: the mean f2f t_err, and any others) join the validation
+            metrics, and with ``opts.select_by == "odometry"`` ``odometry_t_err`` is the score
+            ``best.pth`` follows (lower is better). The callable must leave the network's mode
+            and weights as they were.
 
     Returns:
         :class:`TrainResult`.
@@ -511,6 +528,9 @@ def train(
         CheckpointError: the resume state is unreadable or was written with other fixed options.
     """
     opts = opts or TrainOptions()
+    if opts.select_by == "odometry" and odometry is None:
+        raise FrontendError("TrainOptions.select_by: 'odometry' needs an odometry callable (validation sequences "
+                            "with ground-truth poses)")
     device = torch.device(device)
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
@@ -543,6 +563,11 @@ def train(
             raise CheckpointError(
                 f"{src}: this run changes {', '.join(changed)}; resume with the same batch size, "
                 "epoch size, seed and loss"
+            )
+        if state.get("select_by", "score") != opts.select_by:
+            raise CheckpointError(
+                f"{src}: best.pth of this run follows {state.get('select_by', 'score')!r}, not "
+                f"{opts.select_by!r} (train.select_by); resume with the same choice"
             )
         try:
             core.depth_net.load_state_dict(state["depth"])
@@ -587,7 +612,7 @@ def train(
             return
         _atomic_torch_save({
             "format": RESUME_FORMAT, "version": RESUME_VERSION,
-            "epoch": epoch, "batch": batch, "step": step, "best": best,
+            "epoch": epoch, "batch": batch, "step": step, "best": best, "select_by": opts.select_by,
             "depth": core.depth_net.state_dict(), "pose": core.pose_net.state_dict(),
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "rng": _rng_state(), "options": _fixed_options(opts),
@@ -596,8 +621,17 @@ def train(
     def last_good() -> str:
         return str(resume_path) if resume_path.is_file() else "none written yet"
 
-    if opts.validate_first and not resume and val_loader is not None and step == 0:
-        metrics = validate(core, val_loader, opts, device)
+    def validation() -> dict:
+        metrics = validate(core, val_loader, opts, device) if val_loader is not None else {}
+        if odometry is not None:
+            metrics.update(odometry(core.pose_net))
+            if opts.select_by == "odometry":
+                metrics["score"] = float(metrics.get("odometry_t_err", math.nan))
+                metrics["score_name"] = "odometry_t_err"
+        return metrics
+
+    if opts.validate_first and not resume and (val_loader is not None or odometry is not None) and step == 0:
+        metrics = validation()
         if main:
             logs.val(0, 0, metrics)
         result.val_history.append(metrics)
@@ -651,7 +685,7 @@ def train(
                     save_state(epoch, b + 1)
             scheduler.step()
 
-            metrics = validate(core, val_loader, opts, device) if val_loader is not None else {}
+            metrics = validation()
             score = metrics.get("score", math.nan)
             # Without a validation score, best.pth follows last.pth.
             improved = math.isnan(score) or score < best

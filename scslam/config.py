@@ -139,6 +139,8 @@ class TrainConfig:
     log_every: int = 10
     validate_first: bool = False
     keep_epochs: bool = False
+    val_odometry: list[str] = field(default_factory=list)
+    select_by: str = _choice("score", ("score", "odometry"))
     tensorboard: bool = True
 
 

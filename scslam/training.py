@@ -293,6 +293,74 @@ def build_datasets(cfg: Any):
     return train_set, val_set
 
 
+def chain_relative(rel: np.ndarray) -> np.ndarray:
+    """``(N-1, 4, 4)`` ``T_{t+1}_t`` -> ``(N, 4, 4)`` ``T_world_t`` (world = the first frame)."""
+    out = np.empty((len(rel) + 1, 4, 4))
+    out[0] = np.eye(4)
+    for i, r in enumerate(rel):
+        out[i + 1] = out[i] @ np.linalg.inv(r)
+    return out
+
+
+def odometry_validator(cfg: Any, chunk: int = 256) -> Callable[[Any], dict] | None:
+    """The ``odometry`` callable of :func:`frontend.train.train` for ``train.val_odometry``, or
+    None when that list is empty.
+
+    At every validation it chains the pose network frame to frame over each listed validation
+    sequence (fp32, at the training size, as the paper's VO) and scores it against the sequence's
+    ground-truth poses after 7-DoF alignment: ``odometry_t_err_NAME`` / ``r_err`` / ``ate`` per
+    sequence and ``odometry_t_err``, their mean t_err (KITTI segments of 100-800 m; a sequence too
+    short for them gives NaN and is left out of the mean). Frames are read ``chunk`` at a time.
+    """
+    from frontend.inference import PosePredictor
+    from scslam.evaluation import evaluate_odometry
+
+    t = cfg.train
+    if not t.val_odometry:
+        if t.select_by == "odometry":
+            raise ConfigError("train.select_by: 'odometry' needs train.val_odometry (validation sequences with "
+                              "ground-truth poses to chain the pose network over)")
+        return None
+    entries = list(t.val_sequences)
+    names = [split_frame_range(e, "train.val_sequences")[0] for e in entries]
+    sources = frame_sources(cfg, "val")
+    seqs = []
+    for want in t.val_odometry:
+        if want in entries:
+            k = entries.index(want)
+        elif want in names:
+            k = names.index(want)
+        else:
+            raise ConfigError(f"train.val_odometry: {want!r} is not one of train.val_sequences {entries}")
+        seq = getattr(sources[k], "seq", sources[k])
+        gt = getattr(seq, "gt_poses", None)
+        if gt is None:
+            raise ConfigError(f"train.val_odometry: validation sequence {want!r} has no ground-truth poses")
+        if len(seq) < 2:
+            raise ConfigError(f"train.val_odometry: validation sequence {want!r} has fewer than 2 frames")
+        seqs.append((names[k], seq, np.asarray(gt, dtype=np.float64)))
+
+    def odometry(pose_net: Any) -> dict:
+        pred = PosePredictor(pose_net, size=(t.width, t.height), batch_size=8, bf16=False,
+                             channels_last=t.channels_last)
+        out: dict = {}
+        t_errs = []
+        for name, seq, gt in seqs:
+            rel = []
+            for s0 in range(0, len(seq) - 1, chunk):  # chunks overlap by one frame
+                rel.append(pred.predict_sequence([seq[i].image for i in range(s0, min(s0 + chunk + 1, len(seq)))]))
+            rep = evaluate_odometry(gt, chain_relative(np.concatenate(rel)), align="7dof")
+            out[f"odometry_t_err_{name}"] = float(rep.kitti.t_err)
+            out[f"odometry_r_err_{name}"] = float(rep.kitti.r_err)
+            out[f"odometry_ate_{name}"] = float(rep.ate.rmse)
+            if np.isfinite(rep.kitti.t_err):
+                t_errs.append(float(rep.kitti.t_err))
+        out["odometry_t_err"] = float(np.mean(t_errs)) if t_errs else float("nan")
+        return out
+
+    return odometry
+
+
 # --------------------------------------------------------------------------------------------
 # Networks and options
 # --------------------------------------------------------------------------------------------
@@ -336,6 +404,7 @@ def train_options(cfg: Any):
         lr_gamma=t.lr_gamma, workers=t.workers, bf16=t.bf16, channels_last=t.channels_last,
         seed=cfg.runtime.seed, val_samples=t.val_samples, checkpoint_every=t.checkpoint_every,
         log_every=t.log_every, tensorboard=t.tensorboard, validate_first=t.validate_first, keep_epochs=t.keep_epochs,
+        select_by=t.select_by,
         min_depth=cfg.eval.depth_min,
         max_depth=cfg.eval.depth_max, loss=loss,
         meta={"width": t.width, "height": t.height, "dataset": t.dataset},
@@ -393,8 +462,10 @@ def run_training(cfg: Any, resume: bool = False, progress: Callable | None = Non
     if rank == 0:
         write_resolved_config(cfg, out / "config.yaml")
     train_set, val_set = build_datasets(cfg)
+    odometry = odometry_validator(cfg)
     depth, pose = build_networks(cfg)
-    return train(depth, pose, train_set, val_set, out, train_options(cfg), dev, resume=resume, progress=progress)
+    return train(depth, pose, train_set, val_set, out, train_options(cfg), dev, resume=resume, progress=progress,
+                 odometry=odometry)
 
 
 # --------------------------------------------------------------------------------------------

@@ -382,3 +382,42 @@ def test_keep_epochs_writes_one_file_per_epoch(tmp_path):
     plain.mkdir()
     train(*tiny_nets(), tr, va, plain, options(epochs=1, epoch_size=2))
     assert not list(plain.glob("epoch_*.pth"))
+
+
+def test_best_follows_the_odometry_callable_when_selected_by_it(tmp_path):
+    tr, va = datasets()
+    errors = iter([7.0, 3.0, 5.0])  # epochs 1-3: the second is best
+    calls = []
+
+    def odometry(pose_net):
+        calls.append(pose_net.training)
+        return {"odometry_t_err": next(errors), "odometry_t_err_x": 1.0}
+
+    res = train(*tiny_nets(), tr, va, tmp_path, options(epochs=3, epoch_size=2, select_by="odometry"),
+                odometry=odometry)
+    assert len(calls) == 3
+    meta = torch.load(tmp_path / "best.pth", map_location="cpu", weights_only=True)["meta"]
+    assert meta["epoch"] == 2 and meta["val"]["score_name"] == "odometry_t_err" and meta["val"]["score"] == 3.0
+    assert math.isfinite(meta["val"]["abs_rel"])  # the depth metrics are still there
+    assert res.best_metric == ("odometry_t_err", 3.0)
+    header = (tmp_path / "val.csv").read_text().splitlines()[0].split(",")
+    assert "odometry_t_err" in header and "odometry_t_err_x" in header and "abs_rel" in header
+    # by default best.pth follows abs_rel, and the odometry is only logged
+    other = tmp_path / "other"
+    other.mkdir()
+    errors = iter([1.0, 9.0])
+    res = train(*tiny_nets(), tr, va, other, options(epochs=2, epoch_size=2), odometry=odometry)
+    assert res.best_metric[0] == "abs_rel" and "odometry_t_err" in res.val_history[-1]
+    from frontend.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="follows 'score', not 'odometry'"):
+        train(*tiny_nets(), tr, va, other, options(epochs=3, epoch_size=2, select_by="odometry"),
+              odometry=odometry, resume=True)
+
+
+def test_select_by_odometry_needs_the_callable(tmp_path):
+    tr, va = datasets()
+    with pytest.raises(FrontendError, match="'odometry' needs an odometry callable"):
+        train(*tiny_nets(), tr, va, tmp_path, options(select_by="odometry"))
+    with pytest.raises(FrontendError, match="select_by"):
+        options(select_by="t_err")

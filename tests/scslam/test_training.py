@@ -257,3 +257,90 @@ def test_video_source_decoded_once(tmp_path):
     image, K, _ = frame_parts(src[4])
     assert len(src) == 5 and image.shape == (64, 64, 3)
     np.testing.assert_allclose(K[0, 0], 50.0)
+
+
+# ------------------------------------------------------------------------------------------
+# Odometry validation (train.val_odometry, train.select_by)
+# ------------------------------------------------------------------------------------------
+
+
+def _constant_frames_kitti(root: Path, steps: np.ndarray) -> Path:
+    """A KITTI odometry layout (sequence 05) whose frame i is the constant image i and whose
+    cam0 poses translate by ``steps[i]`` (no rotation), so camera 2 moves the same way."""
+    from tests.scslam.test_datasets_kitti_odometry import P0, P1, P2, P3, _row
+
+    seq = root / "sequences" / "05"
+    (seq / "image_2").mkdir(parents=True)
+    n = len(steps) + 1
+    for i in range(n):
+        assert cv2.imwrite(str(seq / "image_2" / f"{i:06d}.png"), np.full((40, 120, 3), i, np.uint8))
+    (seq / "calib.txt").write_text("\n".join([_row("P0", P0), _row("P1", P1), _row("P2", P2), _row("P3", P3)]) + "\n")
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(n)))
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[1:, :3, 3] = np.cumsum(steps, axis=0)
+    (root / "poses").mkdir()
+    (root / "poses" / "05.txt").write_text("".join(" ".join(f"{v:.9e}" for v in p[:3].reshape(-1)) + "\n"
+                                                   for p in poses))
+    return root
+
+
+class _LookupPoseNet:
+    """A pose network that reads the frame index off the (constant) target image and returns
+    the pose vector of that pair from a table."""
+
+    def __new__(cls, table):
+        import torch
+
+        class Net(torch.nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.dummy = torch.nn.Parameter(torch.zeros(1))
+                self.table = torch.as_tensor(table, dtype=torch.float32)
+
+            def forward(self, tgt, ref):
+                index = torch.round((tgt[:, 0, 0, 0] * 0.225 + 0.45) * 255).long()
+                return self.table[index] + 0 * self.dummy
+
+        return Net()
+
+
+def test_odometry_validation_chains_the_pose_network_over_the_sequence(tmp_path):
+    from scslam.training import odometry_validator
+
+    rng = np.random.default_rng(3)
+    steps = np.stack([rng.uniform(-0.1, 0.1, 130), np.zeros(130), rng.uniform(0.9, 1.1, 130)], axis=1)
+    root = _constant_frames_kitti(tmp_path / "kitti", steps)
+    cfg = cfg_with(tmp_path, "train.dataset=kitti_odometry", f"train.root={root}", "train.train_sequences=[05]",
+                   "train.val_sequences=['05[0:131]']", "train.val_odometry=[05]", "train.width=64",
+                   "train.height=32", "train.select_by=odometry")
+    validate = odometry_validator(cfg, chunk=50)  # chunks of 50 frames: the joins must not lose a pair
+    truth = np.concatenate([-steps, np.zeros_like(steps)], axis=1)  # T_{t+1}_t: translation -step, no rotation
+    net = _LookupPoseNet(truth)
+    net.train()
+    exact = validate(net)
+    assert net.training  # the network's mode is left as it was
+    assert exact["odometry_t_err_05"] < 1e-3 and exact["odometry_ate_05"] < 1e-3
+    assert exact["odometry_t_err"] == exact["odometry_t_err_05"]
+    drifting = truth.copy()
+    drifting[:, 4] = np.deg2rad(0.3)  # a yaw bias of 0.3 degrees per frame
+    bad = validate(_LookupPoseNet(drifting))
+    assert bad["odometry_t_err_05"] > 5.0 and bad["odometry_r_err_05"] > 20.0
+
+
+def test_odometry_validation_config_errors(tmp_path):
+    from scslam.training import odometry_validator
+
+    steps = np.tile([0.0, 0.0, 1.0], (5, 1))
+    root = _constant_frames_kitti(tmp_path / "kitti", steps)
+    base = ["train.dataset=kitti_odometry", f"train.root={root}", "train.train_sequences=[05]",
+            "train.val_sequences=[05]", "train.width=64", "train.height=32"]
+    assert odometry_validator(cfg_with(tmp_path, *base)) is None
+    with pytest.raises(ConfigError, match="train.select_by: 'odometry' needs train.val_odometry"):
+        odometry_validator(cfg_with(tmp_path, *base, "train.select_by=odometry"))
+    with pytest.raises(ConfigError, match=r"train.val_odometry: '09' is not one of train.val_sequences \['05'\]"):
+        odometry_validator(cfg_with(tmp_path, *base, "train.val_odometry=['09']"))
+    (root / "poses" / "05.txt").unlink()
+    with pytest.raises(ConfigError, match="'05' has no ground-truth poses"):
+        odometry_validator(cfg_with(tmp_path, *base, "train.val_odometry=['05']"))
+    with pytest.raises(ConfigError, match="train.select_by"):
+        cfg_with(tmp_path, *base, "train.select_by=abs_rel")
