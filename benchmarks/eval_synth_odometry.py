@@ -36,15 +36,7 @@ from scslam.evaluation import compute_depth_errors, evaluate_odometry, plot_traj
 from scslam.evaluation.trajectory_metrics import window_scale_factors  # noqa: E402
 from scslam.pipeline import read_depth_png  # noqa: E402
 from scslam.trajectory import write_kitti_poses  # noqa: E402
-
-
-def chain(rel: np.ndarray) -> np.ndarray:
-    """``(N-1, 4, 4)`` ``T_{t+1}_t`` -> ``(N, 4, 4)`` ``T_world_t`` starting at the identity."""
-    out = np.empty((len(rel) + 1, 4, 4))
-    out[0] = np.eye(4)
-    for i, r in enumerate(rel):
-        out[i + 1] = out[i] @ np.linalg.inv(r)
-    return out
+from scslam.training import chain_relative as chain  # noqa: E402
 
 
 def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict:
