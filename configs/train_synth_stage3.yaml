@@ -3,7 +3,7 @@
 # reading stretches every warp by half a pixel at the borders; at 224x64 that is 1/63 of the
 # height, and the photometric loss of the rendered depth and true pose is 0.20 with it against
 # 0.15 without it (sequence 00, every 15th pair). Validation abs_rel went 0.148 -> 0.131.
-# Its best.pth is the shipped weights/scslam-synth-r18-224x64.pth.
+# Its best.pth, exported in float16, is where stage 4 (configs/train_synth_stage4.yaml) starts.
 #
 #   scslam train --config configs/train_synth_stage3.yaml   # after stage 2; 4 x 500 steps
 #

@@ -1,11 +1,13 @@
-# Stage 4 of the synthetic experiment (an experiment; weights/README.md says what ships): the
-# shipped stage-3 weights trained on at half stage 3's final learning rate, validated every 250
+# Stage 4 of the synthetic experiment: stage 3's best.pth, exported in float16 (the file that
+# shipped before stage 4), trained on at half stage 3's final learning rate, validated every 250
 # steps. In stage 3 the frame-to-frame odometry swung from epoch to epoch (t_err on 09 from 12.5
 # to 24.7 %) while abs_rel barely moved, so here best.pth follows the odometry of validation
 # sequence 10 (train.val_odometry, train.select_by: odometry); 09 stays out of the choice and is
 # scored afterwards.
 #
-#   scslam train --config configs/train_synth_stage4.yaml   # 8 x 250 steps, ~40 min on 2 cores
+#   scslam weights export runs/train_synth_224x64_stage3/best.pth \
+#       --out runs/train_synth_224x64_stage3/best_half.pth --half
+#   scslam train --config configs/train_synth_stage4.yaml   # 8 x 250 steps, ~45 min on 2 cores
 #   .venv/bin/python benchmarks/eval_synth_odometry.py --weights stage4=runs/train_synth_224x64_stage4/best.pth
 #
 synth:
@@ -21,7 +23,7 @@ train:
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_synth_224x64_stage4
-  init_weights: weights/scslam-synth-r18-224x64.pth
+  init_weights: runs/train_synth_224x64_stage3/best_half.pth
   width: 224
   height: 64
   epochs: 8

@@ -1,7 +1,7 @@
 """Direct (photometric) pose refinement against a keyframe's predicted depth.
 
 PoseNet's rotations carry a small systematic bias at low resolution (on the synthetic KITTI
-paths with the shipped 224x64 weights, a pitch offset of about 0.1 degrees per frame), and over
+paths with stage 2 of scslam's 224x64 weights, a pitch offset of about 0.1 degrees per frame), and over
 a few hundred metres that bias, not the translation, dominates the trajectory error (with the
 true rotations, the f2f t_err on synthetic 09 falls from 27 % to 6 %). The
 keyframe depth that DispResNet already predicts pins the geometry, so the tracker can refine
@@ -22,8 +22,9 @@ and moves the pose by less than ``max_rotation_deg`` / ``max_translation`` (of t
 median depth); otherwise PoseNet's estimate stands.
 
 How far this goes is set by the depth: on the rendered depth of the synthetic sequences it
-takes t_err to 3-5 %, on the network's (compressed: far too near, near too far) the gain is
-mostly in rotation (``benchmarks/eval_refine.py``).
+takes t_err to 3-5 %; on the network's (compressed: far too near, near too far) it can be worse
+than a good PoseNet's chain, while the optimised trajectory still gains, because the local poses
+then agree with the depth the loop closures use (``benchmarks/eval_refine.py``).
 
 Everything here is numpy and OpenCV; images are ``(H, W, 3) uint8`` RGB, depths ``(H, W)``.
 """

@@ -25,8 +25,8 @@ steps towards a flat-ground depth prior / the ground-truth motion); 8 frames:
 - pose (PoseResNet-18), relative translation / rotation-angle difference: random 0.59 % /
   0.07 %, perturbed 1.18 % / 0.27 %, trained 0.07 % / 1.12 % (frame rotations of ~0.17 deg).
 
-With the trained weights scslam ships (``--weights weights/scslam-synth-r18-224x64.pth --frames
-50``), at their training size 224x64 / at 416x128: depth abs_rel 0.13 % / 0.15 %; pose
+With stage 2 of the trained weights scslam ships (``--weights FILE --frames 50``; the README has
+the figures of the current file), at their training size 224x64 / at 416x128: depth abs_rel 0.13 % / 0.15 %; pose
 translation 0.06 % / 0.19 %, rotation 1.38 % / 0.57 % (mean over frames of rotations of ~0.12 /
 0.27 deg, max 7.4 % / 1.7 %). bf16 autocast gave 1.63 % rotation at 224x64. Chained over whole
 sequences the rotation differences mostly cancel (KITTI t_err of synthetic 09 / 10 changed by

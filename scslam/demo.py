@@ -43,8 +43,9 @@ def demo_config(data_root: Path, frames: int, seed: int, weights: Path | None = 
     else:
         cfg.run.front_end, cfg.run.weights = "network", str(weights)
     cfg.runtime.seed = seed
-    # refine PoseNet against each keyframe's depth: on this loop it takes the optimised ATE from
-    # 7.0 to 2.4 m and the loop precision from 0.65 to 0.90 (README, "Direct refinement")
+    # refine PoseNet against each keyframe's depth: on this loop, with the shipped weights, it
+    # takes the optimised ATE from 4.1 to 1.9 m and the loop precision from 0.89 to 0.97
+    # (README, "Direct pose refinement")
     cfg.tracker.refine = "direct"
     cfg.eval.segment_lengths = [50.0, 100.0, 200.0, 400.0]  # the loop is ~600 m
     return cfg
