@@ -100,6 +100,8 @@ train:
                            # PoseNet f2f chain is scored at every validation: t_err, r_err, ATE (7-DoF)
   select_by: score         # what best.pth follows: score (abs_rel, or the photometric loss without depth) |
                            # odometry (the mean f2f t_err over val_odometry)
+  ema_decay: 0.0           # exponential moving average of the weights, updated every step (0 = off; e.g.
+                           # 0.995 averages over ~200 steps); validation and the saved .pth files use it
   tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)
 
 tracker:

@@ -12,7 +12,8 @@ Files written in ``out_dir`` (each atomically, temporary file then rename):
   format (loadable with ``load_depth_net`` / ``load_pose_net``, i.e. ``--weights FILE``), meta with
   epoch, step, resolution and validation metrics; ``best`` is the lowest validation ``abs_rel``
   (or photometric loss, or with ``select_by="odometry"`` the f2f t_err of the ``odometry``
-  callable); with ``keep_epochs`` also ``epoch_NNN.pth`` after every epoch;
+  callable); with ``keep_epochs`` also ``epoch_NNN.pth`` after every epoch. With
+  ``ema_decay`` these files (and validation) hold the moving average of the weights;
 - ``resume.pt``: everything :func:`train` needs to continue exactly: networks, optimiser,
   learning-rate schedule, epoch, batch, step, best metric and the python / numpy / torch random
   states. The data order needs no state: :class:`frontend.data.EpochSampler` derives it from the
@@ -43,6 +44,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
+from torch.optim import swa_utils
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from frontend._atomic import atomic_path
@@ -85,6 +87,9 @@ class TrainOptions:
             in ``val.csv``; the "before" figure of a fine-tuning run). Not repeated on resume.
         keep_epochs: also keep each epoch's networks as ``epoch_NNN.pth`` (to pick a checkpoint
             afterwards by something validation does not measure, such as odometry error).
+        ema_decay: keep an exponential moving average of the weights (``avg = d * avg + (1 - d) * w``
+            after every step; 0 = off). When on, validation, ``best.pth``, ``last.pth`` and the
+            epoch files use the averaged networks; training itself updates the raw ones.
         min_depth, max_depth: validation depth range (ground truth outside is ignored,
             predictions are clamped into it after median scaling).
         loss: loss weights and switches.
@@ -113,6 +118,7 @@ class TrainOptions:
     #: ground-truth depth) or ``"odometry"`` (the mean f2f t_err that ``train``'s ``odometry``
     #: callable returns as ``odometry_t_err``)
     select_by: str = "score"
+    ema_decay: float = 0.0
     min_depth: float = 1e-3
     max_depth: float = 80.0
     loss: LossConfig = field(default_factory=LossConfig)
@@ -129,6 +135,8 @@ class TrainOptions:
             raise FrontendError(f"TrainOptions.lr: expected > 0, got {self.lr}")
         if self.log_every < 1:
             raise FrontendError(f"TrainOptions.log_every: expected >= 1, got {self.log_every}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise FrontendError(f"TrainOptions.ema_decay: expected 0 (off) or a value in (0, 1), got {self.ema_decay}")
         if self.select_by not in SELECT_BY:
             raise FrontendError(f"TrainOptions.select_by: expected one of {SELECT_BY}, got {self.select_by!r}")
 
@@ -545,6 +553,12 @@ def train(
     optimizer = torch.optim.Adam(params, lr=opts.lr, betas=tuple(opts.betas), weight_decay=opts.weight_decay)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_milestones), opts.lr_gamma)
 
+    # The moving average (a deep copy of the networks) is what gets validated and saved.
+    ema = None
+    if opts.ema_decay > 0:
+        ema = swa_utils.AveragedModel(core, multi_avg_fn=swa_utils.get_ema_multi_avg_fn(opts.ema_decay),
+                                      use_buffers=True)
+        ema.update_parameters(core)  # starts at the initial weights
     start_epoch, start_batch, step = 0, 0, 0
     best = math.inf
     resume_path = out_dir / "resume.pt"
@@ -574,6 +588,13 @@ def train(
             core.pose_net.load_state_dict(state["pose"])
             optimizer.load_state_dict(state["optimizer"])
             scheduler.load_state_dict(state["scheduler"])
+            if ema is not None:
+                if "ema" in state:
+                    ema.load_state_dict(state["ema"])
+                else:  # the earlier run kept no average: it starts at the resumed weights
+                    ema = swa_utils.AveragedModel(
+                        core, multi_avg_fn=swa_utils.get_ema_multi_avg_fn(opts.ema_decay), use_buffers=True)
+                    ema.update_parameters(core)
             # The schedule of this run applies from here on (the saved one may differ).
             scheduler.milestones = collections.Counter(opts.lr_milestones)
             scheduler.gamma = opts.lr_gamma
@@ -616,15 +637,21 @@ def train(
             "depth": core.depth_net.state_dict(), "pose": core.pose_net.state_dict(),
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "rng": _rng_state(), "options": _fixed_options(opts),
+            **({"ema": ema.state_dict()} if ema is not None else {}),
         }, resume_path)
 
     def last_good() -> str:
         return str(resume_path) if resume_path.is_file() else "none written yet"
 
+    def evaluated() -> SCDepthModel:
+        """The networks that are validated and saved: the moving average when there is one."""
+        return ema.module if ema is not None else core
+
     def validation() -> dict:
-        metrics = validate(core, val_loader, opts, device) if val_loader is not None else {}
+        net = evaluated()
+        metrics = validate(net, val_loader, opts, device) if val_loader is not None else {}
         if odometry is not None:
-            metrics.update(odometry(core.pose_net))
+            metrics.update(odometry(net.pose_net))
             if opts.select_by == "odometry":
                 metrics["score"] = float(metrics.get("odometry_t_err", math.nan))
                 metrics["score_name"] = "odometry_t_err"
@@ -668,6 +695,8 @@ def train(
                         f"checkpoint: {last_good()}"
                     )
                 optimizer.step()
+                if ema is not None:
+                    ema.update_parameters(core)
                 step += 1
                 now = time.perf_counter()
                 dt, t_last = now - t_last, now
@@ -694,14 +723,16 @@ def train(
             if main:
                 meta = {**opts.meta, "epoch": epoch + 1, "step": step,
                         "val": {k: v for k, v in metrics.items() if isinstance(v, (float, str))}}
-                save_checkpoint(last_path, {"depth": core.depth_net, "pose": core.pose_net}, meta)
+                if ema is not None:
+                    meta["ema_decay"] = opts.ema_decay
+                nets = {"depth": evaluated().depth_net, "pose": evaluated().pose_net}
+                save_checkpoint(last_path, nets, meta)
                 result.last = last_path
                 if improved:
-                    save_checkpoint(best_path, {"depth": core.depth_net, "pose": core.pose_net}, meta)
+                    save_checkpoint(best_path, nets, meta)
                     result.best = best_path
                 if opts.keep_epochs:
-                    save_checkpoint(out_dir / f"epoch_{epoch + 1:03d}.pth",
-                                    {"depth": core.depth_net, "pose": core.pose_net}, meta)
+                    save_checkpoint(out_dir / f"epoch_{epoch + 1:03d}.pth", nets, meta)
                 logs.val(epoch + 1, step, metrics)
             save_state(epoch + 1, 0)
             result.epochs_done, result.steps = epoch + 1, step

@@ -141,6 +141,7 @@ class TrainConfig:
     keep_epochs: bool = False
     val_odometry: list[str] = field(default_factory=list)
     select_by: str = _choice("score", ("score", "odometry"))
+    ema_decay: float = 0.0
     tensorboard: bool = True
 
 

@@ -392,6 +392,8 @@ def train_options(cfg: Any):
     from frontend.train import TrainOptions
 
     t = cfg.train
+    if not 0.0 <= t.ema_decay < 1.0:
+        raise ConfigError(f"train.ema_decay: expected 0 (off) or a value in (0, 1), got {t.ema_decay}")
     loss = LossConfig(
         photo_weight=t.photo_weight, smooth_weight=t.smooth_weight, geometry_weight=t.geometry_weight,
         with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
@@ -404,7 +406,7 @@ def train_options(cfg: Any):
         lr_gamma=t.lr_gamma, workers=t.workers, bf16=t.bf16, channels_last=t.channels_last,
         seed=cfg.runtime.seed, val_samples=t.val_samples, checkpoint_every=t.checkpoint_every,
         log_every=t.log_every, tensorboard=t.tensorboard, validate_first=t.validate_first, keep_epochs=t.keep_epochs,
-        select_by=t.select_by,
+        select_by=t.select_by, ema_decay=t.ema_decay,
         min_depth=cfg.eval.depth_min,
         max_depth=cfg.eval.depth_max, loss=loss,
         meta={"width": t.width, "height": t.height, "dataset": t.dataset},

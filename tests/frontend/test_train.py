@@ -7,6 +7,7 @@ shared CPU); one test trains the real ResNet-18 networks for a step and reloads 
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 
@@ -421,3 +422,74 @@ def test_select_by_odometry_needs_the_callable(tmp_path):
         train(*tiny_nets(), tr, va, tmp_path, options(select_by="odometry"))
     with pytest.raises(FrontendError, match="select_by"):
         options(select_by="t_err")
+
+
+def _state(path, net):
+    return torch.load(path, map_location="cpu", weights_only=True)["nets"][net]["state_dict"]
+
+
+def test_ema_saves_and_validates_the_moving_average_of_the_weights(tmp_path):
+    """With ema_decay d, last.pth holds avg_k = d avg_(k-1) + (1 - d) w_k (avg_0 = the initial
+    weights; BatchNorm statistics averaged alike), the odometry callable sees the average, and
+    the raw networks (trained in place) differ from it."""
+    tr, va = datasets()
+    d_net, p_net = tiny_nets()
+    decay = 0.6
+    snaps = [(copy.deepcopy(d_net.state_dict()), copy.deepcopy(p_net.state_dict()))]
+
+    def after_step(pr):
+        if pr.phase == "train":
+            snaps.append((copy.deepcopy(d_net.state_dict()), copy.deepcopy(p_net.state_dict())))
+
+    seen = []
+
+    def odometry(pose_net):
+        seen.append({k: v.clone() for k, v in pose_net.state_dict().items()})
+        return {"odometry_t_err": 1.0}
+
+    res = train(d_net, p_net, tr, va, tmp_path, options(epochs=1, epoch_size=4, ema_decay=decay),
+                progress=after_step, odometry=odometry)
+    assert len(snaps) == 5 and res.steps == 4
+    for which, i in (("depth", 0), ("pose", 1)):
+        expect = {k: v.double().clone() for k, v in snaps[0][i].items() if v.is_floating_point()}
+        for s in snaps[1:]:
+            for k in expect:
+                expect[k] = decay * expect[k] + (1 - decay) * s[i][k].double()
+        saved = _state(res.last, which)
+        for k, v in expect.items():
+            assert torch.allclose(saved[k].double(), v, rtol=1e-5, atol=1e-6), (which, k)
+        raw = snaps[-1][i]
+        assert any(not torch.allclose(saved[k], raw[k]) for k in expect), which
+    assert all(torch.equal(seen[-1][k], _state(res.last, "pose")[k]) for k in seen[-1])
+    meta = torch.load(res.last, map_location="cpu", weights_only=True)["meta"]
+    assert meta["ema_decay"] == decay
+
+
+def test_ema_off_saves_the_trained_weights(tmp_path):
+    tr, va = datasets()
+    d_net, p_net = tiny_nets()
+    res = train(d_net, p_net, tr, va, tmp_path, options(epochs=1, epoch_size=2))
+    saved = _state(res.last, "pose")
+    assert all(torch.equal(saved[k], v) for k, v in p_net.state_dict().items())
+    assert "ema_decay" not in torch.load(res.last, map_location="cpu", weights_only=True)["meta"]
+
+
+def test_ema_resume_continues_the_average_exactly(tmp_path):
+    tr, va = datasets()
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+    full = train(*tiny_nets(), tr, va, tmp_path / "a", options(epochs=2, epoch_size=3, ema_decay=0.7))
+    train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=1, epoch_size=3, ema_decay=0.7))
+    assert "ema" in load_resume_state(tmp_path / "b" / "resume.pt")
+    rest = train(*tiny_nets(seed=4), tr, va, tmp_path / "b", options(epochs=2, epoch_size=3, ema_decay=0.7),
+                 resume=True)
+    assert rest.losses == full.losses[3:]
+    for net in ("depth", "pose"):
+        a, b = _state(full.last, net), _state(rest.last, net)
+        assert all(torch.equal(a[k], b[k]) for k in a), net
+
+
+def test_ema_decay_out_of_range_is_refused():
+    for bad in (-0.1, 1.0, 1.5):
+        with pytest.raises(FrontendError, match="TrainOptions.ema_decay"):
+            options(ema_decay=bad)

@@ -344,3 +344,12 @@ def test_odometry_validation_config_errors(tmp_path):
         odometry_validator(cfg_with(tmp_path, *base, "train.val_odometry=['05']"))
     with pytest.raises(ConfigError, match="train.select_by"):
         cfg_with(tmp_path, *base, "train.select_by=abs_rel")
+
+
+def test_ema_decay_reaches_the_train_options_and_is_checked(tmp_path):
+    from scslam.training import train_options
+
+    assert train_options(cfg_with(tmp_path, "train.ema_decay=0.995")).ema_decay == 0.995
+    assert train_options(cfg_with(tmp_path)).ema_decay == 0.0
+    with pytest.raises(ConfigError, match=r"train.ema_decay: expected 0 \(off\) or a value in \(0, 1\), got 1.0"):
+        train_options(cfg_with(tmp_path, "train.ema_decay=1.0"))
