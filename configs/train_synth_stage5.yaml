@@ -5,7 +5,7 @@
 # picking one epoch's raw weights was partly picking noise; the average is validated and saved
 # instead. best.pth follows the odometry of validation sequence 10 (09 stays out of the choice).
 #
-#   scslam train --config configs/train_synth_stage5.yaml   # 12 x 125 steps, ~45 min on 2 cores
+#   scslam train --config configs/train_synth_stage5.yaml   # 12 x 125 steps, ~50 min on 2 cores
 #   .venv/bin/python benchmarks/eval_synth_odometry.py --weights stage5=runs/train_synth_224x64_stage5/best.pth
 #
 synth:
@@ -30,8 +30,8 @@ train:
   lr: 0.000025
   lr_milestones: []
   lr_gamma: 0.5
-  bf16: true
-  channels_last: true
+  bf16: false             # fp32: this recipe ran on a CPU without AVX-512 / AMX, where bf16 is
+  channels_last: false    # emulated (16 s a step against 1.6 s in fp32, contiguous memory)
   workers: 0
   grid_convention: exact
   val_samples: 200

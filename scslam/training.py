@@ -413,6 +413,19 @@ def train_options(cfg: Any):
     )
 
 
+def bf16_warning(cfg: Any, device: Any) -> str | None:
+    """A one-line warning when ``train.bf16`` is on but ``device`` runs bf16 only by emulation
+    (a CPU without AVX512-BF16 / AMX: about 10x slower a step than float32), else None."""
+    import torch
+
+    from frontend.inference import fast_bf16_available
+
+    if not cfg.train.bf16 or torch.device(device).type != "cpu" or fast_bf16_available(torch.device(device)):
+        return None
+    return ("warning: train.bf16: this CPU has no native bfloat16 (AVX512-BF16 / AMX), so autocast is emulated "
+            "and a step takes several times longer than in float32; --set train.bf16=false trains faster here")
+
+
 def run_dir(cfg: Any) -> Path:
     """``output.dir / train.name``: where a training run writes."""
     return Path(cfg.output.dir) / cfg.train.name

@@ -353,3 +353,15 @@ def test_ema_decay_reaches_the_train_options_and_is_checked(tmp_path):
     assert train_options(cfg_with(tmp_path)).ema_decay == 0.0
     with pytest.raises(ConfigError, match=r"train.ema_decay: expected 0 \(off\) or a value in \(0, 1\), got 1.0"):
         train_options(cfg_with(tmp_path, "train.ema_decay=1.0"))
+
+
+def test_bf16_warning_only_where_bf16_is_emulated(tmp_path, monkeypatch):
+    import frontend.inference as inference
+    from scslam.training import bf16_warning
+
+    cfg = cfg_with(tmp_path, "train.bf16=true")
+    monkeypatch.setattr(inference, "fast_bf16_available", lambda device: False)
+    assert "train.bf16" in bf16_warning(cfg, "cpu") and "train.bf16=false" in bf16_warning(cfg, "cpu")
+    assert bf16_warning(cfg_with(tmp_path, "train.bf16=false"), "cpu") is None
+    monkeypatch.setattr(inference, "fast_bf16_available", lambda device: True)
+    assert bf16_warning(cfg, "cpu") is None
