@@ -475,9 +475,12 @@ def test_inverse_warp_release_convention_reads_stretched_positions():
     r = g.inverse_warp(img, depth, depth, T, batch_K())
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     expected = bilinear_zero_pad(img[0, 0].numpy(), u * W / (W - 1) - 0.5, v * H / (H - 1) - 0.5)
-    np.testing.assert_allclose(r.image[0, 0].numpy(), expected, atol=1e-12)
-    assert not np.allclose(r.image[0, 0].numpy(), img[0, 0].numpy(), atol=1e-3)
-    assert (r.valid_mask == 1).all()
+    # The outermost rows and columns project exactly onto the normalised border (+-1), where the
+    # rounding of K @ K^-1 (which differs between CPUs) decides inside or outside: compare the rest.
+    inner = (slice(1, -1), slice(1, -1))
+    np.testing.assert_allclose(r.image[0, 0].numpy()[inner], expected[inner], atol=1e-12)
+    assert not np.allclose(r.image[0, 0].numpy()[inner], img[0, 0].numpy()[inner], atol=1e-3)
+    assert (r.valid_mask[0, 0][inner] == 1).all()
 
 
 def test_inverse_warp_masks_points_behind_source_camera_and_clamps_depth():
