@@ -553,12 +553,15 @@ def train(
     optimizer = torch.optim.Adam(params, lr=opts.lr, betas=tuple(opts.betas), weight_decay=opts.weight_decay)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_milestones), opts.lr_gamma)
 
-    # The moving average (a deep copy of the networks) is what gets validated and saved.
-    ema = None
-    if opts.ema_decay > 0:
-        ema = swa_utils.AveragedModel(core, multi_avg_fn=swa_utils.get_ema_multi_avg_fn(opts.ema_decay),
+    def new_average() -> swa_utils.AveragedModel:
+        """A moving average (a deep copy of the networks) that starts at their present weights."""
+        avg = swa_utils.AveragedModel(core, multi_avg_fn=swa_utils.get_ema_multi_avg_fn(opts.ema_decay),
                                       use_buffers=True)
-        ema.update_parameters(core)  # starts at the initial weights
+        avg.update_parameters(core)
+        return avg
+
+    # The moving average, when kept, is what gets validated and saved.
+    ema = new_average() if opts.ema_decay > 0 else None
     start_epoch, start_batch, step = 0, 0, 0
     best = math.inf
     resume_path = out_dir / "resume.pt"
@@ -592,9 +595,7 @@ def train(
                 if "ema" in state:
                     ema.load_state_dict(state["ema"])
                 else:  # the earlier run kept no average: it starts at the resumed weights
-                    ema = swa_utils.AveragedModel(
-                        core, multi_avg_fn=swa_utils.get_ema_multi_avg_fn(opts.ema_decay), use_buffers=True)
-                    ema.update_parameters(core)
+                    ema = new_average()
             # The schedule of this run applies from here on (the saved one may differ).
             scheduler.milestones = collections.Counter(opts.lr_milestones)
             scheduler.gamma = opts.lr_gamma

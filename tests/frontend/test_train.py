@@ -493,3 +493,15 @@ def test_ema_decay_out_of_range_is_refused():
     for bad in (-0.1, 1.0, 1.5):
         with pytest.raises(FrontendError, match="TrainOptions.ema_decay"):
             options(ema_decay=bad)
+
+
+def test_ema_switched_on_at_resume_starts_at_the_resumed_weights(tmp_path):
+    tr, va = datasets()
+    first = train(*tiny_nets(), tr, va, tmp_path, options(epochs=1, epoch_size=3))
+    before = {k: v.clone() for k, v in _state(first.last, "pose").items()}
+    # with a decay this close to 1 the average hardly moves from where it started
+    rest = train(*tiny_nets(seed=2), tr, va, tmp_path, options(epochs=2, epoch_size=3, ema_decay=0.999999),
+                 resume=True)
+    after = _state(rest.last, "pose")
+    assert all(torch.allclose(after[k], before[k], atol=1e-5) for k in before)
+    assert "ema" in load_resume_state(tmp_path / "resume.pt")
