@@ -5,10 +5,10 @@
 # meets at test time. best.pth follows validation sequence 10's odometry; 09 stays out of it.
 #
 # Measured (PoseNet f2f t_err, 10 / 09): epoch 1 12.6 / 11.0 % (best.pth), epoch 2 14.0 / 11.5 %,
-# epoch 3 15.0 / 9.6 %; the shipped stage-4 file 13.1 / 11.6 %. Restarts from stage 4 with the
+# epoch 3 15.0 / 9.6 % (a fourth epoch: 19.8 / 13.5 %); the shipped stage-4 file 13.1 / 11.6 %. Restarts from stage 4 with the
 # flip gave 14.2-21.5 % on 10 (raw weights, 6 x 100 steps) and 14.9-17.1 % (moving average,
-# 5 x 125 steps). A gain of about 0.5 points, inside the epoch-to-epoch spread, so the stage-4
-# file still ships; a longer run without the flip is the next thing to try.
+# 5 x 125 steps). A gain of about 0.5 points, inside the epoch-to-epoch spread, and the
+# odometry drifts away without the flip too, so the stage-4 file still ships.
 #
 #   git show c58cada:weights/scslam-synth-r18-224x64.pth > runs/train_synth_224x64_stage4/best_half.pth
 #   (the shipped stage-4 file; or export stage 4's best.pth with --half, as in train_synth_stage4.yaml)
