@@ -726,7 +726,8 @@ def train(
                         "val": {k: v for k, v in metrics.items() if isinstance(v, (float, str))}}
                 if ema is not None:
                     meta["ema_decay"] = opts.ema_decay
-                nets = {"depth": evaluated().depth_net, "pose": evaluated().pose_net}
+                net = evaluated()
+                nets = {"depth": net.depth_net, "pose": net.pose_net}
                 save_checkpoint(last_path, nets, meta)
                 result.last = last_path
                 if improved:
