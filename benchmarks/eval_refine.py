@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from frontend.align import AlignConfig, DirectAligner  # noqa: E402
+from frontend.epipolar import SCALE_SOURCES, EpipolarConfig, EpipolarRefiner  # noqa: E402
 from frontend.tracker import Tracker, TrackerConfig  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
 from scslam.evaluation import evaluate_odometry  # noqa: E402
@@ -58,8 +59,16 @@ class _GroundTruthDepth:
         return np.stack(out).astype(np.float32), None
 
 
-def run(seq, frames: int, front: NetworkFrontEnd, depth_fn, refine: bool, align: AlignConfig) -> dict:
-    aligner = DirectAligner(seq.K, align) if refine else None
+def make_refiner(method: str, K: np.ndarray, align: AlignConfig, epipolar: EpipolarConfig):
+    if method == "none":
+        return None
+    if method == "direct":
+        return DirectAligner(K, align)
+    return EpipolarRefiner(K, epipolar)
+
+
+def run(seq, frames: int, front: NetworkFrontEnd, depth_fn, aligner) -> dict:
+    refine = aligner is not None
     tracker = Tracker(TrackerConfig(), front.pose_fn, depth_fn, front.pose_sequence_fn,
                       None if aligner is None else aligner.refine)
     poses, keyframes = [], 0
@@ -79,6 +88,7 @@ def run(seq, frames: int, front: NetworkFrontEnd, depth_fn, refine: bool, align:
         "t_err": rep.kitti.t_err, "r_err": rep.kitti.r_err, "ate": rep.ate.rmse,
         "bias": rotation_bias_deg(seq.gt_poses[:frames], est), "fps": frames / seconds, "keyframes": keyframes,
         "accepted": (counts.get("accepted", 0) / max(1, sum(counts.values()))) if refine else None,
+        "counts": dict(counts),
     }
 
 
@@ -118,6 +128,10 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=AlignConfig.points)
     ap.add_argument("--iterations", type=int, nargs="+", default=list(AlignConfig.iterations),
                     help="Gauss-Newton iterations per pyramid level, coarsest first")
+    ap.add_argument("--methods", nargs="+", choices=("direct", "epipolar"), default=["direct"],
+                    help="refinements to compare with PoseNet's poses")
+    ap.add_argument("--epipolar-scale", choices=SCALE_SOURCES, default=EpipolarConfig.scale,
+                    help="epipolar: where the translation's length comes from")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
     args = ap.parse_args()
 
@@ -133,19 +147,25 @@ def main() -> None:
         raise SystemExit(f"{root}/poses/{args.sequence}.txt: ground truth needed")
     frames = len(seq) if args.frames <= 0 else min(args.frames, len(seq))
     depth_dir = root / "sequences" / args.sequence / "depth_2"
-    variants = [("PoseNet", front.depth_fn, False)]
-    if args.depth in ("network", "both"):
-        variants.append(("refined (network depth)", front.depth_fn, True))
-    if args.depth in ("ground_truth", "both"):
-        variants.append(("refined (rendered depth)", _GroundTruthDepth(seq, frames, depth_dir), True))
+    variants = [("PoseNet", front.depth_fn, "none")]
+    for method in args.methods:
+        if args.depth in ("network", "both"):
+            variants.append((f"{method} (network depth)", front.depth_fn, method))
+        if args.depth in ("ground_truth", "both"):
+            variants.append((f"{method} (rendered depth)", _GroundTruthDepth(seq, frames, depth_dir), method))
     print(f"{args.sequence}: {frames} frames at {seq.image_size[0]}x{seq.image_size[1]}, weights {Path(args.weights).name}")
+    align = AlignConfig(points=args.points, iterations=tuple(args.iterations))
+    epipolar = EpipolarConfig(scale=args.epipolar_scale)
     print(f"{'variant':<26} {'t_err %':>8} {'r_err':>7} {'ATE m':>7}  {'rotation bias deg/frame (x, y, z)':<34} "
           f"{'accepted':>8} {'fps':>6}")
-    for name, depth_fn, refine in variants:
-        r = run(seq, frames, front, depth_fn, refine, AlignConfig(points=args.points, iterations=tuple(args.iterations)))
+    for name, depth_fn, method in variants:
+        r = run(seq, frames, front, depth_fn, make_refiner(method, seq.K, align, epipolar))
         acc = "" if r["accepted"] is None else f"{100 * r['accepted']:.0f} %"
         bias = ", ".join(f"{b:+.3f}" for b in r["bias"])
         print(f"{name:<26} {r['t_err']:8.2f} {r['r_err']:7.2f} {r['ate']:7.2f}  {bias:<34} {acc:>8} {r['fps']:6.1f}")
+        rejected = {k: v for k, v in r["counts"].items() if k != "accepted"}
+        if rejected:
+            print(" " * 28 + "not accepted: " + ", ".join(f"{k} {v}" for k, v in sorted(rejected.items())))
     print("network depth against the rendered depth (median scaling):")
     print("\n".join(depth_errors_by_distance(seq, front, depth_dir)))
 

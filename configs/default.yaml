@@ -112,10 +112,17 @@ tracker:
   keyframe_max_gap: 10     # "motion" mode: a keyframe at least every this many frames
   fb_average: false        # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                # frames per batched network call (results come out up to window - 1 frames late)
-  refine: none             # none | direct: refine each PoseNet pose by photometric alignment to the keyframe's predicted depth
+  refine: none             # none | direct | epipolar: refine each PoseNet pose against the newest keyframe
+                           #   direct: photometric alignment to the keyframe's predicted depth
+                           #   epipolar: rotation and heading from the essential matrix of tracked corners, length from the depth
   refine_points: 3000      # direct: keyframe pixels used per pyramid level (highest gradient)
   refine_levels: 3         # direct: pyramid levels (coarse to fine)
   refine_iterations: [6, 4, 3]  # direct: Gauss-Newton iterations per level, coarsest first
+  epipolar_scale: depth    # epipolar: translation length from the keyframe's depth (depth) or PoseNet's (posenet)
+  epipolar_features: 1000  # epipolar: most Shi-Tomasi corners per keyframe
+  epipolar_lk_window: 9    # epipolar: Lucas-Kanade window side, pixels
+  epipolar_ransac_threshold: 0.25  # epipolar: RANSAC inlier distance to the epipolar line, pixels
+  epipolar_min_parallax: 1.0  # epipolar: least median parallax (pixels, rotation undone) to trust the heading
 
 pose_graph:
   online: true             # iSAM2 update after every keyframe; the batch solve at the end starts from it

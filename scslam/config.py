@@ -154,10 +154,15 @@ class TrackerSection:
     keyframe_max_gap: int = 10
     fb_average: bool = False
     window: int = 8
-    refine: str = _choice("none", ("none", "direct"))
+    refine: str = _choice("none", ("none", "direct", "epipolar"))
     refine_points: int = 3000
     refine_levels: int = 3
     refine_iterations: list[int] = field(default_factory=lambda: [6, 4, 3])
+    epipolar_scale: str = _choice("depth", ("depth", "posenet"))
+    epipolar_features: int = 1000
+    epipolar_lk_window: int = 9
+    epipolar_ransac_threshold: float = 0.25
+    epipolar_min_parallax: float = 1.0
 
 
 @dataclass

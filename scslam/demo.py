@@ -43,10 +43,9 @@ def demo_config(data_root: Path, frames: int, seed: int, weights: Path | None = 
     else:
         cfg.run.front_end, cfg.run.weights = "network", str(weights)
     cfg.runtime.seed = seed
-    # refine PoseNet against each keyframe's depth: on this loop, with the shipped weights, it
-    # takes the optimised ATE from 4.1 to 1.9 m and the loop precision from 0.89 to 0.97
-    # (README, "Direct pose refinement")
-    cfg.tracker.refine = "direct"
+    # rotation and heading from the essential matrix of tracked corners, the length from the
+    # keyframe depth: PoseNet's rotations are what drift at 224x64 (README, "Pose refinement")
+    cfg.tracker.refine = "epipolar"
     cfg.eval.segment_lengths = [50.0, 100.0, 200.0, 400.0]  # the loop is ~600 m
     return cfg
 

@@ -58,6 +58,7 @@ from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.mapping import PlyWriter, TSDFConfig, TSDFMap
 from backend.pose_graph import PoseGraph, PoseGraphConfig
 from frontend.align import AlignConfig, DirectAligner
+from frontend.epipolar import EpipolarConfig, EpipolarRefiner
 from frontend.geometry import scale_intrinsics
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
 from scslam.config import Config, write_resolved_config
@@ -81,7 +82,7 @@ STAGES = ("setup", "read", "networks", "tracker", "memory", "loops", "graph", "m
 #: Further keys of :attr:`RunResult.timings`, not part of the sum: ``networks`` split into PoseNet
 #: (``pose_net``) and DispResNet (``depth_net``), and the seconds the loop detector worked
 #: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``),
-#: and the part of ``tracker`` spent on direct pose refinement (``refine``, ``tracker.refine``).
+#: and the part of ``tracker`` spent on pose refinement (``refine``, ``tracker.refine``).
 SUBSTAGES = ("pose_net", "depth_net", "loops_work", "refine")
 #: Keyframes whose loop detection may still be running on the background thread; the frame loop
 #: waits when more are outstanding (each holds its image and depth until it is done).
@@ -171,12 +172,26 @@ def tracker_config(cfg: Config) -> TrackerConfig:
     )
 
 
-def refine_config(cfg: Config) -> AlignConfig | None:
-    """The tracker's direct pose refinement settings, None when ``tracker.refine`` is "none"."""
+def refine_config(cfg: Config) -> AlignConfig | EpipolarConfig | None:
+    """The tracker's pose refinement settings (``tracker.refine``): an :class:`AlignConfig` for
+    "direct", an :class:`EpipolarConfig` for "epipolar", None for "none"."""
     t = cfg.tracker
     if t.refine == "none":
         return None
+    if t.refine == "epipolar":
+        return EpipolarConfig(features=t.epipolar_features, lk_window=t.epipolar_lk_window,
+                              ransac_threshold=t.epipolar_ransac_threshold, min_parallax=t.epipolar_min_parallax,
+                              scale=t.epipolar_scale)
     return AlignConfig(levels=t.refine_levels, iterations=tuple(t.refine_iterations), points=t.refine_points)
+
+
+def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | None) -> DirectAligner | EpipolarRefiner | None:
+    """The refiner that ``refine_config`` describes, for images with intrinsics ``K``."""
+    if refine is None:
+        return None
+    if isinstance(refine, EpipolarConfig):
+        return EpipolarRefiner(K, refine)
+    return DirectAligner(K, refine)
 
 
 def pose_graph_config(cfg: Config) -> PoseGraphConfig:
@@ -678,13 +693,13 @@ class SlamSystem:
         self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
         loops: LoopClosureConfig | None, spill_dir: Path, online: bool = True,
         descriptors: bool = False, timer: _Timer | None = None, background_loops: bool = False,
-        trim_memory: bool = False, refine: AlignConfig | None = None,
+        trim_memory: bool = False, refine: AlignConfig | EpipolarConfig | None = None,
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
         self.timer = timer if timer is not None else _Timer()
         sequence_fn = getattr(front_end, "pose_sequence_fn", None)
-        self.aligner = DirectAligner(self.K, refine) if refine is not None else None
+        self.aligner = make_refiner(self.K, refine)
         self.tracker = Tracker(
             tracker, self.timer.wrap(("networks", "pose_net"), front_end.pose_fn),
             self.timer.wrap(("networks", "depth_net"), front_end.depth_fn),
@@ -1243,6 +1258,7 @@ def run_slam(
         "fallbacks": [[i, what] for i, what in system.fallbacks if i < n],
         # tracker.refine: how many refinements were accepted, and why the others were not
         "refinement": dict(system.tracker.refine_counts) if system.aligner is not None else None,
+        "refinement_method": cfg.tracker.refine if system.aligner is not None else None,
         "online_solver_error": system.online_error,
         "solver": None if sol.summary is None else {
             "method": sol.summary.method, "iterations": sol.summary.iterations,

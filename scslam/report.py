@@ -296,7 +296,8 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     if refinement:
         asked = sum(refinement.values())
         others = ", ".join(f"{k}: {v}" for k, v in sorted(refinement.items()) if k != "accepted")
-        lines.append(f"- direct pose refinement: {refinement.get('accepted', 0)} of {asked} accepted"
+        method = run_info.get("refinement_method") or "direct"
+        lines.append(f"- {method} pose refinement: {refinement.get('accepted', 0)} of {asked} accepted"
                      + (f" ({others}; PoseNet's pose kept)" if others else ""))
     if run_info["fallbacks"]:
         lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")

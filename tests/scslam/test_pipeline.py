@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from backend.loop_closure import LoopCandidate
+from frontend.epipolar import EpipolarConfig
 from scslam.config import Config
 from scslam.datasets import Frame
 from scslam.errors import ConfigError, DatasetError
@@ -77,13 +78,23 @@ def test_config_sections_reach_the_backend_dataclasses():
             if f.name in own:
                 continue
             value = getattr(section, f.name)
-            # tracker.refine_* go to the aligner's settings (frontend.align.AlignConfig)
+            # tracker.refine_* go to the aligner's settings (frontend.align.AlignConfig),
+            # tracker.epipolar_* to the epipolar refiner's (below)
+            if f.name.startswith("epipolar_"):
+                continue
             got = getattr(align, f.name[len("refine_"):]) if f.name.startswith("refine_") else getattr(target, f.name)
             if f.name in ("voxel_size", "max_depth") and value == 0:
                 assert got is None, f.name  # 0 = relative to the first keyframe's depth
             else:
                 assert (list(got) if isinstance(got, tuple) else got) == value, f.name
     assert loop_closure_config(cfg).seed == cfg.runtime.seed
+    cfg.tracker.refine, cfg.tracker.epipolar_scale, cfg.tracker.epipolar_features = "epipolar", "posenet", 321
+    cfg.tracker.epipolar_lk_window, cfg.tracker.epipolar_ransac_threshold, cfg.tracker.epipolar_min_parallax = 13, 0.7, 2.5
+    epi = refine_config(cfg)
+    assert isinstance(epi, EpipolarConfig)
+    for f in dataclasses.fields(cfg.tracker):
+        if f.name.startswith("epipolar_"):
+            assert getattr(epi, f.name[len("epipolar_"):]) == getattr(cfg.tracker, f.name), f.name
 
 
 def test_bad_section_values_name_the_key():

@@ -1,6 +1,6 @@
-"""``tracker.refine: direct`` in a whole run: with ground-truth depth, refining the drifting
-odometry against each keyframe removes most of its drift; bad settings fail before anything is
-written."""
+"""``tracker.refine: direct | epipolar`` in a whole run: with ground-truth depth, refining the
+drifting odometry against each keyframe removes most of its drift; bad settings fail before
+anything is written."""
 
 from __future__ import annotations
 
@@ -43,6 +43,23 @@ def test_refinement_against_keyframe_depth_removes_most_of_the_drift(data_root, 
     assert counts["accepted"] > 0.8 * (FRAMES - 1) and sum(counts.values()) == FRAMES - 1
     assert plain.metrics["run"]["refinement"] is None
     assert "direct pose refinement: " in (refined.out_dir / "report.md").read_text()
+    assert refined.metrics["run"]["refinement_method"] == "direct"
+
+
+def test_epipolar_refinement_removes_most_of_the_drift(data_root, tmp_path):
+    plain = _run(data_root, tmp_path / "plain", "none")
+    refined = _run(data_root, tmp_path / "refined", "epipolar")
+    f2f = [r.metrics["trajectories"]["frame_to_frame"] for r in (plain, refined)]
+    t_err = [m["kitti"]["t_err_percent"] for m in f2f]
+    ate = [m["ate"]["rmse"] for m in f2f]
+    # measured: t_err 5.8 -> 0.8 %, ATE 0.31 -> 0.22 m (the direct refinement does better here,
+    # on exact depth; the epipolar one needs the depth only for the translation's length)
+    assert t_err[1] < 0.3 * t_err[0], t_err
+    assert ate[1] < 0.9 * ate[0], ate
+    counts = refined.metrics["run"]["refinement"]
+    assert counts["accepted"] > 0.8 * (FRAMES - 1) and sum(counts.values()) == FRAMES - 1
+    assert refined.metrics["run"]["refinement_method"] == "epipolar"
+    assert "epipolar pose refinement: " in (refined.out_dir / "report.md").read_text()
 
 
 def test_refine_settings_are_checked():
@@ -55,3 +72,9 @@ def test_refine_settings_are_checked():
         refine_config(cfg)
     with pytest.raises(ConfigError, match="tracker.refine"):
         load_config(overrides=["tracker.refine=dense"])
+    with pytest.raises(ConfigError, match="tracker.epipolar_scale"):
+        load_config(overrides=["tracker.epipolar_scale=flow"])
+    cfg = Config()
+    cfg.tracker.refine, cfg.tracker.epipolar_lk_window = "epipolar", 1
+    with pytest.raises(FrontendError, match="tracker.epipolar_lk_window"):
+        refine_config(cfg)

@@ -1,0 +1,295 @@
+"""Epipolar pose refinement: rotation and heading from tracked corners, scale from the networks.
+
+At scslam's low network resolution PoseNet's rotation is what fails: a bias of a few hundredths
+of a degree per frame and a gain error in turns that, over hundreds of metres, outweighs every
+error of its translation (with the true rotations, the demo's frame-to-frame t_err falls from 13 %
+to 4 %). Direct refinement (:mod:`frontend.align`) needs accurate depth to fix that. The
+essential matrix does not need depth at all: it fixes the rotation and the direction of travel
+from point correspondences alone, and leaves one unknown, the length of the translation, which
+the networks give in SC-Depth's scale-consistent units. This is the division of labour of
+DF-VO (Zhan et al., "Visual odometry revisited: what should be learnt?", ICRA 2020), with sparse
+Lucas-Kanade tracks in place of a flow network:
+
+1. Shi-Tomasi corners on the keyframe, spread with a minimum distance, found once per keyframe;
+2. pyramidal Lucas-Kanade tracking into the current frame, starting where the keyframe depth and
+   PoseNet's pose put each corner, kept when tracking back lands within ``fb_threshold`` pixels
+   of the corner;
+3. the essential matrix by OpenCV's USAC (five-point solver, RANSAC with local optimisation) and
+   its decomposition by the cheirality test, giving ``R`` and the unit translation ``t``;
+4. the length of ``t``: the median ratio of the keyframe's predicted depth to the depth
+   triangulated with unit baseline (``scale: depth``, the default), or PoseNet's (``posenet``).
+
+The result is rejected, and PoseNet's estimate stands, when too few correspondences survive,
+when the median parallax left after undoing the rotation is too small for a reliable direction
+(a stopped car, a pure turn), or when the result disagrees with PoseNet by more than
+``max_rotation_deg`` in rotation or ``max_direction_deg`` in the direction of travel.
+
+It has the interface of :meth:`frontend.align.DirectAligner.refine`, so the tracker uses either.
+Images are ``(H, W, 3) uint8`` RGB; depths ``(H, W)`` at any size (resampled to the image's).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from frontend.align import AlignResult
+from frontend.errors import FrontendError
+from frontend.tracker import rotation_angle_deg
+
+SCALE_SOURCES = ("posenet", "depth")
+
+
+@dataclass
+class EpipolarConfig:
+    """Settings of :class:`EpipolarRefiner` (config keys ``tracker.epipolar_*``).
+
+    Attributes:
+        features: most corners detected on a keyframe.
+        quality: Shi-Tomasi quality level (fraction of the strongest corner's response).
+        min_distance: least distance between corners, pixels.
+        lk_window: Lucas-Kanade window side, pixels; ``lk_levels``: its pyramid levels.
+        fb_threshold: largest forward-backward tracking error kept, pixels.
+        ransac_threshold: RANSAC's inlier distance to the epipolar line, pixels.
+        min_inliers: fewest RANSAC inliers for a result to be used.
+        min_parallax: least median parallax after undoing the rotation, pixels.
+        scale: where the translation's length comes from, "posenet" or "depth".
+        max_rotation_deg: largest accepted rotation change of PoseNet's estimate.
+        max_direction_deg: largest accepted angle between PoseNet's direction of travel and the
+            epipolar one.
+        chain: follow the keyframe's corners frame by frame (True) or track each frame from the
+            keyframe in one step (False).
+    """
+
+    features: int = 1000
+    quality: float = 0.001
+    min_distance: float = 3.0
+    lk_window: int = 9
+    lk_levels: int = 3
+    fb_threshold: float = 0.5
+    ransac_threshold: float = 0.25
+    min_inliers: int = 30
+    min_parallax: float = 1.0
+    scale: str = "depth"
+    max_rotation_deg: float = 3.0
+    max_direction_deg: float = 30.0
+    chain: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("features", "lk_window", "min_inliers"):
+            if int(getattr(self, name)) < 1:
+                raise FrontendError(f"tracker.epipolar_{name}: expected a positive number, got {getattr(self, name)}")
+        if int(self.lk_window) < 3:
+            raise FrontendError(f"tracker.epipolar_lk_window: expected at least 3 pixels, got {self.lk_window}")
+        if int(self.lk_levels) < 0:
+            raise FrontendError(f"tracker.epipolar_lk_levels: expected 0 or more, got {self.lk_levels}")
+        if int(self.min_inliers) < 5:
+            raise FrontendError(f"tracker.epipolar_min_inliers: expected at least 5 (the five-point solver), "
+                                f"got {self.min_inliers}")
+        for name in ("quality", "fb_threshold", "ransac_threshold", "max_rotation_deg", "max_direction_deg"):
+            if not float(getattr(self, name)) > 0:
+                raise FrontendError(f"tracker.epipolar_{name}: expected a number > 0, got {getattr(self, name)}")
+        for name in ("min_distance", "min_parallax"):
+            if not float(getattr(self, name)) >= 0:
+                raise FrontendError(f"tracker.epipolar_{name}: expected a number >= 0, got {getattr(self, name)}")
+        if self.scale not in SCALE_SOURCES:
+            raise FrontendError(f"tracker.epipolar_scale: expected one of {SCALE_SOURCES}, got {self.scale!r}")
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise FrontendError(f"epipolar refinement: expected an (H, W, 3) uint8 image, got {image.dtype} {image.shape}")
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+class EpipolarRefiner:
+    """Replaces PoseNet's rotation and direction of travel by the essential matrix's.
+
+    ``K``: ``3x3`` intrinsics of the images it is given. ``calls`` counts the refinements asked
+    for; ``last_inliers`` and ``last_parallax`` describe the latest one (for diagnostics).
+    """
+
+    def __init__(self, K: np.ndarray, config: EpipolarConfig | None = None):
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise FrontendError(f"epipolar refinement: expected 3x3 intrinsics with positive focal lengths, "
+                                f"got {K.tolist()}")
+        self.K = K
+        self.config = config or EpipolarConfig()
+        self._kf_key: int | None = None
+        self._kf_gray: np.ndarray | None = None
+        self._chain: tuple | None = None  # (key, last gray image, keyframe corners, their positions there)
+        self._kf_points: np.ndarray = np.zeros((0, 1, 2), np.float32)
+        self._kf_depth: np.ndarray | None = None
+        self.calls = 0
+        self.last_inliers = 0
+        self.last_parallax = math.nan
+
+    # ------------------------------------------------------------------ keyframe
+    def _prepare(self, key: int, kf_image: np.ndarray, kf_depth: np.ndarray) -> None:
+        if self._kf_key == key:
+            return
+        cfg = self.config
+        gray = _gray(kf_image)
+        corners = cv2.goodFeaturesToTrack(gray, maxCorners=int(cfg.features), qualityLevel=float(cfg.quality),
+                                          minDistance=float(cfg.min_distance), blockSize=3)
+        self._kf_points = (np.zeros((0, 1, 2), np.float32) if corners is None
+                           else corners.astype(np.float32).reshape(-1, 1, 2))
+        self._kf_gray = gray
+        depth = np.asarray(kf_depth, dtype=np.float32)
+        if depth.ndim != 2:
+            raise FrontendError(f"epipolar refinement: expected an (H, W) depth map, got shape {depth.shape}")
+        self._kf_depth = depth
+        self._kf_key = key
+
+    def _predict(self, T0: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Where the keyframe corners land under the start pose and the keyframe depth: the
+        tracker's first guess, so that wide baselines (keyframes metres apart) still track."""
+        p0 = self._kf_points.reshape(-1, 2).astype(np.float64)
+        d = self._depth_at(p0, shape)
+        X = np.c_[p0, np.ones(len(p0))] @ np.linalg.inv(self.K).T * d[:, None]
+        x = (X @ T0[:3, :3].T + T0[:3, 3]) @ self.K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            guess = x[:, :2] / x[:, 2:3]
+        # no usable depth, or behind the camera: start from the corner itself
+        bad = ~(np.isfinite(d) & (d > 0) & (x[:, 2] > 1e-6) & np.all(np.isfinite(guess), axis=1))
+        guess[bad] = p0[bad]
+        H, W = shape
+        guess[:, 0] = np.clip(guess[:, 0], 0, W - 1)
+        guess[:, 1] = np.clip(guess[:, 1], 0, H - 1)
+        return guess.astype(np.float32).reshape(-1, 1, 2)
+
+    def _track(self, gray: np.ndarray, T0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of the keyframe and where they are in ``gray``, forward-backward checked.
+
+        With ``chain`` the corners are followed frame by frame from the last frame refined
+        against the same keyframe (small steps track where one wide step would not); otherwise,
+        and for the first frame after a keyframe, from the keyframe, starting at the predicted
+        positions."""
+        cfg = self.config
+        if cfg.chain and self._chain is not None and self._chain[0] == self._kf_key:
+            _, src_gray, kf_pts, src = self._chain
+            guess = src.copy()
+        else:
+            src_gray, kf_pts = self._kf_gray, self._kf_points.reshape(-1, 2)
+            src = self._kf_points
+            guess = self._predict(T0, gray.shape)
+        if len(src) == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        lk = dict(winSize=(int(cfg.lk_window), int(cfg.lk_window)), maxLevel=int(cfg.lk_levels),
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(src_gray, gray, src, guess, **lk)
+        if p1 is None:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, src_gray, p1, src.copy(), **lk)
+        H, W = gray.shape
+        a, b, back = src.reshape(-1, 2), p1.reshape(-1, 2), p0r.reshape(-1, 2)
+        ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1)
+        ok &= np.linalg.norm(back - a, axis=1) < cfg.fb_threshold
+        ok &= (b[:, 0] >= 0) & (b[:, 0] <= W - 1) & (b[:, 1] >= 0) & (b[:, 1] <= H - 1)
+        self._chain = (self._kf_key, gray, kf_pts[ok], p1[ok].reshape(-1, 1, 2))
+        return kf_pts[ok].astype(np.float64), b[ok].astype(np.float64)
+
+    def _depth_at(self, pts: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        d = self._kf_depth
+        sy, sx = d.shape[0] / shape[0], d.shape[1] / shape[1]
+        u = np.clip(np.round((pts[:, 0] + 0.5) * sx - 0.5).astype(int), 0, d.shape[1] - 1)
+        v = np.clip(np.round((pts[:, 1] + 0.5) * sy - 0.5).astype(int), 0, d.shape[0] - 1)
+        return d[v, u].astype(np.float64)
+
+    # ------------------------------------------------------------------ refinement
+    def refine(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
+               T_cur_kf: np.ndarray) -> AlignResult:
+        """Refine ``T_cur_kf`` (keyframe ``kf_key``'s points into the current camera).
+
+        ``cost_before`` / ``cost_after`` of the result are the median Sampson distances (pixels)
+        of the inliers under PoseNet's and the refined pose.
+        """
+        T0 = np.asarray(T_cur_kf, dtype=np.float64)
+        self.calls += 1
+        self.last_inliers, self.last_parallax = 0, math.nan
+        if not np.all(np.isfinite(T0)):
+            return AlignResult(T0, False, math.nan, math.nan, "initial pose not finite")
+        self._prepare(kf_key, kf_image, kf_depth)
+        cfg = self.config
+        gray = _gray(cur_image)
+        if gray.shape != self._kf_gray.shape:
+            raise FrontendError(f"epipolar refinement: frame size {gray.shape[1]}x{gray.shape[0]} differs from the "
+                                f"keyframe's {self._kf_gray.shape[1]}x{self._kf_gray.shape[0]}")
+        a, b = self._track(gray, T0)
+        if len(a) < cfg.min_inliers:
+            return AlignResult(T0, False, math.nan, math.nan, "too few tracked corners")
+        # OpenCV's USAC (local optimisation of the best model): on synthetic 10 and the demo about
+        # as accurate as plain RANSAC at this threshold and twice as fast (README)
+        E, mask = cv2.findEssentialMat(a, b, self.K, method=cv2.USAC_ACCURATE, prob=0.999,
+                                       threshold=float(cfg.ransac_threshold))
+        if E is None or E.shape != (3, 3):  # several solutions stacked, or none: degenerate
+            return AlignResult(T0, False, math.nan, math.nan, "no unique essential matrix")
+        n, R, t, mask = cv2.recoverPose(E, a, b, self.K, mask=mask.copy())
+        inl = mask.reshape(-1) > 0
+        self.last_inliers = int(inl.sum())
+        if self.last_inliers < cfg.min_inliers:
+            return AlignResult(T0, False, math.nan, math.nan, "too few inliers")
+        a, b = a[inl], b[inl]
+        # parallax left once the rotation is undone: the translation's signal
+        Kinv = np.linalg.inv(self.K)
+        ha = np.c_[a, np.ones(len(a))] @ (self.K @ R @ Kinv).T
+        rot = ha[:, :2] / ha[:, 2:3]
+        self.last_parallax = float(np.median(np.linalg.norm(b - rot, axis=1)))
+        if self.last_parallax < cfg.min_parallax:
+            return AlignResult(T0, False, math.nan, math.nan, "too little parallax")
+        t = t.reshape(3) / max(np.linalg.norm(t), 1e-12)
+        t0 = T0[:3, 3]
+        if cfg.scale == "posenet":
+            length = float(np.linalg.norm(t0))
+        else:
+            length = self._depth_scale(a, b, R, t, gray.shape)
+        if not (np.isfinite(length) and length > 0):
+            return AlignResult(T0, False, math.nan, math.nan, "no translation length")
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, length * t
+        if rotation_angle_deg(T @ np.linalg.inv(T0)) > cfg.max_rotation_deg:
+            return AlignResult(T0, False, math.nan, math.nan, "rotation change too large")
+        n0 = float(np.linalg.norm(t0))
+        if n0 > 0:
+            cosang = float(np.clip(np.dot(t, t0) / n0, -1.0, 1.0))
+            if math.degrees(math.acos(cosang)) > cfg.max_direction_deg:
+                return AlignResult(T0, False, math.nan, math.nan, "direction change too large")
+        before = _median_sampson(a, b, self.K, T0)
+        after = _median_sampson(a, b, self.K, T)
+        return AlignResult(T, True, before, after, "")
+
+    def _depth_scale(self, a: np.ndarray, b: np.ndarray, R: np.ndarray, t: np.ndarray,
+                     shape: tuple[int, int]) -> float:
+        """Median ratio of the keyframe's predicted depth to the depth triangulated with ``|t| = 1``."""
+        P0 = self.K @ np.c_[np.eye(3), np.zeros(3)]
+        P1 = self.K @ np.c_[R, t]
+        X = cv2.triangulatePoints(P0, P1, a.T, b.T)
+        z = X[2] / X[3]
+        d = self._depth_at(a, shape)
+        ok = np.isfinite(z) & (z > 0) & np.isfinite(d) & (d > 0)
+        if ok.sum() < self.config.min_inliers:
+            return math.nan
+        return float(np.median(d[ok] / z[ok]))
+
+
+def _median_sampson(a: np.ndarray, b: np.ndarray, K: np.ndarray, T: np.ndarray) -> float:
+    """Median Sampson distance (pixels) of correspondences ``a -> b`` under the pose ``T`` (a to b)."""
+    t = T[:3, 3]
+    if not np.linalg.norm(t) > 0:
+        return math.nan
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    Kinv = np.linalg.inv(K)
+    F = Kinv.T @ tx @ T[:3, :3] @ Kinv
+    x1 = np.c_[a, np.ones(len(a))]
+    x2 = np.c_[b, np.ones(len(b))]
+    Fx1 = x1 @ F.T
+    Ftx2 = x2 @ F
+    num = np.sum(x2 * Fx1, axis=1) ** 2
+    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+    return float(np.median(np.sqrt(num / np.maximum(den, 1e-18))))

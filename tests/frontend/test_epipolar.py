@@ -1,0 +1,172 @@
+"""Epipolar pose refinement (frontend.epipolar): recovers a known motion in a ray-cast street from
+a perturbed start, takes the translation's length from the keyframe depth or PoseNet, and refuses
+what it cannot trust."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from frontend.align import se3_exp
+from frontend.epipolar import EpipolarConfig, EpipolarRefiner
+from frontend.errors import FrontendError
+from frontend.tracker import rotation_angle_deg
+
+W, H = 320, 96
+K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 47.5], [0.0, 0.0, 1.0]])
+
+
+def _noise(a: np.ndarray, b: np.ndarray, seed: int, cell: float) -> np.ndarray:
+    """Value noise on a plane's coordinates ``a, b`` (metres): bilinear over a random grid."""
+    grid = np.random.default_rng(seed).random((257, 257))
+    x, y = a / cell, b / cell
+    i, j = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - i, y - j
+    i, j = i % 256, j % 256
+    return ((1 - fx) * (1 - fy) * grid[j, i] + fx * (1 - fy) * grid[j, i + 1]
+            + (1 - fx) * fy * grid[j + 1, i] + fx * fy * grid[j + 1, i + 1])
+
+
+def render(T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Image and depth of a street (road 1.5 m below the camera, house fronts 6 m either side,
+    a wall 60 m ahead), each surface with its own texture; rendered at twice the size and
+    averaged down so that the corners are not aliased."""
+    s = 2
+    Ks = K.copy()
+    Ks[:2] *= s
+    Ks[0, 2], Ks[1, 2] = (K[0, 2] + 0.5) * s - 0.5, (K[1, 2] + 0.5) * s - 0.5
+    v, u = np.mgrid[0:H * s, 0:W * s].astype(np.float64)
+    rays = np.stack([(u - Ks[0, 2]) / Ks[0, 0], (v - Ks[1, 2]) / Ks[1, 1], np.ones_like(u)], axis=-1)
+    d = rays @ T_world_cam[:3, :3].T
+    o = T_world_cam[:3, 3]
+    best = np.full(u.shape, np.inf)
+    tex = np.zeros(u.shape)
+    # (axis, plane coordinate, texture axes, seed)
+    for axis, c, (ta, tb), seed in ((1, 1.5, (0, 2), 1), (0, -6.0, (2, 1), 2), (0, 6.0, (2, 1), 3), (2, 60.0, (0, 1), 4)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (c - o[axis]) / d[..., axis]
+        hit = np.isfinite(t) & (t > 0.1) & (t < best)
+        P = o + t[..., None] * d
+        val = 0.6 * _noise(P[..., ta], P[..., tb], seed, 0.15) + 0.4 * _noise(P[..., ta], P[..., tb], seed + 10, 0.6)
+        best = np.where(hit, t, best)
+        tex = np.where(hit, val, tex)
+    img = cv2.resize((30 + 200 * tex).astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
+    depth = cv2.resize(best.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)  # ray z is 1: t is depth
+    return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2), depth
+
+
+def motion(rot_deg=(0.3, 1.5, 0.1), t=(0.05, 0.02, 1.0)) -> np.ndarray:
+    """``T_world_cur``: the current camera in the keyframe's frame (forward is +z)."""
+    return se3_exp(np.concatenate([t, np.radians(rot_deg)]))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    kf, depth = render(np.eye(4))
+    T_world_cur = motion()
+    cur, _ = render(T_world_cur)
+    return kf, depth, cur, np.linalg.inv(T_world_cur)
+
+
+def _start(T_true: np.ndarray) -> np.ndarray:
+    """PoseNet-like start: 1 degree off in rotation, translation 20 % long and 8 degrees off."""
+    T = se3_exp(np.array([0, 0, 0, 0.01, -0.012, 0.005])) @ T_true
+    T[:3, 3] = 1.2 * (cv2.Rodrigues(np.array([0.0, math.radians(8), 0.0]))[0] @ T_true[:3, 3])
+    return T
+
+
+def _direction_error_deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(min(1.0, max(-1.0, c))))
+
+
+def test_refinement_recovers_rotation_heading_and_length_from_the_keyframe_depth(scene):
+    kf, depth, cur, T_true = scene
+    start = _start(T_true)
+    assert rotation_angle_deg(start @ np.linalg.inv(T_true)) > 0.9
+    ref = EpipolarRefiner(K)
+    out = ref.refine(0, kf, depth, cur, start)
+    assert out.accepted, out.reason
+    assert rotation_angle_deg(out.T_cur_kf @ np.linalg.inv(T_true)) < 0.05
+    assert _direction_error_deg(out.T_cur_kf[:3, 3], T_true[:3, 3]) < 1.0
+    length = np.linalg.norm(out.T_cur_kf[:3, 3]) / np.linalg.norm(T_true[:3, 3])
+    assert abs(length - 1) < 0.03, length
+    assert ref.last_inliers >= 100 and ref.last_parallax > 1.0
+    assert out.cost_after < out.cost_before  # the refined pose explains the tracks better
+
+
+def test_depth_at_the_network_size_and_a_scaled_depth_scale_the_translation(scene):
+    kf, depth, cur, T_true = scene
+    small = cv2.resize(depth, (W // 2, H // 2), interpolation=cv2.INTER_AREA) * 3.0  # other units
+    out = EpipolarRefiner(K).refine(0, kf, small, cur, _start(T_true))
+    assert out.accepted, out.reason
+    length = np.linalg.norm(out.T_cur_kf[:3, 3]) / np.linalg.norm(T_true[:3, 3])
+    assert abs(length - 3.0) < 0.1, length
+
+
+def test_posenet_scale_keeps_the_starts_translation_length(scene):
+    kf, depth, cur, T_true = scene
+    start = _start(T_true)
+    out = EpipolarRefiner(K, EpipolarConfig(scale="posenet")).refine(0, kf, depth, cur, start)
+    assert out.accepted, out.reason
+    assert np.isclose(np.linalg.norm(out.T_cur_kf[:3, 3]), np.linalg.norm(start[:3, 3]))
+    assert _direction_error_deg(out.T_cur_kf[:3, 3], T_true[:3, 3]) < 1.0
+
+
+def test_refinement_is_refused_and_the_start_kept_when_it_cannot_be_trusted(scene):
+    kf, depth, cur, T_true = scene
+    start = _start(T_true)
+    cases = [
+        (EpipolarConfig(max_rotation_deg=0.5), kf, cur, start, "rotation change too large"),
+        (EpipolarConfig(max_direction_deg=4.0), kf, cur, start, "direction change too large"),
+        (EpipolarConfig(min_parallax=50.0), kf, cur, start, "too little parallax"),
+        (EpipolarConfig(), np.full_like(kf, 128), cur, start, "too few tracked corners"),
+    ]
+    for cfg, a, b, T0, reason in cases:
+        out = EpipolarRefiner(K, cfg).refine(0, a, depth, b, T0)
+        assert not out.accepted and out.reason == reason, (reason, out.reason)
+        assert np.array_equal(out.T_cur_kf, T0)
+    # the same image again: no translation, so no essential matrix to trust
+    out = EpipolarRefiner(K).refine(0, kf, depth, kf, start)
+    assert not out.accepted and np.array_equal(out.T_cur_kf, start)
+    assert out.reason in ("too little parallax", "too few inliers", "no unique essential matrix"), out.reason
+    bad = start.copy()
+    bad[0, 3] = np.nan
+    out = EpipolarRefiner(K).refine(0, kf, depth, cur, bad)
+    assert not out.accepted and out.reason == "initial pose not finite"
+
+
+def test_keyframe_corners_are_found_once_per_key(scene, monkeypatch):
+    kf, depth, cur, T_true = scene
+    calls = []
+    real = cv2.goodFeaturesToTrack
+    monkeypatch.setattr(cv2, "goodFeaturesToTrack", lambda *a, **k: calls.append(1) or real(*a, **k))
+    ref = EpipolarRefiner(K)
+    ref.refine(5, kf, depth, cur, T_true)
+    ref.refine(5, kf, depth, cur, T_true)
+    assert len(calls) == 1
+    ref.refine(6, kf, depth, cur, T_true)
+    assert len(calls) == 2 and ref.calls == 3
+
+
+def test_bad_settings_and_inputs_name_what_is_wrong(scene):
+    kf, depth, cur, T_true = scene
+    with pytest.raises(FrontendError, match="tracker.epipolar_lk_window"):
+        EpipolarConfig(lk_window=2)
+    with pytest.raises(FrontendError, match="tracker.epipolar_scale"):
+        EpipolarConfig(scale="flow")
+    with pytest.raises(FrontendError, match="tracker.epipolar_ransac_threshold"):
+        EpipolarConfig(ransac_threshold=0)
+    with pytest.raises(FrontendError, match="tracker.epipolar_min_inliers"):
+        EpipolarConfig(min_inliers=4)
+    with pytest.raises(FrontendError, match="intrinsics"):
+        EpipolarRefiner(np.eye(2))
+    with pytest.raises(FrontendError, match="depth map"):
+        EpipolarRefiner(K).refine(0, kf, depth[None], cur, T_true)
+    with pytest.raises(FrontendError, match="differs from the keyframe"):
+        EpipolarRefiner(K).refine(0, kf, depth, cur[:, :-8].copy(), T_true)
+    with pytest.raises(FrontendError, match="uint8"):
+        EpipolarRefiner(K).refine(0, kf.astype(np.float32), depth, cur, T_true)
