@@ -1,16 +1,17 @@
-"""What direct pose refinement (``tracker.refine: direct``) does to the tracker's odometry.
+"""What pose refinement (``tracker.refine: direct | epipolar``) does to the tracker's odometry.
 
 Runs the streaming tracker (PoseNet windows, keyframes by motion, DispResNet on keyframes) on a
-synthetic sequence with ground truth, once with PoseNet's poses and once refined against the
-keyframe depth, and prints per variant: KITTI t_err / r_err, ATE (7-DoF alignment), the mean
-per-frame rotation error per camera axis (x: pitch, y: yaw, z: roll; a bias shows here), the
-share of refinements accepted and frames/s. ``--depth ground_truth`` refines against the
-rendered depth instead (the method's ceiling: what better depth would give). It also prints how
-the network's depth errs against the rendered depth by distance (median of predicted / true
-after median scaling), which explains most of what is left.
+synthetic sequence with ground truth, once with PoseNet's poses and once per refinement named in
+``--methods`` (``direct``: photometric alignment to the keyframe depth; ``epipolar``: essential
+matrix of tracked corners, length from the keyframe depth), and prints per variant: KITTI t_err /
+r_err, ATE (7-DoF alignment), the mean per-frame rotation error per camera axis (x: pitch, y: yaw,
+z: roll; a bias shows here), the share of refinements accepted, why the others were not, and
+frames/s. ``--depth ground_truth`` gives the direct refinement the rendered depth instead (what
+better depth would give). It also prints how the network's depth errs against the rendered depth by
+distance (median of predicted / true after median scaling).
 
-    .venv/bin/python benchmarks/eval_refine.py --root runs/synth_kitti_224x64 --sequence 09
-    .venv/bin/python benchmarks/eval_refine.py --root runs/demo/data --sequence demo --native-size
+    .venv/bin/python benchmarks/eval_refine.py --root runs/synth_kitti_224x64 --sequence 09 --methods direct epipolar
+    .venv/bin/python benchmarks/eval_refine.py --root runs/demo/data --sequence demo --native-size --methods direct epipolar
 """
 
 from __future__ import annotations
@@ -151,7 +152,10 @@ def main() -> None:
     for method in args.methods:
         if args.depth in ("network", "both"):
             variants.append((f"{method} (network depth)", front.depth_fn, method))
-        if args.depth in ("ground_truth", "both"):
+        # Rendered depth is in metres, PoseNet's translations in the network's units: the direct
+        # alignment absorbs the mismatch, the epipolar refinement would chain PoseNet's motion
+        # in one unit onto lengths in the other (its rotation does not use depth at all).
+        if args.depth in ("ground_truth", "both") and method == "direct":
             variants.append((f"{method} (rendered depth)", _GroundTruthDepth(seq, frames, depth_dir), method))
     print(f"{args.sequence}: {frames} frames at {seq.image_size[0]}x{seq.image_size[1]}, weights {Path(args.weights).name}")
     align = AlignConfig(points=args.points, iterations=tuple(args.iterations))

@@ -43,9 +43,11 @@ def demo_config(data_root: Path, frames: int, seed: int, weights: Path | None = 
     else:
         cfg.run.front_end, cfg.run.weights = "network", str(weights)
     cfg.runtime.seed = seed
-    # rotation and heading from the essential matrix of tracked corners, the length from the
-    # keyframe depth: PoseNet's rotations are what drift at 224x64 (README, "Pose refinement")
-    cfg.tracker.refine = "epipolar"
+    # Networks: rotation and heading from the essential matrix of tracked corners, the length
+    # from the keyframe depth, since PoseNet's rotations are what drift at 224x64. Ground-truth
+    # depth: photometric alignment to it, which exact depth makes the more accurate of the two
+    # (README, "Pose refinement").
+    cfg.tracker.refine = "direct" if weights is None else "epipolar"
     cfg.eval.segment_lengths = [50.0, 100.0, 200.0, 400.0]  # the loop is ~600 m
     return cfg
 

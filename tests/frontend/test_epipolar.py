@@ -170,3 +170,28 @@ def test_bad_settings_and_inputs_name_what_is_wrong(scene):
         EpipolarRefiner(K).refine(0, kf, depth, cur[:, :-8].copy(), T_true)
     with pytest.raises(FrontendError, match="uint8"):
         EpipolarRefiner(K).refine(0, kf.astype(np.float32), depth, cur, T_true)
+
+
+def test_real_kitti_frames_rotation_and_heading_from_a_noisy_start(shared_data):
+    """KITTI 06, left grey camera at full size: from starts 0.3 degrees off per axis, the
+    refinement recovers each frame pair's rotation to a few hundredths of a degree (measured over
+    the 50 pairs: median 0.025 degrees, at most 0.15 in frames 0-10, where KITTI's own GPS/IMU
+    ground truth may account for part of it; heading median 0.27 degrees)."""
+    from scslam.datasets import open_sequence
+
+    seq = open_sequence("kitti_odometry", shared_data / "kitti_odometry", "06", camera=0)
+    gt = seq.gt_poses
+    rng = np.random.default_rng(0)
+    ref = EpipolarRefiner(seq.K, EpipolarConfig(scale="posenet"))
+    rot, start_rot, heading = [], [], []
+    for i in range(len(seq) - 1):
+        T_true = np.linalg.inv(gt[i + 1]) @ gt[i]
+        T0 = se3_exp(np.r_[0.0, 0.0, 0.0, np.radians(rng.normal(0, 0.3, 3))]) @ T_true
+        out = ref.refine(i, seq[i].image, np.ones((4, 4), np.float32), seq[i + 1].image, T0)
+        assert out.accepted, (i, out.reason)
+        rot.append(rotation_angle_deg(out.T_cur_kf @ np.linalg.inv(T_true)))
+        start_rot.append(rotation_angle_deg(T0 @ np.linalg.inv(T_true)))
+        heading.append(_direction_error_deg(out.T_cur_kf[:3, 3], T_true[:3, 3]))
+    assert np.median(rot) < 0.05 and max(rot) < 0.25, rot
+    assert np.median(start_rot) > 0.3
+    assert np.median(heading) < 1.0, heading

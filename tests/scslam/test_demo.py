@@ -40,6 +40,7 @@ def test_demo_writes_run_folder(tmp_path, capsys):
         assert (run / name).stat().st_size > 0, name
     assert read_kitti_poses(run / "trajectory_opt.txt").shape == (40, 4, 4)
     assert json.loads((run / "metrics.json").read_text())
+    assert "direct pose refinement: " in (run / "report.md").read_text()  # exact depth: align to it
     assert main(["demo", "--out", str(out), "--frames", "40", "--ground-truth-front-end"]) == 2  # no --overwrite
 
 
@@ -80,3 +81,4 @@ def test_shipped_weights_are_small_and_drive_the_default_demo(tmp_path, capsys):
     assert main(["demo", "--out", str(out), "--frames", "12"]) == 0
     printed = capsys.readouterr().out
     assert "front end: networks of scslam-synth-r18-224x64.pth (shipped with scslam)" in printed
+    assert "epipolar pose refinement: " in (out / "run" / "report.md").read_text()
