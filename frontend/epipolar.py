@@ -224,13 +224,14 @@ class EpipolarRefiner:
         a, b = self._track(gray, T0)
         if len(a) < cfg.min_inliers:
             return AlignResult(T0, False, math.nan, math.nan, "too few tracked corners")
-        # OpenCV's USAC (local optimisation of the best model): on synthetic 10 and the demo about
-        # as accurate as plain RANSAC at this threshold and twice as fast (README)
+        # OpenCV's USAC (local optimisation of the best model) rather than plain RANSAC, measured
+        # before the tracks were chained: t_err 4.45 against 3.78 % on synthetic 10, 3.33 against
+        # 4.10 % on the demo, at half the time (16 against 28 s for the demo's tracker)
         E, mask = cv2.findEssentialMat(a, b, self.K, method=cv2.USAC_ACCURATE, prob=0.999,
                                        threshold=float(cfg.ransac_threshold))
         if E is None or E.shape != (3, 3):  # several solutions stacked, or none: degenerate
             return AlignResult(T0, False, math.nan, math.nan, "no unique essential matrix")
-        n, R, t, mask = cv2.recoverPose(E, a, b, self.K, mask=mask.copy())
+        _, R, t, mask = cv2.recoverPose(E, a, b, self.K, mask=mask.copy())
         inl = mask.reshape(-1) > 0
         self.last_inliers = int(inl.sum())
         if self.last_inliers < cfg.min_inliers:
