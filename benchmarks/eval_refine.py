@@ -28,12 +28,12 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI: spinning thre
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from frontend.align import AlignConfig, DirectAligner  # noqa: E402
-from frontend.epipolar import SCALE_SOURCES, EpipolarConfig, EpipolarRefiner  # noqa: E402
+from frontend.align import AlignConfig  # noqa: E402
+from frontend.epipolar import SCALE_SOURCES, EpipolarConfig  # noqa: E402
 from frontend.tracker import Tracker, TrackerConfig  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
 from scslam.evaluation import evaluate_odometry  # noqa: E402
-from scslam.pipeline import NetworkFrontEnd, read_depth_png  # noqa: E402
+from scslam.pipeline import NetworkFrontEnd, make_refiner, read_depth_png  # noqa: E402
 
 
 def rotation_bias_deg(gt: np.ndarray, est: np.ndarray) -> np.ndarray:
@@ -58,14 +58,6 @@ class _GroundTruthDepth:
     def __call__(self, images):
         out = [read_depth_png(self.dir / f"{self.seq[self.index[im.tobytes()]].name}.png") for im in images]
         return np.stack(out).astype(np.float32), None
-
-
-def make_refiner(method: str, K: np.ndarray, align: AlignConfig, epipolar: EpipolarConfig):
-    if method == "none":
-        return None
-    if method == "direct":
-        return DirectAligner(K, align)
-    return EpipolarRefiner(K, epipolar)
 
 
 def run(seq, frames: int, front: NetworkFrontEnd, depth_fn, aligner) -> dict:
@@ -163,7 +155,8 @@ def main() -> None:
     print(f"{'variant':<26} {'t_err %':>8} {'r_err':>7} {'ATE m':>7}  {'rotation bias deg/frame (x, y, z)':<34} "
           f"{'accepted':>8} {'fps':>6}")
     for name, depth_fn, method in variants:
-        r = run(seq, frames, front, depth_fn, make_refiner(method, seq.K, align, epipolar))
+        settings = {"none": None, "direct": align, "epipolar": epipolar}[method]
+        r = run(seq, frames, front, depth_fn, make_refiner(seq.K, settings))
         acc = "" if r["accepted"] is None else f"{100 * r['accepted']:.0f} %"
         bias = ", ".join(f"{b:+.3f}" for b in r["bias"])
         print(f"{name:<26} {r['t_err']:8.2f} {r['r_err']:7.2f} {r['ate']:7.2f}  {bias:<34} {acc:>8} {r['fps']:6.1f}")
