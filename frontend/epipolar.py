@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from frontend.align import AlignResult
+from frontend.align import AlignResult, _skew
 from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
 
@@ -119,6 +119,7 @@ class EpipolarRefiner:
             raise FrontendError(f"epipolar refinement: expected 3x3 intrinsics with positive focal lengths, "
                                 f"got {K.tolist()}")
         self.K = K
+        self._Kinv = np.linalg.inv(K)
         self.config = config or EpipolarConfig()
         self._kf_key: int | None = None
         self._kf_gray: np.ndarray | None = None
@@ -151,7 +152,7 @@ class EpipolarRefiner:
         tracker's first guess, so that wide baselines (keyframes metres apart) still track."""
         p0 = self._kf_points.reshape(-1, 2).astype(np.float64)
         d = self._depth_at(p0, shape)
-        X = np.c_[p0, np.ones(len(p0))] @ np.linalg.inv(self.K).T * d[:, None]
+        X = np.c_[p0, np.ones(len(p0))] @ self._Kinv.T * d[:, None]
         x = (X @ T0[:3, :3].T + T0[:3, 3]) @ self.K.T
         with np.errstate(divide="ignore", invalid="ignore"):
             guess = x[:, :2] / x[:, 2:3]
@@ -238,8 +239,7 @@ class EpipolarRefiner:
             return AlignResult(T0, False, math.nan, math.nan, "too few inliers")
         a, b = a[inl], b[inl]
         # parallax left once the rotation is undone: the translation's signal
-        Kinv = np.linalg.inv(self.K)
-        ha = np.c_[a, np.ones(len(a))] @ (self.K @ R @ Kinv).T
+        ha = np.c_[a, np.ones(len(a))] @ (self.K @ R @ self._Kinv).T
         rot = ha[:, :2] / ha[:, 2:3]
         self.last_parallax = float(np.median(np.linalg.norm(b - rot, axis=1)))
         if self.last_parallax < cfg.min_parallax:
@@ -261,8 +261,8 @@ class EpipolarRefiner:
             cosang = float(np.clip(np.dot(t, t0) / n0, -1.0, 1.0))
             if math.degrees(math.acos(cosang)) > cfg.max_direction_deg:
                 return AlignResult(T0, False, math.nan, math.nan, "direction change too large")
-        before = _median_sampson(a, b, self.K, T0)
-        after = _median_sampson(a, b, self.K, T)
+        before = _median_sampson(a, b, self._Kinv, T0)
+        after = _median_sampson(a, b, self._Kinv, T)
         return AlignResult(T, True, before, after, "")
 
     def _depth_scale(self, a: np.ndarray, b: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -279,14 +279,13 @@ class EpipolarRefiner:
         return float(np.median(d[ok] / z[ok]))
 
 
-def _median_sampson(a: np.ndarray, b: np.ndarray, K: np.ndarray, T: np.ndarray) -> float:
-    """Median Sampson distance (pixels) of correspondences ``a -> b`` under the pose ``T`` (a to b)."""
+def _median_sampson(a: np.ndarray, b: np.ndarray, Kinv: np.ndarray, T: np.ndarray) -> float:
+    """Median Sampson distance (pixels) of correspondences ``a -> b`` under the pose ``T`` (a to
+    b); ``Kinv``: the inverse intrinsics."""
     t = T[:3, 3]
     if not np.linalg.norm(t) > 0:
         return math.nan
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    Kinv = np.linalg.inv(K)
-    F = Kinv.T @ tx @ T[:3, :3] @ Kinv
+    F = Kinv.T @ _skew(t) @ T[:3, :3] @ Kinv
     x1 = np.c_[a, np.ones(len(a))]
     x2 = np.c_[b, np.ones(len(b))]
     Fx1 = x1 @ F.T
