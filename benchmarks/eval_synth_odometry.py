@@ -40,7 +40,7 @@ from scslam.training import chain_relative as chain  # noqa: E402
 
 
 def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict:
-    pose = PosePredictor.from_weights(weights, bf16=args.bf16, batch_size=8)
+    pose = PosePredictor.from_weights(weights, size=args.size, bf16=args.bf16, batch_size=8)
     size = pose.size
     seq = open_sequence("kitti_odometry", root, seq_name, camera=2, size=size)
     gt = seq.gt_poses
@@ -54,7 +54,7 @@ def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict
     rep = evaluate_odometry(gt, est, align="7dof", name=f"{label} {seq_name}")
     scales = window_scale_factors(gt, est, window=args.window)
 
-    depth = DepthPredictor.from_weights(weights, bf16=args.bf16, batch_size=8)
+    depth = DepthPredictor.from_weights(weights, size=size, bf16=args.bf16, batch_size=8)
     depth_dir = root / "sequences" / seq_name / "depth_2"
     idx = list(range(0, len(seq), args.depth_every))
     preds = depth.predict([images[i] for i in idx])
@@ -76,6 +76,13 @@ def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict
         "ate_m": rep.ate.rmse, "scale": scales.to_dict(), "depth_abs_rel": abs_rel, "depth_a1": a1,
         "depth_frames": len(idx), "pose_seconds": t_pose, "bf16": bool(args.bf16),
     }
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit():
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 448x128, got {text!r}")
+    return int(w), int(h)
 
 
 def plot_scales(results: list[dict], seq_name: str, path: Path) -> None:
@@ -112,6 +119,8 @@ def main() -> int:
     ap.add_argument("--depth-every", type=int, default=10, help="score the depth of every n-th frame")
     ap.add_argument("--out", default="runs/eval_synth")
     ap.add_argument("--bf16", action="store_true", help="bf16 autocast for both networks (default fp32)")
+    ap.add_argument("--size", type=parse_size, default=None, metavar="WxH",
+                    help="run both networks at this size (default: the size the weights were trained at)")
     ap.add_argument("--figure", default="", help="also write the window-scale plot of the first sequence here")
     args = ap.parse_args()
     root = Path(args.root)
