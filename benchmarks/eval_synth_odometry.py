@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from frontend.inference import DepthPredictor, PosePredictor  # noqa: E402
-from scslam.cli import _size as parse_size_arg  # noqa: E402
+from scslam.cli import parse_size  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
 from scslam.evaluation import compute_depth_errors, evaluate_odometry, plot_trajectories_top_view  # noqa: E402
 from scslam.evaluation.trajectory_metrics import window_scale_factors  # noqa: E402
@@ -113,7 +113,7 @@ def main() -> int:
     ap.add_argument("--depth-every", type=int, default=10, help="score the depth of every n-th frame")
     ap.add_argument("--out", default="runs/eval_synth")
     ap.add_argument("--bf16", action="store_true", help="bf16 autocast for both networks (default fp32)")
-    ap.add_argument("--size", type=parse_size_arg, default=None, metavar="WxH",
+    ap.add_argument("--size", type=parse_size, default=None, metavar="WxH",
                     help="run both networks at this size (default: the size the weights were trained at)")
     ap.add_argument("--figure", default="", help="also write the window-scale plot of the first sequence here")
     args = ap.parse_args()

@@ -21,7 +21,7 @@ from scslam import __version__
 from scslam.errors import USER_ERRORS, ConfigError, OutputError
 
 
-def _size(text: str) -> tuple[int, int]:
+def parse_size(text: str) -> tuple[int, int]:
     """Parse ``WxH`` (e.g. ``416x128``) into ``(W, H)``."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -368,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", required=True, help="sequence name, e.g. synth00")
     p.add_argument("--trajectory", help="loop | straight | a KITTI pose file to build the town around (default: synth.trajectory)")
     p.add_argument("--frames", type=int, help="number of frames (default: synth.frames, 0 = the whole trajectory)")
-    p.add_argument("--size", type=_size, help="WIDTHxHEIGHT (default: synth.width x synth.height, 416x128)")
+    p.add_argument("--size", type=parse_size, help="WIDTHxHEIGHT (default: synth.width x synth.height, 416x128)")
     p.add_argument("--moving-objects", type=int, help="number of moving cars (default: synth.moving_objects)")
     p.add_argument("--seed", type=int, help="town seed (default: synth.seed)")
     p.add_argument("--aliasing", type=float, metavar="METRES",
@@ -391,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequences", nargs="+", required=True,
                    help="odometry sequence ids (e.g. 00 01) or raw drives (DATE/DRIVE)")
     p.add_argument("--val", nargs="*", default=[], help="sequences written to val.txt instead of train.txt")
-    p.add_argument("--size", type=_size, default=(416, 128), help="WIDTHxHEIGHT of the frames (default 416x128)")
+    p.add_argument("--size", type=parse_size, default=(416, 128), help="WIDTHxHEIGHT of the frames (default 416x128)")
     p.add_argument("--cameras", type=int, nargs="+", default=[2, 3], help="KITTI cameras (default 2 3)")
     p.add_argument("--static-threshold", type=float, default=0.5,
                    help="drop frames whose mean optical flow to the last kept frame is below this (pixels)")
@@ -403,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", required=True, type=Path,
                    help="weights file (scslam, SC-SfMLearner-Release .pth.tar or sc_depth_pl .ckpt)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--size", type=_size, help="network input WIDTHxHEIGHT (default: the weights' training size)")
+    p.add_argument("--size", type=parse_size, help="network input WIDTHxHEIGHT (default: the weights' training size)")
     p.add_argument("--batch-size", type=int, default=8, help="frames per network call (default 8)")
     bf = p.add_mutually_exclusive_group()
     bf.add_argument("--bf16", dest="bf16", action="store_true", default=None, help="force bf16 (a bf16 copy of the network)")
