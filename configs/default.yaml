@@ -58,6 +58,7 @@ train:
   height: 128              # training image height (multiple of 32)
   sequence_length: 3       # frames per snippet (odd; the middle one is the target)
   skip: 1                  # frame step between the frames of a snippet
+  extra_skips: []          # training only: more frame steps whose snippets join skip's (e.g. [2]: wider baselines mixed in); validation keeps skip
   scale_crop: true         # augmentation: random zoom in [1, max_scale] and crop, intrinsics adjusted
   max_scale: 1.15          # augmentation: largest zoom factor
   flip: true               # augmentation: random horizontal flip, intrinsics adjusted

@@ -83,7 +83,9 @@ class SnippetDataset(Dataset):
     """Snippets of ``sequence_length`` frames ``skip`` apart; the middle frame is the target.
 
     A source of ``n`` frames gives targets ``h*skip .. n-1-h*skip`` with ``h = (length-1)/2``;
-    sources too short for one snippet are left out.
+    sources too short for one snippet are left out. With several steps (``skip=[1, 2]``) the
+    snippets of every step are pooled: the samples of the first step come first, then those of
+    the next, so a wider baseline can be mixed into training.
 
     Items are dicts of tensors:
 
@@ -96,7 +98,7 @@ class SnippetDataset(Dataset):
     Args:
         sources: frame sources (see module doc); frames of one snippet must share a size.
         sequence_length: odd number of frames per snippet (3 in SC-Depth).
-        skip: frame step between neighbours of a snippet.
+        skip: frame step between neighbours of a snippet, or a list of steps to pool.
         augment: augmentation applied to training draws; None = none (validation).
         seed: base of the augmentation seeds of integer keys (see :meth:`__getitem__`).
         with_depth: also return the target's ground-truth depth (every frame must have one).
@@ -106,25 +108,31 @@ class SnippetDataset(Dataset):
         self,
         sources: Sequence[Any],
         sequence_length: int = 3,
-        skip: int = 1,
+        skip: int | Sequence[int] = 1,
         augment: AugmentConfig | None = None,
         seed: int = 0,
         with_depth: bool = False,
     ):
         if sequence_length < 3 or sequence_length % 2 == 0:
             raise FrontendError(f"sequence_length: expected an odd number >= 3, got {sequence_length}")
-        if skip < 1:
-            raise FrontendError(f"skip: expected >= 1, got {skip}")
+        skips = [skip] if isinstance(skip, (int, np.integer)) else list(skip)
+        if not skips or any(isinstance(k, bool) or int(k) != k or k < 1 for k in skips):
+            raise FrontendError(f"skip: expected an integer >= 1 or a list of them, got {skip!r}")
+        if len(set(skips)) != len(skips):
+            raise FrontendError(f"skip: each step once, got {skip!r}")
         self.sources = list(sources)
         self.half = (sequence_length - 1) // 2
-        self.skip = int(skip)
+        self.skips = [int(k) for k in skips]
+        self.skip = self.skips[0]
         self.augment = augment
         self.seed = int(seed)
         self.with_depth = with_depth
-        self.offsets = [o * self.skip for o in range(-self.half, self.half + 1) if o != 0]
-        reach = self.half * self.skip
-        self.samples: list[tuple[int, int]] = [
-            (s, i) for s, src in enumerate(self.sources) for i in range(reach, len(src) - reach)
+        # (source, target frame, step) per sample
+        self.samples: list[tuple[int, int, int]] = [
+            (s, i, k)
+            for k in self.skips
+            for s, src in enumerate(self.sources)
+            for i in range(self.half * k, len(src) - self.half * k)
         ]
 
     def __len__(self) -> int:
@@ -141,12 +149,14 @@ class SnippetDataset(Dataset):
         """Sample ``key``: an index, or ``(index, *draw)`` from :class:`EpochSampler` whose
         ``draw`` numbers seed the augmentation (an integer key uses ``(seed, index)``)."""
         index = int(key[0]) if isinstance(key, tuple) else int(key)
-        s, i = self.samples[index]
+        s, i, k = self.samples[index]
         src = self.sources[s]
         name = getattr(src, "name", "") or f"source {s}"
         tgt_img, K, depth = frame_parts(src[i], f"{name} frame {i}")
         imgs = [tgt_img]
-        for o in self.offsets:
+        for o in range(-self.half * k, self.half * k + 1, k):
+            if o == 0:
+                continue
             img, _, _ = frame_parts(src[i + o], f"{name} frame {i + o}")
             imgs.append(img)
         x, K_out = augment_snippet(imgs, K, self._rng(index, key), self.augment)

@@ -102,6 +102,7 @@ class TrainConfig:
     height: int = 128
     sequence_length: int = 3
     skip: int = 1
+    extra_skips: list[int] = field(default_factory=list)
     scale_crop: bool = True
     max_scale: float = 1.15
     flip: bool = True

@@ -280,10 +280,14 @@ def build_datasets(cfg: Any):
 
     t = cfg.train
     aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=t.flip)
-    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, t.skip, aug, cfg.runtime.seed)
+    skips = [t.skip, *t.extra_skips]
+    if any(k < 1 for k in skips) or len(set(skips)) != len(skips):
+        raise ConfigError(f"train.extra_skips: expected frame steps >= 1 other than train.skip ({t.skip}) "
+                           f"and each other, got {t.extra_skips}")
+    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, skips, aug, cfg.runtime.seed)
     if len(train_set) == 0:
         raise DatasetError(
-            f"train.train_sequences: no {t.sequence_length}-frame snippets (skip {t.skip}) in {t.train_sequences}"
+            f"train.train_sequences: no {t.sequence_length}-frame snippets (skip {skips}) in {t.train_sequences}"
         )
     val_sources = frame_sources(cfg, "val")
     val_set = None

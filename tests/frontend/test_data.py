@@ -70,6 +70,20 @@ def test_snippets_middle_target_and_ordered_references():
     assert value(it["tgt"]) == 4 and [value(r) for r in it["refs"]] == [0, 2, 6, 8]
 
 
+def test_pooled_steps_give_each_steps_snippets_in_order():
+    value = lambda t: round(float(t.mean() * 0.225 + 0.45) * 255)
+    ds = SnippetDataset([numbered_source(7), numbered_source(4, "short")], skip=[1, 2])
+    # step 1: targets 1..5 of the first source, 1..2 of the second; step 2: targets 2..4 of the first
+    assert len(ds) == 5 + 2 + 3
+    frames = [[value(ds[i][k]) for k in ("tgt",)] + [value(r) for r in ds[i]["refs"]] for i in range(len(ds))]
+    assert frames[:7] == [[t, t - 1, t + 1] for t in range(1, 6)] + [[t, t - 1, t + 1] for t in (1, 2)]
+    assert frames[7:] == [[t, t - 2, t + 2] for t in (2, 3, 4)]
+    assert ds.skip == 1 and ds.skips == [1, 2]
+    for bad in (0, [1, 0], [], [2, 2], [1.5]):
+        with pytest.raises(FrontendError, match="skip"):
+            SnippetDataset([numbered_source(7)], skip=bad)
+
+
 def test_with_depth_and_frame_formats():
     ds = SnippetDataset([numbered_source(4)], with_depth=True)
     assert ds[1]["depth"].shape == (1, H, W) and float(ds[1]["depth"].max()) == 3.0

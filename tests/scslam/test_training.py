@@ -87,6 +87,17 @@ def test_folder_source_and_config_errors(tmp_path):
                    f"data.intrinsics={tmp_path / 'cam.yaml'}", "train.width=64", "train.height=64")
     train_set, val_set = build_datasets(cfg)
     assert len(train_set) == 2 and val_set is None
+    wide = cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}", "train.train_sequences=['imgs']",
+                    f"data.intrinsics={tmp_path / 'cam.yaml'}", "train.width=64", "train.height=64",
+                    "train.extra_skips=[2]")
+    assert len(build_datasets(wide)[0]) == 2 + 0  # 4 frames: no 3-frame snippet 2 apart
+    (folder / "004.png").write_bytes((folder / "000.png").read_bytes())
+    assert len(build_datasets(wide)[0]) == 3 + 1
+    with pytest.raises(ConfigError, match=r"train.extra_skips: .*got \[1\]"):
+        build_datasets(cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}",
+                                "train.train_sequences=['imgs']", f"data.intrinsics={tmp_path / 'cam.yaml'}",
+                                "train.extra_skips=[1]"))
+    (folder / "004.png").unlink()
     item = train_set[0]
     assert item["tgt"].shape == (3, 64, 64) and item["K"][0, 0] == pytest.approx(50.0, rel=0.2)
     with pytest.raises(ConfigError, match="train.train_sequences"):
