@@ -25,6 +25,7 @@ import torch
 from frontend.losses import LossConfig
 from frontend.networks import build_depth_net, build_pose_net
 from frontend.train import SCDepthModel, compute_loss
+from scslam.cli import parse_size
 
 
 def step_times(size, batch, steps, bf16, channels_last, device):
@@ -71,7 +72,7 @@ def loading_time(size, batch, reps=5):
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", default="208x64", help="WIDTHxHEIGHT (multiples of 32)")
+    p.add_argument("--size", type=parse_size, default="208x64", metavar="WxH", help="training image size")
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--device", default="cpu")
@@ -79,7 +80,7 @@ def main() -> None:
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    size = tuple(int(v) for v in args.size.lower().split("x"))
+    size = args.size
     device = torch.device(args.device)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {device}, "
           f"size {size[0]}x{size[1]}, batch {args.batch}")
