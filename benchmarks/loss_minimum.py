@@ -10,7 +10,13 @@ vector in camera axes, x: pitch, y: yaw, z: roll, in degrees; translation in mm)
 standard error; then PoseNet's own mean error on the same pairs in the same form. A bias of
 PoseNet that matches the minimum on the network's depth, and vanishes on the rendered depth, is
 the objective's doing, not the pose network's. A second table gives the network's depth error
-(median log of predicted over true) by distance band in the left and right image halves.
+(median log of predicted over true) by distance band in the left and right image halves. With
+``--depth-steps N`` a third asks the converse at the true poses: the target's depth, free per
+pixel from the rendered depth (the references keep theirs), is moved by N Adam steps on the whole
+objective (photometric, ``beta`` smoothness, ``gamma`` L_GC, both neighbours), once with the
+config's ``beta`` and once without smoothness; it prints how far it moved, in the same bands
+and halves. A depth that stays put is a minimum of the objective, so an error the network makes
+there is not what the loss asks for.
 
 Sky (no rendered depth) counts as 1000 m and belongs to the last band.
 
@@ -38,7 +44,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from frontend.augment import normalize  # noqa: E402
 from frontend.geometry import axis_angle_to_matrix  # noqa: E402
 from frontend.inference import DepthPredictor, PosePredictor  # noqa: E402
-from frontend.losses import photo_and_geometry_loss  # noqa: E402
+from frontend.losses import photo_and_geometry_loss, smooth_loss  # noqa: E402
 from scslam.config import load_config  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
 from scslam.training import DepthPngSource, train_options  # noqa: E402
@@ -88,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="lower edges (m) of the distance bands; the last one is open")
     ap.add_argument("--steps", type=int, default=60, help="Adam steps per pair")
     ap.add_argument("--lr", type=float, default=2e-4)
+    ap.add_argument("--depth-steps", type=int, default=0,
+                    help="also move the rendered depth this many Adam steps at the true poses (0 = not)")
     ap.add_argument("--threads", type=int, default=0)
     args = ap.parse_args(argv)
     if args.threads:
@@ -147,21 +155,60 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'PoseNet (translation scaled to truth)':36s} {summary(rows)}")
 
     print("\nnetwork depth against the rendered depth: median log(predicted / true) after median scaling")
+    print_bands(edges, [(frame(i)[2], frame(i)[3]) for i in index])
+
+    if args.depth_steps > 0:
+        inner = [i for i in index if 0 < i < len(seq) - 1]
+        for beta in (opts.loss.smooth_weight, 0.0):
+            t0 = time.perf_counter()
+            moved = []
+            for i in inner:
+                ti, K, tt, _, _ = frame(i)
+                refs = [frame(j) for j in (i - 1, i + 1)]
+                P = [torch.from_numpy(np.linalg.inv(gt[j]) @ gt[i]).float()[None] for j in (i - 1, i + 1)]
+                d = depth_minimum(ti, K, tt, refs, P, opts.loss, beta, gamma, args.depth_steps)
+                moved.append((tt, d))
+            print(f"\nrendered depth moved by {args.depth_steps} Adam steps at the true poses, beta {beta:g}: "
+                  f"median log(moved / rendered) ({time.perf_counter() - t0:.0f} s)")
+            print_bands(edges, moved)
+    return 0
+
+
+def depth_minimum(tgt, K, true: np.ndarray, refs, poses, loss_cfg, beta: float, gamma: float, steps: int) -> np.ndarray:
+    """The target's depth after ``steps`` Adam steps (on log depth, from ``true``) on the objective."""
+    log_d = torch.log(torch.from_numpy(true))[None, None].clone().requires_grad_(True)
+    ref_imgs = [r[0] for r in refs]
+    ref_depths = [torch.from_numpy(r[2])[None, None] for r in refs]
+    poses_inv = [torch.linalg.inv(p) for p in poses]
+    opt = torch.optim.Adam([log_d], lr=0.01)
+    for _ in range(steps):
+        d = log_d.exp()
+        photo, geo = photo_and_geometry_loss(tgt, ref_imgs, K, d, ref_depths, poses, poses_inv, loss_cfg)
+        loss = photo + gamma * geo + beta * smooth_loss(d, tgt, ref_depths, ref_imgs)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return log_d.detach().exp()[0, 0].numpy()
+
+
+def print_bands(edges: list[float], pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """Mean over frames of the median of ``log(other / true)`` (after median scaling) per band
+    of true depth and image half; ``pairs`` holds ``(true, other)`` depth maps."""
     print(f"{'band':14s} {'left half':>10s} {'right half':>11s}")
-    W = frame(index[0])[2].shape[1]
+    W = pairs[0][0].shape[1]
     for k, lo in enumerate(edges):
         hi = edges[k + 1] if k + 1 < len(edges) else 80.0
         vals = {"l": [], "r": []}
-        for i in index:
-            _, _, tt, tn, _ = frame(i)
-            r = np.log(tn / tt)
+        for true, other in pairs:
+            ok = true < SKY_DEPTH
+            r = np.log(other / true)
+            r = r - np.median(r[ok])
             for side, sl in (("l", np.s_[:, : W // 2]), ("r", np.s_[:, W // 2 :])):
-                b = (tt[sl] >= lo) & (tt[sl] < hi) & (tt[sl] < SKY_DEPTH)
+                b = (true[sl] >= lo) & (true[sl] < hi) & ok[sl]
                 if b.sum() >= 20:
                     vals[side].append(np.median(r[sl][b]))
         cell = lambda v: f"{np.mean(v):+.4f}" if v else "-"
         print(f"{lo:>5g}-{hi:<5g} m   {cell(vals['l']):>10s} {cell(vals['r']):>11s}")
-    return 0
 
 
 if __name__ == "__main__":
