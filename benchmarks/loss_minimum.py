@@ -42,7 +42,7 @@ import torch  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from frontend.augment import normalize  # noqa: E402
-from frontend.geometry import axis_angle_to_matrix  # noqa: E402
+from frontend.geometry import pose_vec2mat  # noqa: E402
 from frontend.inference import DepthPredictor, PosePredictor  # noqa: E402
 from frontend.losses import photo_and_geometry_loss, smooth_loss  # noqa: E402
 from scslam.config import load_config  # noqa: E402
@@ -59,22 +59,20 @@ def correction(P: np.ndarray, P_true: np.ndarray) -> np.ndarray:
 
 
 def minimise(tgt, ref, K, d_tgt, d_ref, T_true: np.ndarray, loss_cfg, gamma: float, steps: int, lr: float):
-    """The correction (as :func:`correction`) at which Adam leaves the pair's loss."""
+    """The correction (as :func:`correction`) at which Adam leaves the pair's loss; the correction
+    is parametrised as a PoseNet vector (translation, Euler angles)."""
     T0 = torch.from_numpy(T_true).float()
-    xi = torch.zeros(6, requires_grad=True)
-    opt = torch.optim.Adam([xi], lr=lr)
-    bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]])
+    vec = torch.zeros(1, 6, requires_grad=True)
+    opt = torch.optim.Adam([vec], lr=lr)
     for _ in range(steps):
-        D = torch.cat([torch.cat([axis_angle_to_matrix(xi[None, :3])[0], xi[3:, None]], 1), bottom], 0)
-        P = (D @ T0)[None]
+        P = pose_vec2mat(vec) @ T0
         photo, geo = photo_and_geometry_loss(tgt, [ref], K, d_tgt, [d_ref], [P], [torch.linalg.inv(P)], loss_cfg)
         loss = photo + gamma * geo
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        D = torch.cat([torch.cat([axis_angle_to_matrix(xi[None, :3])[0], xi[3:, None]], 1), bottom], 0)
-        return correction((D @ T0).double().numpy(), T_true)
+        return correction((pose_vec2mat(vec)[0] @ T0).double().numpy(), T_true)
 
 
 def summary(rows: np.ndarray) -> str:

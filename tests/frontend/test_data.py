@@ -75,7 +75,8 @@ def test_pooled_steps_give_each_steps_snippets_in_order():
     ds = SnippetDataset([numbered_source(7), numbered_source(4, "short")], skip=[1, 2])
     # step 1: targets 1..5 of the first source, 1..2 of the second; step 2: targets 2..4 of the first
     assert len(ds) == 5 + 2 + 3
-    frames = [[value(ds[i][k]) for k in ("tgt",)] + [value(r) for r in ds[i]["refs"]] for i in range(len(ds))]
+    items = [ds[i] for i in range(len(ds))]
+    frames = [[value(it["tgt"])] + [value(r) for r in it["refs"]] for it in items]
     assert frames[:7] == [[t, t - 1, t + 1] for t in range(1, 6)] + [[t, t - 1, t + 1] for t in (1, 2)]
     assert frames[7:] == [[t, t - 2, t + 2] for t in (2, 3, 4)]
     assert ds.skip == 1 and ds.skips == [1, 2]
