@@ -133,21 +133,20 @@ def main(argv: list[str] | None = None) -> int:
         variants[name] = lambda t, n, lo=lo, hi=hi: np.where((t >= lo) & (t < hi), n, t)
 
     gamma = opts.loss.geometry_weight
+    trues = np.array([np.linalg.inv(gt[i + 1]) @ gt[i] for i in index])  # T_(t+1)_t per pair
     print(f"{args.sequence}: {len(index)} pairs, {args.steps} Adam steps each (lr {args.lr:g}), loss of {args.config}")
     print(f"{'depth':36s} {'mean correction: rotation deg (x, y, z)':44s} translation mm (x, y, z)")
     for name, pick in variants.items():
         t0 = time.perf_counter()
         rows = []
-        for i in index:
+        for i, T_true in zip(index, trues):
             ti, K, tt, tn, _ = frame(i)
             ri, _, rt, rn, _ = frame(i + 1)
             d_t = torch.from_numpy(pick(tt, tn))[None, None]
             d_r = torch.from_numpy(pick(rt, rn))[None, None]
-            T_true = np.linalg.inv(gt[i + 1]) @ gt[i]
             rows.append(minimise(ti, ri, K, d_t, d_r, T_true, opts.loss, gamma, args.steps, args.lr))
         print(f"{name:36s} {summary(np.array(rows))}   ({time.perf_counter() - t0:.0f} s)", flush=True)
     rels = np.array([pose_net.predict_sequence([frame(i)[4], frame(i + 1)[4]])[0] for i in index])
-    trues = np.array([np.linalg.inv(gt[i + 1]) @ gt[i] for i in index])
     rels[:, :3, 3] *= np.linalg.norm(trues[:, :3, 3], axis=1).sum() / np.linalg.norm(rels[:, :3, 3], axis=1).sum()
     rows = np.array([correction(r, t) for r, t in zip(rels, trues)])
     print(f"{'PoseNet (translation scaled to truth)':36s} {summary(rows)}")
