@@ -181,20 +181,11 @@ class EpipolarRefiner:
             guess = self._predict(T0, gray.shape)
         if len(src) == 0:
             return np.zeros((0, 2)), np.zeros((0, 2))
-        lk = dict(winSize=(int(cfg.lk_window), int(cfg.lk_window)), maxLevel=int(cfg.lk_levels),
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
-                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-        p1, st1, _ = cv2.calcOpticalFlowPyrLK(src_gray, gray, src, guess, **lk)
+        p1, ok = _lk_checked(src_gray, gray, src, guess, cfg)
         if p1 is None:
             return np.zeros((0, 2)), np.zeros((0, 2))
-        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, src_gray, p1, src.copy(), **lk)
-        H, W = gray.shape
-        a, b, back = src.reshape(-1, 2), p1.reshape(-1, 2), p0r.reshape(-1, 2)
-        ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1)
-        ok &= np.linalg.norm(back - a, axis=1) < cfg.fb_threshold
-        ok &= (b[:, 0] >= 0) & (b[:, 0] <= W - 1) & (b[:, 1] >= 0) & (b[:, 1] <= H - 1)
         self._chain = (self._kf_key, gray, kf_pts[ok], p1[ok].reshape(-1, 1, 2))
-        return kf_pts[ok].astype(np.float64), b[ok].astype(np.float64)
+        return kf_pts[ok].astype(np.float64), p1.reshape(-1, 2)[ok].astype(np.float64)
 
     def _depth_at(self, pts: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         d = self._kf_depth
@@ -225,26 +216,13 @@ class EpipolarRefiner:
         a, b = self._track(gray, T0)
         if len(a) < cfg.min_inliers:
             return AlignResult(T0, False, math.nan, math.nan, "too few tracked corners")
-        # OpenCV's USAC (local optimisation of the best model) rather than plain RANSAC, measured
-        # before the tracks were chained: t_err 4.45 against 3.78 % on synthetic 10, 3.33 against
-        # 4.10 % on the demo, at half the time (16 against 28 s for the demo's tracker)
-        E, mask = cv2.findEssentialMat(a, b, self.K, method=cv2.USAC_ACCURATE, prob=0.999,
-                                       threshold=float(cfg.ransac_threshold))
-        if E is None or E.shape != (3, 3):  # several solutions stacked, or none: degenerate
-            return AlignResult(T0, False, math.nan, math.nan, "no unique essential matrix")
-        _, R, t, mask = cv2.recoverPose(E, a, b, self.K, mask=mask.copy())
-        inl = mask.reshape(-1) > 0
-        self.last_inliers = int(inl.sum())
-        if self.last_inliers < cfg.min_inliers:
-            return AlignResult(T0, False, math.nan, math.nan, "too few inliers")
-        a, b = a[inl], b[inl]
-        # parallax left once the rotation is undone: the translation's signal
-        ha = np.c_[a, np.ones(len(a))] @ (self.K @ R @ self._Kinv).T
-        rot = ha[:, :2] / ha[:, 2:3]
-        self.last_parallax = float(np.median(np.linalg.norm(b - rot, axis=1)))
+        solved = _essential_pose(a, b, self.K, self._Kinv, cfg)
+        if isinstance(solved, str):
+            return AlignResult(T0, False, math.nan, math.nan, solved)
+        R, t, a, b, self.last_parallax = solved
+        self.last_inliers = len(a)
         if self.last_parallax < cfg.min_parallax:
             return AlignResult(T0, False, math.nan, math.nan, "too little parallax")
-        t = t.reshape(3) / max(np.linalg.norm(t), 1e-12)
         t0 = T0[:3, 3]
         if cfg.scale == "posenet":
             length = float(np.linalg.norm(t0))
@@ -277,6 +255,109 @@ class EpipolarRefiner:
         if ok.sum() < self.config.min_inliers:
             return math.nan
         return float(np.median(d[ok] / z[ok]))
+
+
+def _lk_checked(src_gray: np.ndarray, gray: np.ndarray, src: np.ndarray, guess: np.ndarray | None,
+                cfg: EpipolarConfig) -> tuple[np.ndarray | None, np.ndarray]:
+    """Pyramidal Lucas-Kanade of the ``(N, 1, 2)`` float32 points ``src`` from ``src_gray`` into
+    ``gray`` (starting at ``guess``, or at ``src`` itself when None), then back again.
+
+    Returns ``(positions (N, 1, 2) or None, ok (N,) bool)``: ``ok`` where both directions
+    converged, the backward track lands within ``fb_threshold`` pixels of the start and the
+    position is inside the image."""
+    lk = dict(winSize=(int(cfg.lk_window), int(cfg.lk_window)), maxLevel=int(cfg.lk_levels),
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    if guess is None:
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(src_gray, gray, src, None, **lk)
+    else:
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(src_gray, gray, src, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    if p1 is None:
+        return None, np.zeros(len(src), bool)
+    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, src_gray, p1, src.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                           **lk)
+    H, W = gray.shape
+    a, b, back = src.reshape(-1, 2), p1.reshape(-1, 2), p0r.reshape(-1, 2)
+    ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1)
+    ok &= np.linalg.norm(back - a, axis=1) < cfg.fb_threshold
+    ok &= (b[:, 0] >= 0) & (b[:, 0] <= W - 1) & (b[:, 1] >= 0) & (b[:, 1] <= H - 1)
+    return p1, ok
+
+
+def _essential_pose(a: np.ndarray, b: np.ndarray, K: np.ndarray, Kinv: np.ndarray, cfg: EpipolarConfig):
+    """Relative pose of correspondences ``a -> b`` (``(N, 2)`` float64 pixels) from the essential
+    matrix.
+
+    Returns ``(R, t, a_inliers, b_inliers, parallax)`` with ``t`` of unit length and ``parallax``
+    the median pixel motion left once the rotation is undone (the translation's signal), or a
+    string saying why there is no result."""
+    # OpenCV's USAC (local optimisation of the best model) rather than plain RANSAC, measured
+    # before the tracks were chained: t_err 4.45 against 3.78 % on synthetic 10, 3.33 against
+    # 4.10 % on the demo, at half the time (16 against 28 s for the demo's tracker)
+    E, mask = cv2.findEssentialMat(a, b, K, method=cv2.USAC_ACCURATE, prob=0.999,
+                                   threshold=float(cfg.ransac_threshold))
+    if E is None or E.shape != (3, 3):  # several solutions stacked, or none: degenerate
+        return "no unique essential matrix"
+    _, R, t, mask = cv2.recoverPose(E, a, b, K, mask=mask.copy())
+    inl = mask.reshape(-1) > 0
+    if int(inl.sum()) < cfg.min_inliers:
+        return "too few inliers"
+    a, b = a[inl], b[inl]
+    ha = np.c_[a, np.ones(len(a))] @ (K @ R @ Kinv).T
+    rot = ha[:, :2] / ha[:, 2:3]
+    parallax = float(np.median(np.linalg.norm(b - rot, axis=1)))
+    t = t.reshape(3) / max(np.linalg.norm(t), 1e-12)
+    return R, t, a, b, parallax
+
+
+def pair_rotation(image_a: np.ndarray, image_b: np.ndarray, K: np.ndarray,
+                  config: EpipolarConfig | None = None) -> np.ndarray | None:
+    """The rotation of ``T_b_a`` (frame ``a``'s points into frame ``b``) from the essential matrix
+    of two frames alone, without depth or a pose guess; None when there is no reliable one.
+
+    Shi-Tomasi corners of ``a`` are tracked into ``b`` from where they are (pyramidal
+    Lucas-Kanade, forward-backward checked); the essential matrix comes from OpenCV's USAC and
+    the cheirality test. There is no result with fewer than ``min_inliers`` inliers, with less
+    than ``min_parallax`` pixels of translation parallax (a pure turn or a stopped camera, where
+    the essential matrix is degenerate), or with a rotation over ``max_rotation_deg``. This is
+    the training signal of ``train.rotation_prior_weight`` (:mod:`frontend.losses`).
+
+    Args:
+        image_a, image_b: ``(H, W, 3)`` uint8 RGB frames of one size.
+        K: ``3x3`` intrinsics of both.
+        config: settings (``chain``, ``scale`` and ``max_direction_deg`` play no part).
+
+    Returns:
+        ``(3, 3)`` float64 rotation matrix, or None.
+    """
+    cfg = config or EpipolarConfig()
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise FrontendError(f"pair_rotation: expected 3x3 intrinsics with positive focal lengths, got {K.tolist()}")
+    ga, gb = _gray(image_a), _gray(image_b)
+    if ga.shape != gb.shape:
+        raise FrontendError(f"pair_rotation: frame sizes differ, {ga.shape[1]}x{ga.shape[0]} and "
+                            f"{gb.shape[1]}x{gb.shape[0]}")
+    corners = cv2.goodFeaturesToTrack(ga, maxCorners=int(cfg.features), qualityLevel=float(cfg.quality),
+                                      minDistance=float(cfg.min_distance), blockSize=3)
+    if corners is None or len(corners) < cfg.min_inliers:
+        return None
+    src = corners.astype(np.float32).reshape(-1, 1, 2)
+    p1, ok = _lk_checked(ga, gb, src, None, cfg)
+    if p1 is None or int(ok.sum()) < cfg.min_inliers:
+        return None
+    a = src.reshape(-1, 2)[ok].astype(np.float64)
+    b = p1.reshape(-1, 2)[ok].astype(np.float64)
+    solved = _essential_pose(a, b, K, np.linalg.inv(K), cfg)
+    if isinstance(solved, str):
+        return None
+    R, _, _, _, parallax = solved
+    if parallax < cfg.min_parallax:
+        return None
+    T = np.eye(4)
+    T[:3, :3] = R
+    if rotation_angle_deg(T) > cfg.max_rotation_deg:
+        return None
+    return R
 
 
 def _median_sampson(a: np.ndarray, b: np.ndarray, Kinv: np.ndarray, T: np.ndarray) -> float:

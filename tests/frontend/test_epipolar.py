@@ -11,51 +11,17 @@ import numpy as np
 import pytest
 
 from frontend.align import se3_exp
-from frontend.epipolar import EpipolarConfig, EpipolarRefiner
+from frontend.epipolar import EpipolarConfig, EpipolarRefiner, pair_rotation
 from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
+from street_scene import render_street
 
 W, H = 320, 96
 K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 47.5], [0.0, 0.0, 1.0]])
 
 
-def _noise(a: np.ndarray, b: np.ndarray, seed: int, cell: float) -> np.ndarray:
-    """Value noise on a plane's coordinates ``a, b`` (metres): bilinear over a random grid."""
-    grid = np.random.default_rng(seed).random((257, 257))
-    x, y = a / cell, b / cell
-    i, j = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = x - i, y - j
-    i, j = i % 256, j % 256
-    return ((1 - fx) * (1 - fy) * grid[j, i] + fx * (1 - fy) * grid[j, i + 1]
-            + (1 - fx) * fy * grid[j + 1, i] + fx * fy * grid[j + 1, i + 1])
-
-
 def render(T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Image and depth of a street (road 1.5 m below the camera, house fronts 6 m either side,
-    a wall 60 m ahead), each surface with its own texture; rendered at twice the size and
-    averaged down so that the corners are not aliased."""
-    s = 2
-    Ks = K.copy()
-    Ks[:2] *= s
-    Ks[0, 2], Ks[1, 2] = (K[0, 2] + 0.5) * s - 0.5, (K[1, 2] + 0.5) * s - 0.5
-    v, u = np.mgrid[0:H * s, 0:W * s].astype(np.float64)
-    rays = np.stack([(u - Ks[0, 2]) / Ks[0, 0], (v - Ks[1, 2]) / Ks[1, 1], np.ones_like(u)], axis=-1)
-    d = rays @ T_world_cam[:3, :3].T
-    o = T_world_cam[:3, 3]
-    best = np.full(u.shape, np.inf)
-    tex = np.zeros(u.shape)
-    # (axis, plane coordinate, texture axes, seed)
-    for axis, c, (ta, tb), seed in ((1, 1.5, (0, 2), 1), (0, -6.0, (2, 1), 2), (0, 6.0, (2, 1), 3), (2, 60.0, (0, 1), 4)):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (c - o[axis]) / d[..., axis]
-        hit = np.isfinite(t) & (t > 0.1) & (t < best)
-        P = o + t[..., None] * d
-        val = 0.6 * _noise(P[..., ta], P[..., tb], seed, 0.15) + 0.4 * _noise(P[..., ta], P[..., tb], seed + 10, 0.6)
-        best = np.where(hit, t, best)
-        tex = np.where(hit, val, tex)
-    img = cv2.resize((30 + 200 * tex).astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
-    depth = cv2.resize(best.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)  # ray z is 1: t is depth
-    return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2), depth
+    return render_street(T_world_cam, K, W, H)
 
 
 def motion(rot_deg=(0.3, 1.5, 0.1), t=(0.05, 0.02, 1.0)) -> np.ndarray:
@@ -137,6 +103,37 @@ def test_refinement_is_refused_and_the_start_kept_when_it_cannot_be_trusted(scen
     bad[0, 3] = np.nan
     out = EpipolarRefiner(K).refine(0, kf, depth, cur, bad)
     assert not out.accepted and out.reason == "initial pose not finite"
+
+
+def test_pair_rotation_recovers_the_rotation_from_two_frames_alone(scene):
+    kf, _, cur, T_true = scene
+    R = pair_rotation(kf, cur, K)
+    assert R is not None
+    T = np.eye(4)
+    T[:3, :3] = R
+    T_rot = np.eye(4)
+    T_rot[:3, :3] = T_true[:3, :3]
+    assert rotation_angle_deg(T_rot) > 1.4  # the motion turns by about 1.5 degrees
+    assert rotation_angle_deg(T @ np.linalg.inv(T_rot)) < 0.05
+    # the other direction gives the inverse rotation
+    R_back = pair_rotation(cur, kf, K)
+    assert R_back is not None
+    T[:3, :3] = R_back @ R
+    assert rotation_angle_deg(T) < 0.05
+
+
+def test_pair_rotation_refuses_what_it_cannot_trust(scene):
+    kf, _, cur, _ = scene
+    assert pair_rotation(kf, kf, K) is None  # no translation: no essential matrix to trust
+    assert pair_rotation(np.full_like(kf, 128), cur, K) is None  # no corners
+    assert pair_rotation(kf, cur, K, EpipolarConfig(min_parallax=50.0)) is None
+    assert pair_rotation(kf, cur, K, EpipolarConfig(max_rotation_deg=0.5)) is None
+    with pytest.raises(FrontendError, match="intrinsics"):
+        pair_rotation(kf, cur, np.eye(2))
+    with pytest.raises(FrontendError, match="frame sizes differ"):
+        pair_rotation(kf, cur[:, :-8].copy(), K)
+    with pytest.raises(FrontendError, match="uint8"):
+        pair_rotation(kf.astype(np.float32), cur, K)
 
 
 def test_keyframe_corners_are_found_once_per_key(scene, monkeypatch):
