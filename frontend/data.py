@@ -93,6 +93,9 @@ class SnippetDataset(Dataset):
     - ``refs``: ``(R, 3, H, W)`` normalised reference images (earlier ones first), ``R = length-1``;
     - ``K``: ``(3, 3)`` float32 intrinsics (after augmentation);
     - ``depth``: ``(1, H, W)`` float32 ground-truth depth of the target (only with ``with_depth``);
+    - ``rot_prior`` / ``rot_valid``: ``(R, 3, 3)`` float32 rotation of each ``T_ref_tgt`` from
+      the essential matrix of the augmented target and reference, and ``(R,)`` float32 1 where
+      there is one (identity and 0 where not); only with ``rotation_prior``;
     - ``index``: the sample's index.
 
     Args:
@@ -102,6 +105,9 @@ class SnippetDataset(Dataset):
         augment: augmentation applied to training draws; None = none (validation).
         seed: base of the augmentation seeds of integer keys (see :meth:`__getitem__`).
         with_depth: also return the target's ground-truth depth (every frame must have one).
+        rotation_prior: settings of :func:`frontend.epipolar.pair_rotation` to attach each pair's
+            epipolar rotation (None = none). It is computed on the augmented frames with their
+            intrinsics, so a flip or crop needs no correction.
     """
 
     def __init__(
@@ -112,6 +118,7 @@ class SnippetDataset(Dataset):
         augment: AugmentConfig | None = None,
         seed: int = 0,
         with_depth: bool = False,
+        rotation_prior: Any = None,
     ):
         if sequence_length < 3 or sequence_length % 2 == 0:
             raise FrontendError(f"sequence_length: expected an odd number >= 3, got {sequence_length}")
@@ -127,6 +134,7 @@ class SnippetDataset(Dataset):
         self.augment = augment
         self.seed = int(seed)
         self.with_depth = with_depth
+        self.rotation_prior = rotation_prior
         # (source, target frame, step) per sample
         self.samples: list[tuple[int, int, int]] = [
             (s, i, k)
@@ -161,11 +169,31 @@ class SnippetDataset(Dataset):
             imgs.append(img)
         x, K_out = augment_snippet(imgs, K, self._rng(index, key), self.augment)
         item = {"tgt": x[0], "refs": x[1:], "K": K_out, "index": torch.tensor(index)}
+        if self.rotation_prior is not None:
+            item["rot_prior"], item["rot_valid"] = epipolar_priors(x, K_out, self.rotation_prior)
         if self.with_depth:
             if depth is None:
                 raise FrontendError(f"{name} frame {i}: no ground-truth depth, but with_depth is set")
             item["depth"] = torch.from_numpy(np.ascontiguousarray(depth))[None]
         return item
+
+
+def epipolar_priors(x: torch.Tensor, K: torch.Tensor, config: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rotations of ``T_ref_tgt`` for a snippet's normalised frames ``x`` (``(N, 3, H, W)``,
+    target first) by :func:`frontend.epipolar.pair_rotation`: ``(N-1, 3, 3)`` float32
+    rotations (identity where there is none) and ``(N-1,)`` float32 validity."""
+    from frontend.augment import MEAN, STD
+    from frontend.epipolar import pair_rotation
+
+    imgs = ((x * STD + MEAN) * 255.0).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
+    Kn = K.double().numpy()
+    rots = np.tile(np.eye(3, dtype=np.float32), (len(imgs) - 1, 1, 1))
+    valid = np.zeros(len(imgs) - 1, np.float32)
+    for j in range(1, len(imgs)):
+        R = pair_rotation(imgs[0], imgs[j], Kn, config)
+        if R is not None:
+            rots[j - 1], valid[j - 1] = R, 1.0
+    return torch.from_numpy(rots), torch.from_numpy(valid)
 
 
 class EpochSampler(Sampler):

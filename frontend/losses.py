@@ -65,6 +65,11 @@ class LossConfig:
         min_valid: a masked mean over fewer valid elements than this is 0 (release: 10000;
             counted over the expanded mask, i.e. channels times pixels for images).
         grid_convention: sampling convention of :func:`frontend.geometry.inverse_warp`.
+        rotation_weight: weight of :func:`rotation_prior_loss` (0 = off, the paper's objective).
+            Not one of the paper's terms: it pulls PoseNet's rotations towards those of the
+            essential matrix of each training pair (:func:`frontend.epipolar.pair_rotation`),
+            a self-supervised anchor for the rotation that the photometric loss leaves loose
+            at low resolution.
     """
 
     photo_weight: float = 1.0
@@ -79,8 +84,11 @@ class LossConfig:
     padding_mode: str = "zeros"
     min_valid: int = 10000
     grid_convention: str = "release"
+    rotation_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        if not self.rotation_weight >= 0.0:
+            raise FrontendError(f"LossConfig.rotation_weight: expected >= 0, got {self.rotation_weight}")
         if self.num_scales < 1:
             raise FrontendError(f"LossConfig.num_scales: expected >= 1, got {self.num_scales}")
         if self.padding_mode not in ("zeros", "border", "reflection"):
@@ -115,12 +123,14 @@ class PairwiseLoss(NamedTuple):
 
 
 class LossTerms(NamedTuple):
-    """The weighted total and its three terms (scalars)."""
+    """The weighted total and its terms (scalars); ``rotation`` is :func:`rotation_prior_loss`
+    (0 unless the batch carries rotation priors)."""
 
     total: torch.Tensor
     photo: torch.Tensor
     smooth: torch.Tensor
     geometry: torch.Tensor
+    rotation: torch.Tensor | float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -382,3 +392,46 @@ def sc_depth_loss(
     if cfg.with_gc:
         total = total + cfg.geometry_weight * geometry
     return LossTerms(total=total, photo=photo, smooth=smooth, geometry=geometry)
+
+
+def rotation_prior_loss(
+    poses: Sequence[torch.Tensor],
+    poses_inv: Sequence[torch.Tensor],
+    prior: torch.Tensor,
+    valid: torch.Tensor,
+) -> torch.Tensor:
+    """Mean L1 distance (radians) between PoseNet's rotations and prior rotations.
+
+    For reference ``j`` the prior ``P = prior[:, j]`` is the rotation of ``T_ref_tgt``; the error
+    of ``poses[j]``'s rotation ``R`` is the small-angle rotation vector of ``P^T R``
+    (``vee(M - M^T) / 2``, i.e. ``sin(angle)`` times the axis), and that of ``poses_inv[j]``
+    (``T_tgt_ref``) is the same of ``P R_inv``. The mean runs over both directions of every pair
+    with ``valid`` set; with none, the loss is 0 (and still part of the graph).
+
+    Args:
+        poses, poses_inv: per reference, ``(B, 4, 4)`` transforms as in :func:`sc_depth_loss`.
+        prior: ``(B, R, 3, 3)`` prior rotations of ``T_ref_tgt``.
+        valid: ``(B, R)`` 1 where the prior exists, 0 where it does not.
+
+    Returns:
+        Scalar loss.
+    """
+    if len(poses) != len(poses_inv):
+        raise FrontendError(f"rotation_prior_loss: {len(poses)} poses but {len(poses_inv)} inverse poses")
+    B = poses[0].shape[0] if poses else 0
+    if tuple(prior.shape) != (B, len(poses), 3, 3) or tuple(valid.shape) != (B, len(poses)):
+        raise FrontendError(f"rotation_prior_loss: expected prior ({B}, {len(poses)}, 3, 3) and valid "
+                            f"({B}, {len(poses)}), got {tuple(prior.shape)} and {tuple(valid.shape)}")
+
+    def vee_l1(M: torch.Tensor) -> torch.Tensor:
+        A = 0.5 * (M - M.transpose(-1, -2))
+        return A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
+
+    total = poses[0].sum() * 0.0
+    count = valid.float().sum() * 2.0
+    for j, (T, T_inv) in enumerate(zip(poses, poses_inv)):
+        P = prior[:, j].to(T.dtype)
+        w = valid[:, j].to(T.dtype)
+        total = total + (w * vee_l1(P.transpose(-1, -2) @ T[:, :3, :3])).sum()
+        total = total + (w * vee_l1(P @ T_inv[:, :3, :3])).sum()
+    return total / count.clamp(min=1.0)

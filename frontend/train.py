@@ -51,7 +51,7 @@ from frontend._atomic import atomic_path
 from frontend.data import EpochSampler
 from frontend.errors import CheckpointError, FrontendError
 from frontend.geometry import pose_vec2mat
-from frontend.losses import LossConfig, LossTerms, sc_depth_loss
+from frontend.losses import LossConfig, LossTerms, rotation_prior_loss, sc_depth_loss
 from frontend.networks.checkpoints import save_checkpoint
 
 RESUME_FORMAT = "scslam-train-state"
@@ -235,7 +235,14 @@ def compute_loss(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool = Fa
         tgt_depths, ref_depths, poses, poses_inv = model(tgt, refs)
     tgt32, refs32 = tgt.float(), [r.float() for r in refs.unbind(1)]
     with _autocast(tgt.device, False):
-        return sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, poses, poses_inv, cfg)
+        terms = sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, poses, poses_inv, cfg)
+        if cfg.rotation_weight > 0:
+            if "rot_prior" not in batch:
+                raise FrontendError("loss.rotation_weight > 0 needs batches with rotation priors "
+                                    "(SnippetDataset(rotation_prior=...))")
+            rot = rotation_prior_loss(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
+            terms = terms._replace(total=terms.total + cfg.rotation_weight * rot, rotation=rot)
+        return terms
 
 
 # --------------------------------------------------------------------------------------------
@@ -465,8 +472,9 @@ class _Logs:
             return
         self._append(self.train_csv, row)
         if self.tb is not None and log_tb:
-            for k in ("total", "photo", "smooth", "geometry"):
-                self.tb.add_scalar(f"train/{k}", row[k], row["step"])
+            for k in ("total", "photo", "smooth", "geometry", "rotation"):
+                if k in row:
+                    self.tb.add_scalar(f"train/{k}", row[k], row["step"])
             self.tb.add_scalar("train/lr", row["lr"], row["step"])
             self.tb.add_scalar("train/sec_per_step", row["sec_per_step"], row["step"])
 
@@ -569,6 +577,9 @@ def train(
         src = resume_path if resume is True else Path(resume)
         state = load_resume_state(src)
         fixed = _fixed_options(opts)
+        saved_loss = state["options"].get("loss")
+        if isinstance(saved_loss, dict):  # states from before a loss option existed: its default
+            state["options"]["loss"] = {**asdict(LossConfig()), **saved_loss}
         if state["options"] != fixed:
             changed = []
             for k in RESUME_FIXED:
@@ -681,7 +692,7 @@ def train(
                 if world > 1:
                     dist.all_reduce(finite, op=dist.ReduceOp.MIN)
                 if finite.item() < 1:
-                    vals = ", ".join(f"{k}={float(getattr(terms, k).detach()):.4g}" for k in LossTerms._fields)
+                    vals = ", ".join(f"{k}={float(torch.as_tensor(getattr(terms, k)).detach()):.4g}" for k in LossTerms._fields)
                     raise FrontendError(
                         f"training stopped at epoch {epoch + 1}, step {step + 1}: the loss is not finite "
                         f"({vals}); weights not updated; last good checkpoint: {last_good()}"
@@ -707,6 +718,8 @@ def train(
                 row = {"epoch": epoch + 1, "step": step, "total": loss_val,
                        "photo": float(terms.photo.detach()), "smooth": float(terms.smooth.detach()),
                        "geometry": float(terms.geometry.detach()), "lr": lr, "sec_per_step": dt}
+                if opts.loss.rotation_weight > 0:  # the column only where the term exists
+                    row["rotation"] = float(terms.rotation.detach())
                 logs.step(row, step % opts.log_every == 0)
                 if progress is not None and main:
                     progress(TrainProgress("train", epoch + 1, opts.epochs, step, total_steps, loss_val,

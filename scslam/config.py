@@ -124,6 +124,8 @@ class TrainConfig:
     photo_weight: float = 1.0
     smooth_weight: float = 0.1
     geometry_weight: float = 0.5
+    rotation_prior_weight: float = 0.0
+    rotation_prior_min_parallax: float = 1.0
     with_ssim: bool = True
     with_mask: bool = True
     with_auto_mask: bool = True

@@ -273,6 +273,13 @@ def _has_depth(sources: list) -> bool:
         return False
 
 
+def _check_rotation_prior(t: Any) -> None:
+    if not t.rotation_prior_weight >= 0:
+        raise ConfigError(f"train.rotation_prior_weight: expected a weight >= 0 (0 = off), got {t.rotation_prior_weight}")
+    if not t.rotation_prior_min_parallax >= 0:
+        raise ConfigError(f"train.rotation_prior_min_parallax: expected pixels >= 0, got {t.rotation_prior_min_parallax}")
+
+
 def build_datasets(cfg: Any):
     """``(train_set, val_set or None)`` :class:`frontend.data.SnippetDataset` of the config."""
     from frontend.augment import AugmentConfig
@@ -284,7 +291,14 @@ def build_datasets(cfg: Any):
     if any(k < 1 for k in skips) or len(set(skips)) != len(skips):
         raise ConfigError(f"train.extra_skips: expected frame steps >= 1 other than train.skip ({t.skip}) "
                            f"and each other, got {t.extra_skips}")
-    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, skips, aug, cfg.runtime.seed)
+    prior = None
+    _check_rotation_prior(t)
+    if t.rotation_prior_weight > 0:
+        from frontend.epipolar import EpipolarConfig
+
+        prior = EpipolarConfig(chain=False, min_parallax=t.rotation_prior_min_parallax, max_rotation_deg=10.0)
+    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, skips, aug, cfg.runtime.seed,
+                               rotation_prior=prior)
     if len(train_set) == 0:
         raise DatasetError(
             f"train.train_sequences: no {t.sequence_length}-frame snippets (skip {skips}) in {t.train_sequences}"
@@ -398,11 +412,12 @@ def train_options(cfg: Any):
     t = cfg.train
     if not 0.0 <= t.ema_decay < 1.0:
         raise ConfigError(f"train.ema_decay: expected 0 (off) or a value in (0, 1), got {t.ema_decay}")
+    _check_rotation_prior(t)
     loss = LossConfig(
         photo_weight=t.photo_weight, smooth_weight=t.smooth_weight, geometry_weight=t.geometry_weight,
         with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
         num_scales=t.num_scales, padding_mode=t.padding_mode, min_valid=t.min_valid,
-        grid_convention=t.grid_convention,
+        grid_convention=t.grid_convention, rotation_weight=t.rotation_prior_weight,
     )
     return TrainOptions(
         epochs=t.epochs, epoch_size=t.epoch_size, batch_size=t.batch_size, lr=t.lr,

@@ -220,3 +220,47 @@ def test_prepared_format_errors(tmp_path):
     (tmp_path / "s" / "cam.txt").write_text("1 2 3\n")
     with pytest.raises(FrontendError, match="9"):
         PreparedScene(tmp_path / "s")
+
+
+def test_rotation_priors_follow_the_augmentation():
+    """The epipolar rotation of each (target, reference) pair comes with the snippet, computed on
+    the augmented frames: a flip mirrors it (yaw and roll change sign), a crop keeps it."""
+    from frontend.align import se3_exp
+    from frontend.epipolar import EpipolarConfig
+    from street_scene import render_street
+
+    Ks = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 47.5], [0.0, 0.0, 1.0]])
+    # the camera moves 1 m forward per frame, turning 1 degree left (yaw) and pitching 0.3 degrees
+    step = se3_exp(np.r_[0.05, 0.0, 1.0, np.radians([0.3, 1.0, 0.0])])
+    poses = [np.linalg.matrix_power(step, i) for i in range(3)]
+    frames = [render_street(T, Ks, 320, 96)[0] for T in poses]
+    src = CallableSource(lambda i: SimpleNamespace(image=frames[i], K=Ks), 3, "street")
+
+    def truth(j: int) -> np.ndarray:  # rotation of T_ref_tgt, target frame 1
+        return (np.linalg.inv(poses[j]) @ poses[1])[:3, :3]
+
+    plain = SnippetDataset([src], augment=None, rotation_prior=EpipolarConfig(chain=False))
+    item = plain[0]
+    assert item["rot_prior"].shape == (2, 3, 3) and item["rot_valid"].tolist() == [1.0, 1.0]
+    for k, j in enumerate((0, 2)):
+        err = cv2.Rodrigues(item["rot_prior"][k].double().numpy().T @ truth(j))[0]
+        assert np.degrees(np.linalg.norm(err)) < 0.05
+    mirror = np.diag([-1.0, 1.0, 1.0])
+    seen = set()
+    for flip, crop in ((True, False), (False, True)):
+        aug = SnippetDataset([src], augment=AugmentConfig(flip=flip, scale_crop=crop),
+                             rotation_prior=EpipolarConfig(chain=False))
+        for seed in range(6):
+            it = aug[(0, seed, 0)]
+            is_flip = flip and torch.equal(it["tgt"], torch.flip(item["tgt"], [2]))
+            seen.add((flip, is_flip))
+            for k, j in enumerate((0, 2)):
+                want = mirror @ truth(j) @ mirror if is_flip else truth(j)
+                err = cv2.Rodrigues(it["rot_prior"][k].double().numpy().T @ want)[0]
+                assert np.degrees(np.linalg.norm(err)) < 0.1, (flip, crop, seed, k)
+    assert seen == {(True, True), (True, False), (False, False)}  # flipped, unflipped and cropped draws
+    # a frame repeated (no motion): no prior, identity in its place
+    still = CallableSource(lambda i: SimpleNamespace(image=frames[0], K=Ks), 3, "still")
+    it = SnippetDataset([still], rotation_prior=EpipolarConfig(chain=False))[0]
+    assert it["rot_valid"].tolist() == [0.0, 0.0]
+    torch.testing.assert_close(it["rot_prior"], torch.eye(3).expand(2, 3, 3))

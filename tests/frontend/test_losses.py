@@ -428,3 +428,59 @@ def test_bad_inputs_raise():
     p = plane_pair(H=16, W=20)
     with pytest.raises(FrontendError, match="one entry per reference"):
         L.photo_and_geometry_loss(p["tgt"], [p["ref"]], p["K"], p["d_tgt"], [], [p["T_ref_tgt"]], [p["T_ref_tgt"]])
+
+
+# ------------------------------------------------------------------------------------------
+# The epipolar rotation prior (not one of the paper's terms; off by default)
+# ------------------------------------------------------------------------------------------
+
+
+def _batch_poses(angles_list):
+    """(B, 4, 4) transforms with the given Euler angles (translation 1 m forward)."""
+    vec = torch.tensor([[0.0, 0.0, -1.0, *a] for a in angles_list], dtype=torch.float64)
+    return pose_vec2mat(vec)
+
+
+def test_rotation_prior_loss_zero_at_the_prior_and_the_small_angle_error_elsewhere():
+    angles = [(0.01, -0.02, 0.003), (0.0, 0.015, -0.004)]
+    T = _batch_poses(angles)
+    prior = T[:, :3, :3].unsqueeze(1).clone()  # (B, 1, 3, 3)
+    valid = torch.ones(2, 1, dtype=torch.float64)
+    zero = L.rotation_prior_loss([T], [invert_transform(T)], prior, valid)
+    assert float(zero) < 1e-12
+    # a yaw error of 0.01 rad in the forward pose only: mean over the 2 x 2 directions = sin(0.01) / 2
+    off = pose_vec2mat(torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.01, 0.0]], dtype=torch.float64))
+    T_bad = T @ off
+    loss = L.rotation_prior_loss([T_bad], [invert_transform(T)], prior, valid)
+    assert float(loss) == pytest.approx(math.sin(0.01) / 2, rel=1e-3)
+    # in both directions: the inverse pose's error is the same turn about the axis seen through
+    # the prior (P off^T P^T), whose L1 norm is that of the rotated yaw axis
+    loss2 = L.rotation_prior_loss([T_bad], [invert_transform(T_bad)], prior, valid)
+    axes = prior[:, 0, :, 1]  # P @ e_y per batch item
+    expected = math.sin(0.01) * (1.0 + float(axes.abs().sum(dim=1).mean())) / 2
+    assert float(loss2) == pytest.approx(expected, rel=1e-4)
+    assert float(loss2) > float(loss)
+    # a pair without a prior plays no part; with none at all the loss is 0
+    valid_one = torch.tensor([[1.0], [0.0]], dtype=torch.float64)
+    T_mixed = torch.stack([T[0], T_bad[1]])
+    assert float(L.rotation_prior_loss([T_mixed], [invert_transform(T_mixed)], prior, valid_one)) < 1e-12
+    none = L.rotation_prior_loss([T_bad], [invert_transform(T_bad)], prior, torch.zeros(2, 1, dtype=torch.float64))
+    assert float(none) == 0.0
+
+
+def test_rotation_prior_loss_gradient_pulls_towards_the_prior_and_bad_shapes_raise():
+    prior = _batch_poses([(0.0, 0.02, 0.0)])[:, :3, :3].unsqueeze(1)
+    vec = torch.tensor([[0.0, 0.0, -1.0, 0.0, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+    vec_inv = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+    loss = L.rotation_prior_loss([pose_vec2mat(vec)], [pose_vec2mat(vec_inv)], prior, torch.ones(1, 1))
+    loss.backward()
+    assert torch.isfinite(vec.grad).all() and torch.isfinite(vec_inv.grad).all()
+    assert vec.grad[0, 4] < 0 < vec_inv.grad[0, 4]  # forward yaw up towards +0.02, inverse down
+    assert torch.all(vec.grad[0, :3] == 0)  # translations untouched
+    T = _batch_poses([(0.0, 0.0, 0.0)])
+    with pytest.raises(FrontendError, match="rotation_prior_loss: expected prior"):
+        L.rotation_prior_loss([T], [T], prior[:, :, :2], torch.ones(1, 1))
+    with pytest.raises(FrontendError, match="inverse poses"):
+        L.rotation_prior_loss([T], [], prior, torch.ones(1, 1))
+    with pytest.raises(FrontendError, match="rotation_weight"):
+        L.LossConfig(rotation_weight=-1.0)

@@ -505,3 +505,67 @@ def test_ema_switched_on_at_resume_starts_at_the_resumed_weights(tmp_path):
     after = _state(rest.last, "pose")
     assert all(torch.allclose(after[k], before[k], atol=1e-5) for k in before)
     assert "ema" in load_resume_state(tmp_path / "resume.pt")
+
+
+# ------------------------------------------------------------------------------------------
+# The epipolar rotation prior (LossConfig.rotation_weight)
+# ------------------------------------------------------------------------------------------
+
+
+def _batch_with_priors(seed: int = 0):
+    from torch.utils.data import default_collate
+
+    tr, _ = datasets()
+    batch = default_collate([tr[(i, seed, i)] for i in range(2)])
+    yaw = torch.tensor(0.01)
+    R = torch.tensor([[torch.cos(yaw), 0.0, torch.sin(yaw)], [0.0, 1.0, 0.0], [-torch.sin(yaw), 0.0, torch.cos(yaw)]])
+    batch["rot_prior"] = R.expand(2, 2, 3, 3).clone()
+    batch["rot_valid"] = torch.tensor([[1.0, 1.0], [1.0, 0.0]])
+    return batch
+
+
+def test_rotation_prior_is_added_to_the_total_with_its_weight():
+    from frontend.losses import rotation_prior_loss
+    from frontend.train import SCDepthModel, compute_loss
+
+    batch = _batch_with_priors()
+    model = SCDepthModel(*tiny_nets())
+    base = compute_loss(model, batch, LossConfig(min_valid=0))
+    assert float(base.rotation) == 0.0  # off: the paper's objective
+    terms = compute_loss(model, batch, LossConfig(min_valid=0, rotation_weight=2.0))
+    with torch.no_grad():
+        _, _, poses, poses_inv = model(batch["tgt"], batch["refs"])
+    want = rotation_prior_loss(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
+    torch.testing.assert_close(terms.rotation, want)
+    assert float(want) > 0.004  # the tiny PoseNet turns by far less than the prior's 0.01 rad
+    torch.testing.assert_close(terms.total, base.total + 2.0 * want)
+    del batch["rot_prior"]
+    with pytest.raises(FrontendError, match="rotation_weight > 0 needs batches with rotation priors"):
+        compute_loss(model, batch, LossConfig(min_valid=0, rotation_weight=1.0))
+
+
+def test_run_with_the_rotation_prior_logs_it_and_resumes_states_from_before_it(tmp_path):
+    from frontend.epipolar import EpipolarConfig
+
+    src = corridor_source(10)
+    tr = SnippetDataset([src], augment=AugmentConfig(), seed=0,
+                        rotation_prior=EpipolarConfig(chain=False, min_parallax=0.0, min_inliers=8))
+    va = SnippetDataset([src], with_depth=True)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    res = train(*tiny_nets(), tr, va, tmp_path / "a", options(loss=LossConfig(min_valid=0, rotation_weight=1.0)))
+    assert all(math.isfinite(x) for x in res.losses)
+    rows = (tmp_path / "a" / "log.csv").read_text().splitlines()
+    assert rows[0].split(",")[-1] == "rotation" and len(rows) == 4
+    assert all(math.isfinite(float(r.split(",")[-1])) for r in rows[1:])
+    assert any(float(r.split(",")[-1]) > 0 for r in rows[1:])  # the corridor pairs have priors
+    # a resume.pt written before the option existed has no rotation_weight: it resumes as 0
+    tr0, va0 = datasets()
+    train(*tiny_nets(), tr0, va0, tmp_path / "b", options())
+    state_path = tmp_path / "b" / "resume.pt"
+    state = torch.load(state_path, weights_only=False)
+    del state["options"]["loss"]["rotation_weight"]
+    torch.save(state, state_path)
+    more = train(*tiny_nets(), tr0, va0, tmp_path / "b", options(epochs=2), resume=True)
+    assert more.epochs_done == 2
+    assert "rotation" not in (tmp_path / "b" / "log.csv").read_text().splitlines()[0]

@@ -98,6 +98,13 @@ def test_folder_source_and_config_errors(tmp_path):
                                 "train.train_sequences=['imgs']", f"data.intrinsics={tmp_path / 'cam.yaml'}",
                                 "train.extra_skips=[1]"))
     (folder / "004.png").unlink()
+    assert "rot_prior" not in train_set[0]
+    with_prior = build_datasets(cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}",
+                                         "train.train_sequences=['imgs']", f"data.intrinsics={tmp_path / 'cam.yaml'}",
+                                         "train.width=64", "train.height=64", "train.rotation_prior_weight=1",
+                                         "train.rotation_prior_min_parallax=0.5"))[0]
+    assert with_prior.rotation_prior.min_parallax == 0.5 and with_prior.rotation_prior.chain is False
+    assert with_prior[0]["rot_prior"].shape == (2, 3, 3) and with_prior[0]["rot_valid"].shape == (2,)
     item = train_set[0]
     assert item["tgt"].shape == (3, 64, 64) and item["K"][0, 0] == pytest.approx(50.0, rel=0.2)
     with pytest.raises(ConfigError, match="train.train_sequences"):
@@ -115,6 +122,12 @@ def test_train_options_follow_the_config(tmp_path):
     assert opts.loss.photo_weight == 1.0 and opts.loss.smooth_weight == 0.1 and opts.loss.geometry_weight == 0.5
     assert opts.loss.grid_convention == "release"
     assert train_options(cfg_with(tmp_path, "train.grid_convention=exact")).loss.grid_convention == "exact"
+    assert opts.loss.rotation_weight == 0.0  # the paper's objective unless asked
+    assert train_options(cfg_with(tmp_path, "train.rotation_prior_weight=10")).loss.rotation_weight == 10.0
+    with pytest.raises(ConfigError, match=r"train.rotation_prior_weight: expected a weight >= 0 .*got -1"):
+        train_options(cfg_with(tmp_path, "train.rotation_prior_weight=-1"))
+    with pytest.raises(ConfigError, match="train.rotation_prior_min_parallax"):
+        train_options(cfg_with(tmp_path, "train.rotation_prior_min_parallax=-0.5"))
 
 
 # ------------------------------------------------------------------------------------------
