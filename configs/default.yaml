@@ -83,6 +83,7 @@ train:
   rotation_prior_weight: 0.0  # not in the paper (0 = off): L1 pull (radians) of PoseNet's rotations towards
                            # the essential matrix's of each training pair (corners, Lucas-Kanade, USAC)
   rotation_prior_min_parallax: 1.0  # no prior for a pair with less translation parallax than this, pixels
+  rotation_prior_warp: false  # with the prior: warp with its rotation (PoseNet's translation) where a pair has one
   with_ssim: true          # photometric loss 0.15 L1 + 0.85 SSIM (false: L1 only)
   with_mask: true          # weight the photometric loss by the self-discovered mask M = 1 - D_diff
   with_auto_mask: true     # Monodepth2 auto-mask of pixels the warp does not explain better than no motion

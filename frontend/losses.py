@@ -70,6 +70,9 @@ class LossConfig:
             essential matrix of each training pair (:func:`frontend.epipolar.pair_rotation`),
             a self-supervised anchor for the rotation that the photometric loss leaves loose
             at low resolution.
+        rotation_in_warp: with rotation priors, warp with the prior's rotation (and PoseNet's
+            translation) wherever a pair has one, so that the depth learns under those rotations
+            and PoseNet's rotation learns from :func:`rotation_prior_loss` alone there.
     """
 
     photo_weight: float = 1.0
@@ -85,6 +88,7 @@ class LossConfig:
     min_valid: int = 10000
     grid_convention: str = "release"
     rotation_weight: float = 0.0
+    rotation_in_warp: bool = False
 
     def __post_init__(self) -> None:
         if not self.rotation_weight >= 0.0:
@@ -435,3 +439,20 @@ def rotation_prior_loss(
         total = total + (w * vee_l1(P.transpose(-1, -2) @ T[:, :3, :3])).sum()
         total = total + (w * vee_l1(P @ T_inv[:, :3, :3])).sum()
     return total / count.clamp(min=1.0)
+
+
+def with_prior_rotations(
+    poses: Sequence[torch.Tensor], poses_inv: Sequence[torch.Tensor], prior: torch.Tensor, valid: torch.Tensor
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """``poses`` / ``poses_inv`` (per reference ``(B, 4, 4)``) with their rotations replaced by
+    the prior's (``prior[:, j]`` for ``T_ref_tgt``, its transpose for ``T_tgt_ref``) wherever
+    ``valid[:, j]`` is set; translations, and pairs without a prior, are left as they are."""
+    out, out_inv = [], []
+    for j, (T, T_inv) in enumerate(zip(poses, poses_inv)):
+        P = prior[:, j].to(T.dtype)
+        m = (valid[:, j] > 0).view(-1, 1, 1)
+        for src, R, dst in ((T, P, out), (T_inv, P.transpose(-1, -2), out_inv)):
+            Tn = src.clone()
+            Tn[:, :3, :3] = torch.where(m, R, src[:, :3, :3])
+            dst.append(Tn)
+    return out, out_inv

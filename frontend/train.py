@@ -51,7 +51,7 @@ from frontend._atomic import atomic_path
 from frontend.data import EpochSampler
 from frontend.errors import CheckpointError, FrontendError
 from frontend.geometry import pose_vec2mat
-from frontend.losses import LossConfig, LossTerms, rotation_prior_loss, sc_depth_loss
+from frontend.losses import LossConfig, LossTerms, rotation_prior_loss, sc_depth_loss, with_prior_rotations
 from frontend.networks.checkpoints import save_checkpoint
 
 RESUME_FORMAT = "scslam-train-state"
@@ -235,11 +235,14 @@ def compute_loss(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool = Fa
         tgt_depths, ref_depths, poses, poses_inv = model(tgt, refs)
     tgt32, refs32 = tgt.float(), [r.float() for r in refs.unbind(1)]
     with _autocast(tgt.device, False):
-        terms = sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, poses, poses_inv, cfg)
+        if cfg.rotation_weight > 0 and "rot_prior" not in batch:
+            raise FrontendError("loss.rotation_weight > 0 needs batches with rotation priors "
+                                "(SnippetDataset(rotation_prior=...))")
+        warp_poses, warp_poses_inv = poses, poses_inv
+        if cfg.rotation_weight > 0 and cfg.rotation_in_warp:
+            warp_poses, warp_poses_inv = with_prior_rotations(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
+        terms = sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, warp_poses, warp_poses_inv, cfg)
         if cfg.rotation_weight > 0:
-            if "rot_prior" not in batch:
-                raise FrontendError("loss.rotation_weight > 0 needs batches with rotation priors "
-                                    "(SnippetDataset(rotation_prior=...))")
             rot = rotation_prior_loss(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
             terms = terms._replace(total=terms.total + cfg.rotation_weight * rot, rotation=rot)
         return terms

@@ -126,6 +126,7 @@ class TrainConfig:
     geometry_weight: float = 0.5
     rotation_prior_weight: float = 0.0
     rotation_prior_min_parallax: float = 1.0
+    rotation_prior_warp: bool = False
     with_ssim: bool = True
     with_mask: bool = True
     with_auto_mask: bool = True

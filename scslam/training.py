@@ -418,6 +418,7 @@ def train_options(cfg: Any):
         with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
         num_scales=t.num_scales, padding_mode=t.padding_mode, min_valid=t.min_valid,
         grid_convention=t.grid_convention, rotation_weight=t.rotation_prior_weight,
+        rotation_in_warp=t.rotation_prior_warp,
     )
     return TrainOptions(
         epochs=t.epochs, epoch_size=t.epoch_size, batch_size=t.batch_size, lr=t.lr,

@@ -484,3 +484,20 @@ def test_rotation_prior_loss_gradient_pulls_towards_the_prior_and_bad_shapes_rai
         L.rotation_prior_loss([T], [], prior, torch.ones(1, 1))
     with pytest.raises(FrontendError, match="rotation_weight"):
         L.LossConfig(rotation_weight=-1.0)
+
+
+def test_with_prior_rotations_swaps_rotations_only_where_a_prior_exists():
+    T = _batch_poses([(0.01, 0.02, 0.0), (0.0, -0.01, 0.005)])
+    T[:, :3, 3] = torch.tensor([[0.1, 0.0, -1.0], [0.0, 0.2, -0.9]], dtype=torch.float64)
+    T_inv = invert_transform(T)
+    prior = _batch_poses([(0.0, 0.03, 0.0), (0.0, 0.0, 0.0)])[:, :3, :3].unsqueeze(1)
+    valid = torch.tensor([[1.0], [0.0]], dtype=torch.float64)
+    before, before_inv = T.clone(), T_inv.clone()
+    (out,), (out_inv,) = L.with_prior_rotations([T], [T_inv], prior, valid)
+    assert torch.equal(T, before) and torch.equal(T_inv, before_inv)  # the inputs are not modified
+    torch.testing.assert_close(out[0, :3, :3], prior[0, 0])
+    torch.testing.assert_close(out_inv[0, :3, :3], prior[0, 0].T)
+    torch.testing.assert_close(out[:, :3, 3], T[:, :3, 3])  # translations kept
+    torch.testing.assert_close(out_inv[:, :3, 3], T_inv[:, :3, 3])
+    torch.testing.assert_close(out[1], T[1])  # no prior: PoseNet's pose as it was
+    torch.testing.assert_close(out_inv[1], T_inv[1])

@@ -539,6 +539,19 @@ def test_rotation_prior_is_added_to_the_total_with_its_weight():
     torch.testing.assert_close(terms.rotation, want)
     assert float(want) > 0.004  # the tiny PoseNet turns by far less than the prior's 0.01 rad
     torch.testing.assert_close(terms.total, base.total + 2.0 * want)
+    # warping with the priors' rotations: the paper's terms are those of the swapped poses, and
+    # the prior term still compares PoseNet's own rotations
+    from frontend.losses import sc_depth_loss, with_prior_rotations
+
+    warped = compute_loss(model, batch, LossConfig(min_valid=0, rotation_weight=2.0, rotation_in_warp=True))
+    with torch.no_grad():
+        tgt_depths, ref_depths, _, _ = model(batch["tgt"], batch["refs"])
+    wp, wpi = with_prior_rotations(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
+    ref = sc_depth_loss(batch["tgt"], list(batch["refs"].unbind(1)), batch["K"], tgt_depths, ref_depths, wp, wpi,
+                        LossConfig(min_valid=0))
+    torch.testing.assert_close(warped.photo, ref.photo)
+    assert not torch.isclose(warped.photo, terms.photo)
+    torch.testing.assert_close(warped.rotation, want)
     del batch["rot_prior"]
     with pytest.raises(FrontendError, match="rotation_weight > 0 needs batches with rotation priors"):
         compute_loss(model, batch, LossConfig(min_valid=0, rotation_weight=1.0))

@@ -124,6 +124,8 @@ def test_train_options_follow_the_config(tmp_path):
     assert train_options(cfg_with(tmp_path, "train.grid_convention=exact")).loss.grid_convention == "exact"
     assert opts.loss.rotation_weight == 0.0  # the paper's objective unless asked
     assert train_options(cfg_with(tmp_path, "train.rotation_prior_weight=10")).loss.rotation_weight == 10.0
+    assert opts.loss.rotation_in_warp is False
+    assert train_options(cfg_with(tmp_path, "train.rotation_prior_warp=true")).loss.rotation_in_warp is True
     with pytest.raises(ConfigError, match=r"train.rotation_prior_weight: expected a weight >= 0 .*got -1"):
         train_options(cfg_with(tmp_path, "train.rotation_prior_weight=-1"))
     with pytest.raises(ConfigError, match="train.rotation_prior_min_parallax"):
