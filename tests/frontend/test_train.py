@@ -572,6 +572,11 @@ def test_run_with_the_rotation_prior_logs_it_and_resumes_states_from_before_it(t
     assert rows[0].split(",")[-1] == "rotation" and len(rows) == 4
     assert all(math.isfinite(float(r.split(",")[-1])) for r in rows[1:])
     assert any(float(r.split(",")[-1]) > 0 for r in rows[1:])  # the corridor pairs have priors
+    # photometric validation (no ground-truth depth) scores the paper's objective, without priors
+    (tmp_path / "c").mkdir()
+    res = train(*tiny_nets(), tr, SnippetDataset([src]), tmp_path / "c",
+                options(loss=LossConfig(min_valid=0, rotation_weight=1.0, rotation_in_warp=True)))
+    assert res.best_metric[0] == "photo" and res.val_history[0]["photo"] > 0
     # a resume.pt written before the option existed has no rotation_weight: it resumes as 0
     tr0, va0 = datasets()
     train(*tiny_nets(), tr0, va0, tmp_path / "b", options())
