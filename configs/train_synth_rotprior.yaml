@@ -13,6 +13,8 @@
 # Measured (seed 11, 6 x 125 steps, ~35 min on 2 cores): PoseNet f2f t_err on 10 by epoch 11.9,
 # 12.2, 10.8, 12.3, 14.0, 11.0 %; best.pth = epoch 3: t_err 9.22 % on 09 (10.81 % on 10), abs_rel
 # 0.124 / 0.126, scale CV 6.9 / 9.4 %. On 09 the epochs give 16.0, 11.4, 9.2, 8.3, 11.6, 9.0 %.
+# A replicate with seed 12 (3 epochs): 10 at 9.7, 11.3, 18.5 %, 09 at 13.2, 16.2, 9.3 %; the rule
+# picks 13.2 % on 09, so the 9.22 % is not yet robust.
 # Without the warp (--set train.rotation_prior_warp=false) the yaw bias came back after 875 steps;
 # with weights 1 and 10 it stayed (README, "Shipped weights").
 #
