@@ -235,17 +235,17 @@ def compute_loss(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool = Fa
         tgt_depths, ref_depths, poses, poses_inv = model(tgt, refs)
     tgt32, refs32 = tgt.float(), [r.float() for r in refs.unbind(1)]
     with _autocast(tgt.device, False):
-        if cfg.rotation_weight > 0 and "rot_prior" not in batch:
+        if cfg.rotation_weight <= 0:
+            return sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, poses, poses_inv, cfg)
+        if "rot_prior" not in batch:
             raise FrontendError("loss.rotation_weight > 0 needs batches with rotation priors "
                                 "(SnippetDataset(rotation_prior=...))")
-        warp_poses, warp_poses_inv = poses, poses_inv
-        if cfg.rotation_weight > 0 and cfg.rotation_in_warp:
-            warp_poses, warp_poses_inv = with_prior_rotations(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
+        prior = (batch["rot_prior"], batch["rot_valid"])
+        warp_poses, warp_poses_inv = with_prior_rotations(poses, poses_inv, *prior) if cfg.rotation_in_warp \
+            else (poses, poses_inv)
         terms = sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, warp_poses, warp_poses_inv, cfg)
-        if cfg.rotation_weight > 0:
-            rot = rotation_prior_loss(poses, poses_inv, batch["rot_prior"], batch["rot_valid"])
-            terms = terms._replace(total=terms.total + cfg.rotation_weight * rot, rotation=rot)
-        return terms
+        rot = rotation_prior_loss(poses, poses_inv, *prior)
+        return terms._replace(total=terms.total + cfg.rotation_weight * rot, rotation=rot)
 
 
 # --------------------------------------------------------------------------------------------
