@@ -107,6 +107,8 @@ train:
                            # odometry (the mean f2f t_err over val_odometry)
   ema_decay: 0.0           # exponential moving average of the weights, updated every step (0 = off; e.g.
                            # 0.995 averages over ~200 steps); validation and the saved .pth files use it
+  average_from: 0          # from this epoch on (1 = all, 0 = off), average the networks of every epoch end with
+                           # equal weights into RUN/average.pth, validated each epoch (val_average.csv)
   tensorboard: true        # write TensorBoard events to RUN/tb (needs the tensorboard package)
 
 tracker:

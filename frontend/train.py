@@ -14,6 +14,9 @@ Files written in ``out_dir`` (each atomically, temporary file then rename):
   (or photometric loss, or with ``select_by="odometry"`` the f2f t_err of the ``odometry``
   callable); with ``keep_epochs`` also ``epoch_NNN.pth`` after every epoch. With
   ``ema_decay`` these files (and validation) hold the moving average of the weights;
+- ``average.pth`` (with ``average_from``): the equal-weight average of the networks at the end
+  of every epoch from that epoch on (stochastic weight averaging over epoch ends), rewritten and
+  validated after each of those epochs, its metrics in ``val_average.csv``;
 - ``resume.pt``: everything :func:`train` needs to continue exactly: networks, optimiser,
   learning-rate schedule, epoch, batch, step, best metric and the python / numpy / torch random
   states. The data order needs no state: :class:`frontend.data.EpochSampler` derives it from the
@@ -90,6 +93,11 @@ class TrainOptions:
         ema_decay: keep an exponential moving average of the weights (``avg = d * avg + (1 - d) * w``
             after every step; 0 = off). When on, validation, ``best.pth``, ``last.pth`` and the
             epoch files use the averaged networks; training itself updates the raw ones.
+        average_from: from this epoch on (1 = all epochs, 0 = off), also keep the equal-weight
+            average of the networks at each epoch end (weights and batch-norm statistics; the
+            moving average's networks when ``ema_decay`` is on) and write it as ``average.pth``,
+            validated after every epoch it changes. It equals :func:`frontend.networks.checkpoints.average_weights`
+            of those epochs' files; training itself never uses it.
         min_depth, max_depth: validation depth range (ground truth outside is ignored,
             predictions are clamped into it after median scaling).
         loss: loss weights and switches.
@@ -119,6 +127,7 @@ class TrainOptions:
     #: callable returns as ``odometry_t_err``)
     select_by: str = "score"
     ema_decay: float = 0.0
+    average_from: int = 0
     min_depth: float = 1e-3
     max_depth: float = 80.0
     loss: LossConfig = field(default_factory=LossConfig)
@@ -137,6 +146,9 @@ class TrainOptions:
             raise FrontendError(f"TrainOptions.log_every: expected >= 1, got {self.log_every}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise FrontendError(f"TrainOptions.ema_decay: expected 0 (off) or a value in (0, 1), got {self.ema_decay}")
+        if not 0 <= self.average_from <= self.epochs:
+            raise FrontendError(f"TrainOptions.average_from: expected 0 (off) or an epoch in 1..{self.epochs} "
+                                f"(epochs), got {self.average_from}")
         if self.select_by not in SELECT_BY:
             raise FrontendError(f"TrainOptions.select_by: expected one of {SELECT_BY}, got {self.select_by!r}")
 
@@ -146,8 +158,9 @@ SELECT_BY = ("score", "odometry")
 
 
 class TrainProgress(NamedTuple):
-    """What the progress callback receives after every step (``phase="train"``) and every
-    validation (``phase="val"``, ``metrics`` set)."""
+    """What the progress callback receives after every step (``phase="train"``), every
+    validation (``phase="val"``, ``metrics`` set) and every validation of ``average.pth``
+    (``phase="average"``)."""
 
     phase: str
     epoch: int
@@ -171,9 +184,13 @@ class TrainResult:
         last: path of ``last.pth`` (None when no epoch finished).
         best: path of ``best.pth`` (None when no epoch finished).
         best_metric: name and value of the best validation metric.
+        average: path of ``average.pth`` (None without ``average_from`` or before that epoch).
+        average_epochs: the epochs averaged into it.
         losses: total loss of every step run by this call, in order.
         val_history: validation metrics of every epoch run by this call (preceded by the initial
             networks' with ``validate_first``).
+        average_history: validation metrics of ``average.pth`` after every epoch of this call
+            that changed it.
     """
 
     out_dir: Path
@@ -182,8 +199,11 @@ class TrainResult:
     last: Path | None
     best: Path | None
     best_metric: tuple[str, float]
+    average: Path | None = None
+    average_epochs: list = field(default_factory=list)
     losses: list = field(default_factory=list)
     val_history: list = field(default_factory=list)
+    average_history: list = field(default_factory=list)
 
 
 class SCDepthModel(nn.Module):
@@ -428,11 +448,12 @@ class _Logs:
             return
         self.train_csv = out_dir / "log.csv"
         self.val_csv = out_dir / "val.csv"
+        self.avg_csv = out_dir / "val_average.csv"
         if resume_step is not None:  # drop rows of steps after the checkpoint
-            self._truncate(self.train_csv, resume_step)
-            self._truncate(self.val_csv, resume_step)
+            for p in (self.train_csv, self.val_csv, self.avg_csv):
+                self._truncate(p, resume_step)
         else:
-            for p in (self.train_csv, self.val_csv):
+            for p in (self.train_csv, self.val_csv, self.avg_csv):
                 with contextlib.suppress(FileNotFoundError):
                     p.unlink()
         if tensorboard:
@@ -483,14 +504,14 @@ class _Logs:
             self.tb.add_scalar("train/lr", row["lr"], row["step"])
             self.tb.add_scalar("train/sec_per_step", row["sec_per_step"], row["step"])
 
-    def val(self, epoch: int, step: int, metrics: dict) -> None:
+    def val(self, epoch: int, step: int, metrics: dict, average: bool = False) -> None:
         if not self.enabled:
             return
         values = {k: v for k, v in metrics.items() if isinstance(v, float)}
-        self._append(self.val_csv, {"epoch": epoch, "step": step, **values})
+        self._append(self.avg_csv if average else self.val_csv, {"epoch": epoch, "step": step, **values})
         if self.tb is not None:
             for k, v in values.items():
-                self.tb.add_scalar(f"val/{k}", v, step)
+                self.tb.add_scalar(f"{'val_average' if average else 'val'}/{k}", v, step)
             self.tb.flush()
 
     def close(self) -> None:
@@ -575,6 +596,9 @@ def train(
 
     # The moving average, when kept, is what gets validated and saved.
     ema = new_average() if opts.ema_decay > 0 else None
+    # The equal-weight average of the epoch ends (average_from), created at the first such epoch.
+    swa: swa_utils.AveragedModel | None = None
+    average_epochs: list[int] = []
     start_epoch, start_batch, step = 0, 0, 0
     best = math.inf
     resume_path = out_dir / "resume.pt"
@@ -612,6 +636,20 @@ def train(
                     ema.load_state_dict(state["ema"])
                 else:  # the earlier run kept no average: it starts at the resumed weights
                     ema = new_average()
+            if opts.average_from and "average" in state:
+                if state["average_epochs"] and state["average_epochs"][0] != opts.average_from:
+                    raise CheckpointError(
+                        f"{src}: average.pth of this run averages epochs from {state['average_epochs'][0]}, "
+                        f"not from {opts.average_from} (train.average_from); resume with the same value"
+                    )
+                swa = swa_utils.AveragedModel(ema.module if ema is not None else core, use_buffers=True)
+                swa.load_state_dict(state["average"])
+                average_epochs = list(state["average_epochs"])
+            elif opts.average_from and state["epoch"] >= opts.average_from:
+                raise CheckpointError(
+                    f"{src}: this run kept no average of its epochs (train.average_from was off) and is past "
+                    f"epoch {opts.average_from}; average its epoch files instead (scslam weights average)"
+                )
             # The schedule of this run applies from here on (the saved one may differ).
             scheduler.milestones = collections.Counter(opts.lr_milestones)
             scheduler.gamma = opts.lr_gamma
@@ -642,6 +680,8 @@ def train(
     last_path, best_path = out_dir / "last.pth", out_dir / "best.pth"
     if last_path.is_file():
         result.last = last_path
+    if swa is not None and (out_dir / "average.pth").is_file():
+        result.average, result.average_epochs = out_dir / "average.pth", list(average_epochs)
     if best_path.is_file():
         result.best = best_path
 
@@ -655,6 +695,7 @@ def train(
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "rng": _rng_state(), "options": _fixed_options(opts),
             **({"ema": ema.state_dict()} if ema is not None else {}),
+            **({"average": swa.state_dict(), "average_epochs": average_epochs} if swa is not None else {}),
         }, resume_path)
 
     def last_good() -> str:
@@ -664,8 +705,7 @@ def train(
         """The networks that are validated and saved: the moving average when there is one."""
         return ema.module if ema is not None else core
 
-    def validation() -> dict:
-        net = evaluated()
+    def validation(net: SCDepthModel) -> dict:
         metrics = validate(net, val_loader, opts, device) if val_loader is not None else {}
         if odometry is not None:
             metrics.update(odometry(net.pose_net))
@@ -675,7 +715,7 @@ def train(
         return metrics
 
     if opts.validate_first and not resume and (val_loader is not None or odometry is not None) and step == 0:
-        metrics = validation()
+        metrics = validation(evaluated())
         if main:
             logs.val(0, 0, metrics)
         result.val_history.append(metrics)
@@ -733,7 +773,7 @@ def train(
                     save_state(epoch, b + 1)
             scheduler.step()
 
-            metrics = validation()
+            metrics = validation(evaluated())
             score = metrics.get("score", math.nan)
             # Without a validation score, best.pth follows last.pth.
             improved = math.isnan(score) or score < best
@@ -754,6 +794,25 @@ def train(
                 if opts.keep_epochs:
                     save_checkpoint(out_dir / f"epoch_{epoch + 1:03d}.pth", nets, meta)
                 logs.val(epoch + 1, step, metrics)
+            if opts.average_from and epoch + 1 >= opts.average_from:
+                if swa is None:
+                    swa = swa_utils.AveragedModel(evaluated(), use_buffers=True)
+                swa.update_parameters(evaluated())
+                average_epochs.append(epoch + 1)
+                avg_metrics = validation(swa.module)
+                if main:
+                    meta = {**opts.meta, "epoch": epoch + 1, "step": step, "averaged_epochs": list(average_epochs),
+                            "val": {k: v for k, v in avg_metrics.items() if isinstance(v, (float, str))}}
+                    average_path = out_dir / "average.pth"
+                    save_checkpoint(average_path, {"depth": swa.module.depth_net, "pose": swa.module.pose_net}, meta)
+                    result.average = average_path
+                    logs.val(epoch + 1, step, avg_metrics, average=True)
+                result.average_epochs = list(average_epochs)
+                result.average_history.append(avg_metrics)
+                if progress is not None and main:
+                    progress(TrainProgress("average", epoch + 1, opts.epochs, step, total_steps,
+                                           float(avg_metrics.get("score", math.nan)), 0.0,
+                                           optimizer.param_groups[0]["lr"], avg_metrics))
             save_state(epoch + 1, 0)
             result.epochs_done, result.steps = epoch + 1, step
             result.best_metric = (metrics.get("score_name", "score"), best)

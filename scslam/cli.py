@@ -158,10 +158,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         nonlocal bar
         from tqdm import tqdm
 
-        if p.phase == "val":
+        if p.phase in ("val", "average"):
             shown = ", ".join(f"{k} {v:.4g}" for k, v in (p.metrics or {}).items() if isinstance(v, (int, float)))
+            what = "validation" if p.phase == "val" else "average.pth validation"
             if shown:  # nothing to show without validation sequences
-                (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} validation: {shown}")
+                (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} {what}: {shown}")
             return
         if bar is None:
             tty = sys.stderr.isatty()
@@ -183,6 +184,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"no validation sequences, so best.pth is the last epoch's: {result.best}")
     if result.last is not None:
         print(f"last weights: {result.last}")
+    if result.average is not None:
+        ep = result.average_epochs
+        print(f"average of epochs {ep[0]}-{ep[-1]}: {result.average}")
     return 0
 
 
@@ -234,18 +238,25 @@ def format_weights_info(info: dict) -> str:
 
 
 def cmd_weights(args: argparse.Namespace) -> int:
-    from frontend.networks.checkpoints import export_weights, inspect_weights
+    from frontend.networks.checkpoints import average_weights, export_weights, inspect_weights
 
     if args.action == "inspect":
         if args.out is not None or args.half:
-            raise ConfigError("weights inspect: --out and --half belong to 'weights export'")
+            raise ConfigError("weights inspect: --out and --half belong to 'weights export' and 'weights average'")
         print("\n".join(format_weights_info(inspect_weights(f)) for f in args.file))
         return 0
     if args.out is None:
-        raise ConfigError("weights export: --out FILE is required")
+        raise ConfigError(f"weights {args.action}: --out FILE is required")
+    if args.action == "average" and len(args.file) < 2:
+        raise ConfigError(f"weights average: expected at least two weights files, got {len(args.file)}")
     if args.out.exists() and not args.overwrite:
         raise OutputError(f"{args.out}: already exists (pass --overwrite to replace it)")
-    info = export_weights(list(args.file), args.out, half=args.half)
+    if args.out.resolve() in {f.resolve() for f in args.file}:
+        raise ConfigError(f"weights {args.action}: --out {args.out} is one of the input files")
+    if args.action == "average":
+        info = average_weights(list(args.file), args.out, half=args.half)
+    else:
+        info = export_weights(list(args.file), args.out, half=args.half)
     print(format_weights_info(info))
     size = args.out.stat().st_size / 1e6
     print(f"wrote {args.out} ({size:.1f} MB{', float16' if args.half else ''})")
@@ -412,15 +423,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
     _add_config_args(p)
 
-    p = add("weights", cmd_weights, "say what a weights file is (inspect) or rewrite it in scslam's format (export)",
-            needs=("torch",))
-    p.add_argument("action", choices=["inspect", "export"],
+    p = add("weights", cmd_weights, "say what a weights file is (inspect), rewrite it in scslam's format (export) "
+            "or average several (average)", needs=("torch",))
+    p.add_argument("action", choices=["inspect", "export", "average"],
                    help="inspect: which networks and architecture each file builds; export: write the "
-                        "networks of the file(s) (e.g. the official depth + pose pair) into one scslam file")
+                        "networks of the file(s) (e.g. the official depth + pose pair) into one scslam file; "
+                        "average: the equal-weight average of two or more files of the same networks "
+                        "(e.g. a run's epoch_NNN.pth) as one scslam file")
     p.add_argument("file", type=Path, nargs="+", help="weights file(s)")
-    p.add_argument("--out", type=Path, help="export: the scslam weights file to write")
-    p.add_argument("--half", action="store_true", help="export: store float16 parameters (half the size)")
-    p.add_argument("--overwrite", action="store_true", help="export: replace an existing --out")
+    p.add_argument("--out", type=Path, help="export, average: the scslam weights file to write")
+    p.add_argument("--half", action="store_true", help="export, average: store float16 parameters (half the size)")
+    p.add_argument("--overwrite", action="store_true", help="export, average: replace an existing --out")
 
     p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video", needs=SLAM_NEEDS)
     src = p.add_mutually_exclusive_group()

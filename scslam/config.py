@@ -146,6 +146,7 @@ class TrainConfig:
     val_odometry: list[str] = field(default_factory=list)
     select_by: str = _choice("score", ("score", "odometry"))
     ema_decay: float = 0.0
+    average_from: int = 0
     tensorboard: bool = True
 
 

@@ -413,6 +413,9 @@ def train_options(cfg: Any):
     if not 0.0 <= t.ema_decay < 1.0:
         raise ConfigError(f"train.ema_decay: expected 0 (off) or a value in (0, 1), got {t.ema_decay}")
     _check_rotation_prior(t)
+    if not 0 <= t.average_from <= t.epochs:
+        raise ConfigError(f"train.average_from: expected 0 (off) or an epoch in 1..{t.epochs} (train.epochs), "
+                          f"got {t.average_from}")
     loss = LossConfig(
         photo_weight=t.photo_weight, smooth_weight=t.smooth_weight, geometry_weight=t.geometry_weight,
         with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
@@ -426,7 +429,7 @@ def train_options(cfg: Any):
         lr_gamma=t.lr_gamma, workers=t.workers, bf16=t.bf16, channels_last=t.channels_last,
         seed=cfg.runtime.seed, val_samples=t.val_samples, checkpoint_every=t.checkpoint_every,
         log_every=t.log_every, tensorboard=t.tensorboard, validate_first=t.validate_first, keep_epochs=t.keep_epochs,
-        select_by=t.select_by, ema_decay=t.ema_decay,
+        select_by=t.select_by, ema_decay=t.ema_decay, average_from=t.average_from,
         min_depth=cfg.eval.depth_min,
         max_depth=cfg.eval.depth_max, loss=loss,
         meta={"width": t.width, "height": t.height, "dataset": t.dataset},

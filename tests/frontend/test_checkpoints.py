@@ -27,6 +27,7 @@ from test_networks import (
 from frontend.errors import CheckpointError
 from frontend.networks import DispResNet, build_depth_net, build_pose_net
 from frontend.networks.checkpoints import (
+    average_weights,
     detect_net,
     export_weights,
     inspect_weights,
@@ -336,6 +337,48 @@ def test_export_joins_the_official_pair_into_one_file(tmp_path):
     with pytest.raises(CheckpointError, match="also holds a depth network"):
         export_weights([dpath, dpath], tmp_path / "twice.pt")
     assert not (tmp_path / "twice.pt").exists()
+
+
+def test_average_weights_is_the_mean_of_the_files(tmp_path):
+    paths, states = [], []
+    for seed in (1, 2, 3):
+        torch.manual_seed(seed)
+        depth, pose = build_depth_net("dispresnet", 18, "sc_v1").eval(), build_pose_net("poseresnet", 18).eval()
+        with torch.no_grad():
+            for m in depth.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.running_var.uniform_(0.5, 1.5)
+                    m.num_batches_tracked.fill_(seed)
+        paths.append(save_checkpoint(tmp_path / f"epoch_00{seed}.pth", {"depth": depth, "pose": pose},
+                                     {"width": 224, "height": 64, "epoch": seed, "val": {"abs_rel": 0.1}}))
+        states.append({"depth": depth.state_dict(), "pose": pose.state_dict()})
+    out = tmp_path / "average.pth"
+    info = average_weights(paths, out)
+    assert set(info["nets"]) == {"depth", "pose"}
+    meta = info["meta"]
+    assert meta["averaged_from"] == ["epoch_001.pth", "epoch_002.pth", "epoch_003.pth"]
+    assert meta["width"] == 224 and "epoch" not in meta and "val" not in meta  # one file's, not the average's
+    for kind, load in (("depth", load_depth_net), ("pose", load_pose_net)):
+        got = load(out)[0].state_dict()
+        for k, v in got.items():
+            if v.is_floating_point():
+                expect = sum(s[kind][k].double() for s in states) / 3
+                torch.testing.assert_close(v.double(), expect, rtol=1e-6, atol=1e-7)
+            else:  # batch-norm counters: the last file's
+                assert torch.equal(v, states[-1][kind][k]), k
+    half = average_weights(paths, tmp_path / "half.pth", half=True)
+    assert half["meta"]["stored_dtype"] == "float16"
+    # refused: a single file, differing architectures, differing kinds; nothing written
+    with pytest.raises(CheckpointError, match="at least two weights files, got 1"):
+        average_weights(paths[:1], tmp_path / "one.pth")
+    other = save_checkpoint(tmp_path / "r50.pth", {"depth": build_depth_net("dispresnet", 50, "sc_v1"),
+                                                   "pose": build_pose_net("poseresnet", 18)})
+    with pytest.raises(CheckpointError, match=r"r50.pth: its depth network is dispresnet-50.*same architecture"):
+        average_weights([paths[0], other], tmp_path / "mixed.pth")
+    depth_only = save_checkpoint(tmp_path / "depth_only.pth", build_depth_net("dispresnet", 18, "sc_v1"))
+    with pytest.raises(CheckpointError, match="depth_only.pth: holds the depth network"):
+        average_weights([paths[0], depth_only], tmp_path / "kinds.pth")
+    assert not any((tmp_path / n).exists() for n in ("one.pth", "mixed.pth", "kinds.pth"))
 
 
 def test_save_single_net_and_overwrite(tmp_path):

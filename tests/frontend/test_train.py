@@ -507,6 +507,79 @@ def test_ema_switched_on_at_resume_starts_at_the_resumed_weights(tmp_path):
     assert "ema" in load_resume_state(tmp_path / "resume.pt")
 
 
+def _mean_state(paths, net):
+    states = [_state(p, net) for p in paths]
+    return {k: sum(s[k].double() for s in states) / len(states) for k, v in states[0].items() if v.is_floating_point()}
+
+
+def test_average_from_saves_and_validates_the_mean_of_the_epoch_ends(tmp_path):
+    """average.pth after epoch e >= average_from holds the mean of the networks at the ends of
+    epochs average_from..e (weights and batch-norm statistics), validated and logged each time;
+    training, last.pth and best.pth are unaffected."""
+    tr, va = datasets()
+    seen, phases = [], []
+
+    def odometry(pose_net):
+        seen.append({k: v.clone() for k, v in pose_net.state_dict().items()})
+        return {"odometry_t_err": float(len(seen))}
+
+    res = train(*tiny_nets(), tr, va, tmp_path, options(epochs=3, epoch_size=2, keep_epochs=True, average_from=2),
+                odometry=odometry, progress=lambda p: phases.append((p.phase, p.epoch)))
+    assert res.average == tmp_path / "average.pth" and res.average_epochs == [2, 3]
+    epochs = [tmp_path / f"epoch_00{i}.pth" for i in (2, 3)]
+    for net in ("depth", "pose"):
+        expect, saved = _mean_state(epochs, net), _state(res.average, net)
+        for k, v in expect.items():
+            assert torch.allclose(saved[k].double(), v, rtol=1e-6, atol=1e-7), (net, k)
+        assert any(not torch.equal(saved[k], _state(epochs[1], net)[k]) for k in expect), net
+    assert all(torch.equal(seen[-1][k], _state(res.average, "pose")[k]) for k in seen[-1])  # validated
+    assert len(seen) == 5  # 3 epochs + 2 averages
+    meta = torch.load(res.average, map_location="cpu", weights_only=True)["meta"]
+    assert meta["averaged_epochs"] == [2, 3] and meta["epoch"] == 3 and meta["val"]["odometry_t_err"] == 5.0
+    assert [e for ph, e in phases if ph == "average"] == [2, 3]
+    rows = (tmp_path / "val_average.csv").read_text().splitlines()
+    assert rows[0].startswith("epoch,step,") and [r.split(",")[:2] for r in rows[1:]] == [["2", "4"], ["3", "6"]]
+    assert len(res.average_history) == 2 and math.isfinite(res.average_history[0]["abs_rel"])
+    assert len((tmp_path / "val.csv").read_text().splitlines()) == 4  # the epochs' own rows only
+    # off by default: no file, no log
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    res = train(*tiny_nets(), tr, va, plain, options(epochs=2, epoch_size=2))
+    assert res.average is None and not (plain / "average.pth").exists() and not (plain / "val_average.csv").exists()
+
+
+def test_average_resume_continues_exactly_and_refuses_a_changed_start(tmp_path):
+    tr, va = datasets()
+    for sub in ("a", "b", "c"):
+        (tmp_path / sub).mkdir()
+    full = train(*tiny_nets(), tr, va, tmp_path / "a", options(epochs=3, epoch_size=2, average_from=1))
+    train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=2, epoch_size=2, average_from=1))
+    assert load_resume_state(tmp_path / "b" / "resume.pt")["average_epochs"] == [1, 2]
+    rest = train(*tiny_nets(seed=4), tr, va, tmp_path / "b", options(epochs=3, epoch_size=2, average_from=1),
+                 resume=True)
+    assert rest.average_epochs == [1, 2, 3]
+    for net in ("depth", "pose"):
+        a, b = _state(full.average, net), _state(rest.average, net)
+        assert all(torch.equal(a[k], b[k]) for k in a), net
+    assert (tmp_path / "a" / "val_average.csv").read_text() == (tmp_path / "b" / "val_average.csv").read_text()
+    from frontend.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match=r"averages epochs from 1, not from 2 \(train.average_from\)"):
+        train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=3, epoch_size=2, average_from=2), resume=True)
+    # a run that kept no average cannot start one at an epoch it has passed; later it can
+    train(*tiny_nets(), tr, va, tmp_path / "c", options(epochs=1, epoch_size=2))
+    with pytest.raises(CheckpointError, match="kept no average of its epochs.*scslam weights average"):
+        train(*tiny_nets(), tr, va, tmp_path / "c", options(epochs=2, epoch_size=2, average_from=1), resume=True)
+    later = train(*tiny_nets(), tr, va, tmp_path / "c", options(epochs=3, epoch_size=2, average_from=2), resume=True)
+    assert later.average_epochs == [2, 3]
+
+
+def test_average_from_out_of_range_is_refused():
+    for bad in (-1, 4):
+        with pytest.raises(FrontendError, match=r"TrainOptions.average_from: expected 0 \(off\) or an epoch in 1..3"):
+            options(epochs=3, average_from=bad)
+
+
 # ------------------------------------------------------------------------------------------
 # The epipolar rotation prior (LossConfig.rotation_weight)
 # ------------------------------------------------------------------------------------------

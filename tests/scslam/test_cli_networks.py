@@ -1,4 +1,4 @@
-"""`scslam infer`, `scslam weights inspect` and `scslam weights export` through the command line."""
+"""`scslam infer`, `scslam weights inspect`, `export` and `average` through the command line."""
 
 import numpy as np
 import pytest
@@ -42,6 +42,28 @@ def test_weights_export_half(weights, tmp_path, capsys):
     assert out.read_bytes() == before
     assert main(["weights", "export", str(weights)]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_weights_average(weights, tmp_path, capsys):
+    torch.manual_seed(1)
+    second = tmp_path / "w2.pth"
+    save_checkpoint(second, {"depth": build_depth_net(), "pose": build_pose_net()}, {"width": 128, "height": 64})
+    out = tmp_path / "avg.pth"
+    assert main(["weights", "average", str(weights), str(second), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "averaged_from=['w.pth', 'w2.pth']" in text and "width=128" in text
+    a, b, m = (torch.load(p, weights_only=True)["nets"]["pose"]["state_dict"] for p in (weights, second, out))
+    k = next(k for k, v in m.items() if v.is_floating_point() and v.numel() > 1)
+    torch.testing.assert_close(m[k], (a[k] + b[k]) / 2)
+    before = out.read_bytes()
+    for args, needle in (([str(weights), str(second), "--out", str(out)], "--overwrite"),
+                         ([str(weights), "--out", str(tmp_path / "x.pth")], "at least two weights files"),
+                         ([str(weights), str(second), "--out", str(weights), "--overwrite"], "is one of the input files"),
+                         ([str(weights), str(second)], "--out FILE is required")):
+        assert main(["weights", "average", *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], err
+    assert out.read_bytes() == before and not (tmp_path / "x.pth").exists()
 
 
 def test_infer_folder(shared_data, weights, tmp_path, capsys):

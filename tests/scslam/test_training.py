@@ -381,6 +381,15 @@ def test_ema_decay_reaches_the_train_options_and_is_checked(tmp_path):
         train_options(cfg_with(tmp_path, "train.ema_decay=1.0"))
 
 
+def test_average_from_reaches_the_train_options_and_is_checked(tmp_path):
+    from scslam.training import train_options
+
+    assert train_options(cfg_with(tmp_path, "train.epochs=6", "train.average_from=1")).average_from == 1
+    assert train_options(cfg_with(tmp_path)).average_from == 0
+    with pytest.raises(ConfigError, match=r"train.average_from: expected 0 \(off\) or an epoch in 1..6 \(train.epochs\), got 7"):
+        train_options(cfg_with(tmp_path, "train.epochs=6", "train.average_from=7"))
+
+
 def test_bf16_warning_only_where_bf16_is_emulated(tmp_path, monkeypatch):
     import frontend.inference as inference
     from scslam.training import bf16_warning
