@@ -809,10 +809,6 @@ def train(
                     logs.val(epoch + 1, step, avg_metrics, average=True)
                 result.average_epochs = list(average_epochs)
                 result.average_history.append(avg_metrics)
-                if progress is not None and main:
-                    progress(TrainProgress("average", epoch + 1, opts.epochs, step, total_steps,
-                                           float(avg_metrics.get("score", math.nan)), 0.0,
-                                           optimizer.param_groups[0]["lr"], avg_metrics))
             save_state(epoch + 1, 0)
             result.epochs_done, result.steps = epoch + 1, step
             result.best_metric = (metrics.get("score_name", "score"), best)
@@ -820,6 +816,11 @@ def train(
             if progress is not None and main:
                 progress(TrainProgress("val", epoch + 1, opts.epochs, step, total_steps,
                                        float(score), 0.0, optimizer.param_groups[0]["lr"], metrics))
+                if average_epochs and average_epochs[-1] == epoch + 1:
+                    avg = result.average_history[-1]
+                    progress(TrainProgress("average", epoch + 1, opts.epochs, step, total_steps,
+                                           float(avg.get("score", math.nan)), 0.0,
+                                           optimizer.param_groups[0]["lr"], avg))
             if world > 1:
                 dist.barrier()
     finally:

@@ -537,6 +537,8 @@ def test_average_from_saves_and_validates_the_mean_of_the_epoch_ends(tmp_path):
     meta = torch.load(res.average, map_location="cpu", weights_only=True)["meta"]
     assert meta["averaged_epochs"] == [2, 3] and meta["epoch"] == 3 and meta["val"]["odometry_t_err"] == 5.0
     assert [e for ph, e in phases if ph == "average"] == [2, 3]
+    val_phases = [(ph, e) for ph, e in phases if ph != "train"]  # each epoch's own first, then the average
+    assert val_phases == [("val", 1), ("val", 2), ("average", 2), ("val", 3), ("average", 3)]
     rows = (tmp_path / "val_average.csv").read_text().splitlines()
     assert rows[0].startswith("epoch,step,") and [r.split(",")[:2] for r in rows[1:]] == [["2", "4"], ["3", "6"]]
     assert len(res.average_history) == 2 and math.isfinite(res.average_history[0]["abs_rel"])
