@@ -1,4 +1,4 @@
-# The synthetic experiment at twice the resolution (448x128, an experiment): the shipped stage-4
+# The synthetic experiment at twice the resolution (448x128, an experiment): the stage-4
 # weights (trained at 224x64) trained on with stage 4's settings on the same towns rendered at
 # 448x128. At 224x64 a pose network's rotation bias of 0.03 deg/frame, which is what fails its
 # odometry, moves pixels by under 0.1 px, so the photometric loss hardly sees it; at 448x128 the
@@ -9,7 +9,7 @@
 # t_err on 10 per epoch of 125 steps): before 0.442 / 36.0 % (the 224x64 weights run at 448x128),
 # then 0.219 / 35.2, 0.185 / 25.9 (best.pth), 0.166 / 37.2, 0.153 / 31.2, 0.150 / 28.2 and
 # 0.146 / 34.0 %. On 09: best.pth 23.0 % t_err (abs_rel 0.182), the last epoch 34.8 % (0.145),
-# against the shipped 224x64 file's 11.6 %. The depth network adapts to the new size within 750
+# against the stage-4 224x64 file's 11.6 %. The depth network adapts to the new size within 750
 # steps; the pose network does not, so this is not shipped.
 #
 #   scslam train --config configs/train_synth_448.yaml     # renders ~26k frames on first use
@@ -29,7 +29,7 @@ train:
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_synth_448x128
-  init_weights: weights/scslam-synth-r18-224x64.pth
+  init_weights: runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see train_synth_stage5.yaml)
   width: 448
   height: 128
   epochs: 6

@@ -1,4 +1,4 @@
-# Weaker smoothness (an experiment): the shipped stage-4 weights trained on with stage 4's settings
+# Weaker smoothness (an experiment): the stage-4 weights (shipped until the rotation-prior stage) trained on with stage 4's settings
 # but beta = 0.01 instead of the paper's 0.1. benchmarks/loss_minimum.py traced PoseNet's yaw bias
 # to the network's depths at 10-30 m, which err in opposite directions in the two image halves
 # (the facades of the two sides of the street). The edge-aware smoothness penalises the depth
@@ -7,12 +7,12 @@
 # of the choice.
 #
 # Measured (fp32, 2-core AVX2 CPU; validation abs_rel / PoseNet f2f t_err on 10, epochs of 125
-# steps; the shipped file: 0.136 / 13.05 %): 0.138 / 10.31 % (best.pth; 10.98 % on 09 against the
-# shipped 11.63 %), 0.138 / 20.4 %, 0.135 / 19.6 %, 0.132 / 19.9 %; stopped after four epochs.
+# steps; the stage-4 file: 0.136 / 13.05 %): 0.138 / 10.31 % (best.pth; 10.98 % on 09 against the
+# stage-4 file's 11.63 %), 0.138 / 20.4 %, 0.135 / 19.6 %, 0.132 / 19.9 %; stopped after four epochs.
 # The same with runtime.seed 7 and validation every 75 steps (--set runtime.seed=7 --set
 # train.epoch_size=75): 0.137 / 20.0 %, 0.138 / 18.6 %, 0.134 / 19.5 %. So the first epoch's
 # 10.3 % was a lucky draw, not beta's doing: the odometry goes the way of every other run on from
-# the shipped file while the depth improves. And at the true poses the objective leaves the rendered depth where it
+# the stage-4 file while the depth improves. And at the true poses the objective leaves the rendered depth where it
 # is with beta 0.1 as with 0 (benchmarks/loss_minimum.py --depth-steps), so the smoothness is not
 # what tilts the network's depth.
 #
@@ -33,7 +33,7 @@ train:
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_synth_224x64_smooth
-  init_weights: weights/scslam-synth-r18-224x64.pth
+  init_weights: runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see train_synth_stage5.yaml)
   width: 224
   height: 64
   skip: 1

@@ -1,4 +1,4 @@
-# Wider baselines mixed in (an experiment, not shipped): the shipped stage-4 weights trained on with
+# Wider baselines mixed in (an experiment, not shipped): the stage-4 weights (shipped until the rotation-prior stage) trained on with
 # stage 4's settings, on snippets one frame apart and, pooled with them, snippets two frames apart
 # (train.extra_skips: [2]). The idea: at 224x64 a point 60 m away moves under a pixel between
 # neighbouring frames and the depth network underestimates such depths (median 0.74 of the truth
@@ -31,7 +31,7 @@ train:
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_synth_224x64_wide
-  init_weights: weights/scslam-synth-r18-224x64.pth
+  init_weights: runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see train_synth_stage5.yaml)
   width: 224
   height: 64
   skip: 1
