@@ -652,6 +652,20 @@ def save_checkpoint(
     return path
 
 
+def _plain_entries(meta: Mapping[str, Any], skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The entries of a file's meta that can be written again (plain values), less ``skip``."""
+    kept = {}
+    for k, v in meta.items():
+        if k in skip:
+            continue
+        try:
+            _check_plain(v, k)
+        except CheckpointError:
+            continue
+        kept[k] = v
+    return kept
+
+
 def export_weights(
     sources: str | os.PathLike | list[str | os.PathLike],
     path: str | os.PathLike,
@@ -690,13 +704,8 @@ def export_weights(
             for key in ("mean", "std", "height", "width"):
                 if net_meta.get(key) is not None:
                     file_meta.setdefault(key, net_meta[key])
-        for k, v in src_meta.items():
-            if k not in ("mean", "std", "height", "width"):
-                try:
-                    _check_plain(v, k)
-                except CheckpointError:
-                    continue
-                file_meta.setdefault(k, v)
+        for k, v in _plain_entries(src_meta, skip=("mean", "std", "height", "width")).items():
+            file_meta.setdefault(k, v)
     if not nets:
         raise CheckpointError(f"{', '.join(map(str, srcs))}: no depth or pose network found")
     file_meta["exported_from"] = {k: os.path.basename(v) for k, v in origin.items()}
@@ -746,14 +755,8 @@ def average_weights(
         _, held, src_meta, _ = _split_file(read_weights_file(src), src)
         if kinds is None:
             kinds = sorted(held)
-            for k, v in src_meta.items():
-                if k in ("val", "epoch", "step", "stored_dtype"):  # those of one file, not of the average
-                    continue
-                try:
-                    _check_plain(v, k)
-                except CheckpointError:
-                    continue
-                file_meta[k] = v
+            # validation, epoch and step describe one file, not the average
+            file_meta.update(_plain_entries(src_meta, skip=("val", "epoch", "step", "stored_dtype")))
         elif sorted(held) != kinds:
             raise CheckpointError(
                 f"{src}: holds the {' and '.join(sorted(held))} network(s), but {srcs[0]} holds {' and '.join(kinds)}"
