@@ -762,15 +762,17 @@ def average_weights(
                 f"{src}: holds the {' and '.join(sorted(held))} network(s), but {srcs[0]} holds {' and '.join(kinds)}"
             )
         for kind in kinds:
-            model, net_meta = _load_kind(src, kind, "cpu")
+            config = dict(held[kind]["config"])
+            model = _build(kind, config, src)  # from the file read above, strictly as load_*_net does
+            _load_strict(model, held[kind], kind, src)
             if i == 0:
-                configs[kind], models[kind] = net_meta["config"], model
+                configs[kind], models[kind] = config, model
                 sums[kind] = {k: v.double() for k, v in model.state_dict().items() if v.is_floating_point()}
                 continue
-            if net_meta["config"] != configs[kind]:
-                mine, theirs = _describe(net_meta["config"]), _describe(configs[kind])
+            if config != configs[kind]:
+                mine, theirs = _describe(config), _describe(configs[kind])
                 if mine == theirs:
-                    mine, theirs = str(net_meta["config"]), str(configs[kind])
+                    mine, theirs = str(config), str(configs[kind])
                 raise CheckpointError(
                     f"{src}: its {kind} network is {mine}, but {srcs[0]}'s is {theirs}; only the same "
                     "architecture can be averaged"
