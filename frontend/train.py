@@ -799,7 +799,8 @@ def train(
                     swa = swa_utils.AveragedModel(evaluated(), use_buffers=True)
                 swa.update_parameters(evaluated())
                 average_epochs.append(epoch + 1)
-                avg_metrics = validation(swa.module)
+                # an average of one epoch is that epoch's networks, validated just above
+                avg_metrics = dict(metrics) if len(average_epochs) == 1 else validation(swa.module)
                 if main:
                     meta = {**opts.meta, "epoch": epoch + 1, "step": step, "averaged_epochs": list(average_epochs),
                             "val": {k: v for k, v in avg_metrics.items() if isinstance(v, (float, str))}}

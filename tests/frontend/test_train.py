@@ -533,9 +533,12 @@ def test_average_from_saves_and_validates_the_mean_of_the_epoch_ends(tmp_path):
             assert torch.allclose(saved[k].double(), v, rtol=1e-6, atol=1e-7), (net, k)
         assert any(not torch.equal(saved[k], _state(epochs[1], net)[k]) for k in expect), net
     assert all(torch.equal(seen[-1][k], _state(res.average, "pose")[k]) for k in seen[-1])  # validated
-    assert len(seen) == 5  # 3 epochs + 2 averages
+    # 3 epochs + the average of epochs 2-3; the average of epoch 2 alone is epoch 2's networks
+    # and takes their metrics instead of validating them again
+    assert len(seen) == 4
+    assert res.average_history[0]["odometry_t_err"] == res.val_history[1]["odometry_t_err"] == 2.0
     meta = torch.load(res.average, map_location="cpu", weights_only=True)["meta"]
-    assert meta["averaged_epochs"] == [2, 3] and meta["epoch"] == 3 and meta["val"]["odometry_t_err"] == 5.0
+    assert meta["averaged_epochs"] == [2, 3] and meta["epoch"] == 3 and meta["val"]["odometry_t_err"] == 4.0
     assert [e for ph, e in phases if ph == "average"] == [2, 3]
     val_phases = [(ph, e) for ph, e in phases if ph != "train"]  # each epoch's own first, then the average
     assert val_phases == [("val", 1), ("val", 2), ("average", 2), ("val", 3), ("average", 3)]
