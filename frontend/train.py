@@ -705,6 +705,11 @@ def train(
         """The networks that are validated and saved: the moving average when there is one."""
         return ema.module if ema is not None else core
 
+    def weights_meta(epoch: int, metrics: dict) -> dict:
+        """The meta of a weights file written after ``epoch`` with these validation metrics."""
+        return {**opts.meta, "epoch": epoch, "step": step,
+                "val": {k: v for k, v in metrics.items() if isinstance(v, (float, str))}}
+
     def validation(net: SCDepthModel) -> dict:
         metrics = validate(net, val_loader, opts, device) if val_loader is not None else {}
         if odometry is not None:
@@ -780,8 +785,7 @@ def train(
             if improved and not math.isnan(score):
                 best = score
             if main:
-                meta = {**opts.meta, "epoch": epoch + 1, "step": step,
-                        "val": {k: v for k, v in metrics.items() if isinstance(v, (float, str))}}
+                meta = weights_meta(epoch + 1, metrics)
                 if ema is not None:
                     meta["ema_decay"] = opts.ema_decay
                 net = evaluated()
@@ -802,8 +806,7 @@ def train(
                 # an average of one epoch is that epoch's networks, validated just above
                 avg_metrics = dict(metrics) if len(average_epochs) == 1 else validation(swa.module)
                 if main:
-                    meta = {**opts.meta, "epoch": epoch + 1, "step": step, "averaged_epochs": list(average_epochs),
-                            "val": {k: v for k, v in avg_metrics.items() if isinstance(v, (float, str))}}
+                    meta = {**weights_meta(epoch + 1, avg_metrics), "averaged_epochs": list(average_epochs)}
                     average_path = out_dir / "average.pth"
                     save_checkpoint(average_path, {"depth": swa.module.depth_net, "pose": swa.module.pose_net}, meta)
                     result.average = average_path
