@@ -66,11 +66,20 @@ from scslam.datasets import Frame, Sequence, open_from_config
 from scslam.datasets.base import resize_depth
 from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json, write_with
+from scslam.slam.settings import (  # noqa: F401 - moved there
+    KITTI_ROOT_ENV,
+    loop_closure_config,
+    make_refiner,
+    mesh_eval_settings,
+    network_precision,
+    pose_graph_config,
+    refine_config,
+    resolve_run_config,
+    tracker_config,
+    tsdf_config,
+)
 from scslam.trajectory import write_kitti_poses, write_tum
 
-#: Environment variable naming the KITTI odometry root when neither ``--kitti-root`` nor
-#: ``data.root`` gives one.
-KITTI_ROOT_ENV = "KITTI_ODOMETRY_ROOT"
 #: Subfolder of the keyframe spill where the loop detector keeps its per-keyframe features.
 LOOP_FEATURE_DIR = "loop_features"
 #: Folder of the run that holds the spilled keyframes while the run lasts.
@@ -93,145 +102,6 @@ Progress = Callable[[int, int | None], Any] | None
 
 # ----------------------------------------------------------------------------------------------
 # Configuration: CLI options onto the config, config sections onto the back-end dataclasses
-
-
-def resolve_run_config(
-    cfg: Config,
-    *,
-    sequence: str | None = None,
-    kitti_root: str | os.PathLike | None = None,
-    input_path: str | os.PathLike | None = None,
-    intrinsics: str | os.PathLike | None = None,
-    weights: str | os.PathLike | None = None,
-    environ: Mapping[str, str] | None = None,
-) -> Config:
-    """Apply the options of ``scslam run`` to a copy of ``cfg``.
-
-    ``--input VIDEO|DIR --intrinsics FILE`` selects ``data.kind`` ``video`` or ``folder``;
-    otherwise ``--sequence`` selects a KITTI odometry sequence whose root comes from
-    ``kitti_root``, else ``data.root``, else the ``KITTI_ODOMETRY_ROOT`` variable.
-
-    Args:
-        cfg: the loaded config (not modified).
-        sequence: KITTI odometry sequence id (``"09"``).
-        kitti_root: folder holding ``sequences/`` (and ``poses/``).
-        input_path: a video file or a folder of images (the user's own footage).
-        intrinsics: intrinsics YAML for ``input_path`` (else ``data.intrinsics``).
-        weights: weights file (else ``run.weights``).
-        environ: environment to read ``KITTI_ODOMETRY_ROOT`` from (default ``os.environ``).
-
-    Returns:
-        The resolved copy.
-
-    Raises:
-        ConfigError: both ``input_path`` and ``sequence``/``kitti_root``, ``input_path``
-            without intrinsics, or a KITTI sequence without any root.
-    """
-    cfg = copy.deepcopy(cfg)
-    env = os.environ if environ is None else environ
-    if weights is not None and str(weights):
-        cfg.run.weights = str(weights)
-    if input_path is not None and str(input_path):
-        if sequence or kitti_root:
-            raise ConfigError("--input: give either --input (own footage) or --sequence/--kitti-root, not both")
-        path = Path(input_path)
-        if not path.exists():
-            raise ConfigError(f"--input {path}: no such video file or image folder")
-        cfg.data.kind = "folder" if path.is_dir() else "video"
-        cfg.data.root = str(path)
-        if intrinsics is not None and str(intrinsics):
-            cfg.data.intrinsics = str(intrinsics)
-        if not cfg.data.intrinsics:
-            raise ConfigError(f"--input {path}: needs the camera intrinsics (--intrinsics FILE or data.intrinsics)")
-        return cfg
-    if intrinsics is not None and str(intrinsics):
-        raise ConfigError("--intrinsics: only used with --input VIDEO|DIR")
-    if sequence is not None and str(sequence):
-        cfg.data.kind = "kitti_odometry"
-        cfg.data.sequence = str(sequence)
-    if kitti_root is not None and str(kitti_root):
-        cfg.data.kind = "kitti_odometry"
-        cfg.data.root = str(kitti_root)
-    if cfg.data.kind == "kitti_odometry" and not cfg.data.root:
-        root = env.get(KITTI_ROOT_ENV, "")
-        if not root:
-            raise ConfigError(
-                "KITTI odometry root unknown: give --kitti-root DIR, set data.root in a config file, "
-                f"or set {KITTI_ROOT_ENV}"
-            )
-        cfg.data.root = root
-    return cfg
-
-
-def tracker_config(cfg: Config) -> TrackerConfig:
-    t = cfg.tracker
-    return TrackerConfig(
-        keyframe_mode=t.keyframe_mode, keyframe_every=t.keyframe_every,
-        keyframe_translation=t.keyframe_translation, keyframe_rotation_deg=t.keyframe_rotation_deg,
-        keyframe_max_gap=t.keyframe_max_gap, fb_average=t.fb_average, window=t.window,
-    )
-
-
-def refine_config(cfg: Config) -> AlignConfig | EpipolarConfig | None:
-    """The tracker's pose refinement settings (``tracker.refine``): an :class:`AlignConfig` for
-    "direct", an :class:`EpipolarConfig` for "epipolar", None for "none"."""
-    t = cfg.tracker
-    if t.refine == "none":
-        return None
-    if t.refine == "epipolar":
-        return EpipolarConfig(features=t.epipolar_features, lk_window=t.epipolar_lk_window,
-                              ransac_threshold=t.epipolar_ransac_threshold, min_parallax=t.epipolar_min_parallax,
-                              scale=t.epipolar_scale)
-    return AlignConfig(levels=t.refine_levels, iterations=tuple(t.refine_iterations), points=t.refine_points)
-
-
-def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | None) -> DirectAligner | EpipolarRefiner | None:
-    """The refiner that ``refine_config`` describes, for images with intrinsics ``K``."""
-    if refine is None:
-        return None
-    if isinstance(refine, EpipolarConfig):
-        return EpipolarRefiner(K, refine)
-    return DirectAligner(K, refine)
-
-
-def pose_graph_config(cfg: Config) -> PoseGraphConfig:
-    g = cfg.pose_graph
-    return PoseGraphConfig(
-        odometry_sigmas=tuple(g.odometry_sigmas), loop_sigmas=tuple(g.loop_sigmas),
-        prior_sigmas=tuple(g.prior_sigmas), robust_loss=g.robust_loss,
-        robust_threshold=g.robust_threshold, optimizer=g.optimizer, gnc_loss=g.gnc_loss,
-        gnc_inlier_probability=g.gnc_inlier_probability, similarity=g.similarity,
-        odometry_scale_sigma=g.odometry_scale_sigma, loop_scale_sigma=g.loop_scale_sigma,
-        max_iterations=g.max_iterations,
-    )
-
-
-def loop_closure_config(cfg: Config) -> LoopClosureConfig:
-    c = cfg.loops
-    return LoopClosureConfig(
-        exclude_recent=c.exclude_recent, num_candidates=c.num_candidates, min_score=c.min_score,
-        orb_features=c.orb_features, ratio=c.ratio, reprojection_error=c.reprojection_error,
-        ransac_iterations=c.ransac_iterations, min_inliers=c.min_inliers,
-        min_inlier_ratio=c.min_inlier_ratio, min_depth_consistency=c.min_depth_consistency,
-        depth_tolerance=c.depth_tolerance, max_position_sigma=c.max_position_sigma,
-        max_depth_step=c.max_depth_step, max_drift=c.max_drift, seed=cfg.runtime.seed,
-    )
-
-
-def tsdf_config(cfg: Config) -> TSDFConfig:
-    c = cfg.tsdf
-    if c.every < 1:
-        raise ConfigError(f"tsdf.every: expected an integer >= 1, got {c.every}")
-    if c.max_blocks < 0:
-        raise ConfigError(f"tsdf.max_blocks: expected 0 (one volume) or a positive number of blocks, got {c.max_blocks}")
-    for key in ("voxel_size", "max_depth"):
-        if getattr(c, key) < 0:
-            raise ConfigError(f"tsdf.{key}: expected a number >= 0 (0 = relative), got {getattr(c, key)}")
-    return TSDFConfig(
-        voxel_size=c.voxel_size or None, voxels_per_depth=c.voxels_per_depth,
-        truncation_voxels=c.truncation_voxels, max_depth=c.max_depth or None,
-        max_depth_factor=c.max_depth_factor, min_observations=c.min_observations,
-    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -459,13 +329,6 @@ class GroundTruthFrontEnd:
 
     def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         return np.stack([self._depth(self._lookup(img)) for img in images]), None
-
-
-def network_precision(cfg: Config) -> tuple[bool | None, bool | None]:
-    """``(pose_bf16, depth_bf16)`` of ``run.pose_precision`` / ``run.depth_precision``: True for
-    ``bf16``, False for ``fp32``, None for ``auto`` (:mod:`frontend.inference`'s measured defaults)."""
-    as_flag = {"auto": None, "fp32": False, "bf16": True}
-    return as_flag[cfg.run.pose_precision], as_flag[cfg.run.depth_precision]
 
 
 def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd:
@@ -1293,16 +1156,6 @@ RUN_FILES = (
     "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
     "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply",
 )
-
-
-def mesh_eval_settings(cfg: Config) -> tuple[float, int]:
-    """``(eval.mesh_threshold, eval.mesh_samples)``, checked (ConfigError otherwise)."""
-    threshold, samples = cfg.eval.mesh_threshold, cfg.eval.mesh_samples
-    if not (math.isfinite(threshold) and threshold > 0):
-        raise ConfigError(f"eval.mesh_threshold: expected a positive distance in metres, got {threshold}")
-    if samples < 1:
-        raise ConfigError(f"eval.mesh_samples: expected an integer >= 1, got {samples}")
-    return float(threshold), int(samples)
 
 
 def score_synthetic_map(

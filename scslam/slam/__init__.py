@@ -1,0 +1,1 @@
+"""The SLAM system: the one package that wires :mod:`frontend` to :mod:`backend`."""
