@@ -39,7 +39,6 @@ import collections
 import dataclasses
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -47,7 +46,6 @@ import cv2
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from backend.loop_closure import LoopClosureConfig, LoopDetector  # noqa: E402
 

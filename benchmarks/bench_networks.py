@@ -30,7 +30,6 @@ import argparse
 import os
 import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -38,7 +37,6 @@ import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from frontend.inference import DepthPredictor, PosePredictor, fast_bf16_available, preprocess
 from frontend.networks import build_depth_net, build_pose_net

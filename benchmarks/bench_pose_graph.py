@@ -29,7 +29,6 @@ import argparse
 import os
 import platform
 import statistics
-import sys
 import time
 from importlib import metadata
 from pathlib import Path
@@ -38,7 +37,6 @@ import gtsam
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from backend.pose_graph import PoseGraph, PoseGraphConfig  # noqa: E402
 

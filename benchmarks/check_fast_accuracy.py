@@ -34,9 +34,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as scslam's command line sets it (before torch loads)
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np
 

@@ -2,7 +2,7 @@
 # losses plus the epipolar rotation prior (train.rotation_prior_weight, not one of the paper's
 # terms), and the equal-weight average of its six epoch ends (train.average_from: 1) as the
 # result. PoseNet's yaw drifts along a direction the photometric loss hardly sees at 224x64 (a
-# tilt of the 10-30 m depths against a yaw bias, benchmarks/loss_minimum.py); the essential matrix
+# tilt of the 10-30 m depths against a yaw bias, experiments/scripts/loss_minimum.py); the essential matrix
 # of each training pair fixes the rotation without any depth. The warp also uses the prior's
 # rotation (train.rotation_prior_warp), so the depth learns under it and PoseNet's rotation
 # learns from the prior alone. Same data and settings as stage 4 otherwise. Even so the odometry
@@ -13,7 +13,7 @@
 #   (the stage-4 file; or export stage 4's best.pth with --half, as in weights/README.md)
 #   scslam train --config configs/train_synth_rotprior.yaml --set train.bf16=false --set train.channels_last=false
 #   scslam weights export runs/train_synth_224x64_rotwarp_w100/average.pth --out weights/scslam-synth-r18-224x64.pth --half
-#   .venv/bin/python benchmarks/eval_synth_odometry.py --weights avg=runs/train_synth_224x64_rotwarp_w100/average.pth
+#   .venv/bin/python experiments/scripts/eval_synth_odometry.py --weights avg=runs/train_synth_224x64_rotwarp_w100/average.pth
 #
 # Measured (float32 on 2 AVX2 cores, 35-45 min a run; PoseNet f2f t_err, 7-DoF alignment):
 #   seed 11 (the shipped file): epochs on 10 11.9, 12.2, 10.8, 12.3, 14.0, 11.0 %, on 09 16.0,

@@ -6,7 +6,7 @@
 #   scslam train --config configs/train_synth_stage2.yaml   # stage 2 (6 x 500 steps)
 #
 # Every epoch's networks are kept (epoch_NNN.pth) so a checkpoint can also be judged by
-# odometry error (benchmarks/eval_synth_odometry.py).
+# odometry error (experiments/scripts/eval_synth_odometry.py).
 synth:
   width: 224
   height: 64

@@ -8,7 +8,7 @@
 #   scslam weights export runs/train_synth_224x64_stage3/best.pth \
 #       --out runs/train_synth_224x64_stage3/best_half.pth --half
 #   scslam train --config configs/train_synth_stage4.yaml   # 8 x 250 steps, ~45 min on 2 cores
-#   .venv/bin/python benchmarks/eval_synth_odometry.py --weights stage4=runs/train_synth_224x64_stage4/best.pth
+#   .venv/bin/python experiments/scripts/eval_synth_odometry.py --weights stage4=runs/train_synth_224x64_stage4/best.pth
 #
 synth:
   width: 224

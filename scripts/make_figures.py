@@ -1,7 +1,7 @@
 """Make the README's pictures from a demo run and the shipped weights.
 
     .venv/bin/scslam demo --out runs/demo
-    .venv/bin/python benchmarks/make_figures.py --demo runs/demo [--weights weights/scslam-synth-r18-224x64.pth]
+    .venv/bin/python scripts/make_figures.py --demo runs/demo [--weights weights/scslam-synth-r18-224x64.pth]
 
 Writes into ``docs/images/``:
 
@@ -26,7 +26,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from backend.mapping import write_mesh_image  # noqa: E402
 from frontend.inference import DepthPredictor  # noqa: E402

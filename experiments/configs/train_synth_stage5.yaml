@@ -12,8 +12,8 @@
 #
 #   git show c58cada:weights/scslam-synth-r18-224x64.pth > runs/train_synth_224x64_stage4/best_half.pth
 #   (the stage-4 file, shipped until the rotation-prior stage; or export stage 4's best.pth with --half, as in train_synth_stage4.yaml)
-#   scslam train --config configs/train_synth_stage5.yaml   # 3 x 125 steps, ~20 min on 2 cores
-#   .venv/bin/python benchmarks/eval_synth_odometry.py --weights stage5=runs/train_synth_224x64_stage5/best.pth
+#   scslam train --config experiments/configs/train_synth_stage5.yaml   # 3 x 125 steps, ~20 min on 2 cores
+#   .venv/bin/python experiments/scripts/eval_synth_odometry.py --weights stage5=runs/train_synth_224x64_stage5/best.pth
 #
 synth:
   width: 224

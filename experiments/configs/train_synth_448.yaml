@@ -12,8 +12,8 @@
 # against the stage-4 224x64 file's 11.6 %. The depth network adapts to the new size within 750
 # steps; the pose network does not, so this is not shipped.
 #
-#   scslam train --config configs/train_synth_448.yaml     # renders ~26k frames on first use
-#   .venv/bin/python benchmarks/eval_synth_odometry.py --root runs/synth_kitti_448x128 \
+#   scslam train --config experiments/configs/train_synth_448.yaml     # renders ~26k frames on first use
+#   .venv/bin/python experiments/scripts/eval_synth_odometry.py --root runs/synth_kitti_448x128 \
 #       --weights hr=runs/train_synth_448x128/best.pth
 #
 synth:

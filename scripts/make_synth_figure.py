@@ -1,6 +1,6 @@
 """Make ``docs/images/synth_frames.png``: synthetic frames beside their ground-truth depth.
 
-    .venv/bin/python benchmarks/make_synth_figure.py [--out docs/images/synth_frames.png]
+    .venv/bin/python scripts/make_synth_figure.py [--out docs/images/synth_frames.png]
 
 Renders four frames of a loop sequence with moving cars (seed 0, 416x128); moving cars are
 outlined in the depth panels.

@@ -7,15 +7,15 @@
 #
 # Measured (fp32, 2-core AVX2 CPU, 2.5 s a step; validation abs_rel / PoseNet f2f t_err on 10):
 # before 0.136 / 13.05 %, epoch 1 0.139 / 21.0 %, epoch 2 0.140 / 20.1 %; stopped there, because
-# benchmarks/loss_minimum.py showed the idea wrong: on 05 the training loss's pose minimum with the
+# experiments/scripts/loss_minimum.py showed the idea wrong: on 05 the training loss's pose minimum with the
 # network's depth is off by +0.026 deg/frame in yaw (+0.001 with the rendered depth), and with the
 # network's depth in one band only it is +0.001 (0-10 m), +0.019 (10-30 m) and +0.004 deg (beyond
 # 30 m). The far depths are not what biases PoseNet (+0.019 deg on the same pairs); the 10-30 m
 # depths are, whose error differs between the image halves (median log ratio -0.029 left, +0.016
 # right).
 #
-#   scslam train --config configs/train_synth_wide.yaml --set train.bf16=false --set train.channels_last=false
-#   .venv/bin/python benchmarks/eval_synth_odometry.py --sequences 09 10 \
+#   scslam train --config experiments/configs/train_synth_wide.yaml --set train.bf16=false --set train.channels_last=false
+#   .venv/bin/python experiments/scripts/eval_synth_odometry.py --sequences 09 10 \
 #       --weights wide=runs/train_synth_224x64_wide/best.pth
 #
 synth:

@@ -8,7 +8,7 @@ ATE, and the spread of the per-window scale factor (windows of 100 frames, the p
 scale-consistency claim). Depth: Eigen metrics with median scaling on every ``--depth-every``-th
 frame against the rendered depth (capped at 80 m).
 
-    .venv/bin/python benchmarks/eval_synth_odometry.py \\
+    .venv/bin/python experiments/scripts/eval_synth_odometry.py \\
         --weights with_gc=runs/train_synth_224x64/best.pth \\
         --weights without_gc=runs/train_synth_224x64_nogc/best.pth \\
         --out runs/eval_synth
@@ -27,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[2]
 
 from frontend.inference import DepthPredictor, PosePredictor  # noqa: E402
 from scslam.cli import parse_size  # noqa: E402

@@ -10,23 +10,21 @@ frames/s. ``--depth ground_truth`` gives the direct refinement the rendered dept
 better depth would give). It also prints how the network's depth errs against the rendered depth by
 distance (median of predicted / true after median scaling).
 
-    .venv/bin/python benchmarks/eval_refine.py --root runs/synth_kitti_224x64 --sequence 09 --methods direct epipolar
-    .venv/bin/python benchmarks/eval_refine.py --root runs/demo/data --sequence demo --native-size --methods direct epipolar
+    .venv/bin/python experiments/scripts/eval_refine.py --root runs/synth_kitti_224x64 --sequence 09 --methods direct epipolar
+    .venv/bin/python experiments/scripts/eval_refine.py --root runs/demo/data --sequence demo --native-size --methods direct epipolar
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI: spinning threads stall on a busy machine
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[2]
 
 from frontend.align import AlignConfig  # noqa: E402
 from frontend.epipolar import SCALE_SOURCES, EpipolarConfig  # noqa: E402

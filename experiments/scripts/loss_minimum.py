@@ -20,7 +20,7 @@ there is not what the loss asks for.
 
 Sky (no rendered depth) counts as 1000 m and belongs to the last band.
 
-    .venv/bin/python benchmarks/loss_minimum.py --config configs/train_synth_stage4.yaml \\
+    .venv/bin/python experiments/scripts/loss_minimum.py --config configs/train_synth_stage4.yaml \\
         --weights weights/scslam-synth-r18-224x64.pth --sequence 05
 """
 
@@ -35,8 +35,7 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[2]
 
 import torch  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402

@@ -1,5 +1,5 @@
 # Weaker smoothness (an experiment): the stage-4 weights (shipped until the rotation-prior stage) trained on with stage 4's settings
-# but beta = 0.01 instead of the paper's 0.1. benchmarks/loss_minimum.py traced PoseNet's yaw bias
+# but beta = 0.01 instead of the paper's 0.1. experiments/scripts/loss_minimum.py traced PoseNet's yaw bias
 # to the network's depths at 10-30 m, which err in opposite directions in the two image halves
 # (the facades of the two sides of the street). The edge-aware smoothness penalises the depth
 # gradient of slanted surfaces such as facades seen along a street; at 224x64 there are few pixels
@@ -13,11 +13,11 @@
 # train.epoch_size=75): 0.137 / 20.0 %, 0.138 / 18.6 %, 0.134 / 19.5 %. So the first epoch's
 # 10.3 % was a lucky draw, not beta's doing: the odometry goes the way of every other run on from
 # the stage-4 file while the depth improves. And at the true poses the objective leaves the rendered depth where it
-# is with beta 0.1 as with 0 (benchmarks/loss_minimum.py --depth-steps), so the smoothness is not
+# is with beta 0.1 as with 0 (experiments/scripts/loss_minimum.py --depth-steps), so the smoothness is not
 # what tilts the network's depth.
 #
-#   scslam train --config configs/train_synth_smooth.yaml --set train.bf16=false --set train.channels_last=false
-#   .venv/bin/python benchmarks/eval_synth_odometry.py --sequences 09 10 \
+#   scslam train --config experiments/configs/train_synth_smooth.yaml --set train.bf16=false --set train.channels_last=false
+#   .venv/bin/python experiments/scripts/eval_synth_odometry.py --sequences 09 10 \
 #       --weights smooth=runs/train_synth_224x64_smooth/best.pth
 #
 synth:
