@@ -20,7 +20,8 @@ there is not what the loss asks for.
 
 Sky (no rendered depth) counts as 1000 m and belongs to the last band.
 
-    .venv/bin/python experiments/scripts/loss_minimum.py --config configs/train_synth_stage4.yaml \\
+    .venv/bin/python experiments/scripts/loss_minimum.py \\
+        --config configs/train_synth.yaml --config configs/train_synth_stage4.yaml \\
         --weights weights/scslam-synth-r18-224x64.pth --sequence 05
 """
 
@@ -83,7 +84,8 @@ def summary(rows: np.ndarray) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", required=True, help="training config: data root and loss switches")
+    ap.add_argument("--config", action="append", required=True,
+                    help="training config file(s), applied in order: data root and loss switches")
     ap.add_argument("--weights", required=True)
     ap.add_argument("--sequence", default="05")
     ap.add_argument("--pairs", type=int, default=40, help="pairs spread evenly over the sequence")
@@ -97,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    cfg = load_config([args.config])
+    cfg = load_config(args.config)
     opts = train_options(cfg)
     root = Path(cfg.train.root)
     depth_dir = root / "sequences" / args.sequence / "depth_2"
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
 
     gamma = opts.loss.geometry_weight
     trues = np.array([np.linalg.inv(gt[i + 1]) @ gt[i] for i in index])  # T_(t+1)_t per pair
-    print(f"{args.sequence}: {len(index)} pairs, {args.steps} Adam steps each (lr {args.lr:g}), loss of {args.config}")
+    print(f"{args.sequence}: {len(index)} pairs, {args.steps} Adam steps each (lr {args.lr:g}), loss of {' + '.join(args.config)}")
     print(f"{'depth':36s} {'mean correction: rotation deg (x, y, z)':44s} translation mm (x, y, z)")
     for name, pick in variants.items():
         t0 = time.perf_counter()
