@@ -1,16 +1,15 @@
-"""Small shared helpers of the back end: input checks and atomic file output."""
+"""Small shared helpers of the back end: input checks and atomic file output (on :mod:`common.io`)."""
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from backend.errors import BackendError
+from common.io import write_with
 
 
 def as_pose(T: np.ndarray, name: str = "pose", atol: float = 1e-3) -> np.ndarray:
@@ -57,34 +56,11 @@ def sigmas_vector(sigmas, size: int, name: str) -> np.ndarray:
     return s
 
 
-@contextlib.contextmanager
-def _atomic_path(path: Path) -> Iterator[Path]:
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise BackendError(f"{parent}: output folder does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    umask = os.umask(0)  # mkstemp creates 0600 files; give outputs the permissions open() would
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)
-    try:
-        yield tmp_path
-        os.replace(tmp_path, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
-        raise
-
-
 def write_atomically(path: str | os.PathLike, writer: Callable[[Path], object]) -> Path:
     """Create ``path`` by ``writer(tmp_path)`` on a temporary file beside it, then rename.
 
-    The temporary file keeps the suffix of ``path`` (open3d picks the format from it). A writer
-    returning ``False`` (open3d's way of failing) raises :class:`BackendError`.
+    :func:`common.io.write_with` with failures raised as :class:`BackendError`. The temporary
+    file keeps the suffix of ``path`` (open3d picks the format from it); a writer returning
+    ``False`` (open3d's way of failing) is a failure too.
     """
-    path = Path(path)
-    with _atomic_path(path) as tmp:
-        if writer(tmp) is False:
-            raise BackendError(f"{path}: writing failed")
-    return path
+    return write_with(path, writer, error=BackendError)

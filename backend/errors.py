@@ -1,5 +1,7 @@
-"""Errors raised by the back end (caught by the CLI beside ``scslam.errors.ScslamError``)."""
+"""Errors raised by the back end, children of the project's one root ``ScslamError``."""
+
+from common.errors import ScslamError
 
 
-class BackendError(Exception):
+class BackendError(ScslamError):
     """Base class of every error the back end raises on bad input."""

@@ -1,11 +1,13 @@
-"""Errors raised by the front end.
+"""Errors raised by the front end, children of the project's one root ``ScslamError``.
 
-The front end does not import ``scslam``; the CLI catches :class:`FrontendError` beside
-``scslam.errors.ScslamError`` and turns it into one line on stderr.
+The front end does not import ``scslam``; the root lives in the leaf package ``common``, so
+``except ScslamError`` (the CLI's) catches every front-end error too.
 """
 
+from common.errors import ScslamError
 
-class FrontendError(Exception):
+
+class FrontendError(ScslamError):
     """Base class of every error the front end raises on bad input."""
 
 

@@ -1,16 +1,22 @@
 """scslam's exception hierarchy.
 
-Every error caused by the user's input (files, configs, arguments) is a :class:`ScslamError`;
-the CLI prints its message as one line on stderr and exits with code 2. Any other exception is a
-bug and keeps its traceback.
+Every error caused by the user's input (files, configs, arguments, weights...) is a
+:class:`ScslamError`, the one root defined in :mod:`common.errors` and re-exported here; the front
+end's ``FrontendError`` and the back end's ``BackendError`` derive from it too. The CLI prints its
+message as one line on stderr and exits with code 2. Any other exception is a bug and keeps its
+traceback.
 """
 
-from backend.errors import BackendError
-from frontend.errors import FrontendError
+from common.errors import ScslamError
 
-
-class ScslamError(Exception):
-    """Base class: a problem with the user's input, explained in one line."""
+__all__ = [
+    "ConfigError",
+    "DatasetError",
+    "DependencyError",
+    "EvaluationError",
+    "OutputError",
+    "ScslamError",
+]
 
 
 class ConfigError(ScslamError):
@@ -31,7 +37,3 @@ class EvaluationError(ScslamError):
 
 class DependencyError(ScslamError):
     """A package a command needs is missing, too old, or cannot be imported (a system library missing)."""
-
-
-#: Everything the CLI reports as a one-line user error.
-USER_ERRORS = (ScslamError, FrontendError, BackendError)

@@ -1,6 +1,8 @@
-"""Atomic output helpers: write to a temporary file in the same folder, then rename.
+"""The application's output helpers, built on the one atomic writer of :mod:`common.io`.
 
-A killed process therefore never leaves a half-written file in place of a good one.
+Every file is written to a temporary file in the same folder, then renamed: a killed process never
+leaves a half-written file in place of a good one. Here a failed write is an :class:`OutputError`
+naming the path.
 """
 
 from __future__ import annotations
@@ -8,12 +10,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from common import io as _common_io
 from scslam.errors import OutputError
 
 
@@ -21,41 +23,16 @@ from scslam.errors import OutputError
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it onto ``path``.
 
-    On any exception the temporary file is removed and ``path`` keeps its old contents; an
-    ``OSError`` (disk full, read-only folder...) becomes an :class:`OutputError` naming ``path``.
-    The temporary name keeps the suffix of ``path`` so that writers choosing the format from the
-    extension (OpenCV, open3d, matplotlib) still work.
+    :func:`common.io.atomic_path` with failures (a missing or read-only folder, a full disk...)
+    raised as :class:`OutputError` naming ``path``.
     """
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise OutputError(f"{parent}: output folder does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=parent)
-    except OSError as exc:
-        raise OutputError(f"{parent}: cannot write there ({exc.strerror})") from None
-    os.close(fd)
-    tmp_path = Path(tmp)
-    # mkstemp creates 0600 files; give the output the permissions a plain open() would.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)
-    try:
-        yield tmp_path
-        os.replace(tmp_path, path)
-    except BaseException as exc:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
-        if isinstance(exc, OSError):  # disk full, folder made read-only or removed meanwhile...
-            raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
-        raise
+    with _common_io.atomic_path(path, error=OutputError) as tmp:
+        yield tmp
 
 
 def write_text(path: str | os.PathLike, text: str) -> Path:
     """Atomically write ``text`` to ``path``."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-    return Path(path)
+    return _common_io.write_text(path, text, error=OutputError)
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
@@ -74,12 +51,9 @@ def write_json(path: str | os.PathLike, obj: Any) -> Path:
 
 
 def write_with(path: str | os.PathLike, writer: Callable[[Path], Any]) -> Path:
-    """Atomically create ``path`` by calling ``writer(tmp_path)`` (e.g. ``cv2.imwrite``)."""
-    with atomic_path(path) as tmp:
-        result = writer(tmp)
-        if result is False:  # cv2.imwrite and open3d writers report failure by returning False
-            raise OutputError(f"{path}: writer failed")
-    return Path(path)
+    """Atomically create ``path`` by calling ``writer(tmp_path)`` (e.g. ``cv2.imwrite``); a writer
+    returning ``False`` (how OpenCV and open3d report failure) raises :class:`OutputError`."""
+    return _common_io.write_with(path, writer, error=OutputError)
 
 
 def prepare_run_dir(path: str | os.PathLike, overwrite: bool = False) -> Path:

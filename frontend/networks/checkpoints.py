@@ -49,7 +49,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from frontend._atomic import atomic_path
+from common.io import atomic_path
 from frontend.errors import CheckpointError
 
 FORMAT_NAME = "scslam-weights"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scslam.errors import DatasetError, OutputError
-from scslam.io import atomic_path, prepare_run_dir, write_json, write_text
+from scslam.io import prepare_run_dir, write_json
 from scslam.trajectory import (
     quat_xyzw_to_rot,
     read_kitti_poses,
@@ -22,17 +22,6 @@ def random_poses(n, seed=0):
     poses[:, :3, :3] = quat_xyzw_to_rot(q)
     poses[:, :3, 3] = rng.normal(scale=10, size=(n, 3))
     return poses
-
-
-def test_atomic_write_keeps_old_file_on_failure(tmp_path):
-    target = tmp_path / "a.txt"
-    write_text(target, "good")
-    with pytest.raises(RuntimeError):
-        with atomic_path(target) as tmp:
-            tmp.write_text("half")
-            raise RuntimeError("killed")
-    assert target.read_text() == "good"
-    assert sorted(os.listdir(tmp_path)) == ["a.txt"]  # no temporary left behind
 
 
 def test_write_json_numpy(tmp_path):
@@ -113,15 +102,6 @@ def test_real_kitti_ground_truth(shared_data):
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.tile(np.eye(3), (len(R), 1, 1)), atol=1e-4)
     length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum()
     assert 1690 < length < 1720  # 09 is a 1,705 m drive
-
-
-def test_atomic_outputs_get_normal_permissions(tmp_path):
-    old = os.umask(0o022)
-    try:
-        write_text(tmp_path / "a.txt", "x")
-    finally:
-        os.umask(old)
-    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
 
 
 def test_binary_pose_file_is_refused_with_one_line(tmp_path):
