@@ -3,7 +3,7 @@
 Each subcommand turns its arguments into calls of library functions and prints what they return.
 Before it runs, the packages it needs (and only those: ``config show`` needs none of torch, gtsam
 and open3d) are imported and their versions checked, so a missing or broken install is one line
-that says what to install. Errors of the user's input (:data:`scslam.errors.USER_ERRORS`) become
+that says what to install. Errors of the user's input (:class:`scslam.errors.ScslamError`) become
 one line on stderr and exit code 2; anything else is a bug and keeps its traceback.
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from scslam import __version__
-from scslam.errors import USER_ERRORS, ConfigError, OutputError
+from scslam.errors import ConfigError, OutputError, ScslamError
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -496,7 +496,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         needs = args.needs(args) if callable(args.needs) else args.needs
         check_dependencies(needs, f"scslam {args.command}")
         return int(args.func(args) or 0)
-    except USER_ERRORS as exc:
+    except ScslamError as exc:
         print(f"scslam {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
