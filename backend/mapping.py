@@ -26,53 +26,9 @@ import open3d as o3d
 import open3d.core as o3c
 
 from backend._util import as_intrinsics, as_pose, write_atomically
+from backend.config import TSDFConfig
 from backend.errors import BackendError
 
-
-@dataclass(frozen=True)
-class TSDFConfig:
-    """Settings of TSDF fusion (lengths in the depth maps' units).
-
-    Attributes:
-        voxel_size: absolute voxel edge; None sets it to ``reference_depth / voxels_per_depth``,
-            the reference depth being the median valid depth of the first fused keyframe.
-        voxels_per_depth: voxels per reference depth when ``voxel_size`` is None.
-        truncation_voxels: TSDF truncation distance, in voxels.
-        max_depth: depth beyond which pixels are ignored; None sets it to
-            ``max_depth_factor * reference_depth``.
-        max_depth_factor: see ``max_depth``.
-        min_depth: depth at or below which pixels are ignored.
-        min_observations: surfaces are extracted from voxels seen by at least this many
-            keyframes (each integration adds one to a voxel's weight).
-        block_resolution: voxels per edge of a hashed voxel block.
-        initial_blocks: initial hash-map capacity in blocks (it grows on demand).
-    """
-
-    voxel_size: float | None = None
-    voxels_per_depth: float = 128.0
-    truncation_voxels: float = 4.0
-    max_depth: float | None = None
-    max_depth_factor: float = 3.0
-    min_depth: float = 0.0
-    min_observations: int = 1
-    block_resolution: int = 8
-    initial_blocks: int = 20000
-
-    def __post_init__(self) -> None:
-        for key in ("voxel_size", "max_depth"):
-            value = getattr(self, key)
-            if value is not None and not (np.isfinite(value) and value > 0):
-                raise BackendError(f"TSDFConfig.{key}: expected a positive number or None")
-        for key in ("voxels_per_depth", "truncation_voxels", "max_depth_factor"):
-            if not (np.isfinite(getattr(self, key)) and getattr(self, key) > 0):
-                raise BackendError(f"TSDFConfig.{key}: expected a positive number")
-        for key in ("min_observations", "block_resolution", "initial_blocks"):
-            if int(getattr(self, key)) < 1:
-                raise BackendError(f"TSDFConfig.{key}: expected a positive integer")
-        if not (np.isfinite(self.min_depth) and self.min_depth >= 0):
-            raise BackendError("TSDFConfig.min_depth: expected a number >= 0")
-        if self.max_depth is not None and self.max_depth <= self.min_depth:
-            raise BackendError("TSDFConfig.max_depth: expected a value above min_depth")
 
 
 @dataclass

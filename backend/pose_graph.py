@@ -28,107 +28,10 @@ import gtsam
 import numpy as np
 
 from backend._util import as_pose, sigmas_vector
+from backend.config import GNC_LOSSES, OPTIMIZERS, ROBUST_LOSSES, PoseGraphConfig  # noqa: F401 - re-exported
 from backend.errors import BackendError
 
-ROBUST_LOSSES = ("none", "huber", "cauchy")
-OPTIMIZERS = ("lm", "gnc")
-GNC_LOSSES = ("gm", "tls")
 
-
-@dataclass(frozen=True)
-class PoseGraphConfig:
-    """Settings of the pose graph.
-
-    Attributes:
-        odometry_sigmas: (6,) default standard deviations of an odometry edge, (rx, ry, rz, tx, ty, tz).
-        loop_sigmas: (6,) default standard deviations of a loop edge.
-        prior_sigmas: (6,) standard deviations of the prior that anchors the first keyframe.
-        robust_loss: loss on loop edges for ``optimizer="lm"`` and for :meth:`PoseGraph.update`:
-            ``"none"``, ``"huber"`` or ``"cauchy"``. Huber (convex) is the default because a
-            redescending loss (Cauchy) starting from a drifted trajectory sees the true loops as
-            outliers too and may leave them open; false loops are GNC's job.
-        robust_threshold: the loss's parameter ``k`` on the whitened residual (in sigmas).
-        optimizer: batch solver of :meth:`PoseGraph.optimize`: ``"gnc"`` (graduated non-convexity
-            around LM, the default: it rejects false loops even from a badly drifted start; loop
-            edges stay Gaussian inside it) or ``"lm"`` (Levenberg-Marquardt with ``robust_loss``).
-        gnc_loss: GNC's surrogate loss, ``"gm"`` (Geman-McClure) or ``"tls"`` (truncated least squares).
-        gnc_inlier_probability: chi-square probability that sets GNC's inlier threshold per factor.
-        gnc_step: factor by which GNC moves its control parameter towards the true loss each step.
-        gnc_inner_iterations: LM iterations per GNC step (the steps warm-start each other, so a
-            few suffice; full convergence per step is much slower and no more accurate).
-        similarity: optimise Sim(3) keyframe poses (``Similarity3``) instead of SE(3).
-        odometry_scale_sigma: Sim(3) only: standard deviation of the log scale change along one
-            odometry edge.
-        loop_scale_sigma: Sim(3) only: standard deviation of the log scale of a loop edge.
-        prior_scale_sigma: Sim(3) only: standard deviation of the first keyframe's log scale.
-        max_iterations: LM iteration limit (and GNC's outer iteration limit).
-        relative_error_tol: LM relative error decrease at which it stops.
-        absolute_error_tol: LM absolute error decrease at which it stops.
-        isam2_relinearize_threshold: iSAM2 relinearises a variable whose update exceeds this.
-        isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
-        isam2_loop_iterations: iSAM2 steps run by :meth:`PoseGraph.update` when loop edges arrive.
-            One by default: on 5,000 keyframes with 1 % loops (``benchmarks/bench_pose_graph.py``)
-            a loop keyframe's update takes 9 ms with one step against 73 ms with three; the first
-            loop's correction lands a little later (ATE right after it 3.73 against 3.26 m) and
-            is complete five keyframes on (3.25 m either way), as later updates go on
-            relinearising.
-    """
-
-    odometry_sigmas: tuple[float, ...] = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
-    loop_sigmas: tuple[float, ...] = (0.02, 0.02, 0.02, 0.1, 0.1, 0.1)
-    prior_sigmas: tuple[float, ...] = (1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6)
-    robust_loss: str = "huber"
-    robust_threshold: float = 3.0
-    optimizer: str = "gnc"
-    gnc_loss: str = "gm"
-    gnc_inlier_probability: float = 0.99
-    gnc_step: float = 2.0
-    gnc_inner_iterations: int = 10
-    similarity: bool = False
-    odometry_scale_sigma: float = 0.01
-    loop_scale_sigma: float = 0.05
-    prior_scale_sigma: float = 1e-6
-    max_iterations: int = 100
-    relative_error_tol: float = 1e-5
-    absolute_error_tol: float = 1e-5
-    isam2_relinearize_threshold: float = 0.01
-    isam2_relinearize_skip: int = 1
-    isam2_loop_iterations: int = 1
-
-    def __post_init__(self) -> None:
-        for key in ("odometry_sigmas", "loop_sigmas", "prior_sigmas"):
-            sigmas_vector(getattr(self, key), 6, f"PoseGraphConfig.{key}")
-        choices = {"robust_loss": ROBUST_LOSSES, "optimizer": OPTIMIZERS, "gnc_loss": GNC_LOSSES}
-        for key, allowed in choices.items():
-            if getattr(self, key) not in allowed:
-                raise BackendError(
-                    f"PoseGraphConfig.{key}: expected one of {allowed}, got {getattr(self, key)!r}"
-                )
-        positive = (
-            "robust_threshold",
-            "odometry_scale_sigma",
-            "loop_scale_sigma",
-            "prior_scale_sigma",
-            "relative_error_tol",
-            "absolute_error_tol",
-            "isam2_relinearize_threshold",
-        )
-        for key in positive:
-            if not float(getattr(self, key)) > 0:
-                raise BackendError(f"PoseGraphConfig.{key}: expected a positive number")
-        if not float(self.gnc_step) > 1.0:
-            raise BackendError("PoseGraphConfig.gnc_step: expected a number > 1")
-        if not 0.0 < self.gnc_inlier_probability < 1.0:
-            raise BackendError("PoseGraphConfig.gnc_inlier_probability: expected a value in (0, 1)")
-        ints = (
-            "max_iterations",
-            "isam2_relinearize_skip",
-            "isam2_loop_iterations",
-            "gnc_inner_iterations",
-        )
-        for key in ints:
-            if int(getattr(self, key)) < 1:
-                raise BackendError(f"PoseGraphConfig.{key}: expected an integer >= 1")
 
 
 @dataclass

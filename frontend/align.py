@@ -38,46 +38,10 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from frontend.config import AlignConfig
 from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
 
-
-@dataclass
-class AlignConfig:
-    """Settings of :class:`DirectAligner`.
-
-    Attributes:
-        levels: pyramid levels (1 = full resolution only); levels whose height would fall
-            below ``min_level_height`` pixels are dropped.
-        iterations: Gauss-Newton iterations per level, coarsest first (the last entry repeats).
-        points: keyframe pixels used per level (those of highest gradient, spread over a grid).
-        min_gradient: smallest intensity gradient (0-1 intensities per pixel) of a used pixel.
-        huber: Huber threshold in robust standard deviations (1.4826 MAD).
-        max_rotation_deg, max_translation: largest accepted change of PoseNet's estimate
-            (translation as a fraction of the keyframe's median depth).
-        min_points: fewest valid points for a level to be solved.
-    """
-
-    levels: int = 3
-    iterations: tuple[int, ...] = (6, 4, 3)
-    points: int = 3000
-    min_gradient: float = 0.01
-    huber: float = 1.345
-    max_rotation_deg: float = 3.0
-    max_translation: float = 0.2
-    min_points: int = 100
-    min_level_height: int = 24
-
-    def __post_init__(self) -> None:
-        self.iterations = tuple(int(i) for i in self.iterations)
-        for name in ("levels", "points", "min_points", "min_level_height"):
-            if int(getattr(self, name)) < 1:
-                raise FrontendError(f"tracker.refine_{name}: expected a positive number, got {getattr(self, name)}")
-        if not self.iterations or min(self.iterations) < 1:
-            raise FrontendError(f"tracker.refine_iterations: expected positive numbers, got {list(self.iterations)}")
-        for name in ("min_gradient", "huber", "max_rotation_deg", "max_translation"):
-            if not float(getattr(self, name)) > 0:
-                raise FrontendError(f"tracker.refine_{name}: expected a number > 0, got {getattr(self, name)}")
 
 
 class AlignResult(NamedTuple):

@@ -31,72 +31,16 @@ Images are ``(H, W, 3) uint8`` RGB; depths ``(H, W)`` at any size (resampled to 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from frontend.align import AlignResult, _skew
+from frontend.config import SCALE_SOURCES, EpipolarConfig  # noqa: F401 - re-exported
 from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
 
-SCALE_SOURCES = ("posenet", "depth")
 
-
-@dataclass
-class EpipolarConfig:
-    """Settings of :class:`EpipolarRefiner` (config keys ``tracker.epipolar_*``).
-
-    Attributes:
-        features: most corners detected on a keyframe.
-        quality: Shi-Tomasi quality level (fraction of the strongest corner's response).
-        min_distance: least distance between corners, pixels.
-        lk_window: Lucas-Kanade window side, pixels; ``lk_levels``: its pyramid levels.
-        fb_threshold: largest forward-backward tracking error kept, pixels.
-        ransac_threshold: RANSAC's inlier distance to the epipolar line, pixels.
-        min_inliers: fewest RANSAC inliers for a result to be used.
-        min_parallax: least median parallax after undoing the rotation, pixels.
-        scale: where the translation's length comes from, "posenet" or "depth".
-        max_rotation_deg: largest accepted rotation change of PoseNet's estimate.
-        max_direction_deg: largest accepted angle between PoseNet's direction of travel and the
-            epipolar one.
-        chain: follow the keyframe's corners frame by frame (True) or track each frame from the
-            keyframe in one step (False).
-    """
-
-    features: int = 1000
-    quality: float = 0.001
-    min_distance: float = 3.0
-    lk_window: int = 9
-    lk_levels: int = 3
-    fb_threshold: float = 0.5
-    ransac_threshold: float = 0.25
-    min_inliers: int = 30
-    min_parallax: float = 1.0
-    scale: str = "depth"
-    max_rotation_deg: float = 3.0
-    max_direction_deg: float = 30.0
-    chain: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("features", "lk_window", "min_inliers"):
-            if int(getattr(self, name)) < 1:
-                raise FrontendError(f"tracker.epipolar_{name}: expected a positive number, got {getattr(self, name)}")
-        if int(self.lk_window) < 3:
-            raise FrontendError(f"tracker.epipolar_lk_window: expected at least 3 pixels, got {self.lk_window}")
-        if int(self.lk_levels) < 0:
-            raise FrontendError(f"tracker.epipolar_lk_levels: expected 0 or more, got {self.lk_levels}")
-        if int(self.min_inliers) < 5:
-            raise FrontendError(f"tracker.epipolar_min_inliers: expected at least 5 (the five-point solver), "
-                                f"got {self.min_inliers}")
-        for name in ("quality", "fb_threshold", "ransac_threshold", "max_rotation_deg", "max_direction_deg"):
-            if not float(getattr(self, name)) > 0:
-                raise FrontendError(f"tracker.epipolar_{name}: expected a number > 0, got {getattr(self, name)}")
-        for name in ("min_distance", "min_parallax"):
-            if not float(getattr(self, name)) >= 0:
-                raise FrontendError(f"tracker.epipolar_{name}: expected a number >= 0, got {getattr(self, name)}")
-        if self.scale not in SCALE_SOURCES:
-            raise FrontendError(f"tracker.epipolar_scale: expected one of {SCALE_SOURCES}, got {self.scale!r}")
 
 
 def _gray(image: np.ndarray) -> np.ndarray:

@@ -29,12 +29,12 @@ and the warp's sampling convention. Images are whatever the caller feeds the net
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import NamedTuple, Union
 
 import torch
 import torch.nn.functional as F
 
+from frontend.config import LossConfig
 from frontend.errors import FrontendError
 from frontend.geometry import inverse_warp
 
@@ -44,65 +44,6 @@ SSIM_C2 = 0.03**2
 
 DepthScales = Union[torch.Tensor, Sequence[torch.Tensor]]
 
-
-@dataclass
-class LossConfig:
-    """Weights and switches of the SC-Depth loss (defaults: the paper's and release's recipe).
-
-    Attributes:
-        photo_weight: ``alpha``, weight of the (masked) photometric loss.
-        smooth_weight: ``beta``, weight of the edge-aware smoothness loss.
-        geometry_weight: ``gamma``, weight of the geometry-consistency loss.
-        ssim_weight: weight of ``(1 - SSIM) / 2``; the L1 term gets ``1 - ssim_weight``.
-        with_ssim: False = plain L1 photometric loss (paper's ablation "without SSIM").
-        with_mask: False = no self-discovered mask ``M`` (ablation "without M").
-        with_auto_mask: Monodepth2's auto-mask of pixels the warp does not explain better than
-            the identity (on in the release's training scripts).
-        with_gc: False = ``L_GC`` is computed and reported but not added to the total
-            (ablation "without L_GC").
-        num_scales: number of depth scales used (1 = the paper's single-scale supervision).
-        padding_mode: ``grid_sample`` padding of the warp: ``"zeros"`` or ``"border"``.
-        min_valid: a masked mean over fewer valid elements than this is 0 (release: 10000;
-            counted over the expanded mask, i.e. channels times pixels for images).
-        grid_convention: sampling convention of :func:`frontend.geometry.inverse_warp`.
-        rotation_weight: weight of :func:`rotation_prior_loss` (0 = off, the paper's objective).
-            Not one of the paper's terms: it pulls PoseNet's rotations towards those of the
-            essential matrix of each training pair (:func:`frontend.epipolar.pair_rotation`),
-            a self-supervised anchor for the rotation that the photometric loss leaves loose
-            at low resolution.
-        rotation_in_warp: with rotation priors, warp with the prior's rotation (and PoseNet's
-            translation) wherever a pair has one, so that the depth learns under those rotations
-            and PoseNet's rotation learns from :func:`rotation_prior_loss` alone there.
-    """
-
-    photo_weight: float = 1.0
-    smooth_weight: float = 0.1
-    geometry_weight: float = 0.5
-    ssim_weight: float = 0.85
-    with_ssim: bool = True
-    with_mask: bool = True
-    with_auto_mask: bool = True
-    with_gc: bool = True
-    num_scales: int = 1
-    padding_mode: str = "zeros"
-    min_valid: int = 10000
-    grid_convention: str = "release"
-    rotation_weight: float = 0.0
-    rotation_in_warp: bool = False
-
-    def __post_init__(self) -> None:
-        if not self.rotation_weight >= 0.0:
-            raise FrontendError(f"LossConfig.rotation_weight: expected >= 0, got {self.rotation_weight}")
-        if self.num_scales < 1:
-            raise FrontendError(f"LossConfig.num_scales: expected >= 1, got {self.num_scales}")
-        if self.padding_mode not in ("zeros", "border", "reflection"):
-            raise FrontendError(
-                f"LossConfig.padding_mode: expected zeros, border or reflection, got {self.padding_mode!r}"
-            )
-        if not 0.0 <= self.ssim_weight <= 1.0:
-            raise FrontendError(f"LossConfig.ssim_weight: expected a value in [0, 1], got {self.ssim_weight}")
-        if self.min_valid < 0:
-            raise FrontendError(f"LossConfig.min_valid: expected >= 0, got {self.min_valid}")
 
 
 class PairwiseLoss(NamedTuple):

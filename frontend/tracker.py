@@ -26,6 +26,7 @@ from typing import Any, Callable, Optional, Protocol
 
 import numpy as np
 
+from frontend.config import KEYFRAME_MODES, TrackerConfig  # noqa: F401 - re-exported
 from frontend.errors import FrontendError
 
 
@@ -45,27 +46,7 @@ class DepthFn(Protocol):
         """``images: (B, H, W, 3) uint8`` -> ``(depth (B, H, W) float32, descriptors (B, D) or None)``."""
 
 
-KEYFRAME_MODES = ("motion", "every")
 
-
-@dataclass
-class TrackerConfig:
-    """How the tracker picks keyframes and estimates poses."""
-
-    keyframe_mode: str = "motion"  # "motion": thresholds below; "every": every `keyframe_every` frames
-    keyframe_every: int = 5
-    keyframe_translation: float = 0.1  # translation since the last keyframe / its median depth
-    keyframe_rotation_deg: float = 5.0  # rotation since the last keyframe
-    keyframe_max_gap: int = 10  # a keyframe at least every this many frames ("motion" mode)
-    fb_average: bool = False  # average the forward estimate with the inverted backward one
-    window: int = 8  # frames per batched network call
-
-    def __post_init__(self) -> None:
-        if self.keyframe_mode not in KEYFRAME_MODES:
-            raise FrontendError(f"tracker.keyframe_mode: expected one of {KEYFRAME_MODES}, got {self.keyframe_mode!r}")
-        for name in ("keyframe_every", "keyframe_max_gap", "window"):
-            if getattr(self, name) < 1:
-                raise FrontendError(f"tracker.{name}: expected a positive number, got {getattr(self, name)}")
 
 
 @dataclass

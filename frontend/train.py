@@ -50,7 +50,8 @@ from torch import nn
 from torch.optim import swa_utils
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from frontend._atomic import atomic_path
+from common.io import atomic_path
+from frontend.config import SELECT_BY, LossConfig, TrainOptions  # noqa: F401 - re-exported
 from frontend.data import EpochSampler
 from frontend.errors import CheckpointError, FrontendError
 from frontend.geometry import pose_vec2mat
@@ -65,96 +66,7 @@ DEPTH_METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
 RESUME_FIXED = ("batch_size", "epoch_size", "seed", "loss")
 
 
-@dataclass
-class TrainOptions:
-    """Hyper-parameters of :func:`train` (defaults: the paper's recipe).
 
-    Attributes:
-        epochs: epochs to run in total (a resumed run continues up to this number).
-        epoch_size: batches per epoch (0 = one pass over the training snippets).
-        batch_size: snippets per batch and process.
-        lr: Adam learning rate.
-        betas: Adam betas.
-        weight_decay: Adam weight decay.
-        lr_milestones: epochs at which the learning rate is multiplied by ``lr_gamma``.
-        lr_gamma: factor of each milestone.
-        workers: DataLoader worker processes (0 = load in the training process).
-        bf16: run the networks under bfloat16 autocast (the losses stay float32).
-        channels_last: channels-last memory format for the networks and their inputs.
-        seed: seed of the data order, augmentation and the random states (set by the caller).
-        val_samples: validation snippets used each epoch (0 = all), evenly spread.
-        checkpoint_every: also write ``resume.pt`` every this many batches (0 = at epoch ends).
-        log_every: TensorBoard scalars every this many steps (the CSV gets every step).
-        tensorboard: write TensorBoard events.
-        validate_first: validate the initial networks before the first step (logged as epoch 0
-            in ``val.csv``; the "before" figure of a fine-tuning run). Not repeated on resume.
-        keep_epochs: also keep each epoch's networks as ``epoch_NNN.pth`` (to pick a checkpoint
-            afterwards by something validation does not measure, such as odometry error).
-        ema_decay: keep an exponential moving average of the weights (``avg = d * avg + (1 - d) * w``
-            after every step; 0 = off). When on, validation, ``best.pth``, ``last.pth`` and the
-            epoch files use the averaged networks; training itself updates the raw ones.
-        average_from: from this epoch on (1 = all epochs, 0 = off), also keep the equal-weight
-            average of the networks at each epoch end (weights and batch-norm statistics; the
-            moving average's networks when ``ema_decay`` is on) and write it as ``average.pth``,
-            validated after every epoch it changes. It equals :func:`frontend.networks.checkpoints.average_weights`
-            of those epochs' files; training itself never uses it.
-        min_depth, max_depth: validation depth range (ground truth outside is ignored,
-            predictions are clamped into it after median scaling).
-        loss: loss weights and switches.
-        meta: extra plain values stored in the weights files (e.g. ``width``, ``height``).
-    """
-
-    epochs: int = 200
-    epoch_size: int = 1000
-    batch_size: int = 4
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.9, 0.999)
-    weight_decay: float = 0.0
-    lr_milestones: Sequence[int] = ()
-    lr_gamma: float = 0.1
-    workers: int = 0
-    bf16: bool = False
-    channels_last: bool = False
-    seed: int = 0
-    val_samples: int = 0
-    checkpoint_every: int = 0
-    log_every: int = 10
-    tensorboard: bool = True
-    validate_first: bool = False
-    keep_epochs: bool = False
-    #: what ``best.pth`` follows: ``"score"`` (validation abs_rel, or the photometric loss without
-    #: ground-truth depth) or ``"odometry"`` (the mean f2f t_err that ``train``'s ``odometry``
-    #: callable returns as ``odometry_t_err``)
-    select_by: str = "score"
-    ema_decay: float = 0.0
-    average_from: int = 0
-    min_depth: float = 1e-3
-    max_depth: float = 80.0
-    loss: LossConfig = field(default_factory=LossConfig)
-    meta: dict = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size"):
-            if getattr(self, name) < 1:
-                raise FrontendError(f"TrainOptions.{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("epoch_size", "workers", "val_samples", "checkpoint_every"):
-            if getattr(self, name) < 0:
-                raise FrontendError(f"TrainOptions.{name}: expected >= 0, got {getattr(self, name)}")
-        if self.lr <= 0:
-            raise FrontendError(f"TrainOptions.lr: expected > 0, got {self.lr}")
-        if self.log_every < 1:
-            raise FrontendError(f"TrainOptions.log_every: expected >= 1, got {self.log_every}")
-        if not 0.0 <= self.ema_decay < 1.0:
-            raise FrontendError(f"TrainOptions.ema_decay: expected 0 (off) or a value in (0, 1), got {self.ema_decay}")
-        if not 0 <= self.average_from <= self.epochs:
-            raise FrontendError(f"TrainOptions.average_from: expected 0 (off) or an epoch in 1..{self.epochs} "
-                                f"(epochs), got {self.average_from}")
-        if self.select_by not in SELECT_BY:
-            raise FrontendError(f"TrainOptions.select_by: expected one of {SELECT_BY}, got {self.select_by!r}")
-
-
-#: What ``best.pth`` can follow (:attr:`TrainOptions.select_by`).
-SELECT_BY = ("score", "odometry")
 
 
 class TrainProgress(NamedTuple):

@@ -20,6 +20,9 @@ from backend.loop_closure import (
 
 K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 
+#: PnP settings for these 640x480 frames (the defaults suit the networks' 416x128 images)
+VGA = {"reprojection_error": 4.0, "ransac_iterations": 500}
+
 
 @pytest.fixture(scope="module")
 def frame(redkitchen_frame):
@@ -183,7 +186,7 @@ def test_detector_precision_against_ground_truth_revisits(frame):
     7-Scenes colour and depth are not registered, which biases colour-based PnP by a few
     degrees on wide-baseline pairs, while the false loops it must avoid are off by 12-20 degrees.
     """
-    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=10))
+    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=10, **VGA))
     accepted = []
     for j in range(0, 500, 10):
         img, depth, _ = frame(j)
@@ -199,7 +202,7 @@ def test_detector_precision_against_ground_truth_revisits(frame):
 
 def test_spilled_features_give_the_same_loops(frame, tmp_path):
     """Keeping the keyframes' features in files changes nothing of the results."""
-    config = LoopClosureConfig(exclude_recent=10)
+    config = LoopClosureConfig(exclude_recent=10, **VGA)
     memory, spilled = LoopDetector(K, config), LoopDetector(K, config, spill_dir=tmp_path / "f")
     found = 0
     for j in range(0, 500, 10):

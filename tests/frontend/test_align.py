@@ -126,9 +126,9 @@ def test_keyframe_preparation_is_reused_while_the_key_stays():
 
 
 def test_bad_settings_and_intrinsics_are_one_line_errors():
-    with pytest.raises(FrontendError, match="refine_iterations"):
+    with pytest.raises(FrontendError, match="AlignConfig.iterations"):
         AlignConfig(iterations=())
-    with pytest.raises(FrontendError, match="refine_points"):
+    with pytest.raises(FrontendError, match="AlignConfig.points"):
         AlignConfig(points=0)
     with pytest.raises(FrontendError, match="intrinsics"):
         DirectAligner(np.eye(2))

@@ -151,13 +151,13 @@ def test_keyframe_corners_are_found_once_per_key(scene, monkeypatch):
 
 def test_bad_settings_and_inputs_name_what_is_wrong(scene):
     kf, depth, cur, T_true = scene
-    with pytest.raises(FrontendError, match="tracker.epipolar_lk_window"):
+    with pytest.raises(FrontendError, match="EpipolarConfig.lk_window"):
         EpipolarConfig(lk_window=2)
-    with pytest.raises(FrontendError, match="tracker.epipolar_scale"):
+    with pytest.raises(FrontendError, match="EpipolarConfig.scale"):
         EpipolarConfig(scale="flow")
-    with pytest.raises(FrontendError, match="tracker.epipolar_ransac_threshold"):
+    with pytest.raises(FrontendError, match="EpipolarConfig.ransac_threshold"):
         EpipolarConfig(ransac_threshold=0)
-    with pytest.raises(FrontendError, match="tracker.epipolar_min_inliers"):
+    with pytest.raises(FrontendError, match="EpipolarConfig.min_inliers"):
         EpipolarConfig(min_inliers=4)
     with pytest.raises(FrontendError, match="intrinsics"):
         EpipolarRefiner(np.eye(2))
