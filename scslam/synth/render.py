@@ -15,7 +15,7 @@ import numpy as np
 import open3d as o3d
 
 from scslam.synth.mesh import Mesh
-from scslam.synth.textures import TextureAtlas, _bilinear_wrap
+from scslam.synth.textures import TextureAtlas, bilinear_wrap
 
 AMBIENT = 0.5
 DIFFUSE = 0.6
@@ -208,7 +208,7 @@ class Renderer:
         base = HORIZON * (1 - k[:, None]) + ZENITH * k[:, None]
         clouds = self.atlas.sky_clouds
         h, w = clouds.shape
-        c = _bilinear_wrap(clouds, (az / (2 * np.pi) % 1.0) * w, np.clip(el / (np.pi / 2), 0, 1) * (h - 1))
+        c = bilinear_wrap(clouds, (az / (2 * np.pi) % 1.0) * w, np.clip(el / (np.pi / 2), 0, 1) * (h - 1))
         c = (c * np.clip(el / 0.15, 0, 1))[:, None]
         col = base * (1 - 0.8 * c) + 0.8 * c * np.array([0.93, 0.93, 0.95], np.float32) * (0.85 + 0.15 * c)
         return np.where((el < 0)[:, None], BELOW_HORIZON, col).astype(np.float32)

@@ -9,15 +9,23 @@ Mipmaps (2x2 box averages down to 1x1) and a per-pixel level chosen from the pix
 the surface keep distant or grazing surfaces from aliasing, which matters here: an aliased
 texture changes from frame to frame and breaks the photometric consistency that self-supervised
 training relies on.
+
+The materials are drawn by family in ``texture_street``, ``texture_buildings`` and
+``texture_cars`` with the helpers of ``texture_drawing``; this module holds the material table,
+builds the atlas and samples it.
 """
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from scslam.synth.texture_buildings import BUILDING_MAKERS, facade
+from scslam.synth.texture_cars import CAR_MAKERS
+from scslam.synth.texture_drawing import spectral_noise
+from scslam.synth.texture_street import STREET_MAKERS
 
 TEXTURE_SIZE = 512
 MACRO_SIZE = 256
@@ -59,419 +67,13 @@ MATERIALS: dict[str, tuple[float, float, float, float]] = {
 MATERIAL_IDS = {name: i for i, name in enumerate(MATERIALS)}
 FACADES = [n for n in MATERIALS if n.startswith("facade_")]
 
-
-# --------------------------------------------------------------------------------------------
-# Noise and drawing helpers (all tileable on the S x S torus)
-# --------------------------------------------------------------------------------------------
-
-
-def spectral_noise(
-    rng: np.random.Generator,
-    size: int,
-    beta: float = 1.0,
-    fmin: float = 1.0,
-    fmax: float | None = None,
-    stretch: tuple[float, float] = (1.0, 1.0),
-) -> np.ndarray:
-    """Tileable noise with a power-law spectrum, zero mean and unit standard deviation.
-
-    Args:
-        rng: random generator.
-        size: side in texels.
-        beta: amplitude falls as ``f**-beta`` (1 = pink-ish, multi-scale).
-        fmin, fmax: band of spatial frequencies kept, in cycles per tile.
-        stretch: frequency weights ``(x, y)``; ``(1, 8)`` gives streaks along y.
-
-    Returns:
-        ``(size, size)`` float32.
-    """
-    fmax = size / 2 if fmax is None else fmax
-    f = _frequency_grid(size, float(stretch[0]), float(stretch[1]))
-    band = (f >= fmin) & (f <= fmax)
-    amp = np.zeros(f.shape, np.float32)
-    amp[band] = f[band] ** np.float32(-beta)
-    re = rng.standard_normal(f.shape, dtype=np.float32)
-    im = rng.standard_normal(f.shape, dtype=np.float32)
-    out = np.fft.irfft2((re + 1j * im) * amp, s=(size, size)).astype(np.float32)
-    out -= out.mean()
-    std = out.std()
-    return out / std if std > 0 else out
-
-
-@functools.lru_cache(maxsize=16)
-def _frequency_grid(size: int, sx: float, sy: float) -> np.ndarray:
-    fy = np.fft.fftfreq(size) * size
-    fx = np.fft.rfftfreq(size) * size
-    f = np.sqrt((fx[None, :] * sx) ** 2 + (fy[:, None] * sy) ** 2).astype(np.float32)
-    f.flags.writeable = False
-    return f
-
-
-def _fill(img: np.ndarray, x0: float, y0: float, x1: float, y1: float, value) -> None:
-    """Fill the texel rectangle ``[x0, x1) x [y0, y1)`` (rounded), wrapping around the tile."""
-    S = img.shape[0]
-    xs = np.arange(int(round(x0)), int(round(x1))) % S
-    ys = np.arange(int(round(y0)), int(round(y1))) % S
-    if len(xs) and len(ys):
-        img[np.ix_(ys, xs)] = value
-
-
-def _blend_rect(img: np.ndarray, x0, y0, x1, y1, layer: np.ndarray) -> None:
-    """Copy ``layer`` (same shape as ``img``) into a wrapped rectangle of ``img``."""
-    S = img.shape[0]
-    xs = np.arange(int(round(x0)), int(round(x1))) % S
-    ys = np.arange(int(round(y0)), int(round(y1))) % S
-    if len(xs) and len(ys):
-        img[np.ix_(ys, xs)] = layer[np.ix_(ys, xs)]
-
-
-def _grain(rng, S, amp_fine=0.05, amp_mid=0.05, amp_coarse=0.05):
-    """Grey multi-scale grain: fine speckle, mid blotches and coarse stains."""
-    return (
-        amp_fine * spectral_noise(rng, S, 0.3, S / 8, S / 2)
-        + amp_mid * spectral_noise(rng, S, 1.0, 8, S / 8)
-        + amp_coarse * spectral_noise(rng, S, 1.5, 1, 8)
-    )
-
-
-def _rgb(grey: np.ndarray, colour) -> np.ndarray:
-    return grey[..., None] * np.asarray(colour, dtype=np.float32)[None, None, :]
-
-
-def _bricks(rng, S, nx, ny, colour, jitter=0.12, mortar=0.1, mortar_colour=(0.75, 0.73, 0.7)):
-    """Running-bond bricks: ``nx`` bricks across and ``ny`` courses down one tile."""
-    bw, bh = S / nx, S / ny
-    yy, xx = np.mgrid[0:S, 0:S].astype(np.float32)
-    row = np.floor(yy / bh).astype(int)
-    xs = xx + (row % 2) * bw / 2
-    col = np.floor(xs / bw).astype(int) % nx
-    fx = (xs / bw) % 1.0
-    fy = (yy / bh) % 1.0
-    shade = 1.0 + jitter * rng.standard_normal((ny, nx)).astype(np.float32)
-    per_brick = shade[row % ny, col]
-    mx = mortar * bh / bw
-    in_mortar = (fx < mx) | (fx > 1 - mx) | (fy < mortar) | (fy > 1 - mortar)
-    grain = 1.0 + _grain(rng, S, 0.06, 0.05, 0.03)
-    brick = _rgb(per_brick * grain, colour)
-    mort = _rgb(grain * 0.95, mortar_colour)
-    return np.where(in_mortar[..., None], mort, brick)
-
-
-def _window(rng, img, x0, y0, w, h, frame_colour, mullions=True, ppm=32.0):
-    """A window at texel ``(x0, y0)`` of size ``w x h`` texels: frame, glass, sill, curtains."""
-    S = img.shape[0]
-    fw = max(2, int(round(0.07 * ppm)))
-    _fill(img, x0 - fw, y0 - fw, x0 + w + fw, y0 + h + fw, frame_colour)
-    yy = np.linspace(0, 1, max(int(round(h)), 1), dtype=np.float32)[:, None]
-    xx = np.linspace(0, 1, max(int(round(w)), 1), dtype=np.float32)[None, :]
-    refl = 0.5 * np.exp(-((xx - rng.uniform(0.2, 0.8) - 0.6 * yy) ** 2) / 0.02)
-    base = 0.10 + 0.18 * (1 - yy) + refl * rng.uniform(0.3, 1.0)
-    noise = 0.04 * rng.standard_normal(base.shape).astype(np.float32)
-    glass = np.clip(base + noise, 0, 1)[..., None] * np.array([0.55, 0.65, 0.8], np.float32)
-    if rng.random() < 0.6:  # curtains: a lighter panel on one side, different per window
-        cw = rng.uniform(0.2, 0.45)
-        side = xx < cw if rng.random() < 0.5 else xx > 1 - cw
-        curtain = np.array(rng.uniform(0.5, 0.9, 3), np.float32) * (0.8 + 0.2 * np.sin(xx * 60))[..., None]
-        glass = np.where(side[..., None], curtain * np.ones_like(glass), glass)
-    ys = np.arange(int(round(y0)), int(round(y0)) + glass.shape[0]) % S
-    xs = np.arange(int(round(x0)), int(round(x0)) + glass.shape[1]) % S
-    img[np.ix_(ys, xs)] = glass
-    if mullions:
-        _fill(img, x0 + w / 2 - fw / 2, y0, x0 + w / 2 + fw / 2, y0 + h, frame_colour)
-        _fill(img, x0, y0 + h * 0.35 - fw / 2, x0 + w, y0 + h * 0.35 + fw / 2, frame_colour)
-    # sill
-    _fill(img, x0 - 2 * fw, y0 + h + fw, x0 + w + 2 * fw, y0 + h + 2.5 * fw, np.array(frame_colour) * 0.85)
-
-
-# --------------------------------------------------------------------------------------------
-# Materials
-# --------------------------------------------------------------------------------------------
-
-
-def _asphalt(rng, S):
-    g = 0.32 + _grain(rng, S, 0.07, 0.04, 0.05)
-    speck = rng.random((S, S)) < 0.02
-    g = np.where(speck, g + rng.uniform(0.1, 0.3, (S, S)), g)
-    cracks = np.abs(spectral_noise(rng, S, 1.2, 2, 64)) < 0.03
-    g = np.where(cracks, g * 0.6, g)
-    patch = spectral_noise(rng, S, 2.0, 1, 6) > 1.2  # repaired patches, darker
-    g = np.where(patch, g * 0.8, g)
-    return _rgb(g, (1.0, 1.0, 1.02))
-
-
-def _paint(rng, S):
-    wear = spectral_noise(rng, S, 0.8, 4, S / 4)
-    g = 0.88 + 0.04 * spectral_noise(rng, S, 0.3, 32, S / 2)
-    g = np.where(wear > 1.3, 0.45 + 0.1 * wear / 3, g)
-    return _rgb(g, (1.0, 1.0, 0.97))
-
-
-def _kerb(rng, S):
-    g = 0.62 + _grain(rng, S, 0.10, 0.04, 0.03)
-    xx = np.mgrid[0:S, 0:S][1]
-    joints = (xx % (S // 4)) < 2  # a joint every metre (4 m tile)
-    g = np.where(joints, g * 0.55, g)
-    return _rgb(g, (1.0, 0.99, 0.97))
-
-
-def _slabs(rng, S):
-    n = 12  # 0.5 m slabs on a 6 m tile
-    p = S / n
-    yy, xx = np.mgrid[0:S, 0:S]
-    shade = 1 + 0.08 * rng.standard_normal((n, n))
-    g = (0.58 * shade[(yy / p).astype(int) % n, (xx / p).astype(int) % n]) + _grain(rng, S, 0.06, 0.04, 0.04)
-    joints = ((xx % p) < 1.5) | ((yy % p) < 1.5)
-    g = np.where(joints, g * 0.6, g)
-    return _rgb(g, (1.0, 0.98, 0.95))
-
-
-def _pavers(rng, S):
-    return _bricks(rng, S, 20, 40, (0.62, 0.38, 0.32), jitter=0.15, mortar=0.12, mortar_colour=(0.45, 0.43, 0.4))
-
-
-def _grass(rng, S):
-    blades = spectral_noise(rng, S, 0.2, S / 8, S / 2)
-    tufts = spectral_noise(rng, S, 1.0, 4, S / 8)
-    dry = spectral_noise(rng, S, 1.5, 1, 6)
-    g = 0.35 + 0.06 * blades + 0.07 * tufts
-    green = _rgb(g, (0.55, 0.85, 0.35))
-    brown = _rgb(g, (0.8, 0.7, 0.45))
-    t = np.clip(0.5 + 0.35 * dry, 0, 1)[..., None]
-    return green * t + brown * (1 - t)
-
-
-def _soil(rng, S):
-    g = 0.40 + _grain(rng, S, 0.08, 0.06, 0.06)
-    pebbles = spectral_noise(rng, S, 0.0, S / 16, S / 4) > 2.0
-    g = np.where(pebbles, g + 0.15, g)
-    return _rgb(g, (0.85, 0.72, 0.55))
-
-
-def _facade(rng, S, style):
-    """A 12 m x 16 m facade tile: v covers -1..15 m (32 texels per metre), 4 bays of 3 m."""
-    ppm = S / 16.0
-    if style in ("facade_brick", "facade_yellow_brick"):
-        colour = (0.66, 0.36, 0.28) if style == "facade_brick" else (0.82, 0.72, 0.5)
-        img = _bricks(rng, S, 48, 212, colour, jitter=0.10, mortar=0.12)
-    elif style == "facade_panels":
-        img = _rgb(0.7 + _grain(rng, S, 0.03, 0.03, 0.04), (0.95, 0.95, 0.93))
-        yy, xx = np.mgrid[0:S, 0:S]
-        seams = ((xx % int(1.5 * ppm)) < 2) | ((yy % int(3 * ppm)) < 2)
-        img = np.where(seams[..., None], img * 0.6, img)
-    else:
-        base = 0.78 + _grain(rng, S, 0.04, 0.05, 0.06)
-        stains = np.clip(spectral_noise(rng, S, 1.5, 1, 12, stretch=(4, 1)), 0, None)
-        img = _rgb(base - 0.05 * stains, (1.0, 0.97, 0.92))
-    img = img.astype(np.float32)
-    bay = S / 4
-
-    def vrow(metres):  # texel row of a height above ground (v axis points down the tile)
-        return (15.0 - metres) * ppm
-
-    # plinth (-1..0.4 m) and cornice band (12.5..13.0 m)
-    plinth = _rgb(0.45 + _grain(rng, S, 0.06, 0.04, 0.02), (0.9, 0.88, 0.85))
-    _blend_rect(img, 0, vrow(0.4), S, vrow(-1.0), plinth)
-    _fill(img, 0, vrow(13.0), S, vrow(12.5), np.array([0.6, 0.58, 0.55], np.float32) * rng.uniform(0.8, 1.2))
-    frame = np.array(rng.choice([[0.92, 0.92, 0.9], [0.45, 0.3, 0.2], [0.3, 0.3, 0.32]]), np.float32)
-    shutter = np.array(rng.uniform(0.2, 0.7, 3), np.float32)
-    if style == "facade_timber":  # dark beams framing every storey
-        beam = np.array([0.28, 0.18, 0.12], np.float32)
-        for k in range(4):
-            _fill(img, 0, vrow(3.5 + 3 * k + 0.15), S, vrow(3.5 + 3 * k - 0.1), beam)
-        for b in range(8):
-            _fill(img, b * bay / 2 - 3, vrow(12.5), b * bay / 2 + 3, vrow(3.5), beam)
-    # upper storeys: 3 floors of 3 m from 3.5 m
-    for k in range(3):
-        floor = 3.5 + 3 * k
-        for b in range(4):
-            if style == "facade_modern":
-                w, h = 2.4, 1.9
-            else:
-                w, h = rng.uniform(1.1, 1.4), rng.uniform(1.4, 1.6)
-            x0 = b * bay + (bay - w * ppm) / 2
-            y0 = vrow(floor + 0.9 + h)
-            _window(rng, img, x0, y0, w * ppm, h * ppm, frame, mullions=style != "facade_modern", ppm=ppm)
-            if style == "facade_shutters":
-                _fill(img, x0 - 0.45 * ppm, y0, x0 - 0.1 * ppm, y0 + h * ppm, shutter)
-                _fill(img, x0 + (w + 0.1) * ppm, y0, x0 + (w + 0.45) * ppm, y0 + h * ppm, shutter)
-    # ground floor (0..3.5 m): a door in one bay, shop windows or plain windows elsewhere
-    door_bay = int(rng.integers(0, 4))
-    for b in range(4):
-        if b == door_bay:
-            w, h = 1.1, 2.2
-            x0 = b * bay + (bay - w * ppm) / 2
-            door = np.array(rng.uniform(0.15, 0.6, 3), np.float32)
-            _fill(img, x0 - 3, vrow(h + 0.1), x0 + w * ppm + 3, vrow(0.4), frame * 0.8)
-            door_img = _rgb(1 + _grain(rng, S, 0.05, 0.03, 0.0), door)
-            _blend_rect(img, x0, vrow(h), x0 + w * ppm, vrow(0.4), door_img)
-            _fill(img, x0 + w * ppm * 0.8, vrow(1.15), x0 + w * ppm * 0.8 + 4, vrow(1.0), (0.8, 0.75, 0.5))
-        elif style == "facade_shop":
-            w, h = 2.5, 2.2
-            x0 = b * bay + (bay - w * ppm) / 2
-            _window(rng, img, x0, vrow(0.6 + h), w * ppm, h * ppm, frame, mullions=False, ppm=ppm)
-            sign = np.array(rng.uniform(0.1, 0.9, 3), np.float32)
-            sign_img = _rgb(1 + 0.3 * spectral_noise(rng, S, 0.5, 8, 64), sign)
-            _blend_rect(img, b * bay + 4, vrow(3.3), (b + 1) * bay - 4, vrow(2.95), sign_img)
-        else:
-            w, h = 1.2, 1.5
-            x0 = b * bay + (bay - w * ppm) / 2
-            _window(rng, img, x0, vrow(1.0 + h), w * ppm, h * ppm, frame, ppm=ppm)
-    return img
-
-
-def _wall_plain(rng, S):
-    base = 0.75 + _grain(rng, S, 0.05, 0.05, 0.07)
-    return _rgb(base, (1.0, 0.96, 0.9))
-
-
-def _roof_tiles(rng, S):
-    img = _bricks(rng, S, 27, 20, (0.55, 0.25, 0.18), jitter=0.15, mortar=0.08, mortar_colour=(0.3, 0.15, 0.1))
-    yy = np.mgrid[0:S, 0:S][0]
-    ridge = 0.8 + 0.2 * ((yy % (S / 20)) / (S / 20))
-    return img * ridge[..., None]
-
-
-def _roof_flat(rng, S):
-    return _rgb(0.45 + _grain(rng, S, 0.1, 0.05, 0.06), (0.95, 0.95, 0.95))
-
-
-def _metal(rng, S):
-    streak = spectral_noise(rng, S, 0.8, 2, S / 4, stretch=(1, 12))
-    return _rgb(0.5 + 0.06 * streak + _grain(rng, S, 0.03, 0.02, 0.05), (0.95, 0.97, 1.0))
-
-
-def _bark(rng, S):
-    ridges = spectral_noise(rng, S, 0.6, 4, S / 4, stretch=(1, 10))
-    return _rgb(0.32 + 0.10 * ridges + _grain(rng, S, 0.05, 0.03, 0.03), (0.8, 0.62, 0.45))
-
-
-def _leaves(rng, S, colour, density):
-    leaves = np.zeros((S, S), np.float32)
-    for scale in (S / 6, S / 12, S / 24):
-        leaves += spectral_noise(rng, S, 0.5, S / scale / 2, S / scale * 2) / 3
-    holes = spectral_noise(rng, S, 1.0, 4, 32) < -density
-    g = 0.32 + 0.12 * leaves + _grain(rng, S, 0.05, 0.0, 0.04)
-    g = np.where(holes, g * 0.35, g)
-    return _rgb(g, colour)
-
-
-def _stone_wall(rng, S):
-    img = _bricks(rng, S, 8, 16, (0.62, 0.6, 0.55), jitter=0.2, mortar=0.1, mortar_colour=(0.4, 0.39, 0.36))
-    return img * (1 + _grain(rng, S, 0.08, 0.06, 0.0))[..., None]
-
-
-def _fence(rng, S):
-    xx = np.mgrid[0:S, 0:S][1]
-    boards = 40
-    shade = 1 + 0.12 * rng.standard_normal(boards)
-    board = (xx / (S / boards)).astype(int) % boards
-    gap = (xx % (S / boards)) < 2.5
-    wood = spectral_noise(rng, S, 0.7, 2, S / 4, stretch=(12, 1))
-    g = (0.5 + 0.06 * wood) * shade[board]
-    g = np.where(gap, 0.12, g)
-    return _rgb(g, (0.85, 0.65, 0.45))
-
-
-def _car_paint(rng, S):
-    """5 m tile (u along the car, v down from the top): sky reflection on the upper body, a dark
-    sill, door seams, dirt and a few decals, so that a moving car's pixels are distinguishable."""
-    yy, xx = np.mgrid[0:S, 0:S].astype(np.float32)
-    ppm = S / 5.0
-    v = (yy / ppm) % 1.25  # body height pattern repeats every 1.25 m of v
-    g = 0.62 + 0.05 * spectral_noise(rng, S, 1.0, 2, 48)
-    g += 0.3 * np.exp(-((v - 0.35) ** 2) / 0.01)  # bright reflection band
-    g -= 0.25 * (v > 0.85)  # darker lower sill
-    seams = np.zeros((S, S), bool)
-    for m in (0.9, 2.1, 3.2):
-        seams |= np.abs((xx / ppm) % 5.0 - m) < 0.012
-    g = np.where(seams, g * 0.4, g)
-    dirt = np.clip(spectral_noise(rng, S, 1.0, 3, 64, stretch=(1, 3)), 0, None)
-    g = g - 0.06 * dirt
-    img = _rgb(g, (1, 1, 1))
-    for _ in range(14):  # decals: stripes and lettering blocks in contrasting colours
-        x, y = rng.uniform(0, S, 2)
-        w, h = rng.uniform(0.2, 1.2) * ppm, rng.uniform(0.05, 0.25) * ppm
-        _fill(img, x, y, x + w, y + h, rng.choice([[0.1, 0.1, 0.1], [1.0, 1.0, 1.0], [1.0, 0.8, 0.1],
-                                                    [0.1, 0.3, 0.9], [0.9, 0.15, 0.1]]))
-    return img
-
-
-def _car_glass(rng, S):
-    yy, xx = np.mgrid[0:S, 0:S].astype(np.float32) / S
-    refl = 0.25 * np.clip(np.sin((xx * 3 + yy * 7) * 2 * np.pi), 0, None) ** 4
-    g = 0.12 + refl + 0.06 * spectral_noise(rng, S, 1.0, 2, 32)
-    return _rgb(g, (0.6, 0.7, 0.85))
-
-
-def _tyre(rng, S):
-    yy, xx = np.mgrid[0:S, 0:S].astype(np.float32)
-    r = np.hypot(((xx % (S / 3)) - S / 6), ((yy % (S / 3)) - S / 6)) / (S / 3)
-    g = np.where(r < 0.2, 0.55 + 0.15 * np.cos(np.arctan2(yy % (S / 3) - S / 6, xx % (S / 3) - S / 6) * 5), 0.1)
-    return _rgb(g + 0.03 * spectral_noise(rng, S, 0.5, 16, S / 2), (1, 1, 1))
-
-
-def _car_light(rng, S):
-    g = 0.85 + 0.08 * spectral_noise(rng, S, 0.5, 8, S / 2)
-    return _rgb(g, (1, 1, 1))
-
-
-def _car_grille(rng, S):
-    yy, xx = np.mgrid[0:S, 0:S].astype(np.float32)
-    slats = ((yy / (S / 16)) % 1.0) < 0.45
-    g = np.where(slats, 0.55, 0.08) + 0.05 * spectral_noise(rng, S, 0.5, 8, S / 2)
-    g = np.where(((xx / (S / 8)) % 1.0) < 0.06, 0.55, g)
-    return _rgb(g, (1, 1, 1))
-
-
-def _sign(rng, S):
-    yy, xx = (np.mgrid[0:S, 0:S].astype(np.float32) + 0.5) / S - 0.5
-    r = np.hypot(xx, yy)
-    kind = int(rng.integers(0, 3))
-    img = np.ones((S, S, 3), np.float32) * 0.9
-    if kind == 0:  # red ring, white centre, black numerals-ish bars
-        img[r > 0.33] = (0.8, 0.1, 0.1)
-        bars = (np.abs(yy) < 0.12) & ((np.abs(xx + 0.1) < 0.04) | (np.abs(np.hypot(xx - 0.08, yy) - 0.08) < 0.03))
-        img[bars] = (0.1, 0.1, 0.1)
-    elif kind == 1:  # blue disc with white arrow
-        img[:] = (0.1, 0.3, 0.75)
-        img[(np.abs(xx) < 0.06) & (yy > -0.2)] = (0.95, 0.95, 0.95)
-        img[(yy < -0.1) & (yy > -0.35) & (np.abs(xx) < (yy + 0.35) * 0.9)] = (0.95, 0.95, 0.95)
-    else:  # yellow diamond
-        img[:] = (0.95, 0.95, 0.95)
-        img[np.abs(xx) + np.abs(yy) < 0.4] = (0.95, 0.78, 0.1)
-        img[np.abs(xx) + np.abs(yy) < 0.3] = (0.95, 0.95, 0.95)
-    img[r > 0.48] = (0.5, 0.5, 0.52)
-    return img * (1 + 0.03 * spectral_noise(rng, S, 0.5, 8, 64))[..., None]
-
-
-def _utility_box(rng, S):
-    img = _rgb(0.6 + _grain(rng, S, 0.04, 0.04, 0.06), (0.82, 0.85, 0.8))
-    for _ in range(10):  # stickers and graffiti blobs
-        x, y = rng.integers(0, S, 2)
-        w, h = rng.integers(S // 30, S // 8, 2)
-        _fill(img, x, y, x + w, y + h, rng.uniform(0.1, 0.95, 3))
-    return img
+_MAKERS = {**STREET_MAKERS, **BUILDING_MAKERS, **CAR_MAKERS}
 
 
 def _material_image(name: str, rng: np.random.Generator, S: int) -> np.ndarray:
     if name.startswith("facade_"):
-        return _facade(rng, S, name)
-    makers = {
-        "asphalt": _asphalt, "paint": _paint, "kerb": _kerb, "pavement_slabs": _slabs,
-        "pavement_pavers": _pavers, "grass": _grass, "soil": _soil, "wall_plain": _wall_plain,
-        "roof_tiles": _roof_tiles, "roof_flat": _roof_flat, "metal": _metal, "bark": _bark,
-        "foliage": lambda r, s: _leaves(r, s, (0.45, 0.75, 0.3), 1.2),
-        "hedge": lambda r, s: _leaves(r, s, (0.35, 0.6, 0.25), 1.6),
-        "stone_wall": _stone_wall, "fence": _fence, "car_paint": _car_paint,
-        "car_glass": _car_glass, "tyre": _tyre, "car_light": _car_light, "car_grille": _car_grille, "sign": _sign,
-        "utility_box": _utility_box,
-    }
-    return makers[name](rng, S)
-
-
-# --------------------------------------------------------------------------------------------
-# Atlas and sampler
-# --------------------------------------------------------------------------------------------
+        return facade(rng, S, name)
+    return _MAKERS[name](rng, S)
 
 
 @dataclass
@@ -562,7 +164,7 @@ class TextureAtlas:
         out = np.einsum("kn,knc->nc", weights, taps)  # trilinear: 2 levels x 4 taps
         # macro modulation breaks up the tiling
         inv_period = np.take(self._inv_macro_period, mat)
-        m = _bilinear_wrap(self.macro, uv[:, 0] * inv_period, uv[:, 1] * inv_period)
+        m = bilinear_wrap(self.macro, uv[:, 0] * inv_period, uv[:, 1] * inv_period)
         gain = (1.0 + np.take(self.macro_amp, mat) * m) * np.float32(1.0 / 255.0)
         out *= gain[:, None]
         return out[:, :3]
@@ -577,7 +179,7 @@ class TextureAtlas:
         self._packed = self.texels
 
 
-def _bilinear_wrap(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def bilinear_wrap(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear sample of a single-channel periodic image at texel coordinates ``(x, y)``."""
     h, w = img.shape
     flat = img.ravel()
