@@ -3,7 +3,7 @@
 #
 #   scslam train --config configs/train_kitti_odom.yaml --set train.root=/path/to/kitti_odometry
 #
-# For faster epochs, write the prepared format once (scslam prepare --kind kitti_odometry) and
+# For faster epochs, write the prepared format once (scslam prepare kitti_odometry ...) and
 # use train.dataset: prepared.
 data:
   camera: 2

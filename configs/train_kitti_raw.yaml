@@ -1,6 +1,6 @@
 # SC-Depth's depth recipe on KITTI raw (Eigen split), from the prepared format:
 #
-#   scslam prepare --kind kitti_raw --root KITTI_RAW --out data/kitti_raw_416x128 --size 416x128 ...
+#   scslam prepare kitti_raw --root KITTI_RAW --out data/kitti_raw_416x128 --size 416x128 ...
 #   scslam train --config configs/train_kitti_raw.yaml
 #
 # train.txt / val.txt of the prepared folder choose the scenes; validation scenes prepared with
