@@ -23,7 +23,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Optional, Union
+from typing import Callable, Iterator, Optional, Union
 
 import cv2
 import numpy as np
@@ -332,3 +332,42 @@ class ImageSequence(Sequence):
                 f"{self.native_size[0]}x{self.native_size[1]}"
             )
         return resize_image(self._prepare(img), self._size)
+
+
+class ImageFileSequence(ImageSequence):
+    """Base for readers with one image file per frame and a timestamp per frame.
+
+    Subclasses set ``_files`` (image paths, in frame order) and ``_times`` (``(N,)`` float64
+    seconds, e.g. from :func:`frame_times`) in their constructor.
+    """
+
+    _files: list[Path]
+    _times: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self._files)
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return self._times.copy()
+
+    @property
+    def files(self) -> list[Path]:
+        """Image paths, in frame order."""
+        return list(self._files)
+
+
+def frame_times(path: Path, parse: Callable[[Path], np.ndarray], files: list[Path], fps: float) -> np.ndarray:
+    """Seconds of each image in ``files``: read from ``path`` by ``parse``, or ``i / fps`` when
+    ``path`` is not a file.
+
+    Raises:
+        DatasetError: ``path`` holds another number of timestamps than there are images.
+    """
+    n = len(files)
+    if not path.is_file():
+        return np.arange(n, dtype=np.float64) / fps
+    times = parse(path)
+    if len(times) != n:
+        raise DatasetError(f"{path}: {len(times)} timestamps for {n} images in {files[0].parent}")
+    return times

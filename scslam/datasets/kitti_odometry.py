@@ -25,7 +25,16 @@ from typing import Optional, Union
 
 import numpy as np
 
-from scslam.datasets.base import Frame, ImageSequence, PathLike, Size, list_images, read_rgb, require_dir
+from scslam.datasets.base import (
+    Frame,
+    ImageFileSequence,
+    PathLike,
+    Size,
+    frame_times,
+    list_images,
+    read_rgb,
+    require_dir,
+)
 from scslam.datasets.textfiles import calib_array, read_calib_file, read_scalars, rigid_problem
 from scslam.errors import DatasetError
 from scslam.trajectory import read_kitti_poses
@@ -65,7 +74,7 @@ def camera_offset(P: np.ndarray, path: Path, key: str) -> tuple[np.ndarray, np.n
         raise DatasetError(f"{path}: '{key}:' row's left 3x3 block (K) is singular") from None
 
 
-class KittiOdometry(ImageSequence):
+class KittiOdometry(ImageFileSequence):
     """A KITTI odometry sequence, read lazily.
 
     Args:
@@ -106,16 +115,9 @@ class KittiOdometry(ImageSequence):
         if "Tr" in calib:
             self.T_cam0_velo = np.vstack([calib["Tr"], [0.0, 0.0, 0.0, 1.0]])
 
-        times_path = seq_dir / "times.txt"
-        if times_path.is_file():
-            times = read_scalars(times_path, "timestamp")
-            if len(times) != n:
-                raise DatasetError(
-                    f"{times_path}: {len(times)} timestamps for {n} images in {self._files[0].parent}"
-                )
-            self._times = times
-        else:
-            self._times = np.arange(n, dtype=np.float64) / KITTI_FPS
+        self._times = frame_times(
+            seq_dir / "times.txt", lambda p: read_scalars(p, "timestamp"), self._files, KITTI_FPS
+        )
 
         self._poses: Optional[np.ndarray] = None
         pose_path = root / "poses" / f"{seq}.txt"
@@ -143,21 +145,9 @@ class KittiOdometry(ImageSequence):
         rebase = T_k_0 @ np.linalg.inv(poses0[0])
         return rebase @ poses0 @ T_0_k
 
-    def __len__(self) -> int:
-        return len(self._files)
-
-    @property
-    def timestamps(self) -> np.ndarray:
-        return self._times.copy()
-
     @property
     def gt_poses(self) -> Optional[np.ndarray]:
         return None if self._poses is None else self._poses.copy()
-
-    @property
-    def files(self) -> list[Path]:
-        """Image paths, in frame order."""
-        return list(self._files)
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]

@@ -34,9 +34,10 @@ import numpy as np
 from frontend.geometry import scale_intrinsics
 from scslam.datasets.base import (
     Frame,
-    ImageSequence,
+    ImageFileSequence,
     PathLike,
     Size,
+    frame_times,
     list_images,
     read_rgb,
     require_dir,
@@ -159,7 +160,7 @@ def read_eigen_split(path: PathLike) -> list[EigenSample]:
     return out
 
 
-class KittiRaw(ImageSequence):
+class KittiRaw(ImageFileSequence):
     """One KITTI raw drive (``_sync``, rectified images), read lazily.
 
     Args:
@@ -205,18 +206,7 @@ class KittiRaw(ImageSequence):
         )
         cam_dir = self.drive_dir / f"image_{camera:02d}"
         self._files = list_images(cam_dir / "data", f"images of camera {camera}")
-        n = len(self._files)
-
-        times_path = cam_dir / "timestamps.txt"
-        if times_path.is_file():
-            times = parse_kitti_raw_timestamps(times_path)
-            if len(times) != n:
-                raise DatasetError(
-                    f"{times_path}: {len(times)} timestamps for {n} images in {cam_dir / 'data'}"
-                )
-            self._times = times
-        else:
-            self._times = np.arange(n, dtype=np.float64) / KITTI_FPS
+        self._times = frame_times(cam_dir / "timestamps.txt", parse_kitti_raw_timestamps, self._files, KITTI_FPS)
 
         cam_calib = require_file(date_dir / "calib_cam_to_cam.txt", "KITTI raw camera calibration")
         rows = read_calib_file(cam_calib)
@@ -253,18 +243,6 @@ class KittiRaw(ImageSequence):
             # Output-size projection: the same pixel scaling as K (S = K_out K_native^-1).
             S = scale_intrinsics(self.K_native, *(o / n_ for o, n_ in zip(self.image_size, self.native_size)))
             self._P_out = S @ np.linalg.inv(self.K_native) @ self.P_img_velo
-
-    def __len__(self) -> int:
-        return len(self._files)
-
-    @property
-    def timestamps(self) -> np.ndarray:
-        return self._times.copy()
-
-    @property
-    def files(self) -> list[Path]:
-        """Image paths, in frame order."""
-        return list(self._files)
 
     def index_of(self, frame_number: int) -> int:
         """Position in this sequence of the image named ``frame_number`` (e.g. 69 for 0000000069)."""
