@@ -92,7 +92,7 @@ class PoseGraphConfig:
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise BackendError(
-                    f"PoseGraphConfig.{key}: expected one of {allowed}, got {getattr(self, key)!r}"
+                    f"PoseGraphConfig.{key}: expected one of {', '.join(allowed)}, got {getattr(self, key)!r}"
                 )
         positive = (
             "robust_threshold",

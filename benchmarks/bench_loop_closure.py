@@ -13,8 +13,8 @@ front end, so that depth units wander as learned depth does, and with that front
 odometry pose (as ``scslam run`` hands them over; ``--no-odometry`` leaves them out). The
 detector runs with the pipeline's loop settings (``configs/default.yaml``; ``--set KEY=VALUE``
 overrides one, ``--cache DIR`` keeps the rendered keyframes for the next run). A loop is true,
-and a keyframe has a revisit, as ``metrics.json`` of a run says (:func:`scslam.report.loop_truth`, ``run.loop_truth_*`` and
-``run.revisit_distance``): its pose is within 5 degrees and 1 m of the truth; a revisit is an
+and a keyframe has a revisit, as ``metrics.json`` of a run says (:func:`scslam.report.loop_truth`, ``eval.loop_truth_*`` and
+``eval.revisit_distance``): its pose is within 5 degrees and 1 m of the truth; a revisit is an
 older keyframe, outside the excluded window, within 10 m and 30 degrees.
 
 7-Scenes redkitchen (real RGB-D): keyframes every ``--step``-th frame with the metric sensor
@@ -144,7 +144,7 @@ def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dic
                 metric.T_i_j = c.T_i_j.copy()
                 metric.T_i_j[:3, 3] /= scales[frame_ids[c.i]]
             records.append(LoopRecord(metric, frame_ids[c.i], frame_ids[c.j]))
-    r = cfg.run
+    r = cfg.eval
     truth = loop_truth(records, frame_ids, poses, config.exclude_recent, 1.0, r.loop_truth_translation,
                        r.loop_truth_rotation_deg, r.revisit_distance)
     found = round((truth.recall or 0.0) * truth.revisit_queries)  # queries with a true accepted loop

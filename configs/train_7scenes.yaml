@@ -24,7 +24,5 @@ train:
   bf16: true
   channels_last: true
   val_samples: 0
-
-eval:
-  depth_min: 0.1
-  depth_max: 10.0
+  min_depth: 0.1          # validation against the Kinect depth: 0.1-10 m
+  max_depth: 10.0

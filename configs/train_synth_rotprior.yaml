@@ -23,9 +23,10 @@ train:
   lr: 0.000025
   lr_milestones: []
   lr_gamma: 0.1            # the default; stage 1 sets 0.5 (no milestones here, so it changes nothing)
-  grid_convention: exact
-  rotation_prior_weight: 100.0
-  rotation_prior_warp: true
+  loss:
+    grid_convention: exact
+    rotation_weight: 100.0
+    rotation_in_warp: true
   checkpoint_every: 25
   validate_first: true
   keep_epochs: true

@@ -11,7 +11,8 @@ train:
   epochs: 4
   lr: 0.00005
   lr_milestones: [2, 3]
-  grid_convention: exact
+  loss:
+    grid_convention: exact
   validate_first: true
   keep_epochs: true
 

@@ -14,7 +14,8 @@ train:
   epoch_size: 250
   lr: 0.000025
   lr_milestones: []
-  grid_convention: exact
+  loss:
+    grid_convention: exact
   validate_first: true
   keep_epochs: true
   val_odometry: ["10"]

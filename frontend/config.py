@@ -40,7 +40,7 @@ class TrackerConfig:
 
     def __post_init__(self) -> None:
         if self.keyframe_mode not in KEYFRAME_MODES:
-            raise FrontendError(f"TrackerConfig.keyframe_mode: expected one of {KEYFRAME_MODES}, got {self.keyframe_mode!r}")
+            raise FrontendError(f"TrackerConfig.keyframe_mode: expected one of {', '.join(KEYFRAME_MODES)}, got {self.keyframe_mode!r}")
         for name in ("keyframe_every", "keyframe_max_gap", "window"):
             if getattr(self, name) < 1:
                 raise FrontendError(f"TrackerConfig.{name}: expected a positive number, got {getattr(self, name)}")
@@ -137,7 +137,7 @@ class EpipolarConfig:
             if not float(getattr(self, name)) >= 0:
                 raise FrontendError(f"EpipolarConfig.{name}: expected a number >= 0, got {getattr(self, name)}")
         if self.scale not in SCALE_SOURCES:
-            raise FrontendError(f"EpipolarConfig.scale: expected one of {SCALE_SOURCES}, got {self.scale!r}")
+            raise FrontendError(f"EpipolarConfig.scale: expected one of {', '.join(SCALE_SOURCES)}, got {self.scale!r}")
 
 
 @dataclass
@@ -191,10 +191,10 @@ class LossConfig:
         if self.num_scales < 1:
             raise FrontendError(f"LossConfig.num_scales: expected >= 1, got {self.num_scales}")
         if self.padding_mode not in PADDING_MODES:
-            raise FrontendError(f"LossConfig.padding_mode: expected one of {PADDING_MODES}, got {self.padding_mode!r}")
+            raise FrontendError(f"LossConfig.padding_mode: expected one of {', '.join(PADDING_MODES)}, got {self.padding_mode!r}")
         if self.grid_convention not in GRID_CONVENTIONS:
             raise FrontendError(
-                f"LossConfig.grid_convention: expected one of {GRID_CONVENTIONS}, got {self.grid_convention!r}"
+                f"LossConfig.grid_convention: expected one of {', '.join(GRID_CONVENTIONS)}, got {self.grid_convention!r}"
             )
         if not 0.0 <= self.ssim_weight <= 1.0:
             raise FrontendError(f"LossConfig.ssim_weight: expected a value in [0, 1], got {self.ssim_weight}")
@@ -287,4 +287,4 @@ class TrainOptions:
             raise FrontendError(f"TrainOptions.average_from: expected 0 (off) or an epoch in 1..{self.epochs} "
                                 f"(epochs), got {self.average_from}")
         if self.select_by not in SELECT_BY:
-            raise FrontendError(f"TrainOptions.select_by: expected one of {SELECT_BY}, got {self.select_by!r}")
+            raise FrontendError(f"TrainOptions.select_by: expected one of {', '.join(SELECT_BY)}, got {self.select_by!r}")

@@ -12,6 +12,7 @@ Every key has a default in the dataclasses below and a one-line comment in ``con
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import types
@@ -22,7 +23,9 @@ from typing import Any, Iterable, Union
 
 import yaml
 
-from scslam.errors import ConfigError
+from backend.config import LoopClosureConfig, PoseGraphConfig, TSDFConfig
+from frontend.config import AlignConfig, EpipolarConfig, TrackerConfig, TrainOptions
+from scslam.errors import ConfigError, ScslamError
 from scslam.io import write_text
 
 
@@ -59,6 +62,15 @@ class EvalConfig:
     median_scaling: bool = True
     mesh_threshold: float = 0.5
     mesh_samples: int = 100000
+    loop_truth_translation: float = 1.0
+    loop_truth_rotation_deg: float = 5.0
+    revisit_distance: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.mesh_threshold) and self.mesh_threshold > 0):
+            raise ConfigError(f"EvalConfig.mesh_threshold: expected a positive distance in metres, got {self.mesh_threshold}")
+        if self.mesh_samples < 1:
+            raise ConfigError(f"EvalConfig.mesh_samples: expected an integer >= 1, got {self.mesh_samples}")
 
 
 @dataclass
@@ -86,9 +98,16 @@ class RuntimeConfig:
     prefetch: int = 16
     trim_memory: bool = True
 
+    def __post_init__(self) -> None:
+        if self.prefetch < 0:
+            raise ConfigError(f"RuntimeConfig.prefetch: expected 0 (off) or a positive number of frames, got {self.prefetch}")
+
 
 @dataclass
-class TrainConfig:
+class TrainSection(TrainOptions):
+    """``train``: :class:`frontend.config.TrainOptions` (optimiser, schedule, validation, losses in
+    ``train.loss``) and what the application builds around it: the data, augmentation and networks."""
+
     dataset: str = _choice(
         "synth", ("synth", "prepared", "kitti_odometry", "kitti_raw", "folder", "video", "7scenes")
     )
@@ -102,7 +121,6 @@ class TrainConfig:
     height: int = 128
     sequence_length: int = 3
     skip: int = 1
-    extra_skips: list[int] = field(default_factory=list)
     scale_crop: bool = True
     max_scale: float = 1.15
     flip: bool = True
@@ -112,113 +130,57 @@ class TrainConfig:
     decoder: str = _choice("sc_v1", ("sc_v1", "sc_depth_pl"))
     encoder_weights: str = ""
     init_weights: str = ""
-    epochs: int = 200
-    epoch_size: int = 1000
-    batch_size: int = 4
-    lr: float = 1e-4
-    beta1: float = 0.9
-    beta2: float = 0.999
-    weight_decay: float = 0.0
-    lr_milestones: list[int] = field(default_factory=list)
-    lr_gamma: float = 0.1
-    photo_weight: float = 1.0
-    smooth_weight: float = 0.1
-    geometry_weight: float = 0.5
-    rotation_prior_weight: float = 0.0
     rotation_prior_min_parallax: float = 1.0
-    rotation_prior_warp: bool = False
-    with_ssim: bool = True
-    with_mask: bool = True
-    with_auto_mask: bool = True
-    with_gc: bool = True
-    num_scales: int = _choice(1, (1, 2, 3, 4))
-    padding_mode: str = _choice("zeros", ("zeros", "border"))
-    grid_convention: str = _choice("release", ("release", "exact"))
-    min_valid: int = 10000
-    workers: int = 0
-    bf16: bool = False
-    channels_last: bool = False
-    val_samples: int = 200
-    checkpoint_every: int = 0
-    log_every: int = 10
-    validate_first: bool = False
-    keep_epochs: bool = False
     val_odometry: list[str] = field(default_factory=list)
-    select_by: str = _choice("score", ("score", "odometry"))
-    ema_decay: float = 0.0
-    average_from: int = 0
-    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.rotation_prior_min_parallax >= 0:
+            raise ConfigError(f"TrainSection.rotation_prior_min_parallax: expected pixels >= 0, "
+                              f"got {self.rotation_prior_min_parallax}")
 
 
 @dataclass
-class TrackerSection:
-    keyframe_mode: str = _choice("motion", ("motion", "every"))
-    keyframe_every: int = 5
-    keyframe_translation: float = 0.2
-    keyframe_rotation_deg: float = 5.0
-    keyframe_max_gap: int = 10
-    fb_average: bool = False
-    window: int = 8
+class TrackerSection(TrackerConfig):
+    """``tracker``: :class:`frontend.config.TrackerConfig` and the pose refinement it may use."""
+
     refine: str = _choice("none", ("none", "direct", "epipolar"))
-    refine_points: int = 3000
-    refine_levels: int = 3
-    refine_iterations: list[int] = field(default_factory=lambda: [6, 4, 3])
-    epipolar_scale: str = _choice("depth", ("depth", "posenet"))
-    epipolar_features: int = 1000
-    epipolar_lk_window: int = 9
-    epipolar_ransac_threshold: float = 0.25
-    epipolar_min_parallax: float = 1.0
+    direct: AlignConfig = field(default_factory=AlignConfig)
+    epipolar: EpipolarConfig = field(default_factory=EpipolarConfig)
 
 
 @dataclass
-class PoseGraphSection:
+class PoseGraphSection(PoseGraphConfig):
+    """``pose_graph``: :class:`backend.config.PoseGraphConfig` and when the application solves it."""
+
     online: bool = True
-    odometry_sigmas: list[float] = field(default_factory=lambda: [0.01, 0.01, 0.01, 0.05, 0.05, 0.05])
-    loop_sigmas: list[float] = field(default_factory=lambda: [0.02, 0.02, 0.02, 0.1, 0.1, 0.1])
-    prior_sigmas: list[float] = field(default_factory=lambda: [1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6])
-    optimizer: str = _choice("gnc", ("gnc", "lm"))
-    robust_loss: str = _choice("huber", ("none", "huber", "cauchy"))
-    robust_threshold: float = 3.0
-    gnc_loss: str = _choice("gm", ("gm", "tls"))
-    gnc_inlier_probability: float = 0.99
-    similarity: bool = False
-    odometry_scale_sigma: float = 0.01
-    loop_scale_sigma: float = 0.05
-    max_iterations: int = 100
 
 
 @dataclass
-class LoopsSection:
+class LoopsSection(LoopClosureConfig):
+    """``loops``: :class:`backend.config.LoopClosureConfig` and how the application runs it."""
+
     enabled: bool = True
     descriptor: str = _choice("thumbnail", ("thumbnail", "encoder"))
-    exclude_recent: int = 20
-    num_candidates: int = 5
-    min_score: float = 0.0
-    orb_features: int = 1000
-    ratio: float = 0.8
-    reprojection_error: float = 3.0
-    ransac_iterations: int = 200
-    min_inliers: int = 30
-    min_inlier_ratio: float = 0.3
-    min_depth_consistency: float = 0.7
-    depth_tolerance: float = 0.1
-    max_position_sigma: float = 0.02
-    max_depth_step: float = 0.05
-    max_drift: float = 0.5
     background: bool = True
 
 
 @dataclass
-class TSDFSection:
+class TSDFSection(TSDFConfig):
+    """``tsdf``: :class:`backend.config.TSDFConfig` and how the application fuses keyframes into it."""
+
     enabled: bool = True
     every: int = 1
-    voxel_size: float = 0.0
-    voxels_per_depth: float = 64.0
-    truncation_voxels: float = 4.0
-    max_depth: float = 0.0
-    max_depth_factor: float = 3.0
-    min_observations: int = 1
     max_blocks: int = 8000
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.every < 1:
+            raise ConfigError(f"TSDFSection.every: expected an integer >= 1, got {self.every}")
+        if self.max_blocks < 0:
+            raise ConfigError(
+                f"TSDFSection.max_blocks: expected 0 (one volume) or a positive number of blocks, got {self.max_blocks}"
+            )
 
 
 @dataclass
@@ -232,9 +194,6 @@ class RunSection:
     gt_translation_noise: float = 0.01
     gt_scale_drift: float = 2e-4
     keep_keyframes: bool = False
-    loop_truth_translation: float = 1.0
-    loop_truth_rotation_deg: float = 5.0
-    revisit_distance: float = 10.0
 
 
 @dataclass
@@ -244,7 +203,7 @@ class Config:
     synth: SynthConfig = field(default_factory=SynthConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    train: TrainSection = field(default_factory=TrainSection)
     tracker: TrackerSection = field(default_factory=TrackerSection)
     pose_graph: PoseGraphSection = field(default_factory=PoseGraphSection)
     loops: LoopsSection = field(default_factory=LoopsSection)
@@ -259,8 +218,10 @@ class Config:
 def _type_name(tp: Any) -> str:
     origin = typing.get_origin(tp)
     if origin in (list, tuple):
-        (arg, *_) = typing.get_args(tp) or (Any,)
-        return f"list of {_type_name(arg)}"
+        args = [a for a in typing.get_args(tp) if a is not Ellipsis] or [Any]
+        if origin is tuple and Ellipsis not in typing.get_args(tp) and len(args) > 1:
+            return f"list of {len(args)} {_type_name(args[0])}"
+        return f"list of {_type_name(args[0])}"
     if origin in (Union, types.UnionType):
         return " or ".join(_type_name(a) for a in typing.get_args(tp))
     if tp is type(None):
@@ -278,11 +239,15 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
             except ConfigError:
                 continue
         raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
-    if origin is list:
-        (arg,) = typing.get_args(tp)
+    if origin in (list, tuple):
+        args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
-        return [_coerce(v, arg, f"{where}[{i}]") for i, v in enumerate(value)]
+        if origin is tuple and Ellipsis not in args and len(args) != len(value):
+            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+        items = [_coerce(v, args[0] if Ellipsis in args or origin is list else args[i], f"{where}[{i}]")
+                 for i, v in enumerate(value)]
+        return items if origin is list else tuple(items)
     if tp is type(None):
         if value is None:
             return None
@@ -306,14 +271,60 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
 
 
-def _section_fields(section: Any) -> dict[str, dataclasses.Field]:
-    return {f.name: f for f in dataclasses.fields(section)}
+def is_setting(f: dataclasses.Field) -> bool:
+    """Whether a dataclass field is a user setting (fields marked ``metadata={"setting": False}``
+    are set by the code that uses the dataclass, e.g. the loop detector's RANSAC seed)."""
+    return f.metadata.get("setting", True)
+
+
+def _settings(section: Any) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(section) if is_setting(f)}
+
+
+def _check(section: Any, where: str) -> None:
+    """Run ``section``'s own range checks (``__post_init__``, the library's for library classes),
+    nested sections first; a failure is a ConfigError naming ``where`` and the key."""
+    for name, f in _settings(section).items():
+        value = getattr(section, name)
+        if dataclasses.is_dataclass(value):
+            _check(value, f"{where}.{name}")
+    post_init = getattr(section, "__post_init__", None)
+    if post_init is None:
+        return
+    try:
+        post_init()
+    except ScslamError as exc:
+        # the classes name the field as "Class.field: ..."; say it as the config key
+        message = re.sub(r"^\w+\.(\w+):", lambda m: f"{where}.{m.group(1)}:", str(exc), count=1)
+        raise ConfigError(message) from None
+
+
+def checked_section(cfg: Config, name: str) -> Any:
+    """``cfg.<name>`` after its range checks (as a config file's values get them), for settings
+    that code set directly; ConfigError naming the key otherwise."""
+    section = getattr(cfg, name)
+    _check(section, name)
+    return section
+
+
+def check_config(cfg: Config) -> Config:
+    """Run the range checks of every section of ``cfg``; ConfigError naming the key otherwise."""
+    for name in _settings(cfg):
+        checked_section(cfg, name)
+    return cfg
 
 
 def _set_value(section: Any, key: str, value: Any, where: str) -> None:
-    fields = _section_fields(section)
+    fields = _settings(section)
     if key not in fields:
         raise ConfigError(f"{where}: unknown key (valid keys: {', '.join(fields)})")
+    current = getattr(section, key)
+    if dataclasses.is_dataclass(current):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping of keys ({', '.join(_settings(current))})")
+        for sub, v in value.items():
+            _set_value(current, str(sub), v, f"{where}.{sub}")
+        return
     hints = typing.get_type_hints(type(section))
     value = _coerce(value, hints[key], where)
     choices = fields[key].metadata.get("choices")
@@ -322,23 +333,30 @@ def _set_value(section: Any, key: str, value: Any, where: str) -> None:
     setattr(section, key, value)
 
 
+def _apply(cfg: Config, name: str, values: Any, source: str) -> None:
+    sections = _settings(cfg)
+    if name not in sections:
+        raise ConfigError(f"{source}: unknown section '{name}' (valid: {', '.join(sections)})")
+    if values is None:
+        return
+    if not isinstance(values, dict):
+        raise ConfigError(f"{source}: section '{name}' must be a mapping of keys")
+    section = getattr(cfg, name)
+    for key, value in values.items():
+        _set_value(section, str(key), value, f"{source}: {name}.{key}")
+    _check(section, f"{source}: {name}")
+
+
 def apply_mapping(cfg: Config, mapping: Any, source: str) -> Config:
-    """Apply a nested ``{section: {key: value}}`` mapping from ``source`` onto ``cfg`` in place."""
+    """Apply a nested ``{section: {key: value}}`` mapping from ``source`` onto ``cfg`` in place
+    (sub-sections nest: ``{"tracker": {"direct": {"points": 2000}}}``), then run the range checks
+    of every section it touched."""
     if mapping is None:
         return cfg
     if not isinstance(mapping, dict):
         raise ConfigError(f"{source}: expected a mapping of sections at the top level")
-    sections = _section_fields(cfg)
     for name, values in mapping.items():
-        if name not in sections:
-            raise ConfigError(f"{source}: unknown section '{name}' (valid: {', '.join(sections)})")
-        if values is None:
-            continue
-        if not isinstance(values, dict):
-            raise ConfigError(f"{source}: section '{name}' must be a mapping of keys")
-        section = getattr(cfg, name)
-        for key, value in values.items():
-            _set_value(section, str(key), value, f"{source}: {name}.{key}")
+        _apply(cfg, str(name), values, source)
     return cfg
 
 
@@ -382,20 +400,21 @@ def load_yaml_file(path: str | os.PathLike) -> Any:
         raise ConfigError(f"{path}: not a text file") from None
 
 
-def parse_override(text: str) -> tuple[str, str, Any]:
-    """Parse ``section.key=value`` (value in YAML syntax) into ``(section, key, value)``."""
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``section.key=value`` (or ``section.sub.key=value``; value in YAML syntax) into
+    ``(path, value)``."""
     shown = text if text.isprintable() else repr(text)  # messages stay on one line
     if "=" not in text:
         raise ConfigError(f"--set {shown}: expected section.key=value")
     dotted, raw = text.split("=", 1)
     parts = dotted.strip().split(".")
-    if len(parts) != 2 or not all(p.isprintable() and p.strip() == p and p for p in parts):
+    if len(parts) < 2 or not all(p.isprintable() and p.strip() == p and p for p in parts):
         raise ConfigError(f"--set {shown}: expected section.key=value")
     try:
         value = yaml.load(raw, Loader=_Loader) if raw.strip() else ""
     except yaml.YAMLError:
         raise ConfigError(f"--set {shown}: value is not valid YAML") from None
-    return parts[0], parts[1], value
+    return parts, value
 
 
 def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str] = ()) -> Config:
@@ -403,17 +422,26 @@ def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str
     cfg = Config()
     for path in files:
         apply_mapping(cfg, load_yaml_file(path), str(path))
-    sections = _section_fields(cfg)
     for text in overrides:
-        name, key, value = parse_override(text)
-        if name not in sections:
-            raise ConfigError(f"--set {name}.{key}: unknown section '{name}' (valid: {', '.join(sections)})")
-        _set_value(getattr(cfg, name), key, value, f"--set {name}.{key}")
+        parts, value = parse_override(text)
+        nested: Any = value
+        for key in reversed(parts[2:]):
+            nested = {key: nested}
+        _apply(cfg, parts[0], {parts[1]: nested}, "--set")
     return cfg
 
 
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value) if is_setting(f)}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
 def config_to_dict(cfg: Config) -> dict[str, Any]:
-    return dataclasses.asdict(cfg)
+    """The settings of ``cfg`` as nested plain dicts and lists (what :func:`load_config` reads)."""
+    return _plain(cfg)
 
 
 def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:

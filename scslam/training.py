@@ -26,6 +26,7 @@ folder / video  folders / video files (relative to ``train.root``), intrinsics `
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 from collections.abc import Callable
@@ -273,35 +274,25 @@ def _has_depth(sources: list) -> bool:
         return False
 
 
-def _check_rotation_prior(t: Any) -> None:
-    if not t.rotation_prior_weight >= 0:
-        raise ConfigError(f"train.rotation_prior_weight: expected a weight >= 0 (0 = off), got {t.rotation_prior_weight}")
-    if not t.rotation_prior_min_parallax >= 0:
-        raise ConfigError(f"train.rotation_prior_min_parallax: expected pixels >= 0, got {t.rotation_prior_min_parallax}")
-
-
 def build_datasets(cfg: Any):
     """``(train_set, val_set or None)`` :class:`frontend.data.SnippetDataset` of the config."""
     from frontend.augment import AugmentConfig
     from frontend.data import SnippetDataset
 
-    t = cfg.train
+    from scslam.config import checked_section
+
+    t = checked_section(cfg, "train")
     aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=t.flip)
-    skips = [t.skip, *t.extra_skips]
-    if any(k < 1 for k in skips) or len(set(skips)) != len(skips):
-        raise ConfigError(f"train.extra_skips: expected frame steps >= 1 other than train.skip ({t.skip}) "
-                           f"and each other, got {t.extra_skips}")
     prior = None
-    _check_rotation_prior(t)
-    if t.rotation_prior_weight > 0:
+    if t.loss.rotation_weight > 0:
         from frontend.epipolar import EpipolarConfig
 
         prior = EpipolarConfig(chain=False, min_parallax=t.rotation_prior_min_parallax, max_rotation_deg=10.0)
-    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, skips, aug, cfg.runtime.seed,
+    train_set = SnippetDataset(frame_sources(cfg, "train"), t.sequence_length, t.skip, aug, cfg.runtime.seed,
                                rotation_prior=prior)
     if len(train_set) == 0:
         raise DatasetError(
-            f"train.train_sequences: no {t.sequence_length}-frame snippets (skip {skips}) in {t.train_sequences}"
+            f"train.train_sequences: no {t.sequence_length}-frame snippets (skip {t.skip}) in {t.train_sequences}"
         )
     val_sources = frame_sources(cfg, "val")
     val_set = None
@@ -389,10 +380,12 @@ def build_networks(cfg: Any):
     ``train.init_weights`` (any weights file the networks can read) when set."""
     from frontend.networks import build_depth_net, build_pose_net
 
-    t = cfg.train
-    enc = t.encoder_weights or None
+    from scslam.config import checked_section
+
+    t = checked_section(cfg, "train")
     if t.width % 32 or t.height % 32:
         raise ConfigError(f"train.width/train.height: must be multiples of 32, got {t.width}x{t.height}")
+    enc = t.encoder_weights or None
     depth = build_depth_net(t.depth_arch, t.num_layers, t.decoder, enc if t.depth_arch == "dispresnet" else None)
     pose = build_pose_net(t.pose_arch, 18, t.decoder, enc if t.pose_arch == "poseresnet" else None)
     if t.init_weights:
@@ -405,35 +398,14 @@ def build_networks(cfg: Any):
 
 
 def train_options(cfg: Any):
-    """:class:`frontend.train.TrainOptions` from the ``train``, ``eval`` and ``runtime`` sections."""
-    from frontend.losses import LossConfig
-    from frontend.train import TrainOptions
+    """The ``train`` section as :func:`frontend.train.train`'s options (it is a
+    :class:`frontend.config.TrainOptions`), range-checked, seeded by ``runtime.seed`` and with the
+    training size and data set as the weights files' meta."""
+    from scslam.config import checked_section
 
-    t = cfg.train
-    if not 0.0 <= t.ema_decay < 1.0:
-        raise ConfigError(f"train.ema_decay: expected 0 (off) or a value in (0, 1), got {t.ema_decay}")
-    _check_rotation_prior(t)
-    if not 0 <= t.average_from <= t.epochs:
-        raise ConfigError(f"train.average_from: expected 0 (off) or an epoch in 1..{t.epochs} (train.epochs), "
-                          f"got {t.average_from}")
-    loss = LossConfig(
-        photo_weight=t.photo_weight, smooth_weight=t.smooth_weight, geometry_weight=t.geometry_weight,
-        with_ssim=t.with_ssim, with_mask=t.with_mask, with_auto_mask=t.with_auto_mask, with_gc=t.with_gc,
-        num_scales=t.num_scales, padding_mode=t.padding_mode, min_valid=t.min_valid,
-        grid_convention=t.grid_convention, rotation_weight=t.rotation_prior_weight,
-        rotation_in_warp=t.rotation_prior_warp,
-    )
-    return TrainOptions(
-        epochs=t.epochs, epoch_size=t.epoch_size, batch_size=t.batch_size, lr=t.lr,
-        betas=(t.beta1, t.beta2), weight_decay=t.weight_decay, lr_milestones=list(t.lr_milestones),
-        lr_gamma=t.lr_gamma, workers=t.workers, bf16=t.bf16, channels_last=t.channels_last,
-        seed=cfg.runtime.seed, val_samples=t.val_samples, checkpoint_every=t.checkpoint_every,
-        log_every=t.log_every, tensorboard=t.tensorboard, validate_first=t.validate_first, keep_epochs=t.keep_epochs,
-        select_by=t.select_by, ema_decay=t.ema_decay, average_from=t.average_from,
-        min_depth=cfg.eval.depth_min,
-        max_depth=cfg.eval.depth_max, loss=loss,
-        meta={"width": t.width, "height": t.height, "dataset": t.dataset},
-    )
+    t = checked_section(cfg, "train")
+    return dataclasses.replace(t, seed=cfg.runtime.seed,
+                               meta={"width": t.width, "height": t.height, "dataset": t.dataset})
 
 
 def bf16_warning(cfg: Any, device: Any) -> str | None:

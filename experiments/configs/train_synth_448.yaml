@@ -41,7 +41,8 @@ train:
   bf16: true
   channels_last: true
   workers: 0
-  grid_convention: exact
+  loss:
+    grid_convention: exact
   val_samples: 300
   checkpoint_every: 50
   validate_first: true

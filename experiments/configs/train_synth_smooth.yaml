@@ -41,13 +41,14 @@ train:
   epoch_size: 125
   batch_size: 4
   lr: 0.000025
-  smooth_weight: 0.01
+  loss:
+    smooth_weight: 0.01
+    grid_convention: exact
   lr_milestones: []
   lr_gamma: 0.5
   bf16: true
   channels_last: true
   workers: 0
-  grid_convention: exact
   val_samples: 100
   validate_first: false
   keep_epochs: true

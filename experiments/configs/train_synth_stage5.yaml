@@ -39,7 +39,8 @@ train:
   bf16: false             # fp32: this recipe ran on a CPU without AVX-512 / AMX, where bf16 is
   channels_last: false    # emulated (16 s a step against 1.6-2.6 s in fp32, contiguous memory)
   workers: 0
-  grid_convention: exact
+  loss:
+    grid_convention: exact
   flip: false
   val_samples: 100
   validate_first: false

@@ -45,7 +45,8 @@ train:
   bf16: true
   channels_last: true
   workers: 0
-  grid_convention: exact
+  loss:
+    grid_convention: exact
   val_samples: 100
   validate_first: true
   keep_epochs: true

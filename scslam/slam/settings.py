@@ -1,10 +1,11 @@
-"""The app's settings onto the library's: ``scslam run``'s options onto the config, and the
-config's sections onto the front end's and back end's own config dataclasses."""
+"""``scslam run``'s options onto the config, and the config's sections as the front end's and
+back end's settings: each section is a subclass of the library's dataclass, so it is handed over
+as it is, after its range checks (the dataclasses' own, see :func:`scslam.config.checked_section`)."""
 
 from __future__ import annotations
 
 import copy
-import math
+import dataclasses
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -17,7 +18,7 @@ from backend.pose_graph import PoseGraphConfig
 from frontend.align import AlignConfig, DirectAligner
 from frontend.epipolar import EpipolarConfig, EpipolarRefiner
 from frontend.tracker import TrackerConfig
-from scslam.config import Config
+from scslam.config import Config, checked_section
 from scslam.errors import ConfigError
 
 #: Environment variable naming the KITTI odometry root when neither ``--kitti-root`` nor
@@ -94,25 +95,16 @@ def resolve_run_config(
 
 
 def tracker_config(cfg: Config) -> TrackerConfig:
-    t = cfg.tracker
-    return TrackerConfig(
-        keyframe_mode=t.keyframe_mode, keyframe_every=t.keyframe_every,
-        keyframe_translation=t.keyframe_translation, keyframe_rotation_deg=t.keyframe_rotation_deg,
-        keyframe_max_gap=t.keyframe_max_gap, fb_average=t.fb_average, window=t.window,
-    )
+    """``cfg.tracker`` (a :class:`TrackerConfig`), range-checked."""
+    return checked_section(cfg, "tracker")
 
 
 def refine_config(cfg: Config) -> AlignConfig | EpipolarConfig | None:
-    """The tracker's pose refinement settings (``tracker.refine``): an :class:`AlignConfig` for
-    "direct", an :class:`EpipolarConfig` for "epipolar", None for "none"."""
-    t = cfg.tracker
-    if t.refine == "none":
-        return None
-    if t.refine == "epipolar":
-        return EpipolarConfig(features=t.epipolar_features, lk_window=t.epipolar_lk_window,
-                              ransac_threshold=t.epipolar_ransac_threshold, min_parallax=t.epipolar_min_parallax,
-                              scale=t.epipolar_scale)
-    return AlignConfig(levels=t.refine_levels, iterations=tuple(t.refine_iterations), points=t.refine_points)
+    """The tracker's pose refinement settings (``tracker.refine``): ``tracker.direct`` (an
+    :class:`AlignConfig`) for "direct", ``tracker.epipolar`` (an :class:`EpipolarConfig`) for
+    "epipolar", None for "none"."""
+    t = checked_section(cfg, "tracker")
+    return {"none": None, "direct": t.direct, "epipolar": t.epipolar}[t.refine]
 
 
 def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | None) -> DirectAligner | EpipolarRefiner | None:
@@ -125,43 +117,18 @@ def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | None) -> 
 
 
 def pose_graph_config(cfg: Config) -> PoseGraphConfig:
-    g = cfg.pose_graph
-    return PoseGraphConfig(
-        odometry_sigmas=tuple(g.odometry_sigmas), loop_sigmas=tuple(g.loop_sigmas),
-        prior_sigmas=tuple(g.prior_sigmas), robust_loss=g.robust_loss,
-        robust_threshold=g.robust_threshold, optimizer=g.optimizer, gnc_loss=g.gnc_loss,
-        gnc_inlier_probability=g.gnc_inlier_probability, similarity=g.similarity,
-        odometry_scale_sigma=g.odometry_scale_sigma, loop_scale_sigma=g.loop_scale_sigma,
-        max_iterations=g.max_iterations,
-    )
+    """``cfg.pose_graph`` (a :class:`PoseGraphConfig`), range-checked."""
+    return checked_section(cfg, "pose_graph")
 
 
 def loop_closure_config(cfg: Config) -> LoopClosureConfig:
-    c = cfg.loops
-    return LoopClosureConfig(
-        exclude_recent=c.exclude_recent, num_candidates=c.num_candidates, min_score=c.min_score,
-        orb_features=c.orb_features, ratio=c.ratio, reprojection_error=c.reprojection_error,
-        ransac_iterations=c.ransac_iterations, min_inliers=c.min_inliers,
-        min_inlier_ratio=c.min_inlier_ratio, min_depth_consistency=c.min_depth_consistency,
-        depth_tolerance=c.depth_tolerance, max_position_sigma=c.max_position_sigma,
-        max_depth_step=c.max_depth_step, max_drift=c.max_drift, seed=cfg.runtime.seed,
-    )
+    """``cfg.loops`` (a :class:`LoopClosureConfig`), range-checked, with RANSAC seeded by ``runtime.seed``."""
+    return dataclasses.replace(checked_section(cfg, "loops"), seed=cfg.runtime.seed)
 
 
 def tsdf_config(cfg: Config) -> TSDFConfig:
-    c = cfg.tsdf
-    if c.every < 1:
-        raise ConfigError(f"tsdf.every: expected an integer >= 1, got {c.every}")
-    if c.max_blocks < 0:
-        raise ConfigError(f"tsdf.max_blocks: expected 0 (one volume) or a positive number of blocks, got {c.max_blocks}")
-    for key in ("voxel_size", "max_depth"):
-        if getattr(c, key) < 0:
-            raise ConfigError(f"tsdf.{key}: expected a number >= 0 (0 = relative), got {getattr(c, key)}")
-    return TSDFConfig(
-        voxel_size=c.voxel_size or None, voxels_per_depth=c.voxels_per_depth,
-        truncation_voxels=c.truncation_voxels, max_depth=c.max_depth or None,
-        max_depth_factor=c.max_depth_factor, min_observations=c.min_observations,
-    )
+    """``cfg.tsdf`` (a :class:`TSDFConfig`), range-checked."""
+    return checked_section(cfg, "tsdf")
 
 
 def network_precision(cfg: Config) -> tuple[bool | None, bool | None]:
@@ -172,10 +139,6 @@ def network_precision(cfg: Config) -> tuple[bool | None, bool | None]:
 
 
 def mesh_eval_settings(cfg: Config) -> tuple[float, int]:
-    """``(eval.mesh_threshold, eval.mesh_samples)``, checked (ConfigError otherwise)."""
-    threshold, samples = cfg.eval.mesh_threshold, cfg.eval.mesh_samples
-    if not (math.isfinite(threshold) and threshold > 0):
-        raise ConfigError(f"eval.mesh_threshold: expected a positive distance in metres, got {threshold}")
-    if samples < 1:
-        raise ConfigError(f"eval.mesh_samples: expected an integer >= 1, got {samples}")
-    return float(threshold), int(samples)
+    """``(eval.mesh_threshold, eval.mesh_samples)``, range-checked (ConfigError otherwise)."""
+    e = checked_section(cfg, "eval")
+    return float(e.mesh_threshold), int(e.mesh_samples)

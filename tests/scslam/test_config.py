@@ -1,3 +1,4 @@
+import dataclasses
 import re
 from pathlib import Path
 
@@ -14,17 +15,91 @@ def test_default_yaml_equals_dataclass_defaults():
     assert load_config([DEFAULT_YAML]) == Config()
 
 
+def _leaf_keys(d: dict, prefix: tuple = ()) -> set:
+    keys = set()
+    for k, v in d.items():
+        keys |= _leaf_keys(v, prefix + (k,)) if isinstance(v, dict) else {prefix + (k,)}
+    return keys
+
+
 def test_default_yaml_lists_every_key_with_a_comment():
-    text = DEFAULT_YAML.read_text().splitlines()
-    expected = {(s, k) for s, keys in config_to_dict(Config()).items() for k in keys}
-    seen, section = set(), None
-    for line in text:
-        if m := re.match(r"^(\w+):\s*$", line):
-            section = m.group(1)
-        elif m := re.match(r"^  (\w+):\s*(.*)$", line):
-            assert "#" in m.group(2), f"key {section}.{m.group(1)} has no comment"
-            seen.add((section, m.group(1)))
+    expected = _leaf_keys(config_to_dict(Config()))
+    seen, path = set(), []
+    for line in DEFAULT_YAML.read_text().splitlines():
+        m = re.match(r"^( *)(\w+):\s*(.*)$", line)
+        if not m:
+            continue
+        depth = len(m.group(1)) // 2
+        path = path[:depth] + [m.group(2)]
+        if depth and "#" not in m.group(3):
+            raise AssertionError(f"key {'.'.join(path)} has no comment")
+        if depth and not m.group(3).lstrip().startswith("#"):  # a value, not a sub-section
+            seen.add(tuple(path))
     assert seen == expected
+
+
+def test_sections_are_the_library_dataclasses():
+    """One home per setting: the app's sections are the front end's and back end's own config
+    classes (subclassed), so their defaults cannot disagree."""
+    from backend.config import LoopClosureConfig, PoseGraphConfig, TSDFConfig
+    from frontend.config import AlignConfig, EpipolarConfig, LossConfig, TrackerConfig, TrainOptions
+
+    cfg = Config()
+    pairs = [(cfg.tracker, TrackerConfig), (cfg.tracker.direct, AlignConfig), (cfg.tracker.epipolar, EpipolarConfig),
+             (cfg.pose_graph, PoseGraphConfig), (cfg.loops, LoopClosureConfig), (cfg.tsdf, TSDFConfig),
+             (cfg.train, TrainOptions), (cfg.train.loss, LossConfig)]
+    for section, lib in pairs:
+        assert isinstance(section, lib)
+        for f in dataclasses.fields(lib):
+            assert getattr(section, f.name) == getattr(lib(), f.name), (lib.__name__, f.name)
+
+
+def test_nested_keys_in_files_and_overrides(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("tracker:\n  refine: direct\n  direct:\n    points: 2000\n    iterations: [3, 2]\n"
+                 "train:\n  loss:\n    smooth_weight: 0.01\n")
+    cfg = load_config([f], ["tracker.epipolar.features=500", "train.betas=[0.8, 0.99]"])
+    assert (cfg.tracker.direct.points, cfg.tracker.direct.iterations) == (2000, (3, 2))
+    assert cfg.tracker.epipolar.features == 500 and cfg.train.loss.smooth_weight == 0.01
+    assert cfg.train.betas == (0.8, 0.99)
+    assert cfg.tracker.direct.levels == Config().tracker.direct.levels  # siblings keep their defaults
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("tracker.direct.points=0", r"--set: tracker\.direct\.points: expected a positive number"),
+        ("tracker.window=0", r"--set: tracker\.window: expected a positive number"),
+        ("pose_graph.robust_threshold=-1", r"--set: pose_graph\.robust_threshold: expected a positive number"),
+        ("loops.ratio=2", r"--set: loops\.ratio: expected a value in"),
+        ("tsdf.every=0", r"--set: tsdf\.every: expected an integer >= 1"),
+        ("train.loss.num_scales=0", r"--set: train\.loss\.num_scales: expected >= 1"),
+        ("train.average_from=300", r"--set: train\.average_from: expected 0 \(off\)"),
+        ("eval.mesh_samples=0", r"--set: eval\.mesh_samples: expected an integer >= 1"),
+        ("runtime.prefetch=-1", r"--set: runtime\.prefetch: expected 0"),
+        ("tracker.direct=3", r"--set: tracker\.direct: expected a mapping of keys"),
+        ("tracker.direct.nope=3", r"--set: tracker\.direct\.nope: unknown key"),
+        ("pose_graph.odometry_sigmas=[1, 2]", r"odometry_sigmas: expected 6 positive"),
+        ("loops.thumbnail_size=[16]", r"--set: loops\.thumbnail_size: expected list of 2 int"),
+        ("loops.seed=3", r"--set: loops\.seed: unknown key"),
+    ],
+)
+def test_range_checks_are_the_dataclasses_own_and_name_the_key(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config([], [override])
+
+
+def test_range_checks_of_settings_changed_in_code():
+    from scslam.config import check_config, checked_section
+
+    cfg = Config()
+    cfg.tsdf.voxel_size = -1.0
+    with pytest.raises(ConfigError, match=r"^tsdf\.voxel_size: expected a positive number or None"):
+        checked_section(cfg, "tsdf")
+    cfg.tsdf.voxel_size = None
+    cfg.tracker.direct.points = 0
+    with pytest.raises(ConfigError, match=r"^tracker\.direct\.points"):
+        check_config(cfg)
 
 
 def test_every_config_file_loads():
@@ -79,8 +154,8 @@ def test_bad_files_name_key_and_file(tmp_path, yaml_text, message):
     [
         ("data.width", r"expected section\.key=value"),
         ("width=3", r"expected section\.key=value"),
-        ("data.nope=3", r"--set data\.nope: unknown key"),
-        ("data.width=abc", r"--set data\.width: expected int"),
+        ("data.nope=3", r"--set: data\.nope: unknown key"),
+        ("data.width=abc", r"--set: data\.width: expected int"),
     ],
 )
 def test_bad_overrides(override, message):

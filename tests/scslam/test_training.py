@@ -87,21 +87,10 @@ def test_folder_source_and_config_errors(tmp_path):
                    f"data.intrinsics={tmp_path / 'cam.yaml'}", "train.width=64", "train.height=64")
     train_set, val_set = build_datasets(cfg)
     assert len(train_set) == 2 and val_set is None
-    wide = cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}", "train.train_sequences=['imgs']",
-                    f"data.intrinsics={tmp_path / 'cam.yaml'}", "train.width=64", "train.height=64",
-                    "train.extra_skips=[2]")
-    assert len(build_datasets(wide)[0]) == 2 + 0  # 4 frames: no 3-frame snippet 2 apart
-    (folder / "004.png").write_bytes((folder / "000.png").read_bytes())
-    assert len(build_datasets(wide)[0]) == 3 + 1
-    with pytest.raises(ConfigError, match=r"train.extra_skips: .*got \[1\]"):
-        build_datasets(cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}",
-                                "train.train_sequences=['imgs']", f"data.intrinsics={tmp_path / 'cam.yaml'}",
-                                "train.extra_skips=[1]"))
-    (folder / "004.png").unlink()
     assert "rot_prior" not in train_set[0]
     with_prior = build_datasets(cfg_with(tmp_path, "train.dataset=folder", f"train.root={tmp_path}",
                                          "train.train_sequences=['imgs']", f"data.intrinsics={tmp_path / 'cam.yaml'}",
-                                         "train.width=64", "train.height=64", "train.rotation_prior_weight=1",
+                                         "train.width=64", "train.height=64", "train.loss.rotation_weight=1",
                                          "train.rotation_prior_min_parallax=0.5"))[0]
     assert with_prior.rotation_prior.min_parallax == 0.5 and with_prior.rotation_prior.chain is False
     assert with_prior[0]["rot_prior"].shape == (2, 3, 3) and with_prior[0]["rot_valid"].shape == (2,)
@@ -113,23 +102,26 @@ def test_folder_source_and_config_errors(tmp_path):
         frame_sources(cfg_with(tmp_path, "train.dataset=synth", "train.train_sequences=['a']"), "train")
 
 
-def test_train_options_follow_the_config(tmp_path):
-    opts = train_options(cfg_with(tmp_path, "train.lr=0.0003", "train.with_mask=false", "train.num_scales=4",
-                                  "eval.depth_max=10", "runtime.seed=7"))
+def test_train_options_are_the_train_section(tmp_path):
+    opts = train_options(cfg_with(tmp_path, "train.lr=0.0003", "train.loss.with_mask=false", "train.loss.num_scales=4",
+                                  "train.max_depth=10", "runtime.seed=7"))
     assert opts.lr == 3e-4 and opts.loss.with_mask is False and opts.loss.num_scales == 4
     assert opts.max_depth == 10.0 and opts.seed == 7 and opts.betas == (0.9, 0.999)
-    assert (opts.batch_size, opts.epoch_size, opts.epochs) == (4, 1000, 200)
+    assert opts.meta == {"width": 416, "height": 128, "dataset": "synth"}
+    assert (opts.batch_size, opts.epoch_size, opts.epochs, opts.val_samples) == (4, 1000, 200, 200)
     assert opts.loss.photo_weight == 1.0 and opts.loss.smooth_weight == 0.1 and opts.loss.geometry_weight == 0.5
     assert opts.loss.grid_convention == "release"
-    assert train_options(cfg_with(tmp_path, "train.grid_convention=exact")).loss.grid_convention == "exact"
+    assert train_options(cfg_with(tmp_path, "train.loss.grid_convention=exact")).loss.grid_convention == "exact"
     assert opts.loss.rotation_weight == 0.0  # the paper's objective unless asked
-    assert train_options(cfg_with(tmp_path, "train.rotation_prior_weight=10")).loss.rotation_weight == 10.0
+    assert train_options(cfg_with(tmp_path, "train.loss.rotation_weight=10")).loss.rotation_weight == 10.0
     assert opts.loss.rotation_in_warp is False
-    assert train_options(cfg_with(tmp_path, "train.rotation_prior_warp=true")).loss.rotation_in_warp is True
-    with pytest.raises(ConfigError, match=r"train.rotation_prior_weight: expected a weight >= 0 .*got -1"):
-        train_options(cfg_with(tmp_path, "train.rotation_prior_weight=-1"))
+    assert train_options(cfg_with(tmp_path, "train.loss.rotation_in_warp=true")).loss.rotation_in_warp is True
+    with pytest.raises(ConfigError, match=r"train.loss.rotation_weight: expected >= 0, got -1"):
+        train_options(cfg_with(tmp_path, "train.loss.rotation_weight=-1"))
     with pytest.raises(ConfigError, match="train.rotation_prior_min_parallax"):
         train_options(cfg_with(tmp_path, "train.rotation_prior_min_parallax=-0.5"))
+    with pytest.raises(ConfigError, match="train.loss.grid_convention: expected one of release, exact"):
+        cfg_with(tmp_path, "train.loss.grid_convention=other")
 
 
 # ------------------------------------------------------------------------------------------
@@ -209,7 +201,7 @@ def test_run_training_on_synthetic_streets_and_resume(tmp_path):
         tmp_path, "train.dataset=synth", f"train.root={root}", "train.train_sequences=['a']",
         "train.val_sequences=['a']", "synth.trajectory=straight", "synth.frames=6", "synth.width=64",
         "synth.height=64", "synth.moving_objects=1", "train.width=64", "train.height=64", "train.epochs=1",
-        "train.epoch_size=2", "train.batch_size=1", "train.min_valid=0", "train.tensorboard=false",
+        "train.epoch_size=2", "train.batch_size=1", "train.loss.min_valid=0", "train.tensorboard=false",
         "train.name=run1",
     )
     seen = []
@@ -372,21 +364,12 @@ def test_odometry_validation_config_errors(tmp_path):
         cfg_with(tmp_path, *base, "train.select_by=abs_rel")
 
 
-def test_ema_decay_reaches_the_train_options_and_is_checked(tmp_path):
-    from scslam.training import train_options
-
-    assert train_options(cfg_with(tmp_path, "train.ema_decay=0.995")).ema_decay == 0.995
-    assert train_options(cfg_with(tmp_path)).ema_decay == 0.0
-    with pytest.raises(ConfigError, match=r"train.ema_decay: expected 0 \(off\) or a value in \(0, 1\), got 1.0"):
-        train_options(cfg_with(tmp_path, "train.ema_decay=1.0"))
-
-
 def test_average_from_reaches_the_train_options_and_is_checked(tmp_path):
     from scslam.training import train_options
 
     assert train_options(cfg_with(tmp_path, "train.epochs=6", "train.average_from=1")).average_from == 1
     assert train_options(cfg_with(tmp_path)).average_from == 0
-    with pytest.raises(ConfigError, match=r"train.average_from: expected 0 \(off\) or an epoch in 1..6 \(train.epochs\), got 7"):
+    with pytest.raises(ConfigError, match=r"train.average_from: expected 0 \(off\) or an epoch in 1..6 \(epochs\), got 7"):
         train_options(cfg_with(tmp_path, "train.epochs=6", "train.average_from=7"))
 
 
