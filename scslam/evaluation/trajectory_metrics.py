@@ -7,7 +7,7 @@ trajectories and alignment. evo is imported on first use, keeping ``import scsla
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -30,17 +30,7 @@ class ErrorStats:
     alignment: str
 
     def to_dict(self) -> dict:
-        return {
-            "rmse": self.rmse,
-            "mean": self.mean,
-            "median": self.median,
-            "std": self.std,
-            "min": self.min,
-            "max": self.max,
-            "count": self.count,
-            "unit": self.unit,
-            "alignment": self.alignment,
-        }
+        return asdict(self)
 
 
 @dataclass(frozen=True)
