@@ -24,13 +24,8 @@ FRAMES = 12
 SEED = 3
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """The warps here are small; on a busy 2-core machine extra threads only contend."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+# The warps here are small; on a busy 2-core machine extra threads only contend.
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
