@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from frontend.networks.disp_resnet import DISP_ALPHA, DISP_BETA, _head_dtype
+from frontend.networks.disp_resnet import DISP_ALPHA, DISP_BETA, head_dtype
 
 ENCODER_PLANES = (32, 64, 128, 256, 512, 512, 512)
 DECODER_PLANES = (512, 512, 256, 128, 64, 32, 16)  # upconv7 .. upconv1
@@ -150,7 +150,7 @@ class _SfMLearnerDispNet(nn.Module):
             if n <= 6:
                 head = getattr(self, f"predict_disp{n}")
                 logits = head[0](y)
-                disps[n] = DISP_ALPHA * torch.sigmoid(logits.to(_head_dtype(logits))) + DISP_BETA
+                disps[n] = DISP_ALPHA * torch.sigmoid(logits.to(head_dtype(logits))) + DISP_BETA
         return [disps[n] for n in range(1, 7)]
 
     def depth(self, x: torch.Tensor) -> torch.Tensor:

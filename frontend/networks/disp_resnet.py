@@ -37,7 +37,7 @@ DECODER_CHANNELS = (16, 32, 64, 128, 256)
 NUM_SCALES = 4
 
 
-def _head_dtype(x: torch.Tensor) -> torch.dtype:
+def head_dtype(x: torch.Tensor) -> torch.dtype:
     """Float32 for half-precision activations (autocast), else the activation's own dtype."""
     return torch.promote_types(x.dtype, torch.float32)
 
@@ -122,7 +122,7 @@ class DepthDecoder(nn.Module):
             x = self._block(1, level)(x)
             if level < NUM_SCALES:
                 y = self._head(level)(x)
-                out.append(DISP_ALPHA * torch.sigmoid(y.to(_head_dtype(y))) + DISP_BETA)
+                out.append(DISP_ALPHA * torch.sigmoid(y.to(head_dtype(y))) + DISP_BETA)
         return out[::-1]
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from frontend.networks.disp_resnet import _head_dtype
+from frontend.networks.disp_resnet import head_dtype
 from frontend.networks.pose_resnet import POSE_SCALE
 
 CONV_PLANES = (16, 32, 64, 128, 256, 256, 256)
@@ -74,5 +74,5 @@ class PoseExpNet(nn.Module):
         for n in range(1, 8):
             y = getattr(self, f"conv{n}")(y)
         y = self.pose_pred(y)
-        pose = POSE_SCALE * y.to(_head_dtype(y)).mean(dim=(2, 3))
+        pose = POSE_SCALE * y.to(head_dtype(y)).mean(dim=(2, 3))
         return pose if self.nb_ref_imgs == 1 else pose.view(-1, self.nb_ref_imgs, 6)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from frontend.networks.disp_resnet import _head_dtype
+from frontend.networks.disp_resnet import head_dtype
 from frontend.networks.resnet import ResnetEncoder
 
 POSE_DECODER_VARIANTS = ("sc_v1", "sc_depth_pl")
@@ -56,7 +56,7 @@ class PoseDecoder(nn.Module):
         y = self.relu(c0(y))
         y = self.relu(c1(y))
         y = c2(y)
-        return POSE_SCALE * y.to(_head_dtype(y)).mean(dim=(2, 3))
+        return POSE_SCALE * y.to(head_dtype(y)).mean(dim=(2, 3))
 
 
 class PoseResNet(nn.Module):

@@ -10,17 +10,13 @@ SC-Depth checkpoints name the first convolution ``encoder.encoder.conv1.weight``
 image (3 channels) or several images concatenated along the channel axis (3 * N channels, as in
 Monodepth2's multi-image encoder used by PoseResNet) and returns features at five scales.
 Nothing is ever downloaded; pretrained weights come from a local file through
-:func:`load_pretrained_encoder`.
+:func:`frontend.networks.factory.load_pretrained_encoder`.
 """
 
 from __future__ import annotations
 
-import os
-
 import torch
 from torch import nn
-
-from frontend.errors import CheckpointError
 
 #: Blocks per stage and block type of each supported depth.
 RESNET_SPECS: dict[int, tuple[str, tuple[int, int, int, int]]] = {
@@ -166,53 +162,3 @@ class ResnetEncoder(nn.Module):
         f3 = e.layer3(f2)
         f4 = e.layer4(f3)
         return [f0, f1, f2, f3, f4]
-
-
-def load_pretrained_encoder(encoder: ResnetEncoder | ResNet, path: str | os.PathLike) -> list[str]:
-    """Load torchvision ImageNet weights from a local file into an encoder, in place.
-
-    The file holds a torchvision ``ResNet`` state dict (as ``torch.save(resnet.state_dict())``
-    writes, e.g. ``resnet18-f37072fd.pth``). Its ``fc`` classifier is dropped. For an encoder of
-    ``N`` stacked images the first convolution's weights are repeated ``N`` times along the input
-    channels and divided by ``N``, so the response to ``N`` identical images is unchanged.
-
-    Args:
-        encoder: a :class:`ResnetEncoder` or a bare :class:`ResNet`.
-        path: the local weights file; nothing is downloaded.
-
-    Returns:
-        The keys of the file that were not used (the ``fc`` ones).
-
-    Raises:
-        CheckpointError: the file is missing, unreadable, or does not match the encoder.
-    """
-    from frontend.networks.checkpoints import _format_key_problem, read_weights_file
-
-    resnet = encoder.encoder if isinstance(encoder, ResnetEncoder) else encoder
-    obj = read_weights_file(path)
-    if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):
-        obj = obj["state_dict"]
-    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise CheckpointError(f"{path}: expected a torchvision ResNet state dict of tensors")
-    state = {k.removeprefix("module."): v for k, v in obj.items()}
-    unused = sorted(k for k in state if k.startswith("fc."))
-    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
-    n_images = resnet.in_channels // 3
-    w = state.get("conv1.weight")
-    if w is not None and w.ndim == 4 and w.shape[1] == 3 and n_images > 1:
-        state["conv1.weight"] = torch.cat([w] * n_images, dim=1) / n_images
-    expected = resnet.state_dict()
-    missing = [k for k in expected if k not in state and not k.endswith("num_batches_tracked")]
-    unexpected = [k for k in state if k not in expected]
-    bad_shapes = [
-        f"{k} {tuple(state[k].shape)} != {tuple(v.shape)}"
-        for k, v in expected.items()
-        if k in state and state[k].shape != v.shape
-    ]
-    if missing or unexpected or bad_shapes:
-        raise CheckpointError(
-            f"{path}: not a ResNet-{resnet.num_layers} state dict: "
-            + _format_key_problem(missing, unexpected, bad_shapes)
-        )
-    resnet.load_state_dict(state, strict=False)
-    return unused
