@@ -1,7 +1,7 @@
 # Shipped-weights recipe, stage 5 of 5 (the last): an overlay on configs/train_synth.yaml
 # (stage 1), holding only what differs from it. Fine-tunes the stage-4 file (stage 4's best.pth
 # in float16) with the paper's losses plus the epipolar rotation prior in the loss and in the
-# warp (train.rotation_prior_weight, train.rotation_prior_warp; not one of the paper's terms),
+# warp (train.loss.rotation_weight, train.loss.rotation_in_warp; not one of the paper's terms),
 # seed 11, and writes average.pth, the equal-weight average of its six epoch ends
 # (train.average_from: 1), which is what ships. best.pth still follows sequence 10's odometry,
 # for comparison. The whole recipe and its measurements: weights/README.md and

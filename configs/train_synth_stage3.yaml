@@ -1,6 +1,6 @@
 # Shipped-weights recipe, stage 3 of 5: an overlay on configs/train_synth.yaml (stage 1), holding
 # only what differs from it. Continues stage 2's best.pth with the warp's exact sampling
-# convention (train.grid_convention: exact) at a lower learning rate (seed 2).
+# convention (train.loss.grid_convention: exact) at a lower learning rate (seed 2).
 # The whole recipe and its measurements: weights/README.md and experiments/README.md.
 #
 #   .venv/bin/scslam train --config configs/train_synth.yaml --config configs/train_synth_stage3.yaml

@@ -1,3 +1,7 @@
+# NOTE: train.extra_skips was removed from scslam in commit f75a4c5 (no shipped recipe used it), so
+# this file no longer loads at the current commit; it stays as the record of the run. It ran as
+# written at commit 5933ea2 (git checkout 5933ea2, then the command below).
+#
 # Wider baselines mixed in (an experiment, not shipped): the stage-4 weights (shipped until the rotation-prior stage) trained on with
 # stage 4's settings, on snippets one frame apart and, pooled with them, snippets two frames apart
 # (train.extra_skips: [2]). The idea: at 224x64 a point 60 m away moves under a pixel between
