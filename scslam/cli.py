@@ -78,12 +78,9 @@ class _Progress:
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    import yaml
+    from scslam.config import dump_config
 
-    from scslam.config import config_to_dict
-
-    cfg = _load_cfg(args)
-    print(yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=None), end="")
+    print(dump_config(_load_cfg(args)), end="")
     return 0
 
 
@@ -264,7 +261,8 @@ def cmd_weights(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from scslam.pipeline import resolve_run_config, run_slam
+    from scslam.slam.run import run_slam
+    from scslam.slam.settings import resolve_run_config
 
     cfg = resolve_run_config(
         _load_cfg(args), sequence=args.sequence, kitti_root=args.kitti_root, input_path=args.input,

@@ -444,9 +444,20 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
     return _plain(cfg)
 
 
+class _Dumper(yaml.SafeDumper):
+    """Sections and sub-sections as blocks, lists of values on one line."""
+
+
+_Dumper.add_representer(
+    list, lambda dumper, data: dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True)
+)
+
+
+def dump_config(cfg: Config) -> str:
+    """``cfg`` as YAML text, loadable again by :func:`load_config` (what ``scslam config show`` prints)."""
+    return yaml.dump(config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=1000)
+
+
 def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:
     """Atomically write the resolved config as YAML (loadable again by :func:`load_config`)."""
-    text = "# resolved scslam configuration of this run\n" + yaml.safe_dump(
-        config_to_dict(cfg), sort_keys=False, default_flow_style=None
-    )
-    return write_text(path, text)
+    return write_text(path, "# resolved scslam configuration of this run\n" + dump_config(cfg))

@@ -169,9 +169,11 @@ def test_missing_file():
 
 
 def test_resolved_config_round_trips(tmp_path):
-    cfg = load_config([], ["data.width=208", "output.overwrite=true"])
+    cfg = load_config([], ["data.width=208", "output.overwrite=true", "tracker.direct.iterations=[2, 2]",
+                           "loops.thumbnail_size=[8, 6]", "tsdf.voxel_size=0.5", "train.loss.with_gc=false"])
     path = write_resolved_config(cfg, tmp_path / "config.yaml")
     assert load_config([path]) == cfg
+    assert "  direct:\n    levels: 3\n" in path.read_text()  # sub-sections as blocks
 
 
 def test_exponent_without_dot_is_a_float(tmp_path):
