@@ -263,7 +263,7 @@ def pair_rotation(image_a: np.ndarray, image_b: np.ndarray, K: np.ndarray,
     the cheirality test. There is no result with fewer than ``min_inliers`` inliers, with less
     than ``min_parallax`` pixels of translation parallax (a pure turn or a stopped camera, where
     the essential matrix is degenerate), or with a rotation over ``max_rotation_deg``. This is
-    the training signal of ``train.rotation_prior_weight`` (:mod:`frontend.losses`).
+    the training signal of ``train.loss.rotation_weight`` (:mod:`frontend.losses`).
 
     Args:
         image_a, image_b: ``(H, W, 3)`` uint8 RGB frames of one size.
