@@ -25,16 +25,8 @@ from typing import Optional, Union
 
 import numpy as np
 
-from scslam.datasets.base import (
-    Frame,
-    ImageFileSequence,
-    PathLike,
-    Size,
-    frame_times,
-    list_images,
-    read_rgb,
-    require_dir,
-)
+from scslam.datasets.base import Frame, ImageFileSequence, PathLike, Size
+from scslam.datasets.base import frame_times, list_images, read_rgb, require_dir
 from scslam.datasets.textfiles import calib_array, read_calib_file, read_scalars, rigid_problem
 from scslam.errors import DatasetError
 from scslam.trajectory import read_kitti_poses

@@ -4,15 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scslam.synth.texture_drawing import (
-    blend_rect,
-    bricks,
-    fill,
-    grain_noise,
-    rgb,
-    spectral_noise,
-    window,
-)
+from scslam.synth.texture_drawing import blend_rect, bricks, fill, grain_noise, rgb, spectral_noise, window
 
 
 def facade(rng, S, style):

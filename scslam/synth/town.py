@@ -38,21 +38,9 @@ from scslam.synth.mesh import Mesh
 from scslam.synth.town_buildings import build_frontage
 from scslam.synth.town_cars import build_parked_cars, car_model
 from scslam.synth.town_furniture import build_street_furniture
-from scslam.synth.town_layout import (
-    CENTRE_OFFSET,
-    FRONTAGE,
-    ONCOMING_LANE,
-    ROAD_HALF,
-    Layout,
-    spans,
-)
+from scslam.synth.town_layout import CENTRE_OFFSET, FRONTAGE, ONCOMING_LANE, ROAD_HALF, Layout, spans
 from scslam.synth.town_roads import build_roads, build_terrain
-from scslam.synth.trajectories import (
-    CAMERA_HEIGHT,
-    CameraPath,
-    Route,
-    pose_from_forward,
-)
+from scslam.synth.trajectories import CAMERA_HEIGHT, CameraPath, Route, pose_from_forward
 
 __all__ = ["CENTRE_OFFSET", "FRONTAGE", "ROAD_HALF", "Town", "Track", "build_town", "car_model"]
 

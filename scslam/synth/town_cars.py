@@ -5,15 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from scslam.synth.mesh import Mesh, MeshBuilder
-from scslam.synth.town_layout import (
-    LANE_LINE,
-    ROAD_HALF,
-    Layout,
-    Run,
-    frame_at,
-    rect_outline,
-    spans,
-)
+from scslam.synth.town_layout import LANE_LINE, ROAD_HALF, Layout, Run, frame_at, rect_outline, spans
 from scslam.synth.trajectories import pose_from_forward
 
 CAR_COLOURS = [(0.95, 0.95, 0.95), (0.7, 0.72, 0.75), (0.15, 0.15, 0.17), (0.7, 0.1, 0.1),
