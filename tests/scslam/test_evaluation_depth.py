@@ -10,16 +10,8 @@ import numpy as np
 import pytest
 
 from scslam.errors import EvaluationError
-from scslam.evaluation import (
-    DEPTH_METRICS,
-    INDOOR_DEPTH_RANGE,
-    compute_depth_errors,
-    evaluate_depth,
-    evaluate_depth_folders,
-    format_depth_table,
-    garg_crop_mask,
-    write_depth_report,
-)
+from scslam.evaluation import DEPTH_METRICS, INDOOR_DEPTH_RANGE, compute_depth_errors, evaluate_depth
+from scslam.evaluation import evaluate_depth_folders, format_depth_table, garg_crop_mask, write_depth_report
 
 
 def as_dict(res) -> dict:
