@@ -149,7 +149,7 @@ def test_run_stopped_with_ctrl_c_writes_the_trajectory_so_far(tmp_path):
     n = 40
     root = make_sequence(tmp_path / "kitti", n=n)
     out = tmp_path / "run"
-    child = start_child(("scslam.pipeline", "GroundTruthFrontEnd.register"), [0.1],
+    child = start_child(("scslam.slam.frontends", "GroundTruthFrontEnd.register"), [0.1],
                         run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2"))
     # keyframe 4 is frame 8, the first of the tracker's second window: the first window is done
     wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
@@ -177,13 +177,13 @@ def test_training_stops_at_a_non_finite_loss_and_keeps_the_last_good_checkpoint(
     import torch
 
     import frontend.train
-    import scslam.training
+    import scslam.training.run
     from frontend.train import load_resume_state
 
     write_frames(tmp_path / "frames")
     (tmp_path / "cam.yaml").write_text("fx: 80\nfy: 80\ncx: 47.5\ncy: 31.5\n")
     nan_from_step = 5
-    build, compute = scslam.training.build_networks, frontend.train.compute_loss
+    build, compute = scslam.training.run.build_networks, frontend.train.compute_loss
     calls = {"steps": 0}
 
     def networks_that_break(cfg):
@@ -201,7 +201,7 @@ def test_training_stops_at_a_non_finite_loss_and_keeps_the_last_good_checkpoint(
         calls["steps"] += 1
         return compute(*args, **kwargs)
 
-    monkeypatch.setattr(scslam.training, "build_networks", networks_that_break)
+    monkeypatch.setattr(scslam.training.run, "build_networks", networks_that_break)
     monkeypatch.setattr(frontend.train, "compute_loss", counting)
     run = tmp_path / "runs" / "nan"
     assert main(train_args(tmp_path, "nan")) == 2
