@@ -14,7 +14,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +27,10 @@ from scslam.evaluation import (
 )
 from scslam.io import write_json, write_text, write_with
 from scslam.trajectory import read_kitti_poses
+
+if TYPE_CHECKING:  # for the annotations only: importing the system would pull in gtsam and torch
+    from scslam.config import Config
+    from scslam.slam.system import LoopRecord, Solution
 
 #: Column names of the two trajectories of a run.
 F2F, OPT = "frame_to_frame", "optimised"
@@ -101,13 +105,13 @@ class LoopTruth:
         return {k: v for k, v in self.__dict__.items() if k != "true"}
 
 
-def loop_truth(loops: Sequence[Any], keyframe_frames: Sequence[int], gt: np.ndarray, exclude_recent: int,
+def loop_truth(loops: Sequence[LoopRecord], keyframe_frames: Sequence[int], gt: np.ndarray, exclude_recent: int,
                scale: float = 1.0, max_translation: float = 1.0, max_rotation_deg: float = 5.0,
                revisit_distance: float = 10.0) -> LoopTruth:
     """Check loop records (with ``candidate``, ``frame_i``, ``frame_j``, ``used``) against ``gt``.
 
     Args:
-        loops: :class:`scslam.pipeline.LoopRecord` s.
+        loops: :class:`scslam.slam.system.LoopRecord` s.
         keyframe_frames: frame of each keyframe, in keyframe order.
         gt: ``(N, 4, 4)`` ground truth of the frames.
         exclude_recent: the detector's window of recent keyframes that are never candidates.
@@ -213,8 +217,8 @@ REPORT_FILES = ("metrics.json", "report.md", TOP_VIEW_FILE, SEGMENT_FILE)
 
 
 def write_run_report(
-    out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Any,
-    gt: np.ndarray | None, cfg: Any, timings: Mapping[str, float], elapsed: float, plots: bool = True,
+    out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Solution,
+    gt: np.ndarray | None, cfg: Config, timings: Mapping[str, float], elapsed: float, plots: bool = True,
     map_score: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Path], dict, str | None]:
     """Write ``metrics.json``, ``report.md`` and (with ``plots``) the top view and, with ground
@@ -223,12 +227,12 @@ def write_run_report(
     Args:
         run_info: the ``run`` entry of ``metrics.json`` (sequence, frames, front end...).
         reports: :func:`evaluate_run`'s reports, or None without ground truth.
-        solution: the :class:`scslam.pipeline.Solution`.
+        solution: the run's :class:`scslam.slam.system.Solution`.
         gt: ``(N, 4, 4)`` ground truth of the frames, or None.
         cfg: the run's :class:`scslam.config.Config`.
         timings: seconds per stage so far; elapsed: seconds since the run started.
         map_score: the mesh F-score against a synthetic scene
-            (:func:`scslam.pipeline.score_synthetic_map`), the ``map`` entry; None: not scored.
+            (:func:`scslam.slam.outputs.score_synthetic_map`), the ``map`` entry; None: not scored.
 
     Returns:
         ``(written {label: path}, metrics dict, table or None)``.
@@ -239,7 +243,7 @@ def write_run_report(
     if gt is not None and len(keyframes):
         scale = reports[OPT].alignment.scale if reports is not None else 1.0
         truth = loop_truth(loops, [k.frame for k in keyframes], gt, cfg.loops.exclude_recent, scale,
-                           cfg.run.loop_truth_translation, cfg.run.loop_truth_rotation_deg, cfg.run.revisit_distance)
+                           cfg.eval.loop_truth_translation, cfg.eval.loop_truth_rotation_deg, cfg.eval.revisit_distance)
     frames = max(1, int(run_info["frames"]))
     metrics: dict[str, Any] = {
         "run": run_info,
@@ -400,7 +404,7 @@ def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None
     RPE delta, alignment), so the figures are those of its ``metrics.json``.
 
     Args:
-        run_dirs: run folders written by :func:`scslam.pipeline.run_slam`.
+        run_dirs: run folders written by :func:`scslam.slam.run.run_slam`.
         align: ``none | scale | 6dof | 7dof`` for every run; default each run's ``eval.align``.
 
     Returns:

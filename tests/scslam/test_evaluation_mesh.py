@@ -29,7 +29,9 @@ from scslam.evaluation.mesh import (
     score_synthetic_mesh,
     visible_points,
 )
-from scslam.pipeline import read_depth_png, run_slam, score_synthetic_map
+from scslam.slam.frontends import read_depth_png
+from scslam.slam.outputs import score_synthetic_map
+from scslam.slam.run import run_slam
 from scslam.synth import synthesize_sequence
 from scslam.trajectory import read_kitti_poses
 

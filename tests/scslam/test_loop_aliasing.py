@@ -1,5 +1,5 @@
 """Perceptual aliasing: a straight street built from identical 40 m blocks, where places a block
-apart look alike, driven by the pipeline with the ground-truth front end (seeded drift, as the
+apart look alike, driven by the SLAM system with the ground-truth front end (seeded drift, as the
 demo). The street never comes back on itself, so every loop would be false: the image checks
 are fooled (that is what the town is for), the odometry check is not, and the map stays as good
 as without loop closure."""
@@ -14,7 +14,7 @@ import pytest
 
 from scslam.config import Config
 from scslam.errors import ConfigError
-from scslam.pipeline import run_slam
+from scslam.slam.run import run_slam
 from scslam.synth import SyntheticSequence, write_sequence
 from scslam.trajectory import read_kitti_poses
 

@@ -22,7 +22,9 @@ from scslam.config import load_config
 from scslam.datasets import ImageFolder
 from scslam.errors import DatasetError, OutputError
 from scslam.io import prepare_run_dir, write_text
-from scslam.pipeline import GroundTruthFrontEnd, read_frames, resolve_run_config, run_slam
+from scslam.slam.frontends import GroundTruthFrontEnd
+from scslam.slam.run import read_frames, run_slam
+from scslam.slam.settings import resolve_run_config
 from scslam.trajectory import read_kitti_poses, read_tum
 
 W, H, N = 64, 32, 12

@@ -10,7 +10,8 @@ from scslam.config import Config, load_config
 from frontend.errors import FrontendError
 from scslam.demo import SEQUENCE, demo_config
 from scslam.errors import ConfigError
-from scslam.pipeline import refine_config, run_slam
+from scslam.slam.run import run_slam
+from scslam.slam.settings import refine_config
 from scslam.synth import synthesize_sequence
 
 FRAMES = 60

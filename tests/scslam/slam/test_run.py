@@ -18,17 +18,14 @@ from frontend.networks.checkpoints import save_checkpoint
 from scslam.config import Config, load_config
 from scslam.errors import DatasetError, EvaluationError, OutputError
 from scslam.export import export
-from scslam.pipeline import (
-    GroundTruthFrontEnd,
-    build_front_end,
-    resolve_run_config,
-    run_slam,
-)
+from scslam.slam.frontends import GroundTruthFrontEnd, build_front_end
+from scslam.slam.run import default_run_dir, run_slam
+from scslam.slam.settings import resolve_run_config
 from scslam.report import F2F, OPT, compare_runs
 from scslam.synth import synthesize_sequence
 from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 SEQ = "loop"
 SIZE = (416, 128)  # ORB needs rows beyond its 31-pixel border: loops are verified at this size
 EVERY_OUTPUT = [
@@ -345,13 +342,13 @@ def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
 
 
 def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, tmp_path, monkeypatch):
-    from scslam import pipeline
+    from scslam.slam import threads
 
-    if pipeline.heap_trimmer() is None:
+    if threads.heap_trimmer() is None:
         pytest.skip("no malloc_trim in this C library (glibc only)")
     out = tmp_path / "run"
     seen = []  # which outputs existed at each trim
-    monkeypatch.setattr(pipeline, "heap_trimmer", lambda: lambda: seen.append(
+    monkeypatch.setattr(threads, "heap_trimmer", lambda: lambda: seen.append(
         ((out / "trajectory_opt.txt").exists(), (out / "mesh.ply").exists(), (out / "metrics.json").exists())))
     cfg = loop_config(loop_root, loops__enabled=False, runtime__trim_memory=True)
     run_slam(cfg, out)
@@ -362,3 +359,11 @@ def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, t
     seen.clear()
     run_slam(loop_config(loop_root, loops__enabled=False, runtime__trim_memory=False), tmp_path / "off")
     assert seen == []
+
+
+def test_default_run_dir_names_the_sequence_or_input():
+    cfg = Config()
+    cfg.output.dir = "runs"
+    assert str(default_run_dir(cfg)) == "runs/run_09"
+    cfg.data.kind, cfg.data.root = "video", "/videos/my clip.mp4"
+    assert str(default_run_dir(cfg)) == "runs/run_my_clip"

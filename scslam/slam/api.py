@@ -1,0 +1,366 @@
+"""The public streaming API: :class:`Slam` in, :class:`SlamResult` out.
+
+Example::
+
+    import scslam
+
+    slam = scslam.Slam.from_weights("weights.pth", K, size=(416, 128))
+    for t, image in frames:              # image: (128, 416, 3) uint8 RGB, t: seconds
+        slam.track(image, t)
+    result = slam.finish()               # poses (N, 4, 4), timestamps (N,), keyframes, loops
+    mesh = result.mesh()                 # open3d.geometry.TriangleMesh, in memory
+    result.save("runs/mine")             # trajectories, keyframes.json, loops.json, mesh/cloud.ply
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Self
+
+import numpy as np
+
+from backend.mapping import TSDFConfig
+from scslam.config import Config
+from scslam.datasets import Frame
+from scslam.errors import ConfigError, DatasetError, ScslamError
+from scslam.io import prepare_run_dir, write_json
+from scslam.slam.frontends import FrontEnd, network_front_end
+from scslam.slam.keyframes import KeyframeStore
+from scslam.slam.mapping import InMemoryMap, MapSummary, build_map, build_map_in_memory
+from scslam.slam.outputs import keyframes_json, loops_json, write_trajectories
+from scslam.slam.settings import (
+    loop_closure_config,
+    pose_graph_config,
+    refine_config,
+    tracker_config,
+    tsdf_config,
+)
+from scslam.slam.system import SlamSystem, Solution
+from scslam.slam.timing import StageTimer
+
+
+class SlamStateError(ScslamError):
+    """A :class:`Slam` used out of order (a frame after :meth:`Slam.finish`, finish twice)."""
+
+
+def check_intrinsics(K: Any) -> np.ndarray:
+    """``K`` as a ``(3, 3)`` float64 array with finite entries and positive focal lengths.
+
+    Raises:
+        ConfigError: anything else.
+    """
+    try:
+        K = np.array(K, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"K: expected a 3x3 intrinsics matrix, got {type(K).__name__}") from None
+    if K.shape != (3, 3):
+        raise ConfigError(f"K: expected a 3x3 intrinsics matrix, got shape {K.shape}")
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ConfigError(f"K: expected finite entries and positive focal lengths, got {K.tolist()}")
+    return K
+
+
+def _check_size(size: Any) -> tuple[int, int] | None:
+    if size is None:
+        return None
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise ConfigError(f"size: expected (width, height), got {size!r}") from None
+    if w < 1 or h < 1:
+        raise ConfigError(f"size: expected a positive (width, height), got {size!r}")
+    return w, h
+
+
+@dataclass
+class _MapInputs:
+    """What :class:`SlamResult` needs to fuse its map after the solve."""
+
+    store: KeyframeStore
+    K: np.ndarray
+    image_size: tuple[int, int]
+    config: TSDFConfig | None  # None: tsdf.enabled is off
+    every: int
+    max_blocks: int
+
+
+@dataclass
+class SlamResult(Solution):
+    """What :meth:`Slam.finish` returns: the solved trajectory, and the map on demand.
+
+    Attributes (besides :class:`~scslam.slam.system.Solution`'s ``f2f``, ``opt`` (both
+    ``(N, 4, 4)`` float64 ``T_world_cam``), ``keyframes``, ``loops``, ``keyframe_poses``,
+    ``keyframe_scales``, ``summary``):
+        timestamps: ``(N,)`` float64 seconds of the frames tracked.
+    """
+
+    timestamps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    _inputs: _MapInputs | None = field(default=None, repr=False, compare=False)
+    _map: InMemoryMap | None = field(default=None, repr=False, compare=False)
+
+    def fused_map(self) -> InMemoryMap:
+        """The TSDF map of the keyframes with the optimised poses, as arrays (fused once, then kept).
+
+        Raises:
+            ConfigError: ``tsdf.enabled`` is off, or there is no keyframe.
+        """
+        if self._map is None:
+            inputs = self._map_inputs()
+            self._map = build_map_in_memory(
+                self.keyframes, inputs.store, self.keyframe_poses, self.keyframe_scales, inputs.K,
+                inputs.image_size, inputs.config, inputs.every, inputs.max_blocks,
+            )
+        return self._map
+
+    def mesh(self) -> Any:
+        """The map's mesh: an ``open3d.geometry.TriangleMesh`` in the optimised world (run units)."""
+        return self.fused_map().mesh()
+
+    def point_cloud(self) -> Any:
+        """The map's surface points: an ``open3d.geometry.PointCloud``."""
+        return self.fused_map().point_cloud()
+
+    def _map_inputs(self) -> _MapInputs:
+        inputs = self._inputs
+        if not self.keyframes or inputs is None:
+            raise ConfigError("no map: it needs at least one keyframe, and no frame was tracked")
+        if inputs.config is None:
+            raise ConfigError("tsdf.enabled: the map is off in this Slam's config")
+        return inputs
+
+    def save(self, folder: str | os.PathLike, overwrite: bool = False) -> dict[str, Path]:
+        """Write the trajectories (``trajectory_{f2f,opt}.txt`` KITTI, ``.tum`` TUM),
+        ``keyframes.json``, ``loops.json`` and, when the map is on, ``mesh.ply`` and
+        ``cloud.ply``, each atomically.
+
+        Args:
+            folder: created when missing; refused when it is not empty unless ``overwrite``.
+
+        Returns:
+            label -> path of every file written.
+
+        Raises:
+            OutputError: the folder cannot be written, or holds files and not ``overwrite``.
+        """
+        out = prepare_run_dir(folder, overwrite=overwrite)
+        written: dict[str, Path] = {}
+        if len(self.f2f):
+            written.update(write_trajectories(out, self, self.timestamps, None))
+        written["keyframes"] = write_json(out / "keyframes.json", keyframes_json(self, self.timestamps))
+        written["loops"] = write_json(out / "loops.json", loops_json(self.loops))
+        if self.has_map:
+            mesh, cloud = out / "mesh.ply", out / "cloud.ply"
+            if self._map is not None:
+                self._map.write(mesh, cloud)
+            else:
+                self.write_map(mesh, cloud)
+            written["mesh"], written["cloud"] = mesh, cloud
+        return written
+
+    @property
+    def has_map(self) -> bool:
+        """The map is on (``tsdf.enabled``) and there are keyframes to fuse."""
+        return self._inputs is not None and self._inputs.config is not None and bool(self.keyframes)
+
+    def write_map(self, mesh_path: str | os.PathLike, cloud_path: str | os.PathLike) -> MapSummary:
+        """Fuse the map straight into ``mesh_path`` and ``cloud_path`` (binary PLY), submap by
+        submap, without holding it in memory (:func:`~scslam.slam.mapping.build_map`)."""
+        inputs = self._map_inputs()
+        return build_map(self.keyframes, inputs.store, self.keyframe_poses, self.keyframe_scales, inputs.K,
+                         inputs.image_size, inputs.config, Path(mesh_path), Path(cloud_path), inputs.every,
+                         inputs.max_blocks)
+
+
+class Slam:
+    """Monocular SLAM on a stream of frames: :meth:`track` each, then :meth:`finish`.
+
+    Owns the front end, the tracker, the loop detector and the pose graph
+    (:class:`~scslam.slam.system.SlamSystem`). Keyframe images and depths stay in memory unless
+    ``store`` spills them to disk. Use :meth:`from_weights` or :meth:`from_config`; the
+    constructor takes a ready front end (e.g. a
+    :class:`~scslam.slam.frontends.GroundTruthFrontEnd`).
+
+    Args:
+        K: ``(3, 3)`` intrinsics of the frames.
+        front_end: a :class:`~scslam.slam.frontends.FrontEnd`.
+        config: settings (``tracker``, ``pose_graph``, ``loops``, ``tsdf``, ``runtime``); default
+            :class:`scslam.config.Config` ().
+        size: ``(W, H)`` the frames must have; None: whatever the first frame has.
+        store: where keyframes are kept (default: in memory).
+        timer: stage timer to count into (default: a new one, :attr:`timer`).
+
+    Raises:
+        ConfigError: ``K`` not a 3x3 intrinsics matrix, a bad ``size`` or config value.
+    """
+
+    def __init__(self, K: Any, front_end: FrontEnd, config: Config | None = None, *,
+                 size: tuple[int, int] | None = None, store: KeyframeStore | None = None,
+                 timer: StageTimer | None = None):
+        self.K = check_intrinsics(K)
+        self.size = _check_size(size)
+        cfg = self.config = copy.deepcopy(config) if config is not None else Config()
+        self.timer = timer if timer is not None else StageTimer()
+        self.store = store if store is not None else KeyframeStore()
+        map_config = tsdf_config(cfg) if cfg.tsdf.enabled else None
+        self._map_settings = (map_config, cfg.tsdf.every, cfg.tsdf.max_blocks)
+        self.system = SlamSystem(
+            self.K, front_end, tracker_config(cfg), pose_graph_config(cfg),
+            loop_closure_config(cfg) if cfg.loops.enabled else None, self.store,
+            online=cfg.pose_graph.online, descriptors=cfg.loops.descriptor == "encoder", timer=self.timer,
+            background_loops=cfg.loops.background, trim_memory=cfg.runtime.trim_memory, refine=refine_config(cfg),
+        )
+        self._timestamps: list[float] = []
+        self._shape: tuple[int, ...] | None = None if self.size is None else (self.size[1], self.size[0], 3)
+        self._flushed = False
+        self._finished = False
+
+    @classmethod
+    def from_weights(cls, weights: str | os.PathLike, K: Any, size: tuple[int, int] | None = None, *,
+                     config: Config | None = None, device: str | None = None,
+                     pose_weights: str | os.PathLike | None = None,
+                     spill_dir: str | os.PathLike | None = None) -> Slam:
+        """A :class:`Slam` with the networks of a weights file.
+
+        Args:
+            weights: the weights file (DispResNet and PoseNet; ``pose_weights`` for a separate PoseNet).
+            K: ``(3, 3)`` intrinsics of the frames.
+            size: ``(W, H)`` of the frames; the networks run at the file's training size when it
+                records one, else at this size.
+            config: further settings (``run.weights`` and ``run.front_end`` are set from here).
+            device: ``cpu``, ``cuda``... (default ``runtime.device`` of the config, ``auto``).
+            spill_dir: an existing folder to keep the keyframes in (default: in memory).
+
+        Raises:
+            ConfigError: no such weights file, a bad ``K`` or ``size``.
+            CheckpointError: the file holds no usable networks.
+        """
+        cfg = copy.deepcopy(config) if config is not None else Config()
+        cfg.run.weights, cfg.run.front_end = str(weights), "network"
+        if pose_weights is not None:
+            cfg.run.pose_weights = str(pose_weights)
+        return cls.from_config(cfg, K, size, device=device, spill_dir=spill_dir)
+
+    @classmethod
+    def from_config(cls, cfg: Config, K: Any, size: tuple[int, int] | None = None, *,
+                    front_end: FrontEnd | None = None, device: str | None = None,
+                    spill_dir: str | os.PathLike | None = None, timer: StageTimer | None = None) -> Slam:
+        """A :class:`Slam` with the settings of ``cfg`` and the network front end of
+        ``run.weights`` (or the given ``front_end``); arguments as for :meth:`from_weights`."""
+        K = check_intrinsics(K)
+        size = _check_size(size)
+        if front_end is None:
+            if cfg.run.front_end != "network":
+                raise ConfigError(f"run.front_end={cfg.run.front_end}: needs a data set's ground truth; "
+                                  "pass front_end= or use scslam.slam.run_slam")
+            if device is None:
+                from scslam.runtime import resolve_device
+
+                device = resolve_device(cfg.runtime.device)
+            front_end = network_front_end(cfg, size, device)
+        store = KeyframeStore(spill_dir) if spill_dir is not None else None
+        return cls(K, front_end, cfg, size=size, store=store, timer=timer)
+
+    # ------------------------------------------------------------------------------ streaming
+    def track(self, image: np.ndarray, t: float | None = None) -> None:
+        """Track one frame.
+
+        Args:
+            image: ``(H, W, 3)`` uint8 RGB, the size of the first frame (and ``size``).
+            t: its time in seconds (default: its index, 0, 1, ...).
+
+        Raises:
+            DatasetError: a wrong dtype, shape or time.
+            SlamStateError: after :meth:`finish`.
+        """
+        index = len(self._timestamps)
+        t = float(index) if t is None else t
+        self.add_frame(Frame(index, f"{index:06d}", image, t, self.K))
+
+    def add_frame(self, frame: Frame, position: int | None = None) -> None:
+        """Track a data set's :class:`~scslam.datasets.Frame` (its name and depth reach the front
+        end: the ground-truth front end needs them); ``position``: its position in the sequence
+        (default: the count of frames tracked). Raises as :meth:`track`."""
+        if self._finished:
+            raise SlamStateError("Slam.track: this Slam is finished; start a new one for more frames")
+        self._check_image(frame.image)
+        try:
+            t = float(frame.timestamp)
+        except (TypeError, ValueError):
+            raise DatasetError(f"frame {len(self._timestamps)}: time must be a number, got {frame.timestamp!r}") from None
+        if not math.isfinite(t):
+            raise DatasetError(f"frame {len(self._timestamps)}: time must be finite, got {t}")
+        self._timestamps.append(t)  # first: Ctrl-C within add_frame may leave the frame tracked
+        self.system.add_frame(frame, position)
+
+    def _check_image(self, image: Any) -> None:
+        n = len(self._timestamps)
+        if not isinstance(image, np.ndarray):
+            raise DatasetError(f"frame {n}: expected a numpy (H, W, 3) uint8 RGB image, got {type(image).__name__}")
+        if image.dtype != np.uint8:
+            raise DatasetError(f"frame {n}: expected a uint8 RGB image, got dtype {image.dtype}")
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise DatasetError(f"frame {n}: expected an (H, W, 3) RGB image, got shape {image.shape}")
+        if self._shape is None:
+            self._shape = image.shape
+        elif image.shape != self._shape:
+            raise DatasetError(f"frame {n}: expected shape {self._shape} like the first frame (or size), "
+                               f"got {image.shape}")
+
+    def flush(self) -> None:
+        """Track the frames still waiting in the tracker's window (:meth:`finish` does it)."""
+        if self._finished:
+            raise SlamStateError("Slam.flush: this Slam is finished")
+        if not self._flushed:
+            self.system.flush()
+            self._flushed = True
+
+    def finish(self, flush: bool = True) -> SlamResult:
+        """Solve: batch-optimise the pose graph and place every frame.
+
+        Args:
+            flush: track the frames still in the tracker's window first; False (after an
+                interruption) solves only the frames tracked so far.
+
+        Returns:
+            A :class:`SlamResult`; its map is fused when asked for (:meth:`SlamResult.mesh`,
+            :meth:`SlamResult.save`).
+
+        Raises:
+            SlamStateError: finished already.
+        """
+        if self._finished:
+            raise SlamStateError("Slam.finish: called twice; the first call's result holds everything")
+        try:
+            if flush:
+                self.flush()
+            self._finished = True
+            sol = self.system.solve()
+        finally:
+            self._finished = True
+            self.system.close()
+        config, every, max_blocks = self._map_settings
+        size = self.size or (None if self._shape is None else (self._shape[1], self._shape[0]))
+        inputs = None if size is None else _MapInputs(self.store, self.K, size, config, every, max_blocks)
+        stamps = np.asarray(self._timestamps[: len(sol.f2f)], dtype=np.float64)
+        return SlamResult(**vars(sol), timestamps=stamps, _inputs=inputs)
+
+    def close(self) -> None:
+        """Stop the background loop detector without solving (after an error)."""
+        self._finished = True
+        self.system.close()
+
+    @property
+    def num_frames(self) -> int:
+        """Frames handed to :meth:`track` so far."""
+        return len(self._timestamps)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self._finished:
+            self.close()

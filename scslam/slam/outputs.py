@@ -1,0 +1,130 @@
+"""What a run writes: trajectories (KITTI and TUM), ``keyframes.json``, ``loops.json``, and the
+score of the map of a synthetic sequence against its scene.
+
+Every file is written atomically (:mod:`scslam.io`, :mod:`scslam.trajectory`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from scslam.config import Config
+from scslam.datasets import Sequence
+from scslam.errors import DatasetError
+from scslam.slam.frontends import read_depth_png
+from scslam.slam.settings import mesh_eval_settings
+from scslam.slam.system import LoopRecord, Solution
+from scslam.trajectory import write_kitti_poses, write_tum
+
+#: Files :func:`scslam.slam.run.run_slam` writes besides the report's (:data:`scslam.report.REPORT_FILES`).
+RUN_FILES = (
+    "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
+    "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply",
+)
+
+
+def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndarray | None) -> dict[str, Path]:
+    """KITTI and TUM files of both trajectories (and ``ground_truth.txt`` when given)."""
+    written = {
+        "trajectory_f2f": write_kitti_poses(out / "trajectory_f2f.txt", sol.f2f),
+        "trajectory_opt": write_kitti_poses(out / "trajectory_opt.txt", sol.opt),
+        "trajectory_f2f_tum": write_tum(out / "trajectory_f2f.tum", stamps, sol.f2f),
+        "trajectory_opt_tum": write_tum(out / "trajectory_opt.tum", stamps, sol.opt),
+    }
+    if gt is not None:
+        written["ground_truth"] = write_kitti_poses(out / "ground_truth.txt", gt)
+    return written
+
+
+def keyframes_json(sol: Solution, stamps: np.ndarray, skipped: list[dict] | None = None) -> dict:
+    """``keyframes.json``: per keyframe its id, frame (row of the trajectory files), time, median
+    depth, Sim(3) scale, network fallbacks and both poses; and the frames skipped as unreadable
+    (``{"index": position in the sequence, "reason": ...}``)."""
+    return {
+        "count": len(sol.keyframes),
+        "skipped_frames": list(skipped or []),
+        "keyframes": [
+            {
+                "id": k.id, "frame": k.frame, "timestamp": float(stamps[k.frame]),
+                "median_depth": k.depth_median if math.isfinite(k.depth_median) else None,
+                "scale": sol.keyframe_scales[k.id], "fallback": list(k.fallback),
+                "T_world_cam_f2f": k.T_world_f2f.round(9).tolist(),
+                "T_world_cam_opt": np.asarray(sol.keyframe_poses[k.id]).round(9).tolist(),
+            }
+            for k in sol.keyframes
+        ],
+    }
+
+
+def loops_json(loops: list[LoopRecord]) -> dict:
+    """``loops.json``: every verified candidate pair with its figures, accepted or not."""
+    return {
+        "verified": len(loops),
+        "accepted": sum(r.candidate.accepted for r in loops),
+        "used": sum(r.used for r in loops),
+        "loops": [r.to_dict() for r in loops],
+    }
+
+
+def score_synthetic_map(
+    cfg: Config, seq: Sequence, sol: Solution, gt: np.ndarray, mesh_path: Path, depth_max: float,
+) -> dict | None:
+    """The mesh F-score against the scene of a synthetic sequence (``scene.ply`` beside its
+    images, see :func:`scslam.synth.synthesize_sequence`), for ``metrics.json``'s ``map``.
+
+    The mesh is moved into the ground-truth world by the ``eval.align`` similarity of the
+    optimised trajectory onto ``gt`` (``(N, 4, 4)``), fitted to positions and orientations
+    (:func:`scslam.evaluation.mesh.fit_map_alignment`); the reference is what the fused keyframes
+    saw of the scene (their ground-truth poses and depth maps, up to the map's fusion depth
+    ``depth_max``, in run units).
+
+    Returns:
+        :meth:`scslam.evaluation.mesh.MeshEvaluation.to_dict` plus ``scene``, ``{"scene", "error"}``
+        when it cannot be scored (nothing of the scene visible, a depth map missing), or None for
+        a sequence without a scene mesh.
+    """
+    from scslam.datasets import SubSequence
+    from scslam.datasets.kitti_odometry import sequence_name
+    from scslam.errors import EvaluationError
+    from scslam.evaluation.mesh import (
+        fit_map_alignment,
+        read_mesh,
+        score_synthetic_mesh,
+    )
+
+    if cfg.data.kind != "kitti_odometry":
+        return None
+    seq_dir = Path(cfg.data.root) / "sequences" / sequence_name(cfg.data.sequence)
+    scene, depth_dir = seq_dir / "scene.ply", seq_dir / f"depth_{cfg.data.camera}"
+    base, index = (seq.parent, seq.indices) if isinstance(seq, SubSequence) else (seq, range(len(seq)))
+    files = getattr(base, "files", None)
+    if not scene.is_file() or not depth_dir.is_dir() or files is None:
+        return None
+    threshold, samples = mesh_eval_settings(cfg)
+    fused = sol.keyframes[:: max(1, int(cfg.tsdf.every))]
+    poses = gt[[k.frame for k in fused]]
+    depths = (read_depth_png(depth_dir / f"{files[index[k.frame]].stem}.png", seq.image_size) for k in fused)
+    medians = [k.depth_median for k in fused if math.isfinite(k.depth_median) and k.depth_median > 0]
+    try:
+        alignment = fit_map_alignment(gt, sol.opt, cfg.eval.align, float(np.median(medians)) if medians else 1.0)
+        vertices, triangles = read_mesh(mesh_path, triangles=False)  # the score uses its vertices only
+        scene_v, scene_f = read_mesh(scene)
+        result = score_synthetic_mesh(
+            vertices, triangles, scene_v, scene_f, poses, depths, seq.K, alignment,
+            float(depth_max) * alignment.scale, threshold=threshold, samples=samples, seed=cfg.runtime.seed,
+        ).to_dict()
+    except (EvaluationError, DatasetError) as exc:  # a run's outputs stand without the score; say why
+        return {"scene": str(scene), "error": str(exc)}
+    return {"scene": str(scene), **result}
+
+
+def solver_json(sol: Solution) -> dict | None:
+    """The batch solver's figures (``metrics.json``'s ``run.solver``), None when nothing was solved."""
+    s = sol.summary
+    return None if s is None else {
+        "method": s.method, "iterations": s.iterations, "initial_error": s.initial_error,
+        "final_error": s.final_error, "seconds": s.seconds,
+    }

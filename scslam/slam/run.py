@@ -1,0 +1,328 @@
+"""A whole run, as ``scslam run`` does it: a data set's frames through :class:`~scslam.slam.api.Slam`
+into a run folder (trajectories, keyframes, loops, map, metrics and report).
+
+Typical use::
+
+    cfg = resolve_run_config(load_config(files, overrides), sequence="09", kitti_root=root)
+    result = run_slam(cfg, "runs/09", weights="model.pth", progress=callback)
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import re
+import shutil
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scslam.config import Config, write_resolved_config
+from scslam.datasets import Frame, Sequence, open_from_config
+from scslam.errors import ConfigError, DatasetError
+from scslam.io import prepare_run_dir, write_json
+from scslam.slam import threads
+from scslam.slam.api import Slam, SlamResult
+from scslam.slam.frontends import FrontEnd, build_front_end
+from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
+from scslam.slam.outputs import (
+    RUN_FILES,
+    keyframes_json,
+    loops_json,
+    score_synthetic_map,
+    solver_json,
+    write_trajectories,
+)
+from scslam.slam.settings import (
+    loop_closure_config,
+    mesh_eval_settings,
+    pose_graph_config,
+    refine_config,
+    tracker_config,
+    tsdf_config,
+)
+from scslam.slam.threads import Prefetcher
+from scslam.slam.timing import STAGES, StageTimer
+
+#: Folder of the run that holds the spilled keyframes while the run lasts.
+KEYFRAME_DIR = "keyframes"
+
+Progress = Callable[[int, int | None], Any] | None
+
+
+@dataclass
+class RunResult:
+    """What :func:`run_slam` did and wrote.
+
+    Attributes:
+        out_dir: the run folder.
+        frames: frames tracked (all of the sequence unless ``interrupted``).
+        total_frames: frames in the sequence.
+        keyframes: keyframes.
+        loops_verified / loops_accepted / loops_used: candidates verified, accepted by
+            verification, and kept by the solver (GNC weight >= 0.5).
+        interrupted: the run was stopped by Ctrl-C (KeyboardInterrupt); the trajectories of
+            the frames tracked so far were written, the map and the report were not.
+        skipped_frames: frames left out under ``data.on_bad_frame: skip``, as
+            ``{"index": position in the sequence, "reason": message}``.
+        outputs: label -> path of every file written.
+        metrics: the contents of ``metrics.json``.
+        table: frame-to-frame against optimised (:func:`scslam.evaluation.format_odometry_table`),
+            or None without ground truth.
+        timings: seconds per stage (:data:`~scslam.slam.timing.STAGES`) and ``"total"``.
+        fps: frames per second of the whole run.
+    """
+
+    out_dir: Path
+    frames: int
+    total_frames: int
+    keyframes: int
+    loops_verified: int
+    loops_accepted: int
+    loops_used: int
+    interrupted: bool
+    skipped_frames: list[dict] = field(default_factory=list)
+    outputs: dict[str, Path] = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    table: str | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    fps: float = 0.0
+
+    def stage_shares(self) -> dict[str, float]:
+        """Fraction of the total time per stage."""
+        total = self.timings.get("total", 0.0)
+        return {s: (self.timings.get(s, 0.0) / total if total > 0 else 0.0) for s in STAGES}
+
+
+def read_frames(seq: Sequence, on_bad_frame: str = "stop",
+                skipped: list[dict] | None = None) -> Iterator[tuple[int, Frame]]:
+    """Yield ``(position, frame)`` for the frames of ``seq`` in order, one read at a time.
+
+    A frame that cannot be read (corrupt or truncated image, another size than the first...:
+    a :class:`DatasetError` of the reader) stops the iteration with that error when
+    ``on_bad_frame`` is ``"stop"``; under ``"skip"`` it is left out and appended to ``skipped``
+    as ``{"index": position, "reason": message}``.
+    """
+    if on_bad_frame not in ("stop", "skip"):
+        raise ConfigError(f"data.on_bad_frame: expected stop or skip, got {on_bad_frame!r}")
+    for i in range(len(seq)):
+        try:
+            frame = seq[i]
+        except DatasetError as exc:
+            if on_bad_frame == "stop":
+                raise DatasetError(f"{exc} (frame {i} of {len(seq)})") from None
+            if skipped is not None:
+                skipped.append({"index": i, "reason": str(exc)})
+            continue
+        yield i, frame
+
+
+def default_run_dir(cfg: Config) -> Path:
+    """``output.dir / run_<sequence or input name>``."""
+    if cfg.data.kind in ("kitti_odometry", "kitti_raw"):
+        name = str(cfg.data.sequence)
+    else:
+        name = Path(cfg.data.root).stem or "input"
+    return Path(cfg.output.dir) / ("run_" + re.sub(r"[^A-Za-z0-9_.-]+", "_", name))
+
+
+@dataclass
+class _Tracked:
+    """What the frame loop saw: the position in the sequence of every frame handed to the
+    system, the frames skipped as unreadable, the read error that stopped it, Ctrl-C."""
+
+    positions: list[int] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+    stopped: DatasetError | None = None
+    interrupted: bool = False
+
+
+def _check_settings(cfg: Config) -> None:
+    """Everything in the settings that can fail on the user's input, before the run folder exists."""
+    tracker_config(cfg)
+    pose_graph_config(cfg)
+    refine_config(cfg)
+    if cfg.loops.enabled:
+        loop_closure_config(cfg)
+    if cfg.tsdf.enabled:
+        tsdf_config(cfg)
+    mesh_eval_settings(cfg)
+    if cfg.runtime.prefetch < 0:
+        raise ConfigError(f"runtime.prefetch: expected 0 (off) or a positive number of frames, got {cfg.runtime.prefetch}")
+
+
+def _prepare_folder(cfg: Config, out_dir: str | os.PathLike | None, overwrite: bool) -> Path:
+    """The run folder, emptied of a previous run's outputs, with an empty keyframe spill."""
+    from scslam.report import REPORT_FILES
+
+    out = prepare_run_dir(out_dir if out_dir is not None else default_run_dir(cfg), overwrite=overwrite)
+    for name in RUN_FILES + REPORT_FILES:  # a rerun must not leave outputs of the last one behind
+        (out / name).unlink(missing_ok=True)
+    shutil.rmtree(out / KEYFRAME_DIR, ignore_errors=True)
+    (out / KEYFRAME_DIR).mkdir()
+    return out
+
+
+def _track(slam: Slam, seq: Sequence, cfg: Config, progress: Progress) -> tuple[SlamResult, _Tracked]:
+    """Every readable frame of ``seq`` through ``slam`` (read ahead on a thread with
+    ``runtime.prefetch``), then solved; Ctrl-C stops the reading and solves what was tracked."""
+    seen = _Tracked()
+    source = read_frames(seq, cfg.data.on_bad_frame, seen.skipped)
+    frames = Prefetcher(source, cfg.runtime.prefetch) if cfg.runtime.prefetch else source
+    try:
+        try:
+            while True:
+                with slam.timer.stage("read"):
+                    try:
+                        item = next(frames, None)
+                    except DatasetError as exc:  # data.on_bad_frame: stop
+                        seen.stopped, item = exc, None
+                if item is None:
+                    break
+                position, frame = item
+                slam.add_frame(frame, position)
+                seen.positions.append(position)
+                if progress is not None:
+                    progress(position + 1, len(seq))
+            slam.flush()
+        except KeyboardInterrupt:
+            seen.interrupted = True
+        finally:
+            if isinstance(frames, Prefetcher):
+                frames.close()
+        return slam.finish(flush=False), seen
+    finally:
+        slam.close()  # the background loop detector, also when reading or tracking failed
+
+
+def _run_info(cfg: Config, seq: Sequence, slam: Slam, result: SlamResult, seen: _Tracked, device: str) -> dict:
+    """The ``run`` entry of ``metrics.json``."""
+    n, system = len(result.f2f), slam.system
+    front_end = system.front_end
+    return {
+        "sequence": seq.name, "frames": n, "total_frames": len(seq), "interrupted": seen.interrupted,
+        "skipped_frames": seen.skipped, "stopped_at": None if seen.stopped is None else str(seen.stopped),
+        "front_end": getattr(front_end, "name", type(front_end).__name__),
+        "weights": cfg.run.weights or None if cfg.run.front_end == "network" else None, "device": device,
+        "image_size": list(seq.image_size), "keyframes": len(result.keyframes),
+        "fallbacks": [[i, what] for i, what in system.fallbacks if i < n],
+        # tracker.refine: how many refinements were accepted, and why the others were not
+        "refinement": dict(system.tracker.refine_counts) if system.aligner is not None else None,
+        "refinement_method": cfg.tracker.refine if system.aligner is not None else None,
+        "online_solver_error": system.online_error,
+        "solver": solver_json(result),
+    }
+
+
+def run_slam(
+    cfg: Config,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    weights: str | os.PathLike | None = None,
+    front_end: FrontEnd | None = None,
+    overwrite: bool | None = None,
+    progress: Progress = None,
+) -> RunResult:
+    """Run the whole system on the sequence ``cfg.data`` describes and write the run folder.
+
+    Args:
+        cfg: resolved config (see :func:`~scslam.slam.settings.resolve_run_config`); ``data``
+            picks the frames, ``tracker``, ``pose_graph``, ``loops``, ``tsdf`` and ``run`` the rest.
+        out_dir: run folder (default :func:`default_run_dir`).
+        weights: weights file (overrides ``run.weights``; implies ``run.front_end=network``).
+        front_end: a ready :class:`~scslam.slam.frontends.FrontEnd` (overrides ``run.front_end``).
+        overwrite: write into an existing non-empty folder (default ``output.overwrite``).
+        progress: called as ``progress(frames_done, total_frames)`` after every frame.
+
+    Returns:
+        A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
+        tracked and writes the trajectories so far (``interrupted=True``).
+
+    A frame that cannot be read is handled as ``data.on_bad_frame`` says (see
+    :func:`read_frames`). ``skip``: the trajectory files hold one row per frame read (the TUM
+    files' timestamps show the gap), ``metrics.json`` (``run.skipped_frames``) and
+    ``keyframes.json`` (``skipped_frames``) list the frames left out; keyframe, loop and
+    fallback frame numbers count the frames read. ``stop``: the frames before the bad one are
+    tracked, solved and written as for a finished run, then the DatasetError is raised.
+
+    Raises:
+        ConfigError, DatasetError, OutputError, FrontendError, CheckpointError, BackendError.
+    """
+    from scslam.report import evaluate_run, write_run_report
+    from scslam.runtime import resolve_device, seed_everything, set_threads
+
+    start, timer = time.perf_counter(), StageTimer()
+    with timer.stage("setup"):
+        cfg = copy.deepcopy(cfg)
+        if weights is not None and str(weights):
+            cfg.run.weights, cfg.run.front_end = str(weights), "network"
+        _check_settings(cfg)
+        seq = open_from_config(cfg.data)
+        if len(seq) < 2:
+            raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
+        set_threads(cfg.runtime.threads)
+        seed_everything(cfg.runtime.seed)
+        device = resolve_device(cfg.runtime.device)
+        if front_end is None:
+            front_end = build_front_end(cfg, seq, device)
+        out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
+        spill = out / KEYFRAME_DIR
+        outputs: dict[str, Path] = {"config": write_resolved_config(cfg, out / "config.yaml")}
+        slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(spill), timer=timer)
+
+    result, seen = _track(slam, seq, cfg, progress)
+    n = len(result.f2f)
+    rows = np.asarray(seen.positions[:n], dtype=np.int64)
+    gt = None if seq.gt_poses is None else seq.gt_poses[rows]
+    stamps = seq.timestamps[rows]
+
+    # The steps after the frame loop each build and drop large arrays (the map's volume and mesh,
+    # the mesh score's trees); trimming between them keeps one step's freed pages from adding to
+    # the next step's peak.
+    trim = (threads.heap_trimmer() if cfg.runtime.trim_memory else None) or (lambda: None)
+    with timer.stage("write"):
+        if n:
+            outputs.update(write_trajectories(out, result, stamps, gt))
+        outputs["keyframes"] = write_json(out / "keyframes.json", keyframes_json(result, stamps, seen.skipped))
+        outputs["loops"] = write_json(out / "loops.json", loops_json(result.loops))
+    trim()
+
+    map_summary = None
+    if result.has_map and not seen.interrupted:
+        with timer.stage("map"):
+            map_summary = result.write_map(out / "mesh.ply", out / "cloud.ply")
+            outputs["mesh"], outputs["cloud"] = out / "mesh.ply", out / "cloud.ply"
+        trim()
+    if cfg.run.keep_keyframes:
+        shutil.rmtree(spill / LOOP_FEATURE_DIR, ignore_errors=True)
+        outputs["keyframe_data"] = spill
+    else:
+        shutil.rmtree(spill, ignore_errors=True)
+
+    with timer.stage("report"):
+        reports = evaluate_run(gt, result.f2f, result.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
+        map_score = (score_synthetic_map(cfg, seq, result, gt, outputs["mesh"], map_summary.depth_max)
+                     if reports is not None and map_summary is not None else None)
+        trim()
+        written, metrics, table = write_run_report(
+            out, _run_info(cfg, seq, slam, result, seen, device), reports, result, gt, cfg, dict(timer.seconds),
+            time.perf_counter() - start, plots=not seen.interrupted, map_score=map_score,
+        )
+        outputs.update(written)
+    timings = dict(timer.seconds, total=time.perf_counter() - start)
+    if seen.stopped is not None:
+        raise DatasetError(
+            f"{seen.stopped}; the run stopped there, the {n} frames before it are written to {out} "
+            "(data.on_bad_frame: skip leaves such frames out)"
+        )
+    return RunResult(
+        out_dir=out, frames=n, total_frames=len(seq), keyframes=len(result.keyframes),
+        loops_verified=len(result.loops), loops_accepted=sum(r.candidate.accepted for r in result.loops),
+        loops_used=sum(r.used for r in result.loops), interrupted=seen.interrupted, skipped_frames=seen.skipped,
+        outputs=outputs, metrics=metrics, table=table, timings=timings,
+        fps=n / timings["total"] if timings["total"] > 0 else 0.0,
+    )

@@ -1,0 +1,361 @@
+"""The streaming SLAM system: frames in, one at a time; a solved trajectory out.
+
+::
+
+    frame ──► Tracker (PoseNet per window of frames, DispResNet per keyframe): f2f chain
+                 │ keyframe: image + depth into the KeyframeStore
+                 ├─► LoopDetector.add_keyframe (optionally on a thread) ──► verified loop edges
+                 └─► PoseGraph, in keyframe order: odometry edge from the previous keyframe
+                     (composed f2f motion), loop edges, iSAM2 update
+    solve(): batch GNC/LM over the keyframes, then every frame placed by its odometry relative
+    to the (optimised) keyframes around it.
+
+The frame-level state is two 4x4 poses and two integers per frame; the loop detector keeps only
+ORB features and a descriptor per keyframe; keyframe images and depths are in the store (on disk
+when it spills), so memory stays flat on long sequences.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
+from backend.pose_graph import OptimizationSummary, PoseGraph, PoseGraphConfig
+from frontend.align import AlignConfig
+from frontend.epipolar import EpipolarConfig
+from frontend.tracker import Tracker, TrackerConfig, TrackResult
+from scslam.datasets import Frame
+from scslam.slam import threads
+from scslam.slam.frontends import FrontEnd
+from scslam.slam.keyframes import KeyframeRecord, KeyframeStore
+from scslam.slam.settings import make_refiner
+from scslam.slam.timing import StageTimer
+
+#: Keyframes whose loop detection may still be running on the background thread; the frame loop
+#: waits when more are outstanding (each holds its image and depth until it is done).
+LOOP_BACKLOG = 4
+
+
+@dataclass
+class LoopRecord:
+    """A verified loop candidate between keyframes ``i`` (older) and ``j``."""
+
+    candidate: LoopCandidate
+    frame_i: int
+    frame_j: int
+    gnc_weight: float | None = None
+
+    @property
+    def used(self) -> bool:
+        """Accepted by verification and not rejected by GNC."""
+        return self.candidate.accepted and (self.gnc_weight is None or self.gnc_weight >= 0.5)
+
+    def to_dict(self) -> dict:
+        c = self.candidate
+
+        def num(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {
+            "i": c.i, "j": c.j, "frame_i": self.frame_i, "frame_j": self.frame_j,
+            "score": num(c.score), "matches": c.matches, "inliers": c.inliers,
+            "inlier_ratio": num(c.inlier_ratio), "depth_consistency": num(c.depth_consistency),
+            "position_sigma": num(c.position_sigma), "drift": num(c.drift),
+            "scale_i_j": num(c.scale_i_j), "accepted": c.accepted, "reason": c.reason,
+            "gnc_weight": self.gnc_weight, "used": self.used,
+            "T_i_j": None if c.T_i_j is None else np.asarray(c.T_i_j).round(9).tolist(),
+        }
+
+
+@dataclass
+class Solution:
+    """The frames tracked, solved.
+
+    Attributes:
+        f2f, opt: ``(N, 4, 4)`` frame-to-frame and optimised ``T_world_cam``.
+        keyframes, loops: the keyframe and loop records of those frames.
+        keyframe_poses, keyframe_scales: optimised ``T_world_kf`` and Sim(3) scale by id.
+        summary: the solver's :class:`backend.pose_graph.OptimizationSummary` (None: nothing solved).
+    """
+
+    f2f: np.ndarray
+    opt: np.ndarray
+    keyframes: list[KeyframeRecord]
+    loops: list[LoopRecord]
+    keyframe_poses: dict[int, np.ndarray]
+    keyframe_scales: dict[int, float]
+    summary: OptimizationSummary | None
+
+
+def place_frame(T_world_kf: np.ndarray, T_kf_f: np.ndarray, scale: float) -> np.ndarray:
+    """A frame's ``T_world_cam`` from a keyframe's: ``T_world_kf @ [R_kf_f, scale * t_kf_f]``
+    (all ``(4, 4)``; ``scale`` the keyframe's Sim(3) scale, 1 for SE(3) graphs)."""
+    T = T_kf_f.copy()
+    T[:3, 3] *= scale
+    return T_world_kf @ T
+
+
+def interpolate_pose(A: np.ndarray, B: np.ndarray, w: float) -> np.ndarray:
+    """The rigid ``(4, 4)`` transform a fraction ``w`` of the way from ``A`` to ``B``
+    (translation linearly, rotation along the geodesic)."""
+    import cv2
+
+    rvec = cv2.Rodrigues(np.ascontiguousarray(A[:3, :3].T @ B[:3, :3]))[0]
+    out = np.eye(4)
+    out[:3, :3] = A[:3, :3] @ cv2.Rodrigues(w * rvec)[0]
+    out[:3, 3] = (1.0 - w) * A[:3, 3] + w * B[:3, 3]
+    return out
+
+
+class SlamSystem:
+    """Streaming SLAM: :meth:`add_frame` per frame, :meth:`flush`, then :meth:`solve`; :meth:`close`.
+
+    (:class:`scslam.Slam` wraps this with checked input and a result object.)
+
+    Args:
+        K: ``(3, 3)`` intrinsics of the frames.
+        front_end: a :class:`FrontEnd`.
+        tracker: tracker settings.
+        graph: pose-graph settings.
+        loops: loop-closure settings, or None to detect no loops.
+        store: where keyframe images and depths are kept (default: a :class:`KeyframeStore` in
+            memory); the loop detector spills its features beside a store on disk.
+        online: run iSAM2 after every keyframe (else only the final batch solve).
+        descriptors: hand the front end's descriptors to the loop detector (else thumbnails).
+        timer: stage timer shared with the caller.
+        background_loops: detect loops on a background thread while the next frames are tracked.
+            Each keyframe enters the pose graph (odometry, its loops, the iSAM2 update) once its
+            detection is done, in keyframe order, so the results equal those of a run without it.
+            Call :meth:`close` when done.
+        trim_memory: return freed heap memory to the system after every window of frames
+            (:func:`scslam.slam.threads.heap_trimmer`), so the RSS does not creep up on long runs.
+        refine: the tracker's pose refinement (:func:`scslam.slam.settings.refine_config`).
+    """
+
+    def __init__(
+        self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
+        loops: LoopClosureConfig | None, store: KeyframeStore | None = None, online: bool = True,
+        descriptors: bool = False, timer: StageTimer | None = None, background_loops: bool = False,
+        trim_memory: bool = False, refine: AlignConfig | EpipolarConfig | None = None,
+    ):
+        self.K = np.asarray(K, dtype=np.float64)
+        self.front_end = front_end
+        self.timer = timer if timer is not None else StageTimer()
+        self.store = store if store is not None else KeyframeStore()
+        sequence_fn = getattr(front_end, "pose_sequence_fn", None)
+        self.aligner = make_refiner(self.K, refine)
+        wrap = self.timer.wrap
+        self.tracker = Tracker(
+            tracker, wrap(("networks", "pose_net"), front_end.pose_fn),
+            wrap(("networks", "depth_net"), front_end.depth_fn),
+            None if sequence_fn is None else wrap(("networks", "pose_net"), sequence_fn),
+            None if self.aligner is None else wrap(("refine",), self.aligner.refine),
+        )
+        self.graph_config = graph
+        self.graph = PoseGraph(graph)
+        # the detector's per-keyframe features live on disk beside spilled keyframes
+        self.detector = (LoopDetector(self.K, loops, spill_dir=self.store.loop_feature_dir)
+                         if loops is not None else None)
+        self._loop_worker = (
+            ThreadPoolExecutor(1, thread_name_prefix="scslam-loops")
+            if self.detector is not None and background_loops else None
+        )
+        # Keyframes not yet in the pose graph, oldest first, with their loop candidates (or the
+        # Future of them while the background detector works on them).
+        self._waiting: deque[tuple[KeyframeRecord, Future | list[LoopCandidate]]] = deque()
+        self._graph_tail: KeyframeRecord | None = None  # newest keyframe in the live graph
+        self._trim = threads.heap_trimmer() if trim_memory else None
+        self.online = online
+        self.online_error: str | None = None
+        self.descriptors = descriptors
+        self.f2f: list[np.ndarray] = []
+        self.frame_keyframe: list[int] = []
+        self.T_kf_frame: list[np.ndarray] = []
+        self.keyframes: list[KeyframeRecord] = []
+        self.loops: list[LoopRecord] = []
+        self.fallbacks: list[tuple[int, str]] = []
+        self._images: dict[int, np.ndarray] = {}
+        self._kf_frame: dict[int, int] = {}
+        self._count = 0
+
+    # -------------------------------------------------------------------------------- tracking
+    def add_frame(self, frame: Frame, position: int | None = None) -> None:
+        """Track one frame (``frame.image``: ``(H, W, 3)`` uint8 RGB).
+
+        ``position``: the frame's position in the sequence, handed to the front end's
+        ``register`` (default: the count of frames added, the same when no frame was skipped).
+        """
+        index = self._count
+        self.front_end.register(index if position is None else position, frame)
+        self._images[index] = frame.image
+        self._count += 1
+        with self.timer.stage("tracker", minus="networks"):
+            results = self.tracker.track(frame.image)
+        for r in results:
+            self._consume(r)
+        if results and self._trim is not None:  # a window was processed: its buffers are free
+            with self.timer.stage("memory"):
+                self._trim()
+
+    def flush(self) -> None:
+        """Track the frames still waiting in the tracker's window and put every keyframe into
+        the pose graph (waiting for the background loop detector)."""
+        with self.timer.stage("tracker", minus="networks"):
+            results = self.tracker.finish()
+        for r in results:
+            self._consume(r)
+        self._enter_graph(keep=0)
+
+    def close(self) -> None:
+        """Stop the background loop detector (waits for the keyframe it works on)."""
+        if self._loop_worker is not None:
+            self._loop_worker.shutdown(wait=True, cancel_futures=True)
+
+    @property
+    def num_tracked(self) -> int:
+        return len(self.f2f)
+
+    def _consume(self, r: TrackResult) -> None:
+        image = self._images.pop(r.index)
+        if r.is_keyframe:
+            self._add_keyframe(r, image)
+        kf = self.keyframes[-1]
+        self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
+        self.frame_keyframe.append(kf.id)
+        self.f2f.append(r.T_world_cam)
+        self.fallbacks.extend((r.index, what) for what in r.fallback)
+
+    def _add_keyframe(self, r: TrackResult, image: np.ndarray) -> None:
+        depth = np.asarray(r.depth, dtype=np.float32)
+        valid = depth[np.isfinite(depth) & (depth > 0)]
+        with self.timer.stage("write"):
+            path = self.store.put(r.keyframe_id, image, depth)
+        kf = KeyframeRecord(r.keyframe_id, r.index, r.T_world_cam.copy(),
+                            float(np.median(valid)) if valid.size else math.nan, tuple(r.fallback), path)
+        self.keyframes.append(kf)
+        self._kf_frame[kf.id] = kf.frame
+        candidates: Future | list[LoopCandidate] = []
+        if self.detector is not None:
+            desc = r.descriptor if self.descriptors else None
+            if self._loop_worker is not None:
+                candidates = self._loop_worker.submit(self._detect, kf.id, image, depth, desc, kf.T_world_f2f)
+            else:
+                with self.timer.stage("loops"):
+                    candidates = self._detect(kf.id, image, depth, desc, kf.T_world_f2f)
+        self._waiting.append((kf, candidates))
+        self._enter_graph(keep=LOOP_BACKLOG)
+
+    def _detect(self, kf_id: int, image: np.ndarray, depth: np.ndarray, desc: np.ndarray | None,
+                pose: np.ndarray) -> list:
+        with self.timer.stage("loops_work"):
+            return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose)
+
+    def _enter_graph(self, keep: int) -> None:
+        """Put the waiting keyframes whose loops are known into the pose graph, in order: odometry
+        edge from the previous keyframe, accepted loop edges, iSAM2 update. Waits for the
+        background detector while more than ``keep`` keyframes wait."""
+        while self._waiting:
+            kf, candidates = self._waiting[0]
+            if isinstance(candidates, Future):
+                if len(self._waiting) <= keep and not candidates.done():
+                    return
+                with self.timer.stage("loops"):
+                    candidates = candidates.result()
+            self._waiting.popleft()
+            for c in candidates:
+                self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
+            with self.timer.stage("graph"):
+                self._add_to_graph(kf, candidates)
+
+    def _add_to_graph(self, kf: KeyframeRecord, candidates: list[LoopCandidate]) -> None:
+        self.graph.add_keyframe(kf.id, kf.T_world_f2f)
+        prev, self._graph_tail = self._graph_tail, kf
+        if prev is not None:
+            self.graph.add_odometry(prev.id, kf.id, np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f)
+        for c in candidates:
+            if c.accepted:
+                self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
+        if self.online and self.online_error is None:
+            try:
+                self.graph.update()
+            except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
+                self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
+
+    # --------------------------------------------------------------------------------- solving
+    def _graph_for(self, keyframes: list[KeyframeRecord], loops: list[LoopRecord]) -> PoseGraph:
+        """The live graph when it holds exactly these keyframes and loops, else a new one built
+        from them (Ctrl-C may have struck between two updates of the live graph)."""
+        g = self.graph
+        accepted = [r.candidate for r in loops if r.candidate.accepted]
+        if (g.keyframes == [k.id for k in keyframes] and g.num_odometry == len(keyframes) - 1
+                and g.num_loops == len(accepted)):
+            return g
+        graph = PoseGraph(self.graph_config)
+        for prev, k in zip([None] + keyframes[:-1], keyframes):
+            graph.add_keyframe(k.id, k.T_world_f2f)
+            if prev is not None:
+                graph.add_odometry(prev.id, k.id, np.linalg.inv(prev.T_world_f2f) @ k.T_world_f2f)
+        for c in accepted:
+            graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
+        return graph
+
+    def solve(self) -> Solution:
+        """Batch-optimise the keyframe graph and place every tracked frame.
+
+        A frame is placed by its odometry relative to the keyframes around it: from the one
+        before, ``T_world_a @ [R_a_f, s_a t_a_f]`` (``s_a`` the keyframe's Sim(3) scale, 1 for
+        SE(3) graphs), and likewise from the next one; the two placements are blended by the
+        frame's position between the keyframes (translation linearly, rotation along the
+        geodesic), so the trajectory has no jumps where the keyframes were corrected.
+
+        Returns:
+            A :class:`Solution` for the frames tracked so far.
+        """
+        # After an interruption some keyframes may still wait for their loops: record them; the
+        # live graph then lacks those keyframes and is rebuilt by _graph_for.
+        with self.timer.stage("loops"):
+            while self._waiting:
+                kf, candidates = self._waiting.popleft()
+                if isinstance(candidates, Future):
+                    candidates = candidates.result()
+                self.loops.extend(LoopRecord(c, self._kf_frame[c.i], kf.frame) for c in candidates)
+        with self.timer.stage("graph"):
+            return self._solve()
+
+    def _solve(self) -> Solution:
+        n = len(self.f2f)
+        keyframes = [k for k in self.keyframes if k.frame < n]
+        loops = [r for r in self.loops if r.frame_j < n]
+        if not keyframes:
+            return Solution(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), [], [], {}, {}, None)
+        self.graph = self._graph_for(keyframes, loops)
+        poses = self.graph.optimize()
+        scales = self.graph.scales()
+        summary = self.graph.summary
+        weights = dict(summary.loop_weights) if summary is not None else {}
+        for r in loops:
+            if r.candidate.accepted:
+                r.gnc_weight = weights.get((r.candidate.i, r.candidate.j))
+        f2f = np.stack(self.f2f)
+        opt = np.empty((n, 4, 4))
+        frame_of = {k.id: k.frame for k in keyframes}
+        next_kf = {a.id: b for a, b in itertools.pairwise(keyframes)}
+        for f in range(n):
+            kf = self.frame_keyframe[f]
+            opt[f] = place_frame(poses[kf], self.T_kf_frame[f], scales.get(kf, 1.0))
+            b = next_kf.get(kf)
+            if b is not None and f != frame_of[kf]:
+                from_b = place_frame(poses[b.id], np.linalg.inv(b.T_world_f2f) @ f2f[f], scales.get(b.id, 1.0))
+                w = (f - frame_of[kf]) / (b.frame - frame_of[kf])
+                opt[f] = interpolate_pose(opt[f], from_b, w)
+        return Solution(
+            f2f, opt, keyframes, loops, {k.id: poses[k.id] for k in keyframes},
+            {k.id: float(scales.get(k.id, 1.0)) for k in keyframes}, summary,
+        )
+

@@ -1,0 +1,98 @@
+"""The app's settings onto the library dataclasses, and ``scslam run``'s options onto the config
+(:mod:`scslam.slam.settings`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from frontend.epipolar import EpipolarConfig
+from scslam.config import Config
+from scslam.errors import ConfigError
+from scslam.slam.settings import (
+    loop_closure_config,
+    pose_graph_config,
+    refine_config,
+    resolve_run_config,
+    tracker_config,
+    tsdf_config,
+)
+
+
+def test_config_sections_reach_the_backend_dataclasses():
+    cfg = Config()
+    cfg.tracker.keyframe_mode, cfg.tracker.window, cfg.tracker.fb_average = "every", 3, True
+    cfg.pose_graph.similarity, cfg.pose_graph.loop_sigmas = True, [0.5] * 6
+    cfg.loops.min_inliers, cfg.loops.ratio = 77, 0.7
+    cfg.tsdf.voxel_size, cfg.tsdf.max_depth, cfg.tsdf.min_observations = 0.25, 0.0, 2
+    cfg.tracker.refine, cfg.tracker.refine_points, cfg.tracker.refine_iterations = "direct", 1234, [3, 2]
+    align = refine_config(cfg)
+    mapped = [(cfg.tracker, tracker_config(cfg)), (cfg.pose_graph, pose_graph_config(cfg)),
+              (cfg.loops, loop_closure_config(cfg)), (cfg.tsdf, tsdf_config(cfg))]
+    own = {"online", "enabled", "descriptor", "every", "background", "max_blocks", "refine"}  # used by the SLAM system itself
+    for section, target in mapped:
+        for f in dataclasses.fields(section):
+            if f.name in own:
+                continue
+            value = getattr(section, f.name)
+            # tracker.refine_* go to the aligner's settings (frontend.align.AlignConfig),
+            # tracker.epipolar_* to the epipolar refiner's (below)
+            if f.name.startswith("epipolar_"):
+                continue
+            got = getattr(align, f.name[len("refine_"):]) if f.name.startswith("refine_") else getattr(target, f.name)
+            if f.name in ("voxel_size", "max_depth") and value == 0:
+                assert got is None, f.name  # 0 = relative to the first keyframe's depth
+            else:
+                assert (list(got) if isinstance(got, tuple) else got) == value, f.name
+    assert loop_closure_config(cfg).seed == cfg.runtime.seed
+    cfg.tracker.refine, cfg.tracker.epipolar_scale, cfg.tracker.epipolar_features = "epipolar", "posenet", 321
+    cfg.tracker.epipolar_lk_window, cfg.tracker.epipolar_ransac_threshold, cfg.tracker.epipolar_min_parallax = 13, 0.7, 2.5
+    epi = refine_config(cfg)
+    assert isinstance(epi, EpipolarConfig)
+    for f in dataclasses.fields(cfg.tracker):
+        if f.name.startswith("epipolar_"):
+            assert getattr(epi, f.name[len("epipolar_"):]) == getattr(cfg.tracker, f.name), f.name
+
+
+def test_bad_section_values_name_the_key():
+    cfg = Config()
+    cfg.tsdf.every = 0
+    with pytest.raises(ConfigError, match="tsdf.every"):
+        tsdf_config(cfg)
+    cfg = Config()
+    cfg.tsdf.voxel_size = -1.0
+    with pytest.raises(ConfigError, match="tsdf.voxel_size"):
+        tsdf_config(cfg)
+
+
+def test_kitti_root_from_option_then_config_then_environment(tmp_path):
+    env = {"KITTI_ODOMETRY_ROOT": "/from/env"}
+    cfg = Config()
+    assert resolve_run_config(cfg, sequence="06", environ=env).data.root == "/from/env"
+    cfg.data.root = "/from/config"
+    got = resolve_run_config(cfg, sequence="06", environ=env)
+    assert (got.data.root, got.data.sequence, got.data.kind) == ("/from/config", "06", "kitti_odometry")
+    assert resolve_run_config(cfg, sequence="06", kitti_root="/from/option", environ=env).data.root == "/from/option"
+    assert cfg.data.sequence == "09" and cfg.data.root == "/from/config"  # the input is not modified
+    with pytest.raises(ConfigError) as err:
+        resolve_run_config(Config(), sequence="06", environ={})
+    assert all(s in str(err.value) for s in ("--kitti-root", "data.root", "KITTI_ODOMETRY_ROOT"))
+    assert resolve_run_config(Config(), weights="w.pth", environ=env).run.weights == "w.pth"
+
+
+def test_own_footage_needs_intrinsics(tmp_path):
+    (tmp_path / "images").mkdir()
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(b"")
+    got = resolve_run_config(Config(), input_path=tmp_path / "images", intrinsics="cam.yaml")
+    assert (got.data.kind, got.data.root, got.data.intrinsics) == ("folder", str(tmp_path / "images"), "cam.yaml")
+    assert resolve_run_config(Config(), input_path=video, intrinsics="cam.yaml").data.kind == "video"
+    with pytest.raises(ConfigError, match="--intrinsics"):
+        resolve_run_config(Config(), input_path=video)
+    with pytest.raises(ConfigError, match="not both"):
+        resolve_run_config(Config(), input_path=video, intrinsics="cam.yaml", sequence="09")
+    with pytest.raises(ConfigError, match="no such"):
+        resolve_run_config(Config(), input_path=tmp_path / "missing", intrinsics="cam.yaml")
+    with pytest.raises(ConfigError, match="only used with --input"):
+        resolve_run_config(Config(), sequence="09", intrinsics="cam.yaml", environ={"KITTI_ODOMETRY_ROOT": "x"})
