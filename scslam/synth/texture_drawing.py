@@ -49,22 +49,26 @@ def _frequency_grid(size: int, sx: float, sy: float) -> np.ndarray:
     return f
 
 
-def fill(img: np.ndarray, x0: float, y0: float, x1: float, y1: float, value) -> None:
-    """Fill the texel rectangle ``[x0, x1) x [y0, y1)`` (rounded), wrapping around the tile."""
-    S = img.shape[0]
+def wrapped_rect(S: int, x0, y0, x1, y1):
+    """Index of the texel rectangle ``[x0, x1) x [y0, y1)`` (rounded) of an ``S x S`` tile, wrapping
+    around it (for ``img[index]``), or None when the rectangle is empty."""
     xs = np.arange(int(round(x0)), int(round(x1))) % S
     ys = np.arange(int(round(y0)), int(round(y1))) % S
-    if len(xs) and len(ys):
-        img[np.ix_(ys, xs)] = value
+    return np.ix_(ys, xs) if len(xs) and len(ys) else None
+
+
+def fill(img: np.ndarray, x0: float, y0: float, x1: float, y1: float, value) -> None:
+    """Fill the texel rectangle ``[x0, x1) x [y0, y1)`` (rounded), wrapping around the tile."""
+    index = wrapped_rect(img.shape[0], x0, y0, x1, y1)
+    if index is not None:
+        img[index] = value
 
 
 def blend_rect(img: np.ndarray, x0, y0, x1, y1, layer: np.ndarray) -> None:
     """Copy ``layer`` (same shape as ``img``) into a wrapped rectangle of ``img``."""
-    S = img.shape[0]
-    xs = np.arange(int(round(x0)), int(round(x1))) % S
-    ys = np.arange(int(round(y0)), int(round(y1))) % S
-    if len(xs) and len(ys):
-        img[np.ix_(ys, xs)] = layer[np.ix_(ys, xs)]
+    index = wrapped_rect(img.shape[0], x0, y0, x1, y1)
+    if index is not None:
+        img[index] = layer[index]
 
 
 def grain_noise(rng, S, amp_fine=0.05, amp_mid=0.05, amp_coarse=0.05):

@@ -1,10 +1,8 @@
 """A procedural town laid out around a route: roads, pavements, buildings, trees, cars.
 
-Cross-section (lateral metres from the road centreline, which runs 1.75 m to the left of the
-camera so that the camera drives in the right-hand lane)::
-
-    |facades| yard | pavement 2.5 | kerb 0.3 | parking | lane | lane | parking | kerb | pavement | yard |
-                                         -5.6  -3.5     0      +3.5   +5.6
+The road's centreline runs 1.75 m to the left of the camera, so that the camera drives in the
+right-hand lane; the cross-section (lanes, parking strips, kerbs, pavements, yards) is drawn in
+:mod:`scslam.synth.town_layout`.
 
 World axes are KITTI's (x right, y down, z forward at the first frame); the road surface lies
 ``CAMERA_HEIGHT`` below the camera path and follows its height.
