@@ -24,7 +24,7 @@ median depth); otherwise PoseNet's estimate stands.
 How far this goes is set by the depth: on the rendered depth of the synthetic sequences it
 takes t_err to 3-5 %; on the network's (compressed: far too near, near too far) it can be worse
 than a good PoseNet's chain, while the optimised trajectory still gains, because the local poses
-then agree with the depth the loop closures use (``benchmarks/eval_refine.py``).
+then agree with the depth the loop closures use (``experiments/scripts/eval_refine.py``).
 
 Everything here is numpy and OpenCV; images are ``(H, W, 3) uint8`` RGB, depths ``(H, W)``.
 """
