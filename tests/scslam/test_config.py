@@ -105,6 +105,17 @@ def test_range_checks_of_settings_changed_in_code():
 def test_every_config_file_loads():
     for path in sorted((REPO / "configs").glob("*.yaml")):
         load_config([path])
+    for overlay in ("stage2", "stage3", "stage4", "rotprior"):  # the shipped recipe's overlays on their base
+        load_config([REPO / "configs" / "train_synth.yaml", REPO / "configs" / f"train_synth_{overlay}.yaml"])
+
+
+def test_experiment_configs_load_unless_they_say_which_commit_ran_them():
+    for path in sorted((REPO / "experiments" / "configs").glob("*.yaml")):
+        if "no longer loads at the current commit" in path.read_text():
+            with pytest.raises(ConfigError, match="unknown key"):
+                load_config([path])
+        else:
+            load_config([path])
 
 
 def test_layering_files_then_overrides(tmp_path):
