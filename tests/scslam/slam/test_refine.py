@@ -7,7 +7,6 @@ from __future__ import annotations
 import pytest
 
 from scslam.config import Config, load_config
-from frontend.errors import FrontendError
 from scslam.demo import SEQUENCE, demo_config
 from scslam.errors import ConfigError
 from scslam.slam.run import run_slam
@@ -67,15 +66,15 @@ def test_refine_settings_are_checked():
     cfg = Config()
     assert refine_config(cfg) is None  # off by default
     cfg.tracker.refine = "direct"
-    assert refine_config(cfg).points == cfg.tracker.refine_points
-    cfg.tracker.refine_iterations = []
-    with pytest.raises(FrontendError, match="refine_iterations"):
+    assert refine_config(cfg).points == cfg.tracker.direct.points
+    cfg.tracker.direct.iterations = ()
+    with pytest.raises(ConfigError, match="tracker.direct.iterations"):
         refine_config(cfg)
     with pytest.raises(ConfigError, match="tracker.refine"):
         load_config(overrides=["tracker.refine=dense"])
-    with pytest.raises(ConfigError, match="tracker.epipolar_scale"):
-        load_config(overrides=["tracker.epipolar_scale=flow"])
+    with pytest.raises(ConfigError, match="tracker.epipolar.scale"):
+        load_config(overrides=["tracker.epipolar.scale=flow"])
     cfg = Config()
-    cfg.tracker.refine, cfg.tracker.epipolar_lk_window = "epipolar", 1
-    with pytest.raises(FrontendError, match="tracker.epipolar_lk_window"):
+    cfg.tracker.refine, cfg.tracker.epipolar.lk_window = "epipolar", 1
+    with pytest.raises(ConfigError, match="tracker.epipolar.lk_window"):
         refine_config(cfg)
