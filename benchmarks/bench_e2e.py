@@ -19,7 +19,7 @@ gives one; run with ``OMP_WAIT_POLICY=ACTIVE`` to compare).
   normalise it, ``pose_net(I_t, I_{t+1})`` in fp32, batch 1, contiguous memory, chain
   ``T_world_{t+1} = T_world_t @ inv(T_{t+1}_t)``, write the trajectory. Its time includes loading
   the weights, as the whole run's does.
-- variants: :func:`scslam.pipeline.run_slam` with the network front end, TSDF and loop closure on,
+- variants: :func:`scslam.run_slam` with the network front end, TSDF and loop closure on,
   with ``--set``-style overrides: ``default`` (configs/default.yaml as it is) and ``fast``
   (PoseNet in bf16 too, see ``benchmarks/check_fast_accuracy.py`` for what that costs in t_err),
   and any ``--variant NAME KEY=VALUE ...`` given.
@@ -158,9 +158,10 @@ def run_config(spec: dict):
 
 
 def network_front_end(cfg, weights: str, size: tuple[int, int], device: str = "cpu"):
-    """The pipeline's network front end with the networks at ``size`` whatever the file says."""
+    """The SLAM system's network front end with the networks at ``size`` whatever the file says."""
     from frontend.inference import DepthPredictor, PosePredictor
-    from scslam.pipeline import NetworkFrontEnd, network_precision
+    from scslam.slam.frontends import NetworkFrontEnd
+    from scslam.slam.settings import network_precision
 
     pose_bf16, depth_bf16 = network_precision(cfg)
     batch = max(1, cfg.tracker.window)
@@ -171,7 +172,7 @@ def network_front_end(cfg, weights: str, size: tuple[int, int], device: str = "c
 
 
 def child_slam(spec: dict) -> dict:
-    from scslam.pipeline import run_slam
+    from scslam.slam.run import run_slam
 
     t0 = time.perf_counter()
     cfg = run_config(spec)

@@ -1,6 +1,6 @@
 """Frames per second of a whole ``scslam run`` and the share of each stage.
 
-Runs :func:`scslam.pipeline.run_slam` with the network front end (DispResNet-18 + PoseResNet-18;
+Runs :func:`scslam.run_slam` with the network front end (DispResNet-18 + PoseResNet-18;
 randomly initialised unless ``--weights`` is given) on
 
 1. a rendered synthetic loop (a circle of ``--radius`` m driven at 1 m per frame, about 1.15
@@ -104,7 +104,7 @@ def main() -> None:
     import torch
 
     from scslam.config import Config
-    from scslam.pipeline import run_slam
+    from scslam.slam.run import run_slam
     from scslam.synth import synthesize_sequence
     from scslam.trajectory import write_kitti_poses
 

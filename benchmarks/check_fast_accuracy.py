@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/check_fast_accuracy.py --weights FILE --max-frames 400   # a quick look
     .venv/bin/python benchmarks/check_fast_accuracy.py --weights FILE --variant mine run.pose_precision=bf16 tracker.window=4
 
-Runs :func:`scslam.pipeline.run_slam` with the network front end on one sequence several times:
+Runs :func:`scslam.run_slam` with the network front end on one sequence several times:
 
 - ``reference``: both networks in fp32, contiguous memory, batch 1 (``tracker.window=1``);
 - the variants (``--set``-style overrides): ``default`` (configs/default.yaml: windows of 8
@@ -106,7 +106,7 @@ def main() -> None:
 
     from frontend.networks.checkpoints import load_depth_net
     from scslam.evaluation import evaluate_odometry
-    from scslam.pipeline import run_slam
+    from scslam.slam.run import run_slam
     from scslam.synth import synthesize_sequence
 
     _, meta = load_depth_net(args.weights)

@@ -32,7 +32,7 @@ from frontend.inference import DepthPredictor  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
 from scslam.demo import SEQUENCE, SHIPPED_WEIGHTS  # noqa: E402
 from scslam.io import write_with  # noqa: E402
-from scslam.pipeline import read_depth_png  # noqa: E402
+from scslam.slam.frontends import read_depth_png  # noqa: E402
 
 
 def depth_figure(data_root: Path, weights: Path, out: Path, frames: list[int]) -> None:

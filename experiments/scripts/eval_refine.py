@@ -31,7 +31,8 @@ from frontend.epipolar import SCALE_SOURCES, EpipolarConfig  # noqa: E402
 from frontend.tracker import Tracker, TrackerConfig  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
 from scslam.evaluation import evaluate_odometry  # noqa: E402
-from scslam.pipeline import NetworkFrontEnd, make_refiner, read_depth_png  # noqa: E402
+from scslam.slam.frontends import NetworkFrontEnd, read_depth_png  # noqa: E402
+from scslam.slam.settings import make_refiner  # noqa: E402
 
 
 def rotation_bias_deg(gt: np.ndarray, est: np.ndarray) -> np.ndarray:
