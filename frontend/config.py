@@ -204,7 +204,8 @@ class LossConfig:
 
 @dataclass
 class TrainOptions:
-    """Hyper-parameters of :func:`train` (defaults: the paper's recipe).
+    """Hyper-parameters of :func:`frontend.train.train` (defaults: the paper's recipe); the seed
+    and the weights files' meta are arguments of ``train`` itself.
 
     Attributes:
         epochs: epochs to run in total (a resumed run continues up to this number).
@@ -218,7 +219,6 @@ class TrainOptions:
         workers: DataLoader worker processes (0 = load in the training process).
         bf16: run the networks under bfloat16 autocast (the losses stay float32).
         channels_last: channels-last memory format for the networks and their inputs.
-        seed: seed of the data order, augmentation and the random states (set by the caller).
         val_samples: validation snippets used each epoch (0 = all), evenly spread.
         checkpoint_every: also write ``resume.pt`` every this many batches (0 = at epoch ends).
         log_every: TensorBoard scalars every this many steps (the CSV gets every step).
@@ -227,18 +227,14 @@ class TrainOptions:
             in ``val.csv``; the "before" figure of a fine-tuning run). Not repeated on resume.
         keep_epochs: also keep each epoch's networks as ``epoch_NNN.pth`` (to pick a checkpoint
             afterwards by something validation does not measure, such as odometry error).
-        ema_decay: keep an exponential moving average of the weights (``avg = d * avg + (1 - d) * w``
-            after every step; 0 = off). When on, validation, ``best.pth``, ``last.pth`` and the
-            epoch files use the averaged networks; training itself updates the raw ones.
         average_from: from this epoch on (1 = all epochs, 0 = off), also keep the equal-weight
-            average of the networks at each epoch end (weights and batch-norm statistics; the
-            moving average's networks when ``ema_decay`` is on) and write it as ``average.pth``,
+            average of the networks at each epoch end (weights and batch-norm statistics) and
+            write it as ``average.pth``,
             validated after every epoch it changes. It equals :func:`frontend.networks.checkpoints.average_weights`
             of those epochs' files; training itself never uses it.
         min_depth, max_depth: validation depth range (ground truth outside is ignored,
             predictions are clamped into it after median scaling).
         loss: loss weights and switches.
-        meta: extra plain values stored in the weights files (e.g. ``width``, ``height``).
     """
 
     epochs: int = 200
@@ -252,7 +248,6 @@ class TrainOptions:
     workers: int = 0
     bf16: bool = False
     channels_last: bool = False
-    seed: int = field(default=0, metadata={"setting": False})
     val_samples: int = 200
     checkpoint_every: int = 0
     log_every: int = 10
@@ -263,12 +258,10 @@ class TrainOptions:
     #: ground-truth depth) or ``"odometry"`` (the mean f2f t_err that ``train``'s ``odometry``
     #: callable returns as ``odometry_t_err``)
     select_by: str = "score"
-    ema_decay: float = 0.0
     average_from: int = 0
     min_depth: float = 1e-3
     max_depth: float = 80.0
     loss: LossConfig = field(default_factory=LossConfig)
-    meta: dict = field(default_factory=dict, metadata={"setting": False})
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size"):
@@ -281,8 +274,6 @@ class TrainOptions:
             raise FrontendError(f"TrainOptions.lr: expected > 0, got {self.lr}")
         if self.log_every < 1:
             raise FrontendError(f"TrainOptions.log_every: expected >= 1, got {self.log_every}")
-        if not 0.0 <= self.ema_decay < 1.0:
-            raise FrontendError(f"TrainOptions.ema_decay: expected 0 (off) or a value in (0, 1), got {self.ema_decay}")
         if not 0 <= self.average_from <= self.epochs:
             raise FrontendError(f"TrainOptions.average_from: expected 0 (off) or an epoch in 1..{self.epochs} "
                                 f"(epochs), got {self.average_from}")

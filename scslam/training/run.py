@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -113,13 +112,17 @@ def build_networks(cfg: Any):
 
 def train_options(cfg: Any):
     """The ``train`` section as :func:`frontend.train.train`'s options (it is a
-    :class:`frontend.config.TrainOptions`), range-checked, seeded by ``runtime.seed`` and with the
-    training size and data set as the weights files' meta."""
+    :class:`frontend.config.TrainOptions`), range-checked."""
     from scslam.config import checked_section
 
-    t = checked_section(cfg, "train")
-    return dataclasses.replace(t, seed=cfg.runtime.seed,
-                               meta={"width": t.width, "height": t.height, "dataset": t.dataset})
+    return checked_section(cfg, "train")
+
+
+def weights_meta(cfg: Any) -> dict:
+    """What the weights files of a training run record beside the networks: the training size and
+    the data set."""
+    t = cfg.train
+    return {"width": t.width, "height": t.height, "dataset": t.dataset}
 
 
 
@@ -192,5 +195,5 @@ def run_training(cfg: Any, resume: bool = False, progress: Callable | None = Non
     odometry = odometry_validator(cfg)
     depth, pose = build_networks(cfg)
     return train(depth, pose, train_set, val_set, out, train_options(cfg), dev, resume=resume, progress=progress,
-                 odometry=odometry)
+                 odometry=odometry, seed=cfg.runtime.seed, meta=weights_meta(cfg))
 

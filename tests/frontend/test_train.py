@@ -7,7 +7,6 @@ shared CPU); one test trains the real ResNet-18 networks for a step and reloads 
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 
@@ -22,7 +21,8 @@ from frontend.augment import AugmentConfig
 from frontend.data import CallableSource, SnippetDataset
 from frontend.errors import FrontendError
 from frontend.losses import LossConfig
-from frontend.train import TrainOptions, depth_errors, load_resume_state, train
+from frontend.train import TrainOptions, depth_errors, load_resume_state
+from frontend.train import train as frontend_train
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
@@ -127,9 +127,14 @@ def datasets(n: int = 10):
 
 def options(**kw) -> TrainOptions:
     base = dict(epochs=1, epoch_size=3, batch_size=2, lr=1e-3, tensorboard=False,
-                loss=LossConfig(min_valid=0), seed=5)
+                loss=LossConfig(min_valid=0))
     base.update(kw)
     return TrainOptions(**base)
+
+
+def train(*args, seed: int = 5, **kwargs):
+    """:func:`frontend.train.train` with the tests' seed."""
+    return frontend_train(*args, seed=seed, **kwargs)
 
 
 # ------------------------------------------------------------------------------------------
@@ -279,8 +284,8 @@ def test_real_networks_train_and_weights_reload(tmp_path):
     ds = SnippetDataset([frames])
     torch.manual_seed(0)
     d, p = build_depth_net(), build_pose_net()
-    opts = options(epoch_size=1, batch_size=1, meta={"width": w, "height": h})
-    train(d, p, ds, None, tmp_path, opts)
+    opts = options(epoch_size=1, batch_size=1)
+    train(d, p, ds, None, tmp_path, opts, meta={"width": w, "height": h})
     depth, meta = load_depth_net(tmp_path / "last.pth")
     pose, _ = load_pose_net(tmp_path / "best.pth")
     assert (meta["width"], meta["height"], meta["step"]) == (64, 64, 1)
@@ -428,83 +433,20 @@ def _state(path, net):
     return torch.load(path, map_location="cpu", weights_only=True)["nets"][net]["state_dict"]
 
 
-def test_ema_saves_and_validates_the_moving_average_of_the_weights(tmp_path):
-    """With ema_decay d, last.pth holds avg_k = d avg_(k-1) + (1 - d) w_k (avg_0 = the initial
-    weights; BatchNorm statistics averaged alike), the odometry callable sees the average, and
-    the raw networks (trained in place) differ from it."""
-    tr, va = datasets()
-    d_net, p_net = tiny_nets()
-    decay = 0.6
-    snaps = [(copy.deepcopy(d_net.state_dict()), copy.deepcopy(p_net.state_dict()))]
-
-    def after_step(pr):
-        if pr.phase == "train":
-            snaps.append((copy.deepcopy(d_net.state_dict()), copy.deepcopy(p_net.state_dict())))
-
-    seen = []
-
-    def odometry(pose_net):
-        seen.append({k: v.clone() for k, v in pose_net.state_dict().items()})
-        return {"odometry_t_err": 1.0}
-
-    res = train(d_net, p_net, tr, va, tmp_path, options(epochs=1, epoch_size=4, ema_decay=decay),
-                progress=after_step, odometry=odometry)
-    assert len(snaps) == 5 and res.steps == 4
-    for which, i in (("depth", 0), ("pose", 1)):
-        expect = {k: v.double().clone() for k, v in snaps[0][i].items() if v.is_floating_point()}
-        for s in snaps[1:]:
-            for k in expect:
-                expect[k] = decay * expect[k] + (1 - decay) * s[i][k].double()
-        saved = _state(res.last, which)
-        for k, v in expect.items():
-            assert torch.allclose(saved[k].double(), v, rtol=1e-5, atol=1e-6), (which, k)
-        raw = snaps[-1][i]
-        assert any(not torch.allclose(saved[k], raw[k]) for k in expect), which
-    assert all(torch.equal(seen[-1][k], _state(res.last, "pose")[k]) for k in seen[-1])
-    meta = torch.load(res.last, map_location="cpu", weights_only=True)["meta"]
-    assert meta["ema_decay"] == decay
-
-
-def test_ema_off_saves_the_trained_weights(tmp_path):
+def test_last_pth_holds_the_trained_weights(tmp_path):
     tr, va = datasets()
     d_net, p_net = tiny_nets()
     res = train(d_net, p_net, tr, va, tmp_path, options(epochs=1, epoch_size=2))
     saved = _state(res.last, "pose")
     assert all(torch.equal(saved[k], v) for k, v in p_net.state_dict().items())
-    assert "ema_decay" not in torch.load(res.last, map_location="cpu", weights_only=True)["meta"]
 
 
-def test_ema_resume_continues_the_average_exactly(tmp_path):
-    tr, va = datasets()
-    for sub in ("a", "b"):
-        (tmp_path / sub).mkdir()
-    full = train(*tiny_nets(), tr, va, tmp_path / "a", options(epochs=2, epoch_size=3, ema_decay=0.7))
-    train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=1, epoch_size=3, ema_decay=0.7))
-    assert "ema" in load_resume_state(tmp_path / "b" / "resume.pt")
-    rest = train(*tiny_nets(seed=4), tr, va, tmp_path / "b", options(epochs=2, epoch_size=3, ema_decay=0.7),
-                 resume=True)
-    assert rest.losses == full.losses[3:]
-    for net in ("depth", "pose"):
-        a, b = _state(full.last, net), _state(rest.last, net)
-        assert all(torch.equal(a[k], b[k]) for k in a), net
+def test_seed_and_meta_are_arguments_of_train_not_options():
+    import dataclasses
 
-
-def test_ema_decay_out_of_range_is_refused():
-    for bad in (-0.1, 1.0, 1.5):
-        with pytest.raises(FrontendError, match="TrainOptions.ema_decay"):
-            options(ema_decay=bad)
-
-
-def test_ema_switched_on_at_resume_starts_at_the_resumed_weights(tmp_path):
-    tr, va = datasets()
-    first = train(*tiny_nets(), tr, va, tmp_path, options(epochs=1, epoch_size=3))
-    before = {k: v.clone() for k, v in _state(first.last, "pose").items()}
-    # with a decay this close to 1 the average hardly moves from where it started
-    rest = train(*tiny_nets(seed=2), tr, va, tmp_path, options(epochs=2, epoch_size=3, ema_decay=0.999999),
-                 resume=True)
-    after = _state(rest.last, "pose")
-    assert all(torch.allclose(after[k], before[k], atol=1e-5) for k in before)
-    assert "ema" in load_resume_state(tmp_path / "resume.pt")
+    names = {f.name for f in dataclasses.fields(TrainOptions)}
+    assert not names & {"seed", "meta", "ema_decay"}
+    assert TrainOptions().val_samples == 200 and TrainOptions().lr_milestones == ()
 
 
 def _mean_state(paths, net):

@@ -226,11 +226,11 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
 
     import torch
 
-    import frontend.train
     from frontend.errors import CheckpointError
+    from frontend.train.state import save_training_state
 
     path = tmp_path / "resume.pt"
-    frontend.train._atomic_torch_save({"step": 1}, path)
+    save_training_state({"step": 1}, path)
 
     def disk_full(obj, f, *args, **kwargs):
         Path(f).write_bytes(b"half a file")
@@ -238,14 +238,14 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
 
     monkeypatch.setattr(torch, "save", disk_full)
     with pytest.raises(CheckpointError, match=r"resume\.pt: cannot write the training state \(No space left"):
-        frontend.train._atomic_torch_save({"step": 2}, path)
+        save_training_state({"step": 2}, path)
     monkeypatch.undo()
     assert torch.load(path, weights_only=True) == {"step": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["resume.pt"]
 
 
 def test_resume_drops_a_log_row_cut_short_by_a_kill(tmp_path):
-    from frontend.train import _Logs
+    from frontend.train.logs import TrainLogs as _Logs
 
     log = tmp_path / "log.csv"
     header = "epoch,step,total,photo,smooth,geometry,lr,sec_per_step\n"

@@ -22,6 +22,7 @@ from scslam.training import (
     split_frame_range,
     train_options,
 )
+from scslam.training.run import weights_meta
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
@@ -106,8 +107,9 @@ def test_train_options_are_the_train_section(tmp_path):
     opts = train_options(cfg_with(tmp_path, "train.lr=0.0003", "train.loss.with_mask=false", "train.loss.num_scales=4",
                                   "train.max_depth=10", "runtime.seed=7"))
     assert opts.lr == 3e-4 and opts.loss.with_mask is False and opts.loss.num_scales == 4
-    assert opts.max_depth == 10.0 and opts.seed == 7 and opts.betas == (0.9, 0.999)
-    assert opts.meta == {"width": 416, "height": 128, "dataset": "synth"}
+    assert opts.max_depth == 10.0 and opts.betas == (0.9, 0.999)
+    assert not hasattr(opts, "seed") and not hasattr(opts, "meta")  # run_training passes them to train()
+    assert weights_meta(cfg_with(tmp_path)) == {"width": 416, "height": 128, "dataset": "synth"}
     assert (opts.batch_size, opts.epoch_size, opts.epochs, opts.val_samples) == (4, 1000, 200, 200)
     assert opts.loss.photo_weight == 1.0 and opts.loss.smooth_weight == 0.1 and opts.loss.geometry_weight == 0.5
     assert opts.loss.grid_convention == "release"
