@@ -31,7 +31,7 @@ translation 0.06 % / 0.19 %, rotation 1.38 % / 0.57 % (mean over frames of rotat
 0.27 deg, max 7.4 % / 1.7 %). bf16 autocast gave 1.63 % rotation at 224x64. Chained over whole
 sequences the rotation differences mostly cancel (KITTI t_err of synthetic 09 / 10 changed by
 0.7 / 0.6 % with autocast, ``experiments/scripts/eval_synth_odometry.py --bf16``), but the per-frame
-change at the size the pipeline runs these weights stays above 1 %, so pose keeps fp32 by
+change at the size the SLAM system runs these weights stays above 1 %, so pose keeps fp32 by
 default; ``run.pose_precision: bf16`` is the fast configuration.
 
 See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
