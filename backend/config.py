@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend._util import sigmas_vector
+from backend.util import sigmas_vector
 from backend.errors import BackendError
 
 #: :attr:`PoseGraphConfig.robust_loss` values.

@@ -51,7 +51,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from backend._util import as_intrinsics, as_pose
+from backend.util import as_intrinsics, as_pose
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 

@@ -25,7 +25,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from backend._util import as_intrinsics, as_pose, write_atomically
+from backend.util import as_intrinsics, as_pose, write_atomically
 from backend.config import TSDFConfig
 from backend.errors import BackendError
 

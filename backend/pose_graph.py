@@ -27,7 +27,7 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
-from backend._util import as_pose, sigmas_vector
+from backend.util import as_pose, sigmas_vector
 from backend.config import GNC_LOSSES, OPTIMIZERS, ROBUST_LOSSES, PoseGraphConfig  # noqa: F401 - re-exported
 from backend.errors import BackendError
 
