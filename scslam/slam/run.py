@@ -13,7 +13,6 @@ import copy
 import os
 import re
 import shutil
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +28,7 @@ from scslam.slam import threads
 from scslam.slam.api import Slam, SlamResult
 from scslam.slam.frontends import FrontEnd, build_front_end
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
+from scslam.slam.mapping import MapSummary
 from scslam.slam.outputs import (
     RUN_FILES,
     keyframes_json,
@@ -199,9 +199,94 @@ def _track(slam: Slam, seq: Sequence, cfg: Config, progress: Progress) -> tuple[
         slam.close()  # the background loop detector, also when reading or tracking failed
 
 
-def _run_info(cfg: Config, seq: Sequence, slam: Slam, result: SlamResult, seen: _Tracked, device: str) -> dict:
+@dataclass
+class _Run:
+    """A run under way: its settings, sequence, system, folder and the files written so far."""
+
+    cfg: Config
+    seq: Sequence
+    device: str
+    slam: Slam
+    out: Path
+    timer: StageTimer
+    outputs: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def spill(self) -> Path:
+        return self.out / KEYFRAME_DIR
+
+
+def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.PathLike | None,
+           front_end: FrontEnd | None, overwrite: bool | None, timer: StageTimer) -> _Run:
+    """Check the settings, open the sequence, load the front end (everything that can fail on
+    the user's input fails before the run folder is created), then prepare the folder."""
+    from scslam.runtime import resolve_device, seed_everything, set_threads
+
+    cfg = copy.deepcopy(cfg)
+    if weights is not None and str(weights):
+        cfg.run.weights, cfg.run.front_end = str(weights), "network"
+    _check_settings(cfg)
+    seq = open_from_config(cfg.data)
+    if len(seq) < 2:
+        raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
+    set_threads(cfg.runtime.threads)
+    seed_everything(cfg.runtime.seed)
+    device = resolve_device(cfg.runtime.device)
+    if front_end is None:
+        front_end = build_front_end(cfg, seq, device)
+    out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
+    config_file = write_resolved_config(cfg, out / "config.yaml")
+    slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer)
+    return _Run(cfg, seq, device, slam, out, timer, {"config": config_file})
+
+
+def _write_files(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, gt: np.ndarray | None) -> None:
+    """Trajectories (with the ground truth when there is one), keyframes.json, loops.json."""
+    if len(result.f2f):
+        run.outputs.update(write_trajectories(run.out, result, stamps, gt))
+    run.outputs["keyframes"] = write_json(run.out / "keyframes.json", keyframes_json(result, stamps, seen.skipped))
+    run.outputs["loops"] = write_json(run.out / "loops.json", loops_json(result.loops))
+
+
+def _write_map(run: _Run, result: SlamResult) -> MapSummary:
+    """mesh.ply and cloud.ply, fused from the spilled keyframes with the optimised poses."""
+    summary = result.write_map(run.out / "mesh.ply", run.out / "cloud.ply")
+    run.outputs["mesh"], run.outputs["cloud"] = run.out / "mesh.ply", run.out / "cloud.ply"
+    return summary
+
+
+def _drop_keyframes(run: _Run) -> None:
+    """Remove the keyframe spill, or keep its images and depths under ``run.keep_keyframes``."""
+    if run.cfg.run.keep_keyframes:
+        shutil.rmtree(run.spill / LOOP_FEATURE_DIR, ignore_errors=True)
+        run.outputs["keyframe_data"] = run.spill
+    else:
+        shutil.rmtree(run.spill, ignore_errors=True)
+
+
+def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, gt: np.ndarray | None,
+            map_summary: MapSummary | None, trim: Callable[[], Any]) -> tuple[dict, str | None]:
+    """Scores against the ground truth (trajectories, the map of a synthetic scene), then
+    metrics.json, the plots and report.md; ``(metrics, table)``."""
+    from scslam.report import evaluate_run, write_run_report
+
+    cfg, n = run.cfg, len(result.f2f)
+    reports = evaluate_run(gt, result.f2f, result.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
+    map_score = (score_synthetic_map(cfg, run.seq, result, gt, run.outputs["mesh"], map_summary.depth_max)
+                 if reports is not None and map_summary is not None else None)
+    trim()
+    written, metrics, table = write_run_report(
+        run.out, _run_info(run, result, seen), reports, result, gt, cfg, dict(run.timer.seconds),
+        run.timer.elapsed(), plots=not seen.interrupted, map_score=map_score,
+    )
+    run.outputs.update(written)
+    return metrics, table
+
+
+def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
     """The ``run`` entry of ``metrics.json``."""
-    n, system = len(result.f2f), slam.system
+    cfg, seq, device = run.cfg, run.seq, run.device
+    n, system = len(result.f2f), run.slam.system
     front_end = system.front_end
     return {
         "sequence": seq.name, "frames": n, "total_frames": len(seq), "interrupted": seen.interrupted,
@@ -252,77 +337,42 @@ def run_slam(
     Raises:
         ConfigError, DatasetError, OutputError, FrontendError, CheckpointError, BackendError.
     """
-    from scslam.report import evaluate_run, write_run_report
-    from scslam.runtime import resolve_device, seed_everything, set_threads
-
-    start, timer = time.perf_counter(), StageTimer()
+    timer = StageTimer()
     with timer.stage("setup"):
-        cfg = copy.deepcopy(cfg)
-        if weights is not None and str(weights):
-            cfg.run.weights, cfg.run.front_end = str(weights), "network"
-        _check_settings(cfg)
-        seq = open_from_config(cfg.data)
-        if len(seq) < 2:
-            raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
-        set_threads(cfg.runtime.threads)
-        seed_everything(cfg.runtime.seed)
-        device = resolve_device(cfg.runtime.device)
-        if front_end is None:
-            front_end = build_front_end(cfg, seq, device)
-        out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
-        spill = out / KEYFRAME_DIR
-        outputs: dict[str, Path] = {"config": write_resolved_config(cfg, out / "config.yaml")}
-        slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(spill), timer=timer)
-
-    result, seen = _track(slam, seq, cfg, progress)
+        run = _setup(cfg, out_dir, weights, front_end, overwrite, timer)
+    result, seen = _track(run.slam, run.seq, run.cfg, progress)
     n = len(result.f2f)
     rows = np.asarray(seen.positions[:n], dtype=np.int64)
-    gt = None if seq.gt_poses is None else seq.gt_poses[rows]
-    stamps = seq.timestamps[rows]
+    gt = None if run.seq.gt_poses is None else run.seq.gt_poses[rows]
+    stamps = run.seq.timestamps[rows]
 
     # The steps after the frame loop each build and drop large arrays (the map's volume and mesh,
     # the mesh score's trees); trimming between them keeps one step's freed pages from adding to
     # the next step's peak.
-    trim = (threads.heap_trimmer() if cfg.runtime.trim_memory else None) or (lambda: None)
+    trim = (threads.heap_trimmer() if run.cfg.runtime.trim_memory else None) or (lambda: None)
     with timer.stage("write"):
-        if n:
-            outputs.update(write_trajectories(out, result, stamps, gt))
-        outputs["keyframes"] = write_json(out / "keyframes.json", keyframes_json(result, stamps, seen.skipped))
-        outputs["loops"] = write_json(out / "loops.json", loops_json(result.loops))
+        _write_files(run, result, seen, stamps, gt)
     trim()
-
     map_summary = None
     if result.has_map and not seen.interrupted:
         with timer.stage("map"):
-            map_summary = result.write_map(out / "mesh.ply", out / "cloud.ply")
-            outputs["mesh"], outputs["cloud"] = out / "mesh.ply", out / "cloud.ply"
+            map_summary = _write_map(run, result)
         trim()
-    if cfg.run.keep_keyframes:
-        shutil.rmtree(spill / LOOP_FEATURE_DIR, ignore_errors=True)
-        outputs["keyframe_data"] = spill
-    else:
-        shutil.rmtree(spill, ignore_errors=True)
-
+    _drop_keyframes(run)
     with timer.stage("report"):
-        reports = evaluate_run(gt, result.f2f, result.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
-        map_score = (score_synthetic_map(cfg, seq, result, gt, outputs["mesh"], map_summary.depth_max)
-                     if reports is not None and map_summary is not None else None)
-        trim()
-        written, metrics, table = write_run_report(
-            out, _run_info(cfg, seq, slam, result, seen, device), reports, result, gt, cfg, dict(timer.seconds),
-            time.perf_counter() - start, plots=not seen.interrupted, map_score=map_score,
-        )
-        outputs.update(written)
-    timings = dict(timer.seconds, total=time.perf_counter() - start)
+        metrics, table = _report(run, result, seen, stamps, gt, map_summary, trim)
+
+    timings = dict(timer.seconds, total=timer.elapsed())
     if seen.stopped is not None:
         raise DatasetError(
-            f"{seen.stopped}; the run stopped there, the {n} frames before it are written to {out} "
+            f"{seen.stopped}; the run stopped there, the {n} frames before it are written to {run.out} "
             "(data.on_bad_frame: skip leaves such frames out)"
         )
+    loops = result.loops
     return RunResult(
-        out_dir=out, frames=n, total_frames=len(seq), keyframes=len(result.keyframes),
-        loops_verified=len(result.loops), loops_accepted=sum(r.candidate.accepted for r in result.loops),
-        loops_used=sum(r.used for r in result.loops), interrupted=seen.interrupted, skipped_frames=seen.skipped,
-        outputs=outputs, metrics=metrics, table=table, timings=timings,
+        out_dir=run.out, frames=n, total_frames=len(run.seq), keyframes=len(result.keyframes),
+        loops_verified=len(loops), loops_accepted=sum(r.candidate.accepted for r in loops),
+        loops_used=sum(r.used for r in loops), interrupted=seen.interrupted, skipped_frames=seen.skipped,
+        outputs=run.outputs, metrics=metrics, table=table, timings=timings,
         fps=n / timings["total"] if timings["total"] > 0 else 0.0,
     )

@@ -31,6 +31,11 @@ class StageTimer:
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = dict.fromkeys(STAGES + SUBSTAGES, 0.0)
+        self._start = time.perf_counter()
+
+    def elapsed(self) -> float:
+        """Seconds since the timer was made (the run's time so far)."""
+        return time.perf_counter() - self._start
 
     @contextlib.contextmanager
     def stage(self, *names: str, minus: str | None = None) -> Iterator[None]:
