@@ -4,6 +4,7 @@ format round-trips exactly; broken files raise CheckpointError naming the file a
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import types
 
@@ -492,3 +493,28 @@ def test_saved_weights_get_normal_permissions(tmp_path):
         os.umask(old)
     assert path.stat().st_mode & 0o777 == 0o644
     assert sorted(p.name for p in tmp_path.iterdir()) == ["w.pth"]  # no temporary left behind
+
+
+
+
+class _Payload:
+    """Unpickling this calls ``func(*args)`` (a stand-in for any code a file could run)."""
+
+    def __init__(self, func, *args):
+        self.func, self.args = func, args
+
+    def __reduce__(self):
+        return (self.func, self.args)
+
+
+def test_a_file_that_would_run_code_when_unpickled_does_not_run_it(tmp_path):
+    """A file weights-only loading refuses (it pickles calls of functions, a builtin among them)
+    is read by the placeholder unpickler: nothing is called, the network still loads."""
+    depth = random_state(dispresnet_layout(18, "sc_depth_pl"), seed=3)
+    made, written = tmp_path / "made", tmp_path / "written.txt"
+    payloads = [_Payload(os.makedirs, str(made)), _Payload(exec, f"open({str(written)!r}, 'w').write('ran')")]
+    bad = tmp_path / "bad.ckpt"
+    torch.save({"state_dict": {"depth_net." + k: v for k, v in depth.items()}, "callbacks": payloads}, bad)
+    dnet, meta = load_depth_net(bad)
+    assert not made.exists() and not written.exists() and meta["format"] == "sc_depth_pl"
+    _check_loaded(dnet, depth, ["encoder.encoder.fc.bias", "encoder.encoder.fc.weight"])
