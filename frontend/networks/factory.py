@@ -77,6 +77,11 @@ def _resnet_net(cls: type[nn.Module], kind: str, num_layers: int, decoder: str,
     return net
 
 
+def _refuse_encoder_weights(kind: str, resnet_arch: str, arch: str, encoder_weights) -> None:
+    if encoder_weights is not None:
+        raise FrontendError(f"{kind}.encoder_weights: only a {resnet_arch} has a ResNet encoder, not {arch!r}")
+
+
 def build_depth_net(
     arch: str = "dispresnet",
     num_layers: int = 18,
@@ -98,10 +103,7 @@ def build_depth_net(
     """
     if arch == "dispresnet":
         return _resnet_net(DispResNet, "depth", num_layers, decoder, encoder_weights)
-    if encoder_weights is not None:
-        raise FrontendError(
-            f"depth.encoder_weights: only a dispresnet has a ResNet encoder, not {arch!r}"
-        )
+    _refuse_encoder_weights("depth", "dispresnet", arch, encoder_weights)
     if arch == "dispnet":
         return DispNet()
     if arch == "dispresnet_cc":
@@ -132,10 +134,7 @@ def build_pose_net(
     """
     if arch == "poseresnet":
         return _resnet_net(PoseResNet, "pose", num_layers, decoder, encoder_weights)
-    if encoder_weights is not None:
-        raise FrontendError(
-            f"pose.encoder_weights: only a poseresnet has a ResNet encoder, not {arch!r}"
-        )
+    _refuse_encoder_weights("pose", "poseresnet", arch, encoder_weights)
     if arch == "posenet":
         if not isinstance(nb_ref_imgs, int) or nb_ref_imgs < 1:
             raise FrontendError(

@@ -27,6 +27,16 @@ from frontend.errors import CheckpointError
 from frontend.networks.resnet import RESNET_SPECS
 
 _MASK_BRANCH = re.compile(r"^(upconv[1-5]|predict_mask[1-4])\.")
+#: ResNet networks by the input channels of their encoder: kind, architecture, the key that tells
+#: each decoder variant, and those keys as a message names them.
+_RESNET_DECODERS = {
+    3: ("depth", "dispresnet",
+        (("decoder.decoder.0.conv.conv.weight", "sc_v1"), ("decoder.upconvs0.0.conv.conv.weight", "sc_depth_pl")),
+        "decoder.decoder.* or decoder.upconvs0.*"),
+    6: ("pose", "poseresnet",
+        (("decoder.net.0.weight", "sc_v1"), ("decoder.conv_squeeze.weight", "sc_depth_pl")),
+        "decoder.net.* or decoder.conv_squeeze"),
+}
 #: Keys shown in a message before "... (+N more)".
 SHOW_KEYS = 5
 
@@ -226,33 +236,15 @@ def detect_net(state: Mapping[str, Any], where: str = "state dict") -> tuple[str
                 f"{where}: ResNet encoder of unknown depth (layer1..4 block counts do not match)"
             )
         ignored = sorted(k for k in state if k.startswith(f"{enc}fc."))
-        if in_ch == 3:
-            if "decoder.decoder.0.conv.conv.weight" in state:
-                decoder = "sc_v1"
-            elif "decoder.upconvs0.0.conv.conv.weight" in state:
-                decoder = "sc_depth_pl"
-            else:
-                raise CheckpointError(
-                    f"{where}: ResNet depth encoder without a known decoder (decoder.decoder.* or decoder.upconvs0.*)"
-                )
-            return (
-                "depth",
-                {"arch": "dispresnet", "num_layers": layers, "decoder": decoder},
-                ignored,
+        if in_ch not in _RESNET_DECODERS:
+            raise CheckpointError(
+                f"{where}: ResNet encoder with {in_ch} input channels (expected 3 for depth, 6 for pose)"
             )
-        if in_ch == 6:
-            if "decoder.net.0.weight" in state:
-                decoder = "sc_v1"
-            elif "decoder.conv_squeeze.weight" in state:
-                decoder = "sc_depth_pl"
-            else:
-                raise CheckpointError(
-                    f"{where}: ResNet pose encoder without a known decoder (decoder.net.* or decoder.conv_squeeze)"
-                )
-            return "pose", {"arch": "poseresnet", "num_layers": layers, "decoder": decoder}, ignored
-        raise CheckpointError(
-            f"{where}: ResNet encoder with {in_ch} input channels (expected 3 for depth, 6 for pose)"
-        )
+        kind, arch, keys, named = _RESNET_DECODERS[in_ch]
+        decoder = next((variant for key, variant in keys if key in state), None)
+        if decoder is None:
+            raise CheckpointError(f"{where}: ResNet {kind} encoder without a known decoder ({named})")
+        return kind, {"arch": arch, "num_layers": layers, "decoder": decoder}, ignored
     if "conv1.0.weight" in state and "predict_disp1.0.weight" in state:
         arch = "dispresnet_cc" if "conv2.0.conv1.weight" in state else "dispnet"
         return "depth", {"arch": arch, "num_layers": None, "decoder": None}, []
