@@ -60,7 +60,7 @@ class AlignResult(NamedTuple):
 # SE(3) helpers
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
+def skew(v: np.ndarray) -> np.ndarray:
     """``(N, 3) -> (N, 3, 3)`` cross-product matrices."""
     out = np.zeros(v.shape[:-1] + (3, 3))
     out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
@@ -73,7 +73,7 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     """``xi = (v, w)`` (translation part first) -> ``4x4`` rigid transform."""
     v, w = np.asarray(xi[:3], dtype=np.float64), np.asarray(xi[3:], dtype=np.float64)
     theta = float(np.linalg.norm(w))
-    Wx = _skew(w)
+    Wx = skew(w)
     if theta < 1e-10:
         R = np.eye(3) + Wx
         V = np.eye(3) + 0.5 * Wx

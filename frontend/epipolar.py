@@ -35,7 +35,7 @@ import math
 import cv2
 import numpy as np
 
-from frontend.align import AlignResult, _skew
+from frontend.align import AlignResult, skew
 from frontend.config import SCALE_SOURCES, EpipolarConfig  # noqa: F401 - re-exported
 from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
@@ -310,7 +310,7 @@ def _median_sampson(a: np.ndarray, b: np.ndarray, Kinv: np.ndarray, T: np.ndarra
     t = T[:3, 3]
     if not np.linalg.norm(t) > 0:
         return math.nan
-    F = Kinv.T @ _skew(t) @ T[:3, :3] @ Kinv
+    F = Kinv.T @ skew(t) @ T[:3, :3] @ Kinv
     x1 = np.c_[a, np.ones(len(a))]
     x2 = np.c_[b, np.ones(len(b))]
     Fx1 = x1 @ F.T

@@ -8,9 +8,9 @@
 Imports inside functions count as much as those at the top of a file. Each test lists every
 violation it finds, as ``file:line: what``.
 
-Two short lists name what is let through, each with its reason: :data:`THIRD_PARTY` (a private
-API of another project used on purpose, with a fallback) and :data:`TO_FIX` (violations in modules
-whose owners have been told; a test fails once one is gone, so the list only shrinks).
+One short list names what is let through, each entry with its reason: :data:`THIRD_PARTY` (a
+private API of another project used on purpose, with a fallback); a test fails once an entry is
+no longer needed, so the list only shrinks.
 """
 
 from __future__ import annotations
@@ -38,9 +38,6 @@ THIRD_PARTY = {
     ("frontend/networks/weights_file.py", "torch._weights_only_unpickler"),
 }
 #: (file, imported module): known violations in modules owned by others, to be fixed there.
-TO_FIX = {
-    ("frontend/epipolar.py", "frontend.align"),  # _skew: to become public in frontend.align
-}
 
 
 def source_files() -> list[Path]:
@@ -122,7 +119,7 @@ def private_imports() -> list[tuple[str, str, str]]:
 
 
 def private_violations() -> list[str]:
-    return [msg for rel, module, msg in private_imports() if (rel, module) not in THIRD_PARTY | TO_FIX]
+    return [msg for rel, module, msg in private_imports() if (rel, module) not in THIRD_PARTY]
 
 
 def test_the_walk_sees_the_layers():
@@ -142,8 +139,8 @@ def test_no_module_imports_private_names_of_another():
 
 def test_the_lists_of_exceptions_hold_only_imports_that_still_exist():
     found = {(rel, module) for rel, module, _ in private_imports()}
-    gone = sorted((THIRD_PARTY | TO_FIX) - found)
-    assert not gone, f"fixed, remove from THIRD_PARTY / TO_FIX: {gone}"
+    gone = sorted((THIRD_PARTY) - found)
+    assert not gone, f"fixed, remove from THIRD_PARTY: {gone}"
 
 
 @pytest.mark.parametrize(("text", "package", "expected"), [
