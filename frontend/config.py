@@ -5,7 +5,6 @@ its configuration from them without loading torch or OpenCV. Each checks its own
 ``__post_init__`` and raises :class:`~frontend.errors.FrontendError` as ``"<Class>.<field>: ..."``.
 The application's config sections (``scslam.config``) are subclasses of these classes; the YAML
 keys are their field names (``tracker.window``, ``tracker.direct.points``, ``train.loss.smooth_weight``).
-A field with ``metadata={"setting": False}`` is set by the caller, not by a config file.
 """
 
 from __future__ import annotations
