@@ -129,7 +129,13 @@ def test_keyframes_spill_to_disk_as_an_option(tmp_path):
 
 def test_bad_input_is_one_clear_error():
     with pytest.raises(ConfigError, match="3x3"):
-        make_slam().__class__(np.eye(4), None)
+        scslam.Slam(np.eye(4), None)
+    with pytest.raises(ConfigError, match="positive focal"):
+        scslam.Slam(np.zeros((3, 3)), None)
+    gt_cfg = Config()
+    gt_cfg.run.front_end = "ground_truth"
+    with pytest.raises(ConfigError, match="run.front_end=ground_truth"):
+        scslam.Slam.from_config(gt_cfg, K)
     with pytest.raises(ConfigError, match="3x3"):
         scslam.Slam.from_weights("missing.pth", [[1.0, 0.0], [0.0, 1.0]])
     with pytest.raises(ConfigError, match="weights file not found"):
