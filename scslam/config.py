@@ -323,7 +323,7 @@ def _set_value(section: Any, key: str, value: Any, where: str) -> None:
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a mapping of keys ({', '.join(_settings(current))})")
         for sub, v in value.items():
-            _set_value(current, str(sub), v, f"{where}.{sub}")
+            _set_value(current, str(sub), v, f"{where}.{_shown(str(sub))}")
         return
     hints = typing.get_type_hints(type(section))
     value = _coerce(value, hints[key], where)
@@ -333,18 +333,24 @@ def _set_value(section: Any, key: str, value: Any, where: str) -> None:
     setattr(section, key, value)
 
 
-def _apply(cfg: Config, name: str, values: Any, source: str) -> None:
+def _shown(text: str) -> str:
+    """``text`` as messages show it: on one line (``repr`` when it holds other characters)."""
+    return text if text.isprintable() else repr(text)
+
+
+def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ") -> None:
+    """Set ``values`` (a mapping) in section ``name``; messages start ``source + sep + key``."""
     sections = _settings(cfg)
     if name not in sections:
-        raise ConfigError(f"{source}: unknown section '{name}' (valid: {', '.join(sections)})")
+        raise ConfigError(f"{source}: unknown section '{_shown(name)}' (valid: {', '.join(sections)})")
     if values is None:
         return
     if not isinstance(values, dict):
-        raise ConfigError(f"{source}: section '{name}' must be a mapping of keys")
+        raise ConfigError(f"{source}: section '{_shown(name)}' must be a mapping of keys")
     section = getattr(cfg, name)
     for key, value in values.items():
-        _set_value(section, str(key), value, f"{source}: {name}.{key}")
-    _check(section, f"{source}: {name}")
+        _set_value(section, str(key), value, f"{source}{sep}{name}.{_shown(str(key))}")
+    _check(section, f"{source}{sep}{name}")
 
 
 def apply_mapping(cfg: Config, mapping: Any, source: str) -> Config:
@@ -427,7 +433,10 @@ def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str
         nested: Any = value
         for key in reversed(parts[2:]):
             nested = {key: nested}
-        _apply(cfg, parts[0], {parts[1]: nested}, "--set")
+        if parts[0] not in _settings(cfg):
+            raise ConfigError(f"--set {_shown('.'.join(parts))}: unknown section '{_shown(parts[0])}' "
+                              f"(valid: {', '.join(_settings(cfg))})")
+        _apply(cfg, parts[0], {parts[1]: nested}, "--set", sep=" ")
     return cfg
 
 

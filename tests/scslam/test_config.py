@@ -68,20 +68,20 @@ def test_nested_keys_in_files_and_overrides(tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("tracker.direct.points=0", r"--set: tracker\.direct\.points: expected a positive number"),
-        ("tracker.window=0", r"--set: tracker\.window: expected a positive number"),
-        ("pose_graph.robust_threshold=-1", r"--set: pose_graph\.robust_threshold: expected a positive number"),
-        ("loops.ratio=2", r"--set: loops\.ratio: expected a value in"),
-        ("tsdf.every=0", r"--set: tsdf\.every: expected an integer >= 1"),
-        ("train.loss.num_scales=0", r"--set: train\.loss\.num_scales: expected >= 1"),
-        ("train.average_from=300", r"--set: train\.average_from: expected 0 \(off\)"),
-        ("eval.mesh_samples=0", r"--set: eval\.mesh_samples: expected an integer >= 1"),
-        ("runtime.prefetch=-1", r"--set: runtime\.prefetch: expected 0"),
-        ("tracker.direct=3", r"--set: tracker\.direct: expected a mapping of keys"),
-        ("tracker.direct.nope=3", r"--set: tracker\.direct\.nope: unknown key"),
+        ("tracker.direct.points=0", r"--set tracker\.direct\.points: expected a positive number"),
+        ("tracker.window=0", r"--set tracker\.window: expected a positive number"),
+        ("pose_graph.robust_threshold=-1", r"--set pose_graph\.robust_threshold: expected a positive number"),
+        ("loops.ratio=2", r"--set loops\.ratio: expected a value in"),
+        ("tsdf.every=0", r"--set tsdf\.every: expected an integer >= 1"),
+        ("train.loss.num_scales=0", r"--set train\.loss\.num_scales: expected >= 1"),
+        ("train.average_from=300", r"--set train\.average_from: expected 0 \(off\)"),
+        ("eval.mesh_samples=0", r"--set eval\.mesh_samples: expected an integer >= 1"),
+        ("runtime.prefetch=-1", r"--set runtime\.prefetch: expected 0"),
+        ("tracker.direct=3", r"--set tracker\.direct: expected a mapping of keys"),
+        ("tracker.direct.nope=3", r"--set tracker\.direct\.nope: unknown key"),
         ("pose_graph.odometry_sigmas=[1, 2]", r"odometry_sigmas: expected 6 positive"),
-        ("loops.thumbnail_size=[16]", r"--set: loops\.thumbnail_size: expected list of 2 int"),
-        ("loops.seed=3", r"--set: loops\.seed: unknown key"),
+        ("loops.thumbnail_size=[16]", r"--set loops\.thumbnail_size: expected list of 2 int"),
+        ("loops.seed=3", r"--set loops\.seed: unknown key"),
     ],
 )
 def test_range_checks_are_the_dataclasses_own_and_name_the_key(override, message):
@@ -165,8 +165,8 @@ def test_bad_files_name_key_and_file(tmp_path, yaml_text, message):
     [
         ("data.width", r"expected section\.key=value"),
         ("width=3", r"expected section\.key=value"),
-        ("data.nope=3", r"--set: data\.nope: unknown key"),
-        ("data.width=abc", r"--set: data\.width: expected int"),
+        ("data.nope=3", r"--set data\.nope: unknown key"),
+        ("data.width=abc", r"--set data\.width: expected int"),
     ],
 )
 def test_bad_overrides(override, message):

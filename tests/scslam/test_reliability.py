@@ -313,8 +313,8 @@ def test_seven_scenes_intrinsics_with_fx_not_positive(tmp_path):
         ("data:\n  on_bad_frame: ignore\n", None, "c.yaml: data.on_bad_frame: expected one of stop, skip"),
         ("tsdf: [1, 2]\n", None, "c.yaml: section 'tsdf' must be a mapping"),
         ("data: {width: 64\n", None, "c.yaml"),
-        ("", "data.width=wide", "--set: data.width: expected int, got 'wide'"),
-        ("", "data.widht=64", "--set: data.widht: unknown key"),
+        ("", "data.width=wide", "--set data.width: expected int, got 'wide'"),
+        ("", "data.widht=64", "--set data.widht: unknown key"),
     ],
 )
 @pytest.mark.parametrize("command", ["config", "run", "train"])
