@@ -12,7 +12,9 @@ Noise sigmas follow gtsam's tangent order: ``(rx, ry, rz, tx, ty, tz)`` for Pose
 the scale as a seventh entry for Similarity3. Rotation sigmas are in radians, translation sigmas in
 the units of the odometry (network units for the learned front end).
 
-This is the only back-end module that imports gtsam.
+With its helpers (:mod:`backend.pose_graph_values`: keys, Sim(3) and noise models;
+:mod:`backend.pose_graph_solver`: the batch LM / GNC solve; :mod:`backend.pose_graph_g2o`: g2o
+files) it is the only part of the back end that imports gtsam.
 """
 
 from __future__ import annotations
@@ -22,16 +24,19 @@ import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import gtsam
 import numpy as np
 
-from backend.util import as_pose, sigmas_vector
+from backend.util import as_pose
 from backend.config import GNC_LOSSES, OPTIMIZERS, ROBUST_LOSSES, PoseGraphConfig  # noqa: F401 - re-exported
 from backend.errors import BackendError
+from backend.pose_graph_g2o import read_g2o
+from backend.pose_graph_solver import solve_batch
+from backend.pose_graph_values import diagonal_noise, from_sim3, key, scaled, to_sim3
 
-
+__all__ = ["GNC_LOSSES", "OPTIMIZERS", "ROBUST_LOSSES", "OptimizationSummary", "PoseGraph", "PoseGraphConfig",
+           "read_g2o"]
 
 
 @dataclass
@@ -64,25 +69,6 @@ class _Edge:
     T_i_j: np.ndarray  # (4, 4) rigid
     scale: float  # Sim(3) scale of the measurement (1 for rigid odometry)
     noise: gtsam.noiseModel.Base  # Gaussian noise of the edge, dimension 6 or 7
-
-
-def _key(i: int) -> int:
-    return gtsam.symbol("x", i)
-
-
-def _to_sim3(T: np.ndarray, scale: float = 1.0) -> gtsam.Similarity3:
-    """(4, 4) rigid ``T`` with scale ``s`` -> the similarity ``p -> s R p + t``."""
-    # gtsam's Similarity3(R, t, s) maps p -> s (R p + t), hence t / s.
-    return gtsam.Similarity3(gtsam.Rot3(T[:3, :3]), T[:3, 3] / scale, float(scale))
-
-
-def _from_sim3(S: gtsam.Similarity3) -> tuple[np.ndarray, float]:
-    """Similarity ``p -> s R p + t`` -> (rigid (4, 4) ``[R, t; 0 1]``, ``s``)."""
-    s = float(S.scale())
-    T = np.eye(4)
-    T[:3, :3] = S.rotation().matrix()
-    T[:3, 3] = s * np.asarray(S.translation())
-    return T, s
 
 
 class PoseGraph:
@@ -124,10 +110,7 @@ class PoseGraph:
 
     # ----------------------------------------------------------------------------------- building
     def _diagonal(self, sigmas, scale_sigma: float) -> gtsam.noiseModel.Base:
-        s = sigmas_vector(sigmas, 6, "sigmas")
-        if self._dim == 7:
-            s = np.append(s, scale_sigma)
-        return gtsam.noiseModel.Diagonal.Sigmas(s)
+        return diagonal_noise(sigmas, scale_sigma, self._dim)
 
     def _check_id(self, i, name: str) -> int:
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0:
@@ -221,7 +204,7 @@ class PoseGraph:
 
     # ------------------------------------------------------------------------------ gtsam pieces
     def _value(self, T: np.ndarray, scale: float = 1.0):
-        return _to_sim3(T, scale) if self._dim == 7 else gtsam.Pose3(T)
+        return to_sim3(T, scale) if self._dim == 7 else gtsam.Pose3(T)
 
     def _factor(self, e: _Edge, robust: bool):
         noise = e.noise
@@ -232,16 +215,16 @@ class PoseGraph:
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
         if self._dim == 7:
             return gtsam.BetweenFactorSimilarity3(
-                _key(e.i), _key(e.j), _to_sim3(e.T_i_j, e.scale), noise
+                key(e.i), key(e.j), to_sim3(e.T_i_j, e.scale), noise
             )
-        return gtsam.BetweenFactorPose3(_key(e.i), _key(e.j), gtsam.Pose3(e.T_i_j), noise)
+        return gtsam.BetweenFactorPose3(key(e.i), key(e.j), gtsam.Pose3(e.T_i_j), noise)
 
     def _prior_factor(self):
         i = self._first
         T = self._initial[i]
         if self._dim == 7:
-            return gtsam.PriorFactorSimilarity3(_key(i), _to_sim3(T), self._prior_noise)
-        return gtsam.PriorFactorPose3(_key(i), gtsam.Pose3(T), self._prior_noise)
+            return gtsam.PriorFactorSimilarity3(key(i), to_sim3(T), self._prior_noise)
+        return gtsam.PriorFactorPose3(key(i), gtsam.Pose3(T), self._prior_noise)
 
     def _starting_poses(
         self, keys, use_estimate: bool = True
@@ -300,14 +283,14 @@ class PoseGraph:
             x = root
             while parent[x] is not None:  # walk back from the root to b
                 child, T_x_child = parent[x]
-                T = T @ _scaled(T_x_child, s)
+                T = T @ scaled(T_x_child, s)
                 poses[child], scales[child] = T, s
                 x = child
 
     def _values(self, poses, scales, keys) -> gtsam.Values:
         values = gtsam.Values()
         for i in keys:
-            values.insert(_key(i), self._value(poses[i], scales[i]))
+            values.insert(key(i), self._value(poses[i], scales[i]))
         return values
 
     def _read(self, values: gtsam.Values, keys: list[int]) -> None:
@@ -318,7 +301,7 @@ class PoseGraph:
         if self._dim == 7:
             scales = np.empty(n)
             for k, i in enumerate(keys):
-                poses[k], scales[k] = _from_sim3(values.atSimilarity3(_key(i)))
+                poses[k], scales[k] = from_sim3(values.atSimilarity3(key(i)))
         else:
             # one call for all poses (rows in key order: 9 rotation entries row-major, then t)
             flat = gtsam.utilities.extractPose3(values)
@@ -333,13 +316,6 @@ class PoseGraph:
         self._estimate_array = poses
         self._estimate = dict(zip(self._estimate_keys, poses, strict=True))  # views into the array
         self._scales = dict(zip(self._estimate_keys, scales.tolist(), strict=True))
-
-    def _lm_params(self) -> gtsam.LevenbergMarquardtParams:
-        p = gtsam.LevenbergMarquardtParams()
-        p.setMaxIterations(int(self.config.max_iterations))
-        p.setRelativeErrorTol(float(self.config.relative_error_tol))
-        p.setAbsoluteErrorTol(float(self.config.absolute_error_tol))
-        return p
 
     # ------------------------------------------------------------------------------------ solving
     def optimize(self) -> dict[int, np.ndarray]:
@@ -369,30 +345,7 @@ class PoseGraph:
         initial = self._values(poses, scales, keys)
         start = time.perf_counter()
         initial_error = graph.error(initial)
-        weights: list[tuple[tuple[int, int], float]] = []
-        if gnc and loop_factor_index:
-            inner = self._lm_params()
-            inner.setMaxIterations(int(self.config.gnc_inner_iterations))
-            params = gtsam.GncLMParams(inner)
-            params.setLambdaStep(float(self.config.gnc_step))
-            loss = gtsam.GncLossType.GM if self.config.gnc_loss == "gm" else gtsam.GncLossType.TLS
-            params.setLossType(loss)
-            loops = {idx for idx, _ in loop_factor_index}
-            params.setKnownInliers([k for k in range(graph.size()) if k not in loops])
-            optimizer = gtsam.GncLMOptimizer(graph, initial, params)
-            optimizer.setInlierCostThresholdsAtProbability(
-                float(self.config.gnc_inlier_probability)
-            )
-            result = optimizer.optimize()
-            w = np.asarray(optimizer.getWeights())
-            weights = [(pair, float(w[idx])) for idx, pair in loop_factor_index]
-            iterations = -1  # GNC does not report its iteration count
-            method = "gnc"
-        else:
-            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, self._lm_params())
-            result = optimizer.optimize()
-            iterations = int(optimizer.iterations())
-            method = "lm"
+        result, iterations, method, weights = solve_batch(graph, initial, loop_factor_index, self.config)
         seconds = time.perf_counter() - start
         self._read(result, keys)
         self.summary = OptimizationSummary(
@@ -497,37 +450,3 @@ class PoseGraph:
             kind = "loop" if robust_loops and abs(j - i) != 1 else "odometry"
             self._add_edge(kind, i, j, T, 1.0, noise)
         return self
-
-
-def _scaled(T_a_b: np.ndarray, s: float) -> np.ndarray:
-    """Relative transform whose translation is expressed in units ``s`` times larger."""
-    out = T_a_b.copy()
-    out[:3, 3] *= s
-    return out
-
-
-def read_g2o(path: str | os.PathLike):
-    """Read a 3-D g2o / TORO file with gtsam.
-
-    Returns:
-        (poses, edges): ``poses`` {id: (4, 4) ``T_world_i``} of the file's vertices (possibly
-        empty), ``edges`` a list of ``(i, j, T_i_j (4, 4), gtsam noise model)``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise BackendError(f"{path}: g2o file not found")
-    try:
-        graph, values = gtsam.readG2o(str(path), True)
-    except RuntimeError as exc:
-        raise BackendError(f"{path}: cannot parse as a 3-D g2o file ({exc})") from None
-    poses = {int(key): values.atPose3(key).matrix() for key in values.keys()}
-    edges = []
-    for k in range(graph.size()):
-        f = graph.at(k)
-        if not isinstance(f, gtsam.BetweenFactorPose3):
-            continue
-        i, j = (int(x) for x in f.keys())
-        edges.append((i, j, f.measured().matrix(), f.noiseModel()))
-    if not edges and not poses:
-        raise BackendError(f"{path}: no 3-D vertices or edges found (expected g2o EDGE_SE3:QUAT)")
-    return poses, edges

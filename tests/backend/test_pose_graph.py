@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from backend.errors import BackendError
-from backend.pose_graph import PoseGraph, PoseGraphConfig, _from_sim3, _to_sim3, read_g2o
+from backend.pose_graph import PoseGraph, PoseGraphConfig, read_g2o
+from backend.pose_graph_values import from_sim3, to_sim3
 
 
 # ------------------------------------------------------------------------------------- helpers
@@ -127,10 +128,10 @@ def test_sim3_conversion_matches_gtsam_action():
     rng = np.random.default_rng(1)
     T = expmap(rng.normal(0, 0.5, 6))
     s = 1.7
-    S = _to_sim3(T, s)
+    S = to_sim3(T, s)
     p = rng.normal(size=3)
     np.testing.assert_allclose(S.transformFrom(p), s * T[:3, :3] @ p + T[:3, 3], atol=1e-12)
-    T2, s2 = _from_sim3(S)
+    T2, s2 = from_sim3(S)
     np.testing.assert_allclose(T2, T, atol=1e-12)
     assert s2 == pytest.approx(s)
 
