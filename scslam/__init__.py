@@ -24,7 +24,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "Slam": "scslam.slam.api",
     "SlamResult": "scslam.slam.api",
-    "SlamStateError": "scslam.slam.api",
+    "SlamStateError": "scslam.errors",
     "KeyframeStore": "scslam.slam.keyframes",
     "RunResult": "scslam.slam.run",
     "run_slam": "scslam.slam.run",

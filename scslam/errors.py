@@ -16,6 +16,7 @@ __all__ = [
     "EvaluationError",
     "OutputError",
     "ScslamError",
+    "SlamStateError",
 ]
 
 
@@ -37,3 +38,7 @@ class EvaluationError(ScslamError):
 
 class DependencyError(ScslamError):
     """A package a command needs is missing, too old, or cannot be imported (a system library missing)."""
+
+
+class SlamStateError(ScslamError):
+    """A :class:`scslam.Slam` used out of order (a frame after ``finish``, ``finish`` twice)."""

@@ -22,7 +22,7 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Slam": "api", "SlamResult": "api", "SlamStateError": "api",
+    "Slam": "api", "SlamResult": "api",
     "SlamSystem": "system", "Solution": "system", "LoopRecord": "system",
     "FrontEnd": "frontends", "NetworkFrontEnd": "frontends", "GroundTruthFrontEnd": "frontends",
     "build_front_end": "frontends",

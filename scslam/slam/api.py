@@ -26,7 +26,7 @@ import numpy as np
 from backend.mapping import TSDFConfig
 from scslam.config import Config
 from scslam.datasets import Frame
-from scslam.errors import ConfigError, DatasetError, ScslamError
+from scslam.errors import ConfigError, DatasetError, SlamStateError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam.frontends import FrontEnd, network_front_end
 from scslam.slam.keyframes import KeyframeStore
@@ -41,10 +41,6 @@ from scslam.slam.settings import (
 )
 from scslam.slam.system import SlamSystem, Solution
 from scslam.slam.timing import StageTimer
-
-
-class SlamStateError(ScslamError):
-    """A :class:`Slam` used out of order (a frame after :meth:`Slam.finish`, finish twice)."""
 
 
 def check_intrinsics(K: Any) -> np.ndarray:

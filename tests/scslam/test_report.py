@@ -2,30 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
+from helpers.motion import path
 
 from backend.loop_closure import LoopCandidate
 from scslam.report import loop_truth
 from scslam.slam.system import LoopRecord
-
-
-def rot_y(deg: float) -> np.ndarray:
-    a = math.radians(deg)
-    T = np.eye(4)
-    T[:3, :3] = [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]
-    return T
-
-
-def path(n: int, step: float = 1.0, turn_deg: float = 3.0) -> np.ndarray:
-    poses = [np.eye(4)]
-    for _ in range(n - 1):
-        T = rot_y(turn_deg)
-        T[:3, 3] = [0.1, 0.0, step]
-        poses.append(poses[-1] @ T)
-    return np.array(poses)
 
 
 def test_loop_truth_counts_precision_and_recall():

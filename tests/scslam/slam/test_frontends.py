@@ -4,44 +4,19 @@ the networks' front end and its precision."""
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
+from helpers.motion import H, W, frames, path
 
 from scslam.config import Config
-from scslam.datasets import Frame
 from scslam.errors import DatasetError
-from scslam.slam.frontends import GroundTruthFrontEnd, NetworkFrontEnd, drifting_odometry
+from scslam.slam.frontends import (
+    GroundTruthFrontEnd,
+    NetworkFrontEnd,
+    drifting_odometry,
+)
 from scslam.slam.settings import network_precision
-
-W, H = 32, 24
-K = np.array([[30.0, 0.0, 16.0], [0.0, 30.0, 12.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(deg: float) -> np.ndarray:
-    a = math.radians(deg)
-    T = np.eye(4)
-    T[:3, :3] = [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]
-    return T
-
-
-def path(n: int, step: float = 1.0, turn_deg: float = 3.0) -> np.ndarray:
-    poses = [np.eye(4)]
-    for _ in range(n - 1):
-        T = rot_y(turn_deg)
-        T[:3, 3] = [0.1, 0.0, step]
-        poses.append(poses[-1] @ T)
-    return np.array(poses)
-
-
-def frames(n: int, seed: int = 0) -> list[Frame]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        depth = rng.uniform(5.0, 20.0, (H, W)).astype(np.float32)
-        out.append(Frame(i, f"{i:06d}", rng.integers(0, 256, (H, W, 3), dtype=np.uint8), i / 10, K, None, depth))
-    return out
 
 
 def test_drifting_odometry_is_seeded_and_exact_without_noise():

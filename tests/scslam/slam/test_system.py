@@ -3,12 +3,12 @@ after an interruption, loops detected on a background thread, stage timings, hea
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 
 import numpy as np
 import pytest
+from helpers.motion import H, K, W, frames, path
 
 from backend.loop_closure import LoopCandidate, LoopClosureConfig
 from scslam.config import Config
@@ -18,34 +18,6 @@ from scslam.slam.frontends import GroundTruthFrontEnd
 from scslam.slam.keyframes import KeyframeStore
 from scslam.slam.settings import pose_graph_config, tracker_config
 from scslam.slam.system import LOOP_BACKLOG, LoopRecord, SlamSystem
-
-W, H = 32, 24
-K = np.array([[30.0, 0.0, 16.0], [0.0, 30.0, 12.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(deg: float) -> np.ndarray:
-    a = math.radians(deg)
-    T = np.eye(4)
-    T[:3, :3] = [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]
-    return T
-
-
-def path(n: int, step: float = 1.0, turn_deg: float = 3.0) -> np.ndarray:
-    poses = [np.eye(4)]
-    for _ in range(n - 1):
-        T = rot_y(turn_deg)
-        T[:3, 3] = [0.1, 0.0, step]
-        poses.append(poses[-1] @ T)
-    return np.array(poses)
-
-
-def frames(n: int, seed: int = 0) -> list[Frame]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        depth = rng.uniform(5.0, 20.0, (H, W)).astype(np.float32)
-        out.append(Frame(i, f"{i:06d}", rng.integers(0, 256, (H, W, 3), dtype=np.uint8), i / 10, K, None, depth))
-    return out
 
 
 def loop_frames(n: int, seed: int = 0) -> list[Frame]:
