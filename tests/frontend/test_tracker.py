@@ -1,26 +1,14 @@
-import math
 
 import numpy as np
 import pytest
+from helpers.motion import path, rot_y
 
 from frontend.errors import FrontendError
 from frontend.tracker import Tracker, TrackerConfig, average_poses, rotation_angle_deg
 
 
-def rot_y(deg):
-    a = math.radians(deg)
-    R = np.eye(4)
-    R[:3, :3] = [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]
-    return R
-
-
 def gt_path(n, step=1.0, turn_deg=2.0):
-    poses = [np.eye(4)]
-    for _ in range(n - 1):
-        T = rot_y(turn_deg)
-        T[:3, 3] = [0.0, 0.0, step]
-        poses.append(poses[-1] @ T)
-    return np.array(poses)
+    return path(n, step, turn_deg, sideways=0.0)
 
 
 def frame(i, h=8, w=12):

@@ -24,13 +24,13 @@ def rot_y(deg: float) -> np.ndarray:
     return T
 
 
-def path(n: int, step: float = 1.0, turn_deg: float = 3.0) -> np.ndarray:
-    """``(n, 4, 4)`` ``T_world_cam`` of a camera moving ``step`` forward (and 0.1 sideways) per
+def path(n: int, step: float = 1.0, turn_deg: float = 3.0, sideways: float = 0.1) -> np.ndarray:
+    """``(n, 4, 4)`` ``T_world_cam`` of a camera moving ``step`` forward (and ``sideways``) per
     frame while turning ``turn_deg`` about y."""
     poses = [np.eye(4)]
     for _ in range(n - 1):
         T = rot_y(turn_deg)
-        T[:3, 3] = [0.1, 0.0, step]
+        T[:3, 3] = [sideways, 0.0, step]
         poses.append(poses[-1] @ T)
     return np.array(poses)
 
