@@ -101,9 +101,17 @@ def cmd_eval_odom(args: argparse.Namespace) -> int:
 def cmd_eval_depth(args: argparse.Namespace) -> int:
     from scslam.evaluation import evaluate_depth_folders, format_depth_table, write_depth_report
 
+    ev = _load_cfg(args).eval  # flags < eval.* keys < the preset (0 = the preset's value)
+
+    def pick(flag: float | None, key: float) -> float | None:
+        value = flag if flag is not None else key
+        return value or None
+
     result = evaluate_depth_folders(
-        args.pred, args.gt, min_depth=args.min_depth, max_depth=args.max_depth,
-        garg_crop=args.garg_crop, median_scaling=args.median_scaling,
+        args.pred, args.gt, preset=args.preset or ev.depth_preset,
+        gt_png_scale=pick(args.depth_scale, ev.depth_scale), min_depth=pick(args.min_depth, ev.depth_min),
+        max_depth=pick(args.max_depth, ev.depth_max), garg_crop=None if args.garg_crop and ev.garg_crop else False,
+        median_scaling=args.median_scaling and ev.median_scaling,
     )
     print(format_depth_table(result))
     if args.out:
@@ -362,14 +370,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("eval-depth", cmd_eval_depth, "evaluate predicted depth maps against ground truth (Eigen metrics)",
             needs=("cv2",))
     p.add_argument("--pred", required=True, type=Path, help="folder of predicted depth maps (.npy)")
-    p.add_argument("--gt", required=True, type=Path, help="folder of ground-truth depth (.npy metres or 16-bit PNG metres*256)")
-    p.add_argument("--min-depth", type=float, default=1e-3, help="ignore ground truth below this (default 1e-3 m)")
-    p.add_argument("--max-depth", type=float, default=80.0, help="cap depths at this (default 80 m; indoor: 10)")
-    p.add_argument("--no-garg-crop", dest="garg_crop", action="store_false", help="evaluate the whole image")
+    p.add_argument("--gt", required=True, type=Path,
+                   help="folder of ground-truth depth (.npy metres, or 16-bit PNG: metres x --depth-scale)")
+    p.add_argument("--preset", choices=["kitti", "7scenes"],
+                   help="ground-truth convention (default: eval.depth_preset, kitti): kitti = PNG metres x 256, "
+                        "1e-3..80 m, Garg crop; 7scenes = PNG millimetres, 65535 invalid, 0.1..10 m")
+    p.add_argument("--depth-scale", type=float, metavar="VALUE_PER_M",
+                   help="ground-truth PNG value per metre (default: eval.depth_scale, else the preset's)")
+    p.add_argument("--min-depth", type=float, help="ignore ground truth below this, metres (default: the preset's)")
+    p.add_argument("--max-depth", type=float, help="cap depths at this, metres (default: the preset's, 80 or 10)")
+    p.add_argument("--no-garg-crop", dest="garg_crop", action="store_false",
+                   help="evaluate the whole image (the crop applies to the kitti preset only)")
     p.add_argument("--no-median-scaling", dest="median_scaling", action="store_false",
                    help="do not scale predictions by median(gt)/median(pred)")
-    p.add_argument("--out", type=Path, help="folder for metrics.json")
+    p.add_argument("--out", type=Path, help="folder for depth_metrics.json")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
+    _add_config_args(p)
 
     p = add("synth", cmd_synth, "render a synthetic KITTI-like sequence with exact depth, poses and moving-object masks",
             needs=("torch", "open3d", "cv2"))
@@ -423,15 +439,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("weights", cmd_weights, "say what a weights file is (inspect), rewrite it in scslam's format (export) "
             "or average several (average)", needs=("torch",))
-    p.add_argument("action", choices=["inspect", "export", "average"],
-                   help="inspect: which networks and architecture each file builds; export: write the "
-                        "networks of the file(s) (e.g. the official depth + pose pair) into one scslam file; "
-                        "average: the equal-weight average of two or more files of the same networks "
-                        "(e.g. a run's epoch_NNN.pth) as one scslam file")
-    p.add_argument("file", type=Path, nargs="+", help="weights file(s)")
-    p.add_argument("--out", type=Path, help="export, average: the scslam weights file to write")
-    p.add_argument("--half", action="store_true", help="export, average: store float16 parameters (half the size)")
-    p.add_argument("--overwrite", action="store_true", help="export, average: replace an existing --out")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    for action, about in (
+            ("inspect", "say which networks and architecture each weights file builds"),
+            ("export", "write the networks of the file(s) (e.g. the official depth + pose pair) into one "
+                       "scslam weights file"),
+            ("average", "write the equal-weight average of two or more files of the same networks (e.g. a "
+                        "run's epoch_NNN.pth) as one scslam weights file")):
+        a = actions.add_parser(action, help=about, description=about)
+        a.add_argument("file", type=Path, nargs="+", help="weights file(s)")
+        a.add_argument("--out", type=Path, help="export, average: the scslam weights file to write")
+        a.add_argument("--half", action="store_true", help="export, average: store float16 parameters (half the size)")
+        a.add_argument("--overwrite", action="store_true", help="export, average: replace an existing --out")
 
     p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video", needs=SLAM_NEEDS)
     src = p.add_mutually_exclusive_group()

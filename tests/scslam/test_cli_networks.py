@@ -101,3 +101,13 @@ def test_run_with_two_official_style_files(shared_data, tmp_path, capsys):
     assert main(args + ["--overwrite"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dispnet_model_best.pth.tar" in err[0]
+
+
+def test_weights_action_help_is_its_own(capsys):
+    """``scslam weights inspect --help`` describes inspect, not the generic ``weights`` help."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["weights", "inspect", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: scslam weights inspect" in out and "which networks and architecture" in out
+    assert "equal-weight average" not in out
