@@ -51,6 +51,22 @@ def _ply_faces(path: Path) -> int:
     return 0
 
 
+def _write_mesh_as(tmp: Path, name: str, mesh) -> bool:
+    """Write ``mesh`` to ``tmp`` as Open3D would write a file called ``name``: an OBJ names its file in
+    its header (``# object name:``), so it is written under ``name`` in a private folder beside
+    ``tmp`` and moved onto it. Returns Open3D's success flag."""
+    import tempfile
+
+    import open3d as o3d
+
+    with tempfile.TemporaryDirectory(prefix=".export.", dir=tmp.parent) as folder:
+        named = Path(folder) / name
+        ok = o3d.io.write_triangle_mesh(str(named), mesh, write_ascii=named.suffix.lower() == ".obj")
+        if ok:
+            os.replace(named, tmp)
+        return ok
+
+
 def export_geometry(src: str | os.PathLike, dst: str | os.PathLike, overwrite: bool = False) -> Path:
     """Convert a mesh (PLY/OBJ) to PLY/OBJ, or a point cloud (PLY/PCD/XYZ) to PLY/PCD/XYZ.
 
@@ -70,7 +86,7 @@ def export_geometry(src: str | os.PathLike, dst: str | os.PathLike, overwrite: b
         mesh = o3d.io.read_triangle_mesh(str(src))
         if len(mesh.vertices) == 0:
             raise DatasetError(f"{src}: no vertices read (not a mesh Open3D can read)")
-        return write_with(dst, lambda tmp: o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=out == ".obj"))
+        return write_with(dst, lambda tmp: _write_mesh_as(tmp, dst.name, mesh))
     if suffix not in CLOUD_SUFFIXES:
         raise DatasetError(f"{src}: expected a .ply, .obj, .pcd or .xyz file")
     if out not in CLOUD_SUFFIXES:
