@@ -136,7 +136,8 @@ def bf16_warning(cfg: Any, device: Any) -> str | None:
     if not cfg.train.bf16 or torch.device(device).type != "cpu" or fast_bf16_available(torch.device(device)):
         return None
     return ("warning: train.bf16: this CPU has no native bfloat16 (AVX512-BF16 / AMX), so autocast is emulated "
-            "and a step takes several times longer than in float32; --set train.bf16=false trains faster here")
+            "and a step takes several times longer than in float32; --set train.bf16=false --set "
+            "train.channels_last=false trains faster here")
 
 
 

@@ -382,6 +382,7 @@ def test_bf16_warning_only_where_bf16_is_emulated(tmp_path, monkeypatch):
     cfg = cfg_with(tmp_path, "train.bf16=true")
     monkeypatch.setattr(inference, "fast_bf16_available", lambda device: False)
     assert "train.bf16" in bf16_warning(cfg, "cpu") and "train.bf16=false" in bf16_warning(cfg, "cpu")
+    assert "--set train.channels_last=false" in bf16_warning(cfg, "cpu")  # both settings the fix needs
     assert bf16_warning(cfg_with(tmp_path, "train.bf16=false"), "cpu") is None
     monkeypatch.setattr(inference, "fast_bf16_available", lambda device: True)
     assert bf16_warning(cfg, "cpu") is None
