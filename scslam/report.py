@@ -36,6 +36,8 @@ if TYPE_CHECKING:  # for the annotations only: importing the system would pull i
 F2F, OPT = "frame_to_frame", "optimised"
 TOP_VIEW_FILE = "trajectory_top_view.png"
 SEGMENT_FILE = "segment_errors.png"
+#: The run's mesh ray-cast from above (written by :func:`scslam.slam.run.run_slam`, shown in the report).
+MESH_VIEW_FILE = "mesh_top_view.png"
 
 
 def evaluate_run(gt: np.ndarray, f2f: np.ndarray, opt: np.ndarray, eval_cfg: Any,
@@ -213,13 +215,13 @@ def _num(x: Any) -> Any:
 
 
 #: Files :func:`write_run_report` may write.
-REPORT_FILES = ("metrics.json", "report.md", TOP_VIEW_FILE, SEGMENT_FILE)
+REPORT_FILES = ("metrics.json", "report.md", TOP_VIEW_FILE, SEGMENT_FILE, MESH_VIEW_FILE)
 
 
 def write_run_report(
     out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Solution,
     gt: np.ndarray | None, cfg: Config, timings: Mapping[str, float], elapsed: float, plots: bool = True,
-    map_score: Mapping[str, Any] | None = None,
+    map_score: Mapping[str, Any] | None = None, warnings: Sequence[str] = (),
 ) -> tuple[dict[str, Path], dict, str | None]:
     """Write ``metrics.json``, ``report.md`` and (with ``plots``) the top view and, with ground
     truth, the segment-error plot into the run folder ``out``.
@@ -233,11 +235,15 @@ def write_run_report(
         timings: seconds per stage so far; elapsed: seconds since the run started.
         map_score: the mesh F-score against a synthetic scene
             (:func:`scslam.slam.outputs.score_synthetic_map`), the ``map`` entry; None: not scored.
+        warnings: what went wrong without stopping the run, the ``warnings`` entry (listed in the
+            report too). A :data:`MESH_VIEW_FILE` already in ``out`` is shown in the report.
 
     Returns:
         ``(written {label: path}, metrics dict, table or None)``.
     """
     written: dict[str, Path] = {}
+    if (out / MESH_VIEW_FILE).is_file():
+        written["mesh_top_view"] = out / MESH_VIEW_FILE
     loops, keyframes = solution.loops, solution.keyframes
     truth = None
     if gt is not None and len(keyframes):
@@ -253,6 +259,7 @@ def write_run_report(
             "used": sum(r.used for r in loops), "truth": None if truth is None else truth.to_dict(),
         },
         "map": None if map_score is None else dict(map_score),
+        "warnings": list(warnings),
         "timing": {
             "seconds": {k: round(float(v), 4) for k, v in timings.items()},
             "elapsed_s": round(float(elapsed), 4),
@@ -288,7 +295,7 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     lines = [f"# SLAM run: {run_info['sequence']}", ""]
     if run_info["interrupted"]:
         lines += [(f"**Interrupted** after {run_info['frames']} of {run_info['total_frames']} frames: "
-                  "the trajectories hold the frames tracked so far; no map was built."), ""]
+                  "the trajectories, the map and the plots hold the frames tracked so far."), ""]
     lines += [
         (f"- frames: {run_info['frames']} of {run_info['total_frames']}, {run_info['image_size'][0]}x"
         f"{run_info['image_size'][1]} pixels"),
@@ -336,6 +343,11 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
                   f"recall {rec} over {truth.revisit_queries} keyframes with a revisit "
                   f"(< {truth.revisit_distance:g} m, < {REVISIT_ANGLE_DEG:g} deg)")]
     lines += _map_lines(metrics.get("map"))
+    if "mesh_top_view" in written:
+        lines += ([] if metrics.get("map") else ["", "## Map"]) + [
+            "", f"![mesh, seen from above]({Path(written['mesh_top_view']).name})"]
+    if metrics.get("warnings"):
+        lines += ["", "## Warnings", ""] + [f"- {w}" for w in metrics["warnings"]]
     lines += ["", "## Timing", "", "Seconds per stage until this report was written.", "",
               "| stage | seconds | share |", "|---|---:|---:|"]
     for stage, seconds in timings.items():

@@ -65,8 +65,8 @@ class RunResult:
         keyframes: keyframes.
         loops_verified / loops_accepted / loops_used: candidates verified, accepted by
             verification, and kept by the solver (GNC weight >= 0.5).
-        interrupted: the run was stopped by Ctrl-C (KeyboardInterrupt); the trajectories of
-            the frames tracked so far were written, the map and the report were not.
+        interrupted: the run was stopped by Ctrl-C (KeyboardInterrupt); every output (trajectories,
+            map, report, plots) holds the frames tracked so far.
         skipped_frames: frames left out under ``data.on_bad_frame: skip``, as
             ``{"index": position in the sequence, "reason": message}``.
         outputs: label -> path of every file written.
@@ -75,6 +75,8 @@ class RunResult:
             or None without ground truth.
         timings: seconds per stage (:data:`~scslam.slam.timing.STAGES`) and ``"total"``.
         fps: frames per second of the whole run.
+        warnings: what went wrong without costing the run its outputs (e.g. the mesh picture could
+            not be rendered), one line each; also in ``metrics.json`` (``warnings``).
     """
 
     out_dir: Path
@@ -91,6 +93,7 @@ class RunResult:
     table: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
     fps: float = 0.0
+    warnings: list[str] = field(default_factory=list)
 
     def stage_shares(self) -> dict[str, float]:
         """Fraction of the total time per stage."""
@@ -210,6 +213,7 @@ class _Run:
     out: Path
     timer: StageTimer
     outputs: dict[str, Path] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def spill(self) -> Path:
@@ -255,6 +259,24 @@ def _write_map(run: _Run, result: SlamResult) -> MapSummary:
     return summary
 
 
+#: Size ``(W, H)`` of the mesh picture of a run: small, a fraction of a second to ray-cast on a CPU.
+MESH_VIEW_SIZE = (480, 360)
+
+
+def _write_mesh_view(run: _Run) -> None:
+    """``mesh_top_view.png``: the mesh ray-cast from above (:func:`backend.mapping.write_mesh_image`).
+    A failure costs the run only the picture: it becomes a warning."""
+    from backend.mapping import write_mesh_image
+    from scslam.report import MESH_VIEW_FILE
+
+    try:
+        run.outputs["mesh_top_view"] = write_mesh_image(
+            run.outputs["mesh"], run.out / MESH_VIEW_FILE, size=MESH_VIEW_SIZE, elevation_deg=85.0)
+    except Exception as exc:  # noqa: BLE001 - a picture must not cost the run its report; named below
+        run.warnings.append(f"{run.out / MESH_VIEW_FILE}: mesh picture not written ({type(exc).__name__}: "
+                            f"{' '.join(str(exc).split())})")
+
+
 def _drop_keyframes(run: _Run) -> None:
     """Remove the keyframe spill, or keep its images and depths under ``run.keep_keyframes``."""
     if run.cfg.run.keep_keyframes:
@@ -277,7 +299,7 @@ def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, g
     trim()
     written, metrics, table = write_run_report(
         run.out, _run_info(run, result, seen), reports, result, gt, cfg, dict(run.timer.seconds),
-        run.timer.elapsed(), plots=not seen.interrupted, map_score=map_score,
+        run.timer.elapsed(), map_score=map_score, warnings=run.warnings,
     )
     run.outputs.update(written)
     return metrics, table
@@ -325,7 +347,10 @@ def run_slam(
 
     Returns:
         A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
-        tracked and writes the trajectories so far (``interrupted=True``).
+        tracked and writes every output of the frames tracked so far: trajectories, map, report
+        and plots (``interrupted=True``). A second Ctrl-C during those steps is not caught: the
+        KeyboardInterrupt leaves this function with the files written until then (the
+        trajectories first).
 
     A frame that cannot be read is handled as ``data.on_bad_frame`` says (see
     :func:`read_frames`). ``skip``: the trajectory files hold one row per frame read (the TUM
@@ -354,9 +379,10 @@ def run_slam(
         _write_files(run, result, seen, stamps, gt)
     trim()
     map_summary = None
-    if result.has_map and not seen.interrupted:
+    if result.has_map:
         with timer.stage("map"):
             map_summary = _write_map(run, result)
+            _write_mesh_view(run)
         trim()
     _drop_keyframes(run)
     with timer.stage("report"):
@@ -374,5 +400,5 @@ def run_slam(
         loops_verified=len(loops), loops_accepted=sum(r.candidate.accepted for r in loops),
         loops_used=sum(r.used for r in loops), interrupted=seen.interrupted, skipped_frames=seen.skipped,
         outputs=run.outputs, metrics=metrics, table=table, timings=timings,
-        fps=n / timings["total"] if timings["total"] > 0 else 0.0,
+        fps=n / timings["total"] if timings["total"] > 0 else 0.0, warnings=run.warnings,
     )

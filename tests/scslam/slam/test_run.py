@@ -31,7 +31,7 @@ SIZE = (416, 128)  # ORB needs rows beyond its 31-pixel border: loops are verifi
 EVERY_OUTPUT = [
     "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
     "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply", "metrics.json", "report.md",
-    "trajectory_top_view.png", "segment_errors.png",
+    "trajectory_top_view.png", "segment_errors.png", "mesh_top_view.png",
 ]
 
 
@@ -122,8 +122,14 @@ def test_every_output_of_a_run_is_written_and_consistent(gt_run, loop_root):
         np.testing.assert_allclose(k["T_world_cam_f2f"], f2f[k["frame"]], atol=1e-6)
     assert load_config([out / "config.yaml"]).run.front_end == "ground_truth"
     report = (out / "report.md").read_text()
-    for part in ("## Trajectories", "## Loops", "## Timing", "trajectory_top_view.png", "precision"):
+    for part in ("## Trajectories", "## Loops", "## Timing", "trajectory_top_view.png", "precision",
+                 "![mesh, seen from above](mesh_top_view.png)"):
         assert part in report
+    import cv2
+
+    picture = cv2.imread(str(out / "mesh_top_view.png"))
+    assert picture.shape == (360, 480, 3) and (picture < 250).any()  # something drawn on the white
+    assert gt_run.warnings == [] and json.loads((out / "metrics.json").read_text())["warnings"] == []
     import open3d as o3d
 
     mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
@@ -178,7 +184,7 @@ class _InterruptingFrontEnd(GroundTruthFrontEnd):
         return super().pose_fn(tgt, ref)
 
 
-def test_ctrl_c_writes_the_trajectory_so_far(loop_root, tmp_path):
+def test_ctrl_c_writes_every_output_of_the_frames_so_far(loop_root, tmp_path):
     cfg = loop_config(loop_root)
     seq = _sequence(cfg)
     front = _InterruptingFrontEnd(seq.gt_poses, seq.image_size, loop_root / "sequences" / SEQ / "depth_2", calls=3)
@@ -188,10 +194,29 @@ def test_ctrl_c_writes_the_trajectory_so_far(loop_root, tmp_path):
     out = res.out_dir
     assert read_kitti_poses(out / "trajectory_opt.txt").shape == (2 * window, 4, 4)
     assert read_kitti_poses(out / "ground_truth.txt").shape == (2 * window, 4, 4)
-    assert not (out / "mesh.ply").exists() and not (out / "keyframes").exists()
+    assert not (out / "keyframes").exists()
+    for name in ("mesh.ply", "cloud.ply", "mesh_top_view.png", "trajectory_top_view.png", "segment_errors.png"):
+        assert (out / name).stat().st_size > 0, name  # the map and the plots of the frames tracked
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["run"]["interrupted"] is True and metrics["run"]["frames"] == 2 * window
-    assert "Interrupted" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Interrupted" in report and "mesh_top_view.png" in report and "trajectory_top_view.png" in report
+
+
+def test_a_mesh_picture_that_fails_is_a_warning_not_a_lost_report(loop_root, tmp_path, monkeypatch):
+    import backend.mapping
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no\nray casting today")
+
+    monkeypatch.setattr(backend.mapping, "write_mesh_image", broken)
+    res = run_slam(loop_config(loop_root, data__max_frames=12, loops__enabled=False), tmp_path / "run")
+    out = res.out_dir
+    assert (out / "mesh.ply").is_file() and not (out / "mesh_top_view.png").exists()
+    assert res.warnings == [f"{out / 'mesh_top_view.png'}: mesh picture not written (RuntimeError: no ray casting today)"]
+    assert json.loads((out / "metrics.json").read_text())["warnings"] == res.warnings
+    report = (out / "report.md").read_text()
+    assert "## Warnings" in report and "mesh picture not written" in report and "![mesh" not in report
 
 
 def test_progress_overwrite_and_stale_outputs(loop_root, tmp_path):
