@@ -11,7 +11,10 @@ data:
   camera: 2                  # KITTI camera index: 0/1 grey (replicated to RGB), 2/3 colour
   width: 416                 # network input width in pixels (0 = native size)
   height: 128                # network input height in pixels (0 = native size)
-  intrinsics: ''             # intrinsics YAML (fx, fy, cx, cy, optional distortion) for folder / video input
+  intrinsics: ''             # intrinsics YAML (fx, fy, cx, cy, optional distortion, fps) for folder / video input; example: configs/camera_example.yaml
+  pattern: ''                # folder input: glob on the file names of the camera frames, e.g. '*.color.*' (7-Scenes); '' = every image file
+  mixed_images: false        # folder input: accept images that differ in format, channels, bit depth or size (refused otherwise)
+  timestamps: ''             # folder / video input: text file with one time in seconds per frame ('' = frame / fps of the intrinsics file, default 10)
   start: 0                   # first frame to use
   stride: 1                  # use every stride-th frame
   max_frames: 0              # stop after this many frames (0 = all)
@@ -23,9 +26,11 @@ eval:
   segment_lengths: [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0]  # KITTI metric segment lengths in metres
   segment_step: 10           # KITTI metric: a segment starts every this many frames
   rpe_delta: 1               # RPE step in frames
-  depth_min: 0.001           # depth metrics: ignore ground truth below this (metres)
-  depth_max: 80.0            # depth metrics: cap ground truth and prediction at this (metres)
-  garg_crop: true            # depth metrics: evaluate inside KITTI's Garg crop only
+  depth_preset: kitti        # depth metrics: ground-truth PNG convention: kitti (metres x 256, 1e-3..80 m, Garg crop) | 7scenes (millimetres, 65535 = invalid, 0.1..10 m)
+  depth_scale: 0.0           # depth metrics: ground-truth PNG value per metre (0 = the preset's: 256 kitti, 1000 7scenes)
+  depth_min: 0.0             # depth metrics: ignore ground truth below this (metres; 0 = the preset's)
+  depth_max: 0.0             # depth metrics: cap ground truth and prediction at this (metres; 0 = the preset's)
+  garg_crop: true            # depth metrics: evaluate inside Garg's crop where the preset has one (kitti only)
   median_scaling: true       # depth metrics: scale each prediction by median(gt) / median(pred)
   mesh_threshold: 0.5        # mesh F-score (synthetic runs): distance in metres within which mesh and scene points match
   mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes (also the most mesh vertices scored)

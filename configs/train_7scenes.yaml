@@ -7,14 +7,14 @@
 #   scslam train --config configs/train_7scenes.yaml
 train:
   dataset: 7scenes
-  root: ../shared/data
+  root: ../../shared/data
   train_sequences: ["7scenes_redkitchen[0:400]"]
   val_sequences: ["7scenes_redkitchen[400:500]"]
   name: train_7scenes_160x128
   width: 160
   height: 128
   skip: 3
-  init_weights: weights/scslam-synth-r18-224x64.pth
+  init_weights: shipped
   validate_first: true
   epochs: 2
   epoch_size: 150

@@ -10,7 +10,7 @@ data:
 
 train:
   dataset: kitti_odometry
-  root: data/kitti_odometry
+  root: ../data/kitti_odometry
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_kitti_odom_416x128

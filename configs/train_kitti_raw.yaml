@@ -7,7 +7,7 @@
 # ground-truth depth (.npy) give depth metrics, otherwise the photometric loss is used.
 train:
   dataset: prepared
-  root: data/kitti_raw_416x128
+  root: ../data/kitti_raw_416x128
   name: train_kitti_raw_416x128
   width: 416
   height: 128

@@ -6,7 +6,8 @@
 #
 #   scslam train --config configs/train_synth.yaml            # then --resume to continue
 #
-# Paths are relative to the working directory (the repository root).
+# Paths in this file are relative to this folder (configs/); runs go under the working directory
+# (output.dir), so run it from the repository root for the later stages to find this one's runs.
 synth:
   width: 224
   height: 64
@@ -15,8 +16,8 @@ synth:
 
 train:
   dataset: synth
-  root: runs/synth_kitti_224x64
-  synth_poses: ../shared/data/kitti_gt_poses
+  root: ../runs/synth_kitti_224x64
+  synth_poses: ../../shared/data/kitti_gt_poses
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_synth_224x64

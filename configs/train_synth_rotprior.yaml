@@ -17,7 +17,7 @@
 #
 train:
   name: train_synth_224x64_rotwarp_w100
-  init_weights: runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see the header)
+  init_weights: ../runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see the header)
   epochs: 6
   epoch_size: 125
   lr: 0.000025

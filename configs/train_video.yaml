@@ -1,7 +1,7 @@
 # SC-Depth on your own monocular video: one or more video files (or image folders with
 # train.dataset: folder), read and resized on the fly, with the camera's intrinsics YAML
-# (fx, fy, cx, cy at the video's native size; optional k1 k2 p1 p2 k3 distortion).
-# Start from the shipped weights (fine-tuning converges in far fewer steps than from scratch);
+# (fx, fy, cx, cy at the video's native size; optional distortion). Relative paths in a config
+# file are relative to the file's folder; `shipped` names the weights scslam ships. Start from them (fine-tuning converges in far fewer steps than from scratch);
 # without validation data best.pth follows last.pth.
 #
 #   scslam train --config configs/train_video.yaml \
@@ -21,7 +21,7 @@ train:
   width: 416
   height: 128
   skip: 1                  # frames between snippet frames: raise it for high frame rates or slow motion
-  init_weights: weights/scslam-synth-r18-224x64.pth
+  init_weights: shipped
   epochs: 20
   epoch_size: 1000
   batch_size: 4

@@ -33,15 +33,30 @@ def _choice(default: Any, choices: Iterable[Any]) -> Any:
     return field(default=default, metadata={"choices": tuple(choices)})
 
 
+#: The weights scslam ships, found by the package's location; the value ``shipped`` of a weights
+#: key (``run.weights``, ``train.init_weights``) names this file.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "scslam-synth-r18-224x64.pth"
+
+
+def _path(weights: bool = False) -> Any:
+    """A path setting: relative values in a config file are resolved against that file's folder
+    (``--set`` values against the working directory); ``~`` is expanded; with ``weights``, the
+    value ``shipped`` names :data:`SHIPPED_WEIGHTS`."""
+    return field(default="", metadata={"path": "weights" if weights else True})
+
+
 @dataclass
 class DataConfig:
     kind: str = _choice("kitti_odometry", ("kitti_odometry", "kitti_raw", "folder", "video", "7scenes"))
-    root: str = ""
+    root: str = _path()
     sequence: str = "09"
     camera: int = _choice(2, (0, 1, 2, 3))
     width: int = 416
     height: int = 128
-    intrinsics: str = ""
+    intrinsics: str = _path()
+    pattern: str = ""
+    mixed_images: bool = False
+    timestamps: str = _path()
     start: int = 0
     stride: int = 1
     max_frames: int = 0
@@ -56,8 +71,10 @@ class EvalConfig:
     )
     segment_step: int = 10
     rpe_delta: int = 1
-    depth_min: float = 1e-3
-    depth_max: float = 80.0
+    depth_preset: str = _choice("kitti", ("kitti", "7scenes"))
+    depth_scale: float = 0.0
+    depth_min: float = 0.0
+    depth_max: float = 0.0
     garg_crop: bool = True
     median_scaling: bool = True
     mesh_threshold: float = 0.5
@@ -71,6 +88,10 @@ class EvalConfig:
             raise ConfigError(f"EvalConfig.mesh_threshold: expected a positive distance in metres, got {self.mesh_threshold}")
         if self.mesh_samples < 1:
             raise ConfigError(f"EvalConfig.mesh_samples: expected an integer >= 1, got {self.mesh_samples}")
+        for key in ("depth_scale", "depth_min", "depth_max"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"EvalConfig.{key}: expected a number >= 0 (0 = the depth preset's), got {value}")
 
 
 @dataclass
@@ -111,10 +132,10 @@ class TrainSection(TrainOptions):
     dataset: str = _choice(
         "synth", ("synth", "prepared", "kitti_odometry", "kitti_raw", "folder", "video", "7scenes")
     )
-    root: str = ""
+    root: str = _path()
     train_sequences: list[str] = field(default_factory=list)
     val_sequences: list[str] = field(default_factory=list)
-    synth_poses: str = ""
+    synth_poses: str = _path()
     max_frames: int = 0
     name: str = "train"
     width: int = 416
@@ -128,8 +149,8 @@ class TrainSection(TrainOptions):
     pose_arch: str = _choice("poseresnet", ("poseresnet", "posenet"))
     num_layers: int = _choice(18, (18, 50))
     decoder: str = _choice("sc_v1", ("sc_v1", "sc_depth_pl"))
-    encoder_weights: str = ""
-    init_weights: str = ""
+    encoder_weights: str = _path()
+    init_weights: str = _path(weights=True)
     rotation_prior_min_parallax: float = 1.0
     val_odometry: list[str] = field(default_factory=list)
 
@@ -185,8 +206,8 @@ class TSDFSection(TSDFConfig):
 
 @dataclass
 class RunSection:
-    weights: str = ""
-    pose_weights: str = ""
+    weights: str = _path(weights=True)
+    pose_weights: str = _path()
     front_end: str = _choice("network", ("network", "ground_truth"))
     pose_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
     depth_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
@@ -314,7 +335,20 @@ def check_config(cfg: Config) -> Config:
     return cfg
 
 
-def _set_value(section: Any, key: str, value: Any, where: str) -> None:
+def _resolve_path(value: str, kind: Any, base: Path | None) -> str:
+    """A path setting's value: ``shipped`` for weights keys, ``~`` expanded, relative paths joined
+    to ``base`` (the folder of the config file the value came from; None: left as given)."""
+    if not value:
+        return value
+    if kind == "weights" and value == "shipped":
+        return str(SHIPPED_WEIGHTS)
+    expanded = os.path.expanduser(value)
+    if base is None or os.path.isabs(expanded):
+        return expanded
+    return os.path.normpath(os.path.join(base, expanded))
+
+
+def _set_value(section: Any, key: str, value: Any, where: str, base: Path | None = None) -> None:
     fields = _settings(section)
     if key not in fields:
         raise ConfigError(f"{where}: unknown key (valid keys: {', '.join(fields)})")
@@ -323,13 +357,16 @@ def _set_value(section: Any, key: str, value: Any, where: str) -> None:
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a mapping of keys ({', '.join(_settings(current))})")
         for sub, v in value.items():
-            _set_value(current, str(sub), v, f"{where}.{_shown(str(sub))}")
+            _set_value(current, str(sub), v, f"{where}.{_shown(str(sub))}", base)
         return
     hints = typing.get_type_hints(type(section))
     value = _coerce(value, hints[key], where)
     choices = fields[key].metadata.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(f"{where}: expected one of {', '.join(map(str, choices))}, got {value!r}")
+    kind = fields[key].metadata.get("path")
+    if kind:
+        value = _resolve_path(value, kind, base)
     setattr(section, key, value)
 
 
@@ -338,8 +375,9 @@ def _shown(text: str) -> str:
     return text if text.isprintable() else repr(text)
 
 
-def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ") -> None:
-    """Set ``values`` (a mapping) in section ``name``; messages start ``source + sep + key``."""
+def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ", base: Path | None = None) -> None:
+    """Set ``values`` (a mapping) in section ``name``; messages start ``source + sep + key``;
+    relative path settings are joined to ``base``."""
     sections = _settings(cfg)
     if name not in sections:
         raise ConfigError(f"{source}: unknown section '{_shown(name)}' (valid: {', '.join(sections)})")
@@ -349,20 +387,21 @@ def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ") ->
         raise ConfigError(f"{source}: section '{_shown(name)}' must be a mapping of keys")
     section = getattr(cfg, name)
     for key, value in values.items():
-        _set_value(section, str(key), value, f"{source}{sep}{name}.{_shown(str(key))}")
+        _set_value(section, str(key), value, f"{source}{sep}{name}.{_shown(str(key))}", base)
     _check(section, f"{source}{sep}{name}")
 
 
-def apply_mapping(cfg: Config, mapping: Any, source: str) -> Config:
+def apply_mapping(cfg: Config, mapping: Any, source: str, base: str | os.PathLike | None = None) -> Config:
     """Apply a nested ``{section: {key: value}}`` mapping from ``source`` onto ``cfg`` in place
     (sub-sections nest: ``{"tracker": {"direct": {"points": 2000}}}``), then run the range checks
-    of every section it touched."""
+    of every section it touched. Relative path settings are joined to ``base`` when given (a
+    config file's folder)."""
     if mapping is None:
         return cfg
     if not isinstance(mapping, dict):
         raise ConfigError(f"{source}: expected a mapping of sections at the top level")
     for name, values in mapping.items():
-        _apply(cfg, str(name), values, source)
+        _apply(cfg, str(name), values, source, base=None if base is None else Path(base))
     return cfg
 
 
@@ -424,10 +463,15 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str] = ()) -> Config:
-    """Build a :class:`Config`: defaults, then each YAML file in order, then ``--set`` overrides."""
+    """Build a :class:`Config`: defaults, then each YAML file in order, then ``--set`` overrides.
+
+    Relative paths in a file (``data.root``, ``train.init_weights``, ...: the keys marked as paths)
+    are relative to that file's folder; those of ``--set`` to the working directory. ``output.dir``
+    is not a path key: runs go under the working directory unless it is absolute.
+    """
     cfg = Config()
     for path in files:
-        apply_mapping(cfg, load_yaml_file(path), str(path))
+        apply_mapping(cfg, load_yaml_file(path), str(path), base=os.path.abspath(os.path.dirname(os.fspath(path))))
     for text in overrides:
         parts, value = parse_override(text)
         nested: Any = value

@@ -28,12 +28,12 @@ synth:
 
 train:
   dataset: synth
-  root: runs/synth_kitti_224x64
-  synth_poses: ../shared/data/kitti_gt_poses
+  root: ../../runs/synth_kitti_224x64
+  synth_poses: ../../../shared/data/kitti_gt_poses
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
   val_sequences: ["09", "10"]
   name: train_synth_224x64_smooth
-  init_weights: runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see train_synth_stage5.yaml)
+  init_weights: ../../runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see train_synth_stage5.yaml)
   width: 224
   height: 64
   skip: 1

@@ -192,3 +192,34 @@ def test_exponent_without_dot_is_a_float(tmp_path):
     f.write_text("eval:\n  depth_min: 1e-3\n  depth_max: 0.8E2\n")
     cfg = load_config([f], ["eval.depth_min=2e-3"])
     assert (cfg.eval.depth_min, cfg.eval.depth_max) == (2e-3, 80.0)
+
+
+def test_relative_paths_in_a_file_follow_the_file_and_shipped_names_the_shipped_weights(tmp_path, monkeypatch):
+    from scslam.config import SHIPPED_WEIGHTS
+
+    sub = tmp_path / "project"
+    sub.mkdir()
+    (sub / "c.yaml").write_text("data:\n  root: data/kitti\n  intrinsics: ~/cam.yaml\ntrain:\n  init_weights: shipped\n"
+                                "  synth_poses: /abs/poses\noutput:\n  dir: runs\n")
+    monkeypatch.chdir(tmp_path)  # the config is given relative to another working directory
+    cfg = load_config(["project/c.yaml"], ["run.pose_weights=w/pose.pth"])
+    assert cfg.data.root == str(sub / "data" / "kitti")
+    assert cfg.data.intrinsics == str(Path.home() / "cam.yaml")
+    assert cfg.train.init_weights == str(SHIPPED_WEIGHTS) and SHIPPED_WEIGHTS.is_file()
+    assert cfg.train.synth_poses == "/abs/poses"
+    assert cfg.run.pose_weights == "w/pose.pth"  # --set: relative to the working directory
+    assert cfg.output.dir == "runs"  # not a path key: runs go under the working directory
+    # a run's resolved config.yaml, loaded from elsewhere, points at the same files
+    write_resolved_config(cfg, sub / "resolved.yaml")
+    monkeypatch.chdir(sub)
+    assert load_config(["resolved.yaml"]).data.root == cfg.data.root
+
+
+def test_the_repository_configs_point_at_files_that_exist():
+    cfg = load_config([REPO / "configs" / "train_synth.yaml"])
+    assert Path(cfg.train.synth_poses) == REPO.parent / "shared" / "data" / "kitti_gt_poses"
+    assert Path(cfg.train.root) == REPO / "runs" / "synth_kitti_224x64"
+    stage2 = load_config([REPO / "configs" / "train_synth.yaml", REPO / "configs" / "train_synth_stage2.yaml"])
+    assert Path(stage2.train.init_weights) == REPO / "runs" / "train_synth_224x64" / "best.pth"
+    for name in ("train_video.yaml", "train_7scenes.yaml"):
+        assert Path(load_config([REPO / "configs" / name]).train.init_weights).is_file()
