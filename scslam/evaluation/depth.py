@@ -7,12 +7,15 @@ to ``[min_depth, max_depth]``, and compared. Figures are means over images; with
 median of the per-image ratios is reported too. This follows the Eigen-split evaluation of
 SC-SfMLearner (``eval_depth.py``): a prediction of another size is resized to the ground truth
 bilinearly in inverse depth first.
+
+Ground-truth PNGs are read with a data-set preset (:data:`DEPTH_PRESETS`): KITTI stores metres x 256
+(cap 80 m, Garg crop), 7-Scenes millimetres (cap 10 m, 65535 = no measurement, no crop).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -25,6 +28,42 @@ DEPTH_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 #: Depth caps in metres: KITTI (Eigen split) and indoor scenes (NYU, 7-Scenes).
 KITTI_DEPTH_RANGE = (1e-3, 80.0)
 INDOOR_DEPTH_RANGE = (0.1, 10.0)
+
+
+@dataclass(frozen=True)
+class DepthPreset:
+    """How a data set stores ground-truth depth PNGs and how it is usually scored.
+
+    Attributes:
+        scale: PNG value per metre (depth in metres = value / scale).
+        min_depth, max_depth: the depth caps in metres.
+        invalid: PNG values that mean "no measurement" besides 0.
+        garg_crop: whether Garg et al.'s crop applies (KITTI's image layout only).
+    """
+
+    name: str
+    scale: float
+    min_depth: float
+    max_depth: float
+    invalid: tuple[int, ...] = ()
+    garg_crop: bool = False
+
+
+#: Ground-truth depth PNG conventions, by ``eval.depth_preset``.
+DEPTH_PRESETS = {
+    "kitti": DepthPreset("kitti", 256.0, *KITTI_DEPTH_RANGE, garg_crop=True),
+    "7scenes": DepthPreset("7scenes", 1000.0, *INDOOR_DEPTH_RANGE, invalid=(65535,)),
+}
+
+
+def depth_preset(name: str) -> DepthPreset:
+    """The preset called ``name`` (``kitti`` or ``7scenes``)."""
+    try:
+        return DEPTH_PRESETS[name]
+    except KeyError:
+        raise EvaluationError(f"depth preset {name!r}: expected one of {', '.join(DEPTH_PRESETS)}") from None
+
+
 #: Garg et al.'s crop as fractions of height (top, bottom) and width (left, right).
 GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
 
@@ -68,6 +107,8 @@ class DepthReport:
     max_depth: float
     garg_crop: bool
     per_image: tuple[ImageDepthErrors, ...] = field(default=(), repr=False)
+    preset: str | None = None  #: the data-set preset of the ground-truth PNGs (None: arrays in metres)
+    png_scale: float | None = None  #: ground-truth PNG value per metre used (None: no PNG read)
 
     def to_dict(self) -> dict:
         return {
@@ -79,6 +120,8 @@ class DepthReport:
             "min_depth_m": self.min_depth,
             "max_depth_m": self.max_depth,
             "garg_crop": self.garg_crop,
+            "depth_preset": self.preset,
+            "gt_png_value_per_m": self.png_scale,
             "per_image": [
                 {"name": p.name, "ratio": p.ratio, "num_pixels": p.num_pixels, **p.errors.to_dict()}
                 for p in self.per_image
@@ -229,7 +272,7 @@ def _load_pred(path: Path) -> np.ndarray:
     return arr
 
 
-def _load_gt(path: Path, png_scale: float) -> np.ndarray:
+def _load_gt(path: Path, png_scale: float, invalid: Sequence[int] = ()) -> np.ndarray:
     if path.suffix == ".npy":
         try:
             arr = np.load(path, allow_pickle=False)
@@ -246,27 +289,38 @@ def _load_gt(path: Path, png_scale: float) -> np.ndarray:
         raise EvaluationError(f"{path}: cannot read ground-truth depth PNG")
     if img.dtype != np.uint16 or img.ndim != 2:
         raise EvaluationError(f"{path}: expected a 16-bit single-channel depth PNG, got {img.dtype} {img.shape}")
-    return img.astype(np.float64) / png_scale
+    depth = img.astype(np.float64) / png_scale
+    if invalid:
+        depth[np.isin(img, np.asarray(invalid, dtype=img.dtype))] = 0.0
+    return depth
 
 
 def evaluate_depth_folders(
     pred_dir: str | os.PathLike,
     gt_dir: str | os.PathLike,
     *,
-    min_depth: float = KITTI_DEPTH_RANGE[0],
-    max_depth: float = KITTI_DEPTH_RANGE[1],
-    garg_crop: bool = False,
+    preset: str = "kitti",
+    min_depth: float | None = None,
+    max_depth: float | None = None,
+    garg_crop: bool | None = None,
     median_scaling: bool = True,
-    gt_png_scale: float = 256.0,
+    gt_png_scale: float | None = None,
 ) -> DepthReport:
     """Evaluate every predicted ``<stem>.npy`` in ``pred_dir`` against ``<stem>.npy`` or
     ``<stem>.png`` in ``gt_dir``.
 
     Predictions are float depth arrays (``(H, W)``, singleton axes allowed); ground truth is
-    metres in ``.npy`` or a 16-bit PNG holding metres * ``gt_png_scale`` (KITTI: 256; 0 = none).
-    Every stem must be on both sides: a file without its partner raises an
-    :class:`EvaluationError` naming it.
+    metres in ``.npy`` or a 16-bit PNG holding metres * ``gt_png_scale`` (0 = no measurement, as
+    are the preset's invalid values). ``preset`` (:data:`DEPTH_PRESETS`: ``kitti`` or ``7scenes``)
+    gives every setting left at None (or a scale of 0): the PNG scale, the caps and the Garg crop,
+    which only the KITTI preset applies. Every stem must be on both sides: a file without its
+    partner raises an :class:`EvaluationError` naming it.
     """
+    pre = depth_preset(preset)
+    gt_png_scale = pre.scale if gt_png_scale is None or gt_png_scale == 0 else gt_png_scale
+    min_depth = pre.min_depth if min_depth is None else min_depth
+    max_depth = pre.max_depth if max_depth is None else max_depth
+    garg_crop = pre.garg_crop if garg_crop is None else garg_crop
     pred_dir, gt_dir = Path(pred_dir), Path(gt_dir)
     for what, d in (("prediction", pred_dir), ("ground-truth", gt_dir)):
         if not d.is_dir():
@@ -290,8 +344,8 @@ def evaluate_depth_folders(
         if stem not in preds:
             raise EvaluationError(f"{p}: no prediction {stem}.npy in {pred_dir}")
     stems = sorted(preds)
-    return evaluate_depth(
-        [_load_gt(gts[s], gt_png_scale) for s in stems],
+    report = evaluate_depth(
+        [_load_gt(gts[s], gt_png_scale, pre.invalid) for s in stems],
         [_load_pred(preds[s]) for s in stems],
         names=stems,
         min_depth=min_depth,
@@ -299,6 +353,8 @@ def evaluate_depth_folders(
         garg_crop=garg_crop,
         median_scaling=median_scaling,
     )
+    any_png = any(gts[s].suffix == ".png" for s in stems)
+    return replace(report, preset=pre.name, png_scale=float(gt_png_scale) if any_png else None)
 
 
 def format_depth_table(report: DepthReport) -> str:
@@ -311,9 +367,14 @@ def format_depth_table(report: DepthReport) -> str:
         else "no scaling"
     )
     crop = ", Garg crop" if report.garg_crop else ""
+    units = ""
+    if report.preset is not None:
+        units = f", preset {report.preset}"
+        if report.png_scale is not None:
+            units += f", ground-truth PNG = metres x {report.png_scale:g}"
     return (
         f"{head}\n{row}\n"
-        f"{report.num_images} images, depth {report.min_depth:g}..{report.max_depth:g} m{crop}, {scaling}"
+        f"{report.num_images} images, depth {report.min_depth:g}..{report.max_depth:g} m{crop}, {scaling}{units}"
     )
 
 
@@ -324,13 +385,16 @@ def write_depth_report(out_dir: str | os.PathLike, report: DepthReport, name: st
 
 __all__ = [
     "DEPTH_METRICS",
+    "DEPTH_PRESETS",
     "GARG_CROP",
     "INDOOR_DEPTH_RANGE",
     "KITTI_DEPTH_RANGE",
     "DepthErrors",
+    "DepthPreset",
     "DepthReport",
     "ImageDepthErrors",
     "compute_depth_errors",
+    "depth_preset",
     "depth_errors_from_pixels",
     "evaluate_depth",
     "evaluate_depth_folders",

@@ -87,3 +87,24 @@ def test_eval_depth_folders(tmp_path, capsys):
     (pred / "000001.npy").unlink()
     assert main(args + ["--overwrite"]) == 2
     assert "000001" in capsys.readouterr().err
+
+
+def test_eval_depth_7scenes_preset(tmp_path, capsys):
+    import json
+
+    from helpers.depth_files import write_7scenes_like
+
+    pred, gt = write_7scenes_like(tmp_path)
+    out = tmp_path / "out"
+    base = ["eval-depth", "--pred", str(pred), "--gt", str(gt), "--no-median-scaling"]
+    assert main(base + ["--preset", "7scenes", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "preset 7scenes" in printed and "metres x 1000" in printed and "0.1..10 m" in printed
+    metrics = json.loads((out / "depth_metrics.json").read_text())
+    assert abs(metrics["metrics"]["rmse"] - 0.1) < 1e-5 and metrics["gt_png_value_per_m"] == 1000.0
+    # the same through the config keys, and --depth-scale on top of the kitti preset
+    assert main(base + ["--set", "eval.depth_preset=7scenes"]) == 0
+    assert "preset 7scenes" in capsys.readouterr().out
+    assert main(base + ["--depth-scale", "1000", "--max-depth", "10", "--min-depth", "0.1", "--no-garg-crop"]) == 0
+    printed = capsys.readouterr().out
+    assert "metres x 1000" in printed and "preset kitti" in printed

@@ -13,6 +13,8 @@ from scslam.errors import EvaluationError
 from scslam.evaluation import DEPTH_METRICS, INDOOR_DEPTH_RANGE, compute_depth_errors, evaluate_depth
 from scslam.evaluation import evaluate_depth_folders, format_depth_table, garg_crop_mask, write_depth_report
 
+from helpers.depth_files import write_7scenes_like
+
 
 def as_dict(res) -> dict:
     return res.errors.to_dict()
@@ -182,3 +184,24 @@ def test_real_7scenes_depth_with_scaled_prediction(shared_data):
     assert res.num_pixels == valid.sum() > 0.5 * raw.size
     assert res.ratio == pytest.approx(1 / 0.37, rel=1e-9)
     assert res.errors.abs_rel < 1e-9 and res.errors.a1 == 1.0
+
+
+def test_7scenes_preset_reads_millimetres(tmp_path):
+    pred_dir, gt_dir = write_7scenes_like(tmp_path)
+    report = evaluate_depth_folders(pred_dir, gt_dir, preset="7scenes", median_scaling=False)
+    assert report.per_image[0].num_pixels == 5  # 1, 2, 3, 4.5, 0.8 m; not 0, 65535 or 12 m
+    assert report.metrics.rmse == pytest.approx(0.1, rel=1e-5)
+    assert (report.min_depth, report.max_depth, report.garg_crop, report.png_scale) == (0.1, 10.0, False, 1000.0)
+    data = report.to_dict()
+    assert data["depth_preset"] == "7scenes" and data["gt_png_value_per_m"] == 1000.0 and data["max_depth_m"] == 10.0
+    table = format_depth_table(report)
+    assert "preset 7scenes" in table and "metres x 1000" in table and "0.1..10 m" in table
+    # The same PNG read as KITTI's metres x 256 is wrong (the reason for the preset) ...
+    kitti = evaluate_depth_folders(pred_dir, gt_dir, median_scaling=False, garg_crop=False)
+    assert kitti.png_scale == 256.0 and kitti.max_depth == 80.0 and kitti.metrics.rmse > 1.0
+    # ... and an explicit scale matches the preset's.
+    explicit = evaluate_depth_folders(pred_dir, gt_dir, gt_png_scale=1000.0, min_depth=0.1, max_depth=10.0,
+                                      median_scaling=False, garg_crop=False)
+    assert explicit.metrics.rmse == pytest.approx(0.1, rel=1e-5) and explicit.png_scale == 1000.0
+    with pytest.raises(EvaluationError, match="depth preset 'nyu': expected one of kitti, 7scenes"):
+        evaluate_depth_folders(pred_dir, gt_dir, preset="nyu")
