@@ -64,6 +64,31 @@ DEPTH_BF16_DEFAULT = True
 POSE_BF16_DEFAULT = False
 
 
+#: Relative change of the aspect ratio (width / height) between the images and the network input
+#: above which :func:`aspect_warning` warns: the images are visibly stretched.
+ASPECT_TOLERANCE = 0.10
+
+
+def aspect_change(image_size: Sequence[int], network_size: Sequence[int]) -> float:
+    """How much resizing ``image_size = (W, H)`` to ``network_size = (w, h)`` stretches the image:
+    ``max(r, 1 / r) - 1`` with ``r`` the ratio of the two aspect ratios (0 = no change)."""
+    (W, H), (w, h) = (float(v) for v in image_size), (float(v) for v in network_size)
+    r = (w / h) / (W / H)
+    return max(r, 1.0 / r) - 1.0
+
+
+def aspect_warning(image_size: Sequence[int], network_size: Sequence[int], setting: str) -> str | None:
+    """A one-line warning when :func:`aspect_change` exceeds :data:`ASPECT_TOLERANCE`, else None;
+    ``setting`` names what sets the network size (e.g. ``run.network_size``)."""
+    change = aspect_change(image_size, network_size)
+    if change <= ASPECT_TOLERANCE:
+        return None
+    (W, H), (w, h) = image_size, network_size
+    return (f"the networks run at {w}x{h} (aspect {w / h:.2f}) but the images are {W}x{H} "
+            f"(aspect {W / H:.2f}): they are stretched by {100 * change:.0f} %; set {setting} to a size "
+            "of the images' aspect (networks trained at one aspect may do poorly at another)")
+
+
 def fast_bf16_available(device: torch.device) -> bool:
     """Whether ``device`` runs bf16 convolutions natively (AVX512-BF16/AMX CPU, bf16 CUDA GPU)."""
     device = torch.device(device)

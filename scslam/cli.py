@@ -220,9 +220,12 @@ def cmd_infer(args: argparse.Namespace) -> int:
             progress=bar, overwrite=args.overwrite or cfg.output.overwrite,
             device=resolve_device(cfg.runtime.device), full_size=args.full_size,
         )
+    for warning in summary["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
+    fps = summary["frames_per_second"]
     print(f"wrote depth for {summary['frames']} frame(s) to {summary['out_dir']} "
-          f"({summary['frames_per_second']:.1f} frames/s, {summary['device']}, bf16 {summary['bf16']}); "
-          f"16-bit PNG depth = value / {summary['depth_png_scale']:g} (network units)")
+          f"({'n/a' if fps is None else f'{fps:.1f}'} frames/s, {summary['device']}, bf16 {summary['bf16']}); "
+          f"16-bit PNG: {summary['depth_png']} (network units; scales in {summary['depth_png_scales']})")
     return 0
 
 

@@ -4,14 +4,19 @@ For every input image ``<stem>`` the output folder receives:
 
 - ``<stem>.npy``: float32 ``(H, W)`` depth in network units (scale-consistent across frames, with
   an unknown global scale), at the network size (or the image's size with ``full_size``);
-- ``<stem>.png``: the same depth as a 16-bit PNG holding ``round(depth * 256)`` clipped to
-  ``[0, 65535]`` (KITTI's depth-PNG convention, :data:`DEPTH_PNG_SCALE`; SC-Depth's depth lies in
-  about ``[0.1, 100]``, so nothing is clipped in practice): ``depth = png / 256``;
+- ``<stem>.png``: the same depth as a 16-bit PNG using the whole 16-bit range: each image's
+  largest depth maps to 65535, ``png = round(depth * scale)`` with ``scale = 65535 / max(depth)``
+  (0 = no depth), so ``depth = png / scale`` with steps of ``max / 65535`` (network depths of
+  about 0.5-1.5 got only ~230 levels at KITTI's fixed ``* 256``); the scale of every image is in
+  ``depth_png_scales.json`` (:data:`PNG_SCALES_FILE`, ``{"scales": {stem: scale}}``);
 - ``<stem>_color.png``: inverse depth colourised with the magma colour map, per image from its
   minimum to its 95th percentile (near is bright);
 
 and ``inference.json`` the run's summary (the dict :func:`run_inference` returns). Every file is
 written atomically.
+
+The summary's ``warnings`` (one-line strings) say when the network input's aspect ratio differs
+from an image's by more than 10 % (the images are stretched; once per run).
 """
 
 from __future__ import annotations
@@ -25,25 +30,34 @@ from typing import Any
 import cv2
 import numpy as np
 
-from frontend.inference import DepthPredictor
+from frontend.inference import DepthPredictor, aspect_warning
 from scslam.datasets.base import IMAGE_EXTENSIONS, list_images, read_rgb
 from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json, write_with
 
-#: 16-bit depth PNG value per depth unit (KITTI convention).
-DEPTH_PNG_SCALE = 256.0
+#: Largest value of a 16-bit depth PNG: each image's maximum depth is written as this value.
+PNG_MAX = 65535
+#: File of the output folder holding every image's PNG scale (``depth = png / scale``).
+PNG_SCALES_FILE = "depth_png_scales.json"
+#: The PNG encoding in words (``inference.json``, ``depth_png_scales.json``).
+PNG_ENCODING = "depth = png / scale, scale = 65535 / the image's largest depth (0 = no depth)"
 #: Percentile of inverse depth mapped to the top of the colour map.
 COLOR_PERCENTILE = 95.0
 
 Progress = Callable[[int, int | None], Any] | None
 
 
-def depth_to_png16(depth: np.ndarray) -> np.ndarray:
-    """``(H, W)`` depth -> uint16 ``round(depth * 256)`` clipped to ``[0, 65535]`` (NaN -> 0)."""
-    scaled = np.nan_to_num(
-        np.asarray(depth, dtype=np.float64) * DEPTH_PNG_SCALE, nan=0.0, posinf=65535.0
-    )
-    return np.clip(np.round(scaled), 0, 65535).astype(np.uint16)
+def depth_to_png16(depth: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(H, W)`` depth -> ``(png, scale)``: uint16 ``round(depth * scale)`` with ``scale =
+    65535 / max(depth)`` over the finite positive depths, so the largest maps to 65535 and
+    ``depth = png / scale`` (NaN, Inf and depths <= 0 -> 0; scale 1 when no depth is positive)."""
+    d = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(d) & (d > 0)
+    top = float(d[valid].max()) if valid.any() else 0.0
+    scale = PNG_MAX / top if top > 0 else 1.0
+    png = np.zeros(d.shape, dtype=np.uint16)
+    png[valid] = np.clip(np.round(d[valid] * scale), 0, PNG_MAX).astype(np.uint16)
+    return png, scale
 
 
 def colorize_inverse_depth(depth: np.ndarray) -> np.ndarray:
@@ -112,13 +126,16 @@ def open_images(
     return frames, count, "video"
 
 
-def _write_outputs(out_dir: Path, stem: str, depth: np.ndarray) -> None:
+def _write_outputs(out_dir: Path, stem: str, depth: np.ndarray) -> float:
+    """The three files of one image; returns its PNG scale."""
     depth = np.ascontiguousarray(depth, dtype=np.float32)
+    png, scale = depth_to_png16(depth)
     write_with(out_dir / f"{stem}.npy", lambda p: np.save(p, depth))
-    write_with(out_dir / f"{stem}.png", lambda p: cv2.imwrite(str(p), depth_to_png16(depth)))
+    write_with(out_dir / f"{stem}.png", lambda p: cv2.imwrite(str(p), png))
     write_with(
         out_dir / f"{stem}_color.png", lambda p: cv2.imwrite(str(p), colorize_inverse_depth(depth))
     )
+    return scale
 
 
 def run_inference(
@@ -144,8 +161,9 @@ def run_inference(
         batch_size: images per forward pass.
         bf16: bf16 inference copy of the network; None -> the measured default for depth on this device
             (``frontend.inference.DEPTH_BF16_DEFAULT`` where bf16 is fast).
-        progress: called as ``progress(done, total)`` after each batch (``total`` is None for
-            a video whose container does not give its frame count).
+        progress: called as ``progress(0, total)`` before the first image is predicted (so that
+            a progress bar's rate counts from there), then ``progress(done, total)`` after each
+            batch (``total`` is None for a video whose container does not give its frame count).
         overwrite: allow a non-empty ``out_dir``.
         device: torch device for the network (None: CPU); ``auto`` is resolved by the caller.
         full_size: write depth at each image's own size (bilinear) instead of the network size.
@@ -153,8 +171,10 @@ def run_inference(
     Returns:
         Summary: ``input``, ``input_kind``, ``weights``, ``out_dir``, ``frames``, ``stems`` (first
         and last), ``network_size`` ``[W, H]``, ``output_size`` (``"network"``/``"input"``),
-        ``bf16``, ``device``, ``depth_png_scale``, ``model`` (arch, num_layers, decoder, format),
-        ``seconds``, ``frames_per_second``.
+        ``bf16``, ``device``, ``depth_png`` (the PNG encoding, in words), ``depth_png_scales`` (the
+        file of the per-image scales), ``model`` (arch, num_layers, decoder, format),
+        ``seconds``, ``frames_per_second`` (from the first prediction to the last file written),
+        ``warnings`` (one-line strings: an aspect-ratio change over 10 %, said once).
 
     Raises:
         DatasetError: bad input (see :func:`open_images`); ConfigError: bad ``size`` or
@@ -186,12 +206,22 @@ def run_inference(
     meta = predictor.meta
     start = time.perf_counter()
     done, stems, batch = 0, [], []
+    scales: dict[str, float] = {}
+    warnings: list[str] = []
+    if progress is not None:
+        progress(0, total)
 
     def flush() -> None:
         nonlocal done
+        if not warnings:
+            for _, img in batch:
+                warning = aspect_warning(img.shape[1::-1], predictor.size, "--size")
+                if warning:
+                    warnings.append(warning)
+                    break
         depths = predictor.predict([img for _, img in batch], at_input_size=full_size)
         for (stem, _), depth in zip(batch, depths):
-            _write_outputs(out, stem, depth)
+            scales[stem] = _write_outputs(out, stem, depth)
             stems.append(stem)
         done += len(batch)
         batch.clear()
@@ -205,6 +235,7 @@ def run_inference(
     if batch:
         flush()
     seconds = time.perf_counter() - start
+    write_json(out / PNG_SCALES_FILE, {"encoding": PNG_ENCODING, "scales": scales})
     summary = {
         "input": str(input_path),
         "input_kind": kind,
@@ -216,10 +247,12 @@ def run_inference(
         "output_size": "input" if full_size else "network",
         "bf16": predictor.bf16,
         "device": str(predictor.device),
-        "depth_png_scale": DEPTH_PNG_SCALE,
+        "depth_png": PNG_ENCODING,
+        "depth_png_scales": str(out / PNG_SCALES_FILE),
         "model": {k: meta.get(k) for k in ("arch", "num_layers", "decoder", "format")},
         "seconds": round(seconds, 3),
         "frames_per_second": round(done / seconds, 3) if seconds > 0 else None,
+        "warnings": warnings,
     }
     write_json(out / "inference.json", summary)
     return summary

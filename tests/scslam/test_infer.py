@@ -46,7 +46,7 @@ def test_folder_outputs_and_summary(tmp_path, weights):
         bf16=False,
         progress=lambda done, total: calls.append((done, total)),
     )
-    assert calls == [(2, 3), (3, 3)]
+    assert calls == [(0, 3), (2, 3), (3, 3)]  # a bar's rate counts from before the first batch
     assert summary["frames"] == 3 and summary["stems"] == ["img1", "img10"]  # natural name order
     assert summary["network_size"] == [96, 64] and summary["output_size"] == "network"
     assert summary["model"] == {
@@ -59,7 +59,7 @@ def test_folder_outputs_and_summary(tmp_path, weights):
     assert json.loads((out / "inference.json").read_text())["frames"] == 3
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted(
-        ["inference.json"]
+        ["inference.json", "depth_png_scales.json"]
         + [f"{s}{e}" for s in ("img1", "img2", "img10") for e in (".npy", ".png", "_color.png")]
     )
     # The outputs agree with a direct prediction of the same model.
@@ -73,7 +73,10 @@ def test_folder_outputs_and_summary(tmp_path, weights):
     np.testing.assert_allclose(depth, expected, rtol=1e-5)
     png = cv2.imread(str(out / "img2.png"), cv2.IMREAD_UNCHANGED)
     assert png.dtype == np.uint16 and png.shape == (64, 96)
-    np.testing.assert_allclose(png / 256.0, depth, atol=0.5 / 256 + 1e-6)
+    scale = json.loads((out / "depth_png_scales.json").read_text())["scales"]["img2"]
+    assert png.max() == 65535  # the largest depth uses the top of the range
+    np.testing.assert_allclose(png / scale, depth, atol=0.5 / scale + 1e-6)
+    assert summary["warnings"] == []  # 70x50 frames at 96x64: aspect 1.40 vs 1.50, under 10 %
     color = cv2.imread(str(out / "img2_color.png"), cv2.IMREAD_UNCHANGED)
     assert color.dtype == np.uint8 and color.shape == (64, 96, 3)
 
@@ -84,6 +87,7 @@ def test_full_size_and_size_override(tmp_path, weights):
         tmp_path / "in", weights, tmp_path / "o1", size=(64, 64), full_size=True, bf16=False
     )
     assert s["network_size"] == [64, 64] and np.load(tmp_path / "o1" / "a.npy").shape == (50, 70)
+    assert len(s["warnings"]) == 1 and "64x64" in s["warnings"][0] and "--size" in s["warnings"][0]
     s = run_inference(
         tmp_path / "in" / "a.png", weights, tmp_path / "o2", bf16=False
     )  # a single image file
@@ -139,8 +143,14 @@ def test_errors(tmp_path, weights):
 
 
 def test_png_and_colour_helpers():
-    depth = np.array([[0.1, 1.0], [100.0, 300.0]], np.float32)
-    np.testing.assert_array_equal(depth_to_png16(depth), [[26, 256], [25600, 65535]])
+    depth = np.array([[0.0, np.nan], [50.0, 100.0]], np.float32)
+    png, scale = depth_to_png16(depth)
+    assert scale == 655.35 and png.tolist() == [[0, 0], [32768, 65535]]
+    # network depths of ~0.5-1.5 got ~230 grey levels at KITTI's fixed x256; now ~43,700
+    ramp = np.linspace(0.5, 1.5, 200 * 300, dtype=np.float32).reshape(200, 300)
+    png, scale = depth_to_png16(ramp)
+    assert len(np.unique(png)) > 40_000
+    assert np.abs(png / scale - ramp).max() <= 0.5 / scale + 1e-6
     color = colorize_inverse_depth(np.linspace(1, 10, 100, dtype=np.float32).reshape(10, 10))
     assert color.shape == (10, 10, 3) and color.dtype == np.uint8
     assert color[0, 0].sum() > color[-1, -1].sum()  # near (small depth) is brighter
