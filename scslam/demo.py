@@ -15,14 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from scslam.config import Config
+from scslam.config import SHIPPED_WEIGHTS, Config
 from scslam.errors import ConfigError
 from scslam.io import prepare_run_dir
 from scslam.synth import synthesize_sequence
 
 SEQUENCE = "demo"
-#: The weights scslam ships (float16 DispResNet-18 + PoseResNet-18, see the README for the recipe).
-SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "scslam-synth-r18-224x64.pth"
 
 
 @dataclass
