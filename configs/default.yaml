@@ -70,7 +70,7 @@ train:
   val_sequences: []          # validation sequences, same form (none: no validation, best.pth = last.pth)
   synth_poses: ''            # synth: folder of KITTI pose files NAME.txt the sequences follow ("" = synth.trajectory)
   max_frames: 0              # use at most this many frames of each sequence (0 = all)
-  name: train                # run folder under output.dir (checkpoints, logs, resolved config)
+  name: ''                   # run folder under output.dir (checkpoints, logs, resolved config); '' = train_<dataset>_<width>x<height> of the size trained at
   width: 416                 # training image width (multiple of 32)
   height: 128                # training image height (multiple of 32)
   sequence_length: 3         # frames per snippet (odd; the middle one is the target)

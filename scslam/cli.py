@@ -145,12 +145,15 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from scslam.runtime import check_dependencies, resolve_device
-    from scslam.training import bf16_warning, run_dir, run_training
+    from scslam.training import bf16_warning, run_dir, run_name_warning, run_training
 
     cfg = _load_cfg(args)
     warning = bf16_warning(cfg, resolve_device(cfg.runtime.device))
     if warning:
         print(warning, file=sys.stderr)
+    warning = run_name_warning(cfg)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
     if cfg.train.dataset == "synth":  # synthetic sequences are rendered with open3d when missing
         check_dependencies(["open3d"], "scslam train (train.dataset synth)")
     if args.pretrained_encoder:

@@ -137,7 +137,7 @@ class TrainSection(TrainOptions):
     val_sequences: list[str] = field(default_factory=list)
     synth_poses: str = _path()
     max_frames: int = 0
-    name: str = "train"
+    name: str = ""
     width: int = 416
     height: int = 128
     sequence_length: int = 3

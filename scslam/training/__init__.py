@@ -36,6 +36,8 @@ from scslam.training.run import (
     chain_relative,
     odometry_validator,
     run_dir,
+    run_name,
+    run_name_warning,
     run_training,
     train_options,
 )
@@ -54,6 +56,6 @@ from scslam.training.sources import (
 __all__ = [
     "SYNTH_DEPTH_SCALE", "DepthPngSource", "InMemory", "PrepareSummary", "PreparedSceneInfo", "bf16_warning",
     "build_datasets", "build_networks", "chain_relative", "colour_only", "frame_motion", "frame_sources",
-    "odometry_validator", "prepare_dataset", "render_synthetic", "run_dir", "run_training", "split_frame_range",
-    "synth_trajectory", "train_options",
+    "odometry_validator", "prepare_dataset", "render_synthetic", "run_dir", "run_name", "run_name_warning",
+    "run_training", "split_frame_range", "synth_trajectory", "train_options",
 ]

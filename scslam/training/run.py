@@ -141,9 +141,32 @@ def bf16_warning(cfg: Any, device: Any) -> str | None:
 
 
 
+def run_name(cfg: Any) -> str:
+    """``train.name``, or when it is empty ``train_<train.dataset>_<W>x<H>`` of the size the
+    networks train at (``train.width`` x ``train.height``), so the folder follows ``--set
+    train.width=...``."""
+    t = cfg.train
+    return t.name or f"train_{t.dataset}_{t.width}x{t.height}"
+
+
+def run_name_warning(cfg: Any) -> str | None:
+    """A one-line warning (without the ``warning:`` prefix) when an explicit ``train.name`` holds a
+    size ``WxH`` other than ``train.width`` x ``train.height`` (a config's name kept after ``--set
+    train.width=...``), else None."""
+    import re
+
+    t = cfg.train
+    sizes = [(int(w), int(h)) for w, h in re.findall(r"(?<![0-9])([0-9]+)x([0-9]+)(?![0-9])", t.name or "")]
+    if not sizes or (t.width, t.height) in sizes:
+        return None
+    named = "x".join(map(str, sizes[0]))
+    return (f"train.name: {t.name!r} says {named} but the networks train at {t.width}x{t.height} (train.width x "
+            f"train.height); set train.name to match, or to '' for train_{t.dataset}_{t.width}x{t.height}")
+
+
 def run_dir(cfg: Any) -> Path:
-    """``output.dir / train.name``: where a training run writes."""
-    return Path(cfg.output.dir) / cfg.train.name
+    """``output.dir / run_name(cfg)``: where a training run writes."""
+    return Path(cfg.output.dir) / run_name(cfg)
 
 
 

@@ -375,6 +375,21 @@ def test_average_from_reaches_the_train_options_and_is_checked(tmp_path):
         train_options(cfg_with(tmp_path, "train.epochs=6", "train.average_from=7"))
 
 
+def test_run_name_follows_the_size_trained_at(tmp_path):
+    from scslam.training import run_dir, run_name, run_name_warning
+
+    cfg = cfg_with(tmp_path, "train.width=448", "train.height=128")
+    assert cfg.train.name == "" and run_name(cfg) == "train_synth_448x128"
+    assert run_dir(cfg) == tmp_path / "runs" / "train_synth_448x128" and run_name_warning(cfg) is None
+    # a config's name kept after --set train.width=...: used as given, with a warning naming both sizes
+    cfg = cfg_with(tmp_path, "train.name=train_synth_224x64_stage2", "train.width=448", "train.height=128")
+    assert run_name(cfg) == "train_synth_224x64_stage2"
+    warning = run_name_warning(cfg)
+    assert "train.name" in warning and "224x64" in warning and "448x128" in warning and "\n" not in warning
+    for fine in ("train.name=train_synth_448x128_stage2", "train.name=run1", "train.name=exp_2x"):
+        assert run_name_warning(cfg_with(tmp_path, fine, "train.width=448", "train.height=128")) is None
+
+
 def test_bf16_warning_only_where_bf16_is_emulated(tmp_path, monkeypatch):
     import frontend.inference as inference
     from scslam.training import bf16_warning
