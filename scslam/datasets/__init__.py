@@ -67,6 +67,10 @@ def open_sequence(
     start: int = 0,
     stride: int = 1,
     max_frames: int = 0,
+    *,
+    pattern: str = "",
+    mixed_images: bool = False,
+    timestamps: Union[str, Path, None] = None,
 ) -> Sequence:
     """Open a dataset by kind; the frames are read lazily.
 
@@ -80,6 +84,9 @@ def open_sequence(
         size: output ``(W, H)``; None or ``(0, 0)`` for the native size.
         intrinsics: intrinsics YAML for ``folder`` / ``video``; ignored by the others.
         start, stride, max_frames: passed to :func:`subsequence` (0 frames = all).
+        pattern, mixed_images: ``folder``: glob on the file names (``""`` = every image) and
+            whether images of different kinds or sizes are accepted (see :class:`ImageFolder`).
+        timestamps: ``folder`` / ``video``: a text file with one time in seconds per frame.
 
     Raises:
         DatasetError: unknown kind (the message lists the valid ones) or any reader error.
@@ -97,9 +104,10 @@ def open_sequence(
         date, drive = parse_raw_sequence("" if sequence is None else str(sequence))
         seq = KittiRaw(root, date, drive, camera=camera, size=size)
     elif kind == "folder":
-        seq = ImageFolder(root, intrinsics, size=size)
+        seq = ImageFolder(root, intrinsics, size=size, pattern=pattern, mixed_images=mixed_images,
+                          timestamps=timestamps)
     elif kind == "video":
-        seq = VideoFile(root, intrinsics, size=size)
+        seq = VideoFile(root, intrinsics, size=size, timestamps=timestamps)
     else:
         seq = SevenScenes(root, size=size)
     return subsequence(seq, start, stride, max_frames)
@@ -109,7 +117,8 @@ def open_from_config(data: Any) -> Sequence:
     """Open the sequence a ``data:`` config section describes.
 
     ``data`` is any object with the attributes ``kind, root, sequence, camera, width, height,
-    intrinsics, start, stride, max_frames`` (``width = height = 0``: native size).
+    intrinsics, start, stride, max_frames`` (``width = height = 0``: native size), and
+    optionally ``pattern, mixed_images, timestamps``.
     """
     width, height = int(data.width), int(data.height)
     if (width == 0) != (height == 0):
@@ -127,4 +136,7 @@ def open_from_config(data: Any) -> Sequence:
         start=data.start,
         stride=data.stride,
         max_frames=data.max_frames,
+        pattern=getattr(data, "pattern", ""),
+        mixed_images=bool(getattr(data, "mixed_images", False)),
+        timestamps=getattr(data, "timestamps", "") or None,
     )

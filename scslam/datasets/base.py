@@ -23,7 +23,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator, Optional, Union
+from typing import Callable, Iterator, Optional, Sized, Union
 
 import cv2
 import numpy as np
@@ -33,6 +33,7 @@ from scslam.errors import DatasetError
 
 PathLike = Union[str, os.PathLike]
 Size = Optional[tuple[int, int]]
+SizedFrames = Union[list[Path], Sized]
 
 #: Image file extensions recognised in image folders (lower case, with the dot).
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
@@ -357,9 +358,11 @@ class ImageFileSequence(ImageSequence):
         return list(self._files)
 
 
-def frame_times(path: Path, parse: Callable[[Path], np.ndarray], files: list[Path], fps: float) -> np.ndarray:
+def frame_times(path: Path, parse: Callable[[Path], np.ndarray], files: SizedFrames, fps: float,
+                where: str | None = None) -> np.ndarray:
     """Seconds of each image in ``files``: read from ``path`` by ``parse``, or ``i / fps`` when
-    ``path`` is not a file.
+    ``path`` is not a file. ``files`` may be any sized collection of frames (a video's
+    ``range(n)``) when ``where`` names them for the message.
 
     Raises:
         DatasetError: ``path`` holds another number of timestamps than there are images.
@@ -369,5 +372,6 @@ def frame_times(path: Path, parse: Callable[[Path], np.ndarray], files: list[Pat
         return np.arange(n, dtype=np.float64) / fps
     times = parse(path)
     if len(times) != n:
-        raise DatasetError(f"{path}: {len(times)} timestamps for {n} images in {files[0].parent}")
+        where = where or f"{n} images in {files[0].parent}"
+        raise DatasetError(f"{path}: {len(times)} timestamps for {where}")
     return times

@@ -8,8 +8,18 @@ Intrinsics YAML (keys other than these are an error)::
     cy: 185.22
     width: 1241          # optional: the image size these numbers belong to (checked)
     height: 376
-    fps: 10              # optional: frame rate of an image folder (default 10)
+    fps: 10              # optional: frame rate of an image folder (default 10), and of a video
+                         # whose container has none; timestamps are frame / fps
     distortion: [k1, k2, p1, p2, k3]   # optional, OpenCV order (4, 5, 8, 12 or 14 numbers)
+    # or, instead of distortion, OpenCV-style top-level keys (each optional, default 0):
+    k1: -0.28
+    k2: 0.07
+    p1: 0.0
+    p2: 0.0
+    k3: 0.0
+
+``configs/cameras/example.yaml`` is a commented example. Timestamps other than ``frame / fps``
+come from a text file with one time in seconds per frame (``data.timestamps``).
 
 Distortion is removed on read (``cv2.initUndistortRectifyMap`` + ``cv2.remap``, bilinear) onto
 the *same* pinhole ``K``: the sequence's ``K`` is the YAML's (scaled to the output size), and the
@@ -28,13 +38,28 @@ import cv2
 import numpy as np
 import yaml
 
-from scslam.datasets.base import Frame, ImageSequence, PathLike, Size, image_wh, list_images, read_rgb
+from scslam.datasets.base import (
+    Frame,
+    ImageSequence,
+    PathLike,
+    Size,
+    frame_times,
+    image_wh,
+    list_images,
+    read_rgb,
+    require_file,
+)
+from scslam.datasets.image_kinds import check_same_kind
+from scslam.datasets.textfiles import read_scalars
 from scslam.errors import DatasetError
 
 #: Frame rate assumed for image folders when the YAML gives none.
 DEFAULT_FPS = 10.0
 
-_KEYS = ("fx", "fy", "cx", "cy", "width", "height", "fps", "distortion")
+#: OpenCV's names of the first five distortion coefficients, accepted as top-level keys.
+OPENCV_DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
+
+_KEYS = ("fx", "fy", "cx", "cy", "width", "height", "fps", "distortion", *OPENCV_DISTORTION_KEYS)
 
 
 @dataclass(frozen=True)
@@ -70,8 +95,8 @@ def read_intrinsics_yaml(path: PathLike) -> CameraIntrinsics:
 
     Raises:
         DatasetError: missing file, bad YAML, unknown / missing key, fx or fy <= 0, a
-            non-positive width, height or fps, a distortion list of the wrong length; the
-            message names the file and the key.
+            non-positive width, height or fps, a distortion list of the wrong length, both
+            ``distortion`` and ``k1 k2 p1 p2 k3``; the message names the file and the key.
     """
     path = Path(path)
     if not path.is_file():
@@ -104,6 +129,14 @@ def read_intrinsics_yaml(path: PathLike) -> CameraIntrinsics:
         raise DatasetError(f"{path}: give both 'width' and 'height' or neither")
     fps = _number(data, "fps", path, True) if data.get("fps") is not None else None
     dist = data.get("distortion")
+    named = [k for k in OPENCV_DISTORTION_KEYS if data.get(k) is not None]
+    if named and dist is not None:
+        raise DatasetError(
+            f"{path}: give the distortion either as 'distortion: [...]' or as {', '.join(OPENCV_DISTORTION_KEYS)}, "
+            f"not both (found 'distortion' and '{named[0]}')"
+        )
+    if named:
+        dist = [_number(data, k, path, False) if k in named else 0.0 for k in OPENCV_DISTORTION_KEYS]
     if dist is not None:
         if not isinstance(dist, (list, tuple)) or len(dist) not in (4, 5, 8, 12, 14):
             raise DatasetError(
@@ -155,6 +188,22 @@ class _Undistorting(ImageSequence):
         return cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
 
 
+def read_timestamps(path: PathLike, n: int, where: str) -> np.ndarray:
+    """``data.timestamps``: one time in seconds per line, exactly ``n`` of them (``where`` names
+    the frames, for the message), ``(n,)`` float64.
+
+    Raises:
+        DatasetError: missing file, a line that is not one number, another count than ``n``,
+            times that go backwards; the message names the file.
+    """
+    path = require_file(Path(path), "data.timestamps: one time in seconds per frame")
+    times = frame_times(path, lambda p: read_scalars(p, "timestamp"), range(n), DEFAULT_FPS, where=where)
+    if len(times) > 1 and np.any(np.diff(times) < 0):
+        i = int(np.argmax(np.diff(times) < 0)) + 1
+        raise DatasetError(f"{path}: timestamp {i + 1} ({times[i]}) is before the one above it (data.timestamps)")
+    return times
+
+
 class ImageFolder(_Undistorting):
     """The images of one folder (natural name order: ``img2`` before ``img10``), read lazily.
 
@@ -162,15 +211,43 @@ class ImageFolder(_Undistorting):
         path: the folder.
         intrinsics: intrinsics YAML path or a :class:`CameraIntrinsics`.
         size: output ``(W, H)``, or None for the native size.
+        pattern: glob on the file names (``*.color.*``); ``""`` or ``"*"`` = every image file.
+        mixed_images: accept images that differ in format, channels, bit depth or size
+            (otherwise a DatasetError names the kinds found and suggests a ``pattern``).
+        timestamps: a text file with one time in seconds per image (after ``pattern``).
 
-    Timestamps are ``i / fps`` with the YAML's ``fps`` (default 10). No ground truth.
+    Timestamps are read from ``timestamps``, else ``i / fps`` with the YAML's ``fps`` (default
+    10). No ground truth. ``found`` is the number of images the folder holds that ``pattern``
+    picks.
     """
 
-    def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None):
+    def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
+                 *, pattern: str = "", mixed_images: bool = False, timestamps: Optional[PathLike] = None):
         path = Path(path)
-        self._files = list_images(path, "image folder")
+        pattern = str(pattern or "*")
+        if "/" in pattern or "\\" in pattern:
+            raise DatasetError(f"data.pattern: a glob on file names inside {path}, without '/', got {pattern!r}")
+        if pattern == "*":
+            self._files = list_images(path, "image folder")
+        else:
+            try:
+                self._files = list_images(path, f"image folder, data.pattern {pattern!r}", pattern)
+            except DatasetError:
+                if not path.is_dir():
+                    raise
+                n = len(list_images(path, "image folder"))
+                raise DatasetError(
+                    f"{path}: no image file matches data.pattern {pattern!r} ({n} images in the folder)"
+                ) from None
+        if not mixed_images:
+            check_same_kind(path, self._files)
         cam = _as_intrinsics(intrinsics)
         self.fps = cam.fps or DEFAULT_FPS
+        self.found = len(self._files)
+        if timestamps is not None and str(timestamps) != "":
+            self._times = read_timestamps(timestamps, len(self._files), f"{len(self._files)} images in {path}")
+        else:
+            self._times = np.arange(len(self._files), dtype=np.float64) / self.fps
         first = read_rgb(self._files[0])
         self._setup_camera(f"folder/{path.name}", cam, image_wh(first), self._files[0], size)
 
@@ -179,7 +256,7 @@ class ImageFolder(_Undistorting):
 
     @property
     def timestamps(self) -> np.ndarray:
-        return np.arange(len(self), dtype=np.float64) / self.fps
+        return self._times.copy()
 
     @property
     def files(self) -> list[Path]:
@@ -188,7 +265,7 @@ class ImageFolder(_Undistorting):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        return Frame(i, path.stem, self._fit(read_rgb(path), path), i / self.fps, self.K)
+        return Frame(i, path.stem, self._fit(read_rgb(path), path), float(self._times[i]), self.K)
 
 
 class VideoFile(_Undistorting):
@@ -196,15 +273,18 @@ class VideoFile(_Undistorting):
 
     Sequential reads decode the next frame; any other index seeks first (slower). The frame
     count and rate come from the container (``CAP_PROP_FRAME_COUNT``, ``CAP_PROP_FPS``;
-    when the container has no rate, the YAML's ``fps`` or 10 is used), timestamps are ``i / fps``.
+    when the container has no rate, the YAML's ``fps`` or 10 is used), timestamps are ``i / fps``
+    unless ``timestamps`` names a text file with one time in seconds per frame.
 
     Args:
         path: the video file.
         intrinsics: intrinsics YAML path or a :class:`CameraIntrinsics`.
         size: output ``(W, H)``, or None for the native size.
+        timestamps: a text file with one time in seconds per frame (count checked).
     """
 
-    def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None):
+    def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
+                 *, timestamps: Optional[PathLike] = None):
         self.path = Path(path)
         if not self.path.is_file():
             raise DatasetError(f"{self.path}: video file not found")
@@ -226,6 +306,11 @@ class VideoFile(_Undistorting):
             cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
         self._cap, self._next, self._n = cap, 0, n
         self.fps = fps if math.isfinite(fps) and fps > 0 else (cam.fps or DEFAULT_FPS)
+        self.found = n
+        if timestamps is not None and str(timestamps) != "":
+            self._times = read_timestamps(timestamps, n, f"{n} frames of {self.path}")
+        else:
+            self._times = np.arange(n, dtype=np.float64) / self.fps
         self._setup_camera(f"video/{self.path.stem}", cam, image_wh(bgr), self.path, size)
 
     def _open(self) -> cv2.VideoCapture:
@@ -239,7 +324,7 @@ class VideoFile(_Undistorting):
 
     @property
     def timestamps(self) -> np.ndarray:
-        return np.arange(self._n, dtype=np.float64) / self.fps
+        return self._times.copy()
 
     def _load(self, i: int) -> Frame:
         if self._cap is None:
@@ -253,7 +338,7 @@ class VideoFile(_Undistorting):
         self._next = i + 1
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         where = f"{self.path} (frame {i})"
-        return Frame(i, f"{i:06d}", self._fit(rgb, where), i / self.fps, self.K)
+        return Frame(i, f"{i:06d}", self._fit(rgb, where), float(self._times[i]), self.K)
 
     def close(self) -> None:
         """Release the decoder (it is reopened on the next read)."""

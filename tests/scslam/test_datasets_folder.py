@@ -132,11 +132,97 @@ def test_folder_errors(tmp_path, yaml_path):
     root = make_folder(tmp_path / "f")
     cv2.imwrite(str(root / "img2.png"), np.zeros((H + 1, W, 3), np.uint8))
     (root / "img3.png").write_bytes(b"not a png at all")
-    seq = ImageFolder(root, yaml_path)
+    seq = ImageFolder(root, yaml_path, mixed_images=True)  # a folder of sizes that differ is refused
     with pytest.raises(DatasetError, match=r"img2\.png: image is 64x49"):
         seq[1]
     with pytest.raises(DatasetError, match=r"img3\.png: cannot decode image"):
         seq[2]
+
+
+def make_7scenes_like(root: Path, n: int = 3) -> Path:
+    """``frame-NNNNNN.color.jpg`` (RGB) beside ``frame-NNNNNN.depth.png`` (16-bit) and a pose file."""
+    root.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        assert cv2.imwrite(str(root / f"frame-{i:06d}.color.jpg"), np.full((H, W, 3), 60 + i, np.uint8))
+        assert cv2.imwrite(str(root / f"frame-{i:06d}.depth.png"), np.full((H, W), 1000 + i, np.uint16))
+        (root / f"frame-{i:06d}.pose.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    return root
+
+
+def test_folder_of_mixed_images_is_refused_with_a_pattern_to_use(tmp_path, yaml_path):
+    root = make_7scenes_like(tmp_path / "kitchen")
+    with pytest.raises(DatasetError) as err:
+        ImageFolder(root, yaml_path)
+    msg = str(err.value)
+    assert "\n" not in msg and str(root) in msg
+    assert "3 x .jpg 64x48 3-channel 8-bit" in msg and "3 x .png 64x48 1-channel 16-bit" in msg
+    assert "data.pattern" in msg and "'*.color.*'" in msg and "data.mixed_images" in msg
+    seq = ImageFolder(root, yaml_path, pattern="*.color.*")
+    assert [f.name for f in seq] == [f"frame-{i:06d}.color" for i in range(3)] and seq.found == 3
+    assert len(ImageFolder(root, yaml_path, mixed_images=True)) == 6
+
+
+def test_folder_refuses_images_of_another_size(tmp_path, yaml_path):
+    root = make_folder(tmp_path / "f")
+    cv2.imwrite(str(root / "img4.png"), np.zeros((H, W + 2, 3), np.uint8))
+    with pytest.raises(DatasetError, match=r"4 x \.png 64x48 3-channel 8-bit, 1 x \.png 66x48 3-channel"):
+        ImageFolder(root, yaml_path)
+    with pytest.raises(DatasetError, match=r"f: no image file matches data.pattern '\*\.color\.\*' \(5 images"):
+        ImageFolder(root, yaml_path, pattern="*.color.*")
+    with pytest.raises(DatasetError, match=r"data\.pattern: a glob on file names"):
+        ImageFolder(root, yaml_path, pattern="sub/*.png")
+
+
+def test_image_kind_reads_headers(tmp_path):
+    from scslam.datasets.image_kinds import ImageKind, image_kind
+
+    cv2.imwrite(str(tmp_path / "a.jpeg"), np.zeros((5, 7), np.uint8))
+    cv2.imwrite(str(tmp_path / "b.png"), np.zeros((5, 7, 4), np.uint8))
+    cv2.imwrite(str(tmp_path / "c.bmp"), np.zeros((5, 7, 3), np.uint8))
+    assert image_kind(tmp_path / "a.jpeg") == ImageKind(".jpg", 1, 8, 7, 5)
+    assert image_kind(tmp_path / "b.png") == ImageKind(".png", 4, 8, 7, 5)
+    assert image_kind(tmp_path / "c.bmp") == ImageKind(".bmp", 3, 8, 7, 5)
+
+
+def test_folder_and_video_timestamps_file(tmp_path, yaml_path):
+    root = make_folder(tmp_path / "f")
+    times = write_yaml(tmp_path / "times.txt", "100.5\n100.53\n100.6\n100.71\n")
+    seq = open_sequence("folder", root=root, intrinsics=yaml_path, timestamps=times, start=1)
+    np.testing.assert_allclose(seq.timestamps, [100.53, 100.6, 100.71])
+    assert seq[2].timestamp == pytest.approx(100.71)
+    short = write_yaml(tmp_path / "short.txt", "1\n2\n")
+    with pytest.raises(DatasetError, match=r"short\.txt: 2 timestamps for 4 images in .*f$"):
+        ImageFolder(root, yaml_path, timestamps=short)
+    with pytest.raises(DatasetError, match=r"nope\.txt: file not found \(data\.timestamps"):
+        ImageFolder(root, yaml_path, timestamps=tmp_path / "nope.txt")
+    back = write_yaml(tmp_path / "back.txt", "1\n2\n1.5\n3\n")
+    with pytest.raises(DatasetError, match=r"back\.txt: timestamp 3 \(1\.5\) is before"):
+        ImageFolder(root, yaml_path, timestamps=back)
+    video = make_video(tmp_path / "clip.avi", n=4)
+    seq = VideoFile(video, yaml_path, timestamps=times)
+    np.testing.assert_allclose(seq.timestamps, [100.5, 100.53, 100.6, 100.71])
+    assert seq[1].timestamp == pytest.approx(100.53)
+    with pytest.raises(DatasetError, match=r"short\.txt: 2 timestamps for 4 frames of .*clip\.avi"):
+        VideoFile(video, yaml_path, timestamps=short)
+
+
+def test_opencv_style_distortion_keys(tmp_path):
+    cam = read_intrinsics_yaml(write_yaml(tmp_path / "c.yaml", "fx: 5\nfy: 5\ncx: 2\ncy: 2\nk1: -0.2\np2: 0.01\n"))
+    assert cam.distortion == (-0.2, 0.0, 0.0, 0.01, 0.0)
+    with pytest.raises(DatasetError, match=r"c2\.yaml: give the distortion either .* not both"):
+        read_intrinsics_yaml(write_yaml(tmp_path / "c2.yaml", "fx: 5\nfy: 5\ncx: 2\ncy: 2\nk1: 1\ndistortion: [1, 0, 0, 0]\n"))
+    with pytest.raises(DatasetError, match=r"c3\.yaml: 'k2' must be a finite number"):
+        read_intrinsics_yaml(write_yaml(tmp_path / "c3.yaml", "fx: 5\nfy: 5\ncx: 2\ncy: 2\nk2: x\n"))
+
+
+def test_camera_example_file_loads():
+    path = Path(__file__).resolve().parents[2] / "configs" / "cameras" / "example.yaml"
+    cam = read_intrinsics_yaml(path)
+    assert (cam.width, cam.height, cam.fps) == (640, 480, 30.0) and cam.fx > 0
+    assert cam.distortion is not None and len(cam.distortion) == 5
+    text = path.read_text()
+    for key in ("fx", "fy", "cx", "cy", "width", "height", "fps", "k1", "k2", "p1", "p2", "k3", "distortion"):
+        assert f"{key}:" in text and all("#" in line for line in text.splitlines() if line.startswith(f"{key}:")), key
 
 
 def _blob_image(center, sigma=1.2) -> np.ndarray:
