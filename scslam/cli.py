@@ -32,6 +32,23 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+#: Examples and the most used settings, shown by ``scslam run --help``.
+RUN_EXAMPLES = """examples:
+  scslam run --sequence 09 --kitti-root /data/kitti/odometry --weights model.pth --out runs/09
+  scslam run --sequence 06 --kitti-root /data/kitti/odometry --camera 0 --weights model.pth
+  scslam run --input my_video.mp4 --intrinsics my_camera.yaml --weights model.pth
+  scslam run --config configs/run_kitti.yaml --sequence 09 --set tracker.refine=epipolar
+
+most used settings (--set section.key=value; all of them: scslam config show):
+  tracker.refine=none|direct|epipolar   refine PoseNet's poses against the keyframe
+  loops.enabled=false                   no loop closure (frame-to-frame only)
+  tsdf.enabled=false                    no mesh
+  data.max_frames=N, data.start=N       a part of the sequence
+  run.pose_precision=fp32|bf16          PoseNet arithmetic (bf16 is fast on AMX CPUs)
+  runtime.threads=N, runtime.device=cpu|cuda
+"""
+
+
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", action="append", default=[], metavar="FILE",
                    help="YAML config file (repeatable; later files override earlier ones)")
@@ -46,7 +63,10 @@ def _load_cfg(args: argparse.Namespace):
 
 
 class _Progress:
-    """A tqdm bar driven by library ``progress(done, total)`` callbacks."""
+    """A tqdm bar driven by library ``progress(done, total)`` callbacks (none under ``--quiet``)."""
+
+    #: Set by :func:`main` from ``--quiet``: no bar is drawn.
+    hidden = False
 
     def __init__(self, desc: str, unit: str = "frame"):
         self.desc, self.unit, self.bar = desc, unit, None
@@ -54,6 +74,8 @@ class _Progress:
     def __call__(self, done: int, total: int | None) -> None:
         from tqdm import tqdm
 
+        if self.hidden:
+            return
         if self.bar is None:
             tty = sys.stderr.isatty()
             self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, file=sys.stderr, dynamic_ncols=tty,
@@ -71,6 +93,38 @@ class _Progress:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _Console:
+    """What a command prints, as ``--quiet`` and ``--verbose`` ask, and a copy of every line (all
+    levels, warnings included) for the run folder's log file.
+
+    ``info``: the usual output (not under ``--quiet``); ``detail``: ``--verbose`` only; ``always``:
+    printed at every level; ``warn``: ``warning: ...`` on stderr, at every level.
+    """
+
+    def __init__(self, quiet: bool = False, verbose: bool = False):
+        self.quiet, self.verbose, self.lines = quiet, verbose, []
+
+    def _emit(self, text: str, show: bool, file=None) -> None:
+        self.lines.extend(text.splitlines() or [""])
+        if show:
+            print(text, file=file or sys.stdout)
+
+    def info(self, text: str) -> None:
+        self._emit(text, not self.quiet)
+
+    def detail(self, text: str) -> None:
+        self._emit(text, self.verbose)
+
+    def always(self, text: str) -> None:
+        self._emit(text, True)
+
+    def warn(self, text: str) -> None:
+        self._emit(f"warning: {text}", True, sys.stderr)
+
+    def text(self) -> str:
+        return "\n".join(self.lines) + "\n"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -274,32 +328,64 @@ def cmd_weights(args: argparse.Namespace) -> int:
     return 0
 
 
+def _settings_summary(cfg) -> str:
+    """The settings of a run that decide most of what it does (``--verbose``)."""
+    d, r = cfg.data, cfg.run
+    source = f"sequence {d.sequence} of {d.root}" if d.kind in ("kitti_odometry", "kitti_raw") else str(d.root)
+    weights = f" ({r.weights})" if r.front_end == "network" and r.weights else ""
+    return "\n".join([
+        f"settings: data {d.kind}, {source}, camera {d.camera}, {d.width}x{d.height}, max_frames {d.max_frames}",
+        f"settings: front end {r.front_end}{weights}, device {cfg.runtime.device}, threads {cfg.runtime.threads}",
+        f"settings: tracker refine {cfg.tracker.refine}, keyframes {cfg.tracker.keyframe_mode}; loops "
+        f"{'on' if cfg.loops.enabled else 'off'}; map {'on' if cfg.tsdf.enabled else 'off'}",
+    ])
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from scslam.slam.run import run_slam
+    from scslam.io import write_text
+    from scslam.slam.run import LOG_FILE, run_slam
     from scslam.slam.settings import resolve_run_config
 
+    console = getattr(args, "console", None) or _Console()
+    if not (args.sequence or args.input or args.kitti_root or args.config
+            or any(o.strip().startswith("data.") for o in args.overrides)):
+        raise ConfigError(
+            "scslam run: nothing to run: give --sequence NN (KITTI odometry, with --kitti-root DIR), "
+            "--input VIDEO|DIR --intrinsics FILE (your own footage) or --config FILE; scslam demo runs "
+            "a synthetic loop"
+        )
     cfg = resolve_run_config(
         _load_cfg(args), sequence=args.sequence, kitti_root=args.kitti_root, input_path=args.input,
         intrinsics=args.intrinsics, weights=args.weights,
     )
     if args.pose_weights:
         cfg.run.pose_weights = str(args.pose_weights)
+    if args.camera is not None:
+        cfg.data.camera = args.camera
+    console.detail(_settings_summary(cfg))
     with _Progress("run") as bar:
         result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
     if result.interrupted and result.frames:
-        print(f"interrupted after {result.frames} of {result.total_frames} frames; trajectory so far written")
+        console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
+                       "the outputs hold the frames tracked so far")
     elif result.interrupted:
-        print(f"interrupted before the first frame was tracked: no trajectory written ({result.total_frames} frames)")
-    print(f"{result.frames} frames, {result.keyframes} keyframes, loops: {result.loops_verified} verified, "
-          f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s")
+        console.always(f"interrupted before the first frame was tracked: no trajectory written "
+                       f"({result.total_frames} frames)")
+    for warning in result.warnings:
+        console.warn(warning)
+    console.info(f"{result.frames} frames, {result.keyframes} keyframes, loops: {result.loops_verified} verified, "
+                 f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s")
     shares = ", ".join(f"{k} {v:.0%}" for k, v in result.stage_shares().items() if v >= 0.005)
-    print(f"time per stage: {shares}")
+    console.info(f"time per stage: {shares}")
+    console.detail("seconds per stage: " + ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items()))
     if result.table:
-        print(result.table)
-    print(f"\nrun folder: {result.out_dir}")
-    for label, path in result.outputs.items():
-        print(f"  {label}: {path}")
-    return 0
+        console.info(result.table)
+    console.always(f"\nrun folder: {result.out_dir}")
+    log = result.out_dir / LOG_FILE
+    for label, path in {**result.outputs, "log": log}.items():
+        console.info(f"  {label}: {path}")
+    write_text(log, console.text())
+    return 130 if result.interrupted else 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -345,18 +431,28 @@ def _export_needs(args: argparse.Namespace) -> tuple[str, ...]:
     return ("open3d",) if suffixes & set(_GEOMETRY_SUFFIXES) else ()
 
 
+def _add_verbosity_args(p: argparse.ArgumentParser, default) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", default=default,
+                   help="no progress bars; only warnings, errors and the run folder (run's log.txt keeps the rest)")
+    g.add_argument("-v", "--verbose", action="store_true", default=default,
+                   help="also the settings summary and the seconds per stage")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="scslam",
         description="Monocular SLAM with a self-supervised, scale-consistent learned front end (SC-Depth).",
     )
     parser.add_argument("--version", action="version", version=f"scslam {__version__}")
+    _add_verbosity_args(parser, default=False)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def add(name: str, func: Callable[[argparse.Namespace], int], help: str,
             needs: Sequence[str] | Callable[[argparse.Namespace], Sequence[str]] = ()) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, description=help)
         p.set_defaults(func=func, needs=needs)
+        _add_verbosity_args(p, default=argparse.SUPPRESS)  # also after the command: scslam run -q ...
         return p
 
     p = add("config", cmd_config_show, "print the resolved configuration (defaults < files < --set)")
@@ -459,6 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--overwrite", action="store_true", help="export, average: replace an existing --out")
 
     p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video", needs=SLAM_NEEDS)
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = RUN_EXAMPLES
     src = p.add_mutually_exclusive_group()
     src.add_argument("--sequence", help="KITTI odometry sequence, e.g. 09 (default: data.sequence)")
     src.add_argument("--input", type=Path, help="your own video file or image folder (needs --intrinsics)")
@@ -468,7 +566,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", type=Path, help="weights file with depth and pose networks (else run.weights)")
     p.add_argument("--pose-weights", type=Path,
                    help="separate pose-network file, e.g. SC-SfMLearner-Release's exp_pose_model_best.pth.tar")
-    p.add_argument("--out", type=Path, help="run folder (default: output.dir/<sequence>)")
+    p.add_argument("--camera", type=int, choices=[0, 1, 2, 3],
+                   help="KITTI camera: 0/1 grey, 2/3 colour (default: data.camera, 2)")
+    p.add_argument("--out", type=Path,
+                   help="run folder (default: output.dir/run_<sequence>, or run_<video or folder name> for --input)")
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
     _add_config_args(p)
 
@@ -515,6 +616,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.quiet and args.verbose:
+        parser.error("--quiet and --verbose exclude each other")
+    _Progress.hidden = bool(args.quiet)
+    args.console = _Console(quiet=args.quiet, verbose=args.verbose)
     try:
         needs = args.needs(args) if callable(args.needs) else args.needs
         check_dependencies(needs, f"scslam {args.command}")

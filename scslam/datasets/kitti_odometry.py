@@ -94,6 +94,14 @@ class KittiOdometry(ImageFileSequence):
             raise DatasetError(f"camera: KITTI cameras are 0, 1, 2, 3, got {camera!r}")
         self.camera = int(camera)
         seq_dir = require_dir(root / "sequences" / seq, f"KITTI odometry sequence {seq} under {root}")
+        if not (seq_dir / f"image_{camera}").is_dir():
+            others = [c for c in range(4) if (seq_dir / f"image_{c}").is_dir()]
+            if others:
+                kinds = ", ".join(f"{c} ({'grey' if c < 2 else 'colour'})" for c in others)
+                raise DatasetError(
+                    f"{seq_dir / f'image_{camera}'}: folder not found; sequence {seq} has camera {kinds}: "
+                    f"give --camera {others[0]} (or data.camera={others[0]})"
+                )
         self._files = list_images(seq_dir / f"image_{camera}", f"images of camera {camera}")
         n = len(self._files)
 

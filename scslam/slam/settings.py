@@ -88,7 +88,8 @@ def resolve_run_config(
         if not root:
             raise ConfigError(
                 "KITTI odometry root unknown: give --kitti-root DIR, set data.root in a config file, "
-                f"or set {KITTI_ROOT_ENV}"
+                f"or set {KITTI_ROOT_ENV} (your own footage: --input VIDEO|DIR --intrinsics FILE; "
+                "a synthetic loop: scslam demo)"
             )
         cfg.data.root = root
     return cfg

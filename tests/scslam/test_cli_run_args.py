@@ -1,0 +1,57 @@
+"""What `scslam run` says when it is not told what to run, or told a camera the sequence lacks."""
+
+from __future__ import annotations
+
+import pytest
+
+from scslam.cli import main
+
+
+def one_line_error(capsys, argv: list[str]) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    return err[0]
+
+
+def test_bare_run_does_not_mean_sequence_09(capsys, monkeypatch):
+    monkeypatch.setenv("KITTI_ODOMETRY_ROOT", "/nonexistent")
+    line = one_line_error(capsys, ["run"])
+    assert "nothing to run" in line and "--sequence" in line and "--input" in line and "scslam demo" in line
+
+
+def test_unknown_kitti_root_names_the_other_ways_in(capsys, monkeypatch):
+    monkeypatch.delenv("KITTI_ODOMETRY_ROOT", raising=False)
+    line = one_line_error(capsys, ["run", "--sequence", "09"])
+    assert "KITTI odometry root unknown" in line and "--input" in line and "scslam demo" in line
+
+
+def test_a_missing_colour_camera_suggests_the_one_the_sequence_has(shared_data, capsys, tmp_path):
+    root = shared_data / "kitti_odometry"  # sequence 06 has the grey camera 0 only
+    line = one_line_error(capsys, ["run", "--sequence", "06", "--kitti-root", str(root), "--out", str(tmp_path / "r"),
+                                   "--weights", "weights/none.pth"])
+    assert "image_2: folder not found" in line and "--camera 0" in line and "data.camera=0" in line
+
+
+def test_camera_flag_reaches_the_config(monkeypatch, tmp_path, capsys):
+    import scslam.slam.run
+    from scslam.errors import DatasetError
+
+    seen = {}
+
+    def fake_run(cfg, out, **kwargs):
+        seen["camera"] = cfg.data.camera
+        raise DatasetError("stopped by the test")
+
+    monkeypatch.setattr(scslam.slam.run, "run_slam", fake_run)
+    line = one_line_error(capsys, ["run", "--sequence", "06", "--kitti-root", str(tmp_path), "--camera", "0",
+                                   "--out", str(tmp_path / "r")])
+    assert seen["camera"] == 0 and "stopped by the test" in line
+
+
+def test_run_help_has_examples_and_the_most_used_settings(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = capsys.readouterr().out
+    assert "examples:" in out and "scslam run --input" in out and "tracker.refine" in out
+    assert "run_<sequence>" in out  # the --out default as default_run_dir makes it
