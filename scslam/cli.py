@@ -132,9 +132,9 @@ class _Console:
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    from scslam.config import dump_config
+    from scslam.config import dump_config, key_comments
 
-    print(dump_config(_load_cfg(args)), end="")
+    print(dump_config(_load_cfg(args), key_comments()), end="")
     return 0
 
 

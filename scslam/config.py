@@ -215,6 +215,7 @@ class RunSection:
     gt_translation_noise: float = 0.01
     gt_scale_drift: float = 2e-4
     keep_keyframes: bool = False
+    network_size: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -506,9 +507,60 @@ _Dumper.add_representer(
 )
 
 
-def dump_config(cfg: Config) -> str:
-    """``cfg`` as YAML text, loadable again by :func:`load_config` (what ``scslam config show`` prints)."""
-    return yaml.dump(config_to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=1000)
+#: The commented reference of every key (in a source checkout or an editable install).
+DEFAULT_YAML = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
+
+
+def key_comments(path: str | os.PathLike = DEFAULT_YAML) -> dict[tuple[str, ...], str]:
+    """The one-line comment of each key of a commented config file such as ``configs/default.yaml``
+    (continuation comment lines joined), by key path; empty when the file is absent."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    comments: dict[tuple[str, ...], str] = {}
+    keys: list[str] = []
+    last: tuple[str, ...] | None = None
+    for line in path.read_text().splitlines():
+        m = re.match(r"^( *)(\w+):[^#]*(?:#\s?(.*))?$", line)
+        if m:
+            depth = len(m.group(1)) // 2
+            keys = keys[:depth] + [m.group(2)]
+            last = tuple(keys)
+            if m.group(3):
+                comments[last] = m.group(3).strip()
+            continue
+        m = re.match(r"^ +#\s?(.*)$", line)
+        if m and last in comments:
+            comments[last] += " " + m.group(1).strip()
+        elif not line.strip() or line.startswith("#"):
+            last = None
+    return comments
+
+
+def _dump_value(value: Any) -> str:
+    text = yaml.dump(value, Dumper=_Dumper, default_flow_style=True, width=1000).strip()
+    return text[:-4].rstrip() if text.endswith("\n...") else text.removesuffix("...").rstrip()
+
+
+def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None) -> str:
+    """``cfg`` as YAML text, loadable again by :func:`load_config` (what ``scslam config show``
+    prints), with ``comments`` (:func:`key_comments`) after the keys they describe."""
+    comments = comments or {}
+    lines: list[str] = []
+
+    def emit(mapping: dict, path: tuple[str, ...]) -> None:
+        for key, value in mapping.items():
+            where = path + (key,)
+            note = f"  # {comments[where]}" if where in comments else ""
+            indent = "  " * len(path)
+            if isinstance(value, dict):
+                lines.append(f"{indent}{key}:{note}")
+                emit(value, where)
+            else:
+                lines.append(f"{indent}{key}: {_dump_value(value)}{note}")
+
+    emit(config_to_dict(cfg), ())
+    return "\n".join(lines) + "\n"
 
 
 def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:

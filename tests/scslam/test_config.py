@@ -223,3 +223,16 @@ def test_the_repository_configs_point_at_files_that_exist():
     assert Path(stage2.train.init_weights) == REPO / "runs" / "train_synth_224x64" / "best.pth"
     for name in ("train_video.yaml", "train_7scenes.yaml"):
         assert Path(load_config([REPO / "configs" / name]).train.init_weights).is_file()
+
+
+def test_config_show_keeps_default_yaml_comments_and_loads_again(tmp_path, capsys):
+    from scslam.cli import main
+    from scslam.config import key_comments
+
+    comments = key_comments(DEFAULT_YAML)
+    assert comments[("tracker", "direct", "points")].startswith("direct: keyframe pixels")
+    assert main(["config", "show", "--set", "tracker.direct.points=7"]) == 0
+    out = capsys.readouterr().out
+    assert "    points: 7  # direct: keyframe pixels" in out
+    (tmp_path / "shown.yaml").write_text(out)
+    assert load_config([tmp_path / "shown.yaml"]) == load_config([], ["tracker.direct.points=7"])
