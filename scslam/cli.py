@@ -142,6 +142,12 @@ def cmd_eval_odom(args: argparse.Namespace) -> int:
     from scslam.evaluation import evaluate_odometry_files, format_odometry_table, write_odometry_report
 
     report = evaluate_odometry_files(args.gt, args.est, fmt=args.format, align=args.align)
+    if args.format is None:
+        print(f"format: {report.sources['format']} (told from {args.est.name}; --format overrides)")
+    if report.associated is not None:
+        a = report.associated
+        print(f"associated by timestamp: {a['poses']} of {a['estimate_poses']} estimated poses "
+              f"({a['ground_truth_poses']} in the ground truth)")
     print(format_odometry_table(report))
     if args.out:
         from scslam.io import prepare_run_dir
@@ -149,6 +155,8 @@ def cmd_eval_odom(args: argparse.Namespace) -> int:
         out = prepare_run_dir(args.out, overwrite=args.overwrite)
         for path in write_odometry_report(out, report).values():
             print(f"wrote {path}")
+    for warning in report.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     return 0
 
 
@@ -465,7 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--est", required=True, type=Path, help="estimated trajectory file")
     p.add_argument("--align", default="7dof", choices=["none", "scale", "6dof", "7dof"],
                    help="alignment of the estimate before the metrics (default: 7dof, Umeyama with scale)")
-    p.add_argument("--format", default="kitti", choices=["kitti", "tum"], help="trajectory file format")
+    p.add_argument("--format", default=None, choices=["kitti", "tum"],
+                   help="trajectory file format (default: from --est: .tum tum, .kitti kitti, .txt by its columns, "
+                        "12 KITTI or 8 TUM)")
     p.add_argument("--out", type=Path, help="folder for metrics.json and plots")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
 

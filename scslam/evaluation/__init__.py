@@ -39,10 +39,13 @@ from scslam.evaluation.mesh import (
 )
 from scslam.evaluation.odometry import (
     OdometryReport,
+    TumAssociation,
+    associate_tum_files,
     evaluate_odometry,
     evaluate_odometry_files,
     format_odometry_table,
     read_trajectory_pair,
+    trajectory_format_of,
     write_odometry_report,
 )
 from scslam.evaluation.plots import plot_segment_errors, plot_trajectories_top_view
@@ -78,8 +81,10 @@ __all__ = [
     "RpeResult",
     "ScaleConsistency",
     "SnippetResult",
+    "TumAssociation",
     "absolute_trajectory_error",
     "align_trajectory",
+    "associate_tum_files",
     "compute_depth_errors",
     "evaluate_depth",
     "evaluate_depth_folders",
@@ -97,6 +102,7 @@ __all__ = [
     "plot_segment_errors",
     "plot_trajectories_top_view",
     "read_trajectory_pair",
+    "trajectory_format_of",
     "relative_pose_error",
     "score_synthetic_mesh",
     "snippet_ate",

@@ -32,6 +32,8 @@ from scslam.io import write_json
 from scslam.trajectory import read_kitti_poses, read_tum
 
 TRAJECTORY_FORMATS = ("kitti", "tum")
+#: A TUM estimate of which fewer poses than this share find a ground-truth stamp is warned about.
+MIN_ASSOCIATED_FRACTION = 0.9
 METRICS_FILE = "metrics.json"
 TRAJECTORY_PLOT_FILE = "trajectory_top_view.png"
 SEGMENT_PLOT_FILE = "segment_errors.png"
@@ -53,6 +55,9 @@ class OdometryReport:
     est_poses: np.ndarray = field(repr=False)  #: (N, 4, 4) aligned estimate
     timestamps: np.ndarray | None = field(default=None, repr=False)  #: (N,) seconds (TUM)
     sources: dict = field(default_factory=dict)  #: file names and format, when read from files
+    #: TUM files: ``{"poses", "estimate_poses", "ground_truth_poses", "fraction"}`` of the association
+    associated: dict | None = None
+    warnings: tuple[str, ...] = ()  #: e.g. too few poses associated by timestamp
 
     def to_dict(self) -> dict:
         """JSON-ready figures (poses left out; NaN written as null)."""
@@ -66,6 +71,8 @@ class OdometryReport:
             "rpe": self.rpe.to_dict() if self.rpe is not None else None,
             "snippet": self.snippet.to_dict() if self.snippet is not None else None,
             **({"sources": dict(self.sources)} if self.sources else {}),
+            **({"associated": dict(self.associated)} if self.associated is not None else {}),
+            **({"warnings": list(self.warnings)} if self.associated is not None or self.warnings else {}),
         }
 
 
@@ -116,29 +123,34 @@ def evaluate_odometry(
     )
 
 
-def read_trajectory_pair(
-    gt_path: str | os.PathLike,
-    est_path: str | os.PathLike,
-    fmt: str = "kitti",
-    max_time_diff: float = 0.01,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Read matching poses from two trajectory files.
+@dataclass(frozen=True)
+class TumAssociation:
+    """Poses of two TUM files matched by timestamp, and how many of each file's poses matched."""
 
-    KITTI files must hold the same number of poses (line i is frame i in both). TUM files are
-    associated by timestamp with evo's ``sync.associate_trajectories`` (nearest stamp within
-    ``max_time_diff`` seconds, as ``evo_ape tum``).
+    gt: np.ndarray  #: (M, 4, 4)
+    est: np.ndarray  #: (M, 4, 4)
+    timestamps: np.ndarray  #: (M,) seconds, of the estimate
+    estimate_poses: int  #: poses in the estimate file
+    ground_truth_poses: int  #: poses in the ground-truth file
 
-    Returns:
-        ``(gt (M, 4, 4), est (M, 4, 4), timestamps (M,) of the estimate or None)``.
+    @property
+    def fraction(self) -> float:
+        """Share of the estimate's poses that found a ground-truth stamp."""
+        return len(self.est) / self.estimate_poses if self.estimate_poses else 0.0
+
+    def to_dict(self) -> dict:
+        return {"poses": len(self.est), "estimate_poses": self.estimate_poses,
+                "ground_truth_poses": self.ground_truth_poses, "fraction": self.fraction}
+
+
+def associate_tum_files(gt_path: str | os.PathLike, est_path: str | os.PathLike,
+                        max_time_diff: float = 0.01) -> TumAssociation:
+    """Match the poses of two TUM files by timestamp with evo's ``sync.associate_trajectories``
+    (nearest stamp within ``max_time_diff`` seconds, as ``evo_ape tum``).
+
+    Raises:
+        EvaluationError: no stamp of the estimate is within ``max_time_diff`` of one of the truth.
     """
-    if fmt not in TRAJECTORY_FORMATS:
-        raise EvaluationError(f"trajectory format {fmt!r}: expected one of {', '.join(TRAJECTORY_FORMATS)}")
-    if fmt == "kitti":
-        gt, est = read_kitti_poses(gt_path), read_kitti_poses(est_path)
-        if len(gt) != len(est):
-            raise EvaluationError(f"{est_path}: holds {len(est)} poses but {gt_path} holds {len(gt)}")
-        return gt, est, None
-
     from evo.core import sync
     from evo.core.trajectory import PoseTrajectory3D
 
@@ -151,32 +163,97 @@ def read_trajectory_pair(
         raise EvaluationError(
             f"{est_path}: no timestamp within {max_time_diff} s of one in {gt_path}"
         ) from None
-    return np.stack(ref.poses_se3), np.stack(traj.poses_se3), np.asarray(traj.timestamps, dtype=np.float64)
+    return TumAssociation(np.stack(ref.poses_se3), np.stack(traj.poses_se3),
+                          np.asarray(traj.timestamps, dtype=np.float64), len(t_est), len(t_gt))
+
+
+def association_warning(assoc: TumAssociation, gt_path: str | os.PathLike, max_time_diff: float) -> str | None:
+    """One line when fewer than :data:`MIN_ASSOCIATED_FRACTION` of the estimate's poses matched."""
+    if assoc.fraction >= MIN_ASSOCIATED_FRACTION:
+        return None
+    return (
+        f"only {len(assoc.est)} of {assoc.estimate_poses} estimated poses ({assoc.fraction:.0%}) have a "
+        f"ground-truth timestamp within {max_time_diff} s in {gt_path}: the metrics score those alone; "
+        "are the estimate's times real? (image folders and videos get frame / fps unless data.timestamps "
+        "names a file of times)"
+    )
+
+
+def trajectory_format_of(path: str | os.PathLike) -> str:
+    """``kitti`` or ``tum`` for a trajectory file: ``.tum`` -> tum, ``.kitti`` -> kitti, else (``.txt``,
+    which both formats use) told from the columns of its first data line (12 KITTI, 8 TUM).
+
+    Raises:
+        DatasetError: a missing or empty file, or a line of another number of columns.
+    """
+    from scslam.export import trajectory_format
+
+    by_suffix = {".tum": "tum", ".kitti": "kitti"}.get(Path(path).suffix.lower())
+    return by_suffix or trajectory_format(path)
+
+
+def read_trajectory_pair(
+    gt_path: str | os.PathLike,
+    est_path: str | os.PathLike,
+    fmt: str = "kitti",
+    max_time_diff: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read matching poses from two trajectory files.
+
+    KITTI files must hold the same number of poses (line i is frame i in both). TUM files are
+    associated by timestamp (:func:`associate_tum_files`).
+
+    Returns:
+        ``(gt (M, 4, 4), est (M, 4, 4), timestamps (M,) of the estimate or None)``.
+    """
+    if fmt not in TRAJECTORY_FORMATS:
+        raise EvaluationError(f"trajectory format {fmt!r}: expected one of {', '.join(TRAJECTORY_FORMATS)}")
+    if fmt == "kitti":
+        gt, est = read_kitti_poses(gt_path), read_kitti_poses(est_path)
+        if len(gt) != len(est):
+            raise EvaluationError(f"{est_path}: holds {len(est)} poses but {gt_path} holds {len(gt)}")
+        return gt, est, None
+    assoc = associate_tum_files(gt_path, est_path, max_time_diff)
+    return assoc.gt, assoc.est, assoc.timestamps
 
 
 def evaluate_odometry_files(
     gt_path: str | os.PathLike,
     est_path: str | os.PathLike,
-    fmt: str = "kitti",
+    fmt: str | None = "kitti",
     align: str = "7dof",
     *,
     max_time_diff: float = 0.01,
     name: str | None = None,
     **options,
 ) -> OdometryReport:
-    """:func:`evaluate_odometry` on two trajectory files (``fmt``: ``kitti`` or ``tum``).
+    """:func:`evaluate_odometry` on two trajectory files (``fmt``: ``kitti``, ``tum``, or None to
+    tell it from the estimate with :func:`trajectory_format_of`).
 
-    ``options`` are passed on (``lengths``, ``step``, ``rpe_delta``, ``rpe_delta_unit``,
-    ``snippet_length``); ``name`` defaults to the estimate's file stem.
+    TUM files: ``report.associated`` says how many poses matched by timestamp, and
+    ``report.warnings`` holds a line when fewer than :data:`MIN_ASSOCIATED_FRACTION` of the
+    estimate's poses did. ``options`` are passed on (``lengths``, ``step``, ``rpe_delta``,
+    ``rpe_delta_unit``, ``snippet_length``); ``name`` defaults to the estimate's file stem.
     """
-    gt, est, stamps = read_trajectory_pair(gt_path, est_path, fmt, max_time_diff)
+    if fmt is None:
+        fmt = trajectory_format_of(est_path)
+    assoc, warnings = None, []
+    if fmt == "tum":
+        assoc = associate_tum_files(gt_path, est_path, max_time_diff)
+        gt, est, stamps = assoc.gt, assoc.est, assoc.timestamps
+        warning = association_warning(assoc, gt_path, max_time_diff)
+        if warning:
+            warnings.append(warning)
+    else:
+        gt, est, stamps = read_trajectory_pair(gt_path, est_path, fmt, max_time_diff)
     report = evaluate_odometry(
         gt, est, align=align, name=name or Path(est_path).stem, timestamps=stamps, **options
     )
     sources = {"ground_truth": str(gt_path), "estimate": str(est_path), "format": fmt}
     if fmt == "tum":
         sources["max_time_diff_s"] = max_time_diff
-    return replace(report, sources=sources)
+    return replace(report, sources=sources, associated=None if assoc is None else assoc.to_dict(),
+                   warnings=tuple(warnings))
 
 
 def _as_mapping(report: OdometryReport | Mapping[str, OdometryReport]) -> dict[str, OdometryReport]:

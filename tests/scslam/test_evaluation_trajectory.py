@@ -391,3 +391,66 @@ def test_top_view_plot_of_several_estimates(kitti_gt, tmp_path):
     assert path.read_bytes()[:8] == PNG_MAGIC
     with pytest.raises(EvaluationError, match="plot plane"):
         plot_trajectories_top_view(tmp_path / "bad.png", gt, {}, plane=(0, 0))
+
+
+# ----------------------------------------------------------------------------------------------
+# TUM association: too few poses associated is warned; the format follows the extension
+
+
+def _tum_pair(tmp_path: Path, est_name: str = "est.tum") -> tuple[Path, Path]:
+    """A 25 Hz ground truth and a 10 fps estimate of the same 5 s: every other estimated stamp
+    falls 0.02 s from the nearest ground-truth stamp, so half the poses associate."""
+    from scslam.trajectory import write_tum
+
+    def path_at(t: np.ndarray) -> np.ndarray:
+        poses = np.tile(np.eye(4), (len(t), 1, 1))
+        poses[:, 0, 3], poses[:, 2, 3] = np.sin(t), t
+        return poses
+
+    t_gt, t_est = np.arange(126) * 0.04, np.arange(51) * 0.1
+    gt_path, est_path = tmp_path / "groundtruth.txt", tmp_path / est_name
+    write_tum(gt_path, t_gt, path_at(t_gt))
+    write_tum(est_path, t_est, path_at(t_est))
+    return gt_path, est_path
+
+
+def test_tum_with_few_poses_associated_warns(tmp_path):
+    gt_path, est_path = _tum_pair(tmp_path)
+    report = evaluate_odometry_files(gt_path, est_path, fmt="tum")
+    assert report.associated == {"poses": 26, "estimate_poses": 51, "ground_truth_poses": 126,
+                                 "fraction": pytest.approx(26 / 51)}
+    assert len(report.warnings) == 1 and "only 26 of 51 estimated poses (51%)" in report.warnings[0]
+    assert "data.timestamps" in report.warnings[0] and "\n" not in report.warnings[0]
+    metrics = report.to_dict()
+    assert metrics["associated"]["poses"] == 26 and metrics["warnings"] == list(report.warnings)
+    full = evaluate_odometry_files(gt_path, gt_path, fmt="tum")
+    assert full.warnings == () and full.to_dict()["warnings"] == [] and full.associated["fraction"] == 1.0
+    assert "associated" not in evaluate_odometry(full.gt_poses, full.gt_poses).to_dict()
+
+
+def test_format_follows_the_estimate_file(tmp_path):
+    from scslam.evaluation import trajectory_format_of
+
+    gt_path, est_path = _tum_pair(tmp_path)
+    assert trajectory_format_of(est_path) == "tum"
+    assert trajectory_format_of(gt_path) == "tum"  # .txt: told from its 8 columns
+    kitti = write_kitti_poses(tmp_path / "poses.txt", np.tile(np.eye(4), (3, 1, 1)))
+    assert trajectory_format_of(kitti) == "kitti"
+    assert evaluate_odometry_files(gt_path, est_path, fmt=None).sources["format"] == "tum"
+
+
+def test_cli_eval_odom_warns_on_stderr_and_picks_the_format(tmp_path, capsys):
+    from scslam.cli import main
+
+    gt_path, est_path = _tum_pair(tmp_path)
+    out = tmp_path / "out"
+    assert main(["eval-odom", "--gt", str(gt_path), "--est", str(est_path), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "format: tum" in captured.out and "26 of 51 estimated poses" in captured.out
+    assert captured.err.startswith("warning: only 26 of 51 estimated poses")
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["associated"]["poses"] == 26 and len(metrics["warnings"]) == 1
+    assert metrics["sources"]["format"] == "tum"
+    # --format still overrides: a TUM file read as KITTI is refused, naming the file
+    assert main(["eval-odom", "--gt", str(gt_path), "--est", str(est_path), "--format", "kitti"]) == 2
+    assert "expected 12 numbers per KITTI pose line" in capsys.readouterr().err
