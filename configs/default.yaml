@@ -9,8 +9,8 @@ data:
   root: ''                   # dataset root (KITTI odometry: folder holding sequences/ and poses/; else $KITTI_ODOMETRY_ROOT)
   sequence: "09"             # KITTI odometry sequence, or DATE/DRIVE for kitti_raw
   camera: 2                  # KITTI camera index: 0/1 grey (replicated to RGB), 2/3 colour
-  width: 416                 # network input width in pixels (0 = native size)
-  height: 128                # network input height in pixels (0 = native size)
+  width: 416                 # width the frames are resized to before the system sees them, pixels (0 = native size); the networks' input size is run.network_size
+  height: 128                # height the frames are resized to, pixels (0 = native size)
   intrinsics: ''             # intrinsics YAML (fx, fy, cx, cy, optional distortion, fps) for folder / video input; example: configs/camera_example.yaml
   pattern: ''                # folder input: glob on the file names of the camera frames, e.g. '*.color.*' (7-Scenes); '' = every image file
   mixed_images: false        # folder input: accept images that differ in format, channels, bit depth or size (refused otherwise)
@@ -233,3 +233,4 @@ run:
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
   keep_keyframes: false      # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
+  network_size: []           # [W, H] the networks run at (multiples of 32); [] = the weights file's training size, else the frames' size (data.width x data.height); an aspect change over 10 % is warned

@@ -371,7 +371,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         cfg.data.camera = args.camera
     console.detail(_settings_summary(cfg))
-    with _Progress("run") as bar:
+    with _Progress("run, tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
         result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
     if result.interrupted and result.frames:
         console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
@@ -382,7 +382,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     for warning in result.warnings:
         console.warn(warning)
     console.info(f"{result.frames} frames, {result.keyframes} keyframes, loops: {result.loops_verified} verified, "
-                 f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s")
+                 f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s overall "
+                 f"(tracking {result.tracking_fps:.1f} frames/s)")
     shares = ", ".join(f"{k} {v:.0%}" for k, v in result.stage_shares().items() if v >= 0.005)
     console.info(f"time per stage: {shares}")
     console.detail("seconds per stage: " + ", ".join(f"{k} {v:.2f}" for k, v in result.timings.items()))

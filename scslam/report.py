@@ -222,6 +222,7 @@ def write_run_report(
     out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Solution,
     gt: np.ndarray | None, cfg: Config, timings: Mapping[str, float], elapsed: float, plots: bool = True,
     map_score: Mapping[str, Any] | None = None, warnings: Sequence[str] = (),
+    tracking_seconds: float | None = None,
 ) -> tuple[dict[str, Path], dict, str | None]:
     """Write ``metrics.json``, ``report.md`` and (with ``plots``) the top view and, with ground
     truth, the segment-error plot into the run folder ``out``.
@@ -235,6 +236,8 @@ def write_run_report(
         timings: seconds per stage so far; elapsed: seconds since the run started.
         map_score: the mesh F-score against a synthetic scene
             (:func:`scslam.slam.outputs.score_synthetic_map`), the ``map`` entry; None: not scored.
+        tracking_seconds: wall-clock seconds of the frame loop (``timing.tracking_s`` and
+            ``tracking_frames_per_s``; ``frames_per_s`` counts ``elapsed``, the whole run so far).
         warnings: what went wrong without stopping the run, the ``warnings`` entry (listed in the
             report too). A :data:`MESH_VIEW_FILE` already in ``out`` is shown in the report.
 
@@ -264,6 +267,9 @@ def write_run_report(
             "seconds": {k: round(float(v), 4) for k, v in timings.items()},
             "elapsed_s": round(float(elapsed), 4),
             "frames_per_s": round(frames / elapsed, 3) if elapsed > 0 else None,
+            "tracking_s": None if tracking_seconds is None else round(float(tracking_seconds), 4),
+            "tracking_frames_per_s": (round(frames / tracking_seconds, 3)
+                                      if tracking_seconds is not None and tracking_seconds > 0 else None),
         },
     }
     written["metrics"] = write_json(out / "metrics.json", metrics)
@@ -298,7 +304,9 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
                   "the trajectories, the map and the plots hold the frames tracked so far."), ""]
     lines += [
         (f"- frames: {run_info['frames']} of {run_info['total_frames']}, {run_info['image_size'][0]}x"
-        f"{run_info['image_size'][1]} pixels"),
+        f"{run_info['image_size'][1]} pixels"
+         + (f"; the networks ran at {run_info['network_size'][0]}x{run_info['network_size'][1]}"
+            if run_info.get("network_size") else "")),
         f"- front end: {run_info['front_end']}" + (f" ({run_info['weights']})" if run_info.get("weights") else ""),
         f"- keyframes: {run_info['keyframes']}",
         f"- device: {run_info['device']}",
@@ -353,8 +361,10 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     for stage, seconds in timings.items():
         share = seconds / elapsed if elapsed > 0 else 0.0
         lines.append(f"| {stage} | {seconds:.3f} | {100 * share:.1f} % |")
-    fps = metrics["timing"]["frames_per_s"]
-    lines += ["", f"{elapsed:.2f} s in all" + (f", {fps:.2f} frames/s" if fps else ""), ""]
+    fps, tracking = metrics["timing"]["frames_per_s"], metrics["timing"].get("tracking_frames_per_s")
+    lines += ["", f"{elapsed:.2f} s in all" + (f", {fps:.1f} frames/s overall" if fps else "")
+              + (f" (tracking {tracking:.1f} frames/s: the frame loop alone, as the progress bar counts)"
+                 if tracking else ""), ""]
     return "\n".join(lines)
 
 

@@ -62,12 +62,14 @@ class NetworkFrontEnd:
         cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
         descriptors: bool = False, batch_size: int = 8, pose_path: str | os.PathLike | None = None,
         pose_bf16: bool | None = None, depth_bf16: bool | None = None,
+        network_size: tuple[int, int] | None = None,
     ) -> NetworkFrontEnd:
         """Load both networks of ``path`` (the pose network from ``pose_path`` when given, as
         SC-SfMLearner-Release ships two files) onto ``device``.
 
-        The networks run at the file's training size (``meta`` width and height) when it gives
-        one, else at ``size`` ``(W, H)``; ``pose_bf16`` / ``depth_bf16`` None follow
+        The networks run at ``network_size`` ``(W, H)`` when given, else at the file's training
+        size (``meta`` width and height) when it gives one, else at ``size`` ``(W, H)`` (the
+        frames' size); :attr:`network_size` says which. ``pose_bf16`` / ``depth_bf16`` None follow
         :mod:`frontend.inference`'s defaults (see :func:`network_precision`).
         """
         from frontend.inference import DepthPredictor, PosePredictor
@@ -79,13 +81,22 @@ class NetworkFrontEnd:
         if not pose_path.is_file():
             raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
         depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16)
-        if depth.meta.get("width") and depth.meta.get("height"):
+        if network_size is not None:
+            size = tuple(network_size)
+        elif depth.meta.get("width") and depth.meta.get("height"):
             size = depth.size  # the depth network's training size drives both networks
-        elif size is not None:
+        if size is not None and tuple(size) != depth.size:
+            meta = depth.meta
             depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size,
                                    bf16=depth_bf16)
+            depth.meta = meta
         pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size, bf16=pose_bf16)
         return cls(depth, pose, descriptors=descriptors)
+
+    @property
+    def network_size(self) -> tuple[int, int]:
+        """``(W, H)`` the networks run at (both share it)."""
+        return tuple(self.depth.size)
 
     def register(self, index: int, frame: Frame) -> None:
         pass
@@ -249,23 +260,58 @@ class GroundTruthFrontEnd:
 
 def network_front_end(cfg: Config, size: tuple[int, int] | None, device: Any = "cpu") -> NetworkFrontEnd:
     """The network front end of ``cfg.run.weights`` (and ``run.pose_weights``), for frames of
-    ``size = (W, H)`` (the networks run at the file's training size when it records one), with
-    ``run``'s precisions, ``tracker.window`` as batch size and encoder descriptors when
-    ``loops.descriptor`` is ``encoder``.
+    ``size = (W, H)``: the networks run at ``run.network_size`` when set, else at the file's
+    training size when it records one, else at ``size``; with ``run``'s precisions,
+    ``tracker.window`` as batch size and encoder descriptors when ``loops.descriptor`` is
+    ``encoder``.
 
     Raises:
-        ConfigError: no weights file, or one that does not exist.
+        ConfigError: no weights file, or one that does not exist; a bad ``run.network_size``.
     """
+    from frontend.errors import FrontendError
+
     if not cfg.run.weights:
         raise ConfigError(
             "run.weights: the network front end needs a weights file (--weights FILE or run.weights)"
         )
+    network_size = network_size_setting(cfg.run.network_size)
     pose_bf16, depth_bf16 = network_precision(cfg)
-    return NetworkFrontEnd.from_weights(
-        cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
-        batch_size=max(1, cfg.tracker.window), pose_path=cfg.run.pose_weights or None,
-        pose_bf16=pose_bf16, depth_bf16=depth_bf16,
-    )
+    try:
+        return NetworkFrontEnd.from_weights(
+            cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
+            batch_size=max(1, cfg.tracker.window), pose_path=cfg.run.pose_weights or None,
+            pose_bf16=pose_bf16, depth_bf16=depth_bf16, network_size=network_size,
+        )
+    except FrontendError as exc:
+        if type(exc) is FrontendError and network_size is not None:  # the size; CheckpointError passes
+            raise ConfigError(f"run.network_size: {exc}") from None
+        raise
+
+
+def network_size_setting(value: Any) -> tuple[int, int] | None:
+    """``run.network_size``: ``[]`` -> None (the weights' training size), ``[W, H]`` -> ``(W, H)``.
+
+    Raises:
+        ConfigError: anything but ``[]`` or two positive integers.
+    """
+    if value is None or len(value) == 0:
+        return None
+    if len(value) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in value):
+        raise ConfigError(f"run.network_size: expected [] or [width, height] positive integers, got {list(value)!r}")
+    return int(value[0]), int(value[1])
+
+
+def front_end_warnings(front_end: Any, frame_size: tuple[int, int]) -> list[str]:
+    """One-line warnings about how ``front_end`` sees frames of ``frame_size = (W, H)``: the
+    networks' input stretches the frames' aspect ratio by more than 10 %
+    (:func:`frontend.inference.aspect_warning`). Empty for front ends without networks."""
+    network_size = getattr(front_end, "network_size", None)
+    if network_size is None:
+        return []
+    from frontend.inference import aspect_warning
+
+    warning = aspect_warning(tuple(frame_size), tuple(network_size), "run.network_size")
+    return [] if warning is None else [warning]
 
 
 def build_front_end(cfg: Config, seq: Sequence, device: str = "cpu") -> FrontEnd:

@@ -13,6 +13,7 @@ import copy
 import os
 import re
 import shutil
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam import threads
 from scslam.slam.api import Slam, SlamResult
-from scslam.slam.frontends import FrontEnd, build_front_end
+from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
 from scslam.slam.mapping import MapSummary
 from scslam.slam.outputs import (
@@ -74,7 +75,10 @@ class RunResult:
         table: frame-to-frame against optimised (:func:`scslam.evaluation.format_odometry_table`),
             or None without ground truth.
         timings: seconds per stage (:data:`~scslam.slam.timing.STAGES`) and ``"total"``.
-        fps: frames per second of the whole run.
+        fps: frames per second over the run's time until its report was written (``metrics.json``
+            ``timing.frames_per_s``, the figure of ``report.md``).
+        tracking_fps: frames per second of the frame loop alone (reading, networks, tracker, loop
+            detection; ``timing.tracking_frames_per_s``), what a progress bar over the frames shows.
         warnings: what went wrong without costing the run its outputs (e.g. the mesh picture could
             not be rendered), one line each; also in ``metrics.json`` (``warnings``).
     """
@@ -94,6 +98,7 @@ class RunResult:
     timings: dict[str, float] = field(default_factory=dict)
     fps: float = 0.0
     warnings: list[str] = field(default_factory=list)
+    tracking_fps: float = 0.0
 
     def stage_shares(self) -> dict[str, float]:
         """Fraction of the total time per stage."""
@@ -142,6 +147,7 @@ class _Tracked:
     skipped: list[dict] = field(default_factory=list)
     stopped: DatasetError | None = None
     interrupted: bool = False
+    seconds: float = 0.0  # wall-clock seconds of the frame loop, its last flush included
 
 
 def _check_settings(cfg: Config) -> None:
@@ -176,6 +182,7 @@ def _track(slam: Slam, seq: Sequence, cfg: Config, progress: Progress) -> tuple[
     seen = _Tracked()
     source = read_frames(seq, cfg.data.on_bad_frame, seen.skipped)
     frames = Prefetcher(source, cfg.runtime.prefetch) if cfg.runtime.prefetch else source
+    start = time.perf_counter()
     try:
         try:
             while True:
@@ -195,6 +202,7 @@ def _track(slam: Slam, seq: Sequence, cfg: Config, progress: Progress) -> tuple[
         except KeyboardInterrupt:
             seen.interrupted = True
         finally:
+            seen.seconds = time.perf_counter() - start
             if isinstance(frames, Prefetcher):
                 frames.close()
         return slam.finish(flush=False), seen
@@ -241,7 +249,8 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
     out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
     config_file = write_resolved_config(cfg, out / "config.yaml")
     slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer)
-    return _Run(cfg, seq, device, slam, out, timer, {"config": config_file})
+    return _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
+                warnings=front_end_warnings(front_end, seq.image_size))
 
 
 def _write_files(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, gt: np.ndarray | None) -> None:
@@ -299,7 +308,7 @@ def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, g
     trim()
     written, metrics, table = write_run_report(
         run.out, _run_info(run, result, seen), reports, result, gt, cfg, dict(run.timer.seconds),
-        run.timer.elapsed(), map_score=map_score, warnings=run.warnings,
+        run.timer.elapsed(), map_score=map_score, warnings=run.warnings, tracking_seconds=seen.seconds,
     )
     run.outputs.update(written)
     return metrics, table
@@ -316,6 +325,8 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
         "front_end": getattr(front_end, "name", type(front_end).__name__),
         "weights": cfg.run.weights or None if cfg.run.front_end == "network" else None, "device": device,
         "image_size": list(seq.image_size), "keyframes": len(result.keyframes),
+        # (W, H) the networks ran at; None for a front end without networks
+        "network_size": None if getattr(front_end, "network_size", None) is None else list(front_end.network_size),
         "fallbacks": [[i, what] for i, what in system.fallbacks if i < n],
         # tracker.refine: how many refinements were accepted, and why the others were not
         "refinement": dict(system.tracker.refine_counts) if system.aligner is not None else None,
@@ -400,5 +411,6 @@ def run_slam(
         loops_verified=len(loops), loops_accepted=sum(r.candidate.accepted for r in loops),
         loops_used=sum(r.used for r in loops), interrupted=seen.interrupted, skipped_frames=seen.skipped,
         outputs=run.outputs, metrics=metrics, table=table, timings=timings,
-        fps=n / timings["total"] if timings["total"] > 0 else 0.0, warnings=run.warnings,
+        fps=metrics["timing"]["frames_per_s"] or 0.0, warnings=run.warnings,
+        tracking_fps=metrics["timing"]["tracking_frames_per_s"] or 0.0,
     )
