@@ -1,6 +1,6 @@
 """Interruptions of real processes: a training run killed with SIGKILL mid-epoch resumes from its
 last checkpoint to the same losses as an uninterrupted run, and ``scslam run`` stopped with
-Ctrl-C (SIGINT) writes the trajectory so far and says so.
+Ctrl-C (SIGINT) writes every output of the frames so far, says so and exits 130.
 
 The child processes run the command line with one change: each training step (or each frame)
 sleeps a little (the training child, after its checkpoint, a long time), so that the signal
@@ -145,21 +145,22 @@ def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
 # SIGINT during scslam run
 
 
-def test_run_stopped_with_ctrl_c_writes_the_trajectory_so_far(tmp_path):
+def test_run_stopped_with_ctrl_c_writes_the_outputs_so_far_and_exits_130(tmp_path):
     n = 40
     root = make_sequence(tmp_path / "kitti", n=n)
     out = tmp_path / "run"
     child = start_child(("scslam.slam.frontends", "GroundTruthFrontEnd.register"), [0.1],
-                        run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2"))
+                        run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2",
+                                 "tsdf.enabled=true"))
     # keyframe 4 is frame 8, the first of the tracker's second window: the first window is done
     wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
     child.send_signal(signal.SIGINT)
     stdout, stderr = child.communicate(timeout=120)
-    assert child.returncode == 0, stderr
+    assert child.returncode == 130, stderr
     assert "Traceback" not in stderr
     line = next(s for s in stdout.splitlines() if s.startswith("interrupted"))
     done = int(line.split()[2])
-    assert line == f"interrupted after {done} of {n} frames; trajectory so far written"
+    assert line == f"interrupted after {done} of {n} frames; the outputs hold the frames tracked so far"
     assert 8 <= done < n  # the first window of the tracker at least, not all of them
     assert read_kitti_poses(out / "trajectory_opt.txt").shape == (done, 4, 4)
     assert read_kitti_poses(out / "trajectory_f2f.txt").shape == (done, 4, 4)
@@ -167,6 +168,9 @@ def test_run_stopped_with_ctrl_c_writes_the_trajectory_so_far(tmp_path):
     run = json.loads((out / "metrics.json").read_text())["run"]
     assert run["interrupted"] is True and run["frames"] == done
     assert not (out / "keyframes").exists()  # the spilled keyframes are cleaned up
+    for name in ("mesh.ply", "cloud.ply", "mesh_top_view.png", "trajectory_top_view.png", "report.md"):
+        assert (out / name).stat().st_size > 0, name  # the map, plots and report of those frames
+    assert line in (out / "log.txt").read_text()
 
 
 # ----------------------------------------------------------------------------------------------

@@ -203,6 +203,19 @@ def test_ctrl_c_writes_every_output_of_the_frames_so_far(loop_root, tmp_path):
     assert "Interrupted" in report and "mesh_top_view.png" in report and "trajectory_top_view.png" in report
 
 
+def test_a_second_ctrl_c_while_finishing_aborts_after_the_trajectories(loop_root, tmp_path, monkeypatch):
+    import scslam.slam.run
+
+    def ctrl_c(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scslam.slam.run, "_write_map", ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        run_slam(loop_config(loop_root, data__max_frames=12, loops__enabled=False), tmp_path / "run")
+    assert read_kitti_poses(tmp_path / "run" / "trajectory_opt.txt").shape == (12, 4, 4)  # written first
+    assert not (tmp_path / "run" / "report.md").exists()
+
+
 def test_a_mesh_picture_that_fails_is_a_warning_not_a_lost_report(loop_root, tmp_path, monkeypatch):
     import backend.mapping
 
@@ -348,7 +361,7 @@ def test_cli_run_without_any_kitti_root_names_all_three(tmp_path, capsys, monkey
     assert "--kitti-root" in err and "data.root" in err and "KITTI_ODOMETRY_ROOT" in err
 
 
-def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
+def test_cli_run_writes_every_output(loop_root, weights, tmp_path, capsys):
     from scslam.cli import main
 
     out = tmp_path / "cli"
@@ -358,12 +371,26 @@ def test_cli_run_writes_every_output(loop_root, weights, tmp_path):
     assert main(args) == 0
     for name in EVERY_OUTPUT:
         assert (out / name).stat().st_size > 0, name
+    printed = capsys.readouterr()
+    log = (out / "log.txt").read_text()
+    for line in printed.out.splitlines():  # the log holds what was printed ...
+        assert line in log
+    assert "settings: front end network" in log and "seconds per stage:" in log  # ... and the details
+    assert "settings:" not in printed.out and f"  log: {out / 'log.txt'}" in printed.out
     assert main(args) == 2  # an existing run folder is refused without --overwrite
     assert main(["compare", str(out)]) == 0
     assert main(["export", str(out / "mesh.ply"), str(tmp_path / "mesh.obj")]) == 0
     assert (tmp_path / "mesh.obj").stat().st_size > 0
     assert main(["export", str(out / "trajectory_opt.txt"), str(tmp_path / "opt.tum")]) == 0
     assert len((tmp_path / "opt.tum").read_text().splitlines()) == 12
+    capsys.readouterr()
+    assert main(["--quiet"] + args + ["--overwrite"]) == 0  # only the run folder, no progress bar
+    printed = capsys.readouterr()
+    assert printed.out.strip() == f"run folder: {out}" and printed.err == ""
+    assert "time per stage" in (out / "log.txt").read_text()  # the log keeps the whole story
+    assert main(args + ["--overwrite", "--verbose"]) == 0
+    shown = capsys.readouterr().out
+    assert "settings: data kitti_odometry" in shown and "seconds per stage: setup" in shown
 
 
 def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, tmp_path, monkeypatch):
