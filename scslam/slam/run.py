@@ -51,6 +51,8 @@ from scslam.slam.timing import STAGES, StageTimer
 
 #: Folder of the run that holds the spilled keyframes while the run lasts.
 KEYFRAME_DIR = "keyframes"
+#: What ``scslam run`` printed and warned, written by the command line when the run returns.
+LOG_FILE = "log.txt"
 
 Progress = Callable[[int, int | None], Any] | None
 
@@ -169,7 +171,7 @@ def _prepare_folder(cfg: Config, out_dir: str | os.PathLike | None, overwrite: b
     from scslam.report import REPORT_FILES
 
     out = prepare_run_dir(out_dir if out_dir is not None else default_run_dir(cfg), overwrite=overwrite)
-    for name in RUN_FILES + REPORT_FILES:  # a rerun must not leave outputs of the last one behind
+    for name in (*RUN_FILES, *REPORT_FILES, LOG_FILE):  # a rerun must not leave outputs of the last one behind
         (out / name).unlink(missing_ok=True)
     shutil.rmtree(out / KEYFRAME_DIR, ignore_errors=True)
     (out / KEYFRAME_DIR).mkdir()
