@@ -398,9 +398,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from scslam.report import compare_runs
+    from scslam.compare import compare_runs, write_comparison
 
-    print(compare_runs(args.runs, align=args.align).table)
+    cmp = compare_runs(args.runs, align=args.align, gt=args.gt)
+    for warning in cmp.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    print(cmp.table)
+    if args.out:
+        from scslam.io import prepare_run_dir
+
+        out = prepare_run_dir(args.out, overwrite=args.overwrite)
+        for path in write_comparison(out, cmp).values():
+            print(f"wrote {path}")
     return 0
 
 
@@ -584,10 +593,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
     _add_config_args(p)
 
-    p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs",
-            needs=("evo",))
+    p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs "
+            "(against ground truth, or with each other when there is none)", needs=("evo",))
     p.add_argument("runs", nargs="+", type=Path, help="run folders written by scslam run")
     p.add_argument("--align", choices=["none", "scale", "6dof", "7dof"], help="alignment (default: each run's eval.align)")
+    p.add_argument("--gt", type=Path, metavar="FILE",
+                   help="KITTI (one pose per frame) or TUM (matched by time to the runs' .tum) ground truth for "
+                        "all runs (default: each run's ground_truth.txt; without one, runs are compared with the first)")
+    p.add_argument("--out", type=Path, help="folder for comparison.md, comparison.json and comparison_top_view.png")
+    p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
 
     p = add("export", cmd_export, "write a mesh, point cloud or trajectory in another format", needs=_export_needs)
     p.add_argument("src", type=Path, help="mesh.ply / cloud.ply / trajectory file of a run")

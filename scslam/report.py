@@ -3,8 +3,8 @@
 :func:`evaluate_run` scores the frame-to-frame and the optimised trajectory against ground truth
 (one alignment each, ``eval.align``); :func:`loop_truth` checks verified loops against the
 ground-truth poses (precision) and revisits (recall); :func:`write_run_report` writes ``metrics.json``, the plots and
-``report.md`` into a run folder; :func:`compare_runs` scores the trajectories of finished run
-folders side by side.
+``report.md`` into a run folder; :func:`compare_runs` (from :mod:`scslam.compare`) compares
+finished run folders.
 """
 
 from __future__ import annotations
@@ -12,13 +12,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from scslam.errors import EvaluationError
+# F2F, OPT: the column names of a run's two trajectories; run comparisons live in scslam.compare
+from scslam.compare import F2F, OPT, Comparison, compare_runs  # noqa: F401 (re-exported)
 from scslam.evaluation import (
     OdometryReport,
     evaluate_odometry,
@@ -26,14 +27,11 @@ from scslam.evaluation import (
     plot_segment_errors,
 )
 from scslam.io import write_json, write_text, write_with
-from scslam.trajectory import read_kitti_poses
 
 if TYPE_CHECKING:  # for the annotations only: importing the system would pull in gtsam and torch
     from scslam.config import Config
     from scslam.slam.system import LoopRecord, Solution
 
-#: Column names of the two trajectories of a run.
-F2F, OPT = "frame_to_frame", "optimised"
 TOP_VIEW_FILE = "trajectory_top_view.png"
 SEGMENT_FILE = "segment_errors.png"
 #: The run's mesh ray-cast from above (written by :func:`scslam.slam.run.run_slam`, shown in the report).
@@ -390,76 +388,3 @@ def _map_lines(score: Mapping[str, Any] | None) -> list[str]:
          f"by the {al['mode']} alignment (scale {al['scale']:.4f}) of the optimised trajectory, fitted to the "
          "camera positions and orientations"),
     ]
-
-
-# ----------------------------------------------------------------------------------------------
-# Comparing runs
-
-
-@dataclass
-class Comparison:
-    """Scores of the trajectories of one or more run folders against their ground truth.
-
-    ``table`` is printable; ``reports`` maps column name -> :class:`OdometryReport`.
-    """
-
-    table: str
-    reports: dict[str, OdometryReport] = field(default_factory=dict)
-
-    def __str__(self) -> str:
-        return self.table
-
-
-def _run_eval_config(run_dir: Path):
-    """The ``eval`` section the run was scored with (defaults when its config is missing)."""
-    from scslam.config import Config, load_config
-
-    cfg_path = run_dir / "config.yaml"
-    return (load_config([cfg_path]) if cfg_path.is_file() else Config()).eval
-
-
-def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None) -> Comparison:
-    """Score ``trajectory_f2f.txt`` and ``trajectory_opt.txt`` of each run folder against its
-    ``ground_truth.txt``: KITTI t_err / r_err, ATE, RPE, with the alignment named in the table.
-
-    Each run is scored with the ``eval`` settings of its ``config.yaml`` (segment lengths, step,
-    RPE delta, alignment), so the figures are those of its ``metrics.json``.
-
-    Args:
-        run_dirs: run folders written by :func:`scslam.slam.run.run_slam`.
-        align: ``none | scale | 6dof | 7dof`` for every run; default each run's ``eval.align``.
-
-    Returns:
-        A :class:`Comparison`; columns ``frame_to_frame`` and ``optimised`` for one run,
-        ``<folder>/f2f`` and ``<folder>/opt`` for several.
-
-    Raises:
-        EvaluationError: no run folder, or a folder without trajectories or ground truth.
-    """
-    dirs = [Path(d) for d in run_dirs]
-    if not dirs:
-        raise EvaluationError("compare: no run folder given")
-    reports: dict[str, OdometryReport] = {}
-    names = [d.resolve().name or str(d) for d in dirs]
-    if len(set(names)) < len(names):
-        names = [str(d) for d in dirs]
-    for d, name in zip(dirs, names):
-        if not d.is_dir():
-            raise EvaluationError(f"{d}: run folder not found")
-        for f in ("trajectory_f2f.txt", "trajectory_opt.txt"):
-            if not (d / f).is_file():
-                raise EvaluationError(f"{d / f}: not found (is {d} a folder written by scslam run?)")
-        if not (d / "ground_truth.txt").is_file():
-            raise EvaluationError(f"{d / 'ground_truth.txt'}: not found (the run had no ground truth to compare with)")
-        gt = read_kitti_poses(d / "ground_truth.txt")
-        ev = _run_eval_config(d)
-        if align is not None:
-            ev.align = align
-        for label, f in (("f2f", "trajectory_f2f.txt"), ("opt", "trajectory_opt.txt")):
-            est = read_kitti_poses(d / f)
-            if len(est) != len(gt):
-                raise EvaluationError(f"{d / f}: holds {len(est)} poses but ground_truth.txt holds {len(gt)}")
-            key = (F2F if label == "f2f" else OPT) if len(dirs) == 1 else f"{name}/{label}"
-            reports[key] = evaluate_odometry(gt, est, name=key, align=ev.align, lengths=tuple(ev.segment_lengths),
-                                             step=ev.segment_step, rpe_delta=ev.rpe_delta)
-    return Comparison(format_odometry_table(reports), reports)
