@@ -205,3 +205,21 @@ def test_7scenes_preset_reads_millimetres(tmp_path):
     assert explicit.metrics.rmse == pytest.approx(0.1, rel=1e-5) and explicit.png_scale == 1000.0
     with pytest.raises(EvaluationError, match="depth preset 'nyu': expected one of kitti, 7scenes"):
         evaluate_depth_folders(pred_dir, gt_dir, preset="nyu")
+
+
+def test_real_7scenes_png_folder_with_the_preset(shared_data, tmp_path):
+    import shutil
+
+    import cv2
+
+    src = shared_data / "7scenes_redkitchen" / "frame-000000.depth.png"
+    (tmp_path / "gt").mkdir()
+    (tmp_path / "pred").mkdir()
+    shutil.copy(src, tmp_path / "gt" / "frame-000000.png")
+    raw = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
+    valid = (raw > 100) & (raw < 10000)  # inside 0.1..10 m; 0 and 65535 are no measurement
+    pred = np.where(valid, raw / 1000.0 + 0.05, 1.0).astype(np.float32)
+    np.save(tmp_path / "pred" / "frame-000000.npy", pred)
+    report = evaluate_depth_folders(tmp_path / "pred", tmp_path / "gt", preset="7scenes", median_scaling=False)
+    assert report.per_image[0].num_pixels == valid.sum() > 0.5 * raw.size
+    assert report.metrics.rmse == pytest.approx(0.05, rel=1e-4)
