@@ -34,6 +34,8 @@ from scslam.trajectory import read_kitti_poses
 F2F, OPT = "frame_to_frame", "optimised"
 #: Files :func:`write_comparison` writes.
 COMPARE_FILES = ("comparison.md", "comparison.json", "comparison_top_view.png")
+#: With a TUM ground truth, fewer associated poses than this share of a trajectory is a warning.
+MIN_ASSOCIATED = 0.9
 #: Run names longer than this are shortened in the printed table.
 MAX_NAME = 12
 _TRAJ = {"f2f": "trajectory_f2f", "opt": "trajectory_opt"}
@@ -311,6 +313,9 @@ def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None
             k = key(name, label)
             if mode == "ground_truth":
                 g, e, stamps = _against_gt(d, label, gt_file, est)
+                if len(e) < MIN_ASSOCIATED * len(est):
+                    warnings.append(f"{k}: only {len(e)} of {len(est)} poses matched a ground-truth time in {gt_file}; "
+                                    "the figures cover those poses only")
             else:
                 if len(est) != len(ref):
                     raise EvaluationError(f"{d / (_TRAJ[label] + '.txt')}: holds {len(est)} poses but the reference "

@@ -91,6 +91,7 @@ def test_ground_truth_for_all_runs(three_runs, tmp_path):
     tum = write_tum(tmp_path / "gt.tum", STAMPS[5:], GT[5:])
     cmp = compare_runs(three_runs, gt=tum)
     assert cmp.reports[f"{a}/opt"].num_poses == N - 5
+    assert len(cmp.warnings) == 6 and "only 25 of 30 poses matched a ground-truth time" in cmp.warnings[0]
     assert cmp.reports[f"{c}/opt"].ate.rmse > 0.01
     short = write_kitti_poses(tmp_path / "short.txt", GT[:10])
     with pytest.raises(EvaluationError, match="short.txt: holds 10 poses but .*trajectory_f2f.txt holds 30"):
