@@ -11,7 +11,7 @@ data:
   camera: 2                  # KITTI camera index: 0/1 grey (replicated to RGB), 2/3 colour
   width: 416                 # width the frames are resized to before the system sees them, pixels (0 = native size); the networks' input size is run.network_size
   height: 128                # height the frames are resized to, pixels (0 = native size)
-  intrinsics: ''             # intrinsics YAML (fx, fy, cx, cy, optional distortion, fps) for folder / video input; example: configs/camera_example.yaml
+  intrinsics: ''             # intrinsics YAML (fx, fy, cx, cy, optional distortion, fps) for folder / video input; example: configs/cameras/example.yaml
   pattern: ''                # folder input: glob on the file names of the camera frames, e.g. '*.color.*' (7-Scenes); '' = every image file
   mixed_images: false        # folder input: accept images that differ in format, channels, bit depth or size (refused otherwise)
   timestamps: ''             # folder / video input: text file with one time in seconds per frame ('' = frame / fps of the intrinsics file, default 10)

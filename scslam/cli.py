@@ -381,6 +381,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                        f"({result.total_frames} frames)")
     for warning in result.warnings:
         console.warn(warning)
+    found = result.metrics.get("run", {}).get("frames_found", result.total_frames)
+    console.info(f"input: {found} frames found, {result.total_frames} used (data.start, data.stride, data.max_frames)")
     console.info(f"{result.frames} frames, {result.keyframes} keyframes, loops: {result.loops_verified} verified, "
                  f"{result.loops_accepted} accepted, {result.loops_used} kept by the optimiser; {result.fps:.1f} frames/s overall "
                  f"(tracking {result.tracking_fps:.1f} frames/s)")

@@ -33,6 +33,7 @@ __all__ = [
     "SevenScenes",
     "SubSequence",
     "VideoFile",
+    "frames_found",
     "open_from_config",
     "open_sequence",
     "parse_raw_sequence",
@@ -111,6 +112,14 @@ def open_sequence(
     else:
         seq = SevenScenes(root, size=size)
     return subsequence(seq, start, stride, max_frames)
+
+
+def frames_found(seq: Sequence) -> int:
+    """Frames the input of ``seq`` holds, before ``start`` / ``stride`` / ``max_frames`` (for an
+    image folder: the images ``data.pattern`` picks)."""
+    while isinstance(seq, SubSequence):
+        seq = seq.parent
+    return int(getattr(seq, "found", len(seq)))
 
 
 def open_from_config(data: Any) -> Sequence:

@@ -137,5 +137,5 @@ def check_same_kind(folder: Path, files: list[Path]) -> None:
     pattern = _suggest_pattern([p for p, k in kinds.items() if k == common])
     raise DatasetError(
         f"{folder}: the images differ in kind or size ({found}); pick the camera frames with "
-        f"data.pattern (e.g. --set data.pattern='{pattern}') or allow them with data.mixed_images: true"
+        f"data.pattern (e.g. --set \"data.pattern='{pattern}'\") or allow them with data.mixed_images: true"
     )

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from scslam.config import Config, write_resolved_config
-from scslam.datasets import Frame, Sequence, open_from_config
+from scslam.datasets import Frame, Sequence, frames_found, open_from_config
 from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam import threads
@@ -323,6 +323,7 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
     front_end = system.front_end
     return {
         "sequence": seq.name, "frames": n, "total_frames": len(seq), "interrupted": seen.interrupted,
+        "frames_found": frames_found(seq),  # in the input, before data.start / stride / max_frames
         "skipped_frames": seen.skipped, "stopped_at": None if seen.stopped is None else str(seen.stopped),
         "front_end": getattr(front_end, "name", type(front_end).__name__),
         "weights": cfg.run.weights or None if cfg.run.front_end == "network" else None, "device": device,

@@ -319,3 +319,11 @@ def test_video_errors(tmp_path, yaml_path):
     bad.write_bytes(b"RIFF" + b"\x00" * 200)
     with pytest.raises(DatasetError, match=r"bad\.avi: cannot (open video|decode the first video frame)"):
         VideoFile(bad, yaml_path)
+
+
+def test_frames_found_counts_the_input_before_the_selection(tmp_path, yaml_path):
+    from scslam.datasets import frames_found
+
+    root = make_7scenes_like(tmp_path / "kitchen", n=5)
+    seq = open_sequence("folder", root=root, intrinsics=yaml_path, pattern="*.color.*", start=1, stride=2)
+    assert len(seq) == 2 and frames_found(seq) == 5
