@@ -237,7 +237,8 @@ def frame_sources(cfg: Any, split: str) -> list:
             seq = KittiRaw(t.root, date, drive, camera=cfg.data.camera, size=size)
             src = limit(colour_only(seq) if training else seq)
         elif kind == "folder":
-            src = limit(ImageFolder(_resolve(t.root, name), cfg.data.intrinsics or None, size=size))
+            src = limit(ImageFolder(_resolve(t.root, name), cfg.data.intrinsics or None, size=size,
+                                    pattern=cfg.data.pattern, mixed_images=cfg.data.mixed_images))
         elif kind == "video":
             src = InMemory(limit(VideoFile(_resolve(t.root, name), cfg.data.intrinsics or None, size=size)))
         elif kind == "7scenes":

@@ -327,3 +327,16 @@ def test_frames_found_counts_the_input_before_the_selection(tmp_path, yaml_path)
     root = make_7scenes_like(tmp_path / "kitchen", n=5)
     seq = open_sequence("folder", root=root, intrinsics=yaml_path, pattern="*.color.*", start=1, stride=2)
     assert len(seq) == 2 and frames_found(seq) == 5
+
+
+def test_training_folder_source_takes_data_pattern(tmp_path, yaml_path):
+    from scslam.config import load_config
+    from scslam.training.sources import frame_sources
+
+    make_7scenes_like(tmp_path / "kitchen", n=4)
+    base = ["train.dataset=folder", f"train.root={tmp_path}", "train.train_sequences=['kitchen']",
+            f"data.intrinsics={yaml_path}", "train.width=64", "train.height=48", "runtime.threads=1"]
+    with pytest.raises(DatasetError, match="data.pattern"):
+        frame_sources(load_config([], base), "train")
+    (src,) = frame_sources(load_config([], [*base, "data.pattern='*.color.*'"]), "train")
+    assert len(src) == 4
