@@ -246,6 +246,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+    data = result.data
+    if data:
+        loaded = [f"{data[f'{k}_snippets']} {what} snippets" + (f" of {data[f'{k}_frames']} frames"
+                                                                 if data[f"{k}_frames"] is not None else "")
+                  for k, what in (("train", "training"), ("val", "validation"))]
+        print(f"loaded {loaded[0]}, " + (loaded[1] if data["val_snippets"] else "no validation snippets"))
     print(f"trained {result.epochs_done} epochs ({result.steps} steps) in {run_dir(cfg)}")
     name, score = result.best_metric
     if result.best is not None and math.isfinite(score):

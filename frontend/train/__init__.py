@@ -26,7 +26,12 @@ Files written in ``out_dir`` (each atomically, temporary file then rename):
 - ``resume.pt``: everything :func:`train` needs to continue exactly: networks, optimiser,
   learning-rate schedule, epoch, batch, step, best metric and the python / numpy / torch random
   states. The data order needs no state: :class:`frontend.data.EpochSampler` derives it from the
-  seed, so a resumed run's next loss equals the uninterrupted run's;
+  seed, so a resumed run's next loss equals the uninterrupted run's. At the end of an epoch the
+  networks are those of ``last.pth``, so the state names that file instead of holding a copy
+  (:mod:`~frontend.train.state`);
+- one copy of equal files: ``best.pth`` and ``epoch_NNN.pth`` of the epoch that wrote
+  ``last.pth`` are hard links to it (copies where the file system has no hard links); each is
+  an ordinary file that loads on its own, and a later ``last.pth`` replaces only its own name;
 - ``log.csv`` (one row per step), ``val.csv`` (one row per validation) and TensorBoard events in
   ``tb/`` (needs the ``tensorboard`` package; ``TrainOptions.tensorboard=False`` skips them).
 
@@ -62,11 +67,15 @@ from frontend.train.distributed import (
 )
 from frontend.train.logs import TrainLogs
 from frontend.train.model import SCDepthModel, compute_loss, to_device
-from frontend.train.results import TrainProgress, TrainResult
+from frontend.train.results import TrainProgress, TrainResult, data_counts
 from frontend.train.state import (
+    NETS_FILE,
     RESUME_FORMAT,
     RESUME_VERSION,
+    drop_kept_nets,
     fixed_options,
+    keep_state_nets,
+    link_or_copy,
     load_resume_state,
     restore,
     rng_state,
@@ -119,17 +128,23 @@ class _Run:
             self.progress(TrainProgress(phase, epoch, self.opts.epochs, self.step, self.total_steps, loss,
                                         it_per_s, self.lr, metrics))
 
-    def save_state(self, epoch: int, batch: int) -> None:
-        """``resume.pt`` at ``batch`` of ``epoch`` (0-based; rank 0 only)."""
+    def save_state(self, epoch: int, batch: int, nets_in_last: bool = False) -> None:
+        """``resume.pt`` at ``batch`` of ``epoch`` (0-based; rank 0 only). With ``nets_in_last``
+        (``last.pth`` was just written with these networks) it names that file instead of holding
+        the networks."""
         if not self.main:
             return
+        if nets_in_last:
+            nets = {"nets_file": NETS_FILE, "nets_step": self.step}
+        else:
+            nets = {"depth": self.core.depth_net.state_dict(), "pose": self.core.pose_net.state_dict()}
         save_training_state({
             "format": RESUME_FORMAT, "version": RESUME_VERSION,
             "epoch": epoch, "batch": batch, "step": self.step, "best": self.best, "select_by": self.opts.select_by,
-            "depth": self.core.depth_net.state_dict(), "pose": self.core.pose_net.state_dict(),
-            "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+            **nets, "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
             "rng": rng_state(), "options": fixed_options(self.opts, self.seed), **self.average.state(),
         }, self.resume_path)
+        drop_kept_nets(self.out_dir)
 
     def _stopped(self, epoch: int, what: str) -> FrontendError:
         last_good = str(self.resume_path) if self.resume_path.is_file() else "none written yet"
@@ -190,14 +205,16 @@ class _Run:
         if self.main:
             meta = self.weights_meta(done, metrics)
             nets = {"depth": self.core.depth_net, "pose": self.core.pose_net}
-            result.last = save_checkpoint(self.out_dir / "last.pth", nets, meta)
+            keep_state_nets(self.out_dir)  # the current resume.pt may take its networks from last.pth
+            result.last = save_checkpoint(self.out_dir / NETS_FILE, nets, meta)
+            # the same networks and meta: one file under several names
             if improved:
-                result.best = save_checkpoint(self.out_dir / "best.pth", nets, meta)
+                result.best = link_or_copy(result.last, self.out_dir / "best.pth")
             if opts.keep_epochs:
-                save_checkpoint(self.out_dir / f"epoch_{done:03d}.pth", nets, meta)
+                link_or_copy(result.last, self.out_dir / f"epoch_{done:03d}.pth")
             self.logs.val(done, self.step, metrics)
         avg_metrics = self.average_epoch(done, metrics) if self.average.due(done) else None
-        self.save_state(done, 0)
+        self.save_state(done, 0, nets_in_last=True)
         result.epochs_done, result.steps = done, self.step
         result.best_metric = (metrics.get("score_name", "score"), self.best)
         result.val_history.append(metrics)
@@ -310,7 +327,7 @@ def train(
     run.total_steps = opts.epochs * sampler.batches
     run.logs = TrainLogs(out_dir, run.main, opts.tensorboard, run.step if resume else None)
     run.result = TrainResult(out_dir=out_dir, epochs_done=start_epoch, steps=run.step, last=None, best=None,
-                             best_metric=("score", run.best))
+                             best_metric=("score", run.best), data=data_counts(train_set, val_set))
     _existing_files(run.result, out_dir, run.average)
     if opts.validate_first and not resume and run.validation.active and run.step == 0:
         run.validate_first()

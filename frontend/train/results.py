@@ -42,6 +42,9 @@ class TrainResult:
             networks' with ``validate_first``).
         average_history: validation metrics of ``average.pth`` after every epoch of this call
             that changed it.
+        data: what the data sets held: ``train_snippets``, ``val_snippets`` (0 without a
+            validation set) and ``train_frames``, ``val_frames`` (the frames of their sources;
+            None for a data set without ``sources``).
     """
 
     out_dir: Path
@@ -55,3 +58,16 @@ class TrainResult:
     losses: list = field(default_factory=list)
     val_history: list = field(default_factory=list)
     average_history: list = field(default_factory=list)
+    data: dict = field(default_factory=dict)
+
+
+def data_counts(train_set, val_set) -> dict:
+    """:attr:`TrainResult.data` of a training and a validation set (or None)."""
+
+    def frames(ds) -> int | None:
+        sources = getattr(ds, "sources", None)
+        return None if sources is None else sum(len(s) for s in sources)
+
+    return {"train_frames": frames(train_set), "train_snippets": len(train_set),
+            "val_frames": frames(val_set) if val_set is not None else 0,
+            "val_snippets": len(val_set) if val_set is not None else 0}

@@ -19,7 +19,7 @@ from torch import nn
 
 from frontend.augment import AugmentConfig
 from frontend.data import CallableSource, SnippetDataset
-from frontend.errors import FrontendError
+from frontend.errors import CheckpointError, FrontendError
 from frontend.losses import LossConfig
 from frontend.train import TrainOptions, depth_errors, load_resume_state
 from frontend.train import train as frontend_train
@@ -607,3 +607,84 @@ def test_run_with_the_rotation_prior_logs_it_and_resumes_states_from_before_it(t
     more = train(*tiny_nets(), tr0, va0, tmp_path / "b", options(epochs=2), resume=True)
     assert more.epochs_done == 2
     assert "rotation" not in (tmp_path / "b" / "log.csv").read_text().splitlines()[0]
+
+
+# ------------------------------------------------------------------------------------------
+# Disk use: one copy of equal weights files, no copy of the networks in an epoch-end resume.pt
+# ------------------------------------------------------------------------------------------
+
+
+def test_best_and_epoch_files_of_the_last_epoch_are_one_file_with_last(tmp_path):
+    from frontend.networks import build_depth_net, build_pose_net
+    from frontend.networks.checkpoints import load_depth_net
+
+    w, h = 64, 64
+    Kr = np.array([[50.0, 0, 31.5], [0, 50.0, 31.5], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    ds = SnippetDataset([[(rng.integers(0, 255, (h, w, 3), dtype=np.uint8), Kr) for _ in range(3)]])
+    torch.manual_seed(0)
+    d = build_depth_net()
+    res = train(d, build_pose_net(), ds, None, tmp_path, options(epochs=2, epoch_size=1, batch_size=1,
+                                                                 keep_epochs=True), meta={"width": w, "height": h})
+    last, best = tmp_path / "last.pth", tmp_path / "best.pth"
+    assert res.best == best and os.path.samefile(best, last) and os.path.samefile(tmp_path / "epoch_002.pth", last)
+    # epoch 1's file is its own: last.pth was replaced by a new file, not rewritten in place
+    assert not os.path.samefile(tmp_path / "epoch_001.pth", last)
+    assert load_depth_net(tmp_path / "epoch_001.pth")[1]["step"] == 1
+    assert len({p.stat().st_ino for p in tmp_path.glob("*.pth")}) == 2  # four names, two files on disk
+    net, meta = load_depth_net(best)
+    assert meta["step"] == 2
+    x = ds[0]["tgt"][None]
+    d.eval()
+    torch.testing.assert_close(net.depth(x), d.depth(x))
+    assert not (tmp_path / "resume_nets.pth").exists()
+
+
+def test_epoch_end_resume_state_holds_no_copy_of_the_networks(tmp_path):
+    import io
+
+    tr, va = datasets()
+    train(*tiny_nets(), tr, va, tmp_path, options(epoch_size=3))
+    state = load_resume_state(tmp_path / "resume.pt")
+    assert state["nets_from"] == str(tmp_path / "last.pth") and state["nets_step"] == 3
+    raw = torch.load(tmp_path / "resume.pt", weights_only=False)
+    assert "depth" not in raw and "pose" not in raw and "optimizer" in raw
+    # what the same state took with the networks in it (the format before)
+    before = io.BytesIO()
+    torch.save({**raw, "depth": state["depth"], "pose": state["pose"]}, before)
+    nets_bytes = sum(v.numel() * v.element_size() for k in ("depth", "pose") for v in state[k].values())
+    after = (tmp_path / "resume.pt").stat().st_size
+    assert before.getbuffer().nbytes - after >= nets_bytes, (before.getbuffer().nbytes, after, nets_bytes)
+    # the resume.pt alone, away from its last.pth: refused, naming the file it needs
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (alone / "resume.pt").write_bytes((tmp_path / "resume.pt").read_bytes())
+    with pytest.raises(CheckpointError, match=r"resume\.pt: takes the networks of step 3 from last\.pth"):
+        load_resume_state(alone / "resume.pt")
+
+
+def test_resume_after_a_stop_between_last_pth_and_resume_pt(tmp_path, monkeypatch):
+    """last.pth of epoch 2 written, its resume.pt not (disk full): the state of epoch 1 still
+    resumes exactly, from the networks kept for it."""
+    import frontend.train as ft
+
+    tr, va = datasets()
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    full = train(*tiny_nets(), tr, va, tmp_path / "a", options(epochs=3, epoch_size=3))
+    train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=1, epoch_size=3))
+    real_save = ft.save_training_state
+
+    def full_disk(obj, path):
+        raise CheckpointError(f"{path}: cannot write the training state (No space left on device)")
+
+    monkeypatch.setattr(ft, "save_training_state", full_disk)
+    with pytest.raises(CheckpointError, match="No space left"):
+        train(*tiny_nets(), tr, va, tmp_path / "b", options(epochs=2, epoch_size=3), resume=True)
+    monkeypatch.setattr(ft, "save_training_state", real_save)
+    b = tmp_path / "b"
+    assert torch.load(b / "last.pth", weights_only=True)["meta"]["step"] == 6
+    assert load_resume_state(b / "resume.pt")["nets_from"] == str(b / "resume_nets.pth")
+    rest = train(*tiny_nets(seed=9), tr, va, b, options(epochs=3, epoch_size=3), resume=True)
+    assert rest.losses == full.losses[3:]
+    assert not (b / "resume_nets.pth").exists()

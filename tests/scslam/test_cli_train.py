@@ -22,6 +22,7 @@ def test_train_command_runs_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "trained 1 epochs (2 steps)" in out and "best.pth" in out
+    assert "loaded 4 training snippets of 6 frames, 4 validation snippets of 6 frames" in out
     assert "best weights (validation abs_rel " in out and "epoch 1/1 validation: abs_rel" in out
     assert (tmp_path / "runs" / "cli" / "best.pth").is_file()
     # the same run folder again: refused with one line; --resume with more epochs continues
@@ -30,11 +31,14 @@ def test_train_command_runs_and_resumes(tmp_path, capsys):
     assert main(args + ["--set", "train.epochs=2", "--resume"]) == 0
     assert "trained 2 epochs (4 steps)" in capsys.readouterr().out
     # without validation sequences: no empty validation lines, and best.pth is said to be the last
-    novalid = [a.replace("train.val_sequences=['a']", "train.val_sequences=[]").replace("name=cli", "name=nv")
+    # (named for another size than it trains at: it says so)
+    novalid = [a.replace("train.val_sequences=['a']", "train.val_sequences=[]").replace("name=cli", "name=nv_32x32")
                for a in args]
     assert main(novalid) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "validation:" not in out and "no validation sequences, so best.pth is the last epoch's" in out
+    assert "loaded 4 training snippets of 6 frames, no validation snippets" in out
+    assert "warning: train.name: 'nv_32x32' says 32x32 but the networks train at 64x64" in err
 
 
 def test_prepare_command(shared_data, tmp_path, capsys):
