@@ -377,7 +377,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         cfg.data.camera = args.camera
     console.detail(_settings_summary(cfg))
-    with _Progress("run, tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
+    with _Progress("run - tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
         result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
     if result.interrupted and result.frames:
         console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
