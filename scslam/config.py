@@ -459,7 +459,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     try:
         value = yaml.load(raw, Loader=_Loader) if raw.strip() else ""
     except yaml.YAMLError:
-        raise ConfigError(f"--set {shown}: value is not valid YAML") from None
+        value = raw.strip()  # not YAML (e.g. a glob such as *.color.*): the text itself, checked as any value
     return parts, value
 
 

@@ -236,3 +236,9 @@ def test_config_show_keeps_default_yaml_comments_and_loads_again(tmp_path, capsy
     assert "    points: 7  # direct: keyframe pixels" in out
     (tmp_path / "shown.yaml").write_text(out)
     assert load_config([tmp_path / "shown.yaml"]) == load_config([], ["tracker.direct.points=7"])
+
+
+def test_a_value_that_is_not_yaml_is_taken_as_text():
+    assert load_config([], ["data.pattern=*.color.*"]).data.pattern == "*.color.*"
+    with pytest.raises(ConfigError, match=r"--set data\.width: expected int, got '\*3'"):
+        load_config([], ["data.width=*3"])
