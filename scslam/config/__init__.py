@@ -1,0 +1,49 @@
+"""Layered configuration: dataclass defaults < YAML files (in order) < ``--set section.key=value``.
+
+Every key has a default in the dataclasses below and a one-line comment in ``configs/default.yaml``
+(a test keeps the two in step). Unknown keys, wrong types and values outside a key's choices are
+:class:`~scslam.errors.ConfigError` naming the key and where it came from.
+
+>>> cfg = load_config(["configs/train_synth.yaml"], ["data.width=832"])  # doctest: +SKIP
+>>> cfg.data.width
+832
+"""
+
+from scslam.config.dumping import (
+    DEFAULT_YAML,
+    dump_config,
+    key_comments,
+    write_resolved_config,
+)
+from scslam.config.loading import (
+    apply_mapping,
+    check_config,
+    checked_section,
+    config_to_dict,
+    is_setting,
+    load_config,
+    load_yaml_file,
+    parse_override,
+)
+from scslam.config.sections import (
+    SHIPPED_WEIGHTS,
+    Config,
+    DataConfig,
+    EvalConfig,
+    LoopsSection,
+    OutputConfig,
+    PoseGraphSection,
+    RunSection,
+    RuntimeConfig,
+    SynthConfig,
+    TrackerSection,
+    TrainSection,
+    TSDFSection,
+)
+
+__all__ = [
+    "DEFAULT_YAML", "SHIPPED_WEIGHTS", "Config", "DataConfig", "EvalConfig", "LoopsSection", "OutputConfig",
+    "PoseGraphSection", "RunSection", "RuntimeConfig", "SynthConfig", "TSDFSection", "TrackerSection",
+    "TrainSection", "apply_mapping", "check_config", "checked_section", "config_to_dict", "dump_config",
+    "is_setting", "key_comments", "load_config", "load_yaml_file", "parse_override", "write_resolved_config",
+]

@@ -1,0 +1,233 @@
+"""The configuration's sections: the app's own (``data``, ``eval``, ``synth``, ``output``,
+``runtime``, ``run``) and subclasses of the libraries' settings dataclasses (``train``,
+``tracker``, ``pose_graph``, ``loops``, ``tsdf``), which own those defaults and range checks."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from backend.config import LoopClosureConfig, PoseGraphConfig, TSDFConfig
+from frontend.config import AlignConfig, EpipolarConfig, TrackerConfig, TrainOptions
+from scslam.errors import ConfigError
+
+
+def _choice(default: Any, choices: Iterable[Any]) -> Any:
+    return field(default=default, metadata={"choices": tuple(choices)})
+
+
+
+#: The weights scslam ships, found by the package's location; the value ``shipped`` of a weights
+#: key (``run.weights``, ``train.init_weights``) names this file.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "scslam-synth-r18-224x64.pth"
+
+
+
+def _path(weights: bool = False) -> Any:
+    """A path setting: relative values in a config file are resolved against that file's folder
+    (``--set`` values against the working directory); ``~`` is expanded; with ``weights``, the
+    value ``shipped`` names :data:`SHIPPED_WEIGHTS`."""
+    return field(default="", metadata={"path": "weights" if weights else True})
+
+
+
+@dataclass
+class DataConfig:
+    kind: str = _choice("kitti_odometry", ("kitti_odometry", "kitti_raw", "folder", "video", "7scenes"))
+    root: str = _path()
+    sequence: str = "09"
+    camera: int = _choice(2, (0, 1, 2, 3))
+    width: int = 416
+    height: int = 128
+    intrinsics: str = _path()
+    pattern: str = ""
+    mixed_images: bool = False
+    timestamps: str = _path()
+    start: int = 0
+    stride: int = 1
+    max_frames: int = 0
+    on_bad_frame: str = _choice("stop", ("stop", "skip"))
+
+
+
+@dataclass
+class EvalConfig:
+    align: str = _choice("7dof", ("none", "scale", "6dof", "7dof"))
+    segment_lengths: list[float] = field(
+        default_factory=lambda: [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0]
+    )
+    segment_step: int = 10
+    rpe_delta: int = 1
+    depth_preset: str = _choice("kitti", ("kitti", "7scenes"))
+    depth_scale: float = 0.0
+    depth_min: float = 0.0
+    depth_max: float = 0.0
+    garg_crop: bool = True
+    median_scaling: bool = True
+    mesh_threshold: float = 0.5
+    mesh_samples: int = 100000
+    loop_truth_translation: float = 1.0
+    loop_truth_rotation_deg: float = 5.0
+    revisit_distance: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.mesh_threshold) and self.mesh_threshold > 0):
+            raise ConfigError(f"EvalConfig.mesh_threshold: expected a positive distance in metres, got {self.mesh_threshold}")
+        if self.mesh_samples < 1:
+            raise ConfigError(f"EvalConfig.mesh_samples: expected an integer >= 1, got {self.mesh_samples}")
+        for key in ("depth_scale", "depth_min", "depth_max"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"EvalConfig.{key}: expected a number >= 0 (0 = the depth preset's), got {value}")
+
+
+
+@dataclass
+class SynthConfig:
+    trajectory: str = "loop"
+    frames: int = 0
+    width: int = 416
+    height: int = 128
+    moving_objects: int = 2
+    seed: int = 0
+    aliasing: float = 0.0
+
+
+
+@dataclass
+class OutputConfig:
+    dir: str = "runs"
+    overwrite: bool = False
+
+
+
+@dataclass
+class RuntimeConfig:
+    device: str = "auto"
+    threads: int = 0
+    seed: int = 0
+    prefetch: int = 16
+    trim_memory: bool = True
+
+    def __post_init__(self) -> None:
+        if self.prefetch < 0:
+            raise ConfigError(f"RuntimeConfig.prefetch: expected 0 (off) or a positive number of frames, got {self.prefetch}")
+
+
+
+@dataclass
+class TrainSection(TrainOptions):
+    """``train``: :class:`frontend.config.TrainOptions` (optimiser, schedule, validation, losses in
+    ``train.loss``) and what the application builds around it: the data, augmentation and networks."""
+
+    dataset: str = _choice(
+        "synth", ("synth", "prepared", "kitti_odometry", "kitti_raw", "folder", "video", "7scenes")
+    )
+    root: str = _path()
+    train_sequences: list[str] = field(default_factory=list)
+    val_sequences: list[str] = field(default_factory=list)
+    synth_poses: str = _path()
+    max_frames: int = 0
+    name: str = ""
+    width: int = 416
+    height: int = 128
+    sequence_length: int = 3
+    skip: int = 1
+    scale_crop: bool = True
+    max_scale: float = 1.15
+    flip: bool = True
+    depth_arch: str = _choice("dispresnet", ("dispresnet", "dispnet", "dispresnet_cc"))
+    pose_arch: str = _choice("poseresnet", ("poseresnet", "posenet"))
+    num_layers: int = _choice(18, (18, 50))
+    decoder: str = _choice("sc_v1", ("sc_v1", "sc_depth_pl"))
+    encoder_weights: str = _path()
+    init_weights: str = _path(weights=True)
+    rotation_prior_min_parallax: float = 1.0
+    val_odometry: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.rotation_prior_min_parallax >= 0:
+            raise ConfigError(f"TrainSection.rotation_prior_min_parallax: expected pixels >= 0, "
+                              f"got {self.rotation_prior_min_parallax}")
+
+
+
+@dataclass
+class TrackerSection(TrackerConfig):
+    """``tracker``: :class:`frontend.config.TrackerConfig` and the pose refinement it may use."""
+
+    refine: str = _choice("none", ("none", "direct", "epipolar"))
+    direct: AlignConfig = field(default_factory=AlignConfig)
+    epipolar: EpipolarConfig = field(default_factory=EpipolarConfig)
+
+
+
+@dataclass
+class PoseGraphSection(PoseGraphConfig):
+    """``pose_graph``: :class:`backend.config.PoseGraphConfig` and when the application solves it."""
+
+    online: bool = True
+
+
+
+@dataclass
+class LoopsSection(LoopClosureConfig):
+    """``loops``: :class:`backend.config.LoopClosureConfig` and how the application runs it."""
+
+    enabled: bool = True
+    descriptor: str = _choice("thumbnail", ("thumbnail", "encoder"))
+    background: bool = True
+
+
+
+@dataclass
+class TSDFSection(TSDFConfig):
+    """``tsdf``: :class:`backend.config.TSDFConfig` and how the application fuses keyframes into it."""
+
+    enabled: bool = True
+    every: int = 1
+    max_blocks: int = 8000
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.every < 1:
+            raise ConfigError(f"TSDFSection.every: expected an integer >= 1, got {self.every}")
+        if self.max_blocks < 0:
+            raise ConfigError(
+                f"TSDFSection.max_blocks: expected 0 (one volume) or a positive number of blocks, got {self.max_blocks}"
+            )
+
+
+
+@dataclass
+class RunSection:
+    weights: str = _path(weights=True)
+    pose_weights: str = _path()
+    front_end: str = _choice("network", ("network", "ground_truth"))
+    pose_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
+    depth_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
+    gt_rotation_noise_deg: float = 0.08
+    gt_translation_noise: float = 0.01
+    gt_scale_drift: float = 2e-4
+    keep_keyframes: bool = False
+    network_size: list[int] = field(default_factory=list)
+
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    synth: SynthConfig = field(default_factory=SynthConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    train: TrainSection = field(default_factory=TrainSection)
+    tracker: TrackerSection = field(default_factory=TrackerSection)
+    pose_graph: PoseGraphSection = field(default_factory=PoseGraphSection)
+    loops: LoopsSection = field(default_factory=LoopsSection)
+    tsdf: TSDFSection = field(default_factory=TSDFSection)
+    run: RunSection = field(default_factory=RunSection)
+
