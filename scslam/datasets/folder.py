@@ -40,6 +40,7 @@ import yaml
 
 from scslam.datasets.base import (
     Frame,
+    ImageFileSequence,
     ImageSequence,
     PathLike,
     Size,
@@ -204,7 +205,7 @@ def read_timestamps(path: PathLike, n: int, where: str) -> np.ndarray:
     return times
 
 
-class ImageFolder(_Undistorting):
+class ImageFolder(_Undistorting, ImageFileSequence):
     """The images of one folder (natural name order: ``img2`` before ``img10``), read lazily.
 
     Args:
@@ -250,18 +251,6 @@ class ImageFolder(_Undistorting):
             self._times = np.arange(len(self._files), dtype=np.float64) / self.fps
         first = read_rgb(self._files[0])
         self._setup_camera(f"folder/{path.name}", cam, image_wh(first), self._files[0], size)
-
-    def __len__(self) -> int:
-        return len(self._files)
-
-    @property
-    def timestamps(self) -> np.ndarray:
-        return self._times.copy()
-
-    @property
-    def files(self) -> list[Path]:
-        """Image paths, in frame order."""
-        return list(self._files)
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
