@@ -26,7 +26,9 @@ from scslam.evaluation import (
     evaluate_odometry,
     path_length,
     read_trajectory_pair,
+    trajectory_format_of,
 )
+from scslam.evaluation.odometry import MIN_ASSOCIATED_FRACTION
 from scslam.io import write_json, write_text, write_with
 from scslam.trajectory import read_kitti_poses
 
@@ -34,8 +36,6 @@ from scslam.trajectory import read_kitti_poses
 F2F, OPT = "frame_to_frame", "optimised"
 #: Files :func:`write_comparison` writes.
 COMPARE_FILES = ("comparison.md", "comparison.json", "comparison_top_view.png")
-#: With a TUM ground truth, fewer associated poses than this share of a trajectory is a warning.
-MIN_ASSOCIATED = 0.9
 #: Run names longer than this are shortened in the printed table.
 MAX_NAME = 12
 _TRAJ = {"f2f": "trajectory_f2f", "opt": "trajectory_opt"}
@@ -115,18 +115,6 @@ def _summary(d: Path, name: str, f2f: np.ndarray, opt: np.ndarray) -> RunSummary
     run, loops = info.get("run") or {}, info.get("loops") or {}
     return RunSummary(name, d, len(opt), _count(run.get("keyframes")), _count(loops.get("accepted")),
                       _count(loops.get("used")), {"f2f": path_length(f2f), "opt": path_length(opt)})
-
-
-def trajectory_format(path: str | os.PathLike) -> str:
-    """``kitti`` (12 numbers a line) or ``tum`` (8), from the first data line of ``path``."""
-    from scslam.textlines import data_lines
-
-    for _, line in data_lines(Path(path), "trajectory"):
-        n = len(line.split())
-        if n in (12, 8):
-            return "kitti" if n == 12 else "tum"
-        raise EvaluationError(f"{path}: expected a KITTI (12 numbers a line) or TUM (8) trajectory, got {n} numbers")
-    raise EvaluationError(f"{path}: trajectory file is empty")
 
 
 def short_names(names: Sequence[str], width: int = MAX_NAME) -> list[str]:
@@ -247,7 +235,7 @@ def _against_gt(d: Path, label: str, gt_file: Path | None, est: np.ndarray):
             raise EvaluationError(f"{d / (_TRAJ[label] + '.txt')}: holds {len(est)} poses but ground_truth.txt "
                                   f"holds {len(gt)}")
         return gt, est, None
-    if trajectory_format(gt_file) == "tum":
+    if trajectory_format_of(gt_file) == "tum":
         tum = d / f"{_TRAJ[label]}.tum"
         if not tum.is_file():
             raise EvaluationError(f"{tum}: not found (a TUM ground truth --gt is matched to the runs' .tum files)")
@@ -313,7 +301,7 @@ def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None
             k = key(name, label)
             if mode == "ground_truth":
                 g, e, stamps = _against_gt(d, label, gt_file, est)
-                if len(e) < MIN_ASSOCIATED * len(est):
+                if len(e) < MIN_ASSOCIATED_FRACTION * len(est):
                     warnings.append(f"{k}: only {len(e)} of {len(est)} poses matched a ground-truth time in {gt_file}; "
                                     "the figures cover those poses only")
             else:
@@ -383,4 +371,4 @@ def write_comparison(out: str | os.PathLike, cmp: Comparison, plots: bool = True
 
 
 __all__ = ["COMPARE_FILES", "F2F", "OPT", "Comparison", "RunSummary", "compare_runs", "format_comparison",
-           "format_comparison_markdown", "plot_comparison", "short_names", "trajectory_format", "write_comparison"]
+           "format_comparison_markdown", "plot_comparison", "short_names", "write_comparison"]

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from scslam.config import Config, write_resolved_config
+from scslam.config import Config, check_config, write_resolved_config
 from scslam.datasets import Frame, Sequence, frames_found, open_from_config
 from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json
@@ -37,14 +37,6 @@ from scslam.slam.outputs import (
     score_synthetic_map,
     solver_json,
     write_trajectories,
-)
-from scslam.slam.settings import (
-    loop_closure_config,
-    mesh_eval_settings,
-    pose_graph_config,
-    refine_config,
-    tracker_config,
-    tsdf_config,
 )
 from scslam.slam.threads import Prefetcher
 from scslam.slam.timing import STAGES, StageTimer
@@ -152,20 +144,6 @@ class _Tracked:
     seconds: float = 0.0  # wall-clock seconds of the frame loop, its last flush included
 
 
-def _check_settings(cfg: Config) -> None:
-    """Everything in the settings that can fail on the user's input, before the run folder exists."""
-    tracker_config(cfg)
-    pose_graph_config(cfg)
-    refine_config(cfg)
-    if cfg.loops.enabled:
-        loop_closure_config(cfg)
-    if cfg.tsdf.enabled:
-        tsdf_config(cfg)
-    mesh_eval_settings(cfg)
-    if cfg.runtime.prefetch < 0:
-        raise ConfigError(f"runtime.prefetch: expected 0 (off) or a positive number of frames, got {cfg.runtime.prefetch}")
-
-
 def _prepare_folder(cfg: Config, out_dir: str | os.PathLike | None, overwrite: bool) -> Path:
     """The run folder, emptied of a previous run's outputs, with an empty keyframe spill."""
     from scslam.report import REPORT_FILES
@@ -239,7 +217,7 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
     cfg = copy.deepcopy(cfg)
     if weights is not None and str(weights):
         cfg.run.weights, cfg.run.front_end = str(weights), "network"
-    _check_settings(cfg)
+    check_config(cfg)  # everything in the settings that can fail on the user's input, before the folder exists
     seq = open_from_config(cfg.data)
     if len(seq) < 2:
         raise DatasetError(f"{seq.name}: a run needs at least 2 frames, the sequence has {len(seq)}")
