@@ -45,7 +45,6 @@ most used settings (--set section.key=value; all of them: scslam config show):
 """
 
 
-
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", action="append", default=[], metavar="FILE",
                    help="YAML config file (repeatable; later files override earlier ones)")
@@ -53,15 +52,12 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
                    help="override one config key (repeatable; applied after the files)")
 
 
-
 #: Packages of the whole system (networks, pose graph, map, evaluation).
 SLAM_NEEDS = ("torch", "gtsam", "open3d", "cv2", "evo")
 
 
-
 #: File extensions of meshes and point clouds (open3d reads and writes them).
 _GEOMETRY_SUFFIXES = (".ply", ".obj", ".pcd", ".xyz", ".stl", ".off")
-
 
 
 def _export_needs(args: argparse.Namespace) -> tuple[str, ...]:
@@ -70,14 +66,12 @@ def _export_needs(args: argparse.Namespace) -> tuple[str, ...]:
     return ("open3d",) if suffixes & set(_GEOMETRY_SUFFIXES) else ()
 
 
-
 def _add_verbosity_args(p: argparse.ArgumentParser, default) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("-q", "--quiet", action="store_true", default=default,
                    help="no progress bars; only warnings, errors and the run folder (run's log.txt keeps the rest)")
     g.add_argument("-v", "--verbose", action="store_true", default=default,
                    help="also the settings summary and the seconds per stage")
-
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,18 +241,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-
 def _one_line(exc: BaseException) -> str:
     """The message of ``exc`` on one line (paths or library messages may hold newlines)."""
     return re.sub(r"\s*[\r\n]+\s*", " ", str(exc)).strip() or type(exc).__name__
-
 
 
 #: OpenMP wait policy set for torch unless the environment gives one (read when torch loads).
 #: Spinning threads stall whenever another thread wants the core (the run's reader and loop
 #: detector, any other process): on 2 busy cores the plain VO loop fell from 12 to 1 frames/s.
 OMP_WAIT_POLICY = "PASSIVE"
-
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -21,12 +21,10 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-
 def load_cfg(args: argparse.Namespace):
     from scslam.config import load_config
 
     return load_config(args.config, args.overrides)
-
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
@@ -34,7 +32,6 @@ def cmd_config_show(args: argparse.Namespace) -> int:
 
     print(dump_config(load_cfg(args), key_comments()), end="")
     return 0
-
 
 
 def cmd_eval_odom(args: argparse.Namespace) -> int:
@@ -61,7 +58,6 @@ def cmd_eval_odom(args: argparse.Namespace) -> int:
     for warning in report.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
-
 
 
 def cmd_eval_depth(args: argparse.Namespace) -> int:
@@ -92,7 +88,6 @@ def cmd_eval_depth(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def cmd_synth(args: argparse.Namespace) -> int:
     from scslam.synth import synthesize_sequence
 
@@ -112,7 +107,6 @@ def cmd_synth(args: argparse.Namespace) -> int:
     print(f"wrote {summary.frames} frames of {size[0]}x{size[1]} ({summary.path_length_m:.0f} m) to "
           f"{summary.sequence_dir} at {summary.fps:.1f} frames/s; poses in {summary.poses_path}")
     return 0
-
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -176,7 +170,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def cmd_prepare(args: argparse.Namespace) -> int:
     from scslam.training import prepare_dataset
 
@@ -189,7 +182,6 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     kept = [s for s in summary.scenes if getattr(s, "written", True)]
     print(f"wrote {len(kept)} scene(s) to {summary.out_dir}")
     return 0
-
 
 
 def cmd_infer(args: argparse.Namespace) -> int:
@@ -212,7 +204,6 @@ def cmd_infer(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def format_weights_info(info: dict) -> str:
     lines = [f"{info['path']}: {info['format']} weights file"]
     for kind, net in info.get("nets", {}).items():
@@ -227,7 +218,6 @@ def format_weights_info(info: dict) -> str:
     if meta:
         lines.append("  meta: " + ", ".join(f"{k}={v}" for k, v in meta.items()))
     return "\n".join(lines)
-
 
 
 def cmd_weights(args: argparse.Namespace) -> int:
@@ -260,7 +250,6 @@ def cmd_weights(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def _settings_summary(cfg) -> str:
     """The settings of a run that decide most of what it does (``--verbose``)."""
     d, r = cfg.data, cfg.run
@@ -272,7 +261,6 @@ def _settings_summary(cfg) -> str:
         f"settings: tracker refine {cfg.tracker.refine}, keyframes {cfg.tracker.keyframe_mode}; loops "
         f"{'on' if cfg.loops.enabled else 'off'}; map {'on' if cfg.tsdf.enabled else 'off'}",
     ])
-
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -325,7 +313,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 130 if result.interrupted else 0
 
 
-
 def cmd_compare(args: argparse.Namespace) -> int:
     from scslam.compare import compare_runs, write_comparison
 
@@ -342,14 +329,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def cmd_export(args: argparse.Namespace) -> int:
     from scslam.export import export
 
     path = export(args.src, args.dst, fmt=args.format, timestamps=args.timestamps, overwrite=args.overwrite)
     print(f"wrote {path}")
     return 0
-
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

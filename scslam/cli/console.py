@@ -39,7 +39,6 @@ class Progress:
         self.close()
 
 
-
 class Console:
     """What a command prints, as ``--quiet`` and ``--verbose`` ask, and a copy of every line (all
     levels, warnings included) for the run folder's log file.

@@ -24,10 +24,8 @@ _Dumper.add_representer(
 )
 
 
-
 #: The commented reference of every key (in a source checkout or an editable install).
 DEFAULT_YAML = Path(__file__).resolve().parents[2] / "configs" / "default.yaml"
-
 
 
 def key_comments(path: str | os.PathLike = DEFAULT_YAML) -> dict[tuple[str, ...], str]:
@@ -56,11 +54,9 @@ def key_comments(path: str | os.PathLike = DEFAULT_YAML) -> dict[tuple[str, ...]
     return comments
 
 
-
 def _dump_value(value: Any) -> str:
     text = yaml.dump(value, Dumper=_Dumper, default_flow_style=True, width=1000).strip()
     return text[:-4].rstrip() if text.endswith("\n...") else text.removesuffix("...").rstrip()
-
 
 
 def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None) -> str:
@@ -82,7 +78,6 @@ def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None)
 
     emit(config_to_dict(cfg), ())
     return "\n".join(lines) + "\n"
-
 
 
 def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:

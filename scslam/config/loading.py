@@ -31,7 +31,6 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-
 def _coerce(value: Any, tp: Any, where: str) -> Any:
     """Return ``value`` checked against the annotation ``tp``; raise ConfigError naming ``where``."""
     origin = typing.get_origin(tp)
@@ -74,17 +73,14 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
 
 
-
 def is_setting(f: dataclasses.Field) -> bool:
     """Whether a dataclass field is a user setting (fields marked ``metadata={"setting": False}``
     are set by the code that uses the dataclass, e.g. the loop detector's RANSAC seed)."""
     return f.metadata.get("setting", True)
 
 
-
 def _settings(section: Any) -> dict[str, dataclasses.Field]:
     return {f.name: f for f in dataclasses.fields(section) if is_setting(f)}
-
 
 
 def _check(section: Any, where: str) -> None:
@@ -105,7 +101,6 @@ def _check(section: Any, where: str) -> None:
         raise ConfigError(message) from None
 
 
-
 def checked_section(cfg: Config, name: str) -> Any:
     """``cfg.<name>`` after its range checks (as a config file's values get them), for settings
     that code set directly; ConfigError naming the key otherwise."""
@@ -114,13 +109,11 @@ def checked_section(cfg: Config, name: str) -> Any:
     return section
 
 
-
 def check_config(cfg: Config) -> Config:
     """Run the range checks of every section of ``cfg``; ConfigError naming the key otherwise."""
     for name in _settings(cfg):
         checked_section(cfg, name)
     return cfg
-
 
 
 def _resolve_path(value: str, kind: Any, base: Path | None) -> str:
@@ -134,7 +127,6 @@ def _resolve_path(value: str, kind: Any, base: Path | None) -> str:
     if base is None or os.path.isabs(expanded):
         return expanded
     return os.path.normpath(os.path.join(base, expanded))
-
 
 
 def _set_value(section: Any, key: str, value: Any, where: str, base: Path | None = None) -> None:
@@ -159,11 +151,9 @@ def _set_value(section: Any, key: str, value: Any, where: str, base: Path | None
     setattr(section, key, value)
 
 
-
 def _shown(text: str) -> str:
     """``text`` as messages show it: on one line (``repr`` when it holds other characters)."""
     return text if text.isprintable() else repr(text)
-
 
 
 def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ", base: Path | None = None) -> None:
@@ -182,7 +172,6 @@ def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ", ba
     _check(section, f"{source}{sep}{name}")
 
 
-
 def apply_mapping(cfg: Config, mapping: Any, source: str, base: str | os.PathLike | None = None) -> Config:
     """Apply a nested ``{section: {key: value}}`` mapping from ``source`` onto ``cfg`` in place
     (sub-sections nest: ``{"tracker": {"direct": {"points": 2000}}}``), then run the range checks
@@ -195,7 +184,6 @@ def apply_mapping(cfg: Config, mapping: Any, source: str, base: str | os.PathLik
     for name, values in mapping.items():
         _apply(cfg, str(name), values, source, base=None if base is None else Path(base))
     return cfg
-
 
 
 class _Loader(yaml.SafeLoader):
@@ -222,7 +210,6 @@ _Loader.add_implicit_resolver(
 )
 
 
-
 def load_yaml_file(path: str | os.PathLike) -> Any:
     path = Path(path)
     if not path.is_file():
@@ -237,7 +224,6 @@ def load_yaml_file(path: str | os.PathLike) -> Any:
         raise ConfigError(f"{path}{at}: not valid YAML ({detail})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file") from None
-
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -255,7 +241,6 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     except yaml.YAMLError:
         value = raw.strip()  # not YAML (e.g. a glob such as *.color.*): the text itself, checked as any value
     return parts, value
-
 
 
 def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str] = ()) -> Config:
@@ -280,14 +265,12 @@ def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str
     return cfg
 
 
-
 def _plain(value: Any) -> Any:
     if dataclasses.is_dataclass(value):
         return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value) if is_setting(f)}
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
     return value
-
 
 
 def config_to_dict(cfg: Config) -> dict[str, Any]:

@@ -18,11 +18,9 @@ def _choice(default: Any, choices: Iterable[Any]) -> Any:
     return field(default=default, metadata={"choices": tuple(choices)})
 
 
-
 #: The weights scslam ships, found by the package's location; the value ``shipped`` of a weights
 #: key (``run.weights``, ``train.init_weights``) names this file.
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "scslam-synth-r18-224x64.pth"
-
 
 
 def _path(weights: bool = False) -> Any:
@@ -30,7 +28,6 @@ def _path(weights: bool = False) -> Any:
     (``--set`` values against the working directory); ``~`` is expanded; with ``weights``, the
     value ``shipped`` names :data:`SHIPPED_WEIGHTS`."""
     return field(default="", metadata={"path": "weights" if weights else True})
-
 
 
 @dataclass
@@ -49,7 +46,6 @@ class DataConfig:
     stride: int = 1
     max_frames: int = 0
     on_bad_frame: str = _choice("stop", ("stop", "skip"))
-
 
 
 @dataclass
@@ -83,7 +79,6 @@ class EvalConfig:
                 raise ConfigError(f"EvalConfig.{key}: expected a number >= 0 (0 = the depth preset's), got {value}")
 
 
-
 @dataclass
 class SynthConfig:
     trajectory: str = "loop"
@@ -95,12 +90,10 @@ class SynthConfig:
     aliasing: float = 0.0
 
 
-
 @dataclass
 class OutputConfig:
     dir: str = "runs"
     overwrite: bool = False
-
 
 
 @dataclass
@@ -114,7 +107,6 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         if self.prefetch < 0:
             raise ConfigError(f"RuntimeConfig.prefetch: expected 0 (off) or a positive number of frames, got {self.prefetch}")
-
 
 
 @dataclass
@@ -154,7 +146,6 @@ class TrainSection(TrainOptions):
                               f"got {self.rotation_prior_min_parallax}")
 
 
-
 @dataclass
 class TrackerSection(TrackerConfig):
     """``tracker``: :class:`frontend.config.TrackerConfig` and the pose refinement it may use."""
@@ -164,13 +155,11 @@ class TrackerSection(TrackerConfig):
     epipolar: EpipolarConfig = field(default_factory=EpipolarConfig)
 
 
-
 @dataclass
 class PoseGraphSection(PoseGraphConfig):
     """``pose_graph``: :class:`backend.config.PoseGraphConfig` and when the application solves it."""
 
     online: bool = True
-
 
 
 @dataclass
@@ -180,7 +169,6 @@ class LoopsSection(LoopClosureConfig):
     enabled: bool = True
     descriptor: str = _choice("thumbnail", ("thumbnail", "encoder"))
     background: bool = True
-
 
 
 @dataclass
@@ -201,7 +189,6 @@ class TSDFSection(TSDFConfig):
             )
 
 
-
 @dataclass
 class RunSection:
     weights: str = _path(weights=True)
@@ -214,7 +201,6 @@ class RunSection:
     gt_scale_drift: float = 2e-4
     keep_keyframes: bool = False
     network_size: list[int] = field(default_factory=list)
-
 
 
 @dataclass

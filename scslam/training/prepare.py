@@ -28,7 +28,6 @@ def frame_motion(a: np.ndarray, b: np.ndarray, method: str = "flow") -> float:
     return float(np.linalg.norm(flow, axis=2).mean())
 
 
-
 @dataclass
 class PreparedSceneInfo:
     """One scene written by :func:`prepare_dataset`."""
@@ -38,7 +37,6 @@ class PreparedSceneInfo:
     frames_in: int
     frames_kept: int
     written: bool
-
 
 
 @dataclass
@@ -51,7 +49,6 @@ class PrepareSummary:
 
     def to_dict(self) -> dict:
         return {"out_dir": str(self.out_dir), "scenes": [vars(s) for s in self.scenes]}
-
 
 
 def prepare_dataset(

@@ -27,7 +27,6 @@ def chain_relative(rel: np.ndarray) -> np.ndarray:
     return out
 
 
-
 def odometry_validator(cfg: Any, chunk: int = 256) -> Callable[[Any], dict] | None:
     """The ``odometry`` callable of :func:`frontend.train.train` for ``train.val_odometry``, or
     None when that list is empty.
@@ -87,7 +86,6 @@ def odometry_validator(cfg: Any, chunk: int = 256) -> Callable[[Any], dict] | No
     return odometry
 
 
-
 def build_networks(cfg: Any):
     """``(depth_net, pose_net)`` of ``train.depth_arch`` / ``train.pose_arch``, initialised from
     ``train.init_weights`` (any weights file the networks can read) when set."""
@@ -109,7 +107,6 @@ def build_networks(cfg: Any):
     return depth, pose
 
 
-
 def train_options(cfg: Any):
     """The ``train`` section as :func:`frontend.train.train`'s options (it is a
     :class:`frontend.config.TrainOptions`), range-checked."""
@@ -125,7 +122,6 @@ def weights_meta(cfg: Any) -> dict:
     return {"width": t.width, "height": t.height, "dataset": t.dataset}
 
 
-
 def bf16_warning(cfg: Any, device: Any) -> str | None:
     """A one-line warning when ``train.bf16`` is on but ``device`` runs bf16 only by emulation
     (a CPU without AVX512-BF16 / AMX: about 10x slower a step than float32), else None."""
@@ -138,7 +134,6 @@ def bf16_warning(cfg: Any, device: Any) -> str | None:
     return ("warning: train.bf16: this CPU has no native bfloat16 (AVX512-BF16 / AMX), so autocast is emulated "
             "and a step takes several times longer than in float32; --set train.bf16=false --set "
             "train.channels_last=false trains faster here")
-
 
 
 def run_name(cfg: Any) -> str:
@@ -167,7 +162,6 @@ def run_name_warning(cfg: Any) -> str | None:
 def run_dir(cfg: Any) -> Path:
     """``output.dir / run_name(cfg)``: where a training run writes."""
     return Path(cfg.output.dir) / run_name(cfg)
-
 
 
 def run_training(cfg: Any, resume: bool = False, progress: Callable | None = None,

@@ -18,7 +18,6 @@ from scslam.errors import ConfigError, DatasetError
 SYNTH_DEPTH_SCALE = 256.0
 
 
-
 class DepthPngSource:
     """A sequence with ground-truth depth from a folder of 16-bit PNGs (metres * 256, 0 = none),
     one per frame and named as the frames (scslam.synth's ``depth_2``), resized (nearest) to the
@@ -47,7 +46,6 @@ class DepthPngSource:
         return frame
 
 
-
 def colour_only(seq: Any) -> Any:
     """Switch a reader (KittiRaw, SevenScenes) to colour only and return it: its frames are then
     read without ground-truth depth or poses (no LiDAR projection, no depth PNGs), which is all
@@ -56,7 +54,6 @@ def colour_only(seq: Any) -> Any:
         if hasattr(seq, flag):
             setattr(seq, flag, False)
     return seq
-
 
 
 class InMemory:
@@ -76,16 +73,13 @@ class InMemory:
         return self.frames[i]
 
 
-
 def _limit(seq: Any, max_frames: int) -> Any:
     from scslam.datasets import subsequence
 
     return subsequence(seq, 0, 1, max_frames) if max_frames and len(seq) > max_frames else seq
 
 
-
 _FRAME_RANGE = re.compile(r"^(?P<name>.*\S)\s*\[(?P<start>\s*\d*\s*):(?P<stop>\s*\d*\s*)\]$")
-
 
 
 def split_frame_range(entry: str, key: str = "train.train_sequences") -> tuple[str, int, int | None]:
@@ -109,7 +103,6 @@ def split_frame_range(entry: str, key: str = "train.train_sequences") -> tuple[s
     return m["name"], start, stop
 
 
-
 def _select(seq: Any, start: int, stop: int | None, max_frames: int, key: str, entry: str) -> Any:
     """Frames ``start:stop`` of ``seq`` (then at most ``max_frames``)."""
     from scslam.datasets import subsequence
@@ -122,11 +115,9 @@ def _select(seq: Any, start: int, stop: int | None, max_frames: int, key: str, e
     return _limit(seq, max_frames)
 
 
-
 def _resolve(root: str, entry: str) -> Path:
     p = Path(entry)
     return p if p.is_absolute() or not root else Path(root) / p
-
 
 
 def synth_trajectory(cfg: Any, name: str) -> str:
@@ -138,7 +129,6 @@ def synth_trajectory(cfg: Any, name: str) -> str:
             raise ConfigError(f"train.synth_poses: {path} not found (a KITTI pose file per synthetic sequence)")
         return str(path)
     return cfg.synth.trajectory
-
 
 
 def render_synthetic(cfg: Any, names: Seq[str], progress: Callable[[str, int, int], None] | None = None) -> list[Path]:
@@ -169,7 +159,6 @@ def render_synthetic(cfg: Any, names: Seq[str], progress: Callable[[str, int, in
                                 aliasing=cfg.synth.aliasing)
         out.append(seq_dir)
     return out
-
 
 
 def frame_sources(cfg: Any, split: str) -> list:
@@ -251,7 +240,6 @@ def frame_sources(cfg: Any, split: str) -> list:
     return sources
 
 
-
 def _has_depth(sources: list) -> bool:
     if not sources:
         return False
@@ -261,7 +249,6 @@ def _has_depth(sources: list) -> bool:
         return frame_parts(sources[0][0])[2] is not None
     except (IndexError, DatasetError):
         return False
-
 
 
 def build_datasets(cfg: Any):
