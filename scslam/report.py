@@ -220,7 +220,7 @@ def write_run_report(
     out: Path, run_info: dict, reports: Mapping[str, OdometryReport] | None, solution: Solution,
     gt: np.ndarray | None, cfg: Config, timings: Mapping[str, float], elapsed: float, plots: bool = True,
     map_score: Mapping[str, Any] | None = None, warnings: Sequence[str] = (),
-    tracking_seconds: float | None = None,
+    tracking_seconds: float | None = None, failures: list[str] | None = None,
 ) -> tuple[dict[str, Path], dict, str | None]:
     """Write ``metrics.json``, ``report.md`` and (with ``plots``) the top view and, with ground
     truth, the segment-error plot into the run folder ``out``.
@@ -238,6 +238,10 @@ def write_run_report(
             ``tracking_frames_per_s``; ``frames_per_s`` counts ``elapsed``, the whole run so far).
         warnings: what went wrong without stopping the run, the ``warnings`` entry (listed in the
             report too). A :data:`MESH_VIEW_FILE` already in ``out`` is shown in the report.
+        failures: steps of the run's scoring or reporting that failed so far, one line each
+            (``"evaluation: ..."``); a plot or loop score that fails here is added to it. The
+            ``failures`` entry of ``metrics.json`` and a section of the report list them: what
+            failed costs the run only that part of its report.
 
     Returns:
         ``(written {label: path}, metrics dict, table or None)``.
@@ -246,11 +250,13 @@ def write_run_report(
     if (out / MESH_VIEW_FILE).is_file():
         written["mesh_top_view"] = out / MESH_VIEW_FILE
     loops, keyframes = solution.loops, solution.keyframes
+    failures = failures if failures is not None else []
     truth = None
     if gt is not None and len(keyframes):
         scale = reports[OPT].alignment.scale if reports is not None else 1.0
-        truth = loop_truth(loops, [k.frame for k in keyframes], gt, cfg.loops.exclude_recent, scale,
-                           cfg.eval.loop_truth_translation, cfg.eval.loop_truth_rotation_deg, cfg.eval.revisit_distance)
+        truth = attempt(failures, "loop scoring", loop_truth, loops, [k.frame for k in keyframes], gt,
+                        cfg.loops.exclude_recent, scale, cfg.eval.loop_truth_translation,
+                        cfg.eval.loop_truth_rotation_deg, cfg.eval.revisit_distance)
     frames = max(1, int(run_info["frames"]))
     metrics: dict[str, Any] = {
         "run": run_info,
@@ -270,28 +276,51 @@ def write_run_report(
                                       if tracking_seconds is not None and tracking_seconds > 0 else None),
         },
     }
-    written["metrics"] = write_json(out / "metrics.json", metrics)
-    table = None if reports is None else format_odometry_table(reports)
+    table = None if reports is None else attempt(failures, "odometry table", format_odometry_table, reports)
     loop_pairs = [(int(r.frame_i), int(r.frame_j), bool(r.used)) for r in loops if r.candidate.accepted]
     if plots and len(solution.f2f):
-        if reports is not None:
-            align = ", ".join(sorted({r.alignment.mode for r in reports.values()}))
-            estimates = {k: r.est_poses for k, r in reports.items()}
-            written["top_view"] = plot_run_top_view(
-                out / TOP_VIEW_FILE, reports[F2F].gt_poses, estimates, loop_pairs, loop_on=OPT,
-                title=f"top view (x-z), alignment: {align}",
-            )
-            written["segment_errors"] = plot_segment_errors(
-                out / SEGMENT_FILE, {k: r.kitti for k, r in reports.items()},
-                title=f"KITTI segment errors, alignment: {align}",
-            )
-        else:
-            written["top_view"] = plot_run_top_view(
-                out / TOP_VIEW_FILE, None, {F2F: solution.f2f, OPT: solution.opt}, loop_pairs, loop_on=OPT,
-                title="top view (x-z), network units, no ground truth",
-            )
-    written["report"] = write_text(out / "report.md", _markdown(run_info, table, metrics, truth, written, timings, elapsed))
+        _write_plots(out, reports, solution, loop_pairs, written, failures)
+    metrics["failures"] = list(failures)
+    written["metrics"] = write_json(out / "metrics.json", metrics)
+    text = attempt(failures, "report.md", _markdown, run_info, table, metrics, truth, written, timings, elapsed)
+    if text is None:  # the report's own failure: a plain page that still says what failed
+        text = "\n".join([f"# SLAM run: {run_info.get('sequence')}", "", "## Failed", ""]
+                         + [f"- {f}" for f in failures] + ["", "See metrics.json.", ""])
+        metrics["failures"] = list(failures)
+        write_json(out / "metrics.json", metrics)
+    written["report"] = write_text(out / "report.md", text)
     return written, metrics, table
+
+
+def attempt(failures: list[str], what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)``, or None with ``"what: Error: message"`` appended to ``failures``
+    when it raises: one part of a run's scoring or report must not cost the run the rest."""
+    try:
+        return fn(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - named in failures, metrics.json and the report
+        failures.append(f"{what}: {type(exc).__name__}: {' '.join(str(exc).split())}")
+        return None
+
+
+def _write_plots(out: Path, reports: Mapping[str, OdometryReport] | None, solution: Solution,
+                 loop_pairs: list, written: dict[str, Path], failures: list[str]) -> None:
+    """The top view and, with ground truth, the segment-error plot; a failed plot is a failure line."""
+    if reports is not None:
+        align = ", ".join(sorted({r.alignment.mode for r in reports.values()}))
+        estimates = {k: r.est_poses for k, r in reports.items()}
+        plotted = {
+            "top_view": attempt(failures, f"plot {TOP_VIEW_FILE}", plot_run_top_view,
+                                out / TOP_VIEW_FILE, reports[F2F].gt_poses, estimates, loop_pairs, loop_on=OPT,
+                                title=f"top view (x-z), alignment: {align}"),
+            "segment_errors": attempt(failures, f"plot {SEGMENT_FILE}", plot_segment_errors,
+                                      out / SEGMENT_FILE, {k: r.kitti for k, r in reports.items()},
+                                      title=f"KITTI segment errors, alignment: {align}"),
+        }
+    else:
+        plotted = {"top_view": attempt(failures, f"plot {TOP_VIEW_FILE}", plot_run_top_view,
+                                       out / TOP_VIEW_FILE, None, {F2F: solution.f2f, OPT: solution.opt}, loop_pairs,
+                                       loop_on=OPT, title="top view (x-z), network units, no ground truth")}
+    written.update({k: v for k, v in plotted.items() if v is not None})
 
 
 def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth | None,
@@ -354,6 +383,9 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
             "", f"![mesh, seen from above]({Path(written['mesh_top_view']).name})"]
     if metrics.get("warnings"):
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in metrics["warnings"]]
+    if metrics.get("failures"):
+        lines += ["", "## Failed", "", "These parts of the scoring or report could not be made; the rest is "
+                  "written.", ""] + [f"- {f}" for f in metrics["failures"]]
     lines += ["", "## Timing", "", "Seconds per stage until this report was written.", "",
               "| stage | seconds | share |", "|---|---:|---:|"]
     for stage, seconds in timings.items():

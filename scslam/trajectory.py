@@ -2,6 +2,11 @@
 
 Poses are ``T_world_cam``: numpy float64 arrays of shape (N, 4, 4).
 Reading errors name the file and the 1-based line number.
+
+Every reader returns rotations projected onto SO(3) (:func:`project_rotations`, the nearest
+rotation by SVD): pose files from real systems are orthonormal only to their writer's precision
+(7-Scenes' KinectFusion poses to 2-4e-4, files written with 6 decimals to ~1e-6), while the
+trajectory metrics (evo) refuse rotations that are more than 1e-6 from orthonormal.
 """
 
 from __future__ import annotations
@@ -36,15 +41,48 @@ def _parse_rows(path: Path, ncols: int, what: str, linenos: list[int] | None = N
     return np.asarray(rows, dtype=np.float64)
 
 
+#: Largest deviation ``max|R^T R - I|`` of a rotation read from a file that is still taken as one
+#: (and projected onto SO(3)); beyond it the file holds something that is not a rotation.
+MAX_ROTATION_DEVIATION = 1e-2
+
+
+def rotation_deviation(R: np.ndarray) -> np.ndarray:
+    """``max|R^T R - I|`` of ``(..., 3, 3)`` matrices, and ``inf`` where ``det R <= 0``."""
+    R = np.asarray(R, dtype=np.float64)
+    dev = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
+    return np.where(np.linalg.det(R) > 0, dev, np.inf)
+
+
+def project_rotations(poses: np.ndarray) -> np.ndarray:
+    """``(..., 4, 4)`` (or ``(..., 3, 3)``) transforms with each rotation replaced by the nearest
+    rotation matrix (Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` of its SVD); translations
+    are kept. A new float64 array."""
+    out = np.array(poses, dtype=np.float64, copy=True)
+    R = out[..., :3, :3]
+    U, _, Vt = np.linalg.svd(R)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[..., :, 2] *= d[..., None]
+    out[..., :3, :3] = U @ Vt
+    return out
+
+
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI pose file: one ``T_world_cam`` per line, 12 numbers (3x4 row-major).
 
+    Rotations within :data:`MAX_ROTATION_DEVIATION` of orthonormal are projected onto SO(3)
+    (:func:`project_rotations`); a line whose 3x3 block is further from a rotation is an error
+    naming it.
+
     Returns ``(N, 4, 4)`` float64.
     """
-    rows = _parse_rows(Path(path), 12, "KITTI pose")
+    linenos: list[int] = []
+    rows = _parse_rows(Path(path), 12, "KITTI pose", linenos)
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     poses[:, :3, :4] = rows.reshape(-1, 3, 4)
-    return poses
+    bad = np.flatnonzero(~(rotation_deviation(poses[:, :3, :3]) <= MAX_ROTATION_DEVIATION))
+    if len(bad):
+        raise DatasetError(f"{path}:{linenos[bad[0]]}: KITTI pose line's 3x3 block is not a rotation matrix")
+    return project_rotations(poses)
 
 
 def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> Path:

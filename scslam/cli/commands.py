@@ -309,8 +309,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     log = result.out_dir / LOG_FILE
     for label, path in {**result.outputs, "log": log}.items():
         console.info(f"  {label}: {path}")
+    if result.failures:
+        console.error(f"scslam run: error: {'; '.join(result.failures)}; everything else is written to "
+                       f"{result.out_dir} (report.md, metrics.json name what failed)")
     write_text(log, console.text())
-    return 130 if result.interrupted else 0
+    return 130 if result.interrupted else 2 if result.failures else 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

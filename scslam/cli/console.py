@@ -67,6 +67,10 @@ class Console:
     def warn(self, text: str) -> None:
         self._emit(f"warning: {text}", True, sys.stderr)
 
+    def error(self, text: str) -> None:
+        """One line on stderr, shown even with ``-q`` (the caller then exits non-zero)."""
+        self._emit(text, True, sys.stderr)
+
     def text(self) -> str:
         return "\n".join(self.lines) + "\n"
 

@@ -34,6 +34,7 @@ from scslam.datasets.base import (
 )
 from scslam.datasets.textfiles import read_matrix, rigid_problem
 from scslam.errors import DatasetError
+from scslam.trajectory import project_rotations
 
 #: Published 7-Scenes intrinsics, used when the folder holds no ``camera-intrinsics.txt``.
 SEVENSCENES_K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
@@ -57,12 +58,13 @@ def read_depth_png(path: Path) -> np.ndarray:
 
 
 def read_pose_txt(path: Path) -> np.ndarray:
-    """A 4x4 pose file -> ``(4, 4)`` float64, checked to be a rigid transform."""
+    """A 4x4 pose file -> ``(4, 4)`` float64, checked to be a rigid transform, its rotation
+    projected onto SO(3): 7-Scenes' KinectFusion rotations are orthonormal only to 2-4e-4."""
     T = read_matrix(path, 4, 4, "pose")
     problem = rigid_problem(T)
     if problem:
         raise DatasetError(f"{path}: pose {problem}")
-    return T
+    return project_rotations(T)
 
 
 class SevenScenes(ImageSequence):

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scslam.errors import EvaluationError
+from scslam.trajectory import MAX_ROTATION_DEVIATION, project_rotations, rotation_deviation
 
 ALIGN_MODES = ("none", "scale", "6dof", "7dof")
 
@@ -57,7 +58,11 @@ class Alignment:
 
 
 def check_pose_pair(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Validate two trajectories of equal length; returns both as ``(N, 4, 4)`` float64."""
+    """Validate two trajectories of equal length; returns both as ``(N, 4, 4)`` float64 with
+    their rotations projected onto SO(3) (:func:`scslam.trajectory.project_rotations`): evo's
+    metrics refuse a rotation more than 1e-6 from orthonormal, and real ground truth (7-Scenes'
+    KinectFusion poses: 2-4e-4) or long float32 chains are not that exact. A 3x3 block further
+    than :data:`~scslam.trajectory.MAX_ROTATION_DEVIATION` from a rotation is an error."""
     gt = np.asarray(gt, dtype=np.float64)
     est = np.asarray(est, dtype=np.float64)
     for what, p in (("ground truth", gt), ("estimate", est)):
@@ -65,11 +70,14 @@ def check_pose_pair(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.nda
             raise EvaluationError(f"{what} poses have shape {p.shape}, expected (N, 4, 4)")
         if not np.all(np.isfinite(p)):
             raise EvaluationError(f"{what} poses hold NaN or Inf")
+        bad = np.flatnonzero(~(rotation_deviation(p[:, :3, :3]) <= MAX_ROTATION_DEVIATION))
+        if len(bad):
+            raise EvaluationError(f"{what} pose {int(bad[0])} (0-based): the 3x3 block is not a rotation matrix")
     if len(gt) != len(est):
         raise EvaluationError(f"ground truth has {len(gt)} poses but the estimate has {len(est)}")
     if len(gt) == 0:
         raise EvaluationError("trajectories are empty")
-    return gt, est
+    return project_rotations(gt), project_rotations(est)
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:

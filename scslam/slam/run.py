@@ -75,6 +75,9 @@ class RunResult:
             detection; ``timing.tracking_frames_per_s``), what a progress bar over the frames shows.
         warnings: what went wrong without costing the run its outputs (e.g. the mesh picture could
             not be rendered), one line each; also in ``metrics.json`` (``warnings``).
+        failures: parts of the scoring or report that failed (``"evaluation: Error: message"``),
+            one line each; everything else is written, and ``metrics.json`` (``failures``) and
+            ``report.md`` name them. ``scslam run`` exits with status 2 when there are any.
     """
 
     out_dir: Path
@@ -93,6 +96,7 @@ class RunResult:
     fps: float = 0.0
     warnings: list[str] = field(default_factory=list)
     tracking_fps: float = 0.0
+    failures: list[str] = field(default_factory=list)
 
     def stage_shares(self) -> dict[str, float]:
         """Fraction of the total time per stage."""
@@ -202,6 +206,7 @@ class _Run:
     timer: StageTimer
     outputs: dict[str, Path] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    failures: list[str] = field(default_factory=list)
 
     @property
     def spill(self) -> Path:
@@ -279,16 +284,19 @@ def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, g
             map_summary: MapSummary | None, trim: Callable[[], Any]) -> tuple[dict, str | None]:
     """Scores against the ground truth (trajectories, the map of a synthetic scene), then
     metrics.json, the plots and report.md; ``(metrics, table)``."""
-    from scslam.report import evaluate_run, write_run_report
+    from scslam.report import attempt, evaluate_run, write_run_report
 
     cfg, n = run.cfg, len(result.f2f)
-    reports = evaluate_run(gt, result.f2f, result.opt, cfg.eval, stamps) if gt is not None and n >= 2 else None
-    map_score = (score_synthetic_map(cfg, run.seq, result, gt, run.outputs["mesh"], map_summary.depth_max)
+    reports = (attempt(run.failures, "evaluation", evaluate_run, gt, result.f2f, result.opt, cfg.eval, stamps)
+               if gt is not None and n >= 2 else None)
+    map_score = (attempt(run.failures, "map scoring", score_synthetic_map, cfg, run.seq, result, gt,
+                         run.outputs["mesh"], map_summary.depth_max)
                  if reports is not None and map_summary is not None else None)
     trim()
     written, metrics, table = write_run_report(
         run.out, _run_info(run, result, seen), reports, result, gt, cfg, dict(run.timer.seconds),
         run.timer.elapsed(), map_score=map_score, warnings=run.warnings, tracking_seconds=seen.seconds,
+        failures=run.failures,
     )
     run.outputs.update(written)
     return metrics, table
@@ -393,5 +401,5 @@ def run_slam(
         loops_used=sum(r.used for r in loops), interrupted=seen.interrupted, skipped_frames=seen.skipped,
         outputs=run.outputs, metrics=metrics, table=table, timings=timings,
         fps=metrics["timing"]["frames_per_s"] or 0.0, warnings=run.warnings,
-        tracking_fps=metrics["timing"]["tracking_frames_per_s"] or 0.0,
+        tracking_fps=metrics["timing"]["tracking_frames_per_s"] or 0.0, failures=list(run.failures),
     )

@@ -38,7 +38,9 @@ def test_real_redkitchen(shared_data):
     raw = cv2.imread(str(path / "frame-000123.depth.png"), cv2.IMREAD_UNCHANGED)
     np.testing.assert_allclose(frame.depth[raw == 1000], 1.0)
     assert _is_rigid(frame.pose)
-    np.testing.assert_allclose(frame.pose, np.loadtxt(path / "frame-000123.pose.txt"))
+    # the file's KinectFusion rotation projected onto SO(3): within its 2-4e-4 of the file, exactly orthonormal
+    np.testing.assert_allclose(frame.pose, np.loadtxt(path / "frame-000123.pose.txt"), atol=1e-3)
+    np.testing.assert_allclose(frame.pose[:3, :3].T @ frame.pose[:3, :3], np.eye(3), atol=1e-12)
     poses = seq.gt_poses
     assert poses.shape == (500, 4, 4) and all(_is_rigid(T) for T in poses)
     np.testing.assert_allclose(poses[123], frame.pose)

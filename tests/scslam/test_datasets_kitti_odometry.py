@@ -280,7 +280,7 @@ def test_non_rigid_pose_is_rejected(tmp_path):
     vals[0] = "2.0"
     lines[1] = " ".join(vals)
     path.write_text("\n".join(lines) + "\n")
-    with pytest.raises(DatasetError, match=r"06\.txt: pose 1 .*rotation"):
+    with pytest.raises(DatasetError, match=r"06\.txt:2: .*not a rotation matrix"):
         KittiOdometry(root, "06", camera=0)
 
 
