@@ -107,6 +107,7 @@ train:
   average_from: 0            # from this epoch on (1 = all, 0 = off), average the networks of every epoch end with equal weights into RUN/average.pth, validated each epoch (val_average.csv)
   min_depth: 0.001           # validation depth metrics: ignore ground truth below this (metres)
   max_depth: 80.0            # validation depth metrics: cap ground truth and prediction at this (metres)
+  max_minutes: 0.0           # stop after the step that passes this many minutes of training, closing the epoch (0 = no limit)
   loss:  # LossConfig
     photo_weight: 1.0        # alpha: weight of the masked photometric loss
     smooth_weight: 0.1       # beta: weight of the edge-aware smoothness loss
@@ -122,6 +123,7 @@ train:
     grid_convention: release  # warp sampling: release (SC-SfMLearner's align_corners=False reading, a half-pixel stretch at the borders) | exact (reads the projected pixel; identity pose = identity warp)
     rotation_weight: 0.0     # not in the paper (0 = off): L1 pull (radians) of PoseNet's rotations towards the essential matrix's of each training pair (corners, Lucas-Kanade, USAC)
     rotation_in_warp: false  # with the prior: warp with its rotation (PoseNet's translation) where a pair has one
+    teacher_weight: 0.0      # not in the paper (0 = off): relative L1 pull of PoseNet's poses towards a teacher's (scslam adapt: the tracker's geometric refinement of the same frames)
 
 # tracker: frontend.config.TrackerConfig; tracker.direct: AlignConfig, tracker.epipolar: EpipolarConfig
 tracker:

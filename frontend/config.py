@@ -167,6 +167,11 @@ class LossConfig:
         rotation_in_warp: with rotation priors, warp with the prior's rotation (and PoseNet's
             translation) wherever a pair has one, so that the depth learns under those rotations
             and PoseNet's rotation learns from :func:`rotation_prior_loss` alone there.
+        teacher_weight: weight of :func:`frontend.losses.teacher_pose_loss` (0 = off, the
+            paper's objective). Not one of the paper's terms: it pulls PoseNet's relative poses
+            towards a teacher's, e.g. the tracker's geometric refinement of the same frames
+            (label-free), for adapting PoseNet to footage where the photometric loss alone
+            does not teach it (handheld rotation).
     """
 
     photo_weight: float = 1.0
@@ -183,10 +188,12 @@ class LossConfig:
     grid_convention: str = "release"
     rotation_weight: float = 0.0
     rotation_in_warp: bool = False
+    teacher_weight: float = 0.0
 
     def __post_init__(self) -> None:
-        if not self.rotation_weight >= 0.0:
-            raise FrontendError(f"LossConfig.rotation_weight: expected >= 0, got {self.rotation_weight}")
+        for name in ("rotation_weight", "teacher_weight"):
+            if not getattr(self, name) >= 0.0:
+                raise FrontendError(f"LossConfig.{name}: expected >= 0, got {getattr(self, name)}")
         if self.num_scales < 1:
             raise FrontendError(f"LossConfig.num_scales: expected >= 1, got {self.num_scales}")
         if self.padding_mode not in PADDING_MODES:
@@ -233,6 +240,8 @@ class TrainOptions:
             of those epochs' files; training itself never uses it.
         min_depth, max_depth: validation depth range (ground truth outside is ignored,
             predictions are clamped into it after median scaling).
+        max_minutes: stop after the step that passes this many minutes of training (0 = no
+            limit); the epoch is then closed as if it had ended (validated, written).
         loss: loss weights and switches.
     """
 
@@ -260,6 +269,7 @@ class TrainOptions:
     average_from: int = 0
     min_depth: float = 1e-3
     max_depth: float = 80.0
+    max_minutes: float = 0.0
     loss: LossConfig = field(default_factory=LossConfig)
 
     def __post_init__(self) -> None:
@@ -271,6 +281,8 @@ class TrainOptions:
                 raise FrontendError(f"TrainOptions.{name}: expected >= 0, got {getattr(self, name)}")
         if self.lr <= 0:
             raise FrontendError(f"TrainOptions.lr: expected > 0, got {self.lr}")
+        if not self.max_minutes >= 0:
+            raise FrontendError(f"TrainOptions.max_minutes: expected >= 0 (0 = no limit), got {self.max_minutes}")
         if self.log_every < 1:
             raise FrontendError(f"TrainOptions.log_every: expected >= 1, got {self.log_every}")
         if not 0 <= self.average_from <= self.epochs:

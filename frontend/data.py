@@ -96,6 +96,10 @@ class SnippetDataset(Dataset):
     - ``rot_prior`` / ``rot_valid``: ``(R, 3, 3)`` float32 rotation of each ``T_ref_tgt`` from
       the essential matrix of the augmented target and reference, and ``(R,)`` float32 1 where
       there is one (identity and 0 where not); only with ``rotation_prior``;
+    - ``teacher`` / ``teacher_valid`` / ``teacher_scales``: ``(R, 4, 4)`` float32 teacher
+      ``T_ref_tgt`` of each pair, ``(R,)`` 1 where both frames have a teacher pose, and ``(2,)``
+      the source's typical teacher translation and rotation (radians; medians over its pairs);
+      only with ``teacher``;
     - ``index``: the sample's index.
 
     Args:
@@ -108,6 +112,10 @@ class SnippetDataset(Dataset):
         rotation_prior: settings of :func:`frontend.epipolar.pair_rotation` to attach each pair's
             epipolar rotation (None = none). It is computed on the augmented frames with their
             intrinsics, so a flip or crop needs no correction.
+        teacher: per source, ``(n, 4, 4)`` teacher camera poses ``T_world_cam`` of its frames
+            (NaN where a frame has none), or None for a source without; None = no teacher. A
+            zoom and crop leaves relative poses as they are, a flip would mirror them: the
+            augmentation must not flip.
     """
 
     def __init__(
@@ -119,6 +127,7 @@ class SnippetDataset(Dataset):
         seed: int = 0,
         with_depth: bool = False,
         rotation_prior: Any = None,
+        teacher: Sequence[np.ndarray | None] | None = None,
     ):
         if sequence_length < 3 or sequence_length % 2 == 0:
             raise FrontendError(f"sequence_length: expected an odd number >= 3, got {sequence_length}")
@@ -135,6 +144,7 @@ class SnippetDataset(Dataset):
         self.seed = int(seed)
         self.with_depth = with_depth
         self.rotation_prior = rotation_prior
+        self.teacher = None if teacher is None else self._check_teacher(teacher, augment)
         # (source, target frame, step) per sample
         self.samples: list[tuple[int, int, int]] = [
             (s, i, k)
@@ -142,6 +152,51 @@ class SnippetDataset(Dataset):
             for s, src in enumerate(self.sources)
             for i in range(self.half * k, len(src) - self.half * k)
         ]
+
+    def _check_teacher(self, teacher: Sequence[np.ndarray | None], augment: Any) -> list:
+        if augment is not None and getattr(augment, "flip", False):
+            raise FrontendError("teacher poses: the augmentation must not flip (a flip mirrors the relative poses)")
+        if len(teacher) != len(self.sources):
+            raise FrontendError(f"teacher: {len(teacher)} pose arrays for {len(self.sources)} sources")
+        out = []
+        for s, (poses, src) in enumerate(zip(teacher, self.sources)):
+            if poses is None:
+                out.append(None)
+                continue
+            poses = np.asarray(poses, dtype=np.float64)
+            if poses.shape != (len(src), 4, 4):
+                raise FrontendError(f"teacher of source {s}: expected ({len(src)}, 4, 4) poses, got {poses.shape}")
+            out.append((poses, self._teacher_scales(poses)))
+        return out
+
+    def _teacher_scales(self, poses: np.ndarray) -> np.ndarray:
+        """Median translation and rotation angle (radians) of the teacher's snippet pairs."""
+        ts, rs = [], []
+        for k in self.skips:
+            rel = np.linalg.inv(poses[:-k]) @ poses[k:]
+            ok = np.isfinite(rel).all(axis=(1, 2))
+            ts.append(np.linalg.norm(rel[ok, :3, 3], axis=1))
+            c = (np.trace(rel[ok, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0
+            rs.append(np.arccos(np.clip(c, -1.0, 1.0)))
+        t, r = np.concatenate(ts), np.concatenate(rs)
+        # floors: a still camera must not make every error huge
+        return np.array([max(float(np.median(t)) if len(t) else 1.0, 1e-3),
+                         max(float(np.median(r)) if len(r) else 1.0, np.radians(0.1))], dtype=np.float32)
+
+    def _teacher_item(self, s: int, i: int, offsets: list[int]) -> dict[str, torch.Tensor]:
+        entry = self.teacher[s]
+        R = len(offsets)
+        rel = np.tile(np.eye(4, dtype=np.float32), (R, 1, 1))
+        valid = np.zeros(R, np.float32)
+        scales = np.ones(2, np.float32)
+        if entry is not None:
+            poses, scales = entry
+            for j, o in enumerate(offsets):
+                T = np.linalg.inv(poses[i + o]) @ poses[i]  # T_ref_tgt
+                if np.isfinite(T).all():
+                    rel[j], valid[j] = T, 1.0
+        return {"teacher": torch.from_numpy(rel), "teacher_valid": torch.from_numpy(valid),
+                "teacher_scales": torch.from_numpy(scales.copy())}
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -162,15 +217,16 @@ class SnippetDataset(Dataset):
         name = getattr(src, "name", "") or f"source {s}"
         tgt_img, K, depth = frame_parts(src[i], f"{name} frame {i}")
         imgs = [tgt_img]
-        for o in range(-self.half * k, self.half * k + 1, k):
-            if o == 0:
-                continue
+        offsets = [o for o in range(-self.half * k, self.half * k + 1, k) if o != 0]
+        for o in offsets:
             img, _, _ = frame_parts(src[i + o], f"{name} frame {i + o}")
             imgs.append(img)
         x, K_out = augment_snippet(imgs, K, self._rng(index, key), self.augment)
         item = {"tgt": x[0], "refs": x[1:], "K": K_out, "index": torch.tensor(index)}
         if self.rotation_prior is not None:
             item["rot_prior"], item["rot_valid"] = epipolar_priors(x, K_out, self.rotation_prior)
+        if self.teacher is not None:
+            item.update(self._teacher_item(s, i, offsets))
         if self.with_depth:
             if depth is None:
                 raise FrontendError(f"{name} frame {i}: no ground-truth depth, but with_depth is set")

@@ -69,13 +69,15 @@ class PairwiseLoss(NamedTuple):
 
 class LossTerms(NamedTuple):
     """The weighted total and its terms (scalars); ``rotation`` is :func:`rotation_prior_loss`
-    (0 unless the batch carries rotation priors)."""
+    (0 unless the batch carries rotation priors), ``teacher`` :func:`teacher_pose_loss` (0
+    unless the batch carries teacher poses)."""
 
     total: torch.Tensor
     photo: torch.Tensor
     smooth: torch.Tensor
     geometry: torch.Tensor
     rotation: torch.Tensor | float = 0.0
+    teacher: torch.Tensor | float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -379,6 +381,56 @@ def rotation_prior_loss(
         w = valid[:, j].to(T.dtype)
         total = total + (w * vee_l1(P.transpose(-1, -2) @ T[:, :3, :3])).sum()
         total = total + (w * vee_l1(P @ T_inv[:, :3, :3])).sum()
+    return total / count.clamp(min=1.0)
+
+
+def teacher_pose_loss(
+    poses: Sequence[torch.Tensor],
+    poses_inv: Sequence[torch.Tensor],
+    teacher: torch.Tensor,
+    valid: torch.Tensor,
+    scales: torch.Tensor,
+) -> torch.Tensor:
+    """Mean relative L1 distance between PoseNet's relative poses and a teacher's.
+
+    For reference ``j`` the teacher ``P = teacher[:, j]`` is ``T_ref_tgt``. The rotation error
+    of ``poses[j]`` is the small-angle rotation vector of ``P_R^T R`` (as in
+    :func:`rotation_prior_loss`), its translation error ``t - P_t``; ``poses_inv[j]`` is compared
+    with ``P^-1`` the same way. Each error's L1 norm is divided by its scale (``scales[:, 0]``
+    translation, ``scales[:, 1]`` rotation in radians: typical teacher motions, so that both
+    parts count alike whatever the units of the depth), and the mean runs over both directions
+    of every pair with ``valid`` set (0 without any).
+
+    Args:
+        poses, poses_inv: per reference, ``(B, 4, 4)`` ``T_ref_tgt`` / ``T_tgt_ref``.
+        teacher: ``(B, R, 4, 4)`` teacher ``T_ref_tgt``.
+        valid: ``(B, R)`` 1 where the teacher has a pose.
+        scales: ``(B, 2)`` positive translation and rotation scales.
+
+    Returns:
+        Scalar loss.
+    """
+    B = poses[0].shape[0] if poses else 0
+    if (len(poses) != len(poses_inv) or tuple(teacher.shape) != (B, len(poses), 4, 4)
+            or tuple(valid.shape) != (B, len(poses)) or tuple(scales.shape) != (B, 2)):
+        raise FrontendError(f"teacher_pose_loss: expected {len(poses)} poses and inverse poses, teacher "
+                            f"({B}, {len(poses)}, 4, 4), valid ({B}, {len(poses)}), scales ({B}, 2); got "
+                            f"{len(poses_inv)} inverse poses, {tuple(teacher.shape)}, {tuple(valid.shape)}, "
+                            f"{tuple(scales.shape)}")
+
+    def error(T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
+        M = P[:, :3, :3].transpose(-1, -2) @ T[:, :3, :3]
+        A = 0.5 * (M - M.transpose(-1, -2))
+        rot = A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
+        trans = (T[:, :3, 3] - P[:, :3, 3]).abs().sum(-1)
+        return trans / scales[:, 0].to(T.dtype) + rot / scales[:, 1].to(T.dtype)
+
+    total = poses[0].sum() * 0.0
+    count = valid.float().sum() * 2.0
+    for j, (T, T_inv) in enumerate(zip(poses, poses_inv)):
+        P = teacher[:, j].to(T.dtype)
+        w = valid[:, j].to(T.dtype)
+        total = total + (w * error(T, P)).sum() + (w * error(T_inv, torch.linalg.inv(P))).sum()
     return total / count.clamp(min=1.0)
 
 

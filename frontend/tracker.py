@@ -53,8 +53,10 @@ class DepthFn(Protocol):
 class TrackResult:
     """What the tracker knows of one frame.
 
-    ``T_world_cam`` is the frame-to-frame chained pose (world = first frame); ``T_prev_cur`` the
-    relative pose from the previous frame (identity for the first). Keyframes carry ``depth``
+    ``T_world_cam`` is the tracked pose (world = first frame): PoseNet's frame-to-frame chain, or
+    with a refiner the chain of refined poses; ``T_prev_cur`` the relative pose from the previous
+    frame (identity for the first). ``T_world_posenet`` is always PoseNet's own chain (the
+    paper's visual odometry), whatever the refiner did. Keyframes carry ``depth``
     ``(H, W) float32`` in network units and the descriptor the depth function returned.
     ``fallback`` names what was replaced because the network gave NaN/Inf ("pose", "depth").
     """
@@ -68,6 +70,7 @@ class TrackResult:
     descriptor: Optional[np.ndarray] = None
     fallback: tuple[str, ...] = ()
     refined: bool = False
+    T_world_posenet: Optional[np.ndarray] = None
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:
@@ -116,6 +119,7 @@ class Tracker:
     _pending: list[_Pending] = field(default_factory=list, init=False)
     _prev_image: Optional[np.ndarray] = field(default=None, init=False)
     _T_world_prev: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
+    _T_world_posenet: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
     _T_prev_rel: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
     _T_world_kf: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
     _kf_index: int = field(default=-1, init=False)
@@ -207,7 +211,9 @@ class Tracker:
                     fallback = ("pose",)
                     self.fallback_frames.append((f.index, "pose"))
             T_world_cur = self._T_world_prev @ T_prev_cur
-            res = TrackResult(f.index, T_world_cur, T_prev_cur, fallback=fallback)
+            self._T_world_posenet = self._T_world_posenet @ T_prev_cur
+            res = TrackResult(f.index, T_world_cur, T_prev_cur, fallback=fallback,
+                              T_world_posenet=self._T_world_posenet.copy())
             # Keyframe decisions use the median depth of the newest keyframe whose depth is known;
             # within one window that may be an earlier keyframe (depth is scale-consistent).
             if self._is_keyframe(f.index, T_world_cur):

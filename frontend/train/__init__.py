@@ -177,6 +177,8 @@ class _Run:
                "geometry": float(terms.geometry.detach()), "lr": self.lr, "sec_per_step": dt}
         if self.opts.loss.rotation_weight > 0:  # the column only where the term exists
             row["rotation"] = float(terms.rotation.detach())
+        if self.opts.loss.teacher_weight > 0:
+            row["teacher"] = float(terms.teacher.detach())
         self.logs.step(row, self.step % self.opts.log_every == 0)
         self.report("train", epoch + 1, loss, 1.0 / dt if dt > 0 else 0.0)
 
@@ -237,6 +239,16 @@ class _Run:
         self.result.average_epochs = list(average.epochs)
         self.result.average_history.append(avg_metrics)
         return avg_metrics
+
+
+def _out_of_time(opts: TrainOptions, seconds: float, world: int, device: torch.device) -> bool:
+    """Whether ``opts.max_minutes`` has passed (every process stops at the same step)."""
+    if not opts.max_minutes:
+        return False
+    late = torch.tensor(float(seconds >= 60.0 * opts.max_minutes), device=device)
+    if world > 1:
+        dist.all_reduce(late, op=dist.ReduceOp.MAX)
+    return bool(late.item())
 
 
 def _existing_files(result: TrainResult, out_dir: Path, average: EpochAverage) -> None:
@@ -333,6 +345,7 @@ def train(
         run.validate_first()
 
     model.train()
+    t_start, out_of_time = time.perf_counter(), False
     try:
         for epoch in range(start_epoch, opts.epochs):
             sampler.set_epoch(epoch)
@@ -346,10 +359,15 @@ def train(
                 run.log_step(terms, epoch, dt)
                 if opts.checkpoint_every and (b + 1) % opts.checkpoint_every == 0 and b + 1 < sampler.batches:
                     run.save_state(epoch, b + 1)
+                out_of_time = _out_of_time(opts, now - t_start, run.world, device)
+                if out_of_time:
+                    break
             scheduler.step()
             run.end_epoch(epoch)
             if run.world > 1:
                 dist.barrier()
+            if out_of_time:
+                break
     finally:
         run.logs.close()
     run.result.steps = run.step

@@ -71,7 +71,7 @@ class TrainLogs:
             return
         self._append(self.train_csv, row)
         if self.tb is not None and log_tb:
-            for k in ("total", "photo", "smooth", "geometry", "rotation"):
+            for k in ("total", "photo", "smooth", "geometry", "rotation", "teacher"):
                 if k in row:
                     self.tb.add_scalar(f"train/{k}", row[k], row["step"])
             self.tb.add_scalar("train/lr", row["lr"], row["step"])

@@ -12,6 +12,7 @@ from frontend.losses import (
     LossTerms,
     rotation_prior_loss,
     sc_depth_loss,
+    teacher_pose_loss,
     with_prior_rotations,
 )
 
@@ -62,19 +63,33 @@ def compute_loss(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool = Fa
     """Forward ``model`` (an :class:`SCDepthModel`, maybe DDP-wrapped) on a batch and return the
     loss terms. The batch (``tgt (B, 3, H, W)``, ``refs (B, R, 3, H, W)``, ``K (B, 3, 3)``) must
     already be on the model's device."""
-    tgt, refs, K = batch["tgt"], batch["refs"], batch["K"]
+    tgt, refs = batch["tgt"], batch["refs"]
     with autocast_bf16(tgt.device, bf16):
         tgt_depths, ref_depths, poses, poses_inv = model(tgt, refs)
     tgt32, refs32 = tgt.float(), [r.float() for r in refs.unbind(1)]
     with autocast_bf16(tgt.device, False):
-        if cfg.rotation_weight <= 0:
-            return sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, poses, poses_inv, cfg)
-        if "rot_prior" not in batch:
-            raise FrontendError("loss.rotation_weight > 0 needs batches with rotation priors "
-                                "(SnippetDataset(rotation_prior=...))")
-        prior = (batch["rot_prior"], batch["rot_valid"])
-        warp_poses, warp_poses_inv = with_prior_rotations(poses, poses_inv, *prior) if cfg.rotation_in_warp \
-            else (poses, poses_inv)
-        terms = sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, warp_poses, warp_poses_inv, cfg)
-        rot = rotation_prior_loss(poses, poses_inv, *prior)
-        return terms._replace(total=terms.total + cfg.rotation_weight * rot, rotation=rot)
+        terms = _paper_and_rotation(batch, cfg, tgt32, refs32, tgt_depths, ref_depths, poses, poses_inv)
+        if cfg.teacher_weight <= 0:
+            return terms
+        if "teacher" not in batch:
+            raise FrontendError("loss.teacher_weight > 0 needs batches with teacher poses "
+                                "(SnippetDataset(teacher=...))")
+        teach = teacher_pose_loss(poses, poses_inv, batch["teacher"], batch["teacher_valid"], batch["teacher_scales"])
+        return terms._replace(total=terms.total + cfg.teacher_weight * teach, teacher=teach)
+
+
+def _paper_and_rotation(batch: dict, cfg: LossConfig, tgt32, refs32, tgt_depths, ref_depths, poses,
+                        poses_inv) -> LossTerms:
+    """The paper's loss, with the rotation prior's term where ``cfg.rotation_weight`` asks for it."""
+    K = batch["K"]
+    if cfg.rotation_weight <= 0:
+        return sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, poses, poses_inv, cfg)
+    if "rot_prior" not in batch:
+        raise FrontendError("loss.rotation_weight > 0 needs batches with rotation priors "
+                            "(SnippetDataset(rotation_prior=...))")
+    prior = (batch["rot_prior"], batch["rot_valid"])
+    warp_poses, warp_poses_inv = with_prior_rotations(poses, poses_inv, *prior) if cfg.rotation_in_warp \
+        else (poses, poses_inv)
+    terms = sc_depth_loss(tgt32, refs32, K.float(), tgt_depths, ref_depths, warp_poses, warp_poses_inv, cfg)
+    rot = rotation_prior_loss(poses, poses_inv, *prior)
+    return terms._replace(total=terms.total + cfg.rotation_weight * rot, rotation=rot)

@@ -32,7 +32,8 @@ class KeyframeRecord:
     Attributes:
         id: keyframe id (0, 1, ... in tracking order).
         frame: its frame's position among the frames tracked.
-        T_world_f2f: ``(4, 4)`` float64 frame-to-frame ``T_world_cam``.
+        T_world_f2f: ``(4, 4)`` float64 tracked ``T_world_cam`` before the graph: PoseNet's
+            frame-to-frame chain, or with ``tracker.refine`` the refined chain the graph is built on.
         depth_median: median valid depth (network units), NaN when none is valid.
         fallback: what the tracker fell back on for this frame (``TrackResult.fallback``).
         path: its spill file in a :class:`KeyframeStore` on disk, None in memory.

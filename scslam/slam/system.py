@@ -78,7 +78,9 @@ class Solution:
     """The frames tracked, solved.
 
     Attributes:
-        f2f, opt: ``(N, 4, 4)`` frame-to-frame and optimised ``T_world_cam``.
+        f2f, opt: ``(N, 4, 4)`` frame-to-frame and optimised ``T_world_cam``. ``f2f`` is
+            PoseNet's chain (the paper's visual odometry) also under ``tracker.refine``, whose
+            refined poses go into the graph and so into ``opt``.
         keyframes, loops: the keyframe and loop records of those frames.
         keyframe_poses, keyframe_scales: optimised ``T_world_kf`` and Sim(3) scale by id.
         summary: the solver's :class:`backend.pose_graph.OptimizationSummary` (None: nothing solved).
@@ -174,7 +176,8 @@ class SlamSystem:
         self.online = online
         self.online_error: str | None = None
         self.descriptors = descriptors
-        self.f2f: list[np.ndarray] = []
+        self.f2f: list[np.ndarray] = []  # PoseNet's chain: the paper's visual odometry
+        self.odometry: list[np.ndarray] = []  # what the graph is built on: the refined chain with a refiner
         self.frame_keyframe: list[int] = []
         self.T_kf_frame: list[np.ndarray] = []
         self.keyframes: list[KeyframeRecord] = []
@@ -228,7 +231,8 @@ class SlamSystem:
         kf = self.keyframes[-1]
         self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
         self.frame_keyframe.append(kf.id)
-        self.f2f.append(r.T_world_cam)
+        self.f2f.append(r.T_world_cam if r.T_world_posenet is None else r.T_world_posenet)
+        self.odometry.append(r.T_world_cam)
         self.fallbacks.extend((r.index, what) for what in r.fallback)
 
     def _add_keyframe(self, r: TrackResult, image: np.ndarray) -> None:
@@ -342,7 +346,7 @@ class SlamSystem:
         for r in loops:
             if r.candidate.accepted:
                 r.gnc_weight = weights.get((r.candidate.i, r.candidate.j))
-        f2f = np.stack(self.f2f)
+        f2f, odometry = np.stack(self.f2f), np.stack(self.odometry)
         opt = np.empty((n, 4, 4))
         frame_of = {k.id: k.frame for k in keyframes}
         next_kf = {a.id: b for a, b in itertools.pairwise(keyframes)}
@@ -351,7 +355,7 @@ class SlamSystem:
             opt[f] = place_frame(poses[kf], self.T_kf_frame[f], scales.get(kf, 1.0))
             b = next_kf.get(kf)
             if b is not None and f != frame_of[kf]:
-                from_b = place_frame(poses[b.id], np.linalg.inv(b.T_world_f2f) @ f2f[f], scales.get(b.id, 1.0))
+                from_b = place_frame(poses[b.id], np.linalg.inv(b.T_world_f2f) @ odometry[f], scales.get(b.id, 1.0))
                 w = (f - frame_of[kf]) / (b.frame - frame_of[kf])
                 opt[f] = interpolate_pose(opt[f], from_b, w)
         return Solution(

@@ -151,3 +151,25 @@ def test_bad_frames_and_config():
         tr.track(np.zeros((8, 12, 3), np.float32))
     with pytest.raises(FrontendError, match="keyframe_mode"):
         TrackerConfig(keyframe_mode="sometimes")
+
+
+@pytest.mark.parametrize("window", [1, 4])
+def test_refined_poses_leave_the_posenet_chain_alone(window):
+    """A refiner's poses become ``T_world_cam`` (what the graph is built on); ``T_world_posenet``
+    stays the pose function's own chain, the paper's visual odometry."""
+    from types import SimpleNamespace
+
+    poses = gt_path(20)
+    fe = GroundTruthFrontEnd(poses)
+    nudge = np.eye(4)
+    nudge[0, 3] = 0.05
+
+    def refine(key, kf_image, kf_depth, cur_image, T_cur_kf):
+        return SimpleNamespace(T_cur_kf=nudge @ T_cur_kf, accepted=True, reason="")
+
+    cfg = TrackerConfig(window=window, keyframe_mode="every", keyframe_every=5)
+    res = run(Tracker(cfg, fe.pose_fn, fe.depth_fn, refine_fn=refine), 20)
+    np.testing.assert_allclose(np.array([r.T_world_posenet for r in res]), poses, atol=1e-9)
+    moved = np.array([r.T_world_cam for r in res])
+    assert np.abs(moved[1:, :3, 3] - poses[1:, :3, 3]).max() > 0.04  # the refiner's poses were taken
+    assert sum(r.refined for r in res) == 19

@@ -1,6 +1,7 @@
 """``tracker.refine: direct | epipolar`` in a whole run: with ground-truth depth, refining the
-drifting odometry against each keyframe removes most of its drift; bad settings fail before
-anything is written."""
+drifting odometry against each keyframe removes most of its drift from the optimised trajectory
+(the graph is built on the refined poses) while the frame-to-frame trajectory stays the front
+end's own chain; bad settings fail before anything is written."""
 
 from __future__ import annotations
 
@@ -36,8 +37,10 @@ def _run(root, out, refine: str):
 def test_refinement_against_keyframe_depth_removes_most_of_the_drift(data_root, tmp_path):
     plain = _run(data_root, tmp_path / "plain", "none")
     refined = _run(data_root, tmp_path / "refined", "direct")
-    ate = [r.metrics["trajectories"]["frame_to_frame"]["ate"]["rmse"] for r in (plain, refined)]
+    ate = [r.metrics["trajectories"]["optimised"]["ate"]["rmse"] for r in (plain, refined)]
     assert ate[1] < 0.3 * ate[0], ate  # measured: 0.31 m -> 0.05 m
+    f2f = [r.metrics["trajectories"]["frame_to_frame"]["ate"]["rmse"] for r in (plain, refined)]
+    assert f2f[1] == pytest.approx(f2f[0], rel=1e-9)  # the front end's own chain, untouched
     assert refined.timings["refine"] > 0 and plain.timings["refine"] == 0
     counts = refined.metrics["run"]["refinement"]
     assert counts["accepted"] > 0.8 * (FRAMES - 1) and sum(counts.values()) == FRAMES - 1
@@ -49,9 +52,9 @@ def test_refinement_against_keyframe_depth_removes_most_of_the_drift(data_root, 
 def test_epipolar_refinement_removes_most_of_the_drift(data_root, tmp_path):
     plain = _run(data_root, tmp_path / "plain", "none")
     refined = _run(data_root, tmp_path / "refined", "epipolar")
-    f2f = [r.metrics["trajectories"]["frame_to_frame"] for r in (plain, refined)]
-    t_err = [m["kitti"]["t_err_percent"] for m in f2f]
-    ate = [m["ate"]["rmse"] for m in f2f]
+    opt = [r.metrics["trajectories"]["optimised"] for r in (plain, refined)]
+    t_err = [m["kitti"]["t_err_percent"] for m in opt]
+    ate = [m["ate"]["rmse"] for m in opt]
     # measured: t_err 5.8 -> 0.8 %, ATE 0.31 -> 0.22 m (the direct refinement does better here,
     # on exact depth; the epipolar one needs the depth only for the translation's length)
     assert t_err[1] < 0.3 * t_err[0], t_err
