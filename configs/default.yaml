@@ -134,7 +134,7 @@ tracker:
   keyframe_max_gap: 10       # "motion" mode: a keyframe at least every this many frames
   fb_average: false          # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                  # frames per batched network call (results come out up to window - 1 frames late)
-  refine: none               # none | direct | epipolar: refine each PoseNet pose against the newest keyframe direct: photometric alignment to the keyframe's predicted depth epipolar: rotation and heading from the essential matrix of tracked corners, length from the depth
+  refine: direct             # poses the graph is built on: none (PoseNet's) | direct (photometric alignment to the keyframe's predicted depth, taken where it lowers the cost by direct.min_gain) | epipolar (rotation and heading from the essential matrix of tracked corners, length from the depth); trajectory_f2f stays PoseNet's chain
   direct:  # AlignConfig
     levels: 3                # direct: pyramid levels (coarse to fine)
     iterations: [6, 4, 3]    # direct: Gauss-Newton iterations per level, coarsest first
@@ -145,6 +145,7 @@ tracker:
     max_translation: 0.2     # direct: largest accepted change of PoseNet's translation (fraction of the keyframe's median depth)
     min_points: 100          # direct: fewest valid points for a pyramid level to be solved
     min_level_height: 24     # direct: coarser levels than this many pixels high are dropped
+    min_gain: 0.1            # direct: a refinement is taken only where it lowers the photometric cost by this fraction (else PoseNet's pose stays)
   epipolar:  # EpipolarConfig
     features: 1000           # epipolar: most Shi-Tomasi corners per keyframe
     quality: 0.001           # epipolar: Shi-Tomasi quality level (fraction of the strongest corner's response)
@@ -236,3 +237,17 @@ run:
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
   keep_keyframes: false      # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
   network_size: []           # [W, H] the networks run at (multiples of 32); [] = the weights file's training size, else the frames' size (data.width x data.height); an aspect change over 10 % is warned
+
+# adapt: self-supervised adaptation to the input itself (scslam adapt, scslam run --adapt): the paper's losses on
+# the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
+# weights and augmentation are train's
+adapt:
+  steps: 200                 # optimisation steps in all (0 = as many as adapt.minutes allow)
+  minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
+  teacher: direct            # refinement whose poses teach PoseNet in the second phase: none | direct | epipolar
+  teacher_weight: 0.1        # weight of the teacher's pose term in the second phase (0 = the paper's losses only)
+  teacher_from: 0.5          # fraction of the budget spent before the teacher pass (the depth adapts first)
+  skip: 1                    # frame step between the frames of a snippet
+  lr: 0.0001                 # Adam learning rate
+  batch_size: 4              # snippets per step
+  val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured

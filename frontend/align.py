@@ -340,4 +340,6 @@ class DirectAligner:
             return AlignResult(T0, False, before, after, "translation change too large")
         if not after < before:
             return AlignResult(T0, False, before, after, "cost not lowered")
+        if after > before * (1.0 - cfg.min_gain):
+            return AlignResult(T0, False, before, after, "cost lowered too little")
         return AlignResult(T, True, before, after, "")

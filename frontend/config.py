@@ -59,6 +59,11 @@ class AlignConfig:
         max_rotation_deg, max_translation: largest accepted change of PoseNet's estimate
             (translation as a fraction of the keyframe's median depth).
         min_points: fewest valid points for a level to be solved.
+        min_gain: fewest fraction by which the refinement must lower the photometric cost
+            (``1 - cost_after / cost_before``) to be taken; where PoseNet's pose explains the
+            frame about as well, it stays (on real KITTI frames the alignment barely lowers the
+            cost, median gain 0, and its poses are worse than PoseNet's; on 7-Scenes it lowers it
+            by a third and corrects most of PoseNet's error).
     """
 
     levels: int = 3
@@ -70,9 +75,12 @@ class AlignConfig:
     max_translation: float = 0.2
     min_points: int = 100
     min_level_height: int = 24
+    min_gain: float = 0.1
 
     def __post_init__(self) -> None:
         self.iterations = tuple(int(i) for i in self.iterations)
+        if not 0.0 <= self.min_gain < 1.0:
+            raise FrontendError(f"AlignConfig.min_gain: expected a fraction in [0, 1), got {self.min_gain}")
         for name in ("levels", "points", "min_points", "min_level_height"):
             if int(getattr(self, name)) < 1:
                 raise FrontendError(f"AlignConfig.{name}: expected a positive number, got {getattr(self, name)}")

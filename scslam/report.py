@@ -345,6 +345,12 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
         method = run_info.get("refinement_method") or "direct"
         lines.append(f"- {method} pose refinement: {refinement.get('accepted', 0)} of {asked} accepted"
                      + (f" ({others}; PoseNet's pose kept)" if others else ""))
+    adapted = run_info.get("adaptation")
+    if adapted:
+        how = "reused from an earlier run" if adapted["reused"] else f"{adapted['seconds']:.0f} s"
+        lines.append(f"- adapted to this input ({adapted['steps']} steps, {how}): photometric loss "
+                     f"{adapted['photo_before']:.4f} before, {adapted['photo_after']:.4f} after; weights "
+                     f"{Path(adapted['weights']).name}")
     if run_info["fallbacks"]:
         lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")
     if run_info.get("skipped_frames"):

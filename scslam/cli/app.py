@@ -25,6 +25,7 @@ from scslam.cli.commands import (
     cmd_weights,
     parse_size,
 )
+from scslam.cli.adapting import add_adapt_parser
 from scslam.cli.console import Console, Progress
 from scslam.errors import ScslamError
 
@@ -208,7 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path,
                    help="run folder (default: output.dir/run_<sequence>, or run_<video or folder name> for --input)")
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
+    p.add_argument("--adapt", action="store_true",
+                   help="first fine-tune the networks on this input itself, without labels (adapt.* settings; the "
+                        "adapted weights are kept in the run folder and reused by a rerun with --overwrite)")
     _add_config_args(p)
+
+    add_adapt_parser(add, _add_config_args)
 
     p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs "
             "(against ground truth, or with each other when there is none)", needs=("evo",))

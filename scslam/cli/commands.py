@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 
+from scslam.cli.adapting import TrainBar, adaptation_lines, shipped_weights_note
 from scslam.cli.console import Console, Progress
 from scslam.errors import ConfigError, OutputError
 
@@ -126,30 +127,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not args.pretrained_encoder.is_file():
             raise ConfigError(f"--pretrained-encoder {args.pretrained_encoder}: file not found")
         cfg.train.encoder_weights = str(args.pretrained_encoder)
-    bar = None
-
-    def progress(p) -> None:
-        nonlocal bar
-        from tqdm import tqdm
-
-        if p.phase in ("val", "average"):
-            shown = ", ".join(f"{k} {v:.4g}" for k, v in (p.metrics or {}).items() if isinstance(v, (int, float)))
-            what = "validation" if p.phase == "val" else "average.pth validation"
-            if shown:  # nothing to show without validation sequences
-                (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} {what}: {shown}")
-            return
-        if bar is None:
-            tty = sys.stderr.isatty()
-            bar = tqdm(total=p.total_steps, initial=p.step - 1, desc="train", unit="it", file=sys.stderr,
-                       dynamic_ncols=tty, mininterval=0.2 if tty else 30.0)
-        bar.update(p.step - bar.n)
-        bar.set_postfix(epoch=f"{p.epoch}/{p.epochs}", loss=f"{p.loss:.4f}", lr=f"{p.lr:.2g}", refresh=False)
-
+    bar = TrainBar("train")
     try:
-        result = run_training(cfg, resume=args.resume, progress=progress)
+        result = run_training(cfg, resume=args.resume, progress=bar)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     data = result.data
     if data:
         loaded = [f"{data[f'{k}_snippets']} {what} snippets" + (f" of {data[f'{k}_frames']} frames"
@@ -284,9 +266,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg.run.pose_weights = str(args.pose_weights)
     if args.camera is not None:
         cfg.data.camera = args.camera
+    note = shipped_weights_note(cfg)
+    if note:
+        console.info(note)
     console.detail(_settings_summary(cfg))
-    with Progress("run - tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
-        result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
+    adapt_bar = TrainBar("adapt")
+    adapt = {"progress": adapt_bar, "stage": console.info} if args.adapt else False
+    try:
+        with Progress("run - tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
+            result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar, adapt=adapt)
+    finally:
+        adapt_bar.close()
+    if result.adaptation:
+        for line in adaptation_lines(result.adaptation):
+            console.info(line)
     if result.interrupted and result.frames:
         console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
                        "the outputs hold the frames tracked so far")

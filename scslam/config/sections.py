@@ -150,7 +150,7 @@ class TrainSection(TrainOptions):
 class TrackerSection(TrackerConfig):
     """``tracker``: :class:`frontend.config.TrackerConfig` and the pose refinement it may use."""
 
-    refine: str = _choice("none", ("none", "direct", "epipolar"))
+    refine: str = _choice("direct", ("none", "direct", "epipolar"))
     direct: AlignConfig = field(default_factory=AlignConfig)
     epipolar: EpipolarConfig = field(default_factory=EpipolarConfig)
 
@@ -204,6 +204,35 @@ class RunSection:
 
 
 @dataclass
+class AdaptSection:
+    """``adapt``: self-supervised adaptation to the input (``scslam adapt``, ``scslam run --adapt``;
+    :mod:`scslam.training.adapt`); the recipe (loss weights, augmentation) is ``train``'s."""
+
+    steps: int = 200
+    minutes: float = 0.0
+    teacher: str = _choice("direct", ("none", "direct", "epipolar"))
+    teacher_weight: float = 0.1
+    teacher_from: float = 0.5
+    skip: int = 1
+    lr: float = 1e-4
+    batch_size: int = 4
+    val_samples: int = 64
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or not self.minutes >= 0:
+            raise ConfigError(f"AdaptSection.steps / minutes: expected >= 0 (0 = no limit of that kind), "
+                              f"got {self.steps} / {self.minutes}")
+        if not 0.0 < self.teacher_from <= 1.0:
+            raise ConfigError(f"AdaptSection.teacher_from: expected a fraction in (0, 1], got {self.teacher_from}")
+        if not self.teacher_weight >= 0 or not self.lr > 0:
+            raise ConfigError(f"AdaptSection.teacher_weight >= 0 and lr > 0 expected, got {self.teacher_weight}, "
+                              f"{self.lr}")
+        for name in ("skip", "batch_size", "val_samples"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"AdaptSection.{name}: expected an integer >= 1, got {getattr(self, name)}")
+
+
+@dataclass
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -216,4 +245,5 @@ class Config:
     loops: LoopsSection = field(default_factory=LoopsSection)
     tsdf: TSDFSection = field(default_factory=TSDFSection)
     run: RunSection = field(default_factory=RunSection)
+    adapt: AdaptSection = field(default_factory=AdaptSection)
 

@@ -67,6 +67,12 @@ def read_pose_txt(path: Path) -> np.ndarray:
     return project_rotations(T)
 
 
+def is_sevenscenes_folder(path: PathLike) -> bool:
+    """Whether ``path`` is a folder of 7-Scenes frames (``frame-NNNNNN.color.png/jpg``)."""
+    folder = Path(path)
+    return folder.is_dir() and any(_COLOR.match(p.name) for p in folder.glob("frame-*.color.*"))
+
+
 class SevenScenes(ImageSequence):
     """A 7-Scenes sequence folder, read lazily.
 

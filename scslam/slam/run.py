@@ -14,7 +14,7 @@ import os
 import re
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,6 +75,8 @@ class RunResult:
             detection; ``timing.tracking_frames_per_s``), what a progress bar over the frames shows.
         warnings: what went wrong without costing the run its outputs (e.g. the mesh picture could
             not be rendered), one line each; also in ``metrics.json`` (``warnings``).
+        adaptation: with ``adapt``: the adapted weights, whether they were reused, the steps and
+            seconds, and the photometric loss before and after (``metrics.json`` ``run.adaptation``).
         failures: parts of the scoring or report that failed (``"evaluation: Error: message"``),
             one line each; everything else is written, and ``metrics.json`` (``failures``) and
             ``report.md`` name them. ``scslam run`` exits with status 2 when there are any.
@@ -97,6 +99,7 @@ class RunResult:
     warnings: list[str] = field(default_factory=list)
     tracking_fps: float = 0.0
     failures: list[str] = field(default_factory=list)
+    adaptation: dict | None = None
 
     def stage_shares(self) -> dict[str, float]:
         """Fraction of the total time per stage."""
@@ -207,6 +210,7 @@ class _Run:
     outputs: dict[str, Path] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
+    adaptation: dict | None = None
 
     @property
     def spill(self) -> Path:
@@ -214,9 +218,11 @@ class _Run:
 
 
 def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.PathLike | None,
-           front_end: FrontEnd | None, overwrite: bool | None, timer: StageTimer) -> _Run:
+           front_end: FrontEnd | None, overwrite: bool | None, timer: StageTimer,
+           adapt: Mapping[str, Any] | None = None) -> _Run:
     """Check the settings, open the sequence, load the front end (everything that can fail on
-    the user's input fails before the run folder is created), then prepare the folder."""
+    the user's input fails before the run folder is created), then prepare the folder. With
+    ``adapt`` the networks are first adapted to the sequence (:func:`_adapt`)."""
     from scslam.runtime import resolve_device, seed_everything, set_threads
 
     cfg = copy.deepcopy(cfg)
@@ -229,13 +235,41 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
     set_threads(cfg.runtime.threads)
     seed_everything(cfg.runtime.seed)
     device = resolve_device(cfg.runtime.device)
+    adaptation = None
+    if adapt is not None:
+        if front_end is not None or cfg.run.front_end != "network":
+            raise ConfigError("--adapt: adaptation fine-tunes the network front end (run.front_end: network)")
+        if cfg.run.pose_weights:
+            raise ConfigError("--adapt: needs one weights file with both networks (run.pose_weights is set)")
+        build_front_end(cfg, seq, device)  # a weights file that does not load fails before the folder exists
+        out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
+        adaptation = _adapt(cfg, out, device, adapt)
+        cfg.run.weights = str(adaptation.weights)
+        seed_everything(cfg.runtime.seed)
     if front_end is None:
         front_end = build_front_end(cfg, seq, device)
-    out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
+    if adapt is None:
+        out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
     config_file = write_resolved_config(cfg, out / "config.yaml")
     slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer)
-    return _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
-                warnings=front_end_warnings(front_end, seq.image_size))
+    run = _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
+               warnings=front_end_warnings(front_end, seq.image_size))
+    if adaptation is not None:
+        run.adaptation = adaptation.summary()
+        run.outputs["adapted_weights"] = adaptation.weights
+        run.warnings.extend(adaptation.warnings)
+    return run
+
+
+def _adapt(cfg: Config, out: Path, device: str, options: Mapping[str, Any]) -> Any:
+    """The networks of ``run.weights`` adapted to the run's own frames into
+    ``out/adapted.pth`` (:func:`scslam.training.adapt.adapt_weights`), or the file an earlier
+    run of the same input, weights and settings left there."""
+    from scslam.training.adapt import ADAPTED_WEIGHTS, adapt_weights
+
+    return adapt_weights(cfg, cfg.run.weights, out / ADAPTED_WEIGHTS, work_dir=out / "adapt", device=device,
+                         reuse=options.get("reuse", True), progress=options.get("progress"),
+                         stage=options.get("stage"))
 
 
 def _write_files(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, gt: np.ndarray | None) -> None:
@@ -321,6 +355,8 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
         "refinement": dict(system.tracker.refine_counts) if system.aligner is not None else None,
         "refinement_method": cfg.tracker.refine if system.aligner is not None else None,
         "online_solver_error": system.online_error,
+        # scslam run --adapt: the weights adapted to this input, and the photometric loss before and after
+        "adaptation": run.adaptation,
         "solver": solver_json(result),
     }
 
@@ -333,6 +369,7 @@ def run_slam(
     front_end: FrontEnd | None = None,
     overwrite: bool | None = None,
     progress: Progress = None,
+    adapt: bool | Mapping[str, Any] = False,
 ) -> RunResult:
     """Run the whole system on the sequence ``cfg.data`` describes and write the run folder.
 
@@ -344,6 +381,11 @@ def run_slam(
         front_end: a ready :class:`~scslam.slam.frontends.FrontEnd` (overrides ``run.front_end``).
         overwrite: write into an existing non-empty folder (default ``output.overwrite``).
         progress: called as ``progress(frames_done, total_frames)`` after every frame.
+        adapt: first adapt the networks to the sequence itself (``adapt`` settings;
+            :mod:`scslam.training.adapt`) into ``out_dir/adapted.pth`` and run with those; an
+            earlier run's adapted weights of the same input, weights and settings are reused.
+            A mapping may give ``progress`` (each training step), ``stage`` (a line per phase)
+            and ``reuse`` (default True).
 
     Returns:
         A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
@@ -364,7 +406,8 @@ def run_slam(
     """
     timer = StageTimer()
     with timer.stage("setup"):
-        run = _setup(cfg, out_dir, weights, front_end, overwrite, timer)
+        adapt_options = (dict(adapt) if isinstance(adapt, Mapping) else {}) if adapt else None
+        run = _setup(cfg, out_dir, weights, front_end, overwrite, timer, adapt_options)
     result, seen = _track(run.slam, run.seq, run.cfg, progress)
     n = len(result.f2f)
     rows = np.asarray(seen.positions[:n], dtype=np.int64)
@@ -402,4 +445,5 @@ def run_slam(
         outputs=run.outputs, metrics=metrics, table=table, timings=timings,
         fps=metrics["timing"]["frames_per_s"] or 0.0, warnings=run.warnings,
         tracking_fps=metrics["timing"]["tracking_frames_per_s"] or 0.0, failures=list(run.failures),
+        adaptation=run.adaptation,
     )

@@ -19,6 +19,7 @@ from frontend.align import AlignConfig, DirectAligner
 from frontend.epipolar import EpipolarConfig, EpipolarRefiner
 from frontend.tracker import TrackerConfig
 from scslam.config import Config, checked_section
+from scslam.datasets.sevenscenes import is_sevenscenes_folder
 from scslam.errors import ConfigError
 
 #: Environment variable naming the KITTI odometry root when neither ``--kitti-root`` nor
@@ -72,6 +73,9 @@ def resolve_run_config(
         cfg.data.root = str(path)
         if intrinsics is not None and str(intrinsics):
             cfg.data.intrinsics = str(intrinsics)
+        elif not cfg.data.intrinsics and is_sevenscenes_folder(path):
+            cfg.data.kind = "7scenes"  # its own reader: camera-intrinsics.txt, Kinect depth and poses
+            return cfg
         if not cfg.data.intrinsics:
             raise ConfigError(f"--input {path}: needs the camera intrinsics (--intrinsics FILE or data.intrinsics)")
         return cfg

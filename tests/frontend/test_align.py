@@ -201,3 +201,20 @@ def test_tracker_keeps_posenet_poses_when_no_refinement_is_accepted():
     for ra, rb in zip(a, b):
         assert np.allclose(ra.T_world_cam, rb.T_world_cam) and not rb.refined
     assert refused.refine_counts == {"cost not lowered": 9}
+
+
+def test_a_refinement_that_barely_lowers_the_cost_leaves_the_start():
+    """``min_gain``: where the start already explains the frame (the true motion here), the
+    alignment cannot lower the cost by 10 % and the start stays; from a perturbed start it can."""
+    T_true = motion()
+    kf, depth, cur = plane_scene(T_true)
+    near = DirectAligner(K).refine(0, kf, depth, cur, T_true)
+    assert not near.accepted and near.reason in ("cost lowered too little", "cost not lowered"), near.reason
+    np.testing.assert_array_equal(near.T_cur_kf, T_true)
+    assert near.cost_after > 0.9 * near.cost_before
+    taken = DirectAligner(K, AlignConfig(min_gain=0.0)).refine(0, kf, depth, cur, T_true)
+    assert taken.accepted or taken.reason == "cost not lowered"
+    start = se3_exp(np.array([0.04, -0.03, 0.05, *np.radians([0.4, -0.5, 0.3])])) @ T_true
+    assert DirectAligner(K).refine(0, kf, depth, cur, start).accepted
+    with pytest.raises(FrontendError, match="min_gain"):
+        AlignConfig(min_gain=1.0)

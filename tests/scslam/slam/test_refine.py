@@ -67,7 +67,9 @@ def test_epipolar_refinement_removes_most_of_the_drift(data_root, tmp_path):
 
 def test_refine_settings_are_checked():
     cfg = Config()
-    assert refine_config(cfg) is None  # off by default
+    assert refine_config(cfg).min_gain == pytest.approx(0.1)  # direct by default, where it clearly helps
+    cfg.tracker.refine = "none"
+    assert refine_config(cfg) is None
     cfg.tracker.refine = "direct"
     assert refine_config(cfg).points == cfg.tracker.direct.points
     cfg.tracker.direct.iterations = ()
