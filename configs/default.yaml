@@ -234,3 +234,13 @@ run:
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
   keep_keyframes: false      # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
   network_size: []           # [W, H] the networks run at (multiples of 32); [] = the weights file's training size, else the frames' size (data.width x data.height); an aspect change over 10 % is warned
+
+# viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
+viz:
+  image_every: 1             # log the camera image every this many frames (0 = never; depth and poses are logged regardless)
+  jpeg_quality: 0            # 0 = raw pixels; 1-100 = JPEG-compress the logged images (smaller recordings, more CPU)
+  trajectory_every: 1        # re-log the growing frame-to-frame path every this many frames
+  map: mesh                  # at the end: mesh (mesh.ply) | cloud (cloud.ply) | none
+  max_map_points: 200000     # at most this many mesh vertices or cloud points are logged (evenly subsampled beyond)
+  memory_limit: 25%          # memory the viewer that --viz starts may use before it drops the oldest data
+  train_samples: 3           # scslam train --viz: validation frames whose depth is logged after every epoch

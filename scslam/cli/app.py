@@ -26,6 +26,7 @@ from scslam.cli.commands import (
     parse_size,
 )
 from scslam.cli.console import Console, Progress
+from scslam.cli.viz import add_view_parser, add_viz_args
 from scslam.errors import ScslamError
 
 #: Examples and the most used settings, shown by ``scslam run --help``.
@@ -146,6 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in output.dir/train.name from resume.pt")
     p.add_argument("--pretrained-encoder", type=Path, metavar="PATH",
                    help="ImageNet initialisation from a local torchvision ResNet state-dict file (train.encoder_weights)")
+    add_viz_args(p, "the loss curves and sample depth predictions")
 
     p = add("prepare", cmd_prepare, "write SC-Depth's prepared training format from KITTI raw or odometry",
             needs=("torch", "cv2"))
@@ -208,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path,
                    help="run folder (default: output.dir/run_<sequence>, or run_<video or folder name> for --input)")
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of an existing run folder")
+    add_viz_args(p, "the run (images, depth, trajectories, loops, map)")
     _add_config_args(p)
 
     p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs "
@@ -238,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--ground-truth-front-end", action="store_true",
                     help="ground-truth motion and depth with seeded drift instead of the networks")
 
+    add_view_parser(add, _add_config_args)
     return parser
 
 

@@ -145,8 +145,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         bar.update(p.step - bar.n)
         bar.set_postfix(epoch=f"{p.epoch}/{p.epochs}", loss=f"{p.loss:.4f}", lr=f"{p.lr:.2g}", refresh=False)
 
+    from scslam.cli.viz import training_viz
+
     try:
-        result = run_training(cfg, resume=args.resume, progress=progress)
+        with training_viz(args, cfg) as viz:
+            result = run_training(cfg, resume=args.resume, progress=progress if viz is None else viz.wrap(progress))
     finally:
         if bar is not None:
             bar.close()
@@ -285,8 +288,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.camera is not None:
         cfg.data.camera = args.camera
     console.detail(_settings_summary(cfg))
-    with Progress("run - tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
-        result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
+    from scslam.cli.viz import run_observer
+
+    with run_observer(args, cfg) as observer, Progress("run - tracking") as bar:  # its rate: the frame loop alone
+        result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar, observer=observer)
     if result.interrupted and result.frames:
         console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
                        "the outputs hold the frames tracked so far")

@@ -39,11 +39,12 @@ from scslam.config.sections import (
     TrackerSection,
     TrainSection,
     TSDFSection,
+    VizConfig,
 )
 
 __all__ = [
     "DEFAULT_YAML", "SHIPPED_WEIGHTS", "Config", "DataConfig", "EvalConfig", "LoopsSection", "OutputConfig",
     "PoseGraphSection", "RunSection", "RuntimeConfig", "SynthConfig", "TSDFSection", "TrackerSection",
-    "TrainSection", "apply_mapping", "check_config", "checked_section", "config_to_dict", "dump_config",
+    "TrainSection", "VizConfig", "apply_mapping", "check_config", "checked_section", "config_to_dict", "dump_config",
     "is_setting", "key_comments", "load_config", "load_yaml_file", "parse_override", "write_resolved_config",
 ]

@@ -204,6 +204,26 @@ class RunSection:
 
 
 @dataclass
+class VizConfig:
+    """``viz``: what ``--viz``, ``--record`` and ``scslam view`` log to Rerun (:mod:`scslam.viz`)."""
+
+    image_every: int = 1
+    jpeg_quality: int = 0
+    trajectory_every: int = 1
+    map: str = _choice("mesh", ("mesh", "cloud", "none"))
+    max_map_points: int = 200000
+    memory_limit: str = "25%"
+    train_samples: int = 3
+
+    def __post_init__(self) -> None:
+        for key in ("image_every", "trajectory_every", "max_map_points", "train_samples"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"VizConfig.{key}: expected an integer >= 0, got {getattr(self, key)}")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"VizConfig.jpeg_quality: expected 0 (raw pixels) to 100, got {self.jpeg_quality}")
+
+
+@dataclass
 class Config:
     data: DataConfig = field(default_factory=DataConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -216,4 +236,5 @@ class Config:
     loops: LoopsSection = field(default_factory=LoopsSection)
     tsdf: TSDFSection = field(default_factory=TSDFSection)
     run: RunSection = field(default_factory=RunSection)
+    viz: VizConfig = field(default_factory=VizConfig)
 

@@ -31,6 +31,7 @@ from scslam.io import prepare_run_dir, write_json
 from scslam.slam.frontends import FrontEnd, network_front_end
 from scslam.slam.keyframes import KeyframeStore
 from scslam.slam.mapping import InMemoryMap, MapSummary, build_map, build_map_in_memory
+from scslam.slam.observer import SlamObserver
 from scslam.slam.outputs import keyframes_json, loops_json, write_trajectories
 from scslam.slam.settings import (
     loop_closure_config,
@@ -188,6 +189,9 @@ class Slam:
         size: ``(W, H)`` the frames must have; None: whatever the first frame has.
         store: where keyframes are kept (default: in memory).
         timer: stage timer to count into (default: a new one, :attr:`timer`).
+        observer: told of every frame, keyframe, loop, graph update and of the solve
+            (:class:`~scslam.slam.observer.SlamObserver`, e.g. :class:`scslam.viz.RerunObserver`);
+            None (the default) costs nothing.
 
     Raises:
         ConfigError: ``K`` not a 3x3 intrinsics matrix, a bad ``size`` or config value.
@@ -195,7 +199,7 @@ class Slam:
 
     def __init__(self, K: Any, front_end: FrontEnd, config: Config | None = None, *,
                  size: tuple[int, int] | None = None, store: KeyframeStore | None = None,
-                 timer: StageTimer | None = None):
+                 timer: StageTimer | None = None, observer: SlamObserver | None = None):
         self.K = check_intrinsics(K)
         self.size = _check_size(size)
         cfg = self.config = copy.deepcopy(config) if config is not None else Config()
@@ -208,6 +212,7 @@ class Slam:
             loop_closure_config(cfg) if cfg.loops.enabled else None, self.store,
             online=cfg.pose_graph.online, descriptors=cfg.loops.descriptor == "encoder", timer=self.timer,
             background_loops=cfg.loops.background, trim_memory=cfg.runtime.trim_memory, refine=refine_config(cfg),
+            observer=observer,
         )
         self._timestamps: list[float] = []
         self._shape: tuple[int, ...] | None = None if self.size is None else (self.size[1], self.size[0], 3)
@@ -218,7 +223,7 @@ class Slam:
     def from_weights(cls, weights: str | os.PathLike, K: Any, size: tuple[int, int] | None = None, *,
                      config: Config | None = None, device: str | None = None,
                      pose_weights: str | os.PathLike | None = None,
-                     spill_dir: str | os.PathLike | None = None) -> Slam:
+                     spill_dir: str | os.PathLike | None = None, observer: SlamObserver | None = None) -> Slam:
         """A :class:`Slam` with the networks of a weights file.
 
         Args:
@@ -229,6 +234,7 @@ class Slam:
             config: further settings (``run.weights`` and ``run.front_end`` are set from here).
             device: ``cpu``, ``cuda``... (default ``runtime.device`` of the config, ``auto``).
             spill_dir: an existing folder to keep the keyframes in (default: in memory).
+            observer: as for the constructor (e.g. :class:`scslam.viz.RerunObserver`).
 
         Raises:
             ConfigError: no such weights file, a bad ``K`` or ``size``.
@@ -238,12 +244,13 @@ class Slam:
         cfg.run.weights, cfg.run.front_end = str(weights), "network"
         if pose_weights is not None:
             cfg.run.pose_weights = str(pose_weights)
-        return cls.from_config(cfg, K, size, device=device, spill_dir=spill_dir)
+        return cls.from_config(cfg, K, size, device=device, spill_dir=spill_dir, observer=observer)
 
     @classmethod
     def from_config(cls, cfg: Config, K: Any, size: tuple[int, int] | None = None, *,
                     front_end: FrontEnd | None = None, device: str | None = None,
-                    spill_dir: str | os.PathLike | None = None, timer: StageTimer | None = None) -> Slam:
+                    spill_dir: str | os.PathLike | None = None, timer: StageTimer | None = None,
+                    observer: SlamObserver | None = None) -> Slam:
         """A :class:`Slam` with the settings of ``cfg`` and the network front end of
         ``run.weights`` (or the given ``front_end``); arguments as for :meth:`from_weights`."""
         K = check_intrinsics(K)
@@ -258,7 +265,7 @@ class Slam:
                 device = resolve_device(cfg.runtime.device)
             front_end = network_front_end(cfg, size, device)
         store = KeyframeStore(spill_dir) if spill_dir is not None else None
-        return cls(K, front_end, cfg, size=size, store=store, timer=timer)
+        return cls(K, front_end, cfg, size=size, store=store, timer=timer, observer=observer)
 
     # ------------------------------------------------------------------------------ streaming
     def track(self, image: np.ndarray, t: float | None = None) -> None:
@@ -342,7 +349,10 @@ class Slam:
         size = self.size or (None if self._shape is None else (self._shape[1], self._shape[0]))
         inputs = None if size is None else _MapInputs(self.store, self.K, size, config, every, max_blocks)
         stamps = np.asarray(self._timestamps[: len(sol.f2f)], dtype=np.float64)
-        return SlamResult(**vars(sol), timestamps=stamps, _inputs=inputs)
+        result = SlamResult(**vars(sol), timestamps=stamps, _inputs=inputs)
+        if self.system.observer is not None:
+            self.system.observer.solved(result)
+        return result
 
     def close(self) -> None:
         """Stop the background loop detector without solving (after an error)."""

@@ -30,6 +30,7 @@ from scslam.slam.api import Slam, SlamResult
 from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
 from scslam.slam.mapping import MapSummary
+from scslam.slam.observer import SlamObserver
 from scslam.slam.outputs import (
     RUN_FILES,
     keyframes_json,
@@ -209,7 +210,8 @@ class _Run:
 
 
 def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.PathLike | None,
-           front_end: FrontEnd | None, overwrite: bool | None, timer: StageTimer) -> _Run:
+           front_end: FrontEnd | None, overwrite: bool | None, timer: StageTimer,
+           observer: SlamObserver | None = None) -> _Run:
     """Check the settings, open the sequence, load the front end (everything that can fail on
     the user's input fails before the run folder is created), then prepare the folder."""
     from scslam.runtime import resolve_device, seed_everything, set_threads
@@ -228,7 +230,8 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
         front_end = build_front_end(cfg, seq, device)
     out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
     config_file = write_resolved_config(cfg, out / "config.yaml")
-    slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer)
+    slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer,
+                observer=observer)
     return _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
                 warnings=front_end_warnings(front_end, seq.image_size))
 
@@ -325,6 +328,7 @@ def run_slam(
     front_end: FrontEnd | None = None,
     overwrite: bool | None = None,
     progress: Progress = None,
+    observer: SlamObserver | None = None,
 ) -> RunResult:
     """Run the whole system on the sequence ``cfg.data`` describes and write the run folder.
 
@@ -336,6 +340,9 @@ def run_slam(
         front_end: a ready :class:`~scslam.slam.frontends.FrontEnd` (overrides ``run.front_end``).
         overwrite: write into an existing non-empty folder (default ``output.overwrite``).
         progress: called as ``progress(frames_done, total_frames)`` after every frame.
+        observer: told of the run as it goes (:class:`~scslam.slam.observer.SlamObserver`, e.g.
+            :class:`scslam.viz.RerunObserver`): the sequence at the start, every frame, keyframe,
+            loop and graph update, the solve and the map; the caller closes it. None costs nothing.
 
     Returns:
         A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
@@ -356,7 +363,9 @@ def run_slam(
     """
     timer = StageTimer()
     with timer.stage("setup"):
-        run = _setup(cfg, out_dir, weights, front_end, overwrite, timer)
+        run = _setup(cfg, out_dir, weights, front_end, overwrite, timer, observer)
+    if observer is not None:
+        observer.start(run.seq.K, run.seq.image_size, run.seq.timestamps, run.seq.gt_poses)
     result, seen = _track(run.slam, run.seq, run.cfg, progress)
     n = len(result.f2f)
     rows = np.asarray(seen.positions[:n], dtype=np.int64)
@@ -376,6 +385,8 @@ def run_slam(
             map_summary = _write_map(run, result)
             _write_mesh_view(run)
         trim()
+    if observer is not None:
+        observer.map(run.outputs.get("mesh"), run.outputs.get("cloud"))
     _drop_keyframes(run)
     with timer.stage("report"):
         metrics, table = _report(run, result, seen, stamps, gt, map_summary, trim)

@@ -34,6 +34,7 @@ from scslam.datasets import Frame
 from scslam.slam import threads
 from scslam.slam.frontends import FrontEnd
 from scslam.slam.keyframes import KeyframeRecord, KeyframeStore
+from scslam.slam.observer import SlamObserver
 from scslam.slam.settings import make_refiner
 from scslam.slam.timing import StageTimer
 
@@ -136,6 +137,8 @@ class SlamSystem:
         trim_memory: return freed heap memory to the system after every window of frames
             (:func:`scslam.slam.threads.heap_trimmer`), so the RSS does not creep up on long runs.
         refine: the tracker's pose refinement (:func:`scslam.slam.settings.refine_config`).
+        observer: told of every frame, keyframe, loop and graph update
+            (:class:`~scslam.slam.observer.SlamObserver`); None (the default) costs nothing.
     """
 
     def __init__(
@@ -143,6 +146,7 @@ class SlamSystem:
         loops: LoopClosureConfig | None, store: KeyframeStore | None = None, online: bool = True,
         descriptors: bool = False, timer: StageTimer | None = None, background_loops: bool = False,
         trim_memory: bool = False, refine: AlignConfig | EpipolarConfig | None = None,
+        observer: SlamObserver | None = None,
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
@@ -150,12 +154,18 @@ class SlamSystem:
         self.store = store if store is not None else KeyframeStore()
         sequence_fn = getattr(front_end, "pose_sequence_fn", None)
         self.aligner = make_refiner(self.K, refine)
+        self.observer = observer
+        self._stamps: dict[int, float] = {}  # frame times, kept for the observer only
+        self._residuals: dict[int, float] = {}  # id(image) -> refinement residual, for the observer
         wrap = self.timer.wrap
+        refine_fn = None if self.aligner is None else wrap(("refine",), self.aligner.refine)
+        if refine_fn is not None and observer is not None:
+            refine_fn = self._residual_recorder(refine_fn)
         self.tracker = Tracker(
             tracker, wrap(("networks", "pose_net"), front_end.pose_fn),
             wrap(("networks", "depth_net"), front_end.depth_fn),
             None if sequence_fn is None else wrap(("networks", "pose_net"), sequence_fn),
-            None if self.aligner is None else wrap(("refine",), self.aligner.refine),
+            refine_fn,
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
@@ -194,6 +204,8 @@ class SlamSystem:
         index = self._count
         self.front_end.register(index if position is None else position, frame)
         self._images[index] = frame.image
+        if self.observer is not None:
+            self._stamps[index] = float(frame.timestamp)
         self._count += 1
         with self.timer.stage("tracker", minus="networks"):
             results = self.tracker.track(frame.image)
@@ -230,6 +242,21 @@ class SlamSystem:
         self.frame_keyframe.append(kf.id)
         self.f2f.append(r.T_world_cam)
         self.fallbacks.extend((r.index, what) for what in r.fallback)
+        if self.observer is not None:
+            self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, r.T_world_cam,
+                                keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
+
+    def _residual_recorder(self, refine_fn):
+        """``refine_fn`` that also keeps each result's ``cost_after`` (the photometric residual of
+        the direct aligner) by the image refined, for the observer's frame event."""
+        def refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf):
+            out = refine_fn(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
+            cost = getattr(out, "cost_after" if out.accepted else "cost_before", None)
+            if cost is not None and math.isfinite(cost):
+                self._residuals[id(cur_image)] = float(cost)
+            return out
+
+        return refine
 
     def _add_keyframe(self, r: TrackResult, image: np.ndarray) -> None:
         depth = np.asarray(r.depth, dtype=np.float32)
@@ -240,6 +267,8 @@ class SlamSystem:
                             float(np.median(valid)) if valid.size else math.nan, tuple(r.fallback), path)
         self.keyframes.append(kf)
         self._kf_frame[kf.id] = kf.frame
+        if self.observer is not None:
+            self.observer.keyframe(kf.id, kf.frame, image, depth, kf.T_world_f2f)
         candidates: Future | list[LoopCandidate] = []
         if self.detector is not None:
             desc = r.descriptor if self.descriptors else None
@@ -270,6 +299,8 @@ class SlamSystem:
             self._waiting.popleft()
             for c in candidates:
                 self.loops.append(LoopRecord(c, self._kf_frame[c.i], kf.frame))
+                if self.observer is not None:
+                    self.observer.loop(self.loops[-1])
             with self.timer.stage("graph"):
                 self._add_to_graph(kf, candidates)
 
@@ -286,6 +317,9 @@ class SlamSystem:
                 self.graph.update()
             except RuntimeError as exc:  # gtsam's indeterminant systems: fall back to the batch solve
                 self.online_error = f"iSAM2 failed at keyframe {kf.id}: {exc}".splitlines()[0]
+            else:
+                if self.observer is not None:
+                    self.observer.graph(self.graph.estimate)
 
     # --------------------------------------------------------------------------------- solving
     def _graph_for(self, keyframes: list[KeyframeRecord], loops: list[LoopRecord]) -> PoseGraph:

@@ -1,0 +1,67 @@
+"""What the streaming system tells an onlooker while it runs: the observer hook.
+
+A :class:`SlamObserver` is handed to :class:`~scslam.slam.api.Slam` (``observer=``) or
+:func:`~scslam.slam.run.run_slam`; the system calls its methods as the run goes::
+
+    start(K, size, timestamps, gt)  run_slam, before the first frame (gt: None without ground truth)
+    frame(...)                      every frame tracked, in order (its f2f pose, image, time)
+    keyframe(...)                   every keyframe (its image and predicted depth)
+    loop(record)                    every verified loop candidate, accepted or rejected
+    graph(poses)                    after every online pose-graph update (optimised keyframe poses)
+    solved(result)                  after the batch solve (every frame placed)
+    map(mesh_path, cloud_path)      run_slam, once mesh.ply and cloud.ply are written
+    close()                         at the end, also after an error
+
+The base class does nothing; the system skips every call when no observer is given (``None``),
+so watching costs nothing when off. :class:`scslam.viz.RerunObserver` logs it all to Rerun.
+Observers must not keep the arrays they are given beyond the call unless they copy them: the
+system reuses none of them, but the keyframe store may.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class SlamObserver:
+    """The hook's methods, each a no-op here; subclass and override what you need.
+
+    Shapes: poses ``(4, 4)`` float64 ``T_world_cam`` (world = the first camera), images ``(H, W, 3)``
+    uint8 RGB, depth ``(h, w)`` float32 in network units, ``K`` ``(3, 3)``.
+    """
+
+    def start(self, K: np.ndarray, size: tuple[int, int], timestamps: np.ndarray | None,
+              gt: np.ndarray | None) -> None:
+        """Before the first frame: intrinsics, ``(W, H)``, the sequence's times ``(N,)`` and its
+        ground-truth poses ``(N, 4, 4)`` (None without)."""
+
+    def frame(self, index: int, t: float, image: np.ndarray, T_world_f2f: np.ndarray, *,
+              keyframe: bool, residual: float | None) -> None:
+        """Frame ``index`` (count of frames tracked, from 0) at time ``t`` s was tracked.
+
+        ``residual``: the pose refinement's photometric residual after refining this frame
+        (robust RMS, grey levels), None without refinement or when the refiner gives none."""
+
+    def keyframe(self, kf_id: int, index: int, image: np.ndarray, depth: np.ndarray,
+                 T_world_f2f: np.ndarray) -> None:
+        """Frame ``index`` became keyframe ``kf_id`` with this predicted ``depth``."""
+
+    def loop(self, record: Any) -> None:
+        """A loop candidate was verified (:class:`~scslam.slam.system.LoopRecord`; accepted or not:
+        ``record.candidate.accepted``, ``record.candidate.reason``)."""
+
+    def graph(self, poses: dict[int, np.ndarray]) -> None:
+        """The online solver updated the graph: ``{keyframe id: optimised T_world_kf}``."""
+
+    def solved(self, result: Any) -> None:
+        """The batch solve is done (:class:`~scslam.slam.system.Solution`: ``f2f``, ``opt``,
+        ``keyframes``, ``loops``, ``keyframe_poses``)."""
+
+    def map(self, mesh_path: Path | None, cloud_path: Path | None) -> None:
+        """The map was written (None: no map)."""
+
+    def close(self) -> None:
+        """The run is over (also after an error or Ctrl-C): flush and release what is held."""

@@ -1,0 +1,159 @@
+"""``scslam view``: a finished run folder logged to Rerun again, from its files, so that runs made
+without ``--record`` can be seen too.
+
+What a run folder gives (:mod:`scslam.slam.outputs`): both trajectories with the sequence's times
+(``trajectory_{f2f,opt}.tum``), ``keyframes.json`` (frames and both poses of every keyframe),
+``loops.json`` (every verified candidate, used or not), ``ground_truth.txt``, ``mesh.ply`` /
+``cloud.ply``, ``config.yaml`` (from which the sequence is opened again for its intrinsics and
+images, when it is still where it was) and, with ``run.keep_keyframes``, each keyframe's image
+and depth in ``keyframes/kf_NNNNNN.npz``. Entities and timelines are those of a live run
+(:mod:`scslam.viz.observer`); the graph updates between keyframes are not in the files, so the
+optimised path appears whole at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from scslam.config import VizConfig
+from scslam.errors import DatasetError, OutputError, ScslamError
+
+
+def _read_json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise OutputError(f"{path}: not a readable JSON file ({exc})") from None
+
+
+def _trajectories(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(timestamps (N,), f2f (N, 4, 4), opt (N, 4, 4))`` of a run folder."""
+    from scslam.trajectory import read_kitti_poses, read_tum
+
+    f2f_tum, opt_tum = run / "trajectory_f2f.tum", run / "trajectory_opt.tum"
+    if f2f_tum.is_file() and opt_tum.is_file():
+        stamps, f2f = read_tum(f2f_tum)
+        _, opt = read_tum(opt_tum)
+    elif (run / "trajectory_f2f.txt").is_file() and (run / "trajectory_opt.txt").is_file():
+        f2f, opt = read_kitti_poses(run / "trajectory_f2f.txt"), read_kitti_poses(run / "trajectory_opt.txt")
+        stamps = np.arange(len(f2f), dtype=np.float64)
+    else:
+        raise OutputError(f"{run}: no trajectory_f2f/opt files: not a run folder of scslam run (or it tracked nothing)")
+    if len(f2f) != len(opt):
+        raise OutputError(f"{run}: trajectory_f2f has {len(f2f)} poses but trajectory_opt {len(opt)}")
+    return stamps, f2f, opt
+
+
+def _sequence(run: Path, warnings: list[str]) -> Any:
+    """The run's sequence, opened again from its ``config.yaml`` (None, with a warning, when it
+    cannot be)."""
+    from scslam.config import load_config
+    from scslam.datasets import open_from_config
+
+    if not (run / "config.yaml").is_file():
+        warnings.append(f"{run / 'config.yaml'}: missing, so no images and no camera intrinsics")
+        return None
+    try:
+        return open_from_config(load_config([run / "config.yaml"]).data)
+    except ScslamError as exc:
+        warnings.append(f"the run's sequence cannot be opened again, so no images ({' '.join(str(exc).split())})")
+        return None
+
+
+def _depth_of(run: Path, kf_id: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    path = run / "keyframes" / f"kf_{kf_id:06d}.npz"
+    if not path.is_file():
+        return None, None
+    with np.load(path) as data:
+        return data["image"], data["depth"]
+
+
+def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = None, viewer: bool = False,
+               config: VizConfig | None = None, images: bool = True) -> dict:
+    """Log the run folder ``run_dir`` to ``record`` (``.rrd``) and/or a viewer.
+
+    Args:
+        images: read the sequence again for its images (when it is still there).
+
+    Returns:
+        ``{"frames", "keyframes", "loops", "map": "mesh"|"cloud"|None, "warnings": [...]}``.
+
+    Raises:
+        OutputError: not a run folder, unreadable files; VizError: rerun-sdk missing.
+    """
+    from scslam.trajectory import read_kitti_poses
+    from scslam.viz.observer import RerunObserver
+    from scslam.viz.stream import open_stream
+
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise OutputError(f"scslam view {run}: no such folder")
+    cfg = config or VizConfig()
+    warnings: list[str] = []
+    stamps, f2f, opt = _trajectories(run)
+    kf_doc = _read_json(run / "keyframes.json") or {"keyframes": []}
+    loop_doc = _read_json(run / "loops.json") or {"loops": []}
+    gt = read_kitti_poses(run / "ground_truth.txt") if (run / "ground_truth.txt").is_file() else None
+    seq = _sequence(run, warnings)
+    if seq is not None and len(seq) != len(f2f) and not kf_doc.get("skipped_frames"):
+        warnings.append(f"the sequence now has {len(seq)} frames, the run {len(f2f)}: images from the first ones")
+    keyframes = {int(k["frame"]): k for k in kf_doc["keyframes"]}
+    loops_at: dict[int, list[dict]] = {}
+    for rec in loop_doc["loops"]:
+        loops_at.setdefault(int(rec["frame_j"]), []).append(rec)
+    if not (run / "keyframes").is_dir() and keyframes:
+        warnings.append("no keyframe depth: the run did not keep its keyframes (run.keep_keyframes: true keeps them)")
+
+    observer = RerunObserver(open_stream("scslam_view", record=record, viewer=viewer, memory_limit=cfg.memory_limit), cfg,
+                             rate=False)
+    try:
+        if seq is not None:
+            observer.start(seq.K, seq.image_size, None, gt)
+        else:
+            observer.gt = gt
+        read_images = images and seq is not None and cfg.image_every > 0
+        for i in range(len(f2f)):
+            image = None
+            if read_images and i % cfg.image_every == 0 and i < len(seq):
+                try:
+                    image = seq[i].image
+                except DatasetError as exc:
+                    warnings.append(f"frame {i}: {exc}; no more images")
+                    read_images = False
+            observer.frame(i, float(stamps[i]), image, f2f[i], keyframe=i in keyframes, residual=None)
+            kf = keyframes.get(i)
+            if kf is not None:
+                T = np.asarray(kf["T_world_cam_f2f"], dtype=np.float64)
+                observer.kf_f2f[int(kf["id"])] = T
+                _, depth = _depth_of(run, int(kf["id"]))
+                if depth is not None:
+                    observer.log_depth(T, depth)
+                observer.log_keyframes()
+            for rec in loops_at.get(i, []):
+                observer.add_loop(int(rec["i"]), int(rec["j"]), bool(rec.get("used", rec.get("accepted"))))
+        observer.solved(SimpleNamespace(
+            f2f=f2f, opt=opt,
+            keyframe_poses={int(k["id"]): np.asarray(k["T_world_cam_opt"], dtype=np.float64) for k in kf_doc["keyframes"]},
+            loops=[SimpleNamespace(candidate=SimpleNamespace(i=int(r["i"]), j=int(r["j"])), used=bool(r.get("used")))
+                   for r in loop_doc["loops"]],
+        ))
+        shown = None
+        if cfg.map != "none":
+            path = run / ("mesh.ply" if cfg.map == "mesh" else "cloud.ply")
+            if path.is_file():
+                observer.log_map(path, cfg.map)
+                shown = cfg.map
+            else:
+                warnings.append(f"{path}: missing, so no map")
+    finally:
+        observer.close()
+    return {"frames": len(f2f), "keyframes": len(keyframes), "loops": len(loop_doc["loops"]), "map": shown,
+            "warnings": warnings}
