@@ -91,8 +91,9 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
     """
     from scslam.trajectory import read_kitti_poses
     from scslam.viz.observer import RerunObserver
-    from scslam.viz.stream import open_stream
+    from scslam.viz.stream import import_rerun, open_stream
 
+    import_rerun("scslam view")  # the missing extra before anything else
     run = Path(run_dir)
     if not run.is_dir():
         raise OutputError(f"scslam view {run}: no such folder")
