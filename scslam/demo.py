@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 from scslam.config import SHIPPED_WEIGHTS, Config
 from scslam.errors import ConfigError
@@ -90,12 +90,15 @@ def quality_lines(metrics: dict) -> list[str]:
 def run_demo(out_dir: str | os.PathLike = "runs/demo", frames: int = 560, seed: int = 7, overwrite: bool = False,
              progress: Optional[Callable[[int, int], None]] = None,
              run_progress: Optional[Callable[[int, int], None]] = None,
-             weights: str | os.PathLike | None = None, ground_truth: bool = False) -> DemoResult:
+             weights: str | os.PathLike | None = None, ground_truth: bool = False,
+             observer: Any = None) -> DemoResult:
     """Render the demo loop into ``out_dir/data`` and run the system into ``out_dir/run``.
 
     Args:
         weights: weights file of the network front end (default: :data:`SHIPPED_WEIGHTS`).
         ground_truth: use the ground-truth front end with seeded drift instead of networks.
+        observer: a :class:`~scslam.slam.observer.SlamObserver` told of the run (e.g.
+            :class:`scslam.viz.RerunObserver` for ``scslam demo --record``); the caller closes it.
 
     Raises:
         ConfigError: the weights file is missing (checked before anything is written).
@@ -114,7 +117,7 @@ def run_demo(out_dir: str | os.PathLike = "runs/demo", frames: int = 560, seed: 
     summary = synthesize_sequence(data_root, SEQUENCE, trajectory="loop", frames=frames,
                                   size=(cfg.synth.width, cfg.synth.height), moving_objects=cfg.synth.moving_objects,
                                   seed=seed, progress=progress, overwrite=overwrite)
-    result = run_slam(cfg, out / "run", overwrite=overwrite, progress=run_progress)
+    result = run_slam(cfg, out / "run", overwrite=overwrite, progress=run_progress, observer=observer)
     if wpath is None:
         front = "ground-truth motion and depth with seeded drift"
     else:

@@ -240,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--weights", type=Path, help="weights of the network front end (default: the shipped weights/)")
     fe.add_argument("--ground-truth-front-end", action="store_true",
                     help="ground-truth motion and depth with seeded drift instead of the networks")
+    add_viz_args(p, "the demo's run")
 
     add_view_parser(add, _add_config_args)
     return parser

@@ -343,11 +343,15 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from scslam.cli.viz import run_observer
+    from scslam.config import Config
     from scslam.demo import run_demo
 
-    with Progress("demo: rendering") as bar, Progress("demo: SLAM") as run_bar:
+    with run_observer(args, Config()) as observer, Progress("demo: rendering") as bar, \
+            Progress("demo: SLAM") as run_bar:
         result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar,
-                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end)
+                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end,
+                          observer=observer)
     print(result.table)
     print(f"\nrun folder: {result.out_dir}")
     for label, path in result.outputs.items():

@@ -5,7 +5,7 @@ A :class:`SlamObserver` is handed to :class:`~scslam.slam.api.Slam` (``observer=
 
     start(K, size, timestamps, gt)  run_slam, before the first frame (gt: None without ground truth)
     frame(...)                      every frame tracked, in order (its f2f pose, image, time)
-    keyframe(...)                   every keyframe (its image and predicted depth)
+    keyframe(...)                   every keyframe (its image and predicted depth), after its frame
     loop(record)                    every verified loop candidate, accepted or rejected
     graph(poses)                    after every online pose-graph update (optimised keyframe poses)
     solved(result)                  after the batch solve (every frame placed)

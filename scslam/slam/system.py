@@ -235,6 +235,9 @@ class SlamSystem:
 
     def _consume(self, r: TrackResult) -> None:
         image = self._images.pop(r.index)
+        if self.observer is not None:  # first: the keyframe, its loops and the update follow at its time
+            self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, r.T_world_cam,
+                                keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
         if r.is_keyframe:
             self._add_keyframe(r, image)
         kf = self.keyframes[-1]
@@ -242,9 +245,6 @@ class SlamSystem:
         self.frame_keyframe.append(kf.id)
         self.f2f.append(r.T_world_cam)
         self.fallbacks.extend((r.index, what) for what in r.fallback)
-        if self.observer is not None:
-            self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, r.T_world_cam,
-                                keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
 
     def _residual_recorder(self, refine_fn):
         """``refine_fn`` that also keeps each result's ``cost_after`` (the photometric residual of

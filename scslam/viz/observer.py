@@ -6,7 +6,8 @@ Entities (world = the first camera, KITTI/OpenCV axes: x right, y down, z forwar
     world/camera/image           Pinhole (the frustum) + Image (every viz.image_every frames)
     world/keyframe               Transform3D of the newest keyframe
     world/keyframe/depth         Pinhole + DepthImage (network units, turbo colour map)
-    world/trajectory/f2f         LineStrips3D: the frame-to-frame path so far
+    world/trajectory/f2f/<k>     LineStrips3D: the frame-to-frame path so far, in pieces of
+                                 F2F_PIECE frames (only the newest one changes)
     world/trajectory/optimised   LineStrips3D: the optimised keyframes after every graph update,
                                  every frame after the solve
     world/trajectory/ground_truth  LineStrips3D, Sim(3)-aligned onto the optimised path (at the end)
@@ -40,6 +41,9 @@ ACCEPTED_COLOR = (40, 220, 90)
 REJECTED_COLOR = (235, 60, 60)
 #: Frames over which frames/s is measured (results come in windows, so one gap is not a rate).
 FPS_WINDOW = 20
+#: Frames per piece of the frame-to-frame path (``world/trajectory/f2f/<k>``): each frame re-logs
+#: only the newest piece, so logging the path costs the same per frame however long the run.
+F2F_PIECE = 200
 
 
 def _time_kwargs(t: float) -> dict:
@@ -70,11 +74,8 @@ class RerunObserver(SlamObserver):
         self.loops: list[tuple[int, int, bool]] = []  # (kf i, kf j, accepted)
         self.frames_logged = 0
         self._arrivals: deque[float] = deque(maxlen=FPS_WINDOW)
-        self._last_time = (0, 0.0)
-        rr = self.rr
-        self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
-        for name, color in (("f2f", F2F_COLOR), ("optimised", OPT_COLOR), ("ground_truth", GT_COLOR)):
-            self.rec.log(f"world/trajectory/{name}", rr.LineStrips3D.from_fields(colors=[color]), static=True)
+        self._dirty: set[str] = set()  # what changed since the last frame: keyframes, loops, optimised
+        self.rec.log("world", self.rr.ViewCoordinates.RDF, static=True)
 
     # ------------------------------------------------------------------------------ the hook
     def start(self, K, size, timestamps=None, gt=None) -> None:
@@ -87,6 +88,7 @@ class RerunObserver(SlamObserver):
 
     def frame(self, index, t, image, T_world_f2f, *, keyframe=False, residual=None) -> None:
         rr, rec, cfg = self.rr, self.rec, self.cfg
+        self.flush()  # what the keyframes, loops and updates since the last frame changed, at its time
         self._set_time(index, t)
         now = time.perf_counter()
         self._arrivals.append(now)
@@ -100,7 +102,7 @@ class RerunObserver(SlamObserver):
             img = rr.Image(image, color_model="RGB")
             rec.log("world/camera/image", img.compress(jpeg_quality=cfg.jpeg_quality) if cfg.jpeg_quality else img)
         if cfg.trajectory_every and index % cfg.trajectory_every == 0:
-            self._log_f2f()
+            self._log_f2f(last_piece=True)
         if self.rate and len(self._arrivals) >= 2 and self._arrivals[-1] > self._arrivals[0]:
             rec.log("stats/frames_per_s", rr.Scalars((len(self._arrivals) - 1) / (self._arrivals[-1] - self._arrivals[0])))
         if residual is not None:
@@ -111,7 +113,7 @@ class RerunObserver(SlamObserver):
         T = np.asarray(T_world_f2f, dtype=np.float64)
         self.kf_f2f[kf_id] = T.copy()
         self.log_depth(T, depth)
-        self.log_keyframes()
+        self._dirty.add("keyframes")
 
     def loop(self, record: Any) -> None:
         c = record.candidate
@@ -119,10 +121,17 @@ class RerunObserver(SlamObserver):
 
     def graph(self, poses: dict[int, np.ndarray]) -> None:
         self.kf_opt.update(poses)
-        ids = sorted(self.kf_opt)
-        self._log_path("optimised", [self.kf_opt[i][:3, 3] for i in ids])
-        self.log_keyframes()
-        self._log_loops()
+        self._dirty.update(("optimised", "keyframes", "loops"))
+
+    def flush(self) -> None:
+        """Log what keyframes, loops and graph updates changed (once per frame, however many)."""
+        dirty, self._dirty = self._dirty, set()
+        if "optimised" in dirty:
+            self._log_path("optimised", [self.kf_opt[i][:3, 3] for i in sorted(self.kf_opt)])
+        if "keyframes" in dirty:
+            self.log_keyframes()
+        if "loops" in dirty:
+            self._log_loops()
 
     def solved(self, result: Any) -> None:
         """The whole optimised path, the keyframes and loops at their optimised poses, and the
@@ -130,6 +139,7 @@ class RerunObserver(SlamObserver):
         opt = np.asarray(result.opt)
         if not len(opt):
             return
+        self._dirty.clear()
         self.kf_opt = {k: np.asarray(T) for k, T in result.keyframe_poses.items()}
         self.loops = [(r.candidate.i, r.candidate.j, bool(r.used)) for r in result.loops]
         self._log_f2f()
@@ -145,11 +155,11 @@ class RerunObserver(SlamObserver):
             self.log_map(Path(path), which)
 
     def close(self) -> None:
+        self.flush()
         self.stream.close()
 
     # ---------------------------------------------------------------------- plain-value logging
     def _set_time(self, index: int, t: float) -> None:
-        self._last_time = (int(index), float(t))
         self.rec.set_time("frame", sequence=int(index))
         self.rec.set_time("time", **_time_kwargs(float(t)))
 
@@ -176,19 +186,25 @@ class RerunObserver(SlamObserver):
 
     def add_loop(self, i: int, j: int, accepted: bool) -> None:
         self.loops.append((int(i), int(j), accepted))
-        self._log_loops()
+        self._dirty.add("loops")
 
     def _kf_position(self, kf: int) -> np.ndarray | None:
         T = self.kf_opt.get(kf, self.kf_f2f.get(kf))
         return None if T is None else np.asarray(T)[:3, 3]
 
-    def _log_f2f(self) -> None:
-        self._log_path("f2f", self.f2f)
+    def _log_f2f(self, last_piece: bool = False) -> None:
+        """The frame-to-frame path: its newest piece, or every piece."""
+        n = len(self.f2f)
+        pieces = range(max(0, (n - 2) // F2F_PIECE), (n - 2) // F2F_PIECE + 1) if last_piece else range(
+            (n - 2) // F2F_PIECE + 1)
+        for k in pieces:  # piece k: frames k*F2F_PIECE .. (k+1)*F2F_PIECE (sharing its end with piece k+1)
+            self._log_path(f"f2f/{k}", self.f2f[k * F2F_PIECE: (k + 1) * F2F_PIECE + 1], F2F_COLOR)
 
-    def _log_path(self, name: str, points) -> None:
+    def _log_path(self, name: str, points, color=None) -> None:
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         if len(pts) >= 2:
-            self.rec.log(f"world/trajectory/{name}", self.rr.LineStrips3D([pts]))
+            color = color or {"optimised": OPT_COLOR, "ground_truth": GT_COLOR}.get(name, F2F_COLOR)
+            self.rec.log(f"world/trajectory/{name}", self.rr.LineStrips3D([pts], colors=[color]))
 
     def log_keyframes(self) -> None:
         ids = sorted(set(self.kf_f2f) | set(self.kf_opt))

@@ -5,7 +5,6 @@ across SDK versions), the one-line error without rerun-sdk, and nothing of Rerun
 from __future__ import annotations
 
 import collections
-import math
 import os
 import re
 import subprocess
@@ -28,7 +27,7 @@ SEQ, SIZE, FRAMES = "ring", (416, 128), 30
 #: Entities every recording of a run holds (scslam.viz.observer).
 RUN_ENTITIES = {
     "/world", "/world/camera", "/world/camera/image", "/world/keyframe", "/world/keyframes",
-    "/world/trajectory/f2f", "/world/trajectory/optimised", "/world/trajectory/ground_truth",
+    "/world/trajectory/f2f/0", "/world/trajectory/optimised", "/world/trajectory/ground_truth",
     "/world/loops/accepted", "/world/loops/rejected", "/world/map", "/stats/frames_per_s",
 }
 
@@ -258,5 +257,5 @@ def test_train_record_logs_loss_curves_and_sample_depth(tmp_path, capsys):
     rows = entity_rows(rrd)
     assert rows["/train/loss"] == 2 and rows["/train/photo"] == 2  # every step, the terms from log.csv
     assert rows["/samples/0/depth"] == rows["/samples/1/depth"] == 1  # after the epoch
-    assert any(k.startswith("/val/") for k in rows)
-    assert not math.isnan(float(rows["/train/smooth"]))
+    assert rows["/train/smooth"] == rows["/train/geometry"] == 2
+    assert rows["/val/abs_rel"] == 1  # the one validation, after the epoch
