@@ -39,10 +39,12 @@ def run_observer(args: argparse.Namespace, cfg: Any) -> Iterator[Any]:
         yield None
         return
     _check_record(record, getattr(args, "overwrite", False))
-    from scslam.viz.observer import RerunObserver
-    from scslam.viz.stream import open_stream
+    from scslam.viz.observer import RerunObserver, default_blueprint
+    from scslam.viz.stream import import_rerun, open_stream
 
-    stream = open_stream("scslam", record=record, viewer=viz, memory_limit=cfg.viz.memory_limit)
+    import_rerun()
+    stream = open_stream("scslam", record=record, viewer=viz, memory_limit=cfg.viz.memory_limit,
+                         blueprint=default_blueprint())
     observer = RerunObserver(stream, cfg.viz)
     try:
         yield observer

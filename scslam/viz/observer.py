@@ -38,12 +38,28 @@ OPT_COLOR = (40, 170, 255)
 GT_COLOR = (150, 150, 150)
 KEYFRAME_COLOR = (255, 255, 255)
 ACCEPTED_COLOR = (40, 220, 90)
-REJECTED_COLOR = (235, 60, 60)
+REJECTED_COLOR = (235, 60, 60, 110)
 #: Frames over which frames/s is measured (results come in windows, so one gap is not a rate).
 FPS_WINDOW = 20
 #: Frames per piece of the frame-to-frame path (``world/trajectory/f2f/<k>``): each frame re-logs
 #: only the newest piece, so logging the path costs the same per frame however long the run.
 F2F_PIECE = 200
+
+
+def default_blueprint(eye: dict | None = None, panels: bool = True) -> Any:
+    """The viewer layout of a run: the 3D world beside the image, the keyframe depth and the
+    scalars. ``eye``: ``EyeControls3D`` keywords (position, look_target, eye_up) of the 3D view;
+    ``panels=False`` collapses the viewer's side and time panels (for a picture)."""
+    import rerun.blueprint as rrb
+
+    world = rrb.Spatial3DView(origin="world", name="world (first camera = origin)",
+                              eye_controls=None if eye is None else rrb.EyeControls3D(**eye))
+    side = rrb.Vertical(
+        rrb.Spatial2DView(origin="world/camera/image", name="image"),
+        rrb.Spatial2DView(origin="world/keyframe/depth", name="keyframe depth (network units)"),
+        rrb.TimeSeriesView(origin="stats", name="frames/s, residual, loops"),
+    )
+    return rrb.Blueprint(rrb.Horizontal(world, side, column_shares=[3, 2]), collapse_panels=not panels)
 
 
 def _time_kwargs(t: float) -> dict:
@@ -103,7 +119,7 @@ class RerunObserver(SlamObserver):
             rec.log("world/camera/image", img.compress(jpeg_quality=cfg.jpeg_quality) if cfg.jpeg_quality else img)
         if cfg.trajectory_every and index % cfg.trajectory_every == 0:
             self._log_f2f(last_piece=True)
-        if self.rate and len(self._arrivals) >= 2 and self._arrivals[-1] > self._arrivals[0]:
+        if self.rate and len(self._arrivals) == FPS_WINDOW and self._arrivals[-1] > self._arrivals[0]:
             rec.log("stats/frames_per_s", rr.Scalars((len(self._arrivals) - 1) / (self._arrivals[-1] - self._arrivals[0])))
         if residual is not None:
             rec.log("stats/photometric_residual", rr.Scalars(float(residual)))
@@ -215,14 +231,14 @@ class RerunObserver(SlamObserver):
 
     def _log_loops(self) -> None:
         rr = self.rr
-        for name, want, color in (("accepted", True, ACCEPTED_COLOR), ("rejected", False, REJECTED_COLOR)):
+        for name, want, color, radius in (("accepted", True, ACCEPTED_COLOR, 2.5), ("rejected", False, REJECTED_COLOR, 1.0)):
             strips = []
             for i, j, accepted in self.loops:
                 a, b = self._kf_position(i), self._kf_position(j)
                 if accepted == want and a is not None and b is not None:
                     strips.append(np.asarray([a, b], np.float32))
             self.rec.log(f"world/loops/{name}", rr.LineStrips3D(strips, colors=[color],
-                                                                radii=rr.Radius.ui_points(2.0)))
+                                                                radii=rr.Radius.ui_points(radius)))
             self.rec.log(f"stats/loops_{name}", rr.Scalars(float(len(strips))))
 
     def log_ground_truth(self, opt: np.ndarray) -> None:

@@ -90,7 +90,7 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
         OutputError: not a run folder, unreadable files; VizError: rerun-sdk missing.
     """
     from scslam.trajectory import read_kitti_poses
-    from scslam.viz.observer import RerunObserver
+    from scslam.viz.observer import RerunObserver, default_blueprint
     from scslam.viz.stream import import_rerun, open_stream
 
     import_rerun("scslam view")  # the missing extra before anything else
@@ -113,8 +113,9 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
     if not (run / "keyframes").is_dir() and keyframes:
         warnings.append("no keyframe depth: the run did not keep its keyframes (run.keep_keyframes: true keeps them)")
 
-    observer = RerunObserver(open_stream("scslam_view", record=record, viewer=viewer, memory_limit=cfg.memory_limit), cfg,
-                             rate=False)
+    stream = open_stream("scslam", record=record, viewer=viewer, memory_limit=cfg.memory_limit,
+                         blueprint=default_blueprint())
+    observer = RerunObserver(stream, cfg, rate=False)
     try:
         if seq is not None:
             observer.start(seq.K, seq.image_size, None, gt)

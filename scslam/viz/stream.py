@@ -127,9 +127,10 @@ class VizStream:
 
 
 def open_stream(app_id: str, record: str | os.PathLike | None = None, viewer: bool = False,
-                memory_limit: str = "25%", port: int = VIEWER_PORT) -> VizStream:
+                memory_limit: str = "25%", port: int = VIEWER_PORT, blueprint: Any = None) -> VizStream:
     """A recording stream writing to ``record`` (an ``.rrd`` file) and/or streaming to a viewer on
     127.0.0.1 (``viewer``: one is started when none listens); close it with :meth:`VizStream.close`.
+    ``blueprint``: the viewer layout the recording starts with (a ``rerun.blueprint.Blueprint``).
 
     Raises:
         VizError: rerun-sdk missing, neither sink asked for, no display for the viewer.
@@ -137,7 +138,7 @@ def open_stream(app_id: str, record: str | os.PathLike | None = None, viewer: bo
     """
     from scslam.errors import OutputError
 
-    rr = import_rerun("scslam view" if app_id == "scslam_view" else "--viz/--record")
+    rr = import_rerun()
     if record is None and not viewer:
         raise VizError("open_stream: give record=FILE.rrd, viewer=True or both")
     path = None if record is None else Path(record)
@@ -150,5 +151,5 @@ def open_stream(app_id: str, record: str | os.PathLike | None = None, viewer: bo
     if path is not None:
         sinks.append(rr.FileSink(str(path.with_name(path.name + ".part"))))
     rec = rr.RecordingStream(app_id)
-    rec.set_sinks(*sinks)
+    rec.set_sinks(*sinks, default_blueprint=blueprint)
     return VizStream(rec, path)
