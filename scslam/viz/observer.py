@@ -15,7 +15,7 @@ Entities (world = the first camera, KITTI/OpenCV axes: x right, y down, z forwar
     world/loops/accepted         LineStrips3D between the keyframes of loops used by the solver
     world/loops/rejected         LineStrips3D of the candidates verification or GNC rejected
     world/map                    Mesh3D (viz.map: mesh) or Points3D (cloud) at the end
-    stats/frames_per_s, stats/photometric_residual, stats/loops_accepted, stats/loops_rejected
+    stats/frames_per_s, stats/photometric_residual, stats/loops/accepted, stats/loops/rejected
 
 Timelines: ``frame`` (count of frames tracked) and ``time`` (the sequence's timestamps, seconds).
 """
@@ -38,7 +38,7 @@ OPT_COLOR = (40, 170, 255)
 GT_COLOR = (150, 150, 150)
 KEYFRAME_COLOR = (255, 255, 255)
 ACCEPTED_COLOR = (40, 220, 90)
-REJECTED_COLOR = (235, 60, 60, 110)
+REJECTED_COLOR = (235, 60, 60, 40)
 #: Frames over which frames/s is measured (results come in windows, so one gap is not a rate).
 FPS_WINDOW = 20
 #: Frames per piece of the frame-to-frame path (``world/trajectory/f2f/<k>``): each frame re-logs
@@ -57,7 +57,11 @@ def default_blueprint(eye: dict | None = None, panels: bool = True) -> Any:
     side = rrb.Vertical(
         rrb.Spatial2DView(origin="world/camera/image", name="image"),
         rrb.Spatial2DView(origin="world/keyframe/depth", name="keyframe depth (network units)"),
-        rrb.TimeSeriesView(origin="stats", name="frames/s, residual, loops"),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin="stats", contents="stats/frames_per_s", name="frames/s"),
+            rrb.TimeSeriesView(origin="stats", contents="stats/photometric_residual", name="photometric residual"),
+            rrb.TimeSeriesView(origin="stats/loops", name="loops: accepted, rejected"),
+        ),
     )
     return rrb.Blueprint(rrb.Horizontal(world, side, column_shares=[3, 2]), collapse_panels=not panels)
 
@@ -231,7 +235,7 @@ class RerunObserver(SlamObserver):
 
     def _log_loops(self) -> None:
         rr = self.rr
-        for name, want, color, radius in (("accepted", True, ACCEPTED_COLOR, 2.5), ("rejected", False, REJECTED_COLOR, 1.0)):
+        for name, want, color, radius in (("accepted", True, ACCEPTED_COLOR, 2.5), ("rejected", False, REJECTED_COLOR, 0.5)):
             strips = []
             for i, j, accepted in self.loops:
                 a, b = self._kf_position(i), self._kf_position(j)
@@ -239,7 +243,7 @@ class RerunObserver(SlamObserver):
                     strips.append(np.asarray([a, b], np.float32))
             self.rec.log(f"world/loops/{name}", rr.LineStrips3D(strips, colors=[color],
                                                                 radii=rr.Radius.ui_points(radius)))
-            self.rec.log(f"stats/loops_{name}", rr.Scalars(float(len(strips))))
+            self.rec.log(f"stats/loops/{name}", rr.Scalars(float(len(strips))))
 
     def log_ground_truth(self, opt: np.ndarray) -> None:
         """The ground truth of the frames tracked, moved onto ``opt`` by a Sim(3) fit (the

@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -150,6 +151,8 @@ def open_stream(app_id: str, record: str | os.PathLike | None = None, viewer: bo
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
     if path is not None:
         sinks.append(rr.FileSink(str(path.with_name(path.name + ".part"))))
-    rec = rr.RecordingStream(app_id)
+    # a recording id of its own: the SDK's default is one per process (run and view in one process
+    # would write two files of one recording)
+    rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
     rec.set_sinks(*sinks, default_blueprint=blueprint)
     return VizStream(rec, path)
