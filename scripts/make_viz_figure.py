@@ -154,12 +154,15 @@ def main() -> None:
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--settle", type=float, default=6.0, help="seconds the viewer draws before the screenshot")
     p.add_argument("--fallback", action="store_true", help="draw with matplotlib when the viewer cannot start")
+    p.add_argument("--no-viewer", action="store_true", help="draw with matplotlib without trying the viewer")
     p.add_argument("--weights", type=Path, default=ROOT / "weights" / "scslam-synth-r18-224x64.pth")
     args = p.parse_args()
     try:
+        if args.no_viewer:
+            raise RuntimeError("--no-viewer")
         png, what = screenshot(args.recording, args.run, args.settle), "viewer screenshot"
     except Exception as exc:  # noqa: BLE001 - any failure of the viewer: say it, fall back if asked
-        if not args.fallback:
+        if not (args.fallback or args.no_viewer):
             sys.exit(f"make_viz_figure: the headless viewer failed ({type(exc).__name__}: {exc}); "
                      "--fallback draws a matplotlib rendering instead")
         png, what = rendering(args.run, args.weights), "matplotlib rendering"

@@ -39,11 +39,13 @@ class SlamObserver:
         ground-truth poses ``(N, 4, 4)`` (None without)."""
 
     def frame(self, index: int, t: float, image: np.ndarray, T_world_f2f: np.ndarray, *,
-              keyframe: bool, residual: float | None) -> None:
+              keyframe: bool, residual: tuple[str, float] | None) -> None:
         """Frame ``index`` (count of frames tracked, from 0) at time ``t`` s was tracked.
 
-        ``residual``: the pose refinement's photometric residual after refining this frame
-        (robust RMS, grey levels), None without refinement or when the refiner gives none."""
+        ``residual``: the pose refinement's cost of this frame's pose, ``(name, value)``:
+        ``("photometric_residual", robust RMS in 0-1 intensities)`` for ``tracker.refine: direct``,
+        ``("sampson_distance_px", median Sampson distance in pixels)`` for ``epipolar``; None
+        without refinement (or before the first keyframe)."""
 
     def keyframe(self, kf_id: int, index: int, image: np.ndarray, depth: np.ndarray,
                  T_world_f2f: np.ndarray) -> None:

@@ -156,11 +156,12 @@ class SlamSystem:
         self.aligner = make_refiner(self.K, refine)
         self.observer = observer
         self._stamps: dict[int, float] = {}  # frame times, kept for the observer only
-        self._residuals: dict[int, float] = {}  # id(image) -> refinement residual, for the observer
+        self._residuals: dict[int, tuple[str, float]] = {}  # id(image) -> refinement cost, for the observer
         wrap = self.timer.wrap
         refine_fn = None if self.aligner is None else wrap(("refine",), self.aligner.refine)
         if refine_fn is not None and observer is not None:
-            refine_fn = self._residual_recorder(refine_fn)
+            refine_fn = self._residual_recorder(
+                refine_fn, "photometric_residual" if isinstance(refine, AlignConfig) else "sampson_distance_px")
         self.tracker = Tracker(
             tracker, wrap(("networks", "pose_net"), front_end.pose_fn),
             wrap(("networks", "depth_net"), front_end.depth_fn),
@@ -246,14 +247,15 @@ class SlamSystem:
         self.f2f.append(r.T_world_cam)
         self.fallbacks.extend((r.index, what) for what in r.fallback)
 
-    def _residual_recorder(self, refine_fn):
-        """``refine_fn`` that also keeps each result's ``cost_after`` (the photometric residual of
-        the direct aligner) by the image refined, for the observer's frame event."""
+    def _residual_recorder(self, refine_fn, name: str):
+        """``refine_fn`` that also keeps each result's cost of the pose it keeps (``cost_after``
+        when accepted, else ``cost_before``) by the image refined, as ``(name, cost)`` for the
+        observer's frame event."""
         def refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf):
             out = refine_fn(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
             cost = getattr(out, "cost_after" if out.accepted else "cost_before", None)
             if cost is not None and math.isfinite(cost):
-                self._residuals[id(cur_image)] = float(cost)
+                self._residuals[id(cur_image)] = (name, float(cost))
             return out
 
         return refine

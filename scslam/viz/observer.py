@@ -15,7 +15,9 @@ Entities (world = the first camera, KITTI/OpenCV axes: x right, y down, z forwar
     world/loops/accepted         LineStrips3D between the keyframes of loops used by the solver
     world/loops/rejected         LineStrips3D of the candidates verification or GNC rejected
     world/map                    Mesh3D (viz.map: mesh) or Points3D (cloud) at the end
-    stats/frames_per_s, stats/photometric_residual, stats/loops/accepted, stats/loops/rejected
+    stats/frames_per_s, stats/loops/accepted, stats/loops/rejected
+    stats/refine/photometric_residual (tracker.refine: direct) or stats/refine/sampson_distance_px
+                                 (epipolar): the refinement's cost of every refined frame
 
 Timelines: ``frame`` (count of frames tracked) and ``time`` (the sequence's timestamps, seconds).
 """
@@ -59,7 +61,7 @@ def default_blueprint(eye: dict | None = None, panels: bool = True) -> Any:
         rrb.Spatial2DView(origin="world/keyframe/depth", name="keyframe depth (network units)"),
         rrb.Horizontal(
             rrb.TimeSeriesView(origin="stats", contents="stats/frames_per_s", name="frames/s"),
-            rrb.TimeSeriesView(origin="stats", contents="stats/photometric_residual", name="photometric residual"),
+            rrb.TimeSeriesView(origin="stats/refine", name="refinement residual"),
             rrb.TimeSeriesView(origin="stats/loops", name="loops: accepted, rejected"),
         ),
     )
@@ -126,7 +128,7 @@ class RerunObserver(SlamObserver):
         if self.rate and len(self._arrivals) == FPS_WINDOW and self._arrivals[-1] > self._arrivals[0]:
             rec.log("stats/frames_per_s", rr.Scalars((len(self._arrivals) - 1) / (self._arrivals[-1] - self._arrivals[0])))
         if residual is not None:
-            rec.log("stats/photometric_residual", rr.Scalars(float(residual)))
+            rec.log(f"stats/refine/{residual[0]}", rr.Scalars(float(residual[1])))
         self.frames_logged += 1
 
     def keyframe(self, kf_id, index, image, depth, T_world_f2f) -> None:

@@ -161,6 +161,7 @@ class Counting(SlamObserver):
     def __init__(self):
         self.calls: list[str] = []
         self.frames: list[tuple[int, float]] = []
+        self.residuals: list = []
         self.keyframes: list[int] = []
         self.loops: list = []
         self.graphs = 0
@@ -175,6 +176,7 @@ class Counting(SlamObserver):
         self.calls.append("frame")
         assert image.shape == (SIZE[1], SIZE[0], 3) and T_world_f2f.shape == (4, 4)
         self.frames.append((index, t))
+        self.residuals.append(residual)
 
     def keyframe(self, kf_id, index, image, depth, T_world_f2f):
         self.keyframes.append(kf_id)
@@ -198,7 +200,7 @@ class Counting(SlamObserver):
 
 def test_the_observer_hears_every_frame_keyframe_loop_and_update_in_order(ring_root, tmp_path):
     cfg = resolve_run_config(load_config([REPO / "configs" / "run_synth.yaml"]), sequence=SEQ, kitti_root=ring_root)
-    cfg.runtime.threads = 1
+    cfg.runtime.threads, cfg.tracker.refine = 1, "direct"
     seen = Counting()
     run = run_slam(cfg, tmp_path / "run", observer=seen)
     assert seen.calls[0] == "start" and seen.calls[-2:] == ["solved", "map"]
@@ -212,6 +214,10 @@ def test_the_observer_hears_every_frame_keyframe_loop_and_update_in_order(ring_r
     assert seen.graphs == run.keyframes  # pose_graph.online: an iSAM2 update per keyframe
     assert seen.result.opt.shape == (run.frames, 4, 4)
     assert seen.gt is not None and seen.map_paths == (run.outputs["mesh"], run.outputs["cloud"])
+    # every frame after the first keyframe is refined against a keyframe: its photometric cost
+    refined = [r for r in seen.residuals[1:] if r is not None]
+    assert len(refined) == run.frames - 1, seen.residuals
+    assert all(name == "photometric_residual" and 0 <= value < 1 for name, value in refined)
 
 
 def test_observer_off_imports_nothing_of_rerun():
