@@ -151,7 +151,7 @@ def main() -> None:
     p.add_argument("--recording", type=Path, required=True, help="the demo's .rrd (scslam demo --record)")
     p.add_argument("--run", type=Path, required=True, help="the demo's run folder (runs/demo/run)")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "images" / "demo_rerun.png")
-    p.add_argument("--width", type=int, default=1280)
+    p.add_argument("--width", type=int, default=1200)
     p.add_argument("--settle", type=float, default=6.0, help="seconds the viewer draws before the screenshot")
     p.add_argument("--fallback", action="store_true", help="draw with matplotlib when the viewer cannot start")
     p.add_argument("--no-viewer", action="store_true", help="draw with matplotlib without trying the viewer")
