@@ -10,10 +10,12 @@ on it with the shipped weights (network front end: PoseNet + DispResNet, loop cl
 ``--ground-truth-front-end``, which leaves the networks out, so logging weighs more), the two
 kinds alternated (off, on, on, off, ...) so that a drift of the machine's load touches both alike.
 
-Printed per kind: the median over ``--runs`` of the whole command's wall-clock seconds, and of the
-frame loop's frames/s (``metrics.json`` ``timing.tracking_frames_per_s``, what a progress bar
-shows), the ratios on/off, the recording's size, the CPU model and the load average before and
-after (other processes on the cores slow every figure). Extra ``--set KEY=VALUE`` apply to both
+Printed per kind: the median over ``--runs`` of the whole command's wall-clock seconds, of its
+CPU seconds (user + system, all its threads: what logging adds there is its cost whatever else
+runs on the machine) and of the frame loop's frames/s (``metrics.json``
+``timing.tracking_frames_per_s``, what a progress bar shows), the ratios on/off, the recording's
+size, the CPU model and the load average before and after (other processes on the cores slow
+every wall-clock figure; the CPU seconds much less). Extra ``--set KEY=VALUE`` apply to both
 kinds (e.g. ``viz.image_every=2``).
 """
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -74,8 +77,8 @@ def render(data: Path, frames: int) -> None:
                         moving_objects=2, overwrite=True)
 
 
-def one_run(args: argparse.Namespace, out: Path, record: Path | None) -> tuple[float, float]:
-    """``(wall seconds, tracking frames/s)`` of one ``scslam run``."""
+def one_run(args: argparse.Namespace, out: Path, record: Path | None) -> tuple[float, float, float]:
+    """``(wall seconds, CPU seconds, tracking frames/s)`` of one ``scslam run``."""
     cmd = [sys.executable, "-m", "scslam.cli", "-q", "run", "--sequence", SEQUENCE, "--kitti-root", str(args.data),
            "--out", str(out), "--overwrite", "--set", f"data.width={SIZE[0]}", "--set", f"data.height={SIZE[1]}",
            "--set", f"runtime.threads={args.threads}"]
@@ -88,11 +91,14 @@ def one_run(args: argparse.Namespace, out: Path, record: Path | None) -> tuple[f
     if record is not None:
         record.unlink(missing_ok=True)
         cmd += ["--record", str(record)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     metrics = json.loads((out / "metrics.json").read_text())
-    return wall, float(metrics["timing"]["tracking_frames_per_s"])
+    return wall, cpu, float(metrics["timing"]["tracking_frames_per_s"])
 
 
 def main() -> None:
@@ -112,7 +118,7 @@ def main() -> None:
     print(f"CPU: {cpu_model()}, {os.cpu_count()} CPUs; load average before: {load()}")
     print(f"{args.frames} frames at {SIZE[0]}x{SIZE[1]}, front end {front}, runtime.threads={args.threads}, "
           f"{args.runs} runs of each kind, alternated; settings: {' '.join(args.set) or '(defaults)'}")
-    times: dict[str, list[tuple[float, float]]] = {"off": [], "on": []}
+    times: dict[str, list[tuple[float, float, float]]] = {"off": [], "on": []}
     size = 0
     for r in range(args.runs):
         for kind in (("off", "on") if r % 2 == 0 else ("on", "off")):
@@ -120,13 +126,16 @@ def main() -> None:
             times[kind].append(one_run(args, work / kind, rrd))
             if rrd is not None:
                 size = rrd.stat().st_size
-            wall, fps = times[kind][-1]
-            print(f"  run {r + 1}, --record {kind}: {wall:.2f} s, tracking {fps:.2f} frames/s", flush=True)
-    wall = {k: statistics.median(w for w, _ in v) for k, v in times.items()}
-    fps = {k: statistics.median(f for _, f in v) for k, v in times.items()}
-    print(f"\nwithout --record: {wall['off']:.2f} s (tracking {fps['off']:.2f} frames/s)")
-    print(f"with --record:    {wall['on']:.2f} s (tracking {fps['on']:.2f} frames/s); recording {size / 1e6:.1f} MB")
-    print(f"ratio on/off: wall {wall['on'] / wall['off']:.3f}, tracking time {fps['off'] / fps['on']:.3f}")
+            wall, cpu, fps = times[kind][-1]
+            print(f"  run {r + 1}, --record {kind}: {wall:.2f} s, CPU {cpu:.2f} s, tracking {fps:.2f} frames/s",
+                  flush=True)
+    wall, cpu, fps = ({k: statistics.median(x[i] for x in v) for k, v in times.items()} for i in range(3))
+    for kind, text in (("off", "without --record"), ("on", "with --record   ")):
+        print(f"{'' if kind == 'on' else chr(10)}{text}: {wall[kind]:.2f} s, CPU {cpu[kind]:.2f} s, "
+              f"tracking {fps[kind]:.2f} frames/s (medians)")
+    print(f"recording: {size / 1e6:.1f} MB")
+    print(f"ratio on/off: wall {wall['on'] / wall['off']:.3f}, CPU {cpu['on'] / cpu['off']:.3f}, "
+          f"tracking time {fps['off'] / fps['on']:.3f}")
     print(f"load average after: {load()}")
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -56,7 +57,7 @@ def run_observer(args: argparse.Namespace, cfg: Any) -> Iterator[Any]:
 def training_viz(args: argparse.Namespace, cfg: Any) -> Iterator[Any]:
     """The :class:`scslam.viz.TrainingViz` of ``scslam train --viz/--record`` (None without them)."""
     viz, record = getattr(args, "viz", False), getattr(args, "record", None)
-    if not viz and record is None:
+    if (not viz and record is None) or os.environ.get("RANK", "0") != "0":  # torchrun: rank 0 logs
         yield None
         return
     _check_record(record, getattr(args, "overwrite", False) or cfg.output.overwrite)

@@ -265,3 +265,24 @@ def test_train_record_logs_loss_curves_and_sample_depth(tmp_path, capsys):
     assert rows["/samples/0/depth"] == rows["/samples/1/depth"] == 1  # after the epoch
     assert rows["/train/smooth"] == rows["/train/geometry"] == 2
     assert rows["/val/abs_rel"] == 1  # the one validation, after the epoch
+
+
+def test_viz_without_a_display_says_to_record_instead(ring_root, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("rerun")
+    from scslam.viz import stream
+
+    monkeypatch.setattr(stream, "_listening", lambda port: False)  # no viewer running
+    monkeypatch.setattr(stream.sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(run_args(ring_root, tmp_path / "run") + ["--viz"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no display" in err and "--record FILE.rrd" in err
+    assert not (tmp_path / "run").exists()  # nothing was run
+
+
+def test_rerun_processes_scslam_starts_get_no_usage_data_pipeline():
+    from scslam.viz.stream import rerun_env
+
+    env = rerun_env({"PATH": "/usr/bin"})
+    assert env == {"PATH": "/usr/bin", "CI": "1"}
