@@ -8,6 +8,7 @@
 ``mapping``        TSDF map of the keyframes after the solve: PLY files or open3d in memory
 ``outputs``        trajectories, ``keyframes.json``, ``loops.json``, synthetic map scoring
 ``run``            :func:`run_slam`: a data set through :class:`Slam` into a run folder
+``observer``       :class:`SlamObserver`: the hook an onlooker (``scslam.viz``) hears the run through
 ``settings``       the app's config onto the library dataclasses, ``scslam run``'s options
 ``threads``        :class:`Prefetcher` (frames read ahead), ``heap_trimmer``
 ``timing``         :class:`StageTimer`: seconds per stage, ``with timer.stage("map"):``
@@ -29,6 +30,7 @@ _EXPORTS = {
     "KeyframeRecord": "keyframes", "KeyframeStore": "keyframes",
     "MapSummary": "mapping", "InMemoryMap": "mapping", "build_map": "mapping",
     "RunResult": "run", "run_slam": "run", "read_frames": "run", "default_run_dir": "run",
+    "SlamObserver": "observer",
     "resolve_run_config": "settings",
     "StageTimer": "timing",
 }
