@@ -84,11 +84,11 @@ def verify(rrd: Path) -> None:
 
 @pytest.fixture(scope="module")
 def recorded_run(ring_root, tmp_path_factory):
-    """``scslam run --record`` on the ring: ``(run folder, recording)``."""
+    """``scslam run --record`` on the ring, keeping its keyframes: ``(run folder, recording)``."""
     pytest.importorskip("rerun")
     tmp = tmp_path_factory.mktemp("viz")
     out, rrd = tmp / "run", tmp / "run.rrd"
-    assert main(run_args(ring_root, out) + ["--record", str(rrd)]) == 0
+    assert main(run_args(ring_root, out) + ["--record", str(rrd), "--set", "run.keep_keyframes=true"]) == 0
     return out, rrd
 
 
@@ -118,6 +118,10 @@ def test_view_replays_a_finished_run_into_a_recording(recorded_run, tmp_path, ca
     assert rows["/world/camera/image"] == FRAMES + 1  # the images, read from the sequence again
     assert {"/world/trajectory/optimised", "/world/trajectory/ground_truth", "/world/map",
             "/world/loops/accepted"} <= set(rows)
+    import json
+
+    keyframes = json.loads((out / "keyframes.json").read_text())["count"]
+    assert rows["/world/keyframe"] == keyframes  # the depth of each kept keyframe (run.keep_keyframes)
     assert "/stats/frames_per_s" not in rows  # a replay has no rate to show
     # an existing recording is not replaced without --overwrite
     assert main(["view", str(out), "--record", str(rrd)]) == 2
