@@ -51,6 +51,8 @@ def run_observer(args: argparse.Namespace, cfg: Any) -> Iterator[Any]:
         yield observer
     finally:
         observer.close()
+        if record is not None and observer.frames_logged == 0:  # failed before the first frame: no file
+            record.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

@@ -159,6 +159,15 @@ def test_record_needs_an_rrd_name(ring_root, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_run_that_fails_before_its_first_frame_leaves_no_recording(ring_root, tmp_path, capsys):
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "run.rrd"
+    args = run_args(ring_root, tmp_path / "run") + ["--record", str(rrd), "--set", "data.start=100000"]
+    assert main(args) == 2
+    assert "error" in capsys.readouterr().err
+    assert not rrd.exists() and not rrd.with_name("run.rrd.part").exists()
+
+
 class Counting(SlamObserver):
     """Records the order and the arguments of the hook's calls."""
 
