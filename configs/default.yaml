@@ -251,3 +251,13 @@ adapt:
   lr: 0.0001                 # Adam learning rate
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
+
+# viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
+viz:
+  image_every: 1             # log the camera image every this many frames (0 = never; depth and poses are logged regardless)
+  jpeg_quality: 0            # 0 = raw pixels; 1-100 = JPEG-compress the logged images (smaller recordings, more CPU)
+  trajectory_every: 1        # re-log the growing frame-to-frame path every this many frames
+  map: mesh                  # at the end: mesh (mesh.ply) | cloud (cloud.ply) | none
+  max_map_points: 200000     # at most this many mesh vertices or cloud points are logged (evenly subsampled beyond)
+  memory_limit: 25%          # memory the viewer that --viz starts may use before it drops the oldest data
+  train_samples: 3           # scslam train --viz: validation frames whose depth is logged after every epoch

@@ -27,6 +27,7 @@ from scslam.cli.commands import (
 )
 from scslam.cli.adapting import add_adapt_parser
 from scslam.cli.console import Console, Progress
+from scslam.cli.viz import add_view_parser, add_viz_args
 from scslam.errors import ScslamError
 
 #: Examples and the most used settings, shown by ``scslam run --help``.
@@ -147,6 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in output.dir/train.name from resume.pt")
     p.add_argument("--pretrained-encoder", type=Path, metavar="PATH",
                    help="ImageNet initialisation from a local torchvision ResNet state-dict file (train.encoder_weights)")
+    add_viz_args(p, "the loss curves and sample depth predictions")
 
     p = add("prepare", cmd_prepare, "write SC-Depth's prepared training format from KITTI raw or odometry",
             needs=("torch", "cv2"))
@@ -212,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adapt", action="store_true",
                    help="first fine-tune the networks on this input itself, without labels (adapt.* settings; the "
                         "adapted weights are kept in the run folder and reused by a rerun with --overwrite)")
+    add_viz_args(p, "the run (images, depth, trajectories, loops, map)")
     _add_config_args(p)
 
     add_adapt_parser(add, _add_config_args)
@@ -243,7 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--weights", type=Path, help="weights of the network front end (default: the shipped weights/)")
     fe.add_argument("--ground-truth-front-end", action="store_true",
                     help="ground-truth motion and depth with seeded drift instead of the networks")
+    add_viz_args(p, "the demo's run")
 
+    add_view_parser(add, _add_config_args)
     return parser
 
 

@@ -128,8 +128,11 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ConfigError(f"--pretrained-encoder {args.pretrained_encoder}: file not found")
         cfg.train.encoder_weights = str(args.pretrained_encoder)
     bar = TrainBar("train")
+    from scslam.cli.viz import training_viz
+
     try:
-        result = run_training(cfg, resume=args.resume, progress=bar)
+        with training_viz(args, cfg) as viz:
+            result = run_training(cfg, resume=args.resume, progress=bar if viz is None else viz.wrap(bar))
     finally:
         bar.close()
     data = result.data
@@ -270,11 +273,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if note:
         console.info(note)
     console.detail(_settings_summary(cfg))
+    from scslam.cli.viz import run_observer
+
     adapt_bar = TrainBar("adapt")
     adapt = {"progress": adapt_bar, "stage": console.info} if args.adapt else False
     try:
-        with Progress("run - tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
-            result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar, adapt=adapt)
+        with run_observer(args, cfg) as observer, Progress("run - tracking") as bar:  # its rate: the frame loop alone
+            result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar,
+                              observer=observer, adapt=adapt)
     finally:
         adapt_bar.close()
     if result.adaptation:
@@ -334,11 +340,15 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from scslam.cli.viz import run_observer
+    from scslam.config import Config
     from scslam.demo import run_demo
 
-    with Progress("demo: rendering") as bar, Progress("demo: SLAM") as run_bar:
+    with run_observer(args, Config()) as observer, Progress("demo: rendering") as bar, \
+            Progress("demo: SLAM") as run_bar:
         result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar,
-                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end)
+                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end,
+                          observer=observer)
     print(result.table)
     print(f"\nrun folder: {result.out_dir}")
     for label, path in result.outputs.items():
