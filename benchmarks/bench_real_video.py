@@ -2,10 +2,11 @@
 against a straight line at constant speed and a camera standing still, computed in the same run.
 
 For each shared sequence (KITTI 06 frames 0-50, 7-Scenes redkitchen frames 0-499) it runs the
-system as a user would (input, intrinsics, weights: nothing else) and with each pose refinement,
-and prints
+system as a user would (input, intrinsics, weights: nothing else; the default refinement is
+``direct`` where it lowers the photometric cost by ``tracker.direct.min_gain``) and with the other
+refinements, and prints
 
-    | sequence | PoseNet f2f | default run, optimised | refine=direct | refine=epipolar | straight line | standing still |
+    | sequence | PoseNet f2f | default run, optimised | refine=none | refine=epipolar | straight line | standing still |
 
 With ``--adapt`` every run first adapts the networks to the sequence itself (``scslam run
 --adapt``; the first run adapts, the others reuse the adapted weights) and the table also gives
@@ -44,7 +45,8 @@ def cpu_model() -> str:
 
 
 def sequences(shared: Path) -> dict:
-    """name -> (config overrides of the user's command, network size or None)."""
+    """name -> (config overrides of the user's command, network size of an adapted run or None:
+    without ``--adapt`` the networks run at the weights' training size, as a user's plain run)."""
     return {
         "kitti06": ({"data.kind": "kitti_odometry", "data.root": str(shared / "kitti_odometry"), "data.sequence": "06",
                      "data.camera": 0}, None),
@@ -112,7 +114,7 @@ def bench(name: str, overrides: dict, size, out: Path, adapt: bool) -> dict:
     row["frames"] = default.frames
     if default.adaptation:
         row["adaptation"] = {k: default.adaptation[k] for k in ("steps", "seconds", "photo_before", "photo_after")}
-    for refine in ("direct", "epipolar"):
+    for refine in ("none", "epipolar"):
         # the adapted weights of the default run (no second adaptation)
         res = run_slam(config(overrides, size, refine), out / name / refine, weights=weights, overwrite=True)
         row[refine] = ate_of(res.metrics, "optimised")
@@ -130,14 +132,14 @@ def bench(name: str, overrides: dict, size, out: Path, adapt: bool) -> dict:
 
 
 def table(rows: list[dict], adapt: bool) -> str:
-    head = ["sequence", "path", "PoseNet f2f", "default run, optimised", "refine=direct", "refine=epipolar",
+    head = ["sequence", "path", "PoseNet f2f", "default run, optimised", "refine=none", "refine=epipolar",
             "straight line", "standing still"]
     if adapt:
         head += ["adaptation + default run", "photometric loss"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [f"{r['sequence']} ({r['frames']} frames)", f"{r['path_m']:.1f} m"] + [
-            f"{r[k]:.3f} m" for k in ("posenet_f2f", "default_opt", "direct", "epipolar", "straight", "still")]
+            f"{r[k]:.3f} m" for k in ("posenet_f2f", "default_opt", "none", "epipolar", "straight", "still")]
         if adapt:
             a = r.get("adaptation") or {}
             cells += [f"{r['default_s'] / 60:.1f} min ({a.get('steps')} steps)",
@@ -165,7 +167,8 @@ def main() -> None:
     for name, (overrides, size) in sequences(shared).items():
         if args.only and name != args.only:
             continue
-        rows.append(bench(name, overrides, size, args.out / ("adapted" if args.adapt else "shipped"), args.adapt))
+        rows.append(bench(name, overrides, size if args.adapt else None, args.out / ("adapted" if args.adapt else "shipped"),
+                          args.adapt))
         print(json.dumps(rows[-1]), flush=True)
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment\n")
     print(table(rows, args.adapt))

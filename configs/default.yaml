@@ -108,6 +108,7 @@ train:
   min_depth: 0.001           # validation depth metrics: ignore ground truth below this (metres)
   max_depth: 80.0            # validation depth metrics: cap ground truth and prediction at this (metres)
   max_minutes: 0.0           # stop after the step that passes this many minutes of training, closing the epoch (0 = no limit)
+  freeze_bn: false           # keep the batch-norm running statistics (fine-tuning with small batches of one scene)
   loss:  # LossConfig
     photo_weight: 1.0        # alpha: weight of the masked photometric loss
     smooth_weight: 0.1       # beta: weight of the edge-aware smoothness loss
@@ -251,6 +252,7 @@ adapt:
   lr: 0.0001                 # Adam learning rate
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
+  freeze_bn: true            # keep the batch-norm running statistics (a few snippets of one scene per step are too noisy to replace them)
 
 # viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
 viz:

@@ -250,6 +250,9 @@ class TrainOptions:
             predictions are clamped into it after median scaling).
         max_minutes: stop after the step that passes this many minutes of training (0 = no
             limit); the epoch is then closed as if it had ended (validated, written).
+        freeze_bn: keep the batch-norm layers' running statistics as they are (eval mode while
+            training; their scales and shifts still learn): for fine-tuning with small batches of
+            one scene, whose batch statistics are too noisy to replace the trained ones.
         loss: loss weights and switches.
     """
 
@@ -278,6 +281,7 @@ class TrainOptions:
     min_depth: float = 1e-3
     max_depth: float = 80.0
     max_minutes: float = 0.0
+    freeze_bn: bool = False
     loss: LossConfig = field(default_factory=LossConfig)
 
     def __post_init__(self) -> None:

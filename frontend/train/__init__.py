@@ -313,7 +313,7 @@ def train(
     if not out_dir.is_dir():
         raise FrontendError(f"{out_dir}: output folder does not exist")
 
-    core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last).to(device)
+    core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last, opts.freeze_bn).to(device)
     if opts.channels_last:
         core = core.to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(core.parameters(), lr=opts.lr, betas=tuple(opts.betas), weight_decay=opts.weight_decay)

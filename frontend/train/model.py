@@ -28,10 +28,21 @@ class SCDepthModel(nn.Module):
     """
 
     def __init__(self, depth_net: nn.Module, pose_net: nn.Module, num_scales: int = 1,
-                 channels_last: bool = False):
+                 channels_last: bool = False, freeze_bn: bool = False):
         super().__init__()
         self.depth_net, self.pose_net, self.num_scales = depth_net, pose_net, num_scales
         self.channels_last = channels_last
+        self.freeze_bn = freeze_bn
+
+    def train(self, mode: bool = True) -> "SCDepthModel":
+        """As :meth:`torch.nn.Module.train`; with ``freeze_bn`` the batch-norm layers stay in
+        eval mode (their running statistics are kept; their scales and shifts still learn)."""
+        super().train(mode)
+        if self.freeze_bn and mode:
+            for m in self.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+        return self
 
     def depths(self, x: torch.Tensor) -> list[torch.Tensor]:
         disps = self.depth_net.disparities(x)[: self.num_scales]

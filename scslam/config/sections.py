@@ -217,6 +217,7 @@ class AdaptSection:
     lr: float = 1e-4
     batch_size: int = 4
     val_samples: int = 64
+    freeze_bn: bool = True
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not self.minutes >= 0:

@@ -20,7 +20,9 @@ refinement (``tracker.refine``), given that adapted depth, tracks such footage w
    PoseNet's own), the networks of the first phase are kept, and the record says so.
 
 Before the first step and after the last, the photometric loss is measured on the same
-``adapt.val_samples`` snippets (no augmentation): the before and after a run reports.
+``adapt.val_samples`` snippets (no augmentation): the before and after a run reports. It is
+also the label-free judge: a phase that raises it is undone (the source weights are kept when
+nothing lowered it).
 
 The adapted weights are written with what they were adapted on (:data:`ADAPT_META_KEY` in the
 file's meta, and the whole record as JSON beside it: ``adapted.pth`` -> ``adapted.json``): the input, its frames, the source weights' SHA-256,
@@ -163,7 +165,7 @@ def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, 
     return dataclasses.replace(
         base, epochs=1, epoch_size=max(1, steps), batch_size=a.batch_size, lr=a.lr, lr_milestones=(),
         val_samples=val_samples, validate_first=True, tensorboard=False, keep_epochs=False, average_from=0,
-        select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0,
+        select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0, freeze_bn=a.freeze_bn,
     )
 
 
@@ -224,6 +226,64 @@ def _photo(metrics: dict) -> float:
     return float(metrics.get("photo", math.nan))
 
 
+class _Adaptation:
+    """One adaptation under way: the networks, the frames, the validation snippets, the phases
+    done so far (what the record keeps) and the notes for the user."""
+
+    def __init__(self, cfg: Any, weights: Path, size: tuple[int, int], source: Any, work: Path,
+                 progress: Callable[[Any], None] | None, device: str):
+        from frontend.networks.checkpoints import load_depth_net, load_pose_net
+
+        self.cfg, self.size, self.source, self.work = cfg, size, source, work
+        self.progress, self.device = progress, device
+        self.depth_net, self.depth_meta = load_depth_net(weights)
+        self.pose_net, _ = load_pose_net(weights)
+        self.depth_net.train()
+        self.pose_net.train()
+        self.val_set = _snippets(cfg, source, augment=False)
+        self.phases: list[dict] = []
+        self.notes: list[str] = []
+
+    def state(self) -> list[dict]:
+        return _state(self.depth_net, self.pose_net)
+
+    def restore(self, state: list[dict]) -> None:
+        _restore(self.depth_net, self.pose_net, state)
+
+    def phase(self, name: str, dataset: Any, steps: int, minutes: float, weight: float) -> dict:
+        """Train both networks (:func:`frontend.train.train`) for one phase; its record."""
+        from frontend.train import train
+
+        folder = self.work / name
+        folder.mkdir(parents=True, exist_ok=True)
+        opts = _train_options(self.cfg, steps, minutes, weight, self.cfg.adapt.val_samples)
+        res = train(self.depth_net, self.pose_net, dataset, self.val_set, folder, opts, self.device,
+                    progress=self.progress, seed=self.cfg.runtime.seed,
+                    meta={"width": self.size[0], "height": self.size[1]})
+        self.phases.append({"name": name, "steps": res.steps, "photo_before": _photo(res.val_history[0]),
+                            "photo_after": _photo(res.val_history[-1]), "teacher_weight": weight, "kept": True})
+        return self.phases[-1]
+
+    def keep_if_better(self, state: list[dict], than: float, what: str) -> None:
+        """Undo the last phase (back to ``state``) when it left the photometric loss above ``than``
+        (by more than :data:`TEACHER_TOLERANCE`)."""
+        last = self.phases[-1]
+        if last["photo_after"] > than * (1.0 + TEACHER_TOLERANCE):
+            self.restore(state)
+            last["kept"] = False
+            self.notes.append(f"adapt: {what} raised the photometric loss from {than:.4f} to "
+                              f"{last['photo_after']:.4f}, so it is undone")
+
+    @property
+    def photo_before(self) -> float:
+        return self.phases[0]["photo_before"]
+
+    @property
+    def photo_after(self) -> float:
+        kept = [p for p in self.phases if p["kept"]]
+        return kept[-1]["photo_after"] if kept else self.photo_before
+
+
 def adapt_weights(
     cfg: Any,
     weights: str | os.PathLike,
@@ -236,6 +296,11 @@ def adapt_weights(
     device: str = "cpu",
 ) -> AdaptResult:
     """Adapt the networks of ``weights`` to the sequence ``cfg.data`` describes; write ``out``.
+
+    Each phase is kept only where it does not raise the photometric loss on the validation
+    snippets (label-free): a teacher whose poses explain the frames worse than PoseNet's own is
+    undone, and so is an adaptation that leaves the loss above the source weights' (the source
+    networks are written then, and the record says so).
 
     Args:
         cfg: resolved config; ``data`` picks the frames, ``adapt`` the budget and teacher,
@@ -253,8 +318,7 @@ def adapt_weights(
     Raises:
         ConfigError: bad settings; DatasetError: an input too short for one snippet.
     """
-    from frontend.networks.checkpoints import load_depth_net, load_pose_net, save_checkpoint
-    from frontend.train import train
+    from frontend.networks.checkpoints import save_checkpoint
     from scslam.datasets import open_from_config
     from scslam.io import write_json
     from scslam.training.sources import InMemory
@@ -273,75 +337,59 @@ def adapt_weights(
                                photo_after=record["photo_after"], steps=record["steps"])
     t0 = time.perf_counter()
     size = adapt_size(cfg, weights)
-    data = dataclasses.replace(cfg.data, width=size[0], height=size[1])
-    seq = open_from_config(data)
+    seq = open_from_config(dataclasses.replace(cfg.data, width=size[0], height=size[1]))
     say(f"adapt: reading {len(seq)} frames of {seq.name} at {size[0]}x{size[1]}")
     source = InMemory(seq)
     if len(source) < 1 + (cfg.train.sequence_length - 1) * a.skip:
         raise DatasetError(f"{seq.name}: {len(source)} frames are too few to adapt on "
                            f"({cfg.train.sequence_length}-frame snippets, adapt.skip {a.skip})")
-    depth_net, depth_meta = load_depth_net(weights)
-    pose_net, _ = load_pose_net(weights)
-    depth_net.train()
-    pose_net.train()
-    val_set = _snippets(cfg, source, augment=False)
-    work = Path(work_dir) if work_dir is not None else out.parent / "adapt"
+    job = _Adaptation(cfg, weights, size, source, Path(work_dir) if work_dir is not None else out.parent / "adapt",
+                      progress, device)
+    source_state = job.state()
     teacher = a.teacher != "none" and a.teacher_weight > 0
-    first_share = a.teacher_from if teacher else 1.0
-    steps1 = max(1, round(a.steps * first_share)) if a.steps > 0 else UNLIMITED_STEPS
-    minutes1 = a.minutes * first_share if a.minutes > 0 else 0.0
-    phases: list[dict] = []
-
-    def phase(name: str, dataset: Any, steps: int, minutes: float, weight: float) -> Any:
-        folder = work / name
-        folder.mkdir(parents=True, exist_ok=True)
-        opts = _train_options(cfg, steps, minutes, weight, a.val_samples)
-        res = train(depth_net, pose_net, dataset, val_set, folder, opts, device, progress=progress,
-                    seed=cfg.runtime.seed, meta={"width": size[0], "height": size[1]})
-        phases.append({"name": name, "steps": res.steps, "photo_before": _photo(res.val_history[0]),
-                       "photo_after": _photo(res.val_history[-1]), "teacher_weight": weight})
-        return res
-
+    share = a.teacher_from if teacher else 1.0
     say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher else ""))
-    phase("photometric", _snippets(cfg, source), steps1, minutes1, 0.0)
-    teacher_note = None
+    job.phase("photometric", _snippets(cfg, source), max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS,
+              a.minutes * share, 0.0)
     if teacher:
-        say(f"adapt: teacher pass, tracking the {len(source)} frames with tracker.refine={a.teacher}")
-        poses = teacher_trajectory(cfg, seq, source, depth_net, pose_net, size, device)
-        left_steps = a.steps - phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
-        left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
-        if (a.steps > 0 and left_steps < 1) or (a.minutes > 0 and left_minutes <= 0):
-            teacher_note = "no budget left after the teacher pass"
-        else:
-            say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
-            state = _state(depth_net, pose_net)
-            phase("teacher", _snippets(cfg, source, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
-            if phases[-1]["photo_after"] > phases[0]["photo_after"] * (1.0 + TEACHER_TOLERANCE):
-                # the teacher disagreed with the frames: its poses explain them worse than PoseNet's own
-                _restore(depth_net, pose_net, state)
-                phases[-1]["kept"] = False
-                teacher_note = (f"adapt: the {a.teacher} teacher raised the photometric loss from "
-                                f"{phases[0]['photo_after']:.4f} to {phases[-1]['photo_after']:.4f}; the networks "
-                                "of the first phase are kept")
-            else:
-                phases[-1]["kept"] = True
+        _teacher_phase(job, seq, t0, say)
+    if job.photo_after > job.photo_before:  # nothing the frames could tell made them better explained
+        job.restore(source_state)
+        for p in job.phases:
+            p["kept"] = False
+        job.notes.append(f"adapt: the photometric loss did not go down ({job.photo_before:.4f} -> "
+                         f"{job.phases[-1]['photo_after']:.4f}); the source weights are kept")
     seconds = time.perf_counter() - t0
-    kept = [p for p in phases if p.get("kept", True)]
-    before, after = phases[0]["photo_before"], kept[-1]["photo_after"]
+    before, after = job.photo_before, job.photo_after
     record = {
         "input": input_identity(cfg), "sequence": seq.name, "frames": len(source),
         "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
-        "settings": adapt_settings(cfg, size), "steps": sum(p["steps"] for p in phases),
-        "seconds": round(seconds, 2), "phases": phases, "photo_before": before, "photo_after": after,
-        "teacher_note": teacher_note,
+        "settings": adapt_settings(cfg, size), "steps": sum(p["steps"] for p in job.phases),
+        "seconds": round(seconds, 2), "phases": job.phases, "photo_before": before, "photo_after": after,
+        "notes": job.notes,
     }
-    meta = {"width": size[0], "height": size[1], "mean": depth_meta.get("mean"), "std": depth_meta.get("std"),
+    meta = {"width": size[0], "height": size[1], "mean": job.depth_meta.get("mean"), "std": job.depth_meta.get("std"),
             ADAPT_META_KEY: {k: record[k] for k in ("sequence", "frames", "source_sha256", "steps",
                                                     "photo_before", "photo_after")}}
-    meta = {k: v for k, v in meta.items() if v is not None}
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, {"depth": depth_net, "pose": pose_net}, meta)
+    save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net}, {k: v for k, v in meta.items() if v is not None})
     record["weights_sha256"] = file_sha256(out)
     write_json(out.with_suffix(ADAPT_RECORD_SUFFIX), record)
     return AdaptResult(out, record, photo_before=before, photo_after=after, steps=record["steps"], seconds=seconds,
-                       warnings=[teacher_note] if teacher_note else [])
+                       warnings=list(job.notes))
+
+
+def _teacher_phase(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None]) -> None:
+    """The teacher pass and the phase that learns from it, with what is left of the budget."""
+    a = job.cfg.adapt
+    say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={a.teacher}")
+    poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device)
+    left_steps = a.steps - job.phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
+    left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
+    if (a.steps > 0 and left_steps < 1) or (a.minutes > 0 and left_minutes <= 0):
+        job.notes.append("adapt: no budget left after the teacher pass")
+        return
+    say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
+    state = job.state()
+    job.phase("teacher", _snippets(job.cfg, job.source, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
+    job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")

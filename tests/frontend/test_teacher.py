@@ -99,3 +99,28 @@ def test_max_minutes_closes_the_epoch_early(tmp_path):
     assert (tmp_path / "last.pth").is_file() and len(res.val_history) == 1
     with pytest.raises(FrontendError, match="max_minutes"):
         options(max_minutes=-1.0)
+
+
+def test_freeze_bn_keeps_the_running_statistics_while_the_rest_trains():
+    from torch import nn
+
+    from frontend.train import SCDepthModel
+
+    class WithBN(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.conv, self.bn = nn.Conv2d(3, 4, 3, padding=1), nn.BatchNorm2d(4)
+
+        def forward(self, x):
+            return self.bn(self.conv(x))
+
+    for freeze in (True, False):
+        net = WithBN()
+        core = SCDepthModel(net, nn.Identity(), freeze_bn=freeze)
+        core.train()
+        assert core.training and net.conv.training and net.bn.training is (not freeze)
+        before = net.bn.running_mean.clone()
+        net(torch.randn(2, 3, 8, 8) + 3.0)
+        assert torch.equal(net.bn.running_mean, before) is freeze
+        core.eval()
+        assert not net.bn.training
