@@ -108,6 +108,7 @@ train:
   min_depth: 0.001           # validation depth metrics: ignore ground truth below this (metres)
   max_depth: 80.0            # validation depth metrics: cap ground truth and prediction at this (metres)
   max_minutes: 0.0           # stop after the step that passes this many minutes of training, closing the epoch (0 = no limit)
+  warmup_steps: 0            # raise the learning rate linearly over the first this many steps (0 = none; fine-tuning)
   freeze_bn: false           # keep the batch-norm running statistics (fine-tuning with small batches of one scene)
   loss:  # LossConfig
     photo_weight: 1.0        # alpha: weight of the masked photometric loss
@@ -253,6 +254,7 @@ adapt:
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
   freeze_bn: true            # keep the batch-norm running statistics (a few snippets of one scene per step are too noisy to replace them)
+  warmup_steps: 20           # raise the learning rate linearly over the first this many steps of each phase (Adam's first steps are large)
 
 # viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
 viz:

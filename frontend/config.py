@@ -250,6 +250,9 @@ class TrainOptions:
             predictions are clamped into it after median scaling).
         max_minutes: stop after the step that passes this many minutes of training (0 = no
             limit); the epoch is then closed as if it had ended (validated, written).
+        warmup_steps: raise the learning rate linearly from ``lr / warmup_steps`` to ``lr`` over
+            the first this many steps (0 = none): Adam's first steps move every weight by about
+            the learning rate, which throws fine-tuned networks off their optimum.
         freeze_bn: keep the batch-norm layers' running statistics as they are (eval mode while
             training; their scales and shifts still learn): for fine-tuning with small batches of
             one scene, whose batch statistics are too noisy to replace the trained ones.
@@ -281,6 +284,7 @@ class TrainOptions:
     min_depth: float = 1e-3
     max_depth: float = 80.0
     max_minutes: float = 0.0
+    warmup_steps: int = 0
     freeze_bn: bool = False
     loss: LossConfig = field(default_factory=LossConfig)
 
@@ -288,7 +292,7 @@ class TrainOptions:
         for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise FrontendError(f"TrainOptions.{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("epoch_size", "workers", "val_samples", "checkpoint_every"):
+        for name in ("epoch_size", "workers", "val_samples", "checkpoint_every", "warmup_steps"):
             if getattr(self, name) < 0:
                 raise FrontendError(f"TrainOptions.{name}: expected >= 0, got {getattr(self, name)}")
         if self.lr <= 0:

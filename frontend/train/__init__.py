@@ -165,9 +165,20 @@ class _Run:
         gnorm = torch.nn.utils.clip_grad_norm_(self.params, math.inf)
         if not bool(torch.isfinite(gnorm)):
             raise self._stopped(epoch, f"the gradients are not finite (loss {float(terms.total.detach()):.4g})")
+        self._warm_up()
         self.optimizer.step()
         self.step += 1
         return terms
+
+    def _warm_up(self) -> None:
+        """The learning rate of this step: the schedule's, scaled by ``(step + 1) / warmup_steps``
+        during the first ``opts.warmup_steps`` steps (Adam's first steps move every weight by
+        about the learning rate whatever its gradient: too much for networks being fine-tuned)."""
+        if not self.opts.warmup_steps:
+            return
+        factor = min(1.0, (self.step + 1) / self.opts.warmup_steps)
+        for group, lr in zip(self.optimizer.param_groups, self.scheduler.get_last_lr()):
+            group["lr"] = lr * factor
 
     def log_step(self, terms: LossTerms, epoch: int, dt: float) -> None:
         loss = float(terms.total.detach())

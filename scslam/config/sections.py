@@ -218,6 +218,7 @@ class AdaptSection:
     batch_size: int = 4
     val_samples: int = 64
     freeze_bn: bool = True
+    warmup_steps: int = 20
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not self.minutes >= 0:
@@ -231,6 +232,8 @@ class AdaptSection:
         for name in ("skip", "batch_size", "val_samples"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"AdaptSection.{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if self.warmup_steps < 0:
+            raise ConfigError(f"AdaptSection.warmup_steps: expected an integer >= 0, got {self.warmup_steps}")
 
 
 @dataclass

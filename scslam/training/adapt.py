@@ -166,6 +166,7 @@ def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, 
         base, epochs=1, epoch_size=max(1, steps), batch_size=a.batch_size, lr=a.lr, lr_milestones=(),
         val_samples=val_samples, validate_first=True, tensorboard=False, keep_epochs=False, average_from=0,
         select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0, freeze_bn=a.freeze_bn,
+        warmup_steps=a.warmup_steps,
     )
 
 

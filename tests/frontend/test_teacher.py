@@ -124,3 +124,13 @@ def test_freeze_bn_keeps_the_running_statistics_while_the_rest_trains():
         assert torch.equal(net.bn.running_mean, before) is freeze
         core.eval()
         assert not net.bn.training
+
+
+def test_warmup_raises_the_learning_rate_linearly(tmp_path):
+    src = corridor_source(10)
+    d, p = tiny_nets()
+    train(d, p, SnippetDataset([src]), None, tmp_path, options(epoch_size=6, lr=1e-3, warmup_steps=4))
+    import csv
+
+    lrs = [float(r["lr"]) for r in csv.DictReader(open(tmp_path / "log.csv"))]
+    assert lrs == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])

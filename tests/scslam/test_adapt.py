@@ -1,0 +1,152 @@
+"""Self-supervised adaptation to the input (``scslam adapt``, ``scslam run --adapt``): the
+photometric loss goes down on a short synthetic clip and on the shared real KITTI frames, the
+adapted weights round-trip and a rerun of the same input, weights and settings reuses them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from frontend.networks.checkpoints import load_depth_net, load_pose_net
+from scslam.config import Config
+from scslam.errors import ConfigError
+from scslam.synth import synthesize_sequence
+from scslam.training.adapt import ADAPT_META_KEY, adapt_weights, find_reusable
+
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = REPO / "weights" / "scslam-synth-r18-224x64.pth"
+FRAMES = 16
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    """A short synthetic street clip (KITTI layout) the shipped weights were not trained on."""
+    root = tmp_path_factory.mktemp("clip")
+    synthesize_sequence(root, "00", trajectory="loop", frames=FRAMES, size=(224, 64), moving_objects=1, seed=11)
+    return root
+
+
+def clip_config(root: Path, steps: int = 6, teacher: str = "direct") -> Config:
+    cfg = Config()
+    cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(root), "00", 2
+    cfg.data.width, cfg.data.height = 224, 64
+    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = steps, teacher, 2, 6
+    cfg.adapt.lr = 3e-4
+    cfg.loops.enabled = False
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def adapted(clip, tmp_path_factory):
+    out = tmp_path_factory.mktemp("adapted") / "adapted.pth"
+    seen = []
+    res = adapt_weights(clip_config(clip), SHIPPED, out, progress=seen.append, stage=seen.append)
+    return res, seen
+
+
+def test_adaptation_lowers_the_photometric_loss_on_a_synthetic_clip(adapted):
+    res, seen = adapted
+    assert not res.reused and res.steps == 6
+    assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
+    phases = res.record["phases"]
+    assert [p["name"] for p in phases] == ["photometric", "teacher"] and [p["steps"] for p in phases] == [3, 3]
+    assert phases[1]["teacher_weight"] == pytest.approx(0.1)
+    steps = [p for p in seen if getattr(p, "phase", None) == "train"]
+    assert len(steps) == 6 and all(p.loss > 0 for p in steps)  # what the bar shows, step by step
+    assert any(isinstance(line, str) and "teacher pass" in line for line in seen)
+    log = (res.weights.parent / "adapt" / "teacher" / "log.csv").read_text().splitlines()
+    assert "teacher" in log[0].split(",") and len(log) == 4
+
+
+def test_adapted_weights_round_trip_and_say_what_they_were_adapted_on(adapted, clip):
+    res, _ = adapted
+    depth, meta = load_depth_net(res.weights)
+    pose, _ = load_pose_net(res.weights)
+    assert (meta["width"], meta["height"]) == (224, 64)
+    assert meta[ADAPT_META_KEY]["frames"] == FRAMES and meta[ADAPT_META_KEY]["steps"] == 6
+    record = json.loads(res.weights.with_suffix(".json").read_text())
+    assert record["input"]["sequence"] == "00" and record["frames"] == FRAMES
+    assert record["photo_after"] == pytest.approx(res.photo_after)
+    # the same input, weights and settings: reused, nothing trained
+    again = adapt_weights(clip_config(clip), SHIPPED, res.weights, progress=lambda p: pytest.fail("trained again"))
+    assert again.reused and again.photo_after == pytest.approx(res.photo_after)
+    assert find_reusable(res.weights, clip_config(clip, steps=7), SHIPPED) is None  # other settings
+    other = clip_config(clip)
+    other.data.max_frames = 10
+    assert find_reusable(res.weights, other, SHIPPED) is None  # other frames
+
+
+def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
+    cfg = Config()
+    cfg.data.root, cfg.data.sequence, cfg.data.camera = str(shared_data / "kitti_odometry"), "06", 0
+    cfg.data.max_frames = 20
+    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples, cfg.adapt.lr = 5, "none", 2, 6, 3e-4
+    res = adapt_weights(cfg, SHIPPED, tmp_path / "kitti06.pth")
+    assert res.steps == 5 and [p["name"] for p in res.record["phases"]] == ["photometric"]
+    assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
+
+
+def test_a_run_with_adapt_reports_before_and_after_and_a_rerun_reuses(clip, tmp_path):
+    from scslam.slam.run import run_slam
+
+    cfg = clip_config(clip, steps=2, teacher="none")
+    first = run_slam(cfg, tmp_path / "run", weights=SHIPPED, adapt=True)
+    a = first.adaptation
+    assert a is not None and not a["reused"] and a["steps"] == 2 and a["photo_after"] < a["photo_before"]
+    assert first.outputs["adapted_weights"] == tmp_path / "run" / "adapted.pth"
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["run"]["adaptation"]["photo_before"] == pytest.approx(a["photo_before"])
+    assert metrics["run"]["weights"] == str(tmp_path / "run" / "adapted.pth")
+    assert "adapted to this input (2 steps" in (tmp_path / "run" / "report.md").read_text()
+    second = run_slam(cfg, tmp_path / "run", weights=SHIPPED, adapt=True, overwrite=True)
+    assert second.adaptation["reused"] and second.adaptation["photo_after"] == pytest.approx(a["photo_after"])
+
+
+def test_cli_adapt_writes_weights_and_refuses_what_it_must_not_replace(clip, tmp_path, capsys):
+    from scslam.cli import main
+
+    out = tmp_path / "w" / "clip.pth"
+    base = ["adapt", "--kitti-root", str(clip), "--weights", str(SHIPPED), "--out", str(out), "--steps", "2",
+            "--set", "adapt.teacher=none", "--set", "adapt.batch_size=2", "--set", "adapt.val_samples=4",
+            "--set", "data.width=224", "--set", "data.height=64", "--set", "data.camera=2"]
+    assert main([*base[:1], str(clip / "missing"), *base[1:]]) == 2
+    assert "no such video file or image folder, nor a KITTI sequence number" in capsys.readouterr().err
+    assert main([*base[:1], "clip", *base[1:]]) == 2  # neither a path nor a sequence number
+    capsys.readouterr()
+    cfg_args = [*base[:1], "00", *base[1:]]
+    assert main(cfg_args) == 0
+    printed = capsys.readouterr().out
+    assert "adapted: 2 steps" in printed and "photometric loss" in printed
+    assert out.is_file() and out.with_suffix(".json").is_file() and (tmp_path / "w" / "clip_adapt").is_dir()
+    assert main(cfg_args) == 0 and "reused" in capsys.readouterr().out
+    assert main([*cfg_args, "--steps", "3"]) == 2  # other settings: not replaced without --overwrite
+    assert "--overwrite replaces it" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["adapt", "0"])  # --out is required
+
+
+def test_bad_budgets_and_outputs_are_refused(clip, tmp_path):
+    cfg = clip_config(clip)
+    cfg.adapt.steps = 0
+    with pytest.raises(ConfigError, match="adapt.steps / adapt.minutes"):
+        adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
+    with pytest.raises(ConfigError, match="not found"):
+        adapt_weights(clip_config(clip), tmp_path / "none.pth", tmp_path / "a.pth")
+    cfg = clip_config(clip)
+    cfg.run.network_size = [100, 64]
+    with pytest.raises(ConfigError, match="multiples of 32"):
+        adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
+
+
+def test_run_without_weights_uses_the_shipped_ones_and_says_so_once(shared_data, tmp_path, capsys):
+    from scslam.cli import main
+
+    out = tmp_path / "run06"
+    assert main(["run", "--sequence", "06", "--kitti-root", str(shared_data / "kitti_odometry"), "--camera", "0",
+                 "--out", str(out), "--set", "data.max_frames=8", "--set", "loops.enabled=false",
+                 "--set", "tsdf.enabled=false"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("trained on synthetic streets") == 1
+    assert json.loads((out / "metrics.json").read_text())["run"]["weights"] == str(SHIPPED)
