@@ -49,6 +49,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from frontend.engines import build_engine, cpu_bf16_flags, resolve_engine, resolve_precision
 from frontend.errors import FrontendError
 from frontend.geometry import pose_vec2mat
 from frontend.networks.checkpoints import DEFAULT_MEAN, DEFAULT_STD, load_depth_net, load_pose_net
@@ -94,8 +95,9 @@ def fast_bf16_available(device: torch.device) -> bool:
     device = torch.device(device)
     if device.type == "cpu":
         with contextlib.suppress(Exception):
-            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-        return False
+            if torch.ops.mkldnn._is_mkldnn_bf16_supported():
+                return True
+        return cpu_bf16_flags()  # avx512_bf16 / amx_bf16 in /proc/cpuinfo
     if device.type == "cuda":
         return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
     return False
@@ -221,6 +223,9 @@ class _Predictor:
         batch_size: int = 8,
         bf16: bool | None = None,
         channels_last: bool = True,
+        engine: str = "torch",
+        precision: str = "auto",
+        cache_dir: str | os.PathLike | None = None,
     ):
         self.model = model
         #: What the weights file said (set by ``from_weights``; empty otherwise).
@@ -240,7 +245,14 @@ class _Predictor:
             raise FrontendError(f"batch_size: expected a positive integer, got {batch_size!r}")
         self.batch_size = batch_size
         self.device = next(model.parameters()).device
-        self.bf16 = resolve_bf16(bf16, self.kind, self.device)
+        #: ``"torch"`` or ``"openvino"`` (:func:`frontend.engines.resolve_engine`).
+        self.engine = resolve_engine(engine, self.device)
+        #: ``"fp32"``, ``"bf16"`` or ``"int8"``: ``precision`` ``auto`` follows ``bf16``.
+        self.precision = resolve_precision(precision, resolve_bf16(bf16, self.kind, self.device), self.engine)
+        self.bf16 = self.precision == "bf16"
+        self.cache_dir = None if cache_dir is None else str(cache_dir)
+        self._engine: Any = None
+        self._engine_version: tuple | None = None
         self.channels_last = bool(channels_last)
         if self.channels_last:
             model.to(memory_format=torch.channels_last)
@@ -259,6 +271,28 @@ class _Predictor:
                 self._fast.to(memory_format=torch.channels_last)
             self._fast_version = version
         return self._fast
+
+    def engine_runner(self) -> Any:
+        """The optimised engine (``engine != "torch"``), built for the model's current weights
+        (rebuilt when they change; converted once, then read from the cache)."""
+        version = weights_version(self.model)
+        if self._engine is None or version != self._engine_version:
+            self._engine = build_engine(self.model, self.kind, self.size, self.precision, self.cache_dir,
+                                        threads=torch.get_num_threads())
+            self._engine_version = version
+        return self._engine
+
+    def prepare(self) -> None:
+        """Convert (or read from the cache) and compile the engine now rather than on the first
+        batch; int8 waits for its calibration frames (the first batch)."""
+        if self.engine != "torch" and self.precision != "int8":
+            engine = self.engine_runner()
+            if engine._ov_model is None:
+                engine.load()
+
+    def _run_engine(self, *xs: torch.Tensor) -> list[torch.Tensor]:
+        arrays = [x.detach().to("cpu", torch.float32).contiguous().numpy() for x in xs]
+        return [torch.from_numpy(a) for a in self.engine_runner()(*arrays)]
 
     @contextlib.contextmanager
     def _running(self) -> Iterator[nn.Module]:
@@ -304,6 +338,8 @@ class DepthPredictor(_Predictor):
 
     def predict_tensor(self, x: torch.Tensor) -> torch.Tensor:
         """Depth of normalised images: ``(B, 3, H, W)`` -> ``(B, 1, H, W)`` float32 (one pass)."""
+        if self.engine != "torch":
+            return self._run_engine(x)[0]
         with self._running() as net:
             return net.depth(self._prepare(x)).float()
 
@@ -337,6 +373,36 @@ class DepthPredictor(_Predictor):
             return np.stack(chunks).astype(np.float32, copy=False)
         return [c.astype(np.float32, copy=False) for c in chunks]
 
+    def predict_with_descriptors(self, images: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        """Depth maps at the network size and, for a DispResNet, each image's retrieval
+        descriptor: the encoder's deepest feature map averaged over the image.
+
+        Returns:
+            ``(depth (B, h, w) float32, descriptors (B, C) float32)``, descriptors None for a
+            network without a ResNet encoder (C = 512 for ResNet-18).
+        """
+        imgs = _as_image_list(images)
+        if getattr(self.model, "arch", "") != "dispresnet" or getattr(self.model, "encoder", None) is None:
+            return np.asarray(self.predict(imgs), dtype=np.float32), None
+        depths, descs = [], []
+        for start in range(0, len(imgs), self.batch_size):
+            x = self.preprocess(imgs[start : start + self.batch_size])
+            if self.engine != "torch":
+                depth, desc = self._run_engine(x)
+            else:
+                kept: list[torch.Tensor] = []
+                # the module that runs may be a bf16 copy of the model (runner())
+                hook = self.runner().encoder.register_forward_hook(
+                    lambda module, inputs, outputs: kept.append(outputs[-1].float().mean(dim=(2, 3))))
+                try:
+                    depth = self.predict_tensor(x)
+                finally:
+                    hook.remove()
+                desc = kept[-1]
+            depths.append(depth[:, 0].cpu().numpy().astype(np.float32, copy=False))
+            descs.append(desc.cpu().numpy().astype(np.float32, copy=False))
+        return np.concatenate(depths), np.concatenate(descs)
+
 
 class PosePredictor(_Predictor):
     """Relative poses from image pairs with a pose network of :mod:`frontend.networks`.
@@ -349,6 +415,8 @@ class PosePredictor(_Predictor):
 
     def predict_tensor(self, x_tgt: torch.Tensor, x_ref: torch.Tensor) -> torch.Tensor:
         """Pose vectors of ``T_ref_tgt`` for normalised ``(B, 3, H, W)`` pairs -> ``(B, 6)`` float32."""
+        if self.engine != "torch":
+            return self._run_engine(x_tgt, x_ref)[0]
         with self._running() as net:
             return net(self._prepare(x_tgt), self._prepare(x_ref)).float()
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install scslam on a fresh Debian/Ubuntu machine: the system library open3d needs (libusb-1.0-0),
-# a virtual environment in .venv, PyTorch, and the project with its test dependencies.
+# a virtual environment in .venv, PyTorch, and the project with its test dependencies (OpenVINO,
+# the CPU inference engine, is one of its dependencies).
 #
 #   TORCH_SPEC     the torch requirement to install first (default: torch==2.13.0).
 #   TORCH_INDEX    an extra pip index for it, e.g. https://download.pytorch.org/whl/cpu for the CPU
@@ -47,4 +48,6 @@ step "installing scslam and its dependencies"
 
 step "checking the installation"
 .venv/bin/python -c 'import torch, numpy, cv2, gtsam, open3d, evo, yaml; print("torch", torch.__version__, "| open3d", open3d.__version__, "| numpy", numpy.__version__)'
+.venv/bin/python -c 'import openvino; print("openvino", openvino.__version__, "(inference engine)")' \
+  || echo "warning: openvino cannot be imported: the networks will run in torch (slower on a CPU)"
 echo "scslam installed: run it as .venv/bin/scslam (or activate with: source .venv/bin/activate)"

@@ -149,6 +149,9 @@ def run_inference(
     overwrite: bool = False,
     device: Any = None,
     full_size: bool = False,
+    engine: str = "torch",
+    precision: str = "auto",
+    cache_dir: str | None = None,
 ) -> dict:
     """Predict and write depth for every image of a folder, an image file or a video.
 
@@ -167,6 +170,8 @@ def run_inference(
         overwrite: allow a non-empty ``out_dir``.
         device: torch device for the network (None: CPU); ``auto`` is resolved by the caller.
         full_size: write depth at each image's own size (bilinear) instead of the network size.
+        engine, precision, cache_dir: the inference engine (:mod:`frontend.engines`;
+            ``runtime.engine``, ``runtime.precision``, ``runtime.cache_dir``).
 
     Returns:
         Summary: ``input``, ``input_kind``, ``weights``, ``out_dir``, ``frames``, ``stems`` (first
@@ -196,8 +201,10 @@ def run_inference(
     frames, total, kind = open_images(input_path)
     try:
         predictor = DepthPredictor.from_weights(
-            weights, device=device, size=size, batch_size=batch_size, bf16=bf16
+            weights, device=device, size=size, batch_size=batch_size, bf16=bf16, engine=engine,
+            precision=precision, cache_dir=cache_dir or None,
         )
+        predictor.prepare()
     except FrontendError as exc:
         if type(exc) is FrontendError:  # size problems; CheckpointError passes through
             raise ConfigError(str(exc)) from None
@@ -246,6 +253,8 @@ def run_inference(
         "network_size": list(predictor.size),
         "output_size": "input" if full_size else "network",
         "bf16": predictor.bf16,
+        "engine": predictor.engine,
+        "precision": predictor.precision,
         "device": str(predictor.device),
         "depth_png": PNG_ENCODING,
         "depth_png_scales": str(out / PNG_SCALES_FILE),

@@ -25,7 +25,7 @@ from scslam.cli.commands import (
     cmd_weights,
     parse_size,
 )
-from scslam.cli.console import Console, Progress
+from scslam.cli.console import Console, Progress, route_library_log
 from scslam.errors import ScslamError
 
 #: Examples and the most used settings, shown by ``scslam run --help``.
@@ -262,6 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--quiet and --verbose exclude each other")
     Progress.hidden = bool(args.quiet)
     args.console = Console(quiet=args.quiet, verbose=args.verbose)
+    route_library_log(args.console)
     try:
         needs = args.needs(args) if callable(args.needs) else args.needs
         check_dependencies(needs, f"scslam {args.command}")

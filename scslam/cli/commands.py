@@ -194,6 +194,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
             args.input, args.weights, args.out, size=args.size, batch_size=args.batch_size, bf16=args.bf16,
             progress=bar, overwrite=args.overwrite or cfg.output.overwrite,
             device=resolve_device(cfg.runtime.device), full_size=args.full_size,
+            engine=cfg.runtime.engine, precision=cfg.runtime.precision, cache_dir=cfg.runtime.cache_dir,
         )
     for warning in summary["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 
 
@@ -69,4 +70,30 @@ class Console:
 
     def text(self) -> str:
         return "\n".join(self.lines) + "\n"
+
+
+class _ConsoleHandler(logging.Handler):
+    """Records of a library logger as console lines: warnings as ``warn``, the rest as ``info``."""
+
+    def __init__(self, console: Console):
+        super().__init__(logging.INFO)
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        (self.console.warn if record.levelno >= logging.WARNING else self.console.info)(text)
+
+
+#: Library loggers whose lines a command shows: the inference engines (conversions, fallbacks).
+LIBRARY_LOGGERS = ("frontend.engines",)
+
+
+def route_library_log(console: Console) -> None:
+    """Show the records of :data:`LIBRARY_LOGGERS` on ``console`` (replacing an earlier console)."""
+    for name in LIBRARY_LOGGERS:
+        logger = logging.getLogger(name)
+        for handler in [h for h in logger.handlers if isinstance(h, _ConsoleHandler)]:
+            logger.removeHandler(handler)
+        logger.addHandler(_ConsoleHandler(console))
+        logger.setLevel(logging.INFO)
 

@@ -103,6 +103,9 @@ class RuntimeConfig:
     seed: int = 0
     prefetch: int = 16
     trim_memory: bool = True
+    engine: str = _choice("auto", ("auto", "torch", "openvino"))
+    precision: str = _choice("auto", ("auto", "fp32", "bf16", "int8"))
+    cache_dir: str = _path()
 
     def __post_init__(self) -> None:
         if self.prefetch < 0:

@@ -55,14 +55,14 @@ class NetworkFrontEnd:
     def __init__(self, depth, pose, descriptors: bool = False):
         self.depth, self.pose = depth, pose
         self._descriptors = bool(descriptors) and getattr(depth.model, "encoder", None) is not None
-        self._features: list[Any] = []
 
     @classmethod
     def from_weights(
         cls, path: str | os.PathLike, device: Any = "cpu", size: tuple[int, int] | None = None,
         descriptors: bool = False, batch_size: int = 8, pose_path: str | os.PathLike | None = None,
         pose_bf16: bool | None = None, depth_bf16: bool | None = None,
-        network_size: tuple[int, int] | None = None,
+        network_size: tuple[int, int] | None = None, engine: str = "torch", precision: str = "auto",
+        cache_dir: str | None = None,
     ) -> NetworkFrontEnd:
         """Load both networks of ``path`` (the pose network from ``pose_path`` when given, as
         SC-SfMLearner-Release ships two files) onto ``device``.
@@ -70,7 +70,9 @@ class NetworkFrontEnd:
         The networks run at ``network_size`` ``(W, H)`` when given, else at the file's training
         size (``meta`` width and height) when it gives one, else at ``size`` ``(W, H)`` (the
         frames' size); :attr:`network_size` says which. ``pose_bf16`` / ``depth_bf16`` None follow
-        :mod:`frontend.inference`'s defaults (see :func:`network_precision`).
+        :mod:`frontend.inference`'s defaults (see :func:`network_precision`). ``engine``,
+        ``precision``, ``cache_dir``: :mod:`frontend.engines` (``runtime.engine``, ...); the engines
+        are converted (or read from the cache) here, not in the frame loop.
         """
         from frontend.inference import DepthPredictor, PosePredictor
 
@@ -80,7 +82,8 @@ class NetworkFrontEnd:
         pose_path = Path(pose_path) if pose_path else path
         if not pose_path.is_file():
             raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
-        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16)
+        opts = {"engine": engine, "precision": precision, "cache_dir": cache_dir}
+        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16, **opts)
         if network_size is not None:
             size = tuple(network_size)
         elif depth.meta.get("width") and depth.meta.get("height"):
@@ -88,9 +91,12 @@ class NetworkFrontEnd:
         if size is not None and tuple(size) != depth.size:
             meta = depth.meta
             depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size,
-                                   bf16=depth_bf16)
+                                   bf16=depth_bf16, **opts)
             depth.meta = meta
-        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size, bf16=pose_bf16)
+        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size, bf16=pose_bf16,
+                                          **opts)
+        depth.prepare()
+        pose.prepare()
         return cls(depth, pose, descriptors=descriptors)
 
     @property
@@ -111,20 +117,7 @@ class NetworkFrontEnd:
     def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         if not self._descriptors:
             return np.asarray(self.depth.predict(images), dtype=np.float32), None
-        self._features = []
-        # the module that runs may be a bf16 copy of depth.model (frontend.inference)
-        handle = self.depth.runner().encoder.register_forward_hook(self._keep_features)
-        try:
-            depth = np.asarray(self.depth.predict(images), dtype=np.float32)
-        finally:
-            handle.remove()
-        desc = np.concatenate(self._features, axis=0)
-        self._features = []
-        return depth, desc
-
-    def _keep_features(self, module, inputs, outputs) -> None:
-        deepest = outputs[-1] if isinstance(outputs, (list, tuple)) else outputs
-        self._features.append(deepest.float().mean(dim=(2, 3)).cpu().numpy().astype(np.float32))
+        return self.depth.predict_with_descriptors(images)
 
 
 def _rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
@@ -281,6 +274,7 @@ def network_front_end(cfg: Config, size: tuple[int, int] | None, device: Any = "
             cfg.run.weights, device=device, size=size, descriptors=cfg.loops.descriptor == "encoder",
             batch_size=max(1, cfg.tracker.window), pose_path=cfg.run.pose_weights or None,
             pose_bf16=pose_bf16, depth_bf16=depth_bf16, network_size=network_size,
+            engine=cfg.runtime.engine, precision=cfg.runtime.precision, cache_dir=cfg.runtime.cache_dir or None,
         )
     except FrontendError as exc:
         if type(exc) is FrontendError and network_size is not None:  # the size; CheckpointError passes
