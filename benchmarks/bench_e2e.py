@@ -165,9 +165,12 @@ def network_front_end(cfg, weights: str, size: tuple[int, int], device: str = "c
 
     pose_bf16, depth_bf16 = network_precision(cfg)
     batch = max(1, cfg.tracker.window)
-    depth = DepthPredictor.from_weights(weights, device=device, size=size, batch_size=batch, bf16=depth_bf16)
+    opts = {"engine": cfg.runtime.engine, "precision": cfg.runtime.precision, "cache_dir": cfg.runtime.cache_dir or None}
+    depth = DepthPredictor.from_weights(weights, device=device, size=size, batch_size=batch, bf16=depth_bf16, **opts)
     pose = PosePredictor.from_weights(cfg.run.pose_weights or weights, device=device, size=size, batch_size=batch,
-                                      bf16=pose_bf16)
+                                      bf16=pose_bf16, **opts)
+    depth.prepare()
+    pose.prepare()
     return NetworkFrontEnd(depth, pose, descriptors=cfg.loops.descriptor == "encoder")
 
 
@@ -202,7 +205,7 @@ def child_slam(spec: dict) -> dict:
         "seconds": timings["total"] + load_s, "timings": timings,
         "loop_seconds": sum(timings[s] for s in ("read", "networks", "tracker", "loops", "graph")),
         "cpu_seconds": (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system),
-        "peak_rss_mib": peak_rss_mib(), "rss_trace": trace, "pose_bf16": front.pose.bf16,
+        "peak_rss_mib": peak_rss_mib(), "rss_trace": trace, "pose_bf16": front.pose.bf16, "engine": front.pose.engine,
         "depth_bf16": front.depth.bf16, "t_err_percent": t_err,
     }
 
@@ -303,7 +306,7 @@ def print_size(size, frames, baseline: list[dict], variants: dict[str, list[dict
         print(f"  {name:22s} " + " ".join(f"{v:12.2f}" for v in row))
     for name, runs in variants.items():
         r = runs[0]
-        print(f"  {name}: bf16 pose {r['pose_bf16']}, depth {r['depth_bf16']}; CPU "
+        print(f"  {name}: engine {r.get('engine', 'torch')}, bf16 pose {r['pose_bf16']}, depth {r['depth_bf16']}; CPU "
               f"{median([x['cpu_seconds'] / x['seconds'] for x in runs]):.2f} cores busy; RSS (MiB) at frame "
               + ", ".join(f"{d}: {m:.0f}" for d, m in r["rss_trace"]))
 

@@ -1,5 +1,5 @@
 """The OpenVINO engine: a network converted once (``openvino.convert_model``), cached as IR, and
-compiled for the CPU per batch size.
+compiled for the CPU once (batch dimension dynamic).
 
 On the 2-core AVX2 EPYC it runs the ResNet-18 nets 1.5-2x faster than torch eager fp32 with the
 same outputs to ~3e-7 (``docs/performance.md``). bf16 is OpenVINO's ``INFERENCE_PRECISION_HINT``
@@ -96,7 +96,8 @@ class OpenVINOEngine:
         self._model = model
         self._digest = weights_digest(model)
         self._ov_model = None
-        self._compiled: dict[int, object] = {}
+        self._compiled = None
+        self._request = None
         self.n_outputs = 0
 
     @property
@@ -161,26 +162,22 @@ class OpenVINOEngine:
         entry, self.converted = self.cache.get_or_create(key, parts, lambda folder: self._convert(folder, calibration))
         self._ov_model = ov.Core().read_model(entry / MODEL_FILE)
         self.n_outputs = len(self._ov_model.outputs)
-        self._compiled = {}
+        self._compile()
 
-    def _compiled_for(self, batch: int):
-        compiled = self._compiled.get(batch)
-        if compiled is None:
-            ov = _openvino()
-            model = self._ov_model.clone()
-            w, h = self.size
-            model.reshape({inp.get_any_name(): ov.PartialShape([batch, 3, h, w]) for inp in model.inputs})
-            config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": _HINTS[self.precision]}
-            if self.threads:
-                config["INFERENCE_NUM_THREADS"] = self.threads
-            compiled = ov.Core().compile_model(model, "CPU", config)
-            self._compiled[batch] = compiled = (compiled, compiled.create_infer_request())
-        return compiled[1]
+    def _compile(self) -> None:
+        """Compile the model once, batch dimension dynamic (as fast as per-batch static models
+        here, without a compilation for each new window length)."""
+        ov = _openvino()
+        config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": _HINTS[self.precision]}
+        if self.threads:
+            config["INFERENCE_NUM_THREADS"] = self.threads
+        self._compiled = ov.Core().compile_model(self._ov_model, "CPU", config)
+        self._request = self._compiled.create_infer_request()
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         """Run on float32 ``(B, 3, H, W)`` arrays; the outputs as float32 arrays (copies)."""
         if self._ov_model is None:
             self.load([tuple(inputs)] if self.precision == "int8" else None)
-        request = self._compiled_for(int(inputs[0].shape[0]))
+        request = self._request
         request.infer([np.ascontiguousarray(a, dtype=np.float32) for a in inputs])
         return [np.array(request.get_output_tensor(i).data, dtype=np.float32) for i in range(self.n_outputs)]
