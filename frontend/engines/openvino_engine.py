@@ -9,7 +9,10 @@ the first inputs the engine sees (the sequence's own first frames).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import logging
+import os
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -141,7 +144,9 @@ class OpenVINOEngine:
             raise FrontendError("runtime.precision int8: no calibration frames")
         samples = [tuple(a[i : i + 1] for a in arrays) for arrays in calibration for i in range(len(arrays[0]))]
         data = nncf.Dataset(samples, lambda s: s[0] if len(s) == 1 else list(s))
-        return nncf.quantize(ov_model, data, subset_size=len(samples), preset=nncf.QuantizationPreset.MIXED)
+        nncf.set_log_level(logging.ERROR)
+        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null), contextlib.redirect_stderr(null):
+            return nncf.quantize(ov_model, data, subset_size=len(samples), preset=nncf.QuantizationPreset.MIXED)
 
     def load(self, calibration: Sequence[tuple[np.ndarray, ...]] | None = None) -> None:
         """Read (or convert and cache) the IR; ``calibration`` (int8 only): input batches."""

@@ -216,3 +216,20 @@ def test_cpu_bf16_flags(tmp_path):
         assert not cpu_bf16_flags(str(tmp_path / "missing"))
     finally:
         cpu_bf16_flags.cache_clear()
+
+
+def test_int8_calibrates_on_first_inputs(pose_net, tmp_path):
+    pytest.importorskip("nncf", reason="NNCF is not installed")
+    imgs = _images(5, seed=4)
+    fast = PosePredictor(pose_net, (64, 64), engine="openvino", precision="int8", cache_dir=tmp_path)
+    assert fast.precision == "int8"
+    out = fast.predict(imgs[:-1], imgs[1:])  # the first batch calibrates
+    ref = PosePredictor(pose_net, (64, 64), bf16=False).predict(imgs[:-1], imgs[1:])
+    assert out.shape == ref.shape and np.isfinite(out).all()
+    assert _rel(out, ref) < 0.2  # quantised: close, not equal
+    assert not np.array_equal(out, ref)
+    entries = _entries(tmp_path)
+    assert len(entries) == 1
+    other = PosePredictor(pose_net, (64, 64), engine="openvino", precision="int8", cache_dir=tmp_path)
+    other.predict(imgs[1:], imgs[:-1])  # other calibration frames: another entry
+    assert len(_entries(tmp_path)) == 2
