@@ -31,6 +31,18 @@ def shared_data() -> Path:
     return path
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _engine_cache(tmp_path_factory):
+    """Converted networks (frontend.engines) go to a folder of the session, not the user's cache."""
+    before = os.environ.get("SCSLAM_CACHE_DIR")
+    os.environ["SCSLAM_CACHE_DIR"] = str(tmp_path_factory.mktemp("engine_cache"))
+    yield
+    if before is None:
+        os.environ.pop("SCSLAM_CACHE_DIR", None)
+    else:
+        os.environ["SCSLAM_CACHE_DIR"] = before
+
+
 @pytest.fixture
 def one_torch_thread():
     """Small tensors: one thread avoids the cost of thread hand-offs on a shared CPU."""
