@@ -40,7 +40,8 @@ from scslam.training import chain_relative as chain  # noqa: E402
 
 
 def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict:
-    pose = PosePredictor.from_weights(weights, size=args.size, bf16=args.bf16, batch_size=8)
+    engine = {"engine": args.engine, "precision": args.precision}
+    pose = PosePredictor.from_weights(weights, size=args.size, bf16=args.bf16, batch_size=8, **engine)
     size = pose.size
     seq = open_sequence("kitti_odometry", root, seq_name, camera=2, size=size)
     gt = seq.gt_poses
@@ -54,7 +55,7 @@ def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict
     rep = evaluate_odometry(gt, est, align="7dof", name=f"{label} {seq_name}")
     scales = window_scale_factors(gt, est, window=args.window)
 
-    depth = DepthPredictor.from_weights(weights, size=size, bf16=args.bf16, batch_size=8)
+    depth = DepthPredictor.from_weights(weights, size=size, bf16=args.bf16, batch_size=8, **engine)
     depth_dir = root / "sequences" / seq_name / "depth_2"
     idx = list(range(0, len(seq), args.depth_every))
     preds = depth.predict([images[i] for i in idx])
@@ -112,6 +113,10 @@ def main() -> int:
     ap.add_argument("--depth-every", type=int, default=10, help="score the depth of every n-th frame")
     ap.add_argument("--out", default="runs/eval_synth")
     ap.add_argument("--bf16", action="store_true", help="bf16 autocast for both networks (default fp32)")
+    ap.add_argument("--engine", default="auto", choices=("auto", "torch", "openvino"),
+                    help="inference engine (runtime.engine; auto: OpenVINO on a CPU)")
+    ap.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16", "int8"),
+                    help="inference precision (runtime.precision; auto follows --bf16)")
     ap.add_argument("--size", type=parse_size, default=None, metavar="WxH",
                     help="run both networks at this size (default: the size the weights were trained at)")
     ap.add_argument("--figure", default="", help="also write the window-scale plot of the first sequence here")
