@@ -173,7 +173,10 @@ class OpenVINOEngine:
         """Compile the model once, batch dimension dynamic (as fast as per-batch static models
         here, without a compilation for each new window length)."""
         ov = _openvino()
-        config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": _HINTS[self.precision]}
+        # no pinning: on a shared CPU (and beside this process's own reader and loop-detector threads)
+        # pinned threads wait for their core; PoseResNet-18 batch 8 under load: 148 against 248 ms a frame
+        config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": _HINTS[self.precision],
+                  "ENABLE_CPU_PINNING": False}
         if self.threads:
             config["INFERENCE_NUM_THREADS"] = self.threads
         self._compiled = ov.Core().compile_model(self._ov_model, "CPU", config)
