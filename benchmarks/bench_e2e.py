@@ -369,6 +369,8 @@ def main() -> None:
                   f"{runs[0]['keyframes']:9d} {runs[0]['loops']:5d}", flush=True)
         lo, hi = min(peaks), max(peaks)
         for label, values in (("peak RSS", peaks), ("RSS at the last frame", ends)):
+            if hi == lo:
+                break
             print(f"  {label} grows by {values[hi] - values[lo]:.0f} MiB from {lo} to {hi} frames "
                   f"({(values[hi] - values[lo]) / (hi - lo) * 1024:.1f} KiB per frame)")
     else:
