@@ -25,7 +25,8 @@ the weights scslam ships), run at the measured size whatever size they were trai
   and report), frames read at the network size on the read-ahead thread.
 
 Each measurement runs in a fresh Python process, official and scslam alternated, ``--runs`` times;
-figures are medians. "whole" frames/s count from loading the weights to the last file written;
+figures are medians. The CPU time per frame of each (all threads) is printed too: on a machine
+shared with other work it is a steadier measure than frames/s. "whole" frames/s count from loading the weights to the last file written;
 "loop" frames/s only the frame loop. After its run the scslam process times the bare engine on
 random input at every batch size the run used, as often as the run used it ("bare batched"), and
 prints each network stage's time against it. ``--threads`` (default 2) sets torch's and
@@ -59,6 +60,12 @@ STAGES = {
     "tracker": ("tracker", "memory"), "loops (wait)": ("loops",), "graph": ("graph",), "TSDF+mesh": ("map",),
     "output": ("write", "report"), "setup": ("setup", "load"),
 }
+
+
+def cpu_seconds() -> float:
+    """CPU time (user + system) of this process, all its threads, so far."""
+    t = os.times()
+    return t.user + t.system
 
 
 def cpu_model() -> str:
@@ -139,7 +146,7 @@ def child_official(spec: dict) -> dict:
 
     torch.set_num_threads(spec["threads"])
     w, h = spec["size"]
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), cpu_seconds()
     pose_net, _ = load_pose_net(spec["pose"])
     pose_net.eval()
     files = sorted((Path(spec["root"]) / "sequences" / SEQUENCE / "image_0").glob("*.png"))
@@ -181,7 +188,8 @@ def child_official(spec: dict) -> dict:
     loop_s = time.perf_counter() - t_loop
     with tempfile.TemporaryDirectory() as tmp:
         np.savetxt(Path(tmp) / f"{SEQUENCE}.txt", np.concatenate(poses, axis=0), delimiter=" ", fmt="%1.8e")
-    return {"frames": len(files), "seconds": time.perf_counter() - t0, "loop_seconds": loop_s, "stages": dict(stage)}
+    return {"frames": len(files), "seconds": time.perf_counter() - t0, "loop_seconds": loop_s, "stages": dict(stage),
+            "cpu_seconds": cpu_seconds() - cpu0}
 
 
 def _recording(fn, sizes: Counter, count):
@@ -217,7 +225,7 @@ def child_slam(spec: dict) -> dict:
     from scslam.slam.frontends import network_front_end
     from scslam.slam.run import run_slam
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), cpu_seconds()
     cfg = load_config([], spec["overrides"])
     cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", spec["root"], SEQUENCE, 0
     cfg.data.width, cfg.data.height = spec["size"]  # frames read and resized on the read-ahead thread
@@ -234,7 +242,7 @@ def child_slam(spec: dict) -> dict:
     front.depth_fn = _recording(front.depth_fn, depth_sizes, lambda images: len(images))
     with tempfile.TemporaryDirectory() as tmp:
         res = run_slam(cfg, Path(tmp) / "run", front_end=front)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, cpu_seconds() - cpu0
     timings = dict(res.timings)
     timings["load"] = load_s
     with open("/proc/self/status") as fh:
@@ -245,7 +253,7 @@ def child_slam(spec: dict) -> dict:
         "timings": timings, "engine": front.pose.engine, "precision": [front.pose.precision, front.depth.precision],
         "bare_pose": _bare_seconds(front.pose, "pose", pose_sizes),
         "bare_depth": _bare_seconds(front.depth, "depth", depth_sizes),
-        "pose_batches": dict(pose_sizes), "depth_batches": dict(depth_sizes), "peak_rss_mib": peak,
+        "pose_batches": dict(pose_sizes), "depth_batches": dict(depth_sizes), "peak_rss_mib": peak, "cpu_seconds": cpu,
     }
 
 
@@ -285,6 +293,12 @@ def report(size, official: list[dict], slam: list[dict]) -> None:
           f"(runs: {fps_list(slam)}); peak RSS "
           f"{med([r['peak_rss_mib'] for r in slam]):.0f} MiB")
     print(f"  ratio scslam / official: whole {s_fps / o_fps:.2f}x, loop {s_loop / o_loop:.2f}x")
+    o_cpu = med([r["cpu_seconds"] / r["frames"] for r in official])
+    s_cpu = med([r["cpu_seconds"] / r["frames"] for r in slam])
+    print(f"  CPU time per frame (all threads; robust to other load): official {1e3 * o_cpu:.1f} ms, scslam "
+          f"{1e3 * s_cpu:.1f} ms -> ratio {o_cpu / s_cpu:.2f}x; cores busy: official "
+          f"{med([r['cpu_seconds'] / r['seconds'] for r in official]):.2f}, "
+          f"scslam {med([r['cpu_seconds'] / r['seconds'] for r in slam]):.2f}")
     print("  official ms/frame: " + ", ".join(
         f"{k} {1e3 * med([r['stages'].get(k, 0.0) / r['frames'] for r in official]):.1f}"
         for k in ("read", "resize", "normalise", "pose net", "chain")))
