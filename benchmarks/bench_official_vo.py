@@ -207,7 +207,8 @@ def _bare_seconds(predictor, kind: str, sizes: Counter, reps: int = 3) -> float:
     total = 0.0
     for batch, n in sizes.items():
         x = torch.randn(batch, 3, h, w)
-        run = (lambda: predictor.predict_tensor(x)) if kind == "depth" else (lambda: predictor.predict_tensor(x, x))
+        run = ((lambda x=x: predictor.predict_tensor(x)) if kind == "depth"
+               else (lambda x=x: predictor.predict_tensor(x, x)))
         run()  # compile this batch size
         times = []
         for _ in range(reps):

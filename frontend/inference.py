@@ -287,7 +287,7 @@ class _Predictor:
         batch; int8 waits for its calibration frames (the first batch)."""
         if self.engine != "torch" and self.precision != "int8":
             engine = self.engine_runner()
-            if engine._ov_model is None:
+            if not engine.loaded:
                 engine.load()
 
     def _run_engine(self, *xs: torch.Tensor) -> list[torch.Tensor]:
@@ -393,7 +393,7 @@ class DepthPredictor(_Predictor):
                 kept: list[torch.Tensor] = []
                 # the module that runs may be a bf16 copy of the model (runner())
                 hook = self.runner().encoder.register_forward_hook(
-                    lambda module, inputs, outputs: kept.append(outputs[-1].float().mean(dim=(2, 3))))
+                    lambda module, inputs, outputs, kept=kept: kept.append(outputs[-1].float().mean(dim=(2, 3))))
                 try:
                     depth = self.predict_tensor(x)
                 finally:

@@ -104,6 +104,11 @@ class OpenVINOEngine:
         self.n_outputs = 0
 
     @property
+    def loaded(self) -> bool:
+        """Whether the model is read (or converted) and compiled."""
+        return self._ov_model is not None
+
+    @property
     def wrapper(self) -> nn.Module:
         return DepthOutputs(self._model) if self.kind == "depth" else PoseOutputs(self._model)
 
