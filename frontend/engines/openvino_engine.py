@@ -106,7 +106,7 @@ class OpenVINOEngine:
     @property
     def loaded(self) -> bool:
         """Whether the model is read (or converted) and compiled."""
-        return self._ov_model is not None
+        return self._request is not None
 
     @property
     def wrapper(self) -> nn.Module:
@@ -173,6 +173,7 @@ class OpenVINOEngine:
         self._ov_model = ov.Core().read_model(entry / MODEL_FILE)
         self.n_outputs = len(self._ov_model.outputs)
         self._compile()
+        self._ov_model = None  # the compiled model holds what it needs; the IR's weights would stay resident
 
     def _compile(self) -> None:
         """Compile the model once, batch dimension dynamic (as fast as per-batch static models
@@ -189,7 +190,7 @@ class OpenVINOEngine:
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         """Run on float32 ``(B, 3, H, W)`` arrays; the outputs as float32 arrays (copies)."""
-        if self._ov_model is None:
+        if self._request is None:
             self.load([tuple(inputs)] if self.precision == "int8" else None)
         request = self._request
         request.infer([np.ascontiguousarray(a, dtype=np.float32) for a in inputs])
