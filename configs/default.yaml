@@ -110,6 +110,7 @@ train:
   average_from: 0            # from this epoch on (1 = all, 0 = off), average the networks of every epoch end with equal weights into RUN/average.pth, validated each epoch (val_average.csv)
   min_depth: 0.001           # validation depth metrics: ignore ground truth below this (metres)
   max_depth: 80.0            # validation depth metrics: cap ground truth and prediction at this (metres)
+  max_minutes: 0.0           # stop after the step that passes this many minutes of training, closing the epoch (0 = no limit)
   loss:  # LossConfig
     photo_weight: 1.0        # alpha: weight of the masked photometric loss
     smooth_weight: 0.1       # beta: weight of the edge-aware smoothness loss
@@ -125,6 +126,7 @@ train:
     grid_convention: release  # warp sampling: release (SC-SfMLearner's align_corners=False reading, a half-pixel stretch at the borders) | exact (reads the projected pixel; identity pose = identity warp)
     rotation_weight: 0.0     # not in the paper (0 = off): L1 pull (radians) of PoseNet's rotations towards the essential matrix's of each training pair (corners, Lucas-Kanade, USAC)
     rotation_in_warp: false  # with the prior: warp with its rotation (PoseNet's translation) where a pair has one
+    teacher_weight: 0.0      # not in the paper (0 = off): relative L1 pull of PoseNet's poses towards a teacher's (scslam adapt: the tracker's geometric refinement of the same frames)
 
 # tracker: frontend.config.TrackerConfig; tracker.direct: AlignConfig, tracker.epipolar: EpipolarConfig
 tracker:
@@ -135,7 +137,7 @@ tracker:
   keyframe_max_gap: 10       # "motion" mode: a keyframe at least every this many frames
   fb_average: false          # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                  # frames per batched network call (results come out up to window - 1 frames late)
-  refine: none               # none | direct | epipolar: refine each PoseNet pose against the newest keyframe direct: photometric alignment to the keyframe's predicted depth epipolar: rotation and heading from the essential matrix of tracked corners, length from the depth
+  refine: direct             # poses the graph is built on: none (PoseNet's) | direct (photometric alignment to the keyframe's predicted depth, taken where it lowers the cost by direct.min_gain) | epipolar (rotation and heading from the essential matrix of tracked corners, length from the depth); trajectory_f2f stays PoseNet's chain
   direct:  # AlignConfig
     levels: 3                # direct: pyramid levels (coarse to fine)
     iterations: [6, 4, 3]    # direct: Gauss-Newton iterations per level, coarsest first
@@ -146,6 +148,7 @@ tracker:
     max_translation: 0.2     # direct: largest accepted change of PoseNet's translation (fraction of the keyframe's median depth)
     min_points: 100          # direct: fewest valid points for a pyramid level to be solved
     min_level_height: 24     # direct: coarser levels than this many pixels high are dropped
+    min_gain: 0.1            # direct: a refinement is taken only where it lowers the photometric cost by this fraction (else PoseNet's pose stays)
   epipolar:  # EpipolarConfig
     features: 1000           # epipolar: most Shi-Tomasi corners per keyframe
     quality: 0.001           # epipolar: Shi-Tomasi quality level (fraction of the strongest corner's response)
@@ -237,3 +240,27 @@ run:
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
   keep_keyframes: false      # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
   network_size: []           # [W, H] the networks run at (multiples of 32); [] = the weights file's training size, else the frames' size (data.width x data.height); an aspect change over 10 % is warned
+
+# adapt: self-supervised adaptation to the input itself (scslam adapt, scslam run --adapt): the paper's losses on
+# the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
+# weights and augmentation are train's
+adapt:
+  steps: 200                 # optimisation steps in all (0 = as many as adapt.minutes allow)
+  minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
+  teacher: direct            # refinement whose poses teach PoseNet in the second phase: none | direct | epipolar
+  teacher_weight: 0.1        # weight of the teacher's pose term in the second phase (0 = the paper's losses only)
+  teacher_from: 0.5          # fraction of the budget spent before the teacher pass (the depth adapts first)
+  skip: 1                    # frame step between the frames of a snippet
+  lr: 0.0001                 # Adam learning rate
+  batch_size: 4              # snippets per step
+  val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
+
+# viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
+viz:
+  image_every: 1             # log the camera image every this many frames (0 = never; depth and poses are logged regardless)
+  jpeg_quality: 0            # 0 = raw pixels; 1-100 = JPEG-compress the logged images (smaller recordings, more CPU)
+  trajectory_every: 1        # re-log the growing frame-to-frame path every this many frames
+  map: mesh                  # at the end: mesh (mesh.ply) | cloud (cloud.ply) | none
+  max_map_points: 200000     # at most this many mesh vertices or cloud points are logged (evenly subsampled beyond)
+  memory_limit: 25%          # memory the viewer that --viz starts may use before it drops the oldest data
+  train_samples: 3           # scslam train --viz: validation frames whose depth is logged after every epoch

@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 
+from scslam.cli.adapting import TrainBar, adaptation_lines, shipped_weights_note
 from scslam.cli.console import Console, Progress
 from scslam.errors import ConfigError, OutputError
 
@@ -126,30 +127,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not args.pretrained_encoder.is_file():
             raise ConfigError(f"--pretrained-encoder {args.pretrained_encoder}: file not found")
         cfg.train.encoder_weights = str(args.pretrained_encoder)
-    bar = None
-
-    def progress(p) -> None:
-        nonlocal bar
-        from tqdm import tqdm
-
-        if p.phase in ("val", "average"):
-            shown = ", ".join(f"{k} {v:.4g}" for k, v in (p.metrics or {}).items() if isinstance(v, (int, float)))
-            what = "validation" if p.phase == "val" else "average.pth validation"
-            if shown:  # nothing to show without validation sequences
-                (bar.write if bar else print)(f"epoch {p.epoch}/{p.epochs} {what}: {shown}")
-            return
-        if bar is None:
-            tty = sys.stderr.isatty()
-            bar = tqdm(total=p.total_steps, initial=p.step - 1, desc="train", unit="it", file=sys.stderr,
-                       dynamic_ncols=tty, mininterval=0.2 if tty else 30.0)
-        bar.update(p.step - bar.n)
-        bar.set_postfix(epoch=f"{p.epoch}/{p.epochs}", loss=f"{p.loss:.4f}", lr=f"{p.lr:.2g}", refresh=False)
+    bar = TrainBar("train")
+    from scslam.cli.viz import training_viz
 
     try:
-        result = run_training(cfg, resume=args.resume, progress=progress)
+        with training_viz(args, cfg) as viz:
+            result = run_training(cfg, resume=args.resume, progress=bar if viz is None else viz.wrap(bar))
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     data = result.data
     if data:
         loaded = [f"{data[f'{k}_snippets']} {what} snippets" + (f" of {data[f'{k}_frames']} frames"
@@ -285,9 +270,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg.run.pose_weights = str(args.pose_weights)
     if args.camera is not None:
         cfg.data.camera = args.camera
+    note = shipped_weights_note(cfg)
+    if note:
+        console.info(note)
     console.detail(_settings_summary(cfg))
-    with Progress("run - tracking") as bar:  # its rate: the frame loop alone (result.tracking_fps)
-        result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar)
+    from scslam.cli.viz import run_observer
+
+    adapt_bar = TrainBar("adapt")
+    adapt = {"progress": adapt_bar, "stage": console.info} if args.adapt else False
+    try:
+        with run_observer(args, cfg) as observer, Progress("run - tracking") as bar:  # its rate: the frame loop alone
+            result = run_slam(cfg, args.out, overwrite=True if args.overwrite else None, progress=bar,
+                              observer=observer, adapt=adapt)
+    finally:
+        adapt_bar.close()
+    if result.adaptation:
+        for line in adaptation_lines(result.adaptation):
+            console.info(line)
     if result.interrupted and result.frames:
         console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
                        "the outputs hold the frames tracked so far")
@@ -310,8 +309,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     log = result.out_dir / LOG_FILE
     for label, path in {**result.outputs, "log": log}.items():
         console.info(f"  {label}: {path}")
+    if result.failures:
+        console.error(f"scslam run: error: {'; '.join(result.failures)}; everything else is written to "
+                       f"{result.out_dir} (report.md, metrics.json name what failed)")
     write_text(log, console.text())
-    return 130 if result.interrupted else 0
+    return 130 if result.interrupted else 2 if result.failures else 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -339,11 +341,15 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from scslam.cli.viz import run_observer
+    from scslam.config import Config
     from scslam.demo import run_demo
 
-    with Progress("demo: rendering") as bar, Progress("demo: SLAM") as run_bar:
+    with run_observer(args, Config()) as observer, Progress("demo: rendering") as bar, \
+            Progress("demo: SLAM") as run_bar:
         result = run_demo(args.out, frames=args.frames, seed=args.seed, overwrite=args.overwrite, progress=bar,
-                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end)
+                          run_progress=run_bar, weights=args.weights, ground_truth=args.ground_truth_front_end,
+                          observer=observer)
     print(result.table)
     print(f"\nrun folder: {result.out_dir}")
     for label, path in result.outputs.items():
