@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Install scslam on a fresh Debian/Ubuntu machine: the system library open3d needs (libusb-1.0-0),
 # a virtual environment in .venv, PyTorch, and the project with its test dependencies and the viewer
-# extra (rerun-sdk: scslam run --viz / --record, scslam view).
+# extra (rerun-sdk: scslam run --viz / --record, scslam view); OpenVINO, the CPU inference engine,
+# is one of its dependencies.
 #
 #   TORCH_SPEC     the torch requirement to install first (default: torch==2.13.0).
 #   TORCH_INDEX    an extra pip index for it, e.g. https://download.pytorch.org/whl/cpu for the CPU
@@ -48,4 +49,6 @@ step "installing scslam and its dependencies"
 
 step "checking the installation"
 .venv/bin/python -c 'import torch, numpy, cv2, gtsam, open3d, evo, yaml; import rerun; print("torch", torch.__version__, "| open3d", open3d.__version__, "| numpy", numpy.__version__, "| rerun-sdk", rerun.__version__)'
+.venv/bin/python -c 'import openvino; print("openvino", openvino.__version__, "(inference engine)")' \
+  || echo "warning: openvino cannot be imported: the networks will run in torch (slower on a CPU)"
 echo "scslam installed: run it as .venv/bin/scslam (or activate with: source .venv/bin/activate)"

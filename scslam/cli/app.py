@@ -26,7 +26,7 @@ from scslam.cli.commands import (
     parse_size,
 )
 from scslam.cli.adapting import add_adapt_parser
-from scslam.cli.console import Console, Progress
+from scslam.cli.console import Console, Progress, route_library_log
 from scslam.cli.viz import add_view_parser, add_viz_args
 from scslam.errors import ScslamError
 
@@ -273,6 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--quiet and --verbose exclude each other")
     Progress.hidden = bool(args.quiet)
     args.console = Console(quiet=args.quiet, verbose=args.verbose)
+    route_library_log(args.console)
     try:
         needs = args.needs(args) if callable(args.needs) else args.needs
         check_dependencies(needs, f"scslam {args.command}")
