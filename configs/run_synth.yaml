@@ -10,6 +10,9 @@ data:
   width: 416
   height: 128
 
+tracker:
+  refine: none               # the seeded drift is what loop closure and the graph are to correct here (the exact depth would let the direct refinement remove it first)
+
 run:
   front_end: ground_truth
   gt_rotation_noise_deg: 0.1

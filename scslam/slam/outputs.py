@@ -41,7 +41,9 @@ def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndar
 
 def keyframes_json(sol: Solution, stamps: np.ndarray, skipped: list[dict] | None = None) -> dict:
     """``keyframes.json``: per keyframe its id, frame (row of the trajectory files), time, median
-    depth, Sim(3) scale, network fallbacks and both poses; and the frames skipped as unreadable
+    depth, Sim(3) scale, network fallbacks and its poses: frame-to-frame (PoseNet's chain, the
+    row of ``trajectory_f2f``), tracked (what the graph was built on: the refined chain under
+    ``tracker.refine``, else the same) and optimised; and the frames skipped as unreadable
     (``{"index": position in the sequence, "reason": ...}``)."""
     return {
         "count": len(sol.keyframes),
@@ -51,7 +53,8 @@ def keyframes_json(sol: Solution, stamps: np.ndarray, skipped: list[dict] | None
                 "id": k.id, "frame": k.frame, "timestamp": float(stamps[k.frame]),
                 "median_depth": k.depth_median if math.isfinite(k.depth_median) else None,
                 "scale": sol.keyframe_scales[k.id], "fallback": list(k.fallback),
-                "T_world_cam_f2f": k.T_world_f2f.round(9).tolist(),
+                "T_world_cam_f2f": np.asarray(sol.f2f[k.frame]).round(9).tolist(),
+                "T_world_cam_tracked": k.T_world_f2f.round(9).tolist(),
                 "T_world_cam_opt": np.asarray(sol.keyframe_poses[k.id]).round(9).tolist(),
             }
             for k in sol.keyframes
