@@ -24,24 +24,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from scslam.runtime import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "weights" / "scslam-synth-r18-224x64.pth"
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def sequences(shared: Path) -> dict:

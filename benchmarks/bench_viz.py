@@ -34,21 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
+from scslam.runtime import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
 SEQUENCE = "vizbench"
 SIZE = (416, 128)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def load() -> str:

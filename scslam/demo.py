@@ -46,6 +46,9 @@ def demo_config(data_root: Path, frames: int, seed: int, weights: Path | None = 
     # depth: photometric alignment to it, which exact depth makes the more accurate of the two
     # (README, "Pose refinement").
     cfg.tracker.refine = "direct" if weights is None else "epipolar"
+    # exact depth: every alignment that lowers the cost is right (min_gain guards against a
+    # depth network's errors, which this front end does not have)
+    cfg.tracker.direct.min_gain = 0.0 if weights is None else cfg.tracker.direct.min_gain
     cfg.eval.segment_lengths = [50.0, 100.0, 200.0, 400.0]  # the loop is ~600 m
     return cfg
 

@@ -34,7 +34,7 @@ class SCDepthModel(nn.Module):
         self.channels_last = channels_last
         self.freeze_bn = freeze_bn
 
-    def train(self, mode: bool = True) -> "SCDepthModel":
+    def train(self, mode: bool = True) -> SCDepthModel:
         """As :meth:`torch.nn.Module.train`; with ``freeze_bn`` the batch-norm layers stay in
         eval mode (their running statistics are kept; their scales and shifts still learn)."""
         super().train(mode)

@@ -59,8 +59,9 @@ def shipped_weights_note(cfg) -> str | None:
 def adaptation_lines(adaptation: dict) -> list[str]:
     """What an adaptation did, for the console."""
     how = "reused (same input, weights and settings)" if adaptation["reused"] else f"{adaptation['seconds']:.0f} s"
-    return [f"adapted: {adaptation['steps']} steps, {how}; photometric loss {adaptation['photo_before']:.4f} -> "
-            f"{adaptation['photo_after']:.4f} on {adaptation['frames']} frames; weights {adaptation['weights']}"]
+    line = (f"adapted: {adaptation['steps']} steps, {how}; photometric loss {adaptation['photo_before']:.4f} -> "
+            f"{adaptation['photo_after']:.4f} on {adaptation['frames']} frames; weights {adaptation['weights']}")
+    return [line]
 
 
 _SEQUENCE_ID = re.compile(r"^\d{1,3}$")
