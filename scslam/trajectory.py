@@ -53,16 +53,25 @@ def rotation_deviation(R: np.ndarray) -> np.ndarray:
     return np.where(np.linalg.det(R) > 0, dev, np.inf)
 
 
+#: Rotations closer than this to orthonormal are left exactly as they are (the SVD would only
+#: add its own round-off to them).
+ORTHONORMAL_TOLERANCE = 1e-9
+
+
 def project_rotations(poses: np.ndarray) -> np.ndarray:
     """``(..., 4, 4)`` (or ``(..., 3, 3)``) transforms with each rotation replaced by the nearest
-    rotation matrix (Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` of its SVD); translations
-    are kept. A new float64 array."""
+    rotation matrix (Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` of its SVD); rotations
+    within :data:`ORTHONORMAL_TOLERANCE` of orthonormal and the translations are kept as they
+    are. A new float64 array."""
     out = np.array(poses, dtype=np.float64, copy=True)
     R = out[..., :3, :3]
-    U, _, Vt = np.linalg.svd(R)
+    off = ~(rotation_deviation(R) <= ORTHONORMAL_TOLERANCE)
+    if not np.any(off):
+        return out
+    U, _, Vt = np.linalg.svd(R[off])
     d = np.sign(np.linalg.det(U @ Vt))
     U[..., :, 2] *= d[..., None]
-    out[..., :3, :3] = U @ Vt
+    R[off] = U @ Vt
     return out
 
 

@@ -243,6 +243,7 @@ def road_config(root: Path) -> Config:
     cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(root), SEQ, 2
     cfg.run.front_end = "ground_truth"
     cfg.run.gt_rotation_noise_deg = 0.2
+    cfg.tracker.refine = "none"  # the seeded drift stays in the trajectory the map is fused along
     cfg.loops.enabled = False
     cfg.eval.segment_lengths = [10.0, 20.0]
     return cfg

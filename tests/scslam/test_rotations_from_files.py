@@ -12,7 +12,13 @@ from scslam.datasets.sevenscenes import read_pose_txt
 from scslam.errors import DatasetError, EvaluationError
 from scslam.evaluation import evaluate_odometry
 from scslam.evaluation.alignment import check_pose_pair
-from scslam.trajectory import project_rotations, read_kitti_poses, rotation_deviation, write_kitti_poses
+from scslam.trajectory import (
+    ORTHONORMAL_TOLERANCE,
+    project_rotations,
+    read_kitti_poses,
+    rotation_deviation,
+    write_kitti_poses,
+)
 
 
 def kinectfusion_grade(n: int = 40, deviation: float = 3e-4, seed: int = 0) -> np.ndarray:
@@ -84,6 +90,11 @@ def test_evaluation_accepts_kinectfusion_grade_rotations_and_refuses_others():
         check_pose_pair(gt, bad)
 
 
-def test_written_trajectories_read_back_as_rotations(tmp_path):
+def test_written_trajectories_read_back_as_they_were_written(tmp_path):
+    """A file written from exact rotations (9 significant digits) reads back as written: rotations
+    within ORTHONORMAL_TOLERANCE are kept, so the SVD adds no round-off of its own."""
     path = write_kitti_poses(tmp_path / "t.txt", project_rotations(kinectfusion_grade()))
-    assert rotation_deviation(read_kitti_poses(path)[:, :3, :3]).max() < 1e-12
+    back = read_kitti_poses(path)
+    assert rotation_deviation(back[:, :3, :3]).max() < ORTHONORMAL_TOLERANCE
+    rows = np.loadtxt(path).reshape(-1, 3, 4)
+    np.testing.assert_array_equal(back[:, :3, :4], rows)
