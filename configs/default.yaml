@@ -261,7 +261,7 @@ adapt:
 
 # viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
 viz:
-  image_every: 1             # log the camera image every this many frames (0 = never; depth and poses are logged regardless)
+  image_every: 2             # log the camera image every this many frames (0 = never; depth and poses are logged regardless); 2 keeps --record under 10 % of a 416x128 run
   jpeg_quality: 0            # 0 = raw pixels; 1-100 = JPEG-compress the logged images (smaller recordings, more CPU)
   trajectory_every: 1        # re-log the growing frame-to-frame path every this many frames
   map: mesh                  # at the end: mesh (mesh.ply) | cloud (cloud.ply) | none

@@ -243,7 +243,7 @@ class AdaptSection:
 class VizConfig:
     """``viz``: what ``--viz``, ``--record`` and ``scslam view`` log to Rerun (:mod:`scslam.viz`)."""
 
-    image_every: int = 1
+    image_every: int = 2
     jpeg_quality: int = 0
     trajectory_every: int = 1
     map: str = _choice("mesh", ("mesh", "cloud", "none"))

@@ -99,7 +99,7 @@ def test_run_record_writes_a_recording_rerun_reads_back_with_every_frame(recorde
     rows = entity_rows(rrd)
     assert RUN_ENTITIES <= set(rows), sorted(RUN_ENTITIES - set(rows))
     assert rows["/world/camera"] == FRAMES  # one camera pose per frame
-    assert rows["/world/camera/image"] == FRAMES + 1  # every frame's image, and the static Pinhole
+    assert rows["/world/camera/image"] == FRAMES // 2 + 1  # every 2nd frame's image (viz.image_every), the static Pinhole
     import json
 
     keyframes = json.loads((out / "keyframes.json").read_text())["count"]
@@ -115,7 +115,7 @@ def test_view_replays_a_finished_run_into_a_recording(recorded_run, tmp_path, ca
     verify(rrd)
     rows = entity_rows(rrd)
     assert rows["/world/camera"] == FRAMES
-    assert rows["/world/camera/image"] == FRAMES + 1  # the images, read from the sequence again
+    assert rows["/world/camera/image"] == FRAMES // 2 + 1  # the images, read from the sequence again
     assert {"/world/trajectory/optimised", "/world/trajectory/ground_truth", "/world/map",
             "/world/loops/accepted"} <= set(rows)
     import json
