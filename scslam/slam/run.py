@@ -242,7 +242,11 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
             raise ConfigError("--adapt: adaptation fine-tunes the network front end (run.front_end: network)")
         if cfg.run.pose_weights:
             raise ConfigError("--adapt: needs one weights file with both networks (run.pose_weights is set)")
-        build_front_end(cfg, seq, device)  # a weights file that does not load fails before the folder exists
+        from scslam.training.adapt import adapt_size
+
+        # weights that do not load, or a size the networks cannot adapt at, fail before the folder
+        # exists (the torch network alone: the front end is built once, on the adapted weights)
+        adapt_size(cfg, cfg.run.weights)
         out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
         adaptation = _adapt(cfg, out, device, adapt)
         cfg.run.weights = str(adaptation.weights)
