@@ -77,7 +77,7 @@ train:
   width: 416                 # training image width (multiple of 32)
   height: 128                # training image height (multiple of 32)
   sequence_length: 3         # frames per snippet (odd; the middle one is the target)
-  skip: 1                    # frame step between the frames of a snippet
+  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01; at most 4)
   scale_crop: true           # augmentation: random zoom in [1, max_scale] and crop, intrinsics adjusted
   max_scale: 1.15            # augmentation: largest zoom factor
   flip: true                 # augmentation: random horizontal flip, intrinsics adjusted
@@ -252,7 +252,7 @@ adapt:
   teacher: direct            # refinement whose poses teach PoseNet in the second phase: none | direct | epipolar
   teacher_weight: 0.1        # weight of the teacher's pose term in the second phase (0 = the paper's losses only)
   teacher_from: 0.5          # fraction of the budget spent before the teacher pass (the depth adapts first)
-  skip: 1                    # frame step between the frames of a snippet
+  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01; at most 4)
   lr: 0.0001                 # Adam learning rate
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured

@@ -216,7 +216,7 @@ class AdaptSection:
     teacher: str = _choice("direct", ("none", "direct", "epipolar"))
     teacher_weight: float = 0.1
     teacher_from: float = 0.5
-    skip: int = 1
+    skip: int = 0
     lr: float = 1e-4
     batch_size: int = 4
     val_samples: int = 64
@@ -232,7 +232,9 @@ class AdaptSection:
         if not self.teacher_weight >= 0 or not self.lr > 0:
             raise ConfigError(f"AdaptSection.teacher_weight >= 0 and lr > 0 expected, got {self.teacher_weight}, "
                               f"{self.lr}")
-        for name in ("skip", "batch_size", "val_samples"):
+        if self.skip < 0:
+            raise ConfigError(f"AdaptSection.skip: expected an integer >= 0 (0 = chosen from the motion), got {self.skip}")
+        for name in ("batch_size", "val_samples"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"AdaptSection.{name}: expected an integer >= 1, got {getattr(self, name)}")
         if self.warmup_steps < 0:

@@ -56,6 +56,8 @@ ADAPT_RECORD_SUFFIX = ".json"
 UNLIMITED_STEPS = 100_000
 #: File name of the adapted weights in a run folder (``scslam run --adapt``).
 ADAPTED_WEIGHTS = "adapted.pth"
+#: The teacher pass's trajectory (KITTI pose file) in the adaptation's work folder.
+TEACHER_POSES = "teacher_poses.txt"
 
 
 @dataclass
@@ -170,14 +172,57 @@ def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, 
     )
 
 
-def _snippets(cfg: Any, source: Any, teacher: np.ndarray | None = None, augment: bool = True):
+def _snippets(cfg: Any, source: Any, skip: int, teacher: np.ndarray | None = None, augment: bool = True):
     from frontend.augment import AugmentConfig
     from frontend.data import SnippetDataset
 
     t = cfg.train
     aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=False) if augment else None
-    return SnippetDataset([source], t.sequence_length, cfg.adapt.skip, aug, cfg.runtime.seed,
+    return SnippetDataset([source], t.sequence_length, skip, aug, cfg.runtime.seed,
                           teacher=None if teacher is None else [teacher])
+
+
+#: ``adapt.skip: 0`` picks the smallest frame step whose parallax (PoseNet's translation over the
+#: median predicted depth) reaches this: a 10 Hz car has ~0.07 a frame, a 30 Hz hand-held camera
+#: indoors ~0.003, too little for the photometric loss to teach depth.
+AUTO_SKIP_PARALLAX = 0.01
+#: The largest step ``adapt.skip: 0`` picks.
+AUTO_SKIP_MAX = 4
+#: Frame pairs (evenly spread) whose motion ``adapt.skip: 0`` measures.
+AUTO_SKIP_PAIRS = 64
+
+
+def frame_parallax(source: Any, depth_net: Any, pose_net: Any, size: tuple[int, int]) -> float:
+    """Median parallax of one frame step of ``source``: PoseNet's translation between
+    neighbouring frames over the median depth the depth network predicts (both in the networks'
+    own, scale-consistent units), over :data:`AUTO_SKIP_PAIRS` evenly spread pairs."""
+    from frontend.inference import DepthPredictor, PosePredictor
+
+    n = len(source)
+    idx = np.unique(np.linspace(0, n - 2, min(AUTO_SKIP_PAIRS, n - 1)).round().astype(int))
+    tgt = [source[i][0] for i in idx]
+    ref = [source[i + 1][0] for i in idx]
+    was = depth_net.training, pose_net.training
+    depth_net.eval()
+    pose_net.eval()
+    try:
+        t = np.linalg.norm(PosePredictor(pose_net, size=size, batch_size=8, bf16=False).predict(tgt, ref)[:, :3],
+                           axis=1)
+        depths = DepthPredictor(depth_net, size=size, batch_size=8, bf16=False).predict(tgt)
+    finally:
+        depth_net.train(was[0])
+        pose_net.train(was[1])
+    d = float(np.median([np.median(x) for x in depths]))
+    return float(np.median(t)) / max(d, 1e-9)
+
+
+def auto_skip(parallax: float, frames: int, sequence_length: int) -> int:
+    """The frame step ``adapt.skip: 0`` takes for a per-step ``parallax``: the smallest whose
+    parallax reaches :data:`AUTO_SKIP_PARALLAX`, at most :data:`AUTO_SKIP_MAX` and at most what
+    ``frames`` frames allow for one snippet."""
+    want = math.ceil(AUTO_SKIP_PARALLAX / parallax) if parallax > 0 and math.isfinite(parallax) else 1
+    fits = max(1, (frames - 1) // max(1, sequence_length - 1))
+    return int(max(1, min(want, AUTO_SKIP_MAX, fits)))
 
 
 def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net: Any, size: tuple[int, int],
@@ -241,7 +286,12 @@ class _Adaptation:
         self.pose_net, _ = load_pose_net(weights)
         self.depth_net.train()
         self.pose_net.train()
-        self.val_set = _snippets(cfg, source, augment=False)
+        self.parallax = math.nan
+        self.skip = int(cfg.adapt.skip)
+        if self.skip == 0:
+            self.parallax = frame_parallax(source, self.depth_net, self.pose_net, size)
+            self.skip = auto_skip(self.parallax, len(source), cfg.train.sequence_length)
+        self.val_set = _snippets(cfg, source, self.skip, augment=False)
         self.phases: list[dict] = []
         self.notes: list[str] = []
 
@@ -341,16 +391,19 @@ def adapt_weights(
     seq = open_from_config(dataclasses.replace(cfg.data, width=size[0], height=size[1]))
     say(f"adapt: reading {len(seq)} frames of {seq.name} at {size[0]}x{size[1]}")
     source = InMemory(seq)
-    if len(source) < 1 + (cfg.train.sequence_length - 1) * a.skip:
+    if len(source) < 1 + (cfg.train.sequence_length - 1) * max(1, a.skip):
         raise DatasetError(f"{seq.name}: {len(source)} frames are too few to adapt on "
                            f"({cfg.train.sequence_length}-frame snippets, adapt.skip {a.skip})")
     job = _Adaptation(cfg, weights, size, source, Path(work_dir) if work_dir is not None else out.parent / "adapt",
                       progress, device)
+    if a.skip == 0:
+        say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
+            f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")
     source_state = job.state()
     teacher = a.teacher != "none" and a.teacher_weight > 0
     share = a.teacher_from if teacher else 1.0
     say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher else ""))
-    job.phase("photometric", _snippets(cfg, source), max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS,
+    job.phase("photometric", _snippets(cfg, source, job.skip), max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS,
               a.minutes * share, 0.0)
     if teacher:
         _teacher_phase(job, seq, t0, say)
@@ -365,7 +418,9 @@ def adapt_weights(
     record = {
         "input": input_identity(cfg), "sequence": seq.name, "frames": len(source),
         "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
-        "settings": adapt_settings(cfg, size), "steps": sum(p["steps"] for p in job.phases),
+        "settings": adapt_settings(cfg, size), "skip": job.skip,
+        "parallax": None if math.isnan(job.parallax) else round(job.parallax, 6),
+        "steps": sum(p["steps"] for p in job.phases),
         "seconds": round(seconds, 2), "phases": job.phases, "photo_before": before, "photo_after": after,
         "notes": job.notes,
     }
@@ -385,6 +440,9 @@ def _teacher_phase(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], N
     a = job.cfg.adapt
     say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={a.teacher}")
     poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device)
+    from scslam.trajectory import write_kitti_poses
+
+    write_kitti_poses(job.work / TEACHER_POSES, poses)  # what PoseNet is taught, for inspection
     left_steps = a.steps - job.phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
     left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
     if (a.steps > 0 and left_steps < 1) or (a.minutes > 0 and left_minutes <= 0):
@@ -392,5 +450,5 @@ def _teacher_phase(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], N
         return
     say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
     state = job.state()
-    job.phase("teacher", _snippets(job.cfg, job.source, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
+    job.phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
     job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")

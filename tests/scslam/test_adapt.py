@@ -150,3 +150,26 @@ def test_run_without_weights_uses_the_shipped_ones_and_says_so_once(shared_data,
     printed = capsys.readouterr().out
     assert printed.count("trained on synthetic streets") == 1
     assert json.loads((out / "metrics.json").read_text())["run"]["weights"] == str(SHIPPED)
+
+
+def test_auto_skip_takes_the_smallest_step_with_enough_parallax():
+    from scslam.training.adapt import AUTO_SKIP_MAX, AUTO_SKIP_PARALLAX, auto_skip
+
+    assert auto_skip(0.066, 51, 3) == 1  # a 10 Hz car: one frame step is plenty
+    assert auto_skip(AUTO_SKIP_PARALLAX / 3.5, 500, 3) == 4  # a 30 Hz hand-held camera: 3.5 steps -> 4
+    assert auto_skip(AUTO_SKIP_PARALLAX / 2.0, 500, 3) == 2
+    assert auto_skip(1e-6, 500, 3) == AUTO_SKIP_MAX  # a still camera: capped
+    assert auto_skip(1e-6, 5, 3) == 2  # 5 frames hold one 3-frame snippet at step 2, not more
+    assert auto_skip(float("nan"), 500, 3) == 1 and auto_skip(0.0, 500, 3) == 1
+
+
+def test_auto_skip_is_measured_and_recorded(adapted, clip):
+    from scslam.training.adapt import AUTO_SKIP_PARALLAX, auto_skip
+
+    res, seen = adapted
+    rec = res.record
+    assert rec["settings"]["skip"] == 0 and rec["parallax"] > 0
+    assert rec["skip"] == auto_skip(rec["parallax"], FRAMES, 3)
+    # the synthetic street moves like a car: one step of a 10 Hz camera
+    assert rec["parallax"] > AUTO_SKIP_PARALLAX and rec["skip"] == 1
+    assert any(isinstance(line, str) and f"frame step {rec['skip']}" in line for line in seen)
