@@ -252,6 +252,11 @@ def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net
     return np.asarray(result.opt, dtype=np.float64)
 
 
+#: Frame step of the teacher phase's snippets: the tracker's PoseNet chain runs on neighbouring
+#: frames, so that is the motion PoseNet learns from the teacher (the first phase's step,
+#: ``adapt.skip``, is for the depth's parallax).
+TEACHER_SKIP = 1
+
 #: The teacher's phase is kept unless it raises the photometric loss (no augmentation, the same
 #: snippets) by more than this fraction over the first phase's: a label-free check that its
 #: poses explain the frames at least as well as PoseNet's own did.
@@ -450,5 +455,5 @@ def _teacher_phase(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], N
         return
     say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
     state = job.state()
-    job.phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
+    job.phase("teacher", _snippets(job.cfg, job.source, TEACHER_SKIP, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
     job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")
