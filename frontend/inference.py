@@ -290,6 +290,13 @@ class _Predictor:
             if not engine.loaded:
                 engine.load()
 
+    def release(self) -> None:
+        """Free what running the network holds beside ``model``: the compiled engine's network
+        and buffers and the bf16 inference copy. Both are built again on the next prediction."""
+        if self._engine is not None and hasattr(self._engine, "release"):
+            self._engine.release()
+        self._fast = self._fast_version = None
+
     def _run_engine(self, *xs: torch.Tensor) -> list[torch.Tensor]:
         arrays = [x.detach().to("cpu", torch.float32).contiguous().numpy() for x in xs]
         return [torch.from_numpy(a) for a in self.engine_runner()(*arrays)]

@@ -101,6 +101,7 @@ class OpenVINOEngine:
         self._ov_model = None
         self._compiled = None
         self._request = None
+        self._entry: Path | None = None  # the cache entry the last load read
         self.n_outputs = 0
 
     @property
@@ -170,10 +171,21 @@ class OpenVINOEngine:
             self.log(f"converting the {self.kind} network for OpenVINO ({w}x{h_}, {self.precision}; once, "
                      f"cached in {self.cache.root})")
         entry, self.converted = self.cache.get_or_create(key, parts, lambda folder: self._convert(folder, calibration))
+        self._read(entry)
+
+    def _read(self, entry: Path) -> None:
+        ov = _openvino()
         self._ov_model = ov.Core().read_model(entry / MODEL_FILE)
         self.n_outputs = len(self._ov_model.outputs)
         self._compile()
         self._ov_model = None  # the compiled model holds what it needs; the IR's weights would stay resident
+        self._entry = entry
+
+    def release(self) -> None:
+        """Drop the compiled network and its buffers (its weights, the inference request's
+        tensors); the next call compiles it again from the cache entry it was read from (an int8
+        network keeps its calibration)."""
+        self._compiled = self._request = None
 
     def _compile(self) -> None:
         """Compile the model once, batch dimension dynamic (as fast as per-batch static models
@@ -191,7 +203,11 @@ class OpenVINOEngine:
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         """Run on float32 ``(B, 3, H, W)`` arrays; the outputs as float32 arrays (copies)."""
         if self._request is None:
-            self.load([tuple(inputs)] if self.precision == "int8" else None)
+            if self._entry is not None and (self._entry / MODEL_FILE).is_file():
+                self._read(self._entry)  # after release(): the same converted network, not converted again
+                self.converted = False
+            else:
+                self.load([tuple(inputs)] if self.precision == "int8" else None)
         request = self._request
         request.infer([np.ascontiguousarray(a, dtype=np.float32) for a in inputs])
         return [np.array(request.get_output_tensor(i).data, dtype=np.float32) for i in range(self.n_outputs)]

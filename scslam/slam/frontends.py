@@ -38,6 +38,17 @@ class FrontEnd(Protocol):
     def depth_fn(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """``(B, H, W, 3) uint8`` -> ``(depth (B, h, w) float32, descriptors (B, D) or None)``."""
 
+    # Optional: ``release() -> None`` frees what running the networks holds once the frame loop is
+    # over (:func:`release_front_end`); they are built again if the front end is used once more.
+
+
+def release_front_end(front_end: Any) -> None:
+    """Call ``front_end.release()`` where it has one (:meth:`NetworkFrontEnd.release`): the
+    steps after the frame loop (map, scores, report) need no network."""
+    release = getattr(front_end, "release", None)
+    if callable(release):
+        release()
+
 
 class NetworkFrontEnd:
     """PoseNet and DispResNet of a weights file as the tracker's ``pose_fn`` / ``depth_fn``.
@@ -106,6 +117,12 @@ class NetworkFrontEnd:
 
     def register(self, index: int, frame: Frame) -> None:
         pass
+
+    def release(self) -> None:
+        """Free both networks' compiled engines, their buffers and bf16 copies (the torch
+        networks stay); the next prediction builds them again (OpenVINO: from the cache)."""
+        self.depth.release()
+        self.pose.release()
 
     def pose_fn(self, tgt: np.ndarray, ref: np.ndarray) -> np.ndarray:
         return self.pose.predict_matrix(tgt, ref)

@@ -27,7 +27,7 @@ from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam import threads
 from scslam.slam.api import Slam, SlamResult
-from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings
+from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings, release_front_end
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
 from scslam.slam.mapping import MapSummary
 from scslam.slam.observer import SlamObserver
@@ -386,6 +386,8 @@ def run_slam(
         out_dir: run folder (default :func:`default_run_dir`).
         weights: weights file (overrides ``run.weights``; implies ``run.front_end=network``).
         front_end: a ready :class:`~scslam.slam.frontends.FrontEnd` (overrides ``run.front_end``).
+            Its networks' compiled engines are released after the frame loop
+            (:func:`~scslam.slam.frontends.release_front_end`); used again, it builds them anew.
         overwrite: write into an existing non-empty folder (default ``output.overwrite``).
         progress: called as ``progress(frames_done, total_frames)`` after every frame.
         observer: told of the run as it goes (:class:`~scslam.slam.observer.SlamObserver`, e.g.
@@ -421,6 +423,9 @@ def run_slam(
     if observer is not None:
         observer.start(run.seq.K, run.seq.image_size, run.seq.timestamps, run.seq.gt_poses)
     result, seen = _track(run.slam, run.seq, run.cfg, progress)
+    # nothing after the frame loop runs a network: their compiled engines and buffers go before the
+    # map and the scores build their own large arrays
+    release_front_end(run.slam.system.front_end)
     n = len(result.f2f)
     rows = np.asarray(seen.positions[:n], dtype=np.int64)
     gt = None if run.seq.gt_poses is None else run.seq.gt_poses[rows]
@@ -430,6 +435,7 @@ def run_slam(
     # the mesh score's trees); trimming between them keeps one step's freed pages from adding to
     # the next step's peak.
     trim = (threads.heap_trimmer() if run.cfg.runtime.trim_memory else None) or (lambda: None)
+    trim()
     with timer.stage("write"):
         _write_files(run, result, seen, stamps, gt)
     trim()
@@ -437,6 +443,7 @@ def run_slam(
     if result.has_map:
         with timer.stage("map"):
             map_summary = _write_map(run, result)
+            trim()  # the fusion's freed volumes and meshes, before the picture ray-casts the whole mesh
             _write_mesh_view(run)
         trim()
     if observer is not None:

@@ -233,3 +233,27 @@ def test_int8_calibrates_on_first_inputs(pose_net, tmp_path):
     other = PosePredictor(pose_net, (64, 64), engine="openvino", precision="int8", cache_dir=tmp_path)
     other.predict(imgs[1:], imgs[:-1])  # other calibration frames: another entry
     assert len(_entries(tmp_path)) == 2
+
+
+def test_release_frees_the_compiled_network_and_the_next_call_rebuilds_it(pose_net, tmp_path):
+    imgs = _images(3)
+    fast = PosePredictor(pose_net, SIZE, engine="openvino", cache_dir=tmp_path)
+    fast.prepare()
+    before = fast.predict(imgs[:2], imgs[1:])
+    engine = fast.engine_runner()
+    fast.release()
+    assert not engine.loaded and engine._compiled is None  # the network and its buffers are gone
+    again = fast.predict(imgs[:2], imgs[1:])
+    assert fast.engine_runner() is engine and engine.loaded and not engine.converted
+    assert np.array_equal(again, before) and len(_entries(tmp_path)) == 1
+
+
+def test_a_released_int8_network_keeps_its_calibration(pose_net, tmp_path):
+    pytest.importorskip("nncf", reason="NNCF is not installed")
+    imgs = _images(5, seed=4)
+    fast = PosePredictor(pose_net, (64, 64), engine="openvino", precision="int8", cache_dir=tmp_path)
+    out = fast.predict(imgs[:-1], imgs[1:])
+    fast.release()
+    fast.predict(imgs[1:], imgs[:-1])  # other frames: no new calibration, the same network
+    assert len(_entries(tmp_path)) == 1
+    assert np.array_equal(fast.predict(imgs[:-1], imgs[1:]), out)

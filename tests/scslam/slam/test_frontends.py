@@ -15,6 +15,7 @@ from scslam.slam.frontends import (
     GroundTruthFrontEnd,
     NetworkFrontEnd,
     drifting_odometry,
+    release_front_end,
 )
 from scslam.slam.settings import network_precision
 
@@ -88,6 +89,27 @@ def test_network_front_end_gives_depth_and_pooled_encoder_descriptors():
     np.testing.assert_allclose(d2, d, rtol=1e-5)  # the hook does not change the depth
     T = NetworkFrontEnd(depth, pose).pose_fn(images[:2], images[1:])
     assert T.shape == (2, 4, 4) and np.allclose(T[:, 3], [0, 0, 0, 1])
+
+
+def test_a_released_network_front_end_predicts_the_same_again():
+    import torch
+
+    from frontend.inference import DepthPredictor, PosePredictor
+    from frontend.networks import build_depth_net, build_pose_net
+
+    torch.manual_seed(0)
+    depth = DepthPredictor(build_depth_net(), size=(96, 64), bf16=True)  # a bf16 inference copy to drop
+    pose = PosePredictor(build_pose_net(), size=(96, 64), bf16=False)
+    front = NetworkFrontEnd(depth, pose)
+    images = np.random.default_rng(0).integers(0, 256, (2, 64, 96, 3), dtype=np.uint8)
+    d, _ = front.depth_fn(images)
+    T = front.pose_fn(images[:1], images[1:])
+    assert depth._fast is not None
+    release_front_end(front)
+    assert depth._fast is None
+    d2, _ = front.depth_fn(images)
+    assert np.array_equal(d2, d) and np.array_equal(front.pose_fn(images[:1], images[1:]), T)
+    release_front_end(object())  # a front end without release(): nothing to do
 
 
 def test_network_precision_reaches_the_predictors(tmp_path):

@@ -405,12 +405,29 @@ def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, t
     cfg = loop_config(loop_root, loops__enabled=False, runtime__trim_memory=True)
     run_slam(cfg, out)
     after_loop = [s for s in seen if s[0]]
-    # after the trajectories, after the map, after the mesh score; all before the report
-    assert after_loop == [(True, False, False), (True, True, False), (True, True, False)]
+    # after the trajectories, after the map files (before its picture), after the map, after the
+    # mesh score; all before the report
+    assert after_loop == [(True, False, False), (True, True, False), (True, True, False), (True, True, False)]
 
     seen.clear()
     run_slam(loop_config(loop_root, loops__enabled=False, runtime__trim_memory=False), tmp_path / "off")
     assert seen == []
+
+
+def test_the_front_end_is_released_before_the_map_and_the_scores(loop_root, tmp_path, monkeypatch):
+    import scslam.slam.run as run_module
+    from scslam.datasets import open_from_config
+
+    cfg = loop_config(loop_root, loops__enabled=False, data__max_frames=12)
+    front = build_front_end(cfg, open_from_config(cfg.data))
+    events = []
+    front.release = lambda: events.append("release")
+    write_map = run_module._write_map
+    monkeypatch.setattr(run_module, "_write_map", lambda *a: (events.append("map"), write_map(*a))[1])
+    track = run_module._track
+    monkeypatch.setattr(run_module, "_track", lambda *a: (track(*a), events.append("tracked"))[0])
+    res = run_slam(cfg, tmp_path / "run", front_end=front)
+    assert events == ["tracked", "release", "map"] and res.metrics["map"] is not None
 
 
 def test_default_run_dir_names_the_sequence_or_input():
