@@ -385,8 +385,12 @@ def render_mesh_image(
     Raises:
         BackendError: an empty mesh or bad shapes.
     """
-    V = np.asarray(vertices, np.float64).reshape(-1, 3)
-    F = np.asarray(faces, np.int64).reshape(-1, 3)
+    # float32 vertices and uint32 faces stay as they are (a long run's mesh is large); any other
+    # type is taken as float64 / int64
+    V = np.asarray(vertices)
+    V = (V if V.dtype == np.float32 else np.asarray(V, np.float64)).reshape(-1, 3)
+    F = np.asarray(faces)
+    F = (F if F.dtype in (np.uint32, np.int64) else np.asarray(F, np.int64)).reshape(-1, 3)
     if len(V) == 0 or len(F) == 0:
         raise BackendError("render_mesh_image: the mesh is empty (no vertices or faces)")
     if F.min() < 0 or F.max() >= len(V):
@@ -398,7 +402,9 @@ def render_mesh_image(
     u = np.asarray(up, np.float64)
     u /= np.linalg.norm(u)
     # Robust extent: ignore the outermost 0.5 % of vertices (stray far surfaces).
-    lo, hi = np.percentile(V, 0.5, axis=0), np.percentile(V, 99.5, axis=0)
+    # (a column at a time, in float64: the figures np.percentile(V, q, axis=0) gives, a column's copy at once)
+    lo = np.array([np.percentile(V[:, k].astype(np.float64), 0.5) for k in range(3)])
+    hi = np.array([np.percentile(V[:, k].astype(np.float64), 99.5) for k in range(3)])
     centre = (lo + hi) / 2
     radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-6)
     # Ground-plane basis orthogonal to up.
@@ -421,7 +427,9 @@ def render_mesh_image(
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     rays = np.concatenate([np.broadcast_to(eye, dirs.shape), dirs], axis=1).astype(np.float32)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3c.Tensor(V.astype(np.float32)), o3c.Tensor(F.astype(np.uint32)))
+    # Embree copies the triangles into its own buffers: the float32 / uint32 arrays are shared, not copied again
+    scene.add_triangles(o3c.Tensor.from_numpy(np.ascontiguousarray(V, np.float32)),
+                        o3c.Tensor.from_numpy(np.ascontiguousarray(F, np.uint32)))
     hit = scene.cast_rays(o3c.Tensor(rays))
     t = hit["t_hit"].numpy()
     ok = np.isfinite(t)
@@ -450,15 +458,34 @@ def write_mesh_image(mesh_path: str | os.PathLike, png_path: str | os.PathLike, 
     mesh_path, png_path = Path(mesh_path), Path(png_path)
     if not mesh_path.is_file():
         raise BackendError(f"{mesh_path}: mesh file not found")
-    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
-    V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
-    if len(V) == 0 or len(F) == 0:
+    V, C, F = _read_mesh_arrays(mesh_path)
+    if len(V) == 0 or F is None or len(F) == 0:
         raise BackendError(f"{mesh_path}: no triangle mesh in the file (empty or not a mesh PLY)")
-    C = _to_uint8(np.asarray(mesh.vertex_colors)) if mesh.has_vertex_colors() else None
     img = render_mesh_image(V, F, C, **kwargs)
+    del V, C, F
 
     def write(tmp: Path) -> None:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
             raise BackendError(f"{png_path}: cannot write the PNG")
 
     return write_atomically(png_path, write)
+
+
+def _read_mesh_arrays(mesh_path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``(vertices (V, 3), colors (V, 3) uint8 or None, faces (F, 3))`` of a mesh file, as compact
+    as they come: a binary PLY (:func:`backend.ply.read_ply`) gives uint32 faces and, where every
+    coordinate is a float32 value (TSDF meshes are), float32 vertices; anything else is read by
+    Open3D (float64, int64)."""
+    from backend.ply import read_ply
+
+    arrays = read_ply(mesh_path)
+    if arrays is None:
+        mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+        V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles, np.int64)
+        C = _to_uint8(np.asarray(mesh.vertex_colors)) if mesh.has_vertex_colors() else None
+        return V, C, F
+    V, C, F = arrays
+    V32 = V.astype(np.float32)
+    if np.array_equal(V32, V):  # the same values: the picture is the same from either
+        V = V32
+    return V, C, F

@@ -30,9 +30,10 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -310,9 +311,21 @@ def read_mesh(path: str | os.PathLike, triangles: bool = True) -> tuple[np.ndarr
     """
     import open3d as o3d
 
+    from backend.errors import BackendError
+    from backend.ply import read_ply
+
     path = Path(path)
     if not path.is_file():
         raise EvaluationError(f"{path}: mesh file not found")
+    try:  # a binary PLY straight into these arrays (Open3D's own copies of a long run's mesh are large)
+        arrays = read_ply(path, colors=False, faces=triangles)
+    except BackendError as exc:
+        raise EvaluationError(str(exc)) from None
+    if arrays is not None:
+        vertices, _, faces = arrays
+        if not triangles or faces is None:
+            return vertices, np.empty((0, 3), dtype=np.int64)
+        return vertices, faces.astype(np.int64)
     if not triangles:
         cloud = o3d.io.read_point_cloud(str(path))
         return np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3), np.empty((0, 3), dtype=np.int64)
@@ -380,6 +393,74 @@ def fit_map_alignment(gt: np.ndarray, est: np.ndarray, mode: str, arm: float) ->
     return Alignment(mode, scale=s, rotation=R, translation=t)
 
 
+#: Points moved at a time by :func:`move_points`.
+MOVE_CHUNK = 1 << 16
+#: Mesh vertices moved and searched at a time by :func:`score_synthetic_mesh`.
+SCORE_CHUNK = 1 << 18
+
+
+class VertexChunks(Protocol):
+    """A mesh's vertices in consecutive chunks, re-iterable: ``count`` of them in all, each
+    iteration yielding ``(n, 3)`` arrays in order (:class:`ArrayChunks`, :func:`mesh_vertex_chunks`)."""
+
+    count: int
+
+    def __iter__(self) -> Iterator[np.ndarray]: ...
+
+
+class ArrayChunks:
+    """An ``(N, 3)`` array as :class:`VertexChunks` of ``chunk`` rows (views, not copies)."""
+
+    def __init__(self, vertices: np.ndarray, chunk: int | None = None):
+        self.vertices, self.count = vertices, len(vertices)
+        self.chunk = SCORE_CHUNK if chunk is None else max(1, int(chunk))
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for i in range(0, self.count, self.chunk):
+            yield self.vertices[i : i + self.chunk]
+
+
+def mesh_vertex_chunks(path: str | os.PathLike) -> VertexChunks:
+    """The vertices of a mesh file as :class:`VertexChunks`: read from the file chunk by chunk
+    at every iteration when it is a binary PLY (:func:`backend.ply.ply_vertices`; nothing of
+    them stays in memory), else read at once (:func:`read_mesh`)."""
+    from backend.ply import ply_vertices
+
+    path = Path(path)
+    if not path.is_file():
+        raise EvaluationError(f"{path}: mesh file not found")
+    chunks = ply_vertices(path, SCORE_CHUNK)
+    return _FileChunks(chunks) if chunks is not None else ArrayChunks(read_mesh(path, triangles=False)[0])
+
+
+class _FileChunks:
+    """:class:`backend.ply.PlyVertices` whose read errors are :class:`EvaluationError`."""
+
+    def __init__(self, chunks):
+        self._chunks, self.count = chunks, chunks.count
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        from backend.errors import BackendError
+
+        try:
+            yield from self._chunks
+        except BackendError as exc:
+            raise EvaluationError(str(exc)) from None
+
+
+def move_points(points: np.ndarray, A: np.ndarray, t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``points @ A.T + t`` for ``points (N, 3)`` float64, ``A (3, 3)``, ``t (3,)``, a chunk of
+    rows at a time: into ``out`` (which may be ``points`` itself), else into one new array."""
+    A, t = np.asarray(A, np.float64), np.asarray(t, np.float64)
+    if out is None:
+        out = np.empty_like(points, dtype=np.float64)
+    for i in range(0, len(points), MOVE_CHUNK):
+        block = out[i : i + MOVE_CHUNK]
+        np.matmul(points[i : i + MOVE_CHUNK], A.T, out=block)
+        block += t
+    return out
+
+
 def near_triangles(vertices: np.ndarray, triangles: np.ndarray, centres: np.ndarray, radius: float) -> np.ndarray:
     """``(F,)`` bool: triangles with a point possibly within ``radius`` of one of ``centres``
     ``(K, 3)`` (their bounding sphere about the centroid reaches that far)."""
@@ -396,9 +477,10 @@ def near_triangles(vertices: np.ndarray, triangles: np.ndarray, centres: np.ndar
 
 
 def score_synthetic_mesh(
-    mesh_vertices: np.ndarray, mesh_triangles: np.ndarray, scene_vertices: np.ndarray, scene_triangles: np.ndarray,
-    poses: np.ndarray, depth_maps: Iterable[np.ndarray], K: np.ndarray, alignment: Alignment, max_depth: float,
-    threshold: float = DEFAULT_THRESHOLD, samples: int = DEFAULT_SAMPLES, seed: int = 0,
+    mesh_vertices: np.ndarray | VertexChunks, mesh_triangles: np.ndarray, scene_vertices: np.ndarray,
+    scene_triangles: np.ndarray, poses: np.ndarray, depth_maps: Iterable[np.ndarray], K: np.ndarray,
+    alignment: Alignment, max_depth: float, threshold: float = DEFAULT_THRESHOLD, samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
 ) -> MeshEvaluation:
     """Score a run's fused mesh against the synthetic scene it was made from.
 
@@ -409,8 +491,16 @@ def score_synthetic_mesh(
     vertex; a TSDF mesh has a vertex on every voxel edge the surface crosses, so this exceeds
     the distance to its surface by a fraction of a voxel.
 
+    The mesh's vertices are moved and searched a chunk at a time (:data:`SCORE_CHUNK` rows: the
+    nearest vertex is the nearest of each chunk's nearest), so a long run's mesh costs no more
+    memory than a chunk of it, and nothing at all when the vertices come from a file as
+    :class:`VertexChunks`.
+
     Args:
-        mesh_vertices, mesh_triangles: ``(V, 3)``, ``(F, 3)`` the run's mesh in the run's frame.
+        mesh_vertices: ``(V, 3)`` vertices of the run's mesh in the run's frame, or
+            :class:`VertexChunks` of them (e.g. :func:`mesh_vertex_chunks` of a PLY file).
+        mesh_triangles: ``(F, 3)`` its triangles (checked against an array's vertices only; the
+            score uses the vertices; ``(0, 3)`` will do).
         scene_vertices, scene_triangles: the scene's mesh (metres, ground-truth world).
         poses: ``(K, 4, 4)`` ground-truth ``T_world_cam`` of the fused keyframes.
         depth_maps: their ``(H, W)`` ground-truth depth in metres (0 = no surface), in the
@@ -427,31 +517,46 @@ def score_synthetic_mesh(
     Raises:
         EvaluationError: no scene point is visible from the keyframes, or bad inputs.
     """
+    from scipy.spatial import cKDTree
+
     t0 = time.perf_counter()
-    v, _ = _check_mesh(mesh_vertices, mesh_triangles, "predicted mesh")
+    if isinstance(mesh_vertices, np.ndarray) or not hasattr(mesh_vertices, "count"):
+        v, _ = _check_mesh(mesh_vertices, mesh_triangles, "predicted mesh")
+        mesh_vertices = ArrayChunks(v)
     sv, sf = _check_mesh(scene_vertices, scene_triangles, "scene mesh")
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
         raise EvaluationError(f"mesh score: expected (K, 4, 4) keyframe poses, K >= 1, got shape {poses.shape}")
     R, s, t = np.asarray(alignment.rotation, np.float64), float(alignment.scale), np.asarray(alignment.translation)
-    v = v @ (s * R).T  # one new array, moved in place (a long run's mesh is large)
-    v += t
     near = sf[near_triangles(sv, sf, poses[:, :3, 3], max_depth)]
     if len(near) == 0:
         raise EvaluationError(f"mesh score: no scene triangle within {max_depth:g} m of a keyframe")
     ref = sample_surface(sv, near, samples, seed)
+    del near
     ref = ref[visible_points(ref, zip(poses, depth_maps), K, max_depth)]
     if len(ref) == 0:
         raise EvaluationError(f"mesh score: none of {samples} scene samples is visible from the {len(poses)} keyframes")
+    n = int(mesh_vertices.count)
     rng = np.random.default_rng(seed)
-    pred = v if len(v) <= samples else v[np.sort(rng.choice(len(v), size=int(samples), replace=False))]
+    pick = None if n <= samples else np.sort(rng.choice(n, size=int(samples), replace=False))
+    ref_to_pred = np.full(len(ref), np.inf)
+    parts, start = [], 0
+    for chunk in mesh_vertices:
+        moved = move_points(_check_points(chunk, "predicted mesh vertices"), s * R, t)
+        stop = start + len(moved)
+        if len(moved):
+            np.minimum(ref_to_pred, cKDTree(moved).query(ref, k=1)[0], out=ref_to_pred)
+        if pick is None:
+            parts.append(moved)
+        else:
+            lo, hi = np.searchsorted(pick, [start, stop])
+            parts.append(moved[pick[lo:hi] - start])
+        start = stop
+    if start != n:
+        raise EvaluationError(f"mesh score: {start} vertices read of the {n} announced")
+    pred = np.concatenate(parts) if parts else np.zeros((0, 3))
+    del parts
     pred_to_ref = point_to_surface_distance(pred, sv, sf)
-    if len(v):
-        from scipy.spatial import cKDTree
-
-        ref_to_pred = cKDTree(v).query(ref, k=1)[0]
-    else:
-        ref_to_pred = np.full(len(ref), np.inf)
     score = fscore_from_distances(pred_to_ref, ref_to_pred, threshold)
     return MeshEvaluation(score, alignment.to_dict(), len(poses), float(max_depth), int(samples),
                           time.perf_counter() - t0)

@@ -94,6 +94,7 @@ def score_synthetic_map(
     from scslam.errors import EvaluationError
     from scslam.evaluation.mesh import (
         fit_map_alignment,
+        mesh_vertex_chunks,
         read_mesh,
         score_synthetic_mesh,
     )
@@ -113,10 +114,11 @@ def score_synthetic_map(
     medians = [k.depth_median for k in fused if math.isfinite(k.depth_median) and k.depth_median > 0]
     try:
         alignment = fit_map_alignment(gt, sol.opt, cfg.eval.align, float(np.median(medians)) if medians else 1.0)
-        vertices, triangles = read_mesh(mesh_path, triangles=False)  # the score uses its vertices only
+        # the score uses the mesh's vertices only, read from the file a chunk at a time
+        vertices = mesh_vertex_chunks(mesh_path)
         scene_v, scene_f = read_mesh(scene)
         result = score_synthetic_mesh(
-            vertices, triangles, scene_v, scene_f, poses, depths, seq.K, alignment,
+            vertices, np.empty((0, 3), np.int64), scene_v, scene_f, poses, depths, seq.K, alignment,
             float(depth_max) * alignment.scale, threshold=threshold, samples=samples, seed=cfg.runtime.seed,
         ).to_dict()
     except (EvaluationError, DatasetError) as exc:  # a run's outputs stand without the score; say why

@@ -22,6 +22,8 @@ from scslam.evaluation.mesh import (
     fit_map_alignment,
     fscore_from_distances,
     mesh_fscore,
+    mesh_vertex_chunks,
+    move_points,
     near_triangles,
     point_to_surface_distance,
     read_mesh,
@@ -356,3 +358,57 @@ def test_reading_a_mesh_without_its_triangles_gives_the_same_vertices(road):
     v_only, none = read_mesh(result.out_dir / "mesh.ply", triangles=False)
     assert len(f) > 0 and none.shape == (0, 3)
     assert np.array_equal(v, v_only)
+
+
+def test_meshes_read_without_open3d_are_what_open3d_reads(road):
+    import open3d as o3d
+
+    root, result = road
+    for path in (result.out_dir / "mesh.ply", root / "sequences" / SEQ / "scene.ply"):
+        v, f = read_mesh(path)
+        ref = o3d.io.read_triangle_mesh(str(path))
+        assert f.dtype == np.int64 and v.dtype == np.float64
+        assert np.array_equal(v, np.asarray(ref.vertices)) and np.array_equal(f, np.asarray(ref.triangles))
+        v_only, none = read_mesh(path, triangles=False)
+        assert np.array_equal(v_only, v) and none.shape == (0, 3)
+
+
+def test_a_mesh_scored_a_chunk_at_a_time_scores_as_at_once(road, monkeypatch):
+    import scslam.evaluation.mesh as mesh_module
+
+    root, result = road
+    out, seq_dir = result.out_dir, root / "sequences" / SEQ
+    kfs = json.loads((out / "keyframes.json").read_text())["keyframes"]
+    poses = read_kitti_poses(out / "ground_truth.txt")[[k["frame"] for k in kfs]]
+    K = np.array(json.loads((seq_dir / "synth.json").read_text())["K"])
+    m, s = np.array(result.metrics["map"]["alignment"]["matrix"]), result.metrics["map"]["alignment"]["scale"]
+    alignment = Alignment("7dof", s, m[:3, :3] / s, m[:3, 3])
+    (vertices, _), scene = read_mesh(out / "mesh.ply", triangles=False), read_mesh(seq_dir / "scene.ply")
+    max_depth = result.metrics["map"]["reference"]["max_depth_m"]
+
+    def score(source, samples=20000):
+        depths = (read_depth_png(seq_dir / "depth_2" / f"{k['frame']:06d}.png") for k in kfs)
+        return score_synthetic_mesh(source, np.empty((0, 3), np.int64), *scene, poses, depths, K, alignment,
+                                    max_depth, samples=samples).score
+
+    assert len(vertices) > 20000  # some vertices are left out of the precision
+    whole = score(vertices)  # one chunk: one tree of every vertex, as the score was made
+    monkeypatch.setattr(mesh_module, "SCORE_CHUNK", 999)
+    for source in (vertices, mesh_vertex_chunks(out / "mesh.ply")):
+        assert score(source) == whole
+    assert score(mesh_vertex_chunks(out / "mesh.ply"), samples=10**7) == score(vertices, samples=10**7)
+    assert whole.counts["predicted"] == 20000
+    assert np.array_equal(read_mesh(out / "mesh.ply", triangles=False)[0], vertices)  # not moved in place
+
+
+def test_points_are_moved_a_chunk_at_a_time_as_at_once(monkeypatch):
+    import scslam.evaluation.mesh as mesh
+
+    monkeypatch.setattr(mesh, "MOVE_CHUNK", 7)
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(100, 3)) * 1e3
+    A, t = rng.normal(size=(3, 3)), rng.normal(size=3)
+    expected = p @ A.T + t
+    assert np.array_equal(move_points(p, A, t), expected)
+    q = p.copy()
+    assert move_points(q, A, t, out=q) is q and np.array_equal(q, expected)
