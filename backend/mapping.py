@@ -46,6 +46,10 @@ class MeshArrays:
     colors: np.ndarray
 
 
+#: Faces renumbered at a time by :meth:`TSDFMap.extract_mesh`.
+_FACE_CHUNK = 1 << 18
+
+
 class TSDFMap:
     """Incremental TSDF volume.
 
@@ -164,15 +168,25 @@ class TSDFMap:
                 np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8)
             )
         vertices = mesh.vertex.positions.numpy().astype(np.float64)
-        faces = mesh.triangle.indices.numpy().astype(np.int64)
         colors = _to_uint8(mesh.vertex.colors.numpy())
         # Marching cubes runs multi-threaded: sort for an output that is the same run to run.
         order = np.lexsort(vertices.T[::-1])
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
-        faces = rank[faces]
+        # the faces renumbered straight from Open3D's int64 indices into int32, a chunk at a time
+        # (a full submap's mesh is large: no int64 copies of it), then Open3D's mesh is let go
+        indices = mesh.triangle.indices.numpy()
+        faces = np.empty(indices.shape, np.int32)
+        for i in range(0, len(indices), _FACE_CHUNK):
+            faces[i : i + _FACE_CHUNK] = rank[indices[i : i + _FACE_CHUNK]]
+        del indices, mesh, rank
         faces = faces[np.lexsort(faces.T[::-1])]
-        return MeshArrays(vertices[order], faces.astype(np.int32), colors[order])
+        return MeshArrays(vertices[order], faces, colors[order])
+
+    def release(self) -> None:
+        """Free the volume (its voxel blocks); the figures (``voxel_size``, ``depth_max``,
+        ``num_integrated``) stay, and the map extracts as empty from then on."""
+        self._volume = None
 
     def _weight_threshold(self) -> float:
         # open3d keeps voxels whose weight is strictly above the threshold; weights count
@@ -253,10 +267,11 @@ class PlyWriter:
         if faces is not None:
             tri = np.empty(len(faces), self.FACE)
             tri["n"] = 3
-            tri["v"] = faces.astype(np.int64) + self.num_vertices
-            self._parts["face"].write(tri.tobytes())
+            tri["v"] = faces  # (non-negative, checked) then offset in place: no int64 copies of a large part
+            tri["v"] += np.uint32(self.num_vertices)
+            self._parts["face"].write(tri.view(np.uint8))  # the records' own bytes, not a copy
             self.num_faces += len(faces)
-        self._parts["vertex"].write(records.tobytes())
+        self._parts["vertex"].write(records.view(np.uint8))
         self.num_vertices += len(vertices)
 
     def _header(self) -> bytes:

@@ -111,14 +111,16 @@ class SubmapFusion:
 
     def _close(self) -> None:
         m = self.tsdf.extract_mesh()
-        self.mesh.add(m.vertices, m.colors, m.faces)
         points, colors = self.tsdf.extract_point_cloud()
-        self.cloud.add(points, colors)
         s = self.summary
         s.submaps += 1
         s.max_blocks = max(s.max_blocks, self.tsdf.num_blocks)
         if s.depth_max is None:
             s.depth_max = self.tsdf.depth_max
+        self.tsdf.release()  # the volume's blocks go before its mesh and cloud are written
+        self.mesh.add(m.vertices, m.colors, m.faces)
+        del m
+        self.cloud.add(points, colors)
 
     def finish(self) -> MapSummary:
         """Close the last submap; the summary of everything fused."""

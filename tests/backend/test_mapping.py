@@ -154,6 +154,37 @@ def test_extraction_is_repeatable(gt_map):
     np.testing.assert_array_equal(a.colors, b.colors)
 
 
+def test_mesh_arrays_are_open3ds_mesh_sorted(gt_map):
+    """The int32 faces renumbered a chunk at a time are those of the sort done in int64 at once."""
+    import backend.mapping as mapping
+
+    raw = gt_map._volume.extract_triangle_mesh(weight_threshold=gt_map._weight_threshold())
+    vertices = raw.vertex.positions.numpy().astype(np.float64)
+    order = np.lexsort(vertices.T[::-1])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    faces = rank[raw.triangle.indices.numpy().astype(np.int64)]
+    faces = faces[np.lexsort(faces.T[::-1])].astype(np.int32)
+    chunk = mapping._FACE_CHUNK
+    try:
+        mapping._FACE_CHUNK = 1000  # many chunks
+        m = gt_map.extract_mesh()
+    finally:
+        mapping._FACE_CHUNK = chunk
+    assert m.faces.dtype == np.int32 and len(faces) > 1000
+    np.testing.assert_array_equal(m.faces, faces)
+    np.testing.assert_array_equal(m.vertices, vertices[order])
+
+
+def test_a_released_map_keeps_its_figures_and_extracts_empty(frame, gt_poses):
+    tsdf = fuse(frame, gt_poses)
+    voxel, depth_max = tsdf.voxel_size, tsdf.depth_max
+    assert tsdf.num_blocks > 0
+    tsdf.release()
+    assert tsdf.num_blocks == 0 and len(tsdf.extract_mesh().vertices) == 0
+    assert (tsdf.voxel_size, tsdf.depth_max, tsdf.num_integrated) == (voxel, depth_max, len(FRAMES))
+
+
 def test_min_observations_keeps_surfaces_seen_often_enough(frame, gt_map, gt_poses):
     strict = fuse(frame, gt_poses, TSDFConfig(min_observations=5))
     n_all, n_strict = len(gt_map.extract_mesh().vertices), len(strict.extract_mesh().vertices)
