@@ -77,7 +77,7 @@ train:
   width: 416                 # training image width (multiple of 32)
   height: 128                # training image height (multiple of 32)
   sequence_length: 3         # frames per snippet (odd; the middle one is the target)
-  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01; at most 4)
+  skip: 1                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: better depth on slow hand-held video, a worse tracked trajectory, docs/running.md)
   scale_crop: true           # augmentation: random zoom in [1, max_scale] and crop, intrinsics adjusted
   max_scale: 1.15            # augmentation: largest zoom factor
   flip: true                 # augmentation: random horizontal flip, intrinsics adjusted
@@ -252,11 +252,11 @@ adapt:
   teacher: direct            # refinement whose poses teach PoseNet in the second phase: none | direct | epipolar
   teacher_weight: 0.1        # weight of the teacher's pose term in the second phase (0 = the paper's losses only)
   teacher_from: 0.5          # fraction of the budget spent before the teacher pass (the depth adapts first)
-  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01; at most 4)
+  skip: 1                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: better depth on slow hand-held video, a worse tracked trajectory, docs/running.md)
   lr: 0.0001                 # Adam learning rate
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
-  freeze_bn: true            # keep the batch-norm running statistics (a few snippets of one scene per step are too noisy to replace them)
+  freeze_bn: false           # keep the batch-norm running statistics (true) or let the input's own replace them (false: on real KITTI frames PoseNet's ATE after adaptation 0.206 m against 0.354 frozen)
   warmup_steps: 20           # raise the learning rate linearly over the first this many steps of each phase (Adam's first steps are large)
 
 # viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")

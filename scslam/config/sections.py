@@ -216,11 +216,11 @@ class AdaptSection:
     teacher: str = _choice("direct", ("none", "direct", "epipolar"))
     teacher_weight: float = 0.1
     teacher_from: float = 0.5
-    skip: int = 0
+    skip: int = 1
     lr: float = 1e-4
     batch_size: int = 4
     val_samples: int = 64
-    freeze_bn: bool = True
+    freeze_bn: bool = False
     warmup_steps: int = 20
 
     def __post_init__(self) -> None:

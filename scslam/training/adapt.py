@@ -184,7 +184,8 @@ def _snippets(cfg: Any, source: Any, skip: int, teacher: np.ndarray | None = Non
 
 #: ``adapt.skip: 0`` picks the smallest frame step whose parallax (PoseNet's translation over the
 #: median predicted depth) reaches this: a 10 Hz car has ~0.07 a frame, a 30 Hz hand-held camera
-#: indoors ~0.003, too little for the photometric loss to teach depth.
+#: indoors ~0.003, too little for the photometric loss to teach depth. (Not the default: on the
+#: 7-Scenes kitchen it took step 3, which gave better depth but a worse tracked trajectory.)
 AUTO_SKIP_PARALLAX = 0.01
 #: The largest step ``adapt.skip: 0`` picks.
 AUTO_SKIP_MAX = 4
@@ -251,11 +252,6 @@ def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net
     pose_net.train()
     return np.asarray(result.opt, dtype=np.float64)
 
-
-#: Frame step of the teacher phase's snippets: the tracker's PoseNet chain runs on neighbouring
-#: frames, so that is the motion PoseNet learns from the teacher (the first phase's step,
-#: ``adapt.skip``, is for the depth's parallax).
-TEACHER_SKIP = 1
 
 #: The teacher's phase is kept unless it raises the photometric loss (no augmentation, the same
 #: snippets) by more than this fraction over the first phase's: a label-free check that its
@@ -455,5 +451,5 @@ def _teacher_phase(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], N
         return
     say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
     state = job.state()
-    job.phase("teacher", _snippets(job.cfg, job.source, TEACHER_SKIP, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
+    job.phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
     job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")

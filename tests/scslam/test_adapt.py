@@ -34,6 +34,7 @@ def clip_config(root: Path, steps: int = 6, teacher: str = "direct") -> Config:
     cfg.data.width, cfg.data.height = 224, 64
     cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = steps, teacher, 2, 6
     cfg.adapt.lr = 3e-4
+    cfg.adapt.skip = 0  # the step from the measured parallax (a street: 1)
     cfg.loops.enabled = False
     return cfg
 
