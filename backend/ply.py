@@ -13,6 +13,7 @@ falls back to Open3D. The values are those of the file, bit for bit.
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,7 +75,7 @@ def _header(fh) -> list[_Element] | None:
             elements.append(_Element(words[1], int(words[2]), None))
         elif words[0] == "property" and elements:
             if words[1] == "list":
-                count_type, item_type = _TYPES.get(words[2]), _TYPES.get(words[3])
+                item_type = _TYPES.get(words[3])
                 if (words[2] in ("uchar", "uint8") and item_type in ("<i4", "<u4")
                         and words[4] in ("vertex_indices", "vertex_index")):
                     props.append(("face-list", item_type))
@@ -112,9 +113,9 @@ class PlyVertices:
                 yield np.stack([records["x"], records["y"], records["z"]], axis=1).astype(np.float64, copy=False)
 
 
-def ply_vertices(path: str | os.PathLike, chunk: int | None = None) -> PlyVertices | None:
-    """The vertices of a binary little-endian PLY as a :class:`PlyVertices` (re-readable chunks
-    of ``chunk`` rows, default :data:`CHUNK`), or None for a layout :func:`read_ply` does not read.
+@contextmanager
+def _opened(path: str | os.PathLike):
+    """``(open binary file, its elements or None)``, the file positioned after the header.
 
     Raises:
         BackendError: the file is missing.
@@ -123,7 +124,18 @@ def ply_vertices(path: str | os.PathLike, chunk: int | None = None) -> PlyVertic
     if not path.is_file():
         raise BackendError(f"{path}: PLY file not found")
     with open(path, "rb") as fh:
-        elements = _header(fh)
+        yield fh, _header(fh)
+
+
+def ply_vertices(path: str | os.PathLike, chunk: int | None = None) -> PlyVertices | None:
+    """The vertices of a binary little-endian PLY as a :class:`PlyVertices` (re-readable chunks
+    of ``chunk`` rows, default :data:`CHUNK`), or None for a layout :func:`read_ply` does not read.
+
+    Raises:
+        BackendError: the file is missing.
+    """
+    path = Path(path)
+    with _opened(path) as (fh, elements):
         if elements is None:
             return None
         offset = fh.tell()
@@ -152,10 +164,7 @@ def read_ply(
         BackendError: the file is missing, truncated, or a triangle index lies outside the vertices.
     """
     path = Path(path)
-    if not path.is_file():
-        raise BackendError(f"{path}: PLY file not found")
-    with open(path, "rb") as fh:
-        elements = _header(fh)
+    with _opened(path) as (fh, elements):
         if elements is None:
             return None
         out_v = out_c = out_f = None

@@ -19,10 +19,25 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 
-def main() -> None:
+def sequence_config(name: str, sets: list[str]):
+    """``(config, overrides, network size)`` of bench_real_video's sequence ``name`` with the
+    ``SECTION.KEY=VALUE`` (YAML value) settings ``sets``."""
+    import bench_real_video as brv
     import yaml
 
+    shared = Path(brv.os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
+    overrides, size = brv.sequences(shared)[name]
+    cfg = brv.config(overrides, size)
+    for item in sets:
+        dotted, value = item.split("=", 1)
+        section, key = dotted.split(".")
+        setattr(getattr(cfg, section), key, yaml.safe_load(value))
+    return cfg, overrides, size
+
+
+def main() -> None:
     import bench_real_video as brv
+
     from scslam.slam.run import run_slam
     from scslam.training.adapt import adapt_weights
 
@@ -32,13 +47,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], help="adapt.KEY=VALUE (YAML value)")
     p.add_argument("--no-run", action="store_true", help="skip the default run")
     args = p.parse_args()
-    shared = Path(brv.os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
-    overrides, size = brv.sequences(shared)[args.seq]
-    cfg = brv.config(overrides, size)
-    for item in args.set:
-        dotted, value = item.split("=", 1)
-        section, key = dotted.split(".")
-        setattr(getattr(cfg, section), key, yaml.safe_load(value))
+    cfg, overrides, size = sequence_config(args.seq, args.set)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -25,6 +25,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def relative_poses(weights: Path, images: list, size) -> np.ndarray:
@@ -41,9 +42,9 @@ def chain(rel: np.ndarray) -> np.ndarray:
 
 
 def main() -> None:
-    import yaml
-
     import bench_real_video as brv
+    from adapt_variants import sequence_config
+
     from scslam.datasets import open_from_config
     from scslam.evaluation.trajectory_metrics import absolute_trajectory_error
     from scslam.training.adapt import adapt_weights
@@ -55,13 +56,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[])
     p.add_argument("--prepass", default="")
     args = p.parse_args()
-    shared = Path(brv.os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
-    overrides, size = brv.sequences(shared)[args.seq]
-    cfg = brv.config(overrides, size)
-    for item in args.set:
-        dotted, value = item.split("=", 1)
-        section, key = dotted.split(".")
-        setattr(getattr(cfg, section), key, yaml.safe_load(value))
+    cfg, _, size = sequence_config(args.seq, args.set)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     size = size or [224, 64]
@@ -72,7 +67,7 @@ def main() -> None:
     gt = np.asarray(seq.gt_poses)
     n = len(images)
     chunks = list(range(0, n - 1, args.chunk))
-    say = lambda line: print(line, flush=True)  # noqa: E731
+    say = lambda line: print(line, flush=True)
 
     # online
     t0 = time.perf_counter()
