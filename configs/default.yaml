@@ -150,7 +150,7 @@ tracker:
     max_translation: 0.2     # direct: largest accepted change of PoseNet's translation (fraction of the keyframe's median depth)
     min_points: 100          # direct: fewest valid points for a pyramid level to be solved
     min_level_height: 24     # direct: coarser levels than this many pixels high are dropped
-    min_gain: 0.15           # direct: a refinement is taken only where it lowers the photometric cost by this fraction (else PoseNet's pose stays)
+    min_gain: 0.2            # direct: a refinement is taken only where it lowers the photometric cost by this fraction (else PoseNet's pose stays)
   epipolar:  # EpipolarConfig
     features: 1000           # epipolar: most Shi-Tomasi corners per keyframe
     quality: 0.001           # epipolar: Shi-Tomasi quality level (fraction of the strongest corner's response)

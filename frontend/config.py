@@ -75,7 +75,7 @@ class AlignConfig:
     max_translation: float = 0.2
     min_points: int = 100
     min_level_height: int = 24
-    min_gain: float = 0.15
+    min_gain: float = 0.2
 
     def __post_init__(self) -> None:
         self.iterations = tuple(int(i) for i in self.iterations)

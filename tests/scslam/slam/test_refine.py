@@ -67,7 +67,7 @@ def test_epipolar_refinement_removes_most_of_the_drift(data_root, tmp_path):
 
 def test_refine_settings_are_checked():
     cfg = Config()
-    assert refine_config(cfg).min_gain == pytest.approx(0.15)  # direct by default, where it clearly helps
+    assert refine_config(cfg).min_gain == pytest.approx(0.2)  # direct by default, where it clearly helps
     cfg.tracker.refine = "none"
     assert refine_config(cfg) is None
     cfg.tracker.refine = "direct"
