@@ -83,7 +83,9 @@ def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
     cfg = Config()
     cfg.data.root, cfg.data.sequence, cfg.data.camera = str(shared_data / "kitti_odometry"), "06", 0
     cfg.data.max_frames = 20
-    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples, cfg.adapt.lr = 5, "none", 2, 6, 3e-4
+    # the default learning rate (1e-4); with the input's own batch-norm statistics (the default)
+    # 3e-4 overshoots in 5 steps here (1.042 -> 1.054 at batch 4), 1e-4 lowers it (1.047 -> 1.025)
+    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = 5, "none", 2, 6
     res = adapt_weights(cfg, SHIPPED, tmp_path / "kitti06.pth")
     assert res.steps == 5 and [p["name"] for p in res.record["phases"]] == ["photometric"]
     assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
