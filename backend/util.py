@@ -64,3 +64,10 @@ def write_atomically(path: str | os.PathLike, writer: Callable[[Path], object]) 
     ``False`` (open3d's way of failing) is a failure too.
     """
     return write_with(path, writer, error=BackendError)
+
+
+def colors_to_uint8(colors: np.ndarray) -> np.ndarray:
+    """Open3D's 0-1 colours as uint8 (``(0, 3)`` for none)."""
+    if colors.size == 0:
+        return np.zeros((0, 3), np.uint8)
+    return np.clip(np.rint(colors * 255.0), 0, 255).astype(np.uint8)
