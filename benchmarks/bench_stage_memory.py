@@ -63,6 +63,7 @@ def _wrap(owner, name: str, label: str) -> None:
 
 def child(spec: dict) -> dict:
     import backend.mapping as backend_mapping
+    import scslam.evaluation.map_score as map_score
     import scslam.evaluation.mesh as mesh
     import scslam.report as report
     import scslam.slam.api as api
@@ -76,8 +77,8 @@ def child(spec: dict) -> dict:
         (mapping.SubmapFusion, "integrate", "  TSDF integration"), (mapping.SubmapFusion, "_close", "  submap close"),
         (backend_mapping, "write_mesh_image", "mesh picture"), (report, "evaluate_run", "trajectory evaluation"),
         (run, "score_synthetic_map", "map score"), (mesh, "read_mesh", "  read meshes"),
-        (mesh, "score_synthetic_mesh", "  score"), (mesh, "visible_points", "    visibility"),
-        (mesh, "point_to_surface_distance", "    precision distances"), (report, "write_run_report", "report"),
+        (map_score, "score_synthetic_mesh", "  score"), (map_score, "visible_points", "    visibility"),
+        (map_score, "point_to_surface_distance", "    precision distances"), (report, "write_run_report", "report"),
     ):
         _wrap(owner, name, label)
     cfg = e2e.run_config(spec)

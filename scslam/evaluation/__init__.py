@@ -5,7 +5,13 @@ Library functions return values; the CLI prints them (``format_odometry_table``,
 ``format_depth_table``) and writes them (``write_odometry_report``, ``write_depth_report``).
 """
 
-from scslam.evaluation.alignment import ALIGN_MODES, Alignment, align_trajectory, fit_alignment, umeyama
+from scslam.evaluation.alignment import (
+    ALIGN_MODES,
+    Alignment,
+    align_trajectory,
+    fit_alignment,
+    umeyama,
+)
 from scslam.evaluation.depth import (
     DEPTH_METRICS,
     INDOOR_DEPTH_RANGE,
@@ -28,13 +34,15 @@ from scslam.evaluation.kitti_odometry import (
     kitti_odometry_error,
     trajectory_distances,
 )
-from scslam.evaluation.mesh import (
+from scslam.evaluation.map_score import (
     MeshEvaluation,
-    MeshScore,
     fit_map_alignment,
+    score_synthetic_mesh,
+)
+from scslam.evaluation.mesh import (
+    MeshScore,
     fscore_from_distances,
     mesh_fscore,
-    score_synthetic_mesh,
     visible_points,
 )
 from scslam.evaluation.odometry import (

@@ -80,24 +80,24 @@ def score_synthetic_map(
 
     The mesh is moved into the ground-truth world by the ``eval.align`` similarity of the
     optimised trajectory onto ``gt`` (``(N, 4, 4)``), fitted to positions and orientations
-    (:func:`scslam.evaluation.mesh.fit_map_alignment`); the reference is what the fused keyframes
+    (:func:`scslam.evaluation.map_score.fit_map_alignment`); the reference is what the fused keyframes
     saw of the scene (their ground-truth poses and depth maps, up to the map's fusion depth
     ``depth_max``, in run units).
 
     Returns:
-        :meth:`scslam.evaluation.mesh.MeshEvaluation.to_dict` plus ``scene``, ``{"scene", "error"}``
+        :meth:`scslam.evaluation.map_score.MeshEvaluation.to_dict` plus ``scene``, ``{"scene", "error"}``
         when it cannot be scored (nothing of the scene visible, a depth map missing), or None for
         a sequence without a scene mesh.
     """
     from scslam.datasets import SubSequence
     from scslam.datasets.kitti_odometry import sequence_name
     from scslam.errors import EvaluationError
-    from scslam.evaluation.mesh import (
+    from scslam.evaluation.map_score import (
         fit_map_alignment,
         mesh_vertex_chunks,
-        read_mesh,
         score_synthetic_mesh,
     )
+    from scslam.evaluation.mesh import read_mesh
 
     if cfg.data.kind != "kitti_odometry":
         return None

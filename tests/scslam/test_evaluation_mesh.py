@@ -18,17 +18,19 @@ from scslam.config import Config
 from scslam.datasets import open_from_config
 from scslam.errors import ConfigError, EvaluationError
 from scslam.evaluation.alignment import Alignment, fit_alignment
-from scslam.evaluation.mesh import (
+from scslam.evaluation.map_score import (
     fit_map_alignment,
-    fscore_from_distances,
-    mesh_fscore,
     mesh_vertex_chunks,
     move_points,
     near_triangles,
+    score_synthetic_mesh,
+)
+from scslam.evaluation.mesh import (
+    fscore_from_distances,
+    mesh_fscore,
     point_to_surface_distance,
     read_mesh,
     sample_surface,
-    score_synthetic_mesh,
     visible_points,
 )
 from scslam.slam.frontends import read_depth_png
@@ -374,7 +376,7 @@ def test_meshes_read_without_open3d_are_what_open3d_reads(road):
 
 
 def test_a_mesh_scored_a_chunk_at_a_time_scores_as_at_once(road, monkeypatch):
-    import scslam.evaluation.mesh as mesh_module
+    import scslam.evaluation.map_score as mesh_module
 
     root, result = road
     out, seq_dir = result.out_dir, root / "sequences" / SEQ
@@ -402,9 +404,9 @@ def test_a_mesh_scored_a_chunk_at_a_time_scores_as_at_once(road, monkeypatch):
 
 
 def test_points_are_moved_a_chunk_at_a_time_as_at_once(monkeypatch):
-    import scslam.evaluation.mesh as mesh
+    import scslam.evaluation.map_score as map_score
 
-    monkeypatch.setattr(mesh, "MOVE_CHUNK", 7)
+    monkeypatch.setattr(map_score, "MOVE_CHUNK", 7)
     rng = np.random.default_rng(0)
     p = rng.normal(size=(100, 3)) * 1e3
     A, t = rng.normal(size=(3, 3)), rng.normal(size=3)
