@@ -247,12 +247,14 @@ run:
 # the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
 # weights and augmentation are train's
 adapt:
-  steps: 200                 # optimisation steps in all (0 = as many as adapt.minutes allow)
+  steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow); about 7 minutes at 160x128 on 2 AVX2 cores
   minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
-  teacher: direct            # refinement whose poses teach PoseNet in the second phase: none | direct | epipolar
-  teacher_weight: 0.1        # weight of the teacher's pose term in the second phase (0 = the paper's losses only)
-  teacher_from: 0.5          # fraction of the budget spent before the teacher pass (the depth adapts first)
-  skip: 1                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: better depth on slow hand-held video, a worse tracked trajectory, docs/running.md)
+  teacher: direct            # refinement whose trajectory of the frames teaches PoseNet after the paper's losses: none | direct | epipolar
+  pose_fit_epochs: 30        # epochs of fitting PoseNet's decoder (encoder frozen) to the teacher's frame-to-frame motion (0 = off); undone if it raises the photometric loss of consecutive frames
+  teacher_smoothing: 4.0     # Gaussian smoothing of the teacher's trajectory before the fit, sigma in frames (0 = none): the refinement's per-frame jitter is not motion to learn
+  teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
+  teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass
+  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: 1 on a 10 Hz car, 3 on 30 Hz hand-held video)
   lr: 0.0001                 # Adam learning rate
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured

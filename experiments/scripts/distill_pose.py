@@ -1,7 +1,7 @@
 """How far can PoseNet learn the teacher's poses? Pose-only distillation on one real sequence.
 
 Loads weights (e.g. the first, photometric phase of an adaptation), tracks the sequence with the
-teacher refinement (``scslam.training.adapt.teacher_trajectory``), then trains PoseNet alone on the
+teacher refinement (``scslam.training.motion.teacher_trajectory``), then trains PoseNet alone on the
 teacher's relative poses of frame pairs (both directions, frame steps ``--steps``), and prints the
 ATE (7-DoF) of PoseNet's chain before and after each epoch, and the teacher's.
 
@@ -54,7 +54,7 @@ def main() -> None:
     from scslam.config import Config
     from scslam.datasets import open_from_config
     from scslam.evaluation.trajectory_metrics import absolute_trajectory_error
-    from scslam.training.adapt import teacher_trajectory
+    from scslam.training.motion import teacher_trajectory
     from scslam.training.sources import InMemory
 
     cfg = Config()

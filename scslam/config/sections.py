@@ -211,17 +211,19 @@ class AdaptSection:
     """``adapt``: self-supervised adaptation to the input (``scslam adapt``, ``scslam run --adapt``;
     :mod:`scslam.training.adapt`); the recipe (loss weights, augmentation) is ``train``'s."""
 
-    steps: int = 200
+    steps: int = 150
     minutes: float = 0.0
     teacher: str = _choice("direct", ("none", "direct", "epipolar"))
-    teacher_weight: float = 0.1
+    teacher_weight: float = 0.0
     teacher_from: float = 0.5
-    skip: int = 1
+    skip: int = 0
     lr: float = 1e-4
     batch_size: int = 4
     val_samples: int = 64
     freeze_bn: bool = False
     warmup_steps: int = 20
+    pose_fit_epochs: int = 30
+    teacher_smoothing: float = 4.0
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not self.minutes >= 0:
@@ -232,13 +234,16 @@ class AdaptSection:
         if not self.teacher_weight >= 0 or not self.lr > 0:
             raise ConfigError(f"AdaptSection.teacher_weight >= 0 and lr > 0 expected, got {self.teacher_weight}, "
                               f"{self.lr}")
+        if not self.teacher_smoothing >= 0:
+            raise ConfigError(f"AdaptSection.teacher_smoothing: expected frames >= 0 (0 = none), got {self.teacher_smoothing}")
         if self.skip < 0:
             raise ConfigError(f"AdaptSection.skip: expected an integer >= 0 (0 = chosen from the motion), got {self.skip}")
         for name in ("batch_size", "val_samples"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"AdaptSection.{name}: expected an integer >= 1, got {getattr(self, name)}")
-        if self.warmup_steps < 0:
-            raise ConfigError(f"AdaptSection.warmup_steps: expected an integer >= 0, got {self.warmup_steps}")
+        for name in ("warmup_steps", "pose_fit_epochs"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"AdaptSection.{name}: expected an integer >= 0, got {getattr(self, name)}")
 
 
 @dataclass

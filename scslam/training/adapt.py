@@ -6,23 +6,32 @@ losses and the trainer and recipe of ``scslam train`` (:func:`frontend.train.tra
 ``train`` section's loss and optimiser settings), from the given weights, within a budget of
 steps or minutes. It needs no labels: the frames are all it reads.
 
-It runs in two phases. The photometric loss teaches the depth well, but it teaches PoseNet
-little where the motion is mostly rotation (handheld video), while the tracker's geometric
-refinement (``tracker.refine``), given that adapted depth, tracks such footage well. So:
+The photometric loss teaches the depth well, but it teaches PoseNet little where the motion
+is small and mostly rotation (hand-held video at 30 Hz), while the tracker's geometric refinement
+(``tracker.refine``), given that adapted depth, tracks such footage well. So:
 
-1. ``adapt.teacher_from`` of the budget: the paper's losses alone (depth and pose);
+1. the paper's losses (depth and pose): the whole budget, or ``adapt.teacher_from`` of it when
+   ``adapt.teacher_weight`` > 0 asks for step 3;
 2. the teacher pass: the sequence is tracked with the adapted networks and the refinement
-   ``adapt.teacher`` (no loops, no map), giving a pose for every frame;
-3. the rest of the budget: the paper's losses plus the teacher term
-   (:func:`frontend.losses.teacher_pose_loss`, ``adapt.teacher_weight``), which pulls PoseNet's
-   relative poses of each snippet towards the teacher's. Where that raises the photometric loss
-   (by more than :data:`TEACHER_TOLERANCE`: the teacher's poses explain the frames worse than
-   PoseNet's own), the networks of the first phase are kept, and the record says so.
+   ``adapt.teacher`` (loop closure as ``loops`` says, no map), giving a pose for every frame
+   (:func:`scslam.training.motion.teacher_trajectory`);
+3. only with ``adapt.teacher_weight`` > 0, the rest of the budget: the paper's losses plus the
+   teacher term (:func:`frontend.losses.teacher_pose_loss`), which pulls PoseNet's relative
+   poses of each snippet towards the teacher's;
+4. with ``adapt.pose_fit_epochs`` > 0, PoseNet's decoder is fitted to the teacher's
+   frame-to-frame motion (:func:`frontend.train.pose_fit.fit_pose_decoder`, encoder frozen:
+   seconds, not minutes).
+
+Steps 3 and 4 are undone where they raise the photometric loss (by more than
+:data:`TEACHER_TOLERANCE`; step 4 on snippets of consecutive frames, which is what the tracker
+asks of PoseNet): the teacher's poses then explain the frames worse than PoseNet's own, and the
+record says so.
 
 Before the first step and after the last, the photometric loss is measured on the same
-``adapt.val_samples`` snippets (no augmentation): the before and after a run reports. It is
-also the label-free judge: a phase that raises it is undone (the source weights are kept when
-nothing lowered it).
+``adapt.val_samples`` snippets of consecutive frames (no augmentation): the before and after a run
+reports. It is also the label-free judge: a phase that raises it is undone (the source weights
+are kept when nothing lowered it). Each training phase also records its own validation at its
+frame step.
 
 The adapted weights are written with what they were adapted on (:data:`ADAPT_META_KEY` in the
 file's meta, and the whole record as JSON beside it: ``adapted.pth`` -> ``adapted.json``): the input, its frames, the source weights' SHA-256,
@@ -32,7 +41,6 @@ input, weights and settings, so a rerun does not adapt again.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import json
@@ -47,6 +55,15 @@ from typing import Any
 import numpy as np
 
 from scslam.errors import ConfigError, DatasetError
+from scslam.training.motion import (
+    AUTO_SKIP_MAX,
+    AUTO_SKIP_PARALLAX,
+    auto_skip,
+    frame_motions,
+    frame_parallax,
+    smooth_trajectory,
+    teacher_trajectory,
+)
 
 #: Key of the adaptation record in the adapted weights file's meta.
 ADAPT_META_KEY = "adapted"
@@ -69,8 +86,9 @@ class AdaptResult:
         record: the adaptation record (what ``adapted.json`` holds).
         reused: True when an earlier adaptation of the same input, weights and settings was
             found and nothing was trained.
-        photo_before / photo_after: photometric loss on the validation snippets before the
-            first step and after the last.
+        photo_before / photo_after: photometric loss on snippets of consecutive frames (no
+            augmentation; what the tracker asks of the networks) before the first step and
+            after the last.
         steps: optimisation steps taken; seconds: wall-clock seconds of the whole adaptation.
     """
 
@@ -182,77 +200,6 @@ def _snippets(cfg: Any, source: Any, skip: int, teacher: np.ndarray | None = Non
                           teacher=None if teacher is None else [teacher])
 
 
-#: ``adapt.skip: 0`` picks the smallest frame step whose parallax (PoseNet's translation over the
-#: median predicted depth) reaches this: a 10 Hz car has ~0.07 a frame, a 30 Hz hand-held camera
-#: indoors ~0.003, too little for the photometric loss to teach depth. (Not the default: on the
-#: 7-Scenes kitchen it took step 3, which gave better depth but a worse tracked trajectory.)
-AUTO_SKIP_PARALLAX = 0.01
-#: The largest step ``adapt.skip: 0`` picks.
-AUTO_SKIP_MAX = 4
-#: Frame pairs (evenly spread) whose motion ``adapt.skip: 0`` measures.
-AUTO_SKIP_PAIRS = 64
-
-
-def frame_parallax(source: Any, depth_net: Any, pose_net: Any, size: tuple[int, int]) -> float:
-    """Median parallax of one frame step of ``source``: PoseNet's translation between
-    neighbouring frames over the median depth the depth network predicts (both in the networks'
-    own, scale-consistent units), over :data:`AUTO_SKIP_PAIRS` evenly spread pairs."""
-    from frontend.inference import DepthPredictor, PosePredictor
-
-    n = len(source)
-    idx = np.unique(np.linspace(0, n - 2, min(AUTO_SKIP_PAIRS, n - 1)).round().astype(int))
-    tgt = [source[i][0] for i in idx]
-    ref = [source[i + 1][0] for i in idx]
-    was = depth_net.training, pose_net.training
-    depth_net.eval()
-    pose_net.eval()
-    try:
-        t = np.linalg.norm(PosePredictor(pose_net, size=size, batch_size=8, bf16=False).predict(tgt, ref)[:, :3],
-                           axis=1)
-        depths = DepthPredictor(depth_net, size=size, batch_size=8, bf16=False).predict(tgt)
-    finally:
-        depth_net.train(was[0])
-        pose_net.train(was[1])
-    d = float(np.median([np.median(x) for x in depths]))
-    return float(np.median(t)) / max(d, 1e-9)
-
-
-def auto_skip(parallax: float, frames: int, sequence_length: int) -> int:
-    """The frame step ``adapt.skip: 0`` takes for a per-step ``parallax``: the smallest whose
-    parallax reaches :data:`AUTO_SKIP_PARALLAX`, at most :data:`AUTO_SKIP_MAX` and at most what
-    ``frames`` frames allow for one snippet."""
-    want = math.ceil(AUTO_SKIP_PARALLAX / parallax) if parallax > 0 and math.isfinite(parallax) else 1
-    fits = max(1, (frames - 1) // max(1, sequence_length - 1))
-    return int(max(1, min(want, AUTO_SKIP_MAX, fits)))
-
-
-def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net: Any, size: tuple[int, int],
-                       device: Any = "cpu") -> np.ndarray:
-    """``(N, 4, 4)`` ``T_world_cam`` of every frame of ``source`` tracked with the networks and
-    the refinement ``adapt.teacher`` (no loops, no map): the optimised trajectory of that run,
-    whose odometry is the refined chain."""
-    from frontend.inference import DepthPredictor, PosePredictor
-    from scslam.slam.api import Slam
-    from scslam.slam.frontends import NetworkFrontEnd
-
-    run_cfg = copy.deepcopy(cfg)
-    run_cfg.tracker.refine = cfg.adapt.teacher
-    run_cfg.loops.enabled, run_cfg.tsdf.enabled = False, False
-    depth_net.eval()
-    pose_net.eval()
-    batch = max(1, cfg.tracker.window)
-    front_end = NetworkFrontEnd(DepthPredictor(depth_net, size=size, batch_size=batch, bf16=False),
-                                PosePredictor(pose_net, size=size, batch_size=batch, bf16=False))
-    K = np.asarray(source[0][1], dtype=np.float64)
-    with Slam(K, front_end, run_cfg, size=size) as slam:
-        for i in range(len(source)):
-            slam.track(source[i][0], float(i))
-        result = slam.finish()
-    depth_net.train()
-    pose_net.train()
-    return np.asarray(result.opt, dtype=np.float64)
-
-
 #: The teacher's phase is kept unless it raises the photometric loss (no augmentation, the same
 #: snippets) by more than this fraction over the first phase's: a label-free check that its
 #: poses explain the frames at least as well as PoseNet's own did.
@@ -293,6 +240,10 @@ class _Adaptation:
             self.parallax = frame_parallax(source, self.depth_net, self.pose_net, size)
             self.skip = auto_skip(self.parallax, len(source), cfg.train.sequence_length)
         self.val_set = _snippets(cfg, source, self.skip, augment=False)
+        #: Snippets of consecutive frames (what the tracker asks of PoseNet): the judge of the fit
+        #: and, when the frame step is not 1, the set the before and after are measured on.
+        self.judge_set = self.val_set if self.skip == 1 else _snippets(cfg, source, 1, augment=False)
+        self.consecutive_before = self.consecutive_after = math.nan
         self.phases: list[dict] = []
         self.notes: list[str] = []
 
@@ -326,14 +277,75 @@ class _Adaptation:
             self.notes.append(f"adapt: {what} raised the photometric loss from {than:.4f} to "
                               f"{last['photo_after']:.4f}, so it is undone")
 
+    def photo(self, val_set: Any) -> float:
+        """The photometric loss of the networks as they are on ``val_set`` (no augmentation)."""
+        from torch.utils.data import DataLoader
+
+        from frontend.train.model import SCDepthModel
+        from frontend.train.validation import val_subset, validate
+
+        opts = _train_options(self.cfg, 1, 0.0, 0.0, self.cfg.adapt.val_samples)
+        loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size)
+        return _photo(validate(SCDepthModel(self.depth_net, self.pose_net), loader, opts, self.device))
+
+    def fit_pose(self, poses: np.ndarray) -> dict:
+        """Fit PoseNet's decoder to the frame-to-frame motion of the teacher's trajectory,
+        smoothed over ``adapt.teacher_smoothing`` frames
+        (:func:`frontend.train.pose_fit.fit_pose_decoder`); undone where it raises the
+        photometric loss of consecutive frames (what the tracker asks of PoseNet) by more than
+        :data:`TEACHER_TOLERANCE`. Its record."""
+        import torch
+
+        from frontend.inference import PosePredictor
+        from frontend.train.pose_fit import fit_pose_decoder
+
+        a = self.cfg.adapt
+        judge_set = self.judge_set
+        judge_before = self.photo(judge_set)
+        before = judge_before if self.skip == 1 else self.photo(self.val_set)
+        state = self.state()
+        pre = PosePredictor(self.pose_net, size=self.size, batch_size=8, bf16=False)
+        frames = torch.cat([pre.preprocess([self.source[i][0] for i in range(s, min(s + 64, len(self.source)))])
+                            for s in range(0, len(self.source), 64)])
+        motions = frame_motions(smooth_trajectory(poses, a.teacher_smoothing))
+        fit = fit_pose_decoder(self.pose_net, frames, torch.from_numpy(motions).float(),
+                               epochs=a.pose_fit_epochs, seed=self.cfg.runtime.seed)
+        judge_after = self.photo(judge_set)
+        after = judge_after if self.skip == 1 else self.photo(self.val_set)
+        self.phases.append({"name": "pose_fit", "steps": 0, "epochs": a.pose_fit_epochs, "pairs": fit.pairs,
+                            "fit_loss_before": fit.loss_before, "fit_loss_after": fit.loss_after,
+                            "seconds": round(fit.seconds, 2), "photo_before": before, "photo_after": after,
+                            "photo_consecutive_before": judge_before, "photo_consecutive_after": judge_after,
+                            "kept": True})
+        if judge_after > judge_before * (1.0 + TEACHER_TOLERANCE):
+            self.restore(state)
+            self.phases[-1]["kept"] = False
+            self.notes.append(f"adapt: fitting PoseNet to the {a.teacher} teacher raised the photometric loss of "
+                              f"consecutive frames from {judge_before:.4f} to {judge_after:.4f}, so it is undone")
+        return self.phases[-1]
+
     @property
     def photo_before(self) -> float:
-        return self.phases[0]["photo_before"]
+        """The photometric loss of the source networks on consecutive frames (the validation
+        snippets when the frame step is 1)."""
+        return self.phases[0]["photo_before"] if self.skip == 1 else self.consecutive_before
 
     @property
     def photo_after(self) -> float:
+        """The same of the networks as they are now (measured by :meth:`measure_after` when the
+        frame step is not 1)."""
+        if self.skip != 1:
+            return self.consecutive_after
         kept = [p for p in self.phases if p["kept"]]
         return kept[-1]["photo_after"] if kept else self.photo_before
+
+    def measure_before(self) -> None:
+        if self.skip != 1:
+            self.consecutive_before = self.photo(self.judge_set)
+
+    def measure_after(self) -> None:
+        if self.skip != 1:
+            self.consecutive_after = self.photo(self.judge_set)
 
 
 def adapt_weights(
@@ -401,25 +413,29 @@ def adapt_weights(
         say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
             f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")
     source_state = job.state()
-    teacher = a.teacher != "none" and a.teacher_weight > 0
-    share = a.teacher_from if teacher else 1.0
-    say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher else ""))
+    teacher_term = a.teacher != "none" and a.teacher_weight > 0
+    pose_fit = a.teacher != "none" and a.pose_fit_epochs > 0
+    share = a.teacher_from if teacher_term else 1.0
+    job.measure_before()
+    say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher_term or pose_fit else ""))
     job.phase("photometric", _snippets(cfg, source, job.skip), max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS,
               a.minutes * share, 0.0)
-    if teacher:
-        _teacher_phase(job, seq, t0, say)
+    if teacher_term or pose_fit:
+        _teacher_phases(job, seq, t0, say, teacher_term, pose_fit)
+    job.measure_after()
     if job.photo_after > job.photo_before:  # nothing the frames could tell made them better explained
+        job.notes.append(f"adapt: the photometric loss did not go down ({job.photo_before:.4f} -> "
+                         f"{job.photo_after:.4f}); the source weights are kept")
         job.restore(source_state)
         for p in job.phases:
             p["kept"] = False
-        job.notes.append(f"adapt: the photometric loss did not go down ({job.photo_before:.4f} -> "
-                         f"{job.phases[-1]['photo_after']:.4f}); the source weights are kept")
+        job.consecutive_after = job.consecutive_before
     seconds = time.perf_counter() - t0
     before, after = job.photo_before, job.photo_after
     record = {
         "input": input_identity(cfg), "sequence": seq.name, "frames": len(source),
         "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
-        "settings": adapt_settings(cfg, size), "skip": job.skip,
+        "settings": adapt_settings(cfg, size), "skip": job.skip, "photo_measured_on": "consecutive frames",
         "parallax": None if math.isnan(job.parallax) else round(job.parallax, 6),
         "steps": sum(p["steps"] for p in job.phases),
         "seconds": round(seconds, 2), "phases": job.phases, "photo_before": before, "photo_after": after,
@@ -436,20 +452,27 @@ def adapt_weights(
                        warnings=list(job.notes))
 
 
-def _teacher_phase(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None]) -> None:
-    """The teacher pass and the phase that learns from it, with what is left of the budget."""
+def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None], teacher_term: bool,
+                    pose_fit: bool) -> None:
+    """The teacher pass, then the phase with the teacher term (with what is left of the budget)
+    and the fit of PoseNet's decoder to the teacher's motion, as the settings ask."""
     a = job.cfg.adapt
     say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={a.teacher}")
     poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device)
     from scslam.trajectory import write_kitti_poses
 
     write_kitti_poses(job.work / TEACHER_POSES, poses)  # what PoseNet is taught, for inspection
-    left_steps = a.steps - job.phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
-    left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
-    if (a.steps > 0 and left_steps < 1) or (a.minutes > 0 and left_minutes <= 0):
-        job.notes.append("adapt: no budget left after the teacher pass")
-        return
-    say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
-    state = job.state()
-    job.phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps, max(left_minutes, 0.0), a.teacher_weight)
-    job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")
+    if teacher_term:
+        left_steps = a.steps - job.phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
+        left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
+        if (a.steps > 0 and left_steps < 1) or (a.minutes > 0 and left_minutes <= 0):
+            job.notes.append("adapt: no budget left after the teacher pass")
+        else:
+            say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
+            state = job.state()
+            job.phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps, max(left_minutes, 0.0),
+                      a.teacher_weight)
+            job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")
+    if pose_fit:
+        say(f"adapt: fitting PoseNet's decoder to the {a.teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
+        job.fit_pose(poses)

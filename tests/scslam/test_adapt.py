@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from frontend.networks.checkpoints import load_depth_net, load_pose_net
 from scslam.config import Config
@@ -28,12 +29,12 @@ def clip(tmp_path_factory):
     return root
 
 
-def clip_config(root: Path, steps: int = 6, teacher: str = "direct") -> Config:
+def clip_config(root: Path, steps: int = 6, teacher: str = "direct", teacher_weight: float = 0.0) -> Config:
     cfg = Config()
     cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(root), "00", 2
     cfg.data.width, cfg.data.height = 224, 64
     cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = steps, teacher, 2, 6
-    cfg.adapt.lr = 3e-4
+    cfg.adapt.lr, cfg.adapt.teacher_weight = 3e-4, teacher_weight
     cfg.adapt.skip = 0  # the step from the measured parallax (a street: 1)
     cfg.loops.enabled = False
     return cfg
@@ -43,7 +44,9 @@ def clip_config(root: Path, steps: int = 6, teacher: str = "direct") -> Config:
 def adapted(clip, tmp_path_factory):
     out = tmp_path_factory.mktemp("adapted") / "adapted.pth"
     seen = []
-    res = adapt_weights(clip_config(clip), SHIPPED, out, progress=seen.append, stage=seen.append)
+    # every step of the recipe: the paper's losses, the teacher pass, the phase with the teacher
+    # term (teacher_weight > 0; off by default) and the fit of PoseNet to the teacher's motion
+    res = adapt_weights(clip_config(clip, teacher_weight=0.1), SHIPPED, out, progress=seen.append, stage=seen.append)
     return res, seen
 
 
@@ -52,8 +55,12 @@ def test_adaptation_lowers_the_photometric_loss_on_a_synthetic_clip(adapted):
     assert not res.reused and res.steps == 6
     assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
     phases = res.record["phases"]
-    assert [p["name"] for p in phases] == ["photometric", "teacher"] and [p["steps"] for p in phases] == [3, 3]
+    assert [p["name"] for p in phases] == ["photometric", "teacher", "pose_fit"]
+    assert [p["steps"] for p in phases] == [3, 3, 0]
     assert phases[1]["teacher_weight"] == pytest.approx(0.1)
+    fit = phases[2]  # both directions of every consecutive pair, fitted closer to the teacher
+    assert fit["pairs"] == 2 * (FRAMES - 1) and fit["epochs"] == 30
+    assert fit["fit_loss_after"] < fit["fit_loss_before"], fit
     steps = [p for p in seen if getattr(p, "phase", None) == "train"]
     assert len(steps) == 6 and all(p.loss > 0 for p in steps)  # what the bar shows, step by step
     assert any(isinstance(line, str) and "teacher pass" in line for line in seen)
@@ -71,10 +78,12 @@ def test_adapted_weights_round_trip_and_say_what_they_were_adapted_on(adapted, c
     assert record["input"]["sequence"] == "00" and record["frames"] == FRAMES
     assert record["photo_after"] == pytest.approx(res.photo_after)
     # the same input, weights and settings: reused, nothing trained
-    again = adapt_weights(clip_config(clip), SHIPPED, res.weights, progress=lambda p: pytest.fail("trained again"))
+    again = adapt_weights(clip_config(clip, teacher_weight=0.1), SHIPPED, res.weights,
+                          progress=lambda p: pytest.fail("trained again"))
     assert again.reused and again.photo_after == pytest.approx(res.photo_after)
-    assert find_reusable(res.weights, clip_config(clip, steps=7), SHIPPED) is None  # other settings
-    other = clip_config(clip)
+    assert find_reusable(res.weights, clip_config(clip, steps=7, teacher_weight=0.1), SHIPPED) is None  # other settings
+    assert find_reusable(res.weights, clip_config(clip), SHIPPED) is None
+    other = clip_config(clip, teacher_weight=0.1)
     other.data.max_frames = 10
     assert find_reusable(res.weights, other, SHIPPED) is None  # other frames
 
@@ -143,6 +152,30 @@ def test_bad_budgets_and_outputs_are_refused(clip, tmp_path):
         adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
 
 
+def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_path, monkeypatch):
+    import numpy as np
+
+    from frontend.geometry import pose_vec2mat
+    from scslam.training import adapt as adapt_module
+
+    def wild_teacher(cfg, seq, source, *args, **kwargs):  # a teacher far off the true motion
+        g = np.random.default_rng(0)
+        n = len(source) - 1
+        steps = pose_vec2mat(torch.tensor(np.concatenate([g.normal(0, 2.0, (n, 3)), g.normal(0, 0.3, (n, 3))], 1)))
+        poses = [np.eye(4)]
+        for M in steps.numpy():
+            poses.append(poses[-1] @ np.linalg.inv(M))
+        return np.stack(poses)
+
+    monkeypatch.setattr(adapt_module, "teacher_trajectory", wild_teacher)
+    res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth")
+    first, fit = res.record["phases"]
+    assert fit["name"] == "pose_fit" and fit["fit_loss_after"] < fit["fit_loss_before"]  # it did learn the teacher
+    assert fit["photo_consecutive_after"] > fit["photo_consecutive_before"] and fit["kept"] is False
+    assert res.photo_after == pytest.approx(first["photo_after"])  # the first phase's networks are kept
+    assert any("raised the photometric loss of consecutive frames" in w for w in res.warnings)
+
+
 def test_run_without_weights_uses_the_shipped_ones_and_says_so_once(shared_data, tmp_path, capsys):
     from scslam.cli import main
 
@@ -156,7 +189,7 @@ def test_run_without_weights_uses_the_shipped_ones_and_says_so_once(shared_data,
 
 
 def test_auto_skip_takes_the_smallest_step_with_enough_parallax():
-    from scslam.training.adapt import AUTO_SKIP_MAX, AUTO_SKIP_PARALLAX, auto_skip
+    from scslam.training.motion import AUTO_SKIP_MAX, AUTO_SKIP_PARALLAX, auto_skip
 
     assert auto_skip(0.066, 51, 3) == 1  # a 10 Hz car: one frame step is plenty
     assert auto_skip(AUTO_SKIP_PARALLAX / 3.5, 500, 3) == 4  # a 30 Hz hand-held camera: 3.5 steps -> 4
@@ -167,7 +200,7 @@ def test_auto_skip_takes_the_smallest_step_with_enough_parallax():
 
 
 def test_auto_skip_is_measured_and_recorded(adapted, clip):
-    from scslam.training.adapt import AUTO_SKIP_PARALLAX, auto_skip
+    from scslam.training.motion import AUTO_SKIP_PARALLAX, auto_skip
 
     res, seen = adapted
     rec = res.record
@@ -176,3 +209,47 @@ def test_auto_skip_is_measured_and_recorded(adapted, clip):
     # the synthetic street moves like a car: one step of a 10 Hz camera
     assert rec["parallax"] > AUTO_SKIP_PARALLAX and rec["skip"] == 1
     assert any(isinstance(line, str) and f"frame step {rec['skip']}" in line for line in seen)
+
+
+def test_frame_motions_are_what_posenet_gives_and_chain_back_to_the_trajectory():
+    import numpy as np
+
+    from frontend.geometry import pose_vec2mat
+    from scslam.training.motion import frame_motions
+
+    g = np.random.default_rng(1)
+    steps = pose_vec2mat(torch.tensor(np.concatenate([g.normal(0, 0.1, (6, 3)), g.normal(0, 0.05, (6, 3))], 1),
+                                      dtype=torch.float64)).numpy()
+    poses = [np.eye(4)]
+    for M in steps:  # the tracker's chain: T_world_t+1 = T_world_t @ inv(T_t+1_t)
+        poses.append(poses[-1] @ np.linalg.inv(M))
+    np.testing.assert_allclose(frame_motions(np.stack(poses)), steps, atol=1e-12)
+
+
+def test_smoothing_the_teacher_removes_jitter_and_keeps_rotations_rotations():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from scslam.training.motion import smooth_trajectory
+
+    n = 80
+    t = np.arange(n) * 0.01
+    clean = np.tile(np.eye(4), (n, 1, 1))
+    clean[:, :3, :3] = Rotation.from_rotvec(np.stack([0.2 * t, 0.5 * t, 0 * t], 1)).as_matrix()
+    clean[:, :3, 3] = np.stack([t, 0.3 * t, 0.5 * t ** 2], 1)
+    g = np.random.default_rng(0)
+    noisy = clean.copy()
+    noisy[:, :3, 3] += g.normal(0, 0.003, (n, 3))
+    noisy[:, :3, :3] = Rotation.from_rotvec(g.normal(0, 0.003, (n, 3))).as_matrix() @ clean[:, :3, :3]
+    smooth = smooth_trajectory(noisy, 4.0)
+
+    def pos_err(P):
+        return float(np.sqrt(np.mean(np.sum((P[5:-5, :3, 3] - clean[5:-5, :3, 3]) ** 2, axis=1))))
+
+    def rot_err(P):
+        return float(np.mean((Rotation.from_matrix(P[5:-5, :3, :3]).inv() * Rotation.from_matrix(clean[5:-5, :3, :3])).magnitude()))
+
+    assert pos_err(smooth) < 0.5 * pos_err(noisy) and rot_err(smooth) < 0.5 * rot_err(noisy)
+    np.testing.assert_allclose(smooth[:, :3, :3] @ smooth[:, :3, :3].transpose(0, 2, 1), np.tile(np.eye(3), (n, 1, 1)),
+                               atol=1e-9)
+    np.testing.assert_array_equal(smooth_trajectory(noisy, 0.0), noisy)

@@ -1,0 +1,170 @@
+"""Fit PoseNet's decoder to a teacher's frame-to-frame motion of one sequence (encoder frozen).
+
+The tracker asks PoseNet for ``pose_net(I_t, I_t+1)`` of consecutive frames. Given a teacher
+trajectory of those very frames (in scslam: the tracker's own geometric refinement, run with the
+adapted depth, which needs no labels), :func:`fit_pose_decoder` runs the encoder once over every
+consecutive pair (inference mode: the batch-norm running statistics are the ones the tracker
+uses), keeps the last feature map, and trains only the decoder (a 1x1 squeeze, two 3x3 convs and
+a 1x1 conv at 1/32 resolution: about 1.3 M parameters, no batch norm) to give the teacher's
+``T_t+1_t``. That costs seconds where training the whole network costs minutes, and the
+per-pair error it leaves is far below the motion of a 30 Hz hand-held camera, which the
+photometric loss alone teaches PoseNet poorly.
+
+The loss per pair is the L1 norm of the translation error over the teacher's median translation
+plus the L1 norm of the small-angle rotation error over the teacher's median rotation angle, so
+that both count alike whatever the depth units.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from frontend.errors import FrontendError
+from frontend.geometry import pose_vec2mat
+
+#: Smallest rotation scale of the loss (radians): a teacher standing still must not divide by 0.
+MIN_ROTATION_SCALE = math.radians(0.01)
+
+
+@dataclass
+class PoseFitResult:
+    """What :func:`fit_pose_decoder` did: the loss over all pairs before the first update and
+    after the last, the mean training loss of each epoch, the pairs and the seconds."""
+
+    loss_before: float = math.nan
+    loss_after: float = math.nan
+    losses: list[float] = field(default_factory=list)
+    pairs: int = 0
+    seconds: float = 0.0
+
+
+def pair_features(pose_net: nn.Module, frames: torch.Tensor, reverse: bool = False,
+                  batch_size: int = 16) -> torch.Tensor:
+    """Last encoder feature map of every consecutive pair ``(frames[t], frames[t + 1])``
+    (``reverse``: of ``(frames[t + 1], frames[t])``).
+
+    Args:
+        frames: ``(N, 3, H, W)`` normalised images in time order.
+
+    Returns:
+        ``(N - 1, C, H / 32, W / 32)`` features, computed in inference mode.
+    """
+    was = pose_net.training
+    pose_net.eval()
+    out = []
+    try:
+        with torch.inference_mode():
+            for s in range(0, frames.shape[0] - 1, batch_size):
+                b = frames[s + 1:s + 1 + batch_size]
+                a = frames[s:s + b.shape[0]]
+                out.append(pose_net.encoder(torch.cat([b, a] if reverse else [a, b], 1))[-1])
+    finally:
+        pose_net.train(was)
+    return torch.cat(out).clone()  # inference tensors cannot be saved for backward
+
+
+def motion_scales(targets: torch.Tensor) -> tuple[float, float]:
+    """Median translation norm and median rotation angle (radians) of ``(P, 4, 4)`` motions."""
+    t = targets[:, :3, 3].norm(dim=1)
+    cos = ((targets[:, 0, 0] + targets[:, 1, 1] + targets[:, 2, 2] - 1.0) / 2.0).clamp(-1.0, 1.0)
+    t_scale = float(t.median())
+    r_scale = max(float(torch.acos(cos).median()), MIN_ROTATION_SCALE)
+    return max(t_scale, 1e-12), r_scale
+
+
+def pose_fit_loss(T: torch.Tensor, P: torch.Tensor, t_scale: float, r_scale: float) -> torch.Tensor:
+    """Mean over pairs of ``|t - t_P|_1 / t_scale + |vee(skew(R_P^T R))|_1 / r_scale``.
+
+    Args:
+        T: ``(B, 4, 4)`` predicted motions; P: ``(B, 4, 4)`` the teacher's.
+    """
+    M = P[:, :3, :3].transpose(-1, -2) @ T[:, :3, :3]
+    A = 0.5 * (M - M.transpose(-1, -2))
+    rot = A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
+    trans = (T[:, :3, 3] - P[:, :3, 3]).abs().sum(-1)
+    return (trans / t_scale + rot / r_scale).mean()
+
+
+def fit_pose_decoder(
+    pose_net: nn.Module,
+    frames: torch.Tensor,
+    targets: torch.Tensor,
+    *,
+    epochs: int = 30,
+    lr: float = 3e-4,
+    batch_size: int = 32,
+    seed: int = 0,
+    both_directions: bool = True,
+    progress: Callable[[int, float], None] | None = None,
+) -> PoseFitResult:
+    """Train ``pose_net.decoder`` so that ``pose_net(frames[t], frames[t + 1])`` gives
+    ``targets[t]`` (and, with ``both_directions``, ``pose_net(frames[t + 1], frames[t])`` its
+    inverse, as the photometric loss asks of PoseNet both ways); the encoder is not changed.
+
+    Args:
+        pose_net: a PoseNet with ``encoder`` (returning a list of feature maps) and ``decoder``
+            (last feature map -> ``(B, 6)`` pose vector), as :class:`PoseResNet`.
+        frames: ``(N, 3, H, W)`` normalised images in time order, ``N >= 2``.
+        targets: ``(N - 1, 4, 4)`` teacher motions ``T_t+1_t`` (float).
+        epochs: passes over the pairs; lr: Adam learning rate; batch_size: pairs per step.
+        progress: called with ``(epoch, mean loss)`` after every epoch.
+
+    Returns:
+        :class:`PoseFitResult`; the network is left in the mode it came in.
+
+    Raises:
+        FrontendError: shapes that do not match, or a network without encoder and decoder.
+    """
+    if not (hasattr(pose_net, "encoder") and hasattr(pose_net, "decoder")):
+        raise FrontendError(f"fit_pose_decoder: {type(pose_net).__name__} has no encoder and decoder "
+                            "(PoseResNet has; PoseExpNet has not)")
+    n = frames.shape[0]
+    if frames.ndim != 4 or n < 2 or tuple(targets.shape) != (n - 1, 4, 4):
+        raise FrontendError(f"fit_pose_decoder: expected frames (N >= 2, 3, H, W) and targets (N - 1, 4, 4), got "
+                            f"{tuple(frames.shape)} and {tuple(targets.shape)}")
+    t0 = time.perf_counter()
+    feats = pair_features(pose_net, frames)
+    targets = targets.to(feats.device, torch.float32)
+    if both_directions:
+        feats = torch.cat([feats, pair_features(pose_net, frames, reverse=True)])
+        targets = torch.cat([targets, torch.linalg.inv(targets)])
+    pairs = feats.shape[0]
+    t_scale, r_scale = motion_scales(targets)
+    decoder = pose_net.decoder
+    was = decoder.training
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(decoder.parameters(), lr=lr)
+    result = PoseFitResult(pairs=pairs)
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
+        return pose_fit_loss(pose_vec2mat(decoder(feats[idx]).float()), targets[idx], t_scale, r_scale)
+
+    def loss_of_all() -> float:
+        with torch.no_grad():
+            return float(sum(loss_of(idx) * len(idx) for idx in torch.arange(pairs).split(256)) / pairs)
+
+    decoder.train()
+    try:
+        result.loss_before = loss_of_all()
+        for epoch in range(epochs):
+            total = 0.0
+            for idx in torch.randperm(pairs, generator=gen).split(batch_size):
+                loss = loss_of(idx)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(idx)
+            result.losses.append(total / pairs)
+            if progress is not None:
+                progress(epoch + 1, result.losses[-1])
+        result.loss_after = loss_of_all()
+    finally:
+        decoder.train(was)
+    result.seconds = time.perf_counter() - t0
+    return result
