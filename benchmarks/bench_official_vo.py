@@ -130,9 +130,13 @@ def official_weights(data: Path, weights: Path) -> tuple[Path, Path]:
 
 def child_official(spec: dict) -> dict:
     """The official test_vo.py per-pair work (see the module docstring)."""
-    import imageio.v2 as imageio
+    try:
+        import imageio.v2 as imageio
+        from skimage.transform import resize as imresize
+    except ImportError as e:
+        raise SystemExit(f"the official loop reads and resizes with imageio and scikit-image ({e.name} is missing): "
+                         "pip install '.[bench]'") from None
     import torch
-    from skimage.transform import resize as imresize
 
     from frontend.geometry import pose_vec2mat
     from frontend.networks.checkpoints import load_pose_net

@@ -55,8 +55,9 @@ def config(overrides: dict, network_size, refine: str | None = None):
     for dotted, value in overrides.items():
         section, key = dotted.split(".")
         setattr(getattr(cfg, section), key, value)
-    if network_size is not None:
+    if network_size is not None:  # frames read at the size the networks adapt and run at
         cfg.run.network_size = list(network_size)
+        cfg.data.width, cfg.data.height = network_size
     if refine is not None:
         cfg.tracker.refine = refine
     return cfg
