@@ -19,13 +19,6 @@ import numpy as np
 import torch
 
 
-def chain(rel: np.ndarray) -> np.ndarray:
-    T = [np.eye(4)]
-    for M in rel:
-        T.append(T[-1] @ np.linalg.inv(M))
-    return np.stack(T)
-
-
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--weights", required=True)
@@ -45,14 +38,19 @@ def main() -> None:
     args = p.parse_args()
 
     from frontend.inference import PosePredictor
-    from frontend.networks.checkpoints import load_depth_net, load_pose_net, save_checkpoint
+    from frontend.networks.checkpoints import (
+        load_depth_net,
+        load_pose_net,
+        save_checkpoint,
+    )
     from frontend.train.pose_fit import fit_pose_decoder
     from scslam.config import Config
     from scslam.datasets import open_from_config
     from scslam.evaluation.trajectory_metrics import absolute_trajectory_error
-    from scslam.trajectory import read_kitti_poses
+    from scslam.training import chain_relative as chain
     from scslam.training.motion import frame_motions, smooth_trajectory
     from scslam.training.sources import InMemory
+    from scslam.trajectory import read_kitti_poses
 
     cfg = Config()
     cfg.data.kind, cfg.data.root, cfg.data.max_frames = args.kind, args.root, args.frames
