@@ -341,6 +341,22 @@ def sc_depth_loss(
     return LossTerms(total=total, photo=photo, smooth=smooth, geometry=geometry)
 
 
+def small_rotation_l1(M: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` L1 norm of the small-angle rotation vector of ``(B, 3, 3)`` rotations ``M``
+    (``vee(M - M^T) / 2``, i.e. ``sin(angle)`` times the axis): the rotation error of ``M =
+    P^T R`` between two rotations."""
+    A = 0.5 * (M - M.transpose(-1, -2))
+    return A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
+
+
+def pose_errors_l1(T: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per pair, the L1 norms ``(B,)`` of the translation error ``t - t_P`` and of the
+    small-angle rotation error of ``R_P^T R`` (:func:`small_rotation_l1`) of ``(B, 4, 4)``
+    transforms ``T`` against ``P``."""
+    rot = small_rotation_l1(P[:, :3, :3].transpose(-1, -2) @ T[:, :3, :3])
+    return (T[:, :3, 3] - P[:, :3, 3]).abs().sum(-1), rot
+
+
 def rotation_prior_loss(
     poses: Sequence[torch.Tensor],
     poses_inv: Sequence[torch.Tensor],
@@ -370,17 +386,13 @@ def rotation_prior_loss(
         raise FrontendError(f"rotation_prior_loss: expected prior ({B}, {len(poses)}, 3, 3) and valid "
                             f"({B}, {len(poses)}), got {tuple(prior.shape)} and {tuple(valid.shape)}")
 
-    def vee_l1(M: torch.Tensor) -> torch.Tensor:
-        A = 0.5 * (M - M.transpose(-1, -2))
-        return A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
-
     total = poses[0].sum() * 0.0
     count = valid.float().sum() * 2.0
     for j, (T, T_inv) in enumerate(zip(poses, poses_inv)):
         P = prior[:, j].to(T.dtype)
         w = valid[:, j].to(T.dtype)
-        total = total + (w * vee_l1(P.transpose(-1, -2) @ T[:, :3, :3])).sum()
-        total = total + (w * vee_l1(P @ T_inv[:, :3, :3])).sum()
+        total = total + (w * small_rotation_l1(P.transpose(-1, -2) @ T[:, :3, :3])).sum()
+        total = total + (w * small_rotation_l1(P @ T_inv[:, :3, :3])).sum()
     return total / count.clamp(min=1.0)
 
 
@@ -419,10 +431,7 @@ def teacher_pose_loss(
                             f"{tuple(scales.shape)}")
 
     def error(T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
-        M = P[:, :3, :3].transpose(-1, -2) @ T[:, :3, :3]
-        A = 0.5 * (M - M.transpose(-1, -2))
-        rot = A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
-        trans = (T[:, :3, 3] - P[:, :3, 3]).abs().sum(-1)
+        trans, rot = pose_errors_l1(T, P)
         return trans / scales[:, 0].to(T.dtype) + rot / scales[:, 1].to(T.dtype)
 
     total = poses[0].sum() * 0.0

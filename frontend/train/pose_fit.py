@@ -27,6 +27,7 @@ from torch import nn
 
 from frontend.errors import FrontendError
 from frontend.geometry import pose_vec2mat
+from frontend.losses import pose_errors_l1
 
 #: Smallest rotation scale of the loss (radians): a teacher standing still must not divide by 0.
 MIN_ROTATION_SCALE = math.radians(0.01)
@@ -79,15 +80,13 @@ def motion_scales(targets: torch.Tensor) -> tuple[float, float]:
 
 
 def pose_fit_loss(T: torch.Tensor, P: torch.Tensor, t_scale: float, r_scale: float) -> torch.Tensor:
-    """Mean over pairs of ``|t - t_P|_1 / t_scale + |vee(skew(R_P^T R))|_1 / r_scale``.
+    """Mean over pairs of ``|t - t_P|_1 / t_scale + |vee(skew(R_P^T R))|_1 / r_scale``
+    (:func:`frontend.losses.pose_errors_l1`).
 
     Args:
         T: ``(B, 4, 4)`` predicted motions; P: ``(B, 4, 4)`` the teacher's.
     """
-    M = P[:, :3, :3].transpose(-1, -2) @ T[:, :3, :3]
-    A = 0.5 * (M - M.transpose(-1, -2))
-    rot = A[:, 2, 1].abs() + A[:, 0, 2].abs() + A[:, 1, 0].abs()
-    trans = (T[:, :3, 3] - P[:, :3, 3]).abs().sum(-1)
+    trans, rot = pose_errors_l1(T, P)
     return (trans / t_scale + rot / r_scale).mean()
 
 

@@ -265,6 +265,7 @@ class _Adaptation:
                     meta={"width": self.size[0], "height": self.size[1]})
         self.phases.append({"name": name, "steps": res.steps, "photo_before": _photo(res.val_history[0]),
                             "photo_after": _photo(res.val_history[-1]), "teacher_weight": weight, "kept": True})
+        self.consecutive_after = math.nan  # the networks changed
         return self.phases[-1]
 
     def keep_if_better(self, state: list[dict], than: float, what: str) -> None:
@@ -301,12 +302,11 @@ class _Adaptation:
 
         a = self.cfg.adapt
         judge_set = self.judge_set
-        judge_before = self.photo(judge_set)
-        before = judge_before if self.skip == 1 else self.photo(self.val_set)
+        before = self.val_photo()  # measured on these networks by the last kept phase
+        judge_before = before if self.skip == 1 else self.photo(judge_set)
         state = self.state()
         pre = PosePredictor(self.pose_net, size=self.size, batch_size=8, bf16=False)
-        frames = torch.cat([pre.preprocess([self.source[i][0] for i in range(s, min(s + 64, len(self.source)))])
-                            for s in range(0, len(self.source), 64)])
+        frames = pre.preprocess([self.source[i][0] for i in range(len(self.source))])
         motions = frame_motions(smooth_trajectory(poses, a.teacher_smoothing))
         fit = fit_pose_decoder(self.pose_net, frames, torch.from_numpy(motions).float(),
                                epochs=a.pose_fit_epochs, seed=self.cfg.runtime.seed)
@@ -317,12 +317,20 @@ class _Adaptation:
                             "seconds": round(fit.seconds, 2), "photo_before": before, "photo_after": after,
                             "photo_consecutive_before": judge_before, "photo_consecutive_after": judge_after,
                             "kept": True})
+        self.consecutive_after = judge_after
         if judge_after > judge_before * (1.0 + TEACHER_TOLERANCE):
             self.restore(state)
             self.phases[-1]["kept"] = False
+            self.consecutive_after = judge_before
             self.notes.append(f"adapt: fitting PoseNet to the {a.teacher} teacher raised the photometric loss of "
                               f"consecutive frames from {judge_before:.4f} to {judge_after:.4f}, so it is undone")
         return self.phases[-1]
+
+    def val_photo(self) -> float:
+        """The photometric loss on the validation snippets of the networks as they are: the last
+        kept phase's, else the source networks'."""
+        kept = [p for p in self.phases if p["kept"]]
+        return kept[-1]["photo_after"] if kept else self.phases[0]["photo_before"]
 
     @property
     def photo_before(self) -> float:
@@ -334,17 +342,15 @@ class _Adaptation:
     def photo_after(self) -> float:
         """The same of the networks as they are now (measured by :meth:`measure_after` when the
         frame step is not 1)."""
-        if self.skip != 1:
-            return self.consecutive_after
-        kept = [p for p in self.phases if p["kept"]]
-        return kept[-1]["photo_after"] if kept else self.photo_before
+        return self.val_photo() if self.skip == 1 else self.consecutive_after
 
     def measure_before(self) -> None:
         if self.skip != 1:
             self.consecutive_before = self.photo(self.judge_set)
 
     def measure_after(self) -> None:
-        if self.skip != 1:
+        """Measure :attr:`photo_after` unless the fit already did on these networks."""
+        if self.skip != 1 and math.isnan(self.consecutive_after):
             self.consecutive_after = self.photo(self.judge_set)
 
 

@@ -12,8 +12,8 @@ import numpy as np
 
 #: ``adapt.skip: 0`` picks the smallest frame step whose parallax (PoseNet's translation over the
 #: median predicted depth) reaches this: a 10 Hz car has ~0.07 a frame, a 30 Hz hand-held camera
-#: indoors ~0.003, too little for the photometric loss to teach depth. (Not the default: on the
-#: 7-Scenes kitchen it took step 3, which gave better depth but a worse tracked trajectory.)
+#: indoors ~0.003, too little for the photometric loss to teach depth (the 7-Scenes kitchen gets
+#: step 3; the fit of PoseNet to the teacher then restores its motion between neighbouring frames).
 AUTO_SKIP_PARALLAX = 0.01
 #: The largest step ``adapt.skip: 0`` picks.
 AUTO_SKIP_MAX = 4
