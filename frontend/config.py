@@ -180,6 +180,9 @@ class LossConfig:
             towards a teacher's, e.g. the tracker's geometric refinement of the same frames
             (label-free), for adapting PoseNet to footage where the photometric loss alone
             does not teach it (handheld rotation).
+        teacher_in_warp: warp with the batch's teacher poses (every pair must have one) instead
+            of PoseNet's, which is then neither run nor trained: the depth alone learns, from
+            the teacher's geometry (adaptation's depth phase). Excludes ``teacher_weight``.
     """
 
     photo_weight: float = 1.0
@@ -197,11 +200,15 @@ class LossConfig:
     rotation_weight: float = 0.0
     rotation_in_warp: bool = False
     teacher_weight: float = 0.0
+    teacher_in_warp: bool = False
 
     def __post_init__(self) -> None:
         for name in ("rotation_weight", "teacher_weight"):
             if not getattr(self, name) >= 0.0:
                 raise FrontendError(f"LossConfig.{name}: expected >= 0, got {getattr(self, name)}")
+        if self.teacher_in_warp and (self.teacher_weight > 0 or self.rotation_weight > 0):
+            raise FrontendError("LossConfig.teacher_in_warp: PoseNet is not run then, so teacher_weight and "
+                                f"rotation_weight must be 0 (got {self.teacher_weight}, {self.rotation_weight})")
         if self.num_scales < 1:
             raise FrontendError(f"LossConfig.num_scales: expected >= 1, got {self.num_scales}")
         if self.padding_mode not in PADDING_MODES:

@@ -48,13 +48,17 @@ class SCDepthModel(nn.Module):
         disps = self.depth_net.disparities(x)[: self.num_scales]
         return [1.0 / d.float() for d in disps]
 
-    def forward(self, tgt: torch.Tensor, refs: torch.Tensor):
+    def forward(self, tgt: torch.Tensor, refs: torch.Tensor, with_poses: bool = True):
+        """The depths and poses above; with ``with_poses`` False, PoseNet is not run and the
+        poses are None."""
         ref_list = list(refs.unbind(1))
         if self.channels_last:
             tgt = tgt.contiguous(memory_format=torch.channels_last)
             ref_list = [r.contiguous(memory_format=torch.channels_last) for r in ref_list]
         tgt_depths = self.depths(tgt)
         ref_depths = [self.depths(r) for r in ref_list]
+        if not with_poses:
+            return tgt_depths, ref_depths, None, None
         poses = [pose_vec2mat(self.pose_net(tgt, r).float()) for r in ref_list]
         poses_inv = [pose_vec2mat(self.pose_net(r, tgt).float()) for r in ref_list]
         return tgt_depths, ref_depths, poses, poses_inv
@@ -75,6 +79,8 @@ def compute_loss(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool = Fa
     loss terms. The batch (``tgt (B, 3, H, W)``, ``refs (B, R, 3, H, W)``, ``K (B, 3, 3)``) must
     already be on the model's device."""
     tgt, refs = batch["tgt"], batch["refs"]
+    if cfg.teacher_in_warp:
+        return _teacher_warp(model, batch, cfg, bf16)
     with autocast_bf16(tgt.device, bf16):
         tgt_depths, ref_depths, poses, poses_inv = model(tgt, refs)
     tgt32, refs32 = tgt.float(), [r.float() for r in refs.unbind(1)]
@@ -87,6 +93,23 @@ def compute_loss(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool = Fa
                                 "(SnippetDataset(teacher=...))")
         teach = teacher_pose_loss(poses, poses_inv, batch["teacher"], batch["teacher_valid"], batch["teacher_scales"])
         return terms._replace(total=terms.total + cfg.teacher_weight * teach, teacher=teach)
+
+
+def _teacher_warp(model: nn.Module, batch: dict, cfg: LossConfig, bf16: bool) -> LossTerms:
+    """The paper's loss with the batch's teacher poses in the warp (``cfg.teacher_in_warp``):
+    PoseNet is not run."""
+    if "teacher" not in batch or not bool(batch["teacher_valid"].all()):
+        raise FrontendError("loss.teacher_in_warp needs a teacher pose for every pair of every snippet "
+                            "(SnippetDataset(teacher=...) without missing poses)")
+    tgt, refs = batch["tgt"], batch["refs"]
+    with autocast_bf16(tgt.device, bf16):
+        tgt_depths, ref_depths, _, _ = model(tgt, refs, with_poses=False)
+    teacher = batch["teacher"].float()
+    poses = list(teacher.unbind(1))
+    poses_inv = [torch.linalg.inv(P) for P in poses]
+    with autocast_bf16(tgt.device, False):
+        return sc_depth_loss(tgt.float(), [r.float() for r in refs.unbind(1)], batch["K"].float(), tgt_depths,
+                             ref_depths, poses, poses_inv, cfg)
 
 
 def _paper_and_rotation(batch: dict, cfg: LossConfig, tgt32, refs32, tgt_depths, ref_depths, poses,

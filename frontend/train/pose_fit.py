@@ -70,6 +70,17 @@ def pair_features(pose_net: nn.Module, frames: torch.Tensor, reverse: bool = Fal
     return torch.cat(out).clone()  # inference tensors cannot be saved for backward
 
 
+def encode_pairs(pose_net: nn.Module, frames: torch.Tensor, both_directions: bool = True) -> torch.Tensor:
+    """Encoder features of every consecutive pair of ``frames`` (:func:`pair_features`), then,
+    with ``both_directions``, of every reversed pair: what :func:`fit_pose_decoder` trains on,
+    ``(P, C, H / 32, W / 32)`` with ``P = N - 1`` or ``2 (N - 1)``. A fit of the same frames
+    with the same encoder (e.g. to a second teacher) can take them instead of the frames."""
+    feats = pair_features(pose_net, frames)
+    if both_directions:
+        feats = torch.cat([feats, pair_features(pose_net, frames, reverse=True)])
+    return feats
+
+
 def motion_scales(targets: torch.Tensor) -> tuple[float, float]:
     """Median translation norm and median rotation angle (radians) of ``(P, 4, 4)`` motions."""
     t = targets[:, :3, 3].norm(dim=1)
@@ -92,9 +103,10 @@ def pose_fit_loss(T: torch.Tensor, P: torch.Tensor, t_scale: float, r_scale: flo
 
 def fit_pose_decoder(
     pose_net: nn.Module,
-    frames: torch.Tensor,
+    frames: torch.Tensor | None,
     targets: torch.Tensor,
     *,
+    features: torch.Tensor | None = None,
     epochs: int = 30,
     lr: float = 3e-4,
     batch_size: int = 32,
@@ -109,8 +121,11 @@ def fit_pose_decoder(
     Args:
         pose_net: a PoseNet with ``encoder`` (returning a list of feature maps) and ``decoder``
             (last feature map -> ``(B, 6)`` pose vector), as :class:`PoseResNet`.
-        frames: ``(N, 3, H, W)`` normalised images in time order, ``N >= 2``.
+        frames: ``(N, 3, H, W)`` normalised images in time order, ``N >= 2``; None with
+            ``features``.
         targets: ``(N - 1, 4, 4)`` teacher motions ``T_t+1_t`` (float).
+        features: the pairs' encoder features from :func:`encode_pairs` (same frames, same
+            encoder, same ``both_directions``) instead of ``frames``: the encoder does not run.
         epochs: passes over the pairs; lr: Adam learning rate; batch_size: pairs per step.
         progress: called with ``(epoch, mean loss)`` after every epoch.
 
@@ -123,15 +138,18 @@ def fit_pose_decoder(
     if not (hasattr(pose_net, "encoder") and hasattr(pose_net, "decoder")):
         raise FrontendError(f"fit_pose_decoder: {type(pose_net).__name__} has no encoder and decoder "
                             "(PoseResNet has; PoseExpNet has not)")
-    n = frames.shape[0]
-    if frames.ndim != 4 or n < 2 or tuple(targets.shape) != (n - 1, 4, 4):
-        raise FrontendError(f"fit_pose_decoder: expected frames (N >= 2, 3, H, W) and targets (N - 1, 4, 4), got "
-                            f"{tuple(frames.shape)} and {tuple(targets.shape)}")
+    if features is None:
+        if frames is None or frames.ndim != 4 or frames.shape[0] < 2 or tuple(targets.shape) != (frames.shape[0] - 1, 4, 4):
+            raise FrontendError("fit_pose_decoder: expected frames (N >= 2, 3, H, W) and targets (N - 1, 4, 4), got "
+                                f"{None if frames is None else tuple(frames.shape)} and {tuple(targets.shape)}")
+    elif features.ndim != 4 or features.shape[0] != targets.shape[0] * (2 if both_directions else 1) \
+            or tuple(targets.shape[1:]) != (4, 4):
+        raise FrontendError(f"fit_pose_decoder: features {tuple(features.shape)} do not belong to targets "
+                            f"{tuple(targets.shape)} ({'both directions' if both_directions else 'one direction'})")
     t0 = time.perf_counter()
-    feats = pair_features(pose_net, frames)
+    feats = encode_pairs(pose_net, frames, both_directions) if features is None else features
     targets = targets.to(feats.device, torch.float32)
     if both_directions:
-        feats = torch.cat([feats, pair_features(pose_net, frames, reverse=True)])
         targets = torch.cat([targets, torch.linalg.inv(targets)])
     pairs = feats.shape[0]
     t_scale, r_scale = motion_scales(targets)

@@ -75,9 +75,11 @@ def validate(model: SCDepthModel, loader: DataLoader, opts: TrainOptions, device
                             sums[k] = sums.get(k, 0.0) + v
                         count += 1
             else:
-                # the paper's objective only: validation snippets carry no rotation priors nor teacher poses
+                # the paper's objective only, PoseNet's poses: validation snippets carry no rotation priors nor
+                # teacher poses
                 cfg = LossConfig(**{**asdict(opts.loss), "with_auto_mask": False, "num_scales": 1,
-                                    "rotation_weight": 0.0, "rotation_in_warp": False, "teacher_weight": 0.0})
+                                    "rotation_weight": 0.0, "rotation_in_warp": False, "teacher_weight": 0.0,
+                                    "teacher_in_warp": False})
                 terms = compute_loss(model, batch, cfg, opts.bf16)
                 for k in ("photo", "geometry", "smooth", "total"):
                     sums[k] = sums.get(k, 0.0) + float(getattr(terms, k))

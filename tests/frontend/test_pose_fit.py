@@ -13,7 +13,12 @@ import torch
 from frontend.errors import FrontendError
 from frontend.geometry import pose_vec2mat
 from frontend.networks.pose_resnet import PoseResNet
-from frontend.train.pose_fit import fit_pose_decoder, motion_scales, pose_fit_loss
+from frontend.train.pose_fit import (
+    encode_pairs,
+    fit_pose_decoder,
+    motion_scales,
+    pose_fit_loss,
+)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -71,3 +76,23 @@ def test_bad_shapes_and_networks_are_refused():
         fit_pose_decoder(net, torch.randn(5, 3, 64, 64), teacher_motions(5), epochs=1)
     with pytest.raises(FrontendError, match="has no encoder and decoder"):
         fit_pose_decoder(torch.nn.Conv2d(6, 6, 1), torch.randn(5, 3, 64, 64), teacher_motions(4), epochs=1)
+
+
+def test_a_fit_from_the_encoders_features_of_an_earlier_call_is_the_fit_from_the_frames():
+    torch.manual_seed(0)
+    frames, targets = torch.randn(6, 3, 64, 64), teacher_motions(5)
+    net = PoseResNet(18)
+    net.eval()
+    start = {k: v.clone() for k, v in net.state_dict().items()}
+    from_frames = fit_pose_decoder(net, frames, targets, epochs=3, seed=1)
+    fitted = {k: v.clone() for k, v in net.state_dict().items()}
+    net.load_state_dict(start)
+    feats = encode_pairs(net, frames)
+    assert feats.shape[0] == 10  # both directions of the 5 pairs
+    from_feats = fit_pose_decoder(net, None, targets, features=feats, epochs=3, seed=1)
+    assert from_feats.losses == pytest.approx(from_frames.losses, rel=1e-5)
+    assert all(torch.allclose(v, net.state_dict()[k], atol=1e-6) for k, v in fitted.items())
+    with pytest.raises(FrontendError, match="do not belong to targets"):
+        fit_pose_decoder(net, None, teacher_motions(4), features=feats, epochs=1)
+    with pytest.raises(FrontendError, match="expected frames"):
+        fit_pose_decoder(net, None, targets, epochs=1)

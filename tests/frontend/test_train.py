@@ -688,3 +688,40 @@ def test_resume_after_a_stop_between_last_pth_and_resume_pt(tmp_path, monkeypatc
     rest = train(*tiny_nets(seed=9), tr, va, b, options(epochs=3, epoch_size=3), resume=True)
     assert rest.losses == full.losses[3:]
     assert not (b / "resume_nets.pth").exists()
+
+
+# ------------------------------------------------------------------------------------------
+# The teacher's poses in the warp (LossConfig.teacher_in_warp): the depth learns alone
+# ------------------------------------------------------------------------------------------
+
+
+def test_teacher_in_warp_takes_the_batchs_poses_and_leaves_posenet_out():
+    from frontend.geometry import pose_vec2mat
+    from frontend.losses import sc_depth_loss
+    from frontend.train import SCDepthModel, compute_loss
+
+    batch = _batch_with_priors()
+    del batch["rot_prior"], batch["rot_valid"]
+    P = pose_vec2mat(torch.tensor([[0.0, 0.0, -0.3, 0.0, 0.01, 0.0], [0.0, 0.0, 0.3, 0.0, -0.01, 0.0]]))
+    batch["teacher"] = P.expand(2, 2, 4, 4).clone()  # per snippet: T_ref_tgt of both references
+    batch["teacher_valid"] = torch.ones(2, 2)
+    depth, pose = tiny_nets()
+    calls = []
+    pose.register_forward_hook(lambda *args: calls.append(1))
+    model = SCDepthModel(depth, pose)
+    terms = compute_loss(model, batch, LossConfig(min_valid=0, teacher_in_warp=True))
+    assert not calls  # PoseNet is not run
+    with torch.no_grad():
+        tgt_depths, ref_depths, _, _ = model(batch["tgt"], batch["refs"], with_poses=False)
+    poses = list(batch["teacher"].unbind(1))
+    want = sc_depth_loss(batch["tgt"], list(batch["refs"].unbind(1)), batch["K"], tgt_depths, ref_depths, poses,
+                         [torch.linalg.inv(p) for p in poses], LossConfig(min_valid=0))
+    torch.testing.assert_close(terms.total, want.total)
+    terms.total.backward()
+    assert all(p.grad is None for p in pose.parameters())  # only the depth learns
+    assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in depth.parameters())
+    batch["teacher_valid"][1, 0] = 0.0
+    with pytest.raises(FrontendError, match="teacher_in_warp needs a teacher pose for every pair"):
+        compute_loss(model, batch, LossConfig(min_valid=0, teacher_in_warp=True))
+    with pytest.raises(FrontendError, match="teacher_in_warp: PoseNet is not run"):
+        LossConfig(teacher_in_warp=True, teacher_weight=0.1)
