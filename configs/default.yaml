@@ -129,6 +129,7 @@ train:
     rotation_weight: 0.0     # not in the paper (0 = off): L1 pull (radians) of PoseNet's rotations towards the essential matrix's of each training pair (corners, Lucas-Kanade, USAC)
     rotation_in_warp: false  # with the prior: warp with its rotation (PoseNet's translation) where a pair has one
     teacher_weight: 0.0      # not in the paper (0 = off): relative L1 pull of PoseNet's poses towards a teacher's (scslam adapt: the tracker's geometric refinement of the same frames)
+    teacher_in_warp: false   # warp with a teacher's poses instead of PoseNet's, which is then not run: the depth alone learns (scslam adapt's depth phase sets it; scslam train has no teacher)
 
 # tracker: frontend.config.TrackerConfig; tracker.direct: AlignConfig, tracker.epipolar: EpipolarConfig
 tracker:
@@ -247,11 +248,14 @@ run:
 # the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
 # weights and augmentation are train's
 adapt:
-  steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow); about 7 minutes at 160x128 on 2 AVX2 cores
+  steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow); about 4 minutes at 160x128 on 2 AVX2 cores
   minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
   teacher: direct            # refinement whose trajectory of the frames teaches PoseNet after the paper's losses: none | direct | epipolar
   pose_fit_epochs: 30        # epochs of fitting PoseNet's decoder (encoder frozen) to the teacher's frame-to-frame motion (0 = off); undone if it raises the photometric loss of consecutive frames
   teacher_smoothing: 4.0     # Gaussian smoothing of the teacher's trajectory before the fit, sigma in frames (0 = none): the refinement's per-frame jitter is not motion to learn
+  depth_steps: 100           # after the fits: steps of the paper's losses for the depth alone, warped with the last kept teacher's (smoothed) poses; PoseNet is not run, so a step costs about half (0 = none)
+  freeze_pose_encoder: true  # the paper's-loss phases train PoseNet's decoder only (its encoder's batch-norm statistics still follow the input): a step costs about 30 % less, and the fits train the decoder alone anyway
+  second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged alike: none | direct | epipolar
   teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
   teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass
   skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: 1 on a 10 Hz car, 3 on 30 Hz hand-held video)

@@ -224,6 +224,9 @@ class AdaptSection:
     warmup_steps: int = 20
     pose_fit_epochs: int = 30
     teacher_smoothing: float = 4.0
+    second_teacher: str = _choice("epipolar", ("none", "direct", "epipolar"))
+    depth_steps: int = 100
+    freeze_pose_encoder: bool = True
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not self.minutes >= 0:
@@ -241,7 +244,7 @@ class AdaptSection:
         for name in ("batch_size", "val_samples"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"AdaptSection.{name}: expected an integer >= 1, got {getattr(self, name)}")
-        for name in ("warmup_steps", "pose_fit_epochs"):
+        for name in ("warmup_steps", "pose_fit_epochs", "depth_steps"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"AdaptSection.{name}: expected an integer >= 0, got {getattr(self, name)}")
 

@@ -10,7 +10,8 @@ The photometric loss teaches the depth well, but it teaches PoseNet little where
 is small and mostly rotation (hand-held video at 30 Hz), while the tracker's geometric refinement
 (``tracker.refine``), given that adapted depth, tracks such footage well. So:
 
-1. the paper's losses (depth and pose): the whole budget, or ``adapt.teacher_from`` of it when
+1. the paper's losses (the depth and PoseNet's decoder; its encoder too with
+   ``adapt.freeze_pose_encoder`` false): the whole budget, or ``adapt.teacher_from`` of it when
    ``adapt.teacher_weight`` > 0 asks for step 3;
 2. the teacher pass: the sequence is tracked with the adapted networks and the refinement
    ``adapt.teacher`` (loop closure as ``loops`` says, no map), giving a pose for every frame
@@ -18,20 +19,21 @@ is small and mostly rotation (hand-held video at 30 Hz), while the tracker's geo
 3. only with ``adapt.teacher_weight`` > 0, the rest of the budget: the paper's losses plus the
    teacher term (:func:`frontend.losses.teacher_pose_loss`), which pulls PoseNet's relative
    poses of each snippet towards the teacher's;
-4. with ``adapt.pose_fit_epochs`` > 0, PoseNet's decoder is fitted to the teacher's
+4. with ``adapt.pose_fit_epochs`` > 0, PoseNet's decoder is fitted to the teacher's smoothed
    frame-to-frame motion (:func:`frontend.train.pose_fit.fit_pose_decoder`, encoder frozen:
-   seconds, not minutes).
+   seconds, not minutes);
+5. after a fit that is kept, the second teacher (``adapt.second_teacher``): a teacher pass from
+   the fitted PoseNet and a fit to it;
+6. with ``adapt.depth_steps`` > 0, the depth phase: the paper's losses for the depth alone, warped
+   with the last kept teacher's smoothed poses (``LossConfig.teacher_in_warp``: PoseNet is not
+   run).
 
-Steps 3 and 4 are undone where they raise the photometric loss (by more than
-:data:`TEACHER_TOLERANCE`; step 4 on snippets of consecutive frames, which is what the tracker
-asks of PoseNet): the teacher's poses then explain the frames worse than PoseNet's own, and the
-record says so.
-
-Before the first step and after the last, the photometric loss is measured on the same
-``adapt.val_samples`` snippets of consecutive frames (no augmentation): the before and after a run
-reports. It is also the label-free judge: a phase that raises it is undone (the source weights
-are kept when nothing lowered it). Each training phase also records its own validation at its
-frame step.
+The photometric loss on the same ``adapt.val_samples`` snippets of consecutive frames (no
+augmentation; what the tracker asks of the networks) is measured before the first step and
+after every phase: the before and after a run reports, and the label-free judge. Steps 3 to 6 are
+undone where they raise it by more than :data:`TEACHER_TOLERANCE` (the teacher's poses then
+explain the frames worse than PoseNet's own), the source weights are kept when nothing lowered
+it, and the record says so.
 
 The adapted weights are written with what they were adapted on (:data:`ADAPT_META_KEY` in the
 file's meta, and the whole record as JSON beside it: ``adapted.pth`` -> ``adapted.json``): the input, its frames, the source weights' SHA-256,
@@ -42,8 +44,6 @@ input, weights and settings, so a rerun does not adapt again.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 import os
 import time
@@ -55,6 +55,15 @@ from typing import Any
 import numpy as np
 
 from scslam.errors import ConfigError, DatasetError
+from scslam.training.adapt_record import (
+    ADAPT_META_KEY,
+    ADAPT_RECORD_SUFFIX,
+    adapt_settings,
+    adapt_size,
+    file_sha256,
+    find_reusable,
+    input_identity,
+)
 from scslam.training.motion import (
     AUTO_SKIP_MAX,
     AUTO_SKIP_PARALLAX,
@@ -65,16 +74,14 @@ from scslam.training.motion import (
     teacher_trajectory,
 )
 
-#: Key of the adaptation record in the adapted weights file's meta.
-ADAPT_META_KEY = "adapted"
-#: Suffix of the record beside the adapted weights (``adapted.pth`` -> ``adapted.json``).
-ADAPT_RECORD_SUFFIX = ".json"
 #: Steps of a phase whose budget is minutes only (the time ends it long before).
 UNLIMITED_STEPS = 100_000
 #: File name of the adapted weights in a run folder (``scslam run --adapt``).
 ADAPTED_WEIGHTS = "adapted.pth"
 #: The teacher pass's trajectory (KITTI pose file) in the adaptation's work folder.
 TEACHER_POSES = "teacher_poses.txt"
+#: The second teacher's (``adapt.second_teacher``), from the fitted PoseNet.
+SECOND_TEACHER_POSES = "second_teacher_poses.txt"
 
 
 @dataclass
@@ -110,81 +117,18 @@ class AdaptResult:
                 "teacher": rec.get("settings", {}).get("teacher"), "phases": rec.get("phases")}
 
 
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def adapt_size(cfg: Any, weights: str | os.PathLike) -> tuple[int, int]:
-    """``(W, H)`` the networks adapt (and then run) at: ``run.network_size`` when set, else the
-    weights' training size, else ``data.width`` x ``data.height``; multiples of 32.
-
-    Raises:
-        ConfigError: a size that is not a multiple of 32.
-    """
-    from frontend.networks.checkpoints import load_depth_net
-    from scslam.slam.frontends import network_size_setting
-
-    size = network_size_setting(cfg.run.network_size)
-    if size is None:
-        _, meta = load_depth_net(weights)
-        if meta.get("width") and meta.get("height"):
-            size = (int(meta["width"]), int(meta["height"]))
-        else:
-            size = (int(cfg.data.width), int(cfg.data.height))
-    if size[0] % 32 or size[1] % 32 or min(size) < 64:
-        raise ConfigError(f"run.network_size: adaptation trains the networks at {size[0]}x{size[1]}, which must be "
-                          "multiples of 32 and at least 64 (set run.network_size, e.g. [160, 128])")
-    return size
-
-
-def input_identity(cfg: Any) -> dict:
-    """What names the adapted-on input: the ``data`` settings that pick the frames."""
-    d = cfg.data
-    return {"kind": d.kind, "root": str(Path(d.root).resolve()) if d.root else "", "sequence": str(d.sequence),
-            "camera": d.camera, "pattern": d.pattern, "start": d.start, "stride": d.stride,
-            "max_frames": d.max_frames}
-
-
-def adapt_settings(cfg: Any, size: tuple[int, int]) -> dict:
-    """The settings an adaptation depends on (a rerun with others adapts again)."""
-    return {"size": list(size), **dataclasses.asdict(cfg.adapt), "loss": dataclasses.asdict(cfg.train.loss),
-            "seed": cfg.runtime.seed}
-
-
-def find_reusable(path: str | os.PathLike, cfg: Any, weights: str | os.PathLike) -> dict | None:
-    """The record of the adapted weights at ``path`` when they were adapted from ``weights`` on
-    the same input with the same settings as ``cfg`` says, else None."""
-    path = Path(path)
-    record_file = path.with_suffix(ADAPT_RECORD_SUFFIX)
-    if not path.is_file() or not record_file.is_file():
-        return None
-    try:
-        record = json.loads(record_file.read_text())
-    except (OSError, ValueError):
-        return None
-    want = {"input": input_identity(cfg), "source_sha256": file_sha256(weights),
-            "settings": adapt_settings(cfg, adapt_size(cfg, weights))}
-    if any(record.get(k) != v for k, v in want.items()):
-        return None
-    if record.get("weights_sha256") != file_sha256(path):  # the weights file was replaced since
-        return None
-    return record
-
-
-def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, val_samples: int):
+def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, val_samples: int,
+                   teacher_in_warp: bool = False, validate_first: bool = True):
     """The ``train`` recipe (loss weights, optimiser) with the adaptation's budget and data."""
     from scslam.training.run import train_options
 
     a = cfg.adapt
     base = train_options(cfg)
-    loss = dataclasses.replace(base.loss, teacher_weight=teacher_weight, rotation_weight=0.0)
+    loss = dataclasses.replace(base.loss, teacher_weight=teacher_weight, rotation_weight=0.0,
+                               teacher_in_warp=teacher_in_warp)
     return dataclasses.replace(
         base, epochs=1, epoch_size=max(1, steps), batch_size=a.batch_size, lr=a.lr, lr_milestones=(),
-        val_samples=val_samples, validate_first=True, tensorboard=False, keep_epochs=False, average_from=0,
+        val_samples=val_samples, validate_first=validate_first, tensorboard=False, keep_epochs=False, average_from=0,
         select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0, freeze_bn=a.freeze_bn,
         warmup_steps=a.warmup_steps,
     )
@@ -221,8 +165,13 @@ def _photo(metrics: dict) -> float:
 
 
 class _Adaptation:
-    """One adaptation under way: the networks, the frames, the validation snippets, the phases
-    done so far (what the record keeps) and the notes for the user."""
+    """One adaptation under way: the networks, the frames, the judge's snippets, the phases done
+    so far (what the record keeps) and the notes for the user.
+
+    Every phase records the photometric loss on the judge's snippets (consecutive frames) before
+    and after it, and is undone (back to the networks it started from) where it raised that loss
+    by more than :data:`TEACHER_TOLERANCE`: so the last kept phase's figure is always that of the
+    networks as they are (:meth:`photo_now`)."""
 
     def __init__(self, cfg: Any, weights: Path, size: tuple[int, int], source: Any, work: Path,
                  progress: Callable[[Any], None] | None, device: str):
@@ -239,44 +188,63 @@ class _Adaptation:
         if self.skip == 0:
             self.parallax = frame_parallax(source, self.depth_net, self.pose_net, size)
             self.skip = auto_skip(self.parallax, len(source), cfg.train.sequence_length)
-        self.val_set = _snippets(cfg, source, self.skip, augment=False)
-        #: Snippets of consecutive frames (what the tracker asks of PoseNet): the judge of the fit
-        #: and, when the frame step is not 1, the set the before and after are measured on.
-        self.judge_set = self.val_set if self.skip == 1 else _snippets(cfg, source, 1, augment=False)
-        self.consecutive_before = self.consecutive_after = math.nan
+        #: Snippets of consecutive frames (no augmentation; what the tracker asks of PoseNet),
+        #: whatever the training step: every phase's validation, and the judge of each.
+        self.judge_set = _snippets(cfg, source, 1, augment=False)
+        #: PoseNet's encoder features of the consecutive pairs, kept for the next fit while no
+        #: training phase changes the encoder (a fit trains the decoder only).
+        self.pair_features = None
         self.phases: list[dict] = []
         self.notes: list[str] = []
 
     def state(self) -> list[dict]:
         return _state(self.depth_net, self.pose_net)
 
-    def restore(self, state: list[dict]) -> None:
-        _restore(self.depth_net, self.pose_net, state)
+    def photo_now(self) -> float:
+        """The photometric loss on the judge's snippets of the networks as they are: the last
+        kept phase's, else the source networks'."""
+        kept = [p for p in self.phases if p["kept"]]
+        return kept[-1]["photo_after"] if kept else self.phases[0]["photo_before"]
 
-    def phase(self, name: str, dataset: Any, steps: int, minutes: float, weight: float) -> dict:
-        """Train both networks (:func:`frontend.train.train`) for one phase; its record."""
+    def judge(self, state: list[dict], what: str) -> dict:
+        """Undo the last phase (back to ``state``) when it raised the photometric loss of
+        consecutive frames by more than :data:`TEACHER_TOLERANCE`; its record."""
+        last = self.phases[-1]
+        if last["photo_after"] > last["photo_before"] * (1.0 + TEACHER_TOLERANCE):
+            _restore(self.depth_net, self.pose_net, state)
+            last["kept"] = False
+            self.notes.append(f"adapt: {what} raised the photometric loss of consecutive frames from "
+                              f"{last['photo_before']:.4f} to {last['photo_after']:.4f}, so it is undone")
+        return last
+
+    def train_phase(self, name: str, dataset: Any, steps: int, minutes: float, record: dict,
+                    teacher_weight: float = 0.0, teacher_in_warp: bool = False, freeze_pose_encoder: bool = False,
+                    known_before: bool = False) -> dict:
+        """Train (:func:`frontend.train.train`) for one phase, validated on the judge's snippets;
+        its record (``record`` plus the steps and the loss before and after). ``known_before``:
+        the loss before is :meth:`photo_now` (not measured again)."""
         from frontend.train import train
 
         folder = self.work / name
         folder.mkdir(parents=True, exist_ok=True)
-        opts = _train_options(self.cfg, steps, minutes, weight, self.cfg.adapt.val_samples)
-        res = train(self.depth_net, self.pose_net, dataset, self.val_set, folder, opts, self.device,
-                    progress=self.progress, seed=self.cfg.runtime.seed,
-                    meta={"width": self.size[0], "height": self.size[1]})
-        self.phases.append({"name": name, "steps": res.steps, "photo_before": _photo(res.val_history[0]),
-                            "photo_after": _photo(res.val_history[-1]), "teacher_weight": weight, "kept": True})
-        self.consecutive_after = math.nan  # the networks changed
+        before = self.photo_now() if known_before else math.nan
+        opts = _train_options(self.cfg, steps, minutes, teacher_weight, self.cfg.adapt.val_samples,
+                              teacher_in_warp=teacher_in_warp, validate_first=not known_before)
+        frozen = list(self.pose_net.encoder.parameters()) if freeze_pose_encoder else []
+        for p in frozen:
+            p.requires_grad_(False)
+        try:
+            res = train(self.depth_net, self.pose_net, dataset, self.judge_set, folder, opts, self.device,
+                        progress=self.progress, seed=self.cfg.runtime.seed,
+                        meta={"width": self.size[0], "height": self.size[1]})
+        finally:
+            for p in frozen:
+                p.requires_grad_(True)
+        self.pair_features = None  # the encoder may have changed
+        self.phases.append({"name": name, **record, "steps": res.steps,
+                            "photo_before": before if known_before else _photo(res.val_history[0]),
+                            "photo_after": _photo(res.val_history[-1]), "kept": True})
         return self.phases[-1]
-
-    def keep_if_better(self, state: list[dict], than: float, what: str) -> None:
-        """Undo the last phase (back to ``state``) when it left the photometric loss above ``than``
-        (by more than :data:`TEACHER_TOLERANCE`)."""
-        last = self.phases[-1]
-        if last["photo_after"] > than * (1.0 + TEACHER_TOLERANCE):
-            self.restore(state)
-            last["kept"] = False
-            self.notes.append(f"adapt: {what} raised the photometric loss from {than:.4f} to "
-                              f"{last['photo_after']:.4f}, so it is undone")
 
     def photo(self, val_set: Any) -> float:
         """The photometric loss of the networks as they are on ``val_set`` (no augmentation)."""
@@ -289,69 +257,38 @@ class _Adaptation:
         loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size)
         return _photo(validate(SCDepthModel(self.depth_net, self.pose_net), loader, opts, self.device))
 
-    def fit_pose(self, poses: np.ndarray) -> dict:
-        """Fit PoseNet's decoder to the frame-to-frame motion of the teacher's trajectory,
-        smoothed over ``adapt.teacher_smoothing`` frames
-        (:func:`frontend.train.pose_fit.fit_pose_decoder`); undone where it raises the
-        photometric loss of consecutive frames (what the tracker asks of PoseNet) by more than
-        :data:`TEACHER_TOLERANCE`. Its record."""
+    def fit_pose(self, poses: np.ndarray, teacher: str) -> dict:
+        """Fit PoseNet's decoder to the frame-to-frame motion of the trajectory ``poses`` (of the
+        refinement ``teacher``), smoothed over ``adapt.teacher_smoothing`` frames
+        (:func:`frontend.train.pose_fit.fit_pose_decoder`); judged (:meth:`judge`). Its record."""
         import torch
 
         from frontend.inference import PosePredictor
-        from frontend.train.pose_fit import fit_pose_decoder
+        from frontend.train.pose_fit import encode_pairs, fit_pose_decoder
 
         a = self.cfg.adapt
-        judge_set = self.judge_set
-        before = self.val_photo()  # measured on these networks by the last kept phase
-        judge_before = before if self.skip == 1 else self.photo(judge_set)
+        before = self.photo_now()
         state = self.state()
-        pre = PosePredictor(self.pose_net, size=self.size, batch_size=8, bf16=False)
-        frames = pre.preprocess([self.source[i][0] for i in range(len(self.source))])
+        if self.pair_features is None:  # the encoder is frozen in the fit: one pass serves every teacher
+            pre = PosePredictor(self.pose_net, size=self.size, batch_size=8, bf16=False)
+            frames = pre.preprocess([self.source[i][0] for i in range(len(self.source))])
+            self.pair_features = encode_pairs(self.pose_net, frames)
         motions = frame_motions(smooth_trajectory(poses, a.teacher_smoothing))
-        fit = fit_pose_decoder(self.pose_net, frames, torch.from_numpy(motions).float(),
+        fit = fit_pose_decoder(self.pose_net, None, torch.from_numpy(motions).float(), features=self.pair_features,
                                epochs=a.pose_fit_epochs, seed=self.cfg.runtime.seed)
-        judge_after = self.photo(judge_set)
-        after = judge_after if self.skip == 1 else self.photo(self.val_set)
-        self.phases.append({"name": "pose_fit", "steps": 0, "epochs": a.pose_fit_epochs, "pairs": fit.pairs,
-                            "fit_loss_before": fit.loss_before, "fit_loss_after": fit.loss_after,
-                            "seconds": round(fit.seconds, 2), "photo_before": before, "photo_after": after,
-                            "photo_consecutive_before": judge_before, "photo_consecutive_after": judge_after,
-                            "kept": True})
-        self.consecutive_after = judge_after
-        if judge_after > judge_before * (1.0 + TEACHER_TOLERANCE):
-            self.restore(state)
-            self.phases[-1]["kept"] = False
-            self.consecutive_after = judge_before
-            self.notes.append(f"adapt: fitting PoseNet to the {a.teacher} teacher raised the photometric loss of "
-                              f"consecutive frames from {judge_before:.4f} to {judge_after:.4f}, so it is undone")
-        return self.phases[-1]
+        self.phases.append({"name": "pose_fit", "teacher": teacher, "steps": 0, "epochs": a.pose_fit_epochs,
+                            "pairs": fit.pairs, "fit_loss_before": fit.loss_before, "fit_loss_after": fit.loss_after,
+                            "seconds": round(fit.seconds, 2), "photo_before": before,
+                            "photo_after": self.photo(self.judge_set), "kept": True})
+        return self.judge(state, f"fitting PoseNet to the {teacher} teacher")
 
-    def val_photo(self) -> float:
-        """The photometric loss on the validation snippets of the networks as they are: the last
-        kept phase's, else the source networks'."""
-        kept = [p for p in self.phases if p["kept"]]
-        return kept[-1]["photo_after"] if kept else self.phases[0]["photo_before"]
-
-    @property
-    def photo_before(self) -> float:
-        """The photometric loss of the source networks on consecutive frames (the validation
-        snippets when the frame step is 1)."""
-        return self.phases[0]["photo_before"] if self.skip == 1 else self.consecutive_before
-
-    @property
-    def photo_after(self) -> float:
-        """The same of the networks as they are now (measured by :meth:`measure_after` when the
-        frame step is not 1)."""
-        return self.val_photo() if self.skip == 1 else self.consecutive_after
-
-    def measure_before(self) -> None:
-        if self.skip != 1:
-            self.consecutive_before = self.photo(self.judge_set)
-
-    def measure_after(self) -> None:
-        """Measure :attr:`photo_after` unless the fit already did on these networks."""
-        if self.skip != 1 and math.isnan(self.consecutive_after):
-            self.consecutive_after = self.photo(self.judge_set)
+    def depth_phase(self, poses: np.ndarray, teacher: str, steps: int, minutes: float) -> dict:
+        """Train the depth alone with the paper's losses, warped with the teacher trajectory
+        ``poses`` (PoseNet neither run nor trained), at the frame step; judged. Its record."""
+        state = self.state()
+        self.train_phase("depth", _snippets(self.cfg, self.source, self.skip, poses), steps, minutes,
+                         {"teacher": teacher}, teacher_in_warp=True, known_before=True)
+        return self.judge(state, f"the depth phase with the {teacher} teacher's poses")
 
 
 def adapt_weights(
@@ -422,22 +359,21 @@ def adapt_weights(
     teacher_term = a.teacher != "none" and a.teacher_weight > 0
     pose_fit = a.teacher != "none" and a.pose_fit_epochs > 0
     share = a.teacher_from if teacher_term else 1.0
-    job.measure_before()
     say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher_term or pose_fit else ""))
-    job.phase("photometric", _snippets(cfg, source, job.skip), max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS,
-              a.minutes * share, 0.0)
+    job.train_phase("photometric", _snippets(cfg, source, job.skip),
+                    max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS, a.minutes * share,
+                    {"teacher_weight": 0.0}, freeze_pose_encoder=a.freeze_pose_encoder)
     if teacher_term or pose_fit:
         _teacher_phases(job, seq, t0, say, teacher_term, pose_fit)
-    job.measure_after()
-    if job.photo_after > job.photo_before:  # nothing the frames could tell made them better explained
-        job.notes.append(f"adapt: the photometric loss did not go down ({job.photo_before:.4f} -> "
-                         f"{job.photo_after:.4f}); the source weights are kept")
-        job.restore(source_state)
+    before = job.phases[0]["photo_before"]
+    if job.photo_now() > before:  # nothing the frames could tell made them better explained
+        job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
+                         f"{job.photo_now():.4f}); the source weights are kept")
+        _restore(job.depth_net, job.pose_net, source_state)
         for p in job.phases:
             p["kept"] = False
-        job.consecutive_after = job.consecutive_before
     seconds = time.perf_counter() - t0
-    before, after = job.photo_before, job.photo_after
+    after = job.photo_now()
     record = {
         "input": input_identity(cfg), "sequence": seq.name, "frames": len(source),
         "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
@@ -461,13 +397,10 @@ def adapt_weights(
 def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None], teacher_term: bool,
                     pose_fit: bool) -> None:
     """The teacher pass, then the phase with the teacher term (with what is left of the budget)
-    and the fit of PoseNet's decoder to the teacher's motion, as the settings ask."""
+    and the fit of PoseNet's decoder to the teacher's motion, as the settings ask; after a fit
+    that is kept, the second teacher's pass from the fitted PoseNet and its fit."""
     a = job.cfg.adapt
-    say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={a.teacher}")
-    poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device)
-    from scslam.trajectory import write_kitti_poses
-
-    write_kitti_poses(job.work / TEACHER_POSES, poses)  # what PoseNet is taught, for inspection
+    poses = _teacher_pass(job, seq, a.teacher, TEACHER_POSES, say)
     if teacher_term:
         left_steps = a.steps - job.phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
         left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
@@ -476,9 +409,46 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
         else:
             say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
             state = job.state()
-            job.phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps, max(left_minutes, 0.0),
-                      a.teacher_weight)
-            job.keep_if_better(state, job.phases[0]["photo_after"], f"the {a.teacher} teacher")
-    if pose_fit:
-        say(f"adapt: fitting PoseNet's decoder to the {a.teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
-        job.fit_pose(poses)
+            job.train_phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps,
+                            max(left_minutes, 0.0), {"teacher_weight": a.teacher_weight},
+                            teacher_weight=a.teacher_weight, freeze_pose_encoder=a.freeze_pose_encoder,
+                            known_before=True)
+            job.judge(state, f"the {a.teacher} teacher")
+    if not pose_fit:
+        return
+    say(f"adapt: fitting PoseNet's decoder to the {a.teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
+    if not job.fit_pose(poses, a.teacher)["kept"]:
+        return
+    taught = a.teacher
+    if a.second_teacher != "none" and _time_left(a, t0, job, "the second teacher"):
+        second = _teacher_pass(job, seq, a.second_teacher, SECOND_TEACHER_POSES, say, "from the fitted PoseNet")
+        say(f"adapt: fitting PoseNet's decoder to the {a.second_teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
+        if job.fit_pose(second, a.second_teacher)["kept"]:
+            poses, taught = second, a.second_teacher
+    if a.depth_steps > 0 and _time_left(a, t0, job, "the depth phase"):
+        say(f"adapt: depth phase, the paper's losses for the depth alone with the {taught} teacher's poses "
+            f"({a.depth_steps} steps)")
+        left = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
+        job.depth_phase(smooth_trajectory(poses, a.teacher_smoothing), taught, a.depth_steps, left)
+
+
+def _time_left(a: Any, t0: float, job: _Adaptation, what: str) -> bool:
+    """Whether ``adapt.minutes`` (when set) leaves time for ``what``; a note when not."""
+    if a.minutes > 0 and time.perf_counter() - t0 >= a.minutes * 60.0:
+        job.notes.append(f"adapt: no time left for {what}")
+        return False
+    return True
+
+
+def _teacher_pass(job: _Adaptation, seq: Any, refine: str, name: str, say: Callable[[str], None],
+                  why: str = "") -> np.ndarray:
+    """Track the frames with the networks as they are and the refinement ``refine``; the
+    trajectory, also written to the work folder as ``name``."""
+    from scslam.trajectory import write_kitti_poses
+
+    say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={refine}"
+        + (f" {why}" if why else ""))
+    poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device,
+                               refine=refine)
+    write_kitti_poses(job.work / name, poses)  # what PoseNet is taught, for inspection
+    return poses

@@ -55,16 +55,16 @@ def auto_skip(parallax: float, frames: int, sequence_length: int) -> int:
 
 
 def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net: Any, size: tuple[int, int],
-                       device: Any = "cpu") -> np.ndarray:
+                       device: Any = "cpu", refine: str | None = None) -> np.ndarray:
     """``(N, 4, 4)`` ``T_world_cam`` of every frame of ``source`` tracked with the networks and
-    the refinement ``adapt.teacher`` (loop closure as ``loops`` says, no map): the optimised
-    trajectory of that run, whose odometry is the refined chain."""
+    the refinement ``refine`` (default ``adapt.teacher``; loop closure as ``loops`` says, no
+    map): the optimised trajectory of that run, whose odometry is the refined chain."""
     from frontend.inference import DepthPredictor, PosePredictor
     from scslam.slam.api import Slam
     from scslam.slam.frontends import NetworkFrontEnd
 
     run_cfg = copy.deepcopy(cfg)
-    run_cfg.tracker.refine = cfg.adapt.teacher
+    run_cfg.tracker.refine = cfg.adapt.teacher if refine is None else refine
     run_cfg.tsdf.enabled = False
     depth_net.eval()
     pose_net.eval()

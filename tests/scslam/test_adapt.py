@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -36,6 +37,7 @@ def clip_config(root: Path, steps: int = 6, teacher: str = "direct", teacher_wei
     cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = steps, teacher, 2, 6
     cfg.adapt.lr, cfg.adapt.teacher_weight = 3e-4, teacher_weight
     cfg.adapt.skip = 0  # the step from the measured parallax (a street: 1)
+    cfg.adapt.depth_steps = 0  # the depth phase has a test of its own
     cfg.loops.enabled = False
     return cfg
 
@@ -153,8 +155,6 @@ def test_bad_budgets_and_outputs_are_refused(clip, tmp_path):
 
 
 def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_path, monkeypatch):
-    import numpy as np
-
     from frontend.geometry import pose_vec2mat
     from scslam.training import adapt as adapt_module
 
@@ -171,9 +171,86 @@ def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_p
     res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth")
     first, fit = res.record["phases"]
     assert fit["name"] == "pose_fit" and fit["fit_loss_after"] < fit["fit_loss_before"]  # it did learn the teacher
-    assert fit["photo_consecutive_after"] > fit["photo_consecutive_before"] and fit["kept"] is False
+    assert fit["teacher"] == "direct"
+    assert fit["photo_after"] > fit["photo_before"] and fit["kept"] is False
     assert res.photo_after == pytest.approx(first["photo_after"])  # the first phase's networks are kept
     assert any("raised the photometric loss of consecutive frames" in w for w in res.warnings)
+    assert not (tmp_path / "adapt" / "second_teacher_poses.txt").exists()  # no second teacher after an undone fit
+
+
+def test_the_second_teacher_starts_from_the_fitted_posenet_and_is_judged_alike(clip, tmp_path, monkeypatch):
+    from scslam.training import adapt as adapt_module
+
+    real, calls = adapt_module.teacher_trajectory, []
+
+    def recorded(cfg, seq, source, depth_net, pose_net, *args, refine=None, **kwargs):
+        calls.append((refine, {k: v.clone() for k, v in pose_net.decoder.state_dict().items()}))
+        return real(cfg, seq, source, depth_net, pose_net, *args, refine=refine, **kwargs)
+
+    # the judge of the fits, scripted (the real one is tested above): the first fit lowers the
+    # photometric loss of consecutive frames, the second raises it again
+    judged = iter([0.5, 0.7])
+    monkeypatch.setattr(adapt_module, "teacher_trajectory", recorded)
+    monkeypatch.setattr(adapt_module._Adaptation, "photo", lambda self, val_set: next(judged))
+    res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth")
+    assert [c[0] for c in calls] == ["direct", "epipolar"]
+    first_fit, second_fit = res.record["phases"][1:]
+    assert (first_fit["teacher"], first_fit["kept"], second_fit["teacher"]) == ("direct", True, "epipolar")
+    fitted = calls[1][1]  # the decoder the second teacher pass ran with: the first fit's
+    assert any(not torch.equal(v, fitted[k]) for k, v in calls[0][1].items())
+    assert (second_fit["photo_before"], second_fit["photo_after"], second_fit["kept"]) == (0.5, 0.7, False)
+    assert res.photo_after == 0.5 and any("epipolar teacher raised" in w for w in res.warnings)
+    pose, _ = load_pose_net(res.weights)  # the second fit undone: the first fit's PoseNet is written
+    assert all(torch.equal(v, fitted[k]) for k, v in pose.decoder.state_dict().items())
+    assert (tmp_path / "adapt" / "second_teacher_poses.txt").is_file()
+    cfg = clip_config(clip, steps=2)
+    cfg.adapt.second_teacher = "none"
+    calls.clear()
+    judged = iter([0.5])
+    assert [p["name"] for p in adapt_weights(cfg, SHIPPED, tmp_path / "b.pth").record["phases"]] == \
+        ["photometric", "pose_fit"]
+    assert [c[0] for c in calls] == ["direct"]
+
+
+def test_the_depth_phase_trains_the_depth_alone_with_the_last_teachers_poses(clip, tmp_path, monkeypatch):
+    from scslam.training import adapt as adapt_module
+
+    # every phase kept (the judge is tested above): the fits' figures scripted, the depth's real
+    monkeypatch.setattr(adapt_module, "TEACHER_TOLERANCE", float("inf"))
+    monkeypatch.setattr(adapt_module._Adaptation, "photo", lambda self, val_set: self.phases[0]["photo_after"])
+    seen = {}
+    depth_phase = adapt_module._Adaptation.depth_phase
+
+    def recorded(self, poses, teacher, steps, minutes):
+        def nets():
+            return [{k: v.clone() for k, v in n.state_dict().items()} for n in (self.depth_net, self.pose_net)]
+
+        seen["before"], seen["poses"] = nets(), poses
+        rec = depth_phase(self, poses, teacher, steps, minutes)
+        seen["after"] = nets()
+        return rec
+
+    monkeypatch.setattr(adapt_module._Adaptation, "depth_phase", recorded)
+    cfg = clip_config(clip, steps=2)
+    cfg.adapt.depth_steps = 3
+    res = adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
+    phases = res.record["phases"]
+    assert [p["name"] for p in phases] == ["photometric", "pose_fit", "pose_fit", "depth"]
+    depth = phases[-1]
+    assert (depth["teacher"], depth["steps"]) == ("epipolar", 3) and res.steps == 5  # both training phases count
+    assert depth["photo_before"] == pytest.approx(phases[0]["photo_after"])  # the fits' (scripted) figure
+    assert depth["photo_after"] != pytest.approx(depth["photo_before"])  # measured after the phase
+    log = (tmp_path / "adapt" / "depth" / "log.csv").read_text().splitlines()
+    assert len(log) == 4 and "photo" in log[0]
+    (depth_before, pose_before), (depth_after, pose_after) = seen["before"], seen["after"]
+    assert all(torch.equal(v, pose_after[k]) for k, v in pose_before.items())  # PoseNet not trained
+    assert any(not torch.equal(v, depth_after[k]) for k, v in depth_before.items())
+    # the poses it warps with: the second teacher's trajectory, smoothed as for the fits
+    from scslam.training.motion import smooth_trajectory
+    from scslam.trajectory import read_kitti_poses
+
+    second = read_kitti_poses(tmp_path / "adapt" / "second_teacher_poses.txt")
+    np.testing.assert_allclose(seen["poses"], smooth_trajectory(second, cfg.adapt.teacher_smoothing), atol=1e-5)
 
 
 def test_run_without_weights_uses_the_shipped_ones_and_says_so_once(shared_data, tmp_path, capsys):

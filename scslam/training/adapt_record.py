@@ -1,0 +1,84 @@
+"""What an adaptation was adapted on (the record beside the adapted weights) and whether an
+earlier adaptation can be reused: the input's identity, the source weights' SHA-256 and the
+settings (:func:`find_reusable`), and the size the networks adapt at (:func:`adapt_size`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from scslam.errors import ConfigError
+
+#: Key of the adaptation record in the adapted weights file's meta.
+ADAPT_META_KEY = "adapted"
+#: Suffix of the record beside the adapted weights (``adapted.pth`` -> ``adapted.json``).
+ADAPT_RECORD_SUFFIX = ".json"
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def adapt_size(cfg: Any, weights: str | os.PathLike) -> tuple[int, int]:
+    """``(W, H)`` the networks adapt (and then run) at: ``run.network_size`` when set, else the
+    weights' training size, else ``data.width`` x ``data.height``; multiples of 32.
+
+    Raises:
+        ConfigError: a size that is not a multiple of 32.
+    """
+    from frontend.networks.checkpoints import load_depth_net
+    from scslam.slam.frontends import network_size_setting
+
+    size = network_size_setting(cfg.run.network_size)
+    if size is None:
+        _, meta = load_depth_net(weights)
+        if meta.get("width") and meta.get("height"):
+            size = (int(meta["width"]), int(meta["height"]))
+        else:
+            size = (int(cfg.data.width), int(cfg.data.height))
+    if size[0] % 32 or size[1] % 32 or min(size) < 64:
+        raise ConfigError(f"run.network_size: adaptation trains the networks at {size[0]}x{size[1]}, which must be "
+                          "multiples of 32 and at least 64 (set run.network_size, e.g. [160, 128])")
+    return size
+
+
+def input_identity(cfg: Any) -> dict:
+    """What names the adapted-on input: the ``data`` settings that pick the frames."""
+    d = cfg.data
+    return {"kind": d.kind, "root": str(Path(d.root).resolve()) if d.root else "", "sequence": str(d.sequence),
+            "camera": d.camera, "pattern": d.pattern, "start": d.start, "stride": d.stride,
+            "max_frames": d.max_frames}
+
+
+def adapt_settings(cfg: Any, size: tuple[int, int]) -> dict:
+    """The settings an adaptation depends on (a rerun with others adapts again)."""
+    return {"size": list(size), **dataclasses.asdict(cfg.adapt), "loss": dataclasses.asdict(cfg.train.loss),
+            "seed": cfg.runtime.seed}
+
+
+def find_reusable(path: str | os.PathLike, cfg: Any, weights: str | os.PathLike) -> dict | None:
+    """The record of the adapted weights at ``path`` when they were adapted from ``weights`` on
+    the same input with the same settings as ``cfg`` says, else None."""
+    path = Path(path)
+    record_file = path.with_suffix(ADAPT_RECORD_SUFFIX)
+    if not path.is_file() or not record_file.is_file():
+        return None
+    try:
+        record = json.loads(record_file.read_text())
+    except (OSError, ValueError):
+        return None
+    want = {"input": input_identity(cfg), "source_sha256": file_sha256(weights),
+            "settings": adapt_settings(cfg, adapt_size(cfg, weights))}
+    if any(record.get(k) != v for k, v in want.items()):
+        return None
+    if record.get("weights_sha256") != file_sha256(path):  # the weights file was replaced since
+        return None
+    return record
