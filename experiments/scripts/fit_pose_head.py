@@ -30,7 +30,7 @@ def main() -> None:
     p.add_argument("--size", type=int, nargs=2, default=[160, 128])
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--batch", type=int, default=64)
     p.add_argument("--smooth", type=float, default=0.0, help="Gaussian smoothing of the teacher, frames")
     p.add_argument("--out", default="")
     p.add_argument("--held-out", type=int, nargs=2, metavar=("START", "FRAMES"),
