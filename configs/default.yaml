@@ -255,7 +255,7 @@ adapt:
   teacher_smoothing: 4.0     # Gaussian smoothing of the teacher's trajectory before the fit, sigma in frames (0 = none): the refinement's per-frame jitter is not motion to learn
   depth_steps: 100           # after the fits: steps of the paper's losses for the depth alone, warped with the last kept teacher's (smoothed) poses; PoseNet is not run, so a step costs about half (0 = none)
   freeze_pose_encoder: true  # the paper's-loss phases train PoseNet's decoder only (its encoder's batch-norm statistics still follow the input): a step costs about 30 % less, and the fits train the decoder alone anyway
-  second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged alike: none | direct | epipolar
+  second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged against the loss before the first: none | direct | epipolar
   teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
   teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass
   skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: 1 on a 10 Hz car, 3 on 30 Hz hand-held video)

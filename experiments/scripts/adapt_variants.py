@@ -52,7 +52,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     res = adapt_weights(cfg, brv.SHIPPED, out / "adapted.pth", reuse=False,
-                        stage=lambda line: print(line, flush=True))
+                        stage=lambda line: print(f"[{time.perf_counter() - t0:6.1f} s] {line}", flush=True))
     row = {"settings": args.set, "seconds": round(time.perf_counter() - t0, 1), "photo_before": res.photo_before,
            "photo_after": res.photo_after, "phases": res.record["phases"], "notes": res.record["notes"]}
     if not args.no_run:

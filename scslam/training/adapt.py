@@ -32,8 +32,9 @@ The photometric loss on the same ``adapt.val_samples`` snippets of consecutive f
 augmentation; what the tracker asks of the networks) is measured before the first step and
 after every phase: the before and after a run reports, and the label-free judge. Steps 3 to 6 are
 undone where they raise it by more than :data:`TEACHER_TOLERANCE` (the teacher's poses then
-explain the frames worse than PoseNet's own), the source weights are kept when nothing lowered
-it, and the record says so.
+explain the frames worse than PoseNet's own; the second fit is measured against the loss before
+the first, since the direct refinement minimises this loss itself and its fit is favoured by it),
+the source weights are kept when nothing lowered it, and the record says so.
 
 The adapted weights are written with what they were adapted on (:data:`ADAPT_META_KEY` in the
 file's meta, and the whole record as JSON beside it: ``adapted.pth`` -> ``adapted.json``): the input, its frames, the source weights' SHA-256,
@@ -206,15 +207,19 @@ class _Adaptation:
         kept = [p for p in self.phases if p["kept"]]
         return kept[-1]["photo_after"] if kept else self.phases[0]["photo_before"]
 
-    def judge(self, state: list[dict], what: str) -> dict:
+    def judge(self, state: list[dict], what: str, against: float | None = None) -> dict:
         """Undo the last phase (back to ``state``) when it raised the photometric loss of
-        consecutive frames by more than :data:`TEACHER_TOLERANCE`; its record."""
+        consecutive frames by more than :data:`TEACHER_TOLERANCE` over the loss before it (or
+        over ``against``, when given); its record."""
         last = self.phases[-1]
-        if last["photo_after"] > last["photo_before"] * (1.0 + TEACHER_TOLERANCE):
+        ref = last["photo_before"] if against is None else against
+        if against is not None:
+            last["judged_against"] = against
+        if last["photo_after"] > ref * (1.0 + TEACHER_TOLERANCE):
             _restore(self.depth_net, self.pose_net, state)
             last["kept"] = False
             self.notes.append(f"adapt: {what} raised the photometric loss of consecutive frames from "
-                              f"{last['photo_before']:.4f} to {last['photo_after']:.4f}, so it is undone")
+                              f"{ref:.4f} to {last['photo_after']:.4f}, so it is undone")
         return last
 
     def train_phase(self, name: str, dataset: Any, steps: int, minutes: float, record: dict,
@@ -227,6 +232,7 @@ class _Adaptation:
 
         folder = self.work / name
         folder.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
         before = self.photo_now() if known_before else math.nan
         opts = _train_options(self.cfg, steps, minutes, teacher_weight, self.cfg.adapt.val_samples,
                               teacher_in_warp=teacher_in_warp, validate_first=not known_before)
@@ -243,7 +249,8 @@ class _Adaptation:
         self.pair_features = None  # the encoder may have changed
         self.phases.append({"name": name, **record, "steps": res.steps,
                             "photo_before": before if known_before else _photo(res.val_history[0]),
-                            "photo_after": _photo(res.val_history[-1]), "kept": True})
+                            "photo_after": _photo(res.val_history[-1]), "kept": True,
+                            "seconds": round(time.perf_counter() - t0, 2)})
         return self.phases[-1]
 
     def photo(self, val_set: Any) -> float:
@@ -257,10 +264,11 @@ class _Adaptation:
         loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size)
         return _photo(validate(SCDepthModel(self.depth_net, self.pose_net), loader, opts, self.device))
 
-    def fit_pose(self, poses: np.ndarray, teacher: str) -> dict:
+    def fit_pose(self, poses: np.ndarray, teacher: str, against: float | None = None) -> dict:
         """Fit PoseNet's decoder to the frame-to-frame motion of the trajectory ``poses`` (of the
         refinement ``teacher``), smoothed over ``adapt.teacher_smoothing`` frames
-        (:func:`frontend.train.pose_fit.fit_pose_decoder`); judged (:meth:`judge`). Its record."""
+        (:func:`frontend.train.pose_fit.fit_pose_decoder`); judged (:meth:`judge`, against
+        ``against`` when given). Its record."""
         import torch
 
         from frontend.inference import PosePredictor
@@ -280,7 +288,7 @@ class _Adaptation:
                             "pairs": fit.pairs, "fit_loss_before": fit.loss_before, "fit_loss_after": fit.loss_after,
                             "seconds": round(fit.seconds, 2), "photo_before": before,
                             "photo_after": self.photo(self.judge_set), "kept": True})
-        return self.judge(state, f"fitting PoseNet to the {teacher} teacher")
+        return self.judge(state, f"fitting PoseNet to the {teacher} teacher", against)
 
     def depth_phase(self, poses: np.ndarray, teacher: str, steps: int, minutes: float) -> dict:
         """Train the depth alone with the paper's losses, warped with the teacher trajectory
@@ -417,13 +425,17 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
     if not pose_fit:
         return
     say(f"adapt: fitting PoseNet's decoder to the {a.teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
+    untaught = job.photo_now()
     if not job.fit_pose(poses, a.teacher)["kept"]:
         return
     taught = a.teacher
     if a.second_teacher != "none" and _time_left(a, t0, job, "the second teacher"):
         second = _teacher_pass(job, seq, a.second_teacher, SECOND_TEACHER_POSES, say, "from the fitted PoseNet")
         say(f"adapt: fitting PoseNet's decoder to the {a.second_teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
-        if job.fit_pose(second, a.second_teacher)["kept"]:
+        # judged, like the first fit, against PoseNet before any teacher: the loss is a photometric
+        # one, which the direct refinement minimises itself, so the first fit's figure would favour
+        # a direct teacher over any other
+        if job.fit_pose(second, a.second_teacher, against=untaught)["kept"]:
             poses, taught = second, a.second_teacher
     if a.depth_steps > 0 and _time_left(a, t0, job, "the depth phase"):
         say(f"adapt: depth phase, the paper's losses for the depth alone with the {taught} teacher's poses "

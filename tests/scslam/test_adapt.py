@@ -187,22 +187,32 @@ def test_the_second_teacher_starts_from_the_fitted_posenet_and_is_judged_alike(c
         calls.append((refine, {k: v.clone() for k, v in pose_net.decoder.state_dict().items()}))
         return real(cfg, seq, source, depth_net, pose_net, *args, refine=refine, **kwargs)
 
-    # the judge of the fits, scripted (the real one is tested above): the first fit lowers the
-    # photometric loss of consecutive frames, the second raises it again
-    judged = iter([0.5, 0.7])
+    # the judge of the fits, scripted as fractions of the loss after the first phase (the real
+    # judge is tested above): the first fit lowers the photometric loss of consecutive frames,
+    # the second raises it again, above the loss PoseNet had before any teacher
+    judged = iter([0.5, 1.05])
     monkeypatch.setattr(adapt_module, "teacher_trajectory", recorded)
-    monkeypatch.setattr(adapt_module._Adaptation, "photo", lambda self, val_set: next(judged))
+    monkeypatch.setattr(adapt_module._Adaptation, "photo",
+                        lambda self, val_set: next(judged) * self.phases[0]["photo_after"])
     res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth")
+    untaught = res.record["phases"][0]["photo_after"]
     assert [c[0] for c in calls] == ["direct", "epipolar"]
     first_fit, second_fit = res.record["phases"][1:]
     assert (first_fit["teacher"], first_fit["kept"], second_fit["teacher"]) == ("direct", True, "epipolar")
     fitted = calls[1][1]  # the decoder the second teacher pass ran with: the first fit's
     assert any(not torch.equal(v, fitted[k]) for k, v in calls[0][1].items())
-    assert (second_fit["photo_before"], second_fit["photo_after"], second_fit["kept"]) == (0.5, 0.7, False)
-    assert res.photo_after == 0.5 and any("epipolar teacher raised" in w for w in res.warnings)
+    assert second_fit["photo_before"] == pytest.approx(0.5 * untaught)
+    assert (second_fit["judged_against"], second_fit["kept"]) == (pytest.approx(untaught), False)
+    assert res.photo_after == pytest.approx(0.5 * untaught) and any("epipolar teacher raised" in w for w in res.warnings)
     pose, _ = load_pose_net(res.weights)  # the second fit undone: the first fit's PoseNet is written
     assert all(torch.equal(v, fitted[k]) for k, v in pose.decoder.state_dict().items())
     assert (tmp_path / "adapt" / "second_teacher_poses.txt").is_file()
+    # a second fit above the first's loss but not above the untaught PoseNet's is kept: the
+    # photometric loss favours the direct teacher (a photometric minimiser itself)
+    judged = iter([0.5, 0.9])
+    res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "c.pth")
+    second_fit = res.record["phases"][2]
+    assert second_fit["kept"] and res.photo_after == pytest.approx(0.9 * res.record["phases"][0]["photo_after"])
     cfg = clip_config(clip, steps=2)
     cfg.adapt.second_teacher = "none"
     calls.clear()
