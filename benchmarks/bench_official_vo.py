@@ -135,7 +135,8 @@ def child_official(spec: dict) -> dict:
         from skimage.transform import resize as imresize
     except ImportError as e:
         raise SystemExit(f"the official loop reads and resizes with imageio and scikit-image ({e.name} is missing): "
-                         "pip install '.[bench]'") from None
+                         ".venv/bin/pip install -e '.[bench]' (with -e: a plain install replaces the checkout's "
+                         "editable one)") from None
     import torch
 
     from frontend.geometry import pose_vec2mat
