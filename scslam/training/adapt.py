@@ -233,7 +233,6 @@ class _Adaptation:
         folder = self.work / name
         folder.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        before = self.photo_now() if known_before else math.nan
         opts = _train_options(self.cfg, steps, minutes, teacher_weight, self.cfg.adapt.val_samples,
                               teacher_in_warp=teacher_in_warp, validate_first=not known_before)
         frozen = list(self.pose_net.encoder.parameters()) if freeze_pose_encoder else []
@@ -247,8 +246,8 @@ class _Adaptation:
             for p in frozen:
                 p.requires_grad_(True)
         self.pair_features = None  # the encoder may have changed
-        self.phases.append({"name": name, **record, "steps": res.steps,
-                            "photo_before": before if known_before else _photo(res.val_history[0]),
+        before = self.photo_now() if known_before else _photo(res.val_history[0])
+        self.phases.append({"name": name, **record, "steps": res.steps, "photo_before": before,
                             "photo_after": _photo(res.val_history[-1]), "kept": True,
                             "seconds": round(time.perf_counter() - t0, 2)})
         return self.phases[-1]
@@ -406,19 +405,19 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
                     pose_fit: bool) -> None:
     """The teacher pass, then the phase with the teacher term (with what is left of the budget)
     and the fit of PoseNet's decoder to the teacher's motion, as the settings ask; after a fit
-    that is kept, the second teacher's pass from the fitted PoseNet and its fit."""
+    that is kept, the second teacher's pass from the fitted PoseNet and its fit, then the depth
+    phase with the last kept teacher's poses."""
     a = job.cfg.adapt
     poses = _teacher_pass(job, seq, a.teacher, TEACHER_POSES, say)
     if teacher_term:
         left_steps = a.steps - job.phases[0]["steps"] if a.steps > 0 else UNLIMITED_STEPS
-        left_minutes = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
-        if (a.steps > 0 and left_steps < 1) or (a.minutes > 0 and left_minutes <= 0):
-            job.notes.append("adapt: no budget left after the teacher pass")
-        else:
+        if a.steps > 0 and left_steps < 1:
+            job.notes.append("adapt: no steps left for the phase with the teacher term")
+        elif (minutes := _time_for(a, t0, job, "the phase with the teacher term")) is not None:
             say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
             state = job.state()
             job.train_phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps,
-                            max(left_minutes, 0.0), {"teacher_weight": a.teacher_weight},
+                            minutes, {"teacher_weight": a.teacher_weight},
                             teacher_weight=a.teacher_weight, freeze_pose_encoder=a.freeze_pose_encoder,
                             known_before=True)
             job.judge(state, f"the {a.teacher} teacher")
@@ -429,7 +428,7 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
     if not job.fit_pose(poses, a.teacher)["kept"]:
         return
     taught = a.teacher
-    if a.second_teacher != "none" and _time_left(a, t0, job, "the second teacher"):
+    if a.second_teacher != "none" and _time_for(a, t0, job, "the second teacher") is not None:
         second = _teacher_pass(job, seq, a.second_teacher, SECOND_TEACHER_POSES, say, "from the fitted PoseNet")
         say(f"adapt: fitting PoseNet's decoder to the {a.second_teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
         # judged, like the first fit, against PoseNet before any teacher: the loss is a photometric
@@ -437,19 +436,24 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
         # a direct teacher over any other
         if job.fit_pose(second, a.second_teacher, against=untaught)["kept"]:
             poses, taught = second, a.second_teacher
-    if a.depth_steps > 0 and _time_left(a, t0, job, "the depth phase"):
+    minutes = _time_for(a, t0, job, "the depth phase") if a.depth_steps > 0 else None
+    if minutes is not None:
         say(f"adapt: depth phase, the paper's losses for the depth alone with the {taught} teacher's poses "
             f"({a.depth_steps} steps)")
-        left = a.minutes - (time.perf_counter() - t0) / 60.0 if a.minutes > 0 else 0.0
-        job.depth_phase(smooth_trajectory(poses, a.teacher_smoothing), taught, a.depth_steps, left)
+        job.depth_phase(smooth_trajectory(poses, a.teacher_smoothing), taught, a.depth_steps, minutes)
 
 
-def _time_left(a: Any, t0: float, job: _Adaptation, what: str) -> bool:
-    """Whether ``adapt.minutes`` (when set) leaves time for ``what``; a note when not."""
-    if a.minutes > 0 and time.perf_counter() - t0 >= a.minutes * 60.0:
+def _time_for(a: Any, t0: float, job: _Adaptation, what: str) -> float | None:
+    """The minutes ``adapt.minutes`` leaves for ``what`` (0.0: no time budget, as
+    :class:`frontend.config.TrainOptions` ``max_minutes`` takes it), or None, with a note, when
+    none are left."""
+    if a.minutes <= 0:
+        return 0.0
+    left = a.minutes - (time.perf_counter() - t0) / 60.0
+    if left <= 0:
         job.notes.append(f"adapt: no time left for {what}")
-        return False
-    return True
+        return None
+    return left
 
 
 def _teacher_pass(job: _Adaptation, seq: Any, refine: str, name: str, say: Callable[[str], None],

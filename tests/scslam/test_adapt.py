@@ -154,6 +154,20 @@ def test_bad_budgets_and_outputs_are_refused(clip, tmp_path):
         adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
 
 
+def test_a_minutes_budget_ends_phase_one_and_skips_the_phases_it_leaves_no_time_for(clip, tmp_path, monkeypatch):
+    from scslam.training import adapt as adapt_module
+
+    monkeypatch.setattr(adapt_module._Adaptation, "photo", lambda self, val_set: self.phases[0]["photo_after"])
+    cfg = clip_config(clip, steps=0)
+    cfg.adapt.minutes, cfg.adapt.depth_steps = 0.02, 3  # 1.2 s: over before the teacher pass ends
+    res = adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
+    phases = res.record["phases"]
+    assert [p["name"] for p in phases] == ["photometric", "pose_fit"]
+    assert 1 <= phases[0]["steps"] < adapt_module.UNLIMITED_STEPS
+    assert any("no time left for the second teacher" in w for w in res.warnings)
+    assert any("no time left for the depth phase" in w for w in res.warnings)
+
+
 def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_path, monkeypatch):
     from frontend.geometry import pose_vec2mat
     from scslam.training import adapt as adapt_module
