@@ -9,12 +9,13 @@ data:
   root: ''                   # dataset root (KITTI odometry: folder holding sequences/ and poses/; else $KITTI_ODOMETRY_ROOT)
   sequence: "09"             # KITTI odometry sequence, or DATE/DRIVE for kitti_raw
   camera: 2                  # KITTI camera index: 0/1 grey (replicated to RGB), 2/3 colour
-  width: 416                 # width the frames are resized to before the system sees them, pixels (0 = native size); the networks' input size is run.network_size
-  height: 128                # height the frames are resized to, pixels (0 = native size)
+  width: 0                   # width the frames are read at, pixels; 0 = from the input's aspect at data.height (nearest multiple of 32: 640x480 -> 160, KITTI -> 416); width and height both 0 = native size. An adapted run's networks run at this size too (run.network_size overrides)
+  height: 128                # height the frames are read at, pixels (0 with a width given = from the input's aspect)
   intrinsics: ''             # intrinsics YAML (fx, fy, cx, cy, optional distortion, fps) for folder / video input; example: configs/cameras/example.yaml
   pattern: ''                # folder input: glob on the file names of the camera frames, e.g. '*.color.*' (7-Scenes); '' = every image file
   mixed_images: false        # folder input: accept images that differ in format, channels, bit depth or size (refused otherwise)
   timestamps: ''             # folder / video input: text file with one time in seconds per frame ('' = frame / fps of the intrinsics file, default 10)
+  ground_truth: ''           # folder / video input: pose file, one camera-to-world pose per frame (12 numbers, KITTI 3x4, or 16, a flattened 4x4); '' = none. Runs then score their trajectories
   start: 0                   # first frame to use
   stride: 1                  # use every stride-th frame
   max_frames: 0              # stop after this many frames (0 = all)
@@ -242,7 +243,7 @@ run:
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
   keep_keyframes: false      # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
-  network_size: []           # [W, H] the networks run at (multiples of 32); [] = the weights file's training size, else the frames' size (data.width x data.height); an aspect change over 10 % is warned
+  network_size: []           # [W, H] the networks run at (multiples of 32); [] = an adapted run (--adapt): the frames' size (data.width x data.height); otherwise the weights file's training size, else the frames' size; an aspect change over 10 % is warned
 
 # adapt: self-supervised adaptation to the input itself (scslam adapt, scslam run --adapt): the paper's losses on
 # the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
@@ -255,6 +256,7 @@ adapt:
   teacher_smoothing: 4.0     # Gaussian smoothing of the teacher's trajectory before the fit, sigma in frames (0 = none): the refinement's per-frame jitter is not motion to learn
   depth_steps: 100           # after the fits: steps of the paper's losses for the depth alone, warped with the last kept teacher's (smoothed) poses; PoseNet is not run, so a step costs about half (0 = none)
   freeze_pose_encoder: true  # the paper's-loss phases train PoseNet's decoder only (its encoder's batch-norm statistics still follow the input): a step costs about 30 % less, and the fits train the decoder alone anyway
+  holdout: 0.2               # fraction of the frames held back from training, in blocks, on which the judge tracks the input with and without the adaptation; the adapted weights are used only where their trajectory agrees better with the frames' own epipolar geometry (0 = no judge: every phase kept unless it raises the photometric loss)
   second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged against the loss before the first: none | direct | epipolar
   teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
   teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass

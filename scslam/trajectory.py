@@ -75,6 +75,22 @@ def project_rotations(poses: np.ndarray) -> np.ndarray:
     return out
 
 
+def _pose_rows(path: Path, rows: np.ndarray, linenos: list[int], what: str) -> np.ndarray:
+    """``(N, 4, 4)`` poses of rows of 12 (3x4) or 16 (4x4) numbers, rotations checked and projected."""
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    if rows.shape[1] == 16:
+        full = rows.reshape(-1, 4, 4)
+        bad = np.flatnonzero(np.abs(full[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-6)
+        if len(bad):
+            raise DatasetError(f"{path}:{linenos[bad[0]]}: {what} line's last row is not 0 0 0 1")
+        rows = full[:, :3, :].reshape(-1, 12)
+    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
+    bad = np.flatnonzero(~(rotation_deviation(poses[:, :3, :3]) <= MAX_ROTATION_DEVIATION))
+    if len(bad):
+        raise DatasetError(f"{path}:{linenos[bad[0]]}: {what} line's 3x3 block is not a rotation matrix")
+    return project_rotations(poses)
+
+
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     """Read a KITTI pose file: one ``T_world_cam`` per line, 12 numbers (3x4 row-major).
 
@@ -86,12 +102,22 @@ def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     """
     linenos: list[int] = []
     rows = _parse_rows(Path(path), 12, "KITTI pose", linenos)
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
-    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
-    bad = np.flatnonzero(~(rotation_deviation(poses[:, :3, :3]) <= MAX_ROTATION_DEVIATION))
-    if len(bad):
-        raise DatasetError(f"{path}:{linenos[bad[0]]}: KITTI pose line's 3x3 block is not a rotation matrix")
-    return project_rotations(poses)
+    return _pose_rows(Path(path), rows, linenos, "KITTI pose")
+
+
+def read_pose_matrices(path: str | os.PathLike) -> np.ndarray:
+    """Read one ``T_world_cam`` per line, as 12 numbers (KITTI's 3x4 row-major) or 16 (a
+    flattened 4x4 whose last row is ``0 0 0 1``), the same count on every line. Rotations are
+    checked and projected as :func:`read_kitti_poses` does.
+
+    Returns ``(N, 4, 4)`` float64.
+    """
+    path = Path(path)
+    first = next(iter(data_lines(path, "pose")), None)
+    ncols = 16 if first is not None and len(first[1].split()) == 16 else 12
+    linenos: list[int] = []
+    rows = _parse_rows(path, ncols, "pose (12 or 16 numbers)", linenos)
+    return _pose_rows(path, rows, linenos, "pose")
 
 
 def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> Path:

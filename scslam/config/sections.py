@@ -36,12 +36,13 @@ class DataConfig:
     root: str = _path()
     sequence: str = "09"
     camera: int = _choice(2, (0, 1, 2, 3))
-    width: int = 416
+    width: int = 0
     height: int = 128
     intrinsics: str = _path()
     pattern: str = ""
     mixed_images: bool = False
     timestamps: str = _path()
+    ground_truth: str = _path()
     start: int = 0
     stride: int = 1
     max_frames: int = 0
@@ -227,8 +228,12 @@ class AdaptSection:
     second_teacher: str = _choice("epipolar", ("none", "direct", "epipolar"))
     depth_steps: int = 100
     freeze_pose_encoder: bool = True
+    holdout: float = 0.2
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.holdout <= 0.5:
+            raise ConfigError(f"AdaptSection.holdout: expected a fraction of the frames in [0, 0.5] (0 = none), "
+                              f"got {self.holdout}")
         if self.steps < 0 or not self.minutes >= 0:
             raise ConfigError(f"AdaptSection.steps / minutes: expected >= 0 (0 = no limit of that kind), "
                               f"got {self.steps} / {self.minutes}")

@@ -72,6 +72,7 @@ def open_sequence(
     pattern: str = "",
     mixed_images: bool = False,
     timestamps: Union[str, Path, None] = None,
+    ground_truth: Union[str, Path, None] = None,
 ) -> Sequence:
     """Open a dataset by kind; the frames are read lazily.
 
@@ -88,6 +89,7 @@ def open_sequence(
         pattern, mixed_images: ``folder``: glob on the file names (``""`` = every image) and
             whether images of different kinds or sizes are accepted (see :class:`ImageFolder`).
         timestamps: ``folder`` / ``video``: a text file with one time in seconds per frame.
+        ground_truth: ``folder`` / ``video``: a pose file, one ``T_world_cam`` per frame.
 
     Raises:
         DatasetError: unknown kind (the message lists the valid ones) or any reader error.
@@ -106,9 +108,9 @@ def open_sequence(
         seq = KittiRaw(root, date, drive, camera=camera, size=size)
     elif kind == "folder":
         seq = ImageFolder(root, intrinsics, size=size, pattern=pattern, mixed_images=mixed_images,
-                          timestamps=timestamps)
+                          timestamps=timestamps, ground_truth=ground_truth)
     elif kind == "video":
-        seq = VideoFile(root, intrinsics, size=size, timestamps=timestamps)
+        seq = VideoFile(root, intrinsics, size=size, timestamps=timestamps, ground_truth=ground_truth)
     else:
         seq = SevenScenes(root, size=size)
     return subsequence(seq, start, stride, max_frames)
@@ -122,30 +124,59 @@ def frames_found(seq: Sequence) -> int:
     return int(getattr(seq, "found", len(seq)))
 
 
+#: ``data.width`` / ``data.height`` 0 beside a given other side: the side chosen from the input's
+#: aspect is a multiple of this (what the networks' encoders need) and at least twice it.
+SIZE_MULTIPLE = 32
+
+
+def size_for_aspect(native: tuple[int, int], width: int, height: int) -> Optional[tuple[int, int]]:
+    """The size ``(W, H)`` frames of ``native`` size are read at for ``data.width`` x
+    ``data.height``: both 0 -> None (native); one 0 -> that side from the input's aspect, the
+    nearest multiple of :data:`SIZE_MULTIPLE` (at least twice it), e.g. ``0 x 128``: 640x480 ->
+    160x128, 540x360 -> 192x128, KITTI's 1226x370 -> 416x128; both given -> as given."""
+    width, height = int(width), int(height)
+    if width < 0 or height < 0:
+        raise DatasetError(f"data.width/data.height: expected sizes >= 0, got {width}x{height}")
+    if width == 0 and height == 0:
+        return None
+    if width and height:
+        return width, height
+    W, H = (float(v) for v in native)
+
+    def side(v: float) -> int:
+        return int(max(2 * SIZE_MULTIPLE, SIZE_MULTIPLE * round(v / SIZE_MULTIPLE)))
+
+    return (side(height * W / H), height) if width == 0 else (width, side(width * H / W))
+
+
 def open_from_config(data: Any) -> Sequence:
     """Open the sequence a ``data:`` config section describes.
 
     ``data`` is any object with the attributes ``kind, root, sequence, camera, width, height,
-    intrinsics, start, stride, max_frames`` (``width = height = 0``: native size), and
-    optionally ``pattern, mixed_images, timestamps``.
+    intrinsics, start, stride, max_frames`` (``width = height = 0``: native size; one of them 0:
+    that side from the input's aspect, :func:`size_for_aspect`), and optionally ``pattern,
+    mixed_images, timestamps, ground_truth``.
     """
     width, height = int(data.width), int(data.height)
-    if (width == 0) != (height == 0):
-        raise DatasetError(
-            f"data.width/data.height: give both or set both to 0 (native), got {width}x{height}"
+
+    def opened(size: Optional[tuple[int, int]]) -> Sequence:
+        return open_sequence(
+            data.kind,
+            root=data.root,
+            sequence=data.sequence,
+            camera=data.camera,
+            size=size,
+            intrinsics=data.intrinsics or None,
+            start=data.start,
+            stride=data.stride,
+            max_frames=data.max_frames,
+            pattern=getattr(data, "pattern", ""),
+            mixed_images=bool(getattr(data, "mixed_images", False)),
+            timestamps=getattr(data, "timestamps", "") or None,
+            ground_truth=getattr(data, "ground_truth", "") or None,
         )
-    size: Optional[tuple[int, int]] = None if width == 0 else (width, height)
-    return open_sequence(
-        data.kind,
-        root=data.root,
-        sequence=data.sequence,
-        camera=data.camera,
-        size=size,
-        intrinsics=data.intrinsics or None,
-        start=data.start,
-        stride=data.stride,
-        max_frames=data.max_frames,
-        pattern=getattr(data, "pattern", ""),
-        mixed_images=bool(getattr(data, "mixed_images", False)),
-        timestamps=getattr(data, "timestamps", "") or None,
-    )
+
+    if (width == 0) != (height == 0):  # one side from the input's own aspect
+        native = opened(None)
+        return opened(size_for_aspect(native.image_size, width, height))
+    return opened(size_for_aspect((1, 1), width, height))

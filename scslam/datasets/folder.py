@@ -188,6 +188,34 @@ class _Undistorting(ImageSequence):
             return img
         return cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
 
+    def _read_ground_truth(self, path: Optional[PathLike], n: int, where: str) -> None:
+        self._gt = None if path is None or str(path) == "" else read_ground_truth(path, n, where)
+
+    @property
+    def gt_poses(self) -> Optional[np.ndarray]:
+        gt = getattr(self, "_gt", None)
+        return None if gt is None else gt.copy()
+
+    def _pose(self, i: int) -> Optional[np.ndarray]:
+        gt = getattr(self, "_gt", None)
+        return None if gt is None else gt[i].copy()
+
+
+def read_ground_truth(path: PathLike, n: int, where: str) -> np.ndarray:
+    """``data.ground_truth``: one camera pose ``T_world_cam`` per frame, 12 numbers (KITTI 3x4)
+    or 16 (a flattened 4x4) a line, exactly ``n`` of them (``where`` names the frames); ``(n, 4, 4)``.
+
+    Raises:
+        DatasetError: missing file, bad lines, another count than ``n``; the message names the file.
+    """
+    from scslam.trajectory import read_pose_matrices
+
+    path = require_file(Path(path), "data.ground_truth: one camera-to-world pose per frame")
+    poses = read_pose_matrices(path)
+    if len(poses) != n:
+        raise DatasetError(f"{path}: {len(poses)} poses for the {where} (data.ground_truth: one per frame)")
+    return poses
+
 
 def read_timestamps(path: PathLike, n: int, where: str) -> np.ndarray:
     """``data.timestamps``: one time in seconds per line, exactly ``n`` of them (``where`` names
@@ -216,14 +244,17 @@ class ImageFolder(_Undistorting, ImageFileSequence):
         mixed_images: accept images that differ in format, channels, bit depth or size
             (otherwise a DatasetError names the kinds found and suggests a ``pattern``).
         timestamps: a text file with one time in seconds per image (after ``pattern``).
+        ground_truth: a pose file with one ``T_world_cam`` per image (after ``pattern``), 12 or
+            16 numbers a line (:func:`read_ground_truth`); None: no ground truth.
 
     Timestamps are read from ``timestamps``, else ``i / fps`` with the YAML's ``fps`` (default
-    10). No ground truth. ``found`` is the number of images the folder holds that ``pattern``
+    10). ``found`` is the number of images the folder holds that ``pattern``
     picks.
     """
 
     def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
-                 *, pattern: str = "", mixed_images: bool = False, timestamps: Optional[PathLike] = None):
+                 *, pattern: str = "", mixed_images: bool = False, timestamps: Optional[PathLike] = None,
+                 ground_truth: Optional[PathLike] = None):
         path = Path(path)
         pattern = str(pattern or "*")
         if "/" in pattern or "\\" in pattern:
@@ -249,12 +280,13 @@ class ImageFolder(_Undistorting, ImageFileSequence):
             self._times = read_timestamps(timestamps, len(self._files), f"{len(self._files)} images in {path}")
         else:
             self._times = np.arange(len(self._files), dtype=np.float64) / self.fps
+        self._read_ground_truth(ground_truth, len(self._files), f"{len(self._files)} images in {path}")
         first = read_rgb(self._files[0])
         self._setup_camera(f"folder/{path.name}", cam, image_wh(first), self._files[0], size)
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        return Frame(i, path.stem, self._fit(read_rgb(path), path), float(self._times[i]), self.K)
+        return Frame(i, path.stem, self._fit(read_rgb(path), path), float(self._times[i]), self.K, self._pose(i))
 
 
 class VideoFile(_Undistorting):
@@ -270,10 +302,11 @@ class VideoFile(_Undistorting):
         intrinsics: intrinsics YAML path or a :class:`CameraIntrinsics`.
         size: output ``(W, H)``, or None for the native size.
         timestamps: a text file with one time in seconds per frame (count checked).
+        ground_truth: a pose file with one ``T_world_cam`` per frame (:func:`read_ground_truth`).
     """
 
     def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
-                 *, timestamps: Optional[PathLike] = None):
+                 *, timestamps: Optional[PathLike] = None, ground_truth: Optional[PathLike] = None):
         self.path = Path(path)
         if not self.path.is_file():
             raise DatasetError(f"{self.path}: video file not found")
@@ -300,6 +333,7 @@ class VideoFile(_Undistorting):
             self._times = read_timestamps(timestamps, n, f"{n} frames of {self.path}")
         else:
             self._times = np.arange(n, dtype=np.float64) / self.fps
+        self._read_ground_truth(ground_truth, n, f"{n} frames of {self.path}")
         self._setup_camera(f"video/{self.path.stem}", cam, image_wh(bgr), self.path, size)
 
     def _open(self) -> cv2.VideoCapture:
@@ -327,7 +361,7 @@ class VideoFile(_Undistorting):
         self._next = i + 1
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         where = f"{self.path} (frame {i})"
-        return Frame(i, f"{i:06d}", self._fit(rgb, where), float(self._times[i]), self.K)
+        return Frame(i, f"{i:06d}", self._fit(rgb, where), float(self._times[i]), self.K, self._pose(i))
 
     def close(self) -> None:
         """Release the decoder (it is reopened on the next read)."""

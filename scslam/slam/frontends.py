@@ -321,7 +321,8 @@ def front_end_warnings(front_end: Any, frame_size: tuple[int, int]) -> list[str]
         return []
     from frontend.inference import aspect_warning
 
-    warning = aspect_warning(tuple(frame_size), tuple(network_size), "run.network_size")
+    warning = aspect_warning(tuple(frame_size), tuple(network_size),
+                             "run.network_size (or run with --adapt: the networks then adapt at the frames' size)")
     return [] if warning is None else [warning]
 
 

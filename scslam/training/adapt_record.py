@@ -29,25 +29,27 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 def adapt_size(cfg: Any, weights: str | os.PathLike) -> tuple[int, int]:
     """``(W, H)`` the networks adapt (and then run) at: ``run.network_size`` when set, else the
-    weights' training size, else ``data.width`` x ``data.height``; multiples of 32.
+    size the frames are read at (``data.width`` x ``data.height``, a side given as 0 chosen from
+    the input's aspect: :func:`scslam.datasets.size_for_aspect`); multiples of 32. So a 4:3
+    camera adapts near 4:3 (640x480 -> 160x128) whatever size ``weights`` were trained at.
 
     Raises:
-        ConfigError: a size that is not a multiple of 32.
+        ConfigError: a size that is not a multiple of 32; CheckpointError: ``weights`` do not load.
     """
     from frontend.networks.checkpoints import load_depth_net
+    from scslam.datasets import open_from_config
     from scslam.slam.frontends import network_size_setting
 
+    load_depth_net(weights)  # weights that do not load fail here, before anything is trained
     size = network_size_setting(cfg.run.network_size)
+    setting = "run.network_size"
     if size is None:
-        _, meta = load_depth_net(weights)
-        if meta.get("width") and meta.get("height"):
-            size = (int(meta["width"]), int(meta["height"]))
-        else:
-            size = (int(cfg.data.width), int(cfg.data.height))
+        size, setting = tuple(open_from_config(cfg.data).image_size), "data.width/data.height"
     if size[0] % 32 or size[1] % 32 or min(size) < 64:
-        raise ConfigError(f"run.network_size: adaptation trains the networks at {size[0]}x{size[1]}, which must be "
-                          "multiples of 32 and at least 64 (set run.network_size, e.g. [160, 128])")
-    return size
+        raise ConfigError(f"{setting}: adaptation trains the networks at {size[0]}x{size[1]}, which must be "
+                          "multiples of 32 and at least 64 (e.g. data.width 0, data.height 128: the width from the "
+                          "input's aspect)")
+    return int(size[0]), int(size[1])
 
 
 def input_identity(cfg: Any) -> dict:

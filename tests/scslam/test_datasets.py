@@ -153,6 +153,25 @@ def test_open_from_config(tmp_path):
     data.width, data.height, data.max_frames = 0, 0, 0
     native = open_from_config(data)
     assert native.image_size == (40, 20) and len(native) == 3
-    data.height = 10
+    data.height = 64  # width 0: from the input's 2:1 aspect, a multiple of 32
+    auto = open_from_config(data)
+    assert auto.image_size == (128, 64) and auto[0].image.shape == (64, 128, 3)
+    data.height = -1
     with pytest.raises(DatasetError, match=r"data\.width/data\.height"):
         open_from_config(data)
+
+
+@pytest.mark.parametrize("native, width, height, expected", [
+    ((640, 480), 0, 128, (160, 128)),     # a 4:3 Kinect: near 4:3, not squashed to 416x128
+    ((540, 360), 0, 128, (192, 128)),     # 3:2 HoloLens
+    ((1226, 370), 0, 128, (416, 128)),    # KITTI odometry: today's 416x128
+    ((1920, 1080), 0, 128, (224, 128)),   # 16:9
+    ((640, 480), 320, 0, (320, 256)),     # the height from the width
+    ((100, 1000), 0, 128, (64, 128)),     # at least 64
+    ((640, 480), 0, 0, None),             # native
+    ((640, 480), 200, 100, (200, 100)),   # as given
+])
+def test_size_for_aspect(native, width, height, expected):
+    from scslam.datasets import size_for_aspect
+
+    assert size_for_aspect(native, width, height) == expected

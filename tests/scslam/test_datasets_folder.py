@@ -206,6 +206,34 @@ def test_folder_and_video_timestamps_file(tmp_path, yaml_path):
         VideoFile(video, yaml_path, timestamps=short)
 
 
+def test_folder_and_video_ground_truth_file(tmp_path, yaml_path):
+    """data.ground_truth: one camera-to-world pose per frame, 12 (KITTI) or 16 (4x4) numbers."""
+    root = make_folder(tmp_path / "f")
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, 0, 3] = np.arange(4) * 0.5
+    c, s_ = np.cos(0.3), np.sin(0.3)
+    poses[2, :3, :3] = [[c, -s_, 0], [s_, c, 0], [0, 0, 1]]
+    full = write_yaml(tmp_path / "poses16.txt", "".join(" ".join(f"{v:.9f}" for v in P.ravel()) + "\n" for P in poses))
+    kitti = write_yaml(tmp_path / "poses12.txt",
+                       "".join(" ".join(f"{v:.9f}" for v in P[:3].ravel()) + "\n" for P in poses))
+    for path in (full, kitti):
+        seq = open_sequence("folder", root=root, intrinsics=yaml_path, ground_truth=path, start=1)
+        np.testing.assert_allclose(seq.gt_poses, poses[1:], atol=1e-8)
+        np.testing.assert_allclose(seq[1].pose, poses[2], atol=1e-8)
+    assert ImageFolder(root, yaml_path).gt_poses is None and ImageFolder(root, yaml_path)[0].pose is None
+    short = write_yaml(tmp_path / "short.txt", "".join(" ".join(f"{v:.9f}" for v in P[:3].ravel()) + "\n"
+                                                        for P in poses[:3]))
+    with pytest.raises(DatasetError, match=r"short\.txt: 3 poses for the 4 images in .*f \(data\.ground_truth"):
+        ImageFolder(root, yaml_path, ground_truth=short)
+    bottom = write_yaml(tmp_path / "bottom.txt", "1 0 0 0 0 1 0 0 0 0 1 0 0 0 1 1\n" * 4)
+    with pytest.raises(DatasetError, match=r"bottom\.txt:1: pose line's last row is not 0 0 0 1"):
+        ImageFolder(root, yaml_path, ground_truth=bottom)
+    with pytest.raises(DatasetError, match=r"nope\.txt: file not found \(data\.ground_truth"):
+        ImageFolder(root, yaml_path, ground_truth=tmp_path / "nope.txt")
+    video = make_video(tmp_path / "clip.avi", n=4)
+    np.testing.assert_allclose(VideoFile(video, yaml_path, ground_truth=kitti).gt_poses, poses, atol=1e-8)
+
+
 def test_opencv_style_distortion_keys(tmp_path):
     cam = read_intrinsics_yaml(write_yaml(tmp_path / "c.yaml", "fx: 5\nfy: 5\ncx: 2\ncy: 2\nk1: -0.2\np2: 0.01\n"))
     assert cam.distortion == (-0.2, 0.0, 0.0, 0.01, 0.0)
