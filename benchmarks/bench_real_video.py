@@ -1,19 +1,21 @@
-"""Real footage the weights never saw: ATE (7-DoF alignment) of scslam on the shared real frames,
-against a straight line at constant speed and a camera standing still, computed in the same run.
+"""Real footage, as a user runs it, with and without ``--adapt``, and which figures count.
 
-For each shared sequence (KITTI 06 frames 0-50, 7-Scenes redkitchen frames 0-499) it runs the
-system as a user would (input, intrinsics, weights: nothing else; the default refinement is
-``direct`` where it lowers the photometric cost by ``tracker.direct.min_gain``) and with the other
-refinements, and prints
+For each shared real sequence (KITTI 06 frames 0-50, 7-Scenes redkitchen frames 0-499, the
+HoloLens walk's 200 frames) it runs ``scslam run`` as a user would (input, intrinsics, nothing
+else: the size comes from the input's aspect), once with the shipped weights and once with
+``--adapt``, and prints
 
-    | sequence | PoseNet f2f | default run, optimised | refine=none | refine=epipolar | straight line | standing still |
+    | sequence | run | PoseNet f2f | optimised | adaptation | depth abs_rel (held-back frames) | time |
 
-With ``--adapt`` every run first adapts the networks to the sequence itself (``scslam run
---adapt``; the first run adapts, the others reuse the adapted weights) and the table also gives
-the time of adaptation plus the default run and, on 7-Scenes, the depth abs_rel against the
-Kinect depth before and after adaptation (median scaling, 0.1-10 m, every 10th frame).
+with the straight line at constant speed and the still camera of the same run (ATE after 7-DoF
+alignment). Depth abs_rel is measured against the sensor depth (7-Scenes Kinect, HoloLens) on the
+frames the adaptation held back and never trained on (median scaling, 0.1-10 m).
 
-    .venv/bin/python benchmarks/bench_real_video.py [--adapt] [--only 7scenes|kitti06] [--out DIR]
+Then the leave-one-out table: every setting or recipe that was tuned on real footage, with the
+sequences it was tuned on (:data:`TUNED`). A figure counts only on a sequence that tuned none of
+the settings it rests on; the others are training figures and are marked so.
+
+    .venv/bin/python benchmarks/bench_real_video.py [--only 7scenes|kitti06|hololens] [--no-adapt] [--out DIR]
 
 Reads ``../shared/data`` (or ``$SCSLAM_SHARED_DATA``). The figures depend on the CPU only through
 time; state the CPU model (printed) with them.
@@ -34,28 +36,39 @@ from scslam.runtime import cpu_model
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "weights" / "scslam-synth-r18-224x64.pth"
 
-
+#: Settings tuned on real footage -> the shared sequences they were chosen on (earlier rounds:
+#: docs/results.md and experiments/README.md). A figure on one of these sequences is a training
+#: figure for the settings listed.
+TUNED = {
+    "adaptation recipe (adapt.steps, skip, pose_fit_epochs, teacher, second_teacher, depth_steps, "
+    "teacher_smoothing, lr, freeze_bn)": ("kitti06", "7scenes"),
+    "tracker.direct.min_gain 0.2 (the gated direct refinement of the default run)": ("kitti06", "7scenes"),
+    "network height 128 (data.height; 160x128 for 4:3)": ("7scenes",),
+    "the judge (holdout, gaps, DIRECTION_WEIGHT, JUDGE_MARGIN)": ("7scenes",),
+}
 
 
 def sequences(shared: Path) -> dict:
-    """name -> (config overrides of the user's command, network size of an adapted run or None:
-    without ``--adapt`` the networks run at the weights' training size, as a user's plain run)."""
+    """name -> (config overrides of the user's command, None); the size is the input's own."""
     return {
         "kitti06": ({"data.kind": "kitti_odometry", "data.root": str(shared / "kitti_odometry"), "data.sequence": "06",
                      "data.camera": 0}, None),
         "7scenes": ({"data.kind": "7scenes", "data.root": str(shared / "7scenes_redkitchen"), "data.max_frames": 500},
-                    [160, 128]),
+                    None),
+        "hololens": ({"data.kind": "folder", "data.root": str(shared / "hololens" / "images"),
+                      "data.intrinsics": str(shared / "hololens" / "camera.yaml"),
+                      "data.ground_truth": str(shared / "hololens" / "poses.txt")}, None),
     }
 
 
-def config(overrides: dict, network_size, refine: str | None = None):
+def config(overrides: dict, network_size=None, refine: str | None = None):
     from scslam.config import Config
 
     cfg = Config()
     for dotted, value in overrides.items():
         section, key = dotted.split(".")
         setattr(getattr(cfg, section), key, value)
-    if network_size is not None:  # frames read at the size the networks adapt and run at
+    if network_size is not None:  # frames read at the size the networks run at
         cfg.run.network_size = list(network_size)
         cfg.data.width, cfg.data.height = network_size
     if refine is not None:
@@ -79,77 +92,135 @@ def baselines(gt: np.ndarray) -> tuple[float, float]:
     return float(straight), still
 
 
-def depth_abs_rel(weights: Path, seq_root: Path, size, frames: int, every: int = 10) -> float:
-    """Mean abs_rel of the depth network against the 7-Scenes Kinect depth (median scaling)."""
+def sensor_depths(name: str, shared: Path, frames: list[int]) -> dict[int, np.ndarray]:
+    """Position -> sensor depth in metres of those ``frames`` that have one (7-Scenes: every
+    frame; HoloLens: every 5th image); {} for KITTI (no depth shared)."""
+    import cv2
+
+    out = {}
+    if name == "7scenes":
+        from scslam.datasets import SevenScenes
+
+        seq = SevenScenes(shared / "7scenes_redkitchen")
+        for i in frames:
+            out[i] = seq[i].depth
+    elif name == "hololens":
+        images = sorted((shared / "hololens" / "images").glob("*.png"))
+        for i in frames:
+            path = shared / "hololens" / "depth" / images[i].name
+            if path.is_file():
+                out[i] = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
+    return out
+
+
+def depth_abs_rel(weights: Path, cfg, depths: dict[int, np.ndarray], size) -> float:
+    """Mean abs_rel of the depth network of ``weights`` (at ``size``, the size the run ran it
+    at) against ``depths`` (median scaling, 0.1-10 m)."""
     from frontend.inference import DepthPredictor
-    from scslam.datasets import SevenScenes
+    from scslam.datasets import open_from_config
     from scslam.evaluation.depth import compute_depth_errors
 
-    seq = SevenScenes(seq_root)
-    pred = DepthPredictor.from_weights(weights, size=tuple(size) if size else None, bf16=False)
-    errs = []
-    for i in range(0, min(frames, len(seq)), every):
-        f = seq[i]
-        d = pred.predict([f.image])[0]
-        errs.append(compute_depth_errors(f.depth, d, min_depth=0.1, max_depth=10.0).errors.abs_rel)
+    if not depths:
+        return float("nan")
+    seq = open_from_config(cfg.data)
+    pred = DepthPredictor.from_weights(weights, size=tuple(size), bf16=False)
+    errs = [compute_depth_errors(d, pred.predict([seq[i].image])[0], min_depth=0.1, max_depth=10.0).errors.abs_rel
+            for i, d in sorted(depths.items())]
     return float(np.mean(errs))
 
 
-def bench(name: str, overrides: dict, size, out: Path, adapt: bool) -> dict:
-    from scslam.slam.run import run_slam
+def held_back(n: int) -> list[int]:
+    """The frames ``--adapt`` holds back and never trains on (:func:`scslam.training.judge.holdout_blocks`)."""
+    from scslam.training.judge import holdout_blocks
 
-    row: dict = {"sequence": name}
-    t0 = time.perf_counter()
-    default = run_slam(config(overrides, size), out / name / "default", weights=SHIPPED, overwrite=True, adapt=adapt)
-    row["default_s"] = time.perf_counter() - t0
-    weights = Path(default.metrics["run"]["weights"])
-    row["posenet_f2f"] = ate_of(default.metrics, "frame_to_frame")
-    row["default_opt"] = ate_of(default.metrics, "optimised")
-    row["frames"] = default.frames
-    if default.adaptation:
-        row["adaptation"] = {k: default.adaptation[k] for k in ("steps", "seconds", "photo_before", "photo_after")}
-    for refine in ("none", "epipolar"):
-        # the adapted weights of the default run (no second adaptation)
-        res = run_slam(config(overrides, size, refine), out / name / refine, weights=weights, overwrite=True)
-        row[refine] = ate_of(res.metrics, "optimised")
+    return [i for b in holdout_blocks(n) for i in b]
+
+
+def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path) -> dict:
+    from scslam.slam.run import run_slam
     from scslam.trajectory import read_kitti_poses
 
-    row["straight"], row["still"] = baselines(read_kitti_poses(default.out_dir / "ground_truth.txt"))
-    row["path_m"] = float(np.sum(np.linalg.norm(np.diff(read_kitti_poses(default.out_dir / "ground_truth.txt")[:, :3, 3],
-                                                                axis=0), axis=1)))
-    if name == "7scenes":
-        root = Path(overrides["data.root"])
-        row["abs_rel_shipped"] = depth_abs_rel(SHIPPED, root, size, row["frames"])
-        if adapt:
-            row["abs_rel_adapted"] = depth_abs_rel(weights, root, size, row["frames"])
+    cfg = config(overrides)
+    t0 = time.perf_counter()
+    res = run_slam(cfg, out / name / ("adapt" if adapt else "shipped"), weights=SHIPPED, overwrite=True,
+                   adapt={"reuse": False, "stage": lambda line: print(f"  {name}: {line}", flush=True)} if adapt else False)
+    row = {"sequence": name, "run": "--adapt" if adapt else "shipped weights", "seconds": time.perf_counter() - t0,
+           "frames": res.frames, "posenet_f2f": ate_of(res.metrics, "frame_to_frame"),
+           "optimised": ate_of(res.metrics, "optimised"), "network_size": res.metrics["run"]["network_size"],
+           "image_size": res.metrics["run"]["image_size"]}
+    gt = read_kitti_poses(res.out_dir / "ground_truth.txt")
+    row["straight"], row["still"] = baselines(gt)
+    row["path_m"] = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
+    weights = Path(res.metrics["run"]["weights"])
+    row["abs_rel_held_back"] = depth_abs_rel(weights, cfg, sensor_depths(name, shared, held_back(res.frames)),
+                                             row["network_size"])
+    if res.adaptation:
+        a = res.adaptation
+        row["adaptation"] = {"source_kept": a.get("source_kept"), "steps": a.get("steps"), "seconds": a.get("seconds"),
+                             "judge": a.get("judge"),
+                             "phases": [(p["name"], p.get("teacher"), p["kept"]) for p in a.get("phases") or []]}
     return row
 
 
-def table(rows: list[dict], adapt: bool) -> str:
-    head = ["sequence", "path", "PoseNet f2f", "default run, optimised", "refine=none", "refine=epipolar",
-            "straight line", "standing still"]
-    if adapt:
-        head += ["adaptation + default run", "photometric loss"]
+def table(rows: list[dict]) -> str:
+    head = ["sequence", "run", "PoseNet f2f", "optimised", "straight line", "standing still", "adaptation",
+            "depth abs_rel (held back)", "time (adapt + run)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [f"{r['sequence']} ({r['frames']} frames)", f"{r['path_m']:.1f} m"] + [
-            f"{r[k]:.3f} m" for k in ("posenet_f2f", "default_opt", "none", "epipolar", "straight", "still")]
-        if adapt:
-            a = r.get("adaptation") or {}
-            cells += [f"{r['default_s'] / 60:.1f} min ({a.get('steps')} steps)",
-                      f"{a.get('photo_before', float('nan')):.4f} -> {a.get('photo_after', float('nan')):.4f}"]
+        a = r.get("adaptation")
+        if a is None:
+            verdict = ""
+        else:
+            j = a.get("judge") or {}
+            errs = (f" (judge {j['source']['error']:.3f} -> {j['adapted']['error']:.3f})"
+                    if j.get("source") and j.get("adapted") else "")
+            verdict = ("refused, source weights" if a["source_kept"] else "kept") + errs
+        cells = [f"{r['sequence']} ({r['frames']} frames, {r['path_m']:.1f} m, {r['image_size'][0]}x{r['image_size'][1]})",
+                 r["run"] + f" (networks {r['network_size'][0]}x{r['network_size'][1]})"]
+        cells += [f"{r[k]:.3f} m" for k in ("posenet_f2f", "optimised", "straight", "still")]
+        cells += [verdict, "n/a" if np.isnan(r["abs_rel_held_back"]) else f"{r['abs_rel_held_back']:.3f}",
+                  f"{r['seconds'] / 60:.1f} min"]
         lines.append("| " + " | ".join(cells) + " |")
-    for r in rows:
-        if "abs_rel_shipped" in r:
-            extra = f", adapted {r['abs_rel_adapted']:.3f}" if "abs_rel_adapted" in r else ""
-            lines.append(f"\n{r['sequence']} depth abs_rel against the Kinect depth: shipped {r['abs_rel_shipped']:.3f}{extra}")
+    return "\n".join(lines)
+
+
+def targets(rows: list[dict]) -> str:
+    """The issue's targets per sequence, each marked as a held-out figure or a training one."""
+    by = {(r["sequence"], r["run"]): r for r in rows}
+    lines = ["| sequence | target | figure | met | counts? |", "|---|---|---|---|---|"]
+    for name in sorted({r["sequence"] for r in rows}):
+        plain, adapted = by.get((name, "shipped weights")), by.get((name, "--adapt"))
+        if plain is None or adapted is None:
+            continue
+        tuned = [k for k, seqs in TUNED.items() if name in seqs]
+        counts = "held out" if not tuned else "training figure (tuned here: " + "; ".join(k.split(" (")[0] for k in tuned) + ")"
+        checks = [("optimised with --adapt <= without", f"{adapted['optimised']:.3f} vs {plain['optimised']:.3f} m",
+                   adapted["optimised"] <= plain["optimised"] + 1e-9)]
+        if name == "kitti06":
+            checks.append(("optimised with --adapt <= 0.25 m", f"{adapted['optimised']:.3f} m", adapted["optimised"] <= 0.25))
+        else:
+            checks.append(("optimised with --adapt <= 0.25x straight line",
+                           f"{adapted['optimised']:.3f} m vs {0.25 * adapted['straight']:.3f} m",
+                           adapted["optimised"] <= 0.25 * adapted["straight"]))
+            checks.append(("PoseNet f2f with --adapt <= 0.5x straight line",
+                           f"{adapted['posenet_f2f']:.3f} m vs {0.5 * adapted['straight']:.3f} m",
+                           adapted["posenet_f2f"] <= 0.5 * adapted["straight"]))
+        if name == "7scenes":
+            checks.append(("depth abs_rel on held-back frames <= 0.15", f"{adapted['abs_rel_held_back']:.3f}",
+                           adapted["abs_rel_held_back"] <= 0.15))
+        checks.append(("adaptation + run < 10 min (500 frames)", f"{adapted['seconds'] / 60:.1f} min",
+                       adapted["seconds"] / 60 * 500 / max(1, adapted["frames"]) < 10))
+        for what, fig, ok in checks:
+            lines.append(f"| {name} | {what} | {fig} | {'yes' if ok else 'no'} | {counts} |")
+    lines.append("\nTuned on real footage (a figure on these sequences is a training figure for that setting):")
+    lines += [f"- {k}: {', '.join(v)}" for k, v in TUNED.items()]
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--adapt", action="store_true", help="adapt the networks to each sequence first (scslam run --adapt)")
-    ap.add_argument("--only", choices=["kitti06", "7scenes"], help="one sequence")
+    ap.add_argument("--only", choices=["kitti06", "7scenes", "hololens"], action="append", help="these sequences")
+    ap.add_argument("--no-adapt", action="store_true", help="only the runs with the shipped weights")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_real_video"), help="run folders (default: %(default)s)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
@@ -158,14 +229,16 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     rows = []
-    for name, (overrides, size) in sequences(shared).items():
-        if args.only and name != args.only:
+    for name, (overrides, _) in sequences(shared).items():
+        if args.only and name not in args.only:
             continue
-        rows.append(bench(name, overrides, size if args.adapt else None, args.out / ("adapted" if args.adapt else "shipped"),
-                          args.adapt))
-        print(json.dumps(rows[-1]), flush=True)
+        for adapt in (False,) if args.no_adapt else (False, True):
+            rows.append(bench_one(name, overrides, args.out, adapt, shared))
+            print(json.dumps(rows[-1]), flush=True)
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment\n")
-    print(table(rows, args.adapt))
+    print(table(rows))
+    print()
+    print(targets(rows))
 
 
 if __name__ == "__main__":

@@ -348,9 +348,15 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     adapted = run_info.get("adaptation")
     if adapted:
         how = "reused from an earlier run" if adapted["reused"] else f"{adapted['seconds']:.0f} s"
-        lines.append(f"- adapted to this input ({adapted['steps']} steps, {how}): photometric loss "
-                     f"{adapted['photo_before']:.4f} before, {adapted['photo_after']:.4f} after; weights "
-                     f"{Path(adapted['weights']).name}")
+        judged = adapted.get("judge") or {}
+        verdict = (f"; judge's error on held-back frames {judged['source']['error']:.3f} with the source weights, "
+                   f"{judged['adapted']['error']:.3f} adapted" if judged.get("source") and judged.get("adapted") else "")
+        if adapted.get("source_kept"):
+            lines.append(f"- adaptation not used ({how}{verdict}): the source weights, unchanged")
+        else:
+            lines.append(f"- adapted to this input ({adapted['steps']} steps, {how}): photometric loss "
+                         f"{adapted['photo_before']:.4f} before, {adapted['photo_after']:.4f} after{verdict}; "
+                         f"weights {Path(adapted['weights']).name}")
     if run_info["fallbacks"]:
         lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")
     if run_info.get("skipped_frames"):

@@ -59,8 +59,15 @@ def shipped_weights_note(cfg) -> str | None:
 def adaptation_lines(adaptation: dict) -> list[str]:
     """What an adaptation did, for the console."""
     how = "reused (same input, weights and settings)" if adaptation["reused"] else f"{adaptation['seconds']:.0f} s"
+    judged = adaptation.get("judge") or {}
+    verdict = ""
+    if judged.get("source") and judged.get("adapted"):
+        verdict = (f"; judge on held-back frames: error {judged['source']['error']:.3f} with the source weights, "
+                   f"{judged['adapted']['error']:.3f} adapted")
+    if adaptation.get("source_kept"):
+        return [f"adaptation not used ({how}{verdict}): the run uses the source weights unchanged"]
     line = (f"adapted: {adaptation['steps']} steps, {how}; photometric loss {adaptation['photo_before']:.4f} -> "
-            f"{adaptation['photo_after']:.4f} on {adaptation['frames']} frames; weights {adaptation['weights']}")
+            f"{adaptation['photo_after']:.4f} on {adaptation['frames']} frames{verdict}; weights {adaptation['weights']}")
     return [line]
 
 

@@ -65,6 +65,8 @@ from scslam.training.adapt_record import (
     find_reusable,
     input_identity,
 )
+from scslam.training import judge
+from scslam.training.adapt_judge import copy_file, final_judgement, start_judge
 from scslam.training.motion import (
     AUTO_SKIP_MAX,
     AUTO_SKIP_PARALLAX,
@@ -115,7 +117,8 @@ class AdaptResult:
         return {"weights": str(self.weights), "reused": self.reused, "source_weights": rec.get("source_weights"),
                 "frames": rec.get("frames"), "steps": rec.get("steps"), "seconds": rec.get("seconds"),
                 "photo_before": self.photo_before, "photo_after": self.photo_after,
-                "teacher": rec.get("settings", {}).get("teacher"), "phases": rec.get("phases")}
+                "teacher": rec.get("settings", {}).get("teacher"), "phases": rec.get("phases"),
+                "judge": rec.get("judge"), "source_kept": bool(rec.get("source_kept", False))}
 
 
 def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, val_samples: int,
@@ -135,14 +138,28 @@ def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, 
     )
 
 
-def _snippets(cfg: Any, source: Any, skip: int, teacher: np.ndarray | None = None, augment: bool = True):
+def _snippets(cfg: Any, sources: list[Any], skip: int, teachers: list[np.ndarray] | None = None,
+              augment: bool = True):
     from frontend.augment import AugmentConfig
     from frontend.data import SnippetDataset
 
     t = cfg.train
     aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=False) if augment else None
-    return SnippetDataset([source], t.sequence_length, skip, aug, cfg.runtime.seed,
-                          teacher=None if teacher is None else [teacher])
+    return SnippetDataset(list(sources), t.sequence_length, skip, aug, cfg.runtime.seed, teacher=teachers)
+
+
+class _Part:
+    """The frames ``frames`` (a range of positions) of a frame source, as a source of its own."""
+
+    def __init__(self, source: Any, frames: range):
+        self.source, self.frames = source, frames
+        self.name = f"{getattr(source, 'name', '')}[{frames.start}:{frames.stop}]"
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int):
+        return self.source[self.frames[i]]
 
 
 #: The teacher's phase is kept unless it raises the photometric loss (no augmentation, the same
@@ -161,45 +178,72 @@ def _restore(*nets_and_state: Any) -> None:
         net.load_state_dict(sd)
 
 
+def _number(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
 def _photo(metrics: dict) -> float:
     return float(metrics.get("photo", math.nan))
 
 
 class _Adaptation:
-    """One adaptation under way: the networks, the frames, the judge's snippets, the phases done
-    so far (what the record keeps) and the notes for the user.
+    """One adaptation under way: the networks, the frames, the blocks held back from training
+    and the judge's reference on them, the phases done so far (what the record keeps) and the
+    notes for the user.
 
-    Every phase records the photometric loss on the judge's snippets (consecutive frames) before
-    and after it, and is undone (back to the networks it started from) where it raised that loss
-    by more than :data:`TEACHER_TOLERANCE`: so the last kept phase's figure is always that of the
-    networks as they are (:meth:`photo_now`)."""
+    With held-back blocks (``adapt.holdout`` > 0) every phase is judged by the trajectory the run
+    would track on them (:mod:`scslam.training.judge`): it is undone (back to the networks it
+    started from) where it raised the judge's error by more than :data:`JUDGE_TOLERANCE` over the
+    last kept phase's. Without (``adapt.holdout: 0``), by the photometric loss on snippets of
+    consecutive frames (:data:`TEACHER_TOLERANCE`). The photometric loss is recorded either way."""
 
     def __init__(self, cfg: Any, weights: Path, size: tuple[int, int], source: Any, work: Path,
                  progress: Callable[[Any], None] | None, device: str):
         from frontend.networks.checkpoints import load_depth_net, load_pose_net
 
         self.cfg, self.size, self.source, self.work = cfg, size, source, work
-        self.progress, self.device = progress, device
+        self.progress, self.device, self.weights = progress, device, weights
         self.depth_net, self.depth_meta = load_depth_net(weights)
         self.pose_net, _ = load_pose_net(weights)
         self.depth_net.train()
         self.pose_net.train()
         self.parallax = math.nan
         self.skip = int(cfg.adapt.skip)
+        n = len(source)
+        #: Blocks of frames held back from training: the judge's, and the photometric validation's.
+        self.blocks = judge.holdout_blocks(n, cfg.adapt.holdout) if cfg.adapt.holdout > 0 else []
+        self.parts = [_Part(source, r) for r in judge.kept_ranges(n, self.blocks)] if self.blocks else [source]
+        #: Which frames the phases train on (the fits' pairs, the snippets): all but the blocks.
+        self.trained = np.ones(n, dtype=bool)
+        for b in self.blocks:
+            self.trained[b.start:b.stop] = False
         if self.skip == 0:
             self.parallax = frame_parallax(source, self.depth_net, self.pose_net, size)
-            self.skip = auto_skip(self.parallax, len(source), cfg.train.sequence_length)
-        #: Snippets of consecutive frames (no augmentation; what the tracker asks of PoseNet),
-        #: whatever the training step: every phase's validation, and the judge of each.
-        self.judge_set = _snippets(cfg, source, 1, augment=False)
+            self.skip = auto_skip(self.parallax, min(len(p) for p in self.parts), cfg.train.sequence_length)
+        held = [_Part(source, b) for b in self.blocks] or [source]
+        #: Snippets of consecutive frames (no augmentation; what the tracker asks of PoseNet) of the
+        #: held-back blocks, whatever the training step: every phase's photometric validation.
+        self.judge_set = _snippets(cfg, held, 1, augment=False)
+        #: The judge's reference pairs (:func:`scslam.training.judge.epipolar_reference`); None
+        #: without held-back blocks.
+        self.reference: list | None = None
+        self.gap = 0
         #: PoseNet's encoder features of the consecutive pairs, kept for the next fit while no
         #: training phase changes the encoder (a fit trains the decoder only).
         self.pair_features = None
         self.phases: list[dict] = []
         self.notes: list[str] = []
+        #: The judge's score of the networks as they are (after the last kept phase).
+        self.score: Any = None
+        #: What the record keeps of the judge (``adapted.json`` ``judge``).
+        self.judge_record: dict | None = None
 
     def state(self) -> list[dict]:
         return _state(self.depth_net, self.pose_net)
+
+    def restore(self, state: list[dict]) -> None:
+        """Back to the networks of ``state`` (:meth:`state`)."""
+        _restore(self.depth_net, self.pose_net, state)
 
     def photo_now(self) -> float:
         """The photometric loss on the judge's snippets of the networks as they are: the last
@@ -207,11 +251,44 @@ class _Adaptation:
         kept = [p for p in self.phases if p["kept"]]
         return kept[-1]["photo_after"] if kept else self.phases[0]["photo_before"]
 
+    def build_reference(self, native: Any) -> None:
+        """The judge's reference on the held-back blocks, from ``native`` (the input at its native
+        resolution, the same frames as the adaptation's source)."""
+        frames = {i: native[i].image for b in self.blocks for i in b}
+        self.reference, self.gap = judge.epipolar_reference(frames, native.K, self.blocks)
+
+    def trajectory_score(self, depth_net: Any = None, pose_net: Any = None, size: tuple[int, int] | None = None):
+        """The judge's score (:class:`scslam.training.judge.TrajectoryScore`) of the held-back
+        blocks tracked as the run would, with the networks as they are (or the ones given, at
+        ``size``)."""
+        nets = (self.depth_net, self.pose_net) if depth_net is None else (depth_net, pose_net)
+        was = [net.training for net in nets]
+        fe = judge.network_front_end(*nets, size or self.size, max(1, self.cfg.tracker.window))
+        try:
+            poses = judge.track_blocks(self.cfg, self.source, self.blocks, fe, self.size)
+        finally:
+            for net, mode in zip(nets, was):
+                net.train(mode)
+        return judge.score_poses(poses, self.reference)
+
     def judge(self, state: list[dict], what: str, against: float | None = None) -> dict:
-        """Undo the last phase (back to ``state``) when it raised the photometric loss of
-        consecutive frames by more than :data:`TEACHER_TOLERANCE` over the loss before it (or
-        over ``against``, when given); its record."""
+        """Undo the last phase (back to ``state``) when it made the networks worse; its record.
+
+        With the trajectory judge: worse is a judge's error above the last kept phase's by more
+        than :data:`JUDGE_TOLERANCE`. Without: a photometric loss of consecutive frames above the
+        loss before the phase (or ``against``, when given) by more than :data:`TEACHER_TOLERANCE`."""
         last = self.phases[-1]
+        if self.reference is not None:
+            before, after = self.score, self.trajectory_score()
+            last["judge_before"], last["judge_after"] = before.as_dict(), after.as_dict()
+            if not after.error <= before.error * (1.0 + JUDGE_TOLERANCE):
+                _restore(self.depth_net, self.pose_net, state)
+                last["kept"] = False
+                self.notes.append(f"adapt: {what} made the tracked trajectory of held-back frames agree worse with "
+                                  f"their epipolar geometry ({before.error:.3f} -> {after.error:.3f}), so it is undone")
+            else:
+                self.score = after
+            return last
         ref = last["photo_before"] if against is None else against
         if against is not None:
             last["judged_against"] = against
@@ -265,9 +342,9 @@ class _Adaptation:
 
     def fit_pose(self, poses: np.ndarray, teacher: str, against: float | None = None) -> dict:
         """Fit PoseNet's decoder to the frame-to-frame motion of the trajectory ``poses`` (of the
-        refinement ``teacher``), smoothed over ``adapt.teacher_smoothing`` frames
-        (:func:`frontend.train.pose_fit.fit_pose_decoder`); judged (:meth:`judge`, against
-        ``against`` when given). Its record."""
+        refinement ``teacher``), smoothed over ``adapt.teacher_smoothing`` frames, on the pairs of
+        frames it trains on (:func:`frontend.train.pose_fit.fit_pose_decoder`); judged
+        (:meth:`judge`, against ``against`` when given). Its record."""
         import torch
 
         from frontend.inference import PosePredictor
@@ -281,7 +358,10 @@ class _Adaptation:
             frames = pre.preprocess([self.source[i][0] for i in range(len(self.source))])
             self.pair_features = encode_pairs(self.pose_net, frames)
         motions = frame_motions(smooth_trajectory(poses, a.teacher_smoothing))
-        fit = fit_pose_decoder(self.pose_net, None, torch.from_numpy(motions).float(), features=self.pair_features,
+        pairs = np.flatnonzero(self.trained[:-1] & self.trained[1:])  # pairs (t, t + 1) of training frames
+        n = len(motions)
+        features = self.pair_features[torch.from_numpy(np.concatenate([pairs, n + pairs]))]
+        fit = fit_pose_decoder(self.pose_net, None, torch.from_numpy(motions[pairs]).float(), features=features,
                                epochs=a.pose_fit_epochs, seed=self.cfg.runtime.seed)
         self.phases.append({"name": "pose_fit", "teacher": teacher, "steps": 0, "epochs": a.pose_fit_epochs,
                             "pairs": fit.pairs, "fit_loss_before": fit.loss_before, "fit_loss_after": fit.loss_after,
@@ -293,9 +373,15 @@ class _Adaptation:
         """Train the depth alone with the paper's losses, warped with the teacher trajectory
         ``poses`` (PoseNet neither run nor trained), at the frame step; judged. Its record."""
         state = self.state()
-        self.train_phase("depth", _snippets(self.cfg, self.source, self.skip, poses), steps, minutes,
+        teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, _Part) else poses for p in self.parts]
+        self.train_phase("depth", _snippets(self.cfg, self.parts, self.skip, teachers), steps, minutes,
                          {"teacher": teacher}, teacher_in_warp=True, known_before=True)
         return self.judge(state, f"the depth phase with the {teacher} teacher's poses")
+
+
+#: A phase is kept unless the judge's error (:attr:`scslam.training.judge.TrajectoryScore.error`)
+#: after it exceeds the last kept phase's by more than this fraction.
+JUDGE_TOLERANCE = 0.0
 
 
 def adapt_weights(
@@ -347,8 +433,8 @@ def adapt_weights(
     if reuse:
         record = find_reusable(out, cfg, weights)
         if record is not None:
-            return AdaptResult(out, record, reused=True, photo_before=record["photo_before"],
-                               photo_after=record["photo_after"], steps=record["steps"])
+            return AdaptResult(out, record, reused=True, photo_before=_number(record["photo_before"]),
+                               photo_after=_number(record["photo_after"]), steps=record["steps"])
     t0 = time.perf_counter()
     size = adapt_size(cfg, weights)
     seq = open_from_config(dataclasses.replace(cfg.data, width=size[0], height=size[1]))
@@ -363,24 +449,23 @@ def adapt_weights(
         say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
             f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")
     source_state = job.state()
-    teacher_term = a.teacher != "none" and a.teacher_weight > 0
-    pose_fit = a.teacher != "none" and a.pose_fit_epochs > 0
-    share = a.teacher_from if teacher_term else 1.0
-    say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher_term or pose_fit else ""))
-    job.train_phase("photometric", _snippets(cfg, source, job.skip),
-                    max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS, a.minutes * share,
-                    {"teacher_weight": 0.0}, freeze_pose_encoder=a.freeze_pose_encoder)
-    if teacher_term or pose_fit:
-        _teacher_phases(job, seq, t0, say, teacher_term, pose_fit)
-    before = job.phases[0]["photo_before"]
-    if job.photo_now() > before:  # nothing the frames could tell made them better explained
-        job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
-                         f"{job.photo_now():.4f}); the source weights are kept")
-        _restore(job.depth_net, job.pose_net, source_state)
-        for p in job.phases:
-            p["kept"] = False
+    source_score = start_judge(job, cfg, weights, say)
+    if job.reference is not None or not job.blocks and a.holdout <= 0:
+        _phases(job, seq, t0, say)
+    if job.reference is not None:
+        final_judgement(job, source_score, source_state)
+    else:
+        before = job.phases[0]["photo_before"] if job.phases else math.nan
+        if job.phases and job.photo_now() > before:  # nothing the frames could tell made them better explained
+            job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
+                             f"{job.photo_now():.4f}); the source weights are kept")
+            _restore(job.depth_net, job.pose_net, source_state)
+            for p in job.phases:
+                p["kept"] = False
     seconds = time.perf_counter() - t0
-    after = job.photo_now()
+    refused = not job.phases or not any(p["kept"] for p in job.phases)
+    before = job.phases[0]["photo_before"] if job.phases else None
+    after = job.photo_now() if job.phases else None
     record = {
         "input": input_identity(cfg), "sequence": seq.name, "frames": len(source),
         "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
@@ -388,25 +473,49 @@ def adapt_weights(
         "parallax": None if math.isnan(job.parallax) else round(job.parallax, 6),
         "steps": sum(p["steps"] for p in job.phases),
         "seconds": round(seconds, 2), "phases": job.phases, "photo_before": before, "photo_after": after,
-        "notes": job.notes,
+        "judge": job.judge_record, "source_kept": refused, "notes": job.notes,
     }
-    meta = {"width": size[0], "height": size[1], "mean": job.depth_meta.get("mean"), "std": job.depth_meta.get("std"),
-            ADAPT_META_KEY: {k: record[k] for k in ("sequence", "frames", "source_sha256", "steps",
-                                                    "photo_before", "photo_after")}}
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net}, {k: v for k, v in meta.items() if v is not None})
+    if refused:  # the source file itself: the run is then the run without adaptation, at the same size
+        copy_file(weights, out)
+    else:
+        meta = {"width": size[0], "height": size[1], "mean": job.depth_meta.get("mean"),
+                "std": job.depth_meta.get("std"),
+                ADAPT_META_KEY: {k: record[k] for k in ("sequence", "frames", "source_sha256", "steps",
+                                                        "photo_before", "photo_after")}}
+        save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net},
+                        {k: v for k, v in meta.items() if v is not None})
     record["weights_sha256"] = file_sha256(out)
     write_json(out.with_suffix(ADAPT_RECORD_SUFFIX), record)
-    return AdaptResult(out, record, photo_before=before, photo_after=after, steps=record["steps"], seconds=seconds,
+    return AdaptResult(out, record, photo_before=math.nan if before is None else before,
+                       photo_after=math.nan if after is None else after, steps=record["steps"], seconds=seconds,
                        warnings=list(job.notes))
+
+
+def _phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None]) -> None:
+    """Phase 1, the paper's losses (judged), then the teacher phases the settings ask for."""
+    a = job.cfg.adapt
+    teacher_term = a.teacher != "none" and a.teacher_weight > 0
+    pose_fit = a.teacher != "none" and a.pose_fit_epochs > 0
+    share = a.teacher_from if teacher_term else 1.0
+    say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher_term or pose_fit else ""))
+    state = job.state()
+    job.train_phase("photometric", _snippets(job.cfg, job.parts, job.skip),
+                    max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS, a.minutes * share,
+                    {"teacher_weight": 0.0}, freeze_pose_encoder=a.freeze_pose_encoder)
+    if job.reference is not None:  # the photometric judge would only restate the loss just minimised
+        job.judge(state, "the paper's losses")
+    if teacher_term or pose_fit:
+        _teacher_phases(job, seq, t0, say, teacher_term, pose_fit)
 
 
 def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None], teacher_term: bool,
                     pose_fit: bool) -> None:
     """The teacher pass, then the phase with the teacher term (with what is left of the budget)
-    and the fit of PoseNet's decoder to the teacher's motion, as the settings ask; after a fit
-    that is kept, the second teacher's pass from the fitted PoseNet and its fit, then the depth
-    phase with the last kept teacher's poses."""
+    and the fit of PoseNet's decoder to the teacher's motion, as the settings ask; then the second
+    teacher's pass from PoseNet as it is (fitted where the fit was kept) and its fit, then the
+    depth phase with the last kept fit's teacher poses (the first teacher's where no fit was kept).
+    Each is judged on its own: an undone phase does not stop the next."""
     a = job.cfg.adapt
     poses = _teacher_pass(job, seq, a.teacher, TEACHER_POSES, say)
     if teacher_term:
@@ -416,7 +525,8 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
         elif (minutes := _time_for(a, t0, job, "the phase with the teacher term")) is not None:
             say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
             state = job.state()
-            job.train_phase("teacher", _snippets(job.cfg, job.source, job.skip, poses), left_steps,
+            teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, _Part) else poses for p in job.parts]
+            job.train_phase("teacher", _snippets(job.cfg, job.parts, job.skip, teachers), left_steps,
                             minutes, {"teacher_weight": a.teacher_weight},
                             teacher_weight=a.teacher_weight, freeze_pose_encoder=a.freeze_pose_encoder,
                             known_before=True)
@@ -425,14 +535,14 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
         return
     say(f"adapt: fitting PoseNet's decoder to the {a.teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
     untaught = job.photo_now()
-    if not job.fit_pose(poses, a.teacher)["kept"]:
-        return
+    fitted = job.fit_pose(poses, a.teacher)["kept"]
     taught = a.teacher
     if a.second_teacher != "none" and _time_for(a, t0, job, "the second teacher") is not None:
-        second = _teacher_pass(job, seq, a.second_teacher, SECOND_TEACHER_POSES, say, "from the fitted PoseNet")
+        second = _teacher_pass(job, seq, a.second_teacher, SECOND_TEACHER_POSES, say,
+                               "from the fitted PoseNet" if fitted else "from PoseNet (the first fit was undone)")
         say(f"adapt: fitting PoseNet's decoder to the {a.second_teacher} teacher's motion ({a.pose_fit_epochs} epochs)")
-        # judged, like the first fit, against PoseNet before any teacher: the loss is a photometric
-        # one, which the direct refinement minimises itself, so the first fit's figure would favour
+        # the photometric judge compares it, like the first fit, with PoseNet before any teacher:
+        # the direct refinement minimises that loss itself, so the first fit's figure would favour
         # a direct teacher over any other
         if job.fit_pose(second, a.second_teacher, against=untaught)["kept"]:
             poses, taught = second, a.second_teacher

@@ -38,7 +38,8 @@ def clip_config(root: Path, steps: int = 6, teacher: str = "direct", teacher_wei
     cfg.adapt.lr, cfg.adapt.teacher_weight = 3e-4, teacher_weight
     cfg.adapt.skip = 0  # the step from the measured parallax (a street: 1)
     cfg.adapt.depth_steps = 0  # the depth phase has a test of its own
-    cfg.loops.enabled = False
+    cfg.adapt.holdout = 0.0  # 16 frames: too few to hold any back; the phases' photometric judge (the
+    cfg.loops.enabled = False  # trajectory judge has tests of its own, tests/scslam/test_adapt_judge.py)
     return cfg
 
 
@@ -57,8 +58,9 @@ def test_adaptation_lowers_the_photometric_loss_on_a_synthetic_clip(adapted):
     assert not res.reused and res.steps == 6
     assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
     phases = res.record["phases"]
-    assert [p["name"] for p in phases] == ["photometric", "teacher", "pose_fit"]
-    assert [p["steps"] for p in phases] == [3, 3, 0]
+    # the second teacher's pass and fit follow whether or not the first fit was kept
+    assert [p["name"] for p in phases] == ["photometric", "teacher", "pose_fit", "pose_fit"]
+    assert [p["steps"] for p in phases] == [3, 3, 0, 0]
     assert phases[1]["teacher_weight"] == pytest.approx(0.1)
     fit = phases[2]  # both directions of every consecutive pair, fitted closer to the teacher
     assert fit["pairs"] == 2 * (FRAMES - 1) and fit["epochs"] == 30
@@ -182,14 +184,18 @@ def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_p
         return np.stack(poses)
 
     monkeypatch.setattr(adapt_module, "teacher_trajectory", wild_teacher)
-    res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth")
-    first, fit = res.record["phases"]
+    stages = []
+    res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth", stage=stages.append)
+    first, fit, second = res.record["phases"]
     assert fit["name"] == "pose_fit" and fit["fit_loss_after"] < fit["fit_loss_before"]  # it did learn the teacher
-    assert fit["teacher"] == "direct"
+    assert (fit["teacher"], second["teacher"]) == ("direct", "epipolar")
     assert fit["photo_after"] > fit["photo_before"] and fit["kept"] is False
+    assert second["kept"] is False  # the second (wild) teacher as well
     assert res.photo_after == pytest.approx(first["photo_after"])  # the first phase's networks are kept
     assert any("raised the photometric loss of consecutive frames" in w for w in res.warnings)
-    assert not (tmp_path / "adapt" / "second_teacher_poses.txt").exists()  # no second teacher after an undone fit
+    # an undone fit does not stop the next phase: the second teacher runs from the unfitted PoseNet
+    assert (tmp_path / "adapt" / "second_teacher_poses.txt").is_file()
+    assert any("from PoseNet (the first fit was undone)" in line for line in stages)
 
 
 def test_the_second_teacher_starts_from_the_fitted_posenet_and_is_judged_alike(clip, tmp_path, monkeypatch):

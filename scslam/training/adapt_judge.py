@@ -1,0 +1,98 @@
+"""The judge's part in an adaptation (:mod:`scslam.training.adapt`): its start (the reference on
+the held-back blocks, the scores of the source weights) and its verdict at the end (the adapted
+networks replace the source ones only where they are shown to help). The judge itself, what it
+measures and what it cannot see: :mod:`scslam.training.judge`."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from scslam.training import judge
+
+#: The adapted weights replace the source ones only where the judge's error of the run's
+#: trajectory is at least this fraction below the source weights' (tracked as the run without
+#: ``--adapt`` tracks: the source weights at their own size): "shown to help".
+JUDGE_MARGIN = 0.02
+#: Fewest reference pairs the judge needs to measure anything.
+MIN_REFERENCE_PAIRS = 8
+
+
+def start_judge(job: Any, cfg: Any, weights: Path, say: Callable[[str], None]) -> Any:
+    """Set up the judge (``adapt.holdout`` > 0): the reference on the held-back blocks, the score
+    of the source networks as the adaptation starts from them and as the run without adaptation
+    tracks (their own size). Returns the latter, or None (no judge, or none possible: a note says
+    so and the source weights are kept)."""
+    from frontend.networks.checkpoints import load_depth_net, load_pose_net
+    from scslam.datasets import open_from_config
+    from scslam.slam.frontends import network_size_setting
+
+    job.judge_record = None
+    if cfg.adapt.holdout <= 0:
+        return None
+    if not job.blocks:
+        job.notes.append(f"adapt: {len(job.source)} frames are too few to hold {judge.BLOCK_MIN} back for the "
+                         "judge, so the adaptation cannot be shown to help; the source weights are kept")
+        return None
+    t0 = time.perf_counter()
+    job.build_reference(open_from_config(dataclasses.replace(cfg.data, width=0, height=0)))
+    blocks = [[b.start, b.stop] for b in job.blocks]
+    job.judge_record = {"blocks": blocks, "gap": job.gap, "pairs": len(job.reference),
+                        "direction_pairs": sum(p.t is not None for p in job.reference)}
+    if len(job.reference) < MIN_REFERENCE_PAIRS:
+        job.notes.append(f"adapt: the held-back frames give {len(job.reference)} pairs with a reliable epipolar "
+                         f"geometry (at least {MIN_REFERENCE_PAIRS} needed), so the adaptation cannot be shown to "
+                         "help; the source weights are kept")
+        job.reference = None
+        return None
+    job.score = job.trajectory_score()
+    size = network_size_setting(cfg.run.network_size)
+    if size is None:
+        meta = job.depth_meta
+        size = (int(meta["width"]), int(meta["height"])) if meta.get("width") and meta.get("height") else job.size
+    if tuple(size) == tuple(job.size):
+        source = job.score
+    else:
+        depth_net, _ = load_depth_net(weights)
+        pose_net, _ = load_pose_net(weights)
+        source = job.trajectory_score(depth_net, pose_net, tuple(size))
+    job.judge_record.update({"source": source.as_dict(), "source_size": list(size), "start": job.score.as_dict(),
+                             "seconds": round(time.perf_counter() - t0, 2)})
+    say(f"adapt: judge, {len(job.reference)} epipolar pairs {job.gap} frames apart on {len(blocks)} held-back "
+        f"blocks; the source weights' error {source.error:.3f}")
+    return source
+
+
+def final_judgement(job: Any, source: Any, source_state: list[dict]) -> None:
+    """Keep the adapted networks only where the judge's error is :data:`JUDGE_MARGIN` below the
+    run without adaptation's (``source``); else restore the source networks, with a note."""
+    final = job.score
+    job.judge_record["adapted"] = final.as_dict()
+    kept = final.error < source.error * (1.0 - JUDGE_MARGIN)
+    job.judge_record["kept"] = bool(kept)
+    if not kept:
+        job.notes.append(f"adapt: on held-back frames the adapted networks' trajectory does not agree better with "
+                         f"the frames' epipolar geometry than the source weights' (error {source.error:.3f} -> "
+                         f"{final.error:.3f}); the source weights are kept")
+        job.restore(source_state)
+        for p in job.phases:
+            p["kept"] = False
+
+
+def copy_file(src: Path, dst: Path) -> None:
+    """``src`` copied to ``dst`` atomically (a temporary file beside it, then renamed)."""
+    import shutil
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", dir=dst.parent)
+    os.close(fd)
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
