@@ -16,6 +16,7 @@ from scslam.config.dumping import (
     write_resolved_config,
 )
 from scslam.config.loading import (
+    absolute_paths,
     apply_mapping,
     check_config,
     checked_section,
@@ -45,6 +46,7 @@ from scslam.config.sections import (
 __all__ = [
     "DEFAULT_YAML", "SHIPPED_WEIGHTS", "Config", "DataConfig", "EvalConfig", "LoopsSection", "OutputConfig",
     "PoseGraphSection", "RunSection", "RuntimeConfig", "SynthConfig", "TSDFSection", "TrackerSection",
-    "TrainSection", "VizConfig", "apply_mapping", "check_config", "checked_section", "config_to_dict", "dump_config",
+    "TrainSection", "VizConfig", "absolute_paths", "apply_mapping", "check_config", "checked_section", "config_to_dict",
+    "dump_config",
     "is_setting", "key_comments", "load_config", "load_yaml_file", "parse_override", "write_resolved_config",
 ]

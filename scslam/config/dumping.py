@@ -10,7 +10,7 @@ from typing import Any
 
 import yaml
 
-from scslam.config.loading import config_to_dict
+from scslam.config.loading import absolute_paths, config_to_dict
 from scslam.config.sections import Config
 from scslam.io import write_text
 
@@ -81,6 +81,9 @@ def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None)
 
 
 def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:
-    """Atomically write the resolved config as YAML (loadable again by :func:`load_config`)."""
-    return write_text(path, "# resolved scslam configuration of this run\n" + dump_config(cfg))
+    """Atomically write the resolved config as YAML (loadable again by :func:`load_config`), with
+    every path key absolute (:func:`~scslam.config.loading.absolute_paths`: relative values are
+    taken from the working directory, as the code that reads them does), so the file works from
+    any folder (``scslam run --config RUN/config.yaml``, ``scslam view RUN``)."""
+    return write_text(path, "# resolved scslam configuration of this run\n" + dump_config(absolute_paths(cfg)))
 

@@ -3,6 +3,7 @@ path resolution and the sections' range checks, with errors that name the key an
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import re
@@ -127,6 +128,26 @@ def _resolve_path(value: str, kind: Any, base: Path | None) -> str:
     if base is None or os.path.isabs(expanded):
         return expanded
     return os.path.normpath(os.path.join(base, expanded))
+
+
+def absolute_paths(cfg: Config, base: str | os.PathLike | None = None) -> Config:
+    """A copy of ``cfg`` whose path keys (the fields marked as paths, in every section and
+    sub-section) are absolute: ``~`` expanded, relative values joined to ``base`` (default: the
+    working directory, against which the code that opens them reads relative paths); empty values
+    stay empty (unset)."""
+    base = os.path.abspath(os.getcwd() if base is None else os.fspath(base))
+    out = copy.deepcopy(cfg)
+
+    def walk(section: Any) -> None:
+        for name, f in _settings(section).items():
+            value = getattr(section, name)
+            if dataclasses.is_dataclass(value):
+                walk(value)
+            elif f.metadata.get("path") and isinstance(value, str) and value:
+                setattr(section, name, _resolve_path(value, f.metadata["path"], Path(base)))
+
+    walk(out)
+    return out
 
 
 def _set_value(section: Any, key: str, value: Any, where: str, base: Path | None = None) -> None:

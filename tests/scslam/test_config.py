@@ -242,3 +242,31 @@ def test_a_value_that_is_not_yaml_is_taken_as_text():
     assert load_config([], ["data.pattern=*.color.*"]).data.pattern == "*.color.*"
     with pytest.raises(ConfigError, match=r"--set data\.width: expected int, got '\*3'"):
         load_config([], ["data.width=*3"])
+
+
+def test_a_runs_config_records_every_path_key_absolute(tmp_path, monkeypatch):
+    """Issue 37.4: paths given relative to the working directory (``--input ../data``, ``--set``,
+    code) are written absolute, so the run's config.yaml loads the same files from anywhere."""
+    from scslam.config import is_setting
+
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    path_keys = ["data.root", "data.intrinsics", "data.timestamps", "runtime.cache_dir", "train.root",
+                 "train.synth_poses", "train.encoder_weights", "train.init_weights", "run.weights",
+                 "run.pose_weights"]
+    cfg = load_config([], [f"{key}=../shared/{key}" for key in path_keys])
+    cfg.data.root = "../shared/data/7scenes_redkitchen"  # as resolve_run_config sets it from --input
+    (work / "runs" / "kitchen").mkdir(parents=True)
+    write_resolved_config(cfg, work / "runs" / "kitchen" / "config.yaml")
+    monkeypatch.chdir(tmp_path)  # somewhere else
+    again = load_config([work / "runs" / "kitchen" / "config.yaml"])
+    assert again.data.root == str(tmp_path / "shared" / "data" / "7scenes_redkitchen")
+    for key in path_keys[1:]:
+        section, name = key.split(".")
+        assert getattr(getattr(again, section), name) == str(tmp_path / "shared" / key), key
+    defaults = Config()  # the keys listed are all the path keys there are
+    marked = {f"{s}.{f.name}" for s in config_to_dict(defaults) for f in dataclasses.fields(getattr(defaults, s))
+              if is_setting(f) and f.metadata.get("path")}
+    assert marked == set(path_keys)
+    assert again.output.dir == "runs"  # not a path key (runs go under the working directory)
