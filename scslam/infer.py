@@ -31,7 +31,10 @@ import cv2
 import numpy as np
 
 from frontend.inference import DepthPredictor, aspect_warning
-from scslam.datasets.base import IMAGE_EXTENSIONS, list_images, read_rgb
+from scslam.datasets.base import IMAGE_EXTENSIONS, read_rgb
+from scslam.datasets.folder import select_images
+from scslam.datasets.sevenscenes import color_files as sevenscenes_color_files
+from scslam.datasets.sevenscenes import is_sevenscenes_folder
 from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json, write_with
 
@@ -94,20 +97,29 @@ def _open_video(path: Path) -> tuple[Iterator[tuple[str, np.ndarray]], int | Non
 
 
 def open_images(
-    path: str | os.PathLike,
+    path: str | os.PathLike, pattern: str = "", mixed_images: bool = False,
 ) -> tuple[Iterator[tuple[str, np.ndarray]], int | None, str]:
     """The frames of an input: ``(iterator of (stem, (H, W, 3) uint8 RGB), count, kind)``.
 
-    ``path`` is a folder of images (natural name order), one image file, or a video file (frames
-    decoded lazily, stems ``000000``, ``000001``, ...; ``count`` from the container, None when it
-    does not say). ``kind`` is ``"folder"``, ``"image"`` or ``"video"``.
+    ``path`` is a folder of images, one image file, or a video file (frames decoded lazily, stems
+    ``000000``, ``000001``, ...; ``count`` from the container, None when it does not say). A
+    folder is read as ``scslam run`` reads it: a 7-Scenes folder's colour frames
+    (``frame-NNNNNN.color.*``, not its depth maps) unless ``pattern`` is given, otherwise the
+    images ``pattern`` picks (natural name order), refused when they differ in kind or size
+    unless ``mixed_images`` (:func:`scslam.datasets.folder.select_images`). ``kind`` is
+    ``"folder"``, ``"7scenes"``, ``"image"`` or ``"video"``.
 
     Raises:
-        DatasetError: missing path, no images, two images with the same stem, undecodable file.
+        DatasetError: missing path, no images, images of mixed kinds, two images with the same
+            stem, undecodable file; ConfigError: ``pattern`` for an input that is not a folder.
     """
     path = Path(path)
     if path.is_dir():
-        files = list_images(path, "input images")
+        kind = "folder"
+        if not pattern and is_sevenscenes_folder(path):
+            files, kind = sevenscenes_color_files(path), "7scenes"
+        else:
+            files = select_images(path, pattern, mixed_images)
         seen: dict[str, Path] = {}
         for f in files:
             if f.stem in seen:
@@ -115,11 +127,13 @@ def open_images(
                     f"{path}: {seen[f.stem].name} and {f.name} would write the same outputs"
                 )
             seen[f.stem] = f
-        return ((f.stem, read_rgb(f)) for f in files), len(files), "folder"
+        return ((f.stem, read_rgb(f)) for f in files), len(files), kind
     if not path.is_file():
         raise DatasetError(
             f"{path}: input not found (expected an image folder, an image or a video file)"
         )
+    if pattern:
+        raise ConfigError(f"data.pattern {pattern!r}: picks the images of a folder, but {path} is a file")
     if path.suffix.lower() in IMAGE_EXTENSIONS:
         return iter([(path.stem, read_rgb(path))]), 1, "image"
     frames, count = _open_video(path)
@@ -152,11 +166,14 @@ def run_inference(
     engine: str = "torch",
     precision: str = "auto",
     cache_dir: str | None = None,
+    pattern: str = "",
+    mixed_images: bool = False,
 ) -> dict:
     """Predict and write depth for every image of a folder, an image file or a video.
 
     Args:
-        input_path: image folder, image file or video file (see :func:`open_images`).
+        input_path: image folder (a 7-Scenes folder: its colour frames), image file or video
+            file (see :func:`open_images`).
         weights: any weights file :func:`frontend.networks.checkpoints.load_depth_net` reads.
         out_dir: output folder, prepared with :func:`scslam.io.prepare_run_dir`.
         size: network input ``(W, H)``; None -> the training resolution the file records, else
@@ -172,6 +189,8 @@ def run_inference(
         full_size: write depth at each image's own size (bilinear) instead of the network size.
         engine, precision, cache_dir: the inference engine (:mod:`frontend.engines`;
             ``runtime.engine``, ``runtime.precision``, ``runtime.cache_dir``).
+        pattern, mixed_images: which images of a folder (``data.pattern``, ``data.mixed_images``,
+            as ``scslam run`` reads them; see :func:`open_images`).
 
     Returns:
         Summary: ``input``, ``input_kind``, ``weights``, ``out_dir``, ``frames``, ``stems`` (first
@@ -182,8 +201,8 @@ def run_inference(
         ``warnings`` (one-line strings: an aspect-ratio change over 10 %, said once).
 
     Raises:
-        DatasetError: bad input (see :func:`open_images`); ConfigError: bad ``size`` or
-        ``batch_size``; OutputError: ``out_dir`` not usable; CheckpointError: bad weights.
+        DatasetError: bad input (see :func:`open_images`); ConfigError: bad ``size``,
+        ``batch_size`` or ``pattern``; OutputError: ``out_dir`` not usable; CheckpointError: bad weights.
     """
     from frontend.errors import FrontendError
 
@@ -198,7 +217,7 @@ def run_inference(
             ) from None
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ConfigError(f"batch_size: expected a positive integer, got {batch_size!r}")
-    frames, total, kind = open_images(input_path)
+    frames, total, kind = open_images(input_path, pattern, mixed_images)
     try:
         predictor = DepthPredictor.from_weights(
             weights, device=device, size=size, batch_size=batch_size, bf16=bf16, engine=engine,

@@ -180,6 +180,7 @@ def cmd_infer(args: argparse.Namespace) -> int:
             progress=bar, overwrite=args.overwrite or cfg.output.overwrite,
             device=resolve_device(cfg.runtime.device), full_size=args.full_size,
             engine=cfg.runtime.engine, precision=cfg.runtime.precision, cache_dir=cfg.runtime.cache_dir,
+            pattern=cfg.data.pattern, mixed_images=cfg.data.mixed_images,
         )
     for warning in summary["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)

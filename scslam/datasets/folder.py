@@ -205,6 +205,36 @@ def read_timestamps(path: PathLike, n: int, where: str) -> np.ndarray:
     return times
 
 
+def select_images(path: PathLike, pattern: str = "", mixed_images: bool = False) -> list[Path]:
+    """The images of folder ``path`` an image-folder input reads (``scslam run``'s ``folder``,
+    ``scslam infer``), in natural name order: those ``pattern`` picks (a glob on the file names;
+    ``""`` or ``"*"`` = every image file), all of one kind and size unless ``mixed_images``.
+
+    Raises:
+        DatasetError: a missing folder, no image (matching ``pattern``), a pattern with a ``/``,
+            images of different kinds (the message suggests a pattern).
+    """
+    path = Path(path)
+    pattern = str(pattern or "*")
+    if "/" in pattern or "\\" in pattern:
+        raise DatasetError(f"data.pattern: a glob on file names inside {path}, without '/', got {pattern!r}")
+    if pattern == "*":
+        files = list_images(path, "image folder")
+    else:
+        try:
+            files = list_images(path, f"image folder, data.pattern {pattern!r}", pattern)
+        except DatasetError:
+            if not path.is_dir():
+                raise
+            n = len(list_images(path, "image folder"))
+            raise DatasetError(
+                f"{path}: no image file matches data.pattern {pattern!r} ({n} images in the folder)"
+            ) from None
+    if not mixed_images:
+        check_same_kind(path, files)
+    return files
+
+
 class ImageFolder(_Undistorting, ImageFileSequence):
     """The images of one folder (natural name order: ``img2`` before ``img10``), read lazily.
 
@@ -225,23 +255,7 @@ class ImageFolder(_Undistorting, ImageFileSequence):
     def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
                  *, pattern: str = "", mixed_images: bool = False, timestamps: Optional[PathLike] = None):
         path = Path(path)
-        pattern = str(pattern or "*")
-        if "/" in pattern or "\\" in pattern:
-            raise DatasetError(f"data.pattern: a glob on file names inside {path}, without '/', got {pattern!r}")
-        if pattern == "*":
-            self._files = list_images(path, "image folder")
-        else:
-            try:
-                self._files = list_images(path, f"image folder, data.pattern {pattern!r}", pattern)
-            except DatasetError:
-                if not path.is_dir():
-                    raise
-                n = len(list_images(path, "image folder"))
-                raise DatasetError(
-                    f"{path}: no image file matches data.pattern {pattern!r} ({n} images in the folder)"
-                ) from None
-        if not mixed_images:
-            check_same_kind(path, self._files)
+        self._files = select_images(path, pattern, mixed_images)
         cam = _as_intrinsics(intrinsics)
         self.fps = cam.fps or DEFAULT_FPS
         self.found = len(self._files)

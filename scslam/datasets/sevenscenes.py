@@ -73,6 +73,24 @@ def is_sevenscenes_folder(path: PathLike) -> bool:
     return folder.is_dir() and any(_COLOR.match(p.name) for p in folder.glob("frame-*.color.*"))
 
 
+def color_files(folder: PathLike) -> list[Path]:
+    """The colour frames ``frame-NNNNNN.color.png/jpg`` of a 7-Scenes folder, by frame number
+    (the depth maps and pose files beside them are not frames).
+
+    Raises:
+        DatasetError: a missing folder or no colour frame.
+    """
+    folder = require_dir(Path(folder), "7-Scenes sequence folder")
+    found = []
+    for p in folder.iterdir():
+        m = _COLOR.match(p.name)
+        if m:
+            found.append((int(m.group(1)), p))
+    if not found:
+        raise DatasetError(f"{folder}: no frame-NNNNNN.color.png/jpg images (7-Scenes sequence folder)")
+    return [p for _, p in sorted(found)]
+
+
 class SevenScenes(ImageSequence):
     """A 7-Scenes sequence folder, read lazily.
 
@@ -88,16 +106,8 @@ class SevenScenes(ImageSequence):
 
     def __init__(self, path: PathLike, size: Size = None):
         folder = require_dir(Path(path), "7-Scenes sequence folder")
-        found = []
-        for p in folder.iterdir():
-            m = _COLOR.match(p.name)
-            if m:
-                found.append((int(m.group(1)), p))
-        if not found:
-            raise DatasetError(f"{folder}: no frame-NNNNNN.color.png/jpg images (7-Scenes sequence folder)")
-        found.sort()
         self.folder = folder
-        self._files = [p for _, p in found]
+        self._files = color_files(folder)
         self._ids = [p.name.split(".")[0] for p in self._files]
 
         intr = folder / "camera-intrinsics.txt"

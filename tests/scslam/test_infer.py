@@ -36,7 +36,7 @@ def _write_images(folder, names, h=50, w=70):
 
 
 def test_folder_outputs_and_summary(tmp_path, weights):
-    _write_images(tmp_path / "in", ["img10.png", "img2.png", "img1.jpg"])
+    _write_images(tmp_path / "in", ["img10.png", "img2.png", "img1.png"])
     calls = []
     summary = run_inference(
         tmp_path / "in",
@@ -115,8 +115,10 @@ def test_errors(tmp_path, weights):
     with pytest.raises(DatasetError, match="no images"):
         run_inference(tmp_path / "empty", weights, tmp_path / "o")
     _write_images(tmp_path / "dup", ["x.png", "x.jpg"])
-    with pytest.raises(DatasetError, match="same outputs"):
+    with pytest.raises(DatasetError, match="differ in kind"):  # .png beside .jpg: as scslam run reads a folder
         run_inference(tmp_path / "dup", weights, tmp_path / "o")
+    with pytest.raises(DatasetError, match="same outputs"):
+        run_inference(tmp_path / "dup", weights, tmp_path / "o", mixed_images=True)
     _write_images(tmp_path / "in", ["a.png"])
     busy = tmp_path / "busy"
     busy.mkdir()
@@ -167,3 +169,53 @@ def test_real_kitti_folder(tmp_path, shared_data, weights):
     assert s["frames"] == 2 and s["network_size"] == [416, 128]
     depth = np.load(tmp_path / "out" / "000001.npy")
     assert depth.shape == (128, 416) and np.isfinite(depth).all()
+
+
+def _sevenscenes_folder(folder, n=3):
+    """A 7-Scenes-like folder: colour JPEGs beside 16-bit depth PNGs and pose files."""
+    folder.mkdir()
+    rng = np.random.default_rng(2)
+    for i in range(n):
+        assert cv2.imwrite(str(folder / f"frame-{i:06d}.color.jpg"), rng.integers(0, 256, (48, 64, 3), dtype=np.uint8))
+        assert cv2.imwrite(str(folder / f"frame-{i:06d}.depth.png"),
+                           rng.integers(500, 3000, (48, 64), dtype=np.uint16))
+        (folder / f"frame-{i:06d}.pose.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    return folder
+
+
+def test_a_sevenscenes_folder_predicts_its_colour_frames_only(tmp_path, weights):
+    """Issue 37.5: the depth PNGs beside the colour frames are not frames."""
+    folder = _sevenscenes_folder(tmp_path / "seq-01")
+    s = run_inference(folder, weights, tmp_path / "out", bf16=False)
+    assert s["frames"] == 3 and s["input_kind"] == "7scenes"
+    assert s["stems"] == ["frame-000000.color", "frame-000002.color"]
+    assert not list((tmp_path / "out").glob("*.depth*"))
+
+
+def test_infer_honours_the_pattern_and_refuses_mixed_kinds(tmp_path, weights):
+    """Issue 37.5: data.pattern picks the images (as scslam run); mixed kinds are refused."""
+    folder = _sevenscenes_folder(tmp_path / "seq-01")
+    s = run_inference(folder, weights, tmp_path / "o1", bf16=False, pattern="frame-00000[01].color.*")
+    assert s["frames"] == 2 and s["stems"] == ["frame-000000.color", "frame-000001.color"]
+    with pytest.raises(DatasetError, match=r"differ in kind.*data\.pattern"):
+        run_inference(folder, weights, tmp_path / "o2", bf16=False, pattern="frame-*")
+    s = run_inference(folder, weights, tmp_path / "o3", bf16=False, pattern="frame-*", mixed_images=True)
+    assert s["frames"] == 6  # asked for: both kinds
+    with pytest.raises(DatasetError, match="no image file matches data.pattern"):
+        run_inference(folder, weights, tmp_path / "o4", bf16=False, pattern="*.tif")
+    with pytest.raises(ConfigError, match="data.pattern"):
+        run_inference(folder / "frame-000000.color.jpg", weights, tmp_path / "o5", pattern="*.jpg")
+    mixed = tmp_path / "mixed"
+    _write_images(mixed, ["a.png"], h=50, w=70)
+    assert cv2.imwrite(str(mixed / "b.png"), np.zeros((30, 40, 3), np.uint8))
+    with pytest.raises(DatasetError, match="differ in kind or size"):
+        run_inference(mixed, weights, tmp_path / "o6", bf16=False)
+
+
+def test_cli_infer_reads_data_pattern(tmp_path, weights, capsys):
+    from scslam.cli import main
+
+    folder = _sevenscenes_folder(tmp_path / "seq-01")
+    code = main(["infer", "--input", str(folder), "--weights", str(weights), "--out", str(tmp_path / "out"),
+                 "--no-bf16", "--set", "data.pattern=frame-000001.color.*"])
+    assert code == 0 and "wrote depth for 1 frame(s)" in capsys.readouterr().out
