@@ -115,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of ground-truth depth (.npy metres, or 16-bit PNG: metres x --depth-scale)")
     p.add_argument("--preset", choices=["kitti", "7scenes"],
                    help="ground-truth convention (default: eval.depth_preset, kitti): kitti = PNG metres x 256, "
-                        "1e-3..80 m, Garg crop; 7scenes = PNG millimetres, 65535 invalid, 0.1..10 m")
+                        "1e-3..80 m, Garg crop; 7scenes = PNG millimetres, 65535 invalid, 0.1..10 m, pairs "
+                        "frame-N.color.npy with frame-N.depth.png")
     p.add_argument("--depth-scale", type=float, metavar="VALUE_PER_M",
                    help="ground-truth PNG value per metre (default: eval.depth_scale, else the preset's)")
     p.add_argument("--min-depth", type=float, help="ignore ground truth below this, metres (default: the preset's)")

@@ -9,12 +9,16 @@ SC-SfMLearner (``eval_depth.py``): a prediction of another size is resized to th
 bilinearly in inverse depth first.
 
 Ground-truth PNGs are read with a data-set preset (:data:`DEPTH_PRESETS`): KITTI stores metres x 256
-(cap 80 m, Garg crop), 7-Scenes millimetres (cap 10 m, 65535 = no measurement, no crop).
+(cap 80 m, Garg crop), 7-Scenes millimetres (cap 10 m, 65535 = no measurement, no crop). The 7-Scenes
+preset pairs 7-Scenes names (``frame-NNNNNN.color.npy``, what ``scslam infer`` writes for a 7-Scenes
+folder, with ``frame-NNNNNN.depth.png``). When the PNG scale is the preset's, ground truth that
+plainly follows the other convention is refused (:func:`convention_problem`).
 """
 
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
@@ -39,6 +43,11 @@ class DepthPreset:
         min_depth, max_depth: the depth caps in metres.
         invalid: PNG values that mean "no measurement" besides 0.
         garg_crop: whether Garg et al.'s crop applies (KITTI's image layout only).
+        gt_suffix: inner suffix of the data set's ground-truth names (7-Scenes:
+            ``frame-NNNNNN.depth.png``): when a folder holds such files only they are ground truth,
+            and the suffix is dropped to pair them.
+        pred_suffix: inner suffix dropped from prediction names to pair them (``scslam infer``
+            of a 7-Scenes folder writes ``frame-NNNNNN.color.npy``).
     """
 
     name: str
@@ -47,13 +56,22 @@ class DepthPreset:
     max_depth: float
     invalid: tuple[int, ...] = ()
     garg_crop: bool = False
+    gt_suffix: str = ""
+    pred_suffix: str = ""
 
 
 #: Ground-truth depth PNG conventions, by ``eval.depth_preset``.
 DEPTH_PRESETS = {
     "kitti": DepthPreset("kitti", 256.0, *KITTI_DEPTH_RANGE, garg_crop=True),
-    "7scenes": DepthPreset("7scenes", 1000.0, *INDOOR_DEPTH_RANGE, invalid=(65535,)),
+    "7scenes": DepthPreset("7scenes", 1000.0, *INDOOR_DEPTH_RANGE, invalid=(65535,), gt_suffix=".depth",
+                           pred_suffix=".color"),
 }
+
+#: Share of pixels with a measurement above which a ground-truth map is a depth camera's (7-Scenes'
+#: Kinect: 80-90 %; HoloLens: 55-80 %) and below which it is LiDAR's (KITTI: 5-30 %).
+DENSE_FRACTION = 0.5
+#: 7-Scenes' names of ground-truth depth files.
+_SEVENSCENES_DEPTH = re.compile(r"^frame-\d+\.depth\.png$")
 
 
 def depth_preset(name: str) -> DepthPreset:
@@ -272,16 +290,19 @@ def _load_pred(path: Path) -> np.ndarray:
     return arr
 
 
-def _load_gt(path: Path, png_scale: float, invalid: Sequence[int] = ()) -> np.ndarray:
-    if path.suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise EvaluationError(f"{path}: cannot read ground-truth depth ({exc})") from None
-        arr = np.squeeze(np.asarray(arr))
-        if arr.ndim != 2:
-            raise EvaluationError(f"{path}: expected an (H, W) depth array, got shape {arr.shape}")
-        return arr.astype(np.float64)
+def _load_gt_npy(path: Path) -> np.ndarray:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise EvaluationError(f"{path}: cannot read ground-truth depth ({exc})") from None
+    arr = np.squeeze(np.asarray(arr))
+    if arr.ndim != 2 or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise EvaluationError(f"{path}: expected an (H, W) depth array in metres, got {arr.dtype} {arr.shape}")
+    return arr.astype(np.float64)
+
+
+def _read_gt_png(path: Path) -> np.ndarray:
+    """A ground-truth depth PNG as stored: ``(H, W)`` uint16."""
     import cv2
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -289,10 +310,52 @@ def _load_gt(path: Path, png_scale: float, invalid: Sequence[int] = ()) -> np.nd
         raise EvaluationError(f"{path}: cannot read ground-truth depth PNG")
     if img.dtype != np.uint16 or img.ndim != 2:
         raise EvaluationError(f"{path}: expected a 16-bit single-channel depth PNG, got {img.dtype} {img.shape}")
+    return img
+
+
+def _png_depth(img: np.ndarray, png_scale: float, invalid: Sequence[int] = ()) -> np.ndarray:
     depth = img.astype(np.float64) / png_scale
     if invalid:
         depth[np.isin(img, np.asarray(invalid, dtype=img.dtype))] = 0.0
     return depth
+
+
+def convention_problem(preset: DepthPreset, pngs: dict[Path, np.ndarray]) -> str | None:
+    """Why the ground-truth PNGs ``pngs`` (path -> the stored ``(H, W)`` uint16) plainly follow
+    another convention than ``preset``'s, as a message naming a file; None when nothing says so.
+
+    The KITTI preset (sparse LiDAR at metres x 256 in a wide frame) refuses 7-Scenes names, the
+    value 65535 (a depth camera's "no measurement"; 256 m at metres x 256), and maps denser than
+    :data:`DENSE_FRACTION` in a frame narrower than 2:1 (a depth camera's millimetres); the
+    7-Scenes preset refuses maps sparser than 30 % in a frame wider than 5:2 (KITTI's LiDAR).
+    """
+    if not pngs:
+        return None
+    fix = {"kitti": "the 7scenes preset (--preset 7scenes, preset='7scenes')",
+           "7scenes": "the kitti preset (--preset kitti, preset='kitti')"}.get(preset.name, "another preset")
+    fix += " or an explicit PNG value per metre (--depth-scale, gt_png_scale)"
+    first = next(iter(pngs))
+    h, w = pngs[first].shape
+    dense = float(np.median([np.mean((img > 0) & (img < 65535)) for img in pngs.values()]))
+    if preset.name == "kitti":
+        named = [p for p in pngs if _SEVENSCENES_DEPTH.match(p.name)]
+        if named:
+            return f"{named[0]}: a 7-Scenes depth map (millimetres), not KITTI's metres x 256; use {fix}"
+        marked = [p for p, img in pngs.items() if np.any(img == 65535)]
+        if marked:
+            return (f"{marked[0]}: holds 65535, a depth camera's 'no measurement' (256 m at KITTI's metres x 256); "
+                    f"use {fix}")
+        if dense >= DENSE_FRACTION and w < 2 * h:
+            return (f"{first}: {w}x{h} depth measured at {dense:.0%} of the pixels, as a depth camera writes "
+                    f"millimetres (KITTI's PNGs are sparse LiDAR in a wide frame, metres x 256); use {fix}")
+    elif preset.name == "7scenes" and dense < 0.3 and 2 * w > 5 * h:
+        return (f"{first}: {w}x{h} depth measured at {dense:.0%} of the pixels, as KITTI's LiDAR PNGs "
+                f"(metres x 256), not a depth camera's millimetres; use {fix}")
+    return None
+
+
+def _pair_key(stem: str, suffix: str) -> str:
+    return stem[: -len(suffix)] if suffix and stem.endswith(suffix) and len(stem) > len(suffix) else stem
 
 
 def evaluate_depth_folders(
@@ -313,11 +376,16 @@ def evaluate_depth_folders(
     metres in ``.npy`` or a 16-bit PNG holding metres * ``gt_png_scale`` (0 = no measurement, as
     are the preset's invalid values). ``preset`` (:data:`DEPTH_PRESETS`: ``kitti`` or ``7scenes``)
     gives every setting left at None (or a scale of 0): the PNG scale, the caps and the Garg crop,
-    which only the KITTI preset applies. Every stem must be on both sides: a file without its
-    partner raises an :class:`EvaluationError` naming it.
+    which only the KITTI preset applies, and how names pair: the 7-Scenes preset pairs
+    ``frame-NNNNNN.color.npy`` (or ``frame-NNNNNN.npy``) with ``frame-NNNNNN.depth.png``, and in
+    a folder holding ``*.depth.*`` files reads only those as ground truth. Every stem must be on
+    both sides: a file without its partner raises an :class:`EvaluationError` naming it. With
+    the preset's PNG scale, PNGs that plainly follow another convention are refused
+    (:func:`convention_problem`); an explicit ``gt_png_scale`` is taken as given.
     """
     pre = depth_preset(preset)
-    gt_png_scale = pre.scale if gt_png_scale is None or gt_png_scale == 0 else gt_png_scale
+    explicit_scale = not (gt_png_scale is None or gt_png_scale == 0)
+    gt_png_scale = gt_png_scale if explicit_scale else pre.scale
     min_depth = pre.min_depth if min_depth is None else min_depth
     max_depth = pre.max_depth if max_depth is None else max_depth
     garg_crop = pre.garg_crop if garg_crop is None else garg_crop
@@ -327,25 +395,42 @@ def evaluate_depth_folders(
             raise EvaluationError(f"{d}: {what} folder not found")
     if not gt_png_scale > 0:
         raise EvaluationError(f"ground-truth PNG scale {gt_png_scale}: expected a positive number")
-    preds = {p.stem: p for p in sorted(pred_dir.glob("*.npy"))}
+    preds: dict[str, Path] = {}
+    for p in sorted(pred_dir.glob("*.npy")):
+        key = _pair_key(p.stem, pre.pred_suffix)
+        if key in preds:
+            raise EvaluationError(f"{p}: a second prediction for {key!r} (beside {preds[key].name})")
+        preds[key] = p
+    candidates = [p for p in sorted(gt_dir.iterdir()) if p.suffix in (".npy", ".png") and p.is_file()]
+    if pre.gt_suffix and any(p.stem.endswith(pre.gt_suffix) for p in candidates):
+        candidates = [p for p in candidates if p.stem.endswith(pre.gt_suffix)]  # beside colour frames
     gts: dict[str, Path] = {}
-    for p in sorted(gt_dir.iterdir()):
-        if p.suffix not in (".npy", ".png") or not p.is_file():
-            continue
-        if p.stem in gts:
-            raise EvaluationError(f"{p}: ground truth for {p.stem!r} exists both as .npy and .png")
-        gts[p.stem] = p
+    for p in candidates:
+        key = _pair_key(p.stem, pre.gt_suffix)
+        if key in gts:
+            raise EvaluationError(f"{p}: ground truth for {key!r} exists both as .npy and .png")
+        gts[key] = p
     if not preds:
         raise EvaluationError(f"{pred_dir}: no predicted depth (.npy) files")
-    for stem, p in preds.items():
-        if stem not in gts:
-            raise EvaluationError(f"{p}: no ground truth {stem}.npy or {stem}.png in {gt_dir}")
-    for stem, p in gts.items():
-        if stem not in preds:
-            raise EvaluationError(f"{p}: no prediction {stem}.npy in {pred_dir}")
+    pngs = {p: _read_gt_png(p) for p in gts.values() if p.suffix == ".png"}
+    problem = None if explicit_scale else convention_problem(pre, pngs)
+    if problem:
+        raise EvaluationError(problem)
+    for key, p in preds.items():
+        if key not in gts:
+            g = f"{key}{pre.gt_suffix}"
+            raise EvaluationError(f"{p}: no ground truth {g}.npy or {g}.png in {gt_dir}")
+    for key, p in gts.items():
+        if key not in preds:
+            also = f" or {key}{pre.pred_suffix}.npy" if pre.pred_suffix else ""
+            raise EvaluationError(f"{p}: no prediction {key}.npy{also} in {pred_dir}")
     stems = sorted(preds)
+
+    def gt_depth(path: Path) -> np.ndarray:
+        return _png_depth(pngs[path], gt_png_scale, pre.invalid) if path in pngs else _load_gt_npy(path)
+
     report = evaluate_depth(
-        [_load_gt(gts[s], gt_png_scale, pre.invalid) for s in stems],
+        [gt_depth(gts[s]) for s in stems],
         [_load_pred(preds[s]) for s in stems],
         names=stems,
         min_depth=min_depth,
@@ -394,6 +479,7 @@ __all__ = [
     "DepthReport",
     "ImageDepthErrors",
     "compute_depth_errors",
+    "convention_problem",
     "depth_preset",
     "depth_errors_from_pixels",
     "evaluate_depth",

@@ -122,7 +122,7 @@ def make_folders(tmp_path: Path, rng, n=3, png_stems=("0001",)):
     for i in range(n):
         stem = f"{i:04d}"
         gt = np.round(rng.uniform(1.0, 70.0, (24, 32)) * 256.0) / 256.0  # exactly representable in PNG
-        gt[rng.random(gt.shape) < 0.4] = 0.0
+        gt[rng.random(gt.shape) < 0.75] = 0.0  # sparse, as KITTI's LiDAR (a dense 4:3 map is a depth camera's)
         pred = (gt + 0.3) * 0.1
         if stem in png_stems:
             assert cv2.imwrite(str(gt_dir / f"{stem}.png"), np.round(gt * 256.0).astype(np.uint16))
@@ -196,8 +196,11 @@ def test_7scenes_preset_reads_millimetres(tmp_path):
     assert data["depth_preset"] == "7scenes" and data["gt_png_value_per_m"] == 1000.0 and data["max_depth_m"] == 10.0
     table = format_depth_table(report)
     assert "preset 7scenes" in table and "metres x 1000" in table and "0.1..10 m" in table
-    # The same PNG read as KITTI's metres x 256 is wrong (the reason for the preset) ...
-    kitti = evaluate_depth_folders(pred_dir, gt_dir, median_scaling=False, garg_crop=False)
+    # The same PNG read as KITTI's metres x 256 is wrong (the reason for the preset): refused ...
+    with pytest.raises(EvaluationError, match=r"frame-000000\.png: holds 65535.*--preset 7scenes"):
+        evaluate_depth_folders(pred_dir, gt_dir, median_scaling=False, garg_crop=False)
+    # ... unless the scale is given: then it is read as told (and wrong) ...
+    kitti = evaluate_depth_folders(pred_dir, gt_dir, gt_png_scale=256.0, median_scaling=False, garg_crop=False)
     assert kitti.png_scale == 256.0 and kitti.max_depth == 80.0 and kitti.metrics.rmse > 1.0
     # ... and an explicit scale matches the preset's.
     explicit = evaluate_depth_folders(pred_dir, gt_dir, gt_png_scale=1000.0, min_depth=0.1, max_depth=10.0,
@@ -223,3 +226,72 @@ def test_real_7scenes_png_folder_with_the_preset(shared_data, tmp_path):
     report = evaluate_depth_folders(tmp_path / "pred", tmp_path / "gt", preset="7scenes", median_scaling=False)
     assert report.per_image[0].num_pixels == valid.sum() > 0.5 * raw.size
     assert report.metrics.rmse == pytest.approx(0.05, rel=1e-4)
+
+
+def _sevenscenes_pairs(tmp_path, shared_data, n=3):
+    """A 7-Scenes folder as the data set has it (colour, depth, pose per frame) and predictions
+    named as ``scslam infer`` names them for it (``frame-NNNNNN.color.npy``), 0.05 m too far."""
+    import shutil
+
+    import cv2
+
+    src = shared_data / "7scenes_redkitchen"
+    gt_dir, pred_dir = tmp_path / "seq", tmp_path / "pred"
+    gt_dir.mkdir()
+    pred_dir.mkdir()
+    raws = []
+    for i in range(n):
+        for kind in ("color.jpg", "depth.png", "pose.txt"):
+            shutil.copy(src / f"frame-{i:06d}.{kind}", gt_dir / f"frame-{i:06d}.{kind}")
+        raw = cv2.imread(str(src / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        np.save(pred_dir / f"frame-{i:06d}.color.npy", np.where(raw > 0, raw / 1000.0 + 0.05, 1.0).astype(np.float32))
+        raws.append(raw)
+    return pred_dir, gt_dir, raws
+
+
+def test_the_7scenes_preset_pairs_infer_outputs_with_7scenes_depth_files(tmp_path, shared_data):
+    """Issue 37.6: frame-NNNNNN.color.npy (infer's) pairs with frame-NNNNNN.depth.png."""
+    pred_dir, gt_dir, raws = _sevenscenes_pairs(tmp_path, shared_data)
+    report = evaluate_depth_folders(pred_dir, gt_dir, preset="7scenes", median_scaling=False)
+    assert [p.name for p in report.per_image] == ["frame-000000", "frame-000001", "frame-000002"]
+    valid = (raws[0] > 100) & (raws[0] < 10000)
+    assert report.per_image[0].num_pixels == valid.sum()
+    assert report.metrics.rmse == pytest.approx(0.05, rel=1e-4)
+    (pred_dir / "frame-000002.color.npy").unlink()
+    with pytest.raises(EvaluationError, match=r"frame-000002\.depth\.png: no prediction frame-000002\.npy or "
+                                              r"frame-000002\.color\.npy"):
+        evaluate_depth_folders(pred_dir, gt_dir, preset="7scenes")
+
+
+def test_kitti_preset_refuses_dense_millimetre_pngs(tmp_path, shared_data):
+    """Issue 37.6: the default kitti preset on a depth camera's millimetres is refused, not scored."""
+    import shutil
+
+    pred_dir, gt_dir, _ = _sevenscenes_pairs(tmp_path, shared_data)
+    with pytest.raises(EvaluationError, match=r"frame-000000\.depth\.png: a 7-Scenes depth map .*--preset 7scenes"):
+        evaluate_depth_folders(pred_dir, gt_dir)
+    renamed = tmp_path / "renamed"  # the same maps under names that pair with the predictions as they are
+    renamed.mkdir()
+    for p in sorted(gt_dir.glob("*.depth.png")):
+        shutil.copy(p, renamed / p.name.replace(".depth", ".color"))
+    with pytest.raises(EvaluationError, match=r"frame-000000\.color\.png: 640x480 depth measured at \d+% of the "
+                                              r"pixels.*--preset 7scenes"):
+        evaluate_depth_folders(pred_dir, renamed)
+    told = evaluate_depth_folders(pred_dir, renamed, gt_png_scale=1000.0, min_depth=0.1, max_depth=10.0,
+                                  garg_crop=False, median_scaling=False)  # a scale given is taken as given
+    assert told.num_images == 3 and told.metrics.rmse == pytest.approx(0.05, rel=1e-4)
+
+
+def test_7scenes_preset_refuses_sparse_wide_lidar_pngs(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(5)
+    (tmp_path / "gt").mkdir()
+    (tmp_path / "pred").mkdir()
+    gt = rng.uniform(5.0, 60.0, (40, 132))
+    gt[rng.random(gt.shape) < 0.9] = 0.0  # 10 % measured, KITTI's 3.3:1 frame
+    assert cv2.imwrite(str(tmp_path / "gt" / "000000.png"), np.round(gt * 256).astype(np.uint16))
+    np.save(tmp_path / "pred" / "000000.npy", np.ones((40, 132), np.float32))
+    with pytest.raises(EvaluationError, match=r"000000\.png: 132x40 depth measured at 10% .*--preset kitti"):
+        evaluate_depth_folders(tmp_path / "pred", tmp_path / "gt", preset="7scenes")
+    assert evaluate_depth_folders(tmp_path / "pred", tmp_path / "gt").num_images == 1  # kitti: as it should be
