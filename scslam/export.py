@@ -100,19 +100,13 @@ def export_geometry(src: str | os.PathLike, dst: str | os.PathLike, overwrite: b
 def trajectory_format(path: str | os.PathLike) -> str:
     """``"kitti"`` or ``"tum"`` from the number of columns of the first data line."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: trajectory file not found")
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            n = len(line.split())
-            if n == 12:
-                return "kitti"
-            if n == 8:
-                return "tum"
-            raise DatasetError(f"{path}:{lineno}: {n} columns; expected 12 (KITTI) or 8 (TUM)")
+    for lineno, line in data_lines(path, "trajectory"):  # a file that is not text: one DatasetError
+        n = len(line.split())
+        if n == 12:
+            return "kitti"
+        if n == 8:
+            return "tum"
+        raise DatasetError(f"{path}:{lineno}: {n} columns; expected 12 (KITTI) or 8 (TUM)")
     raise DatasetError(f"{path}: trajectory file is empty")
 
 

@@ -108,3 +108,20 @@ def test_eval_depth_7scenes_preset(tmp_path, capsys):
     assert main(base + ["--depth-scale", "1000", "--max-depth", "10", "--min-depth", "0.1", "--no-garg-crop"]) == 0
     printed = capsys.readouterr().out
     assert "metres x 1000" in printed and "preset kitti" in printed
+
+
+def test_a_binary_trajectory_is_one_line_for_eval_odom_and_export(tmp_path, capsys):
+    """Issue 37.7: a binary --est (or export source) is the same one-line error as a binary --gt."""
+    gt = tmp_path / "gt.tum"
+    gt.write_text("".join(f"{i} {i} 0 0 0 0 0 1\n" for i in range(5)))
+    for name in ("binary.bin", "binary.txt", "binary.tum"):
+        binary = tmp_path / name
+        binary.write_bytes(b"\x89\xff\xfe\x00\x01 binary")
+        for argv in (["eval-odom", "--gt", str(gt), "--est", str(binary)],
+                     ["eval-odom", "--gt", str(binary), "--est", str(gt)],
+                     ["export", str(binary), str(tmp_path / "out.tum")],
+                     ["export", str(binary), str(tmp_path / "out.txt")]):
+            assert main(argv) == 2, argv
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and f"{name}: " in err[0] and "not text" in err[0], (argv, err)
+    assert not (tmp_path / "out.tum").exists() and not (tmp_path / "out.txt").exists()
