@@ -56,6 +56,19 @@ def write_with(path: str | os.PathLike, writer: Callable[[Path], Any]) -> Path:
     return _common_io.write_with(path, writer, error=OutputError)
 
 
+def make_folder(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """Create ``path`` (and its parents) if missing and check it can be written: a folder an
+    output goes into, made before the work that fills it. OutputError naming it otherwise."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot create the {what} ({exc.strerror or exc})") from None
+    if not os.access(path, os.W_OK):
+        raise OutputError(f"{path}: the {what} is not writable")
+    return path
+
+
 def prepare_run_dir(path: str | os.PathLike, overwrite: bool = False) -> Path:
     """Create an output folder; refuse an existing non-empty one unless ``overwrite``."""
     path = Path(path)

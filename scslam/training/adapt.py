@@ -330,11 +330,12 @@ def adapt_weights(
         stage: called with a line when a phase starts.
 
     Raises:
-        ConfigError: bad settings; DatasetError: an input too short for one snippet.
+        ConfigError: bad settings; DatasetError: an input too short for one snippet; OutputError:
+        ``out``'s folder or ``work_dir`` cannot be made or written (said before any work).
     """
     from frontend.networks.checkpoints import save_checkpoint
     from scslam.datasets import open_from_config
-    from scslam.io import write_json
+    from scslam.io import make_folder, write_json
     from scslam.training.sources import InMemory
 
     say = stage or (lambda line: None)
@@ -349,6 +350,9 @@ def adapt_weights(
         if record is not None:
             return AdaptResult(out, record, reused=True, photo_before=record["photo_before"],
                                photo_after=record["photo_after"], steps=record["steps"])
+    work = Path(work_dir) if work_dir is not None else out.parent / "adapt"
+    make_folder(out.parent, "folder of the adapted weights")  # before the minutes of work, not after
+    make_folder(work, "adaptation's work folder")
     t0 = time.perf_counter()
     size = adapt_size(cfg, weights)
     seq = open_from_config(dataclasses.replace(cfg.data, width=size[0], height=size[1]))
@@ -357,8 +361,7 @@ def adapt_weights(
     if len(source) < 1 + (cfg.train.sequence_length - 1) * max(1, a.skip):
         raise DatasetError(f"{seq.name}: {len(source)} frames are too few to adapt on "
                            f"({cfg.train.sequence_length}-frame snippets, adapt.skip {a.skip})")
-    job = _Adaptation(cfg, weights, size, source, Path(work_dir) if work_dir is not None else out.parent / "adapt",
-                      progress, device)
+    job = _Adaptation(cfg, weights, size, source, work, progress, device)
     if a.skip == 0:
         say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
             f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")

@@ -135,7 +135,7 @@ def open_stream(app_id: str, record: str | os.PathLike | None = None, viewer: bo
 
     Raises:
         VizError: rerun-sdk missing, neither sink asked for, no display for the viewer.
-        OutputError: ``record``'s folder does not exist.
+        OutputError: ``record``'s folder does not exist or cannot be written.
     """
     from scslam.errors import OutputError
 
@@ -143,16 +143,28 @@ def open_stream(app_id: str, record: str | os.PathLike | None = None, viewer: bo
     if record is None and not viewer:
         raise VizError("open_stream: give record=FILE.rrd, viewer=True or both")
     path = None if record is None else Path(record)
-    if path is not None and not path.parent.is_dir():
-        raise OutputError(f"--record {path}: folder {path.parent} does not exist")
+    part = None if path is None else path.with_name(path.name + ".part")
+    if path is not None:
+        if not path.parent.is_dir():
+            raise OutputError(f"--record {path}: folder {path.parent} does not exist")
+        try:  # the SDK says a file it cannot create with a RuntimeError: ask the folder first
+            part.open("wb").close()
+        except OSError as exc:
+            raise OutputError(f"--record {path}: cannot write there ({exc.strerror or exc})") from None
     sinks = []
     if viewer:
         start_viewer(port, memory_limit)
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
-    if path is not None:
-        sinks.append(rr.FileSink(str(path.with_name(path.name + ".part"))))
+    if part is not None:
+        sinks.append(rr.FileSink(str(part)))
     # a recording id of its own: the SDK's default is one per process (run and view in one process
     # would write two files of one recording)
     rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
-    rec.set_sinks(*sinks, default_blueprint=blueprint)
+    try:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+    except RuntimeError as exc:
+        if part is not None:
+            part.unlink(missing_ok=True)
+        where = f"--record {path}" if path is not None else "--viz"
+        raise OutputError(f"{where}: {' '.join(str(exc).split())}") from None
     return VizStream(rec, path)
