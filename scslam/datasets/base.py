@@ -358,6 +358,17 @@ class ImageFileSequence(ImageSequence):
         return list(self._files)
 
 
+def time_order_problem(previous: float, t: float) -> str | None:
+    """The one rule for frame times, whatever gives them (``data.timestamps``, a reader,
+    :meth:`scslam.Slam.track`): each frame's time is later than the one before it, as a TUM
+    trajectory and matching by time need. None when ``t`` keeps it, else what is wrong, to follow
+    the frame's name in a message."""
+    if t > previous:
+        return None
+    return (f"({t}) is {'the same as' if t == previous else 'before'} the time of the frame before it "
+            f"({previous}); each frame's time must be later than the one before")
+
+
 def frame_times(path: Path, parse: Callable[[Path], np.ndarray], files: SizedFrames, fps: float,
                 where: str | None = None) -> np.ndarray:
     """Seconds of each image in ``files``: read from ``path`` by ``parse``, or ``i / fps`` when

@@ -49,6 +49,7 @@ from scslam.datasets.base import (
     list_images,
     read_rgb,
     require_file,
+    time_order_problem,
 )
 from scslam.datasets.image_kinds import check_same_kind
 from scslam.datasets.textfiles import read_scalars
@@ -195,13 +196,15 @@ def read_timestamps(path: PathLike, n: int, where: str) -> np.ndarray:
 
     Raises:
         DatasetError: missing file, a line that is not one number, another count than ``n``,
-            times that go backwards; the message names the file.
+            a time not later than the one before it; the message names the file.
     """
     path = require_file(Path(path), "data.timestamps: one time in seconds per frame")
     times = frame_times(path, lambda p: read_scalars(p, "timestamp"), range(n), DEFAULT_FPS, where=where)
-    if len(times) > 1 and np.any(np.diff(times) < 0):
-        i = int(np.argmax(np.diff(times) < 0)) + 1
-        raise DatasetError(f"{path}: timestamp {i + 1} ({times[i]}) is before the one above it (data.timestamps)")
+    bad = np.flatnonzero(np.diff(times) <= 0)  # the rule of time_order_problem, on the whole file
+    if len(bad):
+        i = int(bad[0]) + 1
+        raise DatasetError(f"{path}: timestamp {i + 1} {time_order_problem(times[i - 1], times[i])} "
+                           "(data.timestamps)")
     return times
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from backend.mapping import TSDFConfig
 from scslam.config import Config
 from scslam.datasets import Frame
+from scslam.datasets.base import time_order_problem
 from scslam.errors import ConfigError, DatasetError, SlamStateError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam.frontends import FrontEnd, network_front_end
@@ -273,10 +274,12 @@ class Slam:
 
         Args:
             image: ``(H, W, 3)`` uint8 RGB, the size of the first frame (and ``size``).
-            t: its time in seconds (default: its index, 0, 1, ...).
+            t: its time in seconds (default: its index, 0, 1, ...), later than the frame
+                before's (the rule of ``data.timestamps`` files).
 
         Raises:
-            DatasetError: a wrong dtype, shape or time.
+            DatasetError: a wrong dtype, shape or time (not a finite number, or not later than
+                the time before).
             SlamStateError: after :meth:`finish`.
         """
         index = len(self._timestamps)
@@ -296,6 +299,9 @@ class Slam:
             raise DatasetError(f"frame {len(self._timestamps)}: time must be a number, got {frame.timestamp!r}") from None
         if not math.isfinite(t):
             raise DatasetError(f"frame {len(self._timestamps)}: time must be finite, got {t}")
+        problem = time_order_problem(self._timestamps[-1], t) if self._timestamps else None
+        if problem:  # as data.timestamps files: a TUM trajectory needs one increasing time per frame
+            raise DatasetError(f"frame {len(self._timestamps)}: time {problem}")
         self._timestamps.append(t)  # first: Ctrl-C within add_frame may leave the frame tracked
         self.system.add_frame(frame, position)
 

@@ -192,3 +192,27 @@ def test_import_scslam_stays_light():
             "print(heavy, scslam.__version__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.startswith("[] ")
+
+
+def test_times_must_increase_as_in_a_timestamps_file(tmp_path):
+    """Issue 37.11: Slam.track keeps the rule of data.timestamps (each time later than the one
+    before), so the TUM file it writes has increasing stamps."""
+    from scslam.datasets.folder import read_timestamps
+
+    frames = images(4)
+    slam = make_slam()
+    slam.track(frames[0], 0.0)
+    with pytest.raises(DatasetError, match=r"frame 1: time \(0\.0\) is the same as the time of the frame before"):
+        slam.track(frames[1], 0.0)
+    with pytest.raises(DatasetError, match=r"frame 1: time \(-1\.0\) is before the time of the frame before it"):
+        slam.track(frames[1], -1.0)
+    assert slam.num_frames == 1  # neither was tracked
+    slam.track(frames[1], 0.2)
+    slam.track(frames[2], 0.3)
+    result = slam.finish()
+    stamps, _ = read_tum(result.save(tmp_path / "run")["trajectory_opt_tum"])
+    assert np.all(np.diff(stamps) > 0)
+    for text, what in (("0\n0\n1\n", r"timestamp 2 \(0\.0\) is the same as"), ("0\n-1\n1\n", r"timestamp 2 \(-1\.0\) is before")):
+        (tmp_path / "times.txt").write_text(text)
+        with pytest.raises(DatasetError, match=what):
+            read_timestamps(tmp_path / "times.txt", 3, "3 images")
