@@ -219,10 +219,10 @@ loops:
 
 # tsdf: backend.config.TSDFConfig, plus enabled, every, max_blocks
 tsdf:
-  voxel_size: null           # voxel edge in depth units (0 = median depth of the first keyframe / voxels_per_depth)
-  voxels_per_depth: 64.0     # voxels per median depth of the first keyframe when voxel_size is 0
+  voxel_size: null           # voxel edge in depth units (null = median depth of the first keyframe / voxels_per_depth)
+  voxels_per_depth: 64.0     # voxels per median depth of the first keyframe when voxel_size is null
   truncation_voxels: 4.0     # TSDF truncation distance in voxels
-  max_depth: null            # ignore depth beyond this, depth units (0 = max_depth_factor * median depth of the first keyframe)
+  max_depth: null            # ignore depth beyond this, depth units (null = max_depth_factor * median depth of the first keyframe)
   max_depth_factor: 3.0      # see max_depth
   min_depth: 0.0             # ignore depth at or below this, depth units
   min_observations: 1        # surface only from voxels seen by at least this many keyframes

@@ -270,3 +270,21 @@ def test_a_runs_config_records_every_path_key_absolute(tmp_path, monkeypatch):
               if is_setting(f) and f.metadata.get("path")}
     assert marked == set(path_keys)
     assert again.output.dir == "runs"  # not a path key (runs go under the working directory)
+
+
+def test_a_value_a_comment_promises_is_accepted():
+    """Issue 37.12: a key whose comment in default.yaml says "0 = ..." (or "null = ...") takes 0
+    (null); tsdf.voxel_size and tsdf.max_depth said "0 = auto" and refused 0."""
+    from scslam.config import key_comments
+
+    promised = {}
+    for key, comment in key_comments(DEFAULT_YAML).items():
+        for value in ("0", "null"):
+            if re.search(rf"(?<![\w.]){value} = ", comment):
+                promised[".".join(key) + "=" + value] = comment
+    for override, comment in promised.items():
+        try:
+            load_config([], [override])
+        except ConfigError as exc:
+            raise AssertionError(f"{override} refused ({exc}) though its comment says: {comment}") from None
+    assert "tsdf.voxel_size=null" in promised and "data.max_frames=0" in promised
