@@ -22,12 +22,13 @@ from scslam.trajectory import write_kitti_poses, write_tum
 #: Files :func:`scslam.slam.run.run_slam` writes besides the report's (:data:`scslam.report.REPORT_FILES`).
 RUN_FILES = (
     "config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "trajectory_f2f.tum", "trajectory_opt.tum",
-    "ground_truth.txt", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply",
+    "ground_truth.txt", "ground_truth.tum", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply",
 )
 
 
 def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndarray | None) -> dict[str, Path]:
-    """KITTI and TUM files of both trajectories (and ``ground_truth.txt`` when given)."""
+    """KITTI and TUM files of both trajectories, and of the ground truth when given
+    (``ground_truth.txt``, ``ground_truth.tum``: the frames' times, as the trajectories')."""
     written = {
         "trajectory_f2f": write_kitti_poses(out / "trajectory_f2f.txt", sol.f2f),
         "trajectory_opt": write_kitti_poses(out / "trajectory_opt.txt", sol.opt),
@@ -36,6 +37,8 @@ def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndar
     }
     if gt is not None:
         written["ground_truth"] = write_kitti_poses(out / "ground_truth.txt", gt)
+        if len(gt) == len(stamps):
+            written["ground_truth_tum"] = write_tum(out / "ground_truth.tum", stamps, gt)
     return written
 
 

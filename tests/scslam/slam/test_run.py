@@ -343,6 +343,11 @@ def test_export_mesh_cloud_and_trajectories(gt_run, tmp_path):
     np.testing.assert_allclose(p_new, p_run, atol=1e-6)
     kitti = export(tum, tmp_path / "opt.txt")
     np.testing.assert_allclose(read_kitti_poses(kitti), read_kitti_poses(out / "trajectory_opt.txt"), atol=1e-6)
+    # the ground truth too (issue 37.12: the hint named a ground_truth.tum that runs did not write)
+    gt_tum = export(out / "ground_truth.txt", tmp_path / "gt.tum")
+    t_gt, p_gt = read_tum(gt_tum)
+    np.testing.assert_array_equal(t_gt, t_run)
+    np.testing.assert_allclose(p_gt, read_kitti_poses(out / "ground_truth.txt"), atol=1e-6)
     with pytest.raises(OutputError, match="exists"):
         export(out / "mesh.ply", obj)
     with pytest.raises(OutputError, match="mesh is written as"):
