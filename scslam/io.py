@@ -69,14 +69,16 @@ def make_folder(path: str | os.PathLike, what: str = "output folder") -> Path:
     return path
 
 
-def prepare_run_dir(path: str | os.PathLike, overwrite: bool = False) -> Path:
-    """Create an output folder; refuse an existing non-empty one unless ``overwrite``."""
+def prepare_run_dir(path: str | os.PathLike, overwrite: bool = False, overwrite_hint: str = "--overwrite") -> Path:
+    """Create an output folder; refuse an existing non-empty one unless ``overwrite``
+    (``overwrite_hint``: how the caller's user asks for that, named in the message: the command
+    line's ``--overwrite``, an API's ``overwrite=True``)."""
     path = Path(path)
     if path.exists():
         if not path.is_dir():
             raise OutputError(f"{path}: exists and is not a folder")
         if any(path.iterdir()) and not overwrite:
-            raise OutputError(f"{path}: output folder exists and is not empty (use --overwrite)")
+            raise OutputError(f"{path}: output folder exists and is not empty (use {overwrite_hint})")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -144,7 +144,7 @@ class SlamResult(Solution):
         Raises:
             OutputError: the folder cannot be written, or holds files and not ``overwrite``.
         """
-        out = prepare_run_dir(folder, overwrite=overwrite)
+        out = prepare_run_dir(folder, overwrite=overwrite, overwrite_hint="save(..., overwrite=True)")
         written: dict[str, Path] = {}
         if len(self.f2f):
             written.update(write_trajectories(out, self, self.timestamps, None))

@@ -99,8 +99,9 @@ def test_save_writes_every_file_and_refuses_a_full_folder(result, tmp_path):
     kf = json.loads((out / "keyframes.json").read_text())
     assert kf["count"] == 4 and [k["frame"] for k in kf["keyframes"]] == [0, 3, 6, 9]
     assert json.loads((out / "loops.json").read_text())["verified"] == 0
-    with pytest.raises(OutputError, match="not empty"):
+    with pytest.raises(OutputError, match=r"not empty \(use save\(\.\.\., overwrite=True\)\)") as refused:
         result.save(out)
+    assert "--overwrite" not in str(refused.value)  # a Python caller has no command line (issue 37.12)
     result.save(out, overwrite=True)
 
 
