@@ -1,7 +1,7 @@
 """Comparing finished run folders: against a ground truth when there is one, else with each other.
 
 :func:`compare_runs` reads ``trajectory_f2f.txt`` and ``trajectory_opt.txt`` of each run folder
-(and ``metrics.json`` for keyframes and loops). With a ground truth for every run (each run's
+(and ``metrics.json``, else ``keyframes.json`` and ``loops.json``, for keyframes and loops). With a ground truth for every run (each run's
 ``ground_truth.txt``, or one KITTI / TUM file given for all) both trajectories are scored against
 it (KITTI t_err / r_err, ATE, RPE). Without one the runs are compared with each other: every
 trajectory against the first run's optimised one, after the same alignment, in that trajectory's
@@ -104,17 +104,33 @@ def _count(value: Any) -> int | None:
     return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
 
 
+def _read_json(path: Path) -> dict:
+    """A run's JSON file as a dict (empty when the file is missing)."""
+    if not path.is_file():
+        return {}
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise EvaluationError(f"{path}: cannot be read as JSON ({exc})") from None
+    return info if isinstance(info, dict) else {}
+
+
 def _summary(d: Path, name: str, f2f: np.ndarray, opt: np.ndarray) -> RunSummary:
-    info: dict = {}
-    metrics = d / "metrics.json"
-    if metrics.is_file():
-        try:
-            info = json.loads(metrics.read_text())
-        except (OSError, ValueError) as exc:
-            raise EvaluationError(f"{metrics}: cannot be read as JSON ({exc})") from None
+    """Keyframes and loops from ``metrics.json`` (``scslam run``), else from ``keyframes.json``
+    and ``loops.json`` (which ``SlamResult.save`` writes too)."""
+    info = _read_json(d / "metrics.json")
     run, loops = info.get("run") or {}, info.get("loops") or {}
-    return RunSummary(name, d, len(opt), _count(run.get("keyframes")), _count(loops.get("accepted")),
-                      _count(loops.get("used")), {"f2f": path_length(f2f), "opt": path_length(opt)})
+    keyframes = _count(run.get("keyframes")) if isinstance(run, dict) else None
+    accepted = _count(loops.get("accepted")) if isinstance(loops, dict) else None
+    used = _count(loops.get("used")) if isinstance(loops, dict) else None
+    if keyframes is None:
+        keyframes = _count(_read_json(d / "keyframes.json").get("count"))
+    if accepted is None or used is None:
+        saved = _read_json(d / "loops.json")
+        accepted = _count(saved.get("accepted")) if accepted is None else accepted
+        used = _count(saved.get("used")) if used is None else used
+    return RunSummary(name, d, len(opt), keyframes, accepted, used,
+                      {"f2f": path_length(f2f), "opt": path_length(opt)})
 
 
 def short_names(names: Sequence[str], width: int = MAX_NAME) -> list[str]:

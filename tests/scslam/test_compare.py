@@ -142,3 +142,17 @@ def test_cli_writes_table_json_and_plot(three_runs, tmp_path, capsys):
     fake_run(tmp_path / "with_gt", GT, GT, gt=GT)
     assert main(["compare", str(tmp_path / "with_gt"), *map(str, three_runs[:1])]) == 0
     assert "warning: " in capsys.readouterr().err
+
+
+def test_runs_saved_from_python_show_their_keyframes_and_loops(tmp_path):
+    """Issue 37.12: SlamResult.save writes keyframes.json and loops.json, no metrics.json; the
+    table took keyframes and loops from metrics.json only (n/a)."""
+    a = fake_run(tmp_path / "a", drifted(GT, 0.05), GT, keyframes=9, loops=(3, 2))
+    b = fake_run(tmp_path / "b", drifted(GT, 0.1), GT)
+    (b / "metrics.json").unlink()
+    (b / "keyframes.json").write_text(json.dumps({"count": 6, "skipped_frames": [], "keyframes": []}))
+    (b / "loops.json").write_text(json.dumps({"verified": 4, "accepted": 2, "used": 1, "loops": []}))
+    cmp = compare_runs([a, b])
+    assert [(r.keyframes, r.loops_accepted, r.loops_used) for r in cmp.runs] == [(9, 3, 2), (6, 2, 1)]
+    kf_line = next(line for line in cmp.table.splitlines() if line.startswith("keyframes"))
+    assert "n/a" not in kf_line and "6" in kf_line.split()
