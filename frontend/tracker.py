@@ -129,9 +129,23 @@ class Tracker:
     _count: int = field(default=0, init=False)
     _shape: Optional[tuple[int, ...]] = field(default=None, init=False)
     fallback_frames: list[tuple[int, str]] = field(default_factory=list, init=False)
-    #: Refinement outcomes: "accepted" and each reason a refinement was not accepted, counted.
-    refine_counts: dict[str, int] = field(default_factory=dict, init=False)
+    #: Refinement outcome of each frame refined, ``(index, "accepted" or why it was not)``.
+    refine_outcomes: list[tuple[int, str]] = field(default_factory=list, init=False)
     _ref: Optional[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default=None, init=False)
+
+    @property
+    def refine_counts(self) -> dict[str, int]:
+        """Refinement outcomes: "accepted" and each reason a refinement was not accepted, counted."""
+        return self.refine_counts_until(None)
+
+    def refine_counts_until(self, frames: int | None) -> dict[str, int]:
+        """:attr:`refine_counts` of the frames before index ``frames`` (None: all): those a
+        caller kept, when a window was cut short (Ctrl-C) after some of its frames were refined."""
+        counts: dict[str, int] = {}
+        for index, reason in self.refine_outcomes:
+            if frames is None or index < frames:
+                counts[reason] = counts.get(reason, 0) + 1
+        return counts
 
     def track(self, image: np.ndarray) -> list[TrackResult]:
         image = np.asarray(image)
@@ -241,7 +255,7 @@ class Tracker:
                 T_cur_kf = np.linalg.inv(T_world_cur) @ T_world_kf
                 out = self.refine_fn(key, kf_image, kf_depth, images[r.index], T_cur_kf)
                 reason = "accepted" if out.accepted else (out.reason or "rejected")
-                self.refine_counts[reason] = self.refine_counts.get(reason, 0) + 1
+                self.refine_outcomes.append((r.index, reason))
                 if out.accepted:
                     T_world_cur = T_world_kf @ np.linalg.inv(out.T_cur_kf)
                     r.refined = True

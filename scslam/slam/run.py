@@ -358,7 +358,7 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
         "network_size": None if getattr(front_end, "network_size", None) is None else list(front_end.network_size),
         "fallbacks": [[i, what] for i, what in system.fallbacks if i < n],
         # tracker.refine: how many refinements were accepted, and why the others were not
-        "refinement": dict(system.tracker.refine_counts) if system.aligner is not None else None,
+        "refinement": system.tracker.refine_counts_until(n) if system.aligner is not None else None,  # tracked only
         "refinement_method": cfg.tracker.refine if system.aligner is not None else None,
         "online_solver_error": system.online_error,
         # scslam run --adapt: the weights adapted to this input, and the photometric loss before and after

@@ -218,3 +218,24 @@ def test_a_refinement_that_barely_lowers_the_cost_leaves_the_start():
     assert DirectAligner(K).refine(0, kf, depth, cur, start).accepted
     with pytest.raises(FrontendError, match="min_gain"):
         AlignConfig(min_gain=1.0)
+
+
+def test_refinement_counts_of_the_frames_kept_when_a_window_is_cut_short():
+    """Issue 37.12: Ctrl-C within a window's refinements lost its frames but kept their counts
+    ("92 of 139 accepted" for 136 frames); the counts of the frames kept leave them out."""
+
+    class _Interrupting(_Fixed):
+        def __call__(self, *args):
+            if len(self.calls) == 5:  # frame 6: the third refinement of the second window
+                raise KeyboardInterrupt
+            return super().__call__(*args)
+
+    tracker, _ = _tracker(_Interrupting(np.eye(4)))
+    kept = []
+    rng = np.random.default_rng(0)
+    with pytest.raises(KeyboardInterrupt):
+        for _ in range(10):
+            kept += tracker.track(rng.integers(0, 255, (8, 12, 3), dtype=np.uint8))
+    assert [r.index for r in kept] == [0, 1, 2, 3]
+    assert tracker.refine_counts == {"accepted": 5}  # frames 1-5 were refined ...
+    assert tracker.refine_counts_until(len(kept)) == {"accepted": 3}  # ... of which 1-3 were kept
