@@ -239,11 +239,14 @@ def cmd_weights(args: argparse.Namespace) -> int:
 
 def _settings_summary(cfg) -> str:
     """The settings of a run that decide most of what it does (``--verbose``)."""
+    from scslam.datasets import reads_key
+
     d, r = cfg.data, cfg.run
-    source = f"sequence {d.sequence} of {d.root}" if d.kind in ("kitti_odometry", "kitti_raw") else str(d.root)
+    source = f"sequence {d.sequence} of {d.root}" if reads_key(d.kind, "sequence") else str(d.root)
+    camera = f", camera {d.camera}" if reads_key(d.kind, "camera") else ""  # a video or folder has one
     weights = f" ({r.weights})" if r.front_end == "network" and r.weights else ""
     return "\n".join([
-        f"settings: data {d.kind}, {source}, camera {d.camera}, {d.width}x{d.height}, max_frames {d.max_frames}",
+        f"settings: data {d.kind}, {source}{camera}, {d.width}x{d.height}, max_frames {d.max_frames}",
         f"settings: front end {r.front_end}{weights}, device {cfg.runtime.device}, threads {cfg.runtime.threads}",
         f"settings: tracker refine {cfg.tracker.refine}, keyframes {cfg.tracker.keyframe_mode}; loops "
         f"{'on' if cfg.loops.enabled else 'off'}; map {'on' if cfg.tsdf.enabled else 'off'}",

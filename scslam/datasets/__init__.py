@@ -40,8 +40,23 @@ __all__ = [
     "project_velodyne",
     "read_eigen_split",
     "read_intrinsics_yaml",
+    "reads_key",
     "subsequence",
 ]
+
+
+#: ``data.*`` keys that only some kinds read; every kind reads the others.
+_KIND_KEYS = {
+    "sequence": ("kitti_odometry", "kitti_raw"), "camera": ("kitti_odometry", "kitti_raw"),
+    "pattern": ("folder",), "mixed_images": ("folder",), "intrinsics": ("folder", "video"),
+    "timestamps": ("folder", "video"),
+}
+
+
+def reads_key(kind: str, key: str) -> bool:
+    """Whether input of ``data.kind`` ``kind`` reads ``data.<key>`` (a video has no
+    ``data.camera``, a 7-Scenes folder no ``data.sequence``): what a summary or a record names."""
+    return kind in _KIND_KEYS.get(key, (kind,))
 
 
 def parse_raw_sequence(sequence: str) -> tuple[str, str]:

@@ -51,10 +51,18 @@ def adapt_size(cfg: Any, weights: str | os.PathLike) -> tuple[int, int]:
 
 
 def input_identity(cfg: Any) -> dict:
-    """What names the adapted-on input: the ``data`` settings that pick the frames."""
+    """What names the adapted-on input: the ``data`` settings that pick the frames (None for
+    those its kind does not read: no ``sequence`` for a 7-Scenes folder, no ``camera`` for a video)."""
+    from scslam.datasets import reads_key
+
     d = cfg.data
-    return {"kind": d.kind, "root": str(Path(d.root).resolve()) if d.root else "", "sequence": str(d.sequence),
-            "camera": d.camera, "pattern": d.pattern, "start": d.start, "stride": d.stride,
+
+    def used(key: str, value: Any) -> Any:
+        return value if reads_key(d.kind, key) else None
+
+    return {"kind": d.kind, "root": str(Path(d.root).resolve()) if d.root else "",
+            "sequence": used("sequence", str(d.sequence)), "camera": used("camera", d.camera),
+            "pattern": used("pattern", d.pattern), "start": d.start, "stride": d.stride,
             "max_frames": d.max_frames}
 
 

@@ -55,3 +55,21 @@ def test_run_help_has_examples_and_the_most_used_settings(capsys):
     out = capsys.readouterr().out
     assert "examples:" in out and "scslam run --input" in out and "tracker.refine" in out
     assert "run_<sequence>" in out  # the --out default as default_run_dir makes it
+
+
+def test_the_settings_line_and_the_adaptation_record_name_only_what_the_input_reads(tmp_path):
+    """Issue 37.12: a video's settings line said "camera 2", a 7-Scenes folder's adaptation
+    record "sequence: 09" (KITTI's keys, which those inputs do not read)."""
+    from scslam.cli.commands import _settings_summary
+    from scslam.config import Config
+    from scslam.training.adapt_record import input_identity
+
+    cfg = Config()
+    cfg.data.kind, cfg.data.root = "video", str(tmp_path / "clip.mp4")
+    assert "camera" not in _settings_summary(cfg).splitlines()[0]
+    cfg.data.kind, cfg.data.root = "7scenes", str(tmp_path / "seq-01")
+    identity = input_identity(cfg)
+    assert identity["sequence"] is None and identity["camera"] is None and identity["kind"] == "7scenes"
+    cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(tmp_path), "06", 0
+    assert "sequence 06 of" in _settings_summary(cfg) and ", camera 0," in _settings_summary(cfg)
+    assert (input_identity(cfg)["sequence"], input_identity(cfg)["camera"]) == ("06", 0)
