@@ -36,7 +36,7 @@ eval:
   mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes (also the most mesh vertices scored)
   loop_truth_translation: 1.0  # with ground truth: a loop is true when its translation is this close to the truth (metres, after the trajectory's scale)
   loop_truth_rotation_deg: 5.0  # with ground truth: ... and its rotation this close (degrees)
-  revisit_distance: 10.0     # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall
+  revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, else a quarter of the ground truth's extent, 0.25-10 m)
 
 # synth: rendered synthetic sequences (scslam synth, scslam demo, train.dataset: synth)
 synth:

@@ -69,6 +69,29 @@ def _is_revisit(gt: np.ndarray, a: np.ndarray, b: np.ndarray, max_distance: floa
     return (d < max_distance) & (_angle_deg(R) < REVISIT_ANGLE_DEG)
 
 
+#: Kinds of driving data, where a revisit is within :data:`OUTDOOR_REVISIT_M` of the first visit.
+DRIVING_KINDS = ("kitti_odometry", "kitti_raw")
+#: Revisit radius of driving data (metres): KITTI's lanes, a car passing the same place.
+OUTDOOR_REVISIT_M = 10.0
+#: Elsewhere (7-Scenes, own footage with ground truth) the radius is this share of the ground
+#: truth's extent (the diagonal of the box its positions fill), between the bounds below.
+REVISIT_EXTENT_SHARE = 0.25
+INDOOR_REVISIT_MIN_M = 0.25
+
+
+def revisit_radius(kind: str, gt: np.ndarray) -> float:
+    """The revisit radius in metres for loop recall (``eval.revisit_distance: 0``, automatic):
+    :data:`OUTDOOR_REVISIT_M` for driving data; otherwise :data:`REVISIT_EXTENT_SHARE` of the
+    ground truth's extent, at least :data:`INDOOR_REVISIT_MIN_M` and at most
+    :data:`OUTDOOR_REVISIT_M` (7-Scenes' kitchen, 1.9 m across: 0.47 m; a path 40 m across or
+    more: 10 m). ``gt``: ``(N, 4, 4)`` ground-truth poses in metres."""
+    if kind in DRIVING_KINDS:
+        return OUTDOOR_REVISIT_M
+    positions = np.asarray(gt, dtype=np.float64)[:, :3, 3]
+    extent = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) if len(positions) else 0.0
+    return float(np.clip(REVISIT_EXTENT_SHARE * extent, INDOOR_REVISIT_MIN_M, OUTDOOR_REVISIT_M))
+
+
 @dataclass
 class LoopTruth:
     """Verified loops against the ground truth.
@@ -256,7 +279,8 @@ def write_run_report(
         scale = reports[OPT].alignment.scale if reports is not None else 1.0
         truth = attempt(failures, "loop scoring", loop_truth, loops, [k.frame for k in keyframes], gt,
                         cfg.loops.exclude_recent, scale, cfg.eval.loop_truth_translation,
-                        cfg.eval.loop_truth_rotation_deg, cfg.eval.revisit_distance)
+                        cfg.eval.loop_truth_rotation_deg,
+                        cfg.eval.revisit_distance or revisit_radius(cfg.data.kind, gt))
     frames = max(1, int(run_info["frames"]))
     metrics: dict[str, Any] = {
         "run": run_info,

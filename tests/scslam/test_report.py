@@ -35,3 +35,37 @@ def test_loop_truth_counts_precision_and_recall():
     assert truth.revisit_queries == 5  # keyframes at frames 30, 32, ..., 38
     assert truth.recall == pytest.approx(1 / 5)
     assert loop_truth(loops, kf, gt, exclude_recent=5, scale=1.0).true[0] is False  # wrong units
+
+
+def test_revisit_radius_follows_the_data(shared_data, tmp_path):
+    """Issue 37.12: 7-Scenes loop recall used KITTI's 10 m revisit radius ("recall 0.000 over 34
+    keyframes": every keyframe of a 2 m kitchen was a revisit); eval.revisit_distance 0 picks an
+    indoor radius from the ground truth's extent, 10 m on driving data."""
+    import json
+    import shutil
+
+    from scslam.config import Config
+    from scslam.report import OUTDOOR_REVISIT_M, revisit_radius
+    from scslam.slam.run import run_slam
+
+    room = np.repeat(np.eye(4)[None], 3, axis=0)
+    room[:, :3, 3] = [[0, 0, 0], [1.2, 0.0, 0.0], [1.2, 1.6, 0.0]]  # 2 m across
+    assert revisit_radius("7scenes", room) == pytest.approx(0.5)
+    assert revisit_radius("folder", path(40, step=2.0)) == OUTDOOR_REVISIT_M  # an outdoor path 80 m long
+    assert revisit_radius("kitti_odometry", room) == OUTDOOR_REVISIT_M
+    assert revisit_radius("video", room[:1]) == 0.25  # a camera that stayed put: the floor
+    seq = tmp_path / "kitchen"
+    seq.mkdir()
+    src = shared_data / "7scenes_redkitchen"
+    shutil.copy(src / "camera-intrinsics.txt", seq)
+    for p in sorted(src.glob("frame-*"))[: 3 * 40]:
+        shutil.copy(p, seq)
+    cfg = Config()
+    cfg.data.kind, cfg.data.root, cfg.run.front_end = "7scenes", str(seq), "ground_truth"
+    cfg.data.width, cfg.data.height, cfg.tsdf.enabled = 160, 120, False
+    run_slam(cfg, tmp_path / "run")
+    truth = json.loads((tmp_path / "run" / "metrics.json").read_text())["loops"]["truth"]
+    assert 0.25 <= truth["revisit_distance"] < 1.0
+    cfg.eval.revisit_distance = 3.0  # a radius given is taken as given
+    run_slam(cfg, tmp_path / "run3")
+    assert json.loads((tmp_path / "run3" / "metrics.json").read_text())["loops"]["truth"]["revisit_distance"] == 3.0
