@@ -1,7 +1,7 @@
 """rerun-sdk behind one door: imported only here, and streams opened without usage data.
 
 Usage data: Rerun's *viewer* (the ``rerun`` executable) collects anonymous usage data unless it is
-turned off. rerun-sdk 0.41 reads no environment variable of its own for that (the binaries check
+turned off. rerun-sdk (0.41 and 0.47 checked) reads no environment variable of its own for that (the binaries check
 only ``FORCE_RERUN_ANALYTICS``, to turn it on, and ``CI``, under which the analytics pipeline is
 never created); the SDK inside this process sends none when it writes recordings. So every
 ``rerun`` process scslam starts (the viewer of ``--viz``, ``rerun rrd`` in the tests) gets

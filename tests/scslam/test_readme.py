@@ -49,3 +49,22 @@ def test_the_python_api_example_runs(tmp_path, monkeypatch):
     assert len(written) == 1, "the example saves the result once"
     for name in ("trajectory_opt.txt", "trajectory_f2f.tum", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply"):
         assert (written[0] / name).is_file(), name
+
+
+def test_the_rerun_versions_the_docs_name_are_those_the_installer_takes():
+    """Issue 37.12: the README said rerun-sdk 0.41 (whose usage-data switch was checked) while the
+    installer took the newest. The viz extra stops at the newest version checked, and the README,
+    docs/running.md and the installed SDK agree with it."""
+    pyproject = (REPO / "pyproject.toml").read_text()
+    spec = re.search(r'^viz = \["rerun-sdk>=0\.(\d+),<0\.(\d+)"\]', pyproject, re.M)
+    assert spec, "the viz extra gives no upper bound on rerun-sdk: the installer takes versions nobody checked"
+    newest = f"0.{int(spec.group(2)) - 1}"
+    for doc in ("README.md", "docs/running.md"):
+        text = " ".join((REPO / doc).read_text().split())
+        assert re.search(rf"rerun-sdk.{{0,60}}?{re.escape(newest)}", text), f"{doc} does not name rerun-sdk {newest}"
+    try:
+        import rerun
+    except ImportError:
+        return
+    minor = int(rerun.__version__.split(".")[1])
+    assert int(spec.group(1)) <= minor < int(spec.group(2)), f"installed rerun-sdk {rerun.__version__} is outside the extra"
