@@ -71,7 +71,7 @@ def test_eval_depth_folders(tmp_path, capsys):
     pred.mkdir()
     gt.mkdir()
     for i in range(3):
-        depth = rng.uniform(2.0, 60.0, size=(40, 60)).astype(np.float32)
+        depth = rng.uniform(2.0, 60.0, size=(40, 132)).astype(np.float32)  # KITTI's wide frame (dense 3:2 reads as mm)
         cv2.imwrite(str(gt / f"{i:06d}.png"), np.round(depth * 256).astype(np.uint16))
         np.save(pred / f"{i:06d}.npy", depth * 0.37)  # right shape, wrong global scale
     out = tmp_path / "out"
