@@ -109,7 +109,7 @@ def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dic
     from scslam.slam.frontends import drifting_odometry
     from scslam.slam.settings import loop_closure_config
     from scslam.slam.system import LoopRecord
-    from scslam.report import loop_truth
+    from scslam.report import loop_truth, revisit_radius
     from scslam.synth import SyntheticSequence
 
     cfg = Config()
@@ -147,8 +147,9 @@ def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dic
                 metric.T_i_j[:3, 3] /= scales[frame_ids[c.i]]
             records.append(LoopRecord(metric, frame_ids[c.i], frame_ids[c.j]))
     r = cfg.eval
+    # the synthetic town is a KITTI-layout sequence: eval.revisit_distance 0 means 10 m there, as in a run
     truth = loop_truth(records, frame_ids, poses, config.exclude_recent, 1.0, r.loop_truth_translation,
-                       r.loop_truth_rotation_deg, r.revisit_distance)
+                       r.loop_truth_rotation_deg, r.revisit_distance or revisit_radius("kitti_odometry", poses))
     found = round((truth.recall or 0.0) * truth.revisit_queries)  # queries with a true accepted loop
     return {
         "seed": seed, "keyframes": len(views), "verified": len(records), "accepted": truth.accepted,
