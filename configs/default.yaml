@@ -37,7 +37,7 @@ eval:
   mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes (also the most mesh vertices scored)
   loop_truth_translation: 1.0  # with ground truth: a loop is true when its translation is this close to the truth (metres, after the trajectory's scale)
   loop_truth_rotation_deg: 5.0  # with ground truth: ... and its rotation this close (degrees)
-  revisit_distance: 10.0     # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall
+  revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, else a quarter of the ground truth's extent, 0.25-10 m)
 
 # synth: rendered synthetic sequences (scslam synth, scslam demo, train.dataset: synth)
 synth:
@@ -220,10 +220,10 @@ loops:
 
 # tsdf: backend.config.TSDFConfig, plus enabled, every, max_blocks
 tsdf:
-  voxel_size: null           # voxel edge in depth units (0 = median depth of the first keyframe / voxels_per_depth)
-  voxels_per_depth: 64.0     # voxels per median depth of the first keyframe when voxel_size is 0
+  voxel_size: null           # voxel edge in depth units (null = median depth of the first keyframe / voxels_per_depth)
+  voxels_per_depth: 64.0     # voxels per median depth of the first keyframe when voxel_size is null
   truncation_voxels: 4.0     # TSDF truncation distance in voxels
-  max_depth: null            # ignore depth beyond this, depth units (0 = max_depth_factor * median depth of the first keyframe)
+  max_depth: null            # ignore depth beyond this, depth units (null = max_depth_factor * median depth of the first keyframe)
   max_depth_factor: 3.0      # see max_depth
   min_depth: 0.0             # ignore depth at or below this, depth units
   min_observations: 1        # surface only from voxels seen by at least this many keyframes

@@ -49,6 +49,7 @@ from scslam.datasets.base import (
     list_images,
     read_rgb,
     require_file,
+    time_order_problem,
 )
 from scslam.datasets.image_kinds import check_same_kind
 from scslam.datasets.textfiles import read_scalars
@@ -223,14 +224,46 @@ def read_timestamps(path: PathLike, n: int, where: str) -> np.ndarray:
 
     Raises:
         DatasetError: missing file, a line that is not one number, another count than ``n``,
-            times that go backwards; the message names the file.
+            a time not later than the one before it; the message names the file.
     """
     path = require_file(Path(path), "data.timestamps: one time in seconds per frame")
     times = frame_times(path, lambda p: read_scalars(p, "timestamp"), range(n), DEFAULT_FPS, where=where)
-    if len(times) > 1 and np.any(np.diff(times) < 0):
-        i = int(np.argmax(np.diff(times) < 0)) + 1
-        raise DatasetError(f"{path}: timestamp {i + 1} ({times[i]}) is before the one above it (data.timestamps)")
+    bad = np.flatnonzero(np.diff(times) <= 0)  # the rule of time_order_problem, on the whole file
+    if len(bad):
+        i = int(bad[0]) + 1
+        raise DatasetError(f"{path}: timestamp {i + 1} {time_order_problem(times[i - 1], times[i])} "
+                           "(data.timestamps)")
     return times
+
+
+def select_images(path: PathLike, pattern: str = "", mixed_images: bool = False) -> list[Path]:
+    """The images of folder ``path`` an image-folder input reads (``scslam run``'s ``folder``,
+    ``scslam infer``), in natural name order: those ``pattern`` picks (a glob on the file names;
+    ``""`` or ``"*"`` = every image file), all of one kind and size unless ``mixed_images``.
+
+    Raises:
+        DatasetError: a missing folder, no image (matching ``pattern``), a pattern with a ``/``,
+            images of different kinds (the message suggests a pattern).
+    """
+    path = Path(path)
+    pattern = str(pattern or "*")
+    if "/" in pattern or "\\" in pattern:
+        raise DatasetError(f"data.pattern: a glob on file names inside {path}, without '/', got {pattern!r}")
+    if pattern == "*":
+        files = list_images(path, "image folder")
+    else:
+        try:
+            files = list_images(path, f"image folder, data.pattern {pattern!r}", pattern)
+        except DatasetError:
+            if not path.is_dir():
+                raise
+            n = len(list_images(path, "image folder"))
+            raise DatasetError(
+                f"{path}: no image file matches data.pattern {pattern!r} ({n} images in the folder)"
+            ) from None
+    if not mixed_images:
+        check_same_kind(path, files)
+    return files
 
 
 class ImageFolder(_Undistorting, ImageFileSequence):
@@ -256,23 +289,7 @@ class ImageFolder(_Undistorting, ImageFileSequence):
                  *, pattern: str = "", mixed_images: bool = False, timestamps: Optional[PathLike] = None,
                  ground_truth: Optional[PathLike] = None):
         path = Path(path)
-        pattern = str(pattern or "*")
-        if "/" in pattern or "\\" in pattern:
-            raise DatasetError(f"data.pattern: a glob on file names inside {path}, without '/', got {pattern!r}")
-        if pattern == "*":
-            self._files = list_images(path, "image folder")
-        else:
-            try:
-                self._files = list_images(path, f"image folder, data.pattern {pattern!r}", pattern)
-            except DatasetError:
-                if not path.is_dir():
-                    raise
-                n = len(list_images(path, "image folder"))
-                raise DatasetError(
-                    f"{path}: no image file matches data.pattern {pattern!r} ({n} images in the folder)"
-                ) from None
-        if not mixed_images:
-            check_same_kind(path, self._files)
+        self._files = select_images(path, pattern, mixed_images)
         cam = _as_intrinsics(intrinsics)
         self.fps = cam.fps or DEFAULT_FPS
         self.found = len(self._files)
