@@ -66,6 +66,15 @@ def main() -> None:
 
     def scored(self, *a, **k):
         score = real_score(self, *a, **k)
+        nets = (self.depth_net, self.pose_net) if not a else a[:2]
+        size = (k.get("size") or (a[2] if len(a) > 2 else None)) or self.size
+        was = [n.training for n in nets]
+        fe = judge.network_front_end(*nets, tuple(size), max(1, self.cfg.tracker.window))
+        whole = real_track(self.cfg, self.source, [range(len(self.source))], fe, self.size)  # the run, no map
+        for n, m in zip(nets, was):
+            n.train(m)
+        poses = np.stack([whole[i] for i in range(len(self.source))])
+        last["run_ate"] = evaluate_odometry(gt, poses, align="7dof", lengths=(1e9,), step=len(gt)).ate.rmse
         phase = self.phases[-1]["name"] if self.phases else "start"
         line = {"after": phase, "phases": len(self.phases), **score.as_dict(), **last,
                 "t": round(time.perf_counter() - t0, 1)}

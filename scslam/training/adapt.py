@@ -495,18 +495,22 @@ def adapt_weights(
 
 
 def _phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None]) -> None:
-    """Phase 1, the paper's losses (judged), then the teacher phases the settings ask for."""
+    """Phase 1, the paper's losses (scored, never undone: the final verdict weighs it with the rest),
+    then the teacher phases the settings ask for."""
     a = job.cfg.adapt
     teacher_term = a.teacher != "none" and a.teacher_weight > 0
     pose_fit = a.teacher != "none" and a.pose_fit_epochs > 0
     share = a.teacher_from if teacher_term else 1.0
     say("adapt: phase 1, the paper's losses" + (" (then the teacher pass)" if teacher_term or pose_fit else ""))
-    state = job.state()
     job.train_phase("photometric", _snippets(job.cfg, job.parts, job.skip),
                     max(1, round(a.steps * share)) if a.steps > 0 else UNLIMITED_STEPS, a.minutes * share,
                     {"teacher_weight": 0.0}, freeze_pose_encoder=a.freeze_pose_encoder)
-    if job.reference is not None:  # the photometric judge would only restate the loss just minimised
-        job.judge(state, "the paper's losses")
+    if job.reference is not None:  # not undone: a PoseNet trained at the frame step is not meant to track
+        # alone (the fits repair its consecutive-frame motion), and what it is for, the depth, the
+        # teacher and the fits build on; its score is the one the fits must then improve on
+        job.phases[-1]["judge_before"] = job.score.as_dict()
+        job.score = job.trajectory_score()
+        job.phases[-1]["judge_after"] = job.score.as_dict()
     if teacher_term or pose_fit:
         _teacher_phases(job, seq, t0, say, teacher_term, pose_fit)
 
