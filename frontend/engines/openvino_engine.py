@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from frontend.engines.cache import ModelCache, weights_digest
+from frontend.engines.signal_stack import keep_signal_stack
 from frontend.errors import FrontendError
 
 #: The IR file inside a cache entry.
@@ -185,7 +186,8 @@ class OpenVINOEngine:
         """Drop the compiled network and its buffers (its weights, the inference request's
         tensors); the next call compiles it again from the cache entry it was read from (an int8
         network keeps its calibration)."""
-        self._compiled = self._request = None
+        with keep_signal_stack():  # the plug-in frees the signal stack it gave this thread
+            self._compiled = self._request = None
 
     def _compile(self) -> None:
         """Compile the model once, batch dimension dynamic (as fast as per-batch static models
@@ -197,8 +199,9 @@ class OpenVINOEngine:
                   "ENABLE_CPU_PINNING": False}
         if self.threads:
             config["INFERENCE_NUM_THREADS"] = self.threads
-        self._compiled = ov.Core().compile_model(self._ov_model, "CPU", config)
-        self._request = self._compiled.create_infer_request()
+        with keep_signal_stack():  # the plug-in gives this thread a signal stack it frees later
+            self._compiled = ov.Core().compile_model(self._ov_model, "CPU", config)
+            self._request = self._compiled.create_infer_request()
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         """Run on float32 ``(B, 3, H, W)`` arrays; the outputs as float32 arrays (copies)."""

@@ -257,3 +257,25 @@ def test_a_released_int8_network_keeps_its_calibration(pose_net, tmp_path):
     fast.predict(imgs[1:], imgs[:-1])  # other frames: no new calibration, the same network
     assert len(_entries(tmp_path)) == 1
     assert np.array_equal(fast.predict(imgs[:-1], imgs[1:]), out)
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="sigaltstack's stack_t layout is Linux's")
+def test_networks_released_in_the_order_compiled_leave_the_thread_its_signal_stack(tmp_path):
+    # OpenVINO's CPU plug-in gives the compiling thread a signal stack per model and frees it with
+    # the model; released depth first, then pose (as the front end does after the frame loop), the
+    # thread was left with the depth network's freed stack, and the next signal handled on it
+    # (a second Ctrl-C while a run finished) ended the process with a segmentation fault
+    from frontend.engines.signal_stack import signal_stack
+
+    torch.manual_seed(0)
+    before = signal_stack()
+    assert before is not None
+    depth = DepthPredictor(build_depth_net("dispresnet", 18).eval(), SIZE, engine="openvino", cache_dir=tmp_path)
+    pose = PosePredictor(build_pose_net("posenet").eval(), SIZE, engine="openvino", cache_dir=tmp_path)
+    imgs = _images(2)
+    depth.predict(imgs)
+    pose.predict(imgs[:1], imgs[1:])
+    assert signal_stack() == before
+    depth.release()
+    pose.release()
+    assert signal_stack() == before
