@@ -13,12 +13,13 @@ This and :mod:`backend.mesh_image` (the mesh picture) are the back-end modules t
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Self
+from typing import Any, Self
 
 import cv2
 import numpy as np
@@ -242,14 +243,32 @@ class PlyWriter:
             raise BackendError(f"{self.path.parent}: output folder does not exist")
         self.num_vertices = 0
         self.num_faces = 0
-        self._parts = {"vertex": self._temporary("vertex")}
-        if faces:
-            self._parts["face"] = self._temporary("face")
+        self._parts: dict[str, Any] = {}
+        try:
+            self._parts["vertex"] = self._temporary("vertex")
+            if faces:
+                self._parts["face"] = self._temporary("face")
+        except BackendError:
+            self.discard()
+            raise
 
     def _temporary(self, what: str):
-        return tempfile.NamedTemporaryFile(
-            dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=f".{what}", delete=False
-        )
+        try:
+            return tempfile.NamedTemporaryFile(
+                dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=f".{what}", delete=False
+            )
+        except OSError as exc:
+            raise self._error(exc) from None
+
+    def _error(self, exc: OSError) -> BackendError:
+        """A failed write of the parts (a full disk...) as a :class:`BackendError` naming the file."""
+        return BackendError(f"{self.path}: cannot write ({exc.strerror or exc})")
+
+    def _write(self, what: str, records: np.ndarray) -> None:
+        try:
+            self._parts[what].write(records.view(np.uint8))  # the records' own bytes, not a copy
+        except OSError as exc:
+            raise self._error(exc) from None
 
     def add(self, vertices: np.ndarray, colors: np.ndarray, faces: np.ndarray | None = None) -> None:
         """Append a part: ``vertices`` (N, 3) float, ``colors`` (N, 3) uint8, ``faces`` (F, 3)
@@ -269,9 +288,9 @@ class PlyWriter:
             tri["n"] = 3
             tri["v"] = faces  # (non-negative, checked) then offset in place: no int64 copies of a large part
             tri["v"] += np.uint32(self.num_vertices)
-            self._parts["face"].write(tri.view(np.uint8))  # the records' own bytes, not a copy
+            self._write("face", tri)
             self.num_faces += len(faces)
-        self._parts["vertex"].write(records.view(np.uint8))
+        self._write("vertex", records)
         self.num_vertices += len(vertices)
 
     def _header(self) -> bytes:
@@ -288,7 +307,7 @@ class PlyWriter:
             with open(tmp, "wb") as out:
                 out.write(self._header())
                 for part in self._parts.values():
-                    part.flush()
+                    part.flush()  # an OSError here (the last buffered bytes) is the atomic writer's to name
                     with open(part.name, "rb") as src:
                         shutil.copyfileobj(src, out, 1 << 20)
 
@@ -300,7 +319,8 @@ class PlyWriter:
     def discard(self) -> None:
         """Remove the temporary files (nothing is written)."""
         for part in self._parts.values():
-            part.close()
+            with contextlib.suppress(OSError):  # a full disk fails the flush of the last buffered bytes
+                part.close()
             Path(part.name).unlink(missing_ok=True)
 
     def __enter__(self) -> Self:

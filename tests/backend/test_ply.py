@@ -84,3 +84,37 @@ def test_the_mesh_picture_is_the_same_from_compact_arrays(tmp_path):
         out.add(v, c, f)
     png = write_mesh_image(tmp_path / "mesh.ply", tmp_path / "mesh.png", size=(64, 48))
     assert np.array_equal(cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB), before)
+
+
+def test_a_full_disk_while_the_parts_are_written_names_the_file_and_leaves_nothing(tmp_path, monkeypatch):
+    import errno
+    import os
+    import tempfile
+
+    named = tempfile.NamedTemporaryFile
+    budget = {"bytes": 2000}  # the disk fills up within the second part
+
+    def small_disk(*args, **kwargs):
+        part = named(*args, **kwargs)
+        write = part.write
+
+        def limited(data):
+            data = bytes(memoryview(data))
+            if len(data) > budget["bytes"]:
+                write(data[: budget["bytes"]])
+                budget["bytes"] = 0
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            budget["bytes"] -= len(data)
+            return write(data)
+
+        part.write = limited
+        return part
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", small_disk)
+    rng = np.random.default_rng(0)
+    vertices, colors = rng.normal(size=(100, 3)), rng.integers(0, 255, (100, 3), dtype=np.uint8)
+    faces = rng.integers(0, 100, (50, 3))
+    with pytest.raises(BackendError, match=r"mesh\.ply: cannot write \(No space left on device\)"):
+        with PlyWriter(tmp_path / "mesh.ply", faces=True) as mesh:
+            mesh.add(vertices, colors, faces)
+    assert list(tmp_path.iterdir()) == []  # neither the mesh nor its parts
