@@ -243,6 +243,7 @@ run:
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
   keep_keyframes: false      # keep the spilled keyframe images and depths (RUN/keyframes/*.npz) after the run
   network_size: []           # [W, H] the networks run at (multiples of 32); [] = the weights file's training size, else the frames' size (data.width x data.height); an aspect change over 10 % is warned
+  partial_every: 100         # while tracking, rewrite RUN/trajectory_f2f.partial.txt (+ .tum), the frame-to-frame poses so far, every this many frames (0 = never): what a kill -9 or a power cut leaves; removed once the run's trajectories are written
 
 # adapt: self-supervised adaptation to the input itself (scslam adapt, scslam run --adapt): the paper's losses on
 # the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss

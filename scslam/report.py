@@ -327,8 +327,11 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
               written: Mapping[str, Path], timings: Mapping[str, float], elapsed: float) -> str:
     lines = [f"# SLAM run: {run_info['sequence']}", ""]
     if run_info["interrupted"]:
-        lines += [(f"**Interrupted** after {run_info['frames']} of {run_info['total_frames']} frames: "
-                  "the trajectories, the map and the plots hold the frames tracked so far."), ""]
+        by = f" ({run_info['signal']})" if run_info.get("signal") else ""
+        lines += [(f"**Interrupted**{by} after {run_info['frames']} of {run_info['total_frames']} frames: "
+                  "the trajectories, the map and the plots hold the frames tracked so far"
+                   + (f"; a second signal ({run_info['second_signal']}) skipped what Warnings lists."
+                      if run_info.get("second_signal") else ".")), ""]
     lines += [
         (f"- frames: {run_info['frames']} of {run_info['total_frames']}, {run_info['image_size'][0]}x"
         f"{run_info['image_size'][1]} pixels"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -29,6 +30,7 @@ from scslam.cli.adapting import add_adapt_parser
 from scslam.cli.console import Console, Progress, route_library_log
 from scslam.cli.viz import add_view_parser, add_viz_args
 from scslam.errors import ScslamError
+from scslam.slam.stopping import raise_on_stop_signals, signal_name, signal_of
 
 #: Examples and the most used settings, shown by ``scslam run --help``.
 RUN_EXAMPLES = """examples:
@@ -275,13 +277,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.console = Console(quiet=args.quiet, verbose=args.verbose)
     route_library_log(args.console)
     try:
-        needs = args.needs(args) if callable(args.needs) else args.needs
-        check_dependencies(needs, f"scslam {args.command}")
-        return int(args.func(args) or 0)
+        # SIGTERM (kill, timeout, a container stop, a scheduler's time limit) and SIGHUP stop a
+        # command as Ctrl-C does; scslam run records them instead while it tracks and finishes
+        with raise_on_stop_signals():
+            needs = args.needs(args) if callable(args.needs) else args.needs
+            check_dependencies(needs, f"scslam {args.command}")
+            return int(args.func(args) or 0)
     except ScslamError as exc:
         print(f"scslam {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"scslam {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = signal_of(exc)
+        by = "" if signum == signal.SIGINT else f" by {signal_name(signum)}"
+        print(f"scslam {args.command}: interrupted{by}", file=sys.stderr)
+        return 128 + signum  # the shell's convention: 130 for SIGINT, 143 for SIGTERM, 129 for SIGHUP
 

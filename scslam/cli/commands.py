@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 
 from scslam.cli.adapting import TrainBar, adaptation_lines, shipped_weights_note
@@ -287,11 +288,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if result.adaptation:
         for line in adaptation_lines(result.adaptation):
             console.info(line)
+    by = f" by {result.signal}" if result.signal not in (None, "SIGINT") else ""
     if result.interrupted and result.frames:
-        console.always(f"interrupted after {result.frames} of {result.total_frames} frames; "
+        console.always(f"interrupted{by} after {result.frames} of {result.total_frames} frames; "
                        "the outputs hold the frames tracked so far")
     elif result.interrupted:
-        console.always(f"interrupted before the first frame was tracked: no trajectory written "
+        console.always(f"interrupted{by} before the first frame was tracked: no trajectory written "
                        f"({result.total_frames} frames)")
     for warning in result.warnings:
         console.warn(warning)
@@ -313,7 +315,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.error(f"scslam run: error: {'; '.join(result.failures)}; everything else is written to "
                        f"{result.out_dir} (report.md, metrics.json name what failed)")
     write_text(log, console.text())
-    return 130 if result.interrupted else 2 if result.failures else 0
+    if result.interrupted:  # the shell's convention, 128 + the signal: 130 for Ctrl-C, 143 for SIGTERM
+        return 128 + int(getattr(signal, result.signal or "SIGINT"))
+    return 2 if result.failures else 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -354,5 +358,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"\nrun folder: {result.out_dir}")
     for label, path in result.outputs.items():
         print(f"  {label}: {path}")
+    stopped_by = (result.metrics.get("run") or {}).get("signal")  # Ctrl-C, SIGTERM, SIGHUP: as scslam run
+    if stopped_by:
+        print(f"interrupted: the outputs hold the frames tracked so far ({stopped_by})")
+        return 128 + int(getattr(signal, stopped_by))
     return 0
 

@@ -204,6 +204,12 @@ class RunSection:
     gt_scale_drift: float = 2e-4
     keep_keyframes: bool = False
     network_size: list[int] = field(default_factory=list)
+    partial_every: int = 100
+
+    def __post_init__(self) -> None:
+        if self.partial_every < 0:
+            raise ConfigError(f"RunSection.partial_every: expected 0 (off) or a positive number of frames, "
+                              f"got {self.partial_every}")
 
 
 @dataclass

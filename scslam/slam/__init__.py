@@ -11,6 +11,9 @@
 ``observer``       :class:`SlamObserver`: the hook an onlooker (``scslam.viz``) hears the run through
 ``settings``       the app's config onto the library dataclasses, ``scslam run``'s options
 ``threads``        :class:`Prefetcher` (frames read ahead), ``heap_trimmer``
+``frame_loop``     the frames of a run through :class:`Slam`, then the solve
+``run_folder``     the run folder made ready, the partial trajectory written while tracking
+``stopping``       :class:`StopSignals`: SIGINT, SIGTERM, SIGHUP recorded while a run lasts
 ``timing``         :class:`StageTimer`: seconds per stage, ``with timer.stage("map"):``
 =================  ==========================================================================
 

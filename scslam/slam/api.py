@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self
@@ -163,13 +164,15 @@ class SlamResult(Solution):
         """The map is on (``tsdf.enabled``) and there are keyframes to fuse."""
         return self._inputs is not None and self._inputs.config is not None and bool(self.keyframes)
 
-    def write_map(self, mesh_path: str | os.PathLike, cloud_path: str | os.PathLike) -> MapSummary:
+    def write_map(self, mesh_path: str | os.PathLike, cloud_path: str | os.PathLike,
+                  cancel: Callable[[], bool] | None = None) -> MapSummary:
         """Fuse the map straight into ``mesh_path`` and ``cloud_path`` (binary PLY), submap by
-        submap, without holding it in memory (:func:`~scslam.slam.mapping.build_map`)."""
+        submap, without holding it in memory (:func:`~scslam.slam.mapping.build_map`); ``cancel``,
+        asked before each keyframe, stops it with :class:`~scslam.slam.mapping.MapCancelled`."""
         inputs = self._map_inputs()
         return build_map(self.keyframes, inputs.store, self.keyframe_poses, self.keyframe_scales, inputs.K,
                          inputs.image_size, inputs.config, Path(mesh_path), Path(cloud_path), inputs.every,
-                         inputs.max_blocks)
+                         inputs.max_blocks, cancel)
 
 
 class Slam:

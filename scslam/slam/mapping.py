@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -22,6 +22,10 @@ import numpy as np
 from backend.mapping import PlyWriter, TSDFConfig, TSDFMap
 from frontend.geometry import scale_intrinsics
 from scslam.slam.keyframes import KeyframeRecord, KeyframeStore
+
+
+class MapCancelled(Exception):
+    """The fusion stopped before its next keyframe because ``cancel()`` said so; nothing is written."""
 
 
 @dataclass
@@ -135,14 +139,20 @@ def fuse_map(
     keyframes: list[KeyframeRecord], store: KeyframeStore, poses: Mapping[int, np.ndarray],
     scales: Mapping[int, float], K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig,
     mesh: GeometrySink, cloud: GeometrySink, every: int = 1, max_blocks: int = 0,
+    cancel: Callable[[], bool] | None = None,
 ) -> MapSummary:
     """Fuse every ``every``-th of ``keyframes`` (images and depths from ``store``) with the
     optimised ``poses`` (``T_world_kf (4, 4)``) and Sim(3) ``scales`` by id into ``mesh`` and
-    ``cloud`` (see :class:`SubmapFusion`)."""
+    ``cloud`` (see :class:`SubmapFusion`). ``cancel``, asked before each keyframe and before the
+    last submap is closed, stops the fusion with :class:`MapCancelled` when it returns True."""
     fusion = SubmapFusion(K, image_size, config, mesh, cloud, max_blocks)
     for kf in keyframes[:: max(1, int(every))]:
+        if cancel is not None and cancel():
+            raise MapCancelled("map fusion cancelled")
         image, depth = store.load(kf.id)
         fusion.integrate(image, depth, poses[kf.id], scales.get(kf.id, 1.0))
+    if cancel is not None and cancel():  # before the last submap's mesh is extracted
+        raise MapCancelled("map fusion cancelled")
     return fusion.finish()
 
 
@@ -150,6 +160,7 @@ def build_map(
     keyframes: list[KeyframeRecord], store: KeyframeStore, poses: Mapping[int, np.ndarray],
     scales: Mapping[int, float], K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig,
     mesh_path: Path, cloud_path: Path, every: int = 1, max_blocks: int = 0,
+    cancel: Callable[[], bool] | None = None,
 ) -> MapSummary:
     """:func:`fuse_map` into binary PLY files ``mesh_path`` and ``cloud_path`` (written part by
     part, then renamed into place).
@@ -161,9 +172,12 @@ def build_map(
         K: ``(3, 3)`` intrinsics of the ``image_size = (W, H)`` images.
         every: fuse every ``every``-th keyframe.
         max_blocks: voxel blocks per submap (0: one volume for all keyframes).
+        cancel: asked before each keyframe; True stops with :class:`MapCancelled`, and neither
+            file nor any temporary file of theirs is left.
     """
     with PlyWriter(mesh_path, faces=True) as mesh, PlyWriter(cloud_path) as cloud:
-        return fuse_map(keyframes, store, poses, scales, K, image_size, config, mesh, cloud, every, max_blocks)
+        return fuse_map(keyframes, store, poses, scales, K, image_size, config, mesh, cloud, every, max_blocks,
+                        cancel)
 
 
 @dataclass

@@ -26,6 +26,20 @@ RUN_FILES = (
 )
 
 
+#: The frame-to-frame trajectory of the frames tracked so far (KITTI and TUM), rewritten every
+#: ``run.partial_every`` frames while a run tracks: what a run killed outright (SIGKILL, a power
+#: cut) keeps. Removed once the run's trajectories are written.
+PARTIAL_FILES = ("trajectory_f2f.partial.txt", "trajectory_f2f.partial.tum")
+
+
+def write_partial_trajectory(out: Path, f2f: np.ndarray, stamps: np.ndarray) -> dict[str, Path]:
+    """:data:`PARTIAL_FILES`: ``f2f (N, 4, 4)`` ``T_world_cam`` of the frames tracked so far,
+    with their ``stamps (N,)``; each file written atomically (a kill leaves the last whole one)."""
+    txt, tum = PARTIAL_FILES
+    return {"trajectory_f2f_partial": write_kitti_poses(out / txt, f2f),
+            "trajectory_f2f_partial_tum": write_tum(out / tum, stamps, f2f)}
+
+
 def write_trajectories(out: Path, sol: Solution, stamps: np.ndarray, gt: np.ndarray | None) -> dict[str, Path]:
     """KITTI and TUM files of both trajectories (and ``ground_truth.txt`` when given)."""
     written = {

@@ -13,8 +13,7 @@ import copy
 import os
 import re
 import shutil
-import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,32 +21,31 @@ from typing import Any
 import numpy as np
 
 from scslam.config import Config, check_config, write_resolved_config
-from scslam.datasets import Frame, Sequence, frames_found, open_from_config
-from scslam.errors import ConfigError, DatasetError
-from scslam.io import prepare_run_dir, write_json
+from scslam.datasets import Sequence, frames_found, open_from_config
+from scslam.errors import ConfigError, DatasetError, OutputError, ScslamError
+from scslam.io import write_json
 from scslam.slam import threads
 from scslam.slam.api import Slam, SlamResult
+from scslam.slam.frame_loop import Progress, read_frames
+from scslam.slam.frame_loop import Tracked as _Tracked
+from scslam.slam.frame_loop import track as _track
 from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings, release_front_end
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
-from scslam.slam.mapping import MapSummary
+from scslam.slam.mapping import MapCancelled, MapSummary
 from scslam.slam.observer import SlamObserver
 from scslam.slam.outputs import (
-    RUN_FILES,
+    PARTIAL_FILES,
     keyframes_json,
     loops_json,
     score_synthetic_map,
     solver_json,
     write_trajectories,
 )
-from scslam.slam.threads import Prefetcher
+from scslam.slam.run_folder import KEYFRAME_DIR, LOG_FILE, PartialTrajectory, prepare_folder
+from scslam.slam.stopping import StopSignals, signal_name
 from scslam.slam.timing import STAGES, StageTimer
 
-#: Folder of the run that holds the spilled keyframes while the run lasts.
-KEYFRAME_DIR = "keyframes"
-#: What ``scslam run`` printed and warned, written by the command line when the run returns.
-LOG_FILE = "log.txt"
-
-Progress = Callable[[int, int | None], Any] | None
+__all__ = ["KEYFRAME_DIR", "LOG_FILE", "RunResult", "default_run_dir", "read_frames", "run_slam"]
 
 
 @dataclass
@@ -61,8 +59,11 @@ class RunResult:
         keyframes: keyframes.
         loops_verified / loops_accepted / loops_used: candidates verified, accepted by
             verification, and kept by the solver (GNC weight >= 0.5).
-        interrupted: the run was stopped by Ctrl-C (KeyboardInterrupt); every output (trajectories,
-            map, report, plots) holds the frames tracked so far.
+        interrupted: the run was stopped by a stop signal (Ctrl-C's SIGINT, SIGTERM, SIGHUP: see
+            :mod:`scslam.slam.stopping`) or a KeyboardInterrupt; every output (trajectories, map,
+            report, plots) holds the frames tracked so far. A second signal while the run finished
+            skipped the map and the plots (named in ``warnings``).
+        signal: the name of the first stop signal (``"SIGTERM"``), None when not interrupted.
         skipped_frames: frames left out under ``data.on_bad_frame: skip``, as
             ``{"index": position in the sequence, "reason": message}``.
         outputs: label -> path of every file written.
@@ -101,34 +102,12 @@ class RunResult:
     tracking_fps: float = 0.0
     failures: list[str] = field(default_factory=list)
     adaptation: dict | None = None
+    signal: str | None = None
 
     def stage_shares(self) -> dict[str, float]:
         """Fraction of the total time per stage."""
         total = self.timings.get("total", 0.0)
         return {s: (self.timings.get(s, 0.0) / total if total > 0 else 0.0) for s in STAGES}
-
-
-def read_frames(seq: Sequence, on_bad_frame: str = "stop",
-                skipped: list[dict] | None = None) -> Iterator[tuple[int, Frame]]:
-    """Yield ``(position, frame)`` for the frames of ``seq`` in order, one read at a time.
-
-    A frame that cannot be read (corrupt or truncated image, another size than the first...:
-    a :class:`DatasetError` of the reader) stops the iteration with that error when
-    ``on_bad_frame`` is ``"stop"``; under ``"skip"`` it is left out and appended to ``skipped``
-    as ``{"index": position, "reason": message}``.
-    """
-    if on_bad_frame not in ("stop", "skip"):
-        raise ConfigError(f"data.on_bad_frame: expected stop or skip, got {on_bad_frame!r}")
-    for i in range(len(seq)):
-        try:
-            frame = seq[i]
-        except DatasetError as exc:
-            if on_bad_frame == "stop":
-                raise DatasetError(f"{exc} (frame {i} of {len(seq)})") from None
-            if skipped is not None:
-                skipped.append({"index": i, "reason": str(exc)})
-            continue
-        yield i, frame
 
 
 def default_run_dir(cfg: Config) -> Path:
@@ -140,62 +119,9 @@ def default_run_dir(cfg: Config) -> Path:
     return Path(cfg.output.dir) / ("run_" + re.sub(r"[^A-Za-z0-9_.-]+", "_", name))
 
 
-@dataclass
-class _Tracked:
-    """What the frame loop saw: the position in the sequence of every frame handed to the
-    system, the frames skipped as unreadable, the read error that stopped it, Ctrl-C."""
-
-    positions: list[int] = field(default_factory=list)
-    skipped: list[dict] = field(default_factory=list)
-    stopped: DatasetError | None = None
-    interrupted: bool = False
-    seconds: float = 0.0  # wall-clock seconds of the frame loop, its last flush included
-
-
 def _prepare_folder(cfg: Config, out_dir: str | os.PathLike | None, overwrite: bool) -> Path:
-    """The run folder, emptied of a previous run's outputs, with an empty keyframe spill."""
-    from scslam.report import REPORT_FILES
-
-    out = prepare_run_dir(out_dir if out_dir is not None else default_run_dir(cfg), overwrite=overwrite)
-    for name in (*RUN_FILES, *REPORT_FILES, LOG_FILE):  # a rerun must not leave outputs of the last one behind
-        (out / name).unlink(missing_ok=True)
-    shutil.rmtree(out / KEYFRAME_DIR, ignore_errors=True)
-    (out / KEYFRAME_DIR).mkdir()
-    return out
-
-
-def _track(slam: Slam, seq: Sequence, cfg: Config, progress: Progress) -> tuple[SlamResult, _Tracked]:
-    """Every readable frame of ``seq`` through ``slam`` (read ahead on a thread with
-    ``runtime.prefetch``), then solved; Ctrl-C stops the reading and solves what was tracked."""
-    seen = _Tracked()
-    source = read_frames(seq, cfg.data.on_bad_frame, seen.skipped)
-    frames = Prefetcher(source, cfg.runtime.prefetch) if cfg.runtime.prefetch else source
-    start = time.perf_counter()
-    try:
-        try:
-            while True:
-                with slam.timer.stage("read"):
-                    try:
-                        item = next(frames, None)
-                    except DatasetError as exc:  # data.on_bad_frame: stop
-                        seen.stopped, item = exc, None
-                if item is None:
-                    break
-                position, frame = item
-                slam.add_frame(frame, position)
-                seen.positions.append(position)
-                if progress is not None:
-                    progress(position + 1, len(seq))
-            slam.flush()
-        except KeyboardInterrupt:
-            seen.interrupted = True
-        finally:
-            seen.seconds = time.perf_counter() - start
-            if isinstance(frames, Prefetcher):
-                frames.close()
-        return slam.finish(flush=False), seen
-    finally:
-        slam.close()  # the background loop detector, also when reading or tracking failed
+    """The run folder (:func:`~scslam.slam.run_folder.prepare_folder`; default :func:`default_run_dir`)."""
+    return prepare_folder(out_dir if out_dir is not None else default_run_dir(cfg), overwrite)
 
 
 @dataclass
@@ -236,35 +162,40 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
     set_threads(cfg.runtime.threads)
     seed_everything(cfg.runtime.seed)
     device = resolve_device(cfg.runtime.device)
-    adaptation = None
-    if adapt is not None:
-        if front_end is not None or cfg.run.front_end != "network":
-            raise ConfigError("--adapt: adaptation fine-tunes the network front end (run.front_end: network)")
-        if cfg.run.pose_weights:
-            raise ConfigError("--adapt: needs one weights file with both networks (run.pose_weights is set)")
-        from scslam.training.adapt import adapt_size
+    adaptation, out = None, None
+    try:
+        if adapt is not None:
+            if front_end is not None or cfg.run.front_end != "network":
+                raise ConfigError("--adapt: adaptation fine-tunes the network front end (run.front_end: network)")
+            if cfg.run.pose_weights:
+                raise ConfigError("--adapt: needs one weights file with both networks (run.pose_weights is set)")
+            from scslam.training.adapt import adapt_size
 
-        # weights that do not load, or a size the networks cannot adapt at, fail before the folder
-        # exists (the torch network alone: the front end is built once, on the adapted weights)
-        adapt_size(cfg, cfg.run.weights)
-        out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
-        adaptation = _adapt(cfg, out, device, adapt)
-        cfg.run.weights = str(adaptation.weights)
-        seed_everything(cfg.runtime.seed)
-    if front_end is None:
-        front_end = build_front_end(cfg, seq, device)
-    if adapt is None:
-        out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
-    config_file = write_resolved_config(cfg, out / "config.yaml")
-    slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer,
-                observer=observer)
-    run = _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
-               warnings=front_end_warnings(front_end, seq.image_size))
-    if adaptation is not None:
-        run.adaptation = adaptation.summary()
-        run.outputs["adapted_weights"] = adaptation.weights
-        run.warnings.extend(adaptation.warnings)
-    return run
+            # weights that do not load, or a size the networks cannot adapt at, fail before the folder
+            # exists (the torch network alone: the front end is built once, on the adapted weights)
+            adapt_size(cfg, cfg.run.weights)
+            out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
+            adaptation = _adapt(cfg, out, device, adapt)
+            cfg.run.weights = str(adaptation.weights)
+            seed_everything(cfg.runtime.seed)
+        if front_end is None:
+            front_end = build_front_end(cfg, seq, device)
+        if adapt is None:
+            out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
+        config_file = write_resolved_config(cfg, out / "config.yaml")
+        slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer,
+                    observer=observer)
+        run = _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
+                   warnings=front_end_warnings(front_end, seq.image_size))
+        if adaptation is not None:
+            run.adaptation = adaptation.summary()
+            run.outputs["adapted_weights"] = adaptation.weights
+            run.warnings.extend(adaptation.warnings)
+        return run
+    except BaseException:
+        if out is not None:  # the folder is prepared: its empty keyframe spill goes
+            shutil.rmtree(out / KEYFRAME_DIR, ignore_errors=True)
+        raise
 
 
 def _adapt(cfg: Config, out: Path, device: str, options: Mapping[str, Any]) -> Any:
@@ -286,9 +217,13 @@ def _write_files(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarr
     run.outputs["loops"] = write_json(run.out / "loops.json", loops_json(result.loops))
 
 
-def _write_map(run: _Run, result: SlamResult) -> MapSummary:
-    """mesh.ply and cloud.ply, fused from the spilled keyframes with the optimised poses."""
-    summary = result.write_map(run.out / "mesh.ply", run.out / "cloud.ply")
+def _write_map(run: _Run, result: SlamResult, stop: StopSignals) -> MapSummary | None:
+    """mesh.ply and cloud.ply, fused from the spilled keyframes with the optimised poses; None,
+    and neither file, when a second stop signal cancels the fusion (between two keyframes)."""
+    try:
+        summary = result.write_map(run.out / "mesh.ply", run.out / "cloud.ply", cancel=lambda: stop.hurry)
+    except MapCancelled:
+        return None
     run.outputs["mesh"], run.outputs["cloud"] = run.out / "mesh.ply", run.out / "cloud.ply"
     return summary
 
@@ -321,9 +256,10 @@ def _drop_keyframes(run: _Run) -> None:
 
 
 def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, gt: np.ndarray | None,
-            map_summary: MapSummary | None, trim: Callable[[], Any]) -> tuple[dict, str | None]:
+            map_summary: MapSummary | None, trim: Callable[[], Any], quick: bool = False) -> tuple[dict, str | None]:
     """Scores against the ground truth (trajectories, the map of a synthetic scene), then
-    metrics.json, the plots and report.md; ``(metrics, table)``."""
+    metrics.json, the plots and report.md; ``(metrics, table)``. ``quick``: neither the map's
+    score nor the plots."""
     from scslam.report import attempt, evaluate_run, write_run_report
 
     cfg, n = run.cfg, len(result.f2f)
@@ -331,12 +267,12 @@ def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, g
                if gt is not None and n >= 2 else None)
     map_score = (attempt(run.failures, "map scoring", score_synthetic_map, cfg, run.seq, result, gt,
                          run.outputs["mesh"], map_summary.depth_max)
-                 if reports is not None and map_summary is not None else None)
+                 if reports is not None and map_summary is not None and not quick else None)
     trim()
     written, metrics, table = write_run_report(
         run.out, _run_info(run, result, seen), reports, result, gt, cfg, dict(run.timer.seconds),
-        run.timer.elapsed(), map_score=map_score, warnings=run.warnings, tracking_seconds=seen.seconds,
-        failures=run.failures,
+        run.timer.elapsed(), plots=not quick, map_score=map_score, warnings=run.warnings,
+        tracking_seconds=seen.seconds, failures=run.failures,
     )
     run.outputs.update(written)
     return metrics, table
@@ -349,6 +285,9 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
     front_end = system.front_end
     return {
         "sequence": seq.name, "frames": n, "total_frames": len(seq), "interrupted": seen.interrupted,
+        # the first stop signal (SIGINT, SIGTERM, SIGHUP), None when not interrupted; the second one,
+        # which cut the steps after the frame loop short (no map, plots: see warnings)
+        "signal": seen.signal, "second_signal": seen.second_signal,
         "frames_found": frames_found(seq),  # in the input, before data.start / stride / max_frames
         "skipped_frames": seen.skipped, "stopped_at": None if seen.stopped is None else str(seen.stopped),
         "front_end": getattr(front_end, "name", type(front_end).__name__),
@@ -400,11 +339,23 @@ def run_slam(
             and ``reuse`` (default True).
 
     Returns:
-        A :class:`RunResult`. Ctrl-C during tracking stops reading, solves the graph of what was
-        tracked and writes every output of the frames tracked so far: trajectories, map, report
-        and plots (``interrupted=True``). A second Ctrl-C during those steps is not caught: the
-        KeyboardInterrupt leaves this function with the files written until then (the
-        trajectories first).
+        A :class:`RunResult`. A stop signal during tracking (Ctrl-C's SIGINT, SIGTERM, SIGHUP; in
+        the main thread, where they are not ignored or handled by someone else: see
+        :class:`~scslam.slam.stopping.StopSignals`) stops reading after the frame at hand, solves
+        the graph of what was tracked and writes every output of the frames tracked so far:
+        trajectories, map, report and plots (``interrupted=True``, ``signal``). Until the function
+        returns, no further signal raises: a second one makes the steps left quick (no map,
+        mesh picture, map score or plots; the trajectories, metrics.json and report.md are
+        written, the keyframe spill removed). A KeyboardInterrupt raised otherwise (by a handler
+        of the caller's) during tracking counts as a stop signal; during the steps after it,
+        it leaves this function with the files written until then (the trajectories first).
+
+    While tracking, the frame-to-frame trajectory so far is rewritten every ``run.partial_every``
+    frames (:data:`~scslam.slam.outputs.PARTIAL_FILES`), removed once the trajectories are
+    written: what a kill no handler sees (SIGKILL, a power cut) leaves. When the run fails, the
+    keyframe spill (which no map will be fused from) is removed; a failure before the
+    trajectories are written rewrites the partial trajectory with every frame tracked, and the
+    error's message (a :class:`ScslamError`'s) says what is left.
 
     A frame that cannot be read is handled as ``data.on_bad_frame`` says (see
     :func:`read_frames`). ``skip``: the trajectory files hold one row per frame read (the TUM
@@ -420,9 +371,44 @@ def run_slam(
     with timer.stage("setup"):
         adapt_options = (dict(adapt) if isinstance(adapt, Mapping) else {}) if adapt else None
         run = _setup(cfg, out_dir, weights, front_end, overwrite, timer, adapt_options, observer)
+    seen = _Tracked()
+    partial = PartialTrajectory(run.out, run.seq.timestamps, run.cfg.run.partial_every)
+    with StopSignals() as stop:
+        try:
+            return _run(run, seen, partial, stop, progress, observer)
+        except BaseException as exc:
+            note = _after_failure(run, seen, partial)
+            if note and isinstance(exc, ScslamError):
+                exc.args = (f"{exc}; {note}",)
+            raise
+
+
+def _after_failure(run: _Run, seen: _Tracked, partial: PartialTrajectory) -> str | None:
+    """Clean up after a run that failed: remove the keyframe spill (no map will be fused from
+    it; on a full disk it is what filled it); before the trajectories are written, rewrite the
+    partial trajectory with every frame tracked. What is left, for the error's message (None
+    when the trajectories are written)."""
+    shutil.rmtree(run.spill, ignore_errors=True)
+    if "trajectory_f2f" in run.outputs:
+        return None
+    tracked = min(len(run.slam.system.f2f), len(seen.positions))
+    if partial.every and tracked > partial.rows:
+        try:
+            partial.write(run.slam.system.f2f, seen.positions)
+        except OutputError:  # the disk may still be full: the last one written stays
+            pass
+    kept = (f"{PARTIAL_FILES[0]} holds the frame-to-frame poses of the first {partial.rows} frames"
+            if partial.rows else "no trajectory is written")
+    return f"the run stopped after {tracked} frames tracked: {KEYFRAME_DIR}/ is removed, {kept}"
+
+
+def _run(run: _Run, seen: _Tracked, partial: PartialTrajectory, stop: StopSignals, progress: Progress,
+         observer: SlamObserver | None) -> RunResult:
+    """The frame loop and every step after it (:func:`run_slam`), with the stop signals recorded."""
+    timer = run.timer
     if observer is not None:
         observer.start(run.seq.K, run.seq.image_size, run.seq.timestamps, run.seq.gt_poses)
-    result, seen = _track(run.slam, run.seq, run.cfg, progress)
+    result = _track(run.slam, run.seq, run.cfg, progress, stop, seen, partial)
     # nothing after the frame loop runs a network: their compiled engines and buffers go before the
     # map and the scores build their own large arrays
     release_front_end(run.slam.system.front_end)
@@ -438,19 +424,39 @@ def run_slam(
     trim()
     with timer.stage("write"):
         _write_files(run, result, seen, stamps, gt)
+    partial.remove()  # the trajectories hold every frame it held
     trim()
-    map_summary = None
-    if result.has_map:
+    map_summary, skipped = None, []
+    if result.has_map and stop.hurry:
+        skipped.append("the map")
+    elif result.has_map:
         with timer.stage("map"):
-            map_summary = _write_map(run, result)
-            trim()  # the fusion's freed volumes and meshes, before the picture ray-casts the whole mesh
-            _write_mesh_view(run)
+            try:
+                map_summary = _write_map(run, result, stop)
+            except ScslamError as exc:  # a full disk: the spill goes below, and the report says what failed
+                run.failures.append(f"map: {type(exc).__name__}: {' '.join(str(exc).split())}")
+            else:
+                trim()  # the fusion's freed volumes and meshes, before the picture ray-casts the whole mesh
+                if map_summary is None:
+                    skipped.append("the map")
+                elif stop.hurry:
+                    skipped.append("the mesh picture")
+                else:
+                    _write_mesh_view(run)
         trim()
     if observer is not None:
         observer.map(run.outputs.get("mesh"), run.outputs.get("cloud"))
     _drop_keyframes(run)
+    quick = stop.hurry
+    seen.interrupted = seen.interrupted or stop.requested
+    seen.signal = stop.first or ("SIGINT" if seen.interrupted else None)
+    if quick:
+        seen.second_signal = signal_name(stop.signals[1])
+        skipped.append("the plots" + (" and the map score" if map_summary is not None and gt is not None else ""))
+        run.warnings.append(f"{seen.second_signal} while the run was finishing: {', '.join(skipped)} skipped "
+                            "to end promptly")
     with timer.stage("report"):
-        metrics, table = _report(run, result, seen, stamps, gt, map_summary, trim)
+        metrics, table = _report(run, result, seen, stamps, gt, map_summary, trim, quick)
 
     timings = dict(timer.seconds, total=timer.elapsed())
     if seen.stopped is not None:
@@ -466,5 +472,5 @@ def run_slam(
         outputs=run.outputs, metrics=metrics, table=table, timings=timings,
         fps=metrics["timing"]["frames_per_s"] or 0.0, warnings=run.warnings,
         tracking_fps=metrics["timing"]["tracking_frames_per_s"] or 0.0, failures=list(run.failures),
-        adaptation=run.adaptation,
+        adaptation=run.adaptation, signal=seen.signal,
     )

@@ -1,6 +1,8 @@
 """Interruptions of real processes: a training run killed with SIGKILL mid-epoch resumes from its
-last checkpoint to the same losses as an uninterrupted run, and ``scslam run`` stopped with
-Ctrl-C (SIGINT) writes every output of the frames so far, says so and exits 130.
+last checkpoint to the same losses as an uninterrupted run; ``scslam run`` stopped with Ctrl-C
+(SIGINT), SIGTERM or SIGHUP writes every output of the frames so far, says so and exits 128 + the
+signal; a second Ctrl-C while it finishes ends it promptly with its trajectories and report and
+nothing half written; killed with SIGKILL, it leaves the frame-to-frame trajectory so far.
 
 The child processes run the command line with one change: each training step (or each frame)
 sleeps a little (the training child, after its checkpoint, a long time), so that the signal
@@ -23,42 +25,48 @@ import numpy as np
 import pytest
 
 from scslam.cli import main
-from scslam.trajectory import read_kitti_poses
+from scslam.trajectory import read_kitti_poses, read_tum
 from test_reliability import make_sequence, run_args  # tests/scslam/test_reliability.py
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 REPO = Path(__file__).resolve().parents[2]
 
-#: Runs ``scslam.cli.main(argv)`` after slowing down ``attr`` of ``module``: its k-th call sleeps
-#: ``delays[k]`` seconds (the last one for all later calls) first.
+#: Runs ``scslam.cli.main(argv)`` after slowing down each ``(module, attr, delays)`` of a list:
+#: the k-th call of ``attr`` of ``module`` sleeps ``delays[k]`` seconds (the last one for all later
+#: calls) first.
 CHILD = """
 import json, sys, time, importlib, signal
 # A shell starts background jobs with SIGINT ignored (and Python then keeps it ignored): act as
 # a command started from a terminal, whatever launched the tests.
 signal.signal(signal.SIGINT, signal.default_int_handler)
-module, attr, delays, argv = json.loads(sys.argv[1])
-mod = importlib.import_module(module)
-owner = mod
-*path, name = attr.split(".")
-for p in path:
-    owner = getattr(owner, p)
-slow = getattr(owner, name)
-calls = []
-def wrapped(*args, **kwargs):
-    time.sleep(delays[min(len(calls), len(delays) - 1)])
-    calls.append(1)
-    return slow(*args, **kwargs)
-setattr(owner, name, wrapped)
+targets, argv = json.loads(sys.argv[1])
+def slowed(owner, name, delays):
+    slow = getattr(owner, name)
+    calls = []
+    def wrapped(*args, **kwargs):
+        time.sleep(delays[min(len(calls), len(delays) - 1)])
+        calls.append(1)
+        return slow(*args, **kwargs)
+    setattr(owner, name, wrapped)
+for module, attr, delays in targets:
+    owner = importlib.import_module(module)
+    *path, name = attr.split(".")
+    for p in path:
+        owner = getattr(owner, p)
+    slowed(owner, name, delays)
 from scslam.cli import main
 sys.exit(main(argv))
 """
 
 
-def start_child(target: tuple[str, str], delays: list[float], argv: list[str]) -> subprocess.Popen:
+def start_child(target: tuple[str, str], delays: list[float], argv: list[str],
+                more: list[tuple[str, str, list[float]]] = ()) -> subprocess.Popen:
+    """The command line ``argv`` in a child process, ``target`` (and each of ``more``) slowed down."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    targets = [[*target, delays], *[list(t) for t in more]]
     return subprocess.Popen(
-        [sys.executable, "-c", CHILD, json.dumps([*target, delays, argv])], cwd=REPO, env=env,
+        [sys.executable, "-c", CHILD, json.dumps([targets, argv])], cwd=REPO, env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
@@ -171,6 +179,123 @@ def test_run_stopped_with_ctrl_c_writes_the_outputs_so_far_and_exits_130(tmp_pat
     for name in ("mesh.ply", "cloud.ply", "mesh_top_view.png", "trajectory_top_view.png", "report.md"):
         assert (out / name).stat().st_size > 0, name  # the map, plots and report of those frames
     assert line in (out / "log.txt").read_text()
+
+
+def hidden_files(folder: Path) -> list[str]:
+    """Temporary files (``.NAME.XXXXXXXX.tmp.EXT``, the map's ``.mesh.XXXXXXXX.vertex``...) left in ``folder``."""
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_stop_the_run_as_ctrl_c_does(tmp_path, sig):
+    # kill, timeout, a container stop, a scheduler's time limit: the process used to die at once,
+    # leaving config.yaml and keyframes/ only
+    n = 40
+    root = make_sequence(tmp_path / "kitti", n=n)
+    out = tmp_path / "run"
+    child = start_child(("scslam.slam.frontends", "GroundTruthFrontEnd.register"), [0.1],
+                        run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2",
+                                 "tsdf.enabled=true"))
+    wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
+    child.send_signal(sig)
+    stdout, stderr = child.communicate(timeout=120)
+    name = signal.Signals(sig).name
+    assert child.returncode == 128 + sig, stderr  # the shell's convention: 143 for SIGTERM, 129 for SIGHUP
+    assert "Traceback" not in stderr
+    line = next(s for s in stdout.splitlines() if s.startswith("interrupted"))
+    done = int(line.split()[4])
+    assert line == f"interrupted by {name} after {done} of {n} frames; the outputs hold the frames tracked so far"
+    assert 8 <= done < n
+    assert read_kitti_poses(out / "trajectory_opt.txt").shape == (done, 4, 4)
+    run = json.loads((out / "metrics.json").read_text())["run"]
+    assert run["interrupted"] is True and run["signal"] == name and run["second_signal"] is None
+    assert run["frames"] == done
+    for name_ in ("mesh.ply", "cloud.ply", "mesh_top_view.png", "trajectory_top_view.png", "report.md", "log.txt"):
+        assert (out / name_).stat().st_size > 0, name_
+    assert f"**Interrupted** ({name}) after {done} of {n} frames" in (out / "report.md").read_text()
+    assert not (out / "keyframes").exists() and hidden_files(out) == []
+    assert not (out / "trajectory_f2f.partial.txt").exists()  # the trajectories hold its frames
+
+
+def test_a_second_ctrl_c_while_the_run_finishes_ends_it_promptly_and_cleanly(tmp_path):
+    # The networks' front end on OpenVINO (the default engine where it is installed), as in the
+    # report: after the frame loop released the networks, a signal handled on the main thread
+    # was written into a freed signal stack (SIGSEGV: 3 of 4 tries, exit 139); without OpenVINO
+    # the torch engine runs and the rest still holds. The map is slowed to 0.5 s a keyframe so
+    # that the second Ctrl-C lands in it.
+    n = 40
+    root = make_sequence(tmp_path / "kitti", n=n)
+    out = tmp_path / "run"
+    child = start_child(
+        ("scslam.slam.frontends", "NetworkFrontEnd.register"), [0.05],
+        run_args(root, out, "run.front_end=network", "run.weights=shipped", "runtime.engine=auto",
+                 "tracker.keyframe_mode=every", "tracker.keyframe_every=2", "tsdf.enabled=true"),
+        more=[("scslam.slam.mapping", "SubmapFusion.integrate", [0.5])])
+    wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
+    child.send_signal(signal.SIGINT)
+    # the map under way: its parts are written beside mesh.ply, after the trajectories
+    wait_for(lambda: (out / "trajectory_opt.txt").is_file() and any(".vertex" in f for f in hidden_files(out)),
+             child)
+    child.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    stdout, stderr = child.communicate(timeout=120)
+    assert child.returncode == 130, (child.returncode, stderr)  # not -11 (SIGSEGV) nor -2
+    assert time.monotonic() - t0 < 30  # promptly: no map, no plots
+    assert "Traceback" not in stderr
+    line = next(s for s in stdout.splitlines() if s.startswith("interrupted"))
+    done = int(line.split()[2])
+    assert 8 <= done < n
+    for name in ("trajectory_f2f.txt", "trajectory_opt.txt", "ground_truth.txt"):
+        assert read_kitti_poses(out / name).shape == (done, 4, 4), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    run = metrics["run"]
+    assert run["interrupted"] is True and run["signal"] == run["second_signal"] == "SIGINT"
+    assert "SIGINT while the run was finishing: the map, the plots skipped to end promptly" in metrics["warnings"]
+    assert metrics["trajectories"] is not None  # the scores against the ground truth are there
+    report = (out / "report.md").read_text()
+    assert "**Interrupted** (SIGINT)" in report and "a second signal (SIGINT) skipped what Warnings lists" in report
+    for name in ("mesh.ply", "cloud.ply", "mesh_top_view.png", "trajectory_top_view.png"):
+        assert not (out / name).exists(), name  # skipped, not half written
+    assert hidden_files(out) == []  # nor the map's parts
+    assert not (out / "keyframes").exists()
+    assert line in (out / "log.txt").read_text()
+
+
+def test_a_killed_run_keeps_its_trajectory_so_far(tmp_path, capsys):
+    # SIGKILL or a power cut: no handler runs. The frame-to-frame poses so far are rewritten
+    # (atomically) every run.partial_every frames; a rerun names what is there.
+    n = 40
+    root = make_sequence(tmp_path / "kitti", n=n)
+    out = tmp_path / "run"
+    settings = ("tracker.keyframe_mode=every", "tracker.keyframe_every=2", "run.partial_every=5")
+    child = start_child(("scslam.slam.frontends", "GroundTruthFrontEnd.register"), [0.0] * 20 + [600.0],
+                        run_args(root, out, *settings))
+    try:
+        assert main(run_args(root, tmp_path / "reference", *settings)) == 0  # meanwhile: the whole run
+        assert not (tmp_path / "reference" / "trajectory_f2f.partial.txt").exists()  # removed at the end
+        # frame 20 waits: the tracker's windows of 8 frames up to frame 16 are through
+        wait_for(lambda: (out / "trajectory_f2f.partial.tum").is_file()
+                 and len((out / "trajectory_f2f.partial.tum").read_text().splitlines()) >= 16, child)
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.communicate()
+    assert child.returncode == -signal.SIGKILL
+    reference = read_kitti_poses(tmp_path / "reference" / "trajectory_f2f.txt")
+    kitti = read_kitti_poses(out / "trajectory_f2f.partial.txt")  # whole files: written atomically
+    stamps, tum = read_tum(out / "trajectory_f2f.partial.tum")
+    assert len(kitti) == len(tum) == 16
+    np.testing.assert_allclose(kitti, reference[:16], atol=1e-8)
+    np.testing.assert_allclose(tum[:, :3, 3], reference[:16, :3, 3], atol=1e-8)
+    np.testing.assert_allclose(stamps, 0.1 * np.arange(16), atol=1e-6)
+    capsys.readouterr()
+    assert main(run_args(root, out, *settings)) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == (f"scslam run: error: {out}: holds a run that ended after 16 frames without its outputs "
+                   "(trajectory_f2f.partial.txt keeps their frame-to-frame poses); use --overwrite to run there "
+                   "again, or another --out")
+    assert main(run_args(root, out, *settings) + ["--overwrite"]) == 0
+    assert not (out / "trajectory_f2f.partial.txt").exists() and not (out / "trajectory_f2f.partial.tum").exists()
+    np.testing.assert_allclose(read_kitti_poses(out / "trajectory_f2f.txt"), reference, atol=1e-8)
 
 
 # ----------------------------------------------------------------------------------------------

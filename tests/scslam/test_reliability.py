@@ -441,6 +441,83 @@ def test_prepare_run_dir_under_a_file(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------
+# A full disk (a small filesystem as --out), simulated: the k-th write of a kind raises ENOSPC
+# after writing part of its bytes, as a full disk does
+
+
+def _no_space() -> OSError:
+    import errno
+
+    return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def _leftovers(out: Path) -> list[str]:
+    """Temporary files and the keyframe spill: what a run must not leave."""
+    return sorted(p.name for p in out.iterdir() if p.name.startswith(".") or p.name == "keyframes")
+
+
+def test_a_disk_filled_by_the_keyframes_names_the_file_and_keeps_the_trajectory_so_far(tmp_path, capsys,
+                                                                                      monkeypatch):
+    root = make_sequence(tmp_path / "kitti", n=24)
+    settings = ("tracker.keyframe_mode=every", "tracker.keyframe_every=2", "tsdf.enabled=true",
+                "run.partial_every=4")
+    assert main(run_args(root, tmp_path / "reference", *settings)) == 0
+    reference = read_kitti_poses(tmp_path / "reference" / "trajectory_f2f.txt")
+    capsys.readouterr()
+    savez, calls = np.savez, []
+
+    def full_disk(file, **arrays):  # keyframe 6 (frame 12, in the tracker's second window) fills the disk
+        calls.append(file)
+        if len(calls) == 7:
+            Path(file).write_bytes(b"part of a keyframe")
+            raise _no_space()
+        return savez(file, **arrays)
+
+    monkeypatch.setattr(np, "savez", full_disk)
+    out = tmp_path / "run"
+    line = one_line_error(capsys, run_args(root, out, *settings))
+    assert line == (f"scslam run: error: {out / 'keyframes' / 'kf_000006.npz'}: cannot write (No space left on "
+                    "device); the run stopped after 12 frames tracked: keyframes/ is removed, "
+                    "trajectory_f2f.partial.txt holds the frame-to-frame poses of the first 12 frames")
+    assert _leftovers(out) == []  # the spill that filled the disk is gone, no temporary file stays
+    np.testing.assert_allclose(read_kitti_poses(out / "trajectory_f2f.partial.txt"), reference[:12], atol=1e-8)
+    stamps, _ = read_tum(out / "trajectory_f2f.partial.tum")
+    np.testing.assert_allclose(stamps, 0.1 * np.arange(12), atol=1e-6)
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.yaml", "trajectory_f2f.partial.tum", "trajectory_f2f.partial.txt"]
+
+
+def test_a_disk_filled_by_the_map_costs_the_run_only_its_map(root, tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    named = tempfile.NamedTemporaryFile
+
+    def full_disk(*args, **kwargs):  # the mesh's parts, written beside mesh.ply while the map is fused
+        part = named(*args, **kwargs)
+
+        def write(data):
+            part.file.write(bytes(memoryview(data))[:100])
+            raise _no_space()
+
+        part.write = write
+        return part
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", full_disk)
+    out = tmp_path / "run"
+    line = one_line_error(capsys, run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2",
+                                           "tsdf.enabled=true"))
+    failure = f"map: BackendError: {out / 'mesh.ply'}: cannot write (No space left on device)"
+    assert line == (f"scslam run: error: {failure}; everything else is written to {out} "
+                    "(report.md, metrics.json name what failed)")
+    assert _leftovers(out) == []  # neither the map's parts nor the spill
+    assert not (out / "mesh.ply").exists() and not (out / "cloud.ply").exists()
+    assert read_kitti_poses(out / "trajectory_opt.txt").shape == (N, 4, 4)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["failures"] == [failure] and metrics["trajectories"] is not None
+    assert failure in (out / "report.md").read_text() and (out / "log.txt").is_file()
+
+
+# ----------------------------------------------------------------------------------------------
 # Non-finite network outputs: the tracker falls back, the run outputs list the frames
 
 

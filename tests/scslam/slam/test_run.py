@@ -203,7 +203,10 @@ def test_ctrl_c_writes_every_output_of_the_frames_so_far(loop_root, tmp_path):
     assert "Interrupted" in report and "mesh_top_view.png" in report and "trajectory_top_view.png" in report
 
 
-def test_a_second_ctrl_c_while_finishing_aborts_after_the_trajectories(loop_root, tmp_path, monkeypatch):
+def test_a_keyboard_interrupt_raised_while_finishing_leaves_after_the_trajectories(loop_root, tmp_path,
+                                                                                  monkeypatch):
+    # raised by code (a handler of the caller's), not a signal: those are recorded while the run
+    # finishes (tests/scslam/test_interruptions.py)
     import scslam.slam.run
 
     def ctrl_c(*args, **kwargs):
@@ -213,6 +216,7 @@ def test_a_second_ctrl_c_while_finishing_aborts_after_the_trajectories(loop_root
     with pytest.raises(KeyboardInterrupt):
         run_slam(loop_config(loop_root, data__max_frames=12, loops__enabled=False), tmp_path / "run")
     assert read_kitti_poses(tmp_path / "run" / "trajectory_opt.txt").shape == (12, 4, 4)  # written first
+    assert not (tmp_path / "run" / "keyframes").exists()  # the spill no map will be fused from
     assert not (tmp_path / "run" / "report.md").exists()
 
 

@@ -1,0 +1,82 @@
+"""The run folder of :func:`scslam.slam.run.run_slam`: made ready for a run, the partial
+trajectory rewritten while the run tracks, and the temporary files a killed run leaves.
+
+What each way of ending leaves in the folder is listed in ``docs/running.md`` ("Interruptions").
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from scslam.errors import OutputError
+from scslam.io import prepare_run_dir
+from scslam.slam.outputs import PARTIAL_FILES, RUN_FILES, write_partial_trajectory
+
+#: Folder of the run that holds the spilled keyframes while the run lasts.
+KEYFRAME_DIR = "keyframes"
+#: What ``scslam run`` printed and warned, written by the command line when the run returns.
+LOG_FILE = "log.txt"
+
+#: Temporary files of the atomic writers (``.NAME.XXXXXXXX.tmp.EXT``) and of the map's PLY writer
+#: (``.NAME.XXXXXXXX.vertex`` / ``.face``), which only a killed process leaves behind.
+TEMPORARY = re.compile(r"^\.[^/]+\.[A-Za-z0-9_]{8}\.(tmp(\.\w+)?|vertex|face)$")
+
+
+def prepare_folder(path: str | os.PathLike, overwrite: bool) -> Path:
+    """The run folder ``path``, emptied of a previous run's outputs and temporary files, with an
+    empty keyframe spill. Without ``overwrite`` a non-empty folder is refused; one a killed run
+    left unfinished (its partial trajectory) is named as such."""
+    from scslam.report import REPORT_FILES
+
+    path = Path(path)
+    partial = path / PARTIAL_FILES[0]
+    if not overwrite and partial.is_file():
+        with open(partial, "rb") as fh:
+            rows = sum(1 for line in fh if line.strip())
+        raise OutputError(f"{path}: holds a run that ended after {rows} frames without its outputs ({partial.name} "
+                          "keeps their frame-to-frame poses); use --overwrite to run there again, or another --out")
+    out = prepare_run_dir(path, overwrite=overwrite)
+    for name in (*RUN_FILES, *REPORT_FILES, *PARTIAL_FILES, LOG_FILE):  # a rerun must not leave outputs of the last one behind
+        (out / name).unlink(missing_ok=True)
+    for p in out.iterdir():  # nor the temporary files of a killed one
+        if TEMPORARY.match(p.name) and p.is_file():
+            p.unlink(missing_ok=True)
+    shutil.rmtree(out / KEYFRAME_DIR, ignore_errors=True)
+    (out / KEYFRAME_DIR).mkdir()
+    return out
+
+
+class PartialTrajectory:
+    """The run's partial trajectory (:data:`~scslam.slam.outputs.PARTIAL_FILES` in ``out``): the
+    frame-to-frame poses tracked so far, rewritten every ``every`` frames (0: never).
+
+    Args:
+        timestamps: ``(N,)`` times of the sequence's frames, by position.
+    """
+
+    def __init__(self, out: Path, timestamps: np.ndarray, every: int):
+        self.out, self.timestamps, self.every = Path(out), np.asarray(timestamps), int(every)
+        self.rows = 0  # frames in the files written last
+
+    def due(self, tracked: int) -> bool:
+        """Whether ``tracked`` frames are ``every`` more than the files hold."""
+        return self.every > 0 and tracked - self.rows >= self.every
+
+    def write(self, f2f: list[np.ndarray], positions: list[int]) -> None:
+        """Write the first ``min(len(f2f), len(positions))`` frames: ``f2f`` ``(4, 4)``
+        ``T_world_cam`` each, at the times of their ``positions`` in the sequence."""
+        n = min(len(f2f), len(positions))
+        if n:
+            write_partial_trajectory(self.out, np.stack(f2f[:n]), self.timestamps[np.asarray(positions[:n])])
+            self.rows = n
+
+    def remove(self) -> None:
+        """Remove the files (the run's trajectories hold every frame they held)."""
+        for name in PARTIAL_FILES:
+            (self.out / name).unlink(missing_ok=True)
+        self.rows = 0
