@@ -4,7 +4,7 @@ at the adaptation's, after every phase) the labelled ATE of the same held-back b
 block, mean over blocks) and the mean depth abs_rel of the held-back frames where the sequence has
 depth. Writes ``OUT/judged.jsonl`` (one line per verdict) and the adapted weights.
 
-    .venv/bin/python experiments/adapt_judged.py 7scenes --out runs/judged/7scenes [--set adapt.steps=150]
+    .venv/bin/python experiments/scripts/adapt_judged.py 7scenes --out runs/judged/7scenes [--set adapt.steps=150]
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "benchmarks"))
 SHIPPED = REPO / "weights" / "scslam-synth-r18-224x64.pth"
 

@@ -3,7 +3,7 @@ the judge's score on the held-back blocks of a shared real sequence, and the ATE
 blocks tracked alone (7-DoF per block, the mean over blocks) and, given a run folder, the whole
 run's ATE.
 
-    .venv/bin/python experiments/judge_check.py 7scenes W1.pth[@160x128] W2.pth ...
+    .venv/bin/python experiments/scripts/judge_check.py 7scenes W1.pth[@160x128] W2.pth ...
 
 A weights file runs at its training size unless ``@WxH`` says otherwise.
 """
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 
