@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
 from scslam import __version__
+from scslam.openmp import OMP_WAIT_POLICY, prefer_passive_wait  # noqa: F401 - OMP_WAIT_POLICY re-exported
 from scslam.cli.commands import (
     cmd_compare,
     cmd_config_show,
@@ -258,14 +258,8 @@ def _one_line(exc: BaseException) -> str:
     return re.sub(r"\s*[\r\n]+\s*", " ", str(exc)).strip() or type(exc).__name__
 
 
-#: OpenMP wait policy set for torch unless the environment gives one (read when torch loads).
-#: Spinning threads stall whenever another thread wants the core (the run's reader and loop
-#: detector, any other process): on 2 busy cores the plain VO loop fell from 12 to 1 frames/s.
-OMP_WAIT_POLICY = "PASSIVE"
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
+    prefer_passive_wait()  # as ``import scslam`` did (scslam.openmp)
     from scslam.runtime import check_dependencies
 
     parser = build_parser()

@@ -65,3 +65,97 @@ def test_command_line_lets_openmp_threads_sleep_unless_told_otherwise(monkeypatc
     with pytest.raises(SystemExit):
         main(["--version"])
     assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+_SETTINGS = """
+import json, os, sys
+{setup}
+import torch
+from scslam.openmp import openmp_loaded
+print(json.dumps({{"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"), "torch_threads": torch.get_num_threads(),
+                  "interop_threads": torch.get_num_interop_threads(), "openmp_loaded": openmp_loaded()}}))
+"""
+_API = "import scslam\nscslam.Slam  # the API loaded, as a script's first use of it does"
+_CLI = ("from scslam.cli import main\ntry:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+        "sys.stdout.flush()")
+
+
+def _thread_settings(setup: str) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMP_", "GOMP_", "KMP_"))}
+    out = subprocess.run([sys.executable, "-c", _SETTINGS.format(setup=setup)], env=env, capture_output=True,
+                         text=True, timeout=300, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_python_api_runs_with_the_thread_settings_of_the_command_line():
+    """A script that imports scslam gets the OpenMP wait policy the command line sets, before
+    torch's OpenMP runtime reads it (a fresh process each, the environment without OMP_*)."""
+    api, cli = _thread_settings(_API), _thread_settings(_CLI)
+    assert api == cli
+    assert api["OMP_WAIT_POLICY"] == "PASSIVE" and api["openmp_loaded"]
+
+
+def test_wait_policy_in_effect_knows_when_torch_was_loaded_first():
+    setup = "import torch\nimport scslam\nfrom scslam.openmp import wait_policy_in_effect"
+    code = _SETTINGS.format(setup=setup).replace('"openmp_loaded": openmp_loaded()',
+                                                 '"in_effect": wait_policy_in_effect()')
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMP_", "GOMP_", "KMP_"))}
+    first = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      timeout=300, check=True).stdout.strip().splitlines()[-1])
+    assert first["in_effect"] is None  # the runtime read its environment before scslam could set it
+    env["OMP_WAIT_POLICY"] = "ACTIVE"  # a user's own choice is kept and, set before torch, in effect
+    given = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      timeout=300, check=True).stdout.strip().splitlines()[-1])
+    assert given["OMP_WAIT_POLICY"] == "ACTIVE" and given["in_effect"] == "ACTIVE"
+
+
+def test_openvino_engine_keeps_torch_work_on_the_calling_thread(monkeypatch):
+    """With the OpenVINO engine torch's OpenMP threads would only wake for the small tensor work
+    around the network and then spin against OpenVINO's threads (where torch was imported before
+    scslam could set the wait policy): that work runs on one thread, OpenVINO gets the caller's
+    thread count, and the caller's count is back afterwards."""
+    import numpy as np
+    import torch
+    from torch import nn
+
+    import frontend.inference as inference
+    from frontend.engines import openvino_available
+
+    if not openvino_available():
+        pytest.skip("OpenVINO is not installed")
+    seen: dict = {}
+
+    class FakeEngine:
+        loaded = True
+
+        def __call__(self, *arrays):
+            seen.setdefault("during", []).append(torch.get_num_threads())
+            return [np.zeros((len(arrays[0]), 6), np.float32)]
+
+    def build(model, kind, size, precision, cache_dir=None, threads=0):
+        seen["engine_threads"] = threads
+        return FakeEngine()
+
+    monkeypatch.setattr(inference, "build_engine", build)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        pred = inference.PosePredictor(nn.Conv2d(6, 6, 1), size=(64, 32), engine="openvino", batch_size=2)
+        assert pred.engine == "openvino"
+        images = np.zeros((3, 32, 64, 3), np.uint8)
+        assert pred.predict(images, images).shape == (3, 6)
+        assert pred.predict_sequence(images).shape == (2, 4, 4)
+        assert seen["engine_threads"] == 2 and seen["during"] == [1, 1, 1]  # two batches, then one
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
