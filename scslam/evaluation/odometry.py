@@ -34,6 +34,10 @@ from scslam.trajectory import read_kitti_poses, read_tum
 TRAJECTORY_FORMATS = ("kitti", "tum")
 #: A TUM estimate of which fewer poses than this share find a ground-truth stamp is warned about.
 MIN_ASSOCIATED_FRACTION = 0.9
+#: An aligned ATE or RPE (``scale``, ``6dof``, ``7dof``) of fewer poses is not reported: the fit
+#: has nearly as many unknowns as the poses give equations (7 for Sim(3), 3 per pose) and absorbs
+#: the error (a 7-DoF fit to two poses leaves an ATE of 0).
+MIN_ALIGNED_POSES = 5
 METRICS_FILE = "metrics.json"
 TRAJECTORY_PLOT_FILE = "trajectory_top_view.png"
 SEGMENT_PLOT_FILE = "segment_errors.png"
@@ -57,7 +61,13 @@ class OdometryReport:
     sources: dict = field(default_factory=dict)  #: file names and format, when read from files
     #: TUM files: ``{"poses", "estimate_poses", "ground_truth_poses", "fraction"}`` of the association
     associated: dict | None = None
-    warnings: tuple[str, ...] = ()  #: e.g. too few poses associated by timestamp
+    warnings: tuple[str, ...] = ()  #: e.g. too few poses associated by timestamp, or to align
+
+    @property
+    def meaningful(self) -> bool:
+        """Whether the ATE and RPE mean anything: no alignment, or at least
+        :data:`MIN_ALIGNED_POSES` poses to align."""
+        return self.alignment.mode == "none" or self.num_poses >= MIN_ALIGNED_POSES
 
     def to_dict(self) -> dict:
         """JSON-ready figures (poses left out; NaN written as null)."""
@@ -108,6 +118,10 @@ def evaluate_odometry(
         else None
     )
     snippet = snippet_ate(gt, est, snippet_length) if len(gt) >= snippet_length else None
+    warnings = ()
+    if align != "none" and len(gt) < MIN_ALIGNED_POSES:
+        warnings = (f"{name}: ATE and RPE of {len(gt)} poses after a {align} alignment are not meaningful "
+                    f"(the fit absorbs the error; they need at least {MIN_ALIGNED_POSES} poses)",)
     return OdometryReport(
         name=name,
         num_poses=len(gt),
@@ -120,6 +134,7 @@ def evaluate_odometry(
         gt_poses=gt,
         est_poses=aligned,
         timestamps=None if timestamps is None else np.asarray(timestamps, dtype=np.float64),
+        warnings=warnings,
     )
 
 
@@ -253,7 +268,7 @@ def evaluate_odometry_files(
     if fmt == "tum":
         sources["max_time_diff_s"] = max_time_diff
     return replace(report, sources=sources, associated=None if assoc is None else assoc.to_dict(),
-                   warnings=tuple(warnings))
+                   warnings=report.warnings + tuple(warnings))
 
 
 def _as_mapping(report: OdometryReport | Mapping[str, OdometryReport]) -> dict[str, OdometryReport]:
@@ -311,6 +326,10 @@ def _fmt(x: float | None, spec: str = ".4f") -> str:
     return format(x, spec)
 
 
+def _too_few(report: OdometryReport) -> str:
+    return f"n/a ({report.num_poses} poses)"
+
+
 def format_odometry_table(report: OdometryReport | Mapping[str, OdometryReport]) -> str:
     """A plain-text table, one column per estimate, for printing."""
     reports = _as_mapping(report)
@@ -322,14 +341,16 @@ def format_odometry_table(report: OdometryReport | Mapping[str, OdometryReport])
         ("KITTI t_err [%]", [_fmt(r.kitti.t_err) for r in reports.values()]),
         ("KITTI r_err [deg/100m]", [_fmt(r.kitti.r_err) for r in reports.values()]),
         ("KITTI segments", [str(r.kitti.num_segments) for r in reports.values()]),
-        ("ATE rmse [m]", [_fmt(r.ate.rmse) for r in reports.values()]),
-        ("ATE mean [m]", [_fmt(r.ate.mean) for r in reports.values()]),
-        ("ATE max [m]", [_fmt(r.ate.max) for r in reports.values()]),
+        # too few poses to align: "n/a (N poses)", not the 0.0000 the fit leaves
+        ("ATE rmse [m]", [_fmt(r.ate.rmse) if r.meaningful else _too_few(r) for r in reports.values()]),
+        ("ATE mean [m]", [_fmt(r.ate.mean) if r.meaningful else _too_few(r) for r in reports.values()]),
+        ("ATE max [m]", [_fmt(r.ate.max) if r.meaningful else _too_few(r) for r in reports.values()]),
     ]
     rows += [
         (
             "RPE trans rmse [m]",
-            [_fmt(r.rpe.translation.rmse) if r.rpe else "n/a" for r in reports.values()],
+            [_fmt(r.rpe.translation.rmse) if r.rpe and r.meaningful else _too_few(r) if r.rpe else "n/a"
+             for r in reports.values()],
         ),
         (
             "RPE rot rmse [deg]",

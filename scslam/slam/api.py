@@ -29,6 +29,7 @@ from scslam.datasets import Frame
 from scslam.datasets.base import time_order_problem
 from scslam.errors import ConfigError, DatasetError, SlamStateError
 from scslam.io import prepare_run_dir, write_json
+from scslam.slam.data_checks import FrameStatistics, few_frames_warning
 from scslam.slam.frontends import FrontEnd, network_front_end
 from scslam.slam.keyframes import KeyframeStore
 from scslam.slam.mapping import InMemoryMap, MapSummary, build_map, build_map_in_memory
@@ -94,9 +95,12 @@ class SlamResult(Solution):
     ``(N, 4, 4)`` float64 ``T_world_cam``), ``keyframes``, ``loops``, ``keyframe_poses``,
     ``keyframe_scales``, ``summary``):
         timestamps: ``(N,)`` float64 seconds of the frames tracked.
+        warnings: one line each where the result rests on little or degenerate data (too few
+            frames, frames nearly black or flat; :mod:`scslam.slam.data_checks`).
     """
 
     timestamps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    warnings: list[str] = field(default_factory=list)
     _inputs: _MapInputs | None = field(default=None, repr=False, compare=False)
     _map: InMemoryMap | None = field(default=None, repr=False, compare=False)
 
@@ -216,6 +220,7 @@ class Slam:
             observer=observer,
         )
         self._timestamps: list[float] = []
+        self._frame_stats = FrameStatistics()
         self._shape: tuple[int, ...] | None = None if self.size is None else (self.size[1], self.size[0], 3)
         self._flushed = False
         self._finished = False
@@ -303,6 +308,7 @@ class Slam:
         if problem:  # as data.timestamps files: a TUM trajectory needs one increasing time per frame
             raise DatasetError(f"frame {len(self._timestamps)}: time {problem}")
         self._timestamps.append(t)  # first: Ctrl-C within add_frame may leave the frame tracked
+        self._frame_stats.add(frame.image)
         self.system.add_frame(frame, position)
 
     def _check_image(self, image: Any) -> None:
@@ -355,7 +361,9 @@ class Slam:
         size = self.size or (None if self._shape is None else (self._shape[1], self._shape[0]))
         inputs = None if size is None else _MapInputs(self.store, self.K, size, config, every, max_blocks)
         stamps = np.asarray(self._timestamps[: len(sol.f2f)], dtype=np.float64)
-        result = SlamResult(**vars(sol), timestamps=stamps, _inputs=inputs)
+        n = len(sol.f2f)
+        warnings = [w for w in (few_frames_warning(n), self._frame_stats.warning(n)) if w]
+        result = SlamResult(**vars(sol), timestamps=stamps, warnings=warnings, _inputs=inputs)
         if self.system.observer is not None:
             self.system.observer.solved(result)
         return result

@@ -27,6 +27,7 @@ from scslam.errors import ConfigError, DatasetError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam import threads
 from scslam.slam.api import Slam, SlamResult
+from scslam.slam.data_checks import skipped_warning
 from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings, release_front_end
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
 from scslam.slam.mapping import MapSummary
@@ -327,6 +328,10 @@ def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, g
     from scslam.report import attempt, evaluate_run, write_run_report
 
     cfg, n = run.cfg, len(result.f2f)
+    # a result resting on little or degenerate data says so (console, metrics.json, report.md)
+    for warning in (skipped_warning(len(seen.skipped), len(seen.positions)), *result.warnings):
+        if warning and warning not in run.warnings:
+            run.warnings.append(warning)
     reports = (attempt(run.failures, "evaluation", evaluate_run, gt, result.f2f, result.opt, cfg.eval, stamps)
                if gt is not None and n >= 2 else None)
     map_score = (attempt(run.failures, "map scoring", score_synthetic_map, cfg, run.seq, result, gt,
