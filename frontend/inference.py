@@ -211,22 +211,16 @@ def torch_threads(n: int) -> Iterator[None]:
 
 
 def _torch_work_on_caller(method: Callable) -> Callable:
-    """With an engine other than torch: the engine built first (it takes torch's thread count for
-    its own threads), then ``method``'s torch work (resizing, normalising, copies) on the calling
-    thread alone.
-
-    OpenVINO runs the network on its own threads; torch's OpenMP threads would only wake for the
-    small tensor work around it and then spin, taking the cores from OpenVINO's threads unless
-    ``OMP_WAIT_POLICY=PASSIVE`` was set before torch loaded (a script that imports torch first):
-    200 frames' networks took 8.1 s with spinning threads, 2.3 s with torch on one thread.
-    """
+    """With an engine other than torch and ``engine_torch_threads`` set: the engine built first
+    (it takes torch's thread count for its own threads), then ``method``'s torch work (resizing,
+    normalising, copies) on that many threads."""
 
     @functools.wraps(method)
     def run(self: "_Predictor", *args: Any, **kwargs: Any) -> Any:
-        if self.engine == "torch":
+        if self.engine == "torch" or not self.engine_torch_threads:
             return method(self, *args, **kwargs)
         self.engine_runner()
-        with torch_threads(1):
+        with torch_threads(self.engine_torch_threads):
             return method(self, *args, **kwargs)
 
     return run
@@ -264,6 +258,7 @@ class _Predictor:
         engine: str = "torch",
         precision: str = "auto",
         cache_dir: str | os.PathLike | None = None,
+        engine_torch_threads: int = 0,
     ):
         self.model = model
         #: What the weights file said (set by ``from_weights``; empty otherwise).
@@ -289,6 +284,9 @@ class _Predictor:
         self.precision = resolve_precision(precision, resolve_bf16(bf16, self.kind, self.device), self.engine)
         self.bf16 = self.precision == "bf16"
         self.cache_dir = None if cache_dir is None else str(cache_dir)
+        if not isinstance(engine_torch_threads, int) or engine_torch_threads < 0:
+            raise FrontendError(f"engine_torch_threads: expected 0 or a positive integer, got {engine_torch_threads!r}")
+        self.engine_torch_threads = engine_torch_threads
         self._engine: Any = None
         self._engine_version: tuple | None = None
         self.channels_last = bool(channels_last)
@@ -376,6 +374,12 @@ class DepthPredictor(_Predictor):
         bf16: run a bf16 inference copy of the model (:meth:`runner`); None ->
             :data:`DEPTH_BF16_DEFAULT` where the device has fast bf16.
         channels_last: run in channels-last memory format (faster on CPU).
+        engine, precision, cache_dir: :mod:`frontend.engines` (``torch`` or ``openvino``, ...).
+        engine_torch_threads: with an engine other than torch, torch's intra-op threads for the
+            tensor work around it (resize, normalise, copies); 0 keeps the caller's count. 1 keeps
+            torch's OpenMP threads from waking and then spinning against the engine's own threads,
+            which they do unless ``OMP_WAIT_POLICY=PASSIVE`` was set before torch loaded: 200
+            frames' networks took 8.1 s with spinning threads, 2.3 s with torch on one thread.
     """
 
     kind = "depth"

@@ -18,13 +18,13 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from scslam.openmp import prefer_passive_wait
+from scslam.openmp import prefer_passive_wait as _prefer_passive_wait
 
 __version__ = "0.1.0"
 
 # before anything loads torch: its OpenMP threads then sleep instead of spinning against the
 # networks' other threads, in a Python script as on the command line (scslam.openmp)
-prefer_passive_wait()
+_prefer_passive_wait()
 
 #: Public name -> module that defines it.
 _EXPORTS = {

@@ -6,7 +6,7 @@ spinning threads take the cores from OpenVINO's inference threads, from the loop
 frame reader, and from other processes (the networks of a 200-frame API run took 12.8 s instead of
 2.6 s). The runtime reads the variable once, when it loads (``import torch``), so it is set when
 ``scslam`` is imported (:func:`prefer_passive_wait`); where torch was imported first, the OpenVINO
-engine keeps torch's work on the calling thread instead (:mod:`frontend.inference`).
+engine keeps torch's work on the calling thread instead (:func:`engine_torch_threads`).
 
 Only the standard library here: ``import scslam`` stays light.
 """
@@ -64,13 +64,21 @@ def wait_policy_in_effect() -> str | None:
     return os.environ.get("OMP_WAIT_POLICY")
 
 
+def engine_torch_threads() -> int:
+    """torch's threads around an OpenVINO network (:class:`frontend.inference.DepthPredictor`'s
+    ``engine_torch_threads``): 0 (the caller's count) where the passive policy is in effect, else
+    1, so that torch's OpenMP threads never wake to spin against the engine's threads."""
+    return 0 if wait_policy_in_effect() == OMP_WAIT_POLICY else 1
+
+
 def thread_settings() -> dict[str, object]:
     """The thread settings the networks run with: ``omp_wait_policy`` (:func:`wait_policy_in_effect`),
-    ``torch_threads`` (torch's intra-op threads) and ``torch_interop_threads``."""
+    ``torch_threads`` (torch's intra-op threads), ``torch_interop_threads`` and
+    ``engine_torch_threads`` (:func:`engine_torch_threads`)."""
     import torch
 
     return {"omp_wait_policy": wait_policy_in_effect(), "torch_threads": torch.get_num_threads(),
-            "torch_interop_threads": torch.get_num_interop_threads()}
+            "torch_interop_threads": torch.get_num_interop_threads(), "engine_torch_threads": engine_torch_threads()}
 
 
-__all__ = ["OMP_WAIT_POLICY", "openmp_loaded", "prefer_passive_wait", "thread_settings", "wait_policy_in_effect"]
+__all__ = ["OMP_WAIT_POLICY", "engine_torch_threads", "openmp_loaded", "prefer_passive_wait", "thread_settings", "wait_policy_in_effect"]

@@ -73,7 +73,7 @@ class NetworkFrontEnd:
         descriptors: bool = False, batch_size: int = 8, pose_path: str | os.PathLike | None = None,
         pose_bf16: bool | None = None, depth_bf16: bool | None = None,
         network_size: tuple[int, int] | None = None, engine: str = "torch", precision: str = "auto",
-        cache_dir: str | None = None,
+        cache_dir: str | None = None, engine_torch_threads: int | None = None,
     ) -> NetworkFrontEnd:
         """Load both networks of ``path`` (the pose network from ``pose_path`` when given, as
         SC-SfMLearner-Release ships two files) onto ``device``.
@@ -83,7 +83,9 @@ class NetworkFrontEnd:
         frames' size); :attr:`network_size` says which. ``pose_bf16`` / ``depth_bf16`` None follow
         :mod:`frontend.inference`'s defaults (see :func:`network_precision`). ``engine``,
         ``precision``, ``cache_dir``: :mod:`frontend.engines` (``runtime.engine``, ...); the engines
-        are converted (or read from the cache) here, not in the frame loop.
+        are converted (or read from the cache) here, not in the frame loop. ``engine_torch_threads``:
+        :class:`frontend.inference.DepthPredictor`'s; None: :func:`scslam.openmp.engine_torch_threads`
+        (1 where torch's OpenMP threads would spin, as when torch was imported before scslam).
         """
         from frontend.inference import DepthPredictor, PosePredictor
 
@@ -93,7 +95,12 @@ class NetworkFrontEnd:
         pose_path = Path(pose_path) if pose_path else path
         if not pose_path.is_file():
             raise ConfigError(f"run.pose_weights: {pose_path}: weights file not found")
-        opts = {"engine": engine, "precision": precision, "cache_dir": cache_dir}
+        if engine_torch_threads is None:
+            from scslam.openmp import engine_torch_threads as resolve_engine_torch_threads
+
+            engine_torch_threads = resolve_engine_torch_threads()
+        opts = {"engine": engine, "precision": precision, "cache_dir": cache_dir,
+                "engine_torch_threads": engine_torch_threads}
         depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16, **opts)
         if network_size is not None:
             size = tuple(network_size)

@@ -71,9 +71,10 @@ _SETTINGS = """
 import json, os, sys
 {setup}
 import torch
-from scslam.openmp import openmp_loaded
+from scslam.openmp import engine_torch_threads, openmp_loaded
 print(json.dumps({{"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"), "torch_threads": torch.get_num_threads(),
-                  "interop_threads": torch.get_num_interop_threads(), "openmp_loaded": openmp_loaded()}}))
+                  "interop_threads": torch.get_num_interop_threads(), "openmp_loaded": openmp_loaded(),
+                  "engine_torch_threads": engine_torch_threads()}}))
 """
 _API = "import scslam\nscslam.Slam  # the API loaded, as a script's first use of it does"
 _CLI = ("from scslam.cli import main\ntry:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
@@ -98,6 +99,7 @@ def test_python_api_runs_with_the_thread_settings_of_the_command_line():
     api, cli = _thread_settings(_API), _thread_settings(_CLI)
     assert api == cli
     assert api["OMP_WAIT_POLICY"] == "PASSIVE" and api["openmp_loaded"]
+    assert api["engine_torch_threads"] == 0  # the policy is in effect: torch keeps its threads
 
 
 def test_wait_policy_in_effect_knows_when_torch_was_loaded_first():
@@ -113,17 +115,21 @@ def test_wait_policy_in_effect_knows_when_torch_was_loaded_first():
     first = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                                       timeout=300, check=True).stdout.strip().splitlines()[-1])
     assert first["in_effect"] is None  # the runtime read its environment before scslam could set it
+    assert first["engine_torch_threads"] == 1  # so torch's work around OpenVINO stays on one thread
     env["OMP_WAIT_POLICY"] = "ACTIVE"  # a user's own choice is kept and, set before torch, in effect
     given = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                                       timeout=300, check=True).stdout.strip().splitlines()[-1])
     assert given["OMP_WAIT_POLICY"] == "ACTIVE" and given["in_effect"] == "ACTIVE"
+    assert given["engine_torch_threads"] == 1
 
 
-def test_openvino_engine_keeps_torch_work_on_the_calling_thread(monkeypatch):
+@pytest.mark.parametrize("engine_threads", [1, 0])
+def test_openvino_engine_keeps_torch_work_on_the_calling_thread(monkeypatch, engine_threads):
     """With the OpenVINO engine torch's OpenMP threads would only wake for the small tensor work
     around the network and then spin against OpenVINO's threads (where torch was imported before
-    scslam could set the wait policy): that work runs on one thread, OpenVINO gets the caller's
-    thread count, and the caller's count is back afterwards."""
+    scslam could set the wait policy): with ``engine_torch_threads=1`` that work runs on one
+    thread, OpenVINO gets the caller's thread count, and the caller's count is back afterwards;
+    0 leaves torch's count alone."""
     import numpy as np
     import torch
     from torch import nn
@@ -150,12 +156,14 @@ def test_openvino_engine_keeps_torch_work_on_the_calling_thread(monkeypatch):
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        pred = inference.PosePredictor(nn.Conv2d(6, 6, 1), size=(64, 32), engine="openvino", batch_size=2)
+        pred = inference.PosePredictor(nn.Conv2d(6, 6, 1), size=(64, 32), engine="openvino", batch_size=2,
+                                       engine_torch_threads=engine_threads)
         assert pred.engine == "openvino"
         images = np.zeros((3, 32, 64, 3), np.uint8)
         assert pred.predict(images, images).shape == (3, 6)
         assert pred.predict_sequence(images).shape == (2, 4, 4)
-        assert seen["engine_threads"] == 2 and seen["during"] == [1, 1, 1]  # two batches, then one
+        assert seen["engine_threads"] == 2
+        assert seen["during"] == [engine_threads or 2] * 3  # two batches, then one
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
