@@ -217,3 +217,17 @@ def test_times_must_increase_as_in_a_timestamps_file(tmp_path):
         (tmp_path / "times.txt").write_text(text)
         with pytest.raises(DatasetError, match=what):
             read_timestamps(tmp_path / "times.txt", 3, "3 images")
+
+
+def test_result_warns_when_it_rests_on_dark_or_few_frames(result):
+    assert result.warnings == []  # ten frames of noise: sound
+    slam = make_slam()
+    for t, image in enumerate(images()):
+        slam.track((image * 0.03).astype(np.uint8), 0.1 * t)  # 3 % of the brightness
+    dark = slam.finish()
+    assert len(dark.warnings) == 1 and dark.warnings[0].startswith(f"{N} of {N} frames are nearly black")
+    slam = make_slam()
+    for t, image in enumerate(images(2)):
+        slam.track(image, 0.1 * t)
+    assert slam.finish().warnings == ["only 2 frames tracked: too few for a meaningful trajectory or ATE "
+                                      "(at least 5)"]
