@@ -40,8 +40,9 @@ See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -194,6 +195,37 @@ def preprocess(
     return x.mul_(scale).sub_(offset)
 
 
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run torch's CPU work on ``n`` intra-op threads inside the ``with`` block (the calling
+    thread's setting: OpenMP keeps one per thread), and restore the count after it."""
+    before = torch.get_num_threads()
+    if before == n:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _torch_work_on_caller(method: Callable) -> Callable:
+    """With an engine other than torch and ``engine_torch_threads`` set: the engine built first
+    (it takes torch's thread count for its own threads), then ``method``'s torch work (resizing,
+    normalising, copies) on that many threads."""
+
+    @functools.wraps(method)
+    def run(self: "_Predictor", *args: Any, **kwargs: Any) -> Any:
+        if self.engine == "torch" or not self.engine_torch_threads:
+            return method(self, *args, **kwargs)
+        self.engine_runner()
+        with torch_threads(self.engine_torch_threads):
+            return method(self, *args, **kwargs)
+
+    return run
+
+
 class _Predictor:
     kind = ""
     _load: Any = None  # load_depth_net / load_pose_net
@@ -226,6 +258,7 @@ class _Predictor:
         engine: str = "torch",
         precision: str = "auto",
         cache_dir: str | os.PathLike | None = None,
+        engine_torch_threads: int = 0,
     ):
         self.model = model
         #: What the weights file said (set by ``from_weights``; empty otherwise).
@@ -251,6 +284,9 @@ class _Predictor:
         self.precision = resolve_precision(precision, resolve_bf16(bf16, self.kind, self.device), self.engine)
         self.bf16 = self.precision == "bf16"
         self.cache_dir = None if cache_dir is None else str(cache_dir)
+        if not isinstance(engine_torch_threads, int) or engine_torch_threads < 0:
+            raise FrontendError(f"engine_torch_threads: expected 0 or a positive integer, got {engine_torch_threads!r}")
+        self.engine_torch_threads = engine_torch_threads
         self._engine: Any = None
         self._engine_version: tuple | None = None
         self.channels_last = bool(channels_last)
@@ -338,6 +374,12 @@ class DepthPredictor(_Predictor):
         bf16: run a bf16 inference copy of the model (:meth:`runner`); None ->
             :data:`DEPTH_BF16_DEFAULT` where the device has fast bf16.
         channels_last: run in channels-last memory format (faster on CPU).
+        engine, precision, cache_dir: :mod:`frontend.engines` (``torch`` or ``openvino``, ...).
+        engine_torch_threads: with an engine other than torch, torch's intra-op threads for the
+            tensor work around it (resize, normalise, copies); 0 keeps the caller's count. 1 keeps
+            torch's OpenMP threads from waking and then spinning against the engine's own threads,
+            which they do unless ``OMP_WAIT_POLICY=PASSIVE`` was set before torch loaded: 200
+            frames' networks took 8.1 s with spinning threads, 2.3 s with torch on one thread.
     """
 
     kind = "depth"
@@ -350,6 +392,7 @@ class DepthPredictor(_Predictor):
         with self._running() as net:
             return net.depth(self._prepare(x)).float()
 
+    @_torch_work_on_caller
     def predict(self, images: Any, at_input_size: bool = False) -> np.ndarray | list[np.ndarray]:
         """Depth maps (network units) of uint8 RGB images.
 
@@ -380,6 +423,7 @@ class DepthPredictor(_Predictor):
             return np.stack(chunks).astype(np.float32, copy=False)
         return [c.astype(np.float32, copy=False) for c in chunks]
 
+    @_torch_work_on_caller
     def predict_with_descriptors(self, images: Any) -> tuple[np.ndarray, np.ndarray | None]:
         """Depth maps at the network size and, for a DispResNet, each image's retrieval
         descriptor: the encoder's deepest feature map averaged over the image.
@@ -436,6 +480,7 @@ class PosePredictor(_Predictor):
         ]
         return torch.cat(out).numpy()
 
+    @_torch_work_on_caller
     def predict(self, images_tgt: Any, images_ref: Any) -> np.ndarray:
         """``[tx, ty, tz, rx, ry, rz]`` of ``T_ref_tgt`` for each (target, reference) pair.
 
@@ -456,6 +501,7 @@ class PosePredictor(_Predictor):
         """``T_ref_tgt`` as ``(B, 4, 4)`` float64 for each (target, reference) pair."""
         return vectors_to_matrices(self.predict(images_tgt, images_ref))
 
+    @_torch_work_on_caller
     def predict_sequence(self, images: Any) -> np.ndarray:
         """Frame-to-frame motion of a sequence, each image preprocessed once.
 
