@@ -1,45 +1,28 @@
 """Self-supervised adaptation to the input itself: ``scslam adapt`` and ``scslam run --adapt``.
 
 The weights a user has were trained on other footage (the shipped ones on synthetic streets).
-Adaptation fine-tunes both networks on the very sequence that is to be tracked, with the paper's
-losses and the trainer and recipe of ``scslam train`` (:func:`frontend.train.train`, the
-``train`` section's loss and optimiser settings), from the given weights, within a budget of
-steps or minutes. It needs no labels: the frames are all it reads.
+Adaptation fine-tunes both networks on the sequence that is to be tracked, with the paper's losses
+and the trainer and recipe of ``scslam train`` (:func:`frontend.train.train`), from the given
+weights, within a budget of steps or minutes, on every frame but the blocks the judge holds back
+(``adapt.holdout``; :mod:`scslam.training.judge`). The phases, each recorded:
 
-The photometric loss teaches the depth well, but it teaches PoseNet little where the motion
-is small and mostly rotation (hand-held video at 30 Hz), while the tracker's geometric refinement
-(``tracker.refine``), given that adapted depth, tracks such footage well. So:
+1. the paper's losses (the depth and PoseNet's decoder) at the measured frame step;
+2. the teacher pass: the input tracked with the refinement ``adapt.teacher`` (no map);
+3. with ``adapt.teacher_weight`` > 0, the paper's losses plus the teacher's pose term;
+4. PoseNet's decoder fitted to the teacher's smoothed frame-to-frame motion (encoder frozen);
+5. the second teacher (``adapt.second_teacher``) from PoseNet as it is, and a fit to it;
+6. the depth phase: the depth alone, warped with the last kept fit's teacher poses.
 
-1. the paper's losses (the depth and PoseNet's decoder; its encoder too with
-   ``adapt.freeze_pose_encoder`` false): the whole budget, or ``adapt.teacher_from`` of it when
-   ``adapt.teacher_weight`` > 0 asks for step 3;
-2. the teacher pass: the sequence is tracked with the adapted networks and the refinement
-   ``adapt.teacher`` (loop closure as ``loops`` says, no map), giving a pose for every frame
-   (:func:`scslam.training.motion.teacher_trajectory`);
-3. only with ``adapt.teacher_weight`` > 0, the rest of the budget: the paper's losses plus the
-   teacher term (:func:`frontend.losses.teacher_pose_loss`), which pulls PoseNet's relative
-   poses of each snippet towards the teacher's;
-4. with ``adapt.pose_fit_epochs`` > 0, PoseNet's decoder is fitted to the teacher's smoothed
-   frame-to-frame motion (:func:`frontend.train.pose_fit.fit_pose_decoder`, encoder frozen:
-   seconds, not minutes);
-5. after a fit that is kept, the second teacher (``adapt.second_teacher``): a teacher pass from
-   the fitted PoseNet and a fit to it;
-6. with ``adapt.depth_steps`` > 0, the depth phase: the paper's losses for the depth alone, warped
-   with the last kept teacher's smoothed poses (``LossConfig.teacher_in_warp``: PoseNet is not
-   run).
-
-The photometric loss on the same ``adapt.val_samples`` snippets of consecutive frames (no
-augmentation; what the tracker asks of the networks) is measured before the first step and
-after every phase: the before and after a run reports, and the label-free judge. Steps 3 to 6 are
-undone where they raise it by more than :data:`TEACHER_TOLERANCE` (the teacher's poses then
-explain the frames worse than PoseNet's own; the second fit is measured against the loss before
-the first, since the direct refinement minimises this loss itself and its fit is favoured by it),
-the source weights are kept when nothing lowered it, and the record says so.
+The judge scores phase 1 and undoes every later phase that makes the tracked trajectory of the
+held-back frames agree worse with their epipolar geometry; an undone phase does not stop the
+next. At the end the source weights are kept unless the adapted ones score better than they do
+(:mod:`scslam.training.adapt_judge`). ``adapt.holdout: 0`` trains on every frame and judges by
+the photometric loss of consecutive frames instead (:data:`TEACHER_TOLERANCE`).
 
 The adapted weights are written with what they were adapted on (:data:`ADAPT_META_KEY` in the
-file's meta, and the whole record as JSON beside it: ``adapted.pth`` -> ``adapted.json``): the input, its frames, the source weights' SHA-256,
-the settings, the losses. :func:`find_reusable` tells whether a file can be reused for the same
-input, weights and settings, so a rerun does not adapt again.
+file's meta, the whole record in ``adapted.json`` beside ``adapted.pth``): the input, the source
+weights' SHA-256, the settings, every phase's figures. :func:`find_reusable` tells whether a
+file can be reused for the same input, weights and settings.
 """
 
 from __future__ import annotations
@@ -49,7 +32,6 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +40,7 @@ import numpy as np
 from scslam.errors import ConfigError, DatasetError
 from scslam.training.adapt_record import (
     ADAPT_META_KEY,
+    AdaptResult,
     ADAPT_RECORD_SUFFIX,
     adapt_settings,
     adapt_size,
@@ -76,6 +59,7 @@ from scslam.training.motion import (
     smooth_trajectory,
     teacher_trajectory,
 )
+from scslam.training.sources import FrameRange
 
 #: Steps of a phase whose budget is minutes only (the time ends it long before).
 UNLIMITED_STEPS = 100_000
@@ -85,40 +69,6 @@ ADAPTED_WEIGHTS = "adapted.pth"
 TEACHER_POSES = "teacher_poses.txt"
 #: The second teacher's (``adapt.second_teacher``), from the fitted PoseNet.
 SECOND_TEACHER_POSES = "second_teacher_poses.txt"
-
-
-@dataclass
-class AdaptResult:
-    """What :func:`adapt_weights` did.
-
-    Attributes:
-        weights: the adapted weights file.
-        record: the adaptation record (what ``adapted.json`` holds).
-        reused: True when an earlier adaptation of the same input, weights and settings was
-            found and nothing was trained.
-        photo_before / photo_after: photometric loss on snippets of consecutive frames (no
-            augmentation; what the tracker asks of the networks) before the first step and
-            after the last.
-        steps: optimisation steps taken; seconds: wall-clock seconds of the whole adaptation.
-    """
-
-    weights: Path
-    record: dict
-    reused: bool = False
-    photo_before: float = math.nan
-    photo_after: float = math.nan
-    steps: int = 0
-    seconds: float = 0.0
-    warnings: list[str] = field(default_factory=list)
-
-    def summary(self) -> dict:
-        """What a run reports of it (``metrics.json`` ``run.adaptation``)."""
-        rec = self.record
-        return {"weights": str(self.weights), "reused": self.reused, "source_weights": rec.get("source_weights"),
-                "frames": rec.get("frames"), "steps": rec.get("steps"), "seconds": rec.get("seconds"),
-                "photo_before": self.photo_before, "photo_after": self.photo_after,
-                "teacher": rec.get("settings", {}).get("teacher"), "phases": rec.get("phases"),
-                "judge": rec.get("judge"), "source_kept": bool(rec.get("source_kept", False))}
 
 
 def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, val_samples: int,
@@ -146,20 +96,6 @@ def _snippets(cfg: Any, sources: list[Any], skip: int, teachers: list[np.ndarray
     t = cfg.train
     aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=False) if augment else None
     return SnippetDataset(list(sources), t.sequence_length, skip, aug, cfg.runtime.seed, teacher=teachers)
-
-
-class _Part:
-    """The frames ``frames`` (a range of positions) of a frame source, as a source of its own."""
-
-    def __init__(self, source: Any, frames: range):
-        self.source, self.frames = source, frames
-        self.name = f"{getattr(source, 'name', '')}[{frames.start}:{frames.stop}]"
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def __getitem__(self, i: int):
-        return self.source[self.frames[i]]
 
 
 #: The teacher's phase is kept unless it raises the photometric loss (no augmentation, the same
@@ -212,7 +148,7 @@ class _Adaptation:
         n = len(source)
         #: Blocks of frames held back from training: the judge's, and the photometric validation's.
         self.blocks = judge.holdout_blocks(n, cfg.adapt.holdout) if cfg.adapt.holdout > 0 else []
-        self.parts = [_Part(source, r) for r in judge.kept_ranges(n, self.blocks)] if self.blocks else [source]
+        self.parts = [FrameRange(source, r) for r in judge.kept_ranges(n, self.blocks)] if self.blocks else [source]
         #: Which frames the phases train on (the fits' pairs, the snippets): all but the blocks.
         self.trained = np.ones(n, dtype=bool)
         for b in self.blocks:
@@ -220,7 +156,7 @@ class _Adaptation:
         if self.skip == 0:
             self.parallax = frame_parallax(source, self.depth_net, self.pose_net, size)
             self.skip = auto_skip(self.parallax, min(len(p) for p in self.parts), cfg.train.sequence_length)
-        held = [_Part(source, b) for b in self.blocks] or [source]
+        held = [FrameRange(source, b) for b in self.blocks] or [source]
         #: Snippets of consecutive frames (no augmentation; what the tracker asks of PoseNet) of the
         #: held-back blocks, whatever the training step: every phase's photometric validation.
         self.judge_set = _snippets(cfg, held, 1, augment=False)
@@ -373,7 +309,7 @@ class _Adaptation:
         """Train the depth alone with the paper's losses, warped with the teacher trajectory
         ``poses`` (PoseNet neither run nor trained), at the frame step; judged. Its record."""
         state = self.state()
-        teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, _Part) else poses for p in self.parts]
+        teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, FrameRange) else poses for p in self.parts]
         self.train_phase("depth", _snippets(self.cfg, self.parts, self.skip, teachers), steps, minutes,
                          {"teacher": teacher}, teacher_in_warp=True, known_before=True)
         return self.judge(state, f"the depth phase with the {teacher} teacher's poses")
@@ -531,7 +467,7 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
         elif (minutes := _time_for(a, t0, job, "the phase with the teacher term")) is not None:
             say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
             state = job.state()
-            teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, _Part) else poses for p in job.parts]
+            teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, FrameRange) else poses for p in job.parts]
             job.train_phase("teacher", _snippets(job.cfg, job.parts, job.skip, teachers), left_steps,
                             minutes, {"teacher_weight": a.teacher_weight},
                             teacher_weight=a.teacher_weight, freeze_pose_encoder=a.freeze_pose_encoder,

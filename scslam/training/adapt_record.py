@@ -1,13 +1,16 @@
 """What an adaptation was adapted on (the record beside the adapted weights) and whether an
 earlier adaptation can be reused: the input's identity, the source weights' SHA-256 and the
-settings (:func:`find_reusable`), and the size the networks adapt at (:func:`adapt_size`)."""
+settings (:func:`find_reusable`), the size the networks adapt at (:func:`adapt_size`), and what an
+adaptation did (:class:`AdaptResult`)."""
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import json
+import math
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -92,3 +95,37 @@ def find_reusable(path: str | os.PathLike, cfg: Any, weights: str | os.PathLike)
     if record.get("weights_sha256") != file_sha256(path):  # the weights file was replaced since
         return None
     return record
+
+
+@dataclass
+class AdaptResult:
+    """What :func:`adapt_weights` did.
+
+    Attributes:
+        weights: the adapted weights file.
+        record: the adaptation record (what ``adapted.json`` holds).
+        reused: True when an earlier adaptation of the same input, weights and settings was
+            found and nothing was trained.
+        photo_before / photo_after: photometric loss on snippets of consecutive frames (no
+            augmentation; what the tracker asks of the networks) before the first step and
+            after the last.
+        steps: optimisation steps taken; seconds: wall-clock seconds of the whole adaptation.
+    """
+
+    weights: Path
+    record: dict
+    reused: bool = False
+    photo_before: float = math.nan
+    photo_after: float = math.nan
+    steps: int = 0
+    seconds: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """What a run reports of it (``metrics.json`` ``run.adaptation``)."""
+        rec = self.record
+        return {"weights": str(self.weights), "reused": self.reused, "source_weights": rec.get("source_weights"),
+                "frames": rec.get("frames"), "steps": rec.get("steps"), "seconds": rec.get("seconds"),
+                "photo_before": self.photo_before, "photo_after": self.photo_after,
+                "teacher": rec.get("settings", {}).get("teacher"), "phases": rec.get("phases"),
+                "judge": rec.get("judge"), "source_kept": bool(rec.get("source_kept", False))}

@@ -280,3 +280,17 @@ def build_datasets(cfg: Any):
                                  with_depth=_has_depth(val_sources))
     return train_set, val_set
 
+
+class FrameRange:
+    """The frames ``frames`` (a range of positions) of a frame source, as a source of its own
+    (the stretches of an input that adaptation trains on between the judge's held-back blocks)."""
+
+    def __init__(self, source: Any, frames: range):
+        self.source, self.frames = source, frames
+        self.name = f"{getattr(source, 'name', '')}[{frames.start}:{frames.stop}]"
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int):
+        return self.source[self.frames[i]]
