@@ -20,6 +20,12 @@ from scslam.training import judge
 JUDGE_MARGIN = 0.02
 #: Fewest reference pairs the judge needs to measure anything.
 MIN_REFERENCE_PAIRS = 8
+#: A better score is not enough where neither trajectory tracks the held-back frames at all (two
+#: wrong trajectories rank at random): the adapted one must also find the direction of travel
+#: clearly better than chance, its median error under this (a random direction's is 90 degrees).
+#: Added after the HoloLens walk, whose adaptation the relative test alone kept (error 19.3 ->
+#: 15.0, both far off: headings 107 and 58 degrees off; optimised ATE 1.66 -> 1.83 m).
+MAX_DIRECTION_DEG = 45.0
 
 
 def start_judge(job: Any, cfg: Any, weights: Path, say: Callable[[str], None]) -> Any:
@@ -69,15 +75,24 @@ def start_judge(job: Any, cfg: Any, weights: Path, say: Callable[[str], None]) -
 
 def final_judgement(job: Any, source: Any, source_state: list[dict]) -> None:
     """Keep the adapted networks only where the judge's error is :data:`JUDGE_MARGIN` below the
-    run without adaptation's (``source``); else restore the source networks, with a note."""
+    run without adaptation's (``source``) and their direction of travel is within
+    :data:`MAX_DIRECTION_DEG` of the reference's; else restore the source networks, with a note."""
     final = job.score
     job.judge_record["adapted"] = final.as_dict()
-    kept = final.error < source.error * (1.0 - JUDGE_MARGIN)
+    better = final.error < source.error * (1.0 - JUDGE_MARGIN)
+    tracks = final.direction_pairs >= MIN_REFERENCE_PAIRS and final.direction_deg < MAX_DIRECTION_DEG
+    kept = better and tracks
     job.judge_record["kept"] = bool(kept)
-    if not kept:
+    if not better:
         job.notes.append(f"adapt: on held-back frames the adapted networks' trajectory does not agree better with "
                          f"the frames' epipolar geometry than the source weights' (error {source.error:.3f} -> "
                          f"{final.error:.3f}); the source weights are kept")
+    elif not tracks:
+        job.notes.append(f"adapt: on held-back frames the adapted networks' direction of travel is {final.direction_deg:.0f} "
+                         f"degrees off the frames' epipolar geometry (median of {final.direction_pairs} pairs; "
+                         f"{MAX_DIRECTION_DEG:.0f} at most), so they do not track the input and cannot be shown to "
+                         "help; the source weights are kept")
+    if not kept:
         job.restore(source_state)
         for p in job.phases:
             p["kept"] = False

@@ -96,6 +96,8 @@ def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
     cfg = Config()
     cfg.data.root, cfg.data.sequence, cfg.data.camera = str(shared_data / "kitti_odometry"), "06", 0
     cfg.data.max_frames = 20
+    cfg.data.width, cfg.data.height = 224, 64  # the weights' size, where the learning rate below was measured
+    cfg.adapt.holdout = 0.0  # the training alone (20 frames are too few to judge; the judge has tests of its own)
     # the default learning rate (1e-4); with the input's own batch-norm statistics (the default)
     # 3e-4 overshoots in 5 steps here (1.042 -> 1.054 at batch 4), 1e-4 lowers it (1.047 -> 1.025)
     cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = 5, "none", 2, 6
@@ -126,7 +128,8 @@ def test_cli_adapt_writes_weights_and_refuses_what_it_must_not_replace(clip, tmp
     out = tmp_path / "w" / "clip.pth"
     base = ["adapt", "--kitti-root", str(clip), "--weights", str(SHIPPED), "--out", str(out), "--steps", "2",
             "--set", "adapt.teacher=none", "--set", "adapt.batch_size=2", "--set", "adapt.val_samples=4",
-            "--set", "data.width=224", "--set", "data.height=64", "--set", "data.camera=2"]
+            "--set", "data.width=224", "--set", "data.height=64", "--set", "data.camera=2",
+            "--set", "adapt.holdout=0"]  # 16 frames: too few to judge (tests/scslam/test_adapt_judge.py)
     assert main([*base[:1], str(clip / "missing"), *base[1:]]) == 2
     assert "no such video file or image folder, nor a KITTI sequence number" in capsys.readouterr().err
     assert main([*base[:1], "clip", *base[1:]]) == 2  # neither a path nor a sequence number

@@ -165,3 +165,28 @@ def test_too_short_an_input_to_judge_keeps_the_source_weights(tmp_path):
     assert res.record["source_kept"] is True and res.steps == 0 and res.record["phases"] == []
     assert res.weights.read_bytes() == SHIPPED.read_bytes()
     assert any("too few to hold" in w and "the source weights are kept" in w for w in res.warnings)
+
+
+def _score(rotation: float, direction: float, pairs: int = 40) -> judge.TrajectoryScore:
+    return judge.TrajectoryScore(rotation, direction, pairs, pairs)
+
+
+@pytest.mark.parametrize("source, adapted, kept, why", [
+    (_score(0.73, 14.6), _score(0.78, 10.6), True, None),              # the kitchen: better, and tracking
+    (_score(0.73, 14.6), _score(0.75, 14.4), False, "does not agree better"),  # within the margin
+    (_score(8.6, 107.4), _score(9.2, 57.6), False, "do not track the input"),   # better, but both lost
+    (_score(0.3, 0.2), _score(0.2, 0.1, pairs=3), False, "do not track the input"),  # too few headings
+])
+def test_the_final_verdict_needs_a_better_score_and_a_trajectory_that_tracks(source, adapted, kept, why):
+    from types import SimpleNamespace
+
+    from scslam.training import adapt_judge
+
+    restored = []
+    job = SimpleNamespace(score=adapted, judge_record={}, notes=[], phases=[{"kept": True}],
+                          restore=restored.append)
+    adapt_judge.final_judgement(job, source, ["source state"])
+    assert job.judge_record["kept"] is kept and job.phases[0]["kept"] is kept
+    assert restored == ([] if kept else [["source state"]])
+    if why:
+        assert len(job.notes) == 1 and why in job.notes[0] and "the source weights are kept" in job.notes[0]
