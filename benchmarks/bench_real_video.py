@@ -45,6 +45,7 @@ TUNED = {
     "tracker.direct.min_gain 0.2 (the gated direct refinement of the default run)": ("kitti06", "7scenes"),
     "network height 128 (data.height; 160x128 for 4:3)": ("7scenes",),
     "the judge (holdout, gaps, DIRECTION_WEIGHT, JUDGE_MARGIN)": ("7scenes",),
+    "the judge's absolute test (MAX_DIRECTION_DEG 45, added after the HoloLens verdict)": ("hololens",),
 }
 
 

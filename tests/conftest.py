@@ -76,3 +76,29 @@ def redkitchen_frame(shared_data):
         )
 
     return load
+
+
+@pytest.fixture
+def wild_teacher():
+    """A factory of teacher trajectories far off the true motion, for adaptation's judges:
+    ``wild_teacher(rotation_sigma, translation_sigma)`` is a stand-in for
+    ``scslam.training.motion.teacher_trajectory`` whose every frame-to-frame motion is random
+    (Euler angles and translation drawn with those sigmas, seeded)."""
+    import numpy as np
+    import torch
+
+    from frontend.geometry import pose_vec2mat
+
+    def make(rotation_sigma: float, translation_sigma: float):
+        def teacher(cfg, seq, source, *args, **kwargs):
+            g = np.random.default_rng(0)
+            n = len(source) - 1
+            vec = np.concatenate([g.normal(0, translation_sigma, (n, 3)), g.normal(0, rotation_sigma, (n, 3))], 1)
+            poses = [np.eye(4)]
+            for M in pose_vec2mat(torch.tensor(vec)).numpy():
+                poses.append(poses[-1] @ np.linalg.inv(M))
+            return np.stack(poses)
+
+        return teacher
+
+    return make

@@ -173,20 +173,10 @@ def test_a_minutes_budget_ends_phase_one_and_skips_the_phases_it_leaves_no_time_
     assert any("no time left for the depth phase" in w for w in res.warnings)
 
 
-def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_path, monkeypatch):
-    from frontend.geometry import pose_vec2mat
+def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_path, monkeypatch, wild_teacher):
     from scslam.training import adapt as adapt_module
 
-    def wild_teacher(cfg, seq, source, *args, **kwargs):  # a teacher far off the true motion
-        g = np.random.default_rng(0)
-        n = len(source) - 1
-        steps = pose_vec2mat(torch.tensor(np.concatenate([g.normal(0, 2.0, (n, 3)), g.normal(0, 0.3, (n, 3))], 1)))
-        poses = [np.eye(4)]
-        for M in steps.numpy():
-            poses.append(poses[-1] @ np.linalg.inv(M))
-        return np.stack(poses)
-
-    monkeypatch.setattr(adapt_module, "teacher_trajectory", wild_teacher)
+    monkeypatch.setattr(adapt_module, "teacher_trajectory", wild_teacher(0.3, 2.0))
     stages = []
     res = adapt_weights(clip_config(clip, steps=2), SHIPPED, tmp_path / "a.pth", stage=stages.append)
     first, fit, second = res.record["phases"]

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from scslam.config import Config
 from scslam.synth import synthesize_sequence
@@ -100,24 +99,12 @@ def _config(root: Path) -> Config:
     return cfg
 
 
-def _wild_teacher(cfg, seq, source, *args, **kwargs):
-    """A teacher far off the true motion: every frame turned by a random few degrees."""
-    from frontend.geometry import pose_vec2mat
-
-    g = np.random.default_rng(0)
-    n = len(source) - 1
-    steps = pose_vec2mat(torch.tensor(np.concatenate([g.normal(0, 0.5, (n, 3)), g.normal(0, 0.1, (n, 3))], 1)))
-    poses = [np.eye(4)]
-    for M in steps.numpy():
-        poses.append(poses[-1] @ np.linalg.inv(M))
-    return np.stack(poses)
-
-
-def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_source(clip, tmp_path, monkeypatch):
+def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_source(clip, tmp_path, monkeypatch,
+                                                                                   wild_teacher):
     from scslam.training import adapt as adapt_module
     from scslam.training import adapt_judge
 
-    monkeypatch.setattr(adapt_module, "teacher_trajectory", _wild_teacher)
+    monkeypatch.setattr(adapt_module, "teacher_trajectory", wild_teacher(0.1, 0.5))  # a few degrees a frame
     res = adapt_module.adapt_weights(_config(clip), SHIPPED, tmp_path / "a.pth")
     phases = {p["name"] + ("" if p.get("teacher") is None else "/" + p["teacher"]): p for p in res.record["phases"]}
     for name in ("pose_fit/direct", "pose_fit/epipolar"):  # both fits learnt the wild teacher ...
@@ -137,8 +124,6 @@ def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_so
 
 def test_a_refused_adaptation_gives_the_run_without_adaptation(clip, tmp_path, monkeypatch):
     from scslam.slam.run import run_slam
-    from scslam.training import adapt as adapt_module
-
     from scslam.training import adapt_judge
 
     monkeypatch.setattr(adapt_judge, "JUDGE_MARGIN", 1.0)  # no adaptation can be shown to help
