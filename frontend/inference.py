@@ -40,9 +40,8 @@ See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
 from __future__ import annotations
 
 import contextlib
-import functools
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -50,6 +49,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from frontend.engine_threads import torch_work_on_caller
 from frontend.engines import build_engine, cpu_bf16_flags, resolve_engine, resolve_precision
 from frontend.errors import FrontendError
 from frontend.geometry import pose_vec2mat
@@ -193,37 +193,6 @@ def preprocess(
         out.append(t)
     x = torch.cat(out, dim=0)
     return x.mul_(scale).sub_(offset)
-
-
-@contextlib.contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    """Run torch's CPU work on ``n`` intra-op threads inside the ``with`` block (the calling
-    thread's setting: OpenMP keeps one per thread), and restore the count after it."""
-    before = torch.get_num_threads()
-    if before == n:
-        yield
-        return
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
-def _torch_work_on_caller(method: Callable) -> Callable:
-    """With an engine other than torch and ``engine_torch_threads`` set: the engine built first
-    (it takes torch's thread count for its own threads), then ``method``'s torch work (resizing,
-    normalising, copies) on that many threads."""
-
-    @functools.wraps(method)
-    def run(self: "_Predictor", *args: Any, **kwargs: Any) -> Any:
-        if self.engine == "torch" or not self.engine_torch_threads:
-            return method(self, *args, **kwargs)
-        self.engine_runner()
-        with torch_threads(self.engine_torch_threads):
-            return method(self, *args, **kwargs)
-
-    return run
 
 
 class _Predictor:
@@ -392,7 +361,7 @@ class DepthPredictor(_Predictor):
         with self._running() as net:
             return net.depth(self._prepare(x)).float()
 
-    @_torch_work_on_caller
+    @torch_work_on_caller
     def predict(self, images: Any, at_input_size: bool = False) -> np.ndarray | list[np.ndarray]:
         """Depth maps (network units) of uint8 RGB images.
 
@@ -423,7 +392,7 @@ class DepthPredictor(_Predictor):
             return np.stack(chunks).astype(np.float32, copy=False)
         return [c.astype(np.float32, copy=False) for c in chunks]
 
-    @_torch_work_on_caller
+    @torch_work_on_caller
     def predict_with_descriptors(self, images: Any) -> tuple[np.ndarray, np.ndarray | None]:
         """Depth maps at the network size and, for a DispResNet, each image's retrieval
         descriptor: the encoder's deepest feature map averaged over the image.
@@ -480,7 +449,7 @@ class PosePredictor(_Predictor):
         ]
         return torch.cat(out).numpy()
 
-    @_torch_work_on_caller
+    @torch_work_on_caller
     def predict(self, images_tgt: Any, images_ref: Any) -> np.ndarray:
         """``[tx, ty, tz, rx, ry, rz]`` of ``T_ref_tgt`` for each (target, reference) pair.
 
@@ -501,7 +470,7 @@ class PosePredictor(_Predictor):
         """``T_ref_tgt`` as ``(B, 4, 4)`` float64 for each (target, reference) pair."""
         return vectors_to_matrices(self.predict(images_tgt, images_ref))
 
-    @_torch_work_on_caller
+    @torch_work_on_caller
     def predict_sequence(self, images: Any) -> np.ndarray:
         """Frame-to-frame motion of a sequence, each image preprocessed once.
 

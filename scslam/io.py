@@ -58,14 +58,15 @@ def write_with(path: str | os.PathLike, writer: Callable[[Path], Any]) -> Path:
 
 def make_folder(path: str | os.PathLike, what: str = "output folder") -> Path:
     """Create ``path`` (and its parents) if missing and check it can be written: a folder an
-    output goes into, made before the work that fills it. OutputError naming it otherwise."""
+    output goes into, made before the work that fills it. OutputError naming it (as ``what``)
+    otherwise."""
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{path}: cannot create the {what} ({exc.strerror or exc})") from None
+        raise OutputError(f"{path}: cannot create {what} ({exc.strerror or exc})") from None
     if not os.access(path, os.W_OK):
-        raise OutputError(f"{path}: the {what} is not writable")
+        raise OutputError(f"{path}: {what} is not writable")
     return path
 
 
@@ -79,10 +80,4 @@ def prepare_run_dir(path: str | os.PathLike, overwrite: bool = False, overwrite_
             raise OutputError(f"{path}: exists and is not a folder")
         if any(path.iterdir()) and not overwrite:
             raise OutputError(f"{path}: output folder exists and is not empty (use {overwrite_hint})")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot create output folder ({exc.strerror})") from None
-    if not os.access(path, os.W_OK):
-        raise OutputError(f"{path}: output folder is not writable")
-    return path
+    return make_folder(path)

@@ -9,9 +9,19 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Union
 
-from scslam.datasets.base import Frame, Sequence, Size, SubSequence, check_size, subsequence
+from scslam.datasets.base import (
+    SIZE_MULTIPLE,
+    Frame,
+    Sequence,
+    Size,
+    SubSequence,
+    check_size,
+    one_side_from_aspect,
+    size_for_aspect,
+    subsequence,
+)
 from scslam.datasets.folder import CameraIntrinsics, ImageFolder, VideoFile, read_intrinsics_yaml
 from scslam.datasets.kitti_odometry import KittiOdometry
 from scslam.datasets.kitti_raw import EigenSample, KittiRaw, project_velodyne, read_eigen_split
@@ -23,6 +33,7 @@ KINDS = ("kitti_odometry", "kitti_raw", "folder", "video", "7scenes")
 
 __all__ = [
     "KINDS",
+    "SIZE_MULTIPLE",
     "CameraIntrinsics",
     "EigenSample",
     "Frame",
@@ -34,6 +45,7 @@ __all__ = [
     "SubSequence",
     "VideoFile",
     "frames_found",
+    "size_for_aspect",
     "open_from_config",
     "open_sequence",
     "parse_raw_sequence",
@@ -98,7 +110,8 @@ def open_sequence(
             ``7scenes``: the sequence folder.
         sequence: KITTI odometry id (``"09"``) or kitti_raw ``DATE/DRIVE``; ignored by the others.
         camera: KITTI camera 0-3; ignored by the others.
-        size: output ``(W, H)``; None or ``(0, 0)`` for the native size.
+        size: output ``(W, H)``; None or ``(0, 0)`` for the native size; one side 0: that side
+            from the input's aspect (:func:`size_for_aspect`).
         intrinsics: intrinsics YAML for ``folder`` / ``video``; ignored by the others.
         start, stride, max_frames: passed to :func:`subsequence` (0 frames = all).
         pattern, mixed_images: ``folder``: glob on the file names (``""`` = every image) and
@@ -113,7 +126,7 @@ def open_sequence(
         raise DatasetError(f"data.kind: unknown dataset kind {kind!r} (valid: {', '.join(KINDS)})")
     if root is None or str(root) == "":
         raise DatasetError(f"data.root: a dataset path is required for kind {kind!r}")
-    size = check_size(size)
+    size = size if one_side_from_aspect(size) else check_size(size)  # one side 0: the reader takes it from the aspect
     if kind == "kitti_odometry":
         if sequence is None or str(sequence) == "":
             raise DatasetError("data.sequence: a KITTI odometry sequence id such as 09 is required")
@@ -139,31 +152,6 @@ def frames_found(seq: Sequence) -> int:
     return int(getattr(seq, "found", len(seq)))
 
 
-#: ``data.width`` / ``data.height`` 0 beside a given other side: the side chosen from the input's
-#: aspect is a multiple of this (what the networks' encoders need) and at least twice it.
-SIZE_MULTIPLE = 32
-
-
-def size_for_aspect(native: tuple[int, int], width: int, height: int) -> Optional[tuple[int, int]]:
-    """The size ``(W, H)`` frames of ``native`` size are read at for ``data.width`` x
-    ``data.height``: both 0 -> None (native); one 0 -> that side from the input's aspect, the
-    nearest multiple of :data:`SIZE_MULTIPLE` (at least twice it), e.g. ``0 x 128``: 640x480 ->
-    160x128, 540x360 -> 192x128, KITTI's 1226x370 -> 416x128; both given -> as given."""
-    width, height = int(width), int(height)
-    if width < 0 or height < 0:
-        raise DatasetError(f"data.width/data.height: expected sizes >= 0, got {width}x{height}")
-    if width == 0 and height == 0:
-        return None
-    if width and height:
-        return width, height
-    W, H = (float(v) for v in native)
-
-    def side(v: float) -> int:
-        return int(max(2 * SIZE_MULTIPLE, SIZE_MULTIPLE * round(v / SIZE_MULTIPLE)))
-
-    return (side(height * W / H), height) if width == 0 else (width, side(width * H / W))
-
-
 def open_from_config(data: Any) -> Sequence:
     """Open the sequence a ``data:`` config section describes.
 
@@ -173,25 +161,18 @@ def open_from_config(data: Any) -> Sequence:
     mixed_images, timestamps, ground_truth``.
     """
     width, height = int(data.width), int(data.height)
-
-    def opened(size: Optional[tuple[int, int]]) -> Sequence:
-        return open_sequence(
-            data.kind,
-            root=data.root,
-            sequence=data.sequence,
-            camera=data.camera,
-            size=size,
-            intrinsics=data.intrinsics or None,
-            start=data.start,
-            stride=data.stride,
-            max_frames=data.max_frames,
-            pattern=getattr(data, "pattern", ""),
-            mixed_images=bool(getattr(data, "mixed_images", False)),
-            timestamps=getattr(data, "timestamps", "") or None,
-            ground_truth=getattr(data, "ground_truth", "") or None,
-        )
-
-    if (width == 0) != (height == 0):  # one side from the input's own aspect
-        native = opened(None)
-        return opened(size_for_aspect(native.image_size, width, height))
-    return opened(size_for_aspect((1, 1), width, height))
+    return open_sequence(
+        data.kind,
+        root=data.root,
+        sequence=data.sequence,
+        camera=data.camera,
+        size=None if width == 0 and height == 0 else (width, height),
+        intrinsics=data.intrinsics or None,
+        start=data.start,
+        stride=data.stride,
+        max_frames=data.max_frames,
+        pattern=getattr(data, "pattern", ""),
+        mixed_images=bool(getattr(data, "mixed_images", False)),
+        timestamps=getattr(data, "timestamps", "") or None,
+        ground_truth=getattr(data, "ground_truth", "") or None,
+    )

@@ -200,6 +200,42 @@ def check_size(size: Size) -> Size:
     return (w, h)
 
 
+#: ``data.width`` / ``data.height`` 0 beside a given other side: the side chosen from the input's
+#: aspect is a multiple of this (what the networks' encoders need) and at least twice it.
+SIZE_MULTIPLE = 32
+
+
+def size_for_aspect(native: tuple[int, int], width: int, height: int) -> Optional[tuple[int, int]]:
+    """The size ``(W, H)`` frames of ``native`` size are read at for ``data.width`` x
+    ``data.height``: both 0 -> None (native); one 0 -> that side from the input's aspect, the
+    nearest multiple of :data:`SIZE_MULTIPLE` (at least twice it), e.g. ``0 x 128``: 640x480 ->
+    160x128, 540x360 -> 192x128, KITTI's 1226x370 -> 416x128; both given -> as given."""
+    width, height = int(width), int(height)
+    if width < 0 or height < 0:
+        raise DatasetError(f"data.width/data.height: expected sizes >= 0, got {width}x{height}")
+    if width == 0 and height == 0:
+        return None
+    if width and height:
+        return width, height
+    W, H = (float(v) for v in native)
+
+    def side(v: float) -> int:
+        return int(max(2 * SIZE_MULTIPLE, SIZE_MULTIPLE * round(v / SIZE_MULTIPLE)))
+
+    return (side(height * W / H), height) if width == 0 else (width, side(width * H / W))
+
+
+def one_side_from_aspect(size: Size) -> bool:
+    """Whether ``size`` gives one side and leaves the other (0) to the input's aspect."""
+    if size is None or isinstance(size, str):
+        return False
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError):
+        return False
+    return (w == 0) != (h == 0)
+
+
 def require_dir(path: Path, what: str) -> Path:
     """``path`` if it is a folder, else a DatasetError naming it and what was expected there."""
     if not path.is_dir():
@@ -305,6 +341,8 @@ class ImageSequence(Sequence):
         self.name = name
         self.native_size = (int(native_size[0]), int(native_size[1]))
         self.K_native = np.asarray(K_native, dtype=np.float64).copy()
+        if one_side_from_aspect(size):
+            size = size_for_aspect(self.native_size, *size)
         out = check_size(size)
         self._size = self.native_size if out is None else out
         sx = self._size[0] / self.native_size[0]

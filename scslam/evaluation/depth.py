@@ -279,23 +279,24 @@ def evaluate_depth(
     )
 
 
-def _load_pred(path: Path) -> np.ndarray:
+def _load_npy(path: Path, what: str) -> np.ndarray:
+    """The squeezed array of a ``.npy`` depth file (``what`` names it in the error)."""
     try:
         arr = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
-        raise EvaluationError(f"{path}: cannot read predicted depth ({exc})") from None
-    arr = np.squeeze(np.asarray(arr))
+        raise EvaluationError(f"{path}: cannot read {what} ({exc})") from None
+    return np.squeeze(np.asarray(arr))
+
+
+def _load_pred(path: Path) -> np.ndarray:
+    arr = _load_npy(path, "predicted depth")
     if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.floating):
         raise EvaluationError(f"{path}: expected a float (H, W) depth array, got {arr.dtype} {arr.shape}")
     return arr
 
 
 def _load_gt_npy(path: Path) -> np.ndarray:
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise EvaluationError(f"{path}: cannot read ground-truth depth ({exc})") from None
-    arr = np.squeeze(np.asarray(arr))
+    arr = _load_npy(path, "ground-truth depth")
     if arr.ndim != 2 or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise EvaluationError(f"{path}: expected an (H, W) depth array in metres, got {arr.dtype} {arr.shape}")
     return arr.astype(np.float64)

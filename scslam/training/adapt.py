@@ -50,6 +50,9 @@ from scslam.training.adapt_record import (
 )
 from scslam.training import judge
 from scslam.training.adapt_judge import copy_file, final_judgement, start_judge
+from scslam.training.adapt_recipe import snippets as _snippets
+from scslam.training.adapt_recipe import teacher_slices
+from scslam.training.adapt_recipe import train_options as _train_options
 from scslam.training.motion import (
     AUTO_SKIP_MAX,
     AUTO_SKIP_PARALLAX,
@@ -69,33 +72,6 @@ ADAPTED_WEIGHTS = "adapted.pth"
 TEACHER_POSES = "teacher_poses.txt"
 #: The second teacher's (``adapt.second_teacher``), from the fitted PoseNet.
 SECOND_TEACHER_POSES = "second_teacher_poses.txt"
-
-
-def _train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, val_samples: int,
-                   teacher_in_warp: bool = False, validate_first: bool = True):
-    """The ``train`` recipe (loss weights, optimiser) with the adaptation's budget and data."""
-    from scslam.training.run import train_options
-
-    a = cfg.adapt
-    base = train_options(cfg)
-    loss = dataclasses.replace(base.loss, teacher_weight=teacher_weight, rotation_weight=0.0,
-                               teacher_in_warp=teacher_in_warp)
-    return dataclasses.replace(
-        base, epochs=1, epoch_size=max(1, steps), batch_size=a.batch_size, lr=a.lr, lr_milestones=(),
-        val_samples=val_samples, validate_first=validate_first, tensorboard=False, keep_epochs=False, average_from=0,
-        select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0, freeze_bn=a.freeze_bn,
-        warmup_steps=a.warmup_steps,
-    )
-
-
-def _snippets(cfg: Any, sources: list[Any], skip: int, teachers: list[np.ndarray] | None = None,
-              augment: bool = True):
-    from frontend.augment import AugmentConfig
-    from frontend.data import SnippetDataset
-
-    t = cfg.train
-    aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=False) if augment else None
-    return SnippetDataset(list(sources), t.sequence_length, skip, aug, cfg.runtime.seed, teacher=teachers)
 
 
 #: The teacher's phase is kept unless it raises the photometric loss (no augmentation, the same
@@ -309,7 +285,7 @@ class _Adaptation:
         """Train the depth alone with the paper's losses, warped with the teacher trajectory
         ``poses`` (PoseNet neither run nor trained), at the frame step; judged. Its record."""
         state = self.state()
-        teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, FrameRange) else poses for p in self.parts]
+        teachers = teacher_slices(self.parts, poses)
         self.train_phase("depth", _snippets(self.cfg, self.parts, self.skip, teachers), steps, minutes,
                          {"teacher": teacher}, teacher_in_warp=True, known_before=True)
         return self.judge(state, f"the depth phase with the {teacher} teacher's poses")
@@ -373,8 +349,8 @@ def adapt_weights(
             return AdaptResult(out, record, reused=True, photo_before=_number(record["photo_before"]),
                                photo_after=_number(record["photo_after"]), steps=record["steps"])
     work = Path(work_dir) if work_dir is not None else out.parent / "adapt"
-    make_folder(out.parent, "folder of the adapted weights")  # before the minutes of work, not after
-    make_folder(work, "adaptation's work folder")
+    make_folder(out.parent, "the folder of the adapted weights")  # before the minutes of work, not after
+    make_folder(work, "the adaptation's work folder")
     t0 = time.perf_counter()
     size = adapt_size(cfg, weights)
     seq = open_from_config(dataclasses.replace(cfg.data, width=size[0], height=size[1]))
@@ -388,7 +364,7 @@ def adapt_weights(
         say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
             f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")
     source_state = job.state()
-    source_score = start_judge(job, cfg, weights, say)
+    source_score = start_judge(job, cfg, say)
     if job.reference is not None or not job.blocks and a.holdout <= 0:
         _phases(job, seq, t0, say)
     if job.reference is not None:
@@ -467,7 +443,7 @@ def _teacher_phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], 
         elif (minutes := _time_for(a, t0, job, "the phase with the teacher term")) is not None:
             say(f"adapt: phase 2, the paper's losses + the {a.teacher} teacher (weight {a.teacher_weight:g})")
             state = job.state()
-            teachers = [poses[p.frames.start:p.frames.stop] if isinstance(p, FrameRange) else poses for p in job.parts]
+            teachers = teacher_slices(job.parts, poses)
             job.train_phase("teacher", _snippets(job.cfg, job.parts, job.skip, teachers), left_steps,
                             minutes, {"teacher_weight": a.teacher_weight},
                             teacher_weight=a.teacher_weight, freeze_pose_encoder=a.freeze_pose_encoder,

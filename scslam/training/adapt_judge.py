@@ -5,6 +5,7 @@ measures and what it cannot see: :mod:`scslam.training.judge`."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import time
@@ -28,12 +29,11 @@ MIN_REFERENCE_PAIRS = 8
 MAX_DIRECTION_DEG = 45.0
 
 
-def start_judge(job: Any, cfg: Any, weights: Path, say: Callable[[str], None]) -> Any:
+def start_judge(job: Any, cfg: Any, say: Callable[[str], None]) -> Any:
     """Set up the judge (``adapt.holdout`` > 0): the reference on the held-back blocks, the score
     of the source networks as the adaptation starts from them and as the run without adaptation
     tracks (their own size). Returns the latter, or None (no judge, or none possible: a note says
     so and the source weights are kept)."""
-    from frontend.networks.checkpoints import load_depth_net, load_pose_net
     from scslam.datasets import open_from_config
     from scslam.slam.frontends import network_size_setting
 
@@ -63,9 +63,8 @@ def start_judge(job: Any, cfg: Any, weights: Path, say: Callable[[str], None]) -
     if tuple(size) == tuple(job.size):
         source = job.score
     else:
-        depth_net, _ = load_depth_net(weights)
-        pose_net, _ = load_pose_net(weights)
-        source = job.trajectory_score(depth_net, pose_net, tuple(size))
+        # the networks as loaded (nothing is trained yet), copied: scored in eval mode at another size
+        source = job.trajectory_score(copy.deepcopy(job.depth_net), copy.deepcopy(job.pose_net), tuple(size))
     job.judge_record.update({"source": source.as_dict(), "source_size": list(size), "start": job.score.as_dict(),
                              "seconds": round(time.perf_counter() - t0, 2)})
     say(f"adapt: judge, {len(job.reference)} epipolar pairs {job.gap} frames apart on {len(blocks)} held-back "

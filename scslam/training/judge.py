@@ -162,6 +162,10 @@ def _angle_deg(R: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
+#: Weight of the direction-of-travel error in :attr:`TrajectoryScore.error`.
+DIRECTION_WEIGHT = 0.1
+
+
 @dataclass
 class TrajectoryScore:
     """Agreement of a trajectory with the reference: median rotation error and median error of
@@ -187,10 +191,6 @@ class TrajectoryScore:
     def as_dict(self) -> dict:
         return {"rotation_deg": round(self.rotation_deg, 4), "direction_deg": round(self.direction_deg, 3),
                 "error": round(self.error, 4), "pairs": self.pairs, "direction_pairs": self.direction_pairs}
-
-
-#: Weight of the direction-of-travel error in :attr:`TrajectoryScore.error`.
-DIRECTION_WEIGHT = 0.1
 
 
 def score_poses(poses: dict[int, np.ndarray], reference: list[ReferencePair]) -> TrajectoryScore:

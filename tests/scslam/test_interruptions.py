@@ -153,13 +153,20 @@ def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
 # SIGINT during scslam run
 
 
-def test_run_stopped_with_ctrl_c_writes_the_outputs_so_far_and_exits_130(tmp_path):
-    n = 40
+def start_slow_run(tmp_path: Path, n: int):
+    """``scslam run`` in a child on ``n`` frames of a rendered sequence, a keyframe every 2 frames,
+    slowed to 0.1 s a frame, TSDF on; ``(child, run folder)``."""
     root = make_sequence(tmp_path / "kitti", n=n)
     out = tmp_path / "run"
     child = start_child(("scslam.slam.frontends", "GroundTruthFrontEnd.register"), [0.1],
                         run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2",
                                  "tsdf.enabled=true"))
+    return child, out
+
+
+def test_run_stopped_with_ctrl_c_writes_the_outputs_so_far_and_exits_130(tmp_path):
+    n = 40
+    child, out = start_slow_run(tmp_path, n)
     # keyframe 4 is frame 8, the first of the tracker's second window: the first window is done
     wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
     child.send_signal(signal.SIGINT)
@@ -191,11 +198,7 @@ def test_sigterm_and_sighup_stop_the_run_as_ctrl_c_does(tmp_path, sig):
     # kill, timeout, a container stop, a scheduler's time limit: the process used to die at once,
     # leaving config.yaml and keyframes/ only
     n = 40
-    root = make_sequence(tmp_path / "kitti", n=n)
-    out = tmp_path / "run"
-    child = start_child(("scslam.slam.frontends", "GroundTruthFrontEnd.register"), [0.1],
-                        run_args(root, out, "tracker.keyframe_mode=every", "tracker.keyframe_every=2",
-                                 "tsdf.enabled=true"))
+    child, out = start_slow_run(tmp_path, n)
     wait_for((out / "keyframes" / "kf_000004.npz").is_file, child)
     child.send_signal(sig)
     stdout, stderr = child.communicate(timeout=120)
