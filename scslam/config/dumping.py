@@ -24,8 +24,9 @@ _Dumper.add_representer(
 )
 
 
-#: The commented reference of every key (in a source checkout or an editable install).
-DEFAULT_YAML = Path(__file__).resolve().parents[2] / "configs" / "default.yaml"
+#: The commented reference of every key, inside the package (in a checkout a link to
+#: ``configs/default.yaml``, in an installed scslam a copy).
+DEFAULT_YAML = Path(__file__).resolve().parent / "default.yaml"
 
 
 def key_comments(path: str | os.PathLike = DEFAULT_YAML) -> dict[tuple[str, ...], str]:

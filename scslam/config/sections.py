@@ -18,9 +18,10 @@ def _choice(default: Any, choices: Iterable[Any]) -> Any:
     return field(default=default, metadata={"choices": tuple(choices)})
 
 
-#: The weights scslam ships, found by the package's location; the value ``shipped`` of a weights
-#: key (``run.weights``, ``train.init_weights``) names this file.
-SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "scslam-synth-r18-224x64.pth"
+#: The weights scslam ships, inside the package (``scslam/weights``: in a checkout a link to the
+#: top-level ``weights/``, in an installed scslam a copy); the value ``shipped`` of a weights key
+#: (``run.weights``, ``train.init_weights``) names this file.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "scslam-synth-r18-224x64.pth"
 
 
 def _path(weights: bool = False) -> Any:
