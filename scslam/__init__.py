@@ -30,6 +30,8 @@ _prefer_passive_wait()
 _EXPORTS = {
     "Slam": "scslam.slam.api",
     "SlamResult": "scslam.slam.api",
+    "FramePose": "scslam.slam.api",
+    "SlamObserver": "scslam.slam.observer",
     "SlamStateError": "scslam.errors",
     "KeyframeStore": "scslam.slam.keyframes",
     "RunResult": "scslam.slam.run",

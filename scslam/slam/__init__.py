@@ -26,7 +26,7 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Slam": "api", "SlamResult": "api",
+    "Slam": "api", "SlamResult": "api", "FramePose": "api",
     "SlamSystem": "system", "Solution": "system", "LoopRecord": "system",
     "FrontEnd": "frontends", "NetworkFrontEnd": "frontends", "GroundTruthFrontEnd": "frontends",
     "build_front_end": "frontends",

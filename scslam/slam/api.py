@@ -6,7 +6,9 @@ Example::
 
     slam = scslam.Slam.from_weights("weights.pth", K, size=(416, 128))
     for t, image in frames:              # image: (128, 416, 3) uint8 RGB, t: seconds
-        slam.track(image, t)
+        for f in slam.track(image, t):   # the frames whose pose became known (a window's worth)
+            print(f.index, f.T_world_cam[:3, 3], "keyframe" if f.keyframe else "")
+    slam.poses()                         # (N, 4, 4) every frame's best pose now (loops applied)
     result = slam.finish()               # poses (N, 4, 4), timestamps (N,), keyframes, loops
     mesh = result.mesh()                 # open3d.geometry.TriangleMesh, in memory
     result.save("runs/mine")             # trajectories, keyframes.json, loops.json, mesh/cloud.ply
@@ -45,6 +47,32 @@ from scslam.slam.settings import (
 )
 from scslam.slam.system import SlamSystem, Solution
 from scslam.slam.timing import StageTimer
+
+
+@dataclass(frozen=True)
+class FramePose:
+    """What is known of one frame as soon as the tracker has placed it.
+
+    Attributes:
+        index: the frame's position in the stream (0, 1, ...).
+        t: its time in seconds.
+        T_world_cam: ``(4, 4)`` float64 the tracker's pose (world = the first frame): PoseNet's,
+            refined where the tracker refined it; the chain the pose graph is built on. Later
+            corrections (loop closures, the final solve) are in :meth:`Slam.poses` and
+            :meth:`Slam.finish`.
+        T_world_posenet: ``(4, 4)`` PoseNet's own frame-to-frame chain (the paper's odometry).
+        keyframe: whether the frame became a keyframe (its depth: :meth:`Slam.keyframe_depth`).
+        keyframe_id: the id of the keyframe the frame is tracked against (its own when ``keyframe``).
+        refined: whether the tracker's refinement replaced PoseNet's motion of this frame.
+    """
+
+    index: int
+    t: float
+    T_world_cam: np.ndarray
+    T_world_posenet: np.ndarray
+    keyframe: bool
+    keyframe_id: int
+    refined: bool
 
 
 def check_intrinsics(K: Any) -> np.ndarray:
@@ -277,13 +305,19 @@ class Slam:
         return cls(K, front_end, cfg, size=size, store=store, timer=timer, observer=observer)
 
     # ------------------------------------------------------------------------------ streaming
-    def track(self, image: np.ndarray, t: float | None = None) -> None:
+    def track(self, image: np.ndarray, t: float | None = None) -> list[FramePose]:
         """Track one frame.
 
         Args:
             image: ``(H, W, 3)`` uint8 RGB, the size of the first frame (and ``size``).
             t: its time in seconds (default: its index, 0, 1, ...), later than the frame
                 before's (the rule of ``data.timestamps`` files).
+
+        Returns:
+            The :class:`FramePose` of every frame placed by this call, in order: PoseNet runs on
+            windows of ``tracker.window`` frames, so a frame's pose comes with the frame that
+            fills its window (up to ``window - 1`` frames late; ``tracker.window: 1`` for every
+            frame at once) and most calls return an empty list; :meth:`flush` returns the rest.
 
         Raises:
             DatasetError: a wrong dtype, shape or time (not a finite number, or not later than
@@ -292,12 +326,12 @@ class Slam:
         """
         index = len(self._timestamps)
         t = float(index) if t is None else t
-        self.add_frame(Frame(index, f"{index:06d}", image, t, self.K))
+        return self.add_frame(Frame(index, f"{index:06d}", image, t, self.K))
 
-    def add_frame(self, frame: Frame, position: int | None = None) -> None:
+    def add_frame(self, frame: Frame, position: int | None = None) -> list[FramePose]:
         """Track a data set's :class:`~scslam.datasets.Frame` (its name and depth reach the front
         end: the ground-truth front end needs them); ``position``: its position in the sequence
-        (default: the count of frames tracked). Raises as :meth:`track`."""
+        (default: the count of frames tracked). Returns and raises as :meth:`track`."""
         if self._finished:
             raise SlamStateError("Slam.track: this Slam is finished; start a new one for more frames")
         self._check_image(frame.image)
@@ -312,7 +346,32 @@ class Slam:
             raise DatasetError(f"frame {len(self._timestamps)}: time {problem}")
         self._timestamps.append(t)  # first: Ctrl-C within add_frame may leave the frame tracked
         self._frame_stats.add(frame.image)
-        self.system.add_frame(frame, position)
+        return self._poses_of(self.system.add_frame(frame, position))
+
+    def _poses_of(self, results: list) -> list[FramePose]:
+        sys_ = self.system
+        return [FramePose(r.index, self._timestamps[r.index], sys_.odometry[r.index].copy(), sys_.f2f[r.index].copy(),
+                          bool(r.is_keyframe), int(sys_.frame_keyframe[r.index]), bool(r.refined))
+                for r in results]
+
+    def poses(self) -> np.ndarray:
+        """``(N, 4, 4)`` float64 the best pose known now of every frame placed so far: on the
+        live pose graph's estimate of its keyframe (``pose_graph.online``), so frames move when a
+        loop closes; without one, the tracker's chain. :meth:`finish` solves the graph in full."""
+        return self.system.current_poses()
+
+    def keyframe_depth(self, keyframe_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """The image and depth map of a keyframe: ``(H, W, 3)`` uint8 RGB and ``(H', W')``
+        float32 depth in the networks' units (the depth network's size), read back from disk
+        when the keyframes spill.
+
+        Raises:
+            SlamStateError: no keyframe with that id (yet).
+        """
+        if keyframe_id not in self.store:
+            raise SlamStateError(f"Slam.keyframe_depth: no keyframe {keyframe_id!r} "
+                                 f"({len(self.system.keyframes)} keyframes so far)")
+        return self.store.load(keyframe_id)
 
     def _check_image(self, image: Any) -> None:
         n = len(self._timestamps)
@@ -328,13 +387,16 @@ class Slam:
             raise DatasetError(f"frame {n}: expected shape {self._shape} like the first frame (or size), "
                                f"got {image.shape}")
 
-    def flush(self) -> None:
-        """Track the frames still waiting in the tracker's window (:meth:`finish` does it)."""
+    def flush(self) -> list[FramePose]:
+        """Track the frames still waiting in the tracker's window (:meth:`finish` does it);
+        returns their :class:`FramePose` (none on a second call)."""
         if self._finished:
             raise SlamStateError("Slam.flush: this Slam is finished")
-        if not self._flushed:
-            self.system.flush()
-            self._flushed = True
+        if self._flushed:
+            return []
+        results = self.system.flush()
+        self._flushed = True
+        return self._poses_of(results)
 
     def finish(self, flush: bool = True) -> SlamResult:
         """Solve: batch-optimise the pose graph and place every frame.

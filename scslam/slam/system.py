@@ -199,11 +199,15 @@ class SlamSystem:
         self._count = 0
 
     # -------------------------------------------------------------------------------- tracking
-    def add_frame(self, frame: Frame, position: int | None = None) -> None:
+    def add_frame(self, frame: Frame, position: int | None = None) -> list[TrackResult]:
         """Track one frame (``frame.image``: ``(H, W, 3)`` uint8 RGB).
 
         ``position``: the frame's position in the sequence, handed to the front end's
         ``register`` (default: the count of frames added, the same when no frame was skipped).
+
+        Returns:
+            The tracker's results of the frames whose pose became known with this frame (those
+            of a window of frames when it is full, else none), in frame order.
         """
         index = self._count
         self.front_end.register(index if position is None else position, frame)
@@ -218,15 +222,17 @@ class SlamSystem:
         if results and self._trim is not None:  # a window was processed: its buffers are free
             with self.timer.stage("memory"):
                 self._trim()
+        return results
 
-    def flush(self) -> None:
+    def flush(self) -> list[TrackResult]:
         """Track the frames still waiting in the tracker's window and put every keyframe into
-        the pose graph (waiting for the background loop detector)."""
+        the pose graph (waiting for the background loop detector); returns their results."""
         with self.timer.stage("tracker", minus="networks"):
             results = self.tracker.finish()
         for r in results:
             self._consume(r)
         self._enter_graph(keep=0)
+        return results
 
     def close(self) -> None:
         """Stop the background loop detector (waits for the keyframe it works on)."""
@@ -236,6 +242,30 @@ class SlamSystem:
     @property
     def num_tracked(self) -> int:
         return len(self.f2f)
+
+    def current_poses(self) -> np.ndarray:
+        """``(N, 4, 4)`` the best pose known now of every frame tracked: a frame whose keyframe
+        is in the live (iSAM2) graph sits on that keyframe's estimate by its odometry from it
+        (Sim(3) scale applied); a frame past the graph's newest keyframe (its loops still being
+        detected) follows the odometry from there; without a live estimate (``online`` off, or
+        before the first update), the odometry itself. After a loop closure the frames before
+        it move with their keyframes."""
+        poses = np.asarray(self.odometry, dtype=np.float64).reshape(-1, 4, 4).copy()
+        estimate = self.graph.estimate if self.online and self.online_error is None else {}
+        if not estimate:
+            return poses
+        scales = self.graph.scales()
+        frame_of = {k.id: k for k in self.keyframes}
+        anchor = None  # newest keyframe in the estimate at or before the frame's keyframe
+        for f, kf_id in enumerate(self.frame_keyframe):
+            if kf_id in estimate:
+                anchor = kf_id
+            if anchor is None:
+                continue
+            rel = np.linalg.inv(frame_of[anchor].T_world_f2f) @ poses[f]
+            rel[:3, 3] *= scales.get(anchor, 1.0)
+            poses[f] = estimate[anchor] @ rel
+        return poses
 
     def _consume(self, r: TrackResult) -> None:
         image = self._images.pop(r.index)

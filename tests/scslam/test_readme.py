@@ -32,7 +32,7 @@ def street_frames(n: int = 8) -> list[tuple[float, np.ndarray]]:
 
 
 @pytest.mark.skipif(not WEIGHTS.is_file(), reason=f"{WEIGHTS.name}: shipped weights not in this checkout")
-def test_the_python_api_example_runs(tmp_path, monkeypatch):
+def test_the_python_api_example_runs(tmp_path, monkeypatch, capsys):
     import open3d as o3d
 
     # run as written, in a fresh folder that has the repository's weights/ beside it
@@ -44,6 +44,10 @@ def test_the_python_api_example_runs(tmp_path, monkeypatch):
     exec(compile(code, "README.md: ## Python API", "exec"), namespace)
     result = namespace["result"]
     assert result.opt.shape == result.f2f.shape == (8, 4, 4) and len(result.timestamps) == 8
+    printed = [line for line in capsys.readouterr().out.splitlines() if " s  at [" in line]
+    assert [float(line.split()[0]) for line in printed] == pytest.approx([t for t, _ in street_frames()])
+    assert sum(line.endswith("keyframe") for line in printed) == len(result.keyframes)
+    assert namespace["live"].shape == (8, 4, 4)
     assert isinstance(namespace["mesh"], o3d.geometry.TriangleMesh)
     written = [p.parent for p in tmp_path.rglob("trajectory_opt.txt")]
     assert len(written) == 1, "the example saves the result once"

@@ -231,3 +231,50 @@ def test_result_warns_when_it_rests_on_dark_or_few_frames(result):
         slam.track(image, 0.1 * t)
     assert slam.finish().warnings == ["only 2 frames tracked: too few for a meaningful trajectory or ATE "
                                       "(at least 5)"]
+
+
+def test_track_returns_each_frame_s_pose_once_as_soon_as_its_window_is_tracked():
+    """Window 4: frames 0-3 come with frame 3, 4-7 with frame 7, 8-9 from flush; each frame once,
+    in order, with its time, the tracker's pose, PoseNet's and whether it became a keyframe."""
+    slam = make_slam()
+    got = {}
+    for t, image in enumerate(images()):
+        out = slam.track(image, 0.1 * t)
+        assert [f.index for f in out] == ([t - 3, t - 2, t - 1, t] if t in (3, 7) else [])
+        got.update((f.index, (t, f)) for f in out)
+    rest = slam.flush()
+    assert [f.index for f in rest] == [8, 9] and slam.flush() == []
+    got.update((f.index, (None, f)) for f in rest)
+    res = slam.finish()
+    assert sorted(got) == list(range(N))
+    for i, (_, f) in got.items():
+        assert f.t == pytest.approx(0.1 * i)
+        np.testing.assert_allclose(f.T_world_posenet, res.f2f[i], atol=1e-12)
+        np.testing.assert_allclose(f.T_world_cam, straight()[i], atol=1e-6)  # noise-free ground truth
+    assert [i for i, (_, f) in sorted(got.items()) if f.keyframe] == [k.frame for k in res.keyframes]
+    latest = {i: max(k.id for k in res.keyframes if k.frame <= i) for i in range(N)}
+    assert all(f.keyframe_id == latest[i] for i, (_, f) in got.items())
+
+
+def test_poses_follow_the_live_graph_and_keyframe_depth_is_public(tmp_path, monkeypatch):
+    from backend.pose_graph import PoseGraph
+
+    slam = make_slam(store=scslam.KeyframeStore(tmp_path))
+    for image in images():
+        slam.track(image)
+    slam.flush()
+    now = slam.poses()
+    assert now.shape == (N, 4, 4)
+    np.testing.assert_allclose(now[:, :3, 3], straight()[:, :3, 3], atol=1e-4)
+    # the live estimate moved: every frame moves with its keyframe, by the same rigid motion
+    shift = np.eye(4)
+    shift[:3, 3] = [1.0, 0.0, 0.0]
+    moved = {k: shift @ T for k, T in slam.system.graph.estimate.items()}
+    assert len(moved) == 4
+    monkeypatch.setattr(PoseGraph, "estimate", property(lambda self: moved))
+    np.testing.assert_allclose(slam.poses()[:, :3, 3], now[:, :3, 3] + [1.0, 0.0, 0.0], atol=1e-9)
+    image, depth = slam.keyframe_depth(1)
+    assert image.shape == (H, W, 3) and depth.shape == (H, W) and np.allclose(depth, 6.0, rtol=1e-3)
+    with pytest.raises(scslam.SlamStateError, match="no keyframe 99"):
+        slam.keyframe_depth(99)
+    slam.finish()
