@@ -59,6 +59,13 @@ class TrackResult:
     paper's visual odometry), whatever the refiner did. Keyframes carry ``depth``
     ``(H, W) float32`` in network units and the descriptor the depth function returned.
     ``fallback`` names what was replaced because the network gave NaN/Inf ("pose", "depth").
+
+    What the refiner measured of this frame, as it reported it (the pose graph weighs each
+    keyframe's odometry by it): ``refine_outcome`` is "" when the frame was not refined (no refiner,
+    or no keyframe depth yet), "accepted", or why the refinement was not accepted;
+    ``refine_cost_before`` / ``refine_cost_after`` the refiner's cost under PoseNet's and the
+    refined pose (photometric RMS for the direct aligner, median Sampson distance in pixels for the
+    epipolar one; nan where it has none). ``refined`` is True when the refined pose was kept.
     """
 
     index: int
@@ -71,6 +78,18 @@ class TrackResult:
     fallback: tuple[str, ...] = ()
     refined: bool = False
     T_world_posenet: Optional[np.ndarray] = None
+    refine_outcome: str = ""
+    refine_cost_before: float = math.nan
+    refine_cost_after: float = math.nan
+
+    @property
+    def refine_gain(self) -> float:
+        """The fraction by which the refinement lowered the refiner's cost, ``1 - after / before``
+        (nan where either cost is unknown)."""
+        before, after = self.refine_cost_before, self.refine_cost_after
+        if not (math.isfinite(before) and math.isfinite(after) and before > 0):
+            return math.nan
+        return 1.0 - after / before
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:
@@ -256,6 +275,9 @@ class Tracker:
                 out = self.refine_fn(key, kf_image, kf_depth, images[r.index], T_cur_kf)
                 reason = "accepted" if out.accepted else (out.reason or "rejected")
                 self.refine_outcomes.append((r.index, reason))
+                r.refine_outcome = reason
+                r.refine_cost_before = float(getattr(out, "cost_before", math.nan))
+                r.refine_cost_after = float(getattr(out, "cost_after", math.nan))
                 if out.accepted:
                     T_world_cur = T_world_kf @ np.linalg.inv(out.T_cur_kf)
                     r.refined = True

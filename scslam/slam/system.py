@@ -5,8 +5,9 @@
     frame ──► Tracker (PoseNet per window of frames, DispResNet per keyframe): f2f chain
                  │ keyframe: image + depth into the KeyframeStore
                  ├─► LoopDetector.add_keyframe (optionally on a thread) ──► verified loop edges
-                 └─► PoseGraph, in keyframe order: odometry edge from the previous keyframe
-                     (composed f2f motion), loop edges, iSAM2 update
+                 └─► PoseGraph, in keyframe order: odometry edges from the previous keyframe
+                     (the tracked motion, and PoseNet's beside it where a refinement was
+                     accepted, weighed by their disagreement), loop edges, iSAM2 update
     solve(): batch GNC/LM over the keyframes, then every frame placed by its odometry relative
     to the (optimised) keyframes around it.
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.pose_graph import OptimizationSummary, PoseGraph, PoseGraphConfig
+from backend.pose_graph_odometry import odometry_measurements
 from frontend.align import AlignConfig
 from frontend.epipolar import EpipolarConfig
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
@@ -196,6 +198,11 @@ class SlamSystem:
         self.fallbacks: list[tuple[int, str]] = []
         self._images: dict[int, np.ndarray] = {}
         self._kf_frame: dict[int, int] = {}
+        # per keyframe: PoseNet's own pose, and whether a refinement was accepted on a frame
+        # since the previous keyframe (the two odometry edges of :meth:`_odometry_edges`)
+        self._kf_posenet: dict[int, np.ndarray] = {}
+        self._kf_refined: dict[int, bool] = {}
+        self._span_refined = False
         self._count = 0
 
     # -------------------------------------------------------------------------------- tracking
@@ -244,7 +251,12 @@ class SlamSystem:
             self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, T_world_f2f,
                                 keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
         if r.is_keyframe:
+            self._kf_posenet[r.keyframe_id] = T_world_f2f
+            self._kf_refined[r.keyframe_id] = self._span_refined or r.refined
+            self._span_refined = False
             self._add_keyframe(r, image)
+        else:
+            self._span_refined = self._span_refined or r.refined
         kf = self.keyframes[-1]
         self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
         self.frame_keyframe.append(kf.id)
@@ -315,7 +327,8 @@ class SlamSystem:
         self.graph.add_keyframe(kf.id, kf.T_world_f2f)
         prev, self._graph_tail = self._graph_tail, kf
         if prev is not None:
-            self.graph.add_odometry(prev.id, kf.id, np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f)
+            for T, sigmas in self._odometry_edges(prev, kf):
+                self.graph.add_odometry(prev.id, kf.id, T, sigmas=sigmas)
         for c in candidates:
             if c.accepted:
                 self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
@@ -328,20 +341,31 @@ class SlamSystem:
                 if self.observer is not None:
                     self.observer.graph(self.graph.estimate)
 
+    def _odometry_edges(self, prev: KeyframeRecord, kf: KeyframeRecord) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The odometry edges from ``prev`` to ``kf``: the tracked (refined) motion, and where a
+        refinement was accepted between them PoseNet's own motion beside it, each with sigmas
+        from what the tracker measured (:func:`backend.pose_graph_odometry.odometry_measurements`)."""
+        T_refined = np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f
+        a, b = self._kf_posenet.get(prev.id), self._kf_posenet.get(kf.id)
+        T_posenet = None if a is None or b is None else np.linalg.inv(a) @ b
+        return odometry_measurements(T_refined, T_posenet, self._kf_refined.get(kf.id, False), self.graph_config)
+
     # --------------------------------------------------------------------------------- solving
     def _graph_for(self, keyframes: list[KeyframeRecord], loops: list[LoopRecord]) -> PoseGraph:
         """The live graph when it holds exactly these keyframes and loops, else a new one built
         from them (Ctrl-C may have struck between two updates of the live graph)."""
         g = self.graph
         accepted = [r.candidate for r in loops if r.candidate.accepted]
-        if (g.keyframes == [k.id for k in keyframes] and g.num_odometry == len(keyframes) - 1
+        odometry = [(a, b, self._odometry_edges(a, b)) for a, b in itertools.pairwise(keyframes)]
+        if (g.keyframes == [k.id for k in keyframes] and g.num_odometry == sum(len(e) for _, _, e in odometry)
                 and g.num_loops == len(accepted)):
             return g
         graph = PoseGraph(self.graph_config)
-        for prev, k in zip([None] + keyframes[:-1], keyframes):
+        for k in keyframes:
             graph.add_keyframe(k.id, k.T_world_f2f)
-            if prev is not None:
-                graph.add_odometry(prev.id, k.id, np.linalg.inv(prev.T_world_f2f) @ k.T_world_f2f)
+        for a, b, edges in odometry:
+            for T, sigmas in edges:
+                graph.add_odometry(a.id, b.id, T, sigmas=sigmas)
         for c in accepted:
             graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
         return graph

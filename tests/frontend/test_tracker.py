@@ -173,3 +173,32 @@ def test_refined_poses_leave_the_posenet_chain_alone(window):
     moved = np.array([r.T_world_cam for r in res])
     assert np.abs(moved[1:, :3, 3] - poses[1:, :3, 3]).max() > 0.04  # the refiner's poses were taken
     assert sum(r.refined for r in res) == 19
+
+
+def test_track_results_carry_what_the_refiner_measured():
+    """Each refined frame's outcome and costs are those the refiner returned; frames before the
+    first keyframe's depth is known are not refined and say so."""
+    from types import SimpleNamespace
+
+    import math
+
+    poses = gt_path(12)
+    fe = GroundTruthFrontEnd(poses)
+    # frame index -> (accepted, cost_before, cost_after, reason), chosen per frame
+    plan = {i: (i % 3 != 0, 0.1 + 0.01 * i, 0.05 + 0.002 * i, "" if i % 3 else "cost lowered too little")
+            for i in range(12)}
+
+    def refine(key, kf_image, kf_depth, cur_image, T_cur_kf):
+        accepted, before, after, reason = plan[index_of(cur_image)]
+        return SimpleNamespace(T_cur_kf=T_cur_kf, accepted=accepted, reason=reason, cost_before=before,
+                               cost_after=after)
+
+    cfg = TrackerConfig(window=4, keyframe_mode="every", keyframe_every=4)
+    res = run(Tracker(cfg, fe.pose_fn, fe.depth_fn, refine_fn=refine), 12)
+    assert res[0].refine_outcome == "" and not res[0].refined and math.isnan(res[0].refine_gain)
+    for r in res[1:]:
+        accepted, before, after, reason = plan[r.index]
+        assert r.refined == accepted
+        assert r.refine_outcome == ("accepted" if accepted else reason)
+        assert r.refine_cost_before == pytest.approx(before) and r.refine_cost_after == pytest.approx(after)
+        assert r.refine_gain == pytest.approx(1 - after / before)
