@@ -64,14 +64,13 @@ class PoseGraphConfig:
             relinearising.
         posenet_sigma_factor: with a refiner, PoseNet's own relative motion between consecutive
             keyframes enters the graph beside the refined one (where a refinement was accepted
-            between them), its sigmas this factor times the refined motion's, so the graph fuses
-            the two; their information adds up to one edge of ``odometry_sigmas``
-            (:mod:`backend.pose_graph_odometry`); 0 leaves only the refined motion.
-        posenet_disagreement: how PoseNet's sigmas grow with its disagreement with the accepted
-            refinement: times ``sqrt(1 + (posenet_disagreement * d)^2)``, ``d`` the RMS of the
-            difference of the two motions in units of ``odometry_sigmas``.
-            ``posenet_sigma_factor`` 0.25 and ``posenet_disagreement`` 2 were chosen on the 7-Scenes
-            kitchen (adapted and shipped weights); KITTI 06 and the HoloLens walk were held out.
+            between them), so the graph fuses the two: its sigmas are this factor times the odds
+            ``s / (1 - s)`` of the refiner's recent acceptance share ``s``, times the refined
+            motion's; the two add up to one edge of ``odometry_sigmas``
+            (:mod:`backend.pose_graph_odometry`). 0 leaves only the refined motion. 0.16 was
+            chosen on the 7-Scenes kitchen (adapted and shipped weights) and the synthetic demo.
+        refine_share_frames: the refined frames over which that acceptance share is taken (30:
+            one second of 30 Hz video).
     """
 
     odometry_sigmas: tuple[float, ...] = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
@@ -94,8 +93,8 @@ class PoseGraphConfig:
     isam2_relinearize_threshold: float = 0.01
     isam2_relinearize_skip: int = 1
     isam2_loop_iterations: int = 1
-    posenet_sigma_factor: float = 0.25
-    posenet_disagreement: float = 2.0
+    posenet_sigma_factor: float = 0.16
+    refine_share_frames: int = 30
 
     def __post_init__(self) -> None:
         for key in ("odometry_sigmas", "loop_sigmas", "prior_sigmas"):
@@ -118,9 +117,8 @@ class PoseGraphConfig:
         for key in positive:
             if not float(getattr(self, key)) > 0:
                 raise BackendError(f"PoseGraphConfig.{key}: expected a positive number")
-        for key in ("posenet_sigma_factor", "posenet_disagreement"):
-            if not float(getattr(self, key)) >= 0:
-                raise BackendError(f"PoseGraphConfig.{key}: expected a number >= 0")
+        if not float(self.posenet_sigma_factor) >= 0:
+            raise BackendError("PoseGraphConfig.posenet_sigma_factor: expected a number >= 0")
         if not float(self.gnc_step) > 1.0:
             raise BackendError("PoseGraphConfig.gnc_step: expected a number > 1")
         if not 0.0 < self.gnc_inlier_probability < 1.0:
@@ -130,6 +128,7 @@ class PoseGraphConfig:
             "isam2_relinearize_skip",
             "isam2_loop_iterations",
             "gnc_inner_iterations",
+            "refine_share_frames",
         )
         for key in ints:
             if int(getattr(self, key)) < 1:

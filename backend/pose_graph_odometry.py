@@ -1,18 +1,25 @@
-"""The odometry edges between two consecutive keyframes, weighed by what the tracker measured.
+"""The odometry edges between two consecutive keyframes, weighed by how well the refiner fares.
 
 With a refiner the tracker reports two relative motions of each keyframe pair: the refined one
-(direct photometric or epipolar alignment to the previous keyframe, where it was accepted) and
-PoseNet's own chain. Neither wins everywhere on real footage: on the 7-Scenes kitchen with
-weights adapted to it PoseNet's chain tracks better (ATE 0.085 against 0.099 m), with the shipped
-synthetic weights the refined one does (0.138 against 0.288 m). Both therefore enter the graph,
-each with its own Gaussian noise, and the graph fuses them:
+(direct photometric or epipolar alignment to the previous keyframe, kept where the refiner
+accepted it) and PoseNet's own chain. Neither wins everywhere on real footage: on the 7-Scenes
+kitchen with weights adapted to it PoseNet's chain tracks better (ATE 0.085 against 0.099 m),
+with the shipped synthetic weights the refined one does (0.138 against 0.288 m); on the HoloLens
+walk, where the direct refiner turns down two frames in three as moving the pose too far,
+PoseNet's does. Both motions therefore enter the graph, each with its own Gaussian noise, and the
+graph fuses them.
 
-- the refined motion with ``odometry_sigmas``;
-- PoseNet's with ``odometry_sigmas * posenet_sigma_factor * sqrt(1 + (posenet_disagreement * d)^2)``,
-  ``d`` the RMS of ``Log(inv(T_posenet) @ T_refined)`` in units of ``odometry_sigmas``. Where an
-  accepted refinement, which lowered the image residual, moved far from PoseNet's motion, PoseNet's
-  motion is the doubtful one; where the two agree PoseNet's chain, whose errors do not pile up
-  the way the per-keyframe alignments' do, is trusted more.
+What tells them apart is how often the refiner accepts its result: 100 % on the synthetic demo
+(epipolar), 74 % on the kitchen with the shipped weights, 52 % with the adapted ones, 21 % on the
+HoloLens walk. PoseNet's sigmas are ``rho`` times the refined motion's, with
+
+    rho = posenet_sigma_factor * s / (1 - s),
+
+``s`` the share of accepted refinements among the last ``refine_share_frames`` refined frames
+(clipped to [0.01, 0.99]): the odds that the refiner's model fits this stretch of footage. The
+two sigmas are scaled so that their information adds up to that of one edge of
+``odometry_sigmas`` (``1 / s_r^2 + 1 / s_p^2 = 1 / s^2``): the split moves the keyframes between
+the two motions, not the odometry's stiffness against the loop edges.
 
 Where no refinement was accepted between the keyframes the two motions are the same and one edge
 with ``odometry_sigmas`` is added, as without a refiner.
@@ -21,24 +28,20 @@ with ``odometry_sigmas`` is added, as without a refiner.
 from __future__ import annotations
 
 import math
+from collections import deque
 
-import gtsam
 import numpy as np
 
 from backend.config import PoseGraphConfig
+from backend.errors import BackendError
 from backend.util import as_pose, sigmas_vector
 
-
-def motion_disagreement(T_refined: np.ndarray, T_posenet: np.ndarray, sigmas) -> float:
-    """RMS of the tangent-space difference ``Log(inv(T_posenet) @ T_refined)`` (rotation, then
-    translation, as gtsam orders Pose3), each entry divided by its entry of ``sigmas`` (6,)."""
-    s = sigmas_vector(sigmas, 6, "sigmas")
-    xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T_posenet) @ T_refined))
-    return float(np.sqrt(np.mean((np.asarray(xi) / s) ** 2)))
+#: The acceptance share is clipped to [SHARE_CLIP, 1 - SHARE_CLIP] so that its odds stay finite.
+SHARE_CLIP = 0.01
 
 
 def odometry_measurements(
-    T_refined: np.ndarray, T_posenet: np.ndarray | None, refined: bool, config: PoseGraphConfig
+    T_refined: np.ndarray, T_posenet: np.ndarray | None, refined: bool, share: float, config: PoseGraphConfig
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The odometry edges of one keyframe pair ``(i, j)``, as ``[(T_i_j (4, 4), sigmas (6,)), ...]``.
 
@@ -47,13 +50,46 @@ def odometry_measurements(
         T_posenet: (4, 4) PoseNet's own motion ``T_i_j``, or None (no refiner: one edge).
         refined: whether a refinement was accepted on a frame after keyframe ``i`` up to ``j``
             (else the two motions are the same and one edge is added).
-        config: ``odometry_sigmas``, ``posenet_sigma_factor``, ``posenet_disagreement``.
+        share: the refiner's recent acceptance share, in [0, 1] (:class:`OdometryWeights`).
+        config: ``odometry_sigmas`` and ``posenet_sigma_factor``.
     """
     base = sigmas_vector(config.odometry_sigmas, 6, "PoseGraphConfig.odometry_sigmas")
     T_refined = as_pose(T_refined, "odometry_measurements(T_refined)")
     if T_posenet is None or not refined or not config.posenet_sigma_factor > 0:
         return [(T_refined, base)]
+    if not 0.0 <= share <= 1.0:
+        raise BackendError(f"odometry_measurements: share must be in [0, 1], got {share}")
     T_posenet = as_pose(T_posenet, "odometry_measurements(T_posenet)")
-    d = motion_disagreement(T_refined, T_posenet, base)
-    rho = float(config.posenet_sigma_factor) * math.sqrt(1.0 + (float(config.posenet_disagreement) * d) ** 2)
+    s = min(max(float(share), SHARE_CLIP), 1.0 - SHARE_CLIP)
+    rho = float(config.posenet_sigma_factor) * s / (1.0 - s)
     return [(T_refined, base * math.sqrt(1.0 + 1.0 / rho**2)), (T_posenet, base * math.sqrt(1.0 + rho**2))]
+
+
+class OdometryWeights:
+    """The refiner's acceptance share over the last ``config.refine_share_frames`` refined
+    frames, fed one frame at a time in order, and the odometry edges it weighs.
+
+    Typical use, per tracked frame::
+
+        weights.add_frame(outcome)   # "" (not refined), "accepted", or why it was not
+        if keyframe:
+            edges = weights.edges(T_refined, T_posenet, refined_since_previous_keyframe)
+    """
+
+    def __init__(self, config: PoseGraphConfig) -> None:
+        self.config = config
+        self._outcomes: deque[bool] = deque(maxlen=int(config.refine_share_frames))
+
+    def add_frame(self, outcome: str) -> None:
+        """Record one frame's refinement outcome ("" when it was not refined: not counted)."""
+        if outcome:
+            self._outcomes.append(outcome == "accepted")
+
+    @property
+    def share(self) -> float:
+        """Accepted share of the recent refined frames (0 before any)."""
+        return sum(self._outcomes) / len(self._outcomes) if self._outcomes else 0.0
+
+    def edges(self, T_refined: np.ndarray, T_posenet: np.ndarray | None, refined: bool):
+        """:func:`odometry_measurements` at the current share."""
+        return odometry_measurements(T_refined, T_posenet, refined, self.share, self.config)

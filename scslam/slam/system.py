@@ -7,7 +7,7 @@
                  ├─► LoopDetector.add_keyframe (optionally on a thread) ──► verified loop edges
                  └─► PoseGraph, in keyframe order: odometry edges from the previous keyframe
                      (the tracked motion, and PoseNet's beside it where a refinement was
-                     accepted, weighed by their disagreement), loop edges, iSAM2 update
+                     accepted, weighed by the refiner's acceptance share), loop edges, iSAM2 update
     solve(): batch GNC/LM over the keyframes, then every frame placed by its odometry relative
     to the (optimised) keyframes around it.
 
@@ -28,7 +28,7 @@ import numpy as np
 
 from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.pose_graph import OptimizationSummary, PoseGraph, PoseGraphConfig
-from backend.pose_graph_odometry import odometry_measurements
+from backend.pose_graph_odometry import OdometryWeights
 from frontend.align import AlignConfig
 from frontend.epipolar import EpipolarConfig
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
@@ -198,11 +198,13 @@ class SlamSystem:
         self.fallbacks: list[tuple[int, str]] = []
         self._images: dict[int, np.ndarray] = {}
         self._kf_frame: dict[int, int] = {}
-        # per keyframe: PoseNet's own pose, and whether a refinement was accepted on a frame
-        # since the previous keyframe (the two odometry edges of :meth:`_odometry_edges`)
-        self._kf_posenet: dict[int, np.ndarray] = {}
-        self._kf_refined: dict[int, bool] = {}
-        self._span_refined = False
+        # The odometry edges from the previous keyframe, by keyframe id, weighed when the keyframe
+        # is tracked (the refiner's recent acceptance share is known then), for the live graph
+        # and a rebuilt one alike.
+        self._weights = OdometryWeights(graph)
+        self._kf_edges: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._kf_posenet: np.ndarray | None = None  # PoseNet's pose of the newest keyframe
+        self._span_refined = False  # a refinement accepted since the newest keyframe
         self._count = 0
 
     # -------------------------------------------------------------------------------- tracking
@@ -250,13 +252,17 @@ class SlamSystem:
         if self.observer is not None:  # first: the keyframe, its loops and the update follow at its time
             self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, T_world_f2f,
                                 keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
+        self._weights.add_frame(r.refine_outcome)
+        self._span_refined = self._span_refined or r.refined
         if r.is_keyframe:
-            self._kf_posenet[r.keyframe_id] = T_world_f2f
-            self._kf_refined[r.keyframe_id] = self._span_refined or r.refined
-            self._span_refined = False
+            if self.keyframes:
+                prev = self.keyframes[-1]
+                self._kf_edges[r.keyframe_id] = self._weights.edges(
+                    np.linalg.inv(prev.T_world_f2f) @ r.T_world_cam,
+                    None if self._kf_posenet is None else np.linalg.inv(self._kf_posenet) @ T_world_f2f,
+                    self._span_refined)
+            self._kf_posenet, self._span_refined = T_world_f2f, False
             self._add_keyframe(r, image)
-        else:
-            self._span_refined = self._span_refined or r.refined
         kf = self.keyframes[-1]
         self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
         self.frame_keyframe.append(kf.id)
@@ -342,13 +348,13 @@ class SlamSystem:
                     self.observer.graph(self.graph.estimate)
 
     def _odometry_edges(self, prev: KeyframeRecord, kf: KeyframeRecord) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The odometry edges from ``prev`` to ``kf``: the tracked (refined) motion, and where a
-        refinement was accepted between them PoseNet's own motion beside it, each with sigmas
-        from what the tracker measured (:func:`backend.pose_graph_odometry.odometry_measurements`)."""
-        T_refined = np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f
-        a, b = self._kf_posenet.get(prev.id), self._kf_posenet.get(kf.id)
-        T_posenet = None if a is None or b is None else np.linalg.inv(a) @ b
-        return odometry_measurements(T_refined, T_posenet, self._kf_refined.get(kf.id, False), self.graph_config)
+        """The odometry edges from ``prev`` to ``kf`` (its predecessor): the tracked (refined)
+        motion, and where a refinement was accepted between them PoseNet's own motion beside it,
+        weighed by the refiner's recent acceptance share (:mod:`backend.pose_graph_odometry`)."""
+        edges = self._kf_edges.get(kf.id)
+        if edges is None:  # not weighed when tracked: the tracked motion alone
+            edges = [(np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f, np.asarray(self.graph_config.odometry_sigmas))]
+        return edges
 
     # --------------------------------------------------------------------------------- solving
     def _graph_for(self, keyframes: list[KeyframeRecord], loops: list[LoopRecord]) -> PoseGraph:

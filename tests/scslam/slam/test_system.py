@@ -255,3 +255,53 @@ def test_heap_is_trimmed_after_every_window(tmp_path, monkeypatch):
     system, sol, _ = run_system(tmp_path, background=False, n=16, trim=True)
     assert len(calls) == 4 and set(calls) <= {0, 1}  # one per window of 4 frames; malloc_trim returns 0 or 1
     assert system.timer.seconds["memory"] > 0 and len(sol.opt) == 16
+
+
+# ----------------------------------------------------------------------------------------------
+# odometry edges weighed by the refinement
+
+
+def test_refined_keyframe_pairs_get_posenet_motion_beside_them(tmp_path):
+    """Where the refiner accepted a frame between two keyframes, PoseNet's motion enters the graph
+    beside the refined one (two edges, weighed by the acceptance share); elsewhere one edge. The
+    graph rebuilt after an interruption holds the same edges and gives the same solution, and the
+    keyframe sits between the two chains."""
+    from types import SimpleNamespace
+
+    gt, fs = path(19), frames(19)
+    cfg = Config()
+    cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every, cfg.tracker.window = "every", 3, 4
+    cfg.pose_graph.optimizer = "lm"
+    front = GroundTruthFrontEnd(gt, (W, H), seed=1, rotation_noise_deg=0.3, translation_noise=0.02, scale_drift=0.0)
+    system = SlamSystem(K, front, tracker_config(cfg), pose_graph_config(cfg), None, KeyframeStore(tmp_path))
+    nudge = np.eye(4)
+    nudge[0, 3] = 0.03
+    calls = []
+
+    def refine(key, kf_image, kf_depth, cur_image, T_cur_kf):
+        # accepted on frames 4-6 only (the keyframe pair 3-6), a fixed nudge off PoseNet's pose
+        i = len(calls) + 1  # frames 1.. are refined in order
+        calls.append(i)
+        ok = 4 <= i <= 6
+        return SimpleNamespace(T_cur_kf=nudge @ T_cur_kf if ok else T_cur_kf, accepted=ok,
+                               reason="" if ok else "cost lowered too little", cost_before=0.1, cost_after=0.05)
+
+    system.tracker.refine_fn = refine
+    for f in fs:
+        system.add_frame(f)
+    system.flush()
+    kfs = system.keyframes
+    assert [k.frame for k in kfs] == [0, 3, 6, 9, 12, 15, 18]
+    assert system.graph.num_odometry == len(kfs) - 1 + 1  # one pair (3, 6) holds two edges
+    live = system.solve()
+    rebuilt = system._graph_for(kfs[:-1], [])  # a different keyframe set: built anew
+    assert rebuilt is not system.graph and rebuilt.num_odometry == len(kfs) - 2 + 1
+    system.graph = type(system.graph)(system.graph_config)  # lose the live graph: solve rebuilds it
+    again = system.solve()
+    np.testing.assert_allclose(again.opt, live.opt, atol=1e-9)
+    # keyframe 6's motion from keyframe 3 lies between PoseNet's and the refined one
+    T_refined = np.linalg.inv(kfs[1].T_world_f2f) @ kfs[2].T_world_f2f
+    T_posenet = np.linalg.inv(system.f2f[3]) @ system.f2f[6]
+    T_opt = np.linalg.inv(live.keyframe_poses[1]) @ live.keyframe_poses[2]
+    lo, hi = sorted([T_refined[0, 3], T_posenet[0, 3]])
+    assert hi - lo > 0.02 and lo < T_opt[0, 3] < hi
