@@ -1,3 +1,4 @@
+import math
 
 import numpy as np
 import pytest
@@ -179,8 +180,6 @@ def test_track_results_carry_what_the_refiner_measured():
     """Each refined frame's outcome and costs are those the refiner returned; frames before the
     first keyframe's depth is known are not refined and say so."""
     from types import SimpleNamespace
-
-    import math
 
     poses = gt_path(12)
     fe = GroundTruthFrontEnd(poses)
