@@ -154,20 +154,24 @@ class PoseGraph:
             self._odometry_neighbours.setdefault(j, []).append((i, edge.T_i_j))
             self._odometry_neighbours.setdefault(i, []).append((j, np.linalg.inv(edge.T_i_j)))
 
-    def add_odometry(self, i: int, j: int, T_i_j: np.ndarray, sigmas=None) -> None:
-        """Add an odometry edge.
+    def add_odometry(self, i: int, j: int, T_i_j: np.ndarray, sigmas=None, scale_sigma: float | None = None) -> None:
+        """Add an odometry edge (several between one pair are fused by the solve).
 
         Args:
             i, j: existing keyframe ids.
             T_i_j: (4, 4) measured transform from frame ``j`` into frame ``i``.
             sigmas: (6,) standard deviations (rx, ry, rz, tx, ty, tz); default
                 ``config.odometry_sigmas``.
+            scale_sigma: Sim(3) graphs only: standard deviation of the log scale change; default
+                ``config.odometry_scale_sigma``.
         """
-        noise = (
-            self._odometry_noise
-            if sigmas is None
-            else self._diagonal(sigmas, self.config.odometry_scale_sigma)
-        )
+        if sigmas is None and scale_sigma is None:
+            noise = self._odometry_noise
+        else:
+            noise = self._diagonal(
+                self.config.odometry_sigmas if sigmas is None else sigmas,
+                self.config.odometry_scale_sigma if scale_sigma is None else float(scale_sigma),
+            )
         self._add_edge("odometry", i, j, T_i_j, 1.0, noise)
 
     def add_loop(self, i: int, j: int, T_i_j: np.ndarray, sigmas=None, scale: float = 1.0) -> None:

@@ -18,8 +18,9 @@ HoloLens walk. PoseNet's sigmas are ``rho`` times the refined motion's, with
 ``s`` the share of accepted refinements among the last ``refine_share_frames`` refined frames
 (clipped to [0.01, 0.99]): the odds that the refiner's model fits this stretch of footage. The
 two sigmas are scaled so that their information adds up to that of one edge of
-``odometry_sigmas`` (``1 / s_r^2 + 1 / s_p^2 = 1 / s^2``): the split moves the keyframes between
-the two motions, not the odometry's stiffness against the loop edges.
+``odometry_sigmas`` (``1 / s_r^2 + 1 / s_p^2 = 1 / s^2``, and likewise ``odometry_scale_sigma``
+in Sim(3) graphs): the split moves the keyframes between the two motions, not the odometry's
+stiffness against the loop edges.
 
 Where no refinement was accepted between the keyframes the two motions are the same and one edge
 with ``odometry_sigmas`` is added, as without a refiner.
@@ -43,7 +44,8 @@ SHARE_CLIP = 0.01
 def odometry_measurements(
     T_refined: np.ndarray, T_posenet: np.ndarray | None, refined: bool, share: float, config: PoseGraphConfig
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The odometry edges of one keyframe pair ``(i, j)``, as ``[(T_i_j (4, 4), sigmas (6,)), ...]``.
+    """The odometry edges of one keyframe pair ``(i, j)``, as ``[(T_i_j (4, 4), sigmas (6,),
+    scale_sigma), ...]``, the arguments of :meth:`backend.pose_graph.PoseGraph.add_odometry`.
 
     Args:
         T_refined: (4, 4) the tracked (refined) motion ``T_i_j``.
@@ -51,18 +53,20 @@ def odometry_measurements(
         refined: whether a refinement was accepted on a frame after keyframe ``i`` up to ``j``
             (else the two motions are the same and one edge is added).
         share: the refiner's recent acceptance share, in [0, 1] (:class:`OdometryWeights`).
-        config: ``odometry_sigmas`` and ``posenet_sigma_factor``.
+        config: ``odometry_sigmas``, ``odometry_scale_sigma`` and ``posenet_sigma_factor``.
     """
     base = sigmas_vector(config.odometry_sigmas, 6, "PoseGraphConfig.odometry_sigmas")
     T_refined = as_pose(T_refined, "odometry_measurements(T_refined)")
+    scale = float(config.odometry_scale_sigma)
     if T_posenet is None or not refined or not config.posenet_sigma_factor > 0:
-        return [(T_refined, base)]
+        return [(T_refined, base, scale)]
     if not 0.0 <= share <= 1.0:
         raise BackendError(f"odometry_measurements: share must be in [0, 1], got {share}")
     T_posenet = as_pose(T_posenet, "odometry_measurements(T_posenet)")
     s = min(max(float(share), SHARE_CLIP), 1.0 - SHARE_CLIP)
     rho = float(config.posenet_sigma_factor) * s / (1.0 - s)
-    return [(T_refined, base * math.sqrt(1.0 + 1.0 / rho**2)), (T_posenet, base * math.sqrt(1.0 + rho**2))]
+    k_refined, k_posenet = math.sqrt(1.0 + 1.0 / rho**2), math.sqrt(1.0 + rho**2)
+    return [(T_refined, base * k_refined, scale * k_refined), (T_posenet, base * k_posenet, scale * k_posenet)]
 
 
 class OdometryWeights:

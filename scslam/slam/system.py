@@ -202,7 +202,7 @@ class SlamSystem:
         # is tracked (the refiner's recent acceptance share is known then), for the live graph
         # and a rebuilt one alike.
         self._weights = OdometryWeights(graph)
-        self._kf_edges: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._kf_edges: dict[int, list[tuple[np.ndarray, np.ndarray, float]]] = {}
         self._kf_posenet: np.ndarray | None = None  # PoseNet's pose of the newest keyframe
         self._span_refined = False  # a refinement accepted since the newest keyframe
         self._count = 0
@@ -333,8 +333,8 @@ class SlamSystem:
         self.graph.add_keyframe(kf.id, kf.T_world_f2f)
         prev, self._graph_tail = self._graph_tail, kf
         if prev is not None:
-            for T, sigmas in self._odometry_edges(prev, kf):
-                self.graph.add_odometry(prev.id, kf.id, T, sigmas=sigmas)
+            for T, sigmas, scale_sigma in self._odometry_edges(prev, kf):
+                self.graph.add_odometry(prev.id, kf.id, T, sigmas, scale_sigma)
         for c in candidates:
             if c.accepted:
                 self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
@@ -347,13 +347,14 @@ class SlamSystem:
                 if self.observer is not None:
                     self.observer.graph(self.graph.estimate)
 
-    def _odometry_edges(self, prev: KeyframeRecord, kf: KeyframeRecord) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _odometry_edges(self, prev: KeyframeRecord, kf: KeyframeRecord) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """The odometry edges from ``prev`` to ``kf`` (its predecessor): the tracked (refined)
         motion, and where a refinement was accepted between them PoseNet's own motion beside it,
         weighed by the refiner's recent acceptance share (:mod:`backend.pose_graph_odometry`)."""
         edges = self._kf_edges.get(kf.id)
         if edges is None:  # not weighed when tracked: the tracked motion alone
-            edges = [(np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f, np.asarray(self.graph_config.odometry_sigmas))]
+            c = self.graph_config
+            edges = [(np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f, np.asarray(c.odometry_sigmas), c.odometry_scale_sigma)]
         return edges
 
     # --------------------------------------------------------------------------------- solving
@@ -370,8 +371,8 @@ class SlamSystem:
         for k in keyframes:
             graph.add_keyframe(k.id, k.T_world_f2f)
         for a, b, edges in odometry:
-            for T, sigmas in edges:
-                graph.add_odometry(a.id, b.id, T, sigmas=sigmas)
+            for T, sigmas, scale_sigma in edges:
+                graph.add_odometry(a.id, b.id, T, sigmas, scale_sigma)
         for c in accepted:
             graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
         return graph

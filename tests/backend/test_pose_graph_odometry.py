@@ -28,6 +28,7 @@ def test_one_edge_without_a_refinement_or_posenet_motion():
         assert len(edges) == 1
         np.testing.assert_allclose(edges[0][0], step(1.0))
         np.testing.assert_allclose(edges[0][1], cfg.odometry_sigmas)
+        assert edges[0][2] == cfg.odometry_scale_sigma
     with pytest.raises(BackendError, match="share"):
         odometry_measurements(step(1.0), step(1.2), True, 1.5, cfg)
 
@@ -36,10 +37,11 @@ def test_one_edge_without_a_refinement_or_posenet_motion():
 def test_posenet_sigmas_follow_the_odds_and_information_adds_up(share):
     cfg = PoseGraphConfig(posenet_sigma_factor=0.5)
     base = np.asarray(cfg.odometry_sigmas)
-    (T_r, s_r), (T_p, s_p) = odometry_measurements(step(1.1), step(1.0), True, share, cfg)
+    (T_r, s_r, k_r), (T_p, s_p, k_p) = odometry_measurements(step(1.1), step(1.0), True, share, cfg)
     s = min(max(share, SHARE_CLIP), 1 - SHARE_CLIP)
     np.testing.assert_allclose(s_p / s_r, 0.5 * s / (1 - s))
     np.testing.assert_allclose(1 / s_r**2 + 1 / s_p**2, 1 / base**2)
+    assert 1 / k_r**2 + 1 / k_p**2 == pytest.approx(1 / cfg.odometry_scale_sigma**2)  # Sim(3) graphs
     np.testing.assert_allclose(T_r, step(1.1))
     np.testing.assert_allclose(T_p, step(1.0))
 
@@ -61,7 +63,7 @@ def solve_chain(edges_of, n: int = 6) -> dict[int, np.ndarray]:
     for i in range(n):
         g.add_keyframe(i, step(float(i)))
     for i in range(n - 1):
-        for T, sigmas in edges_of(i):
+        for T, sigmas, *_ in edges_of(i):
             g.add_odometry(i, i + 1, T, sigmas=sigmas)
     return g.optimize()
 
@@ -102,7 +104,7 @@ def test_a_loop_corrects_the_weighted_odometry_as_much_as_one_edge():
         for i in range(n + 1):
             g.add_keyframe(i)
         for i in range(n):
-            for T, s in edges:
+            for T, s, *_ in edges:
                 g.add_odometry(i, i + 1, T, sigmas=s)
         before = g.optimize()
         g.add_loop(0, n, np.eye(4))

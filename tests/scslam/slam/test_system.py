@@ -261,7 +261,8 @@ def test_heap_is_trimmed_after_every_window(tmp_path, monkeypatch):
 # odometry edges weighed by the refinement
 
 
-def test_refined_keyframe_pairs_get_posenet_motion_beside_them(tmp_path):
+@pytest.mark.parametrize("similarity", [False, True])
+def test_refined_keyframe_pairs_get_posenet_motion_beside_them(tmp_path, similarity):
     """Where the refiner accepted a frame between two keyframes, PoseNet's motion enters the graph
     beside the refined one (two edges, weighed by the acceptance share); elsewhere one edge. The
     graph rebuilt after an interruption holds the same edges and gives the same solution, and the
@@ -271,7 +272,7 @@ def test_refined_keyframe_pairs_get_posenet_motion_beside_them(tmp_path):
     gt, fs = path(19), frames(19)
     cfg = Config()
     cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every, cfg.tracker.window = "every", 3, 4
-    cfg.pose_graph.optimizer = "lm"
+    cfg.pose_graph.optimizer, cfg.pose_graph.similarity = "lm", similarity
     front = GroundTruthFrontEnd(gt, (W, H), seed=1, rotation_noise_deg=0.3, translation_noise=0.02, scale_drift=0.0)
     system = SlamSystem(K, front, tracker_config(cfg), pose_graph_config(cfg), None, KeyframeStore(tmp_path))
     nudge = np.eye(4)
