@@ -62,6 +62,15 @@ class PoseGraphConfig:
             loop's correction lands a little later (ATE right after it 3.73 against 3.26 m) and
             is complete five keyframes on (3.25 m either way), as later updates go on
             relinearising.
+        posenet_sigma_factor: with a refiner, PoseNet's own relative motion between consecutive
+            keyframes enters the graph beside the refined one (where a refinement was accepted
+            between them), so the graph fuses the two: its sigmas are this factor times the odds
+            ``s / (1 - s)`` of the refiner's recent acceptance share ``s``, times the refined
+            motion's; the two add up to one edge of ``odometry_sigmas``
+            (:mod:`backend.pose_graph_odometry`). 0 leaves only the refined motion. 0.16 was
+            chosen on the 7-Scenes kitchen (adapted and shipped weights) and the synthetic demo.
+        refine_share_frames: the refined frames over which that acceptance share is taken (30:
+            one second of 30 Hz video).
     """
 
     odometry_sigmas: tuple[float, ...] = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
@@ -84,6 +93,8 @@ class PoseGraphConfig:
     isam2_relinearize_threshold: float = 0.01
     isam2_relinearize_skip: int = 1
     isam2_loop_iterations: int = 1
+    posenet_sigma_factor: float = 0.16
+    refine_share_frames: int = 30
 
     def __post_init__(self) -> None:
         for key in ("odometry_sigmas", "loop_sigmas", "prior_sigmas"):
@@ -106,6 +117,8 @@ class PoseGraphConfig:
         for key in positive:
             if not float(getattr(self, key)) > 0:
                 raise BackendError(f"PoseGraphConfig.{key}: expected a positive number")
+        if not float(self.posenet_sigma_factor) >= 0:
+            raise BackendError("PoseGraphConfig.posenet_sigma_factor: expected a number >= 0")
         if not float(self.gnc_step) > 1.0:
             raise BackendError("PoseGraphConfig.gnc_step: expected a number > 1")
         if not 0.0 < self.gnc_inlier_probability < 1.0:
@@ -115,6 +128,7 @@ class PoseGraphConfig:
             "isam2_relinearize_skip",
             "isam2_loop_iterations",
             "gnc_inner_iterations",
+            "refine_share_frames",
         )
         for key in ints:
             if int(getattr(self, key)) < 1:

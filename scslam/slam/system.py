@@ -5,8 +5,9 @@
     frame ──► Tracker (PoseNet per window of frames, DispResNet per keyframe): f2f chain
                  │ keyframe: image + depth into the KeyframeStore
                  ├─► LoopDetector.add_keyframe (optionally on a thread) ──► verified loop edges
-                 └─► PoseGraph, in keyframe order: odometry edge from the previous keyframe
-                     (composed f2f motion), loop edges, iSAM2 update
+                 └─► PoseGraph, in keyframe order: odometry edges from the previous keyframe
+                     (the tracked motion, and PoseNet's beside it where a refinement was
+                     accepted, weighed by the refiner's acceptance share), loop edges, iSAM2 update
     solve(): batch GNC/LM over the keyframes, then every frame placed by its odometry relative
     to the (optimised) keyframes around it.
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.pose_graph import OptimizationSummary, PoseGraph, PoseGraphConfig
+from backend.pose_graph_odometry import OdometryWeights
 from frontend.align import AlignConfig
 from frontend.epipolar import EpipolarConfig
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
@@ -196,6 +198,13 @@ class SlamSystem:
         self.fallbacks: list[tuple[int, str]] = []
         self._images: dict[int, np.ndarray] = {}
         self._kf_frame: dict[int, int] = {}
+        # The odometry edges from the previous keyframe, by keyframe id, weighed when the keyframe
+        # is tracked (the refiner's recent acceptance share is known then), for the live graph
+        # and a rebuilt one alike.
+        self._weights = OdometryWeights(graph)
+        self._kf_edges: dict[int, list[tuple[np.ndarray, np.ndarray, float]]] = {}
+        self._kf_posenet: np.ndarray | None = None  # PoseNet's pose of the newest keyframe
+        self._span_refined = False  # a refinement accepted since the newest keyframe
         self._count = 0
 
     # -------------------------------------------------------------------------------- tracking
@@ -273,7 +282,16 @@ class SlamSystem:
         if self.observer is not None:  # first: the keyframe, its loops and the update follow at its time
             self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, T_world_f2f,
                                 keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
+        self._weights.add_frame(r.refine_outcome)
+        self._span_refined = self._span_refined or r.refined
         if r.is_keyframe:
+            if self.keyframes:
+                prev = self.keyframes[-1]
+                self._kf_edges[r.keyframe_id] = self._weights.edges(
+                    np.linalg.inv(prev.T_world_f2f) @ r.T_world_cam,
+                    None if self._kf_posenet is None else np.linalg.inv(self._kf_posenet) @ T_world_f2f,
+                    self._span_refined)
+            self._kf_posenet, self._span_refined = T_world_f2f, False
             self._add_keyframe(r, image)
         kf = self.keyframes[-1]
         self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
@@ -345,7 +363,8 @@ class SlamSystem:
         self.graph.add_keyframe(kf.id, kf.T_world_f2f)
         prev, self._graph_tail = self._graph_tail, kf
         if prev is not None:
-            self.graph.add_odometry(prev.id, kf.id, np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f)
+            for T, sigmas, scale_sigma in self._odometry_edges(prev, kf):
+                self.graph.add_odometry(prev.id, kf.id, T, sigmas, scale_sigma)
         for c in candidates:
             if c.accepted:
                 self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
@@ -358,20 +377,32 @@ class SlamSystem:
                 if self.observer is not None:
                     self.observer.graph(self.graph.estimate)
 
+    def _odometry_edges(self, prev: KeyframeRecord, kf: KeyframeRecord) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """The odometry edges from ``prev`` to ``kf`` (its predecessor): the tracked (refined)
+        motion, and where a refinement was accepted between them PoseNet's own motion beside it,
+        weighed by the refiner's recent acceptance share (:mod:`backend.pose_graph_odometry`)."""
+        edges = self._kf_edges.get(kf.id)
+        if edges is None:  # not weighed when tracked: the tracked motion alone
+            c = self.graph_config
+            edges = [(np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f, np.asarray(c.odometry_sigmas), c.odometry_scale_sigma)]
+        return edges
+
     # --------------------------------------------------------------------------------- solving
     def _graph_for(self, keyframes: list[KeyframeRecord], loops: list[LoopRecord]) -> PoseGraph:
         """The live graph when it holds exactly these keyframes and loops, else a new one built
         from them (Ctrl-C may have struck between two updates of the live graph)."""
         g = self.graph
         accepted = [r.candidate for r in loops if r.candidate.accepted]
-        if (g.keyframes == [k.id for k in keyframes] and g.num_odometry == len(keyframes) - 1
+        odometry = [(a, b, self._odometry_edges(a, b)) for a, b in itertools.pairwise(keyframes)]
+        if (g.keyframes == [k.id for k in keyframes] and g.num_odometry == sum(len(e) for _, _, e in odometry)
                 and g.num_loops == len(accepted)):
             return g
         graph = PoseGraph(self.graph_config)
-        for prev, k in zip([None] + keyframes[:-1], keyframes):
+        for k in keyframes:
             graph.add_keyframe(k.id, k.T_world_f2f)
-            if prev is not None:
-                graph.add_odometry(prev.id, k.id, np.linalg.inv(prev.T_world_f2f) @ k.T_world_f2f)
+        for a, b, edges in odometry:
+            for T, sigmas, scale_sigma in edges:
+                graph.add_odometry(a.id, b.id, T, sigmas, scale_sigma)
         for c in accepted:
             graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
         return graph
