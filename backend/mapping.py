@@ -116,6 +116,9 @@ class TSDFMap:
             K: (3, 3) intrinsics of the depth map's resolution (h, w).
             T_world_cam: (4, 4) camera pose.
             scale: multiplies the depth (the keyframe's Sim(3) scale from the pose graph).
+
+        A depth map with no valid pixel within the fusion's range fuses nothing (and is not
+        counted in ``num_integrated``).
         """
         depth = np.asarray(depth)
         if depth.ndim == 3 and depth.shape[-1] == 1:
@@ -138,6 +141,8 @@ class TSDFMap:
         d[~np.isfinite(d) | (d <= self.config.min_depth)] = 0.0
         if self._volume is None:
             self._create(d)
+        if not np.any((d > 0) & (d <= self.depth_max)):
+            return  # nothing to fuse (Open3D refuses a depth map that touches no voxel block)
         depth_t = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d), device=self._device))
         color = np.ascontiguousarray(image, dtype=np.float32) / np.float32(255.0)
         color_t = o3d.t.geometry.Image(o3c.Tensor(color, device=self._device))
@@ -158,8 +163,8 @@ class TSDFMap:
         return 0 if self._volume is None else int(self._volume.hashmap().size())
 
     def extract_mesh(self) -> MeshArrays:
-        """Marching-cubes mesh of the fused surface (empty arrays before any keyframe)."""
-        if self._volume is None:
+        """Marching-cubes mesh of the fused surface (empty arrays before any keyframe is fused)."""
+        if self._volume is None or self.num_blocks == 0:
             return MeshArrays(
                 np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8)
             )
@@ -196,7 +201,7 @@ class TSDFMap:
 
     def extract_point_cloud(self) -> tuple[np.ndarray, np.ndarray]:
         """Surface points of the fused volume: ((N, 3) float64 points, (N, 3) uint8 RGB)."""
-        if self._volume is None:
+        if self._volume is None or self.num_blocks == 0:
             return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
         cloud = self._volume.extract_point_cloud(weight_threshold=self._weight_threshold())
         if "positions" not in cloud.point or len(cloud.point.positions) == 0:

@@ -16,6 +16,7 @@ data:
   mixed_images: false        # folder input: accept images that differ in format, channels, bit depth or size (refused otherwise)
   timestamps: ''             # folder / video input: text file with one time in seconds per frame ('' = frame / fps of the intrinsics file, default 10)
   ground_truth: ''           # folder / video input: pose file, one camera-to-world pose per frame (12 numbers, KITTI 3x4, or 16, a flattened 4x4); '' = none. Runs then score their trajectories
+  depth: ''                  # folder input with ground_truth: folder of measured depth maps (uint16 millimetre PNGs named as the images; some images may have none); runs then score their mesh against these maps fused with the ground-truth poses (metrics.json map)
   start: 0                   # first frame to use
   stride: 1                  # use every stride-th frame
   max_frames: 0              # stop after this many frames (0 = all)
@@ -33,8 +34,8 @@ eval:
   depth_max: 0.0             # depth metrics: cap ground truth and prediction at this (metres; 0 = the preset's)
   garg_crop: true            # depth metrics: evaluate inside Garg's crop where the preset has one (kitti only)
   median_scaling: true       # depth metrics: scale each prediction by median(gt) / median(pred)
-  mesh_threshold: 0.5        # mesh F-score (synthetic runs): distance in metres within which mesh and scene points match
-  mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes (also the most mesh vertices scored)
+  mesh_threshold: 0.5        # mesh F-score (synthetic runs): distance in metres within which mesh and scene points match (runs scored against measured depth, 7-Scenes or data.depth, use 0.05 and 0.10 m)
+  mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes, or on the surface fused from measured depth (also the most mesh vertices scored)
   loop_truth_translation: 1.0  # with ground truth: a loop is true when its translation is this close to the truth (metres, after the trajectory's scale)
   loop_truth_rotation_deg: 5.0  # with ground truth: ... and its rotation this close (degrees)
   revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, else a quarter of the ground truth's extent, 0.25-10 m)

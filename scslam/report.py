@@ -255,8 +255,8 @@ def write_run_report(
         gt: ``(N, 4, 4)`` ground truth of the frames, or None.
         cfg: the run's :class:`scslam.config.Config`.
         timings: seconds per stage so far; elapsed: seconds since the run started.
-        map_score: the mesh F-score against a synthetic scene
-            (:func:`scslam.slam.outputs.score_synthetic_map`), the ``map`` entry; None: not scored.
+        map_score: the mesh F-score against a synthetic scene or measured depth
+            (:func:`scslam.slam.outputs.score_map`), the ``map`` entry; None: not scored.
         tracking_seconds: wall-clock seconds of the frame loop (``timing.tracking_s`` and
             ``tracking_frames_per_s``; ``frames_per_s`` counts ``elapsed``, the whole run so far).
         warnings: what went wrong without stopping the run, the ``warnings`` entry (listed in the
@@ -440,22 +440,52 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
 def _map_lines(score: Mapping[str, Any] | None) -> list[str]:
     if score is None:
         return []
+    if score.get("reference_kind") == "depth":
+        return _depth_map_lines(score)
     lines = ["", "## Map", ""]
     if "error" in score:
         return lines + [f"- mesh F-score against the synthetic scene: not scored ({score['error']})"]
     ref, al = score["reference"], score["alignment"]
 
-    def metres(x: Any) -> str:
-        return "n/a" if x is None else f"{x:.3f} m"
-
     return lines + [
         (f"- mesh F-score against the synthetic scene: {score['fscore']:.3f} at {score['threshold']:g} m "
          f"(precision {score['precision']:.3f}, recall {score['recall']:.3f})"),
-        (f"- accuracy (mesh to scene) {metres(score['accuracy'])} mean, {metres(score['accuracy_median'])} median; "
-         f"completeness (scene to mesh) {metres(score['completeness'])} mean, "
-         f"{metres(score['completeness_median'])} median"),
+        (f"- accuracy (mesh to scene) {_metres(score['accuracy'])} mean, {_metres(score['accuracy_median'])} median; "
+         f"completeness (scene to mesh) {_metres(score['completeness'])} mean, "
+         f"{_metres(score['completeness_median'])} median"),
         (f"- reference: {ref['visible']} scene points seen by the {ref['views']} fused keyframes within "
          f"{ref['max_depth_m']:.1f} m (of {ref['samples']} sampled on the scene mesh near them); the mesh moved "
          f"by the {al['mode']} alignment (scale {al['scale']:.4f}) of the optimised trajectory, fitted to the "
          "camera positions and orientations"),
     ]
+
+
+def _metres(x: Any) -> str:
+    return "n/a" if x is None else f"{x:.3f} m"
+
+
+def _depth_map_lines(score: Mapping[str, Any]) -> list[str]:
+    """The map scored against measured depth (:func:`scslam.slam.outputs.score_depth_map_of_run`)."""
+    lines = ["", "## Map", ""]
+    if "error" in score:
+        return lines + [f"- mesh against the measured depth: not scored ({score['error']})"]
+    ref, al, pred = score["reference"], score["alignment"], score["predicted"]
+    lines += ["| threshold | precision | recall | F-score |", "|---:|---:|---:|---:|"]
+    lines += [f"| {a['threshold']:g} m | {a['precision']:.3f} | {a['recall']:.3f} | {a['fscore']:.3f} |"
+              for a in score["at"]]
+    lines += [
+        "",
+        (f"- accuracy (mesh to reference) {_metres(score['accuracy_median'])} median, {_metres(score['accuracy'])} "
+         f"mean; completeness (reference to mesh) {_metres(score['completeness_median'])} median, "
+         f"{_metres(score['completeness'])} mean"),
+        (f"- reference: {ref['source']}, {ref['views']} frames fused with their ground-truth poses "
+         f"(TSDF, {100 * ref['voxel_m']:g} cm voxels); precision over the {pred['seen']} of {pred['sampled']} mesh "
+         f"vertices drawn that a reference frame saw with a measured depth; the mesh moved by the {al['mode']} "
+         f"alignment (scale {al['scale']:.4f}) of the optimised trajectory, fitted to the camera positions and "
+         "orientations"),
+    ]
+    if score.get("image"):
+        lines += ["", f"![reference, map, map coloured by its distance to the reference]({score['image']})"]
+    elif score.get("image_error"):
+        lines += [f"- picture not written: {score['image_error']}"]
+    return lines

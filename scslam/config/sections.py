@@ -43,6 +43,7 @@ class DataConfig:
     mixed_images: bool = False
     timestamps: str = _path()
     ground_truth: str = _path()
+    depth: str = _path()
     start: int = 0
     stride: int = 1
     max_frames: int = 0

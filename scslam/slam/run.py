@@ -38,7 +38,7 @@ from scslam.slam.outputs import (
     PARTIAL_FILES,
     keyframes_json,
     loops_json,
-    score_synthetic_map,
+    score_map,
     solver_json,
     write_trajectories,
 )
@@ -258,7 +258,7 @@ def _drop_keyframes(run: _Run) -> None:
 
 def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, gt: np.ndarray | None,
             map_summary: MapSummary | None, trim: Callable[[], Any], quick: bool = False) -> tuple[dict, str | None]:
-    """Scores against the ground truth (trajectories, the map of a synthetic scene), then
+    """Scores against the ground truth (trajectories, the map against a synthetic scene or measured depth), then
     metrics.json, the plots and report.md; ``(metrics, table)``. ``quick``: neither the map's
     score nor the plots."""
     from scslam.report import attempt, evaluate_run, write_run_report
@@ -270,7 +270,8 @@ def _report(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarray, g
             run.warnings.append(warning)
     reports = (attempt(run.failures, "evaluation", evaluate_run, gt, result.f2f, result.opt, cfg.eval, stamps)
                if gt is not None and n >= 2 else None)
-    map_score = (attempt(run.failures, "map scoring", score_synthetic_map, cfg, run.seq, result, gt,
+    rows = np.asarray(seen.positions[:n], dtype=np.int64)
+    map_score = (attempt(run.failures, "map scoring", score_map, cfg, run.seq, result, gt, rows,
                          run.outputs["mesh"], map_summary.depth_max)
                  if reports is not None and map_summary is not None and not quick else None)
     trim()

@@ -252,7 +252,7 @@ def test_a_runs_config_records_every_path_key_absolute(tmp_path, monkeypatch):
     work = tmp_path / "work"
     work.mkdir()
     monkeypatch.chdir(work)
-    path_keys = ["data.root", "data.intrinsics", "data.timestamps", "data.ground_truth", "runtime.cache_dir", "train.root",
+    path_keys = ["data.root", "data.intrinsics", "data.timestamps", "data.ground_truth", "data.depth", "runtime.cache_dir", "train.root",
                  "train.synth_poses", "train.encoder_weights", "train.init_weights", "run.weights",
                  "run.pose_weights"]
     cfg = load_config([], [f"{key}=../shared/{key}" for key in path_keys])
