@@ -149,9 +149,14 @@ class TSDFMap:
         K_t = o3c.Tensor(K, dtype=o3c.float64)
         T_cam_world = o3c.Tensor(np.linalg.inv(T), dtype=o3c.float64)
         trunc = float(self.config.truncation_voxels)
-        blocks = self._volume.compute_unique_block_coordinates(
-            depth_t, K_t, T_cam_world, 1.0, self.depth_max, trunc
-        )
+        try:
+            blocks = self._volume.compute_unique_block_coordinates(
+                depth_t, K_t, T_cam_world, 1.0, self.depth_max, trunc
+            )
+        except RuntimeError as exc:  # Open3D aborts on a depth map that touches no voxel block
+            if "No block is touched" in str(exc):
+                return
+            raise BackendError(f"integrate: Open3D: {' '.join(str(exc).split())}") from None
         self._volume.integrate(
             blocks, depth_t, color_t, K_t, K_t, T_cam_world, 1.0, self.depth_max, trunc
         )

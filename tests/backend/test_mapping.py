@@ -282,3 +282,47 @@ def test_render_mesh_image_shows_the_mesh_and_its_colours(tmp_path):
     with pytest.raises(BackendError, match="no triangle mesh"):
         write_mesh_image(write_ply(tmp_path / "pts.ply", V, C), tmp_path / "p.png")
     assert not (tmp_path / "p.png").exists()
+
+
+def test_a_depth_map_without_valid_depth_fuses_nothing(frame, gt_poses):
+    """After the first keyframe set the scale, one with no valid depth (all 0, all beyond the
+    fusion's range) is skipped: Open3D would abort the run's map on it."""
+    img, depth, _ = frame(FRAMES[0])
+    tsdf = TSDFMap(TSDFConfig(voxel_size=0.05, max_depth=3.0))
+    tsdf.integrate(img, depth, K, gt_poses[FRAMES[0]])
+    blocks = tsdf.num_blocks
+    tsdf.integrate(img, np.zeros_like(depth), K, gt_poses[FRAMES[0]])
+    tsdf.integrate(img, np.full_like(depth, 9.0), K, gt_poses[FRAMES[0]])
+    assert tsdf.num_integrated == 1 and tsdf.num_blocks == blocks
+    empty = TSDFMap(TSDFConfig(voxel_size=0.05, max_depth=3.0))  # scale given: nothing to set it from
+    empty.integrate(img, np.zeros_like(depth), K, np.eye(4))
+    assert empty.num_integrated == 0 and empty.extract_mesh().vertices.shape == (0, 3)
+
+
+def test_mesh_comparison_colours_the_map_by_its_distance(tmp_path):
+    from backend.mesh_image import ERROR_COLOURS, write_mesh_comparison
+
+    # the reference: a 4 m ground square (y = 0, y down); the map: the same square, its right half
+    # lifted 0.3 m, moved by a known similarity that the comparison undoes
+    xs = np.linspace(-2, 2, 21)
+    gx, gz = np.meshgrid(xs, xs)
+    V = np.stack([gx.ravel(), np.zeros(gx.size), gz.ravel()], axis=1)
+    F = np.array([[r * 21 + c, r * 21 + c + 1, (r + 1) * 21 + c] for r in range(20) for c in range(20)]
+                 + [[r * 21 + c + 1, (r + 1) * 21 + c + 1, (r + 1) * 21 + c] for r in range(20) for c in range(20)])
+    lifted = V.copy()
+    lifted[lifted[:, 0] > 0.05, 1] -= 0.3
+    s, t = 2.0, np.array([1.0, 0.5, -3.0])
+    ply = write_ply(tmp_path / "map.ply", (lifted - t) / s, np.full((len(V), 3), 150, np.uint8), F)
+    png = write_mesh_comparison((V, F, None), ply, tmp_path / "cmp.png", s * np.eye(3), t,
+                                size=(120, 90), elevation_deg=89.0, azimuth_deg=-90.0)
+    img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
+    assert img.shape == (90, 360, 3)
+    err = img[:, 240:].astype(int)
+    green = (err[..., 1] > err[..., 0] + 40) & (err[..., 1] > err[..., 2] + 40)
+    red = (err[..., 0] > err[..., 1] + 60) & (err[..., 0] > err[..., 2] + 60)
+    assert green.sum() > 300 and red.sum() > 300 and ERROR_COLOURS[0][1] > ERROR_COLOURS[0][0]
+    # the lifted half is red, the half in place green: on opposite sides of the picture
+    cols = np.arange(120)[None].repeat(90, 0)
+    assert abs(cols[green].mean() - cols[red].mean()) > 20  # measured: 29 px apart (the square spans ~60)
+    with pytest.raises(BackendError, match="mesh file not found"):
+        write_mesh_comparison((V, F, None), tmp_path / "none.ply", tmp_path / "x.png", np.eye(3), np.zeros(3))
