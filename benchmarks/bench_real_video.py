@@ -58,7 +58,9 @@ def sequences(shared: Path) -> dict:
                     None),
         "hololens": ({"data.kind": "folder", "data.root": str(shared / "hololens" / "images"),
                       "data.intrinsics": str(shared / "hololens" / "camera.yaml"),
-                      "data.ground_truth": str(shared / "hololens" / "poses.txt")}, None),
+                      "data.ground_truth": str(shared / "hololens" / "poses.txt"),
+                      # the sensor depth of every 5th image: the run scores its mesh against it (metrics.json map)
+                      "data.depth": str(shared / "hololens" / "depth")}, None),
     }
 
 
