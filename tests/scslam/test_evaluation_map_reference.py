@@ -118,8 +118,9 @@ def test_a_short_7scenes_run_scores_its_map(shared_data, tmp_path):
     score = result.metrics["map"]
     assert score is not None and "error" not in score, score
     assert score["reference_kind"] == "depth" and [a["threshold"] for a in score["at"]] == [0.05, 0.1]
-    # the ground-truth front end's depth is the measured depth at the run's 160x128: a good map
-    assert score["at"][1]["fscore"] > 0.5, score["at"]
+    # the ground-truth front end's depth is the measured depth at the run's 160x128, its poses
+    # the truth with a little noise: measured F 0.95 at 5 cm, 1.00 at 10 cm
+    assert score["at"][0]["fscore"] > 0.85 and score["at"][1]["fscore"] > 0.95, score["at"]
     assert json.loads((result.out_dir / "metrics.json").read_text())["map"] == score
     assert (result.out_dir / score["image"]).is_file()
     report = (result.out_dir / "report.md").read_text()
