@@ -96,8 +96,8 @@ class DepthMapEvaluation:
             :data:`DEPTH_MAP_THRESHOLDS` order.
         alignment: :meth:`Alignment.to_dict` of the similarity that moved the mesh.
         reference: what the reference is made of (views, voxel, its vertices and triangles).
-        scored_vertices: predicted vertices scored for precision (seen by a view), of ``picked``
-            drawn from the mesh's ``vertices``.
+        vertices: the predicted mesh's vertices; picked: those drawn (seeded, at most
+            ``samples``) for precision; scored_vertices: the drawn ones a view saw, which are scored.
         seconds: time taken.
     """
 
