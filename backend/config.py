@@ -151,6 +151,9 @@ class LoopClosureConfig:
             only if the loop's translation differs from the odometry's ``T_i_j`` by at most this
             fraction of the path travelled from ``i`` to ``j`` plus ``i``'s median depth (all in
             depth units): the relative drift the odometry is allowed; ``inf`` disables the check.
+        max_baseline: accept only if the loop's translation is at most this fraction of the
+            candidate's median depth: a loop joins two views of one place, and the further apart
+            the cameras, the more the learned depth's errors bend the PnP pose; ``inf`` disables.
         min_depth_consistency: when the query's depth is known, accept only if at least this
             fraction of the candidate's depth (a coarse grid), moved into the query by the PnP pose
             and the measured scale, agrees with the query's depth. It rejects poses that fit a
@@ -160,7 +163,7 @@ class LoopClosureConfig:
         seed: seed of OpenCV's random generator before each RANSAC, for repeatable results.
     """
 
-    exclude_recent: int = 20
+    exclude_recent: int = 10
     num_candidates: int = 5
     candidate_separation: int = 3
     min_score: float = 0.0
@@ -177,6 +180,7 @@ class LoopClosureConfig:
     max_position_sigma: float = 0.02
     max_depth_step: float = 0.05
     max_drift: float = 0.5
+    max_baseline: float = 0.3
     min_depth_consistency: float = 0.7
     depth_tolerance: float = 0.1
     grid_size: tuple[int, int] = (40, 30)
@@ -205,6 +209,8 @@ class LoopClosureConfig:
             raise BackendError("LoopClosureConfig.max_position_sigma: expected a positive number")
         if not self.max_drift > 0:
             raise BackendError("LoopClosureConfig.max_drift: expected a positive number")
+        if not self.max_baseline > 0:
+            raise BackendError("LoopClosureConfig.max_baseline: expected a positive number")
         if not (self.max_depth_step >= 0 and math.isfinite(self.max_depth_step)):
             raise BackendError("LoopClosureConfig.max_depth_step: expected a number >= 0")
         if not self.depth_tolerance > 0:

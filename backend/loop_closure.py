@@ -51,7 +51,7 @@ import os
 import cv2
 import numpy as np
 
-from backend.util import as_pose
+from backend.util import as_intrinsics, as_pose
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_features import FeatureStore
@@ -160,18 +160,24 @@ class LoopDetector:
         depth: np.ndarray,
         descriptor: np.ndarray | None = None,
         pose: np.ndarray | None = None,
+        K: np.ndarray | None = None,
     ) -> list[LoopCandidate]:
         """Query the database with keyframe ``index``, then store it.
 
         Args:
             index: keyframe id (unique; ids need not be consecutive).
-            image: (H, W, 3) uint8 RGB.
-            depth: (h, w) float depth of this keyframe (its own units; any resolution).
+            image: (H, W, 3) uint8 RGB, best at the input's own size (a frame shrunk to the
+                networks' 160x128 holds too few ORB features to match a revisit).
+            depth: (h, w) float depth of this keyframe (its own units; any resolution: it is
+                upsampled to the image's size where features are lifted).
             descriptor: optional (D,) global descriptor; default :func:`thumbnail_descriptor`.
                 Use the same kind for every keyframe.
             pose: optional (4, 4) ``T_world_kf`` of this keyframe by odometry (frame-to-frame
                 chaining, in depth units): enables the drift check. Give it for every keyframe
                 or for none.
+            K: optional (3, 3) intrinsics of ``image``, when its size is not the one of the
+                detector's ``K`` (e.g. the networks' frames give the detector's ``K`` and the
+                full-size keyframe images are handed in here).
 
         Returns:
             One :class:`LoopCandidate` per verified candidate, best descriptor score first
@@ -193,6 +199,7 @@ class LoopDetector:
             )
         if pose is not None:
             pose = as_pose(pose, f"add_keyframe({index}): pose")
+        K = None if K is None else as_intrinsics(K)
         if self._ids and (pose is None) != (not self._poses):
             raise BackendError(
                 f"add_keyframe({index}): give an odometry pose for every keyframe or for none"
@@ -214,7 +221,7 @@ class LoopDetector:
                 records.append(
                     self._verifier.verify(
                         self._ids[k], index, float(scores[k]), self._features[k], feats, depth,
-                        odometry,
+                        odometry, K,
                     )
                 )
         if pose is not None:
@@ -223,5 +230,5 @@ class LoopDetector:
             self._poses.append(pose)
         self._ids.append(index)
         self._descriptors.append(d)
-        self._features.append(self._verifier.lift(feats, depth))
+        self._features.append(self._verifier.lift(feats, depth, K))
         return records

@@ -41,12 +41,14 @@ class LoopCandidate:
         reason: ``"accepted"`` or why not (``"no matches"``, ``"few matches"`` (fewer than
             ``min_inliers``: PnP not tried), ``"pnp failed"``, ``"few inliers"``,
             ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent depth"``,
-            ``"inconsistent odometry"``, ``"ambiguous place"``).
+            ``"wide baseline"``, ``"inconsistent odometry"``, ``"ambiguous place"``).
         position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
             median depth (see ``LoopClosureConfig.max_position_sigma``); nan without a pose.
         drift: distance between the loop's and the odometry's translation of ``T_i_j`` as a
             fraction of the path from ``i`` to ``j`` plus ``i``'s median depth (see
             ``LoopClosureConfig.max_drift``); nan without odometry poses.
+        baseline: length of ``T_i_j``'s translation as a fraction of ``i``'s median depth (see
+            ``LoopClosureConfig.max_baseline``); nan without a pose.
     """
 
     i: int
@@ -62,6 +64,7 @@ class LoopCandidate:
     reason: str
     position_sigma: float = math.nan
     drift: float = math.nan
+    baseline: float = math.nan
 
 
 @dataclass
@@ -169,31 +172,49 @@ class Verifier:
         rows, cols = self._pixels(depth.shape, uv, image_shape)
         return self._valid(depth[rows, cols])
 
-    def _sample_smooth(self, depth: np.ndarray, uv: np.ndarray, image_shape) -> np.ndarray:
-        """As :meth:`_sample`, nan also where the depth jumps by more than ``max_depth_step``
-        (relative) within the 3x3 pixels around the point, or where one of them is invalid."""
-        z = self._sample(depth, uv, image_shape)
+    def _depth_at_image_size(self, depth: np.ndarray, shape) -> np.ndarray:
+        """``depth`` (any resolution) bilinearly resized to the image's ``shape`` (H, W), nan where
+        any of the depth pixels it blends is invalid, so a keypoint between two depth pixels gets
+        their blend instead of the nearer one's value."""
+        H, W = shape
+        d = self._valid(depth)
+        if d.shape == (H, W):
+            return d
+        bad = (~np.isfinite(d)).astype(np.float32)
+        up = cv2.resize(np.where(np.isfinite(d), d, 0.0).astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
+        bad_up = cv2.resize(bad, (W, H), interpolation=cv2.INTER_LINEAR)
+        return np.where(bad_up > 0, np.nan, up.astype(np.float64))
+
+    def _sample_smooth_full(self, depth: np.ndarray, uv: np.ndarray, shape) -> np.ndarray:
+        """Depth at image points ``uv`` (N, 2) of an image of ``shape`` (H, W), from ``depth``
+        upsampled to that size; nan on depth edges: where the depth over the window that covers
+        the 3x3 pixels of the *depth map* around the point varies by more than ``max_depth_step``
+        (relative), or holds an invalid pixel. The window grows with the upsampling factor, so
+        the edge test means the same at any image size."""
+        full = self._depth_at_image_size(depth, shape)
+        rows, cols = self._pixels(full.shape, uv, shape)
+        z = full[rows, cols]
         step = float(self.config.max_depth_step)
         if step <= 0 or not len(z):
             return z
-        d = self._valid(depth)
-        d = np.where(np.isfinite(d), d, 0.0).astype(np.float32)
-        box = np.ones((3, 3), np.uint8)
-        hi = cv2.dilate(d, box, borderType=cv2.BORDER_REPLICATE)
-        lo = cv2.erode(d, box, borderType=cv2.BORDER_REPLICATE)
-        rows, cols = self._pixels(depth.shape, uv, image_shape)
-        lo, hi = lo[rows, cols].astype(np.float64), hi[rows, cols].astype(np.float64)
+        factor = max(shape[0] / depth.shape[0], shape[1] / depth.shape[1])
+        r = max(1, int(math.ceil(factor * 1.5 - 0.5)))  # 1.5 depth pixels around the centre
+        box = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+        filled = np.where(np.isfinite(full), full, 0.0).astype(np.float32)
+        hi = cv2.dilate(filled, box, borderType=cv2.BORDER_REPLICATE)[rows, cols].astype(np.float64)
+        lo = cv2.erode(filled, box, borderType=cv2.BORDER_REPLICATE)[rows, cols].astype(np.float64)
         z[(lo <= 0) | (hi - lo > step * z)] = np.nan  # comparisons with nan are False
         return z
 
-    def _backproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
-        K = self.K
+    def _backproject(self, uv: np.ndarray, z: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
+        K = self.K if K is None else K
         y = (uv[:, 1] - K[1, 2]) / K[1, 1]
         x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
         return np.stack([x * z, y * z, z], axis=1)
 
     def features(self, image, depth) -> Features:
-        """ORB features of ``image``, with the depth at each (nan where invalid) when given."""
+        """ORB features of ``image``, with the depth at each (nan where invalid or on a depth
+        edge) when given; a depth map of another resolution is upsampled to the image's."""
         grey = grey_image(image, "image")
         shape = grey.shape[:2]
         depth = None if depth is None else depth_map(depth)
@@ -203,23 +224,24 @@ class Verifier:
             descriptors = np.zeros((0, 32), np.uint8)
         else:
             uv = np.array([k.pt for k in keypoints], dtype=np.float32)
-        z = None if depth is None else self._sample_smooth(depth, uv, shape)
+        z = None if depth is None else self._sample_smooth_full(depth, uv, shape)
         return Features(uv, descriptors, z, shape)
 
-    def lift(self, f: Features, depth) -> Features:
-        """Keep the features with valid depth, back-project them, and add the coarse depth grid."""
+    def lift(self, f: Features, depth, K: np.ndarray | None = None) -> Features:
+        """Keep the features with valid depth, back-project them with ``K`` (the intrinsics of
+        the features' image; default the verifier's), and add the coarse depth grid."""
         if f.depth is None:
             raise BackendError("depth: a keyframe needs a depth map to be matched against")
         depth = depth_map(depth)
         valid = np.isfinite(f.depth)
-        points = self._backproject(f.keypoints[valid].astype(np.float64), f.depth[valid])
+        points = self._backproject(f.keypoints[valid].astype(np.float64), f.depth[valid], K)
         H, W = f.image_shape
         gw, gh = (int(n) for n in self.config.grid_size)
         u, v = np.meshgrid((np.arange(gw) + 0.5) * W / gw, (np.arange(gh) + 0.5) * H / gh)
         uv = np.stack([u.ravel(), v.ravel()], axis=1)
         z = self._sample(depth, uv, f.image_shape)
         ok = np.isfinite(z)
-        grid = self._backproject(uv[ok], z[ok])
+        grid = self._backproject(uv[ok], z[ok], K)
         all_z = self._valid(depth)
         all_z = all_z[np.isfinite(all_z)]
         median = float(np.median(all_z)) if all_z.size else math.nan
@@ -228,15 +250,16 @@ class Verifier:
             median,
         )
 
-    def _project(self, P: np.ndarray):
+    @staticmethod
+    def _project(P: np.ndarray, K: np.ndarray):
         in_front = P[:, 2] > 0
-        pix = (P / np.where(in_front, P[:, 2], 1.0)[:, None]) @ self.K.T
+        pix = (P / np.where(in_front, P[:, 2], 1.0)[:, None]) @ K.T
         return pix[:, :2], in_front
 
-    def _consistency(self, grid_i, T_j_i, scale, depth_j, image_shape) -> float:
+    def _consistency(self, grid_i, T_j_i, scale, depth_j, image_shape, K) -> float:
         """Fraction of ``i``'s grid points seen by ``j`` whose depth agrees with ``j``'s."""
         P = grid_i @ T_j_i[:3, :3].T + T_j_i[:3, 3]
-        uv, ok = self._project(P)
+        uv, ok = self._project(P, K)
         H, W = image_shape
         ok &= (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
         if not ok.any():
@@ -250,11 +273,13 @@ class Verifier:
         return float(agree.mean())
 
     def verify(
-        self, i, j, score, fi: Features, fj: Features, depth_j=None, odometry=None
+        self, i, j, score, fi: Features, fj: Features, depth_j=None, odometry=None, K=None
     ) -> LoopCandidate:
         """Verify candidate ``i`` for query ``j``; ``odometry``: None or ``(T_i_j, path)``, the
-        odometry's relative pose and the path length between the two (depth units)."""
+        odometry's relative pose and the path length between the two (depth units); ``K``: the
+        intrinsics of ``j``'s image (default: the verifier's)."""
         c = self.config
+        K = self.K if K is None else as_intrinsics(K)
         record = LoopCandidate(
             i, j, float(score), 0, 0, 0.0, False, None, math.nan, None, "no matches", math.nan
         )
@@ -273,7 +298,7 @@ class Verifier:
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             obj,
             img,
-            self.K,
+            K,
             None,
             iterationsCount=int(c.ransac_iterations),
             reprojectionError=float(c.reprojection_error),
@@ -284,20 +309,22 @@ class Verifier:
             record.reason = "pnp failed"
             return record
         inl = inliers.reshape(-1)
-        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], self.K, None, rvec, tvec)
+        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
         T_j_i = np.eye(4)
         T_j_i[:3, :3] = cv2.Rodrigues(rvec)[0]
         T_j_i[:3, 3] = tvec.reshape(3)
         # Inliers are counted again at the refined pose, with the same threshold.
         P = obj @ T_j_i[:3, :3].T + T_j_i[:3, 3]
-        uv, in_front = self._project(P)
+        uv, in_front = self._project(P, K)
         inl = np.flatnonzero(in_front & (np.linalg.norm(uv - img, axis=1) <= c.reprojection_error))
         record.inliers = int(len(inl))
         if math.isfinite(fi.median_depth) and fi.median_depth > 0:
-            sigma = position_sigma(P[inl], uv[inl] - img[inl], self.K)
+            sigma = position_sigma(P[inl], uv[inl] - img[inl], K)
             record.position_sigma = sigma / fi.median_depth
         record.inlier_ratio = record.inliers / record.matches
         record.T_i_j = np.linalg.inv(T_j_i)
+        if math.isfinite(fi.median_depth) and fi.median_depth > 0:
+            record.baseline = float(np.linalg.norm(record.T_i_j[:3, 3])) / fi.median_depth
         if odometry is not None and math.isfinite(fi.median_depth):
             T_odo, path = odometry
             gap = float(np.linalg.norm(record.T_i_j[:3, 3] - T_odo[:3, 3]))
@@ -310,7 +337,7 @@ class Verifier:
         if depth_j is not None and fi.grid is not None:
             scale = record.scale_i_j if record.scale_i_j is not None else 1.0
             record.depth_consistency = self._consistency(
-                fi.grid, T_j_i, scale, depth_map(depth_j), fj.image_shape
+                fi.grid, T_j_i, scale, depth_map(depth_j), fj.image_shape, K
             )
         if record.inliers < c.min_inliers:
             record.reason = "few inliers"
@@ -320,6 +347,8 @@ class Verifier:
             record.reason = "uncertain pose"
         elif record.depth_consistency < c.min_depth_consistency:  # False for nan
             record.reason = "inconsistent depth"
+        elif record.baseline > c.max_baseline:  # False for nan
+            record.reason = "wide baseline"
         elif record.drift > c.max_drift:  # False for nan (no odometry)
             record.reason = "inconsistent odometry"
         else:

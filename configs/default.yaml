@@ -194,7 +194,7 @@ pose_graph:
 
 # loops: backend.config.LoopClosureConfig, plus enabled, descriptor, background
 loops:
-  exclude_recent: 20         # the most recent keyframes never proposed as loop candidates
+  exclude_recent: 10         # the most recent keyframes never proposed as loop candidates (the kitchen's revisit is 16 keyframes back)
   num_candidates: 5          # best-ranked keyframes verified per new keyframe
   candidate_separation: 3    # verified candidates are at least this many keyframes apart (1 = the plain top ranks)
   min_score: 0.0             # minimum descriptor cosine similarity for a candidate to be verified
@@ -203,7 +203,7 @@ loops:
   ratio: 0.8                 # Lowe's ratio test threshold for ORB matches
   min_depth: 1.0e-06         # depth at or below which a pixel is invalid (depth units)
   max_depth: .inf            # depth above which a pixel is invalid (.inf keeps all)
-  reprojection_error: 3.0    # PnP RANSAC inlier threshold in pixels (at data.width x data.height)
+  reprojection_error: 3.0    # PnP RANSAC inlier threshold in pixels of the input's own frames (loops are matched at the input's size, not the networks')
   ransac_iterations: 200     # PnP RANSAC iterations
   ransac_confidence: 0.999   # PnP RANSAC confidence
   min_inliers: 30            # accept a loop only with at least this many PnP inliers
@@ -211,11 +211,12 @@ loops:
   max_position_sigma: 0.02   # accept a loop only if the std of its position (PnP covariance) is at most this fraction of the candidate's median depth
   max_depth_step: 0.05       # ORB features whose depth jumps by more than this fraction within 3x3 pixels (depth edges) get no 3-D point; 0 = keep all
   max_drift: 0.5             # accept a loop only if it differs from the odometry by at most this fraction of the path between the keyframes (+ median depth)
+  max_baseline: 0.3          # accept a loop only if its translation is at most this fraction of the candidate's median depth (two views of one place; chosen on the kitchen played back)
   min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
   depth_tolerance: 0.1       # relative depth difference counted as agreement
   grid_size: [40, 30]        # (width, height) of the coarse depth grid kept per keyframe for the depth-consistency check
   enabled: true              # detect and verify loop closures
-  descriptor: thumbnail      # retrieval descriptor: thumbnail (grey thumbnail) | encoder (pooled depth-encoder features)
+  descriptor: encoder        # retrieval descriptor: encoder (pooled depth-encoder features; thumbnails where the front end has none, e.g. ground_truth) | thumbnail (grey thumbnail). The encoder found the kitchen's revisit (frames 493-326/336) the thumbnail missed
   background: true           # detect and verify loops on a background thread, overlapped with the networks (applied in keyframe order: same results)
 
 # tsdf: backend.config.TSDFConfig, plus enabled, every, max_blocks

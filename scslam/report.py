@@ -63,33 +63,54 @@ def _angle_deg(R: np.ndarray) -> np.ndarray:
 REVISIT_ANGLE_DEG = 30.0
 
 
-def _is_revisit(gt: np.ndarray, a: np.ndarray, b: np.ndarray, max_distance: float) -> np.ndarray:
+def _is_revisit(gt: np.ndarray, a: np.ndarray, b: np.ndarray, max_distance: float,
+                max_angle_deg: float = REVISIT_ANGLE_DEG) -> np.ndarray:
     d = np.linalg.norm(gt[a, :3, 3] - gt[b, :3, 3], axis=-1)
     R = np.swapaxes(gt[a, :3, :3], -1, -2) @ gt[b, :3, :3]
-    return (d < max_distance) & (_angle_deg(R) < REVISIT_ANGLE_DEG)
+    return (d < max_distance) & (_angle_deg(R) < max_angle_deg)
+
+
+def revisit_pairs(gt: np.ndarray, frames_a: Sequence[int], frames_b: Sequence[int], max_distance: float,
+                  max_angle_deg: float = REVISIT_ANGLE_DEG) -> np.ndarray:
+    """Whether each pair of frames ``(frames_a[k], frames_b[k])`` is a ground-truth revisit: their
+    cameras (``gt``: ``(N, 4, 4)`` ``T_world_cam``, metres) closer than ``max_distance`` and their
+    orientations within ``max_angle_deg``. ``(K,)`` bool."""
+    a, b = np.asarray(frames_a, dtype=np.int64), np.asarray(frames_b, dtype=np.int64)
+    if not len(a):
+        return np.zeros(0, bool)
+    return _is_revisit(np.asarray(gt, dtype=np.float64), a, b, max_distance, max_angle_deg)
 
 
 #: Kinds of driving data, where a revisit is within :data:`OUTDOOR_REVISIT_M` of the first visit.
 DRIVING_KINDS = ("kitti_odometry", "kitti_raw")
 #: Revisit radius of driving data (metres): KITTI's lanes, a car passing the same place.
 OUTDOOR_REVISIT_M = 10.0
-#: Elsewhere (7-Scenes, own footage with ground truth) the radius is this share of the ground
-#: truth's extent (the diagonal of the box its positions fill), between the bounds below.
-REVISIT_EXTENT_SHARE = 0.25
-INDOOR_REVISIT_MIN_M = 0.25
+#: Elsewhere (7-Scenes, a HoloLens walk, own footage with ground truth), a handheld camera
+#: indoors: a revisit is within this many metres (and :data:`REVISIT_ANGLE_DEG`), where the two
+#: views share most of what they see at a room's depths of 1-3 m.
+INDOOR_REVISIT_M = 0.3
+#: Kinds whose revisit radius is :data:`INDOOR_REVISIT_M` whatever the ground truth's extent.
+INDOOR_KINDS = ("7scenes",)
+#: Other footage (folders, videos), indoors or out: the radius is this share of the ground truth's
+#: extent (the diagonal of the box its positions fill), between :data:`INDOOR_REVISIT_M` and
+#: :data:`OUTDOOR_REVISIT_M`: a walk through rooms 12 m across or less gets 0.3 m (the shared
+#: HoloLens walk: 6.6 m), a drive 400 m across or more 10 m.
+REVISIT_EXTENT_SHARE = 0.025
 
 
 def revisit_radius(kind: str, gt: np.ndarray) -> float:
     """The revisit radius in metres for loop recall (``eval.revisit_distance: 0``, automatic):
-    :data:`OUTDOOR_REVISIT_M` for driving data; otherwise :data:`REVISIT_EXTENT_SHARE` of the
-    ground truth's extent, at least :data:`INDOOR_REVISIT_MIN_M` and at most
-    :data:`OUTDOOR_REVISIT_M` (7-Scenes' kitchen, 1.9 m across: 0.47 m; a path 40 m across or
-    more: 10 m). ``gt``: ``(N, 4, 4)`` ground-truth poses in metres."""
+    :data:`OUTDOOR_REVISIT_M` for driving data; :data:`INDOOR_REVISIT_M` for indoor kinds
+    (7-Scenes); other footage: :data:`REVISIT_EXTENT_SHARE` of the ground truth's extent, between
+    the two. (A quarter of the extent, as before, called 7-Scenes views 0.47 m apart a revisit.)
+    ``gt``: ``(N, 4, 4)`` ground-truth poses in metres."""
     if kind in DRIVING_KINDS:
         return OUTDOOR_REVISIT_M
+    if kind in INDOOR_KINDS:
+        return INDOOR_REVISIT_M
     positions = np.asarray(gt, dtype=np.float64)[:, :3, 3]
     extent = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) if len(positions) else 0.0
-    return float(np.clip(REVISIT_EXTENT_SHARE * extent, INDOOR_REVISIT_MIN_M, OUTDOOR_REVISIT_M))
+    return float(np.clip(REVISIT_EXTENT_SHARE * extent, INDOOR_REVISIT_M, OUTDOOR_REVISIT_M))
 
 
 @dataclass

@@ -174,7 +174,7 @@ class LoopsSection(LoopClosureConfig):
     """``loops``: :class:`backend.config.LoopClosureConfig` and how the application runs it."""
 
     enabled: bool = True
-    descriptor: str = _choice("thumbnail", ("thumbnail", "encoder"))
+    descriptor: str = _choice("encoder", ("thumbnail", "encoder"))
     background: bool = True
 
 

@@ -19,6 +19,7 @@ from scslam.datasets.base import (
     SubSequence,
     check_size,
     one_side_from_aspect,
+    played_back,
     size_for_aspect,
     subsequence,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "open_from_config",
     "open_sequence",
     "parse_raw_sequence",
+    "played_back",
     "project_velodyne",
     "read_eigen_split",
     "read_intrinsics_yaml",

@@ -19,6 +19,7 @@ Conventions (as everywhere in scslam):
 from __future__ import annotations
 
 import abc
+import dataclasses
 import os
 import re
 from dataclasses import dataclass
@@ -51,6 +52,12 @@ class Frame:
         K: ``(3, 3)`` float64 intrinsics at the output size.
         pose: ``(4, 4)`` float64 ``T_world_cam`` ground truth, or None.
         depth: ``(H, W)`` float32 ground-truth depth in metres (0 = invalid), or None.
+        full_image: ``(H0, W0, 3)`` uint8 RGB at the input's own size (after undistortion) when
+            ``image`` was resized from it, else None (``image`` is that size). Its intrinsics are
+            ``K`` scaled by ``W0 / W`` and ``H0 / H``. Loop closure matches keyframes at this size:
+            a 160x128 network frame holds too few ORB features. Readers hand it along with every
+            frame; the SLAM system keeps it only for keyframes, and only until their features
+            are extracted.
     """
 
     index: int
@@ -60,6 +67,7 @@ class Frame:
     K: np.ndarray
     pose: Optional[np.ndarray] = None
     depth: Optional[np.ndarray] = None
+    full_image: Optional[np.ndarray] = None
 
 
 class Sequence(abc.ABC):
@@ -177,6 +185,62 @@ def subsequence(seq: Sequence, start: int = 0, stride: int = 1, max_frames: int 
     if max_frames:
         indices = indices[: int(max_frames)]
     return SubSequence(seq, indices)
+
+
+class PlayedBack(Sequence):
+    """A sequence played forwards, then backwards to its first frame (see :func:`played_back`).
+
+    Position ``p < n`` is frame ``p`` of the parent; position ``n + k`` is frame ``n - 2 - k``,
+    so the last frame is shown once and the view has ``2n - 1`` frames. Frames keep their
+    parent's ``index``, ``name``, pose and depth; the times of the way back mirror the way out
+    (``2 t_last - t``) so that they keep increasing.
+    """
+
+    def __init__(self, parent: Sequence):
+        n = len(parent)
+        if n < 2:
+            raise DatasetError(f"played_back: {parent.name!r} has {n} frame(s); playing back needs at least 2")
+        self.parent = parent
+        self.indices = np.concatenate([np.arange(n), np.arange(n - 2, -1, -1)]).astype(np.int64)
+        self.name = f"{parent.name} (played back)"
+        t = np.asarray(parent.timestamps, dtype=np.float64)
+        self._times = np.concatenate([t, 2.0 * t[-1] - t[-2::-1]])
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def _load(self, i: int) -> Frame:
+        return dataclasses.replace(self.parent[int(self.indices[i])], timestamp=float(self._times[i]))
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.parent.K
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.parent.image_size
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return self._times.copy()
+
+    @property
+    def gt_poses(self) -> Optional[np.ndarray]:
+        poses = self.parent.gt_poses
+        return None if poses is None else poses[self.indices]
+
+
+def played_back(seq: Sequence) -> Sequence:
+    """A lazy view of ``seq`` played forwards, then backwards (``2 len(seq) - 1`` frames).
+
+    Every place of the way out is revisited on the way back, under the same viewpoints (reversed
+    motion): real revisits with known ground truth, for measuring loop closure on real footage.
+    Reads nothing itself.
+
+    Raises:
+        DatasetError: ``seq`` has fewer than 2 frames.
+    """
+    return PlayedBack(seq)
 
 
 # --------------------------------------------------------------------------------------------
@@ -334,7 +398,7 @@ class ImageSequence(Sequence):
     """Base for readers of fixed-size images with one intrinsics matrix.
 
     Subclasses call ``_setup(name, native_size, K_native, size)`` in their constructor and
-    ``_fit(image, path)`` on every decoded image.
+    ``_fit(image, path)`` (or ``_fit_full``, which also returns the native image) on every decoded image.
     """
 
     def _setup(self, name: str, native_size: tuple[int, int], K_native: np.ndarray, size: Size):
@@ -364,13 +428,20 @@ class ImageSequence(Sequence):
     def _fit(self, img: np.ndarray, path: object) -> np.ndarray:
         """Check ``img`` has the sequence's native size (else a DatasetError naming ``path``),
         apply :meth:`_prepare`, then resize to the output size."""
+        return self._fit_full(img, path)[0]
+
+    def _fit_full(self, img: np.ndarray, path: object) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """As :meth:`_fit`, also returning the prepared image at the native size when the output
+        size differs (``Frame.full_image``), else None."""
         wh = image_wh(img)
         if wh != self.native_size:
             raise DatasetError(
                 f"{path}: image is {wh[0]}x{wh[1]} but the sequence's images are "
                 f"{self.native_size[0]}x{self.native_size[1]}"
             )
-        return resize_image(self._prepare(img), self._size)
+        native = self._prepare(img)
+        out = resize_image(native, self._size)
+        return out, (None if out is native else native)
 
 
 class ImageFileSequence(ImageSequence):

@@ -303,7 +303,8 @@ class ImageFolder(_Undistorting, ImageFileSequence):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        return Frame(i, path.stem, self._fit(read_rgb(path), path), float(self._times[i]), self.K, self._pose(i))
+        image, full = self._fit_full(read_rgb(path), path)
+        return Frame(i, path.stem, image, float(self._times[i]), self.K, self._pose(i), full_image=full)
 
 
 class VideoFile(_Undistorting):
@@ -378,7 +379,8 @@ class VideoFile(_Undistorting):
         self._next = i + 1
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         where = f"{self.path} (frame {i})"
-        return Frame(i, f"{i:06d}", self._fit(rgb, where), float(self._times[i]), self.K, self._pose(i))
+        image, full = self._fit_full(rgb, where)
+        return Frame(i, f"{i:06d}", image, float(self._times[i]), self.K, self._pose(i), full_image=full)
 
     def close(self) -> None:
         """Release the decoder (it is reopened on the next read)."""

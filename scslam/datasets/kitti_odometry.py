@@ -151,6 +151,6 @@ class KittiOdometry(ImageFileSequence):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        image = self._fit(read_rgb(path), path)
+        image, full = self._fit_full(read_rgb(path), path)
         pose = None if self._poses is None else self._poses[i].copy()
-        return Frame(i, path.stem, image, float(self._times[i]), self.K, pose, None)
+        return Frame(i, path.stem, image, float(self._times[i]), self.K, pose, None, full)

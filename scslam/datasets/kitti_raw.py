@@ -271,6 +271,6 @@ class KittiRaw(ImageFileSequence):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        image = self._fit(read_rgb(path), path)
+        image, full = self._fit_full(read_rgb(path), path)
         depth = self._depth(i, self._P_out, self.image_size) if self.has_depth else None
-        return Frame(i, path.stem, image, float(self._times[i]), self.K, None, depth)
+        return Frame(i, path.stem, image, float(self._times[i]), self.K, None, depth, full)

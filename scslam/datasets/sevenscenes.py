@@ -143,10 +143,10 @@ class SevenScenes(ImageSequence):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        image = self._fit(read_rgb(path), path)
+        image, full = self._fit_full(read_rgb(path), path)
         depth = pose = None
         if self.has_depth:
             depth = resize_depth(read_depth_png(self._depth_path(i)), self.image_size)
         if self.has_poses:
             pose = self._poses[i].copy() if self._poses is not None else read_pose_txt(self._pose_path(i))
-        return Frame(i, self._ids[i], image, i / SEVENSCENES_FPS, self.K, pose, depth)
+        return Frame(i, self._ids[i], image, i / SEVENSCENES_FPS, self.K, pose, depth, full)

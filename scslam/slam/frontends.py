@@ -211,7 +211,8 @@ class GroundTruthFrontEnd:
 
     The tracker hands images, not indices, to ``pose_fn`` / ``depth_fn``; frames are recognised
     by a digest of their pixels, registered by :meth:`register` (byte-identical frames are taken
-    to be the first of them). Depth comes from the frame (``Frame.depth``) or from
+    to be the latest registered of them: a sequence played back, :func:`scslam.datasets.played_back`,
+    shows its frames again, and the tracker asks about recent frames). Depth comes from the frame (``Frame.depth``) or from
     ``depth_dir/<frame name>.png`` (uint16, metres * 256, as synthetic sequences write), scaled
     by the frame's drift scale so that depth and odometry share units.
 
@@ -241,7 +242,9 @@ class GroundTruthFrontEnd:
     def register(self, index: int, frame: Frame) -> None:
         if not 0 <= index < len(self.poses):
             raise DatasetError(f"ground_truth front end: frame {index} has no ground-truth pose")
-        self._index.setdefault(_digest(frame.image), index)
+        key = _digest(frame.image)
+        self._index[key] = index
+        self._index.move_to_end(key)
         self._frames[index] = (frame.name, frame.depth)
         while len(self._frames) > self._cache:
             self._frames.popitem(last=False)

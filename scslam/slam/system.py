@@ -29,6 +29,7 @@ from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.pose_graph import OptimizationSummary, PoseGraph, PoseGraphConfig
 from frontend.align import AlignConfig
 from frontend.epipolar import EpipolarConfig
+from frontend.geometry import scale_intrinsics
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
 from scslam.datasets import Frame
 from scslam.slam import threads
@@ -195,6 +196,7 @@ class SlamSystem:
         self.loops: list[LoopRecord] = []
         self.fallbacks: list[tuple[int, str]] = []
         self._images: dict[int, np.ndarray] = {}
+        self._full_images: dict[int, np.ndarray] = {}  # Frame.full_image of frames in the tracker's window
         self._kf_frame: dict[int, int] = {}
         self._count = 0
 
@@ -208,6 +210,8 @@ class SlamSystem:
         index = self._count
         self.front_end.register(index if position is None else position, frame)
         self._images[index] = frame.image
+        if frame.full_image is not None and self.detector is not None:
+            self._full_images[index] = frame.full_image  # until tracked: kept only for keyframes
         if self.observer is not None:
             self._stamps[index] = float(frame.timestamp)
         self._count += 1
@@ -239,12 +243,13 @@ class SlamSystem:
 
     def _consume(self, r: TrackResult) -> None:
         image = self._images.pop(r.index)
+        full = self._full_images.pop(r.index, None)
         T_world_f2f = r.T_world_cam if r.T_world_posenet is None else r.T_world_posenet  # PoseNet's own chain
         if self.observer is not None:  # first: the keyframe, its loops and the update follow at its time
             self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, T_world_f2f,
                                 keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
         if r.is_keyframe:
-            self._add_keyframe(r, image)
+            self._add_keyframe(r, image, full)
         kf = self.keyframes[-1]
         self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
         self.frame_keyframe.append(kf.id)
@@ -265,7 +270,7 @@ class SlamSystem:
 
         return refine
 
-    def _add_keyframe(self, r: TrackResult, image: np.ndarray) -> None:
+    def _add_keyframe(self, r: TrackResult, image: np.ndarray, full: np.ndarray | None = None) -> None:
         depth = np.asarray(r.depth, dtype=np.float32)
         valid = depth[np.isfinite(depth) & (depth > 0)]
         with self.timer.stage("write"):
@@ -279,18 +284,26 @@ class SlamSystem:
         candidates: Future | list[LoopCandidate] = []
         if self.detector is not None:
             desc = r.descriptor if self.descriptors else None
+            # loops are matched on the input's own frame (Frame.full_image) when there is one:
+            # ORB finds several times more features there than on the networks' frame
+            seen, K = (image, None) if full is None else (full, self._full_K(image, full))
             if self._loop_worker is not None:
-                candidates = self._loop_worker.submit(self._detect, kf.id, image, depth, desc, kf.T_world_f2f)
+                candidates = self._loop_worker.submit(self._detect, kf.id, seen, depth, desc, kf.T_world_f2f, K)
             else:
                 with self.timer.stage("loops"):
-                    candidates = self._detect(kf.id, image, depth, desc, kf.T_world_f2f)
+                    candidates = self._detect(kf.id, seen, depth, desc, kf.T_world_f2f, K)
         self._waiting.append((kf, candidates))
         self._enter_graph(keep=LOOP_BACKLOG)
 
+    def _full_K(self, image: np.ndarray, full: np.ndarray) -> np.ndarray:
+        """The intrinsics of ``full``, the frame ``image`` (of intrinsics ``self.K``) was resized from."""
+        (h, w), (H, W) = image.shape[:2], full.shape[:2]
+        return scale_intrinsics(self.K, W / w, H / h)
+
     def _detect(self, kf_id: int, image: np.ndarray, depth: np.ndarray, desc: np.ndarray | None,
-                pose: np.ndarray) -> list:
+                pose: np.ndarray, K: np.ndarray | None = None) -> list:
         with self.timer.stage("loops_work"):
-            return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose)
+            return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose, K=K)
 
     def _enter_graph(self, keep: int) -> None:
         """Put the waiting keyframes whose loops are known into the pose graph, in order: odometry

@@ -40,7 +40,8 @@ def test_loop_truth_counts_precision_and_recall():
 def test_revisit_radius_follows_the_data(shared_data, tmp_path):
     """Issue 37.12: 7-Scenes loop recall used KITTI's 10 m revisit radius ("recall 0.000 over 34
     keyframes": every keyframe of a 2 m kitchen was a revisit); eval.revisit_distance 0 picks an
-    indoor radius from the ground truth's extent, 10 m on driving data."""
+    indoor radius (0.3 m on 7-Scenes, issue 35; a 40th of the ground truth's extent for other footage,
+    at least that), 10 m on driving data."""
     import json
     import shutil
 
@@ -50,10 +51,14 @@ def test_revisit_radius_follows_the_data(shared_data, tmp_path):
 
     room = np.repeat(np.eye(4)[None], 3, axis=0)
     room[:, :3, 3] = [[0, 0, 0], [1.2, 0.0, 0.0], [1.2, 1.6, 0.0]]  # 2 m across
-    assert revisit_radius("7scenes", room) == pytest.approx(0.5)
-    assert revisit_radius("folder", path(40, step=2.0)) == OUTDOOR_REVISIT_M  # an outdoor path 80 m long
+    assert revisit_radius("7scenes", room) == pytest.approx(0.3)
+    line = path(41, step=2.0, turn_deg=0.0, sideways=0.0)  # a straight path 80 m long
+    assert revisit_radius("folder", line) == pytest.approx(2.0)
+    line[:, :3, 3] *= 10  # 800 m
+    assert revisit_radius("folder", line) == OUTDOOR_REVISIT_M
+    assert revisit_radius("folder", room) == pytest.approx(0.3)  # a room 2 m across: the floor
     assert revisit_radius("kitti_odometry", room) == OUTDOOR_REVISIT_M
-    assert revisit_radius("video", room[:1]) == 0.25  # a camera that stayed put: the floor
+    assert revisit_radius("video", room[:1]) == pytest.approx(0.3)  # a camera that stayed put: the floor
     seq = tmp_path / "kitchen"
     seq.mkdir()
     src = shared_data / "7scenes_redkitchen"
