@@ -168,7 +168,7 @@ class LoopClosureConfig:
     candidate_separation: int = 3
     min_score: float = 0.0
     thumbnail_size: tuple[int, int] = (16, 12)
-    orb_features: int = 1000
+    orb_features: int = 3000
     ratio: float = 0.8
     min_depth: float = 1e-6
     max_depth: float = math.inf

@@ -37,7 +37,7 @@ eval:
   mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes (also the most mesh vertices scored)
   loop_truth_translation: 1.0  # with ground truth: a loop is true when its translation is this close to the truth (metres, after the trajectory's scale)
   loop_truth_rotation_deg: 5.0  # with ground truth: ... and its rotation this close (degrees)
-  revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, else a quarter of the ground truth's extent, 0.25-10 m)
+  revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, 0.3 m on 7-Scenes, else a 40th of the ground truth's extent, 0.3-10 m)
 
 # synth: rendered synthetic sequences (scslam synth, scslam demo, train.dataset: synth)
 synth:
@@ -199,7 +199,7 @@ loops:
   candidate_separation: 3    # verified candidates are at least this many keyframes apart (1 = the plain top ranks)
   min_score: 0.0             # minimum descriptor cosine similarity for a candidate to be verified
   thumbnail_size: [16, 12]   # (width, height) of the thumbnail descriptor
-  orb_features: 1000         # ORB features per keyframe image
+  orb_features: 3000         # ORB features per keyframe image, at the input's own size (1000 left a 640x480 kitchen revisit with ~55 matches, 3000 gives ~140)
   ratio: 0.8                 # Lowe's ratio test threshold for ORB matches
   min_depth: 1.0e-06         # depth at or below which a pixel is invalid (depth units)
   max_depth: .inf            # depth above which a pixel is invalid (.inf keeps all)

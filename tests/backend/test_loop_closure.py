@@ -336,3 +336,36 @@ def test_bad_config_and_inputs_raise_backend_error():
         detector.add_keyframe(0, np.zeros((48, 64, 3), np.float32), np.ones((48, 64)))
     with pytest.raises(BackendError, match="depth map"):
         detector.add_keyframe(0, np.zeros((48, 64, 3), np.uint8), np.ones(5))
+
+
+def test_depth_edge_window_follows_the_upsampling():
+    """Features are lifted from the depth map upsampled to the image; a feature within 1.5 depth
+    pixels of a depth step gets no depth at any image size (3x3 depth pixels, as at equal sizes)."""
+    from backend.loop_verification import Verifier
+
+    depth = np.ones((30, 40), np.float32)
+    depth[:, 20:] = 2.0  # a step between depth columns 19 and 20
+    verifier = Verifier(K, LoopClosureConfig())
+    for factor in (1, 4):
+        edge = 20 * factor - 0.5  # the step in image pixels (centres at integers)
+        uv = np.array([[edge - 0.5 * factor, 50], [edge + 0.5 * factor, 50],
+                       [edge - 3 * factor, 50], [edge + 3 * factor, 50]], np.float32)
+        z = verifier._sample_smooth_full(depth, uv, (30 * factor, 40 * factor))
+        assert np.isnan(z[:2]).all(), factor
+        np.testing.assert_allclose(z[2:], [1.0, 2.0])
+
+
+def test_features_at_the_input_size_with_a_small_depth(frame):
+    """The 640x480 frame with a depth map at the networks' 160x120 (the system's case) matches
+    a revisit that its 160x120 copy cannot: many times the matches."""
+    from frontend.geometry import scale_intrinsics
+
+    (img_i, depth_i, T_i), (img_j, depth_j, T_j) = frame(330), frame(495)
+    small = [cv2.resize(im, (160, 120), interpolation=cv2.INTER_AREA) for im in (img_i, img_j)]
+    d_i, d_j = (cv2.resize(d, (160, 120), interpolation=cv2.INTER_NEAREST) for d in (depth_i, depth_j))
+    low = verify_pair(small[0], d_i, small[1], scale_intrinsics(K, 0.25, 0.25), depth_j=d_j)
+    full = verify_pair(img_i, d_i, img_j, K, depth_j=d_j)
+    assert full.matches >= 4 * max(low.matches, 10)
+    assert full.accepted, full.reason
+    rot, trans = pose_error(full.T_i_j, np.linalg.inv(T_i) @ T_j)
+    assert rot < 10.0 and trans < 0.3
