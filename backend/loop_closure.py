@@ -17,6 +17,8 @@ comes out in the same units as the odometry. A candidate is accepted when
   the distance along the viewing direction ill-determined: such a pose can be off by a tenth of
   the baseline while every other figure looks good;
 - the candidate's depth, moved into the query by the pose, agrees with the query's depth;
+- the loop's translation is short against the candidate's median depth (``max_baseline``): a loop
+  joins two views of one place; further apart, learned depth's errors bend the PnP pose;
 - when the caller hands in the keyframes' odometry poses: the loop agrees with the odometry up to
   the drift the odometry may have gathered on the way from ``i`` to ``j`` (a fraction of the path
   travelled). Repeated, look-alike places (a street of identical houses, tiled walls) pass every
@@ -29,9 +31,16 @@ comes out in the same units as the odometry. A candidate is accepted when
   rejected. Copies of a block next to the true revisit pass the drift check (the drift allowed
   after a lap is larger than a block), but not this one when both are verified.
 
+Images are best handed in at the input's own size, with the keyframe's depth at whatever
+resolution it has (the networks'): the depth is upsampled to the image where the features are
+lifted, and ``add_keyframe(..., K=...)`` takes the intrinsics of that size. A 640x480 kitchen
+frame gives ORB several times the matches of its 160x128 network copy, which found too few to
+verify a revisit.
+
 Features on depth discontinuities (silhouettes of facades, poles and trees, where ORB likes to
 fire) get no 3-D point: their depth could belong to either side of the edge, and a point on the
 wrong side still reprojects within the RANSAC threshold on a short baseline, biasing the pose.
+The edge test looks at the 3x3 pixels of the depth map around a feature, whatever the image's size.
 
 The detector keeps, per keyframe, only its descriptor, its ORB features with their 3-D points
 (extracted once, when the keyframe is added) and a coarse grid of its depth, never the images or

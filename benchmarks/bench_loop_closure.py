@@ -1,5 +1,8 @@
 """Loop-closure precision and recall against ground truth, and its cost per keyframe.
 
+(The whole pipeline on the shared real sequences, forwards and played back, with the networks:
+``benchmarks/bench_loops_real.py``.)
+
     python benchmarks/bench_loop_closure.py                      # demo loop (seed 7) and 7-Scenes
     python benchmarks/bench_loop_closure.py --seeds 7 1 2 3      # four synthetic towns
     python benchmarks/bench_loop_closure.py --skip-7scenes --aliasing 45   # repeated 45 m blocks

@@ -48,7 +48,7 @@ def sequences(data: Path, adapted: Path) -> dict[str, tuple[list[str], Path | No
                     kitchen_w if kitchen_w.is_file() else None),
         "hololens": ([f"data.kind=folder", f"data.root={holo / 'images'}", f"data.intrinsics={holo / 'camera.yaml'}",
                       f"data.ground_truth={holo / 'poses.txt'}"], None),
-        "kitti06": ([f"data.kind=kitti_odometry", f"data.root={data / 'kitti_odometry'}", "data.sequence=06"],
+        "kitti06": ([f"data.kind=kitti_odometry", f"data.root={data / 'kitti_odometry'}", "data.sequence=06", "data.camera=0"],
                     kitti_w if kitti_w.is_file() else None),
     }
 
@@ -123,7 +123,7 @@ def main() -> None:
             recall = "n/a" if t.recall is None else f"{t.recall:.2f}"
             pose_p = "n/a" if t.precision is None else f"{t.precision:.2f}"
             print(f"{name}{' played back' if played else ''} ({r['frames']} frames, "
-                  f"{weights.name if weights and args.front_end == 'network' else args.front_end}): "
+                  f"{(weights.name if weights else 'shipped weights') if args.front_end == 'network' else args.front_end}): "
                   f"{r['keyframes']} keyframes, verified {r['verified']}, accepted {r['accepted']}, at a revisit "
                   f"{r['at_revisit']} (precision {prec:.2f}, < {radius:g} m, < {args.angle:g} deg); pose precision "
                   f"{pose_p}, recall {recall} over {t.revisit_queries} keyframes with a revisit; {r['seconds']:.0f} s")

@@ -11,7 +11,8 @@
     to the (optimised) keyframes around it.
 
 The frame-level state is two 4x4 poses and two integers per frame; the loop detector keeps only
-ORB features and a descriptor per keyframe; keyframe images and depths are in the store (on disk
+ORB features and a descriptor per keyframe (found on the input's own frame, ``Frame.full_image``,
+held only while the frame is in the tracker's window); keyframe images and depths are in the store (on disk
 when it spills), so memory stays flat on long sequences.
 """
 
@@ -303,7 +304,8 @@ class SlamSystem:
     def _detect(self, kf_id: int, image: np.ndarray, depth: np.ndarray, desc: np.ndarray | None,
                 pose: np.ndarray, K: np.ndarray | None = None) -> list:
         with self.timer.stage("loops_work"):
-            return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose, K=K)
+            full = {} if K is None else {"K": K}  # the intrinsics of a full-size keyframe image
+            return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose, **full)
 
     def _enter_graph(self, keep: int) -> None:
         """Put the waiting keyframes whose loops are known into the pose graph, in order: odometry

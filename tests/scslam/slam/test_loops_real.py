@@ -27,9 +27,16 @@ def run(seq, every: int = 0, **loops):
     for key, value in loops.items():
         setattr(cfg.loops, key, value)
     slam = Slam(seq.K, build_front_end(cfg, seq), cfg, size=seq.image_size)
+    held = 0
     for position, frame in enumerate(seq):
+        assert frame.full_image is not None and frame.full_image.shape == (480, 640, 3)
         slam.add_frame(frame, position)
-    return slam.finish(), cfg
+        held = max(held, len(slam.system._full_images))
+    # full-size frames are held only while in the tracker's window, never for the whole run
+    assert 0 < held <= cfg.tracker.window + 1
+    result = slam.finish()
+    assert not slam.system._full_images
+    return result, cfg
 
 
 @pytest.fixture(scope="module")
