@@ -72,7 +72,7 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.revisit_distance) and self.revisit_distance >= 0):
             raise ConfigError(f"EvalConfig.revisit_distance: expected metres >= 0 (0 = from the data: 10 m driving, "
-                              f"else a quarter of the ground truth's extent), got {self.revisit_distance}")
+                              f"0.3 m on 7-Scenes, else a 40th of the ground truth's extent), got {self.revisit_distance}")
         if not (math.isfinite(self.mesh_threshold) and self.mesh_threshold > 0):
             raise ConfigError(f"EvalConfig.mesh_threshold: expected a positive distance in metres, got {self.mesh_threshold}")
         if self.mesh_samples < 1:
