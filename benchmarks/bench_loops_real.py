@@ -36,6 +36,9 @@ REPO = Path(__file__).resolve().parents[1]
 #: Which sequence chose which loop setting (the others are held out for it).
 TUNED = {
     "loops.exclude_recent": "kitchen (its one revisit is 16 keyframes back)",
+    "loops.orb_features": "kitchen (the revisit pair 330-495 with sensor depth)",
+    "loops.max_baseline": "kitchen played back",
+    "loops.descriptor": "kitchen (forward and played back)",
 }
 
 
