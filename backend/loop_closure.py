@@ -17,6 +17,8 @@ comes out in the same units as the odometry. A candidate is accepted when
   the distance along the viewing direction ill-determined: such a pose can be off by a tenth of
   the baseline while every other figure looks good;
 - the candidate's depth, moved into the query by the pose, agrees with the query's depth;
+- the loop's translation is short against the candidate's median depth (``max_baseline``): a loop
+  joins two views of one place; further apart, learned depth's errors bend the PnP pose;
 - when the caller hands in the keyframes' odometry poses: the loop agrees with the odometry up to
   the drift the odometry may have gathered on the way from ``i`` to ``j`` (a fraction of the path
   travelled). Repeated, look-alike places (a street of identical houses, tiled walls) pass every
@@ -29,9 +31,16 @@ comes out in the same units as the odometry. A candidate is accepted when
   rejected. Copies of a block next to the true revisit pass the drift check (the drift allowed
   after a lap is larger than a block), but not this one when both are verified.
 
+Images are best handed in at the input's own size, with the keyframe's depth at whatever
+resolution it has (the networks'): the depth is upsampled to the image where the features are
+lifted, and ``add_keyframe(..., K=...)`` takes the intrinsics of that size. A 640x480 kitchen
+frame gives ORB several times the matches of its 160x128 network copy, which found too few to
+verify a revisit.
+
 Features on depth discontinuities (silhouettes of facades, poles and trees, where ORB likes to
 fire) get no 3-D point: their depth could belong to either side of the edge, and a point on the
 wrong side still reprojects within the RANSAC threshold on a short baseline, biasing the pose.
+The edge test looks at the 3x3 pixels of the depth map around a feature, whatever the image's size.
 
 The detector keeps, per keyframe, only its descriptor, its ORB features with their 3-D points
 (extracted once, when the keyframe is added) and a coarse grid of its depth, never the images or
@@ -51,7 +60,7 @@ import os
 import cv2
 import numpy as np
 
-from backend.util import as_pose
+from backend.util import as_intrinsics, as_pose
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_features import FeatureStore
@@ -160,18 +169,24 @@ class LoopDetector:
         depth: np.ndarray,
         descriptor: np.ndarray | None = None,
         pose: np.ndarray | None = None,
+        K: np.ndarray | None = None,
     ) -> list[LoopCandidate]:
         """Query the database with keyframe ``index``, then store it.
 
         Args:
             index: keyframe id (unique; ids need not be consecutive).
-            image: (H, W, 3) uint8 RGB.
-            depth: (h, w) float depth of this keyframe (its own units; any resolution).
+            image: (H, W, 3) uint8 RGB, best at the input's own size (a frame shrunk to the
+                networks' 160x128 holds too few ORB features to match a revisit).
+            depth: (h, w) float depth of this keyframe (its own units; any resolution: it is
+                upsampled to the image's size where features are lifted).
             descriptor: optional (D,) global descriptor; default :func:`thumbnail_descriptor`.
                 Use the same kind for every keyframe.
             pose: optional (4, 4) ``T_world_kf`` of this keyframe by odometry (frame-to-frame
                 chaining, in depth units): enables the drift check. Give it for every keyframe
                 or for none.
+            K: optional (3, 3) intrinsics of ``image``, when its size is not the one of the
+                detector's ``K`` (e.g. the networks' frames give the detector's ``K`` and the
+                full-size keyframe images are handed in here).
 
         Returns:
             One :class:`LoopCandidate` per verified candidate, best descriptor score first
@@ -193,6 +208,7 @@ class LoopDetector:
             )
         if pose is not None:
             pose = as_pose(pose, f"add_keyframe({index}): pose")
+        K = None if K is None else as_intrinsics(K)
         if self._ids and (pose is None) != (not self._poses):
             raise BackendError(
                 f"add_keyframe({index}): give an odometry pose for every keyframe or for none"
@@ -214,7 +230,7 @@ class LoopDetector:
                 records.append(
                     self._verifier.verify(
                         self._ids[k], index, float(scores[k]), self._features[k], feats, depth,
-                        odometry,
+                        odometry, K,
                     )
                 )
         if pose is not None:
@@ -223,5 +239,5 @@ class LoopDetector:
             self._poses.append(pose)
         self._ids.append(index)
         self._descriptors.append(d)
-        self._features.append(self._verifier.lift(feats, depth))
+        self._features.append(self._verifier.lift(feats, depth, K))
         return records

@@ -38,7 +38,7 @@ eval:
   mesh_samples: 100000       # mesh F-score: points sampled on the scene mesh near the keyframes, or on the surface fused from measured depth (also the most mesh vertices scored)
   loop_truth_translation: 1.0  # with ground truth: a loop is true when its translation is this close to the truth (metres, after the trajectory's scale)
   loop_truth_rotation_deg: 5.0  # with ground truth: ... and its rotation this close (degrees)
-  revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, else a quarter of the ground truth's extent, 0.25-10 m)
+  revisit_distance: 0.0      # with ground truth: keyframes closer than this (metres, < 30 deg apart) are revisits, for the loop recall (0 = from the data: 10 m on KITTI, 0.3 m on 7-Scenes, else a 40th of the ground truth's extent, 0.3-10 m)
 
 # synth: rendered synthetic sequences (scslam synth, scslam demo, train.dataset: synth)
 synth:
@@ -197,16 +197,16 @@ pose_graph:
 
 # loops: backend.config.LoopClosureConfig, plus enabled, descriptor, background
 loops:
-  exclude_recent: 20         # the most recent keyframes never proposed as loop candidates
+  exclude_recent: 10         # the most recent keyframes never proposed as loop candidates (the kitchen's revisit is 16 keyframes back)
   num_candidates: 5          # best-ranked keyframes verified per new keyframe
   candidate_separation: 3    # verified candidates are at least this many keyframes apart (1 = the plain top ranks)
   min_score: 0.0             # minimum descriptor cosine similarity for a candidate to be verified
   thumbnail_size: [16, 12]   # (width, height) of the thumbnail descriptor
-  orb_features: 1000         # ORB features per keyframe image
+  orb_features: 3000         # ORB features per keyframe image, at the input's own size (1000 left a 640x480 kitchen revisit with ~55 matches, 3000 gives ~140)
   ratio: 0.8                 # Lowe's ratio test threshold for ORB matches
   min_depth: 1.0e-06         # depth at or below which a pixel is invalid (depth units)
   max_depth: .inf            # depth above which a pixel is invalid (.inf keeps all)
-  reprojection_error: 3.0    # PnP RANSAC inlier threshold in pixels (at data.width x data.height)
+  reprojection_error: 3.0    # PnP RANSAC inlier threshold in pixels of the input's own frames (loops are matched at the input's size, not the networks')
   ransac_iterations: 200     # PnP RANSAC iterations
   ransac_confidence: 0.999   # PnP RANSAC confidence
   min_inliers: 30            # accept a loop only with at least this many PnP inliers
@@ -214,11 +214,12 @@ loops:
   max_position_sigma: 0.02   # accept a loop only if the std of its position (PnP covariance) is at most this fraction of the candidate's median depth
   max_depth_step: 0.05       # ORB features whose depth jumps by more than this fraction within 3x3 pixels (depth edges) get no 3-D point; 0 = keep all
   max_drift: 0.5             # accept a loop only if it differs from the odometry by at most this fraction of the path between the keyframes (+ median depth)
+  max_baseline: 0.3          # accept a loop only if its translation is at most this fraction of the candidate's median depth (two views of one place; chosen on the kitchen played back)
   min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
   depth_tolerance: 0.1       # relative depth difference counted as agreement
   grid_size: [40, 30]        # (width, height) of the coarse depth grid kept per keyframe for the depth-consistency check
   enabled: true              # detect and verify loop closures
-  descriptor: thumbnail      # retrieval descriptor: thumbnail (grey thumbnail) | encoder (pooled depth-encoder features)
+  descriptor: encoder        # retrieval descriptor: encoder (pooled depth-encoder features; thumbnails where the front end has none, e.g. ground_truth) | thumbnail (grey thumbnail). The encoder found the kitchen's revisit (frames 493-326/336) the thumbnail missed
   background: true           # detect and verify loops on a background thread, overlapped with the networks (applied in keyframe order: same results)
 
 # tsdf: backend.config.TSDFConfig, plus enabled, every, max_blocks
