@@ -142,16 +142,11 @@ def run_one(name: str, label: str, overrides: dict, out: Path, weights: Path, ad
 
 
 def fscores(m: dict | None) -> tuple[float | None, float | None]:
-    """(F-score at 5 cm, at 10 cm) of a ``metrics.json`` ``map`` entry, where it holds them."""
+    """(F-score at 5 cm, at 10 cm) of a ``metrics.json`` ``map`` entry scored against depth."""
     if not m or m.get("error"):
         return None, None
-    out = []
-    for key in ("fscore_5cm", "fscore_10cm"):
-        v = m.get(key)
-        if v is None and isinstance(m.get("thresholds"), dict):
-            v = (m["thresholds"].get(key[7:]) or {}).get("fscore")
-        out.append(v)
-    return out[0], out[1]
+    at = {round(float(a["threshold"]), 3): a.get("fscore") for a in m.get("at") or []}
+    return at.get(0.05), at.get(0.1)
 
 
 def num(v, fmt="{:.3f}") -> str:
