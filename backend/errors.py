@@ -1,6 +1,6 @@
 """Errors raised by the back end, children of the project's one root ``ScslamError``."""
 
-from common.errors import ScslamError
+from scslam_common.errors import ScslamError
 
 
 class BackendError(ScslamError):

@@ -1,4 +1,4 @@
-"""Small shared helpers of the back end: input checks and atomic file output (on :mod:`common.io`)."""
+"""Small shared helpers of the back end: input checks and atomic file output (on :mod:`scslam_common.io`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.errors import BackendError
-from common.io import write_with
+from scslam_common.io import write_with
 
 
 def as_pose(T: np.ndarray, name: str = "pose", atol: float = 1e-3) -> np.ndarray:
@@ -59,7 +59,7 @@ def sigmas_vector(sigmas, size: int, name: str) -> np.ndarray:
 def write_atomically(path: str | os.PathLike, writer: Callable[[Path], object]) -> Path:
     """Create ``path`` by ``writer(tmp_path)`` on a temporary file beside it, then rename.
 
-    :func:`common.io.write_with` with failures raised as :class:`BackendError`. The temporary
+    :func:`scslam_common.io.write_with` with failures raised as :class:`BackendError`. The temporary
     file keeps the suffix of ``path`` (open3d picks the format from it); a writer returning
     ``False`` (open3d's way of failing) is a failure too.
     """

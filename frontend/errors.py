@@ -1,10 +1,10 @@
 """Errors raised by the front end, children of the project's one root ``ScslamError``.
 
-The front end does not import ``scslam``; the root lives in the leaf package ``common``, so
+The front end does not import ``scslam``; the root lives in the leaf package ``scslam_common``, so
 ``except ScslamError`` (the CLI's) catches every front-end error too.
 """
 
-from common.errors import ScslamError
+from scslam_common.errors import ScslamError
 
 
 class FrontendError(ScslamError):

@@ -7,7 +7,7 @@
 #   TORCH_SPEC     the torch requirement to install first (default: torch==2.13.0).
 #   TORCH_INDEX    an extra pip index for it, e.g. https://download.pytorch.org/whl/cpu for the CPU
 #                  build on a normal PyPI machine, or https://download.pytorch.org/whl/cu124 for CUDA.
-#   PYTHON         the interpreter to build the venv from (default: python3, 3.10 or newer).
+#   PYTHON         the interpreter to build the venv from (default: python3, 3.11 or newer).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

@@ -1,13 +1,13 @@
 """scslam's exception hierarchy.
 
 Every error caused by the user's input (files, configs, arguments, weights...) is a
-:class:`ScslamError`, the one root defined in :mod:`common.errors` and re-exported here; the front
+:class:`ScslamError`, the one root defined in :mod:`scslam_common.errors` and re-exported here; the front
 end's ``FrontendError`` and the back end's ``BackendError`` derive from it too. The CLI prints its
 message as one line on stderr and exits with code 2. Any other exception is a bug and keeps its
 traceback.
 """
 
-from common.errors import ScslamError
+from scslam_common.errors import ScslamError
 
 __all__ = [
     "ConfigError",

@@ -1,4 +1,4 @@
-"""The application's output helpers, built on the one atomic writer of :mod:`common.io`.
+"""The application's output helpers, built on the one atomic writer of :mod:`scslam_common.io`.
 
 Every file is written to a temporary file in the same folder, then renamed: a killed process never
 leaves a half-written file in place of a good one. Here a failed write is an :class:`OutputError`
@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from common import io as _common_io
+from scslam_common import io as _common_io
 from scslam.errors import OutputError
 
 
@@ -23,7 +23,7 @@ from scslam.errors import OutputError
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it onto ``path``.
 
-    :func:`common.io.atomic_path` with failures (a missing or read-only folder, a full disk...)
+    :func:`scslam_common.io.atomic_path` with failures (a missing or read-only folder, a full disk...)
     raised as :class:`OutputError` naming ``path``.
     """
     with _common_io.atomic_path(path, error=OutputError) as tmp:

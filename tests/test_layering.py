@@ -1,6 +1,6 @@
 """The layers stay layers (an AST walk over the source, no dependency):
 
-(a) ``common`` imports nothing of ``frontend``, ``backend`` or ``scslam``;
+(a) ``scslam_common`` imports nothing of ``frontend``, ``backend`` or ``scslam``;
 (b) ``frontend`` and ``backend`` never import ``scslam`` nor each other;
 (c) no module imports a private name (``from x import _y``) of another module, nor anything from a
     private module (``x._m``) of another package (``__future__`` excepted; tests are exempt).
@@ -22,10 +22,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 #: The folders whose modules are checked (those that exist).
-ROOTS = ("common", "frontend", "backend", "scslam", "benchmarks", "experiments")
+ROOTS = ("scslam_common", "frontend", "backend", "scslam", "benchmarks", "experiments")
 #: What each layer may not import.
 FORBIDDEN = {
-    "common": ("frontend", "backend", "scslam"),
+    "scslam_common": ("frontend", "backend", "scslam"),
     "frontend": ("scslam", "backend"),
     "backend": ("scslam", "frontend"),
 }
@@ -124,7 +124,7 @@ def private_violations() -> list[str]:
 
 def test_the_walk_sees_the_layers():
     names = {module_name(p) for p in source_files()}
-    assert {"common", "frontend", "backend", "scslam", "frontend.train", "frontend.networks.factory"} <= names
+    assert {"scslam_common", "frontend", "backend", "scslam", "frontend.train", "frontend.networks.factory"} <= names
 
 
 def test_common_frontend_and_backend_do_not_import_the_layers_above_or_beside_them():
@@ -149,7 +149,7 @@ def test_the_lists_of_exceptions_hold_only_imports_that_still_exist():
     ("from backend._util import as_pose\n", "scslam", True),
     ("from ._util import as_pose\n", "backend", False),
     ("def f():\n    from scslam.pipeline import _helper\n", "benchmarks", True),
-    ("from __future__ import annotations\n", "common", False),
+    ("from __future__ import annotations\n", "scslam_common", False),
 ])
 def test_private_rule_on_examples(tmp_path, monkeypatch, text, package, expected):
     folder = tmp_path.joinpath(*package.split("."))

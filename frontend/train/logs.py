@@ -7,7 +7,7 @@ import contextlib
 import csv
 from pathlib import Path
 
-from common.io import atomic_path
+from scslam_common.io import atomic_path
 from frontend.errors import FrontendError
 
 

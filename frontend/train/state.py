@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.io import atomic_path
+from scslam_common.io import atomic_path
 from frontend.config import LossConfig, TrainOptions
 from frontend.errors import CheckpointError
 from frontend.train.averaging import EpochAverage

@@ -11,7 +11,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from common.io import atomic_path
+from scslam_common.io import atomic_path
 from frontend.errors import CheckpointError
 from frontend.networks.checkpoints.loading import (
     BN_BUFFERS,

@@ -1,4 +1,4 @@
-"""Tests of the one atomic writer (common.io): old file kept on failure, no temporary left
+"""Tests of the one atomic writer (scslam_common.io): old file kept on failure, no temporary left
 behind, the suffix kept, normal permissions, errors raised as the caller's class."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from common.io import atomic_path, write_text, write_with
+from scslam_common.io import atomic_path, write_text, write_with
 
 
 class WriteError(Exception):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-import common.errors
+import scslam_common.errors
 import scslam.errors
 from backend.errors import BackendError
 from frontend.errors import CheckpointError, FrontendError
@@ -12,7 +12,7 @@ from scslam.errors import ConfigError, ScslamError
 
 
 def test_scslam_errors_reexports_the_one_root():
-    assert scslam.errors.ScslamError is common.errors.ScslamError
+    assert scslam.errors.ScslamError is scslam_common.errors.ScslamError
     assert not hasattr(scslam.errors, "USER_ERRORS")
 
 

@@ -1,5 +1,5 @@
 """Leaf helpers shared by every layer: the one error root and the one atomic writer.
 
-``common`` imports nothing of the project (standard library only), so ``frontend``, ``backend``
+``scslam_common`` imports nothing of the project (standard library only), so ``frontend``, ``backend``
 and ``scslam`` can all build on it without importing each other.
 """
