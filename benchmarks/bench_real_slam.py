@@ -56,7 +56,14 @@ REVISIT_DEG = 30.0
 
 #: SLAM-half settings tuned on real footage -> the sequences they were chosen on. A figure on one
 #: of these sequences is a training figure for the settings listed.
-TUNED: dict[str, tuple[str, ...]] = {}
+TUNED: dict[str, tuple[str, ...]] = {
+    "loops.exclude_recent 10 (the kitchen's revisit is 16 keyframes back)": ("7scenes",),
+    "loops.orb_features 3000 (at the input's size)": ("7scenes",),
+    "loops.max_baseline 0.3": ("7scenes",),
+    "loops.descriptor encoder": ("7scenes",),
+    "pose_graph.posenet_sigma_factor 0.16 (PoseNet's motion beside the refined one)": ("7scenes",),
+    "the adaptation (its recipe, the judge)": ("kitti06", "7scenes", "hololens"),
+}
 
 
 def radius(name: str) -> float:

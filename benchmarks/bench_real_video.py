@@ -16,6 +16,7 @@ sequences it was tuned on (:data:`TUNED`). A figure counts only on a sequence th
 the settings it rests on; the others are training figures and are marked so.
 
     .venv/bin/python benchmarks/bench_real_video.py [--only 7scenes|kitti06|hololens] [--no-adapt] [--out DIR]
+        [--reuse DIR]
 
 Reads ``../shared/data`` (or ``$SCSLAM_SHARED_DATA``). The figures depend on the CPU only through
 time; state the CPU model (printed) with them.
@@ -46,6 +47,8 @@ TUNED = {
     "network height 128 (data.height; 160x128 for 4:3)": ("7scenes",),
     "the judge (holdout, gaps, DIRECTION_WEIGHT, JUDGE_MARGIN)": ("7scenes",),
     "the judge's absolute test (MAX_DIRECTION_DEG 45, added after the HoloLens verdict)": ("hololens",),
+    "pose_graph.posenet_sigma_factor 0.16 (PoseNet's motion beside the refined one in the graph)": ("7scenes",),
+    "loops (exclude_recent 10, orb_features 3000, max_baseline 0.3, encoder descriptor)": ("7scenes",),
 }
 
 
@@ -139,14 +142,28 @@ def held_back(n: int) -> list[int]:
     return [i for b in holdout_blocks(n) for i in b]
 
 
-def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path) -> dict:
+def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, reuse: Path | None = None) -> dict:
+    """One run; with ``adapt`` and ``reuse``, the adapted weights and record of an earlier run
+    folder ``reuse/<name>/adapt`` (``adapted.pth``, ``adapted.json``: adaptation is deterministic)
+    and the time it took then, instead of adapting again."""
     from scslam.slam.run import run_slam
     from scslam.trajectory import read_kitti_poses
 
     cfg = config(overrides)
+    earlier = None
+    if adapt and reuse is not None:
+        earlier = reuse / name / "adapt"
+        if not (earlier / "adapted.pth").is_file() or not (earlier / "adapted.json").is_file():
+            raise SystemExit(f"{earlier}: expected adapted.pth and adapted.json there (--reuse)")
     t0 = time.perf_counter()
-    res = run_slam(cfg, out / name / ("adapt" if adapt else "shipped"), weights=SHIPPED, overwrite=True,
-                   adapt={"reuse": False, "stage": lambda line: print(f"  {name}: {line}", flush=True)} if adapt else False)
+    if earlier is not None:
+        res = run_slam(cfg, out / name / "adapt", weights=earlier / "adapted.pth", overwrite=True)
+        record = json.loads((earlier / "adapted.json").read_text())
+        res.adaptation = record
+        t0 -= float(record.get("seconds") or 0.0)
+    else:
+        res = run_slam(cfg, out / name / ("adapt" if adapt else "shipped"), weights=SHIPPED, overwrite=True,
+                       adapt={"reuse": False, "stage": lambda line: print(f"  {name}: {line}", flush=True)} if adapt else False)
     row = {"sequence": name, "run": "--adapt" if adapt else "shipped weights", "seconds": time.perf_counter() - t0,
            "frames": res.frames, "posenet_f2f": ate_of(res.metrics, "frame_to_frame"),
            "optimised": ate_of(res.metrics, "optimised"), "network_size": res.metrics["run"]["network_size"],
@@ -226,6 +243,8 @@ def main() -> None:
     ap.add_argument("--no-adapt", action="store_true", help="only the runs with the shipped weights")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_real_video"), help="run folders (default: %(default)s)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--reuse", type=Path, help="the adapted weights and record of DIR/<sequence>/adapt "
+                    "(an earlier --out) instead of adapting again; the time is that adaptation's plus this run's")
     args = ap.parse_args()
     shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
     import torch
@@ -236,7 +255,7 @@ def main() -> None:
         if args.only and name not in args.only:
             continue
         for adapt in (False,) if args.no_adapt else (False, True):
-            rows.append(bench_one(name, overrides, args.out, adapt, shared))
+            rows.append(bench_one(name, overrides, args.out, adapt, shared, args.reuse))
             print(json.dumps(rows[-1]), flush=True)
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment\n")
     print(table(rows))

@@ -80,6 +80,11 @@ def check_pose_pair(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.nda
     return project_rotations(gt), project_rotations(est)
 
 
+#: Positions whose RMS spread about their mean is under this (in their own units) do not move:
+#: rounding noise, as of a still camera's chain composed in floating point, is no trajectory.
+STILL_SPREAD = 1e-12
+
+
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares similarity (Umeyama 1991) with ``dst ~ s R src + t``.
 
@@ -97,7 +102,8 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndar
     mu_src, mu_dst = src.mean(axis=0), dst.mean(axis=0)
     x, y = src - mu_src, dst - mu_dst
     var_src = float(np.mean(np.sum(x * x, axis=1)))
-    if var_src <= 1e-300 or float(np.max(np.abs(y))) == 0.0:
+    # a spread of rounding noise (a still camera's chain composed in floating point) is no motion
+    if var_src <= STILL_SPREAD ** 2 or float(np.max(np.abs(y))) == 0.0:
         raise EvaluationError("cannot align: the estimated or ground-truth positions do not move")
     cov = y.T @ x / len(src)
     u, d, vt = np.linalg.svd(cov)

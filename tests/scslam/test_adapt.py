@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from frontend.networks.checkpoints import load_depth_net, load_pose_net
-from scslam.config import Config
+from scslam.config import SHIPPED_WEIGHTS, Config
 from scslam.errors import ConfigError
 from scslam.synth import synthesize_sequence
 from scslam.training.adapt import ADAPT_META_KEY, adapt_weights, find_reusable
@@ -285,7 +285,7 @@ def test_run_without_weights_uses_the_shipped_ones_and_says_so_once(shared_data,
                  "--set", "tsdf.enabled=false"]) == 0
     printed = capsys.readouterr().out
     assert printed.count("trained on synthetic streets") == 1
-    assert json.loads((out / "metrics.json").read_text())["run"]["weights"] == str(SHIPPED)
+    assert json.loads((out / "metrics.json").read_text())["run"]["weights"] == str(SHIPPED_WEIGHTS)
 
 
 def test_auto_skip_takes_the_smallest_step_with_enough_parallax():

@@ -313,5 +313,12 @@ def test_alignment_errors(kitti_gt):
     static = np.tile(np.eye(4), (20, 1, 1))
     with pytest.raises(EvaluationError, match="do not move"):
         align_trajectory(gt, static, "7dof")
+    jitter = static.copy()  # a still camera's chain composed in floating point: rounding noise only
+    jitter[:, :3, 3] = np.random.default_rng(0).normal(scale=1e-17, size=(20, 3))
+    with pytest.raises(EvaluationError, match="do not move"):
+        align_trajectory(gt, jitter, "7dof")
+    slow = static.copy()  # a real, if tiny, motion still aligns
+    slow[:, 2, 3] = 1e-6 * np.arange(20)
+    assert align_trajectory(gt, slow, "7dof") is not None
     with pytest.raises(EvaluationError, match="origin"):
         align_trajectory(gt, static, "scale")
