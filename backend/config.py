@@ -67,8 +67,8 @@ class PoseGraphConfig:
             between them), so the graph fuses the two: its sigmas are this factor times the odds
             ``s / (1 - s)`` of the refiner's recent acceptance share ``s``, times the refined
             motion's; the two add up to one edge of ``odometry_sigmas``
-            (:mod:`backend.pose_graph_odometry`). 0 leaves only the refined motion. 0.16 was
-            chosen on the 7-Scenes kitchen (adapted and shipped weights) and the synthetic demo.
+            (:mod:`backend.pose_graph_odometry`). 0 leaves only the refined motion. Chosen on the
+            7-Scenes kitchen with its loops (adapted and shipped weights; experiments/README.md).
         refine_share_frames: the refined frames over which that acceptance share is taken (30:
             one second of 30 Hz video).
     """
@@ -93,7 +93,7 @@ class PoseGraphConfig:
     isam2_relinearize_threshold: float = 0.01
     isam2_relinearize_skip: int = 1
     isam2_loop_iterations: int = 1
-    posenet_sigma_factor: float = 0.16
+    posenet_sigma_factor: float = 1.0
     refine_share_frames: int = 30
 
     def __post_init__(self) -> None:

@@ -191,7 +191,7 @@ pose_graph:
   isam2_relinearize_threshold: 0.01  # iSAM2 relinearises a variable whose update exceeds this
   isam2_relinearize_skip: 1  # iSAM2 checks for relinearisation every this many updates
   isam2_loop_iterations: 1   # iSAM2 steps when loop edges arrive (1: the correction completes over the next updates, ~8x faster)
-  posenet_sigma_factor: 0.16  # with a refiner: PoseNet's keyframe-to-keyframe motion enters the graph beside the refined one, its sigmas this times the odds s/(1-s) of the refiner's recent acceptance share s times the refined one's, the two adding up to one edge of odometry_sigmas (0 = the refined motion only)
+  posenet_sigma_factor: 1.0  # with a refiner: PoseNet's keyframe-to-keyframe motion enters the graph beside the refined one, its sigmas this times the odds s/(1-s) of the refiner's recent acceptance share s times the refined one's, the two adding up to one edge of odometry_sigmas (0 = the refined motion only)
   refine_share_frames: 30    # refined frames over which that acceptance share is taken
   online: true               # iSAM2 update after every keyframe; the batch solve at the end starts from it
 
