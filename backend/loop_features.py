@@ -10,7 +10,6 @@ import numpy as np
 from backend.errors import BackendError
 from backend.loop_verification import Features
 
-
 _SPILLED = ("keypoints", "descriptors", "depth", "points", "grid")
 
 

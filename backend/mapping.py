@@ -26,10 +26,12 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from backend.util import as_intrinsics, as_pose, colors_to_uint8, write_atomically
 from backend.config import TSDFConfig
 from backend.errors import BackendError
 
+# the mesh picture lives in backend.mesh_image; callers (and tests that patch it) use these names here
+from backend.mesh_image import render_mesh_image, write_mesh_image
+from backend.util import as_intrinsics, as_pose, colors_to_uint8, write_atomically
 
 
 @dataclass
@@ -398,8 +400,5 @@ def write_ply(
         path, lambda tmp: o3d.io.write_point_cloud(str(tmp), geometry, write_ascii=False)
     )
 
-
-# The mesh picture lives in backend.mesh_image; callers (and tests that patch it) use these names.
-from backend.mesh_image import render_mesh_image, write_mesh_image
 
 __all__ = ["MeshArrays", "PlyWriter", "TSDFMap", "render_mesh_image", "write_mesh_image", "write_ply"]

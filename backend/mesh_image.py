@@ -61,7 +61,7 @@ class _Camera:
 
     @classmethod
     def framing(cls, V: np.ndarray, size: tuple[int, int], elevation_deg: float, azimuth_deg: float,
-                up: tuple[float, float, float]) -> "_Camera":
+                up: tuple[float, float, float]) -> _Camera:
         W, H = size
         u = np.asarray(up, np.float64)
         u /= np.linalg.norm(u)

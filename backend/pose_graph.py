@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from backend.util import as_pose
 from backend.config import GNC_LOSSES, OPTIMIZERS, ROBUST_LOSSES, PoseGraphConfig  # noqa: F401 - re-exported
 from backend.errors import BackendError
 from backend.pose_graph_g2o import read_g2o
 from backend.pose_graph_solver import solve_batch
 from backend.pose_graph_values import diagonal_noise, from_sim3, key, scaled, to_sim3
+from backend.util import as_pose
 
 __all__ = ["GNC_LOSSES", "OPTIMIZERS", "ROBUST_LOSSES", "OptimizationSummary", "PoseGraph", "PoseGraphConfig",
            "read_g2o"]

@@ -109,10 +109,10 @@ def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dic
               cache: Path | None = None) -> dict:
     """Stream the keyframes of one synthetic town through the detector; return the tallies."""
     from scslam.config import Config
+    from scslam.report import loop_truth, revisit_radius
     from scslam.slam.frontends import drifting_odometry
     from scslam.slam.settings import loop_closure_config
     from scslam.slam.system import LoopRecord
-    from scslam.report import loop_truth, revisit_radius
     from scslam.synth import SyntheticSequence
 
     cfg = Config()

@@ -85,7 +85,7 @@ def loop_figures(run_dir: Path, gt: np.ndarray, max_distance: float, exclude_rec
     """Loops of a run folder (``loops.json``, ``keyframes.json``) against the ground-truth revisits."""
     loops = json.loads((run_dir / "loops.json").read_text())["loops"]
     kf = np.array([k["frame"] for k in json.loads((run_dir / "keyframes.json").read_text())["keyframes"]], np.int64)
-    accepted = [(int(l["frame_i"]), int(l["frame_j"])) for l in loops if l["accepted"]]
+    accepted = [(int(r["frame_i"]), int(r["frame_j"])) for r in loops if r["accepted"]]
     true = [p for p in accepted if is_revisit(gt, [p[0]], [p[1]], max_distance)[0]]
     false = [p for p in accepted if p not in true]
     worst = max((float(np.linalg.norm(gt[i, :3, 3] - gt[j, :3, 3])) for i, j in false), default=0.0)

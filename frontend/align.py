@@ -43,7 +43,6 @@ from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
 
 
-
 class AlignResult(NamedTuple):
     """``T_cur_kf``: the refined (or, when not accepted, the initial) pose; ``accepted``;
     ``cost_before`` / ``cost_after``: robust RMS photometric residual at full resolution
@@ -137,7 +136,7 @@ class _Level:
     rays: np.ndarray  # (N, 3) K^-1 [u, v, 1] of the keyframe points
     z: np.ndarray  # (N,) their depths
     g: np.ndarray  # (N, 2) keyframe intensity gradients there
-    I: np.ndarray  # (N,) keyframe intensities
+    I: np.ndarray  # noqa: E741 (N,) keyframe intensities, I as in the photometric error's notation
     median: float  # keyframe median depth
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,7 +35,7 @@ from torch.utils.data import Dataset, Sampler
 from frontend.augment import AugmentConfig, augment_snippet
 from frontend.errors import FrontendError
 
-Key = Union[int, tuple]
+Key = int | tuple
 
 
 class CallableSource:

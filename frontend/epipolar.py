@@ -41,8 +41,6 @@ from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
 
 
-
-
 def _gray(image: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:

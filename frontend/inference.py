@@ -206,7 +206,7 @@ class _Predictor:
         device: Any = None,
         size: tuple[int, int] | None = None,
         **kwargs: Any,
-    ) -> "_Predictor":
+    ) -> _Predictor:
         """Load this predictor's network from a weights file; size, mean and std default to its meta."""
         model, meta = cls._load(path, device=device)
         if size is None and meta.get("width") and meta.get("height"):

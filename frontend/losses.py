@@ -29,7 +29,7 @@ and the warp's sampling convention. Images are whatever the caller feeds the net
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -42,7 +42,7 @@ from frontend.geometry import inverse_warp
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 
-DepthScales = Union[torch.Tensor, Sequence[torch.Tensor]]
+DepthScales = torch.Tensor | Sequence[torch.Tensor]
 
 
 

@@ -21,8 +21,9 @@ to the next window.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class RefineFn(Protocol):
 
 
 class DepthFn(Protocol):
-    def __call__(self, images: np.ndarray) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    def __call__(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """``images: (B, H, W, 3) uint8`` -> ``(depth (B, H, W) float32, descriptors (B, D) or None)``."""
 
 
@@ -73,11 +74,11 @@ class TrackResult:
     T_prev_cur: np.ndarray
     is_keyframe: bool = False
     keyframe_id: int = -1
-    depth: Optional[np.ndarray] = None
-    descriptor: Optional[np.ndarray] = None
+    depth: np.ndarray | None = None
+    descriptor: np.ndarray | None = None
     fallback: tuple[str, ...] = ()
     refined: bool = False
-    T_world_posenet: Optional[np.ndarray] = None
+    T_world_posenet: np.ndarray | None = None
     refine_outcome: str = ""
     refine_cost_before: float = math.nan
     refine_cost_after: float = math.nan
@@ -129,14 +130,14 @@ class Tracker:
 
     config: TrackerConfig
     pose_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    depth_fn: Callable[[np.ndarray], tuple[np.ndarray, Optional[np.ndarray]]]
+    depth_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]
     #: Optional ``images (N, H, W, 3) uint8 -> T_{t+1}_t (N - 1, 4, 4)``, the same as
     #: ``pose_fn(images[:-1], images[1:])`` but free to prepare each image once.
-    pose_sequence_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None
+    pose_sequence_fn: Callable[[np.ndarray], np.ndarray] | None = None
     #: Optional pose refinement against a keyframe (see the module docstring).
-    refine_fn: Optional[RefineFn] = None
+    refine_fn: RefineFn | None = None
     _pending: list[_Pending] = field(default_factory=list, init=False)
-    _prev_image: Optional[np.ndarray] = field(default=None, init=False)
+    _prev_image: np.ndarray | None = field(default=None, init=False)
     _T_world_prev: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
     _T_world_posenet: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
     _T_prev_rel: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
@@ -144,13 +145,13 @@ class Tracker:
     _kf_index: int = field(default=-1, init=False)
     _kf_count: int = field(default=0, init=False)
     _depth_scale: float = field(default=float("nan"), init=False)
-    _last_depth: Optional[np.ndarray] = field(default=None, init=False)
+    _last_depth: np.ndarray | None = field(default=None, init=False)
     _count: int = field(default=0, init=False)
-    _shape: Optional[tuple[int, ...]] = field(default=None, init=False)
+    _shape: tuple[int, ...] | None = field(default=None, init=False)
     fallback_frames: list[tuple[int, str]] = field(default_factory=list, init=False)
     #: Refinement outcome of each frame refined, ``(index, "accepted" or why it was not)``.
     refine_outcomes: list[tuple[int, str]] = field(default_factory=list, init=False)
-    _ref: Optional[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default=None, init=False)
+    _ref: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, init=False)
 
     @property
     def refine_counts(self) -> dict[str, int]:

@@ -11,9 +11,10 @@ ground-truth front end with seeded odometry drift (``run.front_end=ground_truth`
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any
 
 from scslam.config import SHIPPED_WEIGHTS, Config
 from scslam.errors import ConfigError
@@ -91,8 +92,8 @@ def quality_lines(metrics: dict) -> list[str]:
 
 
 def run_demo(out_dir: str | os.PathLike = "runs/demo", frames: int = 560, seed: int = 7, overwrite: bool = False,
-             progress: Optional[Callable[[int, int], None]] = None,
-             run_progress: Optional[Callable[[int, int], None]] = None,
+             progress: Callable[[int, int], None] | None = None,
+             run_progress: Callable[[int, int], None] | None = None,
              weights: str | os.PathLike | None = None, ground_truth: bool = False,
              observer: Any = None) -> DemoResult:
     """Render the demo loop into ``out_dir/data`` and run the system into ``out_dir/run``.

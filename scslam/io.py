@@ -10,13 +10,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
-from scslam_common import io as _common_io
 from scslam.errors import OutputError
+from scslam_common import io as _common_io
 
 
 @contextlib.contextmanager

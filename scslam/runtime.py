@@ -6,9 +6,9 @@ from __future__ import annotations
 import importlib
 import random
 import re
+from collections.abc import Callable, Iterable
 from importlib import metadata
 from types import ModuleType
-from typing import Callable, Iterable
 
 import numpy as np
 

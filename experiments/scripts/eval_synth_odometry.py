@@ -35,8 +35,8 @@ from scslam.datasets import open_sequence  # noqa: E402
 from scslam.evaluation import compute_depth_errors, evaluate_odometry, plot_trajectories_top_view  # noqa: E402
 from scslam.evaluation.trajectory_metrics import window_scale_factors  # noqa: E402
 from scslam.slam.frontends import read_depth_png  # noqa: E402
-from scslam.trajectory import write_kitti_poses  # noqa: E402
 from scslam.training import chain_relative as chain  # noqa: E402
+from scslam.trajectory import write_kitti_poses  # noqa: E402
 
 
 def evaluate(label: str, weights: Path, root: Path, seq_name: str, args) -> dict:

@@ -157,7 +157,7 @@ class OpenVINOEngine:
 
     def load(self, calibration: Sequence[tuple[np.ndarray, ...]] | None = None) -> None:
         """Read (or convert and cache) the IR; ``calibration`` (int8 only): input batches."""
-        ov = _openvino()
+        _openvino()
         tag = ""
         if self.precision == "int8":
             h = hashlib.blake2b(digest_size=12)

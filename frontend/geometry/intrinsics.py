@@ -6,15 +6,13 @@ They accept a numpy array (and return a float64 copy) or a torch tensor of shape
 
 from __future__ import annotations
 
-from typing import Union
-
 import numpy as np
 import torch
 
 from frontend.errors import FrontendError
 
-ArrayOrTensor = Union[np.ndarray, torch.Tensor]
-ScalarOrTensor = Union[float, torch.Tensor]
+ArrayOrTensor = np.ndarray | torch.Tensor
+ScalarOrTensor = float | torch.Tensor
 
 
 def _copy_intrinsics(K: ArrayOrTensor, name: str) -> ArrayOrTensor:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Optional
-
 import torch
 
 from frontend.geometry.checks import check_shape, check_transform
@@ -13,8 +11,8 @@ def pixel_grid(
     B: int,
     H: int,
     W: int,
-    device: Optional[torch.device] = None,
-    dtype: Optional[torch.dtype] = None,
+    device: torch.device | None = None,
+    dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     """Homogeneous pixel coordinates ``[u, v, 1]`` of every pixel (OpenCV convention).
 

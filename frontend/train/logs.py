@@ -7,8 +7,8 @@ import contextlib
 import csv
 from pathlib import Path
 
-from scslam_common.io import atomic_path
 from frontend.errors import FrontendError
+from scslam_common.io import atomic_path
 
 
 class TrainLogs:

@@ -24,10 +24,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from scslam_common.io import atomic_path
 from frontend.config import LossConfig, TrainOptions
 from frontend.errors import CheckpointError
 from frontend.train.averaging import EpochAverage
+from scslam_common.io import atomic_path
 
 RESUME_FORMAT = "scslam-train-state"
 RESUME_VERSION = 2

@@ -6,11 +6,11 @@ import argparse
 import re
 import signal
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from scslam import __version__
-from scslam.openmp import OMP_WAIT_POLICY, prefer_passive_wait  # noqa: F401 - OMP_WAIT_POLICY re-exported
+from scslam.cli.adapting import add_adapt_parser
 from scslam.cli.commands import (
     cmd_compare,
     cmd_config_show,
@@ -26,10 +26,10 @@ from scslam.cli.commands import (
     cmd_weights,
     parse_size,
 )
-from scslam.cli.adapting import add_adapt_parser
 from scslam.cli.console import Console, Progress, route_library_log
 from scslam.cli.viz import add_view_parser, add_viz_args
 from scslam.errors import ScslamError
+from scslam.openmp import OMP_WAIT_POLICY, prefer_passive_wait  # noqa: F401 - OMP_WAIT_POLICY re-exported
 from scslam.slam.stopping import raise_on_stop_signals, signal_name, signal_of
 
 #: Examples and the most used settings, shown by ``scslam run --help``.

@@ -9,8 +9,9 @@ import os
 import re
 import types
 import typing
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable, Union
+from typing import Any, Union
 
 import yaml
 
@@ -87,7 +88,7 @@ def _settings(section: Any) -> dict[str, dataclasses.Field]:
 def _check(section: Any, where: str) -> None:
     """Run ``section``'s own range checks (``__post_init__``, the library's for library classes),
     nested sections first; a failure is a ConfigError naming ``where`` and the key."""
-    for name, f in _settings(section).items():
+    for name, _f in _settings(section).items():
         value = getattr(section, name)
         if dataclasses.is_dataclass(value):
             _check(value, f"{where}.{name}")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 from scslam.datasets.base import (
     SIZE_MULTIPLE,
@@ -89,19 +89,19 @@ def parse_raw_sequence(sequence: str) -> tuple[str, str]:
 
 def open_sequence(
     kind: str,
-    root: Union[str, Path, None] = None,
-    sequence: Union[str, int, None] = None,
+    root: str | Path | None = None,
+    sequence: str | int | None = None,
     camera: int = 2,
     size: Size = None,
-    intrinsics: Union[str, Path, CameraIntrinsics, None] = None,
+    intrinsics: str | Path | CameraIntrinsics | None = None,
     start: int = 0,
     stride: int = 1,
     max_frames: int = 0,
     *,
     pattern: str = "",
     mixed_images: bool = False,
-    timestamps: Union[str, Path, None] = None,
-    ground_truth: Union[str, Path, None] = None,
+    timestamps: str | Path | None = None,
+    ground_truth: str | Path | None = None,
 ) -> Sequence:
     """Open a dataset by kind; the frames are read lazily.
 

@@ -22,9 +22,9 @@ import abc
 import dataclasses
 import os
 import re
+from collections.abc import Callable, Iterator, Sized
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator, Optional, Sized, Union
 
 import cv2
 import numpy as np
@@ -32,9 +32,9 @@ import numpy as np
 from frontend.geometry import scale_intrinsics
 from scslam.errors import DatasetError
 
-PathLike = Union[str, os.PathLike]
-Size = Optional[tuple[int, int]]
-SizedFrames = Union[list[Path], Sized]
+PathLike = str | os.PathLike
+Size = tuple[int, int] | None
+SizedFrames = list[Path] | Sized
 
 #: Image file extensions recognised in image folders (lower case, with the dot).
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
@@ -65,9 +65,9 @@ class Frame:
     image: np.ndarray
     timestamp: float
     K: np.ndarray
-    pose: Optional[np.ndarray] = None
-    depth: Optional[np.ndarray] = None
-    full_image: Optional[np.ndarray] = None
+    pose: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    full_image: np.ndarray | None = None
 
 
 class Sequence(abc.ABC):
@@ -103,11 +103,11 @@ class Sequence(abc.ABC):
         """``(N,)`` float64 seconds, one per frame."""
 
     @property
-    def gt_poses(self) -> Optional[np.ndarray]:
+    def gt_poses(self) -> np.ndarray | None:
         """``(N, 4, 4)`` float64 ground-truth ``T_world_cam``, or None when the dataset has none."""
         return None
 
-    def __getitem__(self, i: Union[int, slice]) -> Union[Frame, "Sequence"]:
+    def __getitem__(self, i: int | slice) -> Frame | Sequence:
         if isinstance(i, slice):
             return SubSequence(self, range(len(self))[i])
         if not isinstance(i, (int, np.integer)) or isinstance(i, bool):
@@ -158,7 +158,7 @@ class SubSequence(Sequence):
         return self.parent.timestamps[np.asarray(self.indices, dtype=np.int64)]
 
     @property
-    def gt_poses(self) -> Optional[np.ndarray]:
+    def gt_poses(self) -> np.ndarray | None:
         poses = self.parent.gt_poses
         return None if poses is None else poses[np.asarray(self.indices, dtype=np.int64)]
 
@@ -225,7 +225,7 @@ class PlayedBack(Sequence):
         return self._times.copy()
 
     @property
-    def gt_poses(self) -> Optional[np.ndarray]:
+    def gt_poses(self) -> np.ndarray | None:
         poses = self.parent.gt_poses
         return None if poses is None else poses[self.indices]
 
@@ -269,7 +269,7 @@ def check_size(size: Size) -> Size:
 SIZE_MULTIPLE = 32
 
 
-def size_for_aspect(native: tuple[int, int], width: int, height: int) -> Optional[tuple[int, int]]:
+def size_for_aspect(native: tuple[int, int], width: int, height: int) -> tuple[int, int] | None:
     """The size ``(W, H)`` frames of ``native`` size are read at for ``data.width`` x
     ``data.height``: both 0 -> None (native); one 0 -> that side from the input's aspect, the
     nearest multiple of :data:`SIZE_MULTIPLE` (at least twice it), e.g. ``0 x 128``: 640x480 ->
@@ -430,7 +430,7 @@ class ImageSequence(Sequence):
         apply :meth:`_prepare`, then resize to the output size."""
         return self._fit_full(img, path)[0]
 
-    def _fit_full(self, img: np.ndarray, path: object) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    def _fit_full(self, img: np.ndarray, path: object) -> tuple[np.ndarray, np.ndarray | None]:
         """As :meth:`_fit`, also returning the prepared image at the native size when the output
         size differs (``Frame.full_image``), else None."""
         wh = image_wh(img)

@@ -32,7 +32,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Union
 
 import cv2
 import numpy as np
@@ -72,10 +71,10 @@ class CameraIntrinsics:
     fy: float
     cx: float
     cy: float
-    width: Optional[int] = None
-    height: Optional[int] = None
-    fps: Optional[float] = None
-    distortion: Optional[tuple[float, ...]] = None
+    width: int | None = None
+    height: int | None = None
+    fps: float | None = None
+    distortion: tuple[float, ...] | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -155,7 +154,7 @@ def read_intrinsics_yaml(path: PathLike) -> CameraIntrinsics:
     return CameraIntrinsics(fx, fy, cx, cy, size[0], size[1], fps, dist)
 
 
-def _as_intrinsics(intrinsics: Union[PathLike, CameraIntrinsics, None]) -> CameraIntrinsics:
+def _as_intrinsics(intrinsics: PathLike | CameraIntrinsics | None) -> CameraIntrinsics:
     if isinstance(intrinsics, CameraIntrinsics):
         return intrinsics
     if intrinsics is None or str(intrinsics) == "":
@@ -189,15 +188,15 @@ class _Undistorting(ImageSequence):
             return img
         return cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
 
-    def _read_ground_truth(self, path: Optional[PathLike], n: int, where: str) -> None:
+    def _read_ground_truth(self, path: PathLike | None, n: int, where: str) -> None:
         self._gt = None if path is None or str(path) == "" else read_ground_truth(path, n, where)
 
     @property
-    def gt_poses(self) -> Optional[np.ndarray]:
+    def gt_poses(self) -> np.ndarray | None:
         gt = getattr(self, "_gt", None)
         return None if gt is None else gt.copy()
 
-    def _pose(self, i: int) -> Optional[np.ndarray]:
+    def _pose(self, i: int) -> np.ndarray | None:
         gt = getattr(self, "_gt", None)
         return None if gt is None else gt[i].copy()
 
@@ -285,9 +284,9 @@ class ImageFolder(_Undistorting, ImageFileSequence):
     picks.
     """
 
-    def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
-                 *, pattern: str = "", mixed_images: bool = False, timestamps: Optional[PathLike] = None,
-                 ground_truth: Optional[PathLike] = None):
+    def __init__(self, path: PathLike, intrinsics: PathLike | CameraIntrinsics, size: Size = None,
+                 *, pattern: str = "", mixed_images: bool = False, timestamps: PathLike | None = None,
+                 ground_truth: PathLike | None = None):
         path = Path(path)
         self._files = select_images(path, pattern, mixed_images)
         cam = _as_intrinsics(intrinsics)
@@ -323,8 +322,8 @@ class VideoFile(_Undistorting):
         ground_truth: a pose file with one ``T_world_cam`` per frame (:func:`read_ground_truth`).
     """
 
-    def __init__(self, path: PathLike, intrinsics: Union[PathLike, CameraIntrinsics], size: Size = None,
-                 *, timestamps: Optional[PathLike] = None, ground_truth: Optional[PathLike] = None):
+    def __init__(self, path: PathLike, intrinsics: PathLike | CameraIntrinsics, size: Size = None,
+                 *, timestamps: PathLike | None = None, ground_truth: PathLike | None = None):
         self.path = Path(path)
         if not self.path.is_file():
             raise DatasetError(f"{self.path}: video file not found")

@@ -21,12 +21,19 @@ translations differ by the rotation of the baseline (at most ~6 cm for camera 2)
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Union
 
 import numpy as np
 
-from scslam.datasets.base import Frame, ImageFileSequence, PathLike, Size
-from scslam.datasets.base import frame_times, list_images, read_rgb, require_dir
+from scslam.datasets.base import (
+    Frame,
+    ImageFileSequence,
+    PathLike,
+    Size,
+    frame_times,
+    list_images,
+    read_rgb,
+    require_dir,
+)
 from scslam.datasets.textfiles import calib_array, read_calib_file, read_scalars, rigid_problem
 from scslam.errors import DatasetError
 from scslam.trajectory import read_kitti_poses
@@ -35,7 +42,7 @@ from scslam.trajectory import read_kitti_poses
 KITTI_FPS = 10.0
 
 
-def sequence_name(sequence: Union[int, str]) -> str:
+def sequence_name(sequence: int | str) -> str:
     """``6``, ``"6"`` or ``"06"`` -> ``"06"``; other names are kept as given."""
     text = str(sequence).strip()
     return f"{int(text):02d}" if text.isdigit() else text
@@ -87,7 +94,7 @@ class KittiOdometry(ImageFileSequence):
             counts of times or poses that differ from the number of images.
     """
 
-    def __init__(self, root: PathLike, sequence: Union[int, str], camera: int = 2, size: Size = None):
+    def __init__(self, root: PathLike, sequence: int | str, camera: int = 2, size: Size = None):
         root = Path(root)
         seq = sequence_name(sequence)
         if camera not in (0, 1, 2, 3):
@@ -111,7 +118,7 @@ class KittiOdometry(ImageFileSequence):
         if key not in calib:
             raise DatasetError(f"{calib_path}: no '{key}:' row, needed for camera {camera}")
         K, self._t_cam = camera_offset(calib[key], calib_path, key)
-        self.T_cam0_velo: Optional[np.ndarray] = None
+        self.T_cam0_velo: np.ndarray | None = None
         if "Tr" in calib:
             self.T_cam0_velo = np.vstack([calib["Tr"], [0.0, 0.0, 0.0, 1.0]])
 
@@ -119,7 +126,7 @@ class KittiOdometry(ImageFileSequence):
             seq_dir / "times.txt", lambda p: read_scalars(p, "timestamp"), self._files, KITTI_FPS
         )
 
-        self._poses: Optional[np.ndarray] = None
+        self._poses: np.ndarray | None = None
         pose_path = root / "poses" / f"{seq}.txt"
         if pose_path.is_file():
             poses0 = read_kitti_poses(pose_path)
@@ -146,7 +153,7 @@ class KittiOdometry(ImageFileSequence):
         return rebase @ poses0 @ T_0_k
 
     @property
-    def gt_poses(self) -> Optional[np.ndarray]:
+    def gt_poses(self) -> np.ndarray | None:
         return None if self._poses is None else self._poses.copy()
 
     def _load(self, i: int) -> Frame:

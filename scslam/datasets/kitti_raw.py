@@ -27,7 +27,7 @@ import calendar
 import re
 from datetime import datetime
 from pathlib import Path
-from typing import NamedTuple, Optional, Union
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,7 +52,7 @@ _DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 _DRIVE = re.compile(r"(?:(\d{4}_\d{2}_\d{2})_drive_)?(\d{1,4})(?:_sync)?")
 
 
-def drive_name(drive: Union[int, str]) -> str:
+def drive_name(drive: int | str) -> str:
     """``2``, ``"0002"`` or ``"2011_09_26_drive_0002_sync"`` -> ``"0002"``."""
     m = _DRIVE.fullmatch(str(drive).strip())
     if not m:
@@ -186,7 +186,7 @@ class KittiRaw(ImageFileSequence):
         self,
         root: PathLike,
         date: str,
-        drive: Union[int, str],
+        drive: int | str,
         camera: int = 2,
         size: Size = None,
         eigen_pixel_offset: bool = True,
@@ -221,8 +221,8 @@ class KittiRaw(ImageFileSequence):
         self.eigen_pixel_offset = bool(eigen_pixel_offset)
         self._velo_dir = self.drive_dir / "velodyne_points" / "data"
         velo_calib = date_dir / "calib_velo_to_cam.txt"
-        self.P_img_velo: Optional[np.ndarray] = None
-        self.T_cam0_velo: Optional[np.ndarray] = None
+        self.P_img_velo: np.ndarray | None = None
+        self.T_cam0_velo: np.ndarray | None = None
         if velo_calib.is_file():
             vrows = read_calib_file(velo_calib)
             T = np.eye(4)

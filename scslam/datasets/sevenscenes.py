@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Optional
 
 import cv2
 import numpy as np
@@ -116,7 +115,7 @@ class SevenScenes(ImageSequence):
             raise DatasetError(f"{intr}: fx and fy must be > 0, got {K[0, 0]}, {K[1, 1]}")
         self.has_depth = self._depth_path(0).is_file()
         self.has_poses = self._pose_path(0).is_file()
-        self._poses: Optional[np.ndarray] = None
+        self._poses: np.ndarray | None = None
         first = read_rgb(self._files[0])
         self._setup(f"7scenes/{folder.parent.name}/{folder.name}", image_wh(first), K, size)
 
@@ -134,7 +133,7 @@ class SevenScenes(ImageSequence):
         return np.arange(len(self), dtype=np.float64) / SEVENSCENES_FPS
 
     @property
-    def gt_poses(self) -> Optional[np.ndarray]:
+    def gt_poses(self) -> np.ndarray | None:
         if not self.has_poses:
             return None
         if self._poses is None:

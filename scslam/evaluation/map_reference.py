@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence as Seq
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -242,9 +243,9 @@ def score_depth_map(
     seen = np.zeros(len(pred), dtype=bool)
     K = np.asarray(views.K, np.float64)
 
-    def mark(T: np.ndarray, depth: np.ndarray) -> None:
+    def mark(T: np.ndarray, depth: np.ndarray, vertices: np.ndarray = pred) -> None:
         todo = np.flatnonzero(~seen)
-        seen[todo[seen_mask(pred[todo], T, depth, K)]] = True
+        seen[todo[seen_mask(vertices[todo], T, depth, K)]] = True
 
     ref = fuse_reference(views, gt, voxel, each=mark)
     ref_v, ref_f = check_mesh(ref.vertices, ref.faces, "reference mesh")

@@ -5,8 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 from scslam.synth.textures import FACADES
-from scslam.synth.town_layout import FRONTAGE, KERB_H, ROAD_HALF, Layout, Run
-from scslam.synth.town_layout import clear_of_roads, frame_at, rect_outline, spans
+from scslam.synth.town_layout import (
+    FRONTAGE,
+    KERB_H,
+    ROAD_HALF,
+    Layout,
+    Run,
+    clear_of_roads,
+    frame_at,
+    rect_outline,
+    spans,
+)
 
 
 def _pastel(rng) -> np.ndarray:

@@ -4,8 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from scslam.synth.town_layout import FRONTAGE, KERB_H, KERB_W, ROAD_HALF, Layout, Run
-from scslam.synth.town_layout import clear_of_roads, frame_at, rect_outline, spans
+from scslam.synth.town_layout import (
+    FRONTAGE,
+    KERB_H,
+    KERB_W,
+    ROAD_HALF,
+    Layout,
+    Run,
+    clear_of_roads,
+    frame_at,
+    rect_outline,
+    spans,
+)
 
 
 def build_street_furniture(L: Layout, run: Run, side: int) -> None:

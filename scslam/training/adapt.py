@@ -38,21 +38,21 @@ from typing import Any
 import numpy as np
 
 from scslam.errors import ConfigError, DatasetError
+from scslam.training import judge
+from scslam.training.adapt_judge import copy_file, final_judgement, start_judge
+from scslam.training.adapt_recipe import snippets as _snippets
+from scslam.training.adapt_recipe import teacher_slices
+from scslam.training.adapt_recipe import train_options as _train_options
 from scslam.training.adapt_record import (
     ADAPT_META_KEY,
-    AdaptResult,
     ADAPT_RECORD_SUFFIX,
+    AdaptResult,
     adapt_settings,
     adapt_size,
     file_sha256,
     find_reusable,
     input_identity,
 )
-from scslam.training import judge
-from scslam.training.adapt_judge import copy_file, final_judgement, start_judge
-from scslam.training.adapt_recipe import snippets as _snippets
-from scslam.training.adapt_recipe import teacher_slices
-from scslam.training.adapt_recipe import train_options as _train_options
 from scslam.training.motion import (
     AUTO_SKIP_MAX,
     AUTO_SKIP_PARALLAX,

@@ -213,7 +213,7 @@ def frame_sources(cfg: Any, split: str) -> list:
     sources = []
     for entry, (name, start, stop) in zip(entries, ranges):
 
-        def limit(seq: Any) -> Any:
+        def limit(seq: Any, start=start, stop=stop, entry=entry) -> Any:
             return _select(seq, start, stop, t.max_frames, key, entry)
 
         if kind == "synth":

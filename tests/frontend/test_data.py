@@ -21,7 +21,6 @@ from frontend.data import (
 )
 from frontend.errors import FrontendError
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 W, H = 40, 24
@@ -225,9 +224,10 @@ def test_prepared_format_errors(tmp_path):
 def test_rotation_priors_follow_the_augmentation():
     """The epipolar rotation of each (target, reference) pair comes with the snippet, computed on
     the augmented frames: a flip mirrors it (yaw and roll change sign), a crop keeps it."""
+    from street_scene import render_street
+
     from frontend.align import se3_exp
     from frontend.epipolar import EpipolarConfig
-    from street_scene import render_street
 
     Ks = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 47.5], [0.0, 0.0, 1.0]])
     # the camera moves 1 m forward per frame, turning 1 degree left (yaw) and pitching 0.3 degrees

@@ -9,12 +9,12 @@ import math
 import cv2
 import numpy as np
 import pytest
+from street_scene import render_street
 
 from frontend.align import se3_exp
 from frontend.epipolar import EpipolarConfig, EpipolarRefiner, pair_rotation
 from frontend.errors import FrontendError
 from frontend.tracker import rotation_angle_deg
-from street_scene import render_street
 
 W, H = 320, 96
 K = np.array([[200.0, 0.0, 159.5], [0.0, 200.0, 47.5], [0.0, 0.0, 1.0]])

@@ -530,7 +530,7 @@ def test_inverse_warp_gradcheck():
         out = fn(img, depth_t, depth_s, pose, convention)
         assert 0 < out[0].abs().sum().item()
         assert torch.autograd.gradcheck(
-            lambda i, dt, ds, p: fn(i, dt, ds, p, convention), (img, depth_t, depth_s, pose)
+            lambda i, dt, ds, p, c=convention: fn(i, dt, ds, p, c), (img, depth_t, depth_s, pose)
         )
 
 

@@ -15,7 +15,6 @@ from frontend import losses as L
 from frontend.errors import FrontendError
 from frontend.geometry import invert_transform, mat2pose_vec, pose_vec2mat
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 # ------------------------------------------------------------------------------------------

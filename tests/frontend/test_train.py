@@ -24,7 +24,6 @@ from frontend.losses import LossConfig
 from frontend.train import TrainOptions, depth_errors, load_resume_state
 from frontend.train import train as frontend_train
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 W, H = 64, 32

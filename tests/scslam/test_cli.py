@@ -33,8 +33,6 @@ def test_console_script_entry_point():
 def test_eval_odom_writes_metrics_and_plots(shared_data, tmp_path, capsys):
     import json
 
-    import numpy as np
-
     from scslam.trajectory import read_kitti_poses, write_kitti_poses
 
     gt = read_kitti_poses(shared_data / "kitti_gt_poses" / "10.txt")

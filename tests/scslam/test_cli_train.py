@@ -5,7 +5,6 @@ import torch
 
 from scslam.cli import main
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 

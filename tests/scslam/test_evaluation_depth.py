@@ -8,12 +8,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.depth_files import write_7scenes_like
 
 from scslam.errors import EvaluationError
-from scslam.evaluation import DEPTH_METRICS, INDOOR_DEPTH_RANGE, compute_depth_errors, evaluate_depth
-from scslam.evaluation import evaluate_depth_folders, format_depth_table, garg_crop_mask, write_depth_report
-
-from helpers.depth_files import write_7scenes_like
+from scslam.evaluation import (
+    DEPTH_METRICS,
+    INDOOR_DEPTH_RANGE,
+    compute_depth_errors,
+    evaluate_depth,
+    evaluate_depth_folders,
+    format_depth_table,
+    garg_crop_mask,
+    write_depth_report,
+)
 
 
 def as_dict(res) -> dict:

@@ -323,8 +323,8 @@ def test_file_errors_name_the_files(shared_data, tmp_path, kitti_files):
     tum = shared_data / "trajectories" / "freiburg1_xyz-groundtruth.txt"
     shifted = tmp_path / "shifted.txt"
     shifted.write_text("".join(
-        f"{float(l.split()[0]) + 1e4:.6f} {' '.join(l.split()[1:])}\n"
-        for l in tum.read_text().splitlines() if l and not l.startswith("#")
+        f"{float(line.split()[0]) + 1e4:.6f} {' '.join(line.split()[1:])}\n"
+        for line in tum.read_text().splitlines() if line and not line.startswith("#")
     ))
     with pytest.raises(EvaluationError, match=r"shifted\.txt: no timestamp within 0.01 s"):
         evaluate_odometry_files(tum, shifted, fmt="tum")
@@ -376,7 +376,7 @@ def test_format_odometry_table(kitti_files):
     table = format_odometry_table(report)
     lines = table.splitlines()
     assert lines[0].split() == ["est"]
-    row = {l[:24].strip(): l[24:].strip() for l in lines[1:]}
+    row = {line[:24].strip(): line[24:].strip() for line in lines[1:]}
     assert row["alignment"] == "7dof"
     assert row["KITTI t_err [%]"] == f"{report.kitti.t_err:.4f}"
     assert row["ATE rmse [m]"] == f"{report.ate.rmse:.4f}"

@@ -23,10 +23,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from test_reliability import make_sequence, run_args  # tests/scslam/test_reliability.py
 
 from scslam.cli import main
 from scslam.trajectory import read_kitti_poses, read_tum
-from test_reliability import make_sequence, run_args  # tests/scslam/test_reliability.py
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 

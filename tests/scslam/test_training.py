@@ -24,7 +24,6 @@ from scslam.training import (
 )
 from scslam.training.run import weights_meta
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-import scslam_common.errors
 import scslam.errors
+import scslam_common.errors
 from backend.errors import BackendError
 from frontend.errors import CheckpointError, FrontendError
 from scslam.errors import ConfigError, ScslamError

@@ -11,7 +11,6 @@ from typing import Any
 import torch
 from torch import nn
 
-from scslam_common.io import atomic_path
 from frontend.errors import CheckpointError
 from frontend.networks.checkpoints.loading import (
     BN_BUFFERS,
@@ -24,6 +23,7 @@ from frontend.networks.checkpoints.loading import (
     split_file,
 )
 from frontend.networks.weights_file import read_weights_file
+from scslam_common.io import atomic_path
 
 
 def _kind_of(model: nn.Module) -> str:

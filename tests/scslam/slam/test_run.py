@@ -18,10 +18,10 @@ from frontend.networks.checkpoints import save_checkpoint
 from scslam.config import Config, load_config
 from scslam.errors import DatasetError, EvaluationError, OutputError
 from scslam.export import export
+from scslam.report import F2F, OPT, compare_runs
 from scslam.slam.frontends import GroundTruthFrontEnd, build_front_end
 from scslam.slam.run import default_run_dir, run_slam
 from scslam.slam.settings import resolve_run_config
-from scslam.report import F2F, OPT, compare_runs
 from scslam.synth import synthesize_sequence
 from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses
 

@@ -8,8 +8,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
 from scslam.config import Config
 from scslam.slam.run import run_slam
 
