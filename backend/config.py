@@ -174,6 +174,17 @@ class LoopClosureConfig:
             repeated texture (tiles, shelves) but not the scene's geometry.
         depth_tolerance: relative depth difference counted as agreement.
         grid_size: (width, height) of the depth grid kept per keyframe for that check.
+        loop_pose: ``"epipolar"``: the loop's rotation and translation direction from the
+            essential matrix of the matches (:mod:`backend.loop_epipolar`), the candidate's depth
+            giving the translation's length only; ``"pnp"``: PnP on the candidate's depth, whose
+            rotation bends to absorb the depth's errors (8-11 deg on the kitchen's revisit).
+        epipolar_threshold: essential-matrix inlier threshold, pixels.
+        min_parallax_deg: below this median parallax of the epipolar inliers the essential
+            matrix is ill-determined: the loop keeps PnP's pose (on so short a baseline the
+            depth's errors bend it little).
+        max_rotation_gap_deg: reject a loop whose PnP rotation differs from the epipolar one
+            (or, without parallax, the rays' rotation) by more than this, degrees: a depth-free
+            sign that the depth is badly wrong there; ``inf`` disables.
         seed: seed of OpenCV's random generator before each RANSAC, for repeatable results.
     """
 
@@ -198,6 +209,10 @@ class LoopClosureConfig:
     min_depth_consistency: float = 0.7
     depth_tolerance: float = 0.1
     grid_size: tuple[int, int] = (40, 30)
+    loop_pose: str = "epipolar"
+    epipolar_threshold: float = 1.0
+    min_parallax_deg: float = 2.0
+    max_rotation_gap_deg: float = 6.0
     seed: int = field(default=0, metadata={"setting": False})
 
     def __post_init__(self) -> None:
@@ -235,6 +250,16 @@ class LoopClosureConfig:
             raise BackendError("LoopClosureConfig.ransac_confidence: expected a value in (0, 1)")
         if not self.reprojection_error > 0:
             raise BackendError("LoopClosureConfig.reprojection_error: expected a positive number")
+        if self.loop_pose not in ("epipolar", "pnp"):
+            raise BackendError(
+                f"LoopClosureConfig.loop_pose: expected 'epipolar' or 'pnp', got {self.loop_pose!r}"
+            )
+        if not self.epipolar_threshold > 0:
+            raise BackendError("LoopClosureConfig.epipolar_threshold: expected a positive number")
+        if not self.min_parallax_deg >= 0:
+            raise BackendError("LoopClosureConfig.min_parallax_deg: expected a number >= 0")
+        if not self.max_rotation_gap_deg > 0:
+            raise BackendError("LoopClosureConfig.max_rotation_gap_deg: expected a positive number")
         if not 0.0 <= self.min_depth < self.max_depth:
             raise BackendError("LoopClosureConfig.min_depth/max_depth: expected 0 <= min < max")
 

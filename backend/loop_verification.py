@@ -16,6 +16,7 @@ import numpy as np
 from backend.util import as_intrinsics
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
+from backend.loop_epipolar import epipolar_pose, rays, rotation_angle_deg, translation
 
 
 @dataclass
@@ -40,7 +41,8 @@ class LoopCandidate:
             ``PoseGraph.add_loop(i, j, T_i_j, scale=scale_i_j)``.
         reason: ``"accepted"`` or why not (``"no matches"``, ``"few matches"`` (fewer than
             ``min_inliers``: PnP not tried), ``"pnp failed"``, ``"few inliers"``,
-            ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent depth"``,
+            ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent rotation"``,
+            ``"inconsistent depth"``,
             ``"wide baseline"``, ``"inconsistent odometry"``, ``"ambiguous place"``).
         position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
             median depth (see ``LoopClosureConfig.max_position_sigma``); nan without a pose.
@@ -49,6 +51,9 @@ class LoopCandidate:
             ``LoopClosureConfig.max_drift``); nan without odometry poses.
         baseline: length of ``T_i_j``'s translation as a fraction of ``i``'s median depth (see
             ``LoopClosureConfig.max_baseline``); nan without a pose.
+        rotation_gap_deg: angle between PnP's rotation and the epipolar one (see
+            ``LoopClosureConfig.max_rotation_gap_deg``); nan without both.
+        parallax_deg: median parallax of the epipolar inliers, degrees; nan without them.
     """
 
     i: int
@@ -65,6 +70,8 @@ class LoopCandidate:
     position_sigma: float = math.nan
     drift: float = math.nan
     baseline: float = math.nan
+    rotation_gap_deg: float = math.nan
+    parallax_deg: float = math.nan
 
 
 @dataclass
@@ -310,11 +317,11 @@ class Verifier:
             return record
         inl = inliers.reshape(-1)
         rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
-        T_j_i = np.eye(4)
-        T_j_i[:3, :3] = cv2.Rodrigues(rvec)[0]
-        T_j_i[:3, 3] = tvec.reshape(3)
+        T_pnp = np.eye(4)
+        T_pnp[:3, :3] = cv2.Rodrigues(rvec)[0]
+        T_pnp[:3, 3] = tvec.reshape(3)
         # Inliers are counted again at the refined pose, with the same threshold.
-        P = obj @ T_j_i[:3, :3].T + T_j_i[:3, 3]
+        P = obj @ T_pnp[:3, :3].T + T_pnp[:3, 3]
         uv, in_front = self._project(P, K)
         inl = np.flatnonzero(in_front & (np.linalg.norm(uv - img, axis=1) <= c.reprojection_error))
         record.inliers = int(len(inl))
@@ -322,6 +329,23 @@ class Verifier:
             sigma = position_sigma(P[inl], uv[inl] - img[inl], K)
             record.position_sigma = sigma / fi.median_depth
         record.inlier_ratio = record.inliers / record.matches
+        T_j_i, used = T_pnp, inl
+        epi = epipolar_pose(
+            fi.keypoints[np.array([m.trainIdx for m in good])], img, K, c.epipolar_threshold,
+            c.ransac_confidence, c.min_parallax_deg, min_inliers=max(int(c.min_inliers) // 2, 8),
+        )
+        if epi is not None:
+            record.rotation_gap_deg = rotation_angle_deg(T_pnp[:3, :3], epi.R_j_i)
+            record.parallax_deg = epi.parallax_deg
+            # Below min_parallax_deg the essential matrix is ill-determined, while PnP's pose
+            # bends little with the depth's errors (a pure rotation fits any depth): keep PnP's.
+            if c.loop_pose == "epipolar" and epi.direction is not None:
+                ep = np.flatnonzero(epi.inliers)
+                t = translation(epi.R_j_i, epi.direction, obj[ep], rays(img[ep], K))
+                if t is not None and np.all(np.isfinite(t)):
+                    T_j_i = np.eye(4)
+                    T_j_i[:3, :3], T_j_i[:3, 3] = epi.R_j_i, t
+                    P, used = obj @ epi.R_j_i.T + t, ep
         record.T_i_j = np.linalg.inv(T_j_i)
         if math.isfinite(fi.median_depth) and fi.median_depth > 0:
             record.baseline = float(np.linalg.norm(record.T_i_j[:3, 3])) / fi.median_depth
@@ -329,11 +353,11 @@ class Verifier:
             T_odo, path = odometry
             gap = float(np.linalg.norm(record.T_i_j[:3, 3] - T_odo[:3, 3]))
             record.drift = gap / (float(path) + fi.median_depth)
-        if fj.depth is not None and len(inl):
-            zq = fj.depth[qidx[inl]]
-            known = np.isfinite(zq)
+        if fj.depth is not None and len(used):
+            zq = fj.depth[qidx[used]]
+            known = np.isfinite(zq) & (P[used, 2] > 0)
             if known.sum() >= 3:
-                record.scale_i_j = float(np.median(P[inl][known, 2] / zq[known]))
+                record.scale_i_j = float(np.median(P[used][known, 2] / zq[known]))
         if depth_j is not None and fi.grid is not None:
             scale = record.scale_i_j if record.scale_i_j is not None else 1.0
             record.depth_consistency = self._consistency(
@@ -345,6 +369,8 @@ class Verifier:
             record.reason = "low inlier ratio"
         elif not record.position_sigma <= c.max_position_sigma:  # nan fails too
             record.reason = "uncertain pose"
+        elif record.rotation_gap_deg > c.max_rotation_gap_deg:  # False for nan
+            record.reason = "inconsistent rotation"
         elif record.depth_consistency < c.min_depth_consistency:  # False for nan
             record.reason = "inconsistent depth"
         elif record.baseline > c.max_baseline:  # False for nan

@@ -369,3 +369,56 @@ def test_features_at_the_input_size_with_a_small_depth(frame):
     assert full.accepted, full.reason
     rot, trans = pose_error(full.T_i_j, np.linalg.inv(T_i) @ T_j)
     assert rot < 10.0 and trans < 0.3
+
+
+# ------------------------------------------------------------------------------ epipolar loop pose
+def test_the_epipolar_rotation_does_not_bend_with_a_smoothly_wrong_depth(frame):
+    """Learned depth is off by a smooth factor that varies over the image: here the sensor depth of
+    frame 0 times a vertical ramp (1 at the top row to 2 at the bottom). PnP on it turns the
+    rotation several degrees off; the essential matrix of the same matches does not see the
+    depth, so the epipolar pose keeps the rotation it has with the true depth, and only the
+    translation's length comes from the depth."""
+    img_i, depth_i, _ = frame(0)
+    img_j, _, _ = frame(60)  # 0.29 m and ~10 degrees from frame 0
+    truth = relative_gt(frame, 0, 60)
+    ramp = (1.0 + np.linspace(0.0, 1.0, depth_i.shape[0], dtype=np.float32))[:, None]
+    free = dict(VGA, max_rotation_gap_deg=1e9)
+    pnp = verify_pair(img_i, depth_i * ramp, img_j, K, LoopClosureConfig(loop_pose="pnp", **free))
+    epi = verify_pair(img_i, depth_i * ramp, img_j, K, LoopClosureConfig(loop_pose="epipolar", **free))
+    exact = verify_pair(img_i, depth_i, img_j, K, LoopClosureConfig(loop_pose="epipolar", **free))
+    assert pose_error(pnp.T_i_j, truth)[0] > 4.0
+    assert epi.accepted and pose_error(epi.T_i_j, truth)[0] < 2.5
+    assert epi.parallax_deg > 1.0  # the essential matrix's rotation, not the rays' fit
+    np.testing.assert_allclose(epi.T_i_j[:3, :3], exact.T_i_j[:3, :3], atol=1e-9)
+    # the translation keeps its direction; its length follows the (wrong) depth
+    d_epi, d_exact = epi.T_i_j[:3, 3], exact.T_i_j[:3, 3]
+    assert np.dot(d_epi, d_exact) / np.linalg.norm(d_epi) / np.linalg.norm(d_exact) > 0.9999
+    assert 1.0 < np.linalg.norm(d_epi) / np.linalg.norm(d_exact) < 2.0
+    # the two rotations disagree by about PnP's error: the check rejects such a pose
+    assert epi.rotation_gap_deg == pytest.approx(pnp.rotation_gap_deg)
+    strict = verify_pair(img_i, depth_i * ramp, img_j, K, LoopClosureConfig(max_rotation_gap_deg=3.0, **VGA))
+    assert strict.reason == "inconsistent rotation" and not strict.accepted
+
+
+def test_without_parallax_the_rotation_comes_from_the_rays():
+    """A camera turned on the spot: the essential matrix is undetermined, the rays' rotation is
+    exact and the translation fitted to the points with it is (near) zero."""
+    from backend.loop_epipolar import epipolar_pose, rays, rotation_angle_deg, translation
+
+    rng = np.random.default_rng(3)
+    P = rng.uniform([-2.0, -1.5, 2.0], [2.0, 1.5, 6.0], (200, 3))
+    R = cv2.Rodrigues(np.array([0.02, 0.15, -0.03]))[0]
+
+    def project(X):
+        x = X @ K.T
+        return x[:, :2] / x[:, 2:]
+
+    uv_i = project(P) + rng.normal(0, 0.3, (200, 2))
+    uv_j = project(P @ R.T) + rng.normal(0, 0.3, (200, 2))
+    uv_j[:30] = rng.uniform([0, 0], [640, 480], (30, 2))  # outliers
+    epi = epipolar_pose(uv_i, uv_j, K, 1.0, 0.999, 1.0)
+    assert epi is not None and epi.direction is None and epi.parallax_deg < 1.0
+    assert rotation_angle_deg(epi.R_j_i, R) < 0.1
+    assert not epi.inliers[:30].any() and epi.inliers[30:].mean() > 0.9
+    t = translation(epi.R_j_i, None, P[epi.inliers], rays(uv_j[epi.inliers], K))
+    assert np.linalg.norm(t) < 0.02
