@@ -211,7 +211,7 @@ class LoopClosureConfig:
     grid_size: tuple[int, int] = (40, 30)
     loop_pose: str = "epipolar"
     epipolar_threshold: float = 1.0
-    min_parallax_deg: float = 2.0
+    min_parallax_deg: float = 3.0
     max_rotation_gap_deg: float = 6.0
     seed: int = field(default=0, metadata={"setting": False})
 

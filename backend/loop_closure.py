@@ -7,7 +7,11 @@ computed here. The best few candidates ``i`` are verified geometrically: ORB fea
 are matched to those of ``i`` (Lowe's ratio test), the matched features of ``i`` are lifted to 3-D
 with ``i``'s depth map, and ``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
 the 3-D points carry ``i``'s depth units (network units for learned depth), the loop transform
-comes out in the same units as the odometry. A candidate is accepted when
+comes out in the same units as the odometry. PnP bends its rotation to absorb the learned depth's
+smooth errors, so by default (``loop_pose="epipolar"``) the loop's rotation and translation
+direction come from the essential matrix of the same matches and the depth gives only the
+translation's length (:mod:`backend.loop_epipolar`); PnP's pose is kept where the parallax is
+too small for the essential matrix. A candidate is accepted when
 
 - the inlier count and the inlier ratio (inliers / ratio-test matches) pass their thresholds
   (PnP is not even tried when there are fewer matches than ``min_inliers``);
@@ -16,6 +20,8 @@ comes out in the same units as the odometry. A candidate is accepted when
   Inliers that all lie far away or in one corner of the image (a street's vanishing point) leave
   the distance along the viewing direction ill-determined: such a pose can be off by a tenth of
   the baseline while every other figure looks good;
+- PnP's rotation agrees with the epipolar one (``max_rotation_gap_deg``): where they differ by
+  more, the depth is badly wrong there (or the place is not the same), whichever pose is used;
 - the candidate's depth, moved into the query by the pose, agrees with the query's depth;
 - the loop's translation is short against the candidate's median depth (``max_baseline``): a loop
   joins two views of one place; further apart, learned depth's errors bend the PnP pose;

@@ -220,7 +220,7 @@ loops:
   grid_size: [40, 30]        # (width, height) of the coarse depth grid kept per keyframe for the depth-consistency check
   loop_pose: epipolar        # a loop's pose: epipolar (rotation and translation direction from the matches' essential matrix, the depth for the length only) | pnp (PnP on the candidate's depth, which bends the rotation to fit the depth's errors)
   epipolar_threshold: 1.0    # essential-matrix (MAGSAC++) inlier threshold, pixels of the input's own frames
-  min_parallax_deg: 2.0      # below this median parallax (degrees) the essential matrix is not trusted and the loop keeps PnP's pose, which bends little with the depth on so short a baseline (a 5 cm kitchen pair at 1.1 deg: epipolar 1.7 deg off, PnP 0.5)
+  min_parallax_deg: 3.0      # below this median parallax (degrees) the essential matrix is not trusted and the loop keeps PnP's pose, which bends little with the depth on so short a baseline (chosen on the kitchen: a 5 cm pair at 1.1 deg came out 1.7 deg off by the epipolar pose, 0.5 by PnP; one at 2.2 deg 7 off)
   max_rotation_gap_deg: 6.0  # reject a loop whose PnP rotation differs from the epipolar one by more than this, degrees: the depth is badly wrong there (.inf = no check; chosen on the kitchen played back)
   enabled: true              # detect and verify loop closures
   descriptor: encoder        # retrieval descriptor: encoder (pooled depth-encoder features; thumbnails where the front end has none, e.g. ground_truth) | thumbnail (grey thumbnail). The encoder found the kitchen's revisit (frames 493-326/336) the thumbnail missed
