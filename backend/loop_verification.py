@@ -33,7 +33,9 @@ class LoopCandidate:
         accepted: whether both thresholds passed.
         T_i_j: (4, 4) float64 pose of ``j`` in ``i`` (maps frame ``j`` into frame ``i``),
             translation in ``i``'s depth units; None when PnP failed. Feed it to
-            ``PoseGraph.add_loop(i, j, T_i_j)``.
+            ``PoseGraph.add_loop(i, j, T_i_j)``. With ``loop_pose="epipolar"`` (the default) its
+            rotation and translation direction come from the essential matrix and only the
+            length from ``i``'s depth, except below ``min_parallax_deg`` (PnP's pose then).
         depth_consistency: fraction of ``i``'s depth grid that agrees with ``j``'s depth under
             the estimated pose and scale; nan when the query's depth was not given.
         scale_i_j: one depth unit of ``j`` in units of ``i`` (median over inliers), when the
@@ -45,7 +47,8 @@ class LoopCandidate:
             ``"inconsistent depth"``,
             ``"wide baseline"``, ``"inconsistent odometry"``, ``"ambiguous place"``).
         position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
-            median depth (see ``LoopClosureConfig.max_position_sigma``); nan without a pose.
+            median depth, from PnP's inliers (see ``LoopClosureConfig.max_position_sigma``); nan
+            without a pose.
         drift: distance between the loop's and the odometry's translation of ``T_i_j`` as a
             fraction of the path from ``i`` to ``j`` plus ``i``'s median depth (see
             ``LoopClosureConfig.max_drift``); nan without odometry poses.

@@ -329,6 +329,14 @@ def test_bad_config_and_inputs_raise_backend_error():
         LoopClosureConfig(max_depth_step=-1.0)
     with pytest.raises(BackendError, match="LoopClosureConfig.max_drift"):
         LoopClosureConfig(max_drift=float("nan"))
+    with pytest.raises(BackendError, match="LoopClosureConfig.loop_pose: expected 'epipolar' or 'pnp', got 'E'"):
+        LoopClosureConfig(loop_pose="E")
+    with pytest.raises(BackendError, match="LoopClosureConfig.epipolar_threshold"):
+        LoopClosureConfig(epipolar_threshold=0.0)
+    with pytest.raises(BackendError, match="LoopClosureConfig.min_parallax_deg"):
+        LoopClosureConfig(min_parallax_deg=float("nan"))
+    with pytest.raises(BackendError, match="LoopClosureConfig.max_rotation_gap_deg"):
+        LoopClosureConfig(max_rotation_gap_deg=-1.0)
     with pytest.raises(BackendError, match="K"):
         LoopDetector(np.eye(2))
     detector = LoopDetector(K)
