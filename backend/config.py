@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.util import sigmas_vector
 from backend.errors import BackendError
+from backend.util import sigmas_vector
 
 #: :attr:`PoseGraphConfig.robust_loss` values.
 ROBUST_LOSSES = ("none", "huber", "cauchy")

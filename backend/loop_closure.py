@@ -66,11 +66,11 @@ import os
 import cv2
 import numpy as np
 
-from backend.util import as_intrinsics, as_pose
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_features import FeatureStore
 from backend.loop_verification import LoopCandidate, Verifier, grey_image, position_sigma, verify_pair
+from backend.util import as_intrinsics, as_pose
 
 __all__ = ["LoopCandidate", "LoopClosureConfig", "LoopDetector", "position_sigma", "thumbnail_descriptor",
            "verify_pair"]

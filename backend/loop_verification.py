@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from backend.util import as_intrinsics
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_epipolar import epipolar_pose, rays, rotation_angle_deg, translation
+from backend.util import as_intrinsics
 
 
 @dataclass

@@ -51,11 +51,11 @@ def sequences(data: Path, adapted: Path) -> dict[str, tuple[list[str], Path | No
     holo = data / "hololens"
     kitchen_w, kitti_w = adapted / "7scenes.pth", adapted / "kitti06.pth"
     return {
-        "kitchen": ([f"data.kind=7scenes", f"data.root={data / '7scenes_redkitchen'}", "data.max_frames=500"],
+        "kitchen": (["data.kind=7scenes", f"data.root={data / '7scenes_redkitchen'}", "data.max_frames=500"],
                     kitchen_w if kitchen_w.is_file() else None),
-        "hololens": ([f"data.kind=folder", f"data.root={holo / 'images'}", f"data.intrinsics={holo / 'camera.yaml'}",
+        "hololens": (["data.kind=folder", f"data.root={holo / 'images'}", f"data.intrinsics={holo / 'camera.yaml'}",
                       f"data.ground_truth={holo / 'poses.txt'}"], None),
-        "kitti06": ([f"data.kind=kitti_odometry", f"data.root={data / 'kitti_odometry'}", "data.sequence=06", "data.camera=0"],
+        "kitti06": (["data.kind=kitti_odometry", f"data.root={data / 'kitti_odometry'}", "data.sequence=06", "data.camera=0"],
                     kitti_w if kitti_w.is_file() else None),
     }
 

@@ -5,9 +5,10 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from backend.config import LoopClosureConfig, PoseGraphConfig, TSDFConfig
 from frontend.config import AlignConfig, EpipolarConfig, TrackerConfig, TrainOptions

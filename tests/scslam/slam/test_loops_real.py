@@ -8,7 +8,6 @@ while the tracker works at 160x128, as in ``scslam run``."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from scslam import Slam
