@@ -134,7 +134,7 @@ class SubSequence(Sequence):
     parent's world frame.
     """
 
-    def __init__(self, parent: Sequence, indices: range):
+    def __init__(self, parent: Sequence, indices: range | np.ndarray):
         self.parent = parent
         self.indices = indices
         self.name = parent.name
@@ -187,7 +187,7 @@ def subsequence(seq: Sequence, start: int = 0, stride: int = 1, max_frames: int 
     return SubSequence(seq, indices)
 
 
-class PlayedBack(Sequence):
+class PlayedBack(SubSequence):
     """A sequence played forwards, then backwards to its first frame (see :func:`played_back`).
 
     Position ``p < n`` is frame ``p`` of the parent; position ``n + k`` is frame ``n - 2 - k``,
@@ -200,34 +200,17 @@ class PlayedBack(Sequence):
         n = len(parent)
         if n < 2:
             raise DatasetError(f"played_back: {parent.name!r} has {n} frame(s); playing back needs at least 2")
-        self.parent = parent
-        self.indices = np.concatenate([np.arange(n), np.arange(n - 2, -1, -1)]).astype(np.int64)
+        super().__init__(parent, np.concatenate([np.arange(n), np.arange(n - 2, -1, -1)]).astype(np.int64))
         self.name = f"{parent.name} (played back)"
         t = np.asarray(parent.timestamps, dtype=np.float64)
         self._times = np.concatenate([t, 2.0 * t[-1] - t[-2::-1]])
-
-    def __len__(self) -> int:
-        return len(self.indices)
 
     def _load(self, i: int) -> Frame:
         return dataclasses.replace(self.parent[int(self.indices[i])], timestamp=float(self._times[i]))
 
     @property
-    def K(self) -> np.ndarray:
-        return self.parent.K
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return self.parent.image_size
-
-    @property
     def timestamps(self) -> np.ndarray:
         return self._times.copy()
-
-    @property
-    def gt_poses(self) -> np.ndarray | None:
-        poses = self.parent.gt_poses
-        return None if poses is None else poses[self.indices]
 
 
 def played_back(seq: Sequence) -> Sequence:
