@@ -61,6 +61,8 @@ TUNED: dict[str, tuple[str, ...]] = {
     "loops.orb_features 3000 (at the input's size)": ("7scenes",),
     "loops.max_baseline 0.3": ("7scenes",),
     "loops.descriptor encoder": ("7scenes",),
+    "the loop pose (loops.loop_pose epipolar, max_rotation_gap_deg 6, min_parallax_deg 3, epipolar_threshold 1)":
+        ("7scenes",),
     "pose_graph.posenet_sigma_factor 1.0 (PoseNet's motion beside the refined one)": ("7scenes",),
     "the adaptation (its recipe, the judge)": ("kitti06", "7scenes", "hololens"),
 }
@@ -180,7 +182,7 @@ def targets(rows: list[dict]) -> str:
     for r in rows:
         name = r["sequence"]
         tuned = [k for k, seqs in TUNED.items() if name in seqs]
-        counts = "held out" if not tuned else "training figure (tuned here: " + "; ".join(tuned) + ")"
+        counts = "held out" if not tuned else "training figure (tuned here: " + "; ".join(k.split(" (")[0] for k in tuned) + ")"
         checks = [(f"no accepted loop farther than {radius(name):g} m / {REVISIT_DEG:g} deg from a revisit",
                    f"{r['accepted'] - r['true']} false (worst {r['worst_false_m']:.2f} m)", r["accepted"] == r["true"]),
                   ("optimised <= PoseNet f2f", f"{r['optimised']:.3f} vs {r['posenet_f2f']:.3f} m",

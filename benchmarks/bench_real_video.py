@@ -48,7 +48,8 @@ TUNED = {
     "the judge (holdout, gaps, DIRECTION_WEIGHT, JUDGE_MARGIN)": ("7scenes",),
     "the judge's absolute test (MAX_DIRECTION_DEG 45, added after the HoloLens verdict)": ("hololens",),
     "pose_graph.posenet_sigma_factor 1.0 (PoseNet's motion beside the refined one in the graph)": ("7scenes",),
-    "loops (exclude_recent 10, orb_features 3000, max_baseline 0.3, encoder descriptor)": ("7scenes",),
+    "loops (exclude_recent 10, orb_features 3000, max_baseline 0.3, encoder descriptor, the epipolar loop pose)":
+        ("7scenes",),
 }
 
 
