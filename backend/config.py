@@ -177,7 +177,11 @@ class LoopClosureConfig:
         loop_pose: ``"epipolar"``: the loop's rotation and translation direction from the
             essential matrix of the matches (:mod:`backend.loop_epipolar`), the candidate's depth
             giving the translation's length only; ``"pnp"``: PnP on the candidate's depth, whose
-            rotation bends to absorb the depth's errors (8-11 deg on the kitchen's revisit).
+            rotation bends to absorb the depth's errors (8-11 deg on the kitchen's revisit), the
+            default: with ``max_rotation_gap_deg`` the epipolar rotation vets it instead. On the
+            synthetic towns the essential matrix is the one that errs (8-15 deg, where PnP on
+            the depth is right): PnP kept precision 1.000 and recall 0.948 there against 0.987 /
+            0.895; on the kitchen played back 96 loops, pose precision 0.97 against 100, 0.98.
         epipolar_threshold: essential-matrix inlier threshold, pixels.
         min_parallax_deg: below this median parallax of the epipolar inliers the essential
             matrix is ill-determined: the loop keeps PnP's pose (on so short a baseline the
@@ -209,7 +213,7 @@ class LoopClosureConfig:
     min_depth_consistency: float = 0.7
     depth_tolerance: float = 0.1
     grid_size: tuple[int, int] = (40, 30)
-    loop_pose: str = "epipolar"
+    loop_pose: str = "pnp"
     epipolar_threshold: float = 1.0
     min_parallax_deg: float = 3.0
     max_rotation_gap_deg: float = 6.0

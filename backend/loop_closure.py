@@ -8,10 +8,11 @@ are matched to those of ``i`` (Lowe's ratio test), the matched features of ``i``
 with ``i``'s depth map, and ``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
 the 3-D points carry ``i``'s depth units (network units for learned depth), the loop transform
 comes out in the same units as the odometry. PnP bends its rotation to absorb the learned depth's
-smooth errors, so by default (``loop_pose="epipolar"``) the loop's rotation and translation
-direction come from the essential matrix of the same matches and the depth gives only the
-translation's length (:mod:`backend.loop_epipolar`); PnP's pose is kept where the parallax is
-too small for the essential matrix. A candidate is accepted when
+smooth errors, so the essential matrix of the same matches (:mod:`backend.loop_epipolar`), which
+does not use the depth, vets PnP's rotation (``max_rotation_gap_deg``); with
+``loop_pose="epipolar"`` the loop's rotation and translation direction come from it and the depth
+gives only the translation's length (PnP's pose is kept where the parallax is too small for the
+essential matrix). A candidate is accepted when
 
 - the inlier count and the inlier ratio (inliers / ratio-test matches) pass their thresholds
   (PnP is not even tried when there are fewer matches than ``min_inliers``);

@@ -33,7 +33,7 @@ class LoopCandidate:
         accepted: whether both thresholds passed.
         T_i_j: (4, 4) float64 pose of ``j`` in ``i`` (maps frame ``j`` into frame ``i``),
             translation in ``i``'s depth units; None when PnP failed. Feed it to
-            ``PoseGraph.add_loop(i, j, T_i_j)``. With ``loop_pose="epipolar"`` (the default) its
+            ``PoseGraph.add_loop(i, j, T_i_j)``. With ``loop_pose="epipolar"`` its
             rotation and translation direction come from the essential matrix and only the
             length from ``i``'s depth, except below ``min_parallax_deg`` (PnP's pose then).
         depth_consistency: fraction of ``i``'s depth grid that agrees with ``j``'s depth under

@@ -273,7 +273,8 @@ def main() -> None:
         key, _, value = item.partition("=")
         if key not in fields:
             parser.error(f"--set {item}: LoopClosureConfig has no field {key!r}")
-        overrides[key] = float(value) if "float" in str(fields[key]) else int(value)
+        kind = str(fields[key])
+        overrides[key] = float(value) if "float" in kind else value if "str" in kind else int(value)
     if not args.skip_synth:
         synth_main(args, overrides)
     if not args.skip_7scenes:

@@ -39,7 +39,8 @@ TUNED = {
     "loops.orb_features": "kitchen (the revisit pair 330-495 with sensor depth)",
     "loops.max_baseline": "kitchen played back",
     "loops.descriptor": "kitchen (forward and played back)",
-    "loops.loop_pose": "kitchen played back (rotation error of the verified candidates: median 3.2 deg epipolar, 9.5 PnP)",
+    "loops.loop_pose": "kitchen played back and the synthetic towns of bench_loop_closure.py (pnp, vetted by the "
+                       "epipolar rotation: synthetic precision 1.000 against 0.987 with the epipolar pose)",
     "loops.min_parallax_deg": "kitchen (sensor-depth pairs 0-30 and the clip of tests/scslam/slam/test_loops_real.py)",
     "loops.max_rotation_gap_deg": "kitchen played back",
     "loops.epipolar_threshold": "kitchen played back (0.5 and 1.0 px gave the same figures there)",

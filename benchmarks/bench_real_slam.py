@@ -61,7 +61,7 @@ TUNED: dict[str, tuple[str, ...]] = {
     "loops.orb_features 3000 (at the input's size)": ("7scenes",),
     "loops.max_baseline 0.3": ("7scenes",),
     "loops.descriptor encoder": ("7scenes",),
-    "the loop pose (loops.loop_pose epipolar, max_rotation_gap_deg 6, min_parallax_deg 3, epipolar_threshold 1)":
+    "the loop pose's check (loops.max_rotation_gap_deg 6, min_parallax_deg 3, epipolar_threshold 1)":
         ("7scenes",),
     "pose_graph.posenet_sigma_factor 1.0 (PoseNet's motion beside the refined one)": ("7scenes",),
     "the adaptation (its recipe, the judge)": ("kitti06", "7scenes", "hololens"),

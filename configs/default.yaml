@@ -218,7 +218,7 @@ loops:
   min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
   depth_tolerance: 0.1       # relative depth difference counted as agreement
   grid_size: [40, 30]        # (width, height) of the coarse depth grid kept per keyframe for the depth-consistency check
-  loop_pose: epipolar        # a loop's pose: epipolar (rotation and translation direction from the matches' essential matrix, the depth for the length only) | pnp (PnP on the candidate's depth, which bends the rotation to fit the depth's errors)
+  loop_pose: pnp             # a loop's pose: pnp (PnP on the candidate's depth, vetted by the epipolar rotation: max_rotation_gap_deg) | epipolar (rotation and translation direction from the matches' essential matrix, the depth for the length only)
   epipolar_threshold: 1.0    # essential-matrix (MAGSAC++) inlier threshold, pixels of the input's own frames
   min_parallax_deg: 3.0      # below this median parallax (degrees) the essential matrix is not trusted and the loop keeps PnP's pose, which bends little with the depth on so short a baseline (chosen on the kitchen: a 5 cm pair at 1.1 deg came out 1.7 deg off by the epipolar pose, 0.5 by PnP; one at 2.2 deg 7 off)
   max_rotation_gap_deg: 6.0  # reject a loop whose PnP rotation differs from the epipolar one by more than this, degrees: the depth is badly wrong there (.inf = no check; chosen on the kitchen played back)

@@ -75,10 +75,10 @@ def test_a_clip_played_back_closes_its_revisits(played):
     assert truth.recall >= 0.5
 
 
-@pytest.mark.xfail(strict=True, reason="issue 35, open: with the epipolar loop pose 1 of 89 loops (frames 51-111, "
-                   "0.44 m apart) puts the camera 0.18 m off (PnP's pose: 5 of 109, 0.3 m off, a 6-7 degree "
-                   "rotation standing in for the translation)")
 def test_no_false_loop_on_a_clip_played_back(played):
+    """PnP's pose vetted by the epipolar rotation: without the check 5 of 109 loops put the camera
+    0.3 m off (a 6-7 degree rotation standing in for the translation); with the epipolar pose
+    itself 1 of 89 (frames 51-111) 0.18 m off."""
     seq, result, cfg = played
     truth = loop_truth(result.loops, [k.frame for k in result.keyframes], seq.gt_poses, cfg.loops.exclude_recent,
                        1.0, 0.15, 10.0, INDOOR_REVISIT_M)
