@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("config", cmd_config_show, "print the resolved configuration (defaults < files < --set)")
     p.add_argument("action", choices=["show"], help="what to do with the configuration")
+    p.add_argument("--user", action="store_true",
+                   help="only the user tier: the ~15 keys most runs set (scslam.config.USER_KEYS); the rest are expert settings")
     _add_config_args(p)
 
     p = add("eval-odom", cmd_eval_odom, "evaluate a trajectory against ground truth (KITTI metric, ATE, RPE)",

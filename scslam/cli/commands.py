@@ -30,9 +30,17 @@ def load_cfg(args: argparse.Namespace):
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    from scslam.config import dump_config, key_comments
+    from scslam.config import USER_KEYS, USER_TIER_NOTE, dump_config, key_comments, setting_keys
 
-    print(dump_config(load_cfg(args), key_comments()), end="")
+    cfg = load_cfg(args)
+    total = len(setting_keys(cfg))
+    if args.user:
+        print(f"# the user tier: {len(USER_KEYS)} of the {total} settings (scslam config show lists them all)")
+        print(f"# {USER_TIER_NOTE}")
+        print(dump_config(cfg, key_comments(), keys=USER_KEYS), end="")
+    else:
+        print(f"# all {total} settings; scslam config show --user shows the {len(USER_KEYS)} most runs set")
+        print(dump_config(cfg, key_comments()), end="")
     return 0
 
 

@@ -1,7 +1,8 @@
 """Layered configuration: dataclass defaults < YAML files (in order) < ``--set section.key=value``.
 
 Every key has a default in the dataclasses below and a one-line comment in ``configs/default.yaml``
-(a test keeps the two in step). Unknown keys, wrong types and values outside a key's choices are
+(a test keeps the two in step). :data:`USER_KEYS` is the user tier, the few keys most runs set
+(``scslam config show --user``); the rest are expert settings. Unknown keys, wrong types and values outside a key's choices are
 :class:`~scslam.errors.ConfigError` naming the key and where it came from.
 
 >>> cfg = load_config(["configs/train_synth.yaml"], ["data.width=832"])  # doctest: +SKIP
@@ -42,11 +43,13 @@ from scslam.config.sections import (
     TSDFSection,
     VizConfig,
 )
+from scslam.config.tiers import USER_KEYS, USER_TIER_NOTE, select_keys, setting_keys
 
 __all__ = [
-    "DEFAULT_YAML", "SHIPPED_WEIGHTS", "Config", "DataConfig", "EvalConfig", "LoopsSection", "OutputConfig",
+    "DEFAULT_YAML", "SHIPPED_WEIGHTS", "USER_KEYS", "USER_TIER_NOTE", "Config", "DataConfig", "EvalConfig", "LoopsSection", "OutputConfig",
     "PoseGraphSection", "RunSection", "RuntimeConfig", "SynthConfig", "TSDFSection", "TrackerSection",
     "TrainSection", "VizConfig", "absolute_paths", "apply_mapping", "check_config", "checked_section", "config_to_dict",
     "dump_config",
-    "is_setting", "key_comments", "load_config", "load_yaml_file", "parse_override", "write_resolved_config",
+    "is_setting", "key_comments", "load_config", "load_yaml_file", "parse_override", "select_keys",
+    "setting_keys", "write_resolved_config",
 ]

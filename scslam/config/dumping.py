@@ -12,6 +12,7 @@ import yaml
 
 from scslam.config.loading import absolute_paths, config_to_dict
 from scslam.config.sections import Config
+from scslam.config.tiers import select_keys
 from scslam.io import write_text
 
 
@@ -60,9 +61,11 @@ def _dump_value(value: Any) -> str:
     return text[:-4].rstrip() if text.endswith("\n...") else text.removesuffix("...").rstrip()
 
 
-def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None) -> str:
+def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None,
+                keys: tuple[str, ...] | list[str] | None = None) -> str:
     """``cfg`` as YAML text, loadable again by :func:`load_config` (what ``scslam config show``
-    prints), with ``comments`` (:func:`key_comments`) after the keys they describe."""
+    prints), with ``comments`` (:func:`key_comments`) after the keys they describe; with ``keys``
+    (dotted, e.g. :data:`~scslam.config.tiers.USER_KEYS`) only those keys and their sections."""
     comments = comments or {}
     lines: list[str] = []
 
@@ -77,7 +80,8 @@ def dump_config(cfg: Config, comments: dict[tuple[str, ...], str] | None = None)
             else:
                 lines.append(f"{indent}{key}: {_dump_value(value)}{note}")
 
-    emit(config_to_dict(cfg), ())
+    mapping = config_to_dict(cfg)
+    emit(mapping if keys is None else select_keys(mapping, keys), ())
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,87 @@
+"""Issue 36: the settings in two tiers, and comments that say what a setting does."""
+
+import re
+from pathlib import Path
+
+import yaml
+
+from scslam.cli import main
+from scslam.config import USER_KEYS, Config, config_to_dict, key_comments, load_config, setting_keys
+from scslam.config.dumping import _dump_value
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_YAML = REPO / "configs" / "default.yaml"
+
+
+def _flat(mapping: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
+
+
+def _value(cfg, key: str):
+    for part in key.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def test_the_user_tier_is_few_distinct_existing_keys():
+    assert len(USER_KEYS) <= 15
+    assert len(set(USER_KEYS)) == len(USER_KEYS)
+    every = setting_keys()
+    assert len(every) == len(_flat(config_to_dict(Config()))) > 100
+    missing = [key for key in USER_KEYS if key not in every]
+    assert not missing, f"not settings of Config: {missing}"
+
+
+def test_config_show_user_prints_exactly_the_tier_resolved_through_files_and_set(tmp_path, capsys):
+    f = tmp_path / "c.yaml"
+    f.write_text("runtime:\n  threads: 3\ntracker:\n  refine: epipolar\n  window: 4\n")
+    argv = ["config", "show", "--user", "--config", str(f), "--set", "data.height=256", "--set", "tracker.refine=none"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    shown = _flat(yaml.safe_load(out))
+    assert sorted(shown) == sorted(USER_KEYS)
+    expected = load_config([f], ["data.height=256", "tracker.refine=none"])
+    assert shown["data.height"] == 256 and shown["tracker.refine"] == "none" and shown["runtime.threads"] == 3
+    for key in USER_KEYS:
+        assert shown[key] == yaml.safe_load(_dump_value(_value(expected, key))), key
+    comments = key_comments(DEFAULT_YAML)
+    for key in USER_KEYS:  # each key with its one-line comment from default.yaml
+        leaf = key.split(".")[-1]
+        assert f"{leaf}: {_dump_value(_value(expected, key))}  # {comments[tuple(key.split('.'))]}" in out, key
+    (tmp_path / "shown.yaml").write_text(out)  # loads again: the tier over the defaults
+    assert load_config([tmp_path / "shown.yaml"]).tracker.refine == "none"
+    assert "--adapt" in out.splitlines()[1]  # adaptation's switch is a flag, said above the keys
+
+
+def test_config_show_says_how_many_keys_and_points_to_the_user_tier(capsys):
+    assert main(["config", "show"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith("#")
+    assert f"all {len(setting_keys())} settings" in first and f"--user shows the {len(USER_KEYS)}" in first
+
+
+def test_docs_configuration_opens_with_the_user_tier_and_its_defaults():
+    text = (REPO / "docs" / "configuration.md").read_text()
+    sections = re.split(r"^## ", text, flags=re.M)
+    assert sections[1].startswith("The user tier")
+    rows = re.findall(r"^\| `([\w.]+)` \| `([^`]*)` \|", sections[1], flags=re.M)
+    assert [key for key, _ in rows] == list(USER_KEYS)
+    defaults = Config()
+    for key, default in rows:
+        assert default == _dump_value(_value(defaults, key)), key
+
+
+def test_default_yaml_comments_say_what_a_setting_does_not_what_an_experiment_measured():
+    """Figures of experiments (which clip chose a value, what it scored) belong in experiments/."""
+    research = re.compile(r"kitchen|KITTI 06|chosen on|\d\s*(?:ms|x) faster|\d+(?:\.\d+)? (?:m )?against \d")
+    found = {".".join(key): comment for key, comment in key_comments(DEFAULT_YAML).items() if research.search(comment)}
+    assert not found, found
+    header = DEFAULT_YAML.read_text().split("\n\n")[0]
+    for module in re.findall(r"[\w/]+\.py", header):
+        assert (REPO / module).is_file(), f"default.yaml's header names {module}, which does not exist"
