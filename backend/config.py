@@ -57,11 +57,9 @@ class PoseGraphConfig:
         isam2_relinearize_threshold: iSAM2 relinearises a variable whose update exceeds this.
         isam2_relinearize_skip: iSAM2 checks for relinearisation every this many updates.
         isam2_loop_iterations: iSAM2 steps run by :meth:`PoseGraph.update` when loop edges arrive.
-            One by default: on 5,000 keyframes with 1 % loops (``benchmarks/bench_pose_graph.py``)
-            a loop keyframe's update takes 9 ms with one step against 73 ms with three; the first
-            loop's correction lands a little later (ATE right after it 3.73 against 3.26 m) and
-            is complete five keyframes on (3.25 m either way), as later updates go on
-            relinearising.
+            One by default: a loop keyframe's update costs a fraction of three steps', and the
+            correction, landing a little later, completes over the next updates as they go on
+            relinearising (the measurements: ``experiments/README.md``).
         posenet_sigma_factor: with a refiner, PoseNet's own relative motion between consecutive
             keyframes enters the graph beside the refined one (where a refinement was accepted
             between them), so the graph fuses the two: its sigmas are this factor times the odds
@@ -177,11 +175,9 @@ class LoopClosureConfig:
         loop_pose: ``"epipolar"``: the loop's rotation and translation direction from the
             essential matrix of the matches (:mod:`backend.loop_epipolar`), the candidate's depth
             giving the translation's length only; ``"pnp"``: PnP on the candidate's depth, whose
-            rotation bends to absorb the depth's errors (8-11 deg on the kitchen's revisit), the
-            default: with ``max_rotation_gap_deg`` the epipolar rotation vets it instead. On the
-            synthetic towns the essential matrix is the one that errs (8-15 deg, where PnP on
-            the depth is right): PnP kept precision 1.000 and recall 0.948 there against 0.987 /
-            0.895; on the kitchen played back 96 loops, pose precision 0.97 against 100, 0.98.
+            rotation bends to absorb the depth's errors, the default: with ``max_rotation_gap_deg``
+            the epipolar rotation vets it instead, since on the synthetic towns the essential
+            matrix is the one that errs (the measurements: ``experiments/README.md``).
         epipolar_threshold: essential-matrix inlier threshold, pixels.
         min_parallax_deg: below this median parallax of the epipolar inliers the essential
             matrix is ill-determined: the loop keeps PnP's pose (on so short a baseline the

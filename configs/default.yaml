@@ -1,7 +1,10 @@
 # scslam default configuration. Every key is listed with its default; a config file given with
 # --config overrides any subset of them, and --set section.key=value (section.sub.key=value for the
-# nested ones) overrides on top. The defaults live in the dataclasses of scslam/config.py,
+# nested ones) overrides on top. The defaults live in the dataclasses of scslam/config/sections.py,
 # frontend/config.py and backend/config.py (tests/scslam/test_config.py keeps this file equal to them).
+# The user tier, the few keys most runs set, is scslam.config.USER_KEYS (scslam config show --user,
+# docs/configuration.md); every other key is an expert setting. Each comment says what its key does;
+# the measurements behind the defaults are in experiments/README.md and docs/performance.md.
 
 # data: what `scslam run` reads
 data:
@@ -61,7 +64,7 @@ runtime:
   threads: 0                 # torch CPU threads (0 = torch's default)
   seed: 0                    # seed of torch, numpy and random for this run
   prefetch: 16               # scslam run: frames read and decoded ahead on a background thread (0 = read in the frame loop)
-  trim_memory: true          # scslam run: return freed heap memory to the system after every window of frames (glibc), so the RSS stays flat on long runs (~1 ms per frame)
+  trim_memory: true          # scslam run: return freed heap memory to the system after every window of frames (glibc), so the RSS stays flat on long runs
   engine: auto               # network inference (run, infer, evaluation; not training): auto (openvino on a CPU, torch on a GPU) | torch | openvino (falls back to torch, saying so, where OpenVINO is not installed)
   precision: auto            # inference arithmetic: auto (run.pose_precision / run.depth_precision: fp32 on AVX2, bf16 depth where the CPU has AVX512-BF16/AMX) | fp32 | bf16 | int8 (openvino + NNCF, calibrated on the sequence's first frames; opt-in, see docs/performance.md)
   cache_dir: ''              # converted networks, one folder per weights hash, size and precision ('' = $SCSLAM_CACHE_DIR, else $XDG_CACHE_HOME/scslam, else ~/.cache/scslam)
@@ -79,7 +82,7 @@ train:
   width: 416                 # training image width (multiple of 32)
   height: 128                # training image height (multiple of 32)
   sequence_length: 3         # frames per snippet (odd; the middle one is the target)
-  skip: 1                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: better depth on slow hand-held video, a worse tracked trajectory, docs/running.md)
+  skip: 1                    # frame step between the frames of a snippet (an integer >= 1; scslam adapt picks its own, adapt.skip)
   scale_crop: true           # augmentation: random zoom in [1, max_scale] and crop, intrinsics adjusted
   max_scale: 1.15            # augmentation: largest zoom factor
   flip: true                 # augmentation: random horizontal flip, intrinsics adjusted
@@ -120,7 +123,7 @@ train:
     smooth_weight: 0.1       # beta: weight of the edge-aware smoothness loss
     geometry_weight: 0.5     # gamma: weight of the geometry-consistency loss
     ssim_weight: 0.85        # weight of (1 - SSIM) / 2 in the photometric loss; L1 gets the rest (the paper: 0.85)
-    with_ssim: true          # photometric loss 0.15 L1 + 0.85 SSIM (false: L1 only)
+    with_ssim: true          # photometric loss mixes SSIM (ssim_weight) with L1 (false: L1 only)
     with_mask: true          # weight the photometric loss by the self-discovered mask M = 1 - D_diff
     with_auto_mask: true     # Monodepth2 auto-mask of pixels the warp does not explain better than no motion
     with_gc: true            # add the geometry-consistency loss to the total (false: ablation without L_GC)
@@ -190,19 +193,19 @@ pose_graph:
   absolute_error_tol: 1.0e-05  # Levenberg-Marquardt: stop when the absolute error decrease is below this
   isam2_relinearize_threshold: 0.01  # iSAM2 relinearises a variable whose update exceeds this
   isam2_relinearize_skip: 1  # iSAM2 checks for relinearisation every this many updates
-  isam2_loop_iterations: 1   # iSAM2 steps when loop edges arrive (1: the correction completes over the next updates, ~8x faster)
+  isam2_loop_iterations: 1   # iSAM2 steps when loop edges arrive (1: the correction completes over the next updates, at a fraction of the cost)
   posenet_sigma_factor: 1.0  # with a refiner: PoseNet's keyframe-to-keyframe motion enters the graph beside the refined one, its sigmas this times the odds s/(1-s) of the refiner's recent acceptance share s times the refined one's, the two adding up to one edge of odometry_sigmas (0 = the refined motion only)
   refine_share_frames: 30    # refined frames over which that acceptance share is taken
   online: true               # iSAM2 update after every keyframe; the batch solve at the end starts from it
 
 # loops: backend.config.LoopClosureConfig, plus enabled, descriptor, background
 loops:
-  exclude_recent: 10         # the most recent keyframes never proposed as loop candidates (the kitchen's revisit is 16 keyframes back)
+  exclude_recent: 10         # the most recent keyframes never proposed as loop candidates (they overlap by odometry, not by a loop)
   num_candidates: 5          # best-ranked keyframes verified per new keyframe
   candidate_separation: 3    # verified candidates are at least this many keyframes apart (1 = the plain top ranks)
   min_score: 0.0             # minimum descriptor cosine similarity for a candidate to be verified
   thumbnail_size: [16, 12]   # (width, height) of the thumbnail descriptor
-  orb_features: 3000         # ORB features per keyframe image, at the input's own size (1000 left a 640x480 kitchen revisit with ~55 matches, 3000 gives ~140)
+  orb_features: 3000         # ORB features per keyframe image, at the input's own size
   ratio: 0.8                 # Lowe's ratio test threshold for ORB matches
   min_depth: 1.0e-06         # depth at or below which a pixel is invalid (depth units)
   max_depth: .inf            # depth above which a pixel is invalid (.inf keeps all)
@@ -214,16 +217,16 @@ loops:
   max_position_sigma: 0.02   # accept a loop only if the std of its position (PnP covariance) is at most this fraction of the candidate's median depth
   max_depth_step: 0.05       # ORB features whose depth jumps by more than this fraction within 3x3 pixels (depth edges) get no 3-D point; 0 = keep all
   max_drift: 0.5             # accept a loop only if it differs from the odometry by at most this fraction of the path between the keyframes (+ median depth)
-  max_baseline: 0.3          # accept a loop only if its translation is at most this fraction of the candidate's median depth (two views of one place; chosen on the kitchen played back)
+  max_baseline: 0.3          # accept a loop only if its translation is at most this fraction of the candidate's median depth (two views of one place)
   min_depth_consistency: 0.7  # accept a loop only if this fraction of the candidate's depth agrees with the query's
   depth_tolerance: 0.1       # relative depth difference counted as agreement
   grid_size: [40, 30]        # (width, height) of the coarse depth grid kept per keyframe for the depth-consistency check
   loop_pose: pnp             # a loop's pose: pnp (PnP on the candidate's depth, vetted by the epipolar rotation: max_rotation_gap_deg) | epipolar (rotation and translation direction from the matches' essential matrix, the depth for the length only)
   epipolar_threshold: 1.0    # essential-matrix (MAGSAC++) inlier threshold, pixels of the input's own frames
-  min_parallax_deg: 3.0      # below this median parallax (degrees) the essential matrix is not trusted and the loop keeps PnP's pose, which bends little with the depth on so short a baseline (chosen on the kitchen: a 5 cm pair at 1.1 deg came out 1.7 deg off by the epipolar pose, 0.5 by PnP; one at 2.2 deg 7 off)
-  max_rotation_gap_deg: 6.0  # reject a loop whose PnP rotation differs from the epipolar one by more than this, degrees: the depth is badly wrong there (.inf = no check; chosen on the kitchen played back)
+  min_parallax_deg: 3.0      # below this median parallax (degrees) the essential matrix is not trusted and the loop keeps PnP's pose, which bends little with the depth on so short a baseline
+  max_rotation_gap_deg: 6.0  # reject a loop whose PnP rotation differs from the epipolar one by more than this, degrees: the depth is badly wrong there (.inf = no check)
   enabled: true              # detect and verify loop closures
-  descriptor: encoder        # retrieval descriptor: encoder (pooled depth-encoder features; thumbnails where the front end has none, e.g. ground_truth) | thumbnail (grey thumbnail). The encoder found the kitchen's revisit (frames 493-326/336) the thumbnail missed
+  descriptor: encoder        # retrieval descriptor: encoder (pooled depth-encoder features; thumbnails where the front end has none, e.g. ground_truth) | thumbnail (grey thumbnail)
   background: true           # detect and verify loops on a background thread, overlapped with the networks (applied in keyframe order: same results)
 
 # tsdf: backend.config.TSDFConfig, plus enabled, every, max_blocks
@@ -245,7 +248,7 @@ run:
   weights: ''                # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
   pose_weights: ''           # separate pose-network file (SC-SfMLearner-Release's exp_pose_model_best.pth.tar); --pose-weights overrides
   front_end: network         # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
-  pose_precision: auto       # PoseNet arithmetic: auto (fp32: bf16 moves poses by > 1 %) | fp32 | bf16 (a bf16 copy of the network, ~3x faster on AMX CPUs)
+  pose_precision: auto       # PoseNet arithmetic: auto (fp32, as bf16 changes the poses by more than 1 %) | fp32 | bf16 (a bf16 copy of the network, faster on CPUs with AMX)
   depth_precision: auto      # DispResNet arithmetic: auto (bf16 where the device runs it fast, else fp32) | fp32 | bf16
   gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
@@ -258,27 +261,27 @@ run:
 # the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
 # weights and augmentation are train's
 adapt:
-  steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow); about 4 minutes at 160x128 on 2 AVX2 cores
+  steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow)
   minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
   teacher: direct            # refinement whose trajectory of the frames teaches PoseNet after the paper's losses: none | direct | epipolar
   pose_fit_epochs: 30        # epochs of fitting PoseNet's decoder (encoder frozen) to the teacher's frame-to-frame motion (0 = off); undone if it raises the photometric loss of consecutive frames
   teacher_smoothing: 4.0     # Gaussian smoothing of the teacher's trajectory before the fit, sigma in frames (0 = none): the refinement's per-frame jitter is not motion to learn
   depth_steps: 100           # after the fits: steps of the paper's losses for the depth alone, warped with the last kept teacher's (smoothed) poses; PoseNet is not run, so a step costs about half (0 = none)
-  freeze_pose_encoder: true  # the paper's-loss phases train PoseNet's decoder only (its encoder's batch-norm statistics still follow the input): a step costs about 30 % less, and the fits train the decoder alone anyway
+  freeze_pose_encoder: true  # the paper's-loss phases train PoseNet's decoder only (its encoder's batch-norm statistics still follow the input): cheaper steps, and the fits train the decoder alone anyway
   holdout: 0.2               # fraction of the frames held back from training, in blocks, on which the judge tracks the input with and without the adaptation; the adapted weights are used only where their trajectory agrees better with the frames' own epipolar geometry (0 = no judge: every phase kept unless it raises the photometric loss)
   second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged against the loss before the first: none | direct | epipolar
   teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
   teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass
-  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4: 1 on a 10 Hz car, 3 on 30 Hz hand-held video)
+  skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4)
   lr: 0.0001                 # Adam learning rate
   batch_size: 4              # snippets per step
   val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
-  freeze_bn: false           # keep the batch-norm running statistics (true) or let the input's own replace them (false: on real KITTI frames PoseNet's ATE after adaptation 0.206 m against 0.354 frozen)
+  freeze_bn: false           # keep the batch-norm running statistics (true) or let the input's own replace them (false)
   warmup_steps: 20           # raise the learning rate linearly over the first this many steps of each phase (Adam's first steps are large)
 
 # viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
 viz:
-  image_every: 2             # log the camera image every this many frames (0 = never; depth and poses are logged regardless); 2 keeps --record under 10 % of a 416x128 run
+  image_every: 2             # log the camera image every this many frames (0 = never; depth and poses are logged regardless)
   jpeg_quality: 0            # 0 = raw pixels; 1-100 = JPEG-compress the logged images (smaller recordings, more CPU)
   trajectory_every: 1        # re-log the growing frame-to-frame path every this many frames
   map: mesh                  # at the end: mesh (mesh.ply) | cloud (cloud.ply) | none

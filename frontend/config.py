@@ -59,11 +59,10 @@ class AlignConfig:
         max_rotation_deg, max_translation: largest accepted change of PoseNet's estimate
             (translation as a fraction of the keyframe's median depth).
         min_points: fewest valid points for a level to be solved.
-        min_gain: fewest fraction by which the refinement must lower the photometric cost
+        min_gain: least fraction by which the refinement must lower the photometric cost
             (``1 - cost_after / cost_before``) to be taken; where PoseNet's pose explains the
-            frame about as well, it stays (on real KITTI frames the alignment barely lowers the
-            cost, median gain 0, and its poses are worse than PoseNet's; on 7-Scenes it lowers it
-            by a third and corrects most of PoseNet's error).
+            frame about as well, it stays: where the alignment barely lowers the cost, its poses
+            were found worse than PoseNet's (the measurements: ``experiments/README.md``).
     """
 
     levels: int = 3

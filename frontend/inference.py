@@ -2,39 +2,17 @@
 
 A predictor resizes images to the network size (bilinear with antialiasing, in torch),
 normalises them ``(x / 255 - mean) / std``, runs the network in batches under
-``torch.inference_mode`` with channels-last tensors and returns numpy arrays. In bf16 it runs an
-inference copy of the network (``frontend.networks.fuse.inference_copy``: batch norm folded into
-the convolutions, weights cast to bf16 once, the pose decoder kept in float32), which on this
-2-core CPU is about 1.4x faster than bf16 autocast at batch 1 (DispResNet-18 at 416x128: fp32
-75-86 ms, autocast 40 ms, copy 28 ms; PoseResNet-18: 37-51 / 30 / 20 ms;
-``benchmarks/bench_networks.py``). The copy is rebuilt when the model's weights change. It runs
-on the device of the model's parameters (moving the model is the caller's business;
-``device="auto"`` is resolved by the caller).
+``torch.inference_mode`` with channels-last tensors (or through an engine of
+:mod:`frontend.engines`) and returns numpy arrays. In bf16 it runs an inference copy of the network
+(``frontend.networks.fuse.inference_copy``: batch norm folded into the convolutions, weights cast
+to bf16 once, the pose decoder kept in float32), faster than bf16 autocast; the copy is rebuilt
+when the model's weights change. It runs on the device of the model's parameters (moving the
+model is the caller's business; ``device="auto"`` is resolved by the caller).
 
-bf16 defaults (``bf16=None``) follow a measurement of how much bf16 changes the outputs relative
-to fp32 on KITTI odometry frames (sequence 06), printed by ``python benchmarks/bench_networks.py
---accuracy`` (``--weights FILE`` repeats it for trained weights, ``--accuracy-size`` sets the
-size, 416x128 by default). Weights: random (initialisation), perturbed (+30 % of each tensor's
-spread as noise, batch-norm statistics re-estimated on the frames) and briefly trained (30 Adam
-steps towards a flat-ground depth prior / the ground-truth motion); 8 frames:
-
-- depth, abs_rel between bf16 and fp32 depth maps: DispResNet-18 0.008 % / 0.018 % / 0.50 %
-  (max per pixel 2.5 %), DispResNet-50 0.006 % / 0.023 % (random / perturbed). Below 1 %, so
-  bf16 is the default for depth wherever the device has fast bf16 (CPUs with AVX512-BF16 or
-  AMX, CUDA GPUs that report bf16 support).
-- pose (PoseResNet-18), relative translation / rotation-angle difference: random 0.59 % /
-  0.07 %, perturbed 1.18 % / 0.27 %, trained 0.07 % / 1.12 % (frame rotations of ~0.17 deg).
-
-With stage 2 of the trained weights scslam ships (``--weights FILE --frames 50``; the README has
-the figures of the current file), at their training size 224x64 / at 416x128: depth abs_rel 0.13 % / 0.15 %; pose
-translation 0.06 % / 0.19 %, rotation 1.38 % / 0.57 % (mean over frames of rotations of ~0.12 /
-0.27 deg, max 7.4 % / 1.7 %). bf16 autocast gave 1.63 % rotation at 224x64. Chained over whole
-sequences the rotation differences mostly cancel (KITTI t_err of synthetic 09 / 10 changed by
-0.7 / 0.6 % with autocast, ``experiments/scripts/eval_synth_odometry.py --bf16``), but the per-frame
-change at the size the SLAM system runs these weights stays above 1 %, so pose keeps fp32 by
-default; ``run.pose_precision: bf16`` is the fast configuration.
-
-See :data:`DEPTH_BF16_DEFAULT` and :data:`POSE_BF16_DEFAULT`.
+bf16 defaults (``bf16=None``): bf16 for depth wherever the device computes bf16 fast (it changes
+the depth maps by well under 1 %), fp32 for pose (it changes the poses by more than 1 %); see
+:data:`DEPTH_BF16_DEFAULT`, :data:`POSE_BF16_DEFAULT`, and ``docs/performance.md`` ("bf16
+defaults") for the measurements behind both and for the speeds.
 """
 
 from __future__ import annotations
@@ -59,10 +37,9 @@ from frontend.networks.fuse import inference_copy, weights_version
 #: Network input size ``(width, height)`` when neither the caller nor the weights file gives one
 #: (the KITTI resolution of the released SC-Depth models).
 DEFAULT_SIZE = (832, 256)
-#: bf16 changes depth by < 1 % (abs_rel 0.006-0.50 %, see the module docstring): on by default.
+#: bf16 changes depth by < 1 % (docs/performance.md, "bf16 defaults"): on by default.
 DEPTH_BF16_DEFAULT = True
-#: bf16 changes poses by more than 1 % (translation up to 1.18 %, rotation up to 1.38 %, see the
-#: module docstring): off by default.
+#: bf16 changes poses by more than 1 % (docs/performance.md, "bf16 defaults"): off by default.
 POSE_BF16_DEFAULT = False
 
 
