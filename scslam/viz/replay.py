@@ -34,6 +34,33 @@ def _read_json(path: Path) -> dict | None:
         raise OutputError(f"{path}: not a readable JSON file ({exc})") from None
 
 
+def _records(path: Path, key: str, integers: tuple[str, ...], poses: tuple[str, ...] = ()) -> list[dict]:
+    """The ``key`` list of a run's JSON file (``keyframes.json``, ``loops.json``): each record a
+    mapping with the integer fields ``integers`` and the 4x4 matrices ``poses``; [] when the file
+    is absent; OutputError naming the file and the record when it holds anything else."""
+    doc = _read_json(path)
+    if doc is None:
+        return []
+    records = doc.get(key) if isinstance(doc, dict) else None
+    if not isinstance(records, list):
+        raise OutputError(f"{path}: expected an object with a list {key!r}, as scslam run writes it")
+    for n, rec in enumerate(records):
+        if not isinstance(rec, dict):
+            raise OutputError(f"{path}: {key}[{n}] is not an object")
+        for field in integers:
+            value = rec.get(field)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+                raise OutputError(f"{path}: {key}[{n}] has no integer {field!r}")
+        for field in poses:
+            try:
+                T = np.asarray(rec.get(field), dtype=np.float64)
+            except (TypeError, ValueError):
+                T = np.zeros(0)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise OutputError(f"{path}: {key}[{n}] has no 4x4 pose {field!r}")
+    return records
+
+
 def _trajectories(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(timestamps (N,), f2f (N, 4, 4), opt (N, 4, 4))`` of a run folder."""
     from scslam.trajectory import read_kitti_poses, read_tum
@@ -100,15 +127,16 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
     cfg = config or VizConfig()
     warnings: list[str] = []
     stamps, f2f, opt = _trajectories(run)
-    kf_doc = _read_json(run / "keyframes.json") or {"keyframes": []}
-    loop_doc = _read_json(run / "loops.json") or {"loops": []}
+    kf_records = _records(run / "keyframes.json", "keyframes", ("frame", "id"), ("T_world_cam_f2f", "T_world_cam_opt"))
+    loop_records = _records(run / "loops.json", "loops", ("frame_j", "i", "j"))
+    kf_doc = _read_json(run / "keyframes.json") or {}
     gt = read_kitti_poses(run / "ground_truth.txt") if (run / "ground_truth.txt").is_file() else None
     seq = _sequence(run, warnings)
-    if seq is not None and len(seq) != len(f2f) and not kf_doc.get("skipped_frames"):
+    if seq is not None and len(seq) != len(f2f) and not (isinstance(kf_doc, dict) and kf_doc.get("skipped_frames")):
         warnings.append(f"the sequence now has {len(seq)} frames, the run {len(f2f)}: images from the first ones")
-    keyframes = {int(k["frame"]): k for k in kf_doc["keyframes"]}
+    keyframes = {int(k["frame"]): k for k in kf_records}
     loops_at: dict[int, list[dict]] = {}
-    for rec in loop_doc["loops"]:
+    for rec in loop_records:
         loops_at.setdefault(int(rec["frame_j"]), []).append(rec)
     if not (run / "keyframes").is_dir() and keyframes:
         warnings.append("no keyframe depth: the run did not keep its keyframes (run.keep_keyframes: true keeps them)")
@@ -143,9 +171,9 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
                 observer.add_loop(int(rec["i"]), int(rec["j"]), bool(rec.get("used", rec.get("accepted"))))
         observer.solved(SimpleNamespace(
             f2f=f2f, opt=opt,
-            keyframe_poses={int(k["id"]): np.asarray(k["T_world_cam_opt"], dtype=np.float64) for k in kf_doc["keyframes"]},
+            keyframe_poses={int(k["id"]): np.asarray(k["T_world_cam_opt"], dtype=np.float64) for k in kf_records},
             loops=[SimpleNamespace(candidate=SimpleNamespace(i=int(r["i"]), j=int(r["j"])), used=bool(r.get("used")))
-                   for r in loop_doc["loops"]],
+                   for r in loop_records],
         ))
         shown = None
         if cfg.map != "none":
@@ -157,5 +185,5 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
                 warnings.append(f"{path}: missing, so no map")
     finally:
         observer.close()
-    return {"frames": len(f2f), "keyframes": len(keyframes), "loops": len(loop_doc["loops"]), "map": shown,
+    return {"frames": len(f2f), "keyframes": len(keyframes), "loops": len(loop_records), "map": shown,
             "warnings": warnings}

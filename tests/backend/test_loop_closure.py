@@ -179,6 +179,7 @@ def test_features_on_depth_edges_get_no_3d_point(frame):
 
 
 # ---------------------------------------------------------------------------- streaming detector
+@pytest.mark.slow
 def test_detector_precision_against_ground_truth_revisits(frame):
     """Keyframes every 10th of 500 frames; the camera returns to frames ~270-310 at ~470-499.
 
@@ -200,6 +201,7 @@ def test_detector_precision_against_ground_truth_revisits(frame):
     assert np.mean(accepted) >= 0.95
 
 
+@pytest.mark.slow
 def test_spilled_features_give_the_same_loops(frame, tmp_path):
     """Keeping the keyframes' features in files changes nothing of the results."""
     config = LoopClosureConfig(exclude_recent=10, **VGA)

@@ -230,6 +230,7 @@ def test_kitti_loops_halve_the_drift(kitti05):
     assert ate(est, p.gt) < 5.0
 
 
+@pytest.mark.slow
 def test_kitti_false_loops_are_rejected_by_gnc(kitti05):
     p = kitti05
     clean = ate(p.graph(p.loops, optimizer="gnc").optimize(), p.gt)
@@ -270,6 +271,7 @@ def test_isam2_incremental_matches_batch(shared_data):
     assert ate(incremental, p.gt) <= 0.5 * ate(p.drifted, p.gt)
 
 
+@pytest.mark.slow
 def test_sphere2500_optimises_to_ground_truth(shared_data):
     folder = shared_data / "pose_graphs"
     _, edges = read_g2o(folder / "sphere2500_groundtruth.txt")

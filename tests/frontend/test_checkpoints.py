@@ -320,6 +320,7 @@ def test_half_precision_file_is_half_the_size_and_close(tmp_path):
     torch.testing.assert_close(got_p, ref_p, rtol=2e-2, atol=2e-5)
 
 
+@pytest.mark.slow
 def test_export_joins_the_official_pair_into_one_file(tmp_path):
     dstate = random_state(dispresnet_layout(18, "sc_v1"), seed=4)
     pstate = random_state(poseresnet_layout(18, "sc_v1"), seed=5)
@@ -340,6 +341,7 @@ def test_export_joins_the_official_pair_into_one_file(tmp_path):
     assert not (tmp_path / "twice.pt").exists()
 
 
+@pytest.mark.slow
 def test_average_weights_is_the_mean_of_the_files(tmp_path):
     paths, states = [], []
     for seed in (1, 2, 3):

@@ -43,6 +43,7 @@ def _perturbed_bn(net):
     return net.eval()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arch,layers", [("dispresnet", 18), ("dispresnet", 50), ("dispnet", 18), ("dispresnet_cc", 18)])
 def test_depth_engine_matches_torch(arch, layers, tmp_path):
     torch.manual_seed(0)
@@ -61,6 +62,7 @@ def test_depth_engine_matches_torch(arch, layers, tmp_path):
         assert desc_fast is None and desc_ref is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arch,layers", [("poseresnet", 18), ("poseresnet", 50), ("posenet", 18)])
 def test_pose_engine_matches_torch(arch, layers, tmp_path):
     torch.manual_seed(1)
@@ -86,6 +88,7 @@ def _entries(root):
     return sorted(p.name for p in root.iterdir() if not p.name.startswith(".tmp-"))
 
 
+@pytest.mark.slow
 def test_cache_reuse_and_key_change_on_weights(pose_net, tmp_path):
     imgs = _images(3)
     first = PosePredictor(pose_net, SIZE, engine="openvino", cache_dir=tmp_path)
@@ -259,6 +262,7 @@ def test_a_released_int8_network_keeps_its_calibration(pose_net, tmp_path):
     assert np.array_equal(fast.predict(imgs[:-1], imgs[1:]), out)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="sigaltstack's stack_t layout is Linux's")
 def test_networks_released_in_the_order_compiled_leave_the_thread_its_signal_stack(tmp_path):
     # OpenVINO's CPU plug-in gives the compiling thread a signal stack per model and frees it with

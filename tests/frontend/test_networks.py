@@ -568,6 +568,7 @@ def test_poseresnet_matches_functional_reference(layers, variant):
     assert not torch.allclose(net(b, a), out)  # order of the pair matters
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("residual", [False, True], ids=["dispnet", "dispresnet_cc"])
 def test_sfmlearner_dispnets_match_functional_reference(residual):
     layout = dispresnet_cc_layout() if residual else dispnet_layout()

@@ -272,6 +272,7 @@ def test_depth_errors_median_scaling():
     assert depth_errors(torch.zeros(4, 4), torch.ones(4, 4)) == {}
 
 
+@pytest.mark.slow
 def test_real_networks_train_and_weights_reload(tmp_path):
     from frontend.networks import build_depth_net, build_pose_net
     from frontend.networks.checkpoints import load_depth_net, load_pose_net
@@ -613,6 +614,7 @@ def test_run_with_the_rotation_prior_logs_it_and_resumes_states_from_before_it(t
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_best_and_epoch_files_of_the_last_epoch_are_one_file_with_last(tmp_path):
     from frontend.networks import build_depth_net, build_pose_net
     from frontend.networks.checkpoints import load_depth_net

@@ -53,6 +53,7 @@ def adapted(clip, tmp_path_factory):
     return res, seen
 
 
+@pytest.mark.slow
 def test_adaptation_lowers_the_photometric_loss_on_a_synthetic_clip(adapted):
     res, seen = adapted
     assert not res.reused and res.steps == 6
@@ -92,6 +93,7 @@ def test_adapted_weights_round_trip_and_say_what_they_were_adapted_on(adapted, c
     assert find_reusable(res.weights, other, SHIPPED) is None  # other frames
 
 
+@pytest.mark.slow
 def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
     cfg = Config()
     cfg.data.root, cfg.data.sequence, cfg.data.camera = str(shared_data / "kitti_odometry"), "06", 0
@@ -106,6 +108,7 @@ def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
     assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
 
 
+@pytest.mark.slow
 def test_a_run_with_adapt_reports_before_and_after_and_a_rerun_reuses(clip, tmp_path):
     from scslam.slam.run import run_slam
 
@@ -122,6 +125,7 @@ def test_a_run_with_adapt_reports_before_and_after_and_a_rerun_reuses(clip, tmp_
     assert second.adaptation["reused"] and second.adaptation["photo_after"] == pytest.approx(a["photo_after"])
 
 
+@pytest.mark.slow
 def test_cli_adapt_writes_weights_and_refuses_what_it_must_not_replace(clip, tmp_path, capsys):
     from scslam.cli import main
 
@@ -159,6 +163,7 @@ def test_bad_budgets_and_outputs_are_refused(clip, tmp_path):
         adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
 
 
+@pytest.mark.slow
 def test_a_minutes_budget_ends_phase_one_and_skips_the_phases_it_leaves_no_time_for(clip, tmp_path, monkeypatch):
     from scslam.training import adapt as adapt_module
 
@@ -173,6 +178,7 @@ def test_a_minutes_budget_ends_phase_one_and_skips_the_phases_it_leaves_no_time_
     assert any("no time left for the depth phase" in w for w in res.warnings)
 
 
+@pytest.mark.slow
 def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_path, monkeypatch, wild_teacher):
     from scslam.training import adapt as adapt_module
 
@@ -191,6 +197,7 @@ def test_a_fit_to_a_teacher_that_explains_the_frames_worse_is_undone(clip, tmp_p
     assert any("from PoseNet (the first fit was undone)" in line for line in stages)
 
 
+@pytest.mark.slow
 def test_the_second_teacher_starts_from_the_fitted_posenet_and_is_judged_alike(clip, tmp_path, monkeypatch):
     from scslam.training import adapt as adapt_module
 
@@ -235,6 +242,7 @@ def test_the_second_teacher_starts_from_the_fitted_posenet_and_is_judged_alike(c
     assert [c[0] for c in calls] == ["direct"]
 
 
+@pytest.mark.slow
 def test_the_depth_phase_trains_the_depth_alone_with_the_last_teachers_poses(clip, tmp_path, monkeypatch):
     from scslam.training import adapt as adapt_module
 

@@ -76,6 +76,7 @@ def clip(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_the_epipolar_reference_recovers_the_true_relative_rotations(clip):
     from scslam.datasets import open_sequence
 
@@ -99,6 +100,7 @@ def _config(root: Path) -> Config:
     return cfg
 
 
+@pytest.mark.slow
 def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_source(clip, tmp_path, monkeypatch,
                                                                                    wild_teacher):
     from scslam.training import adapt as adapt_module
@@ -122,6 +124,7 @@ def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_so
         assert verdict["adapted"]["error"] < verdict["source"]["error"] * (1 - adapt_judge.JUDGE_MARGIN)
 
 
+@pytest.mark.slow
 def test_a_refused_adaptation_gives_the_run_without_adaptation(clip, tmp_path, monkeypatch):
     from scslam.slam.run import run_slam
     from scslam.training import adapt_judge
@@ -141,6 +144,7 @@ def test_a_refused_adaptation_gives_the_run_without_adaptation(clip, tmp_path, m
     assert plain.metrics["run"]["network_size"] == adapted.metrics["run"]["network_size"] == [224, 64]
 
 
+@pytest.mark.slow
 def test_too_short_an_input_to_judge_keeps_the_source_weights(tmp_path):
     from scslam.training import adapt as adapt_module
 

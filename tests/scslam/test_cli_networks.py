@@ -66,6 +66,7 @@ def test_weights_average(weights, tmp_path, capsys):
     assert out.read_bytes() == before and not (tmp_path / "x.pth").exists()
 
 
+@pytest.mark.slow
 def test_infer_folder(shared_data, weights, tmp_path, capsys):
     import shutil
 
@@ -84,6 +85,7 @@ def test_infer_folder(shared_data, weights, tmp_path, capsys):
     assert main(["infer", "--input", str(src), "--weights", str(weights), "--out", str(out)]) == 2
 
 
+@pytest.mark.slow
 def test_run_with_two_official_style_files(shared_data, tmp_path, capsys):
     """SC-SfMLearner-Release ships depth and pose in two files: --weights and --pose-weights."""
     torch.manual_seed(1)

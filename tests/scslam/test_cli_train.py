@@ -8,6 +8,7 @@ from scslam.cli import main
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
 
 
+@pytest.mark.slow
 def test_train_command_runs_and_resumes(tmp_path, capsys):
     root = tmp_path / "synth"
     sets = [
@@ -50,6 +51,7 @@ def test_prepare_command(shared_data, tmp_path, capsys):
     assert len(list(out.glob("*/*.jpg"))) >= 3
 
 
+@pytest.mark.slow
 def test_pretrained_encoder_is_loaded_from_a_local_torchvision_file(tmp_path, capsys):
     from frontend.networks.resnet import ResNet
 

@@ -1,10 +1,14 @@
+
 import json
+
+import pytest
 
 from scslam.cli import main
 from scslam.datasets import KittiOdometry
 from scslam.trajectory import read_kitti_poses
 
 
+@pytest.mark.slow
 def test_synth_command_writes_a_kitti_sequence(tmp_path, capsys):
     args = ["synth", "--out", str(tmp_path), "--name", "s00", "--frames", "6", "--size", "160x64", "--seed", "3"]
     assert main(args) == 0
@@ -27,6 +31,7 @@ def test_synth_frames_zero_renders_the_whole_trajectory(tmp_path, capsys):
     assert "wrote 7 frames of 160x64" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_demo_writes_run_folder(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--frames", "40", "--ground-truth-front-end"]) == 0
@@ -44,6 +49,7 @@ def test_demo_writes_run_folder(tmp_path, capsys):
     assert main(["demo", "--out", str(out), "--frames", "40", "--ground-truth-front-end"]) == 2  # no --overwrite
 
 
+@pytest.mark.slow
 def test_demo_with_a_weights_file_and_a_missing_one(tmp_path, capsys):
     import torch
 
@@ -66,6 +72,7 @@ def test_demo_with_a_weights_file_and_a_missing_one(tmp_path, capsys):
     assert not (tmp_path / "d2").exists()  # nothing written
 
 
+@pytest.mark.slow
 def test_shipped_weights_are_small_and_drive_the_default_demo(tmp_path, capsys):
     from frontend.networks.checkpoints import inspect_weights
     from scslam.demo import SHIPPED_WEIGHTS

@@ -262,6 +262,7 @@ def road(tmp_path_factory):
     return root, result
 
 
+@pytest.mark.slow
 def test_the_fused_mesh_matches_the_scene(road):
     _, result = road
     score = result.metrics["map"]
@@ -375,6 +376,7 @@ def test_meshes_read_without_open3d_are_what_open3d_reads(road):
         assert np.array_equal(v_only, v) and none.shape == (0, 3)
 
 
+@pytest.mark.slow
 def test_a_mesh_scored_a_chunk_at_a_time_scores_as_at_once(road, monkeypatch):
     import scslam.evaluation.map_score as mesh_module
 

@@ -200,6 +200,7 @@ def _bad_paths(w: Path, kind: str, data: bytes) -> list[Path]:
     return [file, empty, missing, folder]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES, ids=[f"{c[0]} {c[1]}" for c in CASES])
 @FUZZ
 @given(data=content)
@@ -211,6 +212,7 @@ def test_a_file_argument_holding_anything_is_a_one_line_error(world, case, data,
         _expect_no_traceback(_argv(template, world, bad, out), capsys)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", OUTPUTS, ids=[f"{c[0]} {c[1]}" for c in OUTPUTS])
 def test_an_output_that_cannot_be_written_is_a_one_line_error(world, case, capsys):
     _, _, template = case

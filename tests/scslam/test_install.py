@@ -38,6 +38,7 @@ def wheel(tmp_path_factory) -> Path:
     return whl
 
 
+@pytest.mark.slow
 def test_the_wheel_carries_the_shipped_weights_the_reference_config_and_its_type_marker(wheel):
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())

@@ -113,6 +113,7 @@ def losses(run: Path) -> list[tuple[int, list[float]]]:
                 for r in csv.DictReader(fh)]
 
 
+@pytest.mark.slow
 def test_training_killed_mid_epoch_resumes_to_the_same_losses(tmp_path, capsys):
     import torch
 
@@ -164,6 +165,7 @@ def start_slow_run(tmp_path: Path, n: int):
     return child, out
 
 
+@pytest.mark.slow
 def test_run_stopped_with_ctrl_c_writes_the_outputs_so_far_and_exits_130(tmp_path):
     n = 40
     child, out = start_slow_run(tmp_path, n)
@@ -193,6 +195,7 @@ def hidden_files(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
 def test_sigterm_and_sighup_stop_the_run_as_ctrl_c_does(tmp_path, sig):
     # kill, timeout, a container stop, a scheduler's time limit: the process used to die at once,
@@ -220,6 +223,7 @@ def test_sigterm_and_sighup_stop_the_run_as_ctrl_c_does(tmp_path, sig):
     assert not (out / "trajectory_f2f.partial.txt").exists()  # the trajectories hold its frames
 
 
+@pytest.mark.slow
 def test_a_second_ctrl_c_while_the_run_finishes_ends_it_promptly_and_cleanly(tmp_path):
     # The networks' front end on OpenVINO (the default engine where it is installed), as in the
     # report: after the frame loop released the networks, a signal handled on the main thread
@@ -264,6 +268,7 @@ def test_a_second_ctrl_c_while_the_run_finishes_ends_it_promptly_and_cleanly(tmp
     assert line in (out / "log.txt").read_text()
 
 
+@pytest.mark.slow
 def test_a_killed_run_keeps_its_trajectory_so_far(tmp_path, capsys):
     # SIGKILL or a power cut: no handler runs. The frame-to-frame poses so far are rewritten
     # (atomically) every run.partial_every frames; a rerun names what is there.
@@ -305,6 +310,7 @@ def test_a_killed_run_keeps_its_trajectory_so_far(tmp_path, capsys):
 # Non-finite network outputs during training
 
 
+@pytest.mark.slow
 def test_training_stops_at_a_non_finite_loss_and_keeps_the_last_good_checkpoint(tmp_path, capsys, monkeypatch):
     import torch
 

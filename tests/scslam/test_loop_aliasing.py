@@ -39,6 +39,7 @@ def _shifted(seq: SyntheticSequence, i: int, metres: float) -> np.ndarray:
     return T
 
 
+@pytest.mark.slow
 def test_places_a_block_apart_look_alike(street):
     seq, _ = street
     assert seq.describe()["aliasing_block_m"] == BLOCK and seq.town.counts["blocks"] >= 5
@@ -54,6 +55,7 @@ def test_aliasing_must_hold_a_block():
         SyntheticSequence("straight", 5, (64, 32), aliasing=5.0)
 
 
+@pytest.mark.slow
 def test_look_alike_blocks_give_no_false_loop_and_keep_the_trajectory(street, tmp_path):
     _, root = street
     cfg = Config()

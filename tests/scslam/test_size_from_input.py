@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from scslam.cli import main
 from scslam.config import Config
 from scslam.training.adapt_record import adapt_size
@@ -29,6 +31,7 @@ def test_the_adaptation_size_follows_the_input_not_the_weights(shared_data):
     assert adapt_size(cfg, SHIPPED) == (224, 64)
 
 
+@pytest.mark.slow
 def test_a_hololens_run_reads_near_3_to_2_scores_its_ground_truth_and_warns_of_the_stretch(shared_data, tmp_path,
                                                                                          capsys):
     holo = shared_data / "hololens"

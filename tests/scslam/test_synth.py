@@ -248,6 +248,7 @@ def _files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_files(written, tmp_path):
     _, root, _, _ = written
     synthesize_sequence(tmp_path, "s0", "straight", FRAMES, SIZE, moving_objects=2, seed=SEED)
@@ -333,6 +334,7 @@ def test_loop_town_keeps_buildings_and_poles_off_the_road():
     _check_clear_of_road(_Seq)
 
 
+@pytest.mark.slow
 def test_kitti_path_town(shared_data, tmp_path):
     """A real KITTI path: poses kept, town built around the whole path, loops revisit it."""
     gt = shared_data / "kitti_gt_poses" / "09.txt"

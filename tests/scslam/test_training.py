@@ -195,6 +195,7 @@ def test_frame_motion_measures():
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_run_training_on_synthetic_streets_and_resume(tmp_path):
     pytest.importorskip("open3d")
     root = tmp_path / "synth"

@@ -92,6 +92,7 @@ def recorded_run(ring_root, tmp_path_factory):
     return out, rrd
 
 
+@pytest.mark.slow
 def test_run_record_writes_a_recording_rerun_reads_back_with_every_frame(recorded_run):
     out, rrd = recorded_run
     assert rrd.is_file() and not rrd.with_name(rrd.name + ".part").exists()
@@ -211,6 +212,7 @@ class Counting(SlamObserver):
         self.map_paths = (mesh_path, cloud_path)
 
 
+@pytest.mark.slow
 def test_the_observer_hears_every_frame_keyframe_loop_and_update_in_order(ring_root, tmp_path):
     cfg = resolve_run_config(load_config([REPO / "configs" / "run_synth.yaml"]), sequence=SEQ, kitti_root=ring_root)
     cfg.runtime.threads, cfg.tracker.refine = 1, "direct"
@@ -233,6 +235,7 @@ def test_the_observer_hears_every_frame_keyframe_loop_and_update_in_order(ring_r
     assert all(name == "photometric_residual" and 0 <= value < 1 for name, value in refined)
 
 
+@pytest.mark.slow
 def test_observer_off_imports_nothing_of_rerun():
     """A Slam without an observer never imports rerun nor scslam.viz (in a fresh interpreter)."""
     code = """
@@ -261,6 +264,7 @@ assert not bad
     assert out.returncode == 0, out.stdout[-1500:] + out.stderr[-1500:]
 
 
+@pytest.mark.slow
 def test_train_record_logs_loss_curves_and_sample_depth(tmp_path, capsys):
     pytest.importorskip("rerun")
     rrd = tmp_path / "train.rrd"

@@ -63,6 +63,7 @@ def played(kitchen):
     return seq, result, cfg
 
 
+@pytest.mark.slow
 def test_a_clip_played_back_closes_its_revisits(played):
     seq, result, cfg = played
     gt = seq.gt_poses

@@ -59,6 +59,7 @@ def test_aspect_change_and_warning():
     assert "224x64" in warning and "160x128" in warning and "run.network_size" in warning and "\n" not in warning
 
 
+@pytest.mark.slow
 def test_network_size_setting_overrides_the_training_size(root, trained_at_224x64):
     front = network_front_end(_cfg(root, trained_at_224x64), FRAMES)
     assert front.network_size == (224, 64) and front.pose.size == (224, 64)  # [] = the file's training size
@@ -74,6 +75,7 @@ def test_network_size_setting_overrides_the_training_size(root, trained_at_224x6
         network_front_end(_cfg(root, trained_at_224x64, network_size=[150, 128]), FRAMES)
 
 
+@pytest.mark.slow
 def test_a_run_reports_the_network_size_warns_and_gives_both_speeds(root, trained_at_224x64, tmp_path):
     res = run_slam(_cfg(root, trained_at_224x64), tmp_path / "run")
     metrics = json.loads((res.out_dir / "metrics.json").read_text())

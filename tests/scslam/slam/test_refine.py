@@ -34,6 +34,7 @@ def _run(root, out, refine: str):
     return run_slam(cfg, out)
 
 
+@pytest.mark.slow
 def test_refinement_against_keyframe_depth_removes_most_of_the_drift(data_root, tmp_path):
     plain = _run(data_root, tmp_path / "plain", "none")
     refined = _run(data_root, tmp_path / "refined", "direct")

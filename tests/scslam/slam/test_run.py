@@ -89,6 +89,7 @@ def gt_run(loop_root, tmp_path_factory):
     return run_slam(loop_config(loop_root), out)
 
 
+@pytest.mark.slow
 def test_loop_closure_cuts_the_drift_of_a_ground_truth_front_end(gt_run):
     m = gt_run.metrics
     assert gt_run.frames == gt_run.total_frames == 60 and not gt_run.interrupted
@@ -248,6 +249,7 @@ def test_progress_overwrite_and_stale_outputs(loop_root, tmp_path):
     assert not (tmp_path / "run" / "mesh.ply").exists()  # the first run's mesh does not survive
 
 
+@pytest.mark.slow
 def test_network_front_end_run_writes_every_output(loop_root, weights, tmp_path):
     cfg = loop_config(loop_root, data__width=160, data__height=64, data__max_frames=20, run__front_end="network",
                       loops__descriptor="encoder", loops__exclude_recent=2, tracker__keyframe_mode="every",
@@ -291,6 +293,7 @@ def test_own_footage_without_ground_truth(loop_root, weights, tmp_path):
         compare_runs([out])
 
 
+@pytest.mark.slow
 def test_real_kitti_frames_run_through(shared_data, weights, tmp_path):
     root = shared_data / "kitti_odometry"
     cfg = Config()
@@ -370,6 +373,7 @@ def test_cli_run_without_any_kitti_root_names_all_three(tmp_path, capsys, monkey
     assert "--kitti-root" in err and "data.root" in err and "KITTI_ODOMETRY_ROOT" in err
 
 
+@pytest.mark.slow
 def test_cli_run_writes_every_output(loop_root, weights, tmp_path, capsys):
     from scslam.cli import main
 
@@ -402,6 +406,7 @@ def test_cli_run_writes_every_output(loop_root, weights, tmp_path, capsys):
     assert "settings: data kitti_odometry" in shown and "seconds per stage: setup" in shown
 
 
+@pytest.mark.slow
 def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, tmp_path, monkeypatch):
     from scslam.slam import threads
 

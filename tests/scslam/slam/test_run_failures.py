@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from scslam.config import Config
 from scslam.slam.run import run_slam
 
@@ -25,6 +27,7 @@ def sevenscenes_config(shared_data: Path, frames: int = 40) -> Config:
     return cfg
 
 
+@pytest.mark.slow
 def test_real_sevenscenes_run_writes_its_report(shared_data, tmp_path):
     res = run_slam(sevenscenes_config(shared_data), tmp_path / "run", weights=SHIPPED)
     assert res.frames == 40 and res.failures == []
@@ -53,6 +56,7 @@ def test_a_failed_evaluation_costs_the_run_only_its_scores(shared_data, tmp_path
     assert "## Failed" in report and "evaluation: RuntimeError" in report
 
 
+@pytest.mark.slow
 def test_a_failed_plot_is_named_and_the_rest_is_written(shared_data, tmp_path, monkeypatch):
     import scslam.report
 

@@ -93,6 +93,7 @@ def _thread_settings(setup: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_python_api_runs_with_the_thread_settings_of_the_command_line():
     """A script that imports scslam gets the OpenMP wait policy the command line sets, before
     torch's OpenMP runtime reads it (a fresh process each, the environment without OMP_*)."""
@@ -102,6 +103,7 @@ def test_python_api_runs_with_the_thread_settings_of_the_command_line():
     assert api["engine_torch_threads"] == 0  # the policy is in effect: torch keeps its threads
 
 
+@pytest.mark.slow
 def test_wait_policy_in_effect_knows_when_torch_was_loaded_first():
     setup = "import torch\nimport scslam\nfrom scslam.openmp import wait_policy_in_effect"
     code = _SETTINGS.format(setup=setup).replace('"openmp_loaded": openmp_loaded()',
