@@ -16,7 +16,7 @@ front end, so that depth units wander as learned depth does, and with that front
 odometry pose (as ``scslam run`` hands them over; ``--no-odometry`` leaves them out). The
 detector runs with the pipeline's loop settings (``configs/default.yaml``; ``--set KEY=VALUE``
 overrides one, ``--cache DIR`` keeps the rendered keyframes for the next run). A loop is true,
-and a keyframe has a revisit, as ``metrics.json`` of a run says (:func:`scslam.report.loop_truth`, ``eval.loop_truth_*`` and
+and a keyframe has a revisit, as ``metrics.json`` of a run says (:func:`scslam.evaluation.loops.loop_truth`, ``eval.loop_truth_*`` and
 ``eval.revisit_distance``): its pose is within 5 degrees and 1 m of the truth; a revisit is an
 older keyframe, outside the excluded window, within 10 m and 30 degrees.
 
@@ -109,7 +109,7 @@ def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dic
               cache: Path | None = None) -> dict:
     """Stream the keyframes of one synthetic town through the detector; return the tallies."""
     from scslam.config import Config
-    from scslam.report import loop_truth, revisit_radius
+    from scslam.evaluation.loops import loop_truth, revisit_radius
     from scslam.slam.frontends import drifting_odometry
     from scslam.slam.settings import loop_closure_config
     from scslam.slam.system import LoopRecord

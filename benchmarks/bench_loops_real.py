@@ -13,7 +13,7 @@ place is revisited on the way back). Weights: ``/work/adapted/7scenes.pth`` and
 Printed per run: keyframes, verified and accepted candidates; *revisit precision*: accepted loops
 whose two frames are a ground-truth revisit (within ``--radius`` metres and ``--angle`` degrees,
 7-Scenes' indoor scale: 0.3 m and 30 deg; KITTI: 10 m); *pose precision* and *recall* as
-``metrics.json`` has them (:func:`scslam.report.loop_truth`: a loop is true when its pose is within
+``metrics.json`` has them (:func:`scslam.evaluation.loops.loop_truth`: a loop is true when its pose is within
 ``eval.loop_truth_*`` of the truth; recall: keyframes with a revisit older than ``exclude_recent``
 keyframes that got a true accepted loop); the rejection reasons; the detector's time.
 
@@ -66,7 +66,7 @@ def run_one(overrides: list[str], weights: Path | None, played: bool, radius: fl
     from scslam import Slam
     from scslam.config import SHIPPED_WEIGHTS, load_config
     from scslam.datasets import open_from_config, played_back
-    from scslam.report import loop_truth, revisit_pairs
+    from scslam.evaluation.loops import loop_truth, revisit_pairs
     from scslam.slam.frontends import build_front_end
 
     cfg = load_config(overrides=overrides)

@@ -7,7 +7,7 @@ import pytest
 from helpers.motion import path
 
 from backend.loop_closure import LoopCandidate
-from scslam.report import loop_truth
+from scslam.evaluation.loops import loop_truth
 from scslam.slam.system import LoopRecord
 
 
@@ -46,7 +46,7 @@ def test_revisit_radius_follows_the_data(shared_data, tmp_path):
     import shutil
 
     from scslam.config import Config
-    from scslam.report import OUTDOOR_REVISIT_M, revisit_radius
+    from scslam.evaluation.loops import OUTDOOR_REVISIT_M, revisit_radius
     from scslam.slam.run import run_slam
 
     room = np.repeat(np.eye(4)[None], 3, axis=0)

@@ -13,7 +13,7 @@ import pytest
 from scslam import Slam
 from scslam.config import Config
 from scslam.datasets import SubSequence, open_sequence, played_back
-from scslam.report import INDOOR_REVISIT_M, REVISIT_ANGLE_DEG, loop_truth, revisit_pairs
+from scslam.evaluation.loops import INDOOR_REVISIT_M, REVISIT_ANGLE_DEG, loop_truth, revisit_pairs
 from scslam.slam.frontends import build_front_end
 
 
