@@ -31,10 +31,8 @@ figures depend on the CPU only through time.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -43,8 +41,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_real_video import REPO, SHIPPED, ate_of, config, sequences  # noqa: E402
+from bench_real_video import SHIPPED, ate_of, chosen_sequences, config, real_footage_args  # noqa: E402
 
+from scslam.evaluation.loops import REVISIT_ANGLE_DEG, revisit_pairs  # noqa: E402
 from scslam.runtime import cpu_model  # noqa: E402
 
 #: A loop between two frames closer than this (metres) with orientations within
@@ -52,7 +51,7 @@ from scslam.runtime import cpu_model  # noqa: E402
 INDOOR_RADIUS_M = 0.3
 #: ... and on KITTI (a car moves about 1 m a frame; a lane is 3.5 m wide).
 OUTDOOR_RADIUS_M = 3.0
-REVISIT_DEG = 30.0
+REVISIT_DEG = REVISIT_ANGLE_DEG
 
 #: SLAM-half settings tuned on real footage -> the sequences they were chosen on. A figure on one
 #: of these sequences is a training figure for the settings listed.
@@ -72,30 +71,19 @@ def radius(name: str) -> float:
     return OUTDOOR_RADIUS_M if name.startswith("kitti") else INDOOR_RADIUS_M
 
 
-def angle_deg(R: np.ndarray) -> np.ndarray:
-    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
-def is_revisit(gt: np.ndarray, a, b, max_distance: float) -> np.ndarray:
-    a, b = np.asarray(a), np.asarray(b)
-    d = np.linalg.norm(gt[a, :3, 3] - gt[b, :3, 3], axis=-1)
-    return (d < max_distance) & (angle_deg(np.swapaxes(gt[a, :3, :3], -1, -2) @ gt[b, :3, :3]) < REVISIT_DEG)
-
-
 def loop_figures(run_dir: Path, gt: np.ndarray, max_distance: float, exclude_recent: int) -> dict:
     """Loops of a run folder (``loops.json``, ``keyframes.json``) against the ground-truth revisits."""
     loops = json.loads((run_dir / "loops.json").read_text())["loops"]
     kf = np.array([k["frame"] for k in json.loads((run_dir / "keyframes.json").read_text())["keyframes"]], np.int64)
     accepted = [(int(r["frame_i"]), int(r["frame_j"])) for r in loops if r["accepted"]]
-    true = [p for p in accepted if is_revisit(gt, [p[0]], [p[1]], max_distance)[0]]
+    true = [p for p in accepted if revisit_pairs(gt, [p[0]], [p[1]], max_distance, REVISIT_DEG)[0]]
     false = [p for p in accepted if p not in true]
     worst = max((float(np.linalg.norm(gt[i, :3, 3] - gt[j, :3, 3])) for i, j in false), default=0.0)
     hit = {j for _, j in true}
     queries = found = 0
     for q in range(len(kf)):
         older = kf[: max(0, q - exclude_recent)]
-        if len(older) and is_revisit(gt, older, np.full(len(older), kf[q]), max_distance).any():
+        if len(older) and revisit_pairs(gt, older, np.full(len(older), kf[q]), max_distance, REVISIT_DEG).any():
             queries += 1
             found += int(kf[q]) in hit
     return {"keyframes": int(len(kf)), "verified": len(loops), "accepted": len(accepted), "true": len(true),
@@ -205,20 +193,10 @@ def targets(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--only", choices=["kitti06", "7scenes", "hololens"], action="append", help="these sequences")
-    ap.add_argument("--reuse", type=Path, help="take DIR/<sequence>/adapt/adapted.pth instead of adapting")
-    ap.add_argument("--out", type=Path, default=Path("runs/bench_real_slam"), help="run folders (default: %(default)s)")
-    ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args()
-    shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
-    import torch
-
-    torch.set_num_threads(args.threads)
+    args = real_footage_args(__doc__, "runs/bench_real_slam",
+                             "take DIR/<sequence>/adapt/adapted.pth instead of adapting").parse_args()
     rows = []
-    for name, (overrides, _) in sequences(shared).items():
-        if args.only and name not in args.only:
-            continue
+    for name, overrides in chosen_sequences(args).items():
         adapted = None if args.reuse is None else args.reuse / name / "adapt" / "adapted.pth"
         if adapted is not None and not adapted.is_file():
             raise SystemExit(f"{adapted}: not found (--reuse expects DIR/<sequence>/adapt/adapted.pth)")

@@ -238,23 +238,33 @@ def targets(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def real_footage_args(doc: str, out: str, reuse_help: str) -> argparse.ArgumentParser:
+    """The arguments both real-footage benchmarks take: ``--only``, ``--out``, ``--threads``, ``--reuse``."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--only", choices=["kitti06", "7scenes", "hololens"], action="append", help="these sequences")
-    ap.add_argument("--no-adapt", action="store_true", help="only the runs with the shipped weights")
-    ap.add_argument("--out", type=Path, default=Path("runs/bench_real_video"), help="run folders (default: %(default)s)")
+    ap.add_argument("--out", type=Path, default=Path(out), help="run folders (default: %(default)s)")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--reuse", type=Path, help="the adapted weights and record of DIR/<sequence>/adapt "
-                    "(an earlier --out) instead of adapting again; the time is that adaptation's plus this run's")
-    args = ap.parse_args()
-    shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
+    ap.add_argument("--reuse", type=Path, help=reuse_help)
+    return ap
+
+
+def chosen_sequences(args: argparse.Namespace) -> dict:
+    """Torch on ``args.threads`` threads; the shared sequences ``--only`` picks (name -> overrides)."""
     import torch
 
     torch.set_num_threads(args.threads)
+    shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
+    return {name: overrides for name, (overrides, _) in sequences(shared).items() if not args.only or name in args.only}
+
+
+def main() -> None:
+    ap = real_footage_args(__doc__, "runs/bench_real_video", "the adapted weights and record of DIR/<sequence>/adapt "
+                           "(an earlier --out) instead of adapting again; the time is that adaptation's plus this run's")
+    ap.add_argument("--no-adapt", action="store_true", help="only the runs with the shipped weights")
+    args = ap.parse_args()
+    shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
     rows = []
-    for name, (overrides, _) in sequences(shared).items():
-        if args.only and name not in args.only:
-            continue
+    for name, overrides in chosen_sequences(args).items():
         for adapt in (False,) if args.no_adapt else (False, True):
             rows.append(bench_one(name, overrides, args.out, adapt, shared, args.reuse))
             print(json.dumps(rows[-1]), flush=True)
