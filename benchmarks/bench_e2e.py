@@ -75,19 +75,11 @@ STAGE_ROWS = {
 # data
 
 
-def circle_poses(radius: float, step: float, frames: int) -> np.ndarray:
-    poses = np.tile(np.eye(4), (frames, 1, 1))
-    for i, a in enumerate(np.arange(frames) * step / radius):
-        fwd = np.array([-np.sin(a), 0.0, np.cos(a)])
-        poses[i, :3, 0], poses[i, :3, 1], poses[i, :3, 2] = [fwd[2], 0.0, -fwd[0]], [0.0, 1.0, 0.0], fwd
-        poses[i, :3, 3] = [radius * np.cos(a) - radius, 0.0, radius * np.sin(a)]
-    return poses
-
-
 def ensure_sequence(data: Path, size: tuple[int, int], frames: int, log=print) -> Path:
     """Root of a rendered sequence ``SEQUENCE`` of at least ``frames`` frames at ``size``
     (rendered now unless ``data`` already holds one)."""
     from scslam.synth import synthesize_sequence
+    from scslam.synth.trajectories import circle_poses
     from scslam.trajectory import read_kitti_poses, write_kitti_poses
 
     root = data / f"{size[0]}x{size[1]}"

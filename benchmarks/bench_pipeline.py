@@ -28,20 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 
-
-def circle_poses(radius: float, step: float, frames: int) -> np.ndarray:
-    poses = np.tile(np.eye(4), (frames, 1, 1))
-    for i, a in enumerate(np.arange(frames) * step / radius):
-        fwd = np.array([-np.sin(a), 0.0, np.cos(a)])
-        poses[i, :3, 0] = [fwd[2], 0.0, -fwd[0]]
-        poses[i, :3, 1] = [0.0, 1.0, 0.0]
-        poses[i, :3, 2] = fwd
-        poses[i, :3, 3] = [radius * np.cos(a) - radius, 0.0, radius * np.sin(a)]
-    return poses
 
 
 def random_weights(path: Path) -> Path:
@@ -106,6 +94,7 @@ def main() -> None:
     from scslam.config import Config
     from scslam.slam.run import run_slam
     from scslam.synth import synthesize_sequence
+    from scslam.synth.trajectories import circle_poses
     from scslam.trajectory import write_kitti_poses
 
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "

@@ -32,8 +32,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from scslam.runtime import cpu_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,17 +45,10 @@ def load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def circle_poses(radius: float, step: float, frames: int) -> np.ndarray:
-    poses = np.tile(np.eye(4), (frames, 1, 1))
-    for i, a in enumerate(np.arange(frames) * step / radius):
-        fwd = np.array([-np.sin(a), 0.0, np.cos(a)])
-        poses[i, :3, 0], poses[i, :3, 1], poses[i, :3, 2] = [fwd[2], 0.0, -fwd[0]], [0.0, 1.0, 0.0], fwd
-        poses[i, :3, 3] = [radius * np.cos(a) - radius, 0.0, radius * np.sin(a)]
-    return poses
-
 
 def render(data: Path, frames: int) -> None:
     from scslam.synth import synthesize_sequence
+    from scslam.synth.trajectories import circle_poses
     from scslam.trajectory import write_kitti_poses
 
     marker = data / "sequences" / SEQUENCE / "times.txt"

@@ -224,6 +224,20 @@ def _finish(route: Route, cam_s: np.ndarray, rng: np.random.Generator, kind: str
     return rebase(CameraPath(poses, cam_s, route, kind), T0_inv)
 
 
+def circle_poses(radius: float = 20.0, step: float = 2.5, frames: int = 60) -> np.ndarray:
+    """``(frames, 4, 4)`` ``T_world_cam`` round a circle of ``radius`` metres in the x-z plane
+    (KITTI axes, y down), ``step`` metres apart, the camera looking along the tangent; the first
+    pose is the identity. The small loop the tests and benchmarks render a town around."""
+    poses = np.tile(np.eye(4), (frames, 1, 1))
+    for i, a in enumerate(np.arange(frames) * step / radius):
+        fwd = np.array([-np.sin(a), 0.0, np.cos(a)])
+        poses[i, :3, 0] = [fwd[2], 0.0, -fwd[0]]
+        poses[i, :3, 1] = [0.0, 1.0, 0.0]
+        poses[i, :3, 2] = fwd
+        poses[i, :3, 3] = [radius * np.cos(a) - radius, 0.0, radius * np.sin(a)]
+    return poses
+
+
 def rebase(path: CameraPath, T: np.ndarray) -> CameraPath:
     """Apply the rigid transform ``T`` (4x4) to the poses and the route."""
     R, t = T[:3, :3], T[:3, 3]

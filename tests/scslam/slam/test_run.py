@@ -23,6 +23,7 @@ from scslam.slam.frontends import GroundTruthFrontEnd, build_front_end
 from scslam.slam.run import default_run_dir, run_slam
 from scslam.slam.settings import resolve_run_config
 from scslam.synth import synthesize_sequence
+from scslam.synth.trajectories import circle_poses
 from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses
 
 REPO = Path(__file__).resolve().parents[3]
@@ -34,17 +35,6 @@ EVERY_OUTPUT = [
     "trajectory_top_view.png", "segment_errors.png", "mesh_top_view.png",
 ]
 
-
-def circle_poses(radius=20.0, step=2.5, frames=60) -> np.ndarray:
-    """``T_world_cam`` round a circle in the x-z plane (KITTI axes, y down), camera forward = tangent."""
-    poses = np.tile(np.eye(4), (frames, 1, 1))
-    for i, a in enumerate(np.arange(frames) * step / radius):
-        fwd = np.array([-np.sin(a), 0.0, np.cos(a)])
-        poses[i, :3, 0] = [fwd[2], 0.0, -fwd[0]]
-        poses[i, :3, 1] = [0.0, 1.0, 0.0]
-        poses[i, :3, 2] = fwd
-        poses[i, :3, 3] = [radius * np.cos(a) - radius, 0.0, radius * np.sin(a)]
-    return poses
 
 
 @pytest.fixture(scope="module")
