@@ -33,18 +33,16 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+# bench_real_video sits beside this script, whose folder Python puts first on sys.path
+from bench_real_video import SHIPPED, ate_of, chosen_sequences, config, real_footage_args
 
-from bench_real_video import SHIPPED, ate_of, chosen_sequences, config, real_footage_args  # noqa: E402
-
-from scslam.evaluation.loops import REVISIT_ANGLE_DEG, revisit_pairs  # noqa: E402
-from scslam.runtime import cpu_model  # noqa: E402
+from scslam.evaluation.loops import REVISIT_ANGLE_DEG, revisit_pairs
+from scslam.runtime import cpu_model
 
 #: A loop between two frames closer than this (metres) with orientations within
 #: :data:`REVISIT_DEG` is a true revisit indoors (7-Scenes, HoloLens) ...
