@@ -175,7 +175,7 @@ def network_front_end(cfg, weights: str, size: tuple[int, int], device: str = "c
 
 
 def child_slam(spec: dict) -> dict:
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
 
     t0 = time.perf_counter()
     cfg = run_config(spec)

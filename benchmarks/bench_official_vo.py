@@ -220,9 +220,9 @@ def _bare_seconds(predictor, kind: str, sizes: Counter, reps: int = 3) -> float:
 def child_slam(spec: dict) -> dict:
     import torch
 
+    from scslam.app.run import run_slam
     from scslam.config import load_config
     from scslam.slam.frontends import network_front_end
-    from scslam.slam.run import run_slam
 
     t0, cpu0 = time.perf_counter(), cpu_seconds()
     cfg = load_config([], spec["overrides"])

@@ -103,8 +103,8 @@ def main() -> None:
 
     import torch
 
+    from scslam.app.run import run_slam
     from scslam.config import Config
-    from scslam.slam.run import run_slam
     from scslam.synth import synthesize_sequence
     from scslam.trajectory import write_kitti_poses
 

@@ -123,7 +123,7 @@ def played_back(name: str, overrides: dict, folder: Path) -> dict:
 
 
 def run_one(name: str, label: str, overrides: dict, out: Path, weights: Path, adapt: bool) -> dict:
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
     from scslam.trajectory import read_kitti_poses
 
     cfg = config(overrides)

@@ -147,7 +147,7 @@ def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, 
     """One run; with ``adapt`` and ``reuse``, the adapted weights and record of an earlier run
     folder ``reuse/<name>/adapt`` (``adapted.pth``, ``adapted.json``: adaptation is deterministic)
     and the time it took then, instead of adapting again."""
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
     from scslam.trajectory import read_kitti_poses
 
     cfg = config(overrides)

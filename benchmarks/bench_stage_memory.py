@@ -63,13 +63,13 @@ def _wrap(owner, name: str, label: str) -> None:
 
 def child(spec: dict) -> dict:
     import backend.mapping as backend_mapping
+    import scslam.app.run as run
     import scslam.evaluation.map_score as map_score
     import scslam.evaluation.mesh as mesh
     import scslam.report as report
     import scslam.slam.api as api
     import scslam.slam.mapping as mapping
-    import scslam.slam.run as run
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
 
     for owner, name, label in (
         (run, "_track", "frame loop and solve"), (api.Slam, "finish", "  solve"),

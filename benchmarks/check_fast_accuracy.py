@@ -105,8 +105,8 @@ def main() -> None:
     from bench_e2e import network_front_end
 
     from frontend.networks.checkpoints import load_depth_net
+    from scslam.app.run import run_slam
     from scslam.evaluation import evaluate_odometry
-    from scslam.slam.run import run_slam
     from scslam.synth import synthesize_sequence
 
     _, meta = load_depth_net(args.weights)

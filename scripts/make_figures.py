@@ -29,8 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from backend.mapping import write_mesh_image  # noqa: E402
 from frontend.inference import DepthPredictor  # noqa: E402
+from scslam.app.demo import SEQUENCE, SHIPPED_WEIGHTS  # noqa: E402
 from scslam.datasets import open_sequence  # noqa: E402
-from scslam.demo import SEQUENCE, SHIPPED_WEIGHTS  # noqa: E402
 from scslam.io import write_with  # noqa: E402
 from scslam.slam.frontends import read_depth_png  # noqa: E402
 

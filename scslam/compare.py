@@ -275,7 +275,7 @@ def compare_runs(run_dirs: Sequence[str | os.PathLike], align: str | None = None
     alignment, in that reference's units (a warning names the runs without ground truth).
 
     Args:
-        run_dirs: run folders written by :func:`scslam.slam.run.run_slam`.
+        run_dirs: run folders written by :func:`scslam.app.run.run_slam`.
         align: ``none | scale | 6dof | 7dof`` for every run; default each run's ``eval.align``
             (the first run's without ground truth).
         gt: a KITTI (one pose per frame) or TUM (matched by timestamp to the runs' ``.tum``

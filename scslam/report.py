@@ -34,7 +34,7 @@ if TYPE_CHECKING:  # for the annotations only: importing the system would pull i
 
 TOP_VIEW_FILE = "trajectory_top_view.png"
 SEGMENT_FILE = "segment_errors.png"
-#: The run's mesh ray-cast from above (written by :func:`scslam.slam.run.run_slam`, shown in the report).
+#: The run's mesh ray-cast from above (written by :func:`scslam.app.run.run_slam`, shown in the report).
 MESH_VIEW_FILE = "mesh_top_view.png"
 
 
@@ -134,7 +134,7 @@ def write_run_report(
         cfg: the run's :class:`scslam.config.Config`.
         timings: seconds per stage so far; elapsed: seconds since the run started.
         map_score: the mesh F-score against a synthetic scene or measured depth
-            (:func:`scslam.slam.outputs.score_map`), the ``map`` entry; None: not scored.
+            (:func:`scslam.app.outputs.score_map`), the ``map`` entry; None: not scored.
         tracking_seconds: wall-clock seconds of the frame loop (``timing.tracking_s`` and
             ``tracking_frames_per_s``; ``frames_per_s`` counts ``elapsed``, the whole run so far).
         warnings: what went wrong without stopping the run, the ``warnings`` entry (listed in the
@@ -343,7 +343,7 @@ def _metres(x: Any) -> str:
 
 
 def _depth_map_lines(score: Mapping[str, Any]) -> list[str]:
-    """The map scored against measured depth (:func:`scslam.slam.outputs.score_depth_map_of_run`)."""
+    """The map scored against measured depth (:func:`scslam.app.outputs.score_depth_map_of_run`)."""
     lines = ["", "## Map", ""]
     if "error" in score:
         return lines + [f"- mesh against the measured depth: not scored ({score['error']})"]

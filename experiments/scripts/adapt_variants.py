@@ -38,7 +38,7 @@ def sequence_config(name: str, sets: list[str]):
 def main() -> None:
     import bench_real_video as brv
 
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
     from scslam.training.adapt import adapt_weights
 
     p = argparse.ArgumentParser()

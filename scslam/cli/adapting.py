@@ -85,9 +85,9 @@ def adapt_source(args: argparse.Namespace) -> dict:
 
 
 def cmd_adapt(args: argparse.Namespace) -> int:
+    from scslam.app.settings import resolve_run_config
     from scslam.cli.commands import load_cfg
     from scslam.runtime import resolve_device, seed_everything, set_threads
-    from scslam.slam.settings import resolve_run_config
     from scslam.training.adapt import adapt_weights, find_reusable
 
     console = getattr(args, "console", None) or Console()

@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from scslam import __version__
+from scslam.app.stopping import raise_on_stop_signals, signal_name, signal_of
 from scslam.cli.adapting import add_adapt_parser
 from scslam.cli.commands import (
     cmd_compare,
@@ -30,7 +31,6 @@ from scslam.cli.console import Console, Progress, route_library_log
 from scslam.cli.viz import add_view_parser, add_viz_args
 from scslam.errors import ScslamError
 from scslam.openmp import OMP_WAIT_POLICY, prefer_passive_wait  # noqa: F401 - OMP_WAIT_POLICY re-exported
-from scslam.slam.stopping import raise_on_stop_signals, signal_name, signal_of
 
 #: Examples and the most used settings, shown by ``scslam run --help``.
 RUN_EXAMPLES = """examples:

@@ -263,9 +263,9 @@ def _settings_summary(cfg) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from scslam.app.run import LOG_FILE, run_slam
+    from scslam.app.settings import resolve_run_config
     from scslam.io import write_text
-    from scslam.slam.run import LOG_FILE, run_slam
-    from scslam.slam.settings import resolve_run_config
 
     console = getattr(args, "console", None) or Console()
     if not (args.sequence or args.input or args.kitti_root or args.config
@@ -357,9 +357,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from scslam.app.demo import run_demo
     from scslam.cli.viz import run_observer
     from scslam.config import Config
-    from scslam.demo import run_demo
 
     with run_observer(args, Config()) as observer, Progress("demo: rendering") as bar, \
             Progress("demo: SLAM") as run_bar:

@@ -1,4 +1,6 @@
-"""The SLAM system: the one package that wires :mod:`frontend` to :mod:`backend`.
+"""The SLAM system, the streaming library: the one package that wires :mod:`frontend` to
+:mod:`backend`. It knows no command line, report, evaluation or training; running a whole job
+(run folders, adaptation, metrics, reports, stop signals) is :mod:`scslam.app`, above it.
 
 =================  ==========================================================================
 ``api``            :class:`Slam` (the public streaming API) and :class:`SlamResult`
@@ -6,14 +8,11 @@
 ``frontends``      :class:`NetworkFrontEnd`, :class:`GroundTruthFrontEnd`, ``build_front_end``
 ``keyframes``      :class:`KeyframeRecord`, :class:`KeyframeStore` (in memory, or spilled to npz)
 ``mapping``        TSDF map of the keyframes after the solve: PLY files or open3d in memory
-``outputs``        trajectories, ``keyframes.json``, ``loops.json``, synthetic map scoring
-``run``            :func:`run_slam`: a data set through :class:`Slam` into a run folder
+``outputs``        what :meth:`SlamResult.save` writes: trajectories, ``keyframes.json``, ``loops.json``
 ``observer``       :class:`SlamObserver`: the hook an onlooker (``scslam.viz``) hears the run through
-``settings``       the app's config onto the library dataclasses, ``scslam run``'s options
+``settings``       the config's sections as the front end's and back end's dataclasses
 ``threads``        :class:`Prefetcher` (frames read ahead), ``heap_trimmer``
-``frame_loop``     the frames of a run through :class:`Slam`, then the solve
-``run_folder``     the run folder made ready, the partial trajectory written while tracking
-``stopping``       :class:`StopSignals`: SIGINT, SIGTERM, SIGHUP recorded while a run lasts
+``data_checks``    warnings about the frames a run was given (skipped, dark, too few)
 ``timing``         :class:`StageTimer`: seconds per stage, ``with timer.stage("map"):``
 =================  ==========================================================================
 
@@ -32,9 +31,7 @@ _EXPORTS = {
     "build_front_end": "frontends",
     "KeyframeRecord": "keyframes", "KeyframeStore": "keyframes",
     "MapSummary": "mapping", "InMemoryMap": "mapping", "build_map": "mapping",
-    "RunResult": "run", "run_slam": "run", "read_frames": "run", "default_run_dir": "run",
     "SlamObserver": "observer",
-    "resolve_run_config": "settings",
     "StageTimer": "timing",
 }
 

@@ -1,7 +1,7 @@
 """What the streaming system tells an onlooker while it runs: the observer hook.
 
 A :class:`SlamObserver` is handed to :class:`~scslam.slam.api.Slam` (``observer=``) or
-:func:`~scslam.slam.run.run_slam`; the system calls its methods as the run goes::
+:func:`~scslam.app.run.run_slam`; the system calls its methods as the run goes::
 
     start(K, size, timestamps, gt)  run_slam, before the first frame (gt: None without ground truth)
     frame(...)                      every frame tracked, in order (its f2f pose, image, time)

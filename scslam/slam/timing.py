@@ -15,7 +15,7 @@ import contextlib
 import time
 from collections.abc import Callable, Iterator
 
-#: Stage names of :attr:`scslam.slam.run.RunResult.timings`, in pipeline order: wall-clock seconds
+#: Stage names of :attr:`scslam.app.run.RunResult.timings`, in pipeline order: wall-clock seconds
 #: of the main thread, so they add up to the run's time. ``read`` and ``loops`` count only the
 #: waits for the background reader and loop detector (``runtime.prefetch``, ``loops.background``).
 STAGES = ("setup", "read", "networks", "tracker", "memory", "loops", "graph", "map", "write", "report")

@@ -110,7 +110,7 @@ def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
 
 @pytest.mark.slow
 def test_a_run_with_adapt_reports_before_and_after_and_a_rerun_reuses(clip, tmp_path):
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
 
     cfg = clip_config(clip, steps=2, teacher="none")
     first = run_slam(cfg, tmp_path / "run", weights=SHIPPED, adapt=True)

@@ -126,7 +126,7 @@ def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_so
 
 @pytest.mark.slow
 def test_a_refused_adaptation_gives_the_run_without_adaptation(clip, tmp_path, monkeypatch):
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
     from scslam.training import adapt_judge
 
     monkeypatch.setattr(adapt_judge, "JUDGE_MARGIN", 1.0)  # no adaptation can be shown to help

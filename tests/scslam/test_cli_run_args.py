@@ -34,7 +34,7 @@ def test_a_missing_colour_camera_suggests_the_one_the_sequence_has(shared_data, 
 
 
 def test_camera_flag_reaches_the_config(monkeypatch, tmp_path, capsys):
-    import scslam.slam.run
+    import scslam.app.run
     from scslam.errors import DatasetError
 
     seen = {}
@@ -43,7 +43,7 @@ def test_camera_flag_reaches_the_config(monkeypatch, tmp_path, capsys):
         seen["camera"] = cfg.data.camera
         raise DatasetError("stopped by the test")
 
-    monkeypatch.setattr(scslam.slam.run, "run_slam", fake_run)
+    monkeypatch.setattr(scslam.app.run, "run_slam", fake_run)
     line = one_line_error(capsys, ["run", "--sequence", "06", "--kitti-root", str(tmp_path), "--camera", "0",
                                    "--out", str(tmp_path / "r")])
     assert seen["camera"] == 0 and "stopped by the test" in line

@@ -107,7 +107,7 @@ def test_hololens_depth_every_fifth_image(shared_data):
 
 
 def test_a_short_7scenes_run_scores_its_map(shared_data, tmp_path):
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
 
     cfg = Config()
     cfg.data.kind, cfg.data.root, cfg.data.max_frames = "7scenes", str(shared_data / "7scenes_redkitchen"), 30

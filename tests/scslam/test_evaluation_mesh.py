@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from scslam.app.outputs import score_synthetic_map
+from scslam.app.run import run_slam
 from scslam.config import Config
 from scslam.datasets import open_from_config
 from scslam.errors import ConfigError, EvaluationError
@@ -34,8 +36,6 @@ from scslam.evaluation.mesh import (
     visible_points,
 )
 from scslam.slam.frontends import read_depth_png
-from scslam.slam.outputs import score_synthetic_map
-from scslam.slam.run import run_slam
 from scslam.synth import synthesize_sequence
 from scslam.trajectory import read_kitti_poses
 

@@ -12,9 +12,9 @@ import json
 import numpy as np
 import pytest
 
+from scslam.app.run import run_slam
 from scslam.config import Config
 from scslam.errors import ConfigError
-from scslam.slam.run import run_slam
 from scslam.synth import SyntheticSequence, write_sequence
 from scslam.trajectory import read_kitti_poses
 

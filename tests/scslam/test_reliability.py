@@ -17,14 +17,14 @@ import cv2
 import numpy as np
 import pytest
 
+from scslam.app.run import read_frames, run_slam
+from scslam.app.settings import resolve_run_config
 from scslam.cli import main
 from scslam.config import load_config
 from scslam.datasets import ImageFolder
 from scslam.errors import DatasetError, OutputError
 from scslam.io import prepare_run_dir, write_text
 from scslam.slam.frontends import GroundTruthFrontEnd
-from scslam.slam.run import read_frames, run_slam
-from scslam.slam.settings import resolve_run_config
 from scslam.trajectory import read_kitti_poses, read_tum
 
 W, H, N = 64, 32, 12

@@ -45,9 +45,9 @@ def test_revisit_radius_follows_the_data(shared_data, tmp_path):
     import json
     import shutil
 
+    from scslam.app.run import run_slam
     from scslam.config import Config
     from scslam.evaluation.loops import OUTDOOR_REVISIT_M, revisit_radius
-    from scslam.slam.run import run_slam
 
     room = np.repeat(np.eye(4)[None], 3, axis=0)
     room[:, :3, 3] = [[0, 0, 0], [1.2, 0.0, 0.0], [1.2, 1.6, 0.0]]  # 2 m across

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from scslam.app.run import run_slam
+from scslam.app.settings import resolve_run_config
 from scslam.cli import main
 from scslam.config import load_config
 from scslam.slam.observer import SlamObserver
-from scslam.slam.run import run_slam
-from scslam.slam.settings import resolve_run_config
 from scslam.trajectory import write_kitti_poses
 
 REPO = Path(__file__).resolve().parents[2]

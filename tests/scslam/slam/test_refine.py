@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import pytest
 
+from scslam.app.demo import SEQUENCE, demo_config
+from scslam.app.run import run_slam
 from scslam.config import Config, load_config
-from scslam.demo import SEQUENCE, demo_config
 from scslam.errors import ConfigError
-from scslam.slam.run import run_slam
 from scslam.slam.settings import refine_config
 from scslam.synth import synthesize_sequence
 

@@ -1,5 +1,5 @@
-"""The app's settings onto the library dataclasses, and ``scslam run``'s options onto the config
-(:mod:`scslam.slam.settings`)."""
+"""The config's sections onto the library dataclasses (:mod:`scslam.slam.settings`); ``scslam
+run``'s options onto the config are tested in ``tests/scslam/app/test_run_options.py``."""
 
 from __future__ import annotations
 
@@ -19,7 +19,6 @@ from scslam.slam.settings import (
     loop_closure_config,
     pose_graph_config,
     refine_config,
-    resolve_run_config,
     tracker_config,
     tsdf_config,
 )
@@ -62,35 +61,3 @@ def test_bad_section_values_name_the_key():
     cfg.tsdf.voxel_size = -1.0
     with pytest.raises(ConfigError, match="tsdf.voxel_size"):
         tsdf_config(cfg)
-
-
-def test_kitti_root_from_option_then_config_then_environment(tmp_path):
-    env = {"KITTI_ODOMETRY_ROOT": "/from/env"}
-    cfg = Config()
-    assert resolve_run_config(cfg, sequence="06", environ=env).data.root == "/from/env"
-    cfg.data.root = "/from/config"
-    got = resolve_run_config(cfg, sequence="06", environ=env)
-    assert (got.data.root, got.data.sequence, got.data.kind) == ("/from/config", "06", "kitti_odometry")
-    assert resolve_run_config(cfg, sequence="06", kitti_root="/from/option", environ=env).data.root == "/from/option"
-    assert cfg.data.sequence == "09" and cfg.data.root == "/from/config"  # the input is not modified
-    with pytest.raises(ConfigError) as err:
-        resolve_run_config(Config(), sequence="06", environ={})
-    assert all(s in str(err.value) for s in ("--kitti-root", "data.root", "KITTI_ODOMETRY_ROOT"))
-    assert resolve_run_config(Config(), weights="w.pth", environ=env).run.weights == "w.pth"
-
-
-def test_own_footage_needs_intrinsics(tmp_path):
-    (tmp_path / "images").mkdir()
-    video = tmp_path / "clip.mp4"
-    video.write_bytes(b"")
-    got = resolve_run_config(Config(), input_path=tmp_path / "images", intrinsics="cam.yaml")
-    assert (got.data.kind, got.data.root, got.data.intrinsics) == ("folder", str(tmp_path / "images"), "cam.yaml")
-    assert resolve_run_config(Config(), input_path=video, intrinsics="cam.yaml").data.kind == "video"
-    with pytest.raises(ConfigError, match="--intrinsics"):
-        resolve_run_config(Config(), input_path=video)
-    with pytest.raises(ConfigError, match="not both"):
-        resolve_run_config(Config(), input_path=video, intrinsics="cam.yaml", sequence="09")
-    with pytest.raises(ConfigError, match="no such"):
-        resolve_run_config(Config(), input_path=tmp_path / "missing", intrinsics="cam.yaml")
-    with pytest.raises(ConfigError, match="only used with --input"):
-        resolve_run_config(Config(), sequence="09", intrinsics="cam.yaml", environ={"KITTI_ODOMETRY_ROOT": "x"})

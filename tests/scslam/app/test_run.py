@@ -15,13 +15,13 @@ import pytest
 
 from frontend.networks import build_depth_net, build_pose_net
 from frontend.networks.checkpoints import save_checkpoint
+from scslam.app.run import default_run_dir, run_slam
+from scslam.app.settings import resolve_run_config
 from scslam.config import Config, load_config
 from scslam.errors import DatasetError, EvaluationError, OutputError
 from scslam.export import export
 from scslam.report import F2F, OPT, compare_runs
 from scslam.slam.frontends import GroundTruthFrontEnd, build_front_end
-from scslam.slam.run import default_run_dir, run_slam
-from scslam.slam.settings import resolve_run_config
 from scslam.synth import synthesize_sequence
 from scslam.trajectory import read_kitti_poses, read_tum, write_kitti_poses
 
@@ -208,12 +208,12 @@ def test_a_keyboard_interrupt_raised_while_finishing_leaves_after_the_trajectori
                                                                                   monkeypatch):
     # raised by code (a handler of the caller's), not a signal: those are recorded while the run
     # finishes (tests/scslam/test_interruptions.py)
-    import scslam.slam.run
+    import scslam.app.run
 
     def ctrl_c(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(scslam.slam.run, "_write_map", ctrl_c)
+    monkeypatch.setattr(scslam.app.run, "_write_map", ctrl_c)
     with pytest.raises(KeyboardInterrupt):
         run_slam(loop_config(loop_root, data__max_frames=12, loops__enabled=False), tmp_path / "run")
     assert read_kitti_poses(tmp_path / "run" / "trajectory_opt.txt").shape == (12, 4, 4)  # written first
@@ -429,7 +429,7 @@ def test_heap_is_handed_back_between_the_steps_after_the_frame_loop(loop_root, t
 
 
 def test_the_front_end_is_released_before_the_map_and_the_scores(loop_root, tmp_path, monkeypatch):
-    import scslam.slam.run as run_module
+    import scslam.app.run as run_module
     from scslam.datasets import open_from_config
 
     cfg = loop_config(loop_root, loops__enabled=False, data__max_frames=12)

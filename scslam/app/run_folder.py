@@ -1,4 +1,4 @@
-"""The run folder of :func:`scslam.slam.run.run_slam`: made ready for a run, the partial
+"""The run folder of :func:`scslam.app.run.run_slam`: made ready for a run, the partial
 trajectory rewritten while the run tracks, and the temporary files a killed run leaves.
 
 What each way of ending leaves in the folder is listed in ``docs/running.md`` ("Interruptions").
@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from scslam.app.outputs import PARTIAL_FILES, RUN_FILES, write_partial_trajectory
 from scslam.errors import OutputError
 from scslam.io import prepare_run_dir
-from scslam.slam.outputs import PARTIAL_FILES, RUN_FILES, write_partial_trajectory
 
 #: Folder of the run that holds the spilled keyframes while the run lasts.
 KEYFRAME_DIR = "keyframes"
@@ -52,7 +52,7 @@ def prepare_folder(path: str | os.PathLike, overwrite: bool) -> Path:
 
 
 class PartialTrajectory:
-    """The run's partial trajectory (:data:`~scslam.slam.outputs.PARTIAL_FILES` in ``out``): the
+    """The run's partial trajectory (:data:`~scslam.app.outputs.PARTIAL_FILES` in ``out``): the
     frame-to-frame poses tracked so far, rewritten every ``every`` frames (0: never).
 
     Args:

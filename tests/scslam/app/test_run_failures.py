@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from scslam.app.run import run_slam
 from scslam.config import Config
-from scslam.slam.run import run_slam
 
 REPO = Path(__file__).resolve().parents[3]
 SHIPPED = REPO / "weights" / "scslam-synth-r18-224x64.pth"

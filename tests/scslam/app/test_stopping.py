@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from scslam.slam.stopping import Interrupted, StopSignals, raise_on_stop_signals, signal_of
+from scslam.app.stopping import Interrupted, StopSignals, raise_on_stop_signals, signal_of
 
 pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="POSIX signals")
 

@@ -75,7 +75,7 @@ def test_demo_with_a_weights_file_and_a_missing_one(tmp_path, capsys):
 @pytest.mark.slow
 def test_shipped_weights_are_small_and_drive_the_default_demo(tmp_path, capsys):
     from frontend.networks.checkpoints import inspect_weights
-    from scslam.demo import SHIPPED_WEIGHTS
+    from scslam.app.demo import SHIPPED_WEIGHTS
 
     assert SHIPPED_WEIGHTS.is_file(), f"{SHIPPED_WEIGHTS} missing from the checkout"
     assert SHIPPED_WEIGHTS.stat().st_size <= 60e6

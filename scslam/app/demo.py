@@ -107,7 +107,7 @@ def run_demo(out_dir: str | os.PathLike = "runs/demo", frames: int = 560, seed: 
     Raises:
         ConfigError: the weights file is missing (checked before anything is written).
     """
-    from scslam.slam.run import run_slam
+    from scslam.app.run import run_slam
 
     wpath = None
     if not ground_truth:

@@ -20,6 +20,12 @@ from typing import Any
 
 import numpy as np
 
+from scslam.app.frame_loop import Progress, read_frames
+from scslam.app.frame_loop import Tracked as _Tracked
+from scslam.app.frame_loop import track as _track
+from scslam.app.outputs import PARTIAL_FILES, score_map, solver_json
+from scslam.app.run_folder import KEYFRAME_DIR, LOG_FILE, PartialTrajectory, prepare_folder
+from scslam.app.stopping import StopSignals, signal_name
 from scslam.config import Config, check_config, write_resolved_config
 from scslam.datasets import Sequence, frames_found, open_from_config
 from scslam.errors import ConfigError, DatasetError, OutputError, ScslamError
@@ -27,23 +33,11 @@ from scslam.io import write_json
 from scslam.slam import threads
 from scslam.slam.api import Slam, SlamResult
 from scslam.slam.data_checks import skipped_warning
-from scslam.slam.frame_loop import Progress, read_frames
-from scslam.slam.frame_loop import Tracked as _Tracked
-from scslam.slam.frame_loop import track as _track
 from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings, release_front_end
 from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
 from scslam.slam.mapping import MapCancelled, MapSummary
 from scslam.slam.observer import SlamObserver
-from scslam.slam.outputs import (
-    PARTIAL_FILES,
-    keyframes_json,
-    loops_json,
-    score_map,
-    solver_json,
-    write_trajectories,
-)
-from scslam.slam.run_folder import KEYFRAME_DIR, LOG_FILE, PartialTrajectory, prepare_folder
-from scslam.slam.stopping import StopSignals, signal_name
+from scslam.slam.outputs import keyframes_json, loops_json, write_trajectories
 from scslam.slam.timing import STAGES, StageTimer
 
 __all__ = ["KEYFRAME_DIR", "LOG_FILE", "RunResult", "default_run_dir", "read_frames", "run_slam"]
@@ -61,7 +55,7 @@ class RunResult:
         loops_verified / loops_accepted / loops_used: candidates verified, accepted by
             verification, and kept by the solver (GNC weight >= 0.5).
         interrupted: the run was stopped by a stop signal (Ctrl-C's SIGINT, SIGTERM, SIGHUP: see
-            :mod:`scslam.slam.stopping`) or a KeyboardInterrupt; every output (trajectories, map,
+            :mod:`scslam.app.stopping`) or a KeyboardInterrupt; every output (trajectories, map,
             report, plots) holds the frames tracked so far. A second signal while the run finished
             skipped the map and the plots (named in ``warnings``).
         signal: the name of the first stop signal (``"SIGTERM"``), None when not interrupted.
@@ -121,7 +115,7 @@ def default_run_dir(cfg: Config) -> Path:
 
 
 def _prepare_folder(cfg: Config, out_dir: str | os.PathLike | None, overwrite: bool) -> Path:
-    """The run folder (:func:`~scslam.slam.run_folder.prepare_folder`; default :func:`default_run_dir`)."""
+    """The run folder (:func:`~scslam.app.run_folder.prepare_folder`; default :func:`default_run_dir`)."""
     return prepare_folder(out_dir if out_dir is not None else default_run_dir(cfg), overwrite)
 
 
@@ -326,7 +320,7 @@ def run_slam(
     """Run the whole system on the sequence ``cfg.data`` describes and write the run folder.
 
     Args:
-        cfg: resolved config (see :func:`~scslam.slam.settings.resolve_run_config`); ``data``
+        cfg: resolved config (see :func:`~scslam.app.settings.resolve_run_config`); ``data``
             picks the frames, ``tracker``, ``pose_graph``, ``loops``, ``tsdf`` and ``run`` the rest.
         out_dir: run folder (default :func:`default_run_dir`).
         weights: weights file (overrides ``run.weights``; implies ``run.front_end=network``).
@@ -347,7 +341,7 @@ def run_slam(
     Returns:
         A :class:`RunResult`. A stop signal during tracking (Ctrl-C's SIGINT, SIGTERM, SIGHUP; in
         the main thread, where they are not ignored or handled by someone else: see
-        :class:`~scslam.slam.stopping.StopSignals`) stops reading after the frame at hand, solves
+        :class:`~scslam.app.stopping.StopSignals`) stops reading after the frame at hand, solves
         the graph of what was tracked and writes every output of the frames tracked so far:
         trajectories, map, report and plots (``interrupted=True``, ``signal``). Until the function
         returns, no further signal raises: a second one makes the steps left quick (no map,
@@ -357,7 +351,7 @@ def run_slam(
         it leaves this function with the files written until then (the trajectories first).
 
     While tracking, the frame-to-frame trajectory so far is rewritten every ``run.partial_every``
-    frames (:data:`~scslam.slam.outputs.PARTIAL_FILES`), removed once the trajectories are
+    frames (:data:`~scslam.app.outputs.PARTIAL_FILES`), removed once the trajectories are
     written: what a kill no handler sees (SIGKILL, a power cut) leaves. When the run fails, the
     keyframe spill (which no map will be fused from) is removed; a failure before the
     trajectories are written rewrites the partial trajectory with every frame tracked, and the

@@ -1,4 +1,4 @@
-"""The frame loop of a run (:func:`scslam.slam.run.run_slam`): a sequence's frames, read ahead,
+"""The frame loop of a run (:func:`scslam.app.run.run_slam`): a sequence's frames, read ahead,
 through a :class:`~scslam.slam.api.Slam` until they end, a read error stops them or a stop
 signal asks, then the solve; the partial trajectory rewritten on the way."""
 
@@ -9,12 +9,12 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from scslam.app.run_folder import PartialTrajectory
+from scslam.app.stopping import StopSignals
 from scslam.config import Config
 from scslam.datasets import Frame, Sequence
 from scslam.errors import ConfigError, DatasetError
 from scslam.slam.api import Slam, SlamResult
-from scslam.slam.run_folder import PartialTrajectory
-from scslam.slam.stopping import StopSignals
 from scslam.slam.threads import Prefetcher
 
 Progress = Callable[[int, int | None], Any] | None

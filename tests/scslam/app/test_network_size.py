@@ -11,11 +11,11 @@ import pytest
 from frontend.inference import aspect_change, aspect_warning
 from frontend.networks import build_depth_net, build_pose_net
 from frontend.networks.checkpoints import save_checkpoint
+from scslam.app.run import run_slam
+from scslam.app.settings import resolve_run_config
 from scslam.config import Config, load_config
 from scslam.errors import ConfigError
 from scslam.slam.frontends import front_end_warnings, network_front_end
-from scslam.slam.run import run_slam
-from scslam.slam.settings import resolve_run_config
 from scslam.synth import synthesize_sequence
 
 REPO = Path(__file__).resolve().parents[3]
