@@ -86,12 +86,12 @@ def adapt_source(args: argparse.Namespace) -> dict:
 
 def cmd_adapt(args: argparse.Namespace) -> int:
     from scslam.app.settings import resolve_run_config
-    from scslam.cli.commands import load_cfg
+    from scslam.config import load_config
     from scslam.runtime import resolve_device, seed_everything, set_threads
     from scslam.training.adapt import adapt_weights, find_reusable
 
     console = getattr(args, "console", None) or Console()
-    cfg = resolve_run_config(load_cfg(args), weights=args.weights, **adapt_source(args))
+    cfg = resolve_run_config(load_config(args.config, args.overrides), weights=args.weights, **adapt_source(args))
     note = shipped_weights_note(cfg)
     if note:
         console.info(note)
