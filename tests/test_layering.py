@@ -3,7 +3,13 @@
 (a) ``scslam_common`` imports nothing of ``frontend``, ``backend`` or ``scslam``;
 (b) ``frontend`` and ``backend`` never import ``scslam`` nor each other;
 (c) no module imports a private name (``from x import _y``) of another module, nor anything from a
-    private module (``x._m``) of another package (``__future__`` excepted; tests are exempt).
+    private module (``x._m``) of another package (``__future__`` excepted; tests are exempt);
+(d) inside ``scslam``, the streaming library ``scslam.slam`` imports none of the packages above it
+    (:data:`INNER_FORBIDDEN`), and ``scslam.cli`` and ``scslam.app`` are imported only by the
+    packages :data:`ONLY_IMPORTED_BY` names (tests, benchmarks and experiments are their clients);
+(e) no import cycle between the modules of the product (:data:`PRODUCT`), nor between the
+    sub-packages of ``scslam`` (``slam``, ``app``, ``cli``, ``report``, ...), where importing
+    ``a.b.c`` also imports the packages ``a.b`` and ``a`` (unless they hold the importer).
 
 Imports inside functions count as much as those at the top of a file. Each test lists every
 violation it finds, as ``file:line: what``.
@@ -30,6 +36,22 @@ FORBIDDEN = {
     "backend": ("scslam", "frontend"),
 }
 
+
+#: The packages of the product, whose modules the rules (d) and (e) check.
+PRODUCT = ("scslam_common", "frontend", "backend", "scslam")
+#: What each package inside ``scslam`` may not import: the streaming library knows no command
+#: line, application, report, evaluation, training or viewer.
+INNER_FORBIDDEN = {
+    "scslam.slam": ("scslam.cli", "scslam.app", "scslam.report", "scslam.evaluation", "scslam.training",
+                    "scslam.viz"),
+}
+#: Package -> the only packages of the product that may import it: nothing imports the command
+#: line (but its own ``__main__``); only the command line runs the application. (``scslam``'s lazy
+#: re-exports of ``scslam.run_slam`` name their modules in a string, not in an import.)
+ONLY_IMPORTED_BY = {
+    "scslam.cli": ("scslam.cli",),
+    "scslam.app": ("scslam.app", "scslam.cli"),
+}
 
 #: (file, imported module): private APIs of other projects used on purpose.
 THIRD_PARTY = {
@@ -122,6 +144,81 @@ def private_violations() -> list[str]:
     return [msg for rel, module, msg in private_imports() if (rel, module) not in THIRD_PARTY]
 
 
+def within(module: str, package: str) -> bool:
+    """``module`` is ``package`` or one of its modules."""
+    return module == package or module.startswith(package + ".")
+
+
+def product_files() -> list[Path]:
+    return [p for p in source_files() if module_name(p).split(".")[0] in PRODUCT]
+
+
+def inner_violations() -> list[str]:
+    """Rule (d), as ``file:line: what``."""
+    out = []
+    for path in product_files():
+        me = module_name(path)
+        for line, module, _ in imports(path):
+            for package, banned in INNER_FORBIDDEN.items():
+                hit = [b for b in banned if within(me, package) and within(module, b)]
+                out += [f"{where(path, line)}: {me} imports {module} ({package} may not import {b})" for b in hit]
+            for package, allowed in ONLY_IMPORTED_BY.items():
+                if within(module, package) and not any(within(me, a) for a in allowed):
+                    out.append(f"{where(path, line)}: {me} imports {module} (only {', '.join(allowed)} may)")
+    return out
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Module -> the modules of the product its imports load, at any depth of the file: the module
+    named, a submodule named in ``from package import module``, and the packages above each of
+    those that do not also hold the importer."""
+    files = product_files()
+    known = {module_name(p) for p in files}
+    graph: dict[str, set[str]] = {}
+    for path in files:
+        me = module_name(path)
+        loaded = set()
+        for _, module, names in imports(path):
+            for target in (module, *(f"{module}.{n}" for n in names)):
+                if target in known:
+                    parts = target.split(".")
+                    loaded |= {".".join(parts[:k]) for k in range(1, len(parts) + 1)}
+        graph[me] = {m for m in loaded & known if m != me and not within(me, m)}
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The groups of nodes that reach each other (the strongly connected components over one
+    node), each sorted; nodes missing from ``graph`` have no edges."""
+    reach = {}
+    for node in graph:
+        seen, todo = set(), list(graph[node])
+        while todo:
+            n = todo.pop()
+            if n not in seen:
+                seen.add(n)
+                todo += graph.get(n, ())
+        reach[node] = seen
+    groups = {frozenset(n for n in reach[m] if m in reach.get(n, ())) for m in graph if m in reach[m]}
+    return sorted(sorted(g) for g in groups)
+
+
+def package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """The module graph folded onto the sub-packages (and top-level modules) of ``scslam``:
+    ``scslam.app.run -> scslam.slam.api`` is ``app -> slam``."""
+    out: dict[str, set[str]] = {}
+    for me, targets in graph.items():
+        a = me.split(".")
+        if a[0] != "scslam" or len(a) < 2:
+            continue
+        out.setdefault(a[1], set())
+        for target in targets:
+            b = target.split(".")
+            if b[0] == "scslam" and len(b) > 1 and b[1] != a[1]:
+                out[a[1]].add(b[1])
+    return out
+
+
 def test_the_walk_sees_the_layers():
     names = {module_name(p) for p in source_files()}
     assert {"scslam_common", "frontend", "backend", "scslam", "frontend.train", "frontend.networks.factory"} <= names
@@ -130,6 +227,23 @@ def test_the_walk_sees_the_layers():
 def test_common_frontend_and_backend_do_not_import_the_layers_above_or_beside_them():
     violations = layer_violations()
     assert not violations, "layering violations:\n" + "\n".join(violations)
+
+
+def test_the_streaming_library_imports_no_layer_above_it_and_nothing_imports_the_command_line():
+    violations = inner_violations()
+    assert not violations, "layering violations inside scslam:\n" + "\n".join(violations)
+
+
+def test_no_import_cycle_between_modules():
+    found = cycles(module_graph())
+    assert not found, "import cycles (imports inside functions count):\n" + "\n".join(" <-> ".join(c) for c in found)
+
+
+def test_no_import_cycle_between_the_packages_of_scslam():
+    graph = package_graph(module_graph())
+    assert {"slam", "app", "cli", "training", "evaluation", "report", "viz", "config", "datasets"} <= set(graph)
+    found = cycles(graph)
+    assert not found, "package-level import cycles in scslam:\n" + "\n".join(" <-> ".join(c) for c in found)
 
 
 def test_no_module_imports_private_names_of_another():
@@ -158,3 +272,44 @@ def test_private_rule_on_examples(tmp_path, monkeypatch, text, package, expected
     monkeypatch.setitem(globals(), "REPO", tmp_path)
     monkeypatch.setitem(globals(), "ROOTS", (package.split(".")[0],))
     assert bool(private_violations()) is expected, private_violations()
+
+
+def _tree(tmp_path, files: dict[str, str]) -> None:
+    for rel, text in files.items():
+        path = tmp_path / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+
+
+@pytest.mark.parametrize(("files", "expected"), [
+    ({"scslam/slam/mod.py": "def f():\n    from scslam.report import write_run_report\n"}, 1),
+    ({"scslam/slam/mod.py": "import scslam.training.adapt\n"}, 1),
+    ({"scslam/slam/mod.py": "from scslam.slam import system\n"}, 0),
+    ({"scslam/report.py": "from scslam.cli.console import Console\n"}, 1),
+    ({"scslam/training/x.py": "from scslam.app.run import run_slam\n"}, 1),
+    ({"scslam/cli/x.py": "from scslam.app.run import run_slam\n"}, 0),
+    ({"scslam/cli/__main__.py": "from scslam.cli import main\n"}, 0),
+])
+def test_inner_rules_on_examples(tmp_path, monkeypatch, files, expected):
+    _tree(tmp_path, files)
+    monkeypatch.setitem(globals(), "REPO", tmp_path)
+    assert len(inner_violations()) == expected, inner_violations()
+
+
+def test_cycle_rules_on_examples(tmp_path, monkeypatch):
+    _tree(tmp_path, {
+        "scslam/__init__.py": "", "scslam/a/__init__.py": "", "scslam/b/__init__.py": "",
+        "scslam/a/one.py": "def f():\n    from scslam.b.two import g\n",  # inside a function: counts
+        "scslam/b/two.py": "from scslam.a import one\n",  # the submodule one, and the package scslam.a
+        "scslam/b/three.py": "from scslam.b import two\n",  # its own package: no edge to scslam.b
+        "scslam/c.py": "import scslam.a.one\n",
+    })
+    monkeypatch.setitem(globals(), "REPO", tmp_path)
+    graph = module_graph()
+    assert graph["scslam.b.two"] == {"scslam.a", "scslam.a.one"}
+    assert graph["scslam.b.three"] == {"scslam.b.two"}
+    assert graph["scslam.c"] == {"scslam.a", "scslam.a.one"}
+    assert cycles(graph) == [["scslam.a.one", "scslam.b.two"]]
+    assert package_graph(graph) == {"a": {"b"}, "b": {"a"}, "c": {"a"}}
+    assert cycles(package_graph(graph)) == [["a", "b"]]
+    assert cycles({"x": {"y"}, "y": {"z"}, "z": set()}) == []
