@@ -295,7 +295,7 @@ class Slam:
         if front_end is None:
             if cfg.run.front_end != "network":
                 raise ConfigError(f"run.front_end={cfg.run.front_end}: needs a data set's ground truth; "
-                                  "pass front_end= or use scslam.slam.run_slam")
+                                  "pass front_end= or use scslam.run_slam")
             if device is None:
                 from scslam.runtime import resolve_device
 
