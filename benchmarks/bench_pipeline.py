@@ -91,8 +91,8 @@ def main() -> None:
 
     import torch
 
+    from scslam.app.run import run_slam
     from scslam.config import Config
-    from scslam.slam.run import run_slam
     from scslam.synth import synthesize_sequence
     from scslam.synth.trajectories import circle_poses
     from scslam.trajectory import write_kitti_poses
