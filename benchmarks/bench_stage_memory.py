@@ -76,7 +76,7 @@ def child(spec: dict) -> dict:
         (run, "_write_files", "trajectories, keyframes, loops"), (run, "_write_map", "map (mesh.ply, cloud.ply)"),
         (mapping.SubmapFusion, "integrate", "  TSDF integration"), (mapping.SubmapFusion, "_close", "  submap close"),
         (backend_mapping, "write_mesh_image", "mesh picture"), (report, "evaluate_run", "trajectory evaluation"),
-        (run, "score_synthetic_map", "map score"), (mesh, "read_mesh", "  read meshes"),
+        (run, "score_map", "map score"), (mesh, "read_mesh", "  read meshes"),
         (map_score, "score_synthetic_mesh", "  score"), (map_score, "visible_points", "    visibility"),
         (map_score, "point_to_surface_distance", "    precision distances"), (report, "write_run_report", "report"),
     ):
