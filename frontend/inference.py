@@ -224,10 +224,12 @@ class _Predictor:
             raise FrontendError(f"batch_size: expected a positive integer, got {batch_size!r}")
         self.batch_size = batch_size
         self.device = next(model.parameters()).device
-        #: ``"torch"`` or ``"openvino"`` (:func:`frontend.engines.resolve_engine`).
-        self.engine = resolve_engine(engine, self.device)
-        #: ``"fp32"``, ``"bf16"`` or ``"int8"``: ``precision`` ``auto`` follows ``bf16``.
-        self.precision = resolve_precision(precision, resolve_bf16(bf16, self.kind, self.device), self.engine)
+        bf16_choice = resolve_bf16(bf16, self.kind, self.device)
+        #: ``"torch"``, ``"openvino"`` or ``"ncnn"`` (:func:`frontend.engines.resolve_engine`: ``auto``
+        #: picks per CPU, network and precision).
+        self.engine = resolve_engine(engine, self.device, kind=self.kind, precision=precision, bf16=bf16_choice)
+        #: ``"fp32"``, ``"bf16"`` or ``"int8"``: ``precision`` ``auto`` follows ``bf16`` (fp32 on ncnn).
+        self.precision = resolve_precision(precision, bf16_choice, self.engine)
         self.bf16 = self.precision == "bf16"
         self.cache_dir = None if cache_dir is None else str(cache_dir)
         if not isinstance(engine_torch_threads, int) or engine_torch_threads < 0:
@@ -260,7 +262,7 @@ class _Predictor:
         version = weights_version(self.model)
         if self._engine is None or version != self._engine_version:
             self._engine = build_engine(self.model, self.kind, self.size, self.precision, self.cache_dir,
-                                        threads=torch.get_num_threads())
+                                        threads=torch.get_num_threads(), engine=self.engine)
             self._engine_version = version
         return self._engine
 
@@ -320,7 +322,7 @@ class DepthPredictor(_Predictor):
         bf16: run a bf16 inference copy of the model (:meth:`runner`); None ->
             :data:`DEPTH_BF16_DEFAULT` where the device has fast bf16.
         channels_last: run in channels-last memory format (faster on CPU).
-        engine, precision, cache_dir: :mod:`frontend.engines` (``torch`` or ``openvino``, ...).
+        engine, precision, cache_dir: :mod:`frontend.engines` (``torch``, ``openvino``, ``ncnn``, ``auto``).
         engine_torch_threads: with an engine other than torch, torch's intra-op threads for the
             tensor work around it (resize, normalise, copies); 0 keeps the caller's count. 1 keeps
             torch's OpenMP threads from waking and then spinning against the engine's own threads,

@@ -110,7 +110,7 @@ class RuntimeConfig:
     seed: int = 0
     prefetch: int = 16
     trim_memory: bool = True
-    engine: str = _choice("auto", ("auto", "torch", "openvino"))
+    engine: str = _choice("auto", ("auto", "torch", "openvino", "ncnn"))
     precision: str = _choice("auto", ("auto", "fp32", "bf16", "int8"))
     cache_dir: str = _path()
 

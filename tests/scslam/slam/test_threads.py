@@ -150,7 +150,7 @@ def test_openvino_engine_keeps_torch_work_on_the_calling_thread(monkeypatch, eng
             seen.setdefault("during", []).append(torch.get_num_threads())
             return [np.zeros((len(arrays[0]), 6), np.float32)]
 
-    def build(model, kind, size, precision, cache_dir=None, threads=0):
+    def build(model, kind, size, precision, cache_dir=None, threads=0, engine="openvino"):
         seen["engine_threads"] = threads
         return FakeEngine()
 
