@@ -49,6 +49,57 @@ def network_macs(size: tuple[int, int]) -> tuple[float, float]:
     return out[0], out[1]
 
 
+#: Winograd F(4,3) computes a 4x4 output tile of a 3x3 convolution with 6x6 = 36 multiplications
+#: where direct convolution needs 16 x 9 = 144: 4x fewer (transforms not counted: a lower bound).
+WINOGRAD_F43_GAIN = 144.0 / 36.0
+
+
+def conv_macs_split(net, inputs) -> tuple[float, float]:
+    """Multiply-adds of one forward pass of ``net`` on ``inputs``: ``(in 3x3 stride-1 undilated
+    ungrouped convolutions, everywhere else)``; the first part is what Winograd F(4,3) can do
+    with 4x fewer multiplications. Counted per convolution from its output size (hooks), the rest
+    (other layers) as the whole count minus the convolutions'."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    winograd = [0.0]
+
+    def hook(module, args, output):
+        if (module.kernel_size == (3, 3) and module.stride == (1, 1) and module.dilation == (1, 1)
+                and module.groups == 1):
+            winograd[0] += output.numel() * module.in_channels * 9
+
+    handles = [m.register_forward_hook(hook) for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    try:
+        with FlopCounterMode(display=False) as counter, torch.no_grad():
+            net(*inputs)
+    finally:
+        for h in handles:
+            h.remove()
+    total = counter.get_total_flops() / 2.0
+    return winograd[0], total - winograd[0]
+
+
+def floors_ms(split: tuple[float, float], rate: float) -> tuple[float, float]:
+    """``(direct, Winograd F(4,3))`` floors in ms of a forward pass whose multiply-adds are
+    ``split`` (:func:`conv_macs_split`) at ``rate`` multiply-adds per second."""
+    fast, other = split
+    return 1e3 * (fast + other) / rate, 1e3 * (fast / WINOGRAD_F43_GAIN + other) / rate
+
+
+def network_splits(size: tuple[int, int]) -> dict[str, tuple[float, float]]:
+    """:func:`conv_macs_split` of PoseResNet-18 (one pair) and DispResNet-18 (one image) at ``size``."""
+    import torch
+
+    from frontend.networks.disp_resnet import DispResNet
+    from frontend.networks.pose_resnet import PoseResNet
+
+    w, h = size
+    x = torch.randn(1, 3, h, w)
+    return {"pose": conv_macs_split(PoseResNet(18).eval(), (x, x)),
+            "depth": conv_macs_split(DispResNet(18).eval(), (x,))}
+
+
 def best_of(fn, runs: int = 7) -> float:
     fn()
     ts = []

@@ -31,6 +31,14 @@ shared with other work it is a steadier measure than frames/s. "whole" frames/s 
 random input at every batch size the run used, as often as the run used it ("bare batched"), and
 prints each network stage's time against it. ``--threads`` (default 2) sets torch's and
 OpenVINO's threads in both.
+
+Engines: ``--engines`` (default ``auto openvino ncnn``) are scslam runs with that
+``runtime.engine``, each round running the official loop and then every engine, so all see the
+same machine load. Floors: the fp32 multiply-add rate of this CPU is measured once (oneDNN on
+ResNet-18's 3x3 shapes, ``bench_compute_floor.conv_rate``), and each network stage per frame is
+printed against the networks' multiply-adds at that rate, for direct convolution and for
+Winograd F(4,3) (4x fewer multiplications in the 3x3 stride-1 layers; the transforms are not
+counted, so it is a lower bound).
 """
 
 from __future__ import annotations
@@ -249,7 +257,8 @@ def child_slam(spec: dict) -> dict:
     return {
         "frames": res.frames, "keyframes": res.keyframes, "loops": res.loops_accepted, "seconds": seconds,
         "loop_seconds": sum(timings.get(s, 0.0) for s in ("read", "networks", "tracker", "memory", "loops", "graph")),
-        "timings": timings, "engine": front.pose.engine, "precision": [front.pose.precision, front.depth.precision],
+        "timings": timings, "engine": front.pose.engine, "depth_engine": front.depth.engine,
+        "precision": [front.pose.precision, front.depth.precision],
         "bare_pose": _bare_seconds(front.pose, "pose", pose_sizes),
         "bare_depth": _bare_seconds(front.depth, "depth", depth_sizes),
         "pose_batches": dict(pose_sizes), "depth_batches": dict(depth_sizes), "peak_rss_mib": peak, "cpu_seconds": cpu,
@@ -277,14 +286,54 @@ def fps_list(runs: list[dict]) -> str:
     return ", ".join(f"{r['frames'] / r['seconds']:.2f}" for r in runs)
 
 
-def report(size, official: list[dict], slam: list[dict]) -> None:
+def _ncnn_version() -> str:
+    try:
+        import ncnn
+    except ImportError:
+        return "not installed: runtime.engine ncnn falls back to openvino"
+    return ncnn.__version__
+
+
+def print_engine_summary(size, official: list[dict], slam: dict[str, list[dict]]) -> None:
+    """One line per engine: whole and loop ratios to the official loop, pose stage per frame."""
+    w, h = size
+    o_fps = med([r["frames"] / r["seconds"] for r in official])
+    o_loop = med([r["frames"] / r["loop_seconds"] for r in official])
+    print(f"\n{w}x{h} engines (medians of {len(official)} alternated rounds):")
+    for engine, runs in slam.items():
+        n = runs[0]["frames"]
+        s_fps, s_loop = med([r["frames"] / r["seconds"] for r in runs]), med([r["frames"] / r["loop_seconds"] for r in runs])
+        print(f"  {engine:<9} pose {runs[0]['engine']}, depth {runs[0].get('depth_engine', '?')}: whole "
+              f"{s_fps / o_fps:.2f}x, loop {s_loop / o_loop:.2f}x the official loop; pose net "
+              f"{1e3 * med([r['timings'].get('pose_net', 0.0) for r in runs]) / n:.1f} ms/frame, depth net "
+              f"{1e3 * med([r['timings'].get('depth_net', 0.0) for r in runs]) / n:.1f} ms/frame")
+
+
+def print_floors(runs: list[dict], n: int, splits: dict, rate: float) -> None:
+    """Each network stage per frame against its direct and Winograd F(4,3) floors."""
+    from bench_compute_floor import floors_ms
+
+    for kind, key in (("pose", "pose_net"), ("depth", "depth_net")):
+        passes = sum(int(b) * c for b, c in runs[0][f"{kind}_batches"].items())  # pairs or keyframes
+        direct, winograd = floors_ms(splits[kind], rate)
+        stage = 1e3 * med([r["timings"].get(key, 0.0) for r in runs]) / n
+        per = passes / n
+        print(f"  {kind} net vs floors: stage {stage:.1f} ms/frame; {per:.2f} passes/frame x floor direct "
+              f"{direct:.1f} ms = {per * direct:.1f} ms/frame ({stage / (per * direct) if per else float('nan'):.2f}x), "
+              f"Winograd F(4,3) {winograd:.1f} ms = {per * winograd:.1f} ms/frame "
+              f"({stage / (per * winograd) if per else float('nan'):.2f}x)")
+
+
+def report(size, official: list[dict], slam: list[dict], label: str = "", splits: dict | None = None,
+           rate: float = 0.0) -> None:
     w, h = size
     n = official[0]["frames"]
     o_fps, s_fps = med([r["frames"] / r["seconds"] for r in official]), med([r["frames"] / r["seconds"] for r in slam])
     o_loop = med([r["frames"] / r["loop_seconds"] for r in official])
     s_loop = med([r["frames"] / r["loop_seconds"] for r in slam])
     s = slam[0]
-    print(f"\n{w}x{h}: {n} frames, medians of {len(official)} alternated run(s); scslam engine {s['engine']}, "
+    print(f"\n{w}x{h} {label}: {n} frames, medians of {len(official)} alternated run(s); scslam engine pose/depth "
+          f"{s['engine']}/{s.get('depth_engine', '?')}, "
           f"precision pose/depth {'/'.join(s['precision'])}, {s['keyframes']} keyframes, {s['loops']} loops accepted")
     print(f"  official VO loop  whole {o_fps:6.2f} frames/s   loop {o_loop:6.2f} frames/s   "
           f"(runs: {fps_list(official)})")
@@ -311,6 +360,8 @@ def report(size, official: list[dict], slam: list[dict]) -> None:
         batches = s[f"{kind.split()[0]}_batches"]
         print(f"  {kind}: stage {1e3 * stage / n:.1f} ms/frame, bare engine batched {1e3 * bare / n:.1f} ms/frame "
               f"-> {stage / bare if bare else float('nan'):.2f}x (batches {dict(sorted(batches.items()))})")
+    if splits and rate:
+        print_floors(slam, n, splits, rate)
 
 
 def main() -> None:
@@ -320,6 +371,8 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3, help="alternated runs of each (medians printed)")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads of torch and OpenVINO")
     parser.add_argument("--weights", type=Path, default=SHIPPED, help="weights with DispResNet-18 and PoseResNet-18")
+    parser.add_argument("--engines", nargs="+", default=["auto", "openvino", "ncnn"],
+                        help="runtime.engine of the scslam runs, each alternated with the official loop")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="config override of the scslam runs")
     parser.add_argument("--data", type=Path, default=REPO / "runs" / "bench_official_vo", help="links and weights go here")
@@ -331,6 +384,7 @@ def main() -> None:
         return
     import openvino
     import torch
+    from bench_compute_floor import conv_rate, network_splits
 
     args.data.mkdir(parents=True, exist_ok=True)
     root = ensure_data(args.data, args.frames)
@@ -338,19 +392,32 @@ def main() -> None:
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical CPUs, {args.threads} threads; torch {torch.__version__}, "
           f"openvino {openvino.__version__}; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"frames: {root} (KITTI 06 image_0, 1226x370, played back and forth); networks: {depth.parent} "
-          f"(from {args.weights.name}); scslam overrides: {' '.join(args.overrides) or 'none'}")
+          f"(from {args.weights.name}); scslam overrides: {' '.join(args.overrides) or 'none'}; engines "
+          f"{', '.join(args.engines)} (ncnn {_ncnn_version()})")
+    torch.set_num_threads(args.threads)
+    rate, where = conv_rate(tuple(int(v) for v in args.sizes[0].lower().split("x")))
+    print(f"measured fp32 peak: {rate / 1e9:.0f} GMAC/s (oneDNN, {where}, batch 8, best of 7; "
+          "benchmarks/bench_compute_floor.py); floors below: the networks' multiply-adds at that rate, "
+          "direct convolution and Winograd F(4,3) (4x fewer multiplications in 3x3 stride-1 layers)")
     for text in args.sizes:
         size = [int(v) for v in text.lower().split("x")]
         spec = {"root": str(root), "size": size, "threads": args.threads, "depth": str(depth), "pose": str(pose),
                 "overrides": args.overrides}
-        in_child("slam", {**spec, "warm_only": True})  # converts the networks into the cache (not timed)
-        official, slam = [], []
-        for run in range(args.runs):
+        variants = {engine: {**spec, "overrides": [*args.overrides, f"runtime.engine={engine}"]} for engine in args.engines}
+        for variant in variants.values():
+            in_child("slam", {**variant, "warm_only": True})  # converts the networks into the cache (not timed)
+        official, slam = [], {engine: [] for engine in variants}
+        for run in range(args.runs):  # round by round: the official loop, then each engine
             official.append(in_child("official", spec))
-            slam.append(in_child("slam", spec))
-            print(f"  {text}: run {run + 1}/{args.runs}: official {official[-1]['frames'] / official[-1]['seconds']:.2f}, "
-                  f"scslam {slam[-1]['frames'] / slam[-1]['seconds']:.2f} frames/s", flush=True)
-        report(size, official, slam)
+            line = f"official {official[-1]['frames'] / official[-1]['seconds']:.2f}"
+            for engine, variant in variants.items():
+                slam[engine].append(in_child("slam", variant))
+                line += f", scslam {engine} {slam[engine][-1]['frames'] / slam[engine][-1]['seconds']:.2f}"
+            print(f"  {text}: run {run + 1}/{args.runs}: {line} frames/s", flush=True)
+        splits = network_splits(tuple(size))
+        for engine in variants:
+            report(size, official, slam[engine], f"runtime.engine={engine}", splits, rate)
+        print_engine_summary(size, official, slam)
     print(f"\nload average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
