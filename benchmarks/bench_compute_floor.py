@@ -10,7 +10,9 @@ this CPU reaches on its convolutions. This script measures, in one process:
 - PoseResNet-18's multiply-adds at the size (``torch.utils.flop_counter``);
 - the fastest fp32 rate of the CPU on the network's own 3x3 convolution shapes (oneDNN through
   torch, channels-last, batch 8; best of several runs), and OpenVINO's PoseResNet-18 at batch 8;
-- the floor, multiply-adds over that rate, against the time 2.5x allows.
+- the floor, multiply-adds over that rate, against the time 2.5x allows; and the floor of
+  Winograd F(4,3), which does the 3x3 stride-1 layers' work with 4x fewer multiplications
+  (:func:`conv_macs_split`, :func:`floors_ms`; ``bench_official_vo.py`` prints both per stage).
 
     .venv/bin/python benchmarks/bench_compute_floor.py [--sizes 416x128 832x256] [--threads 2]
 
@@ -167,20 +169,21 @@ def main() -> None:
         except Exception as e:  # noqa: BLE001 - OpenVINO missing: the floor still holds
             print(f"OpenVINO not measured: {e}")
             ov = float("nan")
+        wino = floors_ms(network_splits(size)["pose"], rate)[1]
         rows.append((text, official_ms, official_ms / 2.5, macs, rate, where, 1e3 * macs / rate, ov,
-                     1e3 * depth_macs / rate))
+                     1e3 * depth_macs / rate, wino))
     print(f"\n{cpu_model()}, {args.threads} threads, float32; load average {' '.join(Path('/proc/loadavg').read_text().split()[:3])}\n")
     print("| size | official loop, ms/frame | 2.5x allows, ms/frame | PoseResNet-18 | fastest conv rate here | "
-          "PoseNet floor, ms/frame | OpenVINO PoseNet batch 8, ms/frame | DispResNet-18 floor, ms/keyframe | "
-          "2.5x possible in fp32? |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for text, off, allow, macs, rate, where, floor, ov, depth_floor in rows:
+          "PoseNet floor (direct), ms/frame | PoseNet floor (Winograd F(4,3)), ms/frame | "
+          "OpenVINO PoseNet batch 8, ms/frame | DispResNet-18 floor, ms/keyframe | 2.5x possible in fp32 (direct)? |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for text, off, allow, macs, rate, where, floor, ov, depth_floor, wino in rows:
         left = allow - floor
         verdict = ("no: the pose net alone exceeds it" if left <= 0 else
                    f"only if everything else fits in {left:.1f} ms/frame: the depth network alone takes all of "
                    f"that with a keyframe every {depth_floor / left:.1f} frames")
         print(f"| {text} | {off:.1f} | {allow:.1f} | {macs / 1e9:.2f} GMAC | {rate / 1e9:.0f} GMAC/s ({where}) | "
-              f"{floor:.1f} | {ov:.1f} | {depth_floor:.1f} | {verdict} |")
+              f"{floor:.1f} | {wino:.1f} | {ov:.1f} | {depth_floor:.1f} | {verdict} |")
 
 
 if __name__ == "__main__":

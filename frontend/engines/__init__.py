@@ -11,9 +11,10 @@ by pnnx, fp32 with Winograd convolution, cached the same way.
 - a network in bf16 or int8 (``runtime.precision``, or ``auto`` resolving to bf16, as for depth
   on AVX512-BF16/AMX CPUs): OpenVINO, the one engine that runs them;
 - an fp32 network on a CPU with AVX-512 (``avx512f`` in ``/proc/cpuinfo``): OpenVINO. Measured
-  on a 2-core AMD EPYC (Zen 5, AVX-512), one thread, alternated, under load: PoseResNet-18
-  24.3 ms/pair (OpenVINO batch 8) against ncnn's 32.5 at 416x128, 115.5 against 100.7 at 832x256;
-  with two threads ncnn's spinning threads lost far more than OpenVINO's to the other load;
+  on a 2-core AMD EPYC (Zen 5, AVX-512), 2 threads, ``OMP_WAIT_POLICY=PASSIVE``, engines
+  alternated, under other load: PoseResNet-18 33.0 ms/pair (OpenVINO batch 8) against ncnn's
+  62.3 at 416x128, 99.9 against 135.2 at 832x256; DispResNet-18 fp32 58.3 against 67.3 and 182
+  against 210 (and bf16 depth, the default there, 30.6 and 92.0);
 - an fp32 network on a CPU without AVX-512 (AVX2): ncnn. Measured on a 2-core AVX2 EPYC, quiet
   (issue 38): PoseResNet-18 batch 1 23.0 ms against OpenVINO's 30.3 at 416x128 and 84 against 104
   at 832x256 (against OpenVINO at batch 8: equal at 416x128, 1.2x at 832x256).
