@@ -239,9 +239,12 @@ class NcnnEngine:
 
     def _run_one(self, images: Sequence[np.ndarray]) -> list[np.ndarray]:
         ncnn = _ncnn()
+        # ncnn.Mat(array) wraps the array's memory without copying it: the arrays stay referenced
+        # here until the outputs are extracted (a temporary contiguous copy would be freed first)
+        arrays = [np.ascontiguousarray(image, dtype=np.float32) for image in images]
         with self._net.create_extractor() as ex:
-            for i, image in enumerate(images):
-                ex.input(f"in{i}", ncnn.Mat(np.ascontiguousarray(image, dtype=np.float32)))
+            for i, array in enumerate(arrays):
+                ex.input(f"in{i}", ncnn.Mat(array))
             out = []
             for i, shape in enumerate(self._shapes):
                 ret, mat = ex.extract(f"out{i}")

@@ -4,6 +4,7 @@ a failed conversion, and how ``auto`` and the fallbacks choose it (those run wit
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
 import pytest
@@ -113,6 +114,43 @@ def test_ncnn_cache_reads_the_second_time_and_keeps_only_the_model(tmp_path):
     other_size = PosePredictor(net, (96, 64), engine="ncnn", cache_dir=tmp_path)
     other_size.prepare()  # another size: another entry
     assert other_size.engine_runner().converted and len(_entries(tmp_path)) == 3
+
+
+@pytest.mark.slow
+def test_ncnn_concurrent_conversions_and_a_half_written_entry(tmp_path):
+    _need_ncnn()
+    from frontend.engines.cache import ModelCache
+    from frontend.engines.ncnn_engine import NcnnEngine
+
+    torch.manual_seed(3)
+    net = build_pose_net("posenet").eval()
+    probe = NcnnEngine(net, "pose", SIZE, cache=ModelCache(tmp_path))
+    key = ModelCache.key(**probe._key_parts())
+    (tmp_path / key).mkdir(parents=True)  # a folder at the entry's name, never completed
+    (tmp_path / key / "model.param").write_text("7767517\n")
+    (tmp_path / ".tmp-deadbeef").mkdir()  # a run killed mid-write
+    engines_ = [NcnnEngine(net, "pose", SIZE, cache=ModelCache(tmp_path)) for _ in range(2)]
+    errors: list[BaseException] = []
+
+    def load(engine):
+        try:
+            engine.load()
+        except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=load, args=(e,)) for e in engines_]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert [p.name for p in _entries(tmp_path)] == [key] and (tmp_path / key / MANIFEST).is_file()
+    x = PosePredictor(net, SIZE).preprocess(_images(2))
+    assert not x.is_contiguous()  # channels-last: the engine runs on its own contiguous copies
+    a, b = (e(x[:1].numpy(), x[1:].numpy())[0] for e in engines_)
+    with torch.no_grad():
+        ref = net(x[:1], x[1:]).numpy()
+    assert np.array_equal(a, b) and _rel(a, ref) < 1e-4
 
 
 def test_failed_conversion_is_one_line_and_leaves_no_entry(monkeypatch, tmp_path):
