@@ -4,6 +4,13 @@
     python benchmarks/bench_networks.py --quick     # 416x128 only, fewer runs
     python benchmarks/bench_networks.py --accuracy  # bf16 vs fp32 on KITTI frames
     python benchmarks/bench_networks.py --accuracy --weights FILE   # ... with trained weights
+    python benchmarks/bench_networks.py --engines --threads 2      # OpenVINO against ncnn, alternated
+
+``--engines``: the engines of :mod:`frontend.engines` on PoseResNet-18 and DispResNet-18 with
+random weights, fp32 (and OpenVINO bf16 for depth where the CPU has it), every engine timed once
+a round, ``--runs`` rounds, medians in ms per frame (per pair for the pose network; ncnn runs a
+batch image by image, so it is timed at batch 1). Set ``OMP_WAIT_POLICY=PASSIVE`` as ``scslam``
+does: ncnn's OpenMP threads otherwise spin and, under other load, wait for each other.
 
 Timings: median over ``--runs`` timed forward passes after ``--warmup`` untimed ones, under
 ``torch.inference_mode``, random weights (speed does not depend on them), divided by the batch
@@ -113,6 +120,55 @@ def bench_speed(args: argparse.Namespace) -> None:
                     flush=True,
                 )
     print(f"after: {_load()}")
+
+
+def _engine_candidates(net: torch.nn.Module, kind: str, size: tuple[int, int], threads: int, cache) -> dict:
+    """label -> (engine, batch) of the engines :func:`bench_engines` alternates."""
+    from frontend.engines import cpu_bf16_flags, ncnn_available
+    from frontend.engines.ncnn_engine import NcnnEngine
+    from frontend.engines.openvino_engine import OpenVINOEngine
+
+    out = {"openvino b1": (OpenVINOEngine(net, kind, size, "fp32", cache, threads=threads), 1),
+           "openvino b8": (OpenVINOEngine(net, kind, size, "fp32", cache, threads=threads), 8)}
+    if ncnn_available():
+        out["ncnn (Winograd)"] = (NcnnEngine(net, kind, size, "fp32", cache, threads=threads), 1)
+        out["ncnn, Winograd off"] = (NcnnEngine(net, kind, size, "fp32", cache, threads=threads, winograd=False), 1)
+    if kind == "depth" and cpu_bf16_flags():
+        out["openvino bf16 b8"] = (OpenVINOEngine(net, kind, size, "bf16", cache, threads=threads), 8)
+    return out
+
+
+def bench_engines(args: argparse.Namespace) -> None:
+    """fp32 ms per frame of each engine, alternated round by round (every engine once a round)."""
+    from frontend.engines import ModelCache, cpu_avx512_flags
+
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
+    cache = ModelCache(args.cache_dir or None)
+    threads = torch.get_num_threads()
+    from scslam.runtime import cpu_model
+
+    print(f"{cpu_model()}, {threads} threads, AVX-512 {cpu_avx512_flags()}, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}; random weights and inputs; "
+          f"medians of {args.runs} rounds; {_load()}")
+    for name in ("PoseResNet-18", "DispResNet-18"):
+        kind = "pose" if name.startswith("Pose") else "depth"
+        torch.manual_seed(0)
+        net = NETS[name]().eval()
+        for w, h in sizes:
+            cands = _engine_candidates(net, kind, (w, h), threads, cache)
+            inputs = {label: [np.random.default_rng(0).standard_normal((b, 3, h, w), dtype=np.float32)
+                              for _ in range(1 if kind == "depth" else 2)] for label, (_, b) in cands.items()}
+            for label, (engine, _) in cands.items():
+                engine.load()  # converted once into the cache, then read
+                engine(*inputs[label])  # warm-up
+            times: dict[str, list[float]] = {label: [] for label in cands}
+            for _ in range(args.runs):
+                for label, (engine, batch) in cands.items():
+                    t0 = time.perf_counter()
+                    engine(*inputs[label])
+                    times[label].append(1e3 * (time.perf_counter() - t0) / batch)
+            cells = ", ".join(f"{label} {statistics.median(v):.1f}" for label, v in times.items())
+            print(f"{name} {w}x{h} ms/frame: {cells} ({_load()})", flush=True)
 
 
 def _kitti_frames(data: Path, count: int) -> list[np.ndarray]:
@@ -279,6 +335,11 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="416x128 only, 3 runs")
+    ap.add_argument("--engines", action="store_true",
+                    help="the inference engines (OpenVINO batch 1 / 8, ncnn with and without Winograd, "
+                         "OpenVINO bf16 for depth where native) alternated, fp32 ms/frame, instead of torch modes")
+    ap.add_argument("--threads", type=int, default=0, help="torch's and the engines' threads (0: torch's default)")
+    ap.add_argument("--cache-dir", default="", help="conversion cache of --engines (default: runtime.cache_dir's)")
     ap.add_argument(
         "--accuracy", action="store_true", help="bf16 vs fp32 on KITTI frames instead of timings"
     )
@@ -293,7 +354,11 @@ def main() -> None:
     args = ap.parse_args()
     if args.quick:
         args.sizes, args.runs = "416x128", 3
-    if args.accuracy:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.engines:
+        bench_engines(args)
+    elif args.accuracy:
         bench_accuracy(args)
     else:
         bench_speed(args)
