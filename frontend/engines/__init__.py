@@ -15,9 +15,11 @@ by pnnx, fp32 with Winograd convolution, cached the same way.
   alternated, under other load: PoseResNet-18 33.0 ms/pair (OpenVINO batch 8) against ncnn's
   62.3 at 416x128, 99.9 against 135.2 at 832x256; DispResNet-18 fp32 58.3 against 67.3 and 182
   against 210 (and bf16 depth, the default there, 30.6 and 92.0);
-- an fp32 network on a CPU without AVX-512 (AVX2): ncnn. Measured on a 2-core AVX2 EPYC, quiet
-  (issue 38): PoseResNet-18 batch 1 23.0 ms against OpenVINO's 30.3 at 416x128 and 84 against 104
-  at 832x256 (against OpenVINO at batch 8: equal at 416x128, 1.2x at 832x256).
+- the fp32 pose network on a CPU without AVX-512 (AVX2): ncnn. Measured on a 2-core AVX2 EPYC,
+  quiet (issue 38): PoseResNet-18 batch 1 23.0 ms against OpenVINO's 30.3 at 416x128 and 84
+  against 104 at 832x256 (against OpenVINO at batch 8: equal at 416x128, 1.2x at 832x256);
+- the fp32 depth network there: OpenVINO, as no measurement on such a CPU shows ncnn faster
+  (on the Zen 5 machine on one thread the two were within 4 %).
 
 The rule reads the CPU's flags only: no timing probe at start. Figures and how quiet the
 machines were: ``docs/performance.md``. An engine requested or picked but not installed falls
@@ -97,8 +99,8 @@ def auto_engine(kind: str = "", precision: str = "auto", bf16: bool = False) -> 
     ``"openvino"``, before checking what is installed (the rule of this module's docstring)."""
     if not kind or precision in ("bf16", "int8") or (precision == "auto" and bf16):
         return "openvino"  # ncnn runs fp32 only; without a network named, the engine of every network
-    if cpu_avx512_flags():
-        return "openvino"  # its AVX-512 kernels: measured as fast as ncnn's Winograd here, and batched
+    if kind != "pose" or cpu_avx512_flags():
+        return "openvino"  # depth: ncnn unmeasured on AVX2; AVX-512: OpenVINO measured faster
     return "ncnn"
 
 

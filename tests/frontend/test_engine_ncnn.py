@@ -195,10 +195,10 @@ def test_auto_rule(monkeypatch):
         monkeypatch.setattr(engines, "cpu_avx512_flags", lambda avx512=avx512: avx512)
         assert auto_engine("pose") == pick
         assert resolve_engine("auto", "cpu", kind="pose") == pick
-        assert auto_engine("depth", bf16=False) == pick
+        assert auto_engine("pose", precision="fp32", bf16=True) == pick  # fp32 asked: bf16's default does not apply
+        assert auto_engine("depth", bf16=False) == "openvino"  # ncnn not measured faster for depth
         # bf16 and int8 run on OpenVINO; without a network named, OpenVINO as before
-        assert auto_engine("depth", bf16=True) == "openvino"
-        assert auto_engine("depth", precision="fp32", bf16=True) == pick  # fp32 asked: bf16's default does not apply
+        assert auto_engine("pose", bf16=True) == "openvino"
         assert auto_engine("pose", precision="int8") == "openvino"
         assert resolve_engine("auto", "cpu") == "openvino"
     assert resolve_engine("auto", "meta", kind="pose") == "torch"
