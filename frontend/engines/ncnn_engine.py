@@ -22,6 +22,12 @@ this engine would (ncnn parallelises inside each layer).
 
 Precision: fp32 only, with ncnn's fp16 and bf16 storage and arithmetic switched off (ncnn turns
 fp16 storage on by default).
+
+Threads: the pip wheel of ncnn carries its own GNU OpenMP runtime, which reads
+``OMP_WAIT_POLICY`` when ncnn is first imported (here, lazily, at the first conversion or load:
+after ``scslam`` has set the passive policy, :mod:`scslam.openmp`). Spinning, its two threads wait
+for each other after every layer, and under other load a descheduled one stalls the layer:
+PoseResNet-18 at 416x128 took 120-1800 ms a pair instead of ~60 (``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -98,8 +104,9 @@ def _without_inplace(model: nn.Module) -> nn.Module:
 def fp32_options(opt, threads: int, blocktime_ms: int = 20, winograd: bool = True) -> None:
     """Set an ``ncnn.Option`` for fp32 with Winograd: every fp16/bf16 storage and arithmetic
     option off, the Winograd F(2,3)/F(4,3)/F(6,3) kernels on (off with ``winograd=False``, for
-    the benchmarks' comparison), ``threads`` threads (0: ncnn's count of the big cores) that spin
-    ``blocktime_ms`` after a layer before sleeping (ncnn's default, 20)."""
+    the benchmarks' comparison), ``threads`` threads (0: ncnn's count of the big cores) and
+    ``openmp_blocktime`` ``blocktime_ms`` (ncnn's default, 20; an LLVM OpenMP setting, which the
+    wheel's GNU runtime ignores in favour of ``OMP_WAIT_POLICY``)."""
     opt.num_threads = int(threads) or _ncnn().get_big_cpu_count()
     opt.openmp_blocktime = int(blocktime_ms)
     opt.use_fp16_storage = opt.use_fp16_packed = opt.use_fp16_arithmetic = False
@@ -126,8 +133,8 @@ class NcnnEngine:
         cache: the conversion cache.
         threads: CPU threads (0 = ncnn's count of big cores).
         log: called with one line when a conversion (not a cache hit) happens.
-        blocktime_ms: how long ncnn's threads spin after a layer before sleeping (its
-            ``openmp_blocktime``); spinning threads are fastest alone and slowest beside other work.
+        blocktime_ms: ncnn's ``openmp_blocktime`` (see :func:`fp32_options`; the thread policy
+            that matters with the pip wheel is ``OMP_WAIT_POLICY``, see the module docstring).
         winograd: Winograd convolution on (the point of this engine; off for comparisons).
     """
 
