@@ -77,7 +77,7 @@ def run_one(overrides: list[str], weights: Path | None, played: bool, radius: fl
     if played:
         seq = played_back(seq)
     gt = seq.gt_poses
-    slam = Slam(seq.K, build_front_end(cfg, seq), cfg, size=seq.image_size)
+    slam = Slam(build_front_end(cfg, seq), seq.K, config=cfg, size=seq.image_size)
     t0 = time.perf_counter()
     for position, frame in enumerate(seq):
         slam.add_frame(frame, position)

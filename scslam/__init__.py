@@ -6,7 +6,8 @@ The Python API (imported on first use, so ``import scslam`` stays light)::
 
     slam = scslam.Slam.from_weights("weights.pth", K, size=(416, 128))
     for t, image in frames:          # image: (H, W, 3) uint8 RGB; t: seconds
-        slam.track(image, t)
+        for f in slam.track(image, t):   # scslam.FramePose of the frames placed by this one
+            print(f.index, f.T_world_cam[:3, 3])
     result = slam.finish()           # result.f2f, result.opt: (N, 4, 4); result.timestamps: (N,)
     mesh = result.mesh()             # open3d.geometry.TriangleMesh; result.save(folder) writes files
 
@@ -33,6 +34,7 @@ _EXPORTS = {
     "FramePose": "scslam.slam.api",
     "SlamObserver": "scslam.slam.observer",
     "SlamStateError": "scslam.errors",
+    "SlamInputError": "scslam.errors",
     "KeyframeStore": "scslam.slam.keyframes",
     "RunResult": "scslam.slam.run",
     "run_slam": "scslam.slam.run",

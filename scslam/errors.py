@@ -16,6 +16,7 @@ __all__ = [
     "EvaluationError",
     "OutputError",
     "ScslamError",
+    "SlamInputError",
     "SlamStateError",
 ]
 
@@ -41,4 +42,12 @@ class DependencyError(ScslamError):
 
 
 class SlamStateError(ScslamError):
-    """A :class:`scslam.Slam` used out of order (a frame after ``finish``, ``finish`` twice)."""
+    """A :class:`scslam.Slam` used out of order: a frame, ``flush`` or ``finish`` after ``finish``
+    or ``close``, ``finish`` twice, the depth of a keyframe it does not have (yet)."""
+
+
+class SlamInputError(ScslamError, ValueError):
+    """A value handed to :class:`scslam.Slam` is not one it takes: intrinsics that are not a 3x3
+    camera matrix, a bad ``size``, an image of another type, dtype or shape, a time that is not a
+    finite number later than the frame before's. Also a :class:`ValueError`, as Python's own
+    functions raise for a bad argument."""

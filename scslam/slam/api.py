@@ -12,6 +12,12 @@ Example::
     result = slam.finish()               # poses (N, 4, 4), timestamps (N,), keyframes, loops
     mesh = result.mesh()                 # open3d.geometry.TriangleMesh, in memory
     result.save("runs/mine")             # trajectories, keyframes.json, loops.json, mesh/cloud.ply
+
+The three constructors take their arguments in one order: what the networks come from (a front
+end, a config, a weights file), then the intrinsics ``K``, then keywords only (``size``,
+``config``, ``spill_dir``, ``observer``...). Misuse (a frame after :meth:`Slam.finish`, the depth
+of an unknown keyframe) raises :class:`~scslam.errors.SlamStateError`; a value it cannot take
+(``K``, ``size``, an image, a time) :class:`~scslam.errors.SlamInputError`, a ``ValueError``.
 """
 
 from __future__ import annotations
@@ -22,15 +28,17 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
+import numpy.typing as npt
 
 from backend.mapping import TSDFConfig
+from frontend.tracker import TrackResult
 from scslam.config import Config
 from scslam.datasets import Frame
 from scslam.datasets.base import time_order_problem
-from scslam.errors import ConfigError, DatasetError, SlamStateError
+from scslam.errors import ConfigError, SlamInputError, SlamStateError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam.data_checks import FrameStatistics, few_frames_warning
 from scslam.slam.frontends import FrontEnd, network_front_end
@@ -75,32 +83,33 @@ class FramePose:
     refined: bool
 
 
-def check_intrinsics(K: Any) -> np.ndarray:
+def check_intrinsics(K: npt.ArrayLike) -> np.ndarray:
     """``K`` as a ``(3, 3)`` float64 array with finite entries and positive focal lengths.
 
     Raises:
-        ConfigError: anything else.
+        SlamInputError: anything else.
     """
     try:
-        K = np.array(K, dtype=np.float64)
+        out = np.array(K, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ConfigError(f"K: expected a 3x3 intrinsics matrix, got {type(K).__name__}") from None
-    if K.shape != (3, 3):
-        raise ConfigError(f"K: expected a 3x3 intrinsics matrix, got shape {K.shape}")
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ConfigError(f"K: expected finite entries and positive focal lengths, got {K.tolist()}")
-    return K
+        raise SlamInputError(f"K: expected a 3x3 intrinsics matrix, got {type(K).__name__}") from None
+    if out.shape != (3, 3):
+        raise SlamInputError(f"K: expected a 3x3 intrinsics matrix, got shape {out.shape}")
+    if not np.all(np.isfinite(out)) or out[0, 0] <= 0 or out[1, 1] <= 0:
+        raise SlamInputError(f"K: expected finite entries and positive focal lengths, got {out.tolist()}")
+    return out
 
 
 def _check_size(size: Any) -> tuple[int, int] | None:
+    """``size`` as ``(W, H)`` positive integers, or None; SlamInputError for anything else."""
     if size is None:
         return None
     try:
         w, h = (int(v) for v in size)
     except (TypeError, ValueError):
-        raise ConfigError(f"size: expected (width, height), got {size!r}") from None
+        raise SlamInputError(f"size: expected (width, height), got {size!r}") from None
     if w < 1 or h < 1:
-        raise ConfigError(f"size: expected a positive (width, height), got {size!r}")
+        raise SlamInputError(f"size: expected a positive (width, height), got {size!r}")
     return w, h
 
 
@@ -140,10 +149,10 @@ class SlamResult(Solution):
             ConfigError: ``tsdf.enabled`` is off, or there is no keyframe.
         """
         if self._map is None:
-            inputs = self._map_inputs()
+            inputs, config = self._map_inputs()
             self._map = build_map_in_memory(
                 self.keyframes, inputs.store, self.keyframe_poses, self.keyframe_scales, inputs.K,
-                inputs.image_size, inputs.config, inputs.every, inputs.max_blocks,
+                inputs.image_size, config, inputs.every, inputs.max_blocks,
             )
         return self._map
 
@@ -155,13 +164,14 @@ class SlamResult(Solution):
         """The map's surface points: an ``open3d.geometry.PointCloud``."""
         return self.fused_map().point_cloud()
 
-    def _map_inputs(self) -> _MapInputs:
+    def _map_inputs(self) -> tuple[_MapInputs, TSDFConfig]:
+        """What the map is fused from, and its TSDF settings; ConfigError when there is no map."""
         inputs = self._inputs
         if not self.keyframes or inputs is None:
             raise ConfigError("no map: it needs at least one keyframe, and no frame was tracked")
         if inputs.config is None:
             raise ConfigError("tsdf.enabled: the map is off in this Slam's config")
-        return inputs
+        return inputs, inputs.config
 
     def save(self, folder: str | os.PathLike, overwrite: bool = False) -> dict[str, Path]:
         """Write the trajectories (``trajectory_{f2f,opt}.txt`` KITTI, ``.tum`` TUM),
@@ -202,9 +212,9 @@ class SlamResult(Solution):
         """Fuse the map straight into ``mesh_path`` and ``cloud_path`` (binary PLY), submap by
         submap, without holding it in memory (:func:`~scslam.slam.mapping.build_map`); ``cancel``,
         asked before each keyframe, stops it with :class:`~scslam.slam.mapping.MapCancelled`."""
-        inputs = self._map_inputs()
+        inputs, config = self._map_inputs()
         return build_map(self.keyframes, inputs.store, self.keyframe_poses, self.keyframe_scales, inputs.K,
-                         inputs.image_size, inputs.config, Path(mesh_path), Path(cloud_path), inputs.every,
+                         inputs.image_size, config, Path(mesh_path), Path(cloud_path), inputs.every,
                          inputs.max_blocks, cancel)
 
 
@@ -213,34 +223,37 @@ class Slam:
 
     Owns the front end, the tracker, the loop detector and the pose graph
     (:class:`~scslam.slam.system.SlamSystem`). Keyframe images and depths stay in memory unless
-    ``store`` spills them to disk. Use :meth:`from_weights` or :meth:`from_config`; the
-    constructor takes a ready front end (e.g. a
-    :class:`~scslam.slam.frontends.GroundTruthFrontEnd`).
+    ``spill_dir`` is given. Use :meth:`from_weights` or :meth:`from_config`; the constructor
+    takes a ready front end (e.g. a :class:`~scslam.slam.frontends.GroundTruthFrontEnd`). All
+    three take the source of the networks, then ``K``, then keywords.
 
     Args:
-        K: ``(3, 3)`` intrinsics of the frames.
         front_end: a :class:`~scslam.slam.frontends.FrontEnd`.
+        K: ``(3, 3)`` intrinsics of the frames.
         config: settings (``tracker``, ``pose_graph``, ``loops``, ``tsdf``, ``runtime``); default
             :class:`scslam.config.Config` ().
         size: ``(W, H)`` the frames must have; None: whatever the first frame has.
-        store: where keyframes are kept (default: in memory).
+        spill_dir: an existing folder to keep the keyframes in, one ``kf_<id>.npz`` each
+            (default: in memory).
         timer: stage timer to count into (default: a new one, :attr:`timer`).
         observer: told of every frame, keyframe, loop, graph update and of the solve
             (:class:`~scslam.slam.observer.SlamObserver`, e.g. :class:`scslam.viz.RerunObserver`);
-            None (the default) costs nothing.
+            started before the first frame, closed once by :meth:`finish`, :meth:`close` or the
+            end of a ``with`` block (also after an error). None (the default) costs nothing.
 
     Raises:
-        ConfigError: ``K`` not a 3x3 intrinsics matrix, a bad ``size`` or config value.
+        SlamInputError: ``K`` not a 3x3 intrinsics matrix, a bad ``size``.
+        ConfigError: a bad config value. OutputError: ``spill_dir`` is not a folder.
     """
 
-    def __init__(self, K: Any, front_end: FrontEnd, config: Config | None = None, *,
-                 size: tuple[int, int] | None = None, store: KeyframeStore | None = None,
-                 timer: StageTimer | None = None, observer: SlamObserver | None = None):
+    def __init__(self, front_end: FrontEnd, K: npt.ArrayLike, *, config: Config | None = None,
+                 size: tuple[int, int] | None = None, spill_dir: str | os.PathLike | None = None,
+                 timer: StageTimer | None = None, observer: SlamObserver | None = None) -> None:
         self.K = check_intrinsics(K)
         self.size = _check_size(size)
         cfg = self.config = copy.deepcopy(config) if config is not None else Config()
         self.timer = timer if timer is not None else StageTimer()
-        self.store = store if store is not None else KeyframeStore()
+        self.store = KeyframeStore(spill_dir)
         map_config = tsdf_config(cfg) if cfg.tsdf.enabled else None
         self._map_settings = (map_config, cfg.tsdf.every, cfg.tsdf.max_blocks)
         self.system = SlamSystem(
@@ -250,17 +263,18 @@ class Slam:
             background_loops=cfg.loops.background, trim_memory=cfg.runtime.trim_memory, refine=refine_config(cfg),
             observer=observer,
         )
+        self.observer = observer
         self._timestamps: list[float] = []
         self._frame_stats = FrameStatistics()
         self._shape: tuple[int, ...] | None = None if self.size is None else (self.size[1], self.size[0], 3)
-        self._flushed = False
-        self._finished = False
+        self._state: Literal["open", "finished", "closed"] = "open"
+        self._observer_started = self._observer_closed = False
 
     @classmethod
-    def from_weights(cls, weights: str | os.PathLike, K: Any, size: tuple[int, int] | None = None, *,
+    def from_weights(cls, weights: str | os.PathLike, K: npt.ArrayLike, *, size: tuple[int, int] | None = None,
                      config: Config | None = None, device: str | None = None,
-                     pose_weights: str | os.PathLike | None = None,
-                     spill_dir: str | os.PathLike | None = None, observer: SlamObserver | None = None) -> Slam:
+                     pose_weights: str | os.PathLike | None = None, spill_dir: str | os.PathLike | None = None,
+                     timer: StageTimer | None = None, observer: SlamObserver | None = None) -> Slam:
         """A :class:`Slam` with the networks of a weights file.
 
         Args:
@@ -270,39 +284,37 @@ class Slam:
                 records one, else at this size.
             config: further settings (``run.weights`` and ``run.front_end`` are set from here).
             device: ``cpu``, ``cuda``... (default ``runtime.device`` of the config, ``auto``).
-            spill_dir: an existing folder to keep the keyframes in (default: in memory).
-            observer: as for the constructor (e.g. :class:`scslam.viz.RerunObserver`).
+            spill_dir, timer, observer: as for the constructor.
 
         Raises:
-            ConfigError: no such weights file, a bad ``K`` or ``size``.
+            ConfigError: no such weights file. SlamInputError: a bad ``K`` or ``size``.
             CheckpointError: the file holds no usable networks.
         """
         cfg = copy.deepcopy(config) if config is not None else Config()
         cfg.run.weights, cfg.run.front_end = str(weights), "network"
         if pose_weights is not None:
             cfg.run.pose_weights = str(pose_weights)
-        return cls.from_config(cfg, K, size, device=device, spill_dir=spill_dir, observer=observer)
+        return cls.from_config(cfg, K, size=size, device=device, spill_dir=spill_dir, timer=timer, observer=observer)
 
     @classmethod
-    def from_config(cls, cfg: Config, K: Any, size: tuple[int, int] | None = None, *,
+    def from_config(cls, config: Config, K: npt.ArrayLike, *, size: tuple[int, int] | None = None,
                     front_end: FrontEnd | None = None, device: str | None = None,
                     spill_dir: str | os.PathLike | None = None, timer: StageTimer | None = None,
                     observer: SlamObserver | None = None) -> Slam:
-        """A :class:`Slam` with the settings of ``cfg`` and the network front end of
+        """A :class:`Slam` with the settings of ``config`` and the network front end of
         ``run.weights`` (or the given ``front_end``); arguments as for :meth:`from_weights`."""
         K = check_intrinsics(K)
         size = _check_size(size)
         if front_end is None:
-            if cfg.run.front_end != "network":
-                raise ConfigError(f"run.front_end={cfg.run.front_end}: needs a data set's ground truth; "
+            if config.run.front_end != "network":
+                raise ConfigError(f"run.front_end={config.run.front_end}: needs a data set's ground truth; "
                                   "pass front_end= or use scslam.slam.run_slam")
             if device is None:
                 from scslam.runtime import resolve_device
 
-                device = resolve_device(cfg.runtime.device)
-            front_end = network_front_end(cfg, size, device)
-        store = KeyframeStore(spill_dir) if spill_dir is not None else None
-        return cls(K, front_end, cfg, size=size, store=store, timer=timer, observer=observer)
+                device = resolve_device(config.runtime.device)
+            front_end = network_front_end(config, size, device)
+        return cls(front_end, K, config=config, size=size, spill_dir=spill_dir, timer=timer, observer=observer)
 
     # ------------------------------------------------------------------------------ streaming
     def track(self, image: np.ndarray, t: float | None = None) -> list[FramePose]:
@@ -320,9 +332,9 @@ class Slam:
             frame at once) and most calls return an empty list; :meth:`flush` returns the rest.
 
         Raises:
-            DatasetError: a wrong dtype, shape or time (not a finite number, or not later than
-                the time before).
-            SlamStateError: after :meth:`finish`.
+            SlamInputError: not a numpy array, a wrong dtype or shape, a bad time (not a finite
+                number, or not later than the time before); the frame is not tracked.
+            SlamStateError: after :meth:`finish` or :meth:`close`.
         """
         index = len(self._timestamps)
         t = float(index) if t is None else t
@@ -332,25 +344,20 @@ class Slam:
         """Track a data set's :class:`~scslam.datasets.Frame` (its name and depth reach the front
         end: the ground-truth front end needs them); ``position``: its position in the sequence
         (default: the count of frames tracked). Returns and raises as :meth:`track`."""
-        if self._finished:
-            raise SlamStateError("Slam.track: this Slam is finished; start a new one for more frames")
+        self._check_open("track", "for more frames")
         self._check_image(frame.image)
-        try:
-            t = float(frame.timestamp)
-        except (TypeError, ValueError):
-            raise DatasetError(f"frame {len(self._timestamps)}: time must be a number, got {frame.timestamp!r}") from None
-        if not math.isfinite(t):
-            raise DatasetError(f"frame {len(self._timestamps)}: time must be finite, got {t}")
-        problem = time_order_problem(self._timestamps[-1], t) if self._timestamps else None
-        if problem:  # as data.timestamps files: a TUM trajectory needs one increasing time per frame
-            raise DatasetError(f"frame {len(self._timestamps)}: time {problem}")
+        t = self._check_time(frame.timestamp)
+        if self.observer is not None and not self._observer_started:
+            self._observer_started = True
+            h, w = frame.image.shape[:2]
+            self.observer.start(self.K, self.size or (w, h), None, None)
         self._timestamps.append(t)  # first: Ctrl-C within add_frame may leave the frame tracked
         self._frame_stats.add(frame.image)
         return self._poses_of(self.system.add_frame(frame, position))
 
-    def _poses_of(self, results: list) -> list[FramePose]:
+    def _poses_of(self, results: list[TrackResult]) -> list[FramePose]:
         sys_ = self.system
-        return [FramePose(r.index, self._timestamps[r.index], sys_.odometry[r.index].copy(), sys_.f2f[r.index].copy(),
+        return [FramePose(r.index, self._timestamps[r.index], sys_.tracked[r.index].copy(), sys_.f2f[r.index].copy(),
                           bool(r.is_keyframe), int(sys_.frame_keyframe[r.index]), bool(r.refined))
                 for r in results]
 
@@ -373,33 +380,53 @@ class Slam:
                                  f"({len(self.system.keyframes)} keyframes so far)")
         return self.store.load(keyframe_id)
 
+    def _check_open(self, method: str, hint: str = "") -> None:
+        """SlamStateError when :meth:`finish` or :meth:`close` was called."""
+        if self._state != "open":
+            how = "finished" if self._state == "finished" else "closed (Slam.close, or the end of its with block)"
+            raise SlamStateError(f"Slam.{method}: this Slam is {how}" + (f"; start a new one {hint}" if hint else ""))
+
     def _check_image(self, image: Any) -> None:
         n = len(self._timestamps)
         if not isinstance(image, np.ndarray):
-            raise DatasetError(f"frame {n}: expected a numpy (H, W, 3) uint8 RGB image, got {type(image).__name__}")
+            raise SlamInputError(f"frame {n}: expected a numpy (H, W, 3) uint8 RGB image, got {type(image).__name__}")
         if image.dtype != np.uint8:
-            raise DatasetError(f"frame {n}: expected a uint8 RGB image, got dtype {image.dtype}")
+            raise SlamInputError(f"frame {n}: expected a uint8 RGB image, got dtype {image.dtype}")
         if image.ndim != 3 or image.shape[2] != 3:
-            raise DatasetError(f"frame {n}: expected an (H, W, 3) RGB image, got shape {image.shape}")
+            raise SlamInputError(f"frame {n}: expected an (H, W, 3) RGB image, got shape {image.shape}")
         if self._shape is None:
             self._shape = image.shape
         elif image.shape != self._shape:
-            raise DatasetError(f"frame {n}: expected shape {self._shape} like the first frame (or size), "
-                               f"got {image.shape}")
+            raise SlamInputError(f"frame {n}: expected shape {self._shape} like the first frame (or size), "
+                                 f"got {image.shape}")
+
+    def _check_time(self, stamp: Any) -> float:
+        """``stamp`` as a finite float later than the frame before's (as ``data.timestamps``
+        files: a TUM trajectory needs one increasing time per frame); SlamInputError otherwise."""
+        n = len(self._timestamps)
+        try:
+            t = float(stamp)
+        except (TypeError, ValueError):
+            raise SlamInputError(f"frame {n}: time must be a number, got {stamp!r}") from None
+        if not math.isfinite(t):
+            raise SlamInputError(f"frame {n}: time must be finite, got {t}")
+        problem = time_order_problem(self._timestamps[-1], t) if self._timestamps else None
+        if problem:
+            raise SlamInputError(f"frame {n}: time {problem}")
+        return t
 
     def flush(self) -> list[FramePose]:
         """Track the frames still waiting in the tracker's window (:meth:`finish` does it);
-        returns their :class:`FramePose` (none on a second call)."""
-        if self._finished:
-            raise SlamStateError("Slam.flush: this Slam is finished")
-        if self._flushed:
-            return []
-        results = self.system.flush()
-        self._flushed = True
-        return self._poses_of(results)
+        returns their :class:`FramePose` (none when no frame waits). Frames may follow.
+
+        Raises:
+            SlamStateError: after :meth:`finish` or :meth:`close`.
+        """
+        self._check_open("flush")
+        return self._poses_of(self.system.flush())
 
     def finish(self, flush: bool = True) -> SlamResult:
-        """Solve: batch-optimise the pose graph and place every frame.
+        """Solve: batch-optimise the pose graph and place every frame; then close the observer.
 
         Args:
             flush: track the frames still in the tracker's window first; False (after an
@@ -410,33 +437,49 @@ class Slam:
             :meth:`SlamResult.save`).
 
         Raises:
-            SlamStateError: finished already.
+            SlamStateError: finished already (or closed).
         """
-        if self._finished:
+        if self._state == "finished":
             raise SlamStateError("Slam.finish: called twice; the first call's result holds everything")
+        self._check_open("finish")
         try:
-            if flush:
-                self.flush()
-            self._finished = True
-            sol = self.system.solve()
+            try:
+                if flush:
+                    self.flush()
+                self._state = "finished"
+                sol = self.system.solve()
+            finally:
+                self._state = "finished"
+                self.system.close()
+            result = self._result(sol)
+            if self.observer is not None:
+                self.observer.solved(result)
         finally:
-            self._finished = True
-            self.system.close()
+            self._close_observer()
+        return result
+
+    def _result(self, sol: Solution) -> SlamResult:
+        """The solution with the frames' times, the data warnings and what the map needs."""
         config, every, max_blocks = self._map_settings
         size = self.size or (None if self._shape is None else (self._shape[1], self._shape[0]))
         inputs = None if size is None else _MapInputs(self.store, self.K, size, config, every, max_blocks)
-        stamps = np.asarray(self._timestamps[: len(sol.f2f)], dtype=np.float64)
         n = len(sol.f2f)
+        stamps = np.asarray(self._timestamps[:n], dtype=np.float64)
         warnings = [w for w in (few_frames_warning(n), self._frame_stats.warning(n)) if w]
-        result = SlamResult(**vars(sol), timestamps=stamps, warnings=warnings, _inputs=inputs)
-        if self.system.observer is not None:
-            self.system.observer.solved(result)
-        return result
+        return SlamResult(**vars(sol), timestamps=stamps, warnings=warnings, _inputs=inputs)
 
     def close(self) -> None:
-        """Stop the background loop detector without solving (after an error)."""
-        self._finished = True
+        """Stop the background loop detector without solving (after an error) and close the
+        observer; nothing can be tracked after it. A no-op after :meth:`finish` or a first close."""
+        if self._state == "open":
+            self._state = "closed"
         self.system.close()
+        self._close_observer()
+
+    def _close_observer(self) -> None:
+        if self.observer is not None and not self._observer_closed:
+            self._observer_closed = True
+            self.observer.close()
 
     @property
     def num_frames(self) -> int:
@@ -446,6 +489,5 @@ class Slam:
     def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc) -> None:
-        if not self._finished:
-            self.close()
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -32,8 +32,10 @@ class KeyframeRecord:
     Attributes:
         id: keyframe id (0, 1, ... in tracking order).
         frame: its frame's position among the frames tracked.
-        T_world_f2f: ``(4, 4)`` float64 tracked ``T_world_cam`` before the graph: PoseNet's
-            frame-to-frame chain, or with ``tracker.refine`` the refined chain the graph is built on.
+        T_world_tracked: ``(4, 4)`` float64 the tracker's ``T_world_cam`` the graph is built on
+            (``keyframes.json``'s ``T_world_cam_tracked``): PoseNet's chain, refined where
+            ``tracker.refine``'s refinement was taken. PoseNet's own pose of the frame is in
+            :attr:`~scslam.slam.system.Solution.f2f`.
         depth_median: median valid depth (network units), NaN when none is valid.
         fallback: what the tracker fell back on for this frame (``TrackResult.fallback``).
         path: its spill file in a :class:`KeyframeStore` on disk, None in memory.
@@ -41,7 +43,7 @@ class KeyframeRecord:
 
     id: int
     frame: int
-    T_world_f2f: np.ndarray
+    T_world_tracked: np.ndarray
     depth_median: float
     fallback: tuple[str, ...] = ()
     path: Path | None = None

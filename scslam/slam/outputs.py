@@ -75,7 +75,7 @@ def keyframes_json(sol: Solution, stamps: np.ndarray, skipped: list[dict] | None
                 "median_depth": k.depth_median if math.isfinite(k.depth_median) else None,
                 "scale": sol.keyframe_scales[k.id], "fallback": list(k.fallback),
                 "T_world_cam_f2f": np.asarray(sol.f2f[k.frame]).round(9).tolist(),
-                "T_world_cam_tracked": k.T_world_f2f.round(9).tolist(),
+                "T_world_cam_tracked": k.T_world_tracked.round(9).tolist(),
                 "T_world_cam_opt": np.asarray(sol.keyframe_poses[k.id]).round(9).tolist(),
             }
             for k in sol.keyframes

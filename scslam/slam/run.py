@@ -31,9 +31,9 @@ from scslam.slam.frame_loop import Progress, read_frames
 from scslam.slam.frame_loop import Tracked as _Tracked
 from scslam.slam.frame_loop import track as _track
 from scslam.slam.frontends import FrontEnd, build_front_end, front_end_warnings, release_front_end
-from scslam.slam.keyframes import LOOP_FEATURE_DIR, KeyframeStore
+from scslam.slam.keyframes import LOOP_FEATURE_DIR
 from scslam.slam.mapping import MapCancelled, MapSummary
-from scslam.slam.observer import SlamObserver
+from scslam.slam.observer import BorrowedObserver, SlamObserver
 from scslam.slam.outputs import (
     PARTIAL_FILES,
     keyframes_json,
@@ -184,8 +184,8 @@ def _setup(cfg: Config, out_dir: str | os.PathLike | None, weights: str | os.Pat
         if adapt is None:
             out = _prepare_folder(cfg, out_dir, cfg.output.overwrite if overwrite is None else bool(overwrite))
         config_file = write_resolved_config(cfg, out / "config.yaml")
-        slam = Slam(seq.K, front_end, cfg, size=seq.image_size, store=KeyframeStore(out / KEYFRAME_DIR), timer=timer,
-                    observer=observer)
+        slam = Slam(front_end, seq.K, config=cfg, size=seq.image_size, spill_dir=out / KEYFRAME_DIR, timer=timer,
+                    observer=None if observer is None else BorrowedObserver(observer))
         run = _Run(cfg, seq, device, slam, out, timer, {"config": config_file},
                    warnings=front_end_warnings(front_end, seq.image_size))
         if adaptation is not None:

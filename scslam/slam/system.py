@@ -2,7 +2,8 @@
 
 ::
 
-    frame ──► Tracker (PoseNet per window of frames, DispResNet per keyframe): f2f chain
+    frame ──► Tracker (PoseNet per window of frames, DispResNet per keyframe): the tracked chain
+                 │ (PoseNet's f2f chain, refined where tracker.refine's refinement is taken)
                  │ keyframe: image + depth into the KeyframeStore
                  ├─► LoopDetector.add_keyframe (optionally on a thread) ──► verified loop edges
                  └─► PoseGraph, in keyframe order: odometry edges from the previous keyframe
@@ -192,7 +193,7 @@ class SlamSystem:
         self.online_error: str | None = None
         self.descriptors = descriptors
         self.f2f: list[np.ndarray] = []  # PoseNet's chain: the paper's visual odometry
-        self.odometry: list[np.ndarray] = []  # what the graph is built on: the refined chain with a refiner
+        self.tracked: list[np.ndarray] = []  # what the graph is built on: the refined chain with a refiner
         self.frame_keyframe: list[int] = []
         self.T_kf_frame: list[np.ndarray] = []
         self.keyframes: list[KeyframeRecord] = []
@@ -261,10 +262,10 @@ class SlamSystem:
         """``(N, 4, 4)`` the best pose known now of every frame tracked: a frame whose keyframe
         is in the live (iSAM2) graph sits on that keyframe's estimate by its odometry from it
         (Sim(3) scale applied); a frame past the graph's newest keyframe (its loops still being
-        detected) follows the odometry from there; without a live estimate (``online`` off, or
-        before the first update), the odometry itself. After a loop closure the frames before
+        detected) follows the tracked chain from there; without a live estimate (``online`` off, or
+        before the first update), the tracked chain itself. After a loop closure the frames before
         it move with their keyframes."""
-        poses = np.asarray(self.odometry, dtype=np.float64).reshape(-1, 4, 4).copy()
+        poses = np.asarray(self.tracked, dtype=np.float64).reshape(-1, 4, 4).copy()
         estimate = self.graph.estimate if self.online and self.online_error is None else {}
         if not estimate:
             return poses
@@ -276,7 +277,7 @@ class SlamSystem:
                 anchor = kf_id
             if anchor is None:
                 continue
-            rel = np.linalg.inv(frame_of[anchor].T_world_f2f) @ poses[f]
+            rel = np.linalg.inv(frame_of[anchor].T_world_tracked) @ poses[f]
             rel[:3, 3] *= scales.get(anchor, 1.0)
             poses[f] = estimate[anchor] @ rel
         return poses
@@ -284,26 +285,27 @@ class SlamSystem:
     def _consume(self, r: TrackResult) -> None:
         image = self._images.pop(r.index)
         full = self._full_images.pop(r.index, None)
-        T_world_f2f = r.T_world_cam if r.T_world_posenet is None else r.T_world_posenet  # PoseNet's own chain
+        T_world_posenet = r.T_world_cam if r.T_world_posenet is None else r.T_world_posenet  # PoseNet's own chain
         if self.observer is not None:  # first: the keyframe, its loops and the update follow at its time
-            self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, T_world_f2f,
-                                keyframe=r.is_keyframe, residual=self._residuals.pop(id(image), None))
+            self.observer.frame(r.index, self._stamps.pop(r.index, float(r.index)), image, r.T_world_cam,
+                                T_world_posenet=T_world_posenet, keyframe=r.is_keyframe,
+                                residual=self._residuals.pop(id(image), None))
         self._weights.add_frame(r.refine_outcome)
         self._span_refined = self._span_refined or r.refined
         if r.is_keyframe:
             if self.keyframes:
                 prev = self.keyframes[-1]
                 self._kf_edges[r.keyframe_id] = self._weights.edges(
-                    np.linalg.inv(prev.T_world_f2f) @ r.T_world_cam,
-                    None if self._kf_posenet is None else np.linalg.inv(self._kf_posenet) @ T_world_f2f,
+                    np.linalg.inv(prev.T_world_tracked) @ r.T_world_cam,
+                    None if self._kf_posenet is None else np.linalg.inv(self._kf_posenet) @ T_world_posenet,
                     self._span_refined)
-            self._kf_posenet, self._span_refined = T_world_f2f, False
+            self._kf_posenet, self._span_refined = T_world_posenet, False
             self._add_keyframe(r, image, full)
         kf = self.keyframes[-1]
-        self.T_kf_frame.append(np.linalg.inv(kf.T_world_f2f) @ r.T_world_cam)
+        self.T_kf_frame.append(np.linalg.inv(kf.T_world_tracked) @ r.T_world_cam)
         self.frame_keyframe.append(kf.id)
-        self.f2f.append(T_world_f2f)
-        self.odometry.append(r.T_world_cam)
+        self.f2f.append(T_world_posenet)
+        self.tracked.append(r.T_world_cam)
         self.fallbacks.extend((r.index, what) for what in r.fallback)
 
     def _residual_recorder(self, refine_fn, name: str):
@@ -329,7 +331,7 @@ class SlamSystem:
         self.keyframes.append(kf)
         self._kf_frame[kf.id] = kf.frame
         if self.observer is not None:
-            self.observer.keyframe(kf.id, kf.frame, image, depth, kf.T_world_f2f)
+            self.observer.keyframe(kf.id, kf.frame, image, depth, kf.T_world_tracked)
         candidates: Future | list[LoopCandidate] = []
         if self.detector is not None:
             desc = r.descriptor if self.descriptors else None
@@ -337,10 +339,10 @@ class SlamSystem:
             # ORB finds several times more features there than on the networks' frame
             seen, K = (image, None) if full is None else (full, self._full_K(image, full))
             if self._loop_worker is not None:
-                candidates = self._loop_worker.submit(self._detect, kf.id, seen, depth, desc, kf.T_world_f2f, K)
+                candidates = self._loop_worker.submit(self._detect, kf.id, seen, depth, desc, kf.T_world_tracked, K)
             else:
                 with self.timer.stage("loops"):
-                    candidates = self._detect(kf.id, seen, depth, desc, kf.T_world_f2f, K)
+                    candidates = self._detect(kf.id, seen, depth, desc, kf.T_world_tracked, K)
         self._waiting.append((kf, candidates))
         self._enter_graph(keep=LOOP_BACKLOG)
 
@@ -375,7 +377,7 @@ class SlamSystem:
                 self._add_to_graph(kf, candidates)
 
     def _add_to_graph(self, kf: KeyframeRecord, candidates: list[LoopCandidate]) -> None:
-        self.graph.add_keyframe(kf.id, kf.T_world_f2f)
+        self.graph.add_keyframe(kf.id, kf.T_world_tracked)
         prev, self._graph_tail = self._graph_tail, kf
         if prev is not None:
             for T, sigmas, scale_sigma in self._odometry_edges(prev, kf):
@@ -399,7 +401,7 @@ class SlamSystem:
         edges = self._kf_edges.get(kf.id)
         if edges is None:  # not weighed when tracked: the tracked motion alone
             c = self.graph_config
-            edges = [(np.linalg.inv(prev.T_world_f2f) @ kf.T_world_f2f, np.asarray(c.odometry_sigmas), c.odometry_scale_sigma)]
+            edges = [(np.linalg.inv(prev.T_world_tracked) @ kf.T_world_tracked, np.asarray(c.odometry_sigmas), c.odometry_scale_sigma)]
         return edges
 
     # --------------------------------------------------------------------------------- solving
@@ -414,7 +416,7 @@ class SlamSystem:
             return g
         graph = PoseGraph(self.graph_config)
         for k in keyframes:
-            graph.add_keyframe(k.id, k.T_world_f2f)
+            graph.add_keyframe(k.id, k.T_world_tracked)
         for a, b, edges in odometry:
             for T, sigmas, scale_sigma in edges:
                 graph.add_odometry(a.id, b.id, T, sigmas, scale_sigma)
@@ -459,7 +461,7 @@ class SlamSystem:
         for r in loops:
             if r.candidate.accepted:
                 r.gnc_weight = weights.get((r.candidate.i, r.candidate.j))
-        f2f, odometry = np.stack(self.f2f), np.stack(self.odometry)
+        f2f, tracked = np.stack(self.f2f), np.stack(self.tracked)
         opt = np.empty((n, 4, 4))
         frame_of = {k.id: k.frame for k in keyframes}
         next_kf = {a.id: b for a, b in itertools.pairwise(keyframes)}
@@ -468,7 +470,7 @@ class SlamSystem:
             opt[f] = place_frame(poses[kf], self.T_kf_frame[f], scales.get(kf, 1.0))
             b = next_kf.get(kf)
             if b is not None and f != frame_of[kf]:
-                from_b = place_frame(poses[b.id], np.linalg.inv(b.T_world_f2f) @ odometry[f], scales.get(b.id, 1.0))
+                from_b = place_frame(poses[b.id], np.linalg.inv(b.T_world_tracked) @ tracked[f], scales.get(b.id, 1.0))
                 w = (f - frame_of[kf]) / (b.frame - frame_of[kf])
                 opt[f] = interpolate_pose(opt[f], from_b, w)
         return Solution(

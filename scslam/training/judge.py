@@ -222,7 +222,7 @@ def track_blocks(cfg: Any, frames: Any, blocks: list[range], front_end: Any, siz
     out: dict[int, np.ndarray] = {}
     for b in blocks:
         K = np.asarray(frames[b.start][1], dtype=np.float64)
-        with Slam(K, front_end, run_cfg, size=size) as slam:
+        with Slam(front_end, K, config=run_cfg, size=size) as slam:
             for i in b:
                 slam.track(frames[i][0], float(i))
             result = slam.finish()

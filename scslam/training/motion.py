@@ -72,7 +72,7 @@ def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net
     front_end = NetworkFrontEnd(DepthPredictor(depth_net, size=size, batch_size=batch, bf16=False),
                                 PosePredictor(pose_net, size=size, batch_size=batch, bf16=False))
     K = np.asarray(source[0][1], dtype=np.float64)
-    with Slam(K, front_end, run_cfg, size=size) as slam:
+    with Slam(front_end, K, config=run_cfg, size=size) as slam:
         for i in range(len(source)):
             slam.track(source[i][0], float(i))
         result = slam.finish()

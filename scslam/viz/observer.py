@@ -2,7 +2,7 @@
 
 Entities (world = the first camera, KITTI/OpenCV axes: x right, y down, z forward)::
 
-    world/camera                 Transform3D: the current frame-to-frame pose
+    world/camera                 Transform3D: the current frame-to-frame (PoseNet) pose
     world/camera/image           Pinhole (the frustum) + Image (every viz.image_every frames)
     world/keyframe               Transform3D of the newest keyframe
     world/keyframe/depth         Pinhole + DepthImage (network units, turbo colour map)
@@ -91,7 +91,7 @@ class RerunObserver(SlamObserver):
         self.size: tuple[int, int] | None = None
         self.gt: np.ndarray | None = None
         self.f2f: list[np.ndarray] = []
-        self.kf_f2f: dict[int, np.ndarray] = {}
+        self.kf_tracked: dict[int, np.ndarray] = {}  # the keyframes' tracked poses, until optimised
         self.kf_opt: dict[int, np.ndarray] = {}
         self.loops: list[tuple[int, int, bool]] = []  # (kf i, kf j, accepted)
         self.frames_logged = 0
@@ -108,13 +108,13 @@ class RerunObserver(SlamObserver):
             image_from_camera=self.K, resolution=list(self.size), camera_xyz=self.rr.ViewCoordinates.RDF,
             image_plane_distance=self._plane_distance()), static=True)
 
-    def frame(self, index, t, image, T_world_f2f, *, keyframe=False, residual=None) -> None:
+    def frame(self, index, t, image, T_world_tracked, *, T_world_posenet, keyframe=False, residual=None) -> None:
         rr, rec, cfg = self.rr, self.rec, self.cfg
         self.flush()  # what the keyframes, loops and updates since the last frame changed, at its time
         self._set_time(index, t)
         now = time.perf_counter()
         self._arrivals.append(now)
-        T = np.asarray(T_world_f2f, dtype=np.float64)
+        T = np.asarray(T_world_posenet, dtype=np.float64)  # the frame-to-frame path is PoseNet's chain
         self.f2f.append(T[:3, 3].copy())
         rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         if image is not None and cfg.image_every and index % cfg.image_every == 0:
@@ -131,9 +131,9 @@ class RerunObserver(SlamObserver):
             rec.log(f"stats/refine/{residual[0]}", rr.Scalars(float(residual[1])))
         self.frames_logged += 1
 
-    def keyframe(self, kf_id, index, image, depth, T_world_f2f) -> None:
-        T = np.asarray(T_world_f2f, dtype=np.float64)
-        self.kf_f2f[kf_id] = T.copy()
+    def keyframe(self, kf_id, index, image, depth, T_world_tracked) -> None:
+        T = np.asarray(T_world_tracked, dtype=np.float64)
+        self.kf_tracked[kf_id] = T.copy()
         self.log_depth(T, depth)
         self._dirty.add("keyframes")
 
@@ -211,7 +211,7 @@ class RerunObserver(SlamObserver):
         self._dirty.add("loops")
 
     def _kf_position(self, kf: int) -> np.ndarray | None:
-        T = self.kf_opt.get(kf, self.kf_f2f.get(kf))
+        T = self.kf_opt.get(kf, self.kf_tracked.get(kf))
         return None if T is None else np.asarray(T)[:3, 3]
 
     def _log_f2f(self, last_piece: bool = False) -> None:
@@ -229,7 +229,7 @@ class RerunObserver(SlamObserver):
             self.rec.log(f"world/trajectory/{name}", self.rr.LineStrips3D([pts], colors=[color]))
 
     def log_keyframes(self) -> None:
-        ids = sorted(set(self.kf_f2f) | set(self.kf_opt))
+        ids = sorted(set(self.kf_tracked) | set(self.kf_opt))
         pts = [p for p in (self._kf_position(i) for i in ids) if p is not None]
         if pts:
             self.rec.log("world/keyframes", self.rr.Points3D(np.asarray(pts, np.float32), colors=[KEYFRAME_COLOR],

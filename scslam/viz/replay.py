@@ -61,6 +61,18 @@ def _records(path: Path, key: str, integers: tuple[str, ...], poses: tuple[str, 
     return records
 
 
+def _tracked_pose(kf: dict) -> np.ndarray:
+    """A ``keyframes.json`` record's tracked pose (``T_world_cam_tracked``), or its
+    frame-to-frame one where a run folder has no finite 4x4 tracked pose."""
+    try:
+        T = np.asarray(kf.get("T_world_cam_tracked"), dtype=np.float64)
+    except (TypeError, ValueError):
+        T = np.zeros(0)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        T = np.asarray(kf["T_world_cam_f2f"], dtype=np.float64)
+    return T
+
+
 def _trajectories(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(timestamps (N,), f2f (N, 4, 4), opt (N, 4, 4))`` of a run folder."""
     from scslam.trajectory import read_kitti_poses, read_tum
@@ -158,11 +170,13 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
                 except DatasetError as exc:
                     warnings.append(f"frame {i}: {exc}; no more images")
                     read_images = False
-            observer.frame(i, float(stamps[i]), image, f2f[i], keyframe=i in keyframes, residual=None)
+            # the files keep the tracked chain of the keyframes only: PoseNet's stands in for a frame's
+            observer.frame(i, float(stamps[i]), image, f2f[i], T_world_posenet=f2f[i], keyframe=i in keyframes,
+                           residual=None)
             kf = keyframes.get(i)
             if kf is not None:
-                T = np.asarray(kf["T_world_cam_f2f"], dtype=np.float64)
-                observer.kf_f2f[int(kf["id"])] = T
+                T = _tracked_pose(kf)
+                observer.kf_tracked[int(kf["id"])] = T
                 _, depth = _depth_of(run, int(kf["id"]))
                 if depth is not None:
                     observer.log_depth(T, depth)

@@ -186,13 +186,13 @@ class Counting(SlamObserver):
         self.calls.append("start")
         self.size, self.gt = size, gt
 
-    def frame(self, index, t, image, T_world_f2f, *, keyframe, residual):
+    def frame(self, index, t, image, T_world_tracked, *, T_world_posenet, keyframe, residual):
         self.calls.append("frame")
-        assert image.shape == (SIZE[1], SIZE[0], 3) and T_world_f2f.shape == (4, 4)
+        assert image.shape == (SIZE[1], SIZE[0], 3) and T_world_tracked.shape == T_world_posenet.shape == (4, 4)
         self.frames.append((index, t))
         self.residuals.append(residual)
 
-    def keyframe(self, kf_id, index, image, depth, T_world_f2f):
+    def keyframe(self, kf_id, index, image, depth, T_world_tracked):
         self.keyframes.append(kf_id)
         assert depth.dtype == np.float32 and depth.ndim == 2
 
@@ -211,6 +211,9 @@ class Counting(SlamObserver):
         self.calls.append("map")
         self.map_paths = (mesh_path, cloud_path)
 
+    def close(self):
+        self.calls.append("close")
+
 
 @pytest.mark.slow
 def test_the_observer_hears_every_frame_keyframe_loop_and_update_in_order(ring_root, tmp_path):
@@ -218,7 +221,8 @@ def test_the_observer_hears_every_frame_keyframe_loop_and_update_in_order(ring_r
     cfg.runtime.threads, cfg.tracker.refine = 1, "direct"
     seen = Counting()
     run = run_slam(cfg, tmp_path / "run", observer=seen)
-    assert seen.calls[0] == "start" and seen.calls[-2:] == ["solved", "map"]
+    assert seen.calls[0] == "start" and seen.calls[-2:] == ["solved", "map"]  # run_slam's caller closes it
+    assert seen.calls.count("start") == 1
     assert [i for i, _ in seen.frames] == list(range(run.frames))
     from scslam.trajectory import read_tum
 
@@ -248,7 +252,7 @@ class Front(GroundTruthFrontEnd):
     def _depth(self, index):
         return np.full((H, W), 5.0, np.float32)
 cfg = Config(); cfg.loops.enabled = False; cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every = "every", 3
-slam = scslam.Slam(K, Front(path(8), (W, H), seed=0), cfg)
+slam = scslam.Slam(Front(path(8), (W, H), seed=0), K, config=cfg)
 for i in range(8):
     slam.track(np.random.default_rng(i).integers(0, 256, (H, W, 3), dtype=np.uint8), 0.1 * i)
 assert slam.system.observer is None

@@ -11,7 +11,7 @@ import pytest
 
 import scslam
 from scslam.config import Config
-from scslam.errors import ConfigError, DatasetError, OutputError, ScslamError
+from scslam.errors import ConfigError, DatasetError, OutputError, ScslamError, SlamInputError
 from scslam.slam.frontends import GroundTruthFrontEnd
 from scslam.trajectory import read_kitti_poses, read_tum
 
@@ -54,7 +54,7 @@ def config() -> Config:
 
 def make_slam(**kwargs) -> scslam.Slam:
     front = DepthFrontEnd(straight(), (W, H), seed=2, rotation_noise_deg=0.0, translation_noise=0.0, scale_drift=0.0)
-    return scslam.Slam(K, front, config(), **kwargs)
+    return scslam.Slam(front, K, config=config(), **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +119,7 @@ def test_save_streams_the_map_when_it_was_not_built(tmp_path):
 
 
 def test_keyframes_spill_to_disk_as_an_option(tmp_path):
-    slam = make_slam(store=scslam.KeyframeStore(tmp_path))
+    slam = make_slam(spill_dir=tmp_path)
     for image in images():
         slam.track(image)
     res = slam.finish()
@@ -129,28 +129,30 @@ def test_keyframes_spill_to_disk_as_an_option(tmp_path):
 
 
 def test_bad_input_is_one_clear_error():
-    with pytest.raises(ConfigError, match="3x3"):
-        scslam.Slam(np.eye(4), None)
-    with pytest.raises(ConfigError, match="positive focal"):
-        scslam.Slam(np.zeros((3, 3)), None)
+    with pytest.raises(SlamInputError, match="3x3"):
+        scslam.Slam(None, np.eye(4))
+    with pytest.raises(SlamInputError, match="positive focal"):
+        scslam.Slam(None, np.zeros((3, 3)))
     gt_cfg = Config()
     gt_cfg.run.front_end = "ground_truth"
     with pytest.raises(ConfigError, match="run.front_end=ground_truth"):
         scslam.Slam.from_config(gt_cfg, K)
-    with pytest.raises(ConfigError, match="3x3"):
+    with pytest.raises(SlamInputError, match="3x3"):
         scslam.Slam.from_weights("missing.pth", [[1.0, 0.0], [0.0, 1.0]])
     with pytest.raises(ConfigError, match="weights file not found"):
         scslam.Slam.from_weights("missing.pth", K, size=(W, H))
-    with pytest.raises(ConfigError, match="size"):
+    with pytest.raises(SlamInputError, match="size"):
         make_slam(size=(0, 10))
     slam = make_slam(size=(W, H))
     good = images(1)[0]
     for bad, what in [(good.astype(np.float32), "dtype float32"), (good[..., 0], r"shape \(48, 64\)"),
                       (good[:, :32].copy(), "like the first frame"), (good.tolist(), "numpy")]:
-        with pytest.raises(DatasetError, match=what):
+        with pytest.raises(SlamInputError, match=what):
             slam.track(bad)
-    with pytest.raises(DatasetError, match="finite"):
+    with pytest.raises(SlamInputError, match="finite"):
         slam.track(good, float("nan"))
+    with pytest.raises(SlamInputError, match="must be a number"):
+        slam.track(good, "noon")
     assert slam.num_frames == 0  # nothing was tracked
 
 
@@ -175,7 +177,7 @@ def test_no_frame_gives_an_empty_result_without_a_map(tmp_path):
     cfg = config()
     cfg.tsdf.enabled = False
     front = DepthFrontEnd(straight(), (W, H), seed=2)
-    slam = scslam.Slam(K, front, cfg)
+    slam = scslam.Slam(front, K, config=cfg)
     for image in images(4):
         slam.track(image)
     res = slam.finish()
@@ -203,9 +205,9 @@ def test_times_must_increase_as_in_a_timestamps_file(tmp_path):
     frames = images(4)
     slam = make_slam()
     slam.track(frames[0], 0.0)
-    with pytest.raises(DatasetError, match=r"frame 1: time \(0\.0\) is the same as the time of the frame before"):
+    with pytest.raises(SlamInputError, match=r"frame 1: time \(0\.0\) is the same as the time of the frame before"):
         slam.track(frames[1], 0.0)
-    with pytest.raises(DatasetError, match=r"frame 1: time \(-1\.0\) is before the time of the frame before it"):
+    with pytest.raises(SlamInputError, match=r"frame 1: time \(-1\.0\) is before the time of the frame before it"):
         slam.track(frames[1], -1.0)
     assert slam.num_frames == 1  # neither was tracked
     slam.track(frames[1], 0.2)
@@ -259,7 +261,7 @@ def test_track_returns_each_frame_s_pose_once_as_soon_as_its_window_is_tracked()
 def test_poses_follow_the_live_graph_and_keyframe_depth_is_public(tmp_path, monkeypatch):
     from backend.pose_graph import PoseGraph
 
-    slam = make_slam(store=scslam.KeyframeStore(tmp_path))
+    slam = make_slam(spill_dir=tmp_path)
     for image in images():
         slam.track(image)
     slam.flush()

@@ -25,7 +25,7 @@ def run(seq, every: int = 0, **loops):
         cfg.tracker.keyframe_mode, cfg.tracker.keyframe_every = "every", every
     for key, value in loops.items():
         setattr(cfg.loops, key, value)
-    slam = Slam(seq.K, build_front_end(cfg, seq), cfg, size=seq.image_size)
+    slam = Slam(build_front_end(cfg, seq), seq.K, config=cfg, size=seq.image_size)
     held = 0
     for position, frame in enumerate(seq):
         assert frame.full_image is not None and frame.full_image.shape == (480, 640, 3)

@@ -301,7 +301,7 @@ def test_refined_keyframe_pairs_get_posenet_motion_beside_them(tmp_path, similar
     again = system.solve()
     np.testing.assert_allclose(again.opt, live.opt, atol=1e-9)
     # keyframe 6's motion from keyframe 3 lies between PoseNet's and the refined one
-    T_refined = np.linalg.inv(kfs[1].T_world_f2f) @ kfs[2].T_world_f2f
+    T_refined = np.linalg.inv(kfs[1].T_world_tracked) @ kfs[2].T_world_tracked
     T_posenet = np.linalg.inv(system.f2f[3]) @ system.f2f[6]
     T_opt = np.linalg.inv(live.keyframe_poses[1]) @ live.keyframe_poses[2]
     lo, hi = sorted([T_refined[0, 3], T_posenet[0, 3]])
