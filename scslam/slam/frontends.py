@@ -13,7 +13,7 @@ import math
 import os
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from scslam.datasets import Frame, Sequence
 from scslam.datasets.base import resize_depth
 from scslam.errors import ConfigError, DatasetError
 from scslam.slam.settings import network_precision
+
+if TYPE_CHECKING:  # torch loads with the networks, not with this module
+    from frontend.inference import DepthPredictor, PosePredictor
 
 
 class FrontEnd(Protocol):
@@ -63,7 +66,7 @@ class NetworkFrontEnd:
 
     name = "network"
 
-    def __init__(self, depth, pose, descriptors: bool = False):
+    def __init__(self, depth: DepthPredictor, pose: PosePredictor, descriptors: bool = False):
         self.depth, self.pose = depth, pose
         self._descriptors = bool(descriptors) and getattr(depth.model, "encoder", None) is not None
 
@@ -99,11 +102,13 @@ class NetworkFrontEnd:
             from scslam.openmp import engine_torch_threads as resolve_engine_torch_threads
 
             engine_torch_threads = resolve_engine_torch_threads()
-        opts = {"engine": engine, "precision": precision, "cache_dir": cache_dir,
-                "engine_torch_threads": engine_torch_threads}
-        depth = DepthPredictor.from_weights(path, device=device, batch_size=batch_size, bf16=depth_bf16, **opts)
+        opts: dict[str, Any] = {"engine": engine, "precision": precision, "cache_dir": cache_dir,
+                                "engine_torch_threads": engine_torch_threads}
+        # (from_weights is annotated as returning the base class: the cast names the one it builds)
+        depth = cast("DepthPredictor", DepthPredictor.from_weights(path, device=device, batch_size=batch_size,
+                                                                   bf16=depth_bf16, **opts))
         if network_size is not None:
-            size = tuple(network_size)
+            size = (network_size[0], network_size[1])
         elif depth.meta.get("width") and depth.meta.get("height"):
             size = depth.size  # the depth network's training size drives both networks
         if size is not None and tuple(size) != depth.size:
@@ -111,8 +116,8 @@ class NetworkFrontEnd:
             depth = DepthPredictor(depth.model, size=size, mean=depth.mean, std=depth.std, batch_size=batch_size,
                                    bf16=depth_bf16, **opts)
             depth.meta = meta
-        pose = PosePredictor.from_weights(pose_path, device=device, size=size, batch_size=batch_size, bf16=pose_bf16,
-                                          **opts)
+        pose = cast("PosePredictor", PosePredictor.from_weights(pose_path, device=device, size=size,
+                                                                batch_size=batch_size, bf16=pose_bf16, **opts))
         depth.prepare()
         pose.prepare()
         return cls(depth, pose, descriptors=descriptors)
@@ -120,7 +125,8 @@ class NetworkFrontEnd:
     @property
     def network_size(self) -> tuple[int, int]:
         """``(W, H)`` the networks run at (both share it)."""
-        return tuple(self.depth.size)
+        w, h = self.depth.size
+        return w, h
 
     def register(self, index: int, frame: Frame) -> None:
         pass
@@ -233,7 +239,7 @@ class GroundTruthFrontEnd:
         self.poses, self.scales = drifting_odometry(
             gt_poses, seed, rotation_noise_deg, translation_noise, scale_drift
         )
-        self.image_size = tuple(image_size)
+        self.image_size = (image_size[0], image_size[1])
         self.depth_dir = None if depth_dir is None else Path(depth_dir)
         self._index: OrderedDict[bytes, int] = OrderedDict()
         self._frames: OrderedDict[int, tuple[str, np.ndarray | None]] = OrderedDict()

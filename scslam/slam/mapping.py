@@ -104,7 +104,7 @@ class SubmapFusion:
         ``T_world_kf (4, 4)`` with Sim(3) ``scale``."""
         W, H = self.image_size
         h, w = depth.shape
-        K_depth = self.K if (w, h) == (W, H) else scale_intrinsics(self.K, w / W, h / H)
+        K_depth = self.K if (w, h) == (W, H) else np.asarray(scale_intrinsics(self.K, w / W, h / H))
         self.tsdf.integrate(image, depth, K_depth, T_world_kf, scale=scale)
         if self.max_blocks and self.tsdf.num_blocks >= self.max_blocks:
             self._close()
@@ -228,4 +228,5 @@ def build_map_in_memory(
     summary = fuse_map(keyframes, store, poses, scales, K, image_size, config, mesh, cloud, every, max_blocks)
     vertices, colors, faces = mesh.arrays()
     points, point_colors, _ = cloud.arrays()
+    assert faces is not None  # the parts of a mesh (faces=True) always have faces
     return InMemoryMap(vertices, colors, faces, points, point_colors, summary)

@@ -23,8 +23,10 @@ from __future__ import annotations
 import itertools
 import math
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +67,7 @@ class LoopRecord:
     def to_dict(self) -> dict:
         c = self.candidate
 
-        def num(x):
+        def num(x: float | None) -> float | None:
             return None if x is None or not math.isfinite(x) else float(x)
 
         return {
@@ -99,6 +101,13 @@ class Solution:
     keyframe_poses: dict[int, np.ndarray]
     keyframe_scales: dict[int, float]
     summary: OptimizationSummary | None
+
+
+def _loop_pose(candidate: LoopCandidate) -> np.ndarray:
+    """An accepted loop candidate's ``T_i_j`` (verification sets it whenever it accepts)."""
+    if candidate.T_i_j is None:
+        raise RuntimeError(f"loop {candidate.i}-{candidate.j}: accepted without a pose")
+    return candidate.T_i_j
 
 
 def place_frame(T_world_kf: np.ndarray, T_kf_f: np.ndarray, scale: float) -> np.ndarray:
@@ -308,11 +317,12 @@ class SlamSystem:
         self.tracked.append(r.T_world_cam)
         self.fallbacks.extend((r.index, what) for what in r.fallback)
 
-    def _residual_recorder(self, refine_fn, name: str):
+    def _residual_recorder(self, refine_fn: Callable[..., Any], name: str) -> Callable[..., Any]:
         """``refine_fn`` that also keeps each result's cost of the pose it keeps (``cost_after``
         when accepted, else ``cost_before``) by the image refined, as ``(name, cost)`` for the
         observer's frame event."""
-        def refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf):
+        def refine(kf_key: Any, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
+                   T_cur_kf: np.ndarray) -> Any:
             out = refine_fn(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
             cost = getattr(out, "cost_after" if out.accepted else "cost_before", None)
             if cost is not None and math.isfinite(cost):
@@ -349,10 +359,11 @@ class SlamSystem:
     def _full_K(self, image: np.ndarray, full: np.ndarray) -> np.ndarray:
         """The intrinsics of ``full``, the frame ``image`` (of intrinsics ``self.K``) was resized from."""
         (h, w), (H, W) = image.shape[:2], full.shape[:2]
-        return scale_intrinsics(self.K, W / w, H / h)
+        return np.asarray(scale_intrinsics(self.K, W / w, H / h))
 
     def _detect(self, kf_id: int, image: np.ndarray, depth: np.ndarray, desc: np.ndarray | None,
-                pose: np.ndarray, K: np.ndarray | None = None) -> list:
+                pose: np.ndarray, K: np.ndarray | None = None) -> list[LoopCandidate]:
+        assert self.detector is not None  # called only with loop closure on
         with self.timer.stage("loops_work"):
             full = {} if K is None else {"K": K}  # the intrinsics of a full-size keyframe image
             return self.detector.add_keyframe(kf_id, image, depth, desc, pose=pose, **full)
@@ -384,7 +395,7 @@ class SlamSystem:
                 self.graph.add_odometry(prev.id, kf.id, T, sigmas, scale_sigma)
         for c in candidates:
             if c.accepted:
-                self.graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
+                self.graph.add_loop(c.i, c.j, _loop_pose(c), scale=c.scale_i_j or 1.0)
         if self.online and self.online_error is None:
             try:
                 self.graph.update()
@@ -421,7 +432,7 @@ class SlamSystem:
             for T, sigmas, scale_sigma in edges:
                 graph.add_odometry(a.id, b.id, T, sigmas, scale_sigma)
         for c in accepted:
-            graph.add_loop(c.i, c.j, c.T_i_j, scale=c.scale_i_j or 1.0)
+            graph.add_loop(c.i, c.j, _loop_pose(c), scale=c.scale_i_j or 1.0)
         return graph
 
     def solve(self) -> Solution:

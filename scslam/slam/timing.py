@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
+from typing import ParamSpec, TypeVar
 
 #: Stage names of :attr:`scslam.slam.run.RunResult.timings`, in pipeline order: wall-clock seconds
 #: of the main thread, so they add up to the run's time. ``read`` and ``loops`` count only the
@@ -24,6 +25,9 @@ STAGES = ("setup", "read", "networks", "tracker", "memory", "loops", "graph", "m
 #: (``loops_work``; on the background thread, overlapped with the rest, when ``loops.background``),
 #: and the part of ``tracker`` spent on pose refinement (``refine``, ``tracker.refine``).
 SUBSTAGES = ("pose_net", "depth_net", "loops_work", "refine")
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 class StageTimer:
@@ -53,10 +57,10 @@ class StageTimer:
             for name in names:
                 self.seconds[name] += dt
 
-    def wrap(self, stages: tuple[str, ...], fn: Callable) -> Callable:
+    def wrap(self, stages: tuple[str, ...], fn: Callable[P, R]) -> Callable[P, R]:
         """``fn``, its every call timed into ``stages``."""
 
-        def timed(*args, **kwargs):
+        def timed(*args: P.args, **kwargs: P.kwargs) -> R:
             with self.stage(*stages):
                 return fn(*args, **kwargs)
 
