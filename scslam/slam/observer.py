@@ -47,10 +47,10 @@ class SlamObserver:
         ``T_world_tracked``: the tracker's pose, refined where the refinement was taken, the one
         the pose graph is built on (:attr:`scslam.FramePose.T_world_cam`); ``T_world_posenet``:
         PoseNet's frame-to-frame chain (the paper's odometry, ``trajectory_f2f``), the same pose
-        without ``tracker.refine``. ``residual``: the pose refinement's cost of this frame's pose, ``(name, value)``:
-        ``("photometric_residual", robust RMS in 0-1 intensities)`` for ``tracker.refine: direct``,
-        ``("sampson_distance_px", median Sampson distance in pixels)`` for ``epipolar``; None
-        without refinement (or before the first keyframe)."""
+        without ``tracker.refine``. ``residual``: the pose refinement's cost of this frame's
+        pose, ``(name, value)``: ``("photometric_residual", robust RMS in 0-1 intensities)``
+        for ``tracker.refine: direct``, ``("sampson_distance_px", median Sampson distance in
+        pixels)`` for ``epipolar``; None without refinement (or before the first keyframe)."""
 
     def keyframe(self, kf_id: int, index: int, image: np.ndarray, depth: np.ndarray,
                  T_world_tracked: np.ndarray) -> None:
