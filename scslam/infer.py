@@ -204,8 +204,33 @@ def run_inference(
         DatasetError: bad input (see :func:`open_images`); ConfigError: bad ``size``,
         ``batch_size`` or ``pattern``; OutputError: ``out_dir`` not usable; CheckpointError: bad weights.
     """
-    from frontend.errors import FrontendError
+    size = _checked_sizes(size, batch_size)
+    frames, total, kind = open_images(input_path, pattern, mixed_images)
+    predictor = _load_predictor(
+        weights, device=device, size=size, batch_size=batch_size, bf16=bf16, engine=engine,
+        precision=precision, cache_dir=cache_dir,
+    )
+    out = prepare_run_dir(out_dir, overwrite)
+    start = time.perf_counter()
+    done, stems, scales, warnings = _predict_all(
+        frames, predictor, out, batch_size, full_size, total, progress
+    )
+    seconds = time.perf_counter() - start
+    write_json(out / PNG_SCALES_FILE, {"encoding": PNG_ENCODING, "scales": scales})
+    summary = _summary(
+        input_path, weights, out, kind, predictor, full_size, done, stems, seconds, warnings
+    )
+    write_json(out / "inference.json", summary)
+    return summary
 
+
+def _checked_sizes(size: Any, batch_size: Any) -> tuple[int, int] | None:
+    """``size`` as a ``(W, H)`` tuple of ints (None stays None) once it and ``batch_size`` are
+    checked, ``size`` first.
+
+    Raises:
+        ConfigError: ``size`` is not two positive integers, or ``batch_size`` not a positive int.
+    """
     if size is not None:
         try:
             size = tuple(int(v) for v in size)
@@ -217,52 +242,91 @@ def run_inference(
             ) from None
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ConfigError(f"batch_size: expected a positive integer, got {batch_size!r}")
-    frames, total, kind = open_images(input_path, pattern, mixed_images)
+    return size
+
+
+def _load_predictor(weights: str | os.PathLike, **options: Any) -> DepthPredictor:
+    """The prepared :class:`DepthPredictor` of ``weights`` (``options``: its ``from_weights``
+    keywords; an empty ``cache_dir`` means none).
+
+    Raises:
+        ConfigError: a size the network cannot take (a plain FrontendError); CheckpointError
+            and the other FrontendError kinds pass through.
+    """
+    from frontend.errors import FrontendError
+
+    options["cache_dir"] = options["cache_dir"] or None
     try:
-        predictor = DepthPredictor.from_weights(
-            weights, device=device, size=size, batch_size=batch_size, bf16=bf16, engine=engine,
-            precision=precision, cache_dir=cache_dir or None,
-        )
+        predictor = DepthPredictor.from_weights(weights, **options)
         predictor.prepare()
     except FrontendError as exc:
         if type(exc) is FrontendError:  # size problems; CheckpointError passes through
             raise ConfigError(str(exc)) from None
         raise
-    out = prepare_run_dir(out_dir, overwrite)
-    meta = predictor.meta
-    start = time.perf_counter()
+    return predictor
+
+
+def _predict_all(
+    frames: Iterator[tuple[str, np.ndarray]], predictor: DepthPredictor, out: Path,
+    batch_size: int, full_size: bool, total: int | None, progress: Progress,
+) -> tuple[int, list[str], dict[str, float], list[str]]:
+    """Predict ``frames`` ``batch_size`` at a time and write each image's files into ``out``.
+
+    Calls ``progress(0, total)`` first, then ``progress(done, total)`` after each batch.
+    Returns ``(done, stems, scales, warnings)``: the images written, their stems in order, their
+    PNG scales by stem, and the aspect-ratio warning (at most one) of :func:`run_inference`.
+    """
     done, stems, batch = 0, [], []
     scales: dict[str, float] = {}
     warnings: list[str] = []
     if progress is not None:
         progress(0, total)
-
-    def flush() -> None:
-        nonlocal done
-        if not warnings:
-            for _, img in batch:
-                warning = aspect_warning(img.shape[1::-1], predictor.size, "--size")
-                if warning:
-                    warnings.append(warning)
-                    break
-        depths = predictor.predict([img for _, img in batch], at_input_size=full_size)
-        for (stem, _), depth in zip(batch, depths):
-            scales[stem] = _write_outputs(out, stem, depth)
-            stems.append(stem)
-        done += len(batch)
-        batch.clear()
-        if progress is not None:
-            progress(done, total)
-
     for stem, img in frames:
         batch.append((stem, img))
         if len(batch) == batch_size:
-            flush()
+            done += _write_batch(predictor, out, batch, full_size, stems, scales, warnings)
+            if progress is not None:
+                progress(done, total)
     if batch:
-        flush()
-    seconds = time.perf_counter() - start
-    write_json(out / PNG_SCALES_FILE, {"encoding": PNG_ENCODING, "scales": scales})
-    summary = {
+        done += _write_batch(predictor, out, batch, full_size, stems, scales, warnings)
+        if progress is not None:
+            progress(done, total)
+    return done, stems, scales, warnings
+
+
+def _write_batch(
+    predictor: DepthPredictor, out: Path, batch: list[tuple[str, np.ndarray]], full_size: bool,
+    stems: list[str], scales: dict[str, float], warnings: list[str],
+) -> int:
+    """Predict one batch, write its files, record its stems and scales, and empty it; returns
+    the number of images it held.
+
+    Until a warning is recorded, the batch's first image whose aspect ratio differs from the
+    network input's by over 10 % appends one to ``warnings``.
+    """
+    if not warnings:
+        for _, img in batch:
+            warning = aspect_warning(img.shape[1::-1], predictor.size, "--size")
+            if warning:
+                warnings.append(warning)
+                break
+    depths = predictor.predict([img for _, img in batch], at_input_size=full_size)
+    for (stem, _), depth in zip(batch, depths):
+        scales[stem] = _write_outputs(out, stem, depth)
+        stems.append(stem)
+    count = len(batch)
+    batch.clear()
+    return count
+
+
+def _summary(
+    input_path: str | os.PathLike, weights: str | os.PathLike, out: Path, kind: str,
+    predictor: DepthPredictor, full_size: bool, done: int, stems: list[str], seconds: float,
+    warnings: list[str],
+) -> dict:
+    """The dict :func:`run_inference` returns and writes as ``inference.json``."""
+    meta = predictor.meta
+    return {
         "input": str(input_path),
         "input_kind": kind,
         "weights": str(weights),
@@ -282,5 +346,3 @@ def run_inference(
         "frames_per_second": round(done / seconds, 3) if seconds > 0 else None,
         "warnings": warnings,
     }
-    write_json(out / "inference.json", summary)
-    return summary
