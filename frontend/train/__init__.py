@@ -316,64 +316,19 @@ def train(
         CheckpointError: the resume state is unreadable or was written with other fixed options.
     """
     opts = opts or TrainOptions()
-    if opts.select_by == "odometry" and odometry is None:
-        raise FrontendError("TrainOptions.select_by: 'odometry' needs an odometry callable (validation sequences "
-                            "with ground-truth poses)")
-    device = torch.device(device)
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        raise FrontendError(f"{out_dir}: output folder does not exist")
-
-    core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last, opts.freeze_bn).to(device)
-    if opts.channels_last:
-        core = core.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(core.parameters(), lr=opts.lr, betas=tuple(opts.betas), weight_decay=opts.weight_decay)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_milestones), opts.lr_gamma)
-    run = _Run(core, optimizer, scheduler, opts, out_dir, seed, dict(meta or {}), EpochAverage(opts.average_from),
-               progress)
-    start_epoch, start_batch = 0, 0
-    if resume:
-        src = run.resume_path if resume is True else Path(resume)
-        start_epoch, start_batch, run.step, run.best = restore(
-            load_resume_state(src), src, core, optimizer, scheduler, run.average, opts, seed)
-    model = distributed_model(core, device, run.world)
-
-    sampler = EpochSampler(len(train_set), opts.batch_size, opts.epoch_size, seed, run.rank, run.world)
-    loader_gen = torch.Generator().manual_seed(seed)  # keeps DataLoader off the global RNG
-    loader = DataLoader(train_set, batch_size=opts.batch_size, sampler=sampler, num_workers=opts.workers,
-                        drop_last=True, generator=loader_gen, persistent_workers=False)
-    val_loader = None
-    if val_set is not None and len(val_set) > 0 and run.main:
-        val_loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size,
-                                shuffle=False, num_workers=opts.workers)
-    run.validation = Validator(val_loader, opts, device, odometry)
-    run.total_steps = opts.epochs * sampler.batches
-    run.logs = TrainLogs(out_dir, run.main, opts.tensorboard, run.step if resume else None)
-    run.result = TrainResult(out_dir=out_dir, epochs_done=start_epoch, steps=run.step, last=None, best=None,
-                             best_metric=("score", run.best), data=data_counts(train_set, val_set))
-    _existing_files(run.result, out_dir, run.average)
-    if opts.validate_first and not resume and run.validation.active and run.step == 0:
-        run.validate_first()
-
+    device, out_dir = _checked_target(opts, odometry, device, out_dir)
+    run = _new_run(depth_net, pose_net, opts, device, out_dir, seed, meta, progress)
+    start_epoch, start_batch = _resume(run, resume) if resume else (0, 0)
+    model = distributed_model(run.core, device, run.world)
+    sampler, loader, val_loader = _loaders(run, train_set, val_set)
+    _start(run, sampler, val_loader, (train_set, val_set), device, odometry, bool(resume), start_epoch)
     model.train()
-    t_start, out_of_time = time.perf_counter(), False
+    t_start = time.perf_counter()
     try:
         for epoch in range(start_epoch, opts.epochs):
-            sampler.set_epoch(epoch)
             first = start_batch if epoch == start_epoch else 0
-            sampler.set_start(first)
-            t_last = time.perf_counter()
-            for b, batch in enumerate(loader, start=first):
-                terms = run.train_step(model, to_device(batch, device), epoch)
-                now = time.perf_counter()
-                dt, t_last = now - t_last, now
-                run.log_step(terms, epoch, dt)
-                if opts.checkpoint_every and (b + 1) % opts.checkpoint_every == 0 and b + 1 < sampler.batches:
-                    run.save_state(epoch, b + 1)
-                out_of_time = _out_of_time(opts, now - t_start, run.world, device)
-                if out_of_time:
-                    break
-            scheduler.step()
+            out_of_time = _train_epoch(run, model, loader, sampler, epoch, first, t_start, device)
+            run.scheduler.step()
             run.end_epoch(epoch)
             if run.world > 1:
                 dist.barrier()
@@ -383,3 +338,93 @@ def train(
         run.logs.close()
     run.result.steps = run.step
     return run.result
+
+
+def _checked_target(
+    opts: TrainOptions, odometry: Callable | None, device: str | torch.device, out_dir: str | os.PathLike,
+) -> tuple[torch.device, Path]:
+    """``(device, out_dir)`` of :func:`train` as a torch device and a path, once checked.
+
+    Raises:
+        FrontendError: ``select_by="odometry"`` without an odometry callable, or no such folder.
+    """
+    if opts.select_by == "odometry" and odometry is None:
+        raise FrontendError("TrainOptions.select_by: 'odometry' needs an odometry callable (validation sequences "
+                            "with ground-truth poses)")
+    device = torch.device(device)
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise FrontendError(f"{out_dir}: output folder does not exist")
+    return device, out_dir
+
+
+def _new_run(depth_net: nn.Module, pose_net: nn.Module, opts: TrainOptions, device: torch.device, out_dir: Path,
+             seed: int, meta: dict | None, progress: Callable[[TrainProgress], None] | None) -> _Run:
+    """The networks as one module on ``device``, Adam and its step schedule, as a fresh :class:`_Run`."""
+    core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last, opts.freeze_bn).to(device)
+    if opts.channels_last:
+        core = core.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(core.parameters(), lr=opts.lr, betas=tuple(opts.betas), weight_decay=opts.weight_decay)
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_milestones), opts.lr_gamma)
+    return _Run(core, optimizer, scheduler, opts, out_dir, seed, dict(meta or {}), EpochAverage(opts.average_from),
+                progress)
+
+
+def _resume(run: _Run, resume: bool | str | os.PathLike) -> tuple[int, int]:
+    """Restore ``run`` from ``resume`` (True: ``out_dir/resume.pt``, else its path); returns the
+    ``(epoch, batch)`` to continue from. Raises CheckpointError for an unusable state."""
+    src = run.resume_path if resume is True else Path(resume)
+    start_epoch, start_batch, run.step, run.best = restore(
+        load_resume_state(src), src, run.core, run.optimizer, run.scheduler, run.average, run.opts, run.seed)
+    return start_epoch, start_batch
+
+
+def _loaders(run: _Run, train_set: Dataset, val_set: Dataset | None) -> tuple[EpochSampler, DataLoader, DataLoader | None]:
+    """``(sampler, train loader, validation loader)``: the seeded epoch order of this process's
+    share, and the validation subset on rank 0 only (None without validation snippets)."""
+    opts, seed = run.opts, run.seed
+    sampler = EpochSampler(len(train_set), opts.batch_size, opts.epoch_size, seed, run.rank, run.world)
+    loader_gen = torch.Generator().manual_seed(seed)  # keeps DataLoader off the global RNG
+    loader = DataLoader(train_set, batch_size=opts.batch_size, sampler=sampler, num_workers=opts.workers,
+                        drop_last=True, generator=loader_gen, persistent_workers=False)
+    val_loader = None
+    if val_set is not None and len(val_set) > 0 and run.main:
+        val_loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size,
+                                shuffle=False, num_workers=opts.workers)
+    return sampler, loader, val_loader
+
+
+def _start(run: _Run, sampler: EpochSampler, val_loader: DataLoader | None, sets: tuple, device: torch.device,
+           odometry: Callable | None, resumed: bool, start_epoch: int) -> None:
+    """Give ``run`` its validator, step count, logs and result (with the files an earlier run
+    left; ``sets`` is ``(train_set, val_set)`` for its data counts), and validate the initial
+    networks where ``opts.validate_first`` asks for it."""
+    opts = run.opts
+    run.validation = Validator(val_loader, opts, device, odometry)
+    run.total_steps = opts.epochs * sampler.batches
+    run.logs = TrainLogs(run.out_dir, run.main, opts.tensorboard, run.step if resumed else None)
+    run.result = TrainResult(out_dir=run.out_dir, epochs_done=start_epoch, steps=run.step, last=None, best=None,
+                             best_metric=("score", run.best), data=data_counts(*sets))
+    _existing_files(run.result, run.out_dir, run.average)
+    if opts.validate_first and not resumed and run.validation.active and run.step == 0:
+        run.validate_first()
+
+
+def _train_epoch(run: _Run, model: nn.Module, loader: DataLoader, sampler: EpochSampler, epoch: int, first: int,
+                 t_start: float, device: torch.device) -> bool:
+    """The steps of ``epoch`` from batch ``first`` on, logging each and writing ``resume.pt``
+    every ``opts.checkpoint_every`` batches; returns whether ``opts.max_minutes`` cut it short."""
+    opts = run.opts
+    sampler.set_epoch(epoch)
+    sampler.set_start(first)
+    t_last = time.perf_counter()
+    for b, batch in enumerate(loader, start=first):
+        terms = run.train_step(model, to_device(batch, device), epoch)
+        now = time.perf_counter()
+        dt, t_last = now - t_last, now
+        run.log_step(terms, epoch, dt)
+        if opts.checkpoint_every and (b + 1) % opts.checkpoint_every == 0 and b + 1 < sampler.batches:
+            run.save_state(epoch, b + 1)
+        if _out_of_time(opts, now - t_start, run.world, device):
+            return True
+    return False
