@@ -295,15 +295,37 @@ class Verifier:
         )
         if fi.points is None or len(fi.descriptors) < 2 or len(fj.descriptors) < 2:
             return record
-        pairs = self.matcher.knnMatch(fj.descriptors, fi.descriptors, k=2)
-        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < c.ratio * m[1].distance]
+        good = self._ratio_matches(fj, fi)
         record.matches = len(good)
         if len(good) < max(int(c.min_inliers), 6):  # PnP could not find enough inliers
             record.reason = "few matches" if good else "no matches"
             return record
         qidx = np.array([m.queryIdx for m in good])
-        obj = fi.points[np.array([m.trainIdx for m in good])]
+        tidx = np.array([m.trainIdx for m in good])
+        obj = fi.points[tidx]
         img = fj.keypoints[qidx].astype(np.float64)
+        T_pnp = self._pnp(obj, img, K)
+        if T_pnp is None:
+            record.reason = "pnp failed"
+            return record
+        P, inl = self._count_inliers(record, obj, img, T_pnp, K, fi.median_depth)
+        T_j_i, P, used = self._epipolar_pose(record, fi.keypoints[tidx], img, K, obj, T_pnp, P, inl)
+        record.T_i_j = np.linalg.inv(T_j_i)
+        self._odometry_checks(record, fi.median_depth, odometry)
+        self._depth_checks(record, T_j_i, P, used, fi, fj, qidx, depth_j, K)
+        record.reason = _verdict(record, c)
+        record.accepted = record.reason == "accepted"
+        return record
+
+    def _ratio_matches(self, fj: Features, fi: Features) -> list:
+        """The matches of ``j``'s descriptors to ``i``'s that pass Lowe's ratio test."""
+        pairs = self.matcher.knnMatch(fj.descriptors, fi.descriptors, k=2)
+        return [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.config.ratio * m[1].distance]
+
+    def _pnp(self, obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+        """``T_j_i`` (4, 4) from EPnP RANSAC (seeded with ``config.seed``) refined with
+        Levenberg-Marquardt on its inliers; None when RANSAC finds fewer than 4 inliers."""
+        c = self.config
         cv2.setRNGSeed(int(c.seed))
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             obj,
@@ -316,25 +338,38 @@ class Verifier:
             flags=cv2.SOLVEPNP_EPNP,
         )
         if not ok or inliers is None or len(inliers) < 4:
-            record.reason = "pnp failed"
-            return record
+            return None
         inl = inliers.reshape(-1)
         rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
         T_pnp = np.eye(4)
         T_pnp[:3, :3] = cv2.Rodrigues(rvec)[0]
         T_pnp[:3, 3] = tvec.reshape(3)
-        # Inliers are counted again at the refined pose, with the same threshold.
+        return T_pnp
+
+    def _count_inliers(
+        self, record: LoopCandidate, obj, img, T_pnp, K, median_depth: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Count the inliers again at the refined pose, with the same threshold, and record them,
+        their ratio and the position's uncertainty; returns ``(P, inl)``: the points in ``j``'s
+        frame and the inliers' indices."""
         P = obj @ T_pnp[:3, :3].T + T_pnp[:3, 3]
         uv, in_front = self._project(P, K)
-        inl = np.flatnonzero(in_front & (np.linalg.norm(uv - img, axis=1) <= c.reprojection_error))
+        inl = np.flatnonzero(in_front & (np.linalg.norm(uv - img, axis=1) <= self.config.reprojection_error))
         record.inliers = int(len(inl))
-        if math.isfinite(fi.median_depth) and fi.median_depth > 0:
+        if math.isfinite(median_depth) and median_depth > 0:
             sigma = position_sigma(P[inl], uv[inl] - img[inl], K)
-            record.position_sigma = sigma / fi.median_depth
+            record.position_sigma = sigma / median_depth
         record.inlier_ratio = record.inliers / record.matches
+        return P, inl
+
+    def _epipolar_pose(self, record: LoopCandidate, kp_i, img, K, obj, T_pnp, P, inl):
+        """Record the epipolar rotation's gap to PnP's and the parallax; returns ``(T_j_i, P,
+        used)``: PnP's pose, points and inliers, or with ``loop_pose="epipolar"`` and enough
+        parallax the essential matrix's pose with the length from ``i``'s depth."""
+        c = self.config
         T_j_i, used = T_pnp, inl
         epi = epipolar_pose(
-            fi.keypoints[np.array([m.trainIdx for m in good])], img, K, c.epipolar_threshold,
+            kp_i, img, K, c.epipolar_threshold,
             c.ransac_confidence, c.min_parallax_deg, min_inliers=max(int(c.min_inliers) // 2, 8),
         )
         if epi is not None:
@@ -349,13 +384,21 @@ class Verifier:
                     T_j_i = np.eye(4)
                     T_j_i[:3, :3], T_j_i[:3, 3] = epi.R_j_i, t
                     P, used = obj @ epi.R_j_i.T + t, ep
-        record.T_i_j = np.linalg.inv(T_j_i)
-        if math.isfinite(fi.median_depth) and fi.median_depth > 0:
-            record.baseline = float(np.linalg.norm(record.T_i_j[:3, 3])) / fi.median_depth
-        if odometry is not None and math.isfinite(fi.median_depth):
+        return T_j_i, P, used
+
+    @staticmethod
+    def _odometry_checks(record: LoopCandidate, median_depth: float, odometry) -> None:
+        """Record the baseline of ``record.T_i_j`` and its drift from the odometry's pose."""
+        if math.isfinite(median_depth) and median_depth > 0:
+            record.baseline = float(np.linalg.norm(record.T_i_j[:3, 3])) / median_depth
+        if odometry is not None and math.isfinite(median_depth):
             T_odo, path = odometry
             gap = float(np.linalg.norm(record.T_i_j[:3, 3] - T_odo[:3, 3]))
-            record.drift = gap / (float(path) + fi.median_depth)
+            record.drift = gap / (float(path) + median_depth)
+
+    def _depth_checks(self, record: LoopCandidate, T_j_i, P, used, fi: Features, fj: Features, qidx, depth_j, K):
+        """Record the scale between the two depths (median over the inliers, with ``j``'s
+        depth) and the agreement of ``i``'s depth grid with ``depth_j``."""
         if fj.depth is not None and len(used):
             zq = fj.depth[qidx[used]]
             known = np.isfinite(zq) & (P[used, 2] > 0)
@@ -366,24 +409,25 @@ class Verifier:
             record.depth_consistency = self._consistency(
                 fi.grid, T_j_i, scale, depth_map(depth_j), fj.image_shape, K
             )
-        if record.inliers < c.min_inliers:
-            record.reason = "few inliers"
-        elif record.inlier_ratio < c.min_inlier_ratio:
-            record.reason = "low inlier ratio"
-        elif not record.position_sigma <= c.max_position_sigma:  # nan fails too
-            record.reason = "uncertain pose"
-        elif record.rotation_gap_deg > c.max_rotation_gap_deg:  # False for nan
-            record.reason = "inconsistent rotation"
-        elif record.depth_consistency < c.min_depth_consistency:  # False for nan
-            record.reason = "inconsistent depth"
-        elif record.baseline > c.max_baseline:  # False for nan
-            record.reason = "wide baseline"
-        elif record.drift > c.max_drift:  # False for nan (no odometry)
-            record.reason = "inconsistent odometry"
-        else:
-            record.accepted = True
-            record.reason = "accepted"
-        return record
+
+
+def _verdict(record: LoopCandidate, c: LoopClosureConfig) -> str:
+    """``"accepted"``, or the first check of a posed candidate that fails (in this order)."""
+    if record.inliers < c.min_inliers:
+        return "few inliers"
+    if record.inlier_ratio < c.min_inlier_ratio:
+        return "low inlier ratio"
+    if not record.position_sigma <= c.max_position_sigma:  # nan fails too
+        return "uncertain pose"
+    if record.rotation_gap_deg > c.max_rotation_gap_deg:  # False for nan
+        return "inconsistent rotation"
+    if record.depth_consistency < c.min_depth_consistency:  # False for nan
+        return "inconsistent depth"
+    if record.baseline > c.max_baseline:  # False for nan
+        return "wide baseline"
+    if record.drift > c.max_drift:  # False for nan (no odometry)
+        return "inconsistent odometry"
+    return "accepted"
 
 
 def verify_pair(
