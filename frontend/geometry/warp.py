@@ -84,9 +84,33 @@ def inverse_warp(
         :class:`WarpResult` with ``image`` ``(B, C, H, W)``, ``valid_mask``,
         ``projected_depth`` and ``computed_depth`` ``(B, 1, H, W)``.
     """
+    B, _, H, W = _checked_shape(img_src, depth_tgt, depth_src, T_src_tgt, K, padding_mode, grid_convention)
+    grid, valid, z = _source_grid(depth_tgt, T_src_tgt, K, padding_mode, min_depth)
+    align = grid_convention == "exact"
+    sample = dict(mode="bilinear", padding_mode=padding_mode, align_corners=align)
+    image = F.grid_sample(img_src, grid, **sample)
+    projected_depth = F.grid_sample(depth_src, grid, **sample)
+    return WarpResult(
+        image=image,
+        valid_mask=valid.reshape(B, 1, H, W).to(img_src.dtype),
+        projected_depth=projected_depth,
+        computed_depth=z.reshape(B, 1, H, W),
+    )
+
+
+def _checked_shape(
+    img_src: torch.Tensor, depth_tgt: torch.Tensor, depth_src: torch.Tensor, T_src_tgt: torch.Tensor,
+    K: torch.Tensor, padding_mode: str, grid_convention: str,
+) -> tuple[int, int, int, int]:
+    """``img_src``'s ``(B, C, H, W)`` once every input of :func:`inverse_warp` is checked.
+
+    Raises:
+        FrontendError: a shape or transform that does not fit, an unknown grid convention or
+            padding mode, or images under 2x2 pixels.
+    """
     fn = "inverse_warp"
     check_shape(img_src, fn, "img_src", (None, None, None, None))
-    B, _, H, W = img_src.shape
+    B, C, H, W = img_src.shape
     check_shape(depth_tgt, fn, "depth_tgt", (B, 1, H, W))
     check_shape(depth_src, fn, "depth_src", (B, 1, H, W))
     check_transform(T_src_tgt, fn, "T_src_tgt")
@@ -102,7 +126,17 @@ def inverse_warp(
         )
     if H < 2 or W < 2:
         raise FrontendError(f"{fn}: images must be at least 2x2 pixels, got {H}x{W}")
+    return B, C, H, W
 
+
+def _source_grid(
+    depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor, padding_mode: str, min_depth: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(grid, valid, z)``: the target pixels' projections into the source as a ``(B, H, W, 2)``
+    ``grid_sample`` grid (normalised by ``W - 1`` and ``H - 1``; with zero padding, invalid
+    ones pushed out of the image), the ``(B, H*W)`` bool mask of those inside the image and in
+    front of the camera (detached), and their ``(B, H*W)`` source depth clamped at ``min_depth``."""
+    B, _, H, W = depth_tgt.shape
     points_tgt = backproject(depth_tgt, K).reshape(B, 3, H * W)
     # Projection matrix from target-frame points to source pixels, applied in one product.
     P = K @ T_src_tgt[:, :3, :]
@@ -120,15 +154,5 @@ def inverse_warp(
         outside = torch.full_like(x_norm, 2.0)
         x_norm = torch.where(inside_x & in_front, x_norm, outside)
         y_norm = torch.where(inside_y & in_front, y_norm, outside)
-
     grid = torch.stack([x_norm, y_norm], dim=-1).reshape(B, H, W, 2)
-    align = grid_convention == "exact"
-    sample = dict(mode="bilinear", padding_mode=padding_mode, align_corners=align)
-    image = F.grid_sample(img_src, grid, **sample)
-    projected_depth = F.grid_sample(depth_src, grid, **sample)
-    return WarpResult(
-        image=image,
-        valid_mask=valid.reshape(B, 1, H, W).to(img_src.dtype),
-        projected_depth=projected_depth,
-        computed_depth=z.reshape(B, 1, H, W),
-    )
+    return grid, valid, z
