@@ -227,6 +227,24 @@ def _write_plots(out: Path, reports: Mapping[str, OdometryReport] | None, soluti
 
 def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth | None,
               written: Mapping[str, Path], timings: Mapping[str, float], elapsed: float) -> str:
+    """The report's Markdown: the run, its trajectories, loops, map, warnings, failures and timing."""
+    lines = _run_lines(run_info)
+    lines += _trajectory_lines(table, written)
+    lines += _loop_lines(metrics["loops"], truth)
+    lines += _map_lines(metrics.get("map"))
+    if "mesh_top_view" in written:
+        lines += ([] if metrics.get("map") else ["", "## Map"]) + [
+            "", f"![mesh, seen from above]({Path(written['mesh_top_view']).name})"]
+    if metrics.get("warnings"):
+        lines += ["", "## Warnings", ""] + [f"- {w}" for w in metrics["warnings"]]
+    if metrics.get("failures"):
+        lines += ["", "## Failed", "", "These parts of the scoring or report could not be made; the rest is "
+                  "written.", ""] + [f"- {f}" for f in metrics["failures"]]
+    return "\n".join(lines + _timing_lines(metrics["timing"], timings, elapsed))
+
+
+def _run_lines(run_info: dict) -> list[str]:
+    """The title, an interruption notice, and the run's facts as a list (ending with a blank)."""
     lines = [f"# SLAM run: {run_info['sequence']}", ""]
     if run_info["interrupted"]:
         by = f" ({run_info['signal']})" if run_info.get("signal") else ""
@@ -252,16 +270,7 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
                      + (f" ({others}; PoseNet's pose kept)" if others else ""))
     adapted = run_info.get("adaptation")
     if adapted:
-        how = "reused from an earlier run" if adapted["reused"] else f"{adapted['seconds']:.0f} s"
-        judged = adapted.get("judge") or {}
-        verdict = (f"; judge's error on held-back frames {judged['source']['error']:.3f} with the source weights, "
-                   f"{judged['adapted']['error']:.3f} adapted" if judged.get("source") and judged.get("adapted") else "")
-        if adapted.get("source_kept"):
-            lines.append(f"- adaptation not used ({how}{verdict}): the source weights, unchanged")
-        else:
-            lines.append(f"- adapted to this input ({adapted['steps']} steps, {how}): photometric loss "
-                         f"{adapted['photo_before']:.4f} before, {adapted['photo_after']:.4f} after{verdict}; "
-                         f"weights {Path(adapted['weights']).name}")
+        lines.append(_adaptation_line(adapted))
     if run_info["fallbacks"]:
         lines.append(f"- network outputs replaced (NaN/Inf): {len(run_info['fallbacks'])}")
     if run_info.get("skipped_frames"):
@@ -274,7 +283,25 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
     if run_info.get("online_solver_error"):
         lines.append(f"- online solver: {run_info['online_solver_error']} (batch solve only)")
     lines.append("")
-    lines += ["## Trajectories", ""]
+    return lines
+
+
+def _adaptation_line(adapted: Mapping[str, Any]) -> str:
+    """The run-facts line of test-time adaptation: its cost, losses and judge, or why it was not used."""
+    how = "reused from an earlier run" if adapted["reused"] else f"{adapted['seconds']:.0f} s"
+    judged = adapted.get("judge") or {}
+    verdict = (f"; judge's error on held-back frames {judged['source']['error']:.3f} with the source weights, "
+               f"{judged['adapted']['error']:.3f} adapted" if judged.get("source") and judged.get("adapted") else "")
+    if adapted.get("source_kept"):
+        return f"- adaptation not used ({how}{verdict}): the source weights, unchanged"
+    return (f"- adapted to this input ({adapted['steps']} steps, {how}): photometric loss "
+            f"{adapted['photo_before']:.4f} before, {adapted['photo_after']:.4f} after{verdict}; "
+            f"weights {Path(adapted['weights']).name}")
+
+
+def _trajectory_lines(table: str | None, written: Mapping[str, Path]) -> list[str]:
+    """The Trajectories section: the error table (or why there is none) and the plots written."""
+    lines = ["## Trajectories", ""]
     if table is None:
         lines += ["No ground truth: trajectories are in network units and not scored.", ""]
     else:
@@ -284,9 +311,13 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
         lines += [f"![top view]({Path(written['top_view']).name})", ""]
     if "segment_errors" in written:
         lines += [f"![segment errors]({Path(written['segment_errors']).name})", ""]
-    lp = metrics["loops"]
-    lines += ["## Loops", "", f"- verified candidates: {lp['verified']}", f"- accepted by verification: {lp['accepted']}",
-              f"- kept by the solver: {lp['used']}"]
+    return lines
+
+
+def _loop_lines(lp: Mapping[str, Any], truth: LoopTruth | None) -> list[str]:
+    """The Loops section: candidates verified, accepted and kept, and against ground truth."""
+    lines = ["## Loops", "", f"- verified candidates: {lp['verified']}", f"- accepted by verification: {lp['accepted']}",
+             f"- kept by the solver: {lp['used']}"]
     if truth is not None:
         prec = "n/a" if truth.precision is None else f"{truth.precision:.3f}"
         rec = "n/a" if truth.recall is None else f"{truth.recall:.3f}"
@@ -294,25 +325,21 @@ def _markdown(run_info: dict, table: str | None, metrics: dict, truth: LoopTruth
                   f"{truth.max_rotation_deg:g} deg): precision {prec} ({truth.true_accepted}/{truth.accepted}); "
                   f"recall {rec} over {truth.revisit_queries} keyframes with a revisit "
                   f"(< {truth.revisit_distance:g} m, < {REVISIT_ANGLE_DEG:g} deg)")]
-    lines += _map_lines(metrics.get("map"))
-    if "mesh_top_view" in written:
-        lines += ([] if metrics.get("map") else ["", "## Map"]) + [
-            "", f"![mesh, seen from above]({Path(written['mesh_top_view']).name})"]
-    if metrics.get("warnings"):
-        lines += ["", "## Warnings", ""] + [f"- {w}" for w in metrics["warnings"]]
-    if metrics.get("failures"):
-        lines += ["", "## Failed", "", "These parts of the scoring or report could not be made; the rest is "
-                  "written.", ""] + [f"- {f}" for f in metrics["failures"]]
-    lines += ["", "## Timing", "", "Seconds per stage until this report was written.", "",
-              "| stage | seconds | share |", "|---|---:|---:|"]
+    return lines
+
+
+def _timing_lines(timing: Mapping[str, Any], timings: Mapping[str, float], elapsed: float) -> list[str]:
+    """The Timing section: seconds and share per stage, then the totals and frame rates."""
+    lines = ["", "## Timing", "", "Seconds per stage until this report was written.", "",
+             "| stage | seconds | share |", "|---|---:|---:|"]
     for stage, seconds in timings.items():
         share = seconds / elapsed if elapsed > 0 else 0.0
         lines.append(f"| {stage} | {seconds:.3f} | {100 * share:.1f} % |")
-    fps, tracking = metrics["timing"]["frames_per_s"], metrics["timing"].get("tracking_frames_per_s")
+    fps, tracking = timing["frames_per_s"], timing.get("tracking_frames_per_s")
     lines += ["", f"{elapsed:.2f} s in all" + (f", {fps:.1f} frames/s overall" if fps else "")
               + (f" (tracking {tracking:.1f} frames/s: the frame loop alone, as the progress bar counts)"
                  if tracking else ""), ""]
-    return "\n".join(lines)
+    return lines
 
 
 def _map_lines(score: Mapping[str, Any] | None) -> list[str]:
