@@ -137,6 +137,37 @@ def fit_pose_decoder(
     Raises:
         FrontendError: shapes that do not match, or a network without encoder and decoder.
     """
+    _check_fit_inputs(pose_net, frames, targets, features, both_directions)
+    t0 = time.perf_counter()
+    feats = encode_pairs(pose_net, frames, both_directions) if features is None else features
+    targets = targets.to(feats.device, torch.float32)
+    if both_directions:
+        targets = torch.cat([targets, torch.linalg.inv(targets)])
+    pairs = feats.shape[0]
+    fit = _DecoderFit(pose_net.decoder, feats, targets, *motion_scales(targets))
+    decoder = pose_net.decoder
+    was = decoder.training
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(decoder.parameters(), lr=lr)
+    result = PoseFitResult(pairs=pairs)
+    decoder.train()
+    try:
+        result.loss_before = fit.loss_of_all()
+        for epoch in range(epochs):
+            result.losses.append(fit.epoch(opt, torch.randperm(pairs, generator=gen).split(batch_size)))
+            if progress is not None:
+                progress(epoch + 1, result.losses[-1])
+        result.loss_after = fit.loss_of_all()
+    finally:
+        decoder.train(was)
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+def _check_fit_inputs(pose_net: nn.Module, frames: torch.Tensor | None, targets: torch.Tensor,
+                      features: torch.Tensor | None, both_directions: bool) -> None:
+    """Refuse (FrontendError) a network without encoder and decoder, or frames / features whose
+    shapes do not belong to ``targets``, as :func:`fit_pose_decoder` says."""
     if not (hasattr(pose_net, "encoder") and hasattr(pose_net, "decoder")):
         raise FrontendError(f"fit_pose_decoder: {type(pose_net).__name__} has no encoder and decoder "
                             "(PoseResNet has; PoseExpNet has not)")
@@ -148,42 +179,35 @@ def fit_pose_decoder(
             or tuple(targets.shape[1:]) != (4, 4):
         raise FrontendError(f"fit_pose_decoder: features {tuple(features.shape)} do not belong to targets "
                             f"{tuple(targets.shape)} ({'both directions' if both_directions else 'one direction'})")
-    t0 = time.perf_counter()
-    feats = encode_pairs(pose_net, frames, both_directions) if features is None else features
-    targets = targets.to(feats.device, torch.float32)
-    if both_directions:
-        targets = torch.cat([targets, torch.linalg.inv(targets)])
-    pairs = feats.shape[0]
-    t_scale, r_scale = motion_scales(targets)
-    decoder = pose_net.decoder
-    was = decoder.training
-    gen = torch.Generator().manual_seed(seed)
-    opt = torch.optim.Adam(decoder.parameters(), lr=lr)
-    result = PoseFitResult(pairs=pairs)
 
-    def loss_of(idx: torch.Tensor) -> torch.Tensor:
-        return pose_fit_loss(pose_vec2mat(decoder(feats[idx]).float()), targets[idx], t_scale, r_scale)
 
-    def loss_of_all() -> float:
+class _DecoderFit:
+    """The loss of PoseNet's decoder on the pairs' features against the teacher's motions, and
+    one epoch of Adam on it (:func:`fit_pose_decoder`)."""
+
+    def __init__(self, decoder: nn.Module, feats: torch.Tensor, targets: torch.Tensor, t_scale: float,
+                 r_scale: float) -> None:
+        self.decoder, self.feats, self.targets = decoder, feats, targets
+        self.t_scale, self.r_scale = t_scale, r_scale
+
+    def loss_of(self, idx: torch.Tensor) -> torch.Tensor:
+        """The mean loss of the pairs ``idx``."""
+        pred = pose_vec2mat(self.decoder(self.feats[idx]).float())
+        return pose_fit_loss(pred, self.targets[idx], self.t_scale, self.r_scale)
+
+    def loss_of_all(self) -> float:
+        """The mean loss over every pair, without gradients, 256 pairs at a time."""
+        pairs = self.feats.shape[0]
         with torch.no_grad():
-            return float(sum(loss_of(idx) * len(idx) for idx in torch.arange(pairs).split(256)) / pairs)
+            return float(sum(self.loss_of(idx) * len(idx) for idx in torch.arange(pairs).split(256)) / pairs)
 
-    decoder.train()
-    try:
-        result.loss_before = loss_of_all()
-        for epoch in range(epochs):
-            total = 0.0
-            for idx in torch.randperm(pairs, generator=gen).split(batch_size):
-                loss = loss_of(idx)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * len(idx)
-            result.losses.append(total / pairs)
-            if progress is not None:
-                progress(epoch + 1, result.losses[-1])
-        result.loss_after = loss_of_all()
-    finally:
-        decoder.train(was)
-    result.seconds = time.perf_counter() - t0
-    return result
+    def epoch(self, opt: torch.optim.Optimizer, batches) -> float:
+        """One step of ``opt`` per batch of pair indices; returns the epoch's mean training loss."""
+        total = 0.0
+        for idx in batches:
+            loss = self.loss_of(idx)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        return total / self.feats.shape[0]
