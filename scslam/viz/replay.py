@@ -116,7 +116,6 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
     Raises:
         OutputError: not a run folder, unreadable files; VizError: rerun-sdk missing.
     """
-    from scslam.trajectory import read_kitti_poses
     from scslam.viz.observer import RerunObserver, default_blueprint
     from scslam.viz.stream import import_rerun, open_stream
 
@@ -126,6 +125,36 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
         raise OutputError(f"scslam view {run}: no such folder")
     cfg = config or VizConfig()
     warnings: list[str] = []
+    files = _read_run(run, warnings)
+    stream = open_stream("scslam", record=record, viewer=viewer, memory_limit=cfg.memory_limit,
+                         blueprint=default_blueprint())
+    observer = RerunObserver(stream, cfg, rate=False)
+    try:
+        if files.seq is not None:
+            observer.start(files.seq.K, files.seq.image_size, None, files.gt)
+        else:
+            observer.gt = files.gt
+        _replay_frames(observer, run, files, cfg, images, warnings)
+        observer.solved(SimpleNamespace(
+            f2f=files.f2f, opt=files.opt,
+            keyframe_poses={int(k["id"]): np.asarray(k["T_world_cam_opt"], dtype=np.float64)
+                            for k in files.kf_records},
+            loops=[SimpleNamespace(candidate=SimpleNamespace(i=int(r["i"]), j=int(r["j"])), used=bool(r.get("used")))
+                   for r in files.loop_records],
+        ))
+        shown = _replay_map(observer, run, cfg, warnings)
+    finally:
+        observer.close()
+    return {"frames": len(files.f2f), "keyframes": len(files.keyframes), "loops": len(files.loop_records),
+            "map": shown, "warnings": warnings}
+
+
+def _read_run(run: Path, warnings: list[str]) -> SimpleNamespace:
+    """What :func:`replay_run` shows of ``run``: ``stamps``, ``f2f``, ``opt``, ``kf_records``,
+    ``loop_records``, ``gt`` (or None), ``seq`` (or None), ``keyframes`` by frame and
+    ``loops_at`` by query frame; appends to ``warnings`` what will be missing."""
+    from scslam.trajectory import read_kitti_poses
+
     stamps, f2f, opt = _trajectories(run)
     kf_records = _records(run / "keyframes.json", "keyframes", ("frame", "id"), ("T_world_cam_f2f", "T_world_cam_opt"))
     loop_records = _records(run / "loops.json", "loops", ("frame_j", "i", "j"))
@@ -140,50 +169,44 @@ def replay_run(run_dir: str | os.PathLike, record: str | os.PathLike | None = No
         loops_at.setdefault(int(rec["frame_j"]), []).append(rec)
     if not (run / "keyframes").is_dir() and keyframes:
         warnings.append("no keyframe depth: the run did not keep its keyframes (run.keep_keyframes: true keeps them)")
+    return SimpleNamespace(stamps=stamps, f2f=f2f, opt=opt, kf_records=kf_records, loop_records=loop_records, gt=gt,
+                           seq=seq, keyframes=keyframes, loops_at=loops_at)
 
-    stream = open_stream("scslam", record=record, viewer=viewer, memory_limit=cfg.memory_limit,
-                         blueprint=default_blueprint())
-    observer = RerunObserver(stream, cfg, rate=False)
-    try:
-        if seq is not None:
-            observer.start(seq.K, seq.image_size, None, gt)
-        else:
-            observer.gt = gt
-        read_images = images and seq is not None and cfg.image_every > 0
-        for i in range(len(f2f)):
-            image = None
-            if read_images and i % cfg.image_every == 0 and i < len(seq):
-                try:
-                    image = seq[i].image
-                except DatasetError as exc:
-                    warnings.append(f"frame {i}: {exc}; no more images")
-                    read_images = False
-            observer.frame(i, float(stamps[i]), image, f2f[i], keyframe=i in keyframes, residual=None)
-            kf = keyframes.get(i)
-            if kf is not None:
-                T = np.asarray(kf["T_world_cam_f2f"], dtype=np.float64)
-                observer.kf_f2f[int(kf["id"])] = T
-                _, depth = _depth_of(run, int(kf["id"]))
-                if depth is not None:
-                    observer.log_depth(T, depth)
-                observer.log_keyframes()
-            for rec in loops_at.get(i, []):
-                observer.add_loop(int(rec["i"]), int(rec["j"]), bool(rec.get("used", rec.get("accepted"))))
-        observer.solved(SimpleNamespace(
-            f2f=f2f, opt=opt,
-            keyframe_poses={int(k["id"]): np.asarray(k["T_world_cam_opt"], dtype=np.float64) for k in kf_records},
-            loops=[SimpleNamespace(candidate=SimpleNamespace(i=int(r["i"]), j=int(r["j"])), used=bool(r.get("used")))
-                   for r in loop_records],
-        ))
-        shown = None
-        if cfg.map != "none":
-            path = run / ("mesh.ply" if cfg.map == "mesh" else "cloud.ply")
-            if path.is_file():
-                observer.log_map(path, cfg.map)
-                shown = cfg.map
-            else:
-                warnings.append(f"{path}: missing, so no map")
-    finally:
-        observer.close()
-    return {"frames": len(f2f), "keyframes": len(keyframes), "loops": len(loop_records), "map": shown,
-            "warnings": warnings}
+
+def _replay_frames(observer: Any, run: Path, files: SimpleNamespace, cfg: VizConfig, images: bool,
+                   warnings: list[str]) -> None:
+    """Every frame in order: its f2f pose (and every ``image_every``-th image while the sequence
+    reads), at keyframes their depth, and the loops whose query it is."""
+    seq, keyframes = files.seq, files.keyframes
+    read_images = images and seq is not None and cfg.image_every > 0
+    for i in range(len(files.f2f)):
+        image = None
+        if read_images and i % cfg.image_every == 0 and i < len(seq):
+            try:
+                image = seq[i].image
+            except DatasetError as exc:
+                warnings.append(f"frame {i}: {exc}; no more images")
+                read_images = False
+        observer.frame(i, float(files.stamps[i]), image, files.f2f[i], keyframe=i in keyframes, residual=None)
+        kf = keyframes.get(i)
+        if kf is not None:
+            T = np.asarray(kf["T_world_cam_f2f"], dtype=np.float64)
+            observer.kf_f2f[int(kf["id"])] = T
+            _, depth = _depth_of(run, int(kf["id"]))
+            if depth is not None:
+                observer.log_depth(T, depth)
+            observer.log_keyframes()
+        for rec in files.loops_at.get(i, []):
+            observer.add_loop(int(rec["i"]), int(rec["j"]), bool(rec.get("used", rec.get("accepted"))))
+
+
+def _replay_map(observer: Any, run: Path, cfg: VizConfig, warnings: list[str]) -> str | None:
+    """Log the run's mesh or cloud as ``cfg.map`` asks; returns which was shown (None: none)."""
+    if cfg.map == "none":
+        return None
+    path = run / ("mesh.ply" if cfg.map == "mesh" else "cloud.ply")
+    if not path.is_file():
+        warnings.append(f"{path}: missing, so no map")
+        return None
+    observer.log_map(path, cfg.map)
+    return cfg.map
