@@ -236,8 +236,6 @@ def score_synthetic_mesh(
     Raises:
         EvaluationError: no scene point is visible from the keyframes, or bad inputs.
     """
-    from scipy.spatial import cKDTree
-
     t0 = time.perf_counter()
     if isinstance(mesh_vertices, np.ndarray) or not hasattr(mesh_vertices, "count"):
         v, _ = check_mesh(mesh_vertices, mesh_triangles, "predicted mesh")
@@ -247,6 +245,25 @@ def score_synthetic_mesh(
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
         raise EvaluationError(f"mesh score: expected (K, 4, 4) keyframe poses, K >= 1, got shape {poses.shape}")
     R, s, t = np.asarray(alignment.rotation, np.float64), float(alignment.scale), np.asarray(alignment.translation)
+    ref = _visible_reference(sv, sf, poses, depth_maps, K, max_depth, samples, seed)
+    n = int(mesh_vertices.count)
+    rng = np.random.default_rng(seed)
+    pick = None if n <= samples else np.sort(rng.choice(n, size=int(samples), replace=False))
+    pred, ref_to_pred = _aligned_vertices(mesh_vertices, n, s * R, t, ref, pick)
+    pred_to_ref = point_to_surface_distance(pred, sv, sf)
+    score = fscore_from_distances(pred_to_ref, ref_to_pred, threshold)
+    return MeshEvaluation(score, alignment.to_dict(), len(poses), float(max_depth), int(samples),
+                          time.perf_counter() - t0)
+
+
+def _visible_reference(sv: np.ndarray, sf: np.ndarray, poses: np.ndarray, depth_maps: Iterable[np.ndarray],
+                       K: np.ndarray, max_depth: float, samples: int, seed: int) -> np.ndarray:
+    """``(M, 3)`` reference points of :func:`score_synthetic_mesh`: ``samples`` seeded points on the
+    scene triangles near a keyframe, kept where a keyframe's depth saw them.
+
+    Raises:
+        EvaluationError: no scene triangle within ``max_depth`` of a keyframe, or no visible sample.
+    """
     near = sf[near_triangles(sv, sf, poses[:, :3, 3], max_depth)]
     if len(near) == 0:
         raise EvaluationError(f"mesh score: no scene triangle within {max_depth:g} m of a keyframe")
@@ -255,13 +272,23 @@ def score_synthetic_mesh(
     ref = ref[visible_points(ref, zip(poses, depth_maps), K, max_depth)]
     if len(ref) == 0:
         raise EvaluationError(f"mesh score: none of {samples} scene samples is visible from the {len(poses)} keyframes")
-    n = int(mesh_vertices.count)
-    rng = np.random.default_rng(seed)
-    pick = None if n <= samples else np.sort(rng.choice(n, size=int(samples), replace=False))
+    return ref
+
+
+def _aligned_vertices(mesh_vertices: VertexChunks, n: int, A: np.ndarray, t: np.ndarray, ref: np.ndarray,
+                      pick: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(pred, ref_to_pred)``: the ``pick``-ed vertices (all with None) moved by ``p -> A p + t``,
+    and each reference point's distance to the nearest moved vertex, a chunk at a time.
+
+    Raises:
+        EvaluationError: the chunks hold other than the ``n`` vertices announced, or bad vertices.
+    """
+    from scipy.spatial import cKDTree
+
     ref_to_pred = np.full(len(ref), np.inf)
     parts, start = [], 0
     for chunk in mesh_vertices:
-        moved = move_points(check_points(chunk, "predicted mesh vertices"), s * R, t)
+        moved = move_points(check_points(chunk, "predicted mesh vertices"), A, t)
         stop = start + len(moved)
         if len(moved):
             np.minimum(ref_to_pred, cKDTree(moved).query(ref, k=1)[0], out=ref_to_pred)
@@ -274,8 +301,4 @@ def score_synthetic_mesh(
     if start != n:
         raise EvaluationError(f"mesh score: {start} vertices read of the {n} announced")
     pred = np.concatenate(parts) if parts else np.zeros((0, 3))
-    del parts
-    pred_to_ref = point_to_surface_distance(pred, sv, sf)
-    score = fscore_from_distances(pred_to_ref, ref_to_pred, threshold)
-    return MeshEvaluation(score, alignment.to_dict(), len(poses), float(max_depth), int(samples),
-                          time.perf_counter() - t0)
+    return pred, ref_to_pred
