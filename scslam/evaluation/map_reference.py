@@ -209,9 +209,38 @@ def score_depth_map(
     Raises:
         EvaluationError: no view, no measured surface, an empty mesh, or bad inputs.
     """
-    from scipy.spatial import cKDTree
-
     t0 = time.perf_counter()
+    mesh_vertices, gt, ths, n = _checked_inputs(mesh_vertices, gt, thresholds)
+    views = views.spread()
+    A, t = float(alignment.scale) * np.asarray(alignment.rotation, np.float64), np.asarray(alignment.translation)
+    rng = np.random.default_rng(seed)
+    pick = None if n <= samples else np.sort(rng.choice(n, size=int(samples), replace=False))
+    seen = _SeenVertices(_drawn_vertices(mesh_vertices, n, pick, A, t), np.asarray(views.K, np.float64))
+    ref = fuse_reference(views, gt, voxel, each=seen.mark)
+    ref_v, ref_f = check_mesh(ref.vertices, ref.faces, "reference mesh")
+    pred_to_ref = point_to_surface_distance(seen.pred[seen.seen], ref_v, ref_f)
+    ref_points = sample_surface(ref_v, ref_f, samples, seed)
+    ref_to_pred = _nearest_vertex_distances(mesh_vertices, A, t, ref_points)
+    scores = [fscore_from_distances(pred_to_ref, ref_to_pred, th) for th in ths]
+    reference = {
+        "source": views.source, "views": len(views.views), "voxel_m": float(voxel),
+        "max_depth_m": REFERENCE_MAX_DEPTH, "vertices": int(len(ref_v)), "triangles": int(len(ref_f)),
+        "samples": int(len(ref_points)),
+    }
+    evaluation = DepthMapEvaluation(scores, alignment.to_dict(), reference, n, len(seen.seen), int(seen.seen.sum()),
+                                    time.perf_counter() - t0)
+    return evaluation, (ref if keep_reference else None)
+
+
+def _checked_inputs(mesh_vertices: np.ndarray | VertexChunks, gt: np.ndarray, thresholds: Seq[float],
+                    ) -> tuple[VertexChunks, np.ndarray, list[float], int]:
+    """``(vertex chunks, gt as float64, thresholds as floats, vertex count)`` of
+    :func:`score_depth_map`, once checked.
+
+    Raises:
+        EvaluationError: bad vertices, poses that are not ``(N, 4, 4)``, no or non-positive
+            thresholds, or a mesh without vertices.
+    """
     if isinstance(mesh_vertices, np.ndarray) or not hasattr(mesh_vertices, "count"):
         mesh_vertices = ArrayChunks(check_points(mesh_vertices, "predicted mesh vertices"))
     gt = np.asarray(gt, np.float64)
@@ -223,12 +252,16 @@ def score_depth_map(
     n = int(mesh_vertices.count)
     if n == 0:
         raise EvaluationError("map score: the mesh has no vertices")
-    views = views.spread()
-    A, t = float(alignment.scale) * np.asarray(alignment.rotation, np.float64), np.asarray(alignment.translation)
-    rng = np.random.default_rng(seed)
-    pick = None if n <= samples else np.sort(rng.choice(n, size=int(samples), replace=False))
+    return mesh_vertices, gt, ths, n
+
+
+def _drawn_vertices(mesh_vertices: VertexChunks, n: int, pick: np.ndarray | None, A: np.ndarray,
+                    t: np.ndarray) -> np.ndarray:
+    """Pass 1 over the mesh: the vertices drawn for precision (``pick``; all with None), moved
+    into the ground truth by ``p -> A p + t``. Raises EvaluationError when the chunks do not
+    hold the ``n`` vertices announced."""
     parts, start = [], 0
-    for chunk in mesh_vertices:  # pass 1: the vertices drawn for precision, moved into the ground truth
+    for chunk in mesh_vertices:
         chunk = check_points(chunk, "predicted mesh vertices")
         stop = start + len(chunk)
         if pick is not None:
@@ -238,35 +271,34 @@ def score_depth_map(
         start = stop
     if start != n:
         raise EvaluationError(f"map score: {start} vertices read of the {n} announced")
-    pred = np.concatenate(parts)
-    del parts
-    seen = np.zeros(len(pred), dtype=bool)
-    K = np.asarray(views.K, np.float64)
+    return np.concatenate(parts)
 
-    def mark(T: np.ndarray, depth: np.ndarray, vertices: np.ndarray = pred) -> None:
-        todo = np.flatnonzero(~seen)
-        seen[todo[seen_mask(vertices[todo], T, depth, K)]] = True
 
-    ref = fuse_reference(views, gt, voxel, each=mark)
-    ref_v, ref_f = check_mesh(ref.vertices, ref.faces, "reference mesh")
-    pred = pred[seen]
-    pred_to_ref = point_to_surface_distance(pred, ref_v, ref_f)
-    del pred
-    ref_points = sample_surface(ref_v, ref_f, samples, seed)
+class _SeenVertices:
+    """Which of the drawn vertices ``pred`` some reference view saw (:func:`seen_mask`), marked
+    view by view while the reference is fused."""
+
+    def __init__(self, pred: np.ndarray, K: np.ndarray) -> None:
+        self.pred, self.K = pred, K
+        self.seen = np.zeros(len(pred), dtype=bool)
+
+    def mark(self, T: np.ndarray, depth: np.ndarray) -> None:
+        """Mark the vertices not yet seen that the view ``T_world_cam`` with ``depth`` sees."""
+        todo = np.flatnonzero(~self.seen)
+        self.seen[todo[seen_mask(self.pred[todo], T, depth, self.K)]] = True
+
+
+def _nearest_vertex_distances(mesh_vertices: VertexChunks, A: np.ndarray, t: np.ndarray,
+                              ref_points: np.ndarray) -> np.ndarray:
+    """Pass 2 over the mesh: each reference point's distance to its nearest moved vertex."""
+    from scipy.spatial import cKDTree
+
     ref_to_pred = np.full(len(ref_points), np.inf)
-    for chunk in mesh_vertices:  # pass 2: each reference point to its nearest predicted vertex
+    for chunk in mesh_vertices:
         moved = move_points(check_points(chunk, "predicted mesh vertices"), A, t)
         if len(moved):
             np.minimum(ref_to_pred, cKDTree(moved).query(ref_points, k=1)[0], out=ref_to_pred)
-    scores = [fscore_from_distances(pred_to_ref, ref_to_pred, th) for th in ths]
-    reference = {
-        "source": views.source, "views": len(views.views), "voxel_m": float(voxel),
-        "max_depth_m": REFERENCE_MAX_DEPTH, "vertices": int(len(ref_v)), "triangles": int(len(ref_f)),
-        "samples": int(len(ref_points)),
-    }
-    evaluation = DepthMapEvaluation(scores, alignment.to_dict(), reference, n, len(seen), int(seen.sum()),
-                                    time.perf_counter() - t0)
-    return evaluation, (ref if keep_reference else None)
+    return ref_to_pred
 
 
 def _read_mm_png(path: Path) -> np.ndarray:
