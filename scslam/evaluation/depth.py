@@ -396,23 +396,7 @@ def evaluate_depth_folders(
             raise EvaluationError(f"{d}: {what} folder not found")
     if not gt_png_scale > 0:
         raise EvaluationError(f"ground-truth PNG scale {gt_png_scale}: expected a positive number")
-    preds: dict[str, Path] = {}
-    for p in sorted(pred_dir.glob("*.npy")):
-        key = _pair_key(p.stem, pre.pred_suffix)
-        if key in preds:
-            raise EvaluationError(f"{p}: a second prediction for {key!r} (beside {preds[key].name})")
-        preds[key] = p
-    candidates = [p for p in sorted(gt_dir.iterdir()) if p.suffix in (".npy", ".png") and p.is_file()]
-    if pre.gt_suffix and any(p.stem.endswith(pre.gt_suffix) for p in candidates):
-        candidates = [p for p in candidates if p.stem.endswith(pre.gt_suffix)]  # beside colour frames
-    gts: dict[str, Path] = {}
-    for p in candidates:
-        key = _pair_key(p.stem, pre.gt_suffix)
-        if key in gts:
-            raise EvaluationError(f"{p}: ground truth for {key!r} exists both as .npy and .png")
-        gts[key] = p
-    if not preds:
-        raise EvaluationError(f"{pred_dir}: no predicted depth (.npy) files")
+    preds, gts = _depth_files(pred_dir, gt_dir, pre)
     pngs = {p: _read_gt_png(p) for p in gts.values() if p.suffix == ".png"}
     problem = None if explicit_scale else convention_problem(pre, pngs)
     if problem:
@@ -441,6 +425,30 @@ def evaluate_depth_folders(
     )
     any_png = any(gts[s].suffix == ".png" for s in stems)
     return replace(report, preset=pre.name, png_scale=float(gt_png_scale) if any_png else None)
+
+
+def _depth_files(pred_dir: Path, gt_dir: Path, pre: DepthPreset) -> tuple[dict[str, Path], dict[str, Path]]:
+    """``(predictions, ground truths)`` by pairing key (the preset's suffixes dropped; only the
+    ``*<gt_suffix>.*`` files where a folder has them); EvaluationError for two files of one key on
+    either side, or no prediction at all."""
+    preds: dict[str, Path] = {}
+    for p in sorted(pred_dir.glob("*.npy")):
+        key = _pair_key(p.stem, pre.pred_suffix)
+        if key in preds:
+            raise EvaluationError(f"{p}: a second prediction for {key!r} (beside {preds[key].name})")
+        preds[key] = p
+    candidates = [p for p in sorted(gt_dir.iterdir()) if p.suffix in (".npy", ".png") and p.is_file()]
+    if pre.gt_suffix and any(p.stem.endswith(pre.gt_suffix) for p in candidates):
+        candidates = [p for p in candidates if p.stem.endswith(pre.gt_suffix)]  # beside colour frames
+    gts: dict[str, Path] = {}
+    for p in candidates:
+        key = _pair_key(p.stem, pre.gt_suffix)
+        if key in gts:
+            raise EvaluationError(f"{p}: ground truth for {key!r} exists both as .npy and .png")
+        gts[key] = p
+    if not preds:
+        raise EvaluationError(f"{pred_dir}: no predicted depth (.npy) files")
+    return preds, gts
 
 
 def format_depth_table(report: DepthReport) -> str:
