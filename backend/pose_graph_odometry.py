@@ -2,16 +2,13 @@
 
 With a refiner the tracker reports two relative motions of each keyframe pair: the refined one
 (direct photometric or epipolar alignment to the previous keyframe, kept where the refiner
-accepted it) and PoseNet's own chain. Neither wins everywhere on real footage: on the 7-Scenes
-kitchen with weights adapted to it PoseNet's chain tracks better (ATE 0.085 against 0.099 m),
-with the shipped synthetic weights the refined one does (0.138 against 0.288 m); on the HoloLens
-walk, where the direct refiner turns down two frames in three as moving the pose too far,
-PoseNet's does. Both motions therefore enter the graph, each with its own Gaussian noise, and the
-graph fuses them.
+accepted it) and PoseNet's own chain. Neither wins everywhere on real footage (PoseNet's chain
+with weights adapted to the footage, the refined one with weights that never saw it; the figures
+are in experiments/README.md), so both motions enter the graph, each with its own Gaussian noise,
+and the graph fuses them.
 
-What tells them apart is how often the refiner accepts its result: 100 % on the synthetic demo
-(epipolar), 74 % on the kitchen with the shipped weights, 52 % with the adapted ones, 21 % on the
-HoloLens walk. PoseNet's sigmas are ``rho`` times the refined motion's, with
+What tells them apart is how often the refiner accepts its result (all but always on synthetic
+footage, one frame in five on a walk it cannot follow). PoseNet's sigmas are ``rho`` times the refined motion's, with
 
     rho = posenet_sigma_factor * s / (1 - s),
 

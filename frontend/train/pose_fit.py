@@ -126,9 +126,8 @@ def fit_pose_decoder(
         targets: ``(N - 1, 4, 4)`` teacher motions ``T_t+1_t`` (float).
         features: the pairs' encoder features from :func:`encode_pairs` (same frames, same
             encoder, same ``both_directions``) instead of ``frames``: the encoder does not run.
-        epochs: passes over the pairs; lr: Adam learning rate; batch_size: pairs per step (64:
-            on 2 CPU cores a quarter faster an epoch than 32, and on the 7-Scenes kitchen both
-            fits of ``scslam adapt`` left PoseNet's chain at 0.091 m against 0.096 m with 32).
+        epochs: passes over the pairs; lr: Adam learning rate; batch_size: pairs per step (64 is faster an
+            epoch than 32 on 2 CPU cores and fits as well; experiments/README.md).
         progress: called with ``(epoch, mean loss)`` after every epoch.
 
     Returns:
