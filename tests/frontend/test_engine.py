@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 import torch
+from engine_checks import perturbed_bn, random_images, relative_error
 
 from frontend import engines
 from frontend.engines import cache as cache_mod
@@ -24,30 +25,14 @@ SIZE = (128, 64)
 
 
 def _images(n, size=SIZE, seed=0):
-    rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8) for _ in range(n)]
-
-
-def _rel(a, b) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
-
-
-def _perturbed_bn(net):
-    """Batch-norm statistics away from (0, 1), so a wrong folding of them would show."""
-    g = torch.Generator().manual_seed(5)
-    for m in net.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(0.1 * torch.randn(m.num_features, generator=g))
-            m.running_var.copy_(0.5 + torch.rand(m.num_features, generator=g))
-    return net.eval()
+    return random_images(n, size, seed)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("arch,layers", [("dispresnet", 18), ("dispresnet", 50), ("dispnet", 18), ("dispresnet_cc", 18)])
 def test_depth_engine_matches_torch(arch, layers, tmp_path):
     torch.manual_seed(0)
-    net = _perturbed_bn(build_depth_net(arch, layers))
+    net = perturbed_bn(build_depth_net(arch, layers))
     imgs = _images(3)
     ref = DepthPredictor(net, SIZE, bf16=False, batch_size=2)
     fast = DepthPredictor(net, SIZE, bf16=False, batch_size=2, engine="openvino", precision="fp32", cache_dir=tmp_path)
@@ -55,9 +40,9 @@ def test_depth_engine_matches_torch(arch, layers, tmp_path):
     d_ref, desc_ref = ref.predict_with_descriptors(imgs)
     d_fast, desc_fast = fast.predict_with_descriptors(imgs)
     assert d_fast.shape == d_ref.shape == (3, SIZE[1], SIZE[0])
-    assert _rel(d_fast, d_ref) < 1e-4
+    assert relative_error(d_fast, d_ref) < 1e-4
     if arch == "dispresnet":
-        assert desc_fast.shape == desc_ref.shape and _rel(desc_fast, desc_ref) < 1e-4
+        assert desc_fast.shape == desc_ref.shape and relative_error(desc_fast, desc_ref) < 1e-4
     else:
         assert desc_fast is None and desc_ref is None
 
@@ -66,7 +51,7 @@ def test_depth_engine_matches_torch(arch, layers, tmp_path):
 @pytest.mark.parametrize("arch,layers", [("poseresnet", 18), ("poseresnet", 50), ("posenet", 18)])
 def test_pose_engine_matches_torch(arch, layers, tmp_path):
     torch.manual_seed(1)
-    net = _perturbed_bn(build_pose_net(arch, layers))
+    net = perturbed_bn(build_pose_net(arch, layers))
     imgs = _images(4, seed=1)
     ref = PosePredictor(net, SIZE, bf16=False, batch_size=2).predict_sequence(imgs)
     fast = PosePredictor(net, SIZE, bf16=False, batch_size=2, engine="openvino", cache_dir=tmp_path)
@@ -74,8 +59,8 @@ def test_pose_engine_matches_torch(arch, layers, tmp_path):
     assert out.shape == (3, 4, 4)
     vec_ref = PosePredictor(net, SIZE, bf16=False).predict(imgs[:-1], imgs[1:])
     vec_fast = fast.predict(imgs[:-1], imgs[1:])
-    assert _rel(vec_fast, vec_ref) < 1e-4
-    assert _rel(out, ref) < 1e-4
+    assert relative_error(vec_fast, vec_ref) < 1e-4
+    assert relative_error(out, ref) < 1e-4
 
 
 @pytest.fixture
@@ -105,7 +90,7 @@ def test_cache_reuse_and_key_change_on_weights(pose_net, tmp_path):
     after = again.predict(imgs[:2], imgs[1:])
     assert again.engine_runner().converted and len(_entries(tmp_path)) == 2
     torch_after = PosePredictor(pose_net, SIZE, bf16=False).predict(imgs[:2], imgs[1:])
-    assert _rel(after, torch_after) < 1e-4 and not np.allclose(before, after)
+    assert relative_error(after, torch_after) < 1e-4 and not np.allclose(before, after)
 
 
 def test_weights_digest_follows_contents(pose_net):
@@ -133,7 +118,7 @@ def test_half_written_entry_is_ignored(pose_net, tmp_path):
     out = engine(x[:1].numpy(), x[1:].numpy())[0]
     with torch.no_grad():
         ref = pose_net(x[:1], x[1:]).numpy()
-    assert _rel(out, ref) < 1e-4
+    assert relative_error(out, ref) < 1e-4
 
 
 def test_cache_concurrent_writers_one_entry(tmp_path):
@@ -229,7 +214,7 @@ def test_int8_calibrates_on_first_inputs(pose_net, tmp_path):
     out = fast.predict(imgs[:-1], imgs[1:])  # the first batch calibrates
     ref = PosePredictor(pose_net, (64, 64), bf16=False).predict(imgs[:-1], imgs[1:])
     assert out.shape == ref.shape and np.isfinite(out).all()
-    assert _rel(out, ref) < 0.2  # quantised: close, not equal
+    assert relative_error(out, ref) < 0.2  # quantised: close, not equal
     assert not np.array_equal(out, ref)
     entries = _entries(tmp_path)
     assert len(entries) == 1

@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 import torch
+from engine_checks import perturbed_bn, random_images, relative_error
 
 from frontend import engines
 from frontend.engines import auto_engine, resolve_engine, resolve_precision
@@ -26,23 +27,7 @@ def _need_ncnn():
 
 
 def _images(n, size=SIZE, seed=0):
-    rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8) for _ in range(n)]
-
-
-def _rel(a, b) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
-
-
-def _perturbed_bn(net):
-    """Batch-norm statistics away from (0, 1), so a wrong folding of them would show."""
-    g = torch.Generator().manual_seed(5)
-    for m in net.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(0.1 * torch.randn(m.num_features, generator=g))
-            m.running_var.copy_(0.5 + torch.rand(m.num_features, generator=g))
-    return net.eval()
+    return random_images(n, size, seed)
 
 
 @pytest.mark.slow
@@ -50,7 +35,7 @@ def _perturbed_bn(net):
 def test_depth_ncnn_matches_torch(arch, layers, tmp_path):
     _need_ncnn()
     torch.manual_seed(0)
-    net = _perturbed_bn(build_depth_net(arch, layers))
+    net = perturbed_bn(build_depth_net(arch, layers))
     imgs = _images(3)
     ref = DepthPredictor(net, SIZE, bf16=False, batch_size=2)
     fast = DepthPredictor(net, SIZE, bf16=False, batch_size=2, engine="ncnn", cache_dir=tmp_path)
@@ -58,9 +43,9 @@ def test_depth_ncnn_matches_torch(arch, layers, tmp_path):
     d_ref, desc_ref = ref.predict_with_descriptors(imgs)
     d_fast, desc_fast = fast.predict_with_descriptors(imgs)  # batches of 2 and 1, image by image
     assert d_fast.shape == d_ref.shape == (3, SIZE[1], SIZE[0])
-    assert _rel(d_fast, d_ref) < 1e-4
+    assert relative_error(d_fast, d_ref) < 1e-4
     if arch == "dispresnet":
-        assert desc_fast.shape == desc_ref.shape and _rel(desc_fast, desc_ref) < 1e-4
+        assert desc_fast.shape == desc_ref.shape and relative_error(desc_fast, desc_ref) < 1e-4
     else:
         assert desc_fast is None and desc_ref is None
     assert any(m.inplace for m in net.modules() if hasattr(m, "inplace"))  # the converted copy changed, not net
@@ -71,15 +56,15 @@ def test_depth_ncnn_matches_torch(arch, layers, tmp_path):
 def test_pose_ncnn_matches_torch(arch, layers, tmp_path):
     _need_ncnn()
     torch.manual_seed(1)
-    net = _perturbed_bn(build_pose_net(arch, layers))
+    net = perturbed_bn(build_pose_net(arch, layers))
     imgs = _images(4, seed=1)
     ref = PosePredictor(net, SIZE, bf16=False, batch_size=2)
     fast = PosePredictor(net, SIZE, bf16=False, batch_size=2, engine="ncnn", cache_dir=tmp_path)
     assert fast.engine == "ncnn"
     vec_ref, vec_fast = ref.predict(imgs[:-1], imgs[1:]), fast.predict(imgs[:-1], imgs[1:])
     assert vec_fast.shape == (3, 6)
-    assert _rel(vec_fast, vec_ref) < 1e-4
-    assert _rel(fast.predict_sequence(imgs), ref.predict_sequence(imgs)) < 1e-4
+    assert relative_error(vec_fast, vec_ref) < 1e-4
+    assert relative_error(fast.predict_sequence(imgs), ref.predict_sequence(imgs)) < 1e-4
 
 
 def _entries(root):
@@ -109,7 +94,7 @@ def test_ncnn_cache_reads_the_second_time_and_keeps_only_the_model(tmp_path):
         net.pose_pred.weight.mul_(3.0)
     after = again.predict(imgs[:2], imgs[1:])
     assert again.engine_runner().converted and len(_entries(tmp_path)) == 2
-    assert _rel(after, PosePredictor(net, SIZE, bf16=False).predict(imgs[:2], imgs[1:])) < 1e-4
+    assert relative_error(after, PosePredictor(net, SIZE, bf16=False).predict(imgs[:2], imgs[1:])) < 1e-4
     assert not np.allclose(before, after)
     other_size = PosePredictor(net, (96, 64), engine="ncnn", cache_dir=tmp_path)
     other_size.prepare()  # another size: another entry
@@ -150,7 +135,7 @@ def test_ncnn_concurrent_conversions_and_a_half_written_entry(tmp_path):
     a, b = (e(x[:1].numpy(), x[1:].numpy())[0] for e in engines_)
     with torch.no_grad():
         ref = net(x[:1], x[1:]).numpy()
-    assert np.array_equal(a, b) and _rel(a, ref) < 1e-4
+    assert np.array_equal(a, b) and relative_error(a, ref) < 1e-4
 
 
 def test_failed_conversion_is_one_line_and_leaves_no_entry(monkeypatch, tmp_path):
