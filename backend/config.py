@@ -65,8 +65,8 @@ class PoseGraphConfig:
             between them), so the graph fuses the two: its sigmas are this factor times the odds
             ``s / (1 - s)`` of the refiner's recent acceptance share ``s``, times the refined
             motion's; the two add up to one edge of ``odometry_sigmas``
-            (:mod:`backend.pose_graph_odometry`). 0 leaves only the refined motion. Chosen on the
-            7-Scenes kitchen with its loops (adapted and shipped weights; experiments/README.md).
+            (:mod:`backend.pose_graph_odometry`). 0 leaves only the refined motion (how the
+            default was chosen: ``experiments/README.md``).
         refine_share_frames: the refined frames over which that acceptance share is taken (30:
             one second of 30 Hz video).
     """

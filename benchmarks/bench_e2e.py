@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_e2e.py                      # 1500 frames at 416x128 and 832x256, 3 runs
     .venv/bin/python benchmarks/bench_e2e.py --sizes 416x128 --frames 200 --runs 1   # a quick look
     .venv/bin/python benchmarks/bench_e2e.py --scaling 500 1500 4500                  # memory and time vs length
-    .venv/bin/python benchmarks/bench_e2e.py --variant pose_fp32 run.pose_precision=fp32 --variant ...
+    .venv/bin/python benchmarks/bench_e2e.py --variant fp32 runtime.precision=fp32 --variant ...
 
 The sequence is a synthetic town rendered along the first frames of KITTI odometry sequence 00's
 ground-truth path (``../shared/data/kitti_gt_poses/00.txt``, 4,541 poses, loops after ~1,500
@@ -60,7 +60,7 @@ SEQUENCE = "e2e"
 #: Variants run unless --variant replaces them: name -> --set overrides.
 VARIANTS = {
     "default": [],
-    "fast": ["run.pose_precision=bf16", "run.depth_precision=bf16"],
+    "fast": ["runtime.precision=bf16"],
 }
 #: Printed stages: label -> keys of RunResult.timings summed.
 STAGE_ROWS = {

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/check_fast_accuracy.py --weights runs/train_synth_224x64_epoch4.pth
     .venv/bin/python benchmarks/check_fast_accuracy.py --weights FILE --max-frames 400   # a quick look
-    .venv/bin/python benchmarks/check_fast_accuracy.py --weights FILE --variant mine run.pose_precision=bf16 tracker.window=4
+    .venv/bin/python benchmarks/check_fast_accuracy.py --weights FILE --variant mine runtime.precision=bf16 tracker.window=4
 
 Runs :func:`scslam.run_slam` with the network front end on one sequence several times:
 
@@ -40,9 +40,9 @@ import numpy as np
 
 VARIANTS = {
     "default": [],
-    "fast": ["run.pose_precision=bf16", "run.depth_precision=bf16"],
+    "fast": ["runtime.precision=bf16"],
 }
-REFERENCE = ["run.pose_precision=fp32", "run.depth_precision=fp32", "tracker.window=1"]
+REFERENCE = ["runtime.precision=fp32", "tracker.window=1"]
 
 
 def config(args, overrides):

@@ -3,8 +3,10 @@
 # nested ones) overrides on top. The defaults live in the dataclasses of scslam/config/sections.py,
 # frontend/config.py and backend/config.py (tests/scslam/test_config.py keeps this file equal to them).
 # The user tier, the few keys most runs set, is scslam.config.USER_KEYS (scslam config show --user,
-# docs/configuration.md); every other key is an expert setting. Each comment says what its key does;
-# the measurements behind the defaults are in experiments/README.md and docs/performance.md.
+# docs/configuration.md); every other key is an expert setting. Keys renamed or no longer settings
+# are listed in scslam/config/moved.py (a file or --set that gives one is told what replaced it).
+# Each comment says what its key does; the measurements behind the defaults are in
+# experiments/README.md and docs/performance.md.
 
 # data: what `scslam run` reads
 data:
@@ -33,8 +35,8 @@ eval:
   rpe_delta: 1               # RPE step in frames
   depth_preset: kitti        # depth metrics: ground-truth PNG convention: kitti (metres x 256, 1e-3..80 m, Garg crop) | 7scenes (millimetres, 65535 = invalid, 0.1..10 m)
   depth_scale: 0.0           # depth metrics: ground-truth PNG value per metre (0 = the preset's: 256 kitti, 1000 7scenes)
-  depth_min: 0.0             # depth metrics: ignore ground truth below this (metres; 0 = the preset's)
-  depth_max: 0.0             # depth metrics: cap ground truth and prediction at this (metres; 0 = the preset's)
+  min_depth: 0.0             # depth metrics: ignore ground truth below this (metres; 0 = the preset's)
+  max_depth: 0.0             # depth metrics: cap ground truth and prediction at this (metres; 0 = the preset's)
   garg_crop: true            # depth metrics: evaluate inside Garg's crop where the preset has one (kitti only)
   median_scaling: true       # depth metrics: scale each prediction by median(gt) / median(pred)
   mesh_threshold: 0.5        # mesh F-score (synthetic runs): distance in metres within which mesh and scene points match (runs scored against measured depth, 7-Scenes or data.depth, use 0.05 and 0.10 m)
@@ -66,11 +68,12 @@ runtime:
   prefetch: 16               # scslam run: frames read and decoded ahead on a background thread (0 = read in the frame loop)
   trim_memory: true          # scslam run: return freed heap memory to the system after every window of frames (glibc), so the RSS stays flat on long runs
   engine: auto               # network inference (run, infer, evaluation; not training): auto (openvino on a CPU, torch on a GPU) | torch | openvino (falls back to torch, saying so, where OpenVINO is not installed)
-  precision: auto            # inference arithmetic: auto (run.pose_precision / run.depth_precision: fp32 on AVX2, bf16 depth where the CPU has AVX512-BF16/AMX) | fp32 | bf16 | int8 (openvino + NNCF, calibrated on the sequence's first frames; opt-in, see docs/performance.md)
+  precision: auto            # inference arithmetic of both networks: auto (fp32 PoseNet; DispResNet bf16 where the CPU runs bf16 natively, AVX512-BF16/AMX, else fp32) | fp32 | bf16 | int8 (openvino + NNCF, calibrated on the sequence's first frames)
   cache_dir: ''              # converted networks, one folder per weights hash, size and precision ('' = $SCSLAM_CACHE_DIR, else $XDG_CACHE_HOME/scslam, else ~/.cache/scslam)
 
-# train: scslam train. Data, augmentation and networks here; the optimiser, schedule and validation
-# are frontend.config.TrainOptions, the losses (train.loss) frontend.config.LossConfig
+# train: scslam train. Data, augmentation and networks here; the schedule and validation are
+# frontend.config.TrainOptions, the optimiser block (train.optim) frontend.config.OptimOptions, the
+# losses (train.loss) frontend.config.LossConfig
 train:
   dataset: synth             # training data: synth | prepared | kitti_odometry | kitti_raw | folder | video | 7scenes
   root: ''                   # dataset root (synth: folder the sequences are rendered into when missing)
@@ -82,7 +85,7 @@ train:
   width: 416                 # training image width (multiple of 32)
   height: 128                # training image height (multiple of 32)
   sequence_length: 3         # frames per snippet (odd; the middle one is the target)
-  skip: 1                    # frame step between the frames of a snippet (an integer >= 1; scslam adapt picks its own, adapt.skip)
+  skip: 1                    # frame step between the frames of a snippet (>= 1; unlike adapt.skip no 0 = auto: that measures the motion with trained networks, which training has not yet)
   scale_crop: true           # augmentation: random zoom in [1, max_scale] and crop, intrinsics adjusted
   max_scale: 1.15            # augmentation: largest zoom factor
   flip: true                 # augmentation: random horizontal flip, intrinsics adjusted
@@ -96,16 +99,11 @@ train:
   val_odometry: []           # validation sequences (of val_sequences, with ground-truth poses) whose whole PoseNet f2f chain is scored at every validation: t_err, r_err, ATE (7-DoF)
   epochs: 200                # epochs in total (a resumed run continues up to this)
   epoch_size: 1000           # batches per epoch (0 = one pass over the training snippets)
-  batch_size: 4              # snippets per batch (and per process under torchrun)
-  lr: 0.0001                 # Adam learning rate
-  betas: [0.9, 0.999]        # Adam (beta1, beta2)
-  weight_decay: 0.0          # Adam weight decay
   lr_milestones: []          # epochs after which the learning rate is multiplied by lr_gamma
   lr_gamma: 0.1              # learning-rate factor at each milestone
   workers: 0                 # data-loading worker processes (0 = in the training process)
   bf16: false                # bfloat16 autocast for the networks (faster on recent CPUs); losses stay float32
   channels_last: false       # channels-last memory format (pairs well with bf16 on CPUs)
-  val_samples: 200           # validation snippets per epoch, evenly spread (0 = all)
   checkpoint_every: 0        # also write resume.pt every this many batches (0 = at the end of each epoch)
   log_every: 10              # TensorBoard scalars every this many steps (log.csv gets every step)
   tensorboard: true          # write TensorBoard events to RUN/tb (needs the tensorboard package)
@@ -116,8 +114,14 @@ train:
   min_depth: 0.001           # validation depth metrics: ignore ground truth below this (metres)
   max_depth: 80.0            # validation depth metrics: cap ground truth and prediction at this (metres)
   max_minutes: 0.0           # stop after the step that passes this many minutes of training, closing the epoch (0 = no limit)
-  warmup_steps: 0            # raise the learning rate linearly over the first this many steps (0 = none; fine-tuning)
-  freeze_bn: false           # keep the batch-norm running statistics (fine-tuning with small batches of one scene)
+  optim:  # OptimOptions: the optimiser block train and adapt share (adapt.optim)
+    lr: 0.0001               # Adam learning rate
+    betas: [0.9, 0.999]      # Adam (beta1, beta2)
+    weight_decay: 0.0        # Adam weight decay
+    batch_size: 4            # snippets per batch (and per process under torchrun)
+    warmup_steps: 0          # raise the learning rate linearly over the first this many steps (0 = none)
+    freeze_bn: false         # keep the batch-norm running statistics (true) or let the batches' own replace them (false)
+    val_samples: 200         # validation snippets per validation, evenly spread (0 = all)
   loss:  # LossConfig
     photo_weight: 1.0        # alpha: weight of the masked photometric loss
     smooth_weight: 0.1       # beta: weight of the edge-aware smoothness loss
@@ -133,8 +137,6 @@ train:
     grid_convention: release  # warp sampling: release (SC-SfMLearner's align_corners=False reading, a half-pixel stretch at the borders) | exact (reads the projected pixel; identity pose = identity warp)
     rotation_weight: 0.0     # not in the paper (0 = off): L1 pull (radians) of PoseNet's rotations towards the essential matrix's of each training pair (corners, Lucas-Kanade, USAC)
     rotation_in_warp: false  # with the prior: warp with its rotation (PoseNet's translation) where a pair has one
-    teacher_weight: 0.0      # not in the paper (0 = off): relative L1 pull of PoseNet's poses towards a teacher's (scslam adapt: the tracker's geometric refinement of the same frames)
-    teacher_in_warp: false   # warp with a teacher's poses instead of PoseNet's, which is then not run: the depth alone learns (scslam adapt's depth phase sets it; scslam train has no teacher)
 
 # tracker: frontend.config.TrackerConfig; tracker.direct: AlignConfig, tracker.epipolar: EpipolarConfig
 tracker:
@@ -248,8 +250,6 @@ run:
   weights: ''                # weights file with depth and pose networks (scslam, SC-Depth or sc_depth_pl); --weights overrides
   pose_weights: ''           # separate pose-network file (SC-SfMLearner-Release's exp_pose_model_best.pth.tar); --pose-weights overrides
   front_end: network         # network (PoseNet + DispResNet) | ground_truth (dataset poses and depth plus the noise below)
-  pose_precision: auto       # PoseNet arithmetic: auto (fp32, as bf16 changes the poses by more than 1 %) | fp32 | bf16 (a bf16 copy of the network, faster on CPUs with AMX)
-  depth_precision: auto      # DispResNet arithmetic: auto (bf16 where the device runs it fast, else fp32) | fp32 | bf16
   gt_rotation_noise_deg: 0.08  # ground_truth front end: rotation noise per frame and axis, degrees
   gt_translation_noise: 0.01  # ground_truth front end: relative translation noise per frame
   gt_scale_drift: 0.0002     # ground_truth front end: random-walk step of the scale per frame
@@ -259,7 +259,7 @@ run:
 
 # adapt: self-supervised adaptation to the input itself (scslam adapt, scslam run --adapt): the paper's losses on
 # the input's own frames, then a teacher pass (the tracker's refinement) whose poses PoseNet learns from; the loss
-# weights and augmentation are train's
+# weights and augmentation are train's, the optimiser block (adapt.optim) is train.optim's with its own defaults
 adapt:
   steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow)
   minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
@@ -273,11 +273,14 @@ adapt:
   teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
   teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass
   skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4)
-  lr: 0.0001                 # Adam learning rate
-  batch_size: 4              # snippets per step
-  val_samples: 64            # snippets (no augmentation) on which the photometric loss before and after is measured
-  freeze_bn: false           # keep the batch-norm running statistics (true) or let the input's own replace them (false)
-  warmup_steps: 20           # raise the learning rate linearly over the first this many steps of each phase (Adam's first steps are large)
+  optim:  # OptimOptions, as train.optim, with adaptation's defaults
+    lr: 0.0001               # Adam learning rate
+    betas: [0.9, 0.999]      # Adam (beta1, beta2)
+    weight_decay: 0.0        # Adam weight decay
+    batch_size: 4            # snippets per step
+    warmup_steps: 20         # raise the learning rate linearly over the first this many steps of each phase (0 = none)
+    freeze_bn: false         # keep the batch-norm running statistics (true) or let the input's own replace them (false)
+    val_samples: 64          # snippets (no augmentation) on which the photometric loss before and after each phase is measured (0 = all)
 
 # viz: what scslam run --viz / --record, scslam view and scslam train --viz log to Rerun (pip install "scslam[viz]")
 viz:

@@ -18,11 +18,12 @@ train:
   validate_first: true
   epochs: 2
   epoch_size: 150
-  batch_size: 4
-  lr: 0.0001
+  optim:
+    batch_size: 4
+    lr: 0.0001
+    val_samples: 0
   workers: 0
   bf16: true
   channels_last: true
-  val_samples: 0
   min_depth: 0.1          # validation against the Kinect depth: 0.1-10 m
   max_depth: 10.0

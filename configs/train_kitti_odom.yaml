@@ -18,8 +18,9 @@ train:
   height: 128
   epochs: 200
   epoch_size: 1000
-  batch_size: 4
-  lr: 0.0001
+  optim:
+    batch_size: 4
+    lr: 0.0001
   workers: 2
   bf16: true
   channels_last: true

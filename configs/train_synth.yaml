@@ -25,18 +25,19 @@ train:
   height: 64
   epochs: 8
   epoch_size: 500
-  batch_size: 4
-  lr: 0.0002
+  optim:
+    batch_size: 4
+    lr: 0.0002
+    val_samples: 300
   lr_milestones: [6, 7]
   lr_gamma: 0.5
   bf16: true
   channels_last: true
   workers: 0
-  val_samples: 300
   checkpoint_every: 100
 
 eval:
-  depth_max: 80.0
+  max_depth: 80.0
 
 runtime:
   threads: 0               # torch default (all cores); set 1 on a shared machine

@@ -20,7 +20,8 @@ train:
   init_weights: ../runs/train_synth_224x64_stage4/best_half.pth  # the stage-4 file (see the header)
   epochs: 6
   epoch_size: 125
-  lr: 0.000025
+  optim:
+    lr: 0.000025
   lr_milestones: []
   lr_gamma: 0.1            # the default; stage 1 sets 0.5 (no milestones here, so it changes nothing)
   loss:

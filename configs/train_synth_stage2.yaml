@@ -9,7 +9,8 @@ train:
   name: train_synth_224x64_stage2
   init_weights: ../runs/train_synth_224x64/best.pth
   epochs: 6
-  lr: 0.0001
+  optim:
+    lr: 0.0001
   lr_milestones: [3, 5]
   validate_first: true
   keep_epochs: true

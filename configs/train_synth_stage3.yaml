@@ -9,7 +9,8 @@ train:
   name: train_synth_224x64_stage3
   init_weights: ../runs/train_synth_224x64_stage2/best.pth
   epochs: 4
-  lr: 0.00005
+  optim:
+    lr: 0.00005
   lr_milestones: [2, 3]
   loss:
     grid_convention: exact

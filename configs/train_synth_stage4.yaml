@@ -12,7 +12,8 @@ train:
   name: train_synth_224x64_stage4
   init_weights: ../runs/train_synth_224x64_stage3/best_half.pth
   epoch_size: 250
-  lr: 0.000025
+  optim:
+    lr: 0.000025
   lr_milestones: []
   loss:
     grid_convention: exact

@@ -24,7 +24,8 @@ train:
   init_weights: shipped
   epochs: 20
   epoch_size: 1000
-  batch_size: 4
-  lr: 0.0001
+  optim:
+    batch_size: 4
+    lr: 0.0001
   bf16: true
   channels_last: true

@@ -5,6 +5,7 @@ its configuration from them without loading torch or OpenCV. Each checks its own
 ``__post_init__`` and raises :class:`~frontend.errors.FrontendError` as ``"<Class>.<field>: ..."``.
 The application's config sections (``scslam.config``) are subclasses of these classes; the YAML
 keys are their field names (``tracker.window``, ``tracker.direct.points``, ``train.loss.smooth_weight``).
+A field with ``metadata={"setting": False}`` is set by the caller, not by a config file.
 """
 
 from __future__ import annotations
@@ -198,8 +199,9 @@ class LossConfig:
     grid_convention: str = "release"
     rotation_weight: float = 0.0
     rotation_in_warp: bool = False
-    teacher_weight: float = 0.0
-    teacher_in_warp: bool = False
+    # set by the code that has teacher poses (adaptation), not by a config file
+    teacher_weight: float = field(default=0.0, metadata={"setting": False})
+    teacher_in_warp: bool = field(default=False, metadata={"setting": False})
 
     def __post_init__(self) -> None:
         for name in ("rotation_weight", "teacher_weight"):
@@ -223,6 +225,46 @@ class LossConfig:
 
 
 @dataclass
+class OptimOptions:
+    """The optimiser block (Adam, its warm-up, batches, batch norm and validation size) that
+    ``scslam train`` (:attr:`TrainOptions.optim`, config ``train.optim``) and adaptation
+    (``adapt.optim``, with its own defaults) share: each key defined once.
+
+    Attributes:
+        lr: Adam learning rate.
+        betas: Adam betas.
+        weight_decay: Adam weight decay.
+        batch_size: snippets per batch and process.
+        warmup_steps: raise the learning rate linearly from ``lr / warmup_steps`` to ``lr`` over
+            the first this many steps (0 = none): Adam's first steps move every weight by about
+            the learning rate, which throws fine-tuned networks off their optimum.
+        freeze_bn: keep the batch-norm layers' running statistics as they are (eval mode while
+            training; their scales and shifts still learn): for fine-tuning with small batches of
+            one scene, whose batch statistics are too noisy to replace the trained ones.
+        val_samples: validation snippets used at each validation (0 = all), evenly spread.
+    """
+
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 0.0
+    batch_size: int = 4
+    warmup_steps: int = 0
+    freeze_bn: bool = False
+    val_samples: int = 200
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise FrontendError(f"OptimOptions.batch_size: expected >= 1, got {self.batch_size}")
+        for name in ("val_samples", "warmup_steps"):
+            if getattr(self, name) < 0:
+                raise FrontendError(f"OptimOptions.{name}: expected >= 0, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise FrontendError(f"OptimOptions.lr: expected > 0, got {self.lr}")
+        if not self.weight_decay >= 0:
+            raise FrontendError(f"OptimOptions.weight_decay: expected >= 0, got {self.weight_decay}")
+
+
+@dataclass
 class TrainOptions:
     """Hyper-parameters of :func:`frontend.train.train` (defaults: the paper's recipe); the seed
     and the weights files' meta are arguments of ``train`` itself.
@@ -230,16 +272,11 @@ class TrainOptions:
     Attributes:
         epochs: epochs to run in total (a resumed run continues up to this number).
         epoch_size: batches per epoch (0 = one pass over the training snippets).
-        batch_size: snippets per batch and process.
-        lr: Adam learning rate.
-        betas: Adam betas.
-        weight_decay: Adam weight decay.
         lr_milestones: epochs at which the learning rate is multiplied by ``lr_gamma``.
         lr_gamma: factor of each milestone.
         workers: DataLoader worker processes (0 = load in the training process).
         bf16: run the networks under bfloat16 autocast (the losses stay float32).
         channels_last: channels-last memory format for the networks and their inputs.
-        val_samples: validation snippets used each epoch (0 = all), evenly spread.
         checkpoint_every: also write ``resume.pt`` every this many batches (0 = at epoch ends).
         log_every: TensorBoard scalars every this many steps (the CSV gets every step).
         tensorboard: write TensorBoard events.
@@ -256,27 +293,17 @@ class TrainOptions:
             predictions are clamped into it after median scaling).
         max_minutes: stop after the step that passes this many minutes of training (0 = no
             limit); the epoch is then closed as if it had ended (validated, written).
-        warmup_steps: raise the learning rate linearly from ``lr / warmup_steps`` to ``lr`` over
-            the first this many steps (0 = none): Adam's first steps move every weight by about
-            the learning rate, which throws fine-tuned networks off their optimum.
-        freeze_bn: keep the batch-norm layers' running statistics as they are (eval mode while
-            training; their scales and shifts still learn): for fine-tuning with small batches of
-            one scene, whose batch statistics are too noisy to replace the trained ones.
+        optim: the optimiser, batches and validation size (:class:`OptimOptions`).
         loss: loss weights and switches.
     """
 
     epochs: int = 200
     epoch_size: int = 1000
-    batch_size: int = 4
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.9, 0.999)
-    weight_decay: float = 0.0
     lr_milestones: tuple[int, ...] = ()
     lr_gamma: float = 0.1
     workers: int = 0
     bf16: bool = False
     channels_last: bool = False
-    val_samples: int = 200
     checkpoint_every: int = 0
     log_every: int = 10
     tensorboard: bool = True
@@ -290,19 +317,15 @@ class TrainOptions:
     min_depth: float = 1e-3
     max_depth: float = 80.0
     max_minutes: float = 0.0
-    warmup_steps: int = 0
-    freeze_bn: bool = False
+    optim: OptimOptions = field(default_factory=OptimOptions)
     loss: LossConfig = field(default_factory=LossConfig)
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size"):
-            if getattr(self, name) < 1:
-                raise FrontendError(f"TrainOptions.{name}: expected >= 1, got {getattr(self, name)}")
-        for name in ("epoch_size", "workers", "val_samples", "checkpoint_every", "warmup_steps"):
+        if self.epochs < 1:
+            raise FrontendError(f"TrainOptions.epochs: expected >= 1, got {self.epochs}")
+        for name in ("epoch_size", "workers", "checkpoint_every"):
             if getattr(self, name) < 0:
                 raise FrontendError(f"TrainOptions.{name}: expected >= 0, got {getattr(self, name)}")
-        if self.lr <= 0:
-            raise FrontendError(f"TrainOptions.lr: expected > 0, got {self.lr}")
         if not self.max_minutes >= 0:
             raise FrontendError(f"TrainOptions.max_minutes: expected >= 0 (0 = no limit), got {self.max_minutes}")
         if self.log_every < 1:

@@ -34,8 +34,10 @@ train:
   height: 128
   epochs: 6
   epoch_size: 125
-  batch_size: 4
-  lr: 0.000025
+  optim:
+    batch_size: 4
+    lr: 0.000025
+    val_samples: 300
   lr_milestones: []
   lr_gamma: 0.5
   bf16: true
@@ -43,7 +45,6 @@ train:
   workers: 0
   loss:
     grid_convention: exact
-  val_samples: 300
   checkpoint_every: 50
   validate_first: true
   keep_epochs: true
@@ -51,7 +52,7 @@ train:
   select_by: odometry
 
 eval:
-  depth_max: 80.0
+  max_depth: 80.0
 
 runtime:
   threads: 0

@@ -39,8 +39,10 @@ train:
   skip: 1
   epochs: 8
   epoch_size: 125
-  batch_size: 4
-  lr: 0.000025
+  optim:
+    batch_size: 4
+    lr: 0.000025
+    val_samples: 100
   loss:
     smooth_weight: 0.01
     grid_convention: exact
@@ -49,14 +51,13 @@ train:
   bf16: true
   channels_last: true
   workers: 0
-  val_samples: 100
   validate_first: false
   keep_epochs: true
   val_odometry: ["10"]
   select_by: odometry
 
 eval:
-  depth_max: 80.0
+  max_depth: 80.0
 
 runtime:
   threads: 0

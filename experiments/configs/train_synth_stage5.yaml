@@ -33,8 +33,10 @@ train:
   height: 64
   epochs: 3
   epoch_size: 125
-  batch_size: 4
-  lr: 0.000025
+  optim:
+    batch_size: 4
+    lr: 0.000025
+    val_samples: 100
   lr_milestones: []
   bf16: false             # fp32: this recipe ran on a CPU without AVX-512 / AMX, where bf16 is
   channels_last: false    # emulated (16 s a step against 1.6-2.6 s in fp32, contiguous memory)
@@ -42,14 +44,13 @@ train:
   loss:
     grid_convention: exact
   flip: false
-  val_samples: 100
   validate_first: false
   keep_epochs: true
   val_odometry: ["10"]
   select_by: odometry
 
 eval:
-  depth_max: 80.0
+  max_depth: 80.0
 
 runtime:
   threads: 0

@@ -42,8 +42,10 @@ train:
   extra_skips: [2]
   epochs: 12
   epoch_size: 125
-  batch_size: 4
-  lr: 0.000025
+  optim:
+    batch_size: 4
+    lr: 0.000025
+    val_samples: 100
   lr_milestones: []
   lr_gamma: 0.5
   bf16: true
@@ -51,14 +53,13 @@ train:
   workers: 0
   loss:
     grid_convention: exact
-  val_samples: 100
   validate_first: true
   keep_epochs: true
   val_odometry: ["10"]
   select_by: odometry
 
 eval:
-  depth_max: 80.0
+  max_depth: 80.0
 
 runtime:
   threads: 0

@@ -53,7 +53,7 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
-from frontend.config import SELECT_BY, LossConfig, TrainOptions
+from frontend.config import SELECT_BY, LossConfig, OptimOptions, TrainOptions
 from frontend.data import EpochSampler
 from frontend.errors import FrontendError
 from frontend.losses import LossTerms
@@ -86,6 +86,7 @@ from frontend.train.validation import Validator, depth_errors, val_subset, valid
 __all__ = [
     "SELECT_BY",
     "LossConfig",
+    "OptimOptions",
     "SCDepthModel",
     "TrainOptions",
     "TrainProgress",
@@ -172,11 +173,11 @@ class _Run:
 
     def _warm_up(self) -> None:
         """The learning rate of this step: the schedule's, scaled by ``(step + 1) / warmup_steps``
-        during the first ``opts.warmup_steps`` steps (Adam's first steps move every weight by
+        during the first ``opts.optim.warmup_steps`` steps (Adam's first steps move every weight by
         about the learning rate whatever its gradient: too much for networks being fine-tuned)."""
-        if not self.opts.warmup_steps:
+        if not self.opts.optim.warmup_steps:
             return
-        factor = min(1.0, (self.step + 1) / self.opts.warmup_steps)
+        factor = min(1.0, (self.step + 1) / self.opts.optim.warmup_steps)
         for group, lr in zip(self.optimizer.param_groups, self.scheduler.get_last_lr()):
             group["lr"] = lr * factor
 
@@ -324,10 +325,11 @@ def train(
     if not out_dir.is_dir():
         raise FrontendError(f"{out_dir}: output folder does not exist")
 
-    core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last, opts.freeze_bn).to(device)
+    core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last, opts.optim.freeze_bn).to(device)
     if opts.channels_last:
         core = core.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(core.parameters(), lr=opts.lr, betas=tuple(opts.betas), weight_decay=opts.weight_decay)
+    optim = opts.optim
+    optimizer = torch.optim.Adam(core.parameters(), lr=optim.lr, betas=tuple(optim.betas), weight_decay=optim.weight_decay)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_milestones), opts.lr_gamma)
     run = _Run(core, optimizer, scheduler, opts, out_dir, seed, dict(meta or {}), EpochAverage(opts.average_from),
                progress)
@@ -338,13 +340,13 @@ def train(
             load_resume_state(src), src, core, optimizer, scheduler, run.average, opts, seed)
     model = distributed_model(core, device, run.world)
 
-    sampler = EpochSampler(len(train_set), opts.batch_size, opts.epoch_size, seed, run.rank, run.world)
+    sampler = EpochSampler(len(train_set), optim.batch_size, opts.epoch_size, seed, run.rank, run.world)
     loader_gen = torch.Generator().manual_seed(seed)  # keeps DataLoader off the global RNG
-    loader = DataLoader(train_set, batch_size=opts.batch_size, sampler=sampler, num_workers=opts.workers,
+    loader = DataLoader(train_set, batch_size=optim.batch_size, sampler=sampler, num_workers=opts.workers,
                         drop_last=True, generator=loader_gen, persistent_workers=False)
     val_loader = None
     if val_set is not None and len(val_set) > 0 and run.main:
-        val_loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size,
+        val_loader = DataLoader(val_subset(val_set, optim.val_samples), batch_size=optim.batch_size,
                                 shuffle=False, num_workers=opts.workers)
     run.validation = Validator(val_loader, opts, device, odometry)
     run.total_steps = opts.epochs * sampler.batches

@@ -139,7 +139,7 @@ def state_nets(state: dict, src: Path) -> tuple[dict, dict, Path | None]:
 
 def fixed_options(opts: TrainOptions, seed: int) -> dict:
     """The values of :data:`RESUME_FIXED` for a run of ``opts`` seeded with ``seed``."""
-    d = {**asdict(opts), "seed": seed}
+    d = {**asdict(opts), "batch_size": opts.optim.batch_size, "seed": seed}  # the key resume.pt files keep
     return {k: d[k] for k in RESUME_FIXED}
 
 

@@ -27,6 +27,7 @@ def resolve_run_config(
     input_path: str | os.PathLike | None = None,
     intrinsics: str | os.PathLike | None = None,
     weights: str | os.PathLike | None = None,
+    size: str | None = None,
     environ: Mapping[str, str] | None = None,
 ) -> Config:
     """Apply the options of ``scslam run`` to a copy of ``cfg``.
@@ -42,6 +43,8 @@ def resolve_run_config(
         input_path: a video file or a folder of images (the user's own footage).
         intrinsics: intrinsics YAML for ``input_path`` (else ``data.intrinsics``).
         weights: weights file (else ``run.weights``).
+        size: ``"WxH"`` (``--size``), the one size of a run: the frames are read at it
+            (``data.width``, ``data.height``) and the networks run at it (``run.network_size``).
         environ: environment to read ``KITTI_ODOMETRY_ROOT`` from (default ``os.environ``).
 
     Returns:
@@ -49,12 +52,15 @@ def resolve_run_config(
 
     Raises:
         ConfigError: both ``input_path`` and ``sequence``/``kitti_root``, ``input_path``
-            without intrinsics, or a KITTI sequence without any root.
+            without intrinsics, a KITTI sequence without any root, or a bad ``size``.
     """
     cfg = copy.deepcopy(cfg)
     env = os.environ if environ is None else environ
     if weights is not None and str(weights):
         cfg.run.weights = str(weights)
+    if size is not None:
+        w, h = parse_run_size(size, networks=cfg.run.front_end == "network")
+        cfg.data.width, cfg.data.height, cfg.run.network_size = w, h, [w, h]
     if input_path is not None and str(input_path):
         if sequence or kitti_root:
             raise ConfigError("--input: give either --input (own footage) or --sequence/--kitti-root, not both")
@@ -89,6 +95,26 @@ def resolve_run_config(
             )
         cfg.data.root = root
     return cfg
+
+
+def parse_run_size(text: str, networks: bool = True) -> tuple[int, int]:
+    """``--size WxH`` (``416x128``) as ``(W, H)``; with ``networks`` (a network front end) both
+    multiples of 32 and at least 64, as DispResNet needs.
+
+    Raises:
+        ConfigError: anything else, in one line naming ``--size``.
+    """
+    shown = text if str(text).isprintable() else repr(text)
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size {shown}: expected WIDTHxHEIGHT such as 416x128") from None
+    if w <= 0 or h <= 0:
+        raise ConfigError(f"--size {shown}: expected a positive width and height")
+    if networks and (w % 32 or h % 32 or min(w, h) < 64):
+        raise ConfigError(f"--size {shown}: the networks run at this size too, so width and height must be "
+                          "multiples of 32 and at least 64 (e.g. 416x128, 832x256, 160x128)")
+    return w, h
 
 
 def mesh_eval_settings(cfg: Config) -> tuple[float, int]:

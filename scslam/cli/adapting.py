@@ -12,6 +12,11 @@ from scslam.cli.console import Console, Progress
 from scslam.errors import ConfigError, OutputError
 
 
+#: ``--size`` of ``scslam run`` and ``scslam adapt``.
+SIZE_HELP = ("the one size of the run, e.g. 832x256: the frames are read at it and the networks run (and adapt) "
+             "at it (data.width, data.height, run.network_size; default: 128 high at the input's aspect)")
+
+
 class TrainBar:
     """A tqdm bar over training steps with the loss on it, fed :class:`frontend.train.TrainProgress`;
     validations are printed as lines (the bar is not drawn under ``--quiet``: :attr:`Progress.hidden`)."""
@@ -91,7 +96,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     from scslam.training.adapt import adapt_weights, find_reusable
 
     console = getattr(args, "console", None) or Console()
-    cfg = resolve_run_config(load_config(args.config, args.overrides), weights=args.weights, **adapt_source(args))
+    cfg = resolve_run_config(load_config(args.config, args.overrides), weights=args.weights, size=args.size,
+                             **adapt_source(args))
     note = shipped_weights_note(cfg)
     if note:
         console.info(note)
@@ -133,6 +139,7 @@ def add_adapt_parser(add, add_config_args) -> None:
     p.add_argument("--steps", type=int, help="optimisation steps (default: adapt.steps)")
     p.add_argument("--minutes", type=float, help="time budget in minutes (default: adapt.minutes)")
     p.add_argument("--intrinsics", type=Path, help="intrinsics YAML for a video or image folder")
+    p.add_argument("--size", metavar="WxH", help=SIZE_HELP)
     p.add_argument("--kitti-root", type=Path, help="KITTI odometry root for a sequence number")
     p.add_argument("--overwrite", action="store_true", help="adapt again and replace --out")
     add_config_args(p)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from scslam import __version__
 from scslam.app.stopping import raise_on_stop_signals, signal_name, signal_of
-from scslam.cli.adapting import add_adapt_parser
+from scslam.cli.adapting import SIZE_HELP, add_adapt_parser
 from scslam.cli.commands import (
     cmd_compare,
     cmd_config_show,
@@ -37,6 +37,7 @@ RUN_EXAMPLES = """examples:
   scslam run --sequence 09 --kitti-root /data/kitti/odometry --weights model.pth --out runs/09
   scslam run --sequence 06 --kitti-root /data/kitti/odometry --camera 0 --weights model.pth
   scslam run --input my_video.mp4 --intrinsics my_camera.yaml --weights model.pth
+  scslam run --sequence 09 --weights dispnet_model_best.pth.tar --pose-weights exp_pose_model_best.pth.tar --size 832x256
   scslam run --config configs/run_kitti.yaml --sequence 09 --set tracker.refine=epipolar
 
 most used settings (--set section.key=value; all of them: scslam config show):
@@ -44,7 +45,7 @@ most used settings (--set section.key=value; all of them: scslam config show):
   loops.enabled=false                   no loop closure (frame-to-frame only)
   tsdf.enabled=false                    no mesh
   data.max_frames=N, data.start=N       a part of the sequence
-  run.pose_precision=fp32|bf16          PoseNet arithmetic (bf16 is fast on AMX CPUs)
+  runtime.precision=fp32|bf16|int8      both networks' arithmetic (default auto: fp32 PoseNet, bf16 depth on AMX CPUs)
   runtime.threads=N, runtime.device=cpu|cuda
 """
 
@@ -78,28 +79,58 @@ def _add_verbosity_args(p: argparse.ArgumentParser, default) -> None:
                    help="also the settings summary and the seconds per stage")
 
 
+#: ``add(name, func, help, needs=())``: a subcommand's parser, made by :func:`build_parser`.
+Adder = Callable[..., argparse.ArgumentParser]
+
+
+def _adder(sub: argparse._SubParsersAction) -> Adder:
+    """The function that adds a subcommand to ``sub``: its parser, with the command's function,
+    the packages it needs and the verbosity flags (also after the command: ``scslam run -q``)."""
+
+    def add(name: str, func: Callable[[argparse.Namespace], int], help: str,
+            needs: Sequence[str] | Callable[[argparse.Namespace], Sequence[str]] = ()) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help, description=help)
+        p.set_defaults(func=func, needs=needs)
+        _add_verbosity_args(p, default=argparse.SUPPRESS)
+        return p
+
+    return add
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``scslam`` and every subcommand, in the order ``scslam --help`` lists them."""
     parser = argparse.ArgumentParser(
         prog="scslam",
         description="Monocular SLAM with a self-supervised, scale-consistent learned front end (SC-Depth).",
     )
     parser.add_argument("--version", action="version", version=f"scslam {__version__}")
     _add_verbosity_args(parser, default=False)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    add = _adder(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
+    _add_config_parser(add)
+    _add_eval_parsers(add)
+    _add_synth_parser(add)
+    _add_train_parsers(add)
+    _add_infer_parser(add)
+    _add_weights_parser(add)
+    _add_run_parser(add)
+    add_adapt_parser(add, _add_config_args)
+    _add_compare_parser(add)
+    _add_export_parser(add)
+    _add_demo_parser(add)
+    add_view_parser(add, _add_config_args)
+    return parser
 
-    def add(name: str, func: Callable[[argparse.Namespace], int], help: str,
-            needs: Sequence[str] | Callable[[argparse.Namespace], Sequence[str]] = ()) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help, description=help)
-        p.set_defaults(func=func, needs=needs)
-        _add_verbosity_args(p, default=argparse.SUPPRESS)  # also after the command: scslam run -q ...
-        return p
 
+def _add_config_parser(add: Adder) -> None:
     p = add("config", cmd_config_show, "print the resolved configuration (defaults < files < --set)")
     p.add_argument("action", choices=["show"], help="what to do with the configuration")
     p.add_argument("--user", action="store_true",
                    help="only the user tier: the ~15 keys most runs set (scslam.config.USER_KEYS); the rest are expert settings")
     _add_config_args(p)
 
+
+def _add_eval_parsers(add: Adder) -> None:
+    """``eval-odom`` and ``eval-depth``."""
     p = add("eval-odom", cmd_eval_odom, "evaluate a trajectory against ground truth (KITTI metric, ATE, RPE)",
             needs=("evo",))
     p.add_argument("--gt", required=True, type=Path, help="ground-truth trajectory file")
@@ -133,6 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
     _add_config_args(p)
 
+
+def _add_synth_parser(add: Adder) -> None:
     p = add("synth", cmd_synth, "render a synthetic KITTI-like sequence with exact depth, poses and moving-object masks",
             needs=("torch", "open3d", "cv2"))
     p.add_argument("--out", required=True, type=Path, help="dataset root (sequences/NAME and poses/NAME.txt are written)")
@@ -147,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing sequence of that name")
     _add_config_args(p)
 
+
+def _add_train_parsers(add: Adder) -> None:
+    """``train`` and ``prepare``."""
     p = add("train", cmd_train, "train depth and pose networks self-supervised on monocular video (SC-Depth)",
             needs=("torch", "cv2"))
     _add_config_args(p)
@@ -170,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=0, help="at most this many frames per scene (0 = all)")
     p.add_argument("--overwrite", action="store_true", help="write into an existing output folder")
 
+
+def _add_infer_parser(add: Adder) -> None:
     p = add("infer", cmd_infer, "predict depth for an image folder, an image or a video", needs=("torch", "cv2"))
     p.add_argument("--input", required=True, type=Path, help="image folder, single image or video file")
     p.add_argument("--weights", required=True, type=Path,
@@ -184,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
     _add_config_args(p)
 
+
+def _add_weights_parser(add: Adder) -> None:
     p = add("weights", cmd_weights, "say what a weights file is (inspect), rewrite it in scslam's format (export) "
             "or average several (average)", needs=("torch",))
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -199,6 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
         a.add_argument("--half", action="store_true", help="export, average: store float16 parameters (half the size)")
         a.add_argument("--overwrite", action="store_true", help="export, average: replace an existing --out")
 
+
+def _add_run_parser(add: Adder) -> None:
     p = add("run", cmd_run, "run the SLAM system on a KITTI odometry sequence or your own video", needs=SLAM_NEEDS)
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.epilog = RUN_EXAMPLES
@@ -209,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="KITTI odometry root holding sequences/ and poses/ (else data.root, else $KITTI_ODOMETRY_ROOT)")
     p.add_argument("--intrinsics", type=Path, help="intrinsics YAML (fx, fy, cx, cy[, distortion]) for --input")
     p.add_argument("--weights", type=Path, help="weights file with depth and pose networks (else run.weights)")
+    p.add_argument("--size", metavar="WxH", help=SIZE_HELP)
     p.add_argument("--pose-weights", type=Path,
                    help="separate pose-network file, e.g. SC-SfMLearner-Release's exp_pose_model_best.pth.tar")
     p.add_argument("--camera", type=int, choices=[0, 1, 2, 3],
@@ -222,8 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_viz_args(p, "the run (images, depth, trajectories, loops, map)")
     _add_config_args(p)
 
-    add_adapt_parser(add, _add_config_args)
 
+def _add_compare_parser(add: Adder) -> None:
     p = add("compare", cmd_compare, "compare frame-to-frame against optimised odometry of one or more runs "
             "(against ground truth, or with each other when there is none)", needs=("evo",))
     p.add_argument("runs", nargs="+", type=Path, help="run folders written by scslam run")
@@ -234,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="folder for comparison.md, comparison.json and comparison_top_view.png")
     p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty --out")
 
+
+def _add_export_parser(add: Adder) -> None:
     p = add("export", cmd_export, "write a mesh, point cloud or trajectory in another format", needs=_export_needs)
     p.add_argument("src", type=Path, help="mesh.ply / cloud.ply / trajectory file of a run")
     p.add_argument("dst", type=Path, help="output file; its extension picks the format (.ply .obj .pcd .xyz .txt .tum)")
@@ -241,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timestamps", type=Path, help="times file for KITTI -> TUM (default: the .tum beside src)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dst")
 
+
+def _add_demo_parser(add: Adder) -> None:
     p = add("demo", cmd_demo, "render a synthetic loop with moving cars and run the whole system on it with the shipped weights",
             needs=SLAM_NEEDS)
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default: runs/demo)")
@@ -252,9 +299,6 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--ground-truth-front-end", action="store_true",
                     help="ground-truth motion and depth with seeded drift instead of the networks")
     add_viz_args(p, "the demo's run")
-
-    add_view_parser(add, _add_config_args)
-    return parser
 
 
 def _one_line(exc: BaseException) -> str:

@@ -85,8 +85,8 @@ def cmd_eval_depth(args: argparse.Namespace) -> int:
 
     result = evaluate_depth_folders(
         args.pred, args.gt, preset=args.preset or ev.depth_preset,
-        gt_png_scale=pick(args.depth_scale, ev.depth_scale), min_depth=pick(args.min_depth, ev.depth_min),
-        max_depth=pick(args.max_depth, ev.depth_max), garg_crop=None if args.garg_crop and ev.garg_crop else False,
+        gt_png_scale=pick(args.depth_scale, ev.depth_scale), min_depth=pick(args.min_depth, ev.min_depth),
+        max_depth=pick(args.max_depth, ev.max_depth), garg_crop=None if args.garg_crop and ev.garg_crop else False,
         median_scaling=args.median_scaling and ev.median_scaling,
     )
     print(format_depth_table(result))
@@ -277,7 +277,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     cfg = resolve_run_config(
         load_cfg(args), sequence=args.sequence, kitti_root=args.kitti_root, input_path=args.input,
-        intrinsics=args.intrinsics, weights=args.weights,
+        intrinsics=args.intrinsics, weights=args.weights, size=args.size,
     )
     if args.pose_weights:
         cfg.run.pose_weights = str(args.pose_weights)

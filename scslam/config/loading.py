@@ -15,6 +15,7 @@ from typing import Any, Union
 
 import yaml
 
+from scslam.config.moved import moved_key_note
 from scslam.config.sections import SHIPPED_WEIGHTS, Config
 from scslam.errors import ConfigError, ScslamError
 
@@ -151,16 +152,21 @@ def absolute_paths(cfg: Config, base: str | os.PathLike | None = None) -> Config
     return out
 
 
-def _set_value(section: Any, key: str, value: Any, where: str, base: Path | None = None) -> None:
+def _set_value(section: Any, key: str, value: Any, where: str, base: Path | None = None,
+               dotted: str = "") -> None:
+    """Set ``section.key`` (``dotted``: its whole dotted key, for the note on a moved key)."""
     fields = _settings(section)
     if key not in fields:
+        note = moved_key_note(dotted)
+        if note:
+            raise ConfigError(f"{where}: {note}")
         raise ConfigError(f"{where}: unknown key (valid keys: {', '.join(fields)})")
     current = getattr(section, key)
     if dataclasses.is_dataclass(current):
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a mapping of keys ({', '.join(_settings(current))})")
         for sub, v in value.items():
-            _set_value(current, str(sub), v, f"{where}.{_shown(str(sub))}", base)
+            _set_value(current, str(sub), v, f"{where}.{_shown(str(sub))}", base, f"{dotted}.{sub}")
         return
     hints = typing.get_type_hints(type(section))
     value = _coerce(value, hints[key], where)
@@ -190,7 +196,7 @@ def _apply(cfg: Config, name: str, values: Any, source: str, sep: str = ": ", ba
         raise ConfigError(f"{source}: section '{_shown(name)}' must be a mapping of keys")
     section = getattr(cfg, name)
     for key, value in values.items():
-        _set_value(section, str(key), value, f"{source}{sep}{name}.{_shown(str(key))}", base)
+        _set_value(section, str(key), value, f"{source}{sep}{name}.{_shown(str(key))}", base, f"{name}.{key}")
     _check(section, f"{source}{sep}{name}")
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.config import LoopClosureConfig, PoseGraphConfig, TSDFConfig
-from frontend.config import AlignConfig, EpipolarConfig, TrackerConfig, TrainOptions
+from frontend.config import AlignConfig, EpipolarConfig, OptimOptions, TrackerConfig, TrainOptions
 from scslam.errors import ConfigError
 
 
@@ -62,8 +62,8 @@ class EvalConfig:
     rpe_delta: int = 1
     depth_preset: str = _choice("kitti", ("kitti", "7scenes"))
     depth_scale: float = 0.0
-    depth_min: float = 0.0
-    depth_max: float = 0.0
+    min_depth: float = 0.0
+    max_depth: float = 0.0
     garg_crop: bool = True
     median_scaling: bool = True
     mesh_threshold: float = 0.5
@@ -80,7 +80,7 @@ class EvalConfig:
             raise ConfigError(f"EvalConfig.mesh_threshold: expected a positive distance in metres, got {self.mesh_threshold}")
         if self.mesh_samples < 1:
             raise ConfigError(f"EvalConfig.mesh_samples: expected an integer >= 1, got {self.mesh_samples}")
-        for key in ("depth_scale", "depth_min", "depth_max"):
+        for key in ("depth_scale", "min_depth", "max_depth"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"EvalConfig.{key}: expected a number >= 0 (0 = the depth preset's), got {value}")
@@ -204,8 +204,6 @@ class RunSection:
     weights: str = _path(weights=True)
     pose_weights: str = _path()
     front_end: str = _choice("network", ("network", "ground_truth"))
-    pose_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
-    depth_precision: str = _choice("auto", ("auto", "fp32", "bf16"))
     gt_rotation_noise_deg: float = 0.08
     gt_translation_noise: float = 0.01
     gt_scale_drift: float = 2e-4
@@ -230,17 +228,15 @@ class AdaptSection:
     teacher_weight: float = 0.0
     teacher_from: float = 0.5
     skip: int = 0
-    lr: float = 1e-4
-    batch_size: int = 4
-    val_samples: int = 64
-    freeze_bn: bool = False
-    warmup_steps: int = 20
     pose_fit_epochs: int = 30
     teacher_smoothing: float = 4.0
     second_teacher: str = _choice("epipolar", ("none", "direct", "epipolar"))
     depth_steps: int = 100
     freeze_pose_encoder: bool = True
     holdout: float = 0.2
+    #: the optimiser block of ``train.optim``, with adaptation's defaults (fewer validation
+    #: snippets: the loss before and after each phase; a warm-up: the networks are fine-tuned)
+    optim: OptimOptions = field(default_factory=lambda: OptimOptions(val_samples=64, warmup_steps=20))
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.holdout <= 0.5:
@@ -251,17 +247,14 @@ class AdaptSection:
                               f"got {self.steps} / {self.minutes}")
         if not 0.0 < self.teacher_from <= 1.0:
             raise ConfigError(f"AdaptSection.teacher_from: expected a fraction in (0, 1], got {self.teacher_from}")
-        if not self.teacher_weight >= 0 or not self.lr > 0:
-            raise ConfigError(f"AdaptSection.teacher_weight >= 0 and lr > 0 expected, got {self.teacher_weight}, "
-                              f"{self.lr}")
+        if not self.teacher_weight >= 0:
+            raise ConfigError(f"AdaptSection.teacher_weight: expected >= 0 (0 = no teacher-term phase), "
+                              f"got {self.teacher_weight}")
         if not self.teacher_smoothing >= 0:
             raise ConfigError(f"AdaptSection.teacher_smoothing: expected frames >= 0 (0 = none), got {self.teacher_smoothing}")
         if self.skip < 0:
             raise ConfigError(f"AdaptSection.skip: expected an integer >= 0 (0 = chosen from the motion), got {self.skip}")
-        for name in ("batch_size", "val_samples"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"AdaptSection.{name}: expected an integer >= 1, got {getattr(self, name)}")
-        for name in ("warmup_steps", "pose_fit_epochs", "depth_steps"):
+        for name in ("pose_fit_epochs", "depth_steps"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"AdaptSection.{name}: expected an integer >= 0, got {getattr(self, name)}")
 

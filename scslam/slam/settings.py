@@ -56,7 +56,9 @@ def tsdf_config(cfg: Config) -> TSDFConfig:
 
 
 def network_precision(cfg: Config) -> tuple[bool | None, bool | None]:
-    """``(pose_bf16, depth_bf16)`` of ``run.pose_precision`` / ``run.depth_precision``: True for
-    ``bf16``, False for ``fp32``, None for ``auto`` (:mod:`frontend.inference`'s measured defaults)."""
-    as_flag = {"auto": None, "fp32": False, "bf16": True}
-    return as_flag[cfg.run.pose_precision], as_flag[cfg.run.depth_precision]
+    """``(pose_bf16, depth_bf16)`` of ``runtime.precision``, the one precision setting: None for
+    ``auto`` (:mod:`frontend.inference`'s per-network defaults: fp32 PoseNet, bf16 DispResNet
+    where the CPU runs bf16 natively), True for ``bf16``, False for ``fp32`` and ``int8`` (which
+    the predictors take from ``runtime.precision`` itself)."""
+    bf16 = {"auto": None, "fp32": False, "bf16": True, "int8": False}[cfg.runtime.precision]
+    return bf16, bf16

@@ -39,19 +39,19 @@ import numpy as np
 
 from scslam.errors import ConfigError, DatasetError
 from scslam.training import judge
-from scslam.training.adapt_judge import copy_file, final_judgement, start_judge
+from scslam.training.adapt_judge import final_judgement, start_judge
 from scslam.training.adapt_recipe import snippets as _snippets
 from scslam.training.adapt_recipe import teacher_slices
 from scslam.training.adapt_recipe import train_options as _train_options
-from scslam.training.adapt_record import (
+from scslam.training.adapt_record import (  # noqa: F401 - ADAPT_META_KEY re-exported
     ADAPT_META_KEY,
     ADAPT_RECORD_SUFFIX,
     AdaptResult,
-    adapt_settings,
     adapt_size,
+    adaptation_record,
     file_sha256,
     find_reusable,
-    input_identity,
+    write_adapted_weights,
 )
 from scslam.training.motion import (
     AUTO_SKIP_MAX,
@@ -222,8 +222,8 @@ class _Adaptation:
         folder = self.work / name
         folder.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        opts = _train_options(self.cfg, steps, minutes, teacher_weight, self.cfg.adapt.val_samples,
-                              teacher_in_warp=teacher_in_warp, validate_first=not known_before)
+        opts = _train_options(self.cfg, steps, minutes, teacher_weight, teacher_in_warp=teacher_in_warp,
+                              validate_first=not known_before)
         frozen = list(self.pose_net.encoder.parameters()) if freeze_pose_encoder else []
         for p in frozen:
             p.requires_grad_(False)
@@ -248,8 +248,9 @@ class _Adaptation:
         from frontend.train.model import SCDepthModel
         from frontend.train.validation import val_subset, validate
 
-        opts = _train_options(self.cfg, 1, 0.0, 0.0, self.cfg.adapt.val_samples)
-        loader = DataLoader(val_subset(val_set, opts.val_samples), batch_size=opts.batch_size)
+        optim = self.cfg.adapt.optim
+        loader = DataLoader(val_subset(val_set, optim.val_samples), batch_size=optim.batch_size)
+        opts = _train_options(self.cfg, 1, 0.0, 0.0)
         return _photo(validate(SCDepthModel(self.depth_net, self.pose_net), loader, opts, self.device))
 
     def fit_pose(self, poses: np.ndarray, teacher: str, against: float | None = None) -> dict:
@@ -331,27 +332,59 @@ def adapt_weights(
         ConfigError: bad settings; DatasetError: an input too short for one snippet; OutputError:
         ``out``'s folder or ``work_dir`` cannot be made or written (said before any work).
     """
-    from frontend.networks.checkpoints import save_checkpoint
-    from scslam.datasets import open_from_config
     from scslam.io import make_folder, write_json
-    from scslam.training.sources import InMemory
 
     say = stage or (lambda line: None)
     weights, out = Path(weights), Path(out)
+    earlier = _check_or_reuse(cfg, weights, out, reuse)
+    if earlier is not None:
+        return earlier
+    work = Path(work_dir) if work_dir is not None else out.parent / "adapt"
+    make_folder(out.parent, "the folder of the adapted weights")  # before the minutes of work, not after
+    make_folder(work, "the adaptation's work folder")
+    t0 = time.perf_counter()
+    job, seq = _start(cfg, weights, work, progress, device, say)
+    source_state = job.state()
+    source_score = start_judge(job, cfg, say)
+    if job.reference is not None or not job.blocks and cfg.adapt.holdout <= 0:
+        _phases(job, seq, t0, say)
+    _verdict(job, source_score, source_state)
+    seconds = time.perf_counter() - t0
+    record = adaptation_record(job, cfg, weights, seq, seconds)
+    write_adapted_weights(job, record, weights, out)
+    record["weights_sha256"] = file_sha256(out)
+    write_json(out.with_suffix(ADAPT_RECORD_SUFFIX), record)
+    before, after = record["photo_before"], record["photo_after"]
+    return AdaptResult(out, record, photo_before=math.nan if before is None else before,
+                       photo_after=math.nan if after is None else after, steps=record["steps"], seconds=seconds,
+                       warnings=list(job.notes))
+
+
+def _check_or_reuse(cfg: Any, weights: Path, out: Path, reuse: bool) -> AdaptResult | None:
+    """Refuse missing weights or no budget (ConfigError); with ``reuse``, the result of an earlier
+    adaptation at ``out`` of the same input, weights and settings, else None."""
     if not weights.is_file():
         raise ConfigError(f"{weights}: weights file not found (the weights to adapt)")
     a = cfg.adapt
     if a.steps <= 0 and a.minutes <= 0:
         raise ConfigError("adapt.steps / adapt.minutes: give a budget (steps > 0 or minutes > 0)")
-    if reuse:
-        record = find_reusable(out, cfg, weights)
-        if record is not None:
-            return AdaptResult(out, record, reused=True, photo_before=_number(record["photo_before"]),
-                               photo_after=_number(record["photo_after"]), steps=record["steps"])
-    work = Path(work_dir) if work_dir is not None else out.parent / "adapt"
-    make_folder(out.parent, "the folder of the adapted weights")  # before the minutes of work, not after
-    make_folder(work, "the adaptation's work folder")
-    t0 = time.perf_counter()
+    if not reuse:
+        return None
+    record = find_reusable(out, cfg, weights)
+    if record is None:
+        return None
+    return AdaptResult(out, record, reused=True, photo_before=_number(record["photo_before"]),
+                       photo_after=_number(record["photo_after"]), steps=record["steps"])
+
+
+def _start(cfg: Any, weights: Path, work: Path, progress: Callable[[Any], None] | None, device: str,
+           say: Callable[[str], None]) -> tuple[_Adaptation, Any]:
+    """Read the input at the adaptation's size into memory and set up the adaptation (the frame
+    step measured where ``adapt.skip`` is 0); ``(job, sequence)``. DatasetError: too few frames."""
+    from scslam.datasets import open_from_config
+    from scslam.training.sources import InMemory
+
+    a = cfg.adapt
     size = adapt_size(cfg, weights)
     seq = open_from_config(dataclasses.replace(cfg.data, width=size[0], height=size[1]))
     say(f"adapt: reading {len(seq)} frames of {seq.name} at {size[0]}x{size[1]}")
@@ -363,47 +396,22 @@ def adapt_weights(
     if a.skip == 0:
         say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
             f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")
-    source_state = job.state()
-    source_score = start_judge(job, cfg, say)
-    if job.reference is not None or not job.blocks and a.holdout <= 0:
-        _phases(job, seq, t0, say)
+    return job, seq
+
+
+def _verdict(job: _Adaptation, source_score: Any, source_state: list[dict]) -> None:
+    """Keep the adapted networks or go back to the source ones (``source_state``): by the judge's
+    final judgement where it has a reference, else by the photometric loss of consecutive frames."""
     if job.reference is not None:
         final_judgement(job, source_score, source_state)
-    else:
-        before = job.phases[0]["photo_before"] if job.phases else math.nan
-        if job.phases and job.photo_now() > before:  # nothing the frames could tell made them better explained
-            job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
-                             f"{job.photo_now():.4f}); the source weights are kept")
-            _restore(job.depth_net, job.pose_net, source_state)
-            for p in job.phases:
-                p["kept"] = False
-    seconds = time.perf_counter() - t0
-    refused = not job.phases or not any(p["kept"] for p in job.phases)
-    before = job.phases[0]["photo_before"] if job.phases else None
-    after = job.photo_now() if job.phases else None
-    record = {
-        "input": input_identity(cfg), "sequence": seq.name, "frames": len(source),
-        "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
-        "settings": adapt_settings(cfg, size), "skip": job.skip, "photo_measured_on": "consecutive frames",
-        "parallax": None if math.isnan(job.parallax) else round(job.parallax, 6),
-        "steps": sum(p["steps"] for p in job.phases),
-        "seconds": round(seconds, 2), "phases": job.phases, "photo_before": before, "photo_after": after,
-        "judge": job.judge_record, "source_kept": refused, "notes": job.notes,
-    }
-    if refused:  # the source file itself: the run is then the run without adaptation, at the same size
-        copy_file(weights, out)
-    else:
-        meta = {"width": size[0], "height": size[1], "mean": job.depth_meta.get("mean"),
-                "std": job.depth_meta.get("std"),
-                ADAPT_META_KEY: {k: record[k] for k in ("sequence", "frames", "source_sha256", "steps",
-                                                        "photo_before", "photo_after")}}
-        save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net},
-                        {k: v for k, v in meta.items() if v is not None})
-    record["weights_sha256"] = file_sha256(out)
-    write_json(out.with_suffix(ADAPT_RECORD_SUFFIX), record)
-    return AdaptResult(out, record, photo_before=math.nan if before is None else before,
-                       photo_after=math.nan if after is None else after, steps=record["steps"], seconds=seconds,
-                       warnings=list(job.notes))
+        return
+    before = job.phases[0]["photo_before"] if job.phases else math.nan
+    if job.phases and job.photo_now() > before:  # nothing the frames could tell made them better explained
+        job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
+                         f"{job.photo_now():.4f}); the source weights are kept")
+        _restore(job.depth_net, job.pose_net, source_state)
+        for p in job.phases:
+            p["kept"] = False
 
 
 def _phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None]) -> None:

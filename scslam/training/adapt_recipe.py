@@ -11,20 +11,20 @@ import numpy as np
 from scslam.training.sources import FrameRange
 
 
-def train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, val_samples: int,
-                  teacher_in_warp: bool = False, validate_first: bool = True):
-    """The ``train`` recipe (loss weights, optimiser) with the adaptation's budget and data."""
+def train_options(cfg: Any, steps: int, minutes: float, teacher_weight: float, teacher_in_warp: bool = False,
+                  validate_first: bool = True):
+    """The ``train`` recipe (loss weights, schedule) with the adaptation's budget, data and
+    optimiser block (``adapt.optim``); ``teacher_weight`` and ``teacher_in_warp`` are the loss's
+    teacher terms, which only adaptation sets."""
     from scslam.training.run import train_options as recipe
 
-    a = cfg.adapt
     base = recipe(cfg)
     loss = dataclasses.replace(base.loss, teacher_weight=teacher_weight, rotation_weight=0.0,
                                teacher_in_warp=teacher_in_warp)
     return dataclasses.replace(
-        base, epochs=1, epoch_size=max(1, steps), batch_size=a.batch_size, lr=a.lr, lr_milestones=(),
-        val_samples=val_samples, validate_first=validate_first, tensorboard=False, keep_epochs=False, average_from=0,
-        select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0, freeze_bn=a.freeze_bn,
-        warmup_steps=a.warmup_steps,
+        base, epochs=1, epoch_size=max(1, steps), lr_milestones=(), optim=cfg.adapt.optim,
+        validate_first=validate_first, tensorboard=False, keep_epochs=False, average_from=0,
+        select_by="score", max_minutes=minutes, checkpoint_every=0, loss=loss, workers=0,
     )
 
 

@@ -72,9 +72,11 @@ def input_identity(cfg: Any) -> dict:
 
 
 def adapt_settings(cfg: Any, size: tuple[int, int]) -> dict:
-    """The settings an adaptation depends on (a rerun with others adapts again)."""
-    return {"size": list(size), **dataclasses.asdict(cfg.adapt), "loss": dataclasses.asdict(cfg.train.loss),
-            "seed": cfg.runtime.seed}
+    """The settings an adaptation depends on (a rerun with others adapts again), as JSON has them
+    (lists for tuples such as ``adapt.optim.betas``), so that a record read back compares equal."""
+    settings = {"size": list(size), **dataclasses.asdict(cfg.adapt), "loss": dataclasses.asdict(cfg.train.loss),
+                "seed": cfg.runtime.seed}
+    return json.loads(json.dumps(settings))
 
 
 def find_reusable(path: str | os.PathLike, cfg: Any, weights: str | os.PathLike) -> dict | None:
@@ -95,6 +97,42 @@ def find_reusable(path: str | os.PathLike, cfg: Any, weights: str | os.PathLike)
     if record.get("weights_sha256") != file_sha256(path):  # the weights file was replaced since
         return None
     return record
+
+
+def adaptation_record(job: Any, cfg: Any, weights: Path, seq: Any, seconds: float) -> dict:
+    """What ``adapted.json`` keeps of the adaptation ``job`` (:mod:`scslam.training.adapt`) of
+    ``seq`` from ``weights``, which took ``seconds``: all but the adapted file's own SHA-256."""
+    refused = not job.phases or not any(p["kept"] for p in job.phases)
+    return {
+        "input": input_identity(cfg), "sequence": seq.name, "frames": len(job.source),
+        "source_weights": str(weights.resolve()), "source_sha256": file_sha256(weights),
+        "settings": adapt_settings(cfg, job.size), "skip": job.skip, "photo_measured_on": "consecutive frames",
+        "parallax": None if math.isnan(job.parallax) else round(job.parallax, 6),
+        "steps": sum(p["steps"] for p in job.phases),
+        "seconds": round(seconds, 2), "phases": job.phases,
+        "photo_before": job.phases[0]["photo_before"] if job.phases else None,
+        "photo_after": job.photo_now() if job.phases else None,
+        "judge": job.judge_record, "source_kept": refused, "notes": job.notes,
+    }
+
+
+def write_adapted_weights(job: Any, record: dict, weights: Path, out: Path) -> None:
+    """Write the adapted networks to ``out`` with the record's summary in their meta, or, where
+    no phase was kept, the source file itself (the run is then the run without adaptation, at
+    the same size)."""
+    from frontend.networks.checkpoints import save_checkpoint
+    from scslam.training.adapt_judge import copy_file
+
+    if record["source_kept"]:
+        copy_file(weights, out)
+        return
+    size = job.size
+    meta = {"width": size[0], "height": size[1], "mean": job.depth_meta.get("mean"),
+            "std": job.depth_meta.get("std"),
+            ADAPT_META_KEY: {k: record[k] for k in ("sequence", "frames", "source_sha256", "steps",
+                                                    "photo_before", "photo_after")}}
+    save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net},
+                    {k: v for k, v in meta.items() if v is not None})
 
 
 @dataclass

@@ -258,9 +258,6 @@ def build_datasets(cfg: Any):
     from scslam.config import checked_section
 
     t = checked_section(cfg, "train")
-    if t.loss.teacher_weight > 0:
-        raise ConfigError("train.loss.teacher_weight: only adaptation has teacher poses (scslam adapt, scslam run "
-                          "--adapt: adapt.teacher_weight); keep it 0 for scslam train")
     aug = AugmentConfig(scale_crop=t.scale_crop, max_scale=t.max_scale, flip=t.flip)
     prior = None
     if t.loss.rotation_weight > 0:

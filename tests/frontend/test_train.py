@@ -7,6 +7,7 @@ shared CPU); one test trains the real ResNet-18 networks for a step and reloads 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -21,7 +22,7 @@ from frontend.augment import AugmentConfig
 from frontend.data import CallableSource, SnippetDataset
 from frontend.errors import CheckpointError, FrontendError
 from frontend.losses import LossConfig
-from frontend.train import TrainOptions, depth_errors, load_resume_state
+from frontend.train import OptimOptions, TrainOptions, depth_errors, load_resume_state
 from frontend.train import train as frontend_train
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/conftest.py
@@ -125,10 +126,14 @@ def datasets(n: int = 10):
 
 
 def options(**kw) -> TrainOptions:
-    base = dict(epochs=1, epoch_size=3, batch_size=2, lr=1e-3, tensorboard=False,
-                loss=LossConfig(min_valid=0))
-    base.update(kw)
-    return TrainOptions(**base)
+    """The tests' :class:`TrainOptions`; the keys of :class:`OptimOptions` (``lr``, ``batch_size``,
+    ...) go into ``optim``."""
+    optim_keys = {f.name for f in dataclasses.fields(OptimOptions)}
+    base = dict(epochs=1, epoch_size=3, tensorboard=False, loss=LossConfig(min_valid=0))
+    optim = dict(batch_size=2, lr=1e-3)
+    for key, value in kw.items():
+        (optim if key in optim_keys else base)[key] = value
+    return TrainOptions(**base, optim=OptimOptions(**optim))
 
 
 def train(*args, seed: int = 5, **kwargs):
@@ -442,11 +447,10 @@ def test_last_pth_holds_the_trained_weights(tmp_path):
 
 
 def test_seed_and_meta_are_arguments_of_train_not_options():
-    import dataclasses
 
     names = {f.name for f in dataclasses.fields(TrainOptions)}
     assert not names & {"seed", "meta", "ema_decay"}
-    assert TrainOptions().val_samples == 200 and TrainOptions().lr_milestones == ()
+    assert TrainOptions().optim.val_samples == 200 and TrainOptions().lr_milestones == ()
 
 
 def _mean_state(paths, net):

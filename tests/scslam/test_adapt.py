@@ -34,8 +34,8 @@ def clip_config(root: Path, steps: int = 6, teacher: str = "direct", teacher_wei
     cfg = Config()
     cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(root), "00", 2
     cfg.data.width, cfg.data.height = 224, 64
-    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = steps, teacher, 2, 6
-    cfg.adapt.lr, cfg.adapt.teacher_weight = 3e-4, teacher_weight
+    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.optim.batch_size, cfg.adapt.optim.val_samples = steps, teacher, 2, 6
+    cfg.adapt.optim.lr, cfg.adapt.teacher_weight = 3e-4, teacher_weight
     cfg.adapt.skip = 0  # the step from the measured parallax (a street: 1)
     cfg.adapt.depth_steps = 0  # the depth phase has a test of its own
     cfg.adapt.holdout = 0.0  # 16 frames: too few to hold any back; the phases' photometric judge (the
@@ -102,7 +102,7 @@ def test_adaptation_on_real_kitti_frames_lowers_the_loss(shared_data, tmp_path):
     cfg.adapt.holdout = 0.0  # the training alone (20 frames are too few to judge; the judge has tests of its own)
     # the default learning rate (1e-4); with the input's own batch-norm statistics (the default)
     # 3e-4 overshoots in 5 steps here (1.042 -> 1.054 at batch 4), 1e-4 lowers it (1.047 -> 1.025)
-    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.batch_size, cfg.adapt.val_samples = 5, "none", 2, 6
+    cfg.adapt.steps, cfg.adapt.teacher, cfg.adapt.optim.batch_size, cfg.adapt.optim.val_samples = 5, "none", 2, 6
     res = adapt_weights(cfg, SHIPPED, tmp_path / "kitti06.pth")
     assert res.steps == 5 and [p["name"] for p in res.record["phases"]] == ["photometric"]
     assert res.photo_after < res.photo_before, (res.photo_before, res.photo_after)
@@ -131,7 +131,7 @@ def test_cli_adapt_writes_weights_and_refuses_what_it_must_not_replace(clip, tmp
 
     out = tmp_path / "w" / "clip.pth"
     base = ["adapt", "--kitti-root", str(clip), "--weights", str(SHIPPED), "--out", str(out), "--steps", "2",
-            "--set", "adapt.teacher=none", "--set", "adapt.batch_size=2", "--set", "adapt.val_samples=4",
+            "--set", "adapt.teacher=none", "--set", "adapt.optim.batch_size=2", "--set", "adapt.optim.val_samples=4",
             "--set", "data.width=224", "--set", "data.height=64", "--set", "data.camera=2",
             "--set", "adapt.holdout=0"]  # 16 frames: too few to judge (tests/scslam/test_adapt_judge.py)
     assert main([*base[:1], str(clip / "missing"), *base[1:]]) == 2

@@ -94,7 +94,7 @@ def _config(root: Path) -> Config:
     cfg = Config()
     cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(root), "00", 2
     cfg.data.width, cfg.data.height = 224, 64
-    cfg.adapt.steps, cfg.adapt.batch_size, cfg.adapt.val_samples, cfg.adapt.lr = 2, 2, 4, 3e-4
+    cfg.adapt.steps, cfg.adapt.optim.batch_size, cfg.adapt.optim.val_samples, cfg.adapt.optim.lr = 2, 2, 4, 3e-4
     cfg.adapt.skip, cfg.adapt.depth_steps = 1, 0
     cfg.loops.enabled = False
     return cfg

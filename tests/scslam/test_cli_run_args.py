@@ -73,3 +73,41 @@ def test_the_settings_line_and_the_adaptation_record_name_only_what_the_input_re
     cfg.data.kind, cfg.data.root, cfg.data.sequence, cfg.data.camera = "kitti_odometry", str(tmp_path), "06", 0
     assert "sequence 06 of" in _settings_summary(cfg) and ", camera 0," in _settings_summary(cfg)
     assert (input_identity(cfg)["sequence"], input_identity(cfg)["camera"]) == ("06", 0)
+
+
+def test_size_is_one_flag_for_the_frames_and_the_networks(monkeypatch, tmp_path, capsys):
+    """Issue 36: one image size for a run: ``--size WxH`` sets the frames' read size and the
+    networks' size together, is shown in ``scslam run --help``, and a bad value is one line."""
+    import scslam.app.run
+    from scslam.errors import DatasetError
+
+    seen = {}
+
+    def fake_run(cfg, out, **kwargs):
+        seen["sizes"] = (cfg.data.width, cfg.data.height, cfg.run.network_size)
+        raise DatasetError("stopped by the test")
+
+    monkeypatch.setattr(scslam.app.run, "run_slam", fake_run)
+    argv = ["run", "--sequence", "06", "--kitti-root", str(tmp_path), "--out", str(tmp_path / "r")]
+    one_line_error(capsys, argv + ["--size", "832x256"])
+    assert seen["sizes"] == (832, 256, [832, 256])
+    seen.clear()
+    one_line_error(capsys, argv)  # without it: the frames 128 high at the input's aspect, networks at the weights'
+    assert seen["sizes"] == (0, 128, [])
+    seen.clear()
+    for bad, says in (("832", "expected WIDTHxHEIGHT"), ("0x128", "positive"), ("100x50", "multiples of 32")):
+        line = one_line_error(capsys, argv + ["--size", bad])
+        assert line.startswith(f"scslam run: error: --size {bad}: ") and says in line, line
+    assert "sizes" not in seen  # refused before the run
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "--size WxH" in capsys.readouterr().out
+
+
+def test_size_with_the_ground_truth_front_end_needs_no_network_multiple():
+    from scslam.app.settings import resolve_run_config
+    from scslam.config import load_config
+
+    cfg = resolve_run_config(load_config([], ["run.front_end=ground_truth"]), sequence="09", kitti_root="/k",
+                             size="100x50")
+    assert (cfg.data.width, cfg.data.height, cfg.run.network_size) == (100, 50, [100, 50])

@@ -15,7 +15,7 @@ def test_train_command_runs_and_resumes(tmp_path, capsys):
         f"output.dir={tmp_path / 'runs'}", "runtime.threads=1", "train.dataset=synth", f"train.root={root}",
         "train.train_sequences=['a']", "train.val_sequences=['a']", "synth.trajectory=straight", "synth.frames=6",
         "synth.width=64", "synth.height=64", "synth.moving_objects=0", "train.width=64", "train.height=64",
-        "train.epochs=1", "train.epoch_size=2", "train.batch_size=1", "train.loss.min_valid=0",
+        "train.epochs=1", "train.epoch_size=2", "train.optim.batch_size=1", "train.loss.min_valid=0",
         "train.tensorboard=false", "train.name=cli",
     ]
     args = ["train"] + [a for s in sets for a in ("--set", s)]
@@ -66,7 +66,7 @@ def test_pretrained_encoder_is_loaded_from_a_local_torchvision_file(tmp_path, ca
         f"output.dir={tmp_path / 'runs'}", "runtime.threads=1", "train.dataset=synth", f"train.root={root}",
         "train.train_sequences=['a']", "synth.trajectory=straight", "synth.frames=5", "synth.width=64",
         "synth.height=64", "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=1",
-        "train.batch_size=1", "train.loss.min_valid=0", "train.tensorboard=false", "train.name=pre", "train.lr=1e-12",
+        "train.optim.batch_size=1", "train.loss.min_valid=0", "train.tensorboard=false", "train.name=pre", "train.optim.lr=1e-12",
     ]
     args = ["train", "--pretrained-encoder", str(path)] + [a for s in sets for a in ("--set", s)]
     assert main(args) == 0

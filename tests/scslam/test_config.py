@@ -58,10 +58,10 @@ def test_nested_keys_in_files_and_overrides(tmp_path):
     f = tmp_path / "c.yaml"
     f.write_text("tracker:\n  refine: direct\n  direct:\n    points: 2000\n    iterations: [3, 2]\n"
                  "train:\n  loss:\n    smooth_weight: 0.01\n")
-    cfg = load_config([f], ["tracker.epipolar.features=500", "train.betas=[0.8, 0.99]"])
+    cfg = load_config([f], ["tracker.epipolar.features=500", "train.optim.betas=[0.8, 0.99]"])
     assert (cfg.tracker.direct.points, cfg.tracker.direct.iterations) == (2000, (3, 2))
     assert cfg.tracker.epipolar.features == 500 and cfg.train.loss.smooth_weight == 0.01
-    assert cfg.train.betas == (0.8, 0.99)
+    assert cfg.train.optim.betas == (0.8, 0.99)
     assert cfg.tracker.direct.levels == Config().tracker.direct.levels  # siblings keep their defaults
 
 
@@ -132,9 +132,9 @@ def test_layering_files_then_overrides(tmp_path):
 
 def test_int_accepted_for_float_and_sequence_kept_as_string(tmp_path):
     f = tmp_path / "c.yaml"
-    f.write_text("eval:\n  depth_max: 10\ndata:\n  sequence: 06\n")
+    f.write_text("eval:\n  max_depth: 10\ndata:\n  sequence: 06\n")
     cfg = load_config([f])
-    assert cfg.eval.depth_max == 10.0 and isinstance(cfg.eval.depth_max, float)
+    assert cfg.eval.max_depth == 10.0 and isinstance(cfg.eval.max_depth, float)
     assert cfg.data.sequence == "06"
 
 
@@ -189,9 +189,9 @@ def test_resolved_config_round_trips(tmp_path):
 
 def test_exponent_without_dot_is_a_float(tmp_path):
     f = tmp_path / "c.yaml"
-    f.write_text("eval:\n  depth_min: 1e-3\n  depth_max: 0.8E2\n")
-    cfg = load_config([f], ["eval.depth_min=2e-3"])
-    assert (cfg.eval.depth_min, cfg.eval.depth_max) == (2e-3, 80.0)
+    f.write_text("eval:\n  min_depth: 1e-3\n  max_depth: 0.8E2\n")
+    cfg = load_config([f], ["eval.min_depth=2e-3"])
+    assert (cfg.eval.min_depth, cfg.eval.max_depth) == (2e-3, 80.0)
 
 
 def test_relative_paths_in_a_file_follow_the_file_and_shipped_names_the_shipped_weights(tmp_path, monkeypatch):

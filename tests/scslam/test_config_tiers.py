@@ -85,3 +85,72 @@ def test_default_yaml_comments_say_what_a_setting_does_not_what_an_experiment_me
     header = DEFAULT_YAML.read_text().split("\n\n")[0]
     for module in re.findall(r"[\w/]+\.py", header):
         assert (REPO / module).is_file(), f"default.yaml's header names {module}, which does not exist"
+
+
+def test_a_moved_key_names_its_replacement_in_files_and_set(tmp_path):
+    """One key per concept: an old key (a precision of run, a flat optimiser key, eval's depth
+    floor) is a one-line error naming the key that replaced it, which exists."""
+    import pytest
+
+    from scslam.config.moved import MOVED_KEYS, REMOVED_KEYS
+    from scslam.errors import ConfigError
+
+    every = set(setting_keys())
+    assert {"run.pose_precision", "run.depth_precision", "eval.depth_min", "train.lr", "adapt.lr"} <= set(MOVED_KEYS)
+    for old, (new, _why) in MOVED_KEYS.items():
+        assert old not in every and new in every, (old, new)
+        with pytest.raises(ConfigError, match=rf"^--set {re.escape(old)}: moved to {re.escape(new)}\b"):
+            load_config([], [f"{old}=1"])
+        f = tmp_path / "old.yaml"
+        *sections, leaf = old.split(".")
+        text = "".join(f"{'  ' * i}{name}:\n" for i, name in enumerate(sections)) + f"{'  ' * len(sections)}{leaf}: 1\n"
+        f.write_text(text)
+        with pytest.raises(ConfigError, match=rf"old\.yaml: {re.escape(old)}: moved to {re.escape(new)}\b") as info:
+            load_config([f])
+        assert "\n" not in str(info.value)
+    for old in REMOVED_KEYS:
+        assert old not in every
+        with pytest.raises(ConfigError, match=rf"^--set {re.escape(old)}: no longer a setting: "):
+            load_config([], [f"{old}=0"])
+    with pytest.raises(ConfigError, match=r"--set train\.nope: unknown key"):  # other keys: as before
+        load_config([], ["train.nope=1"])
+
+
+def test_train_and_adapt_share_one_optimiser_block_with_their_own_defaults():
+    from frontend.config import OptimOptions
+
+    cfg = Config()
+    assert type(cfg.train.optim) is OptimOptions and type(cfg.adapt.optim) is OptimOptions
+    assert cfg.train.optim == OptimOptions()
+    assert (cfg.adapt.optim.val_samples, cfg.adapt.optim.warmup_steps) == (64, 20)
+    assert (cfg.adapt.optim.lr, cfg.adapt.optim.batch_size, cfg.adapt.optim.freeze_bn) == (1e-4, 4, False)
+    optim_keys = [k for k in setting_keys() if ".optim." in k]
+    assert sorted(optim_keys) == sorted(f"{s}.optim.{f}" for s in ("train", "adapt") for f in OptimOptions.__dataclass_fields__)
+    import pytest
+
+    from scslam.errors import ConfigError
+
+    for section in ("train", "adapt"):  # each key checked once, by OptimOptions, named as the key
+        with pytest.raises(ConfigError, match=rf"^--set {section}\.optim\.lr: expected > 0"):
+            load_config([], [f"{section}.optim.lr=0"])
+        with pytest.raises(ConfigError, match=rf"^--set {section}\.optim\.batch_size: expected >= 1"):
+            load_config([], [f"{section}.optim.batch_size=0"])
+    assert load_config([], ["adapt.optim.val_samples=0"]).adapt.optim.val_samples == 0  # 0 = all, as train's
+
+
+def test_internal_flags_are_not_settings_but_stay_arguments_of_the_loss():
+    from frontend.config import LossConfig
+
+    every = setting_keys()
+    assert "train.loss.teacher_weight" not in every and "train.loss.teacher_in_warp" not in every
+    assert "adapt.teacher_weight" in every  # the one teacher_weight a user sets
+    assert LossConfig(teacher_weight=0.5).teacher_weight == 0.5  # adaptation still passes them to the loss
+
+
+def test_docs_configuration_lists_every_moved_key():
+    from scslam.config.moved import MOVED_KEYS, REMOVED_KEYS
+
+    text = (REPO / "docs" / "configuration.md").read_text()
+    table = text.split("| old key | now |", 1)[1].split("\n\n", 1)[0]
+    listed = {key for row in table.splitlines() for key in re.findall(r"`([\w.]+)`", row.split("|")[1] if "|" in row else "")}
+    assert set(MOVED_KEYS) | set(REMOVED_KEYS) == listed

@@ -100,7 +100,7 @@ def train_args(root: Path, name: str) -> list[str]:
     sets = [
         f"output.dir={root / 'runs'}", "runtime.threads=1", "runtime.seed=3", "train.dataset=folder",
         f"train.root={root}", "train.train_sequences=['frames']", f"data.intrinsics={root / 'cam.yaml'}",
-        "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=6", "train.batch_size=1",
+        "train.width=64", "train.height=64", "train.epochs=1", "train.epoch_size=6", "train.optim.batch_size=1",
         "train.checkpoint_every=3", "train.loss.min_valid=0", "train.tensorboard=false", f"train.name={name}",
         "train.pose_arch=posenet",  # the small pose network: checkpoints of a sixth of the size
     ]

@@ -103,13 +103,13 @@ def test_folder_source_and_config_errors(tmp_path):
 
 
 def test_train_options_are_the_train_section(tmp_path):
-    opts = train_options(cfg_with(tmp_path, "train.lr=0.0003", "train.loss.with_mask=false", "train.loss.num_scales=4",
+    opts = train_options(cfg_with(tmp_path, "train.optim.lr=0.0003", "train.loss.with_mask=false", "train.loss.num_scales=4",
                                   "train.max_depth=10", "runtime.seed=7"))
-    assert opts.lr == 3e-4 and opts.loss.with_mask is False and opts.loss.num_scales == 4
-    assert opts.max_depth == 10.0 and opts.betas == (0.9, 0.999)
+    assert opts.optim.lr == 3e-4 and opts.loss.with_mask is False and opts.loss.num_scales == 4
+    assert opts.max_depth == 10.0 and opts.optim.betas == (0.9, 0.999)
     assert not hasattr(opts, "seed") and not hasattr(opts, "meta")  # run_training passes them to train()
     assert weights_meta(cfg_with(tmp_path)) == {"width": 416, "height": 128, "dataset": "synth"}
-    assert (opts.batch_size, opts.epoch_size, opts.epochs, opts.val_samples) == (4, 1000, 200, 200)
+    assert (opts.optim.batch_size, opts.epoch_size, opts.epochs, opts.optim.val_samples) == (4, 1000, 200, 200)
     assert opts.loss.photo_weight == 1.0 and opts.loss.smooth_weight == 0.1 and opts.loss.geometry_weight == 0.5
     assert opts.loss.grid_convention == "release"
     assert train_options(cfg_with(tmp_path, "train.loss.grid_convention=exact")).loss.grid_convention == "exact"
@@ -203,7 +203,7 @@ def test_run_training_on_synthetic_streets_and_resume(tmp_path):
         tmp_path, "train.dataset=synth", f"train.root={root}", "train.train_sequences=['a']",
         "train.val_sequences=['a']", "synth.trajectory=straight", "synth.frames=6", "synth.width=64",
         "synth.height=64", "synth.moving_objects=1", "train.width=64", "train.height=64", "train.epochs=1",
-        "train.epoch_size=2", "train.batch_size=1", "train.loss.min_valid=0", "train.tensorboard=false",
+        "train.epoch_size=2", "train.optim.batch_size=1", "train.loss.min_valid=0", "train.tensorboard=false",
         "train.name=run1",
     )
     seen = []

@@ -272,7 +272,7 @@ def test_train_record_logs_loss_curves_and_sample_depth(tmp_path, capsys):
         f"output.dir={tmp_path / 'runs'}", "runtime.threads=1", "train.dataset=synth", f"train.root={tmp_path / 'data'}",
         "train.train_sequences=['a']", "train.val_sequences=['a']", "synth.trajectory=straight", "synth.frames=5",
         "synth.width=64", "synth.height=64", "synth.moving_objects=0", "train.width=64", "train.height=64",
-        "train.epochs=1", "train.epoch_size=2", "train.batch_size=1", "train.loss.min_valid=0",
+        "train.epochs=1", "train.epoch_size=2", "train.optim.batch_size=1", "train.loss.min_valid=0",
         "train.tensorboard=false", "train.name=viz", "viz.train_samples=2",
     ]
     assert main(["-q", "train", "--record", str(rrd)] + [a for s in sets for a in ("--set", s)]) == 0

@@ -119,9 +119,10 @@ def test_network_precision_reaches_the_predictors(tmp_path):
     from frontend.networks.checkpoints import save_checkpoint
 
     cfg = Config()
-    assert network_precision(cfg) == (None, None)
-    cfg.run.pose_precision, cfg.run.depth_precision = "bf16", "fp32"
-    assert network_precision(cfg) == (True, False)
+    assert network_precision(cfg) == (None, None)  # auto: each network's own default
+    for precision, flags in (("fp32", (False, False)), ("bf16", (True, True)), ("int8", (False, False))):
+        cfg.runtime.precision = precision  # runtime.precision, the one precision key, sets both networks
+        assert network_precision(cfg) == flags, precision
     torch.manual_seed(0)
     path = save_checkpoint(tmp_path / "w.pth", {"depth": build_depth_net(), "pose": build_pose_net()})
     front = NetworkFrontEnd.from_weights(path, size=(64, 64), pose_bf16=True, depth_bf16=False)
@@ -132,3 +133,25 @@ def test_network_precision_reaches_the_predictors(tmp_path):
     chained = front.pose_sequence_fn(images)  # each frame prepared once
     assert chained.shape == (5, 4, 4)
     np.testing.assert_allclose(chained, front.pose_fn(images[:-1], images[1:]), rtol=1e-6, atol=1e-9)
+
+
+def test_runtime_precision_sets_both_networks_and_auto_keeps_the_per_network_rule(tmp_path):
+    """Issue 36: one precision key. ``auto`` is today's rule (fp32 PoseNet; DispResNet bf16 where
+    the CPU runs bf16 natively), fp32 and bf16 apply to both networks."""
+    import torch
+
+    from frontend.inference import DEPTH_BF16_DEFAULT, POSE_BF16_DEFAULT, fast_bf16_available
+    from frontend.networks import build_depth_net, build_pose_net
+    from frontend.networks.checkpoints import save_checkpoint
+    from scslam.slam.frontends import network_front_end
+
+    torch.manual_seed(0)
+    path = save_checkpoint(tmp_path / "w.pth", {"depth": build_depth_net(), "pose": build_pose_net()})
+    fast = fast_bf16_available(torch.device("cpu"))
+    expected = {"auto": ("bf16" if POSE_BF16_DEFAULT and fast else "fp32", "bf16" if DEPTH_BF16_DEFAULT and fast else "fp32"),
+                "fp32": ("fp32", "fp32"), "bf16": ("bf16", "bf16")}
+    for precision, (pose, depth) in expected.items():
+        cfg = Config()
+        cfg.run.weights, cfg.runtime.engine, cfg.runtime.precision = str(path), "torch", precision
+        front = network_front_end(cfg, (64, 64))
+        assert (front.pose.precision, front.depth.precision) == (pose, depth), precision
