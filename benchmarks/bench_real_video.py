@@ -42,7 +42,7 @@ SHIPPED = REPO / "weights" / "scslam-synth-r18-224x64.pth"
 #: figure for the settings listed.
 TUNED = {
     "adaptation recipe (adapt.steps, skip, pose_fit_epochs, teacher, second_teacher, depth_steps, "
-    "teacher_smoothing, lr, freeze_bn)": ("kitti06", "7scenes"),
+    "teacher_smoothing, optim.lr, optim.freeze_bn)": ("kitti06", "7scenes"),
     "tracker.direct.min_gain 0.2 (the gated direct refinement of the default run)": ("kitti06", "7scenes"),
     "network height 128 (data.height; 160x128 for 4:3)": ("7scenes",),
     "the judge (holdout, gaps, DIRECTION_WEIGHT, JUDGE_MARGIN)": ("7scenes",),

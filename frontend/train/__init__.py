@@ -328,8 +328,8 @@ def train(
     core = SCDepthModel(depth_net, pose_net, opts.loss.num_scales, opts.channels_last, opts.optim.freeze_bn).to(device)
     if opts.channels_last:
         core = core.to(memory_format=torch.channels_last)
-    optim = opts.optim
-    optimizer = torch.optim.Adam(core.parameters(), lr=optim.lr, betas=tuple(optim.betas), weight_decay=optim.weight_decay)
+    optimizer = torch.optim.Adam(core.parameters(), lr=opts.optim.lr, betas=tuple(opts.optim.betas),
+                                 weight_decay=opts.optim.weight_decay)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(opts.lr_milestones), opts.lr_gamma)
     run = _Run(core, optimizer, scheduler, opts, out_dir, seed, dict(meta or {}), EpochAverage(opts.average_from),
                progress)
@@ -340,13 +340,13 @@ def train(
             load_resume_state(src), src, core, optimizer, scheduler, run.average, opts, seed)
     model = distributed_model(core, device, run.world)
 
-    sampler = EpochSampler(len(train_set), optim.batch_size, opts.epoch_size, seed, run.rank, run.world)
+    sampler = EpochSampler(len(train_set), opts.optim.batch_size, opts.epoch_size, seed, run.rank, run.world)
     loader_gen = torch.Generator().manual_seed(seed)  # keeps DataLoader off the global RNG
-    loader = DataLoader(train_set, batch_size=optim.batch_size, sampler=sampler, num_workers=opts.workers,
+    loader = DataLoader(train_set, batch_size=opts.optim.batch_size, sampler=sampler, num_workers=opts.workers,
                         drop_last=True, generator=loader_gen, persistent_workers=False)
     val_loader = None
     if val_set is not None and len(val_set) > 0 and run.main:
-        val_loader = DataLoader(val_subset(val_set, optim.val_samples), batch_size=optim.batch_size,
+        val_loader = DataLoader(val_subset(val_set, opts.optim.val_samples), batch_size=opts.optim.batch_size,
                                 shuffle=False, num_workers=opts.workers)
     run.validation = Validator(val_loader, opts, device, odometry)
     run.total_steps = opts.epochs * sampler.batches

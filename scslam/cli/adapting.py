@@ -11,7 +11,6 @@ from pathlib import Path
 from scslam.cli.console import Console, Progress
 from scslam.errors import ConfigError, OutputError
 
-
 #: ``--size`` of ``scslam run`` and ``scslam adapt``.
 SIZE_HELP = ("the one size of the run, e.g. 832x256: the frames are read at it and the networks run (and adapt) "
              "at it (data.width, data.height, run.network_size; default: 128 high at the input's aspect)")

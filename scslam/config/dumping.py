@@ -11,6 +11,7 @@ from typing import Any
 import yaml
 
 from scslam.config.loading import absolute_paths, config_to_dict
+from scslam.config.moved import RESOLVED_HEADER
 from scslam.config.sections import Config
 from scslam.config.tiers import select_keys
 from scslam.io import write_text
@@ -90,5 +91,5 @@ def write_resolved_config(cfg: Config, path: str | os.PathLike) -> Path:
     every path key absolute (:func:`~scslam.config.loading.absolute_paths`: relative values are
     taken from the working directory, as the code that reads them does), so the file works from
     any folder (``scslam run --config RUN/config.yaml``, ``scslam view RUN``)."""
-    return write_text(path, "# resolved scslam configuration of this run\n" + dump_config(absolute_paths(cfg)))
+    return write_text(path, RESOLVED_HEADER + "\n" + dump_config(absolute_paths(cfg)))
 

@@ -15,7 +15,7 @@ from typing import Any, Union
 
 import yaml
 
-from scslam.config.moved import moved_key_note
+from scslam.config.moved import RESOLVED_HEADER, moved_key_note, upgrade_resolved
 from scslam.config.sections import SHIPPED_WEIGHTS, Config
 from scslam.errors import ConfigError, ScslamError
 
@@ -254,6 +254,12 @@ def load_yaml_file(path: str | os.PathLike) -> Any:
         raise ConfigError(f"{path}: not a text file") from None
 
 
+def _is_resolved(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a run's resolved config (it starts with :data:`RESOLVED_HEADER`)."""
+    with open(path, "rb") as fh:
+        return fh.read(len(RESOLVED_HEADER) + 1).decode("utf-8", "replace").rstrip("\r\n") == RESOLVED_HEADER
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Parse ``section.key=value`` (or ``section.sub.key=value``; value in YAML syntax) into
     ``(path, value)``."""
@@ -274,13 +280,20 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def load_config(files: Iterable[str | os.PathLike] = (), overrides: Iterable[str] = ()) -> Config:
     """Build a :class:`Config`: defaults, then each YAML file in order, then ``--set`` overrides.
 
+    A run's resolved ``config.yaml`` from before keys moved loads with its old keys read as their
+    replacements (:func:`~scslam.config.moved.upgrade_resolved`); in any other file an old key is
+    an error naming its replacement.
+
     Relative paths in a file (``data.root``, ``train.init_weights``, ...: the keys marked as paths)
     are relative to that file's folder; those of ``--set`` to the working directory. ``output.dir``
     is not a path key: runs go under the working directory unless it is absolute.
     """
     cfg = Config()
     for path in files:
-        apply_mapping(cfg, load_yaml_file(path), str(path), base=os.path.abspath(os.path.dirname(os.fspath(path))))
+        mapping = load_yaml_file(path)
+        if _is_resolved(path):  # a run's own config.yaml, perhaps from before keys moved
+            mapping = upgrade_resolved(mapping, str(path))
+        apply_mapping(cfg, mapping, str(path), base=os.path.abspath(os.path.dirname(os.fspath(path))))
     for text in overrides:
         parts, value = parse_override(text)
         nested: Any = value

@@ -7,6 +7,9 @@ per concept, internal flags are not settings).
 
 from __future__ import annotations
 
+import copy
+from typing import Any
+
 #: Renamed keys: old dotted key -> (the key that replaced it, what else a user should know or "").
 MOVED_KEYS: dict[str, tuple[str, str]] = {
     "run.pose_precision": ("runtime.precision", "one precision for both networks; auto keeps fp32 PoseNet"),
@@ -36,3 +39,62 @@ def moved_key_note(dotted: str) -> str | None:
     if dotted in REMOVED_KEYS:
         return f"no longer a setting: {REMOVED_KEYS[dotted]}"
     return None
+
+
+#: The first line of a run's resolved ``config.yaml`` (:func:`scslam.config.write_resolved_config`).
+RESOLVED_HEADER = "# resolved scslam configuration of this run"
+
+
+def _pop(mapping: dict, dotted: str) -> tuple[bool, Any]:
+    """Remove the dotted key from the nested ``mapping``: ``(found, value)``."""
+    *sections, leaf = dotted.split(".")
+    for name in sections:
+        mapping = mapping.get(name) if isinstance(mapping, dict) else None
+        if not isinstance(mapping, dict):
+            return False, None
+    if leaf not in mapping:
+        return False, None
+    return True, mapping.pop(leaf)
+
+
+def _put(mapping: dict, dotted: str, value: Any) -> None:
+    *sections, leaf = dotted.split(".")
+    for name in sections:
+        mapping = mapping.setdefault(name, {})
+    mapping[leaf] = value
+
+
+def upgrade_resolved(mapping: Any, source: str) -> Any:
+    """A run's resolved ``config.yaml`` (:data:`RESOLVED_HEADER`) written before keys moved, with
+    its old keys as their replacements, so ``scslam compare``, ``scslam view`` and ``--config
+    RUN/config.yaml`` read older runs: renamed keys move to their new place, the code's flags
+    (:data:`REMOVED_KEYS`) go where they hold their defaults, and the two precisions of ``run``
+    become ``runtime.precision`` where one value says both. A copy; other files are not touched.
+
+    Raises:
+        ConfigError: old keys that cannot be said with the new ones (PoseNet and DispResNet at
+            different precisions; a teacher flag that is not its default), naming ``source``.
+    """
+    from scslam.errors import ConfigError
+
+    if not isinstance(mapping, dict):
+        return mapping
+    out = copy.deepcopy(mapping)
+    precisions = [value for key in ("run.pose_precision", "run.depth_precision")
+                  for found, value in [_pop(out, key)] if found]
+    if precisions and set(precisions) != {"auto"}:
+        runtime = out.get("runtime") if isinstance(out.get("runtime"), dict) else {}
+        if runtime.get("precision", "auto") == "auto":  # a runtime.precision other than auto overrode them
+            if len(set(precisions)) != 1:
+                raise ConfigError(f"{source}: run.pose_precision / run.depth_precision {' / '.join(precisions)}: "
+                                  "one precision for both networks now; set runtime.precision in this file")
+            _put(out, "runtime.precision", precisions[0])
+    for old, (new, _why) in MOVED_KEYS.items():
+        found, value = _pop(out, old)
+        if found and new != "runtime.precision":
+            _put(out, new, value)
+    for old, default in (("train.loss.teacher_weight", 0.0), ("train.loss.teacher_in_warp", False)):
+        found, value = _pop(out, old)
+        if found and value != default:
+            raise ConfigError(f"{source}: {old}: {moved_key_note(old)}")
+    return out

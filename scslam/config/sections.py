@@ -220,7 +220,8 @@ class RunSection:
 @dataclass
 class AdaptSection:
     """``adapt``: self-supervised adaptation to the input (``scslam adapt``, ``scslam run --adapt``;
-    :mod:`scslam.training.adapt`); the recipe (loss weights, augmentation) is ``train``'s."""
+    :mod:`scslam.training.adapt`); the recipe (loss weights, augmentation) is ``train``'s, the
+    optimiser block (``adapt.optim``) is ``train.optim``'s class with adaptation's defaults."""
 
     steps: int = 150
     minutes: float = 0.0

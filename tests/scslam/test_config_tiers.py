@@ -154,3 +154,37 @@ def test_docs_configuration_lists_every_moved_key():
     table = text.split("| old key | now |", 1)[1].split("\n\n", 1)[0]
     listed = {key for row in table.splitlines() for key in re.findall(r"`([\w.]+)`", row.split("|")[1] if "|" in row else "")}
     assert set(MOVED_KEYS) | set(REMOVED_KEYS) == listed
+
+
+def test_a_runs_config_from_before_the_keys_moved_still_loads(tmp_path):
+    """``scslam compare``, ``scslam view`` and ``--config RUN/config.yaml`` read runs written
+    before issue 36: a resolved config's old keys are read as their replacements; in a file of
+    the user's own they stay an error."""
+    import pytest
+
+    from scslam.config import write_resolved_config
+    from scslam.config.moved import RESOLVED_HEADER
+    from scslam.errors import ConfigError
+
+    old = ("eval:\n  depth_min: 0.5\n  depth_max: 9.0\ntrain:\n  lr: 0.0003\n  betas: [0.8, 0.99]\n  loss:\n"
+           "    teacher_weight: 0.0\n    teacher_in_warp: false\nrun:\n  pose_precision: bf16\n  depth_precision: bf16\n"
+           "adapt:\n  lr: 0.0002\n  val_samples: 8\nruntime:\n  precision: auto\n")
+    run = tmp_path / "config.yaml"
+    run.write_text(RESOLVED_HEADER + "\n" + old)
+    cfg = load_config([run])
+    assert (cfg.eval.min_depth, cfg.eval.max_depth, cfg.train.optim.lr, cfg.train.optim.betas) == (0.5, 9.0, 3e-4, (0.8, 0.99))
+    assert (cfg.adapt.optim.lr, cfg.adapt.optim.val_samples, cfg.runtime.precision) == (2e-4, 8, "bf16")
+    assert cfg.train.loss.teacher_weight == 0.0
+    run.write_text(RESOLVED_HEADER + "\n" + old.replace("runtime:\n  precision: auto", "runtime:\n  precision: fp32"))
+    assert load_config([run]).runtime.precision == "fp32"  # it overrode run's two then too
+    run.write_text(RESOLVED_HEADER + "\n" + old.replace("depth_precision: bf16", "depth_precision: auto"))
+    with pytest.raises(ConfigError, match=r"config\.yaml: run\.pose_precision / run\.depth_precision bf16 / auto: "
+                                          r"one precision for both networks now"):
+        load_config([run])
+    mine = tmp_path / "mine.yaml"
+    mine.write_text(old)
+    with pytest.raises(ConfigError, match=r"mine\.yaml: eval\.depth_min: moved to eval\.min_depth"):
+        load_config([mine])
+    written = write_resolved_config(load_config([], ["train.optim.lr=0.0005"]), tmp_path / "new.yaml")
+    assert written.read_text().startswith(RESOLVED_HEADER + "\n")
+    assert load_config([written]) == load_config([], ["train.optim.lr=0.0005"])
