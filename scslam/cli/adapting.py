@@ -12,8 +12,9 @@ from scslam.cli.console import Console, Progress
 from scslam.errors import ConfigError, OutputError
 
 #: ``--size`` of ``scslam run`` and ``scslam adapt``.
-SIZE_HELP = ("the one size of the run, e.g. 832x256: the frames are read at it and the networks run (and adapt) "
-             "at it (data.width, data.height, run.network_size; default: 128 high at the input's aspect)")
+SIZE_HELP = ("the one size of the run, e.g. 832x256 (multiples of 32): the frames are read at it and the networks "
+             "run (and adapt) at it (data.width, data.height, run.network_size; default: the frames 128 high at the "
+             "input's aspect, the networks at their weights' training size, or the frames' when adapting)")
 
 
 class TrainBar:

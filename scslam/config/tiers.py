@@ -14,7 +14,8 @@ from scslam.config.sections import Config
 #: The user tier: what to read, with which camera and weights at what size, whether to adapt for how
 #: long, which refinement, loops and map, where to write, and on what hardware. Adaptation itself is
 #: switched on by ``scslam run --adapt`` (a flag, not a key); ``adapt.steps`` and ``adapt.minutes``
-#: are its budget. Every other key is an expert setting.
+#: are its budget; ``scslam run --size WxH`` sets the frames' (``data.width``, ``data.height``) and
+#: the networks' size (``run.network_size``) in one. Every other key is an expert setting.
 USER_KEYS: tuple[str, ...] = (
     "data.kind",
     "data.root",
@@ -34,7 +35,8 @@ USER_KEYS: tuple[str, ...] = (
 )
 
 #: Said above the user tier's keys by ``scslam config show --user``: what the tier leaves to flags.
-USER_TIER_NOTE = "adaptation is switched on by `scslam run --adapt` (no key); adapt.steps and adapt.minutes are its budget"
+USER_TIER_NOTE = ("adaptation is switched on by `scslam run --adapt` (no key); adapt.steps and adapt.minutes are its "
+                  "budget; `scslam run --size WxH` sets the frames' and the networks' size in one")
 
 
 def setting_keys(cfg: Config | None = None) -> list[str]:
