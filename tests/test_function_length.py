@@ -26,10 +26,7 @@ MARKER = "Long because"
 _MARKED = re.compile(r"(?:\A|[.!?:;]\s+|\n\s*)" + re.escape(MARKER) + r"\b")
 
 #: (file, function name): long functions left to other work, with the reason.
-ALLOWED = {
-    ("scslam/cli/app.py", "build_parser"): "split by the settings work",
-    ("scslam/training/adapt.py", "adapt_weights"): "split by the settings work",
-}
+ALLOWED: dict[tuple[str, str], str] = {}
 
 
 def source_files() -> list[Path]:

@@ -48,13 +48,14 @@ RESOLVED_HEADER = "# resolved scslam configuration of this run"
 def _pop(mapping: dict, dotted: str) -> tuple[bool, Any]:
     """Remove the dotted key from the nested ``mapping``: ``(found, value)``."""
     *sections, leaf = dotted.split(".")
+    node: Any = mapping
     for name in sections:
-        mapping = mapping.get(name) if isinstance(mapping, dict) else None
-        if not isinstance(mapping, dict):
+        node = node.get(name) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
             return False, None
-    if leaf not in mapping:
+    if leaf not in node:
         return False, None
-    return True, mapping.pop(leaf)
+    return True, node.pop(leaf)
 
 
 def _put(mapping: dict, dotted: str, value: Any) -> None:
@@ -83,7 +84,7 @@ def upgrade_resolved(mapping: Any, source: str) -> Any:
     precisions = [value for key in ("run.pose_precision", "run.depth_precision")
                   for found, value in [_pop(out, key)] if found]
     if precisions and set(precisions) != {"auto"}:
-        runtime = out.get("runtime") if isinstance(out.get("runtime"), dict) else {}
+        runtime: dict = out["runtime"] if isinstance(out.get("runtime"), dict) else {}
         if runtime.get("precision", "auto") == "auto":  # a runtime.precision other than auto overrode them
             if len(set(precisions)) != 1:
                 raise ConfigError(f"{source}: run.pose_precision / run.depth_precision {' / '.join(precisions)}: "
