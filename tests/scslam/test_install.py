@@ -1,5 +1,6 @@
 """scslam installs like a library: a wheel built from the checkout, installed into a fresh virtual
-environment outside it, runs ``scslam demo`` with the weights it carries."""
+environment outside it, runs ``scslam demo`` with the weights it carries; ``pip install .`` (not
+editable) installs the same package data."""
 
 from __future__ import annotations
 
@@ -24,14 +25,19 @@ def run(cmd: list[str], cwd: Path, env: dict | None = None, timeout: float = 600
 
 
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory) -> Path:
+def source(tmp_path_factory) -> Path:
+    """A copy of the working tree: setuptools builds in the source's build/, where files of
+    packages since renamed or removed would stay and go into what it builds."""
+    source = tmp_path_factory.mktemp("source") / "scslam"
+    shutil.copytree(REPO, source, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "dist", "runs", "*.egg-info", "__pycache__", ".pytest_cache", ".mypy_cache"))
+    return source
+
+
+@pytest.fixture(scope="module")
+def wheel(source, tmp_path_factory) -> Path:
     """The wheel of the checkout (built without build isolation: the registry is not needed)."""
     folder = tmp_path_factory.mktemp("wheel")
-    # from a copy of the working tree: setuptools builds in the source's build/, where files of
-    # packages since renamed or removed would stay and go into the wheel
-    source = folder / "source"
-    shutil.copytree(REPO, source, symlinks=True, ignore=shutil.ignore_patterns(
-        ".git", ".venv", "build", "dist", "runs", "*.egg-info", "__pycache__", ".pytest_cache"))
     run([sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "--no-build-isolation", "-q", "-w", str(folder)],
         cwd=folder)
     (whl,) = folder.glob("scslam-*.whl")
@@ -50,28 +56,53 @@ def test_the_wheel_carries_the_shipped_weights_the_reference_config_and_its_type
     assert tops <= {"scslam", "frontend", "backend", "scslam_common"}, tops
 
 
-@pytest.mark.slow
-def test_an_installed_wheel_runs_the_demo_outside_the_checkout(wheel, tmp_path):
-    """A fresh venv (its dependencies from this environment's site-packages through a ``.pth``
-    file, so nothing is downloaded) with the wheel installed; the demo runs from a folder outside
-    the checkout, imports scslam from the venv and finds the shipped weights there."""
-    venv = tmp_path / "venv"
-    run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=tmp_path)
+def fresh_venv(folder: Path) -> tuple[Path, Path]:
+    """``(python, site-packages)`` of a new venv in ``folder`` whose dependencies come from this
+    environment's site-packages through a ``.pth`` file, so nothing is downloaded."""
+    venv = folder / "venv"
+    run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=folder)
     py = venv / "bin" / "python"
-    site = Path(run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=tmp_path)
+    site = Path(run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=folder)
                 .stdout.strip())
     here = Path(sysconfig.get_paths()["purelib"])
     # the dependencies, but not this checkout's editable scslam (its finder is a .pth in `here`,
     # and .pth files of a folder named in a .pth are not read)
     (site / "deps.pth").write_text(f"{here}\n")
+    return py, site
+
+
+def installed_files(py: Path, site: Path, work: Path, env: dict) -> None:
+    """scslam imports from the venv, and finds its shipped weights and reference config there."""
+    where = run([str(py), "-c", "import scslam, scslam.config as c; print(scslam.__file__); print(c.SHIPPED_WEIGHTS); "
+                 "print(c.DEFAULT_YAML)"], cwd=work, env=env).stdout.split()
+    assert all(Path(p).is_relative_to(site) and Path(p).is_file() for p in where), where
+
+
+@pytest.mark.slow
+def test_pip_install_dot_installs_the_weights_and_the_config(source, tmp_path):
+    """``pip install .`` (a regular install, not editable) of the checkout into a fresh venv: the
+    package data is there, read from outside the checkout."""
+    py, site = fresh_venv(tmp_path)
+    run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-build-isolation",
+         "--no-index", "-q", "."], cwd=source)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    installed_files(py, site, work, env)
+
+
+@pytest.mark.slow
+def test_an_installed_wheel_runs_the_demo_outside_the_checkout(wheel, tmp_path):
+    """A fresh venv with the wheel installed; the demo runs from a folder outside the checkout,
+    imports scslam from the venv and finds the shipped weights there."""
+    py, site = fresh_venv(tmp_path)
+    venv = py.parent.parent
     run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index", "-q", str(wheel)],
         cwd=tmp_path)
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    where = run([str(py), "-c", "import scslam, scslam.config as c; print(scslam.__file__); print(c.SHIPPED_WEIGHTS)"],
-                cwd=work, env=env).stdout.split()
-    assert all(Path(p).is_relative_to(site) for p in where), where
+    installed_files(py, site, work, env)
     run([str(venv / "bin" / "scslam"), "demo", "-q", "--frames", "120", "--out", "demo"], cwd=work, env=env)
     metrics = json.loads((work / "demo" / "run" / "metrics.json").read_text())
     assert Path(metrics["run"]["weights"]).is_relative_to(site)
