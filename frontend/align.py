@@ -125,8 +125,26 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
             + (1 - du) * dv * flat[i + W] + du * dv * flat[i + W + 1])
 
 
+def _median(a: np.ndarray, overwrite: bool = False) -> float:
+    """``np.median`` of a 1-D float array, the same value bit for bit (NaN if it holds one),
+    without its generic machinery: the solver takes two medians per iteration of a few
+    thousand points, where that machinery costs as much as the partition. ``overwrite``:
+    partition ``a`` itself (a temporary the caller no longer needs) instead of a copy."""
+    n = a.size
+    if n == 0:
+        return math.nan
+    kth = [n // 2 - 1, n // 2, n - 1] if n % 2 == 0 else [n // 2, n - 1]
+    part = a if overwrite else a.copy()
+    part.partition(kth)
+    if math.isnan(part[-1]):
+        return math.nan
+    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2.0)
+
+
 # ----------------------------------------------------------------------------------------------
 # The aligner
+
+_EYE6 = np.eye(6)
 
 
 @dataclass
@@ -138,6 +156,10 @@ class _Level:
     g: np.ndarray  # (N, 2) keyframe intensity gradients there
     I: np.ndarray  # noqa: E741 (N,) keyframe intensities, I as in the photometric error's notation
     median: float  # keyframe median depth
+
+    def __post_init__(self) -> None:
+        # per keyframe, not per iteration: the design matrix [I, 1] of the affine brightness fit
+        self.A = np.stack([self.I, np.ones_like(self.I)], axis=1)
 
 
 def _points(level: _Level) -> tuple[np.ndarray, np.ndarray]:
@@ -236,7 +258,8 @@ class DirectAligner:
     # ------------------------------------------------------------------ solving
     @staticmethod
     def _warp(level: _Level, X: np.ndarray, img: np.ndarray, T: np.ndarray):
-        """Warped intensities of the points that land inside ``img``: ``(mask, samples)``."""
+        """The points that land inside ``img`` and their warped intensities: ``(mask (N,),
+        samples (mask.sum(),))``."""
         P = X @ T[:3, :3].T + T[:3, 3]
         z = P[:, 2]
         K = level.K
@@ -245,22 +268,21 @@ class DirectAligner:
             v = K[1, 1] * P[:, 1] / z + K[1, 2]
         H, W = img.shape
         ok = (z > 1e-6) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)
-        samples = np.full(len(z), np.nan)
-        samples[ok] = _bilinear(img, u[ok], v[ok])
-        return ok, samples
+        return ok, _bilinear(img, u[ok], v[ok])
 
     def _cost(self, ok: np.ndarray, s: np.ndarray, k: float) -> float:
         """Robust RMS residual of full-resolution warped samples ``(ok, s)`` (see :meth:`_warp`)
         with Huber threshold ``k``; points that leave the image count as outliers, so a pose
         cannot win by losing points."""
         level = self._kf_levels[-1]
-        if ok.sum() < self.config.min_points:
+        inside = s.size
+        if inside < self.config.min_points:
             return math.inf
-        r = s[ok] - level.I[ok]
-        r = r - float(np.median(r))
+        r = s - level.I[ok]
+        r = r - _median(r)
         a = np.abs(r)
         rho = np.where(a <= k, 0.5 * r * r, k * (a - 0.5 * k))
-        lost = len(ok) - int(ok.sum())
+        lost = len(ok) - inside
         return math.sqrt(2.0 * (float(rho.sum()) + lost * k * k) / len(ok))
 
     def _solve(self, pyr: list[np.ndarray], gray: np.ndarray, T0: np.ndarray) -> np.ndarray:
@@ -273,17 +295,17 @@ class DirectAligner:
             if img.shape != level.cur_shape:
                 img = cv2.resize(gray, (level.cur_shape[1], level.cur_shape[0]), interpolation=cv2.INTER_AREA)
             for _ in range(cfg.iterations[min(li, len(cfg.iterations) - 1)]):
-                ok, s = self._warp(level, X, img, T)
-                if ok.sum() < cfg.min_points:
+                ok, Ic = self._warp(level, X, img, T)
+                if Ic.size < cfg.min_points:
                     break
-                Ik, Ic = level.I[ok], s[ok]
+                A = level.A[ok]
+                Ik = A[:, 0]
                 # affine brightness change: least squares Ic ~ alpha Ik + beta
-                A = np.stack([Ik, np.ones_like(Ik)], axis=1)
                 (alpha, beta), *_ = np.linalg.lstsq(A, Ic, rcond=None)
                 if not 0.5 < alpha < 2.0:
                     alpha, beta = 1.0, float(np.mean(Ic - Ik))
                 r = Ic - (alpha * Ik + beta)
-                sigma = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-6
+                sigma = 1.4826 * _median(np.abs(r - _median(r)), overwrite=True) + 1e-6
                 k = cfg.huber * sigma
                 a = np.abs(r)
                 w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
@@ -291,7 +313,7 @@ class DirectAligner:
                 Jw = J * w[:, None]
                 H = Jw.T @ J
                 try:
-                    xi = np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(6), Jw.T @ r)
+                    xi = np.linalg.solve(H + 1e-9 * np.trace(H) * _EYE6, Jw.T @ r)
                 except np.linalg.LinAlgError:
                     break
                 if not np.all(np.isfinite(xi)):
@@ -322,10 +344,10 @@ class DirectAligner:
         # both poses compared)
         X = self._points[-1][0]
         ok, s = self._warp(self._kf_levels[-1], X, gray, T0)
-        if ok.sum() < cfg.min_points:
+        if s.size < cfg.min_points:
             return AlignResult(T0, False, math.nan, math.nan, "too few points inside the image")
-        d = s[ok] - self._kf_levels[-1].I[ok]
-        k = cfg.huber * (1.4826 * float(np.median(np.abs(d - np.median(d)))) + 1e-6)
+        d = s - self._kf_levels[-1].I[ok]
+        k = cfg.huber * (1.4826 * _median(np.abs(d - _median(d)), overwrite=True) + 1e-6)
         T = self._solve(pyr, gray, T0)
         before = self._cost(ok, s, k)
         after = self._cost(*self._warp(self._kf_levels[-1], X, gray, T), k)
