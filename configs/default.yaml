@@ -64,7 +64,7 @@ runtime:
   threads: 0                 # torch CPU threads (0 = torch's default)
   seed: 0                    # seed of torch, numpy and random for this run
   prefetch: 16               # scslam run: frames read and decoded ahead on a background thread (0 = read in the frame loop)
-  trim_memory: true          # scslam run: return freed heap memory to the system after every window of frames (glibc), so the RSS stays flat on long runs
+  trim_memory: true          # scslam run: return freed heap memory to the system every 32 frames (after a window of frames; glibc), so the RSS stays flat on long runs
   engine: auto               # network inference (run, infer, evaluation; not training): auto (torch on a GPU; on a CPU per network: ncnn for the fp32 pose network on CPUs without AVX-512, else openvino; see docs/performance.md) | torch | openvino (falls back to torch, saying so, where OpenVINO is not installed) | ncnn (Winograd convolution, fp32 only; falls back to openvino, saying so, where ncnn is not installed)
   precision: auto            # inference arithmetic: auto (run.pose_precision / run.depth_precision: fp32 on AVX2, bf16 depth where the CPU has AVX512-BF16/AMX) | fp32 | bf16 | int8 (openvino + NNCF, calibrated on the sequence's first frames; opt-in, see docs/performance.md)
   cache_dir: ''              # converted networks, one folder per weights hash, size and precision ('' = $SCSLAM_CACHE_DIR, else $XDG_CACHE_HOME/scslam, else ~/.cache/scslam)

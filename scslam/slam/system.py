@@ -140,8 +140,8 @@ class SlamSystem:
             Each keyframe enters the pose graph (odometry, its loops, the iSAM2 update) once its
             detection is done, in keyframe order, so the results equal those of a run without it.
             Call :meth:`close` when done.
-        trim_memory: return freed heap memory to the system after every window of frames
-            (:func:`scslam.slam.threads.heap_trimmer`), so the RSS does not creep up on long runs.
+        trim_memory: return freed heap memory to the system every 32 frames, after a window
+            (:func:`scslam.slam.threads.window_trimmer`), so the RSS does not creep up on long runs.
         refine: the tracker's pose refinement (:func:`scslam.slam.settings.refine_config`).
         observer: told of every frame, keyframe, loop and graph update
             (:class:`~scslam.slam.observer.SlamObserver`); None (the default) costs nothing.
@@ -187,7 +187,7 @@ class SlamSystem:
         # Future of them while the background detector works on them).
         self._waiting: deque[tuple[KeyframeRecord, Future | list[LoopCandidate]]] = deque()
         self._graph_tail: KeyframeRecord | None = None  # newest keyframe in the live graph
-        self._trim = threads.heap_trimmer() if trim_memory else None
+        self._trim = threads.window_trimmer(tracker.window) if trim_memory else None
         self.online = online
         self.online_error: str | None = None
         self.descriptors = descriptors

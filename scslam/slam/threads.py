@@ -12,6 +12,9 @@ from typing import Any, Self
 
 from scslam.errors import ConfigError
 
+#: Frames tracked between two trims of the heap in the frame loop (:func:`window_trimmer`).
+TRIM_EVERY_FRAMES = 32
+
 
 def heap_trimmer() -> Callable[[], Any] | None:
     """glibc's ``malloc_trim(0)``: hand the free pages of the C heap back to the system; None
@@ -19,8 +22,8 @@ def heap_trimmer() -> Callable[[], Any] | None:
 
     Long runs interleave the networks' short-lived buffers with long-lived small allocations
     (loop-closure features, pose-graph factors), so freed heap pages stay resident and the RSS
-    creeps up by ~80 kB per frame at 416x128; trimming after every window of frames keeps it flat
-    for about 1 ms per frame.
+    creeps up by ~80 kB per frame at 416x128; trimming now and then keeps it flat (in the frame
+    loop: :func:`window_trimmer`).
     """
     if not sys.platform.startswith("linux"):
         return None
@@ -30,6 +33,35 @@ def heap_trimmer() -> Callable[[], Any] | None:
         return None
     trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
     return lambda: trim(0)
+
+
+def window_trimmer(window: int) -> Callable[[], Any] | None:
+    """The frame loop's trimmer, called after every window of ``window`` frames: it trims the
+    heap (:func:`heap_trimmer`) on every ``TRIM_EVERY_FRAMES // window``-th call (at least every
+    call), None where there is no ``malloc_trim``.
+
+    Not after every window: a trim hands back the pages of the window's own freed buffers (the
+    batch of frames, the network inputs: ~80 MB at 832x256), which the next window faults in
+    again, each page zeroed. Trimming every window cost 2.3 ms per frame at 832x256 in the trim
+    and about 1,900 more page faults per frame than trimming every 32 frames, which keeps the
+    creep bounded all the same (32 frames of it, ~2.5 MB).
+    """
+    trim = heap_trimmer()
+    if trim is None:
+        return None
+    return every_nth(trim, max(1, TRIM_EVERY_FRAMES // max(1, int(window))))
+
+
+def every_nth(fn: Callable[[], Any], n: int) -> Callable[[], Any]:
+    """``fn``, run on the ``n``-th, ``2n``-th, ... call only (its result then; None otherwise)."""
+    calls = 0
+
+    def call():
+        nonlocal calls
+        calls += 1
+        return fn() if calls % n == 0 else None
+
+    return call
 
 
 class Prefetcher:

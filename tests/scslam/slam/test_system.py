@@ -248,13 +248,22 @@ def test_network_time_is_split_into_pose_and_depth(tmp_path):
 @pytest.mark.skipif(threads.heap_trimmer() is None, reason="no malloc_trim in this C library (glibc only)")
 
 
-def test_heap_is_trimmed_after_every_window(tmp_path, monkeypatch):
+def test_heap_is_trimmed_every_32_frames_after_a_window(tmp_path, monkeypatch):
     calls = []
     trim = threads.heap_trimmer()
     monkeypatch.setattr(threads, "heap_trimmer", lambda: lambda: calls.append(trim()))
-    system, sol, _ = run_system(tmp_path, background=False, n=16, trim=True)
-    assert len(calls) == 4 and set(calls) <= {0, 1}  # one per window of 4 frames; malloc_trim returns 0 or 1
-    assert system.timer.seconds["memory"] > 0 and len(sol.opt) == 16
+    system, sol, _ = run_system(tmp_path, background=False, n=72, trim=True)
+    # 18 windows of 4 frames: a trim after every 8th; malloc_trim returns 0 or 1
+    assert threads.TRIM_EVERY_FRAMES == 32 and len(calls) == 2 and set(calls) <= {0, 1}
+    assert system.timer.seconds["memory"] > 0 and len(sol.opt) == 72
+
+
+def test_every_nth_runs_on_every_nth_call_only():
+    ran = []
+    fn = threads.every_nth(lambda: ran.append(len(ran)) or "done", 3)
+    assert [fn() for _ in range(7)] == [None, None, "done", None, None, "done", None]
+    assert ran == [0, 1]
+    assert [threads.every_nth(lambda: 1, 1)() for _ in range(2)] == [1, 1]
 
 
 # ----------------------------------------------------------------------------------------------
