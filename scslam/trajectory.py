@@ -120,11 +120,15 @@ def read_pose_matrices(path: str | os.PathLike) -> np.ndarray:
     return _pose_rows(path, rows, linenos, "pose")
 
 
+def kitti_lines(poses: np.ndarray) -> list[str]:
+    """``(N, 4, 4)`` poses as the lines of a KITTI pose file (no line ends)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    return [" ".join(f"{v:.9e}" for v in p[:3, :4].reshape(-1)) for p in poses]
+
+
 def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> Path:
     """Atomically write ``(N, 4, 4)`` poses as a KITTI pose file."""
-    poses = np.asarray(poses, dtype=np.float64)
-    lines = [" ".join(f"{v:.9e}" for v in p[:3, :4].reshape(-1)) for p in poses]
-    return write_text(path, "\n".join(lines) + "\n")
+    return write_text(path, "\n".join(kitti_lines(poses)) + "\n")
 
 
 def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -141,15 +145,20 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     return rows[:, 0].copy(), poses
 
 
-def write_tum(path: str | os.PathLike, timestamps: np.ndarray, poses: np.ndarray) -> Path:
-    """Atomically write a TUM trajectory (``t tx ty tz qx qy qz qw`` per line)."""
+def tum_lines(timestamps: np.ndarray, poses: np.ndarray) -> list[str]:
+    """``timestamps (N,)`` and ``poses (N, 4, 4)`` as the lines of a TUM trajectory
+    (``t tx ty tz qx qy qz qw``, no line ends)."""
     poses = np.asarray(poses, dtype=np.float64)
     q = rot_to_quat_xyzw(poses[:, :3, :3])
-    lines = [
+    return [
         f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*p[:3, 3], *qq))
         for t, p, qq in zip(np.asarray(timestamps, dtype=np.float64), poses, q)
     ]
-    return write_text(path, "\n".join(lines) + "\n")
+
+
+def write_tum(path: str | os.PathLike, timestamps: np.ndarray, poses: np.ndarray) -> Path:
+    """Atomically write a TUM trajectory (``t tx ty tz qx qy qz qw`` per line)."""
+    return write_text(path, "\n".join(tum_lines(timestamps, poses)) + "\n")
 
 
 def quat_xyzw_to_rot(q: np.ndarray) -> np.ndarray:

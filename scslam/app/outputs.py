@@ -20,7 +20,6 @@ from scslam.datasets import Sequence
 from scslam.errors import DatasetError
 from scslam.slam.frontends import read_depth_png
 from scslam.slam.system import Solution
-from scslam.trajectory import write_kitti_poses, write_tum
 
 #: The map beside the reference it was scored against (:func:`score_depth_map_of_run`).
 MAP_COMPARISON_FILE = "map_vs_reference.png"
@@ -36,15 +35,6 @@ RUN_FILES = (
 #: ``run.partial_every`` frames while a run tracks: what a run killed outright (SIGKILL, a power
 #: cut) keeps. Removed once the run's trajectories are written.
 PARTIAL_FILES = ("trajectory_f2f.partial.txt", "trajectory_f2f.partial.tum")
-
-
-def write_partial_trajectory(out: Path, f2f: np.ndarray, stamps: np.ndarray) -> dict[str, Path]:
-    """:data:`PARTIAL_FILES`: ``f2f (N, 4, 4)`` ``T_world_cam`` of the frames tracked so far,
-    with their ``stamps (N,)``; each file written atomically (a kill leaves the last whole one)."""
-    txt, tum = PARTIAL_FILES
-    return {"trajectory_f2f_partial": write_kitti_poses(out / txt, f2f),
-            "trajectory_f2f_partial_tum": write_tum(out / tum, stamps, f2f)}
-
 
 
 def score_synthetic_map(

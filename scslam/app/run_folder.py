@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from scslam.app.outputs import PARTIAL_FILES, RUN_FILES, write_partial_trajectory
+from scslam.app.outputs import PARTIAL_FILES, RUN_FILES
 from scslam.errors import OutputError
-from scslam.io import prepare_run_dir
+from scslam.io import prepare_run_dir, write_text
+from scslam.trajectory import kitti_lines, tum_lines
 
 #: Folder of the run that holds the spilled keyframes while the run lasts.
 KEYFRAME_DIR = "keyframes"
@@ -55,6 +56,11 @@ class PartialTrajectory:
     """The run's partial trajectory (:data:`~scslam.app.outputs.PARTIAL_FILES` in ``out``): the
     frame-to-frame poses tracked so far, rewritten every ``every`` frames (0: never).
 
+    Each file is rewritten whole and atomically (a kill leaves the last whole one), but only the
+    frames new since the last write are formatted: the lines of the earlier ones are kept, as
+    the frame-to-frame chain of a tracked frame does not change (formatting every frame at every
+    write made a 4,500-frame run's rewrites cost ~90 ms each by the end).
+
     Args:
         timestamps: ``(N,)`` times of the sequence's frames, by position.
     """
@@ -62,6 +68,7 @@ class PartialTrajectory:
     def __init__(self, out: Path, timestamps: np.ndarray, every: int):
         self.out, self.timestamps, self.every = Path(out), np.asarray(timestamps), int(every)
         self.rows = 0  # frames in the files written last
+        self._lines: tuple[list[str], list[str]] = ([], [])  # KITTI and TUM lines of the frames formatted
 
     def due(self, tracked: int) -> bool:
         """Whether ``tracked`` frames are ``every`` more than the files hold."""
@@ -69,11 +76,23 @@ class PartialTrajectory:
 
     def write(self, f2f: list[np.ndarray], positions: list[int]) -> None:
         """Write the first ``min(len(f2f), len(positions))`` frames: ``f2f`` ``(4, 4)``
-        ``T_world_cam`` each, at the times of their ``positions`` in the sequence."""
+        ``T_world_cam`` each, at the times of their ``positions`` in the sequence. Both lists
+        only grow between calls (the frames written before are not formatted again)."""
         n = min(len(f2f), len(positions))
-        if n:
-            write_partial_trajectory(self.out, np.stack(f2f[:n]), self.timestamps[np.asarray(positions[:n])])
-            self.rows = n
+        if not n:
+            return
+        kitti, tum = self._lines
+        if n < len(kitti):  # fewer frames than formatted: not a continuation, start over
+            kitti.clear()
+            tum.clear()
+        done = len(kitti)
+        if n > done:
+            poses = np.stack(f2f[done:n])
+            kitti.extend(kitti_lines(poses))
+            tum.extend(tum_lines(self.timestamps[np.asarray(positions[done:n])], poses))
+        for name, lines in zip(PARTIAL_FILES, (kitti, tum)):
+            write_text(self.out / name, "\n".join(lines[:n]) + "\n")
+        self.rows = n
 
     def remove(self) -> None:
         """Remove the files (the run's trajectories hold every frame they held)."""
