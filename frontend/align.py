@@ -298,7 +298,8 @@ class DirectAligner:
                 ok, Ic = self._warp(level, X, img, T)
                 if Ic.size < cfg.min_points:
                     break
-                A = level.A[ok]
+                inside = np.flatnonzero(ok)  # rows by index: take() is far cheaper than a boolean mask on (N, k)
+                A = level.A.take(inside, axis=0)
                 Ik = A[:, 0]
                 # affine brightness change: least squares Ic ~ alpha Ik + beta
                 (alpha, beta), *_ = np.linalg.lstsq(A, Ic, rcond=None)
@@ -309,7 +310,7 @@ class DirectAligner:
                 k = cfg.huber * sigma
                 a = np.abs(r)
                 w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
-                J = J0[ok] * alpha
+                J = J0.take(inside, axis=0) * alpha
                 Jw = J * w[:, None]
                 H = Jw.T @ J
                 try:
