@@ -125,6 +125,38 @@ def test_keyframe_preparation_is_reused_while_the_key_stays():
     assert al.calls == 3
 
 
+def test_refinements_against_a_prepared_keyframe_equal_those_of_a_fresh_aligner():
+    # what is prepared once per keyframe (pyramid, points, Jacobians, the affine fit's design
+    # matrix) gives, frame after frame, exactly what preparing it again for each frame gives
+    kf, depth, _ = plane_scene(motion())
+    shared = DirectAligner(K)
+    for k, rot in enumerate(((0.3, 1.5, 0.2), (0.1, -0.8, 0.0), (-0.4, 0.6, 0.3))):
+        T_true = motion(rot_deg=rot, t=(0.05 * k, 0.01, 0.3 + 0.2 * k))
+        _, _, cur = plane_scene(T_true)
+        cur = np.clip(cur.astype(np.float32) * (1.0 + 0.1 * k) + 5 * k, 0, 255).astype(np.uint8)
+        start = se3_exp(np.array([0.03, -0.02, 0.04, *np.radians([0.3, -0.4, 0.2])])) @ T_true
+        cached, fresh = shared.refine(7, kf, depth, cur, start), DirectAligner(K).refine(7, kf, depth, cur, start)
+        assert cached.accepted and fresh.accepted, (cached.reason, fresh.reason)
+        assert np.array_equal(cached.T_cur_kf, fresh.T_cur_kf)
+        assert (cached.cost_before, cached.cost_after) == (fresh.cost_before, fresh.cost_after)
+        assert errors(cached.T_cur_kf, T_true)[0] < 0.05
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 2808])
+def test_the_solvers_median_is_numpys_bit_for_bit(n):
+    from frontend.align import _median
+
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=n) * 1e-3
+    a[: n // 3] = a[0]  # ties
+    assert _median(a) == np.median(a)
+    b = a.copy()
+    assert _median(b, overwrite=True) == np.median(a)  # partitioned in place, the same value
+    a[n // 2] = np.nan
+    assert math.isnan(_median(a)) and math.isnan(np.median(a))
+    assert math.isnan(_median(np.zeros(0)))
+
+
 def test_bad_settings_and_intrinsics_are_one_line_errors():
     with pytest.raises(FrontendError, match="AlignConfig.iterations"):
         AlignConfig(iterations=())
