@@ -125,6 +125,16 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
             + (1 - du) * dv * flat[i + W] + du * dv * flat[i + W + 1])
 
 
+def _affine_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least squares ``y ~ alpha x + beta`` in closed form (centred, so that nearly constant
+    ``x`` loses no precision to cancellation); ``alpha`` is NaN where ``x`` is constant."""
+    mx, my = float(np.mean(x)), float(np.mean(y))
+    dx = x - mx
+    sxx = float(dx @ dx)
+    alpha = float(dx @ (y - my)) / sxx if sxx > 0 else math.nan
+    return alpha, my - alpha * mx
+
+
 def _median(a: np.ndarray, overwrite: bool = False) -> float:
     """``np.median`` of a 1-D float array, the same value bit for bit (NaN if it holds one),
     without its generic machinery: the solver takes two medians per iteration of a few
@@ -157,9 +167,6 @@ class _Level:
     I: np.ndarray  # noqa: E741 (N,) keyframe intensities, I as in the photometric error's notation
     median: float  # keyframe median depth
 
-    def __post_init__(self) -> None:
-        # per keyframe, not per iteration: the design matrix [I, 1] of the affine brightness fit
-        self.A = np.stack([self.I, np.ones_like(self.I)], axis=1)
 
 
 def _points(level: _Level) -> tuple[np.ndarray, np.ndarray]:
@@ -299,10 +306,8 @@ class DirectAligner:
                 if Ic.size < cfg.min_points:
                     break
                 inside = np.flatnonzero(ok)  # rows by index: take() is far cheaper than a boolean mask on (N, k)
-                A = level.A.take(inside, axis=0)
-                Ik = A[:, 0]
-                # affine brightness change: least squares Ic ~ alpha Ik + beta
-                (alpha, beta), *_ = np.linalg.lstsq(A, Ic, rcond=None)
+                Ik = level.I.take(inside)
+                alpha, beta = _affine_fit(Ik, Ic)
                 if not 0.5 < alpha < 2.0:
                     alpha, beta = 1.0, float(np.mean(Ic - Ik))
                 r = Ic - (alpha * Ik + beta)
