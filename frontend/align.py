@@ -151,6 +151,36 @@ def _median(a: np.ndarray, overwrite: bool = False) -> float:
     return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2.0)
 
 
+def _spread(idx: np.ndarray, mag: np.ndarray, shape: tuple[int, int], count: int) -> np.ndarray:
+    """Of the pixels ``idx`` (flat indices into ``shape``, ascending) with gradients ``mag``,
+    those of highest gradient in each cell of a grid over the image (``count // cells**2`` per
+    cell), ordered by cell, then by falling gradient, then by index.
+
+    One stable sort on ``cell - min(mag, 0.999)`` orders all three (gradients are below 1). It
+    need not sort every pixel: a pixel below the ``4 count``-th highest gradient overall is kept
+    only in a cell that has fewer than its share above it, so the others are dropped before the
+    sort (the same pixels in the same order; at 832x256 the sort was ~130k pixels a keyframe).
+    """
+    H, W = shape
+    cells = max(1, int(math.sqrt(count / 8.0)))
+    per = max(1, count // (cells * cells))
+    ys, xs = np.divmod(idx, W)
+    cell = (ys * cells // H) * cells + (xs * cells // W)
+    m = np.minimum(mag, 0.999)
+    keep = 4 * per * cells * cells
+    if idx.size > 2 * keep:
+        threshold = np.partition(m, idx.size - keep)[idx.size - keep]
+        strong = m >= threshold
+        enough = np.bincount(cell[strong], minlength=cells * cells) >= per
+        candidate = strong | ~enough[cell]
+        idx, cell, m = idx[candidate], cell[candidate], m[candidate]
+    order = np.argsort(cell - m, kind="stable")
+    idx, cell = idx[order], cell[order]
+    first = np.searchsorted(cell, np.arange(cells * cells))
+    rank = np.arange(idx.size) - first[cell]
+    return idx[rank < per]
+
+
 # ----------------------------------------------------------------------------------------------
 # The aligner
 
@@ -218,15 +248,7 @@ class DirectAligner:
         if idx.size < self.config.min_points:
             return None
         if idx.size > count:  # spread the points: in each grid cell keep those of highest gradient
-            cells = max(1, int(math.sqrt(count / 8.0)))
-            ys, xs = np.divmod(idx, W)
-            cell = (ys * cells // H) * cells + (xs * cells // W)
-            # one sort on (cell, -gradient): gradients are below 1, so cell - gradient orders both
-            order = np.argsort(cell - np.minimum(mag.reshape(-1)[idx], 0.999), kind="stable")
-            idx, cell = idx[order], cell[order]
-            first = np.searchsorted(cell, np.arange(cells * cells))
-            rank = np.arange(idx.size) - first[cell]
-            idx = idx[rank < max(1, count // (cells * cells))]
+            idx = _spread(idx, mag.reshape(-1)[idx], (H, W), count)
         ys, xs = np.divmod(idx, W)
         rays = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones(idx.size)], axis=1)
         g = np.stack([gx.reshape(-1)[idx], gy.reshape(-1)[idx]], axis=1).astype(np.float64)

@@ -271,3 +271,32 @@ def test_refinement_counts_of_the_frames_kept_when_a_window_is_cut_short():
     assert [r.index for r in kept] == [0, 1, 2, 3]
     assert tracker.refine_counts == {"accepted": 5}  # frames 1-5 were refined ...
     assert tracker.refine_counts_until(len(kept)) == {"accepted": 3}  # ... of which 1-3 were kept
+
+
+@pytest.mark.parametrize("count", [3000, 800])
+def test_the_points_spread_over_the_grid_are_those_of_one_sort_of_every_pixel(count):
+    from frontend.align import _spread
+
+    # the selection that sorts every textured pixel by (cell, -gradient, index), as a reference
+    def reference(idx, mag, shape):
+        H, W = shape
+        cells = max(1, int(math.sqrt(count / 8.0)))
+        ys, xs = np.divmod(idx, W)
+        cell = (ys * cells // H) * cells + (xs * cells // W)
+        order = np.argsort(cell - np.minimum(mag, 0.999), kind="stable")
+        idx, cell = idx[order], cell[order]
+        rank = np.arange(idx.size) - np.searchsorted(cell, np.arange(cells * cells))[cell]
+        return idx[rank < max(1, count // (cells * cells))]
+
+    rng = np.random.default_rng(count)
+    shape = (256, 832)
+    mag = rng.random(shape).astype(np.float32) ** 3  # most pixels weak, as in images
+    mag[:40, :300] = 0.25  # a flat patch: ties within cells, decided by the index
+    mag[200:, 600:] = 0.0  # a textureless corner: cells with fewer than their share of strong pixels
+    mag[200:210, 600:700] = 0.02
+    mag[5, 5] = 1.5  # above the 0.999 clip
+    idx = np.flatnonzero(mag >= 0.01)
+    got = _spread(idx, mag.reshape(-1)[idx], shape, count)
+    want = reference(idx, mag.reshape(-1)[idx], shape)
+    assert idx.size > 8 * count  # large enough for the pre-selection to drop pixels
+    assert np.array_equal(got, want)
