@@ -125,8 +125,66 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
             + (1 - du) * dv * flat[i + W] + du * dv * flat[i + W + 1])
 
 
+def _affine_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least squares ``y ~ alpha x + beta`` in closed form (centred, so that nearly constant
+    ``x`` loses no precision to cancellation); ``alpha`` is NaN where ``x`` is constant."""
+    mx, my = float(np.mean(x)), float(np.mean(y))
+    dx = x - mx
+    sxx = float(dx @ dx)
+    alpha = float(dx @ (y - my)) / sxx if sxx > 0 else math.nan
+    return alpha, my - alpha * mx
+
+
+def _median(a: np.ndarray, overwrite: bool = False) -> float:
+    """``np.median`` of a 1-D float array, the same value bit for bit (NaN if it holds one),
+    without its generic machinery: the solver takes two medians per iteration of a few
+    thousand points, where that machinery costs as much as the partition. ``overwrite``:
+    partition ``a`` itself (a temporary the caller no longer needs) instead of a copy."""
+    n = a.size
+    if n == 0:
+        return math.nan
+    kth = [n // 2 - 1, n // 2, n - 1] if n % 2 == 0 else [n // 2, n - 1]
+    part = a if overwrite else a.copy()
+    part.partition(kth)
+    if math.isnan(part[-1]):
+        return math.nan
+    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2.0)
+
+
+def _spread(idx: np.ndarray, mag: np.ndarray, shape: tuple[int, int], count: int) -> np.ndarray:
+    """Of the pixels ``idx`` (flat indices into ``shape``, ascending) with gradients ``mag``,
+    those of highest gradient in each cell of a grid over the image (``count // cells**2`` per
+    cell), ordered by cell, then by falling gradient, then by index.
+
+    One stable sort on ``cell - min(mag, 0.999)`` orders all three (gradients are below 1). It
+    need not sort every pixel: a pixel below the ``4 count``-th highest gradient overall is kept
+    only in a cell that has fewer than its share above it, so the others are dropped before the
+    sort (the same pixels in the same order; at 832x256 the sort was ~130k pixels a keyframe).
+    """
+    H, W = shape
+    cells = max(1, int(math.sqrt(count / 8.0)))
+    per = max(1, count // (cells * cells))
+    ys, xs = np.divmod(idx, W)
+    cell = (ys * cells // H) * cells + (xs * cells // W)
+    m = np.minimum(mag, 0.999)
+    keep = 4 * per * cells * cells
+    if idx.size > 2 * keep:
+        threshold = np.partition(m, idx.size - keep)[idx.size - keep]
+        strong = m >= threshold
+        enough = np.bincount(cell[strong], minlength=cells * cells) >= per
+        candidate = strong | ~enough[cell]
+        idx, cell, m = idx[candidate], cell[candidate], m[candidate]
+    order = np.argsort(cell - m, kind="stable")
+    idx, cell = idx[order], cell[order]
+    first = np.searchsorted(cell, np.arange(cells * cells))
+    rank = np.arange(idx.size) - first[cell]
+    return idx[rank < per]
+
+
 # ----------------------------------------------------------------------------------------------
 # The aligner
+
+_EYE6 = np.eye(6)
 
 
 @dataclass
@@ -138,6 +196,7 @@ class _Level:
     g: np.ndarray  # (N, 2) keyframe intensity gradients there
     I: np.ndarray  # noqa: E741 (N,) keyframe intensities, I as in the photometric error's notation
     median: float  # keyframe median depth
+
 
 
 def _points(level: _Level) -> tuple[np.ndarray, np.ndarray]:
@@ -189,15 +248,7 @@ class DirectAligner:
         if idx.size < self.config.min_points:
             return None
         if idx.size > count:  # spread the points: in each grid cell keep those of highest gradient
-            cells = max(1, int(math.sqrt(count / 8.0)))
-            ys, xs = np.divmod(idx, W)
-            cell = (ys * cells // H) * cells + (xs * cells // W)
-            # one sort on (cell, -gradient): gradients are below 1, so cell - gradient orders both
-            order = np.argsort(cell - np.minimum(mag.reshape(-1)[idx], 0.999), kind="stable")
-            idx, cell = idx[order], cell[order]
-            first = np.searchsorted(cell, np.arange(cells * cells))
-            rank = np.arange(idx.size) - first[cell]
-            idx = idx[rank < max(1, count // (cells * cells))]
+            idx = _spread(idx, mag.reshape(-1)[idx], (H, W), count)
         ys, xs = np.divmod(idx, W)
         rays = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones(idx.size)], axis=1)
         g = np.stack([gx.reshape(-1)[idx], gy.reshape(-1)[idx]], axis=1).astype(np.float64)
@@ -236,7 +287,8 @@ class DirectAligner:
     # ------------------------------------------------------------------ solving
     @staticmethod
     def _warp(level: _Level, X: np.ndarray, img: np.ndarray, T: np.ndarray):
-        """Warped intensities of the points that land inside ``img``: ``(mask, samples)``."""
+        """The points that land inside ``img`` and their warped intensities: ``(mask (N,),
+        samples (mask.sum(),))``."""
         P = X @ T[:3, :3].T + T[:3, 3]
         z = P[:, 2]
         K = level.K
@@ -245,22 +297,21 @@ class DirectAligner:
             v = K[1, 1] * P[:, 1] / z + K[1, 2]
         H, W = img.shape
         ok = (z > 1e-6) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)
-        samples = np.full(len(z), np.nan)
-        samples[ok] = _bilinear(img, u[ok], v[ok])
-        return ok, samples
+        return ok, _bilinear(img, u[ok], v[ok])
 
     def _cost(self, ok: np.ndarray, s: np.ndarray, k: float) -> float:
         """Robust RMS residual of full-resolution warped samples ``(ok, s)`` (see :meth:`_warp`)
         with Huber threshold ``k``; points that leave the image count as outliers, so a pose
         cannot win by losing points."""
         level = self._kf_levels[-1]
-        if ok.sum() < self.config.min_points:
+        inside = s.size
+        if inside < self.config.min_points:
             return math.inf
-        r = s[ok] - level.I[ok]
-        r = r - float(np.median(r))
+        r = s - level.I[ok]
+        r = r - _median(r)
         a = np.abs(r)
         rho = np.where(a <= k, 0.5 * r * r, k * (a - 0.5 * k))
-        lost = len(ok) - int(ok.sum())
+        lost = len(ok) - inside
         return math.sqrt(2.0 * (float(rho.sum()) + lost * k * k) / len(ok))
 
     def _solve(self, pyr: list[np.ndarray], gray: np.ndarray, T0: np.ndarray) -> np.ndarray:
@@ -273,25 +324,24 @@ class DirectAligner:
             if img.shape != level.cur_shape:
                 img = cv2.resize(gray, (level.cur_shape[1], level.cur_shape[0]), interpolation=cv2.INTER_AREA)
             for _ in range(cfg.iterations[min(li, len(cfg.iterations) - 1)]):
-                ok, s = self._warp(level, X, img, T)
-                if ok.sum() < cfg.min_points:
+                ok, Ic = self._warp(level, X, img, T)
+                if Ic.size < cfg.min_points:
                     break
-                Ik, Ic = level.I[ok], s[ok]
-                # affine brightness change: least squares Ic ~ alpha Ik + beta
-                A = np.stack([Ik, np.ones_like(Ik)], axis=1)
-                (alpha, beta), *_ = np.linalg.lstsq(A, Ic, rcond=None)
+                inside = np.flatnonzero(ok)  # rows by index: take() is far cheaper than a boolean mask on (N, k)
+                Ik = level.I.take(inside)
+                alpha, beta = _affine_fit(Ik, Ic)
                 if not 0.5 < alpha < 2.0:
                     alpha, beta = 1.0, float(np.mean(Ic - Ik))
                 r = Ic - (alpha * Ik + beta)
-                sigma = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-6
+                sigma = 1.4826 * _median(np.abs(r - _median(r)), overwrite=True) + 1e-6
                 k = cfg.huber * sigma
                 a = np.abs(r)
                 w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
-                J = J0[ok] * alpha
+                J = J0.take(inside, axis=0) * alpha
                 Jw = J * w[:, None]
                 H = Jw.T @ J
                 try:
-                    xi = np.linalg.solve(H + 1e-9 * np.trace(H) * np.eye(6), Jw.T @ r)
+                    xi = np.linalg.solve(H + 1e-9 * np.trace(H) * _EYE6, Jw.T @ r)
                 except np.linalg.LinAlgError:
                     break
                 if not np.all(np.isfinite(xi)):
@@ -322,10 +372,10 @@ class DirectAligner:
         # both poses compared)
         X = self._points[-1][0]
         ok, s = self._warp(self._kf_levels[-1], X, gray, T0)
-        if ok.sum() < cfg.min_points:
+        if s.size < cfg.min_points:
             return AlignResult(T0, False, math.nan, math.nan, "too few points inside the image")
-        d = s[ok] - self._kf_levels[-1].I[ok]
-        k = cfg.huber * (1.4826 * float(np.median(np.abs(d - np.median(d)))) + 1e-6)
+        d = s - self._kf_levels[-1].I[ok]
+        k = cfg.huber * (1.4826 * _median(np.abs(d - _median(d)), overwrite=True) + 1e-6)
         T = self._solve(pyr, gray, T0)
         before = self._cost(ok, s, k)
         after = self._cost(*self._warp(self._kf_levels[-1], X, gray, T), k)

@@ -125,6 +125,38 @@ def test_keyframe_preparation_is_reused_while_the_key_stays():
     assert al.calls == 3
 
 
+def test_refinements_against_a_prepared_keyframe_equal_those_of_a_fresh_aligner():
+    # what is prepared once per keyframe (pyramid, points, Jacobians, the affine fit's design
+    # matrix) gives, frame after frame, exactly what preparing it again for each frame gives
+    kf, depth, _ = plane_scene(motion())
+    shared = DirectAligner(K)
+    for k, rot in enumerate(((0.3, 1.5, 0.2), (0.1, -0.8, 0.0), (-0.4, 0.6, 0.3))):
+        T_true = motion(rot_deg=rot, t=(0.05 * k, 0.01, 0.3 + 0.2 * k))
+        _, _, cur = plane_scene(T_true)
+        cur = np.clip(cur.astype(np.float32) * (1.0 + 0.1 * k) + 5 * k, 0, 255).astype(np.uint8)
+        start = se3_exp(np.array([0.03, -0.02, 0.04, *np.radians([0.3, -0.4, 0.2])])) @ T_true
+        cached, fresh = shared.refine(7, kf, depth, cur, start), DirectAligner(K).refine(7, kf, depth, cur, start)
+        assert cached.accepted and fresh.accepted, (cached.reason, fresh.reason)
+        assert np.array_equal(cached.T_cur_kf, fresh.T_cur_kf)
+        assert (cached.cost_before, cached.cost_after) == (fresh.cost_before, fresh.cost_after)
+        assert errors(cached.T_cur_kf, T_true)[0] < 0.05
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 2808])
+def test_the_solvers_median_is_numpys_bit_for_bit(n):
+    from frontend.align import _median
+
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=n) * 1e-3
+    a[: n // 3] = a[0]  # ties
+    assert _median(a) == np.median(a)
+    b = a.copy()
+    assert _median(b, overwrite=True) == np.median(a)  # partitioned in place, the same value
+    a[n // 2] = np.nan
+    assert math.isnan(_median(a)) and math.isnan(np.median(a))
+    assert math.isnan(_median(np.zeros(0)))
+
+
 def test_bad_settings_and_intrinsics_are_one_line_errors():
     with pytest.raises(FrontendError, match="AlignConfig.iterations"):
         AlignConfig(iterations=())
@@ -239,3 +271,32 @@ def test_refinement_counts_of_the_frames_kept_when_a_window_is_cut_short():
     assert [r.index for r in kept] == [0, 1, 2, 3]
     assert tracker.refine_counts == {"accepted": 5}  # frames 1-5 were refined ...
     assert tracker.refine_counts_until(len(kept)) == {"accepted": 3}  # ... of which 1-3 were kept
+
+
+@pytest.mark.parametrize("count", [3000, 800])
+def test_the_points_spread_over_the_grid_are_those_of_one_sort_of_every_pixel(count):
+    from frontend.align import _spread
+
+    # the selection that sorts every textured pixel by (cell, -gradient, index), as a reference
+    def reference(idx, mag, shape):
+        H, W = shape
+        cells = max(1, int(math.sqrt(count / 8.0)))
+        ys, xs = np.divmod(idx, W)
+        cell = (ys * cells // H) * cells + (xs * cells // W)
+        order = np.argsort(cell - np.minimum(mag, 0.999), kind="stable")
+        idx, cell = idx[order], cell[order]
+        rank = np.arange(idx.size) - np.searchsorted(cell, np.arange(cells * cells))[cell]
+        return idx[rank < max(1, count // (cells * cells))]
+
+    rng = np.random.default_rng(count)
+    shape = (256, 832)
+    mag = rng.random(shape).astype(np.float32) ** 3  # most pixels weak, as in images
+    mag[:40, :300] = 0.25  # a flat patch: ties within cells, decided by the index
+    mag[200:, 600:] = 0.0  # a textureless corner: cells with fewer than their share of strong pixels
+    mag[200:210, 600:700] = 0.02
+    mag[5, 5] = 1.5  # above the 0.999 clip
+    idx = np.flatnonzero(mag >= 0.01)
+    got = _spread(idx, mag.reshape(-1)[idx], shape, count)
+    want = reference(idx, mag.reshape(-1)[idx], shape)
+    assert idx.size > 8 * count  # large enough for the pre-selection to drop pixels
+    assert np.array_equal(got, want)
