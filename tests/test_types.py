@@ -43,7 +43,7 @@ def test_mypy_passes_on_the_public_api(pytestconfig):
         if os.environ.get("CI") == "true":
             pytest.fail("mypy is not installed, and CI installs the test extra (scripts/install.sh)")
         pytest.skip("mypy is not installed (pip install -e '.[test]' installs it)")
-    cache = pytestconfig.cache.mkdir("mypy") if pytestconfig.cache is not None else REPO / ".mypy_cache"
+    cache = pytestconfig.cache.mkdir("mypy") if getattr(pytestconfig, "cache", None) is not None else REPO / ".mypy_cache"
     out = subprocess.run([sys.executable, "-m", "mypy", "--cache-dir", str(cache)], cwd=REPO,
                          capture_output=True, text=True, timeout=600, check=False)
     report = out.stdout + out.stderr
