@@ -73,6 +73,7 @@ def test_adaptation_lowers_the_photometric_loss_on_a_synthetic_clip(adapted):
     assert "teacher" in log[0].split(",") and len(log) == 4
 
 
+@pytest.mark.slow
 def test_adapted_weights_round_trip_and_say_what_they_were_adapted_on(adapted, clip):
     res, _ = adapted
     depth, meta = load_depth_net(res.weights)

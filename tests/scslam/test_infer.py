@@ -212,6 +212,7 @@ def test_infer_honours_the_pattern_and_refuses_mixed_kinds(tmp_path, weights):
         run_inference(mixed, weights, tmp_path / "o6", bf16=False)
 
 
+@pytest.mark.slow
 def test_cli_infer_reads_data_pattern(tmp_path, weights, capsys):
     from scslam.cli import main
 

@@ -255,6 +255,7 @@ def test_network_front_end_run_writes_every_output(loop_root, weights, tmp_path)
     assert metrics["timing"]["seconds"]["networks"] > 0
 
 
+@pytest.mark.slow
 def test_own_footage_without_ground_truth(loop_root, weights, tmp_path):
     import shutil
 

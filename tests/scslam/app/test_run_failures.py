@@ -42,6 +42,7 @@ def _broken_evaluation(*args, **kwargs):
     raise RuntimeError("matrix is not a valid SO(3) group element")
 
 
+@pytest.mark.slow
 def test_a_failed_evaluation_costs_the_run_only_its_scores(shared_data, tmp_path, monkeypatch):
     import scslam.report
 
