@@ -127,48 +127,64 @@ def _as_image_list(images: Any) -> list[np.ndarray]:
     return out
 
 
+def normalisation(
+    mean: Sequence[float], std: Sequence[float], device: torch.device | str = "cpu"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(scale, offset)``, ``(1, 3, 1, 1)`` float32 on ``device``, such that
+    ``x * scale - offset = (x / 255 - mean) / std`` (computed in float64, rounded once)."""
+    std_t = torch.tensor(list(std), dtype=torch.float64).view(1, 3, 1, 1)
+    scale = (1.0 / (255.0 * std_t)).to(device, torch.float32)
+    offset = (torch.tensor(list(mean), dtype=torch.float64).view(1, 3, 1, 1) / std_t).to(device, torch.float32)
+    return scale, offset
+
+
 def preprocess(
     images: Any,
     size: tuple[int, int],
     mean: Sequence[float] = DEFAULT_MEAN,
     std: Sequence[float] = DEFAULT_STD,
     device: torch.device | str = "cpu",
+    memory_format: torch.memory_format = torch.channels_last,
+    norm: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """uint8 RGB images -> normalised network input.
 
     Grey images are replicated to three channels. Resizing is bilinear with antialiasing
-    (``F.interpolate(..., antialias=True)``), skipped for images already at ``size``.
+    (``F.interpolate(..., antialias=True)``), skipped for images already at ``size``. The values
+    are the same whatever ``memory_format``: each pixel is ``float(u8) * scale - offset``.
 
     Args:
         images: a list of ``(H_i, W_i, 3)`` (or ``(H_i, W_i)`` grey) uint8 arrays, or a
-            ``(B, H, W, 3)`` uint8 array.
+            ``(B, H, W, 3)`` uint8 array (at the network size: read in place, not stacked again).
         size: network ``(W, H)``.
         mean, std: per-channel normalisation of ``x / 255``.
         device: where the tensor is built.
+        memory_format: the output's layout: ``torch.channels_last`` (what torch's networks prefer)
+            or ``torch.contiguous_format`` (plain ``(B, 3, H, W)``, what the engines read: then
+            ``x[a:b]`` is contiguous too, and no copy is made before an engine call).
+        norm: ``normalisation(mean, std, device)`` when the caller keeps it (mean, std unused).
 
     Returns:
-        ``(B, 3, H, W)`` float32 tensor on ``device`` (channels-last strides when no image
-        needed resizing).
+        ``(B, 3, H, W)`` float32 tensor on ``device`` in ``memory_format``.
     """
     w, h = _check_size(size, "size")
-    imgs = _as_image_list(images)
     device = torch.device(device)
-    std_t = torch.tensor(list(std), dtype=torch.float64).view(1, 3, 1, 1)
-    scale = (1.0 / (255.0 * std_t)).to(device, torch.float32)
-    offset = (torch.tensor(list(mean), dtype=torch.float64).view(1, 3, 1, 1) / std_t).to(device, torch.float32)
-    if all(img.shape == (h, w, 3) for img in imgs):  # at the network size: one copy, one pass
-        batch = imgs[0][None] if len(imgs) == 1 else np.stack(imgs)
-        x = torch.from_numpy(np.ascontiguousarray(batch)).to(device).permute(0, 3, 1, 2).float()
-        return x.mul_(scale).sub_(offset)  # channels-last strides, as the networks prefer
-    out = []
-    for img in imgs:
-        t = torch.from_numpy(np.ascontiguousarray(img)).to(device).permute(2, 0, 1)[None].float()
-        if t.shape[1] == 1:
-            t = t.expand(-1, 3, -1, -1)
+    scale, offset = norm if norm is not None else normalisation(mean, std, device)
+    if isinstance(images, np.ndarray) and images.dtype == np.uint8 and len(images) and images.shape[1:] == (h, w, 3):
+        # a batch at the network size (the tracker's window): one conversion pass, no stacking
+        src = torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2)
+        x = torch.empty(src.shape, dtype=torch.float32, device=device, memory_format=memory_format)
+        return x.copy_(src).mul_(scale).sub_(offset)
+    imgs = _as_image_list(images)
+    x = torch.empty((len(imgs), 3, h, w), dtype=torch.float32, device=device, memory_format=memory_format)
+    for i, img in enumerate(imgs):
+        t = torch.from_numpy(np.ascontiguousarray(img)).to(device).permute(2, 0, 1)[None]
         if t.shape[-2:] != (h, w):
+            t = t.float()
+            if t.shape[1] == 1:
+                t = t.expand(-1, 3, -1, -1)
             t = F.interpolate(t, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
-        out.append(t)
-    x = torch.cat(out, dim=0)
+        x[i : i + 1].copy_(t)  # a (1, 1, h, w) grey image broadcasts to the three channels
     return x.mul_(scale).sub_(offset)
 
 
@@ -242,6 +258,11 @@ class _Predictor:
             model.to(memory_format=torch.channels_last)
         self._fast: nn.Module | None = None
         self._fast_version: tuple | None = None
+        #: The layout :meth:`preprocess` builds: channels-last for torch's networks, plain
+        #: ``(B, 3, H, W)`` for an engine (which reads that; a batch's slices then need no copy).
+        self.input_format = (torch.channels_last if self.engine == "torch" and self.channels_last
+                             else torch.contiguous_format)
+        self._norm = normalisation(self.mean, self.std, self.device)
 
     def runner(self) -> nn.Module:
         """The module that runs: ``model`` itself in float32, else its bf16 inference copy
@@ -305,8 +326,9 @@ class _Predictor:
         return x.contiguous(memory_format=torch.channels_last if self.channels_last else torch.contiguous_format)
 
     def preprocess(self, images: Any) -> torch.Tensor:
-        """:func:`preprocess` with this predictor's size, normalisation and device."""
-        return preprocess(images, self.size, self.mean, self.std, self.device)
+        """:func:`preprocess` with this predictor's size, normalisation, device and
+        :attr:`input_format`."""
+        return preprocess(images, self.size, device=self.device, memory_format=self.input_format, norm=self._norm)
 
 
 class DepthPredictor(_Predictor):
@@ -460,15 +482,11 @@ class PosePredictor(_Predictor):
             ``(N - 1, 4, 4)`` float64 ``T_{t+1}_t`` (the network's ``pose_net(I_t, I_{t+1})``),
             so that ``T_world_{t+1} = T_world_t @ inv(T_{t+1}_t)``.
         """
-        imgs = _as_image_list(images)
-        if len(imgs) < 2:
-            raise FrontendError(f"predict_sequence: expected at least 2 images, got {len(imgs)}")
-        x = torch.cat(
-            [
-                self.preprocess(imgs[s : s + self.batch_size])
-                for s in range(0, len(imgs), self.batch_size)
-            ]
-        )
+        if not (isinstance(images, np.ndarray) and images.ndim == 4):
+            images = _as_image_list(images)  # (a (B, H, W, 3) array is read in place by preprocess)
+        if len(images) < 2:
+            raise FrontendError(f"predict_sequence: expected at least 2 images, got {len(images)}")
+        x = self.preprocess(images)  # each image once; for an engine x[:-1] and x[1:] are contiguous views
         return vectors_to_matrices(self._vectors(x[:-1], x[1:]))
 
 

@@ -212,5 +212,8 @@ class OpenVINOEngine:
             else:
                 self.load([tuple(inputs)] if self.precision == "int8" else None)
         request = self._request
-        request.infer([np.ascontiguousarray(a, dtype=np.float32) for a in inputs])
+        # shared: the request reads the (C-contiguous float32) arrays in place rather than copying
+        # them into its own tensors first; its results are read below, not copied into a dict first
+        request.infer([np.ascontiguousarray(a, dtype=np.float32) for a in inputs], share_inputs=True,
+                      share_outputs=True)
         return [np.array(request.get_output_tensor(i).data, dtype=np.float32) for i in range(self.n_outputs)]
