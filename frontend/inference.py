@@ -176,6 +176,8 @@ def preprocess(
         x = torch.empty(src.shape, dtype=torch.float32, device=device, memory_format=memory_format)
         return x.copy_(src).mul_(scale).sub_(offset)
     imgs = _as_image_list(images)
+    if all(img.shape == (h, w, 3) for img in imgs):  # at the network size: stacked, then one pass
+        return preprocess(np.stack(imgs), size, device=device, memory_format=memory_format, norm=(scale, offset))
     x = torch.empty((len(imgs), 3, h, w), dtype=torch.float32, device=device, memory_format=memory_format)
     for i, img in enumerate(imgs):
         t = torch.from_numpy(np.ascontiguousarray(img)).to(device).permute(2, 0, 1)[None]
