@@ -308,6 +308,7 @@ def test_auto_skip_takes_the_smallest_step_with_enough_parallax():
     assert auto_skip(float("nan"), 500, 3) == 1 and auto_skip(0.0, 500, 3) == 1
 
 
+@pytest.mark.slow
 def test_auto_skip_is_measured_and_recorded(adapted, clip):
     from scslam.training.motion import AUTO_SKIP_PARALLAX, auto_skip
 

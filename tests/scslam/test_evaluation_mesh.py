@@ -290,6 +290,7 @@ def _score_with(root: Path, result, alignment: Alignment) -> float:
     return score_synthetic_mesh(*mesh, *scene, poses, depths, K, alignment, max_depth, samples=20000).score.fscore
 
 
+@pytest.mark.slow
 def test_a_misaligned_mesh_scores_far_lower(road):
     root, result = road
     m = np.array(result.metrics["map"]["alignment"]["matrix"])

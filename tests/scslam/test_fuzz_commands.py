@@ -227,7 +227,11 @@ RUN_FILES = ["config.yaml", "trajectory_f2f.txt", "trajectory_opt.txt", "traject
              "ground_truth.txt", "metrics.json", "keyframes.json", "loops.json", "mesh.ply", "cloud.ply"]
 
 
-@pytest.mark.parametrize("name", RUN_FILES)
+#: the run files fuzzed in the quick subset too; the rest are slow (each costs ~2 s)
+QUICK_RUN_FILES = ("config.yaml", "keyframes.json")
+
+
+@pytest.mark.parametrize("name", [n if n in QUICK_RUN_FILES else pytest.param(n, marks=pytest.mark.slow) for n in RUN_FILES])
 @FUZZ
 @given(data=content)
 def test_a_run_folder_holding_anything_is_a_one_line_error(world, name, data, capsys):
