@@ -80,16 +80,6 @@ SECOND_TEACHER_POSES = "second_teacher_poses.txt"
 TEACHER_TOLERANCE = 0.01
 
 
-def _state(*nets: Any) -> list[dict]:
-    return [{k: v.detach().clone() for k, v in net.state_dict().items()} for net in nets]
-
-
-def _restore(*nets_and_state: Any) -> None:
-    *nets, state = nets_and_state
-    for net, sd in zip(nets, state):
-        net.load_state_dict(sd)
-
-
 def _number(value: Any) -> float:
     return math.nan if value is None else float(value)
 
@@ -151,11 +141,13 @@ class _Adaptation:
         self.judge_record: dict | None = None
 
     def state(self) -> list[dict]:
-        return _state(self.depth_net, self.pose_net)
+        """A copy of both networks' weights and buffers (depth, pose)."""
+        return [{k: v.detach().clone() for k, v in net.state_dict().items()} for net in (self.depth_net, self.pose_net)]
 
     def restore(self, state: list[dict]) -> None:
         """Back to the networks of ``state`` (:meth:`state`)."""
-        _restore(self.depth_net, self.pose_net, state)
+        for net, sd in zip((self.depth_net, self.pose_net), state):
+            net.load_state_dict(sd)
 
     def photo_now(self) -> float:
         """The photometric loss on the judge's snippets of the networks as they are: the last
@@ -194,7 +186,7 @@ class _Adaptation:
             before, after = self.score, self.trajectory_score()
             last["judge_before"], last["judge_after"] = before.as_dict(), after.as_dict()
             if not after.error <= before.error * (1.0 + JUDGE_TOLERANCE):
-                _restore(self.depth_net, self.pose_net, state)
+                self.restore(state)
                 last["kept"] = False
                 self.notes.append(f"adapt: {what} made the tracked trajectory of held-back frames agree worse with "
                                   f"their epipolar geometry ({before.error:.3f} -> {after.error:.3f}), so it is undone")
@@ -205,7 +197,7 @@ class _Adaptation:
         if against is not None:
             last["judged_against"] = against
         if last["photo_after"] > ref * (1.0 + TEACHER_TOLERANCE):
-            _restore(self.depth_net, self.pose_net, state)
+            self.restore(state)
             last["kept"] = False
             self.notes.append(f"adapt: {what} raised the photometric loss of consecutive frames from "
                               f"{ref:.4f} to {last['photo_after']:.4f}, so it is undone")
@@ -409,7 +401,7 @@ def _verdict(job: _Adaptation, source_score: Any, source_state: list[dict]) -> N
     if job.phases and job.photo_now() > before:  # nothing the frames could tell made them better explained
         job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
                          f"{job.photo_now():.4f}); the source weights are kept")
-        _restore(job.depth_net, job.pose_net, source_state)
+        job.restore(source_state)
         for p in job.phases:
             p["kept"] = False
 
