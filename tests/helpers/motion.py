@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from scslam.datasets import Frame
+from scslam.slam.frontends import GroundTruthFrontEnd
 
 #: Size and intrinsics of :func:`frames`.
 W, H = 32, 24
@@ -43,3 +44,18 @@ def frames(n: int, seed: int = 0) -> list[Frame]:
         depth = rng.uniform(5.0, 20.0, (H, W)).astype(np.float32)
         out.append(Frame(i, f"{i:06d}", rng.integers(0, 256, (H, W, 3), dtype=np.uint8), i / 10, K, None, depth))
     return out
+
+
+class WallFrontEnd(GroundTruthFrontEnd):
+    """The ground-truth front end for plain images: a wall 6 m ahead as every frame's depth, at the
+    front end's ``image_size`` (``Slam.track`` hands the front end frames without depth)."""
+
+    def _depth(self, index: int) -> np.ndarray:
+        w, h = self.image_size
+        return np.full((h, w), 6.0, np.float32) * np.float32(self.scales[index])
+
+
+def random_images(n: int, size: tuple[int, int], seed: int = 0) -> list[np.ndarray]:
+    """``n`` uint8 RGB images of ``size`` (W, H), uniform noise from ``seed``."""
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, 256, (size[1], size[0], 3), dtype=np.uint8) for _ in range(n)]

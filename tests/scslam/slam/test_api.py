@@ -8,11 +8,11 @@ import math
 
 import numpy as np
 import pytest
+from helpers.motion import WallFrontEnd, random_images
 
 import scslam
 from scslam.config import Config
 from scslam.errors import ConfigError, DatasetError, OutputError, ScslamError, SlamInputError
-from scslam.slam.frontends import GroundTruthFrontEnd
 from scslam.trajectory import read_kitti_poses, read_tum
 
 W, H = 64, 48
@@ -32,17 +32,9 @@ def straight(n: int = N) -> np.ndarray:
     return np.array(poses)
 
 
-class DepthFrontEnd(GroundTruthFrontEnd):
-    """The ground-truth front end for plain images: a wall 6 m ahead as every frame's depth
-    (``Slam.track`` hands the front end frames without depth)."""
-
-    def _depth(self, index: int) -> np.ndarray:
-        return np.full((H, W), 6.0, np.float32) * np.float32(self.scales[index])
-
 
 def images(n: int = N, seed: int = 0) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(n)]
+    return random_images(n, (W, H), seed)
 
 
 def config() -> Config:
@@ -53,7 +45,7 @@ def config() -> Config:
 
 
 def make_slam(**kwargs) -> scslam.Slam:
-    front = DepthFrontEnd(straight(), (W, H), seed=2, rotation_noise_deg=0.0, translation_noise=0.0, scale_drift=0.0)
+    front = WallFrontEnd(straight(), (W, H), seed=2, rotation_noise_deg=0.0, translation_noise=0.0, scale_drift=0.0)
     return scslam.Slam(front, K, config=config(), **kwargs)
 
 
@@ -176,7 +168,7 @@ def test_no_frame_gives_an_empty_result_without_a_map(tmp_path):
     assert {p.name for p in res.save(tmp_path).values()} == {"keyframes.json", "loops.json"}
     cfg = config()
     cfg.tsdf.enabled = False
-    front = DepthFrontEnd(straight(), (W, H), seed=2)
+    front = WallFrontEnd(straight(), (W, H), seed=2)
     slam = scslam.Slam(front, K, config=cfg)
     for image in images(4):
         slam.track(image)

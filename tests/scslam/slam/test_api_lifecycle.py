@@ -10,27 +10,19 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers.motion import H, K, W, path
+from helpers.motion import H, K, W, WallFrontEnd, path, random_images
 
 import scslam
 from scslam.config import Config
 from scslam.errors import DatasetError, ScslamError, SlamInputError, SlamStateError
-from scslam.slam.frontends import GroundTruthFrontEnd
 from scslam.slam.observer import BorrowedObserver, SlamObserver
 
 N = 10
 
 
-class WallFrontEnd(GroundTruthFrontEnd):
-    """The ground-truth front end for plain images: a wall 6 m ahead as every frame's depth."""
-
-    def _depth(self, index: int) -> np.ndarray:
-        return np.full((H, W), 6.0, np.float32) * np.float32(self.scales[index])
-
 
 def images(n: int = N, seed: int = 0) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(n)]
+    return random_images(n, (W, H), seed)
 
 
 def config() -> Config:
