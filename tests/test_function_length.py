@@ -16,6 +16,8 @@ import ast
 import re
 from pathlib import Path
 
+from helpers.source_tree import python_files
+
 REPO = Path(__file__).resolve().parents[1]
 #: The folders whose modules are checked (those that exist).
 ROOTS = ("scslam_common", "frontend", "backend", "scslam")
@@ -30,11 +32,7 @@ ALLOWED: dict[tuple[str, str], str] = {}
 
 
 def source_files() -> list[Path]:
-    files = []
-    for root in ROOTS:
-        if (REPO / root).is_dir():
-            files += sorted(p for p in (REPO / root).rglob("*.py") if "__pycache__" not in p.parts)
-    return files
+    return python_files(REPO, ROOTS)
 
 
 def function_lengths(source: str) -> list[tuple[int, str, int, str]]:

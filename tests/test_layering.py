@@ -25,6 +25,7 @@ import ast
 from pathlib import Path
 
 import pytest
+from helpers.source_tree import python_files
 
 REPO = Path(__file__).resolve().parents[1]
 #: The folders whose modules are checked (those that exist).
@@ -63,11 +64,7 @@ THIRD_PARTY = {
 
 
 def source_files() -> list[Path]:
-    files = []
-    for root in ROOTS:
-        if (REPO / root).is_dir():
-            files += sorted(p for p in (REPO / root).rglob("*.py") if "__pycache__" not in p.parts)
-    return files
+    return python_files(REPO, ROOTS)
 
 
 def module_name(path: Path) -> str:
