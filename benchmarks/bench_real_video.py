@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from scslam.runtime import cpu_model
 
@@ -73,8 +74,11 @@ def config(overrides: dict, network_size=None, refine: str | None = None):
 
     cfg = Config()
     for dotted, value in overrides.items():
-        section, key = dotted.split(".")
-        setattr(getattr(cfg, section), key, value)
+        *path, key = dotted.split(".")
+        node = cfg
+        for part in path:
+            node = getattr(node, part)
+        setattr(node, key, value)
     if network_size is not None:  # frames read at the size the networks run at
         cfg.run.network_size = list(network_size)
         cfg.data.width, cfg.data.height = network_size
@@ -245,6 +249,8 @@ def real_footage_args(doc: str, out: str, reuse_help: str) -> argparse.ArgumentP
     ap.add_argument("--out", type=Path, default=Path(out), help="run folders (default: %(default)s)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reuse", type=Path, help=reuse_help)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="a setting on top of each sequence's (a variant to compare; not a default)")
     return ap
 
 
@@ -254,7 +260,14 @@ def chosen_sequences(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(args.threads)
     shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
-    return {name: overrides for name, (overrides, _) in sequences(shared).items() if not args.only or name in args.only}
+    extra = {}
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {item}: expected KEY=VALUE")
+        extra[key] = yaml.safe_load(value)
+    return {name: {**overrides, **extra} for name, (overrides, _) in sequences(shared).items()
+            if not args.only or name in args.only}
 
 
 def main() -> None:

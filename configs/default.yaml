@@ -147,7 +147,7 @@ tracker:
   keyframe_max_gap: 10       # "motion" mode: a keyframe at least every this many frames
   fb_average: false          # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                  # frames per batched network call (results come out up to window - 1 frames late)
-  refine: direct             # poses the graph is built on: none (PoseNet's) | direct (photometric alignment to the keyframe's predicted depth, taken where it lowers the cost by direct.min_gain) | epipolar (rotation and heading from the essential matrix of tracked corners, length from the depth); trajectory_f2f stays PoseNet's chain
+  refine: hybrid             # poses the graph is built on: none (PoseNet's) | direct (photometric alignment to the keyframe's predicted depth, taken where it lowers the cost by direct.min_gain) | epipolar (rotation and heading from the essential matrix of tracked corners, length from the depth) | hybrid (direct, with the epipolar pose where it turns PoseNet's by more than epipolar.max_rotation_deg or epipolar.max_direction_deg); trajectory_f2f stays PoseNet's chain
   direct:  # AlignConfig
     levels: 3                # direct: pyramid levels (coarse to fine)
     iterations: [6, 4, 3]    # direct: Gauss-Newton iterations per level, coarsest first
@@ -173,6 +173,7 @@ tracker:
     max_rotation_deg: 3.0    # epipolar: largest accepted change of PoseNet's rotation, degrees
     max_direction_deg: 30.0  # epipolar: largest accepted angle between PoseNet's and the epipolar direction of travel, degrees
     chain: true              # epipolar: follow the keyframe's corners frame by frame (false: track each frame from the keyframe in one step)
+    full_size: true          # epipolar: track on the input's own frames where they are larger than the read size (pixel settings above are at the read size and scale with it)
 
 # pose_graph: backend.config.PoseGraphConfig, plus online
 pose_graph:
@@ -263,13 +264,13 @@ run:
 adapt:
   steps: 150                 # optimisation steps of the paper's losses (0 = as many as adapt.minutes allow)
   minutes: 0.0               # time budget in minutes, the teacher pass included (0 = adapt.steps decide)
-  teacher: direct            # refinement whose trajectory of the frames teaches PoseNet after the paper's losses: none | direct | epipolar
+  teacher: direct            # refinement whose trajectory of the frames teaches PoseNet after the paper's losses: none | direct | epipolar | hybrid
   pose_fit_epochs: 30        # epochs of fitting PoseNet's decoder (encoder frozen) to the teacher's frame-to-frame motion (0 = off); undone if it raises the photometric loss of consecutive frames
   teacher_smoothing: 4.0     # Gaussian smoothing of the teacher's trajectory before the fit, sigma in frames (0 = none): the refinement's per-frame jitter is not motion to learn
   depth_steps: 100           # after the fits: steps of the paper's losses for the depth alone, warped with the last kept teacher's (smoothed) poses; PoseNet is not run, so a step costs about half (0 = none)
   freeze_pose_encoder: true  # the paper's-loss phases train PoseNet's decoder only (its encoder's batch-norm statistics still follow the input): cheaper steps, and the fits train the decoder alone anyway
   holdout: 0.2               # fraction of the frames held back from training, in blocks, on which the judge tracks the input with and without the adaptation; the adapted weights are used only where their trajectory agrees better with the frames' own epipolar geometry (0 = no judge: every phase kept unless it raises the photometric loss)
-  second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged against the loss before the first: none | direct | epipolar
+  second_teacher: epipolar   # after a fit that is kept: a second teacher pass with this refinement from the fitted PoseNet (epipolar's checks against PoseNet's motion pass more often then), and a second fit, judged against the loss before the first: none | direct | epipolar | hybrid
   teacher_weight: 0.0        # > 0: a second phase of the paper's losses plus this weight of the teacher's pose term (the budget after adapt.teacher_from); 0 = none
   teacher_from: 0.5          # with teacher_weight > 0: fraction of the budget spent before the teacher pass
   skip: 0                    # frame step between the frames of a snippet (0 = auto: the smallest step whose parallax, PoseNet's translation over the median depth, reaches 0.01, at most 4)

@@ -110,6 +110,8 @@ class EpipolarConfig:
             epipolar one.
         chain: follow the keyframe's corners frame by frame (True) or track each frame from the
             keyframe in one step (False).
+        full_size: refine on the input's own frames where they are larger than the frames the
+            networks read (the pixel settings above are at the read size and scale with it).
     """
 
     features: int = 1000
@@ -125,6 +127,7 @@ class EpipolarConfig:
     max_rotation_deg: float = 3.0
     max_direction_deg: float = 30.0
     chain: bool = True
+    full_size: bool = True
 
     def __post_init__(self) -> None:
         for name in ("features", "lk_window", "min_inliers"):

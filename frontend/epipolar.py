@@ -30,7 +30,9 @@ Images are ``(H, W, 3) uint8`` RGB; depths ``(H, W)`` at any size (resampled to 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,6 +40,7 @@ import numpy as np
 from frontend.align import AlignResult, skew
 from frontend.config import SCALE_SOURCES, EpipolarConfig  # noqa: F401 - re-exported
 from frontend.errors import FrontendError
+from frontend.geometry import scale_intrinsics
 from frontend.tracker import rotation_angle_deg
 
 
@@ -55,14 +58,17 @@ class EpipolarRefiner:
     for; ``last_inliers`` and ``last_parallax`` describe the latest one (for diagnostics).
     """
 
-    def __init__(self, K: np.ndarray, config: EpipolarConfig | None = None):
+    def __init__(self, K: np.ndarray, config: EpipolarConfig | None = None,
+                 read_size: tuple[int, int] | None = None):
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
             raise FrontendError(f"epipolar refinement: expected 3x3 intrinsics with positive focal lengths, "
                                 f"got {K.tolist()}")
-        self.K = K
-        self._Kinv = np.linalg.inv(K)
+        self._read_K = K
         self.config = config or EpipolarConfig()
+        self.read_size = read_size
+        self._size: tuple[int, int] | None = None  # (H, W) the geometry below is for
+        self.K, self._Kinv, self._cfg = K, np.linalg.inv(K), self.config
         self._kf_key: int | None = None
         self._kf_gray: np.ndarray | None = None
         self._chain: tuple | None = None  # (key, last gray image, keyframe corners, their positions there)
@@ -72,11 +78,37 @@ class EpipolarRefiner:
         self.last_inliers = 0
         self.last_parallax = math.nan
 
+    def use_read_size(self, width: int, height: int) -> None:
+        """Say which image size ``K`` (and the pixel settings) belong to: images of another size
+        (the input's own frames, larger than the frames the networks read) are then refined with
+        ``K`` and every pixel setting scaled by the size ratio."""
+        self.read_size = (int(width), int(height))
+        self._size = None
+
+    def _geometry(self, shape: tuple[int, int]) -> None:
+        """Intrinsics and settings for images of ``shape`` ``(H, W)``: those of the read size,
+        scaled where the images are larger (a pixel there is ``f`` pixels here)."""
+        if self._size == shape:
+            return
+        self._size = shape
+        if self.read_size is None or (shape[1], shape[0]) == tuple(self.read_size):
+            self.K, self._cfg = self._read_K, self.config
+        else:
+            sx, sy = shape[1] / self.read_size[0], shape[0] / self.read_size[1]
+            self.K = np.asarray(scale_intrinsics(self._read_K, sx, sy))
+            f = max(1.0, 0.5 * (sx + sy))
+            c = self.config
+            self._cfg = dataclasses.replace(
+                c, min_distance=c.min_distance * f, fb_threshold=c.fb_threshold * f,
+                ransac_threshold=c.ransac_threshold * f, min_parallax=c.min_parallax * f,
+                lk_window=int(round(c.lk_window * f)) | 1, lk_levels=c.lk_levels + int(round(math.log2(f))))
+        self._Kinv = np.linalg.inv(self.K)
+
     # ------------------------------------------------------------------ keyframe
     def _prepare(self, key: int, kf_image: np.ndarray, kf_depth: np.ndarray) -> None:
         if self._kf_key == key:
             return
-        cfg = self.config
+        cfg = self._cfg
         gray = _gray(kf_image)
         corners = cv2.goodFeaturesToTrack(gray, maxCorners=int(cfg.features), qualityLevel=float(cfg.quality),
                                           minDistance=float(cfg.min_distance), blockSize=3)
@@ -113,7 +145,7 @@ class EpipolarRefiner:
         against the same keyframe (small steps track where one wide step would not); otherwise,
         and for the first frame after a keyframe, from the keyframe, starting at the predicted
         positions."""
-        cfg = self.config
+        cfg = self._cfg
         if cfg.chain and self._chain is not None and self._chain[0] == self._kf_key:
             _, src_gray, kf_pts, src = self._chain
             guess = src.copy()
@@ -138,20 +170,25 @@ class EpipolarRefiner:
 
     # ------------------------------------------------------------------ refinement
     def refine(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
-               T_cur_kf: np.ndarray) -> AlignResult:
+               T_cur_kf: np.ndarray, full: tuple[np.ndarray, np.ndarray] | None = None) -> AlignResult:
         """Refine ``T_cur_kf`` (keyframe ``kf_key``'s points into the current camera).
 
-        ``cost_before`` / ``cost_after`` of the result are the median Sampson distances (pixels)
-        of the inliers under PoseNet's and the refined pose.
+        ``full``: the keyframe's and the current frame's images at the input's own size, used
+        instead of ``kf_image`` and ``cur_image`` (with ``K`` and the pixel settings scaled,
+        :meth:`use_read_size`). ``cost_before`` / ``cost_after`` of the result are the median
+        Sampson distances (pixels) of the inliers under PoseNet's and the refined pose.
         """
+        if full is not None:
+            kf_image, cur_image = full
         T0 = np.asarray(T_cur_kf, dtype=np.float64)
         self.calls += 1
         self.last_inliers, self.last_parallax = 0, math.nan
         if not np.all(np.isfinite(T0)):
             return AlignResult(T0, False, math.nan, math.nan, "initial pose not finite")
-        self._prepare(kf_key, kf_image, kf_depth)
-        cfg = self.config
         gray = _gray(cur_image)
+        self._geometry(gray.shape)
+        self._prepare(kf_key, kf_image, kf_depth)
+        cfg = self._cfg
         if gray.shape != self._kf_gray.shape:
             raise FrontendError(f"epipolar refinement: frame size {gray.shape[1]}x{gray.shape[0]} differs from the "
                                 f"keyframe's {self._kf_gray.shape[1]}x{self._kf_gray.shape[0]}")
@@ -194,7 +231,7 @@ class EpipolarRefiner:
         z = X[2] / X[3]
         d = self._depth_at(a, shape)
         ok = np.isfinite(z) & (z > 0) & np.isfinite(d) & (d > 0)
-        if ok.sum() < self.config.min_inliers:
+        if ok.sum() < self._cfg.min_inliers:
             return math.nan
         return float(np.median(d[ok] / z[ok]))
 
@@ -239,7 +276,9 @@ def _essential_pose(a: np.ndarray, b: np.ndarray, K: np.ndarray, Kinv: np.ndarra
                                    threshold=float(cfg.ransac_threshold))
     if E is None or E.shape != (3, 3):  # several solutions stacked, or none: degenerate
         return "no unique essential matrix"
-    _, R, t, mask = cv2.recoverPose(E, a, b, K, mask=mask.copy())
+    # distanceThresh: points farther than that many baselines count as behind the camera; the
+    # default 50 drops every point of a hand-held camera that moved a few millimetres
+    _, R, t, mask, _ = cv2.recoverPose(E, a, b, K, distanceThresh=1e6, mask=mask.copy())
     inl = mask.reshape(-1) > 0
     if int(inl.sum()) < cfg.min_inliers:
         return "too few inliers"
@@ -316,3 +355,51 @@ def _median_sampson(a: np.ndarray, b: np.ndarray, Kinv: np.ndarray, T: np.ndarra
     num = np.sum(x2 * Fx1, axis=1) ** 2
     den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
     return float(np.median(np.sqrt(num / np.maximum(den, 1e-18))))
+
+
+class HybridRefiner:
+    """Direct alignment, with the epipolar pose taking over where PoseNet is lost.
+
+    Each frame is refined both ways: the epipolar refinement on the input's own frames (``full``)
+    without its checks against PoseNet, and the direct alignment as configured. Without the
+    input's own frames (frames read at their own size) it is the direct alignment alone. Where the
+    epipolar pose turns PoseNet's by more than ``max_rotation_deg`` or moves in a direction more
+    than ``max_direction_deg`` from PoseNet's (the epipolar settings), PoseNet is taken to be
+    lost and the epipolar pose is used (a fast hand-held turn that the networks never saw); else
+    the direct alignment's result, as ``tracker.refine: direct`` gives it.
+    """
+
+    def __init__(self, direct: Any, epipolar: EpipolarRefiner):
+        self.direct = direct
+        gates = epipolar.config
+        self.max_rotation_deg, self.max_direction_deg = gates.max_rotation_deg, gates.max_direction_deg
+        epipolar.config = dataclasses.replace(gates, max_rotation_deg=180.0, max_direction_deg=180.0)
+        epipolar._size = None
+        self.epipolar = epipolar
+        self.rescued = 0
+
+    def use_read_size(self, width: int, height: int) -> None:
+        self.epipolar.use_read_size(width, height)
+
+    def refine(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
+               T_cur_kf: np.ndarray, full: tuple[np.ndarray, np.ndarray] | None = None) -> AlignResult:
+        if full is None:  # at the networks' size the essential matrix is not trusted over PoseNet
+            return self.direct.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
+        e = self.epipolar.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf, full=full)
+        if e.accepted and _posenet_lost(e.T_cur_kf, np.asarray(T_cur_kf, dtype=np.float64),
+                                        self.max_rotation_deg, self.max_direction_deg):
+            self.rescued += 1
+            return e
+        return self.direct.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
+
+
+def _posenet_lost(T: np.ndarray, T0: np.ndarray, max_rotation_deg: float, max_direction_deg: float) -> bool:
+    """Whether ``T`` turns ``T0`` by more than ``max_rotation_deg`` or moves more than
+    ``max_direction_deg`` away from its direction of travel."""
+    if rotation_angle_deg(T @ np.linalg.inv(T0)) > max_rotation_deg:
+        return True
+    t, t0 = T[:3, 3], T0[:3, 3]
+    n, n0 = float(np.linalg.norm(t)), float(np.linalg.norm(t0))
+    if n > 0 and n0 > 0:
+        return math.degrees(math.acos(float(np.clip(np.dot(t, t0) / (n * n0), -1.0, 1.0)))) > max_direction_deg
+    return False

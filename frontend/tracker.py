@@ -38,8 +38,10 @@ class PoseFn(Protocol):
 
 class RefineFn(Protocol):
     def __call__(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
-                 T_cur_kf: np.ndarray) -> Any:
-        """Refine ``T_cur_kf``; returns an object with ``T_cur_kf``, ``accepted`` and ``reason``."""
+                 T_cur_kf: np.ndarray, **full: Any) -> Any:
+        """Refine ``T_cur_kf``; returns an object with ``T_cur_kf``, ``accepted`` and ``reason``.
+        With :attr:`Tracker.refine_full`, also ``full=(keyframe image, current image)`` at the
+        input's own size."""
 
 
 class DepthFn(Protocol):
@@ -119,6 +121,7 @@ def average_poses(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 class _Pending:
     index: int
     image: np.ndarray
+    full: np.ndarray | None = None
 
 
 @dataclass
@@ -136,6 +139,9 @@ class Tracker:
     pose_sequence_fn: Callable[[np.ndarray], np.ndarray] | None = None
     #: Optional pose refinement against a keyframe (see the module docstring).
     refine_fn: RefineFn | None = None
+    #: Also hand ``refine_fn`` the frames' full-size images (``track``'s ``full_image``), as
+    #: ``full=(keyframe's, current frame's)``, where both are known.
+    refine_full: bool = False
     _pending: list[_Pending] = field(default_factory=list, init=False)
     _prev_image: np.ndarray | None = field(default=None, init=False)
     _T_world_prev: np.ndarray = field(default_factory=lambda: np.eye(4), init=False)
@@ -151,7 +157,7 @@ class Tracker:
     fallback_frames: list[tuple[int, str]] = field(default_factory=list, init=False)
     #: Refinement outcome of each frame refined, ``(index, "accepted" or why it was not)``.
     refine_outcomes: list[tuple[int, str]] = field(default_factory=list, init=False)
-    _ref: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, init=False)
+    _ref: tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = field(default=None, init=False)
 
     @property
     def refine_counts(self) -> dict[str, int]:
@@ -167,7 +173,9 @@ class Tracker:
                 counts[reason] = counts.get(reason, 0) + 1
         return counts
 
-    def track(self, image: np.ndarray) -> list[TrackResult]:
+    def track(self, image: np.ndarray, full_image: np.ndarray | None = None) -> list[TrackResult]:
+        """Add a frame; ``full_image``: the same frame at the input's own size, which the
+        refinement uses instead of ``image`` with :attr:`refine_full`."""
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise FrontendError(f"tracker: frame {self._count}: expected (H, W, 3) uint8, got {image.dtype} {image.shape}")
@@ -176,7 +184,7 @@ class Tracker:
         elif image.shape != self._shape:
             raise FrontendError(f"tracker: frame {self._count}: size {image.shape[1]}x{image.shape[0]} differs from "
                                 f"the first frame's {self._shape[1]}x{self._shape[0]}")
-        self._pending.append(_Pending(self._count, image))
+        self._pending.append(_Pending(self._count, image, full_image if self.refine_full else None))
         self._count += 1
         if len(self._pending) >= self.config.window:
             return self._process()
@@ -262,18 +270,22 @@ class Tracker:
         images = {f.index: f.image for f in frames}
         self._fill_depths([r for r in results if r.is_keyframe], images)
         if self.refine_fn is not None:
-            self._refine(results, images, T_world_start)
+            self._refine(results, images, T_world_start, {f.index: f.full for f in frames if f.full is not None})
         return results
 
-    def _refine(self, results: list[TrackResult], images: dict[int, np.ndarray], T_world_start: np.ndarray) -> None:
-        """Replace the window's PoseNet chain by poses refined against the newest keyframe."""
+    def _refine(self, results: list[TrackResult], images: dict[int, np.ndarray], T_world_start: np.ndarray,
+                full: dict[int, np.ndarray]) -> None:
+        """Replace the window's PoseNet chain by poses refined against the newest keyframe
+        (``full``: the frames' full-size images, by index, handed on where the keyframe's is known)."""
         T_world_prev = T_world_start
         for r in results:
             T_world_cur = T_world_prev @ r.T_prev_cur  # PoseNet's motion from the refined previous pose
             if self._ref is not None:
-                key, kf_image, kf_depth, T_world_kf = self._ref
+                key, kf_image, kf_depth, T_world_kf, kf_full = self._ref
                 T_cur_kf = np.linalg.inv(T_world_cur) @ T_world_kf
-                out = self.refine_fn(key, kf_image, kf_depth, images[r.index], T_cur_kf)
+                cur_full = full.get(r.index)
+                extra = {} if kf_full is None or cur_full is None else {"full": (kf_full, cur_full)}
+                out = self.refine_fn(key, kf_image, kf_depth, images[r.index], T_cur_kf, **extra)
                 reason = "accepted" if out.accepted else (out.reason or "rejected")
                 self.refine_outcomes.append((r.index, reason))
                 r.refine_outcome = reason
@@ -285,7 +297,7 @@ class Tracker:
             r.T_prev_cur = np.linalg.inv(T_world_prev) @ T_world_cur
             r.T_world_cam = T_world_cur
             if r.is_keyframe and r.depth is not None:
-                self._ref = (r.index, images[r.index], r.depth, T_world_cur)
+                self._ref = (r.index, images[r.index], r.depth, T_world_cur, full.get(r.index))
                 self._T_world_kf = T_world_cur
             T_world_prev = T_world_cur
         self._T_world_prev = T_world_prev

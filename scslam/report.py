@@ -266,7 +266,9 @@ def _run_lines(run_info: dict) -> list[str]:
         asked = sum(refinement.values())
         others = ", ".join(f"{k}: {v}" for k, v in sorted(refinement.items()) if k != "accepted")
         method = run_info.get("refinement_method") or "direct"
+        rescued = run_info.get("refinement_epipolar")
         lines.append(f"- {method} pose refinement: {refinement.get('accepted', 0)} of {asked} accepted"
+                     + (f", {rescued} of them the epipolar pose where PoseNet was lost" if rescued else "")
                      + (f" ({others}; PoseNet's pose kept)" if others else ""))
     adapted = run_info.get("adaptation")
     if adapted:

@@ -299,6 +299,8 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
         # tracker.refine: how many refinements were accepted, and why the others were not
         "refinement": system.tracker.refine_counts_until(n) if system.aligner is not None else None,  # tracked only
         "refinement_method": cfg.tracker.refine if system.aligner is not None else None,
+        # tracker.refine: hybrid: how many of the accepted are the epipolar pose (PoseNet lost)
+        "refinement_epipolar": getattr(system.aligner, "rescued", None),
         "online_solver_error": system.online_error,
         # scslam run --adapt: the weights adapted to this input, and the photometric loss before and after
         "adaptation": run.adaptation,

@@ -160,7 +160,7 @@ class TrainSection(TrainOptions):
 class TrackerSection(TrackerConfig):
     """``tracker``: :class:`frontend.config.TrackerConfig` and the pose refinement it may use."""
 
-    refine: str = _choice("direct", ("none", "direct", "epipolar"))
+    refine: str = _choice("hybrid", ("none", "direct", "epipolar", "hybrid"))
     direct: AlignConfig = field(default_factory=AlignConfig)
     epipolar: EpipolarConfig = field(default_factory=EpipolarConfig)
 
@@ -225,13 +225,13 @@ class AdaptSection:
 
     steps: int = 150
     minutes: float = 0.0
-    teacher: str = _choice("direct", ("none", "direct", "epipolar"))
+    teacher: str = _choice("direct", ("none", "direct", "epipolar", "hybrid"))
     teacher_weight: float = 0.0
     teacher_from: float = 0.5
     skip: int = 0
     pose_fit_epochs: int = 30
     teacher_smoothing: float = 4.0
-    second_teacher: str = _choice("epipolar", ("none", "direct", "epipolar"))
+    second_teacher: str = _choice("epipolar", ("none", "direct", "epipolar", "hybrid"))
     depth_steps: int = 100
     freeze_pose_encoder: bool = True
     holdout: float = 0.2

@@ -317,13 +317,17 @@ class Slam:
         return cls(front_end, K, config=config, size=size, spill_dir=spill_dir, timer=timer, observer=observer)
 
     # ------------------------------------------------------------------------------ streaming
-    def track(self, image: np.ndarray, t: float | None = None) -> list[FramePose]:
+    def track(self, image: np.ndarray, t: float | None = None, *,
+              full_image: np.ndarray | None = None) -> list[FramePose]:
         """Track one frame.
 
         Args:
             image: ``(H, W, 3)`` uint8 RGB, the size of the first frame (and ``size``).
             t: its time in seconds (default: its index, 0, 1, ...), later than the frame
                 before's (the rule of ``data.timestamps`` files).
+            full_image: the same frame at the camera's own size, larger than ``image`` (which
+                was resized from it; ``K`` stays ``image``'s): the epipolar and hybrid
+                refinements and loop closure then work on it, as ``scslam run`` does.
 
         Returns:
             The :class:`FramePose` of every frame placed by this call, in order: PoseNet runs on
@@ -338,7 +342,9 @@ class Slam:
         """
         index = len(self._timestamps)
         t = float(index) if t is None else t
-        return self.add_frame(Frame(index, f"{index:06d}", image, t, self.K))
+        if full_image is not None:
+            self._check_full_image(full_image, image)
+        return self.add_frame(Frame(index, f"{index:06d}", image, t, self.K, full_image=full_image))
 
     def add_frame(self, frame: Frame, position: int | None = None) -> list[FramePose]:
         """Track a data set's :class:`~scslam.datasets.Frame` (its name and depth reach the front
@@ -399,6 +405,16 @@ class Slam:
         elif image.shape != self._shape:
             raise SlamInputError(f"frame {n}: expected shape {self._shape} like the first frame (or size), "
                                  f"got {image.shape}")
+
+    def _check_full_image(self, full: Any, image: Any) -> None:
+        n = len(self._timestamps)
+        if not isinstance(full, np.ndarray) or full.dtype != np.uint8 or full.ndim != 3 or full.shape[2] != 3:
+            what = type(full).__name__ if not isinstance(full, np.ndarray) else f"{full.dtype} {full.shape}"
+            raise SlamInputError(f"frame {n}: full_image: expected a numpy (H, W, 3) uint8 RGB image, got {what}")
+        if isinstance(image, np.ndarray) and image.ndim == 3 and (
+                full.shape[0] < image.shape[0] or full.shape[1] < image.shape[1]):
+            raise SlamInputError(f"frame {n}: full_image: expected the frame at its own size, at least "
+                                 f"{image.shape[1]}x{image.shape[0]}, got {full.shape[1]}x{full.shape[0]}")
 
     def _check_time(self, stamp: Any) -> float:
         """``stamp`` as a finite float later than the frame before's (as ``data.timestamps``

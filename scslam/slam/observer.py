@@ -50,7 +50,8 @@ class SlamObserver:
         without ``tracker.refine``. ``residual``: the pose refinement's cost of this frame's
         pose, ``(name, value)``: ``("photometric_residual", robust RMS in 0-1 intensities)``
         for ``tracker.refine: direct``, ``("sampson_distance_px", median Sampson distance in
-        pixels)`` for ``epipolar``; None without refinement (or before the first keyframe)."""
+        pixels)`` for ``epipolar``; ``hybrid`` gives the first, or the second where it took the
+        epipolar pose; None without refinement (or before the first keyframe)."""
 
     def keyframe(self, kf_id: int, index: int, image: np.ndarray, depth: np.ndarray,
                  T_world_tracked: np.ndarray) -> None:

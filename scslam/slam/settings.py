@@ -13,7 +13,7 @@ from backend.loop_closure import LoopClosureConfig
 from backend.mapping import TSDFConfig
 from backend.pose_graph import PoseGraphConfig
 from frontend.align import AlignConfig, DirectAligner
-from frontend.epipolar import EpipolarConfig, EpipolarRefiner
+from frontend.epipolar import EpipolarConfig, EpipolarRefiner, HybridRefiner
 from frontend.tracker import TrackerConfig
 from scslam.config import Config, checked_section
 
@@ -23,18 +23,21 @@ def tracker_config(cfg: Config) -> TrackerConfig:
     return checked_section(cfg, "tracker")
 
 
-def refine_config(cfg: Config) -> AlignConfig | EpipolarConfig | None:
+def refine_config(cfg: Config) -> AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None:
     """The tracker's pose refinement settings (``tracker.refine``): ``tracker.direct`` (an
     :class:`AlignConfig`) for "direct", ``tracker.epipolar`` (an :class:`EpipolarConfig`) for
-    "epipolar", None for "none"."""
+    "epipolar", both for "hybrid", None for "none"."""
     t = checked_section(cfg, "tracker")
-    return {"none": None, "direct": t.direct, "epipolar": t.epipolar}[t.refine]
+    return {"none": None, "direct": t.direct, "epipolar": t.epipolar, "hybrid": (t.direct, t.epipolar)}[t.refine]
 
 
-def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | None) -> DirectAligner | EpipolarRefiner | None:
+def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None,
+                 ) -> DirectAligner | EpipolarRefiner | HybridRefiner | None:
     """The refiner that ``refine_config`` describes, for images with intrinsics ``K``."""
     if refine is None:
         return None
+    if isinstance(refine, tuple):
+        return HybridRefiner(DirectAligner(K, refine[0]), EpipolarRefiner(K, refine[1]))
     if isinstance(refine, EpipolarConfig):
         return EpipolarRefiner(K, refine)
     return DirectAligner(K, refine)

@@ -34,7 +34,7 @@ from backend.loop_closure import LoopCandidate, LoopClosureConfig, LoopDetector
 from backend.pose_graph import OptimizationSummary, PoseGraph, PoseGraphConfig
 from backend.pose_graph_odometry import OdometryWeights
 from frontend.align import AlignConfig
-from frontend.epipolar import EpipolarConfig
+from frontend.epipolar import EpipolarConfig, EpipolarRefiner, HybridRefiner
 from frontend.geometry import scale_intrinsics
 from frontend.tracker import Tracker, TrackerConfig, TrackResult
 from scslam.datasets import Frame
@@ -161,7 +161,7 @@ class SlamSystem:
         self, K: np.ndarray, front_end: FrontEnd, tracker: TrackerConfig, graph: PoseGraphConfig,
         loops: LoopClosureConfig | None, store: KeyframeStore | None = None, online: bool = True,
         descriptors: bool = False, timer: StageTimer | None = None, background_loops: bool = False,
-        trim_memory: bool = False, refine: AlignConfig | EpipolarConfig | None = None,
+        trim_memory: bool = False, refine: AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None = None,
         observer: SlamObserver | None = None,
     ):
         self.K = np.asarray(K, dtype=np.float64)
@@ -177,12 +177,13 @@ class SlamSystem:
         refine_fn = None if self.aligner is None else wrap(("refine",), self.aligner.refine)
         if refine_fn is not None and observer is not None:
             refine_fn = self._residual_recorder(
-                refine_fn, "photometric_residual" if isinstance(refine, AlignConfig) else "sampson_distance_px")
+                refine_fn, "sampson_distance_px" if isinstance(refine, EpipolarConfig) else "photometric_residual")
         self.tracker = Tracker(
             tracker, wrap(("networks", "pose_net"), front_end.pose_fn),
             wrap(("networks", "depth_net"), front_end.depth_fn),
             None if sequence_fn is None else wrap(("networks", "pose_net"), sequence_fn),
             refine_fn,
+            refine_full=_uses_full_size(refine),
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
@@ -239,8 +240,10 @@ class SlamSystem:
         if self.observer is not None:
             self._stamps[index] = float(frame.timestamp)
         self._count += 1
+        if index == 0 and isinstance(self.aligner, (EpipolarRefiner, HybridRefiner)):  # K is of the read size
+            self.aligner.use_read_size(frame.image.shape[1], frame.image.shape[0])
         with self.timer.stage("tracker", minus="networks"):
-            results = self.tracker.track(frame.image)
+            results = self.tracker.track(frame.image, frame.full_image)
         for r in results:
             self._consume(r)
         if results and self._trim is not None:  # a window was processed: its buffers are free
@@ -322,11 +325,13 @@ class SlamSystem:
         when accepted, else ``cost_before``) by the image refined, as ``(name, cost)`` for the
         observer's frame event."""
         def refine(kf_key: Any, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
-                   T_cur_kf: np.ndarray) -> Any:
-            out = refine_fn(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
+                   T_cur_kf: np.ndarray, **full: Any) -> Any:
+            rescued = getattr(self.aligner, "rescued", 0)
+            out = refine_fn(kf_key, kf_image, kf_depth, cur_image, T_cur_kf, **full)
             cost = getattr(out, "cost_after" if out.accepted else "cost_before", None)
-            if cost is not None and math.isfinite(cost):
-                self._residuals[id(cur_image)] = (name, float(cost))
+            if cost is not None and math.isfinite(cost):  # hybrid: the epipolar pose where it was taken
+                what = "sampson_distance_px" if getattr(self.aligner, "rescued", 0) > rescued else name
+                self._residuals[id(cur_image)] = (what, float(cost))
             return out
 
         return refine
@@ -489,3 +494,8 @@ class SlamSystem:
             {k.id: float(scales.get(k.id, 1.0)) for k in keyframes}, summary,
         )
 
+
+def _uses_full_size(refine: AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None) -> bool:
+    """Whether the refinement ``refine`` describes works on the input's own frames."""
+    epipolar = refine[1] if isinstance(refine, tuple) else refine
+    return isinstance(epipolar, EpipolarConfig) and epipolar.full_size

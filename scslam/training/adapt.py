@@ -130,6 +130,7 @@ class _Adaptation:
         #: without held-back blocks.
         self.reference: list | None = None
         self.gap = 0
+        self.native: Any = None  # the input at its own size (build_reference)
         #: PoseNet's encoder features of the consecutive pairs, kept for the next fit while no
         #: training phase changes the encoder (a fit trains the decoder only).
         self.pair_features = None
@@ -160,6 +161,7 @@ class _Adaptation:
         resolution, the same frames as the adaptation's source)."""
         frames = {i: native[i].image for b in self.blocks for i in b}
         self.reference, self.gap = judge.epipolar_reference(frames, native.K, self.blocks)
+        self.native = native  # the run's refinement sees these frames too
 
     def trajectory_score(self, depth_net: Any = None, pose_net: Any = None, size: tuple[int, int] | None = None):
         """The judge's score (:class:`scslam.training.judge.TrajectoryScore`) of the held-back
@@ -169,7 +171,7 @@ class _Adaptation:
         was = [net.training for net in nets]
         fe = judge.network_front_end(*nets, size or self.size, max(1, self.cfg.tracker.window))
         try:
-            poses = judge.track_blocks(self.cfg, self.source, self.blocks, fe, self.size)
+            poses = judge.track_blocks(self.cfg, self.source, self.blocks, fe, self.size, self.native)
         finally:
             for net, mode in zip(nets, was):
                 net.train(mode)
@@ -493,6 +495,6 @@ def _teacher_pass(job: _Adaptation, seq: Any, refine: str, name: str, say: Calla
     say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={refine}"
         + (f" {why}" if why else ""))
     poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device,
-                               refine=refine)
+                               refine=refine, native=job.native)
     write_kitti_poses(job.work / name, poses)  # what PoseNet is taught, for inspection
     return poses

@@ -210,11 +210,13 @@ def score_poses(poses: dict[int, np.ndarray], reference: list[ReferencePair]) ->
     return TrajectoryScore(med(rot), med(dirs), len(rot), len(dirs), rot, dirs)
 
 
-def track_blocks(cfg: Any, frames: Any, blocks: list[range], front_end: Any, size: tuple[int, int]) -> dict[int, np.ndarray]:
+def track_blocks(cfg: Any, frames: Any, blocks: list[range], front_end: Any, size: tuple[int, int],
+                 native: Any = None) -> dict[int, np.ndarray]:
     """Track each block of ``frames`` (``frames[i]`` = ``(image, K)`` at the reading size, as
     :class:`scslam.training.sources.InMemory`) on its own, as the run would (``cfg``'s tracker
-    and refinement, no loop closure across blocks, no map), with ``front_end``; the optimised
-    ``T_world_cam`` of every frame of the blocks, by position."""
+    and refinement, no loop closure across blocks, no map; ``native``: the input at its own size,
+    ``native[i].image`` handed to the refinement as the run's reader does), with ``front_end``;
+    the optimised ``T_world_cam`` of every frame of the blocks, by position."""
     from scslam.slam.api import Slam
 
     run_cfg = copy.deepcopy(cfg)
@@ -224,11 +226,21 @@ def track_blocks(cfg: Any, frames: Any, blocks: list[range], front_end: Any, siz
         K = np.asarray(frames[b.start][1], dtype=np.float64)
         with Slam(front_end, K, config=run_cfg, size=size) as slam:
             for i in b:
-                slam.track(frames[i][0], float(i))
+                slam.track(frames[i][0], float(i), full_image=full_frame(native, i, frames[i][0]))
             result = slam.finish()
         for k, i in enumerate(b):
             out[i] = np.asarray(result.opt[k], dtype=np.float64)
     return out
+
+
+def full_frame(native: Any, i: int, image: np.ndarray) -> np.ndarray | None:
+    """Frame ``i`` of ``native`` (a sequence at the input's own size, or None) where it is
+    larger than ``image``, the frame at the reading size: what the run's reader hands on as
+    ``Frame.full_image``."""
+    if native is None:
+        return None
+    full = native[i].image
+    return full if full.shape[0] > image.shape[0] or full.shape[1] > image.shape[1] else None
 
 
 def network_front_end(depth_net: Any, pose_net: Any, size: tuple[int, int], batch: int) -> Any:

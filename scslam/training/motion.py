@@ -55,13 +55,15 @@ def auto_skip(parallax: float, frames: int, sequence_length: int) -> int:
 
 
 def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net: Any, size: tuple[int, int],
-                       device: Any = "cpu", refine: str | None = None) -> np.ndarray:
+                       device: Any = "cpu", refine: str | None = None, native: Any = None) -> np.ndarray:
     """``(N, 4, 4)`` ``T_world_cam`` of every frame of ``source`` tracked with the networks and
     the refinement ``refine`` (default ``adapt.teacher``; loop closure as ``loops`` says, no
-    map): the optimised trajectory of that run, whose odometry is the refined chain."""
+    map): the optimised trajectory of that run, whose odometry is the refined chain.
+    ``native``: the input at its own size, for the refinement (as the run's reader hands on)."""
     from frontend.inference import DepthPredictor, PosePredictor
     from scslam.slam.api import Slam
     from scslam.slam.frontends import NetworkFrontEnd
+    from scslam.training.judge import full_frame
 
     run_cfg = copy.deepcopy(cfg)
     run_cfg.tracker.refine = cfg.adapt.teacher if refine is None else refine
@@ -74,7 +76,7 @@ def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net
     K = np.asarray(source[0][1], dtype=np.float64)
     with Slam(front_end, K, config=run_cfg, size=size) as slam:
         for i in range(len(source)):
-            slam.track(source[i][0], float(i))
+            slam.track(source[i][0], float(i), full_image=full_frame(native, i, source[i][0]))
         result = slam.finish()
     depth_net.train()
     pose_net.train()
