@@ -51,6 +51,8 @@ TUNED = {
     "pose_graph.posenet_sigma_factor 1.0 (PoseNet's motion beside the refined one in the graph)": ("7scenes",),
     "loops (exclude_recent 10, orb_features 3000, max_baseline 0.3, encoder descriptor, the epipolar loop pose)":
         ("7scenes",),
+    "tracker.refine hybrid over direct and epipolar, tracker.epipolar.full_size and its pixel scaling "
+    "(December 2026; the HoloLens walk held out)": ("kitti06", "7scenes"),
 }
 
 

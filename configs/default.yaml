@@ -147,7 +147,7 @@ tracker:
   keyframe_max_gap: 10       # "motion" mode: a keyframe at least every this many frames
   fb_average: false          # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                  # frames per batched network call (results come out up to window - 1 frames late)
-  refine: hybrid             # poses the graph is built on: none (PoseNet's) | direct (photometric alignment to the keyframe's predicted depth, taken where it lowers the cost by direct.min_gain) | epipolar (rotation and heading from the essential matrix of tracked corners, length from the depth) | hybrid (direct, with the epipolar pose where it turns PoseNet's by more than epipolar.max_rotation_deg or epipolar.max_direction_deg); trajectory_f2f stays PoseNet's chain
+  refine: hybrid             # poses the graph is built on: none (PoseNet's) | direct (photometric alignment to the keyframe's predicted depth, taken where it lowers the cost by direct.min_gain) | epipolar (rotation and heading from the essential matrix of tracked corners, length from the depth) | hybrid (direct, with the epipolar pose where it turns PoseNet's by more than epipolar.lost_rotation_deg or epipolar.max_direction_deg); trajectory_f2f stays PoseNet's chain
   direct:  # AlignConfig
     levels: 3                # direct: pyramid levels (coarse to fine)
     iterations: [6, 4, 3]    # direct: Gauss-Newton iterations per level, coarsest first
@@ -174,6 +174,7 @@ tracker:
     max_direction_deg: 30.0  # epipolar: largest accepted angle between PoseNet's and the epipolar direction of travel, degrees
     chain: true              # epipolar: follow the keyframe's corners frame by frame (false: track each frame from the keyframe in one step)
     full_size: true          # epipolar: track on the input's own frames where they are larger than the read size (pixel settings above are at the read size and scale with it)
+    lost_rotation_deg: 1.5   # hybrid: where the epipolar pose turns PoseNet's by more than this (or moves more than max_direction_deg from its direction), PoseNet is lost and the epipolar pose is taken, degrees
 
 # pose_graph: backend.config.PoseGraphConfig, plus online
 pose_graph:

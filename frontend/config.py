@@ -112,6 +112,9 @@ class EpipolarConfig:
             keyframe in one step (False).
         full_size: refine on the input's own frames where they are larger than the frames the
             networks read (the pixel settings above are at the read size and scale with it).
+        lost_rotation_deg: ``tracker.refine: hybrid``: PoseNet counts as lost, and the epipolar
+            pose is taken, where it turns PoseNet's rotation by more than this (or moves more
+            than ``max_direction_deg`` from its direction of travel).
     """
 
     features: int = 1000
@@ -128,6 +131,7 @@ class EpipolarConfig:
     max_direction_deg: float = 30.0
     chain: bool = True
     full_size: bool = True
+    lost_rotation_deg: float = 1.5
 
     def __post_init__(self) -> None:
         for name in ("features", "lk_window", "min_inliers"):
@@ -140,7 +144,8 @@ class EpipolarConfig:
         if int(self.min_inliers) < 5:
             raise FrontendError(f"EpipolarConfig.min_inliers: expected at least 5 (the five-point solver), "
                                 f"got {self.min_inliers}")
-        for name in ("quality", "fb_threshold", "ransac_threshold", "max_rotation_deg", "max_direction_deg"):
+        for name in ("quality", "fb_threshold", "ransac_threshold", "max_rotation_deg", "max_direction_deg",
+                     "lost_rotation_deg"):
             if not float(getattr(self, name)) > 0:
                 raise FrontendError(f"EpipolarConfig.{name}: expected a number > 0, got {getattr(self, name)}")
         for name in ("min_distance", "min_parallax"):

@@ -363,7 +363,7 @@ class HybridRefiner:
     Each frame is refined both ways: the epipolar refinement on the input's own frames (``full``)
     without its checks against PoseNet, and the direct alignment as configured. Without the
     input's own frames (frames read at their own size) it is the direct alignment alone. Where the
-    epipolar pose turns PoseNet's by more than ``max_rotation_deg`` or moves in a direction more
+    epipolar pose turns PoseNet's by more than ``lost_rotation_deg`` or moves in a direction more
     than ``max_direction_deg`` from PoseNet's (the epipolar settings), PoseNet is taken to be
     lost and the epipolar pose is used (a fast hand-held turn that the networks never saw); else
     the direct alignment's result, as ``tracker.refine: direct`` gives it.
@@ -372,7 +372,7 @@ class HybridRefiner:
     def __init__(self, direct: Any, epipolar: EpipolarRefiner):
         self.direct = direct
         gates = epipolar.config
-        self.max_rotation_deg, self.max_direction_deg = gates.max_rotation_deg, gates.max_direction_deg
+        self.max_rotation_deg, self.max_direction_deg = gates.lost_rotation_deg, gates.max_direction_deg
         epipolar.config = dataclasses.replace(gates, max_rotation_deg=180.0, max_direction_deg=180.0)
         epipolar._size = None
         self.epipolar = epipolar

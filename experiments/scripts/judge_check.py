@@ -36,10 +36,11 @@ def main() -> None:
     ap.add_argument("sequence")
     ap.add_argument("weights", nargs="+")
     ap.add_argument("--gap", type=int, default=None)
+    ap.add_argument("--refine", default=None, help="tracker.refine for the blocks (default: the default's)")
     args = ap.parse_args()
     shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
     overrides, _ = sequences(shared)[args.sequence]
-    cfg = config(overrides, None)
+    cfg = config(overrides, None, refine=args.refine)
     seq = open_from_config(cfg.data)
     native_cfg = config({**overrides, "data.width": 0, "data.height": 0}, None)
     native = open_from_config(native_cfg.data)
@@ -63,7 +64,7 @@ def main() -> None:
         size = tuple(int(v) for v in size.split("x")) if size else (int(meta["width"]), int(meta["height"]))
         t0 = time.perf_counter()
         fe = judge.network_front_end(depth_net, pose_net, size, max(1, cfg.tracker.window))
-        poses = judge.track_blocks(cfg, source, blocks, fe, seq.image_size)
+        poses = judge.track_blocks(cfg, source, blocks, fe, seq.image_size, native)
         score = judge.score_poses(poses, ref)
         ates = []
         for b in blocks:

@@ -494,7 +494,10 @@ def _teacher_pass(job: _Adaptation, seq: Any, refine: str, name: str, say: Calla
 
     say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={refine}"
         + (f" {why}" if why else ""))
+    # the direct and epipolar teachers track at the reading size, as the recipe was chosen with
+    # (an epipolar teacher on KITTI 06's own frames took its lengths from a depth that drifts:
+    # PoseNet fitted to it gave 0.305 m against 0.268); a hybrid teacher gets the native frames
     poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device,
-                               refine=refine, native=job.native)
+                               refine=refine, native=job.native if refine == "hybrid" else None)
     write_kitti_poses(job.work / name, poses)  # what PoseNet is taught, for inspection
     return poses

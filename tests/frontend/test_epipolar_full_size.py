@@ -93,7 +93,7 @@ def test_hybrid_takes_the_epipolar_pose_only_where_posenet_is_lost(scene):
         h.use_read_size(W, H)
         return h
 
-    lost = _start(T_true, 6.0)  # beyond epipolar.max_rotation_deg (3)
+    lost = _start(T_true, 6.0)  # beyond epipolar.lost_rotation_deg (1.5)
     h = hybrid()
     out = h.refine(0, kf, depth, cur, lost, full=(kf_full, cur_full))
     assert out.accepted and h.rescued == 1

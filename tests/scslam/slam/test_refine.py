@@ -69,7 +69,7 @@ def test_epipolar_refinement_removes_most_of_the_drift(data_root, tmp_path):
 def test_refine_settings_are_checked():
     cfg = Config()
     direct, epipolar = refine_config(cfg)  # hybrid by default: direct, epipolar where PoseNet is lost
-    assert direct.min_gain == pytest.approx(0.2) and epipolar.full_size and epipolar.max_rotation_deg == 3.0
+    assert direct.min_gain == pytest.approx(0.2) and epipolar.full_size and epipolar.lost_rotation_deg == 1.5
     cfg.tracker.refine = "none"
     assert refine_config(cfg) is None
     cfg.tracker.refine = "direct"
