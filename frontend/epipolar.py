@@ -51,6 +51,12 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
+#: The widest frame the refinement tracks on where it is given the input's own frames: wider ones
+#: (KITTI's 1241 px) are shrunk to it, which keeps a 640x480 camera at its own size and costs a
+#: quarter of the Lucas-Kanade time on KITTI's full width.
+FULL_SIZE_MAX_WIDTH = 640
+
+
 class EpipolarRefiner:
     """Replaces PoseNet's rotation and direction of travel by the essential matrix's.
 
@@ -84,6 +90,15 @@ class EpipolarRefiner:
         ``K`` and every pixel setting scaled by the size ratio."""
         self.read_size = (int(width), int(height))
         self._size = None
+
+    def _capped(self, image: np.ndarray) -> np.ndarray:
+        """A full-size frame, shrunk to :data:`FULL_SIZE_MAX_WIDTH` pixels wide where it is wider
+        (and wider than the read size)."""
+        h, w = np.asarray(image).shape[:2]
+        width = max(FULL_SIZE_MAX_WIDTH, self.read_size[0] if self.read_size else 0)
+        if w <= width:
+            return image
+        return cv2.resize(image, (width, max(1, int(round(h * width / w)))), interpolation=cv2.INTER_AREA)
 
     def _geometry(self, shape: tuple[int, int]) -> None:
         """Intrinsics and settings for images of ``shape`` ``(H, W)``: those of the read size,
@@ -179,7 +194,7 @@ class EpipolarRefiner:
         Sampson distances (pixels) of the inliers under PoseNet's and the refined pose.
         """
         if full is not None:
-            kf_image, cur_image = full
+            kf_image, cur_image = (self._capped(image) for image in full)
         T0 = np.asarray(T_cur_kf, dtype=np.float64)
         self.calls += 1
         self.last_inliers, self.last_parallax = 0, math.nan

@@ -140,3 +140,16 @@ def test_the_tracker_hands_the_full_size_frames_to_the_refinement():
         tracker.finish()
         assert len(seen) == 3 and all(s[1] == s[2] == (8, 16, 3) for s in seen)
         assert all(s[3] == ({"full": ((16, 32, 3), (16, 32, 3))} if refine_full else {}) for s in seen)
+
+
+def test_frames_wider_than_640_pixels_are_tracked_at_640(scene):
+    kf, depth, cur, _, _, T_true = scene
+    K4 = np.asarray(scale_intrinsics(K, 4.0, 4.0))
+    T_world_cur = np.linalg.inv(T_true)
+    kf_wide, _ = render_street(np.eye(4), K4, 4 * W, 4 * H)  # 1280x384
+    cur_wide, _ = render_street(T_world_cur, K4, 4 * W, 4 * H)
+    ref = EpipolarRefiner(K, read_size=(W, H))
+    out = ref.refine(0, kf, depth, cur, _start(T_true, 1.0), full=(kf_wide, cur_wide))
+    assert out.accepted, out.reason
+    assert np.allclose(ref.K, K_FULL)  # 640x192: the geometry of the shrunk frames
+    assert rotation_angle_deg(out.T_cur_kf @ np.linalg.inv(T_true)) < 0.05
