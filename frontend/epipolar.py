@@ -372,6 +372,12 @@ def _median_sampson(a: np.ndarray, b: np.ndarray, Kinv: np.ndarray, T: np.ndarra
     return float(np.median(np.sqrt(num / np.maximum(den, 1e-18))))
 
 
+#: Hybrid: PoseNet is lost only where its pose also explains the native frames' tracks clearly
+#: worse than the epipolar one (median Sampson distance this many times the epipolar pose's), so
+#: that an essential matrix gone wrong does not replace a PoseNet that was right.
+LOST_COST_RATIO = 2.0
+
+
 class HybridRefiner:
     """Direct alignment, with the epipolar pose taking over where PoseNet is lost.
 
@@ -402,7 +408,8 @@ class HybridRefiner:
             return self.direct.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
         e = self.epipolar.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf, full=full)
         if e.accepted and _posenet_lost(e.T_cur_kf, np.asarray(T_cur_kf, dtype=np.float64),
-                                        self.max_rotation_deg, self.max_direction_deg):
+                                        self.max_rotation_deg, self.max_direction_deg) \
+                and not e.cost_before <= LOST_COST_RATIO * e.cost_after:
             self.rescued += 1
             return e
         return self.direct.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)

@@ -38,10 +38,10 @@ class PoseFn(Protocol):
 
 class RefineFn(Protocol):
     def __call__(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
-                 T_cur_kf: np.ndarray, **full: Any) -> Any:
+                 T_cur_kf: np.ndarray) -> Any:
         """Refine ``T_cur_kf``; returns an object with ``T_cur_kf``, ``accepted`` and ``reason``.
-        With :attr:`Tracker.refine_full`, also ``full=(keyframe image, current image)`` at the
-        input's own size."""
+        With :attr:`Tracker.refine_full` it is also called with the keyword ``full=(keyframe
+        image, current image)`` at the input's own size, which such a refinement must take."""
 
 
 class DepthFn(Protocol):

@@ -153,3 +153,25 @@ def test_frames_wider_than_640_pixels_are_tracked_at_640(scene):
     assert out.accepted, out.reason
     assert np.allclose(ref.K, K_FULL)  # 640x192: the geometry of the shrunk frames
     assert rotation_angle_deg(out.T_cur_kf @ np.linalg.inv(T_true)) < 0.05
+
+
+def test_hybrid_keeps_a_right_posenet_against_an_essential_matrix_gone_wrong(scene, monkeypatch):
+    """An epipolar pose 3 degrees off a PoseNet that was right: PoseNet's pose explains the
+    tracks as well as it (the Sampson costs say so), so it is not taken to be lost."""
+    import frontend.epipolar as epipolar
+    from frontend.align import AlignResult
+
+    kf, depth, cur, kf_full, cur_full, T_true = scene
+    wrong = se3_exp(np.array([0, 0, 0, 0, math.radians(3.0), 0])) @ T_true
+
+    def refine(self, *args, **kwargs):
+        return AlignResult(wrong, True, 0.4, 0.3, "")  # PoseNet's cost 0.4 px, the epipolar pose's 0.3
+
+    monkeypatch.setattr(epipolar.EpipolarRefiner, "refine", refine)
+    h = HybridRefiner(DirectAligner(K, AlignConfig()), EpipolarRefiner(K))
+    h.refine(0, kf, depth, cur, T_true, full=(kf_full, cur_full))
+    assert h.rescued == 0
+    monkeypatch.setattr(epipolar.EpipolarRefiner, "refine",
+                        lambda self, *a, **k: AlignResult(wrong, True, 3.0, 0.3, ""))  # PoseNet 10x worse
+    out = h.refine(0, kf, depth, cur, T_true, full=(kf_full, cur_full))
+    assert h.rescued == 1 and np.array_equal(out.T_cur_kf, wrong)

@@ -107,7 +107,11 @@ def test_the_judge_undoes_a_fit_that_makes_the_trajectory_worse_and_keeps_the_so
     from scslam.training import adapt_judge
 
     monkeypatch.setattr(adapt_module, "teacher_trajectory", wild_teacher(0.1, 0.5))  # a few degrees a frame
-    res = adapt_module.adapt_weights(_config(clip), SHIPPED, tmp_path / "a.pth")
+    cfg = _config(clip)
+    # a run that trusts PoseNet near its pose: the wild fit makes its trajectory worse (the default
+    # hybrid refinement would take the native frames' epipolar pose where PoseNet is that far off)
+    cfg.tracker.refine = "direct"
+    res = adapt_module.adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
     phases = {p["name"] + ("" if p.get("teacher") is None else "/" + p["teacher"]): p for p in res.record["phases"]}
     for name in ("pose_fit/direct", "pose_fit/epipolar"):  # both fits learnt the wild teacher ...
         fit = phases[name]
