@@ -32,12 +32,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import cv2
 import numpy as np
 
-from frontend.align import AlignResult, skew
+from frontend.align import AlignConfig, AlignResult, DirectAligner, skew
 from frontend.config import SCALE_SOURCES, EpipolarConfig  # noqa: F401 - re-exported
 from frontend.errors import FrontendError
 from frontend.geometry import scale_intrinsics
@@ -226,13 +225,9 @@ class EpipolarRefiner:
             return AlignResult(T0, False, math.nan, math.nan, "no translation length")
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, length * t
-        if rotation_angle_deg(T @ np.linalg.inv(T0)) > cfg.max_rotation_deg:
-            return AlignResult(T0, False, math.nan, math.nan, "rotation change too large")
-        n0 = float(np.linalg.norm(t0))
-        if n0 > 0:
-            cosang = float(np.clip(np.dot(t, t0) / n0, -1.0, 1.0))
-            if math.degrees(math.acos(cosang)) > cfg.max_direction_deg:
-                return AlignResult(T0, False, math.nan, math.nan, "direction change too large")
+        too_far = _departure(T, t, T0, cfg.max_rotation_deg, cfg.max_direction_deg)
+        if too_far:
+            return AlignResult(T0, False, math.nan, math.nan, too_far)
         before = _median_sampson(a, b, self._Kinv, T0)
         after = _median_sampson(a, b, self._Kinv, T)
         return AlignResult(T, True, before, after, "")
@@ -385,43 +380,50 @@ class HybridRefiner:
     without its checks against PoseNet, and the direct alignment as configured. Without the
     input's own frames (frames read at their own size) it is the direct alignment alone. Where the
     epipolar pose turns PoseNet's by more than ``lost_rotation_deg`` or moves in a direction more
-    than ``max_direction_deg`` from PoseNet's (the epipolar settings), PoseNet is taken to be
-    lost and the epipolar pose is used (a fast hand-held turn that the networks never saw); else
-    the direct alignment's result, as ``tracker.refine: direct`` gives it.
+    than ``max_direction_deg`` from PoseNet's (the epipolar settings), and PoseNet's pose explains
+    the tracks :data:`LOST_COST_RATIO` times worse, PoseNet is taken to be lost and the epipolar
+    pose is used (a fast hand-held turn that the networks never saw); else the direct alignment's
+    result, as ``tracker.refine: direct`` gives it. ``rescued`` counts the epipolar poses taken,
+    ``last_epipolar`` says whether the latest result is one.
     """
 
-    def __init__(self, direct: Any, epipolar: EpipolarRefiner):
-        self.direct = direct
-        gates = epipolar.config
-        self.max_rotation_deg, self.max_direction_deg = gates.lost_rotation_deg, gates.max_direction_deg
-        epipolar.config = dataclasses.replace(gates, max_rotation_deg=180.0, max_direction_deg=180.0)
-        epipolar._size = None
-        self.epipolar = epipolar
+    def __init__(self, K: np.ndarray, direct: AlignConfig | None = None, epipolar: EpipolarConfig | None = None):
+        gates = epipolar or EpipolarConfig()
+        self.lost_rotation_deg, self.max_direction_deg = gates.lost_rotation_deg, gates.max_direction_deg
+        self.direct = DirectAligner(K, direct)
+        self.epipolar = EpipolarRefiner(K, dataclasses.replace(gates, max_rotation_deg=180.0, max_direction_deg=180.0))
         self.rescued = 0
+        self.last_epipolar = False
 
     def use_read_size(self, width: int, height: int) -> None:
         self.epipolar.use_read_size(width, height)
 
     def refine(self, kf_key: int, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
                T_cur_kf: np.ndarray, full: tuple[np.ndarray, np.ndarray] | None = None) -> AlignResult:
+        self.last_epipolar = False
         if full is None:  # at the networks' size the essential matrix is not trusted over PoseNet
             return self.direct.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
         e = self.epipolar.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf, full=full)
-        if e.accepted and _posenet_lost(e.T_cur_kf, np.asarray(T_cur_kf, dtype=np.float64),
-                                        self.max_rotation_deg, self.max_direction_deg) \
-                and not e.cost_before <= LOST_COST_RATIO * e.cost_after:
-            self.rescued += 1
-            return e
+        if e.accepted and not e.cost_before <= LOST_COST_RATIO * e.cost_after:
+            T = e.T_cur_kf
+            if _departure(T, T[:3, 3] / np.linalg.norm(T[:3, 3]), np.asarray(T_cur_kf, dtype=np.float64),
+                          self.lost_rotation_deg, self.max_direction_deg):
+                self.rescued += 1
+                self.last_epipolar = True
+                return e
         return self.direct.refine(kf_key, kf_image, kf_depth, cur_image, T_cur_kf)
 
 
-def _posenet_lost(T: np.ndarray, T0: np.ndarray, max_rotation_deg: float, max_direction_deg: float) -> bool:
-    """Whether ``T`` turns ``T0`` by more than ``max_rotation_deg`` or moves more than
-    ``max_direction_deg`` away from its direction of travel."""
+def _departure(T: np.ndarray, direction: np.ndarray, T0: np.ndarray, max_rotation_deg: float,
+               max_direction_deg: float) -> str:
+    """Why the pose ``T`` (its unit ``direction`` of travel) is too far from ``T0``: it turns it by
+    more than ``max_rotation_deg`` or moves more than ``max_direction_deg`` from its direction;
+    "" where it is not."""
     if rotation_angle_deg(T @ np.linalg.inv(T0)) > max_rotation_deg:
-        return True
-    t, t0 = T[:3, 3], T0[:3, 3]
-    n, n0 = float(np.linalg.norm(t)), float(np.linalg.norm(t0))
-    if n > 0 and n0 > 0:
-        return math.degrees(math.acos(float(np.clip(np.dot(t, t0) / (n * n0), -1.0, 1.0)))) > max_direction_deg
-    return False
+        return "rotation change too large"
+    n0 = float(np.linalg.norm(T0[:3, 3]))
+    if n0 > 0:
+        cosang = float(np.clip(np.dot(direction, T0[:3, 3]) / n0, -1.0, 1.0))
+        if math.degrees(math.acos(cosang)) > max_direction_deg:
+            return "direction change too large"
+    return ""

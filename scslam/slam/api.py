@@ -23,7 +23,6 @@ of an unknown keyframe) raises :class:`~scslam.errors.SlamStateError`; a value i
 from __future__ import annotations
 
 import copy
-import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,10 +36,10 @@ from backend.mapping import TSDFConfig
 from frontend.tracker import TrackResult
 from scslam.config import Config
 from scslam.datasets import Frame
-from scslam.datasets.base import time_order_problem
 from scslam.errors import ConfigError, SlamInputError, SlamStateError
 from scslam.io import prepare_run_dir, write_json
 from scslam.slam.data_checks import FrameStatistics, few_frames_warning
+from scslam.slam.frame_checks import check_full_image, check_rgb, checked_time
 from scslam.slam.frontends import FrontEnd, network_front_end
 from scslam.slam.keyframes import KeyframeStore
 from scslam.slam.mapping import InMemoryMap, MapSummary, build_map, build_map_in_memory
@@ -343,7 +342,7 @@ class Slam:
         index = len(self._timestamps)
         t = float(index) if t is None else t
         if full_image is not None:
-            self._check_full_image(full_image, image)
+            check_full_image(full_image, image, index)
         return self.add_frame(Frame(index, f"{index:06d}", image, t, self.K, full_image=full_image))
 
     def add_frame(self, frame: Frame, position: int | None = None) -> list[FramePose]:
@@ -352,7 +351,7 @@ class Slam:
         (default: the count of frames tracked). Returns and raises as :meth:`track`."""
         self._check_open("track", "for more frames")
         self._check_image(frame.image)
-        t = self._check_time(frame.timestamp)
+        t = checked_time(frame.timestamp, len(self._timestamps), self._timestamps[-1] if self._timestamps else None)
         if self.observer is not None and not self._observer_started:
             self._observer_started = True
             h, w = frame.image.shape[:2]
@@ -393,43 +392,9 @@ class Slam:
             raise SlamStateError(f"Slam.{method}: this Slam is {how}" + (f"; start a new one {hint}" if hint else ""))
 
     def _check_image(self, image: Any) -> None:
-        n = len(self._timestamps)
-        if not isinstance(image, np.ndarray):
-            raise SlamInputError(f"frame {n}: expected a numpy (H, W, 3) uint8 RGB image, got {type(image).__name__}")
-        if image.dtype != np.uint8:
-            raise SlamInputError(f"frame {n}: expected a uint8 RGB image, got dtype {image.dtype}")
-        if image.ndim != 3 or image.shape[2] != 3:
-            raise SlamInputError(f"frame {n}: expected an (H, W, 3) RGB image, got shape {image.shape}")
+        check_rgb(image, len(self._timestamps), self._shape)
         if self._shape is None:
             self._shape = image.shape
-        elif image.shape != self._shape:
-            raise SlamInputError(f"frame {n}: expected shape {self._shape} like the first frame (or size), "
-                                 f"got {image.shape}")
-
-    def _check_full_image(self, full: Any, image: Any) -> None:
-        n = len(self._timestamps)
-        if not isinstance(full, np.ndarray) or full.dtype != np.uint8 or full.ndim != 3 or full.shape[2] != 3:
-            what = type(full).__name__ if not isinstance(full, np.ndarray) else f"{full.dtype} {full.shape}"
-            raise SlamInputError(f"frame {n}: full_image: expected a numpy (H, W, 3) uint8 RGB image, got {what}")
-        if isinstance(image, np.ndarray) and image.ndim == 3 and (
-                full.shape[0] < image.shape[0] or full.shape[1] < image.shape[1]):
-            raise SlamInputError(f"frame {n}: full_image: expected the frame at its own size, at least "
-                                 f"{image.shape[1]}x{image.shape[0]}, got {full.shape[1]}x{full.shape[0]}")
-
-    def _check_time(self, stamp: Any) -> float:
-        """``stamp`` as a finite float later than the frame before's (as ``data.timestamps``
-        files: a TUM trajectory needs one increasing time per frame); SlamInputError otherwise."""
-        n = len(self._timestamps)
-        try:
-            t = float(stamp)
-        except (TypeError, ValueError):
-            raise SlamInputError(f"frame {n}: time must be a number, got {stamp!r}") from None
-        if not math.isfinite(t):
-            raise SlamInputError(f"frame {n}: time must be finite, got {t}")
-        problem = time_order_problem(self._timestamps[-1], t) if self._timestamps else None
-        if problem:
-            raise SlamInputError(f"frame {n}: time {problem}")
-        return t
 
     def flush(self) -> list[FramePose]:
         """Track the frames still waiting in the tracker's window (:meth:`finish` does it);

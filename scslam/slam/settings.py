@@ -37,10 +37,16 @@ def make_refiner(K: np.ndarray, refine: AlignConfig | EpipolarConfig | tuple[Ali
     if refine is None:
         return None
     if isinstance(refine, tuple):
-        return HybridRefiner(DirectAligner(K, refine[0]), EpipolarRefiner(K, refine[1]))
+        return HybridRefiner(K, *refine)
     if isinstance(refine, EpipolarConfig):
         return EpipolarRefiner(K, refine)
     return DirectAligner(K, refine)
+
+
+def uses_full_size(refine: AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None) -> bool:
+    """Whether the refinement ``refine_config`` describes works on the input's own frames."""
+    epipolar = refine[1] if isinstance(refine, tuple) else refine
+    return isinstance(epipolar, EpipolarConfig) and epipolar.full_size
 
 
 def pose_graph_config(cfg: Config) -> PoseGraphConfig:

@@ -42,7 +42,7 @@ from scslam.slam import threads
 from scslam.slam.frontends import FrontEnd
 from scslam.slam.keyframes import KeyframeRecord, KeyframeStore
 from scslam.slam.observer import SlamObserver
-from scslam.slam.settings import make_refiner
+from scslam.slam.settings import make_refiner, uses_full_size
 from scslam.slam.timing import StageTimer
 
 #: Keyframes whose loop detection may still be running on the background thread; the frame loop
@@ -183,7 +183,7 @@ class SlamSystem:
             wrap(("networks", "depth_net"), front_end.depth_fn),
             None if sequence_fn is None else wrap(("networks", "pose_net"), sequence_fn),
             refine_fn,
-            refine_full=_uses_full_size(refine),
+            refine_full=uses_full_size(refine),
         )
         self.graph_config = graph
         self.graph = PoseGraph(graph)
@@ -326,11 +326,10 @@ class SlamSystem:
         observer's frame event."""
         def refine(kf_key: Any, kf_image: np.ndarray, kf_depth: np.ndarray, cur_image: np.ndarray,
                    T_cur_kf: np.ndarray, **full: Any) -> Any:
-            rescued = getattr(self.aligner, "rescued", 0)
             out = refine_fn(kf_key, kf_image, kf_depth, cur_image, T_cur_kf, **full)
             cost = getattr(out, "cost_after" if out.accepted else "cost_before", None)
             if cost is not None and math.isfinite(cost):  # hybrid: the epipolar pose where it was taken
-                what = "sampson_distance_px" if getattr(self.aligner, "rescued", 0) > rescued else name
+                what = "sampson_distance_px" if getattr(self.aligner, "last_epipolar", False) else name
                 self._residuals[id(cur_image)] = (what, float(cost))
             return out
 
@@ -493,9 +492,3 @@ class SlamSystem:
             f2f, opt, keyframes, loops, {k.id: poses[k.id] for k in keyframes},
             {k.id: float(scales.get(k.id, 1.0)) for k in keyframes}, summary,
         )
-
-
-def _uses_full_size(refine: AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None) -> bool:
-    """Whether the refinement ``refine`` describes works on the input's own frames."""
-    epipolar = refine[1] if isinstance(refine, tuple) else refine
-    return isinstance(epipolar, EpipolarConfig) and epipolar.full_size

@@ -488,15 +488,12 @@ def _time_for(a: Any, t0: float, job: _Adaptation, what: str) -> float | None:
 
 def _teacher_pass(job: _Adaptation, seq: Any, refine: str, name: str, say: Callable[[str], None],
                   why: str = "") -> np.ndarray:
-    """Track the frames with the networks as they are and the refinement ``refine``; the
+    """Track the frames with the networks as they are and the refinement ``refine`` (direct and
+    epipolar at the reading size, as the recipe was chosen; hybrid on the native frames); the
     trajectory, also written to the work folder as ``name``."""
     from scslam.trajectory import write_kitti_poses
 
-    say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={refine}"
-        + (f" {why}" if why else ""))
-    # the direct and epipolar teachers track at the reading size, as the recipe was chosen with
-    # (an epipolar teacher on KITTI 06's own frames took its lengths from a depth that drifts:
-    # PoseNet fitted to it gave 0.305 m against 0.268); a hybrid teacher gets the native frames
+    say(f"adapt: teacher pass, tracking the {len(job.source)} frames with tracker.refine={refine}" + (f" {why}" if why else ""))
     poses = teacher_trajectory(job.cfg, seq, job.source, job.depth_net, job.pose_net, job.size, job.device,
                                refine=refine, native=job.native if refine == "hybrid" else None)
     write_kitti_poses(job.work / name, poses)  # what PoseNet is taught, for inspection

@@ -218,6 +218,7 @@ def track_blocks(cfg: Any, frames: Any, blocks: list[range], front_end: Any, siz
     ``native[i].image`` handed to the refinement as the run's reader does), with ``front_end``;
     the optimised ``T_world_cam`` of every frame of the blocks, by position."""
     from scslam.slam.api import Slam
+    from scslam.training.sources import full_frame
 
     run_cfg = copy.deepcopy(cfg)
     run_cfg.tsdf.enabled = False
@@ -231,16 +232,6 @@ def track_blocks(cfg: Any, frames: Any, blocks: list[range], front_end: Any, siz
         for k, i in enumerate(b):
             out[i] = np.asarray(result.opt[k], dtype=np.float64)
     return out
-
-
-def full_frame(native: Any, i: int, image: np.ndarray) -> np.ndarray | None:
-    """Frame ``i`` of ``native`` (a sequence at the input's own size, or None) where it is
-    larger than ``image``, the frame at the reading size: what the run's reader hands on as
-    ``Frame.full_image``."""
-    if native is None:
-        return None
-    full = native[i].image
-    return full if full.shape[0] > image.shape[0] or full.shape[1] > image.shape[1] else None
 
 
 def network_front_end(depth_net: Any, pose_net: Any, size: tuple[int, int], batch: int) -> Any:

@@ -63,7 +63,7 @@ def teacher_trajectory(cfg: Any, seq: Any, source: Any, depth_net: Any, pose_net
     from frontend.inference import DepthPredictor, PosePredictor
     from scslam.slam.api import Slam
     from scslam.slam.frontends import NetworkFrontEnd
-    from scslam.training.judge import full_frame
+    from scslam.training.sources import full_frame
 
     run_cfg = copy.deepcopy(cfg)
     run_cfg.tracker.refine = cfg.adapt.teacher if refine is None else refine

@@ -73,6 +73,16 @@ class InMemory:
         return self.frames[i]
 
 
+def full_frame(native: Any, i: int, image: np.ndarray) -> np.ndarray | None:
+    """Frame ``i`` of ``native`` (a sequence at the input's own size, or None) where it is
+    larger than ``image``, the frame at the reading size: what the run's reader hands on as
+    ``Frame.full_image``."""
+    if native is None:
+        return None
+    full = native[i].image
+    return full if full.shape[0] > image.shape[0] or full.shape[1] > image.shape[1] else None
+
+
 def _limit(seq: Any, max_frames: int) -> Any:
     from scslam.datasets import subsequence
 

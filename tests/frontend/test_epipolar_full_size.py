@@ -89,7 +89,7 @@ def test_hybrid_takes_the_epipolar_pose_only_where_posenet_is_lost(scene):
     kf, depth, cur, kf_full, cur_full, T_true = scene
 
     def hybrid() -> HybridRefiner:
-        h = HybridRefiner(DirectAligner(K, AlignConfig()), EpipolarRefiner(K, EpipolarConfig()))
+        h = HybridRefiner(K, AlignConfig(), EpipolarConfig())
         h.use_read_size(W, H)
         return h
 
@@ -168,7 +168,7 @@ def test_hybrid_keeps_a_right_posenet_against_an_essential_matrix_gone_wrong(sce
         return AlignResult(wrong, True, 0.4, 0.3, "")  # PoseNet's cost 0.4 px, the epipolar pose's 0.3
 
     monkeypatch.setattr(epipolar.EpipolarRefiner, "refine", refine)
-    h = HybridRefiner(DirectAligner(K, AlignConfig()), EpipolarRefiner(K))
+    h = HybridRefiner(K)
     h.refine(0, kf, depth, cur, T_true, full=(kf_full, cur_full))
     assert h.rescued == 0
     monkeypatch.setattr(epipolar.EpipolarRefiner, "refine",
