@@ -63,6 +63,7 @@ TUNED: dict[str, tuple[str, ...]] = {
     "pose_graph.posenet_sigma_factor 1.0 (PoseNet's motion beside the refined one)": ("7scenes",),
     "the adaptation (its recipe, the judge)": ("kitti06", "7scenes", "hololens"),
     "tracker.refine hybrid, tracker.epipolar.full_size, lost_rotation_deg 1.5": ("kitti06", "7scenes"),
+    "keyframes from the refined turn (diagnosed on the walk's failed refinements)": ("hololens",),
 }
 
 

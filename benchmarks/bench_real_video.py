@@ -53,6 +53,8 @@ TUNED = {
         ("7scenes",),
     "tracker.refine hybrid over direct and epipolar, tracker.epipolar.full_size and its pixel scaling "
     "(December 2026; the HoloLens walk held out)": ("kitti06", "7scenes"),
+    "keyframes from the refined turn (tracker.keyframe_rotation_deg on the refined pose; diagnosed on the walk's "
+    "failed refinements, the kitchen and KITTI 06 runs unchanged by it)": ("hololens",),
 }
 
 

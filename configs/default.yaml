@@ -143,7 +143,7 @@ tracker:
   keyframe_mode: motion      # keyframes by motion thresholds (motion) or every keyframe_every frames (every)
   keyframe_every: 5          # "every" mode: a keyframe every this many frames
   keyframe_translation: 0.2  # "motion" mode: translation since the last keyframe / its median depth
-  keyframe_rotation_deg: 5.0  # "motion" mode: rotation since the last keyframe, degrees
+  keyframe_rotation_deg: 5.0  # "motion" mode: rotation since the last keyframe, degrees (PoseNet's; with a refinement also the refined pose's, which makes a keyframe of a frame PoseNet underestimated the turn of)
   keyframe_max_gap: 10       # "motion" mode: a keyframe at least every this many frames
   fb_average: false          # average the forward pose with the inverted backward one (twice the PoseNet calls)
   window: 8                  # frames per batched network call (results come out up to window - 1 frames late)

@@ -33,7 +33,7 @@ class TrackerConfig:
     keyframe_mode: str = "motion"  # "motion": thresholds below; "every": every `keyframe_every` frames
     keyframe_every: int = 5
     keyframe_translation: float = 0.2  # translation since the last keyframe / its median depth
-    keyframe_rotation_deg: float = 5.0  # rotation since the last keyframe
+    keyframe_rotation_deg: float = 5.0  # rotation since the last keyframe (PoseNet's, then the refined pose's)
     keyframe_max_gap: int = 10  # a keyframe at least every this many frames ("motion" mode)
     fb_average: bool = False  # average the forward estimate with the inverted backward one
     window: int = 8  # frames per batched network call

@@ -14,8 +14,9 @@ ground-truth poses and depths.
 With a ``refine_fn`` (e.g. :meth:`frontend.align.DirectAligner.refine`) each frame's PoseNet
 estimate is refined against the newest keyframe before it whose depth is known (keyframes against
 the previous keyframe), so poses become frame-to-keyframe rather than chained frame to frame.
-Keyframes are still chosen from PoseNet's motion within a window; the refined poses carry over
-to the next window.
+Keyframes are chosen from PoseNet's motion within a window, and a frame whose refined pose turns
+the keyframe's by more than ``keyframe_rotation_deg`` (PoseNet underestimated the turn) becomes
+one after its refinement; the refined poses carry over to the next window.
 """
 
 from __future__ import annotations
@@ -157,6 +158,8 @@ class Tracker:
     fallback_frames: list[tuple[int, str]] = field(default_factory=list, init=False)
     #: Refinement outcome of each frame refined, ``(index, "accepted" or why it was not)``.
     refine_outcomes: list[tuple[int, str]] = field(default_factory=list, init=False)
+    #: Frames made keyframes after their refinement (see :meth:`_promote`), by index.
+    refined_keyframes: list[int] = field(default_factory=list, init=False)
     _ref: tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = field(default=None, init=False)
 
     @property
@@ -294,6 +297,9 @@ class Tracker:
                 if out.accepted:
                     T_world_cur = T_world_kf @ np.linalg.inv(out.T_cur_kf)
                     r.refined = True
+                if (not r.is_keyframe and self.config.keyframe_mode == "motion"
+                        and rotation_angle_deg(np.linalg.inv(T_world_kf) @ T_world_cur) > self.config.keyframe_rotation_deg):
+                    self._promote(r, results, images)
             r.T_prev_cur = np.linalg.inv(T_world_prev) @ T_world_cur
             r.T_world_cam = T_world_cur
             if r.is_keyframe and r.depth is not None:
@@ -303,6 +309,27 @@ class Tracker:
         self._T_world_prev = T_world_prev
         if results:
             self._T_prev_rel = results[-1].T_prev_cur
+
+    def _promote(self, r: TrackResult, results: list[TrackResult], images: dict[int, np.ndarray]) -> None:
+        """Make ``r`` a keyframe: its refined pose turns the keyframe's by more than
+        ``keyframe_rotation_deg``, which PoseNet's motion (what chose the window's keyframes) did
+        not. A network that never saw fast turns underestimates them, and the frames after would be
+        refined against a keyframe ever further away (on a hand-held walk turning 4 degrees a frame,
+        the epipolar refinement is 0.4 degrees off below 10 degrees from its keyframe and 1.4-2.7
+        beyond). Its depth is predicted now; the window's later keyframes' ids move up by one."""
+        later = [x for x in results if x.is_keyframe and x.index > r.index]
+        r.is_keyframe = True
+        r.keyframe_id = later[0].keyframe_id if later else self._kf_count
+        for x in later:
+            x.keyframe_id += 1
+        self._kf_count += 1
+        saved = (self._last_depth, self._depth_scale)
+        self._fill_depths([r], images)
+        if later:  # the window's last keyframe stays the one later decisions measure from
+            self._last_depth, self._depth_scale = saved
+        else:
+            self._kf_index = r.index
+        self.refined_keyframes.append(r.index)
 
     def _fill_depths(self, keyframes: list[TrackResult], images: dict[int, np.ndarray]) -> None:
         if not keyframes:

@@ -258,7 +258,9 @@ def _run_lines(run_info: dict) -> list[str]:
          + (f"; the networks ran at {run_info['network_size'][0]}x{run_info['network_size'][1]}"
             if run_info.get("network_size") else "")),
         f"- front end: {run_info['front_end']}" + (f" ({run_info['weights']})" if run_info.get("weights") else ""),
-        f"- keyframes: {run_info['keyframes']}",
+        f"- keyframes: {run_info['keyframes']}" + (
+            f" ({run_info['keyframes_from_refined_turns']} where the refined pose turned more than PoseNet's)"
+            if run_info.get("keyframes_from_refined_turns") else ""),
         f"- device: {run_info['device']}",
     ]
     refinement = run_info.get("refinement")

@@ -301,6 +301,9 @@ def _run_info(run: _Run, result: SlamResult, seen: _Tracked) -> dict:
         "refinement_method": cfg.tracker.refine if system.aligner is not None else None,
         # tracker.refine: hybrid: how many of the accepted are the epipolar pose (PoseNet lost)
         "refinement_epipolar": getattr(system.aligner, "rescued", None),
+        # keyframes made after their refinement: the refined pose turned the keyframe's by more
+        # than tracker.keyframe_rotation_deg where PoseNet's motion had not
+        "keyframes_from_refined_turns": sum(i < n for i in system.tracker.refined_keyframes),
         "online_solver_error": system.online_error,
         # scslam run --adapt: the weights adapted to this input, and the photometric loss before and after
         "adaptation": run.adaptation,

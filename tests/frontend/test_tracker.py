@@ -201,3 +201,43 @@ def test_track_results_carry_what_the_refiner_measured():
         assert r.refine_outcome == ("accepted" if accepted else reason)
         assert r.refine_cost_before == pytest.approx(before) and r.refine_cost_after == pytest.approx(after)
         assert r.refine_gain == pytest.approx(1 - after / before)
+
+
+@pytest.mark.parametrize("window", [1, 4, 8])
+def test_a_turn_posenet_underestimates_makes_keyframes_from_the_refined_motion(window):
+    """The camera turns 2 degrees a frame; PoseNet says 0.5 and the refiner finds the truth.
+    Keyframes (rotation threshold 5 degrees) then follow the refined turn, at most 3 frames
+    apart (exactly every 3 frame by frame; within a window PoseNet's decisions for the frames
+    after a promoted keyframe were measured from the one before it, which can add one), with
+    consecutive ids, their depth and descriptor, and every frame refined against a keyframe at
+    most 6 degrees away; with a refiner that keeps PoseNet's pose nothing is added."""
+    from types import SimpleNamespace
+
+    truth = gt_path(25, step=0.0, turn_deg=2.0)
+    fe = GroundTruthFrontEnd(gt_path(25, step=0.0, turn_deg=0.5))
+    seen = []
+
+    def refine(key, kf_image, kf_depth, cur_image, T_cur_kf):
+        T = np.linalg.inv(truth[index_of(cur_image)]) @ truth[key]
+        seen.append(rotation_angle_deg(T))
+        return SimpleNamespace(T_cur_kf=T, accepted=True, reason="")
+
+    cfg = TrackerConfig(window=window, keyframe_translation=10, keyframe_rotation_deg=5, keyframe_max_gap=100)
+    tracker = Tracker(cfg, fe.pose_fn, fe.depth_fn, refine_fn=refine)
+    res = run(tracker, 25)
+    kfs = [r for r in res if r.is_keyframe]
+    gaps = np.diff([r.index for r in kfs])
+    assert gaps.max() <= 3 and (window > 1 or [r.index for r in kfs] == list(range(0, 25, 3)))
+    assert [r.keyframe_id for r in kfs] == list(range(len(kfs)))
+    assert all(r.depth is not None and r.descriptor is not None for r in kfs)
+    assert max(seen) <= 6.0 + 1e-6
+    assert tracker.refined_keyframes  # most of them came from the refined motion, not PoseNet's
+    np.testing.assert_allclose(np.array([r.T_world_cam for r in res]), truth, atol=1e-9)
+
+    def keep(key, kf_image, kf_depth, cur_image, T_cur_kf):
+        return SimpleNamespace(T_cur_kf=T_cur_kf, accepted=True, reason="")
+
+    fe = GroundTruthFrontEnd(gt_path(25, step=0.0, turn_deg=0.5))
+    tracker = Tracker(cfg, fe.pose_fn, fe.depth_fn, refine_fn=keep)
+    kfs = [r.index for r in run(tracker, 25) if r.is_keyframe]
+    assert kfs == list(range(0, 25, 11)) and not tracker.refined_keyframes  # PoseNet's 0.5 deg a frame

@@ -33,10 +33,12 @@ def test_hybrid_tracks_a_fast_hand_held_walk_where_posenet_and_direct_are_lost(s
     direct = _run(holo, tmp_path / "direct", "direct")
     hybrid = _run(holo, tmp_path / "hybrid", "hybrid")
     ate = {name: m["trajectories"]["optimised"]["ate"]["rmse"] for name, m in (("direct", direct), ("hybrid", hybrid))}
-    assert ate["hybrid"] < 0.5 * ate["direct"], ate  # measured: 0.32 against 1.27 m
+    assert ate["hybrid"] < 0.5 * ate["direct"], ate  # measured: 0.31 against 1.19 m
     assert ate["hybrid"] < 0.6, ate
     assert hybrid["run"]["refinement_method"] == "hybrid"
-    assert hybrid["run"]["refinement_epipolar"] >= 20  # measured: 38 of 59 frames
+    assert hybrid["run"]["refinement_epipolar"] >= 20  # measured: 48 of 59 frames
+    # the turns PoseNet underestimates make keyframes from the refined pose (measured: 13 of 32)
+    assert hybrid["run"]["keyframes_from_refined_turns"] >= 5
     assert direct["run"]["refinement_epipolar"] is None
     # PoseNet's own chain is the same in both: the refinement never touches trajectory_f2f
     f2f = [m["trajectories"]["frame_to_frame"]["ate"]["rmse"] for m in (direct, hybrid)]
