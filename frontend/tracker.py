@@ -233,7 +233,7 @@ class Tracker:
         if index - self._kf_index >= cfg.keyframe_max_gap:
             return True
         T_kf_cur = np.linalg.inv(self._T_world_kf) @ T_world_cur
-        if rotation_angle_deg(T_kf_cur) > cfg.keyframe_rotation_deg:
+        if self._turned_past(T_kf_cur):
             return True
         scale = self._depth_scale if np.isfinite(self._depth_scale) else 1.0
         return float(np.linalg.norm(T_kf_cur[:3, 3])) / scale > cfg.keyframe_translation
@@ -298,7 +298,7 @@ class Tracker:
                     T_world_cur = T_world_kf @ np.linalg.inv(out.T_cur_kf)
                     r.refined = True
                 if (not r.is_keyframe and self.config.keyframe_mode == "motion"
-                        and rotation_angle_deg(np.linalg.inv(T_world_kf) @ T_world_cur) > self.config.keyframe_rotation_deg):
+                        and self._turned_past(np.linalg.inv(T_world_kf) @ T_world_cur)):
                     self._promote(r, results, images)
             r.T_prev_cur = np.linalg.inv(T_world_prev) @ T_world_cur
             r.T_world_cam = T_world_cur
@@ -323,15 +323,20 @@ class Tracker:
         for x in later:
             x.keyframe_id += 1
         self._kf_count += 1
-        saved = (self._last_depth, self._depth_scale)
-        self._fill_depths([r], images)
-        if later:  # the window's last keyframe stays the one later decisions measure from
-            self._last_depth, self._depth_scale = saved
-        else:
+        # the window's last keyframe stays the one later decisions measure from
+        self._fill_depths([r], images, newest=not later)
+        if not later:
             self._kf_index = r.index
         self.refined_keyframes.append(r.index)
 
-    def _fill_depths(self, keyframes: list[TrackResult], images: dict[int, np.ndarray]) -> None:
+    def _turned_past(self, T_kf_cur: np.ndarray) -> bool:
+        """The "motion" keyframes' rotation test: ``T_kf_cur`` turns by more than
+        ``keyframe_rotation_deg``."""
+        return rotation_angle_deg(T_kf_cur) > self.config.keyframe_rotation_deg
+
+    def _fill_depths(self, keyframes: list[TrackResult], images: dict[int, np.ndarray], newest: bool = True) -> None:
+        """Predict the depth (and descriptor) of ``keyframes``; with ``newest`` the last of them
+        becomes the depth keyframe decisions and fallbacks use."""
         if not keyframes:
             return
         depth, desc = self.depth_fn(np.stack([images[r.index] for r in keyframes]))
@@ -346,6 +351,8 @@ class Tracker:
                 self.fallback_frames.append((r.index, "depth"))
             r.depth = d
             r.descriptor = None if desc is None else np.asarray(desc[i], dtype=np.float32)
-            self._last_depth = d
-        self._depth_scale = float(np.median(self._last_depth[self._last_depth > 0]))
+            if newest:
+                self._last_depth = d
+        if newest:
+            self._depth_scale = float(np.median(self._last_depth[self._last_depth > 0]))
 
