@@ -1,9 +1,12 @@
-"""Loop closure: retrieval by a global descriptor, verification by ORB matches and PnP RANSAC.
+"""Loop closure: retrieval by a global descriptor or by feature votes, verification by ORB
+matches and PnP RANSAC.
 
 For each new keyframe ``j`` the detector ranks the stored keyframes, except the most recent ones,
 by the cosine similarity of a global descriptor: a vector handed in by the caller (for instance
 pooled encoder features), or by default a small blurred, zero-mean, unit-norm grey thumbnail
-computed here. The best few candidates ``i`` are verified geometrically: ORB features of ``j``
+computed here; or, with ``retrieval="votes"``, by the votes of the keyframes' own ORB features
+(:mod:`backend.loop_retrieval`: a faiss index of each keyframe's strongest descriptors, which
+finds revisits under viewpoint change that a global descriptor misses). The best few candidates ``i`` are verified geometrically: ORB features of ``j``
 are matched to those of ``i`` (Lowe's ratio test), the matched features of ``i`` are lifted to 3-D
 with ``i``'s depth map, and ``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
 the 3-D points carry ``i``'s depth units (network units for learned depth), the loop transform
@@ -70,6 +73,7 @@ import numpy as np
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_features import FeatureStore
+from backend.loop_retrieval import VoteIndex, strongest
 from backend.loop_verification import LoopCandidate, Verifier, grey_image, position_sigma, verify_pair
 from backend.util import as_intrinsics, as_pose
 
@@ -120,11 +124,19 @@ class LoopDetector:
 
     def __init__(
         self, K: np.ndarray, config: LoopClosureConfig | None = None,
-        spill_dir: str | os.PathLike | None = None,
+        spill_dir: str | os.PathLike | None = None, retrieval: str = "descriptor",
     ) -> None:
         """``spill_dir``: keep the keyframes' features in ``.npz`` files there instead of in
-        memory (created if missing; the caller removes it)."""
+        memory (created if missing; the caller removes it). ``retrieval``: ``"descriptor"``
+        ranks candidates by the global descriptor (handed in, or the thumbnail); ``"votes"`` by
+        the votes of their ORB features (:mod:`backend.loop_retrieval`; descriptors handed in
+        are then not used)."""
+        if retrieval not in ("descriptor", "votes"):
+            raise BackendError(f"LoopDetector: retrieval must be 'descriptor' or 'votes', got {retrieval!r}")
         self.config = config if config is not None else LoopClosureConfig()
+        self.retrieval = retrieval
+        self._votes = VoteIndex() if retrieval == "votes" else None
+        self._pending: list[np.ndarray] = []  # vote descriptors of keyframes too recent to be candidates
         self._verifier = Verifier(K, self.config)
         self._ids: list[int] = []
         self._descriptors: list[np.ndarray] = []
@@ -164,6 +176,8 @@ class LoopDetector:
         picked: list[int] = []
         for k in np.argsort(-scores, kind="stable"):
             if scores[k] < c.min_score or len(picked) == c.num_candidates:
+                break
+            if self._votes is not None and scores[k] <= 0:  # no feature of the query near it
                 break
             if all(abs(int(k) - p) >= c.candidate_separation for p in picked):
                 picked.append(int(k))
@@ -228,8 +242,12 @@ class LoopDetector:
             path = (self._path[-1] if self._path else 0.0) + step
         records: list[LoopCandidate] = []
         eligible = len(self._ids) - int(c.exclude_recent)
+        votes = None if self._votes is None else strongest(feats.descriptors, feats.response)
         if eligible > 0:
-            scores = np.stack(self._descriptors[:eligible]) @ d
+            if self._votes is not None:
+                scores = self._votes.votes(votes)[:eligible]
+            else:
+                scores = np.stack(self._descriptors[:eligible]) @ d
             for k in self._pick(scores):
                 odometry = None
                 if pose is not None:
@@ -247,4 +265,8 @@ class LoopDetector:
         self._ids.append(index)
         self._descriptors.append(d)
         self._features.append(self._verifier.lift(feats, depth, K))
+        if votes is not None:  # into the index once old enough to be a candidate
+            self._pending.append(votes)
+            while len(self._pending) > int(c.exclude_recent):
+                self._votes.add(self._pending.pop(0))
         return records

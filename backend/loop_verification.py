@@ -86,6 +86,7 @@ class Features:
     points: np.ndarray | None = None  # (N, 3) camera-frame points, after lift()
     grid: np.ndarray | None = None  # (M, 3) coarse camera-frame points of the depth map
     median_depth: float = math.nan  # median valid depth of the depth map, after lift()
+    response: np.ndarray | None = None  # (N,) detector responses, before lift() (retrieval by votes)
 
 
 def grey_image(image: np.ndarray, name: str) -> np.ndarray:
@@ -232,10 +233,12 @@ class Verifier:
         if descriptors is None or not keypoints:
             uv = np.zeros((0, 2), np.float32)
             descriptors = np.zeros((0, 32), np.uint8)
+            response = np.zeros(0, np.float32)
         else:
             uv = np.array([k.pt for k in keypoints], dtype=np.float32)
+            response = np.array([k.response for k in keypoints], dtype=np.float32)
         z = None if depth is None else self._sample_smooth_full(depth, uv, shape)
-        return Features(uv, descriptors, z, shape)
+        return Features(uv, descriptors, z, shape, response=response)
 
     def lift(self, f: Features, depth, K: np.ndarray | None = None) -> Features:
         """Keep the features with valid depth, back-project them with ``K`` (the intrinsics of

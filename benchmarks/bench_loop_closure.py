@@ -7,6 +7,7 @@
     python benchmarks/bench_loop_closure.py --seeds 7 1 2 3      # four synthetic towns
     python benchmarks/bench_loop_closure.py --skip-7scenes --aliasing 45   # repeated 45 m blocks
     python benchmarks/bench_loop_closure.py --skip-synth --step 10 --exclude 10
+    python benchmarks/bench_loop_closure.py --retrieval votes   # ORB feature votes (loops.descriptor: orb)
 
 Synthetic loops: the sequence of ``scslam demo`` (a rendered loop driven 1.1 times, 560 frames at
 416x128 with two moving cars; ``--seeds`` picks the towns, ``--aliasing`` builds them from
@@ -104,9 +105,17 @@ def reasons_line(reasons: collections.Counter) -> str:
     return "rejected: " + ", ".join(f"{n} {r}" for r, n in reasons.most_common() if r != "accepted")
 
 
+def default_retrieval() -> str:
+    """``votes`` where the pipeline's ``loops.descriptor`` is ``orb``; else the descriptor (the
+    thumbnail here: this benchmark has no networks)."""
+    from scslam.config import Config
+
+    return "votes" if Config().loops.descriptor == "orb" else "descriptor"
+
+
 # ------------------------------------------------------------------------------------ synthetic
 def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dict, with_odometry: bool = True,
-              cache: Path | None = None) -> dict:
+              cache: Path | None = None, retrieval: str = "votes") -> dict:
     """Stream the keyframes of one synthetic town through the detector; return the tallies."""
     from scslam.config import Config
     from scslam.evaluation.loops import loop_truth, revisit_radius
@@ -136,7 +145,7 @@ def run_synth(seed: int, frames: int, step: int, aliasing: float, overrides: dic
     frame_ids = list(range(0, len(poses), step))
     views = [(images[k], depths[k] * np.float32(scales[f])) for k, f in enumerate(frame_ids)]
     render_s = time.perf_counter() - t0
-    detector = LoopDetector(K_seq, config)
+    detector = LoopDetector(K_seq, config, retrieval=retrieval)
     times, records = [], []
     for k, (image, depth) in enumerate(views):
         t = time.perf_counter()
@@ -169,7 +178,8 @@ def synth_main(args, overrides: dict) -> None:
     reasons: collections.Counter = collections.Counter()
     config = None
     for seed in args.seeds:
-        res = run_synth(seed, args.frames, args.synth_step, args.aliasing, overrides, not args.no_odometry, args.cache)
+        res = run_synth(seed, args.frames, args.synth_step, args.aliasing, overrides, not args.no_odometry, args.cache,
+                        args.retrieval)
         config = res["config"]
         times += res["times"]
         reasons += res["reasons"]
@@ -203,7 +213,7 @@ def sevenscenes_main(args, overrides: dict) -> None:
     config = dataclasses.replace(
         LoopClosureConfig(exclude_recent=args.exclude, candidate_separation=args.separation), **overrides
     )
-    detector = LoopDetector(K, config)
+    detector = LoopDetector(K, config, retrieval=args.retrieval)
     times, verified, accepted, true_queries = [], 0, 0, set()
     true_loops = 0
     reasons: collections.Counter = collections.Counter()
@@ -266,6 +276,9 @@ def main() -> None:
     parser.add_argument("--separation", type=int, default=LoopClosureConfig().candidate_separation)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a LoopClosureConfig field, e.g. --set max_position_sigma=inf")
+    parser.add_argument("--retrieval", choices=["votes", "descriptor"], default=default_retrieval(),
+                        help="ORB feature votes, or the grey thumbnail descriptor (default: what loops.descriptor "
+                             "of configs/default.yaml means here: %(default)s)")
     args = parser.parse_args()
     fields = {f.name: f.type for f in dataclasses.fields(LoopClosureConfig)}
     overrides = {}

@@ -57,7 +57,7 @@ TUNED: dict[str, tuple[str, ...]] = {
     "loops.exclude_recent 10 (the kitchen's revisit is 16 keyframes back)": ("7scenes",),
     "loops.orb_features 3000 (at the input's size)": ("7scenes",),
     "loops.max_baseline 0.3": ("7scenes",),
-    "loops.descriptor encoder": ("7scenes",),
+    "loops.descriptor encoder (kept over orb's feature votes)": ("7scenes", "hololens"),
     "the loop pose's check (loops.max_rotation_gap_deg 6, min_parallax_deg 3, epipolar_threshold 1)":
         ("7scenes",),
     "pose_graph.posenet_sigma_factor 1.0 (PoseNet's motion beside the refined one)": ("7scenes",),
@@ -204,7 +204,9 @@ def main() -> None:
                             args.out / name / "adapt", adapted or SHIPPED, adapt=adapted is None))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "accepted_pairs"}), flush=True)
         weights = Path(rows[-1]["weights"])
-        back = played_back(name, overrides, args.out / name / "played_back_input")
+        # the played-back folder replaces the input; every other setting (--set) stays
+        back = {**{k: v for k, v in overrides.items() if not k.startswith("data.")},
+                **played_back(name, overrides, args.out / name / "played_back_input")}
         rows.append(run_one(name, "played back", back, args.out / name / "played_back", weights, adapt=False))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "accepted_pairs"}), flush=True)
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment; "

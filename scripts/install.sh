@@ -54,7 +54,7 @@ step "installing ncnn and pnnx (the Winograd inference engine and its converter)
   || echo "warning: ncnn/pnnx not installed: runtime.engine ncnn falls back to OpenVINO"
 
 step "checking the installation"
-.venv/bin/python -c 'import torch, numpy, cv2, gtsam, open3d, evo, yaml; import rerun; print("torch", torch.__version__, "| open3d", open3d.__version__, "| numpy", numpy.__version__, "| rerun-sdk", rerun.__version__)'
+.venv/bin/python -c 'import torch, numpy, cv2, gtsam, open3d, evo, yaml, faiss; import rerun; print("torch", torch.__version__, "| open3d", open3d.__version__, "| numpy", numpy.__version__, "| rerun-sdk", rerun.__version__)'
 .venv/bin/python -c 'import openvino; print("openvino", openvino.__version__, "(inference engine)")' \
   || echo "warning: openvino cannot be imported: the networks will run in torch (slower on a CPU)"
 .venv/bin/python -c 'import ncnn, pnnx; print("ncnn", ncnn.__version__, "| pnnx", pnnx.__version__, "(Winograd engine)")' \

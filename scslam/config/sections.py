@@ -177,7 +177,7 @@ class LoopsSection(LoopClosureConfig):
     """``loops``: :class:`backend.config.LoopClosureConfig` and how the application runs it."""
 
     enabled: bool = True
-    descriptor: str = _choice("encoder", ("thumbnail", "encoder"))
+    descriptor: str = _choice("encoder", ("encoder", "thumbnail", "orb"))
     background: bool = True
 
 

@@ -260,7 +260,7 @@ class Slam:
             loop_closure_config(cfg) if cfg.loops.enabled else None, self.store,
             online=cfg.pose_graph.online, descriptors=cfg.loops.descriptor == "encoder", timer=self.timer,
             background_loops=cfg.loops.background, trim_memory=cfg.runtime.trim_memory, refine=refine_config(cfg),
-            observer=observer,
+            observer=observer, retrieval="votes" if cfg.loops.descriptor == "orb" else "descriptor",
         )
         self.observer = observer
         self._timestamps: list[float] = []

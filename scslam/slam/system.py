@@ -145,6 +145,8 @@ class SlamSystem:
             memory); the loop detector spills its features beside a store on disk.
         online: run iSAM2 after every keyframe (else only the final batch solve).
         descriptors: hand the front end's descriptors to the loop detector (else thumbnails).
+        retrieval: how the loop detector ranks candidates, ``"descriptor"`` (the global
+            descriptor) or ``"votes"`` (its keyframes' ORB features; :class:`backend.loop_closure.LoopDetector`).
         timer: stage timer shared with the caller.
         background_loops: detect loops on a background thread while the next frames are tracked.
             Each keyframe enters the pose graph (odometry, its loops, the iSAM2 update) once its
@@ -162,7 +164,7 @@ class SlamSystem:
         loops: LoopClosureConfig | None, store: KeyframeStore | None = None, online: bool = True,
         descriptors: bool = False, timer: StageTimer | None = None, background_loops: bool = False,
         trim_memory: bool = False, refine: AlignConfig | EpipolarConfig | tuple[AlignConfig, EpipolarConfig] | None = None,
-        observer: SlamObserver | None = None,
+        observer: SlamObserver | None = None, retrieval: str = "descriptor",
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.front_end = front_end
@@ -188,7 +190,7 @@ class SlamSystem:
         self.graph_config = graph
         self.graph = PoseGraph(graph)
         # the detector's per-keyframe features live on disk beside spilled keyframes
-        self.detector = (LoopDetector(self.K, loops, spill_dir=self.store.loop_feature_dir)
+        self.detector = (LoopDetector(self.K, loops, spill_dir=self.store.loop_feature_dir, retrieval=retrieval)
                          if loops is not None else None)
         self._loop_worker = (
             ThreadPoolExecutor(1, thread_name_prefix="scslam-loops")

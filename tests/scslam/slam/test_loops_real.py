@@ -86,3 +86,19 @@ def test_no_false_loop_on_a_clip_played_back(played):
     # every accepted pose within 0.15 m and 10 degrees of the truth: 7-Scenes colour and depth are
     # not registered, which biases colour-based PnP by a few degrees (tests/backend/test_loop_closure.py)
     assert truth.precision == 1.0
+
+
+@pytest.mark.slow
+def test_feature_votes_through_the_system_on_the_played_back_clip(kitchen, played):
+    """``loops.descriptor: orb``: the detector ranks by ORB feature votes (no encoder descriptors
+    asked of the front end) and closes at least the loops of the default retrieval on the
+    played-back clip, every pose within 0.15 m and 10 degrees of the truth."""
+    seq, default, cfg = played
+    result, cfg_orb = run(seq, every=3, descriptor="orb")
+    assert cfg_orb.loops.descriptor == "orb"
+    assert all(r.candidate.score == int(r.candidate.score) for r in result.loops)  # vote counts, not cosines
+    truth = loop_truth(result.loops, [k.frame for k in result.keyframes], seq.gt_poses, cfg.loops.exclude_recent,
+                       1.0, 0.15, 10.0, INDOOR_REVISIT_M)
+    assert truth.precision == 1.0 and truth.recall >= 0.9
+    accepted = sum(r.candidate.accepted for r in result.loops)
+    assert accepted >= sum(r.candidate.accepted for r in default.loops)

@@ -1,0 +1,113 @@
+"""Loop retrieval by votes of the keyframes' ORB features (``loops.descriptor: orb``).
+
+A global descriptor sums a whole image into one vector: on the shared real footage the depth
+encoder's pooled features put every kitchen frame within a cosine of 0.95-0.99 of every other, and
+rank the HoloLens walk's return to its start (0.75 m, 45 degrees) 20th in the median. Local
+features keep what a revisit under another viewpoint shares, a few hundred corners seen again.
+So each keyframe's strongest :data:`VOTE_FEATURES` ORB descriptors (from the features the
+verification extracts anyway, at the input's own size) go into a faiss binary index; a query's
+descriptors each find their :data:`NEIGHBOURS` nearest stored ones within
+:data:`MAX_DISTANCE` bits, and every keyframe those come from gets one vote from that
+descriptor. Keyframes rank by their votes (``experiments/scripts/loop_retrieval.py`` measures
+the ranking against the ground-truth revisits).
+
+Only keyframes old enough to be candidates are in the index (the newest ``exclude_recent`` wait
+outside it): they look most like the query and would otherwise take its nearest neighbours.
+
+The index is exact (``IndexBinaryFlat``) until it holds :data:`IVF_AFTER` descriptors, then an
+inverted file (``IndexBinaryIVF``, :data:`IVF_LISTS` lists trained once on the descriptors held
+then, :data:`IVF_PROBES` of them searched), so a query's cost stops growing with the run. Memory:
+32 bytes and an 8-byte id per descriptor, 20 kB a keyframe (the features themselves spill to
+disk as before).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from backend.errors import BackendError
+
+#: strongest ORB descriptors (by detector response) of each keyframe in the index
+VOTE_FEATURES = 500
+#: nearest stored descriptors each query descriptor votes through
+NEIGHBOURS = 10
+#: largest Hamming distance (of 256 bits) of a neighbour that votes
+MAX_DISTANCE = 64
+#: descriptors in the index before it becomes an inverted file
+IVF_AFTER = 20_000
+#: the inverted file's lists, and how many of them a query searches
+IVF_LISTS = 256
+IVF_PROBES = 16
+
+
+def strongest(descriptors: np.ndarray, response: np.ndarray | None, n: int = VOTE_FEATURES) -> np.ndarray:
+    """The ``n`` descriptors with the highest detector response (all when there are fewer, or
+    the first ``n`` without responses), as a C-contiguous ``(m, 32) uint8`` array."""
+    d = np.asarray(descriptors, dtype=np.uint8).reshape(-1, 32)
+    if response is not None and len(response) == len(d) and len(d) > n:
+        d = d[np.argsort(-np.asarray(response), kind="stable")[:n]]
+    return np.ascontiguousarray(d[:n])
+
+
+class VoteIndex:
+    """Keyframes' binary descriptors, queried by votes.
+
+    ``add(descriptors)`` stores the next keyframe (positions 0, 1, ... in order of adding);
+    ``votes(descriptors)`` gives one vote count per stored keyframe.
+    """
+
+    def __init__(self, neighbours: int = NEIGHBOURS, max_distance: int = MAX_DISTANCE,
+                 ivf_after: int = IVF_AFTER, ivf_lists: int = IVF_LISTS, ivf_probes: int = IVF_PROBES) -> None:
+        try:
+            import faiss
+        except ImportError as exc:  # a dependency of the package: only a broken install lacks it
+            raise BackendError("loops.descriptor: orb needs faiss (pip install faiss-cpu)") from exc
+        self._faiss = faiss
+        self.neighbours, self.max_distance = int(neighbours), int(max_distance)
+        self._ivf_after, self._lists, self._probes = int(ivf_after), int(ivf_lists), int(ivf_probes)
+        self._index = faiss.IndexBinaryFlat(256)
+        self._owner = np.zeros(0, np.int64)  # keyframe position of each stored descriptor
+        self.keyframes = 0
+        self.inverted = False
+
+    def __len__(self) -> int:
+        return int(self._index.ntotal)
+
+    def add(self, descriptors: np.ndarray) -> None:
+        d = np.ascontiguousarray(np.asarray(descriptors, dtype=np.uint8).reshape(-1, 32))
+        if len(d):
+            self._index.add(d)
+            self._owner = np.concatenate([self._owner, np.full(len(d), self.keyframes, np.int64)])
+        self.keyframes += 1
+        if not self.inverted and len(self) >= self._ivf_after:
+            self._to_inverted_file()
+
+    def _to_inverted_file(self) -> None:
+        """Train an inverted file on every descriptor held and move them into it (in the same
+        order, so the owners stay valid)."""
+        faiss = self._faiss
+        codes = faiss.rev_swig_ptr(self._index.xb.data(), len(self) * 32)
+        codes = np.array(codes, dtype=np.uint8).reshape(-1, 32)
+        quantizer = faiss.IndexBinaryFlat(256)
+        ivf = faiss.IndexBinaryIVF(quantizer, 256, self._lists)
+        ivf.cp.seed = 0
+        ivf.train(codes)
+        ivf.add(codes)
+        ivf.nprobe = self._probes
+        self._index, self._quantizer, self.inverted = ivf, quantizer, True
+
+    def votes(self, descriptors: np.ndarray) -> np.ndarray:
+        """``(keyframes,)`` float: per stored keyframe, how many query descriptors have it among
+        their nearest neighbours (each descriptor votes at most once for a keyframe)."""
+        out = np.zeros(self.keyframes)
+        q = np.ascontiguousarray(np.asarray(descriptors, dtype=np.uint8).reshape(-1, 32))
+        if not len(q) or not len(self):
+            return out
+        k = min(self.neighbours, len(self))
+        dist, ids = self._index.search(q, k)
+        ok = (ids >= 0) & (dist <= self.max_distance)
+        rows = np.repeat(np.arange(len(q)), k).reshape(len(q), k)[ok]
+        owners = self._owner[ids[ok]]
+        pairs = np.unique(rows * self.keyframes + owners)  # one vote per (descriptor, keyframe)
+        np.add.at(out, pairs % self.keyframes, 1.0)
+        return out
