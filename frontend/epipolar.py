@@ -193,7 +193,9 @@ class EpipolarRefiner:
         Sampson distances (pixels) of the inliers under PoseNet's and the refined pose.
         """
         if full is not None:
-            kf_image, cur_image = (self._capped(image) for image in full)
+            # the keyframe's image is read only when a new keyframe is prepared: shrink it then alone
+            kf_image = full[0] if kf_key == self._kf_key else self._capped(full[0])
+            cur_image = self._capped(full[1])
         T0 = np.asarray(T_cur_kf, dtype=np.float64)
         self.calls += 1
         self.last_inliers, self.last_parallax = 0, math.nan

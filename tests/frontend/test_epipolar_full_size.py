@@ -153,6 +153,15 @@ def test_frames_wider_than_640_pixels_are_tracked_at_640(scene):
     assert out.accepted, out.reason
     assert np.allclose(ref.K, K_FULL)  # 640x192: the geometry of the shrunk frames
     assert rotation_angle_deg(out.T_cur_kf @ np.linalg.inv(T_true)) < 0.05
+    # the keyframe is shrunk once, when it is prepared; later frames against it shrink only
+    # themselves, and (without the chain, so each call sees the same input) get the same pose
+    ref = EpipolarRefiner(K, EpipolarConfig(chain=False), read_size=(W, H))
+    first = ref.refine(0, kf, depth, cur, _start(T_true, 1.0), full=(kf_wide, cur_wide))
+    shrunk, capped = [], ref._capped
+    ref._capped = lambda image: shrunk.append(image.shape) or capped(image)
+    again = ref.refine(0, kf, depth, cur, _start(T_true, 1.0), full=(kf_wide, cur_wide))
+    assert shrunk == [cur_wide.shape]
+    np.testing.assert_array_equal(again.T_cur_kf, first.T_cur_kf)
 
 
 def test_hybrid_keeps_a_right_posenet_against_an_essential_matrix_gone_wrong(scene, monkeypatch):
