@@ -84,3 +84,12 @@ def test_votes_find_the_kitchens_revisits(redkitchen_frame):
 def test_retrieval_must_be_named():
     with pytest.raises(BackendError, match="retrieval must be 'descriptor' or 'votes'"):
         LoopDetector(K, retrieval="bow")
+
+
+def test_without_faiss_the_error_says_what_to_install(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "faiss", None)  # as if it were not installed
+    with pytest.raises(BackendError, match=r"loops.descriptor: orb needs faiss \(pip install faiss-cpu\)"):
+        LoopDetector(K, retrieval="votes")
+    LoopDetector(K)  # the descriptor's retrieval does not need it
