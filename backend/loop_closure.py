@@ -214,26 +214,8 @@ class LoopDetector:
             (empty while the database holds no eligible keyframe).
         """
         index = int(index)
-        if index in self._ids:
-            raise BackendError(f"add_keyframe: keyframe {index} was already added")
         c = self.config
-        d = (
-            thumbnail_descriptor(image, c.thumbnail_size)
-            if descriptor is None
-            else _unit(descriptor)
-        )
-        if self._descriptors and d.shape != self._descriptors[0].shape:
-            raise BackendError(
-                f"add_keyframe({index}): descriptor has {d.shape[0]} entries, the database "
-                f"{self._descriptors[0].shape[0]}"
-            )
-        if pose is not None:
-            pose = as_pose(pose, f"add_keyframe({index}): pose")
-        K = None if K is None else as_intrinsics(K)
-        if self._ids and (pose is None) != (not self._poses):
-            raise BackendError(
-                f"add_keyframe({index}): give an odometry pose for every keyframe or for none"
-            )
+        d, pose, K = self._checked(index, image, descriptor, pose, K)
         feats = self._verifier.features(image, depth)
         path = None  # path length from the first keyframe to this one, by odometry
         if pose is not None:
@@ -244,10 +226,7 @@ class LoopDetector:
         eligible = len(self._ids) - int(c.exclude_recent)
         votes = None if self._votes is None else strongest(feats.descriptors, feats.response)
         if eligible > 0:
-            if self._votes is not None:
-                scores = self._votes.votes(votes)[:eligible]
-            else:
-                scores = np.stack(self._descriptors[:eligible]) @ d
+            scores = self._scores(d, votes, eligible)
             for k in self._pick(scores):
                 odometry = None
                 if pose is not None:
@@ -265,8 +244,38 @@ class LoopDetector:
         self._ids.append(index)
         self._descriptors.append(d)
         self._features.append(self._verifier.lift(feats, depth, K))
-        if votes is not None:  # into the index once old enough to be a candidate
-            self._pending.append(votes)
-            while len(self._pending) > int(c.exclude_recent):
-                self._votes.add(self._pending.pop(0))
+        if votes is not None:
+            self._queue_votes(votes)
         return records
+
+    def _checked(self, index: int, image: np.ndarray, descriptor: np.ndarray | None, pose: np.ndarray | None,
+                 K: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """``add_keyframe``'s inputs checked: ``(unit descriptor, pose, K)``."""
+        if index in self._ids:
+            raise BackendError(f"add_keyframe: keyframe {index} was already added")
+        d = thumbnail_descriptor(image, self.config.thumbnail_size) if descriptor is None else _unit(descriptor)
+        if self._descriptors and d.shape != self._descriptors[0].shape:
+            raise BackendError(
+                f"add_keyframe({index}): descriptor has {d.shape[0]} entries, the database "
+                f"{self._descriptors[0].shape[0]}"
+            )
+        if pose is not None:
+            pose = as_pose(pose, f"add_keyframe({index}): pose")
+        if self._ids and (pose is None) != (not self._poses):
+            raise BackendError(
+                f"add_keyframe({index}): give an odometry pose for every keyframe or for none"
+            )
+        return d, pose, None if K is None else as_intrinsics(K)
+
+    def _scores(self, d: np.ndarray, votes: np.ndarray | None, eligible: int) -> np.ndarray:
+        """The query's score against each of the ``eligible`` oldest keyframes: its feature votes
+        (``retrieval="votes"``), or the cosine of the global descriptors."""
+        if self._votes is not None:
+            return self._votes.votes(votes)[:eligible]
+        return np.stack(self._descriptors[:eligible]) @ d
+
+    def _queue_votes(self, votes: np.ndarray) -> None:
+        """Hold a keyframe's vote descriptors back until it is old enough to be a candidate."""
+        self._pending.append(votes)
+        while len(self._pending) > int(self.config.exclude_recent):
+            self._votes.add(self._pending.pop(0))
