@@ -6,9 +6,10 @@ by the cosine similarity of a global descriptor: a vector handed in by the calle
 pooled encoder features), or by default a small blurred, zero-mean, unit-norm grey thumbnail
 computed here; or, with ``retrieval="votes"``, by the votes of the keyframes' own ORB features
 (:mod:`backend.loop_retrieval`: a faiss index of each keyframe's strongest descriptors, which
-finds revisits under viewpoint change that a global descriptor misses). The best few candidates ``i`` are verified geometrically: ORB features of ``j``
-are matched to those of ``i`` (Lowe's ratio test), the matched features of ``i`` are lifted to 3-D
-with ``i``'s depth map, and ``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
+ranks revisits under viewpoint change that a global descriptor misses). The best few candidates
+``i`` are verified geometrically: ORB features of ``j`` are matched to those of ``i`` (Lowe's
+ratio test), the matched features of ``i`` are lifted to 3-D with ``i``'s depth map, and
+``cv2.solvePnPRansac`` estimates the pose of ``j`` in ``i``. Because
 the 3-D points carry ``i``'s depth units (network units for learned depth), the loop transform
 comes out in the same units as the odometry. PnP bends its rotation to absorb the learned depth's
 smooth errors, so the essential matrix of the same matches (:mod:`backend.loop_epipolar`), which
