@@ -243,19 +243,26 @@ class LoopDetector:
             self._path.append(path)
             self._poses.append(pose)
         self._ids.append(index)
-        self._descriptors.append(d)
+        if d is not None:
+            self._descriptors.append(d)
         self._features.append(self._verifier.lift(feats, depth, K))
         if votes is not None:
             self._queue_votes(votes)
         return records
 
     def _checked(self, index: int, image: np.ndarray, descriptor: np.ndarray | None, pose: np.ndarray | None,
-                 K: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """``add_keyframe``'s inputs checked: ``(unit descriptor, pose, K)``."""
+                 K: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """``add_keyframe``'s inputs checked: ``(unit descriptor, pose, K)``; no descriptor (None)
+        where retrieval is by votes."""
         if index in self._ids:
             raise BackendError(f"add_keyframe: keyframe {index} was already added")
-        d = thumbnail_descriptor(image, self.config.thumbnail_size) if descriptor is None else _unit(descriptor)
-        if self._descriptors and d.shape != self._descriptors[0].shape:
+        if self._votes is not None:
+            d = None
+        elif descriptor is None:
+            d = thumbnail_descriptor(image, self.config.thumbnail_size)
+        else:
+            d = _unit(descriptor)
+        if d is not None and self._descriptors and d.shape != self._descriptors[0].shape:
             raise BackendError(
                 f"add_keyframe({index}): descriptor has {d.shape[0]} entries, the database "
                 f"{self._descriptors[0].shape[0]}"
@@ -268,7 +275,7 @@ class LoopDetector:
             )
         return d, pose, None if K is None else as_intrinsics(K)
 
-    def _scores(self, d: np.ndarray, votes: np.ndarray | None, eligible: int) -> np.ndarray:
+    def _scores(self, d: np.ndarray | None, votes: np.ndarray | None, eligible: int) -> np.ndarray:
         """The query's score against each of the ``eligible`` oldest keyframes: its feature votes
         (``retrieval="votes"``), or the cosine of the global descriptors."""
         if self._votes is not None:

@@ -92,13 +92,12 @@ class VoteIndex:
         faiss = self._faiss
         codes = faiss.rev_swig_ptr(self._index.xb.data(), len(self) * 32)
         codes = np.array(codes, dtype=np.uint8).reshape(-1, 32)
-        quantizer = faiss.IndexBinaryFlat(256)
-        ivf = faiss.IndexBinaryIVF(quantizer, 256, self._lists)
+        ivf = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(256), 256, self._lists)  # keeps its quantizer alive
         ivf.cp.seed = 0
         ivf.train(codes)
         ivf.add(codes)
         ivf.nprobe = self._probes
-        self._index, self._quantizer, self.inverted = ivf, quantizer, True
+        self._index, self.inverted = ivf, True
 
     def votes(self, descriptors: np.ndarray) -> np.ndarray:
         """``(keyframes,)`` float: per stored keyframe, how many query descriptors have it among
@@ -109,9 +108,8 @@ class VoteIndex:
             return out
         k = min(self.neighbours, len(self))
         dist, ids = self._index.search(q, k)
-        ok = (ids >= 0) & (dist <= self.max_distance)
-        rows = np.repeat(np.arange(len(q)), k).reshape(len(q), k)[ok]
-        owners = self._owner[ids[ok]]
+        rows, cols = np.nonzero((ids >= 0) & (dist <= self.max_distance))
+        owners = self._owner[ids[rows, cols]]
         pairs = np.unique(rows * self.keyframes + owners)  # one vote per (descriptor, keyframe)
         np.add.at(out, pairs % self.keyframes, 1.0)
         return out

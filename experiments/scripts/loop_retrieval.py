@@ -34,6 +34,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
+from backend.loop_retrieval import strongest  # noqa: E402
+
 SHARED = REPO.parent / "shared" / "data"
 
 
@@ -59,17 +61,14 @@ def load(sequence: str, step: int, played_back: bool):
 
 def revisits(order, poses, gap, radius, angle):
     """query position q -> set of database positions p < q - gap (in ``order``) that are true revisits."""
+    from scslam.evaluation.loops import revisit_pairs
+
     truth = {}
     for q in range(len(order)):
-        found = set()
-        for p in range(0, q - gap):
-            a, b = poses[order[p]], poses[order[q]]
-            rel = np.linalg.inv(a) @ b
-            ang = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1)))
-            if np.linalg.norm(rel[:3, 3]) <= radius and ang <= angle:
-                found.add(p)
-        if found:
-            truth[q] = found
+        earlier = np.arange(0, max(0, q - gap))
+        hit = revisit_pairs(poses, [order[p] for p in earlier], [order[q]] * len(earlier), radius, angle)
+        if hit.any():
+            truth[q] = set(earlier[hit].tolist())
     return truth
 
 
@@ -146,13 +145,10 @@ def main() -> None:
             else:  # orb_vote
                 dbs, owner = [], []
                 for p in cands:
-                    des, resp = feats[order[p]]
-                    keep = np.argsort(-resp)[:args.vote_features]
-                    dbs.append(des[keep])
-                    owner.append(np.full(len(keep), p))
+                    dbs.append(strongest(*feats[order[p]], args.vote_features))
+                    owner.append(np.full(len(dbs[-1]), p))
                 db, owner = np.concatenate(dbs), np.concatenate(owner)
-                dq, rq = feats[order[q]]
-                dq = dq[np.argsort(-rq)[:args.vote_features]]
+                dq = strongest(*feats[order[q]], args.vote_features)
                 m = matcher.knnMatch(dq, db, k=args.k)
                 votes = np.zeros(len(cands))
                 for row in m:
