@@ -264,12 +264,18 @@ def _lk_checked(src_gray: np.ndarray, gray: np.ndarray, src: np.ndarray, guess: 
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(src_gray, gray, src, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
     if p1 is None:
         return None, np.zeros(len(src), bool)
-    p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, src_gray, p1, src.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                                           **lk)
+    ok = st1.reshape(-1) == 1
+    # back again only where the forward track converged (the rest fail either way; each point is
+    # tracked on its own, so the others' results are the same)
+    fwd = np.flatnonzero(ok)
+    if len(fwd):
+        p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, src_gray, p1[fwd], src[fwd], flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                               **lk)
+        back_ok = st2.reshape(-1) == 1
+        back_ok &= np.linalg.norm(p0r.reshape(-1, 2) - src[fwd].reshape(-1, 2), axis=1) < cfg.fb_threshold
+        ok[fwd] = back_ok
     H, W = gray.shape
-    a, b, back = src.reshape(-1, 2), p1.reshape(-1, 2), p0r.reshape(-1, 2)
-    ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1)
-    ok &= np.linalg.norm(back - a, axis=1) < cfg.fb_threshold
+    b = p1.reshape(-1, 2)
     ok &= (b[:, 0] >= 0) & (b[:, 0] <= W - 1) & (b[:, 1] >= 0) & (b[:, 1] <= H - 1)
     return p1, ok
 
@@ -288,9 +294,16 @@ def _essential_pose(a: np.ndarray, b: np.ndarray, K: np.ndarray, Kinv: np.ndarra
                                    threshold=float(cfg.ransac_threshold))
     if E is None or E.shape != (3, 3):  # several solutions stacked, or none: degenerate
         return "no unique essential matrix"
+    # The cheirality test on RANSAC's inliers alone: recoverPose triangulates every point it is
+    # given for each of the four decompositions and counts those its mask keeps, so handing it
+    # only the inliers gives the same pose and inliers with less triangulation.
+    ransac = np.flatnonzero(mask.reshape(-1))
+    if len(ransac) < cfg.min_inliers:
+        return "too few inliers"
+    a, b = a[ransac], b[ransac]
     # distanceThresh: points farther than that many baselines count as behind the camera; the
     # default 50 drops every point of a hand-held camera that moved a few millimetres
-    _, R, t, mask, _ = cv2.recoverPose(E, a, b, K, distanceThresh=1e6, mask=mask.copy())
+    _, R, t, mask, _ = cv2.recoverPose(E, a, b, K, distanceThresh=1e6)
     inl = mask.reshape(-1) > 0
     if int(inl.sum()) < cfg.min_inliers:
         return "too few inliers"
