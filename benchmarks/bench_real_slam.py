@@ -21,7 +21,13 @@ Then the targets of the SLAM half, each marked held out or a training figure wit
 tuned on that sequence (:data:`TUNED`; the adaptation's own list is in ``bench_real_video.py``).
 
     .venv/bin/python benchmarks/bench_real_slam.py [--only 7scenes|kitti06|hololens]
-        [--reuse DIR] [--out DIR]
+        [--reuse DIR] [--out DIR] [--chance N]
+
+``--chance N`` runs each row N more times with a change that should not matter: the largest
+forward-backward tracking error kept (``tracker.epipolar.fb_threshold``) scaled by 1.002, 0.998,
+1.004, ... (which marginal tracks survive). The spread it prints is how far a figure moves by
+chance; a variant's figure inside it is not a measured difference (the SLAM half is chaotic: one
+loop more or less, or a keyframe earlier, moves a real run's ATE by several per cent).
 
 ``--reuse DIR`` takes each sequence's adapted weights from an earlier run folder
 ``DIR/<sequence>/adapt/adapted.pth`` (``bench_real_video.py``'s layout, or this benchmark's own
@@ -192,10 +198,63 @@ def targets(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    args = real_footage_args(__doc__, "runs/bench_real_slam",
-                             "take DIR/<sequence>/adapt/adapted.pth instead of adapting").parse_args()
+def chance_factor(k: int) -> float:
+    """The ``k``-th rerun's scale of ``tracker.epipolar.fb_threshold``: 1.002, 0.998, 1.004, 0.996, ..."""
+    step = 0.002 * ((k + 1) // 2)
+    return round(1.0 + step if k % 2 else 1.0 - step, 6)
+
+
+def reruns(name: str, label: str, overrides: dict, out: Path, weights: Path, n: int) -> list[dict]:
+    """``n`` reruns of a row with the weights it ran with (an adaptation is not repeated) and
+    ``tracker.epipolar.fb_threshold`` scaled by :func:`chance_factor`, each in ``out``'s sibling
+    ``<out>_chance<k>``."""
+    from scslam.config import Config
+
+    base = float(overrides.get("tracker.epipolar.fb_threshold", Config().tracker.epipolar.fb_threshold))
     rows = []
+    for k in range(1, n + 1):
+        varied = {**overrides, "tracker.epipolar.fb_threshold": base * chance_factor(k)}
+        rows.append(run_one(name, label, varied, out.with_name(f"{out.name}_chance{k}"), weights, adapt=False))
+        print(json.dumps({"chance": k, **{key: v for key, v in rows[-1].items() if key != "accepted_pairs"}}),
+              flush=True)
+    return rows
+
+
+def _span(values: list, fmt: str) -> str:
+    known = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    if not known:
+        return "n/a"
+    lo, hi = min(known), max(known)
+    return fmt.format(lo) if lo == hi else f"{fmt.format(lo)}-{fmt.format(hi)}"
+
+
+def chance_table(rows: list[dict], spreads: list[list[dict]]) -> str:
+    """Per row: the figure of the run itself, then the range over it and its reruns."""
+    head = ["sequence", "run", "optimised (range)", "loops accepted / true (range)", "recall (range)",
+            "mesh F-score 5 cm (range)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r, extra in zip(rows, spreads):
+        every = [r] + extra
+        lines.append("| " + " | ".join([
+            r["sequence"], r["run"],
+            f"{r['optimised']:.3f} m ({_span([x['optimised'] for x in every], '{:.3f}')})",
+            f"{r['accepted']} / {r['true']} ({_span([x['accepted'] for x in every], '{}')} / "
+            f"{_span([x['true'] for x in every], '{}')})",
+            f"{num(r['recall'], '{:.2f}')} ({_span([x['recall'] for x in every], '{:.2f}')})",
+            f"{num(fscores(r['map'])[0], '{:.2f}')} ({_span([fscores(x['map'])[0] for x in every], '{:.2f}')})",
+        ]) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = real_footage_args(__doc__, "runs/bench_real_slam", "take DIR/<sequence>/adapt/adapted.pth instead of adapting")
+    parser.add_argument("--chance", type=int, default=0, metavar="N",
+                        help="rerun each row N times with a change that should not matter, and print the spread")
+    args = parser.parse_args()
+    if args.chance < 0:
+        raise SystemExit(f"--chance {args.chance}: expected 0 or more reruns")
+    rows: list[dict] = []
+    spreads: list[list[dict]] = []  # per row: its reruns under --chance
     for name, overrides in chosen_sequences(args).items():
         adapted = None if args.reuse is None else args.reuse / name / "adapt" / "adapted.pth"
         if adapted is not None and not adapted.is_file():
@@ -204,17 +263,23 @@ def main() -> None:
                             args.out / name / "adapt", adapted or SHIPPED, adapt=adapted is None))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "accepted_pairs"}), flush=True)
         weights = Path(rows[-1]["weights"])
+        spreads.append(reruns(name, rows[-1]["run"], overrides, args.out / name / "adapt", weights, args.chance))
         # the played-back folder replaces the input; every other setting (--set) stays
         back = {**{k: v for k, v in overrides.items() if not k.startswith("data.")},
                 **played_back(name, overrides, args.out / name / "played_back_input")}
         rows.append(run_one(name, "played back", back, args.out / name / "played_back", weights, adapt=False))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "accepted_pairs"}), flush=True)
+        spreads.append(reruns(name, "played back", back, args.out / name / "played_back", weights, args.chance))
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment; "
           f"a true loop joins frames within {INDOOR_RADIUS_M:g} m indoors ({OUTDOOR_RADIUS_M:g} m on KITTI) "
           f"and {REVISIT_DEG:g} deg\n")
     print(table(rows))
     print()
     print(targets(rows))
+    if args.chance:
+        print(f"\nChance: each row and {args.chance} reruns with tracker.epipolar.fb_threshold scaled by "
+              f"{', '.join(f'{chance_factor(k):g}' for k in range(1, args.chance + 1))}\n")
+        print(chance_table(rows, spreads))
 
 
 if __name__ == "__main__":
