@@ -76,6 +76,8 @@ def main() -> None:
     ap.add_argument("run", type=Path)
     ap.add_argument("--weights", type=Path, required=True)
     ap.add_argument("--gap", type=int, default=10)
+    ap.add_argument("--held-back", action="store_true",
+                    help="score the shapes on the keyframes of the adaptation's held-back blocks only (the judge's frames)")
     args = ap.parse_args()
     torch.set_num_threads(2)
     r = KeptRun(args.run)
@@ -109,10 +111,13 @@ def main() -> None:
     label = r.cfg.data.kind == "7scenes"
     if label:
         from scslam.datasets.sevenscenes import read_depth_png
+    from scslam.training.judge import holdout_blocks
+
+    blocks = holdout_blocks(len(r.opt))
     rows = []
     for k, d_run, d_new in zip(r.kf, r.depths, scaled):
         f, g = k["frame"], k["frame"] + args.gap
-        if g >= len(r.opt):
+        if g >= len(r.opt) or (args.held_back and not any(f in b for b in blocks)):
             continue
         tri = triangulated(r, seq, f, g)
         if tri is None or len(tri[1]) < 30:
