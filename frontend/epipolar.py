@@ -271,7 +271,7 @@ def _lk_checked(src_gray: np.ndarray, gray: np.ndarray, src: np.ndarray, guess: 
     if len(fwd):
         p0r, st2, _ = cv2.calcOpticalFlowPyrLK(gray, src_gray, p1[fwd], src[fwd], flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
                                                **lk)
-        back_ok = st2.reshape(-1) == 1
+        back_ok = st2.reshape(-1) == 1  # src[fwd] again: LK may write its result into the start it was given
         back_ok &= np.linalg.norm(p0r.reshape(-1, 2) - src[fwd].reshape(-1, 2), axis=1) < cfg.fb_threshold
         ok[fwd] = back_ok
     H, W = gray.shape

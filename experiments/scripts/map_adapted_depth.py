@@ -58,13 +58,18 @@ def triangulated(r: KeptRun, seq, f: int, g: int, width: int = 320):
     return u0[keep], X[keep, 2], (width, H)
 
 
-def shape_error(depth: np.ndarray, uv: np.ndarray, z: np.ndarray, size) -> float:
-    """Median relative error of ``depth`` (any size) at ``uv`` (pixels at ``size``) against ``z``
-    after the median ratio between them."""
+def depth_at(depth: np.ndarray, uv: np.ndarray, size) -> np.ndarray:
+    """``depth`` (any size) at the pixels ``uv`` of an image of ``size`` (nearest)."""
     h, w = depth.shape
     u = np.clip(np.round((uv[:, 0] + 0.5) * w / size[0] - 0.5).astype(int), 0, w - 1)
     v = np.clip(np.round((uv[:, 1] + 0.5) * h / size[1] - 0.5).astype(int), 0, h - 1)
-    d = depth[v, u]
+    return depth[v, u]
+
+
+def shape_error(depth: np.ndarray, uv: np.ndarray, z: np.ndarray, size) -> float:
+    """Median relative error of ``depth`` (any size) at ``uv`` (pixels at ``size``) against ``z``
+    after the median ratio between them."""
+    d = depth_at(depth, uv, size)
     good = d > 0
     d, z = d[good], z[good]
     s = np.median(z / d)
@@ -94,19 +99,15 @@ def main() -> None:
     ratio = float(np.median([np.median(d) / np.median(cv2.resize(o, (w, h))) for d, o in zip(r.depths, other)]))
     show(f"{args.weights.name}'s depth, one scale for all (the median ratio {ratio:.3f})",
          r.score(r.fuse([(cv2.resize(o, (w, h)) * ratio).astype(np.float32) for o in other])))
+    # each keyframe's points, triangulated once: to the frame ``gap`` later (the last frame near the end)
+    tris = []
+    for k in r.kf:
+        g = min(k["frame"] + args.gap, len(r.opt) - 1)
+        tri = triangulated(r, seq, k["frame"], g) if g > k["frame"] else None
+        tris.append(tri if tri is not None and len(tri[1]) >= 30 else None)
     for name, depths in (("the run's depth", r.depths), (args.weights.name, scaled)):
-        fitted = []
-        for k, d in zip(r.kf, depths):
-            g = min(k["frame"] + args.gap, len(r.opt) - 1)
-            tri = triangulated(r, seq, k["frame"], g) if g > k["frame"] else None
-            s = 1.0
-            if tri is not None and len(tri[1]) >= 30:
-                uv, z, size = tri
-                hh, ww = d.shape
-                u = np.clip(np.round((uv[:, 0] + 0.5) * ww / size[0] - 0.5).astype(int), 0, ww - 1)
-                v = np.clip(np.round((uv[:, 1] + 0.5) * hh / size[1] - 0.5).astype(int), 0, hh - 1)
-                s = float(np.median(z / d[v, u]))
-            fitted.append((d * s).astype(np.float32))
+        fitted = [(d * (1.0 if tri is None else float(np.median(tri[1] / depth_at(d, tri[0], tri[2]))))).astype(np.float32)
+                  for d, tri in zip(depths, tris)]
         show(f"{name}, each keyframe scaled to its points triangulated with the run's poses", r.score(r.fuse(fitted)))
     label = r.cfg.data.kind == "7scenes"
     if label:
@@ -115,12 +116,9 @@ def main() -> None:
 
     blocks = holdout_blocks(len(r.opt))
     rows = []
-    for k, d_run, d_new in zip(r.kf, r.depths, scaled):
-        f, g = k["frame"], k["frame"] + args.gap
-        if g >= len(r.opt) or (args.held_back and not any(f in b for b in blocks)):
-            continue
-        tri = triangulated(r, seq, f, g)
-        if tri is None or len(tri[1]) < 30:
+    for k, d_run, d_new, tri in zip(r.kf, r.depths, scaled, tris):
+        f = k["frame"]
+        if f + args.gap >= len(r.opt) or tri is None or (args.held_back and not any(f in b for b in blocks)):
             continue
         uv, z, size = tri
         row = [shape_error(d_run, uv, z, size), shape_error(d_new, uv, z, size)]

@@ -30,6 +30,9 @@ from backend.mapping import TSDFMap
 from frontend.geometry import scale_intrinsics
 from scslam.datasets import open_from_config
 
+#: least local standard deviation (intensities in [0, 1]) of a pixel whose stereo depth is kept
+MIN_STD = 0.02
+
 
 def box(x: torch.Tensor, k: int) -> torch.Tensor:
     return F.avg_pool2d(x, k, stride=1, padding=k // 2, count_include_pad=False)
@@ -143,19 +146,18 @@ def main() -> None:
             out.append((img, d, c, s, K, Ti))
         print(f"sweep with the {source} poses: {time.perf_counter() - t0:.1f} s for {len(out)} keyframes", flush=True)
         for mc in args.max_cost:
-            for min_std in (0.02,):
-                tsdf = TSDFMap(TSDFConfig())
-                kept = []
-                for img, d, c, s, K, T in out:
-                    m = (d > 0) & (c < mc) & (s > min_std)
-                    kept.append(m.mean())
-                    tsdf.integrate(img, np.where(m, d, 0).astype(np.float32), K, T)
-                show(f"stereo, {source} poses, cost < {mc}, std > {min_std} (kept {np.mean(kept):.0%})",
-                     r.score(tsdf.extract_mesh().vertices))
+            tsdf = TSDFMap(TSDFConfig())
+            kept = []
+            for img, d, c, s, K, T in out:
+                m = (d > 0) & (c < mc) & (s > MIN_STD)
+                kept.append(m.mean())
+                tsdf.integrate(img, np.where(m, d, 0).astype(np.float32), K, T)
+            show(f"stereo, {source} poses, cost < {mc}, std > {MIN_STD} (kept {np.mean(kept):.0%})",
+                 r.score(tsdf.extract_mesh().vertices))
         # stereo where confident, the learned depth (scaled to the stereo's median ratio) elsewhere
         tsdf = TSDFMap(TSDFConfig())
         for (img, d, c, s, K, T), dnet in zip(out, r.depths):
-            m = (d > 0) & (c < 0.2) & (s > 0.02)
+            m = (d > 0) & (c < 0.2) & (s > MIN_STD)
             dn = cv2.resize(dnet, (d.shape[1], d.shape[0]), interpolation=cv2.INTER_LINEAR)
             ratio = float(np.median(d[m] / dn[m])) if m.sum() > 100 else 1.0
             tsdf.integrate(img, np.where(m, d, dn * ratio).astype(np.float32), K, T)
