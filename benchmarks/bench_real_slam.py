@@ -128,14 +128,44 @@ def played_back(name: str, overrides: dict, folder: Path) -> dict:
             "data.ground_truth": str(folder / "poses.txt")}
 
 
-def run_one(name: str, label: str, overrides: dict, out: Path, weights: Path, adapt: bool) -> dict:
+def seed_adaptation(adapted: Path, out: Path) -> Path | None:
+    """Copy an earlier run's adaptation (``adapted.pth``, its record and, after a refusal, the depth
+    network the map may use) into the run folder ``out``, so that ``scslam run --adapt`` there
+    reuses it as a user's rerun would; the source weights it was adapted from, or None where
+    ``adapted`` has no record beside it (then it is run as plain weights)."""
+    import shutil
+
+    from scslam.training.adapt_record import ADAPT_RECORD_SUFFIX, map_depth_path
+
+    record_file = adapted.with_suffix(ADAPT_RECORD_SUFFIX)
+    if adapted.name != "adapted.pth" or not record_file.is_file():
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    for f in (adapted, record_file, map_depth_path(adapted)):
+        if f.is_file() and f.resolve() != (out / f.name).resolve():
+            shutil.copyfile(f, out / f.name)
+    return Path(json.loads(record_file.read_text())["source_weights"])
+
+
+def run_one(name: str, label: str, overrides: dict, out: Path, weights: Path, adapt: bool,
+            reuse_adaptation: bool = True) -> dict:
+    """One run. With ``adapt`` the networks are adapted first; given an earlier run's
+    ``adapted.pth`` (with its record) and ``reuse_adaptation``, the run reuses that adaptation
+    instead (and so the map's depth after a refusal, :mod:`scslam.app.map_depth`); without it
+    (another input, such as the played-back frames) the file is run as plain weights."""
     from scslam.app.run import run_slam
     from scslam.trajectory import read_kitti_poses
 
     cfg = config(overrides)
     t0 = time.perf_counter()
-    res = run_slam(cfg, out, weights=weights, overwrite=True,
-                   adapt={"reuse": False, "stage": lambda line: print(f"  {name}: {line}", flush=True)} if adapt else False)
+    source = None if adapt or not reuse_adaptation else seed_adaptation(Path(weights), out)
+    say = {"stage": lambda line: print(f"  {name}: {line}", flush=True)}
+    if source is not None:
+        res = run_slam(cfg, out, weights=source, overwrite=True, adapt={"reuse": True, **say})
+        if not res.adaptation or not res.adaptation.get("reused"):
+            raise SystemExit(f"{weights}: the adaptation was not reused (other input or adapt.* settings)")
+    else:
+        res = run_slam(cfg, out, weights=weights, overwrite=True, adapt={"reuse": False, **say} if adapt else False)
     gt = read_kitti_poses(res.out_dir / "ground_truth.txt")
     row = {"sequence": name, "run": label, "seconds": time.perf_counter() - t0, "frames": res.frames,
            "posenet_f2f": ate_of(res.metrics, "frame_to_frame"), "optimised": ate_of(res.metrics, "optimised"),
@@ -267,7 +297,8 @@ def main() -> None:
         # the played-back folder replaces the input; every other setting (--set) stays
         back = {**{k: v for k, v in overrides.items() if not k.startswith("data.")},
                 **played_back(name, overrides, args.out / name / "played_back_input")}
-        rows.append(run_one(name, "played back", back, args.out / name / "played_back", weights, adapt=False))
+        rows.append(run_one(name, "played back", back, args.out / name / "played_back", weights, adapt=False,
+                            reuse_adaptation=False))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "accepted_pairs"}), flush=True)
         spreads.append(reruns(name, "played back", back, args.out / name / "played_back", weights, args.chance))
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment; "

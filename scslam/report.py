@@ -297,7 +297,9 @@ def _adaptation_line(adapted: Mapping[str, Any]) -> str:
     verdict = (f"; judge's error on held-back frames {judged['source']['error']:.3f} with the source weights, "
                f"{judged['adapted']['error']:.3f} adapted" if judged.get("source") and judged.get("adapted") else "")
     if adapted.get("source_kept"):
-        return f"- adaptation not used ({how}{verdict}): the source weights, unchanged"
+        choice = adapted.get("map_depth_choice")
+        map_line = f"\n- map depth: {choice['why']}" if choice else ""
+        return f"- adaptation not used ({how}{verdict}): the source weights, unchanged{map_line}"
     return (f"- adapted to this input ({adapted['steps']} steps, {how}): photometric loss "
             f"{adapted['photo_before']:.4f} before, {adapted['photo_after']:.4f} after{verdict}; "
             f"weights {Path(adapted['weights']).name}")

@@ -70,7 +70,14 @@ def adaptation_lines(adaptation: dict) -> list[str]:
         verdict = (f"; judge on held-back frames: error {judged['source']['error']:.3f} with the source weights, "
                    f"{judged['adapted']['error']:.3f} adapted")
     if adaptation.get("source_kept"):
-        return [f"adaptation not used ({how}{verdict}): the run uses the source weights unchanged"]
+        lines = [f"adaptation not used ({how}{verdict}): the run uses the source weights unchanged"]
+        choice = adaptation.get("map_depth_choice")
+        if choice:
+            lines.append(f"map depth: {choice['why']}")
+        elif adaptation.get("map_depth"):
+            lines.append(f"the refused depth network is kept for the map alone: {adaptation['map_depth']} "
+                         "(scslam run --adapt on this input uses it where the held-back keyframes prefer it)")
+        return lines
     line = (f"adapted: {adaptation['steps']} steps, {how}; photometric loss {adaptation['photo_before']:.4f} -> "
             f"{adaptation['photo_after']:.4f} on {adaptation['frames']} frames{verdict}; weights {adaptation['weights']}")
     return [line]

@@ -207,14 +207,29 @@ class SlamResult(Solution):
         return self._inputs is not None and self._inputs.config is not None and bool(self.keyframes)
 
     def write_map(self, mesh_path: str | os.PathLike, cloud_path: str | os.PathLike,
-                  cancel: Callable[[], bool] | None = None) -> MapSummary:
+                  cancel: Callable[[], bool] | None = None,
+                  depth_for: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None) -> MapSummary:
         """Fuse the map straight into ``mesh_path`` and ``cloud_path`` (binary PLY), submap by
         submap, without holding it in memory (:func:`~scslam.slam.mapping.build_map`); ``cancel``,
-        asked before each keyframe, stops it with :class:`~scslam.slam.mapping.MapCancelled`."""
+        asked before each keyframe, stops it with :class:`~scslam.slam.mapping.MapCancelled`;
+        ``depth_for(id, image, depth)`` gives the depth to fuse instead of the keyframe's own."""
         inputs, config = self._map_inputs()
         return build_map(self.keyframes, inputs.store, self.keyframe_poses, self.keyframe_scales, inputs.K,
                          inputs.image_size, config, Path(mesh_path), Path(cloud_path), inputs.every,
-                         inputs.max_blocks, cancel)
+                         inputs.max_blocks, cancel, depth_for)
+
+    def keyframe_data(self, keyframe_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """A keyframe's stored ``(image (H, W, 3) uint8, depth (h, w) float32)``: the image at
+        :attr:`map_intrinsics`' size, the depth in network units at the network's size."""
+        inputs, _ = self._map_inputs()
+        return inputs.store.load(keyframe_id)
+
+    @property
+    def map_intrinsics(self) -> tuple[np.ndarray, tuple[int, int]]:
+        """``(K (3, 3), (W, H))`` of the keyframes' stored images."""
+        inputs, _ = self._map_inputs()
+        w, h = inputs.image_size
+        return np.asarray(inputs.K, np.float64), (int(w), int(h))
 
 
 class Slam:

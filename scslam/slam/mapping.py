@@ -140,16 +140,21 @@ def fuse_map(
     scales: Mapping[int, float], K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig,
     mesh: GeometrySink, cloud: GeometrySink, every: int = 1, max_blocks: int = 0,
     cancel: Callable[[], bool] | None = None,
+    depth_for: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> MapSummary:
     """Fuse every ``every``-th of ``keyframes`` (images and depths from ``store``) with the
     optimised ``poses`` (``T_world_kf (4, 4)``) and Sim(3) ``scales`` by id into ``mesh`` and
     ``cloud`` (see :class:`SubmapFusion`). ``cancel``, asked before each keyframe and before the
-    last submap is closed, stops the fusion with :class:`MapCancelled` when it returns True."""
+    last submap is closed, stops the fusion with :class:`MapCancelled` when it returns True.
+    ``depth_for(id, image, depth)``, where given, returns the depth fused instead of the stored one
+    (in the same units)."""
     fusion = SubmapFusion(K, image_size, config, mesh, cloud, max_blocks)
     for kf in keyframes[:: max(1, int(every))]:
         if cancel is not None and cancel():
             raise MapCancelled("map fusion cancelled")
         image, depth = store.load(kf.id)
+        if depth_for is not None:
+            depth = depth_for(kf.id, image, depth)
         fusion.integrate(image, depth, poses[kf.id], scales.get(kf.id, 1.0))
     if cancel is not None and cancel():  # before the last submap's mesh is extracted
         raise MapCancelled("map fusion cancelled")
@@ -161,6 +166,7 @@ def build_map(
     scales: Mapping[int, float], K: np.ndarray, image_size: tuple[int, int], config: TSDFConfig,
     mesh_path: Path, cloud_path: Path, every: int = 1, max_blocks: int = 0,
     cancel: Callable[[], bool] | None = None,
+    depth_for: Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> MapSummary:
     """:func:`fuse_map` into binary PLY files ``mesh_path`` and ``cloud_path`` (written part by
     part, then renamed into place).
@@ -174,10 +180,11 @@ def build_map(
         max_blocks: voxel blocks per submap (0: one volume for all keyframes).
         cancel: asked before each keyframe; True stops with :class:`MapCancelled`, and neither
             file nor any temporary file of theirs is left.
+        depth_for: ``(id, image, depth) -> depth`` fused instead of the stored depth (None: the stored).
     """
     with PlyWriter(mesh_path, faces=True) as mesh, PlyWriter(cloud_path) as cloud:
         return fuse_map(keyframes, store, poses, scales, K, image_size, config, mesh, cloud, every, max_blocks,
-                        cancel)
+                        cancel, depth_for)
 
 
 @dataclass

@@ -51,6 +51,7 @@ from scslam.training.adapt_record import (  # noqa: F401 - ADAPT_META_KEY re-exp
     adaptation_record,
     file_sha256,
     find_reusable,
+    map_depth_path,
     write_adapted_weights,
 )
 from scslam.training.motion import (
@@ -140,6 +141,9 @@ class _Adaptation:
         self.score: Any = None
         #: What the record keeps of the judge (``adapted.json`` ``judge``).
         self.judge_record: dict | None = None
+        #: The depth network's weights when the final verdict refused the adaptation (the map
+        #: may still use them: :func:`scslam.training.adapt_record.write_adapted_weights`).
+        self.depth_candidate: dict | None = None
 
     def state(self) -> list[dict]:
         """A copy of both networks' weights and buffers (depth, pose)."""
@@ -347,6 +351,8 @@ def adapt_weights(
     record = adaptation_record(job, cfg, weights, seq, seconds)
     write_adapted_weights(job, record, weights, out)
     record["weights_sha256"] = file_sha256(out)
+    candidate = map_depth_path(out)
+    record["map_depth"] = candidate.name if candidate.is_file() else None
     write_json(out.with_suffix(ADAPT_RECORD_SUFFIX), record)
     before, after = record["photo_before"], record["photo_after"]
     return AdaptResult(out, record, photo_before=math.nan if before is None else before,

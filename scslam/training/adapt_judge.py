@@ -92,6 +92,9 @@ def final_judgement(job: Any, source: Any, source_state: list[dict]) -> None:
                          f"{MAX_DIRECTION_DEG:.0f} at most), so they do not track the input and cannot be shown to "
                          "help; the source weights are kept")
     if not kept:
+        # the refused networks' depth stays on offer for the map alone (scslam.app.map_depth
+        # uses it only where points triangulated with the run's own poses agree with it better)
+        job.depth_candidate = {k: v.detach().clone() for k, v in job.depth_net.state_dict().items()}
         job.restore(source_state)
         for p in job.phases:
             p["kept"] = False

@@ -20,6 +20,8 @@ from scslam.errors import ConfigError
 ADAPT_META_KEY = "adapted"
 #: Suffix of the record beside the adapted weights (``adapted.pth`` -> ``adapted.json``).
 ADAPT_RECORD_SUFFIX = ".json"
+#: Beside a refused adaptation's file (the source weights): its depth network, for the map alone.
+MAP_DEPTH_SUFFIX = ".map_depth.pth"
 
 
 def file_sha256(path: str | os.PathLike) -> str:
@@ -123,16 +125,34 @@ def write_adapted_weights(job: Any, record: dict, weights: Path, out: Path) -> N
     from frontend.networks.checkpoints import save_checkpoint
     from scslam.training.adapt_judge import copy_file
 
-    if record["source_kept"]:
-        copy_file(weights, out)
-        return
     size = job.size
     meta = {"width": size[0], "height": size[1], "mean": job.depth_meta.get("mean"),
             "std": job.depth_meta.get("std"),
             ADAPT_META_KEY: {k: record[k] for k in ("sequence", "frames", "source_sha256", "steps",
                                                     "photo_before", "photo_after")}}
-    save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net},
-                    {k: v for k, v in meta.items() if v is not None})
+    meta = {k: v for k, v in meta.items() if v is not None}
+    candidate = map_depth_path(out)
+    candidate.unlink(missing_ok=True)  # an earlier adaptation's, of other weights
+    if record["source_kept"]:
+        copy_file(weights, out)
+        state = getattr(job, "depth_candidate", None)
+        if state is not None:  # the refused depth network, for the map alone
+            current = {k: v.detach().clone() for k, v in job.depth_net.state_dict().items()}
+            job.depth_net.load_state_dict(state)
+            try:
+                save_checkpoint(candidate, {"depth": job.depth_net}, meta)
+            finally:
+                job.depth_net.load_state_dict(current)
+        return
+    save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net}, meta)
+
+
+def map_depth_path(out: str | os.PathLike) -> Path:
+    """Where a refused adaptation's depth network goes beside the adapted weights ``out``
+    (``adapted.pth`` -> ``adapted.map_depth.pth``): the run's map may use it
+    (:mod:`scslam.app.map_depth`); its trajectory never does."""
+    out = Path(out)
+    return out.with_name(out.stem + MAP_DEPTH_SUFFIX)
 
 
 @dataclass
@@ -159,6 +179,14 @@ class AdaptResult:
     seconds: float = 0.0
     warnings: list[str] = field(default_factory=list)
 
+    @property
+    def map_depth(self) -> Path | None:
+        """A refused adaptation's depth network (:func:`map_depth_path`), which the run's map
+        may use; None where the adaptation was kept or none was written."""
+        name = self.record.get("map_depth")
+        path = None if not name else Path(self.weights).with_name(str(name))
+        return path if path is not None and path.is_file() else None
+
     def summary(self) -> dict:
         """What a run reports of it (``metrics.json`` ``run.adaptation``)."""
         rec = self.record
@@ -166,4 +194,5 @@ class AdaptResult:
                 "frames": rec.get("frames"), "steps": rec.get("steps"), "seconds": rec.get("seconds"),
                 "photo_before": self.photo_before, "photo_after": self.photo_after,
                 "teacher": rec.get("settings", {}).get("teacher"), "phases": rec.get("phases"),
-                "judge": rec.get("judge"), "source_kept": bool(rec.get("source_kept", False))}
+                "judge": rec.get("judge"), "source_kept": bool(rec.get("source_kept", False)),
+                "map_depth": None if self.map_depth is None else str(self.map_depth)}

@@ -265,7 +265,10 @@ def test_the_depth_phase_trains_the_depth_alone_with_the_last_teachers_poses(cli
     monkeypatch.setattr(adapt_module._Adaptation, "depth_phase", recorded)
     cfg = clip_config(clip, steps=2)
     cfg.adapt.depth_steps = 3
+    stale = tmp_path / "a.map_depth.pth"  # an earlier refused adaptation's, at the same place
+    stale.write_bytes(b"stale")
     res = adapt_weights(cfg, SHIPPED, tmp_path / "a.pth")
+    assert not stale.exists() and res.map_depth is None and res.record["map_depth"] is None  # kept: no candidate
     phases = res.record["phases"]
     assert [p["name"] for p in phases] == ["photometric", "pose_fit", "pose_fit", "depth"]
     depth = phases[-1]

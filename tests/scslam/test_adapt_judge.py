@@ -146,6 +146,18 @@ def test_a_refused_adaptation_gives_the_run_without_adaptation(clip, tmp_path, m
     for name in ("trajectory_f2f.txt", "trajectory_opt.txt"):
         np.testing.assert_array_equal(np.loadtxt(tmp_path / "plain" / name), np.loadtxt(tmp_path / "adapted" / name))
     assert plain.metrics["run"]["network_size"] == adapted.metrics["run"]["network_size"] == [224, 64]
+    # the refused depth network stays beside it for the map alone, which takes it only where the
+    # held-back keyframes' triangulated points say its shape is better (scslam.app.map_depth)
+    candidate = tmp_path / "adapted" / "adapted.map_depth.pth"
+    assert adapted.adaptation["map_depth"] == str(candidate) and candidate.is_file()
+    from frontend.inference import DepthPredictor
+
+    assert DepthPredictor.from_weights(candidate).size == (416, 128)  # the adaptation's size: the frames' own
+    choice = adapted.adaptation["map_depth_choice"]
+    assert choice["source"] in ("run", "adaptation") and choice["why"]
+    assert adapted.metrics["run"]["adaptation"]["map_depth_choice"] == choice
+    if choice["source"] == "run":  # the map is then the run's without adaptation, too
+        assert (tmp_path / "plain" / "mesh.ply").read_bytes() == (tmp_path / "adapted" / "mesh.ply").read_bytes()
 
 
 @pytest.mark.slow
@@ -173,13 +185,22 @@ def _score(rotation: float, direction: float, pairs: int = 40) -> judge.Trajecto
 def test_the_final_verdict_needs_a_better_score_and_a_trajectory_that_tracks(source, adapted, kept, why):
     from types import SimpleNamespace
 
+    import torch
+
     from scslam.training import adapt_judge
 
     restored = []
+    depth_net = torch.nn.Linear(2, 1)
     job = SimpleNamespace(score=adapted, judge_record={}, notes=[], phases=[{"kept": True}],
-                          restore=restored.append)
+                          restore=restored.append, depth_net=depth_net, depth_candidate=None)
     adapt_judge.final_judgement(job, source, ["source state"])
     assert job.judge_record["kept"] is kept and job.phases[0]["kept"] is kept
     assert restored == ([] if kept else [["source state"]])
+    # a refused adaptation's depth network is kept aside (for the map alone), before the restore
+    if kept:
+        assert job.depth_candidate is None
+    else:
+        assert set(job.depth_candidate) == {"weight", "bias"}
+        assert torch.equal(job.depth_candidate["weight"], depth_net.weight.detach())
     if why:
         assert len(job.notes) == 1 and why in job.notes[0] and "the source weights are kept" in job.notes[0]

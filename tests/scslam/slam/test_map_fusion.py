@@ -75,3 +75,23 @@ def test_map_in_memory_equals_the_files(tmp_path):
     in_memory.write(tmp_path / "again.ply", tmp_path / "again_cloud.ply")
     assert (tmp_path / "again.ply").read_bytes() == (tmp_path / "mesh.ply").read_bytes()
     assert (tmp_path / "again_cloud.ply").read_bytes() == (tmp_path / "cloud.ply").read_bytes()
+
+
+def test_a_depth_given_for_each_keyframe_is_fused_instead_of_the_stored_one(tmp_path):
+    import open3d as o3d
+
+    records, store, poses, Kw = wall_keyframes(tmp_path, n=12)
+    scales = dict.fromkeys(poses, 1.0)
+    config = TSDFConfig(voxels_per_depth=64.0, max_depth=20.0)
+    seen = []
+
+    def nearer(kf_id, image, depth):  # the wall at 3 m instead of 5
+        seen.append((kf_id, image.shape, depth.shape))
+        return np.full_like(depth, 3.0)
+
+    build_map(records, store, poses, scales, Kw, (64, 48), config, tmp_path / "mesh.ply", tmp_path / "cloud.ply",
+              depth_for=nearer)
+    assert seen == [(k, (48, 64, 3), (48, 64)) for k in range(12)]
+    V = np.asarray(o3d.io.read_triangle_mesh(str(tmp_path / "mesh.ply")).vertices)
+    np.testing.assert_allclose(V[:, 2], 3.0, atol=0.2)
+    assert store.load(0)[1].mean() == pytest.approx(4.99, abs=1e-4)  # the stored depth (tilted wall) is left as it was
