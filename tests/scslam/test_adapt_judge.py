@@ -158,6 +158,18 @@ def test_a_refused_adaptation_gives_the_run_without_adaptation(clip, tmp_path, m
     assert adapted.metrics["run"]["adaptation"]["map_depth_choice"] == choice
     if choice["source"] == "run":  # the map is then the run's without adaptation, too
         assert (tmp_path / "plain" / "mesh.ply").read_bytes() == (tmp_path / "adapted" / "mesh.ply").read_bytes()
+    # a rerun reuses the adaptation and its depth network; with a verdict that always takes the
+    # candidate, its map is fused from the candidate's depth and the trajectory stays the same
+    from scslam.app import map_depth
+
+    monkeypatch.setattr(map_depth, "MARGIN", -1e9)
+    monkeypatch.setattr(map_depth, "MIN_PAIRS", 1)
+    again = run_slam(cfg, tmp_path / "adapted", weights=SHIPPED, overwrite=True, adapt={"stage": lines.append})
+    assert again.adaptation["reused"] is True and again.adaptation["map_depth_choice"]["source"] == "adaptation"
+    np.testing.assert_array_equal(np.loadtxt(tmp_path / "plain" / "trajectory_opt.txt"),
+                                  np.loadtxt(tmp_path / "adapted" / "trajectory_opt.txt"))
+    assert (tmp_path / "plain" / "mesh.ply").read_bytes() != (tmp_path / "adapted" / "mesh.ply").read_bytes()
+    assert "map depth: the refused adaptation's depth network" in (tmp_path / "adapted" / "report.md").read_text()
 
 
 @pytest.mark.slow
