@@ -70,6 +70,7 @@ TUNED: dict[str, tuple[str, ...]] = {
     "the adaptation (its recipe, the judge)": ("kitti06", "7scenes", "hololens"),
     "tracker.refine hybrid, tracker.epipolar.full_size, lost_rotation_deg 1.5": ("kitti06", "7scenes"),
     "keyframes from the refined turn (diagnosed on the walk's failed refinements)": ("hololens",),
+    "the map's depth after a refused adaptation (scslam.app.map_depth; built on the kitchen's refusal)": ("7scenes",),
 }
 
 
@@ -234,8 +235,10 @@ def chance_factor(k: int) -> float:
     return round(1.0 + step if k % 2 else 1.0 - step, 6)
 
 
-def reruns(name: str, label: str, overrides: dict, out: Path, weights: Path, n: int) -> list[dict]:
-    """``n`` reruns of a row with the weights it ran with (an adaptation is not repeated) and
+def reruns(name: str, label: str, overrides: dict, out: Path, weights: Path, n: int,
+           reuse_adaptation: bool = True) -> list[dict]:
+    """``n`` reruns of a row with the weights it ran with (an adaptation is reused, not repeated;
+    with ``reuse_adaptation`` off, as for the played-back input, the file is plain weights) and
     ``tracker.epipolar.fb_threshold`` scaled by :func:`chance_factor`, each in ``out``'s sibling
     ``<out>_chance<k>``."""
     from scslam.config import Config
@@ -244,7 +247,8 @@ def reruns(name: str, label: str, overrides: dict, out: Path, weights: Path, n: 
     rows = []
     for k in range(1, n + 1):
         varied = {**overrides, "tracker.epipolar.fb_threshold": base * chance_factor(k)}
-        rows.append(run_one(name, label, varied, out.with_name(f"{out.name}_chance{k}"), weights, adapt=False))
+        rows.append(run_one(name, label, varied, out.with_name(f"{out.name}_chance{k}"), weights, adapt=False,
+                            reuse_adaptation=reuse_adaptation))
         print(json.dumps({"chance": k, **{key: v for key, v in rows[-1].items() if key != "accepted_pairs"}}),
               flush=True)
     return rows
@@ -300,7 +304,8 @@ def main() -> None:
         rows.append(run_one(name, "played back", back, args.out / name / "played_back", weights, adapt=False,
                             reuse_adaptation=False))
         print(json.dumps({k: v for k, v in rows[-1].items() if k != "accepted_pairs"}), flush=True)
-        spreads.append(reruns(name, "played back", back, args.out / name / "played_back", weights, args.chance))
+        spreads.append(reruns(name, "played back", back, args.out / name / "played_back", weights, args.chance,
+                              reuse_adaptation=False))
     print(f"\n{cpu_model()}, {args.threads} threads, float32; ATE after 7-DoF alignment; "
           f"a true loop joins frames within {INDOOR_RADIUS_M:g} m indoors ({OUTDOOR_RADIUS_M:g} m on KITTI) "
           f"and {REVISIT_DEG:g} deg\n")
