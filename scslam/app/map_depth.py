@@ -2,21 +2,21 @@
 
 The adaptation's judge refuses networks whose trajectory does not agree better with the held-back
 frames' epipolar geometry; the run then tracks with the source weights. What it cannot see is the
-depth (``docs/adaptation.md``): on the kitchen the refused networks' depth made a map 2.5 times
-better (F-score at 5 cm) with the source run's own poses. So the refused depth network is written
-beside the adapted file (:func:`scslam.training.adapt_record.map_depth_path`), and this module
-decides, without labels, whether the map uses it:
+depth (``docs/adaptation.md``): on the kitchen the refused networks' depth, fused with the source
+run's own poses, nearly doubles the map's F-score. So the refused depth network is written beside
+the adapted file (:func:`scslam.training.adapt_record.map_depth_path`), and this module decides,
+without labels, whether the map uses it:
 
 1. On the keyframes of the adaptation's held-back blocks (frames it did not train on), corners of
    each keyframe are tracked into the two keyframes before and after it (Lucas-Kanade,
-   forward-backward checked) and triangulated with the run's own optimised poses (at least :data:`MIN_PARALLAX_DEG` of
-   parallax, :data:`MAX_REPROJECTION_PX` of reprojection error).
+   forward-backward checked) and triangulated with the run's own optimised poses (at least
+   :data:`MIN_PARALLAX_DEG` of parallax, at most :data:`MAX_REPROJECTION_PX` of reprojection error).
 2. Each depth's shape error on those points is the median relative error after one ratio (the
    depth's scale is not asked for); the candidate must be at least :data:`MARGIN` better than the
    run's own depth (median over at least :data:`MIN_PAIRS` keyframe pairs) to be used.
 3. Then every keyframe's map depth is the candidate's, times one scale for the whole run (the
-   median over the held-back keyframes of the run's depth median over the candidate's), so the map stays in the
-   trajectory's units. The trajectory itself is the run without adaptation.
+   median over the held-back keyframes of the run's depth median over the candidate's), so that
+   the map stays in the trajectory's units. The trajectory itself is the run without adaptation.
 """
 
 from __future__ import annotations
@@ -29,12 +29,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from scslam.training.adapt_judge import JUDGE_MARGIN
+
 #: Fewest held-back keyframe pairs with triangulated points for a verdict (else the run's depth).
 MIN_PAIRS = 5
 #: Fewest triangulated points in a pair for it to count.
 MIN_POINTS = 20
 #: The candidate's shape error must be this fraction below the run's depth's (the judge's margin).
-MARGIN = 0.02
+MARGIN = JUDGE_MARGIN
 #: Corners per keyframe, and the tracks' settings (pixels of the keyframe images as stored).
 CORNERS = 400
 LK_WINDOW = 11
