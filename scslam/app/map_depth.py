@@ -14,9 +14,11 @@ without labels, whether the map uses it:
 2. Each depth's shape error on those points is the median relative error after one ratio (the
    depth's scale is not asked for); the candidate must be at least :data:`MARGIN` better than the
    run's own depth (median over at least :data:`MIN_PAIRS` keyframe pairs) to be used.
-3. Then every keyframe's map depth is the candidate's, times one scale for the whole run (the
-   median over the held-back keyframes of the run's depth median over the candidate's), so that
-   the map stays in the trajectory's units. The trajectory itself is the run without adaptation.
+3. Then every keyframe's map depth is the candidate's, scaled to the keyframe's own points
+   triangulated with the run's poses and its neighbouring keyframes (so that the map is in the
+   trajectory's units; :class:`KeyframeScaledDepth`), or, where too few points are triangulated,
+   by the median of the other keyframes' scales. The trajectory itself is the run without
+   adaptation.
 """
 
 from __future__ import annotations
@@ -185,7 +187,8 @@ def verdict(errors: Sequence[tuple[float, float]], ratios: Sequence[float]) -> M
                f"pairs: {run_error:.3f} with the run's depth, {cand_error:.3f} with the refused adaptation's")
     if used:
         return MapDepthChoice("adaptation", len(errors), run_error, cand_error, better, scale,
-                              f"the refused adaptation's depth network (x {scale:.3g}); {figures}")
+                              "the refused adaptation's depth network (each keyframe scaled to its points "
+                              f"triangulated with the run's poses); {figures}")
     return MapDepthChoice("run", len(errors), run_error, cand_error, better, scale, f"the run's own; {figures}")
 
 
@@ -226,8 +229,46 @@ def map_depth(frames: Sequence[int], load: Callable[[int], tuple[np.ndarray, np.
                              [poses[k] for k in wanted], K, blocks)
     if choice.source != "adaptation":
         return choice, None
-    scale = np.float32(choice.scale)
-    return choice, lambda kf_id, image, depth: predict(image) * scale
+    return choice, KeyframeScaledDepth(predict, load, ids, poses, K, choice.scale)
+
+
+class KeyframeScaledDepth:
+    """``depth_for(id, image, depth)`` of the map: the candidate's depth of the keyframe, scaled to
+    its points triangulated with the run's poses and the keyframes before and after it (the
+    median ratio: the trajectory's own units). Keyframes with fewer than :data:`MIN_POINTS` such
+    points take the median of the others' scales (``fallback`` where none has enough). The scales
+    are measured in one pass over the keyframes when built (only the scales are kept);
+    :attr:`counts` says how many keyframes took which."""
+
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray], load: Callable[[int], tuple[np.ndarray, np.ndarray]],
+                 ids: Sequence[int], poses: Sequence[np.ndarray], K: np.ndarray, fallback: float) -> None:
+        self.predict = predict
+        measured = {kf_id: self._measure(k, list(ids), load, list(poses), K) for k, kf_id in enumerate(ids)}
+        known = [v for v in measured.values() if v is not None]
+        self.fallback = float(np.median(known)) if known else float(fallback)
+        self.scales = {kf_id: self.fallback if v is None else v for kf_id, v in measured.items()}
+        self.counts = {"triangulated": len(known), "fallback": len(measured) - len(known)}
+
+    def _measure(self, k: int, ids: list[int], load: Callable[[int], tuple[np.ndarray, np.ndarray]],
+                 poses: list[np.ndarray], K: np.ndarray) -> float | None:
+        image, _ = load(ids[k])
+        d = self.predict(image)
+        H, W = image.shape[:2]
+        at_image = d if d.shape == (H, W) else cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
+        ratios = []
+        for j in (k - 1, k + 1):
+            if 0 <= j < len(ids):
+                other, _ = load(ids[j])
+                uv, z = triangulated_points(image, other, K, np.linalg.inv(poses[j]) @ poses[k])
+                u = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, W - 1)
+                v = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
+                ratios.append(z / at_image[v, u])
+        r = np.concatenate(ratios) if ratios else np.zeros(0)
+        r = r[np.isfinite(r) & (r > 0)]
+        return float(np.median(r)) if len(r) >= MIN_POINTS else None
+
+    def __call__(self, kf_id: int, image: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        return self.predict(image) * np.float32(self.scales[kf_id])
 
 
 def _choose_in_runs(positions: Sequence[int], frames: Sequence[int], images: Sequence[np.ndarray],

@@ -221,6 +221,9 @@ def _write_map(run: _Run, result: SlamResult, stop: StopSignals) -> MapSummary |
                                    depth_for=depth_for)
     except MapCancelled:
         return None
+    counts = getattr(depth_for, "counts", None)
+    if counts is not None and run.adaptation and run.adaptation.get("map_depth_choice"):
+        run.adaptation["map_depth_choice"]["keyframe_scales"] = dict(counts)  # triangulated / fallback
     run.outputs["mesh"], run.outputs["cloud"] = run.out / "mesh.ply", run.out / "cloud.ply"
     return summary
 

@@ -109,3 +109,25 @@ def test_keyframes_are_paired_only_with_their_neighbours_across_gaps_in_what_is_
     choice = md._choose_in_runs(positions, pick(frames), pick(images), depths(tilted), depths(flat), pick(poses), K,
                                 [[20, 21], [50, 51]])
     assert choice.pairs == 2 + 2  # keyframe 2 with 0 and 1, keyframe 5 with 6 and 7
+
+
+def test_each_keyframe_of_the_map_is_scaled_to_its_points_triangulated_with_the_run_poses():
+    images, poses = _scene(6)
+    images[5] = np.full_like(images[5], 128)  # a blank frame: nothing to track, the others' median
+    store = {k: (im, np.ones((H, W), np.float32)) for k, im in enumerate(images)}
+    predicted = []
+
+    def predict(image):
+        predicted.append(image.shape)
+        return np.full((H // 2, W // 2), 0.25, np.float32)  # the right shape at an eighth of the scale
+
+    depth_for = md.KeyframeScaledDepth(predict, store.__getitem__, list(range(6)), poses, K, fallback=99.0)
+    assert depth_for.counts == {"triangulated": 5, "fallback": 1}  # 4 tracks into 3; the blank 5 into nothing
+    for k in range(5):
+        assert depth_for.scales[k] == pytest.approx(PLANE / 0.25, rel=0.03)
+    assert depth_for.scales[5] == pytest.approx(np.median([depth_for.scales[k] for k in range(5)]))
+    out = depth_for(2, images[2], store[2][1])
+    assert out.shape == (H // 2, W // 2) and np.median(out) == pytest.approx(PLANE, rel=0.03)
+    # with no keyframe measured, the verdict's scale
+    blank = {k: (np.full_like(im, 128), d) for k, (im, d) in store.items()}
+    assert md.KeyframeScaledDepth(predict, blank.__getitem__, list(range(6)), poses, K, 7.0).scales[0] == 7.0
