@@ -23,10 +23,12 @@ without labels, whether the map uses it:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -63,14 +65,20 @@ class MapDepthChoice:
     candidate_better: float
     scale: float
     why: str
+    #: Where the candidate is used: how many keyframes were scaled to their own triangulated
+    #: points and how many took the others' median (:class:`KeyframeScaledDepth`).
+    keyframe_scales: dict | None = None
 
     def to_dict(self) -> dict:
         def num(x: float) -> float | None:
             return None if not math.isfinite(x) else round(float(x), 5)
 
-        return {"source": self.source, "pairs": self.pairs, "run_error": num(self.run_error),
-                "candidate_error": num(self.candidate_error), "candidate_better": num(self.candidate_better),
-                "scale": num(self.scale), "why": self.why}
+        out = {"source": self.source, "pairs": self.pairs, "run_error": num(self.run_error),
+               "candidate_error": num(self.candidate_error), "candidate_better": num(self.candidate_better),
+               "scale": num(self.scale), "why": self.why}
+        if self.keyframe_scales is not None:
+            out["keyframe_scales"] = dict(self.keyframe_scales)
+        return out
 
 
 def triangulated_points(image_a: np.ndarray, image_b: np.ndarray, K: np.ndarray,
@@ -111,14 +119,25 @@ def triangulated_points(image_a: np.ndarray, image_b: np.ndarray, K: np.ndarray,
     return u0[keep], X[keep, 2]
 
 
+def _at_size(depth: np.ndarray, H: int, W: int) -> np.ndarray:
+    """``depth`` as float32 at ``H x W`` (bilinear where it is another size)."""
+    d = np.asarray(depth, np.float32)
+    return d if d.shape == (H, W) else cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
+
+
+def _depth_at(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """``depth (H, W)`` at the nearest pixels of ``uv (N, 2)`` (clipped into the image), float64."""
+    H, W = depth.shape
+    u = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, W - 1)
+    v = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
+    return depth[v, u].astype(np.float64)
+
+
 def shape_error(depth: np.ndarray, uv: np.ndarray, z: np.ndarray) -> float:
     """Median relative error of ``depth (H, W)`` at the pixels ``uv (N, 2)`` against the depths
     ``z (N,)``, after the one ratio that matches their medians (the scale is not scored); NaN
     where nothing valid is left."""
-    H, W = depth.shape
-    u = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, W - 1)
-    v = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
-    d = depth[v, u].astype(np.float64)
+    d = _depth_at(depth, uv)
     ok = np.isfinite(d) & (d > 0) & np.isfinite(z) & (z > 0)
     if not ok.any():
         return math.nan
@@ -147,17 +166,12 @@ def pair_errors(frames: Sequence[int], images: Sequence[np.ndarray], run_depths:
     ``(run's, candidate's)`` shape error of every pair, and each scored keyframe's ratio of the
     run's depth median over the candidate's."""
     H, W = images[0].shape[:2] if len(images) else (0, 0)
-
-    def at_image_size(d: np.ndarray) -> np.ndarray:
-        d = np.asarray(d, np.float32)
-        return d if d.shape == (H, W) else cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
-
     errors, ratios = [], []
     n = len(frames)
     for i in range(n):
         if not _held_back(int(frames[i]), blocks) or run_depths[i] is None or candidate_depths[i] is None:
             continue
-        own, cand = at_image_size(run_depths[i]), at_image_size(candidate_depths[i])
+        own, cand = _at_size(run_depths[i], H, W), _at_size(candidate_depths[i], H, W)
         if np.any(own > 0) and np.any(cand > 0):
             ratios.append(float(np.median(own[own > 0]) / np.median(cand[cand > 0])))
         for j in sorted({i + s for step in PAIR_STEPS for s in (-step, step)}):
@@ -229,7 +243,26 @@ def map_depth(frames: Sequence[int], load: Callable[[int], tuple[np.ndarray, np.
                              [poses[k] for k in wanted], K, blocks)
     if choice.source != "adaptation":
         return choice, None
-    return choice, KeyframeScaledDepth(predict, load, ids, poses, K, choice.scale)
+    depth_for = KeyframeScaledDepth(predict, load, ids, poses, K, choice.scale)
+    return dataclasses.replace(choice, keyframe_scales=dict(depth_for.counts)), depth_for
+
+
+def for_run(adaptation: dict | None, result: Any) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None:
+    """A run's ``depth_for`` of the map (:meth:`scslam.slam.api.SlamResult.write_map`) after a
+    refused adaptation that left its depth network (``adaptation``: ``run.adaptation`` of
+    ``metrics.json``), with the choice recorded in it as ``map_depth_choice``; None, and nothing
+    recorded, where there is no such network."""
+    adaptation = adaptation if adaptation is not None else {}
+    candidate = adaptation.get("map_depth")
+    if not candidate or not adaptation.get("source_kept"):
+        return None
+    blocks = (adaptation.get("judge") or {}).get("blocks") or []
+    kfs = result.keyframes
+    K, _ = result.map_intrinsics
+    choice, depth_for = map_depth([kf.frame for kf in kfs], result.keyframe_data, [kf.id for kf in kfs],
+                                  [result.keyframe_poses[kf.id] for kf in kfs], K, Path(candidate), blocks)
+    adaptation["map_depth_choice"] = choice.to_dict()
+    return depth_for
 
 
 class KeyframeScaledDepth:
@@ -243,26 +276,31 @@ class KeyframeScaledDepth:
     def __init__(self, predict: Callable[[np.ndarray], np.ndarray], load: Callable[[int], tuple[np.ndarray, np.ndarray]],
                  ids: Sequence[int], poses: Sequence[np.ndarray], K: np.ndarray, fallback: float) -> None:
         self.predict = predict
-        measured = {kf_id: self._measure(k, list(ids), load, list(poses), K) for k, kf_id in enumerate(ids)}
+        ids, poses = list(ids), list(poses)
+        images: dict[int, np.ndarray] = {}  # the keyframe and its two neighbours, each read once
+        measured = {}
+        for k, kf_id in enumerate(ids):
+            for j in range(k - 1, k + 2):
+                if 0 <= j < len(ids) and j not in images:
+                    images[j] = load(ids[j])[0]
+            images.pop(k - 2, None)
+            measured[kf_id] = self._measure(k, images, poses, K)
         known = [v for v in measured.values() if v is not None]
         self.fallback = float(np.median(known)) if known else float(fallback)
         self.scales = {kf_id: self.fallback if v is None else v for kf_id, v in measured.items()}
         self.counts = {"triangulated": len(known), "fallback": len(measured) - len(known)}
 
-    def _measure(self, k: int, ids: list[int], load: Callable[[int], tuple[np.ndarray, np.ndarray]],
-                 poses: list[np.ndarray], K: np.ndarray) -> float | None:
-        image, _ = load(ids[k])
-        d = self.predict(image)
+    def _measure(self, k: int, images: dict[int, np.ndarray], poses: list[np.ndarray], K: np.ndarray) -> float | None:
+        """Keyframe ``k``'s scale from its points triangulated with ``images[k - 1]`` and
+        ``images[k + 1]``, or None where fewer than :data:`MIN_POINTS` are."""
+        image = images[k]
         H, W = image.shape[:2]
-        at_image = d if d.shape == (H, W) else cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
+        d = _at_size(self.predict(image), H, W)
         ratios = []
         for j in (k - 1, k + 1):
-            if 0 <= j < len(ids):
-                other, _ = load(ids[j])
-                uv, z = triangulated_points(image, other, K, np.linalg.inv(poses[j]) @ poses[k])
-                u = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, W - 1)
-                v = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
-                ratios.append(z / at_image[v, u])
+            if j in images:
+                uv, z = triangulated_points(image, images[j], K, np.linalg.inv(poses[j]) @ poses[k])
+                ratios.append(z / _depth_at(d, uv))
         r = np.concatenate(ratios) if ratios else np.zeros(0)
         r = r[np.isfinite(r) & (r > 0)]
         return float(np.median(r)) if len(r) >= MIN_POINTS else None

@@ -215,37 +215,17 @@ def _write_files(run: _Run, result: SlamResult, seen: _Tracked, stamps: np.ndarr
 def _write_map(run: _Run, result: SlamResult, stop: StopSignals) -> MapSummary | None:
     """mesh.ply and cloud.ply, fused from the spilled keyframes with the optimised poses; None,
     and neither file, when a second stop signal cancels the fusion (between two keyframes)."""
-    depth_for = _map_depth(run, result)
+    from scslam.app import map_depth
+
+    # after a refused adaptation the map's depth may be its network's (recorded in run.adaptation)
+    depth_for = map_depth.for_run(run.adaptation, result)
     try:
         summary = result.write_map(run.out / "mesh.ply", run.out / "cloud.ply", cancel=lambda: stop.hurry,
                                    depth_for=depth_for)
     except MapCancelled:
         return None
-    counts = getattr(depth_for, "counts", None)
-    if counts is not None and run.adaptation and run.adaptation.get("map_depth_choice"):
-        run.adaptation["map_depth_choice"]["keyframe_scales"] = dict(counts)  # triangulated / fallback
     run.outputs["mesh"], run.outputs["cloud"] = run.out / "mesh.ply", run.out / "cloud.ply"
     return summary
-
-
-def _map_depth(run: _Run, result: SlamResult) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray] | None:
-    """After a refused adaptation that left its depth network (``adapted.map_depth.pth``): the
-    map's depth from it where the held-back keyframes say it is better (:mod:`scslam.app.map_depth`),
-    recorded as the adaptation's ``map_depth_choice`` (``metrics.json`` ``run.adaptation``); else
-    None (the keyframes' own depth)."""
-    from scslam.app.map_depth import map_depth
-
-    adaptation = run.adaptation or {}
-    candidate = adaptation.get("map_depth")
-    blocks = (adaptation.get("judge") or {}).get("blocks") or []
-    if not candidate or not adaptation.get("source_kept"):
-        return None
-    kfs = result.keyframes
-    K, _ = result.map_intrinsics
-    choice, depth_for = map_depth([kf.frame for kf in kfs], result.keyframe_data, [kf.id for kf in kfs],
-                                  [result.keyframe_poses[kf.id] for kf in kfs], K, Path(candidate), blocks)
-    adaptation["map_depth_choice"] = choice.to_dict()
-    return depth_for
 
 
 #: Size ``(W, H)`` of the mesh picture of a run: small, a fraction of a second to ray-cast on a CPU.

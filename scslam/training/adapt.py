@@ -39,7 +39,7 @@ import numpy as np
 
 from scslam.errors import ConfigError, DatasetError
 from scslam.training import judge
-from scslam.training.adapt_judge import final_judgement, start_judge
+from scslam.training.adapt_judge import start_judge, verdict
 from scslam.training.adapt_recipe import snippets as _snippets
 from scslam.training.adapt_recipe import teacher_slices
 from scslam.training.adapt_recipe import train_options as _train_options
@@ -51,7 +51,6 @@ from scslam.training.adapt_record import (  # noqa: F401 - ADAPT_META_KEY re-exp
     adaptation_record,
     file_sha256,
     find_reusable,
-    map_depth_path,
     write_adapted_weights,
 )
 from scslam.training.motion import (
@@ -346,13 +345,11 @@ def adapt_weights(
     source_score = start_judge(job, cfg, say)
     if job.reference is not None or not job.blocks and cfg.adapt.holdout <= 0:
         _phases(job, seq, t0, say)
-    _verdict(job, source_score, source_state)
+    verdict(job, source_score, source_state)
     seconds = time.perf_counter() - t0
     record = adaptation_record(job, cfg, weights, seq, seconds)
     write_adapted_weights(job, record, weights, out)
     record["weights_sha256"] = file_sha256(out)
-    candidate = map_depth_path(out)
-    record["map_depth"] = candidate.name if candidate.is_file() else None
     write_json(out.with_suffix(ADAPT_RECORD_SUFFIX), record)
     before, after = record["photo_before"], record["photo_after"]
     return AdaptResult(out, record, photo_before=math.nan if before is None else before,
@@ -397,21 +394,6 @@ def _start(cfg: Any, weights: Path, work: Path, progress: Callable[[Any], None] 
         say(f"adapt: frame step {job.skip} (parallax {job.parallax:.4f} a frame; adapt.skip 0 takes the smallest "
             f"step reaching {AUTO_SKIP_PARALLAX:g}, at most {AUTO_SKIP_MAX})")
     return job, seq
-
-
-def _verdict(job: _Adaptation, source_score: Any, source_state: list[dict]) -> None:
-    """Keep the adapted networks or go back to the source ones (``source_state``): by the judge's
-    final judgement where it has a reference, else by the photometric loss of consecutive frames."""
-    if job.reference is not None:
-        final_judgement(job, source_score, source_state)
-        return
-    before = job.phases[0]["photo_before"] if job.phases else math.nan
-    if job.phases and job.photo_now() > before:  # nothing the frames could tell made them better explained
-        job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
-                         f"{job.photo_now():.4f}); the source weights are kept")
-        job.restore(source_state)
-        for p in job.phases:
-            p["kept"] = False
 
 
 def _phases(job: _Adaptation, seq: Any, t0: float, say: Callable[[str], None]) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Callable
@@ -70,6 +71,21 @@ def start_judge(job: Any, cfg: Any, say: Callable[[str], None]) -> Any:
     say(f"adapt: judge, {len(job.reference)} epipolar pairs {job.gap} frames apart on {len(blocks)} held-back "
         f"blocks; the source weights' error {source.error:.3f}")
     return source
+
+
+def verdict(job: Any, source_score: Any, source_state: list[dict]) -> None:
+    """Keep the adapted networks or go back to the source ones (``source_state``): by the judge's
+    final judgement where it has a reference, else by the photometric loss of consecutive frames."""
+    if job.reference is not None:
+        final_judgement(job, source_score, source_state)
+        return
+    before = job.phases[0]["photo_before"] if job.phases else math.nan
+    if job.phases and job.photo_now() > before:  # nothing the frames could tell made them better explained
+        job.notes.append(f"adapt: the photometric loss did not go down ({before:.4f} -> "
+                         f"{job.photo_now():.4f}); the source weights are kept")
+        job.restore(source_state)
+        for p in job.phases:
+            p["kept"] = False
 
 
 def final_judgement(job: Any, source: Any, source_state: list[dict]) -> None:

@@ -121,7 +121,8 @@ def adaptation_record(job: Any, cfg: Any, weights: Path, seq: Any, seconds: floa
 def write_adapted_weights(job: Any, record: dict, weights: Path, out: Path) -> None:
     """Write the adapted networks to ``out`` with the record's summary in their meta, or, where
     no phase was kept, the source file itself (the run is then the run without adaptation, at
-    the same size)."""
+    the same size) and the refused depth network beside it (:func:`map_depth_path`); the
+    record's ``map_depth`` names that file (None where none was written)."""
     from frontend.networks.checkpoints import save_checkpoint
     from scslam.training.adapt_judge import copy_file
 
@@ -133,18 +134,20 @@ def write_adapted_weights(job: Any, record: dict, weights: Path, out: Path) -> N
     meta = {k: v for k, v in meta.items() if v is not None}
     candidate = map_depth_path(out)
     candidate.unlink(missing_ok=True)  # an earlier adaptation's, of other weights
-    if record["source_kept"]:
-        copy_file(weights, out)
-        state = getattr(job, "depth_candidate", None)
-        if state is not None:  # the refused depth network, for the map alone
-            current = {k: v.detach().clone() for k, v in job.depth_net.state_dict().items()}
-            job.depth_net.load_state_dict(state)
-            try:
-                save_checkpoint(candidate, {"depth": job.depth_net}, meta)
-            finally:
-                job.depth_net.load_state_dict(current)
+    record["map_depth"] = None
+    if not record["source_kept"]:
+        save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net}, meta)
         return
-    save_checkpoint(out, {"depth": job.depth_net, "pose": job.pose_net}, meta)
+    copy_file(weights, out)
+    state = getattr(job, "depth_candidate", None)
+    if state is not None:  # the refused depth network, for the map alone
+        current = {k: v.detach().clone() for k, v in job.depth_net.state_dict().items()}
+        job.depth_net.load_state_dict(state)
+        try:
+            save_checkpoint(candidate, {"depth": job.depth_net}, meta)
+        finally:
+            job.depth_net.load_state_dict(current)
+        record["map_depth"] = candidate.name
 
 
 def map_depth_path(out: str | os.PathLike) -> Path:
