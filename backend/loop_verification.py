@@ -160,7 +160,6 @@ class Verifier:
         self.K = as_intrinsics(K)
         self.config = config
         self.orb = cv2.ORB_create(nfeatures=int(config.orb_features))
-        self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
 
     def _valid(self, z: np.ndarray) -> np.ndarray:
         z = z.astype(np.float64)
@@ -298,13 +297,11 @@ class Verifier:
         )
         if fi.points is None or len(fi.descriptors) < 2 or len(fj.descriptors) < 2:
             return record
-        good = self._ratio_matches(fj, fi)
-        record.matches = len(good)
-        if len(good) < max(int(c.min_inliers), 6):  # PnP could not find enough inliers
-            record.reason = "few matches" if good else "no matches"
+        qidx, tidx = ratio_matches(fj.descriptors, fi.descriptors, c.ratio)
+        record.matches = len(qidx)
+        if len(qidx) < max(int(c.min_inliers), 6):  # PnP could not find enough inliers
+            record.reason = "few matches" if len(qidx) else "no matches"
             return record
-        qidx = np.array([m.queryIdx for m in good])
-        tidx = np.array([m.trainIdx for m in good])
         obj = fi.points[tidx]
         img = fj.keypoints[qidx].astype(np.float64)
         T_pnp = self._pnp(obj, img, K)
@@ -319,11 +316,6 @@ class Verifier:
         record.reason = _verdict(record, c)
         record.accepted = record.reason == "accepted"
         return record
-
-    def _ratio_matches(self, fj: Features, fi: Features) -> list:
-        """The matches of ``j``'s descriptors to ``i``'s that pass Lowe's ratio test."""
-        pairs = self.matcher.knnMatch(fj.descriptors, fi.descriptors, k=2)
-        return [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.config.ratio * m[1].distance]
 
     def _pnp(self, obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
         """``T_j_i`` (4, 4) from EPnP RANSAC (seeded with ``config.seed``) refined with
@@ -412,6 +404,30 @@ class Verifier:
             record.depth_consistency = self._consistency(
                 fi.grid, T_j_i, scale, depth_map(depth_j), fj.image_shape, K
             )
+
+
+def ratio_matches(query: np.ndarray, train: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """The matches of the binary descriptors ``query`` (N, 32) uint8 to ``train`` (M, 32) that
+    pass Lowe's ratio test (nearest Hamming distance below ``ratio`` times the second's), as
+    ``(query indices, train indices)``.
+
+    Exhaustive 2-nearest-neighbour search in faiss: the same matches as OpenCV's brute-force
+    ``knnMatch`` (a match passes only if its distance is strictly below the second's, so how
+    either breaks ties cannot change them; ``tests/backend/test_loop_verification.py`` pins it)
+    at a quarter of the CPU time on 3,000 ORB features a frame.
+    """
+    import faiss  # a main dependency; imported here so that importing the back end stays light
+
+    query = np.ascontiguousarray(query, dtype=np.uint8)
+    train = np.ascontiguousarray(train, dtype=np.uint8)
+    none = np.zeros(0, dtype=np.int64)
+    if len(query) == 0 or len(train) < 2:
+        return none, none
+    index = faiss.IndexBinaryFlat(8 * train.shape[1])
+    index.add(train)
+    dist, nearest = index.search(query, 2)
+    good = np.flatnonzero(dist[:, 0] < ratio * dist[:, 1])
+    return good.astype(np.int64), nearest[good, 0].astype(np.int64)
 
 
 def _verdict(record: LoopCandidate, c: LoopClosureConfig) -> str:

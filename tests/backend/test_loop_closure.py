@@ -432,3 +432,25 @@ def test_without_parallax_the_rotation_comes_from_the_rays():
     assert not epi.inliers[:30].any() and epi.inliers[30:].mean() > 0.9
     t = translation(epi.R_j_i, None, P[epi.inliers], rays(uv_j[epi.inliers], K))
     assert np.linalg.norm(t) < 0.02
+
+
+def test_ratio_matches_equal_opencv_brute_force(frame):
+    """faiss's exhaustive search gives OpenCV knnMatch's ratio-test matches exactly, on real ORB
+    features of an overlapping and a distant pair and on descriptors built with ties."""
+    from backend.loop_verification import ratio_matches
+
+    orb = cv2.ORB_create(nfeatures=3000)
+    desc = {i: orb.detectAndCompute(cv2.cvtColor(frame(i)[0], cv2.COLOR_RGB2GRAY), None)[1] for i in (0, 10, 300)}
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, (50, 32), dtype=np.uint8)
+    tied = np.concatenate([base, base, base[:10] ^ 1])  # equal nearest and second distances
+    cases = [(desc[10], desc[0]), (desc[300], desc[0]), (base, tied), (tied, base)]
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+    for query, train in cases:
+        pairs = bf.knnMatch(query, train, k=2)
+        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < 0.8 * m[1].distance]
+        q, t = ratio_matches(query, train, 0.8)
+        assert q.tolist() == [m.queryIdx for m in good]
+        assert t.tolist() == [m.trainIdx for m in good]
+    assert len(ratio_matches(desc[10], desc[0], 0.8)[0]) > 100  # an overlapping pair matches
+    assert len(ratio_matches(desc[10], desc[0][:1], 0.8)[0]) == 0  # no second neighbour, no match
