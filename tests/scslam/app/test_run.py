@@ -94,6 +94,8 @@ def test_loop_closure_cuts_the_drift_of_a_ground_truth_front_end(gt_run):
     assert loops["accepted"] == gt_run.loops_accepted and len(loops["loops"]) == gt_run.loops_verified
     first = max(loops["loops"], key=lambda r: r["inliers"])
     assert first["accepted"] and first["frame_j"] - first["frame_i"] >= 40  # a revisit, not a neighbour
+    # every check's figure is written (the baseline and rotation gap are what the thresholds read)
+    assert 0 <= first["baseline"] <= 0.3 and 0 <= first["rotation_gap_deg"] <= 6 and first["parallax_deg"] >= 0
     assert not (gt_run.out_dir / "keyframes").exists()  # spilled keyframes are removed
 
 
