@@ -185,6 +185,14 @@ class LoopClosureConfig:
         max_rotation_gap_deg: reject a loop whose PnP rotation differs from the epipolar one
             (or, without parallax, the rays' rotation) by more than this, degrees: a depth-free
             sign that the depth is badly wrong there; ``inf`` disables.
+        mutual: accept a loop only if it also verifies the other way round: the candidate's
+            ORB features matched into the query's, PnP on the query's own depth, and the same
+            inlier, inlier-ratio and position-spread checks. The way back confirms the place,
+            not the pose (the loop keeps the forward pose, whose rotation the forward check
+            vetted; the depth and odometry checks are the forward one's). A pose that one
+            learned depth map bends to fit (a sideways step taken for a turn) is rarely
+            well-determined on the other's (``experiments/README.md``, "Loops verified both
+            ways").
         seed: seed of OpenCV's random generator before each RANSAC, for repeatable results.
     """
 
@@ -213,6 +221,7 @@ class LoopClosureConfig:
     epipolar_threshold: float = 1.0
     min_parallax_deg: float = 3.0
     max_rotation_gap_deg: float = 6.0
+    mutual: bool = True
     seed: int = field(default=0, metadata={"setting": False})
 
     def __post_init__(self) -> None:

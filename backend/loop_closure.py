@@ -40,7 +40,11 @@ essential matrix). A candidate is accepted when
   it at places the odometry keeps apart (by more than ``max_drift`` of the path between the two
   candidates, plus a median depth) mean that it looks like two places, and all of its loops are
   rejected. Copies of a block next to the true revisit pass the drift check (the drift allowed
-  after a lap is larger than a block), but not this one when both are verified.
+  after a lap is larger than a block), but not this one when both are verified;
+- with ``mutual`` (the default), the loop verifies the other way round too: the candidate's
+  features matched into the query's and PnP on the *query's* depth pass the inlier, ratio and
+  spread checks. A pose that one learned depth map bends to fit (a sideways step taken for a
+  turn) is rarely well-determined on the other's; the loop keeps its forward pose.
 
 Images are best handed in at the input's own size, with the keyframe's depth at whatever
 resolution it has (the networks'): the depth is upsampled to the image where the features are
@@ -66,6 +70,8 @@ feature store in :mod:`backend.loop_features`; this module holds the descriptor 
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 
 import cv2
@@ -75,7 +81,7 @@ from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_features import FeatureStore
 from backend.loop_retrieval import VoteIndex, strongest
-from backend.loop_verification import LoopCandidate, Verifier, grey_image, position_sigma, verify_pair
+from backend.loop_verification import Features, LoopCandidate, Verifier, grey_image, position_sigma, verify_pair
 from backend.util import as_intrinsics, as_pose
 
 __all__ = ["LoopCandidate", "LoopClosureConfig", "LoopDetector", "position_sigma", "thumbnail_descriptor",
@@ -139,14 +145,28 @@ class LoopDetector:
         self._votes = VoteIndex() if retrieval == "votes" else None
         self._pending: list[np.ndarray] = []  # vote descriptors of keyframes too recent to be candidates
         self._verifier = Verifier(K, self.config)
+        # the way back confirms the place, not the pose (the loop keeps the forward one): its
+        # rotation is not vetted again against the matches' epipolar rotation
+        self._back = Verifier(K, dataclasses.replace(self.config, max_rotation_gap_deg=math.inf))
         self._ids: list[int] = []
         self._descriptors: list[np.ndarray] = []
         self._features = FeatureStore(spill_dir)
         self._poses: list[np.ndarray] = []  # odometry T_world_kf, when handed in
         self._path: list[float] = []  # path length from the first keyframe (depth units)
+        self._Ks: list[np.ndarray | None] = []  # each keyframe's image intrinsics (None: the detector's K)
 
     def __len__(self) -> int:
         return len(self._ids)
+
+    def _verify_back(self, record: LoopCandidate, query: Features, candidate: Features, K: np.ndarray | None) -> None:
+        """``LoopClosureConfig.mutual``: verify the accepted ``record`` the other way round (the
+        candidate's features matched into the ``query``'s, PnP on the query's depth, ``K`` the
+        candidate image's intrinsics); record its verdict in ``record.reverse`` and refuse the
+        loop unless it is accepted too. The pose stays the forward one."""
+        back = self._back.verify(record.j, record.i, record.score, query, candidate, None, None, K)
+        record.reverse = back.reason
+        if not back.accepted:
+            record.accepted, record.reason = False, "not verified back"
 
     def _flag_ambiguous(self, records: list[LoopCandidate]) -> None:
         """Reject every accepted candidate of this query when two of them put the query at
@@ -226,18 +246,18 @@ class LoopDetector:
         records: list[LoopCandidate] = []
         eligible = len(self._ids) - int(c.exclude_recent)
         votes = None if self._votes is None else strongest(feats.descriptors, feats.response)
+        lifted = self._verifier.lift(feats, depth, K)
         if eligible > 0:
             scores = self._scores(d, votes, eligible)
             for k in self._pick(scores):
                 odometry = None
                 if pose is not None:
                     odometry = (np.linalg.inv(self._poses[k]) @ pose, path - self._path[k])
-                records.append(
-                    self._verifier.verify(
-                        self._ids[k], index, float(scores[k]), self._features[k], feats, depth,
-                        odometry, K,
-                    )
-                )
+                fk = self._features[k]
+                record = self._verifier.verify(self._ids[k], index, float(scores[k]), fk, feats, depth, odometry, K)
+                if record.accepted and c.mutual:
+                    self._verify_back(record, lifted, fk, self._Ks[k])
+                records.append(record)
         if pose is not None:
             self._flag_ambiguous(records)
             self._path.append(path)
@@ -245,7 +265,8 @@ class LoopDetector:
         self._ids.append(index)
         if d is not None:
             self._descriptors.append(d)
-        self._features.append(self._verifier.lift(feats, depth, K))
+        self._features.append(lifted)
+        self._Ks.append(K)
         if votes is not None:
             self._queue_votes(votes)
         return records

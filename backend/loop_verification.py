@@ -45,7 +45,8 @@ class LoopCandidate:
             ``min_inliers``: PnP not tried), ``"pnp failed"``, ``"few inliers"``,
             ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent rotation"``,
             ``"inconsistent depth"``,
-            ``"wide baseline"``, ``"inconsistent odometry"``, ``"ambiguous place"``).
+            ``"wide baseline"``, ``"inconsistent odometry"``, ``"not verified back"``
+            (``LoopClosureConfig.mutual``), ``"ambiguous place"``).
         position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
             median depth, from PnP's inliers (see ``LoopClosureConfig.max_position_sigma``); nan
             without a pose.
@@ -57,6 +58,9 @@ class LoopCandidate:
         rotation_gap_deg: angle between PnP's rotation and the epipolar one (see
             ``LoopClosureConfig.max_rotation_gap_deg``); nan without both.
         parallax_deg: median parallax of the epipolar inliers, degrees; nan without them.
+        reverse: with ``LoopClosureConfig.mutual``, the verdict of the verification the other way
+            round (``"accepted"`` or its reason), run for loops the forward checks accept; ""
+            where it did not run.
     """
 
     i: int
@@ -75,6 +79,7 @@ class LoopCandidate:
     baseline: float = math.nan
     rotation_gap_deg: float = math.nan
     parallax_deg: float = math.nan
+    reverse: str = ""
 
 
 @dataclass

@@ -76,6 +76,7 @@ class LoopRecord:
             "inlier_ratio": num(c.inlier_ratio), "depth_consistency": num(c.depth_consistency),
             "position_sigma": num(c.position_sigma), "drift": num(c.drift), "baseline": num(c.baseline),
             "rotation_gap_deg": num(c.rotation_gap_deg), "parallax_deg": num(c.parallax_deg),
+            "reverse": c.reverse or None,
             "scale_i_j": num(c.scale_i_j), "accepted": c.accepted, "reason": c.reason,
             "gnc_weight": self.gnc_weight, "used": self.used,
             "T_i_j": None if c.T_i_j is None else np.asarray(c.T_i_j).round(9).tolist(),

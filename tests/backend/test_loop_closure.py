@@ -454,3 +454,26 @@ def test_ratio_matches_equal_opencv_brute_force(frame):
         assert t.tolist() == [m.trainIdx for m in good]
     assert len(ratio_matches(desc[10], desc[0], 0.8)[0]) > 100  # an overlapping pair matches
     assert len(ratio_matches(desc[10], desc[0][:1], 0.8)[0]) == 0  # no second neighbour, no match
+
+
+def test_a_loop_must_verify_both_ways(frame):
+    """A query whose own depth cannot place the candidate (its depth scrambled) is refused with
+    ``mutual``, though the candidate's depth places the query well; without it, accepted."""
+    img_i, depth_i, _ = frame(0)
+    img_j, depth_j, _ = frame(10)
+    scrambled = depth_j * np.random.default_rng(0).uniform(0.3, 3.0, depth_j.shape).astype(np.float32)
+    records = {}
+    for mutual in (True, False):
+        cfg = LoopClosureConfig(exclude_recent=0, mutual=mutual, min_depth_consistency=0.0, **VGA)
+        detector = LoopDetector(K, cfg)
+        detector.add_keyframe(0, img_i, depth_i)
+        (records[mutual],) = detector.add_keyframe(1, img_j, scrambled)
+    one_way, both = records[False], records[True]
+    assert one_way.accepted and one_way.reverse == ""
+    assert not both.accepted and both.reason == "not verified back" and both.reverse not in ("", "accepted")
+    assert both.inliers == one_way.inliers  # the forward verification is the same
+    # a true pair with both depths verifies both ways
+    detector = LoopDetector(K, LoopClosureConfig(exclude_recent=0, **VGA))
+    detector.add_keyframe(0, img_i, depth_i)
+    (r,) = detector.add_keyframe(1, img_j, depth_j)
+    assert r.accepted and r.reverse == "accepted"
