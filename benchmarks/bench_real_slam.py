@@ -71,6 +71,8 @@ TUNED: dict[str, tuple[str, ...]] = {
     "tracker.refine hybrid, tracker.epipolar.full_size, lost_rotation_deg 1.5": ("kitti06", "7scenes"),
     "keyframes from the refined turn (diagnosed on the walk's failed refinements)": ("hololens",),
     "the map's depth after a refused adaptation (scslam.app.map_depth; built on the kitchen's refusal)": ("7scenes",),
+    "loops.mutual (every loop verified both ways; designed on the false loops, its checks chosen on the kitchen)":
+        ("7scenes", "hololens"),
 }
 
 
