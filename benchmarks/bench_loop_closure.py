@@ -287,7 +287,12 @@ def main() -> None:
         if key not in fields:
             parser.error(f"--set {item}: LoopClosureConfig has no field {key!r}")
         kind = str(fields[key])
-        overrides[key] = float(value) if "float" in kind else value if "str" in kind else int(value)
+        if "bool" in kind:
+            if value.lower() not in ("true", "false"):
+                parser.error(f"--set {item}: expected true or false")
+            overrides[key] = value.lower() == "true"
+        else:
+            overrides[key] = float(value) if "float" in kind else value if "str" in kind else int(value)
     if not args.skip_synth:
         synth_main(args, overrides)
     if not args.skip_7scenes:
