@@ -146,13 +146,9 @@ def shape_error(depth: np.ndarray, uv: np.ndarray, z: np.ndarray) -> float:
     return float(np.median(np.abs(d * s - z) / z))
 
 
-def _block(frame: int, blocks: Sequence[Sequence[int]]) -> int:
-    """The index of the held-back block holding ``frame``, -1 where none does."""
-    return next((b for b, (lo, hi) in enumerate(blocks) if int(lo) <= frame < int(hi)), -1)
-
-
 def _held_back(frame: int, blocks: Sequence[Sequence[int]]) -> bool:
-    return _block(frame, blocks) >= 0
+    """Whether ``frame`` lies in one of the held-back ``blocks`` (``[start, end)`` frame ranges)."""
+    return any(int(lo) <= frame < int(hi) for lo, hi in blocks)
 
 
 def pair_errors(frames: Sequence[int], images: Sequence[np.ndarray], run_depths: Sequence[np.ndarray | None],

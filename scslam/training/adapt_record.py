@@ -5,6 +5,7 @@ adaptation did (:class:`AdaptResult`)."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -140,13 +141,10 @@ def write_adapted_weights(job: Any, record: dict, weights: Path, out: Path) -> N
         return
     copy_file(weights, out)
     state = getattr(job, "depth_candidate", None)
-    if state is not None:  # the refused depth network, for the map alone
-        current = {k: v.detach().clone() for k, v in job.depth_net.state_dict().items()}
-        job.depth_net.load_state_dict(state)
-        try:
-            save_checkpoint(candidate, {"depth": job.depth_net}, meta)
-        finally:
-            job.depth_net.load_state_dict(current)
+    if state is not None:  # the refused depth network, for the map alone (a copy: the job's stays the source)
+        refused = copy.deepcopy(job.depth_net)
+        refused.load_state_dict(state)
+        save_checkpoint(candidate, {"depth": refused}, meta)
         record["map_depth"] = candidate.name
 
 
