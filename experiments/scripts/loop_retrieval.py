@@ -11,6 +11,8 @@ Methods:
 - ``thumbnail``: the grey 16x12 thumbnail's cosine (``loops.descriptor: thumbnail``);
 - ``encoder``: the depth encoder's pooled deepest features (``loops.descriptor: encoder``, the
   shipped weights at their training size);
+- ``encoder_centred``: the same features less their running mean over every frame up to the
+  query (the part all frames of one scene share), then unit length again;
 - ``orb_pair``: the number of ORB matches passing Lowe's ratio test between the query and each
   frame (3000 ORB features at the input's own size, as verification matches them): exhaustive,
   the reference for what matching can rank;
@@ -118,7 +120,7 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--max-distance", type=int, default=64)
     ap.add_argument("--vote-features", type=int, default=1000)
-    ap.add_argument("--methods", nargs="+", default=["thumbnail", "encoder", "orb_pair", "orb_vote"])
+    ap.add_argument("--methods", nargs="+", default=["thumbnail", "encoder", "encoder_centred", "orb_pair", "orb_vote"])
     args = ap.parse_args()
     order, images, poses = load(args.sequence, args.step, args.played_back)
     truth = revisits(order, poses, args.gap, args.radius, args.angle)
@@ -130,12 +132,16 @@ def main() -> None:
     for method in args.methods:
         t0 = time.perf_counter()
         ranks, examples = [], []
-        if method in ("thumbnail", "encoder"):
+        if method in ("thumbnail", "encoder", "encoder_centred"):
             D = thumbnails(order, images) if method == "thumbnail" else encoder(order, images)
         for q in queries:
             cands = list(range(0, q - args.gap))
             if method in ("thumbnail", "encoder"):
                 scores = D[cands] @ D[q]
+            elif method == "encoder_centred":
+                C = D[:q + 1] - D[:q + 1].mean(axis=0)
+                C /= np.linalg.norm(C, axis=1, keepdims=True)
+                scores = C[cands] @ C[q]
             elif method == "orb_pair":
                 dq = feats[order[q]][0]
                 scores = []
