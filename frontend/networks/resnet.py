@@ -105,6 +105,8 @@ class ResNet(nn.Module):
         self.layer3 = self._stage(block, 256, blocks[2], stride=2)
         self.layer4 = self._stage(block, 512, blocks[3], stride=2)
         for m in self.modules():
+            if any(p.is_meta for p in m.parameters(recurse=False)):
+                continue  # built to load a file's weights into (checkpoints.loading.rebuild): nothing to initialise
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
             elif isinstance(m, nn.BatchNorm2d):

@@ -7,6 +7,7 @@ import argparse
 import os
 import sys
 import types
+from pathlib import Path
 
 import pytest
 import torch
@@ -294,6 +295,44 @@ def test_own_format_round_trip_is_exact(tmp_path):
     assert pmeta["arch"] == "posenet"
     info = inspect_weights(path)
     assert set(info["nets"]) == {"depth", "pose"} and info["meta"]["step"] == 1200
+
+
+@pytest.mark.parametrize("depth_arch,pose_arch", [(("dispnet", 18, "sc_v1"), ("poseresnet", 18, "sc_v1")),
+                                                  (("dispresnet", 50, "sc_v1"), ("poseresnet", 50, "sc_depth_pl"))])
+def test_networks_built_uninitialised_hold_every_weight_of_the_file(tmp_path, depth_arch, pose_arch):
+    """Loading skips the random initialisation (the networks are built on the meta device): every
+    parameter and buffer must then come from the file, and the outputs equal the saved networks'."""
+    torch.manual_seed(5)
+    depth = build_depth_net(*depth_arch).eval()
+    pose = build_pose_net(*pose_arch).eval()
+    with torch.no_grad():
+        for m in depth.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_var.uniform_(0.5, 1.5)
+    path = save_checkpoint(tmp_path / "w.pt", {"depth": depth, "pose": pose}, {"width": 64, "height": 64})
+    d2, _ = load_depth_net(path)
+    p2, _ = load_pose_net(path)
+    for a, b in ((depth, d2), (pose, p2)):
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+        assert all(not t.is_meta for t in list(b.parameters()) + list(b.buffers()))
+    _assert_same_outputs(d2, depth, p2, pose)
+
+
+def test_a_buffer_no_file_holds_keeps_its_value(monkeypatch):
+    """A network whose constructor sets a buffer that is not in its state dict is built the
+    ordinary way, so that loading cannot leave that buffer uninitialised."""
+    from frontend.networks.checkpoints import loading
+
+    class WithConstant(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.conv = torch.nn.Conv2d(1, 1, 1)
+            self.register_buffer("scale", torch.full((3,), 2.5), persistent=False)
+
+    monkeypatch.setattr(loading, "build_net", lambda kind, config: WithConstant())
+    model = loading.rebuild("depth", {}, Path("x.pt"))
+    assert torch.equal(model.scale, torch.full((3,), 2.5)) and not model.conv.weight.is_meta
 
 
 def test_half_precision_file_is_half_the_size_and_close(tmp_path):

@@ -174,14 +174,40 @@ def describe_arch(config: Mapping[str, Any]) -> str:
     return arch
 
 
-def rebuild(kind: str, config: Mapping[str, Any], path: Path) -> nn.Module:
-    """The network of ``kind`` that ``config`` (a file's ``arch_config()``) describes."""
+def rebuild(kind: str, config: Mapping[str, Any], path: Path, materialise: bool = True) -> nn.Module:
+    """The network of ``kind`` that ``config`` (a file's ``arch_config()``) describes, for a
+    file's weights to be loaded into (:func:`load_strict`).
+
+    Its parameters are not initialised: it is built on the meta device and, with
+    ``materialise``, given uninitialised memory on the CPU (the random initialisation of
+    ResNet-18's convolutions costs more than loading their weights). A network with a buffer that
+    no state dict holds (so that loading would leave it unset) is built the ordinary way."""
     try:
+        with torch.device("meta"):
+            model = build_net(kind, dict(config))
+        if not materialise:
+            return model
+        if {name for name, _ in model.named_buffers()} <= set(model.state_dict()):
+            return _materialised(model)
         return build_net(kind, dict(config))
     except (FrontendError, ValueError) as exc:
         raise CheckpointError(
             f"{path}: cannot build the {kind} network it describes ({exc})"
         ) from None
+
+
+def _materialised(model: nn.Module) -> nn.Module:
+    """``model`` (built on the meta device) with uninitialised CPU memory for every parameter and
+    buffer. (``Module.to_empty`` would do it through ``torch.empty_like``, whose meta-tensor path
+    imports sympy and torch.fx: most of a second on the first call.)"""
+    for m in model.modules():
+        for name, p in m._parameters.items():
+            if p is not None:
+                m._parameters[name] = nn.Parameter(torch.empty(p.shape, dtype=p.dtype), requires_grad=p.requires_grad)
+        for name, b in m._buffers.items():
+            if b is not None:
+                m._buffers[name] = torch.empty(b.shape, dtype=b.dtype)
+    return model
 
 
 def check_keys(
@@ -289,8 +315,7 @@ def inspect_weights(path: str | os.PathLike) -> dict:
     fmt, nets, file_meta, others = split_file(read_weights_file(path), path)
     report: dict[str, Any] = {"path": str(path), "format": fmt, "nets": {}, "other_nets": others}
     for kind, entry in nets.items():
-        with torch.device("meta"):
-            model = rebuild(kind, entry["config"], path)
+        model = rebuild(kind, entry["config"], path, materialise=False)
         check_keys(model.state_dict(), entry, kind, path)
         info = dict(entry["config"])
         info["description"] = describe_arch(entry["config"])
