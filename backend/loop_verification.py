@@ -56,8 +56,11 @@ class LoopCandidate:
         baseline: length of ``T_i_j``'s translation as a fraction of ``i``'s median depth (see
             ``LoopClosureConfig.max_baseline``); nan without a pose.
         rotation_gap_deg: angle between PnP's rotation and the epipolar one (see
-            ``LoopClosureConfig.max_rotation_gap_deg``); nan without both.
-        parallax_deg: median parallax of the epipolar inliers, degrees; nan without them.
+            ``LoopClosureConfig.max_rotation_gap_deg``); nan without both, and, with PnP's loop
+            pose, where the essential matrix was not needed (PnP's pose failed the inlier,
+            inlier-ratio or position checks already, or the rotation check is off).
+        parallax_deg: median parallax of the epipolar inliers, degrees; nan without them (as
+            ``rotation_gap_deg``).
         reverse: with ``LoopClosureConfig.mutual``, the verdict of the verification the other way
             round (``"accepted"`` or its reason), run for loops the forward checks accept; ""
             where it did not run.
@@ -314,7 +317,9 @@ class Verifier:
             record.reason = "pnp failed"
             return record
         P, inl = self._count_inliers(record, obj, img, T_pnp, K, fi.median_depth)
-        T_j_i, P, used = self._epipolar_pose(record, fi.keypoints[tidx], img, K, obj, T_pnp, P, inl)
+        T_j_i, used = T_pnp, inl
+        if self._needs_epipolar(record):
+            T_j_i, P, used = self._epipolar_pose(record, fi.keypoints[tidx], img, K, obj, T_pnp, P, inl)
         record.T_i_j = np.linalg.inv(T_j_i)
         self._odometry_checks(record, fi.median_depth, odometry)
         self._depth_checks(record, T_j_i, P, used, fi, fj, qidx, depth_j, K)
@@ -361,6 +366,18 @@ class Verifier:
             record.position_sigma = sigma / median_depth
         record.inlier_ratio = record.inliers / record.matches
         return P, inl
+
+    def _needs_epipolar(self, record: LoopCandidate) -> bool:
+        """Whether the essential matrix can change ``record``'s verdict or pose: always with
+        ``loop_pose="epipolar"`` (it gives the pose); with PnP's pose only where the rotation
+        check is on and PnP's pose passed the checks before it. (It is the verification's
+        costliest step; skipping it elsewhere changes no verdict and no pose.)"""
+        c = self.config
+        if c.loop_pose == "epipolar":
+            return True
+        if not math.isfinite(c.max_rotation_gap_deg):
+            return False
+        return _verdict(record, c) not in ("few inliers", "low inlier ratio", "uncertain pose")
 
     def _epipolar_pose(self, record: LoopCandidate, kp_i, img, K, obj, T_pnp, P, inl):
         """Record the epipolar rotation's gap to PnP's and the parallax; returns ``(T_j_i, P,

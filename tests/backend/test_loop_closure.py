@@ -477,3 +477,37 @@ def test_a_loop_must_verify_both_ways(frame):
     detector.add_keyframe(0, img_i, depth_i)
     (r,) = detector.add_keyframe(1, img_j, depth_j)
     assert r.accepted and r.reverse == "accepted"
+
+
+@pytest.mark.parametrize("setting", [{}, {"max_rotation_gap_deg": 1.0}])
+def test_skipping_the_essential_matrix_changes_no_verdict(frame, monkeypatch, setting):
+    """The verifier skips the essential matrix where it cannot change the verdict or the pose
+    (PnP's pose failed an earlier check; the way back, whose rotation is not vetted): the
+    detector's loops, reasons and poses are those of always computing it, on real frames with
+    every kind of verdict (the default checks; a tight rotation check, so that it refuses some)."""
+    from backend.loop_verification import Verifier
+
+    def run():
+        detector = LoopDetector(K, LoopClosureConfig(exclude_recent=10, num_candidates=8, **VGA, **setting))
+        out = []
+        for j in range(0, 500, 20):
+            img, depth, _ = frame(j)
+            out += [(r.i, r.j, r.reason, r.reverse, None if r.T_i_j is None else r.T_i_j.round(12).tobytes())
+                    for r in detector.add_keyframe(j, img, depth)]
+        return out
+
+    calls = {"n": 0}
+    needs = Verifier._needs_epipolar
+
+    def counted(self, record):
+        calls["n"] += 1
+        return needs(self, record)
+
+    monkeypatch.setattr(Verifier, "_needs_epipolar", counted)
+    skipping = run()
+    skipped = calls["n"]
+    monkeypatch.setattr(Verifier, "_needs_epipolar", lambda self, record: True)
+    assert run() == skipping
+    reasons = {r[2] for r in skipping}
+    assert "few inliers" in reasons and skipped > 0
+    assert ("inconsistent rotation" if setting else "accepted") in reasons
