@@ -347,10 +347,20 @@ def read_rgb(path: Path) -> np.ndarray:
     problem = "empty file" if not data else truncation_problem(data)
     if problem is not None:
         raise DatasetError(f"{path}: {problem}")
-    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    if _is_grey8_png(data):  # decoded as grey and replicated: the same pixels at half the decoding (KITTI's frames)
+        img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+        if img is not None:
+            return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise DatasetError(f"{path}: cannot decode image (corrupt or unsupported format)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _is_grey8_png(data: bytes) -> bool:
+    """Whether ``data`` is a PNG whose header says 8-bit grey without alpha (colour type 0)."""
+    return data.startswith(_PNG_SIGNATURE) and data[12:16] == b"IHDR" and data[24:26] == b"\x08\x00"
 
 
 def image_wh(img: np.ndarray) -> tuple[int, int]:

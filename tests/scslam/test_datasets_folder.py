@@ -368,3 +368,27 @@ def test_training_folder_source_takes_data_pattern(tmp_path, yaml_path):
         frame_sources(load_config([], base), "train")
     (src,) = frame_sources(load_config([], [*base, "data.pattern='*.color.*'"]), "train")
     assert len(src) == 4
+
+
+@pytest.mark.parametrize("kind", ["grey8", "grey16", "bgr", "bgra"])
+def test_read_rgb_gives_the_general_decoders_pixels(tmp_path, kind):
+    """8-bit grey PNGs (KITTI's frames) are decoded as grey and replicated, at half the decoding;
+    every kind of PNG reads as OpenCV's colour decoding gives it, converted to RGB."""
+    from scslam.datasets.base import _is_grey8_png, read_rgb
+
+    rng = np.random.default_rng(3)
+    grey = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    img = {"grey8": grey, "grey16": (grey.astype(np.uint16) * 257 + 3),
+           "bgr": rng.integers(0, 256, (37, 53, 3), dtype=np.uint8),
+           "bgra": rng.integers(0, 256, (37, 53, 4), dtype=np.uint8)}[kind]
+    path = tmp_path / f"{kind}.png"
+    assert cv2.imwrite(str(path), img)
+    general = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION), cv2.COLOR_BGR2RGB)
+    out = read_rgb(path)
+    assert out.dtype == np.uint8 and out.shape == (37, 53, 3)
+    np.testing.assert_array_equal(out, general)
+    assert _is_grey8_png(path.read_bytes()) == (kind == "grey8")
+    if kind == "grey8":
+        np.testing.assert_array_equal(out, np.dstack([grey] * 3))
+        data = path.read_bytes()  # the same header saying grey with alpha (colour type 4): not the grey path
+        assert not _is_grey8_png(data[:25] + b"\x04" + data[26:])
