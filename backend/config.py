@@ -193,6 +193,13 @@ class LoopClosureConfig:
             learned depth map bends to fit (a sideways step taken for a turn) is rarely
             well-determined on the other's (``experiments/README.md``, "Loops verified both
             ways").
+        best_only: of the loops a keyframe's candidates give to neighbouring keyframes (fewer
+            than ``2 * candidate_separation`` apart: one visit of the place), accept only the one
+            with the most PnP inliers; the others see the place from farther away or at an angle
+            (on the HoloLens walk played back, every loop between frames farther than 0.3 m apart
+            came beside such a loop of the same keyframe with 2-5 times its inliers;
+            ``experiments/README.md``, "One loop a visit"). Loops to distant keyframes (two
+            visits) are all kept.
         seed: seed of OpenCV's random generator before each RANSAC, for repeatable results.
     """
 
@@ -222,6 +229,7 @@ class LoopClosureConfig:
     min_parallax_deg: float = 3.0
     max_rotation_gap_deg: float = 6.0
     mutual: bool = True
+    best_only: bool = True
     seed: int = field(default=0, metadata={"setting": False})
 
     def __post_init__(self) -> None:

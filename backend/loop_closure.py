@@ -114,6 +114,19 @@ def _unit(descriptor: np.ndarray) -> np.ndarray:
     return d / n if n > 0 else d
 
 
+def _keep_strongest(records: list[LoopCandidate], position: dict[int, int], window: int) -> None:
+    """``LoopClosureConfig.best_only``: of one query's accepted loops whose candidates lie fewer
+    than ``window`` keyframes apart (``position``: keyframe id -> place in the database), keep the
+    one with the most PnP inliers (the first of equals) and refuse the others. Loops to distant
+    candidates (two visits of the place) are kept side by side."""
+    kept: list[LoopCandidate] = []
+    for r in sorted((r for r in records if r.accepted), key=lambda r: -r.inliers):
+        if any(abs(position[r.i] - position[k.i]) < window for k in kept):
+            r.accepted, r.reason = False, "weaker than another loop"
+        else:
+            kept.append(r)
+
+
 class LoopDetector:
     """Streaming loop detector: feed keyframes in order, get the verified candidates of each.
 
@@ -260,6 +273,9 @@ class LoopDetector:
                 records.append(record)
         if pose is not None:
             self._flag_ambiguous(records)
+        if c.best_only and sum(r.accepted for r in records) > 1:
+            _keep_strongest(records, {self._ids[k]: k for k in range(len(self._ids))}, 2 * int(c.candidate_separation))
+        if pose is not None:
             self._path.append(path)
             self._poses.append(pose)
         self._ids.append(index)

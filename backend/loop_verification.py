@@ -46,7 +46,8 @@ class LoopCandidate:
             ``"low inlier ratio"``, ``"uncertain pose"``, ``"inconsistent rotation"``,
             ``"inconsistent depth"``,
             ``"wide baseline"``, ``"inconsistent odometry"``, ``"not verified back"``
-            (``LoopClosureConfig.mutual``), ``"ambiguous place"``).
+            (``LoopClosureConfig.mutual``), ``"ambiguous place"``, ``"weaker than another
+            loop"`` (``LoopClosureConfig.best_only``)).
         position_sigma: standard deviation of ``j``'s position in ``i`` as a fraction of ``i``'s
             median depth, from PnP's inliers (see ``LoopClosureConfig.max_position_sigma``); nan
             without a pose.

@@ -73,6 +73,8 @@ TUNED: dict[str, tuple[str, ...]] = {
     "the map's depth after a refused adaptation (scslam.app.map_depth; built on the kitchen's refusal)": ("7scenes",),
     "loops.mutual (every loop verified both ways; designed on the false loops, its checks chosen on the kitchen)":
         ("7scenes", "hololens"),
+    "loops.best_only (one loop a visit, the most inliers; designed on the walk's false loops played back)":
+        ("hololens",),
 }
 
 

@@ -230,6 +230,7 @@ loops:
   min_parallax_deg: 3.0      # below this median parallax (degrees) the essential matrix is not trusted and the loop keeps PnP's pose, which bends little with the depth on so short a baseline
   max_rotation_gap_deg: 6.0  # reject a loop whose PnP rotation differs from the epipolar one by more than this, degrees: the depth is badly wrong there (.inf = no check)
   mutual: true               # accept a loop only if it also verifies the other way round (the candidate's features into the query, PnP on the query's depth)
+  best_only: true            # of a keyframe's loops to neighbouring keyframes (fewer than 2 x candidate_separation apart: one visit), accept only the one with the most PnP inliers
   enabled: true              # detect and verify loop closures
   descriptor: encoder        # retrieval: encoder (pooled depth-encoder features; thumbnails where the front end has none, e.g. ground_truth) | thumbnail (grey thumbnail) | orb (votes of the keyframes' ORB features at the input's size, faiss; docs/performance.md)
   background: true           # detect and verify loops on a background thread, overlapped with the networks (applied in keyframe order: same results)

@@ -5,6 +5,8 @@ checks on constructed cases."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -227,7 +229,7 @@ def test_spilled_features_give_the_same_loops(frame, tmp_path):
 def test_exclude_recent_and_handed_in_descriptors(frame):
     img, depth, _ = frame(0)
     detector = LoopDetector(
-        K, LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1)
+        K, LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1, best_only=False)
     )
     counts = [len(detector.add_keyframe(k, img, depth, descriptor=np.ones(8))) for k in range(6)]
     assert counts == [0, 0, 0, 0, 1, 2]
@@ -276,9 +278,9 @@ def test_a_query_that_looks_like_two_places_is_ambiguous(frame):
     """Keyframes 0 and 1 are 4 m apart by odometry but look the same; the camera drives out and
     back to 2 m from both. Each loop alone is within the drift budget, but the two put the query
     4 m apart: the place is ambiguous and both are rejected. Two candidates at one place are
-    not."""
+    not (``best_only`` then keeps the stronger of the two, as these neighbours are one visit)."""
     img, depth, _ = frame(0)
-    config = LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1)
+    config = LoopClosureConfig(exclude_recent=3, num_candidates=2, candidate_separation=1, best_only=False)
 
     def last_query(z: list[float]):
         detector = LoopDetector(K, config)
@@ -294,6 +296,9 @@ def test_a_query_that_looks_like_two_places_is_ambiguous(frame):
     assert [(r.accepted, r.reason) for r in records] == [(False, "ambiguous place")] * 2
     records = last_query([0.0, 0.0, 4.0, 4.0, 2.0, 0.0])
     assert [(r.i, r.accepted) for r in records] == [(0, True), (1, True)]
+    config = dataclasses.replace(config, best_only=True)
+    records = last_query([0.0, 0.0, 4.0, 4.0, 2.0, 0.0])
+    assert sorted(r.reason for r in records) == ["accepted", "weaker than another loop"]
 
 
 def test_candidates_are_spread_over_the_database(frame):
@@ -511,3 +516,28 @@ def test_skipping_the_essential_matrix_changes_no_verdict(frame, monkeypatch, se
     reasons = {r[2] for r in skipping}
     assert "few inliers" in reasons and skipped > 0
     assert ("inconsistent rotation" if setting else "accepted") in reasons
+
+
+def test_a_keyframe_keeps_only_its_strongest_loop_of_a_visit(frame):
+    """``best_only``: where candidates of one keyframe fewer than ``2 * candidate_separation``
+    keyframes apart verify (one visit of the place), only the one with the most PnP inliers is
+    accepted, the others refused as weaker; loops to candidates farther apart are all kept, and
+    without it all are. The rest of each verification is the same."""
+
+    def run(best_only):
+        detector = LoopDetector(K, LoopClosureConfig(exclude_recent=10, num_candidates=8, candidate_separation=1,
+                                                     best_only=best_only, **VGA))
+        return [detector.add_keyframe(j, img, depth) for j in range(0, 500, 10) for img, depth, _ in [frame(j)]]
+
+    plain, best = run(False), run(True)
+    refused = 0
+    for a, b in zip(plain, best):
+        assert [(r.i, r.inliers, r.reason) for r in a if r.reason != "accepted"] == \
+            [(r.i, r.inliers, r.reason) for r in b if r.reason not in ("accepted", "weaker than another loop")]
+        expected = []  # strongest first, none within 2 keyframes (ids are frames, 10 apart) of a stronger one
+        for r in sorted((r for r in a if r.accepted), key=lambda r: -r.inliers):
+            if all(abs(r.i - k.i) >= 2 * 10 for k in expected):
+                expected.append(r)
+        assert sorted(r.i for r in b if r.accepted) == sorted(r.i for r in expected)
+        refused += sum(r.reason == "weaker than another loop" for r in b)
+    assert refused >= 1
