@@ -338,6 +338,14 @@ def read_rgb(path: Path) -> np.ndarray:
         DatasetError: the file is missing, truncated (PNG/JPEG) or cannot be decoded; the
             message names it.
     """
+    img = read_image(path)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img
+
+
+def read_image(path: Path) -> np.ndarray:
+    """As :func:`read_rgb`, but an 8-bit grey PNG (KITTI's ``image_0`` and ``image_1``) comes as
+    its ``(H, W)`` uint8 grey pixels, for :meth:`ImageSequence._fit_full` to resize one channel
+    instead of three (the same pixels once replicated)."""
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
@@ -348,10 +356,10 @@ def read_rgb(path: Path) -> np.ndarray:
     if problem is not None:
         raise DatasetError(f"{path}: {problem}")
     buf = np.frombuffer(data, dtype=np.uint8)
-    if _is_grey8_png(data):  # decoded as grey and replicated: the same pixels at half the decoding (KITTI's frames)
+    if _is_grey8_png(data):  # decoded as grey: the same pixels as the colour decoder's, at half the decoding
         img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
         if img is not None:
-            return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+            return img
     img = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise DatasetError(f"{path}: cannot decode image (corrupt or unsupported format)")
@@ -425,13 +433,22 @@ class ImageSequence(Sequence):
 
     def _fit_full(self, img: np.ndarray, path: object) -> tuple[np.ndarray, np.ndarray | None]:
         """As :meth:`_fit`, also returning the prepared image at the native size when the output
-        size differs (``Frame.full_image``), else None."""
+        size differs (``Frame.full_image``), else None. ``img`` may be ``(H, W)`` grey
+        (:func:`read_image`): both come out RGB, the grey resized before it is replicated (the
+        same pixels, a third of the resizing) where :meth:`_prepare` is the identity."""
         wh = image_wh(img)
         if wh != self.native_size:
             raise DatasetError(
                 f"{path}: image is {wh[0]}x{wh[1]} but the sequence's images are "
                 f"{self.native_size[0]}x{self.native_size[1]}"
             )
+        if img.ndim == 2 and type(self)._prepare is ImageSequence._prepare:
+            rgb = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+            if image_wh(img) == tuple(self._size):
+                return rgb, None
+            return cv2.cvtColor(resize_image(img, self._size), cv2.COLOR_GRAY2RGB), rgb
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
         native = self._prepare(img)
         out = resize_image(native, self._size)
         return out, (None if out is native else native)

@@ -31,6 +31,7 @@ from scslam.datasets.base import (
     Size,
     frame_times,
     list_images,
+    read_image,
     read_rgb,
     require_dir,
 )
@@ -158,6 +159,6 @@ class KittiOdometry(ImageFileSequence):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        image, full = self._fit_full(read_rgb(path), path)
+        image, full = self._fit_full(read_image(path), path)
         pose = None if self._poses is None else self._poses[i].copy()
         return Frame(i, path.stem, image, float(self._times[i]), self.K, pose, None, full)

@@ -39,6 +39,7 @@ from scslam.datasets.base import (
     Size,
     frame_times,
     list_images,
+    read_image,
     read_rgb,
     require_dir,
     require_file,
@@ -271,6 +272,6 @@ class KittiRaw(ImageFileSequence):
 
     def _load(self, i: int) -> Frame:
         path = self._files[i]
-        image, full = self._fit_full(read_rgb(path), path)
+        image, full = self._fit_full(read_image(path), path)
         depth = self._depth(i, self._P_out, self.image_size) if self.has_depth else None
         return Frame(i, path.stem, image, float(self._times[i]), self.K, None, depth, full)

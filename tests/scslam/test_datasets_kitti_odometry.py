@@ -308,3 +308,21 @@ def test_bad_times_line(tmp_path):
     path.write_text("\n".join(lines) + "\n")
     with pytest.raises(DatasetError, match=r"times\.txt:3: timestamp line needs 1 number, got 2"):
         KittiOdometry(root, "06", camera=0)
+
+
+@pytest.mark.parametrize("size", [(416, 128), (832, 256), (1226, 370)])
+def test_grey_frames_resized_as_one_channel_give_the_rgb_paths_pixels(shared_data, size):
+    """KITTI's grey frames are resized as one channel and replicated after (a third of the
+    resizing): the frames and the full-size images are those of resizing the RGB frame."""
+    from scslam.datasets.base import read_rgb, resize_image
+
+    seq = KittiOdometry(shared_data / "kitti_odometry", 6, camera=0, size=size)
+    for i in (0, 25, 50):
+        frame = seq[i]
+        rgb = read_rgb(seq._files[i])
+        assert frame.image.shape == (size[1], size[0], 3) and frame.image.flags.c_contiguous
+        np.testing.assert_array_equal(frame.image, resize_image(rgb, size))
+        if size == (1226, 370):
+            assert frame.full_image is None
+        else:
+            np.testing.assert_array_equal(frame.full_image, rgb)
