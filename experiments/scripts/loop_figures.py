@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import runpy
 import sys
 from pathlib import Path
 
@@ -123,14 +122,10 @@ def analyse(out: Path) -> None:
 
 
 def main() -> None:
-    args = sys.argv[1:]
-    out = Path(args[args.index("--out") + 1]) if "--out" in args else REPO / "runs" / "bench_real_slam"
-    patch()
-    sys.argv = ["bench_real_slam.py", *args]
-    try:
-        runpy.run_path(str(REPO / "benchmarks" / "bench_real_slam.py"), run_name="__main__")
-    finally:
-        analyse(out)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from loops_both_ways import run_patched_bench
+
+    run_patched_bench(sys.argv[1:], patch, analyse)
 
 
 if __name__ == "__main__":

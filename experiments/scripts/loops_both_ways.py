@@ -90,15 +90,20 @@ def analyse(out: Path) -> None:
                                            for t, r in rows if not t))
 
 
-def main() -> None:
-    args = sys.argv[1:]
+def run_patched_bench(args: list[str], patch, analyse) -> None:
+    """``bench_real_slam.py`` with ``args`` after ``patch()``, then ``analyse(its --out folder)``
+    (also when it fails part way)."""
     out = Path(args[args.index("--out") + 1]) if "--out" in args else REPO / "runs" / "bench_real_slam"
     patch()
-    sys.argv = ["bench_real_slam.py", *args, "--set", "loops.mutual=false"]
+    sys.argv = ["bench_real_slam.py", *args]
     try:
         runpy.run_path(str(REPO / "benchmarks" / "bench_real_slam.py"), run_name="__main__")
     finally:
         analyse(out)
+
+
+def main() -> None:
+    run_patched_bench([*sys.argv[1:], "--set", "loops.mutual=false"], patch, analyse)
 
 
 if __name__ == "__main__":
