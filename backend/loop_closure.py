@@ -162,6 +162,7 @@ class LoopDetector:
         # rotation is not vetted again against the matches' epipolar rotation
         self._back = Verifier(K, dataclasses.replace(self.config, max_rotation_gap_deg=math.inf))
         self._ids: list[int] = []
+        self._where: dict[int, int] = {}  # keyframe id -> its place in the database
         self._descriptors: list[np.ndarray] = []
         self._features = FeatureStore(spill_dir)
         self._poses: list[np.ndarray] = []  # odometry T_world_kf, when handed in
@@ -186,7 +187,7 @@ class LoopDetector:
         places that the odometry keeps apart: the query looks like two different places (a
         repeated block seen at its true revisit and at a copy), and which one it is cannot be
         told from the images."""
-        where = {self._ids[k]: k for k in range(len(self._ids))}
+        where = self._where
         accepted = [r for r in records if r.accepted]
         ambiguous = set()
         for n, a in enumerate(accepted):
@@ -273,11 +274,12 @@ class LoopDetector:
                 records.append(record)
         if pose is not None:
             self._flag_ambiguous(records)
-        if c.best_only and sum(r.accepted for r in records) > 1:
-            _keep_strongest(records, {self._ids[k]: k for k in range(len(self._ids))}, 2 * int(c.candidate_separation))
+        if c.best_only:
+            _keep_strongest(records, self._where, 2 * int(c.candidate_separation))
         if pose is not None:
             self._path.append(path)
             self._poses.append(pose)
+        self._where[index] = len(self._ids)
         self._ids.append(index)
         if d is not None:
             self._descriptors.append(d)
@@ -291,7 +293,7 @@ class LoopDetector:
                  K: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """``add_keyframe``'s inputs checked: ``(unit descriptor, pose, K)``; no descriptor (None)
         where retrieval is by votes."""
-        if index in self._ids:
+        if index in self._where:
             raise BackendError(f"add_keyframe: keyframe {index} was already added")
         if self._votes is not None:
             d = None

@@ -16,6 +16,7 @@ import numpy as np
 from backend.config import LoopClosureConfig
 from backend.errors import BackendError
 from backend.loop_epipolar import epipolar_pose, rays, rotation_angle_deg, translation
+from backend.loop_retrieval import ratio_matches
 from backend.util import as_intrinsics
 
 
@@ -427,30 +428,6 @@ class Verifier:
             record.depth_consistency = self._consistency(
                 fi.grid, T_j_i, scale, depth_map(depth_j), fj.image_shape, K
             )
-
-
-def ratio_matches(query: np.ndarray, train: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """The matches of the binary descriptors ``query`` (N, 32) uint8 to ``train`` (M, 32) that
-    pass Lowe's ratio test (nearest Hamming distance below ``ratio`` times the second's), as
-    ``(query indices, train indices)``.
-
-    Exhaustive 2-nearest-neighbour search in faiss: the same matches as OpenCV's brute-force
-    ``knnMatch`` (a match passes only if its distance is strictly below the second's, so how
-    either breaks ties cannot change them; ``tests/backend/test_loop_verification.py`` pins it)
-    at a quarter of the CPU time on 3,000 ORB features a frame.
-    """
-    import faiss  # a main dependency; imported here so that importing the back end stays light
-
-    query = np.ascontiguousarray(query, dtype=np.uint8)
-    train = np.ascontiguousarray(train, dtype=np.uint8)
-    none = np.zeros(0, dtype=np.int64)
-    if len(query) == 0 or len(train) < 2:
-        return none, none
-    index = faiss.IndexBinaryFlat(8 * train.shape[1])
-    index.add(train)
-    dist, nearest = index.search(query, 2)
-    good = np.flatnonzero(dist[:, 0] < ratio * dist[:, 1])
-    return good.astype(np.int64), nearest[good, 0].astype(np.int64)
 
 
 def _verdict(record: LoopCandidate, c: LoopClosureConfig) -> str:

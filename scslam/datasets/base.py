@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from frontend.geometry import scale_intrinsics
+from scslam.datasets.image_files import read_image, read_rgb, truncation_problem  # noqa: F401 - re-exported
 from scslam.errors import DatasetError
 
 PathLike = str | os.PathLike
@@ -311,73 +312,14 @@ def list_images(folder: Path, what: str, pattern: str = "*") -> list[Path]:
     return sorted(files, key=lambda p: natural_key(p.name))
 
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_END = b"IEND\xaeB`\x82"  # the IEND chunk type and its fixed CRC
-
-
-def truncation_problem(data: bytes) -> str | None:
-    """Why the PNG or JPEG file ``data`` is cut short (None when complete or another format).
-
-    A PNG must hold its closing IEND chunk; a JPEG its end-of-image marker after the last
-    start-of-scan (entropy-coded data never holds ``FF D9``). Checked before decoding so that a
-    file cut by a crash or a full disk is named as such, and never half decoded.
-    """
-    if data.startswith(_PNG_SIGNATURE):
-        return None if _PNG_END in data else "truncated PNG (no IEND chunk)"
-    if data.startswith(b"\xff\xd8"):
-        return None if data.rfind(b"\xff\xd9") > data.rfind(b"\xff\xda") else "truncated JPEG (no end-of-image marker)"
-    return None
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """Read an image file as ``(H, W, 3)`` uint8 RGB (grey replicated, alpha dropped).
-
-    EXIF orientation is ignored: pixels stay as the sensor wrote them, matching the intrinsics.
-
-    Raises:
-        DatasetError: the file is missing, truncated (PNG/JPEG) or cannot be decoded; the
-            message names it.
-    """
-    img = read_image(path)
-    return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img
-
-
-def read_image(path: Path) -> np.ndarray:
-    """As :func:`read_rgb`, but an 8-bit grey PNG (KITTI's ``image_0`` and ``image_1``) comes as
-    its ``(H, W)`` uint8 grey pixels, for :meth:`ImageSequence._fit_full` to resize one channel
-    instead of three (the same pixels once replicated)."""
-    try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: image file not found") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read image ({exc.strerror or exc})") from None
-    problem = "empty file" if not data else truncation_problem(data)
-    if problem is not None:
-        raise DatasetError(f"{path}: {problem}")
-    buf = np.frombuffer(data, dtype=np.uint8)
-    if _is_grey8_png(data):  # decoded as grey: the same pixels as the colour decoder's, at half the decoding
-        img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
-        if img is not None:
-            return img
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        raise DatasetError(f"{path}: cannot decode image (corrupt or unsupported format)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def _is_grey8_png(data: bytes) -> bool:
-    """Whether ``data`` is a PNG whose header says 8-bit grey without alpha (colour type 0)."""
-    return data.startswith(_PNG_SIGNATURE) and data[12:16] == b"IHDR" and data[24:26] == b"\x08\x00"
-
-
 def image_wh(img: np.ndarray) -> tuple[int, int]:
     """``(W, H)`` of an ``(H, W, ...)`` array."""
     return int(img.shape[1]), int(img.shape[0])
 
 
 def resize_image(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Resize ``(H, W, C)`` to ``size = (W', H')``: INTER_AREA when shrinking, else linear."""
+    """Resize ``(H, W, C)`` or ``(H, W)`` to ``size = (W', H')``: INTER_AREA when shrinking, else
+    linear; ``img`` itself when it has that size."""
     w, h = image_wh(img)
     if (w, h) == tuple(size):
         return img
@@ -442,13 +384,13 @@ class ImageSequence(Sequence):
                 f"{path}: image is {wh[0]}x{wh[1]} but the sequence's images are "
                 f"{self.native_size[0]}x{self.native_size[1]}"
             )
-        if img.ndim == 2 and type(self)._prepare is ImageSequence._prepare:
-            rgb = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-            if image_wh(img) == tuple(self._size):
-                return rgb, None
-            return cv2.cvtColor(resize_image(img, self._size), cv2.COLOR_GRAY2RGB), rgb
         if img.ndim == 2:
-            img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+            rgb = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+            if type(self)._prepare is not ImageSequence._prepare:
+                img = rgb
+            else:
+                small = resize_image(img, self._size)
+                return (rgb, None) if small is img else (cv2.cvtColor(small, cv2.COLOR_GRAY2RGB), rgb)
         native = self._prepare(img)
         out = resize_image(native, self._size)
         return out, (None if out is native else native)

@@ -18,7 +18,7 @@ import numpy as np
 
 from scslam.errors import DatasetError
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type -> channels once decoded (palette: RGB)
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 _EXTENSION_ALIASES = {".jpeg": ".jpg", ".tiff": ".tif"}
@@ -39,7 +39,9 @@ class ImageKind:
         return f"{self.extension} {self.width}x{self.height} {self.channels}-channel {self.bits}-bit"
 
 
-def _png_kind(head: bytes) -> tuple[int, int, int, int] | None:
+def png_kind(head: bytes) -> tuple[int, int, int, int] | None:
+    """``(channels once decoded, bits per channel, width, height)`` from a PNG's first 26 bytes
+    (its IHDR chunk), None where they are not one."""
     if len(head) < 26 or head[12:16] != b"IHDR":
         return None
     width, height = struct.unpack(">II", head[16:24])
@@ -90,8 +92,8 @@ def image_kind(path: Path) -> ImageKind:
         with open(path, "rb") as fh:
             head = fh.read(32)
         found = None
-        if head.startswith(_PNG_SIGNATURE):
-            found = _png_kind(head)
+        if head.startswith(PNG_SIGNATURE):
+            found = png_kind(head)
         elif head.startswith(b"\xff\xd8"):
             found = _jpeg_kind(path)
     except OSError as exc:

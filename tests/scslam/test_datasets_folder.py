@@ -374,7 +374,7 @@ def test_training_folder_source_takes_data_pattern(tmp_path, yaml_path):
 def test_read_rgb_gives_the_general_decoders_pixels(tmp_path, kind):
     """8-bit grey PNGs (KITTI's frames) are decoded as grey and replicated, at half the decoding;
     every kind of PNG reads as OpenCV's colour decoding gives it, converted to RGB."""
-    from scslam.datasets.base import _is_grey8_png, read_rgb
+    from scslam.datasets.image_files import _is_grey8_png, read_rgb
 
     rng = np.random.default_rng(3)
     grey = rng.integers(0, 256, (37, 53), dtype=np.uint8)
