@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 # bench_real_video sits beside this script, whose folder Python puts first on sys.path
-from bench_real_video import SHIPPED, ate_of, chosen_sequences, config, real_footage_args
+from bench_real_video import SHIPPED, ate_of, chosen_sequences, config, real_footage_args, seed_adaptation
 
 from scslam.evaluation.loops import REVISIT_ANGLE_DEG, revisit_pairs
 from scslam.runtime import cpu_model
@@ -131,25 +131,6 @@ def played_back(name: str, overrides: dict, folder: Path) -> dict:
     np.savetxt(folder / "poses.txt", gt[order].reshape(len(order), 16))
     return {"data.kind": "folder", "data.root": str(images), "data.intrinsics": str(folder / "camera.yaml"),
             "data.ground_truth": str(folder / "poses.txt")}
-
-
-def seed_adaptation(adapted: Path, out: Path) -> Path | None:
-    """Copy an earlier run's adaptation (``adapted.pth``, its record and, after a refusal, the depth
-    network the map may use) into the run folder ``out``, so that ``scslam run --adapt`` there
-    reuses it as a user's rerun would; the source weights it was adapted from, or None where
-    ``adapted`` has no record beside it (then it is run as plain weights)."""
-    import shutil
-
-    from scslam.training.adapt_record import ADAPT_RECORD_SUFFIX, map_depth_path
-
-    record_file = adapted.with_suffix(ADAPT_RECORD_SUFFIX)
-    if adapted.name != "adapted.pth" or not record_file.is_file():
-        return None
-    out.mkdir(parents=True, exist_ok=True)
-    for f in (adapted, record_file, map_depth_path(adapted)):
-        if f.is_file() and f.resolve() != (out / f.name).resolve():
-            shutil.copyfile(f, out / f.name)
-    return Path(json.loads(record_file.read_text())["source_weights"])
 
 
 def run_one(name: str, label: str, overrides: dict, out: Path, weights: Path, adapt: bool,

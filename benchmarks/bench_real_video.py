@@ -9,7 +9,9 @@ else: the size comes from the input's aspect), once with the shipped weights and
 
 with the straight line at constant speed and the still camera of the same run (ATE after 7-DoF
 alignment). Depth abs_rel is measured against the sensor depth (7-Scenes Kinect, HoloLens) on the
-frames the adaptation held back and never trained on (median scaling, 0.1-10 m).
+frames the adaptation held back and never trained on (median scaling, 0.1-10 m), of the network the
+run tracks with and, where a refused adaptation's depth network makes the map
+(:mod:`scslam.app.map_depth`), of that one too ("the map's").
 
 Then the leave-one-out table: every setting or recipe that was tuned on real footage, with the
 sequences it was tuned on (:data:`TUNED`). A figure counts only on a sequence that tuned none of
@@ -130,7 +132,7 @@ def sensor_depths(name: str, shared: Path, frames: list[int]) -> dict[int, np.nd
 
 def depth_abs_rel(weights: Path, cfg, depths: dict[int, np.ndarray], size) -> float:
     """Mean abs_rel of the depth network of ``weights`` (at ``size``, the size the run ran it
-    at) against ``depths`` (median scaling, 0.1-10 m)."""
+    at; None: the size it was trained at) against ``depths`` (median scaling, 0.1-10 m)."""
     from frontend.inference import DepthPredictor
     from scslam.datasets import open_from_config
     from scslam.evaluation.depth import compute_depth_errors
@@ -138,7 +140,7 @@ def depth_abs_rel(weights: Path, cfg, depths: dict[int, np.ndarray], size) -> fl
     if not depths:
         return float("nan")
     seq = open_from_config(cfg.data)
-    pred = DepthPredictor.from_weights(weights, size=tuple(size), bf16=False)
+    pred = DepthPredictor.from_weights(weights, size=None if size is None else tuple(size), bf16=False)
     errs = [compute_depth_errors(d, pred.predict([seq[i].image])[0], min_depth=0.1, max_depth=10.0).errors.abs_rel
             for i, d in sorted(depths.items())]
     return float(np.mean(errs))
@@ -149,6 +151,25 @@ def held_back(n: int) -> list[int]:
     from scslam.training.judge import holdout_blocks
 
     return [i for b in holdout_blocks(n) for i in b]
+
+
+def seed_adaptation(adapted: Path, out: Path) -> Path | None:
+    """Copy an earlier run's adaptation (``adapted.pth``, its record and, after a refusal, the depth
+    network the map may use) into the run folder ``out``, so that ``scslam run --adapt`` there
+    reuses it as a user's rerun would; the source weights it was adapted from, or None where
+    ``adapted`` has no record beside it (then it is run as plain weights)."""
+    import shutil
+
+    from scslam.training.adapt_record import ADAPT_RECORD_SUFFIX, map_depth_path
+
+    record_file = adapted.with_suffix(ADAPT_RECORD_SUFFIX)
+    if adapted.name != "adapted.pth" or not record_file.is_file():
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    for f in (adapted, record_file, map_depth_path(adapted)):
+        if f.is_file() and f.resolve() != (out / f.name).resolve():
+            shutil.copyfile(f, out / f.name)
+    return Path(json.loads(record_file.read_text())["source_weights"])
 
 
 def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, reuse: Path | None = None) -> dict:
@@ -165,11 +186,12 @@ def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, 
         if not (earlier / "adapted.pth").is_file() or not (earlier / "adapted.json").is_file():
             raise SystemExit(f"{earlier}: expected adapted.pth and adapted.json there (--reuse)")
     t0 = time.perf_counter()
-    if earlier is not None:
-        res = run_slam(cfg, out / name / "adapt", weights=earlier / "adapted.pth", overwrite=True)
-        record = json.loads((earlier / "adapted.json").read_text())
-        res.adaptation = record
-        t0 -= float(record.get("seconds") or 0.0)
+    if earlier is not None:  # rerun as a user's rerun reuses it (and so the map's depth after a refusal)
+        source = seed_adaptation(earlier / "adapted.pth", out / name / "adapt")
+        res = run_slam(cfg, out / name / "adapt", weights=source, overwrite=True, adapt={"reuse": True})
+        if not res.adaptation or not res.adaptation.get("reused"):
+            raise SystemExit(f"{earlier}: the adaptation was not reused (other input or adapt.* settings)")
+        t0 -= float(res.adaptation.get("seconds") or 0.0)
     else:
         res = run_slam(cfg, out / name / ("adapt" if adapt else "shipped"), weights=SHIPPED, overwrite=True,
                        adapt={"reuse": False, "stage": lambda line: print(f"  {name}: {line}", flush=True)} if adapt else False)
@@ -181,8 +203,14 @@ def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, 
     row["straight"], row["still"] = baselines(gt)
     row["path_m"] = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
     weights = Path(res.metrics["run"]["weights"])
-    row["abs_rel_held_back"] = depth_abs_rel(weights, cfg, sensor_depths(name, shared, held_back(res.frames)),
-                                             row["network_size"])
+    sensor = sensor_depths(name, shared, held_back(res.frames))
+    row["abs_rel_held_back"] = depth_abs_rel(weights, cfg, sensor, row["network_size"])
+    # after a refused adaptation the map may fuse the adaptation's depth network (scslam.app.map_depth)
+    chosen = ((res.metrics["run"].get("adaptation") or {}).get("map_depth_choice") or {}).get("source")
+    map_net = (res.metrics["run"].get("adaptation") or {}).get("map_depth")
+    row["map_depth"] = chosen or ""
+    row["abs_rel_map_held_back"] = (depth_abs_rel(Path(map_net), cfg, sensor, None)
+                                    if chosen == "adaptation" and map_net else row["abs_rel_held_back"])
     if res.adaptation:
         a = res.adaptation
         row["adaptation"] = {"source_kept": a.get("source_kept"), "steps": a.get("steps"), "seconds": a.get("seconds"),
@@ -207,8 +235,10 @@ def table(rows: list[dict]) -> str:
         cells = [f"{r['sequence']} ({r['frames']} frames, {r['path_m']:.1f} m, {r['image_size'][0]}x{r['image_size'][1]})",
                  r["run"] + f" (networks {r['network_size'][0]}x{r['network_size'][1]})"]
         cells += [f"{r[k]:.3f} m" for k in ("posenet_f2f", "optimised", "straight", "still")]
-        cells += [verdict, "n/a" if np.isnan(r["abs_rel_held_back"]) else f"{r['abs_rel_held_back']:.3f}",
-                  f"{r['seconds'] / 60:.1f} min"]
+        depth = "n/a" if np.isnan(r["abs_rel_held_back"]) else f"{r['abs_rel_held_back']:.3f}"
+        if r.get("map_depth") == "adaptation":
+            depth += f" (the map's: {r['abs_rel_map_held_back']:.3f})"
+        cells += [verdict, depth, f"{r['seconds'] / 60:.1f} min"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -235,8 +265,11 @@ def targets(rows: list[dict]) -> str:
                            f"{adapted['posenet_f2f']:.3f} m vs {0.5 * adapted['straight']:.3f} m",
                            adapted["posenet_f2f"] <= 0.5 * adapted["straight"]))
         if name == "7scenes":
-            checks.append(("depth abs_rel on held-back frames <= 0.15", f"{adapted['abs_rel_held_back']:.3f}",
-                           adapted["abs_rel_held_back"] <= 0.15))
+            checks.append(("depth abs_rel on held-back frames <= 0.15 (the tracking network)",
+                           f"{adapted['abs_rel_held_back']:.3f}", adapted["abs_rel_held_back"] <= 0.15))
+            if adapted.get("map_depth") == "adaptation":  # the map fuses the refused adaptation's depth
+                checks.append(("depth abs_rel on held-back frames <= 0.15 (the map's depth network)",
+                               f"{adapted['abs_rel_map_held_back']:.3f}", adapted["abs_rel_map_held_back"] <= 0.15))
         checks.append((f"adaptation + run < 10 min ({adapted['frames']} frames; the target is for 500)",
                        f"{adapted['seconds'] / 60:.1f} min", adapted["seconds"] / 60 < 10))
         for what, fig, ok in checks:
