@@ -9,8 +9,10 @@ is that choice's:
     | setting | held out | chosen on the others | optimised ATE held out: chosen / default |
 
 The choice is the candidate with the smallest geometric mean, over the other sequences, of its
-optimised ATE over the default's (the default where none is lower). One setting changes at a time,
-the others stay at their defaults.
+optimised ATE over the default's, where that mean is below ``1 - MARGIN`` (else the default):
+:data:`MARGIN` is what chance moves a run by (a perturbation that should change nothing moved
+these runs by 0-4 %, experiments/README.md "Cheaper tracks for the hybrid refinement"). One
+setting changes at a time, the others stay at their defaults.
 
 The runs are the README's ``--adapt`` runs, reusing the adaptations of an earlier
 ``benchmarks/bench_real_video.py --out DIR`` (``--reuse DIR``; adaptation is deterministic and
@@ -50,6 +52,10 @@ CANDIDATES: dict[str, tuple[list, tuple[str, ...]]] = {
 }
 
 
+#: A candidate must beat the default by this fraction on the other sequences to be chosen.
+MARGIN = 0.04
+
+
 def default_of(cfg, dotted: str):
     node = cfg
     for part in dotted.split("."):
@@ -58,17 +64,17 @@ def default_of(cfg, dotted: str):
 
 
 def choose(ates: dict[str, dict], candidates: list, held_out: str) -> tuple[object, float]:
-    """The candidate chosen without ``held_out``: ``ates[sequence][repr(value)]`` optimised ATEs;
-    the smallest geometric mean over the other sequences of ATE / the default's ATE (the default,
-    ``candidates[0]``, where none is lower), and that mean."""
+    """The candidate chosen without ``held_out`` (``ates[sequence][repr(value)]``: optimised ATEs)
+    and its score: the smallest geometric mean over the other sequences of ATE / the default's ATE,
+    where it is below ``1 - MARGIN``; else the default, ``candidates[0]``, and the best score."""
     others = [s for s in ates if s != held_out]
-    best, best_score = candidates[0], 1.0
+    best, best_score = candidates[0], math.inf
     for value in candidates[1:]:
         logs = [math.log(ates[s][repr(value)] / ates[s][repr(candidates[0])]) for s in others]
         score = math.exp(sum(logs) / len(logs)) if logs else 1.0
         if score < best_score:
             best, best_score = value, score
-    return best, best_score
+    return (best, best_score) if best_score < 1.0 - MARGIN else (candidates[0], best_score)
 
 
 def run_one(name: str, overrides: dict, out: Path, reuse: Path | None) -> dict:
@@ -107,9 +113,12 @@ def tables(results: dict, names: list[str], settings: dict) -> str:
             value, score = choose(ates, values, held)
             chosen, default = ates[held][repr(value)], ates[held][repr(values[0])]
             others = [n for n in names if n != held]
-            lines.append(f"| {setting} | {held} | {value} (on {', '.join(others)}: {score:.2f}x the default) | "
+            best = "" if value != values[0] else f"; the best other {score:.2f}x"
+            lines.append(f"| {setting} | {held} | {value} (on {', '.join(others)}"
+                         f"{f': {score:.2f}x the default' if value != values[0] else best}) | "
                          f"{chosen:.3f} / {default:.3f} m ({chosen / default:.2f}x) |")
-    lines += ["", "A held-out figure is one for its setting alone: the other settings stay at their defaults, "
+    lines += ["", f"A candidate is chosen where it beats the default by {MARGIN:.0%} on the others "
+              "(what chance moves a run by). A held-out figure is one for its setting alone: the other settings stay at their defaults, "
               "some of them tuned on that sequence (bench_real_video.TUNED)."]
     return "\n".join(lines)
 
