@@ -42,12 +42,12 @@ from bench_real_video import REPO, SHIPPED, ate_of, config, seed_adaptation, seq
 
 from scslam.runtime import cpu_model
 
-#: Setting -> (the candidate values, the default first; the sequences it was tuned on). The
-#: sequences are those of bench_real_video.TUNED for the same setting.
+#: Setting -> (the candidate values, the default first; the sequences it was tuned on, as
+#: bench_real_video.TUNED and experiments/README.md have them).
 CANDIDATES: dict[str, tuple[list, tuple[str, ...]]] = {
     "tracker.refine": (["hybrid", "direct", "epipolar", "none"], ("kitti06", "7scenes")),
     "tracker.direct.min_gain": ([0.2, 0.0, 0.1, 0.4], ("kitti06", "7scenes")),
-    "tracker.epipolar.lost_rotation_deg": ([1.5, 1.0, 3.0], ("kitti06", "7scenes")),
+    "tracker.epipolar.lost_rotation_deg": ([1.5, 1.0, 3.0], ("7scenes",)),  # the walk held out (experiments/README)
     "pose_graph.posenet_sigma_factor": ([1.0, 0.0, 0.5, 2.0], ("7scenes",)),
 }
 
