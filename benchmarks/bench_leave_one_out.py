@@ -25,7 +25,9 @@ candidate.
     .venv/bin/python benchmarks/bench_leave_one_out.py --reuse DIR [--out DIR] [--shipped]
         [--only SETTING]
 
-Runs are cached in ``--out``/results.json (a rerun goes on where it stopped). The figures depend
+Runs are cached in ``--out``/results.json (results_shipped.json with ``--shipped``): a rerun
+goes on where it stopped and prints the tables again; remove the file after changing the code or
+the adaptations. The figures depend
 on the CPU only through time; the CPU model is printed.
 """
 
