@@ -40,7 +40,7 @@ import os
 import time
 from pathlib import Path
 
-from bench_real_video import REPO, SHIPPED, ate_of, config, seed_adaptation, sequences
+from bench_real_video import REPO, SHIPPED, ate_of, config, rerun_adaptation, sequences, setting_of
 
 from scslam.runtime import cpu_model
 
@@ -56,13 +56,6 @@ CANDIDATES: dict[str, tuple[list, tuple[str, ...]]] = {
 
 #: A candidate must beat the default by this fraction on the other sequences to be chosen.
 MARGIN = 0.04
-
-
-def default_of(cfg, dotted: str):
-    node = cfg
-    for part in dotted.split("."):
-        node = getattr(node, part)
-    return node
 
 
 def choose(ates: dict[str, dict], candidates: list, held_out: str) -> tuple[object, float]:
@@ -86,15 +79,8 @@ def run_one(name: str, overrides: dict, out: Path, reuse: Path | None) -> dict:
 
     cfg = config(overrides)
     t0 = time.perf_counter()
-    if reuse is None:
-        res = run_slam(cfg, out, weights=SHIPPED, overwrite=True)
-    else:
-        source = seed_adaptation(reuse / name / "adapt" / "adapted.pth", out)
-        if source is None:
-            raise SystemExit(f"{reuse / name / 'adapt'}: expected adapted.pth and adapted.json there (--reuse)")
-        res = run_slam(cfg, out, weights=source, overwrite=True, adapt={"reuse": True})
-        if not res.adaptation or not res.adaptation.get("reused"):
-            raise SystemExit(f"{reuse / name / 'adapt'}: the adaptation was not reused (other input or adapt.* settings)")
+    res = (run_slam(cfg, out, weights=SHIPPED, overwrite=True) if reuse is None
+           else rerun_adaptation(cfg, reuse / name / "adapt", out))
     return {"optimised": ate_of(res.metrics, "optimised"), "posenet_f2f": ate_of(res.metrics, "frame_to_frame"),
             "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -142,13 +128,16 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     shared = Path(os.environ.get("SCSLAM_SHARED_DATA", REPO.parent / "shared" / "data"))
     settings = {k: v for k, v in CANDIDATES.items() if not args.only or k in args.only}
+    defaults = Config()
     for setting, (values, _) in settings.items():
-        if default_of(Config(), setting) != values[0]:
-            raise SystemExit(f"{setting}: the default is {default_of(Config(), setting)!r}, CANDIDATES says {values[0]!r}")
+        default = getattr(*setting_of(defaults, setting))
+        if default != values[0]:
+            raise SystemExit(f"{setting}: the default is {default!r}, CANDIDATES says {values[0]!r}")
     cache_file = args.out / ("results_shipped.json" if args.shipped else "results.json")
     results = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
-    names = list(sequences(shared))
-    for name, (overrides, _) in sequences(shared).items():
+    chosen = sequences(shared)
+    names = list(chosen)
+    for name, (overrides, _) in chosen.items():
         for setting, (values, _) in settings.items():
             for value in values:
                 key = repr(value)

@@ -75,16 +75,21 @@ def sequences(shared: Path) -> dict:
     }
 
 
+def setting_of(cfg, dotted: str) -> tuple[object, str]:
+    """``(section, key)`` of the setting ``dotted`` (``"tracker.epipolar.lost_rotation_deg"``) in ``cfg``."""
+    *path, key = dotted.split(".")
+    node = cfg
+    for part in path:
+        node = getattr(node, part)
+    return node, key
+
+
 def config(overrides: dict, network_size=None, refine: str | None = None):
     from scslam.config import Config
 
     cfg = Config()
     for dotted, value in overrides.items():
-        *path, key = dotted.split(".")
-        node = cfg
-        for part in path:
-            node = getattr(node, part)
-        setattr(node, key, value)
+        setattr(*setting_of(cfg, dotted), value)
     if network_size is not None:  # frames read at the size the networks run at
         cfg.run.network_size = list(network_size)
         cfg.data.width, cfg.data.height = network_size
@@ -172,6 +177,21 @@ def seed_adaptation(adapted: Path, out: Path) -> Path | None:
     return Path(json.loads(record_file.read_text())["source_weights"])
 
 
+def rerun_adaptation(cfg, earlier: Path, out: Path):
+    """``run_slam`` of ``cfg`` into ``out`` reusing the adaptation of the run folder ``earlier``
+    (:func:`seed_adaptation`), as a user's rerun of ``scslam run --adapt`` reuses it; exits where
+    ``earlier`` holds none or it is not reused (other input or ``adapt.*`` settings)."""
+    from scslam.app.run import run_slam
+
+    source = seed_adaptation(earlier / "adapted.pth", out) if (earlier / "adapted.pth").is_file() else None
+    if source is None:
+        raise SystemExit(f"{earlier}: expected adapted.pth and adapted.json there (--reuse)")
+    res = run_slam(cfg, out, weights=source, overwrite=True, adapt={"reuse": True})
+    if not res.adaptation or not res.adaptation.get("reused"):
+        raise SystemExit(f"{earlier}: the adaptation was not reused (other input or adapt.* settings)")
+    return res
+
+
 def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, reuse: Path | None = None) -> dict:
     """One run; with ``adapt`` and ``reuse``, the adapted weights and record of an earlier run
     folder ``reuse/<name>/adapt`` (``adapted.pth``, ``adapted.json``: adaptation is deterministic)
@@ -180,17 +200,9 @@ def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, 
     from scslam.trajectory import read_kitti_poses
 
     cfg = config(overrides)
-    earlier = None
-    if adapt and reuse is not None:
-        earlier = reuse / name / "adapt"
-        if not (earlier / "adapted.pth").is_file() or not (earlier / "adapted.json").is_file():
-            raise SystemExit(f"{earlier}: expected adapted.pth and adapted.json there (--reuse)")
     t0 = time.perf_counter()
-    if earlier is not None:  # rerun as a user's rerun reuses it (and so the map's depth after a refusal)
-        source = seed_adaptation(earlier / "adapted.pth", out / name / "adapt")
-        res = run_slam(cfg, out / name / "adapt", weights=source, overwrite=True, adapt={"reuse": True})
-        if not res.adaptation or not res.adaptation.get("reused"):
-            raise SystemExit(f"{earlier}: the adaptation was not reused (other input or adapt.* settings)")
+    if adapt and reuse is not None:  # as a user's rerun reuses it (and so the map's depth after a refusal)
+        res = rerun_adaptation(cfg, reuse / name / "adapt", out / name / "adapt")
         t0 -= float(res.adaptation.get("seconds") or 0.0)
     else:
         res = run_slam(cfg, out / name / ("adapt" if adapt else "shipped"), weights=SHIPPED, overwrite=True,
@@ -206,8 +218,9 @@ def bench_one(name: str, overrides: dict, out: Path, adapt: bool, shared: Path, 
     sensor = sensor_depths(name, shared, held_back(res.frames))
     row["abs_rel_held_back"] = depth_abs_rel(weights, cfg, sensor, row["network_size"])
     # after a refused adaptation the map may fuse the adaptation's depth network (scslam.app.map_depth)
-    chosen = ((res.metrics["run"].get("adaptation") or {}).get("map_depth_choice") or {}).get("source")
-    map_net = (res.metrics["run"].get("adaptation") or {}).get("map_depth")
+    adaptation = res.metrics["run"].get("adaptation") or {}
+    chosen = (adaptation.get("map_depth_choice") or {}).get("source")
+    map_net = adaptation.get("map_depth")
     row["map_depth"] = chosen or ""
     row["abs_rel_map_held_back"] = (depth_abs_rel(Path(map_net), cfg, sensor, None)
                                     if chosen == "adaptation" and map_net else row["abs_rel_held_back"])

@@ -28,15 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from backend.loop_verification import Verifier
+from frontend.geometry import scale_intrinsics
+from frontend.tracker import rotation_angle_deg
 from scslam.app.map_depth import KeyframeScaledDepth
 from scslam.config import load_config
 from scslam.datasets import open_from_config
 from scslam.slam.settings import loop_closure_config
 from scslam.trajectory import read_kitti_poses
-
-
-def angle_deg(R: np.ndarray) -> float:
-    return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R)) - 1.0) / 2.0))))
 
 
 class KeptRun:
@@ -60,11 +58,11 @@ class KeptRun:
         Tg = np.linalg.inv(self.gt[fi]) @ self.gt[fj]
         T = np.array(T_i_j, dtype=float)
         T[:3, 3] *= self.scale
-        return angle_deg((np.linalg.inv(Tg) @ T)[:3, :3]), float(np.linalg.norm(T[:3, 3] - Tg[:3, 3]))
+        return rotation_angle_deg((np.linalg.inv(Tg) @ T)[:3, :3]), float(np.linalg.norm(T[:3, 3] - Tg[:3, 3]))
 
     def apart(self, fi: int, fj: int) -> tuple[float, float]:
         Tg = np.linalg.inv(self.gt[fi]) @ self.gt[fj]
-        return float(np.linalg.norm(Tg[:3, 3])), angle_deg(Tg[:3, :3])
+        return float(np.linalg.norm(Tg[:3, 3])), rotation_angle_deg(Tg[:3, :3])
 
 
 def errors(run: Path) -> None:
@@ -96,7 +94,7 @@ def pairs(run: Path, gap: int, radius: float, angle: float) -> None:
     seq = open_from_config(cfg.data)
     K_full = np.asarray(seq.K)
     (h, w), (W, H) = load(r.ids[0])[0].shape[:2], seq.image_size
-    K_small = K_full * np.array([[w / W], [h / H], [1.0]])
+    K_small = np.asarray(scale_intrinsics(K_full, w / W, h / H))
     images = {kf: seq[f].image for kf, f in zip(r.ids, r.frames)}
     depths = {"the tracking depth": {kf: load(kf)[1] for kf in r.ids}}
     if adaptation.get("map_depth"):
